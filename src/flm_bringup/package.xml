@@ -1,0 +1,28 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>flm_bringup</name>
+  <version>0.1.0</version>
+  <description>Launch files, parameter files, MCAP recorder and replay, offline simulation, analysis (Table 3) and figures for the flexible link manipulator suite.</description>
+  <maintainer email="flm-ros@example.com">flm_ros maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>flm_plant</exec_depend>
+  <exec_depend>flm_controller</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-mcap</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,1 @@
+"""flm_controller."""

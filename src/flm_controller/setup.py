@@ -1,0 +1,59 @@
+"""ament_python packaging for flm_controller.
+
+Two install worlds must give what `ros2 run` looks for, `<prefix>/lib/flm_controller/<exe>`:
+
+* colcon (`setup.py install`/`develop`): setup.cfg sends console scripts to lib/flm_controller.
+* pip (a wheel): console scripts land in bin/ only, so the wheel also carries small
+  shell wrappers in lib/flm_controller that exec the bin/ script (which has the right interpreter).
+"""
+import os
+import sys
+
+from setuptools import find_packages, setup
+
+package_name = 'flm_controller'
+console_scripts = [
+    'csmc_node = flm_controller.csmc_node:main',
+    'ismc_node = flm_controller.ismc_node:main',
+    'observer_node = flm_controller.observer_node:main',
+]
+
+
+def _ament_lib_wrappers():
+    """Write lib/<pkg>/<exe> wrappers for wheel builds; colcon gets real scripts there."""
+    if not any(cmd in sys.argv for cmd in ('bdist_wheel', 'editable_wheel')):
+        return []
+    out_dir = os.path.join('build', 'ament_lib_wrappers', package_name)
+    os.makedirs(out_dir, exist_ok=True)
+    paths = []
+    for entry in console_scripts:
+        exe = entry.split('=')[0].strip()
+        path = os.path.join(out_dir, exe)
+        with open(path, 'w') as stream:
+            stream.write(
+                '#!/bin/sh\n'
+                '# pip keeps console scripts in <prefix>/bin; ros2 run looks in <prefix>/lib/<pkg>.\n'
+                'prefix=$(cd "$(dirname "$0")/../.." && pwd)\n'
+                f'exec "$prefix/bin/{exe}" "$@"\n')
+        os.chmod(path, 0o755)
+        paths.append(path)
+    return [(os.path.join('lib', package_name), paths)] if paths else []
+
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+
+    ] + _ament_lib_wrappers(),
+    install_requires=['setuptools', 'numpy'],
+    zip_safe=True,
+    maintainer='flm_ros maintainers',
+    maintainer_email='flm-ros@example.com',
+    description='Sliding-mode controllers and observers for the rotary flexible link, with ROS 2 nodes.',
+    license='Apache-2.0',
+    entry_points={'console_scripts': console_scripts},
+)

@@ -1,0 +1,153 @@
+"""The ROS interface of the suite: topic names, message types, QoS and array <-> message conversion.
+
+Only common_interfaces messages are used (custom .msg packages cannot be built from pip). Topic names
+are relative, so ``--ros-args -r __ns:=/rig2`` moves a whole rig; the default namespace prefix is
+``flm``.
+
+================================  ===========================  ==========================================
+topic                             type                         content
+================================  ===========================  ==========================================
+``/clock``                        rosgraph_msgs/Clock          sim time, one per plant sample
+``flm/joint_states``              sensor_msgs/JointState       true state: name [hub, link], position
+                                                               [theta, alpha] (rad), velocity (rad/s)
+``flm/measured_joint_states``     sensor_msgs/JointState       sensors: position [encoder angle,
+                                                               strain-gauge deflection] (rad)
+``flm/applied_voltage``           sensor_msgs/JointState       name [hub_motor], effort [V] after the
+                                                               amplifier, stamped with the sample start
+``flm/voltage_command``           sensor_msgs/JointState       name [hub_motor], effort [V]; stamp = stamp
+                                                               of the state it answers
+``flm/reference``                 sensor_msgs/JointState       named values: y_d, y_d_dot, y_d_ddot
+``flm/controller_state``          sensor_msgs/JointState       named values: see CONTROLLER_STATE_NAMES
+``flm/node_parameters``           rcl_interfaces/ParameterEvent  every parameter of a node, transient local
+``/diagnostics``                  diagnostic_msgs/DiagnosticArray  node health, counters
+================================  ===========================  ==========================================
+
+"Named values" messages carry ``position[i]`` = the value called ``name[i]``: the idiom that lets
+PlotJuggler, Foxglove and ``ros2 topic echo`` show a stamped vector without a custom message.
+
+This module imports message packages but not rclpy.
+"""
+
+from __future__ import annotations
+
+from builtin_interfaces.msg import Time
+from sensor_msgs.msg import JointState
+
+__all__ = [
+    'NAMESPACE',
+    'TOPICS',
+    'JOINT_NAMES',
+    'MOTOR_NAMES',
+    'REFERENCE_NAMES',
+    'CONTROLLER_STATE_NAMES',
+    'DATA_QOS_DEPTH',
+    'time_from_stamp',
+    'stamp_from_time',
+    'stamp_from_nanoseconds',
+    'nanoseconds_from_stamp',
+    'state_message',
+    'state_from_message',
+    'voltage_message',
+    'voltage_from_message',
+    'named_values_message',
+    'named_values_from_message',
+]
+
+NAMESPACE = 'flm'
+
+#: Relative topic names by role; types are listed in the module docstring.
+TOPICS = {
+    'joint_states': f'{NAMESPACE}/joint_states',
+    'measured': f'{NAMESPACE}/measured_joint_states',
+    'applied_voltage': f'{NAMESPACE}/applied_voltage',
+    'voltage_command': f'{NAMESPACE}/voltage_command',
+    'reference': f'{NAMESPACE}/reference',
+    'controller_state': f'{NAMESPACE}/controller_state',
+    'node_parameters': f'{NAMESPACE}/node_parameters',
+    'observer_state': f'{NAMESPACE}/observer/joint_states',
+}
+
+JOINT_NAMES = ['hub', 'link']
+MOTOR_NAMES = ['hub_motor']
+REFERENCE_NAMES = ['y_d', 'y_d_dot', 'y_d_ddot']
+CONTROLLER_STATE_NAMES = ['error', 'error_rate', 'error_integral', 'sliding', 'u_equivalent',
+                          'u_switching', 'voltage']
+
+#: History depth of the data topics (reliable): room for a recorder that lags a few hundred samples.
+DATA_QOS_DEPTH = 1000
+
+
+def nanoseconds_from_stamp(stamp: Time) -> int:
+    """Integer nanoseconds of a ``builtin_interfaces/Time``."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def stamp_from_nanoseconds(nanoseconds: int) -> Time:
+    """``builtin_interfaces/Time`` from integer nanoseconds."""
+    sec, nanosec = divmod(int(nanoseconds), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def time_from_stamp(stamp: Time) -> float:
+    """Seconds (float) of a stamp."""
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def stamp_from_time(seconds: float) -> Time:
+    """Stamp of a time in seconds, rounded to the nanosecond."""
+    return stamp_from_nanoseconds(round(seconds * 1e9))
+
+
+def state_message(stamp: Time, state, frame_id: str = '') -> JointState:
+    """JointState of ``[theta, alpha, theta_dot, alpha_dot]``."""
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.name = JOINT_NAMES
+    msg.position = [float(state[0]), float(state[1])]
+    msg.velocity = [float(state[2]), float(state[3])]
+    return msg
+
+
+def state_from_message(msg: JointState) -> list[float]:
+    """``[theta, alpha, theta_dot, alpha_dot]`` from a JointState.
+
+    Missing velocities (a sensors-only message) come back as NaN.
+
+    Raises
+    ------
+    ValueError
+        If the message does not carry the hub and link positions.
+    """
+    if len(msg.position) < 2:
+        raise ValueError(f'joint state has {len(msg.position)} positions, expected 2 (hub, link)')
+    velocity = list(msg.velocity) if len(msg.velocity) >= 2 else [float('nan')] * 2
+    return [msg.position[0], msg.position[1], velocity[0], velocity[1]]
+
+
+def voltage_message(stamp: Time, voltage: float) -> JointState:
+    """JointState carrying a motor voltage in ``effort[0]``."""
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.name = MOTOR_NAMES
+    msg.effort = [float(voltage)]
+    return msg
+
+
+def voltage_from_message(msg: JointState) -> float:
+    """The voltage in a motor JointState; NaN if it carries none (rejected by the plant)."""
+    return float(msg.effort[0]) if len(msg.effort) >= 1 else float('nan')
+
+
+def named_values_message(stamp: Time, names, values) -> JointState:
+    """JointState with ``position[i]`` = value named ``name[i]``."""
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.name = list(names)
+    msg.position = [float(v) for v in values]
+    return msg
+
+
+def named_values_from_message(msg: JointState) -> dict[str, float]:
+    """``{name: value}`` of a named-values JointState."""
+    return dict(zip(msg.name, msg.position))
