@@ -141,11 +141,14 @@ def simulate(controller: str = 'ismc', settings: Mapping[str, object] | None = N
         raise FlmParameterError(
             f"parameter 'duration' = {sim_values['duration']!r} is shorter than one sample at "
             f'{rate:g} Hz')
-    dt = 1.0 / rate
-    plant = FlexibleLinkPlant(PlantSettings.from_mapping(plant_values), dt)
+    # Time on the integer-nanosecond grid of the plant node's stamps, so that a lockstep run over
+    # ROS computes bit-for-bit the same samples (the power law |s|^p is not Lipschitz at s = 0 and
+    # would amplify a 1e-16 difference in t).
+    period_ns = round(1e9 / rate)
+    plant = FlexibleLinkPlant(PlantSettings.from_mapping(plant_values), period_ns * 1e-9)
     law = make_controller(controller, controller_values)
 
-    time = np.arange(steps) * dt
+    time = (np.arange(steps, dtype=np.int64) * period_ns) * 1e-9
     states = np.empty((steps, 4))
     voltage = np.empty(steps)
     command = np.empty(steps)

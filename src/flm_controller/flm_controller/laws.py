@@ -160,9 +160,16 @@ class SlidingModeController:
         self._twist = 0.0
         self._last_saturation = 0
 
-    def set_gains(self, gains: SmcGains) -> None:
-        """Replace the gains from the next sample on; the integral state is kept."""
-        self.gains = gains
+    def retune(self, gains: SmcGains | None = None, nominal: FlexibleLinkParameters | None = None,
+               reference=None) -> None:
+        """Replace gains, nominal model or reference from the next sample on; keep the state."""
+        if gains is not None:
+            self.gains = gains
+        if nominal is not None:
+            self.nominal = nominal
+            self.coefficients = coefficients(nominal)
+        if reference is not None:
+            self.reference = reference
 
     def _surface(self, error: float, error_rate: float) -> float:
         raise NotImplementedError

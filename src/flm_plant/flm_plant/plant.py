@@ -1,10 +1,10 @@
 """The simulated rig: flexible-link model, amplifier, encoder, strain gauge and safety interlocks.
 
 :class:`FlexibleLinkPlant` is what the plant node and the offline simulator step. It keeps time as
-``k * dt`` (no accumulated rounding) and applies, in this order, the rules a real amplifier and
-interlock apply to a command: a non-finite command is rejected (0 V, counted), the voltage is clamped
-to ``amplifier.voltage_limit``, and once ``|alpha|`` passes ``deflection_limit`` the output is held at
-0 V until :meth:`FlexibleLinkPlant.reset`.
+``k * dt`` on an integer-nanosecond grid (no accumulated rounding) and applies, in this order, the
+rules a real amplifier and interlock apply to a command: a non-finite command is rejected (0 V,
+counted), the voltage is clamped to ``amplifier.voltage_limit``, and once ``|alpha|`` passes
+``deflection_limit`` the output is held at 0 V until :meth:`FlexibleLinkPlant.reset`.
 
 Two presets set the sensor and amplifier defaults:
 
@@ -176,12 +176,13 @@ class FlexibleLinkPlant:
         self.settings = settings
         self.stepper = ZeroOrderHoldStepper(settings.simulated, dt, settings.disturbance)
         self.dt = self.stepper.dt
+        self._period_ns = round(self.dt * 1e9)
         self.reset()
 
     @property
     def t(self) -> float:
-        """Simulated time of the current state (s)."""
-        return self.k * self.dt
+        """Simulated time of the current state (s), on the node's integer-nanosecond grid."""
+        return (self.k * self._period_ns) * 1e-9
 
     def reset(self) -> None:
         """Return to the initial state at t = 0; clear the interlock and counters; re-seed noise."""
@@ -223,11 +224,7 @@ class FlexibleLinkPlant:
         """
         applied = self.condition(command)
         self.applied_voltage = applied
-        stepper = self.stepper
-        if increment is None:
-            self.state = stepper.step(self.state, applied, self.t)
-        else:
-            self.state = stepper.phi @ self.state + stepper.gamma * applied + increment
+        self.state = self.stepper.step(self.state, applied, self.t, increment)
         self.k += 1
         if abs(self.state[1]) > self.settings.deflection_limit and not self.interlock_latched:
             self.interlock_latched = True

@@ -160,16 +160,28 @@ class ZeroOrderHoldStepper:
     def disturbance_increment(self, t: np.ndarray | float) -> np.ndarray:
         """State increment from the disturbance over the sample starting at ``t``.
 
-        Vectorized: pass the N sample times to get an (N, 4) array for a whole run.
+        Vectorized: pass the N sample times to get an (N, 4) array for a whole run. The product
+        with ``psi`` is written as element-wise operations in a fixed order so that a row of the
+        vectorized result is bit-for-bit the scalar result (a BLAS product need not be).
         """
         t = np.asarray(t, dtype=float)
         if self.disturbance is None:
             return np.zeros(t.shape + (4,))
-        return self.disturbance.exogenous(t) @ self.psi.T
+        w = self.disturbance.exogenous(t)
+        out = w[..., 0:1] * self.psi[:, 0]
+        for j in range(1, 9):
+            out = out + w[..., j:j + 1] * self.psi[:, j]
+        return out
 
-    def step(self, x: np.ndarray, u: float, t: float = 0.0) -> np.ndarray:
-        """Return the state one sample after ``x`` with voltage ``u`` held from time ``t``."""
+    def step(self, x: np.ndarray, u: float, t: float = 0.0,
+             increment: np.ndarray | None = None) -> np.ndarray:
+        """Return the state one sample after ``x`` with voltage ``u`` held from time ``t``.
+
+        ``increment`` is :meth:`disturbance_increment` of ``t`` if the caller computed it already.
+        """
         out = self.phi @ x + self.gamma * u
-        if self.disturbance is not None:
-            out = out + self.psi @ self.disturbance.exogenous(t)
+        if increment is None and self.disturbance is not None:
+            increment = self.disturbance_increment(t)
+        if increment is not None:
+            out = out + increment
         return out

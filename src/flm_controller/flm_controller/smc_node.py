@@ -1,0 +1,171 @@
+"""Common node plumbing of the sliding-mode controller nodes (``csmc_node``, ``ismc_node``).
+
+The node subscribes to a state topic (``state_topic``, default the plant's true state), computes the
+law from :mod:`flm_controller.laws` and publishes the voltage stamped with the time of the state it
+answers, plus the reference and the controller's internals, so bags hold them. Gains, reference and
+nominal model are parameters that take effect on the next sample; a jump back in the state's time
+(the plant was reset) or the ``~/reset`` service clears the integral state.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from flm_controller.laws import CONTROLLER_SPECS, SmcGains, make_controller
+from flm_controller.references import REFERENCE_SPECS, make_reference
+from flm_plant.interface import (
+    CONTROLLER_STATE_NAMES,
+    DATA_QOS_DEPTH,
+    REFERENCE_NAMES,
+    TOPICS,
+    named_values_message,
+    nanoseconds_from_stamp,
+    state_from_message,
+    voltage_message,
+)
+from flm_plant.model import FlexibleLinkParameters
+from flm_plant.parameters import ParameterSpec, SpecTable
+from flm_plant.ros_parameters import ParameterGuard, declare_specs
+
+__all__ = ['SmcNode', 'CONTROLLER_NODE_SPECS', 'run_controller_node']
+
+DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DATA_QOS_DEPTH,
+                      reliability=ReliabilityPolicy.RELIABLE)
+
+CONTROLLER_NODE_SPECS = SpecTable([
+    ParameterSpec('state_topic', TOPICS['joint_states'],
+                  'JointState topic with [theta, alpha] positions and velocities to feed back '
+                  f"(true state {TOPICS['joint_states']}, or {TOPICS['observer_state']})",
+                  read_only=True),
+    ParameterSpec('diagnostics_period', 1.0, 'period of /diagnostics (wall s)', 0.05, 60.0,
+                  read_only=True),
+])
+
+
+class SmcNode(Node):
+    """A sliding-mode controller node; subclasses set :attr:`kind`.
+
+    Parameters
+    ----------
+    node_name : str, optional
+        Defaults to ``<kind>_node``.
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``, ...).
+    """
+
+    kind = 'smc'
+
+    def __init__(self, node_name: str | None = None, **kwargs) -> None:
+        super().__init__(node_name or f'{self.kind}_node', **kwargs)
+        # use_sim_time defaults to true for controllers; an explicit -p use_sim_time:=false wins.
+        if 'use_sim_time' not in self._parameter_overrides:
+            self.set_parameters([Parameter('use_sim_time', value=True)])
+        specs = CONTROLLER_SPECS + REFERENCE_SPECS + CONTROLLER_NODE_SPECS
+        values = declare_specs(self, specs)
+        self.controller = make_controller(self.kind, values)
+        self.samples = 0
+        self.resets = 0
+        self.bad_states = 0
+        self._last_stamp_ns = None
+        self._guard = ParameterGuard(self, specs, values,
+                                     check=lambda v: make_controller(self.kind, v),
+                                     apply=self._apply)
+        self._command_pub = self.create_publisher(JointState, TOPICS['voltage_command'], DATA_QOS)
+        self._reference_pub = self.create_publisher(JointState, TOPICS['reference'], DATA_QOS)
+        self._internals_pub = self.create_publisher(JointState, TOPICS['controller_state'],
+                                                    DATA_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(JointState, values['state_topic'], self._on_state, DATA_QOS)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self._diagnostics_wall = time.monotonic()
+        self._samples_at_diagnostics = 0
+        self.create_timer(values['diagnostics_period'], self._publish_diagnostics)
+        self.get_logger().info(
+            f"{self.kind} ready: state from {values['state_topic']}, K={values['switching_gain']:g} "
+            f"lambda={values['lambda']:g} exponent={values['exponent']:g} law={values['law']}")
+
+    def _apply(self, changed, values) -> None:
+        reference = None
+        nominal = None
+        if any(name in REFERENCE_SPECS for name in changed):
+            reference = make_reference(values)
+        if any(name in FlexibleLinkParameters.__dataclass_fields__ for name in changed):
+            nominal = FlexibleLinkParameters.from_mapping(values)
+        self.controller.retune(SmcGains.from_mapping(values), nominal, reference)
+
+    def _on_reset(self, request, response):
+        self.controller.reset()
+        self.resets += 1
+        response.success = True
+        response.message = f'{self.kind} integral and switching states cleared'
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_state(self, msg: JointState) -> None:
+        stamp_ns = nanoseconds_from_stamp(msg.header.stamp)
+        if self._last_stamp_ns is not None and stamp_ns < self._last_stamp_ns:
+            self.controller.reset()
+            self.resets += 1
+            self.get_logger().info('state time went back (plant reset): integral state cleared')
+        try:
+            state = state_from_message(msg)
+            output = self.controller.update(stamp_ns * 1e-9, state)
+        except ValueError as error:
+            self.bad_states += 1
+            if self.bad_states == 1 or math.log10(self.bad_states).is_integer():
+                self.get_logger().error(f'cannot compute a command ({self.bad_states} so far): {error}')
+            return
+        self._last_stamp_ns = stamp_ns
+        self.samples += 1
+        stamp = msg.header.stamp
+        self._command_pub.publish(voltage_message(stamp, output.voltage))
+        self._reference_pub.publish(named_values_message(stamp, REFERENCE_NAMES, output.reference))
+        self._internals_pub.publish(named_values_message(
+            stamp, CONTROLLER_STATE_NAMES,
+            (output.error, output.error_rate, output.error_integral, output.sliding,
+             output.equivalent, output.switching, output.voltage)))
+
+    def _publish_diagnostics(self) -> None:
+        now = time.monotonic()
+        rate = (self.samples - self._samples_at_diagnostics) / max(now - self._diagnostics_wall, 1e-9)
+        self._diagnostics_wall, self._samples_at_diagnostics = now, self.samples
+        status = DiagnosticStatus(name=f'{self.get_name()}: controller', hardware_id='flm_sim')
+        status.level = DiagnosticStatus.WARN if self.bad_states else DiagnosticStatus.OK
+        status.message = f'{self.bad_states} states without a command' if self.bad_states else 'running'
+        counters = {'loop_rate': rate, 'samples': self.samples, 'resets': self.resets,
+                    'bad_states': self.bad_states, 'rejected_parameters': self._guard.rejected}
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in counters.items()]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_pub.publish(array)
+
+
+def run_controller_node(node_class, args=None) -> None:
+    """The Jazzy ``main`` shape for a controller node class."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from flm_plant.parameters import FlmParameterError
+
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = node_class()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except FlmParameterError as error:
+        print(f'{node_class.kind}_node: error: {error}')
+        raise SystemExit(2) from None
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

@@ -1,0 +1,342 @@
+"""``plant_node``: the simulated rig on the ROS graph; it owns simulated time.
+
+Each sample it publishes ``/clock``, the true state (``flm/joint_states``), the sensor readings
+(``flm/measured_joint_states``) and, after stepping, the voltage the amplifier applied
+(``flm/applied_voltage``). It listens to ``flm/voltage_command``.
+
+``mode: lockstep`` (default)
+    The plant steps from ``t_k`` only once it holds a command stamped ``t_k``, i.e. computed from
+    the state it published; the run is then identical whatever the machine's load. It re-sends the
+    current sample every ``resend_period`` while waiting (a controller that starts late still
+    gets it).
+``mode: realtime``
+    A wall-clock timer steps at ``rate``; the newest command is held (ZOH); commands answering an
+    older sample are counted late, samples with no new command counted missing.
+
+Safety as on a real amplifier, whatever the controller sends: non-finite commands give 0 V and are
+counted; the voltage is clamped to ``amplifier.voltage_limit``; ``|alpha| > deflection_limit``
+latches 0 V until reset; no valid command for ``command_timeout`` (wall) -> 0 V, logged once,
+counted, and the plant steps on at real-time pace until commands return.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool, Trigger
+
+from flm_plant.interface import (
+    DATA_QOS_DEPTH,
+    TOPICS,
+    nanoseconds_from_stamp,
+    stamp_from_nanoseconds,
+    state_message,
+    voltage_from_message,
+    voltage_message,
+)
+from flm_plant.parameters import FlmParameterError, ParameterSpec, SpecTable
+from flm_plant.plant import FlexibleLinkPlant, PlantSettings, plant_specs
+from flm_plant.ros_parameters import ParameterGuard, declare_specs, descriptor_for
+
+__all__ = ['PlantNode', 'NODE_SPECS', 'main']
+
+DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DATA_QOS_DEPTH,
+                      reliability=ReliabilityPolicy.RELIABLE)
+
+#: Settings of the node itself (the model and rig settings come from :func:`plant_specs`).
+NODE_SPECS = SpecTable([
+    ParameterSpec('rate', 1000.0, 'plant sample rate (Hz)', 1.0, 10000.0, read_only=True),
+    ParameterSpec('mode', 'lockstep', 'lockstep (deterministic) or realtime (wall-clock timer)',
+                  choices=('lockstep', 'realtime'), read_only=True),
+    ParameterSpec('command_timeout', 0.5,
+                  'watchdog: no valid command for this long (wall s) -> 0 V', 0.001, 60.0),
+    ParameterSpec('resend_period', 0.2,
+                  'lockstep: re-send the current sample if no command came for this long (wall s)',
+                  0.001, 10.0),
+    ParameterSpec('stop_time', 0.0,
+                  'stop stepping once sim time reaches this (s); 0 = run until shut down',
+                  0.0, 1.0e6),
+    ParameterSpec('start_paused', False, 'start paused (resume with the flm/pause service)'),
+    ParameterSpec('diagnostics_period', 1.0, 'period of /diagnostics (wall s)', 0.05, 60.0),
+])
+
+#: Names a running plant accepts; the rest are read-only (the model is built once).
+_LIVE = {'command_timeout', 'resend_period', 'stop_time', 'diagnostics_period',
+         'amplifier.voltage_limit', 'deflection_limit'}
+
+
+class PlantNode(Node):
+    """The simulated flexible-link rig.
+
+    Parameters
+    ----------
+    node_name : str
+        Node name (the executable's name by default).
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``, ...).
+    """
+
+    def __init__(self, node_name: str = 'plant_node', **kwargs) -> None:
+        super().__init__(node_name, **kwargs)
+        preset_spec = plant_specs()['preset']
+        preset = self.declare_parameter('preset', preset_spec.default,
+                                        descriptor_for(preset_spec)).value
+        specs = plant_specs(preset)
+        specs = SpecTable([_live(s) for s in specs]) + NODE_SPECS
+        values = declare_specs(self, specs)
+        self._period_ns = round(1e9 / values['rate'])
+        self._plant = FlexibleLinkPlant(self._settings(values), self._period_ns * 1e-9)
+        self._mode = values['mode']
+
+        self._clock_pub = self.create_publisher(Clock, '/clock', 10)
+        self._state_pub = self.create_publisher(JointState, TOPICS['joint_states'], DATA_QOS)
+        self._measured_pub = self.create_publisher(JointState, TOPICS['measured'], DATA_QOS)
+        self._applied_pub = self.create_publisher(JointState, TOPICS['applied_voltage'], DATA_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(JointState, TOPICS['voltage_command'], self._on_command, DATA_QOS)
+        self.create_service(Trigger, 'flm/reset', self._on_reset)
+        self.create_service(SetBool, 'flm/pause', self._on_pause)
+
+        self.paused = bool(values['start_paused'])
+        self.late_commands = 0
+        self.missing_commands = 0
+        self.stale_commands = 0
+        self.watchdog_trips = 0
+        self.watchdog_active = False
+        self._latest_command = None  # (stamp_ns, voltage) newest received
+        self._last_valid_wall = time.monotonic()
+        self._last_publish_wall = time.monotonic()
+        self._started_wall = time.monotonic()
+        self._steps_since_diagnostics = 0
+        self._values = values
+
+        self._guard = ParameterGuard(self, specs, values, check=self._check, apply=self._apply)
+        self._watchdog_timer = self.create_timer(0.01, self._on_watchdog_tick)
+        self._diagnostics_timer = self.create_timer(values['diagnostics_period'],
+                                                    self._publish_diagnostics)
+        self._step_timer = None
+        if self._mode == 'realtime':
+            self._step_timer = self.create_timer(self._period_ns * 1e-9, self._on_realtime_tick)
+        self._publish_sample()
+        self.get_logger().info(
+            f"plant ready: mode={self._mode} rate={values['rate']:g} Hz preset={preset} "
+            f"disturbance={values['disturbance.enabled']} paused={self.paused}")
+
+    # -- configuration ---------------------------------------------------------------------
+    @staticmethod
+    def _settings(values) -> PlantSettings:
+        return PlantSettings.from_mapping({k: v for k, v in values.items() if k in plant_specs(
+            values['preset'])})
+
+    def _check(self, values) -> None:
+        self._settings(values)
+
+    def _apply(self, changed, values) -> None:
+        self._values = values
+        if {'amplifier.voltage_limit', 'deflection_limit'} & set(changed):
+            # Only the amplifier and interlock change: keep the stepper, state and counters.
+            self._plant.settings = self._settings(values)
+        if 'diagnostics_period' in changed:
+            self._diagnostics_timer.cancel()
+            self.destroy_timer(self._diagnostics_timer)
+            self._diagnostics_timer = self.create_timer(values['diagnostics_period'],
+                                                        self._publish_diagnostics)
+
+    # -- time and publishing -----------------------------------------------------------------
+    @property
+    def plant(self) -> FlexibleLinkPlant:
+        """The simulated rig (read-only use in tests)."""
+        return self._plant
+
+    @property
+    def stamp_ns(self) -> int:
+        """Sim time of the current sample (ns)."""
+        return self._plant.k * self._period_ns
+
+    def _stopped(self) -> bool:
+        stop = self._values['stop_time']
+        return stop > 0.0 and self.stamp_ns >= round(stop * 1e9)
+
+    def _publish_sample(self) -> None:
+        stamp = stamp_from_nanoseconds(self.stamp_ns)
+        self._clock_pub.publish(Clock(clock=stamp))
+        reading = self._plant.measure()
+        self._state_pub.publish(state_message(stamp, self._plant.state))
+        measured = JointState()
+        measured.header.stamp = stamp
+        measured.name = ['hub', 'link']
+        measured.position = [reading.encoder_angle, reading.gauge_deflection]
+        self._measured_pub.publish(measured)
+        self._last_publish_wall = time.monotonic()
+
+    def _advance(self, command: float) -> None:
+        stamp = stamp_from_nanoseconds(self.stamp_ns)
+        applied = self._plant.step(command)
+        self._applied_pub.publish(voltage_message(stamp, applied))
+        self._steps_since_diagnostics += 1
+        self._publish_sample()
+
+    # -- commands ------------------------------------------------------------------------------
+    def _on_command(self, msg: JointState) -> None:
+        stamp_ns = nanoseconds_from_stamp(msg.header.stamp)
+        voltage = voltage_from_message(msg)
+        if math.isfinite(voltage):
+            self._last_valid_wall = time.monotonic()
+        self._latest_command = (stamp_ns, voltage)
+        if self._mode != 'lockstep' or self.paused or self._stopped():
+            return
+        if stamp_ns != self.stamp_ns:
+            self.stale_commands += 1
+            return
+        if self.watchdog_active:
+            if not math.isfinite(voltage):
+                return
+            self._leave_watchdog()
+        self._advance(voltage)
+
+    def _on_realtime_tick(self) -> None:
+        if self.paused or self._stopped():
+            return
+        command = 0.0
+        latest = self._latest_command
+        if self.watchdog_active:
+            command = 0.0
+        elif latest is None or latest[0] < self.stamp_ns - self._period_ns:
+            self.missing_commands += 1
+            command = latest[1] if latest is not None else 0.0
+        else:
+            if latest[0] != self.stamp_ns:
+                self.late_commands += 1
+            command = latest[1]
+        self._advance(command)
+
+    def _on_watchdog_tick(self) -> None:
+        if self.paused or self._stopped():
+            self._last_valid_wall = time.monotonic()
+            return
+        now = time.monotonic()
+        if not self.watchdog_active and now - self._last_valid_wall > self._values['command_timeout']:
+            self.watchdog_active = True
+            self.watchdog_trips += 1
+            self._watchdog_started = now
+            self._watchdog_steps = 0
+            self.get_logger().warning(
+                f"no valid voltage command for {self._values['command_timeout']:g} s: applying 0 V "
+                'and stepping at real-time pace until commands return')
+        if self.watchdog_active:
+            if self._mode == 'lockstep':
+                # Free-run at real-time pace with 0 V, as the motor would coast on the bench.
+                due = int((now - self._watchdog_started) / (self._period_ns * 1e-9))
+                for _ in range(max(0, due - self._watchdog_steps)):
+                    if self._stopped():
+                        break
+                    self._advance(0.0)
+                    self._watchdog_steps += 1
+            return
+        if (self._mode == 'lockstep'
+                and now - self._last_publish_wall > self._values['resend_period']):
+            self._publish_sample()
+
+    def _leave_watchdog(self) -> None:
+        self.watchdog_active = False
+        self.get_logger().info('voltage commands are back: watchdog cleared')
+
+    # -- services --------------------------------------------------------------------------------
+    def _on_reset(self, request, response):
+        self._plant.reset()
+        self.watchdog_active = False
+        self._last_valid_wall = time.monotonic()
+        self._latest_command = None
+        self._publish_sample()
+        response.success = True
+        response.message = 'plant reset to the initial state at t = 0'
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_pause(self, request, response):
+        self.paused = bool(request.data)
+        self._last_valid_wall = time.monotonic()
+        response.success = True
+        response.message = 'paused' if self.paused else 'running'
+        if not self.paused:
+            self._publish_sample()
+        self.get_logger().info(f'plant {response.message} at t = {self.stamp_ns * 1e-9:.6f} s')
+        return response
+
+    # -- diagnostics -------------------------------------------------------------------------------
+    def counters(self) -> dict:
+        """The fault counters reported on ``/diagnostics``."""
+        p = self._plant
+        return {
+            'sim_time': self.stamp_ns * 1e-9,
+            'rejected_commands': p.rejected_commands,
+            'saturated_samples': p.saturated_samples,
+            'interlock_trips': p.interlock_trips,
+            'interlock_latched': p.interlock_latched,
+            'watchdog_trips': self.watchdog_trips,
+            'watchdog_active': self.watchdog_active,
+            'late_commands': self.late_commands,
+            'missing_commands': self.missing_commands,
+            'stale_commands': self.stale_commands,
+            'rejected_parameters': self._guard.rejected,
+        }
+
+    def _publish_diagnostics(self) -> None:
+        now = time.monotonic()
+        elapsed = max(now - getattr(self, '_diagnostics_wall', self._started_wall), 1e-9)
+        self._diagnostics_wall = now
+        counters = self.counters()
+        counters['loop_rate'] = self._steps_since_diagnostics / elapsed
+        self._steps_since_diagnostics = 0
+        status = DiagnosticStatus()
+        status.name = f'{self.get_name()}: plant'
+        status.hardware_id = 'flm_sim'
+        problems = []
+        if counters['interlock_latched']:
+            problems.append('deflection interlock latched (0 V until reset)')
+        if counters['watchdog_active']:
+            problems.append('watchdog: no valid commands, 0 V applied')
+        status.level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
+        status.message = '; '.join(problems) or ('paused' if self.paused else 'running')
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in counters.items()]
+        array = DiagnosticArray()
+        array.header.stamp = stamp_from_nanoseconds(self.stamp_ns)
+        array.status = [status]
+        self._diagnostics_pub.publish(array)
+
+
+def _live(spec: ParameterSpec) -> ParameterSpec:
+    """The plant's model settings are fixed once built: read-only unless listed in _LIVE."""
+    if spec.name in _LIVE or spec.read_only:
+        return spec
+    return ParameterSpec(**{**spec.__dict__, 'read_only': True})
+
+
+def main(args=None) -> None:
+    """Run ``plant_node`` until shut down."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = PlantNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except FlmParameterError as error:
+        print(f'plant_node: error: {error}')
+        raise SystemExit(2) from None
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
