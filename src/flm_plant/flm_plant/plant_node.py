@@ -16,7 +16,8 @@ Each sample it publishes ``/clock``, the true state (``flm/joint_states``), the 
 Safety as on a real amplifier, whatever the controller sends: non-finite commands give 0 V and are
 counted; the voltage is clamped to ``amplifier.voltage_limit``; ``|alpha| > deflection_limit``
 latches 0 V until reset; no valid command for ``command_timeout`` (wall) -> 0 V, logged once,
-counted, and the plant steps on at real-time pace until commands return.
+counted, and the plant steps on at real-time pace until commands return. In lockstep the watchdog
+arms at the first valid command: before it, the plant waits at t = 0 for its controller.
 """
 
 from __future__ import annotations
@@ -111,6 +112,9 @@ class PlantNode(Node):
         self.stale_commands = 0
         self.watchdog_trips = 0
         self.watchdog_active = False
+        # Lockstep waits for its first controller; the watchdog arms at the first valid command,
+        # so a controller that starts late does not find the run already advanced at 0 V.
+        self._armed = False
         self._latest_command = None  # (stamp_ns, voltage) newest received
         self._last_valid_wall = time.monotonic()
         self._last_publish_wall = time.monotonic()
@@ -190,6 +194,7 @@ class PlantNode(Node):
         voltage = voltage_from_message(msg)
         if math.isfinite(voltage):
             self._last_valid_wall = time.monotonic()
+            self._armed = True
         self._latest_command = (stamp_ns, voltage)
         if self._mode != 'lockstep' or self.paused or self._stopped():
             return
@@ -223,7 +228,9 @@ class PlantNode(Node):
             self._last_valid_wall = time.monotonic()
             return
         now = time.monotonic()
-        if not self.watchdog_active and now - self._last_valid_wall > self._values['command_timeout']:
+        armed = self._armed or self._mode == 'realtime'
+        if (armed and not self.watchdog_active
+                and now - self._last_valid_wall > self._values['command_timeout']):
             self.watchdog_active = True
             self.watchdog_trips += 1
             self._watchdog_started = now
