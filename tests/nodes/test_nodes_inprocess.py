@@ -1,0 +1,211 @@
+"""Layer 2: plant_node and the controller nodes in one process, on a private context, over real DDS."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_srvs.srv import SetBool, Trigger  # noqa: E402
+
+from flm_bringup.simulation import simulate  # noqa: E402
+from flm_controller.csmc_node import CsmcNode  # noqa: E402
+from flm_controller.ismc_node import IsmcNode  # noqa: E402
+from flm_controller.laws import make_controller  # noqa: E402
+from flm_plant.interface import (  # noqa: E402
+    TOPICS,
+    named_values_from_message,
+    nanoseconds_from_stamp,
+    stamp_from_nanoseconds,
+    voltage_message,
+)
+from flm_plant.parameters import FlmParameterError  # noqa: E402
+from flm_plant.plant import FlexibleLinkPlant, PlantSettings  # noqa: E402
+from flm_plant.plant_node import PlantNode  # noqa: E402
+
+
+class Recorder:
+    """Keeps the last message per header stamp of one JointState topic."""
+
+    def __init__(self, ros, topic):
+        self.by_stamp = {}
+        node = ros.node(f"probe_{topic.replace('/', '_')}")
+        node.create_subscription(JointState, topic, self._on_message, 1000)
+
+    def _on_message(self, msg):
+        self.by_stamp[nanoseconds_from_stamp(msg.header.stamp)] = msg
+
+    def series(self, field, index=0, before_ns=None):
+        keys = sorted(k for k in self.by_stamp if before_ns is None or k < before_ns)
+        return np.array(keys), np.array([getattr(self.by_stamp[k], field)[index] for k in keys])
+
+
+def _params(**values):
+    return [Parameter(name, value=value) for name, value in values.items()]
+
+
+def _run_until_stopped(ros, plant, timeout):
+    ros.spin_until(plant._stopped, timeout, lambda: f'plant at t = {plant.stamp_ns * 1e-9:.3f} s')
+    ros.spin_for(0.2)  # let the last messages reach the probes
+
+
+@pytest.mark.parametrize('disturbance', [False, True], ids=['nominal', 'disturbed'])
+def test_lockstep_in_process_matches_offline_simulation(ros_context, disturbance):
+    duration = 1.5
+    ros = ros_context
+    plant = ros.add(PlantNode(context=ros.context, parameter_overrides=_params(
+        stop_time=duration, **{'disturbance.enabled': disturbance})))
+    ros.add(IsmcNode(context=ros.context))
+    states = Recorder(ros, TOPICS['joint_states'])
+    applied = Recorder(ros, TOPICS['applied_voltage'])
+    _run_until_stopped(ros, plant, timeout=60)
+
+    offline = simulate('ismc', {'duration': duration, 'disturbance.enabled': disturbance})
+    stamps, theta = states.series('position', 0, before_ns=round(duration * 1e9))
+    _, alpha_dot = states.series('velocity', 1, before_ns=round(duration * 1e9))
+    np.testing.assert_array_equal(stamps, np.arange(len(offline.time)) * 1_000_000)
+    np.testing.assert_array_equal(theta, offline.states[:, 0])
+    np.testing.assert_array_equal(alpha_dot, offline.states[:, 3])
+    _, volts = applied.series('effort', 0)
+    np.testing.assert_array_equal(volts, offline.voltage)
+    assert plant.counters()['watchdog_trips'] == 0
+
+
+def test_gain_change_takes_effect_on_next_sample(ros_context):
+    ros = ros_context
+    plant = ros.add(PlantNode(context=ros.context, parameter_overrides=_params(stop_time=0.5)))
+    ros.add(CsmcNode(context=ros.context))
+    commands = Recorder(ros, TOPICS['voltage_command'])
+    client_node = ros.node('param_client')
+    _run_until_stopped(ros, plant, timeout=60)
+
+    client = AsyncParameterClient(client_node, '/csmc_node')
+    assert client.wait_for_services(timeout_sec=10.0)
+    future = client.set_parameters([Parameter('switching_gain', value=8.0)])
+    ros.spin_until(future.done, 10.0)
+    assert future.result().results[0].successful
+    future = AsyncParameterClient(client_node, '/plant_node').set_parameters(
+        [Parameter('stop_time', value=1.0)])
+    ros.spin_until(future.done, 10.0)
+    assert future.result().results[0].successful
+    _run_until_stopped(ros, plant, timeout=60)
+
+    # The same loop on the core, switching K at the 500th sample.
+    core_plant = FlexibleLinkPlant(PlantSettings.from_mapping({}), 1e-3)
+    law = make_controller('csmc')
+    expected = []
+    for k in range(1000):
+        if k == 500:
+            law.retune(gains=make_controller('csmc', {'switching_gain': 8.0}).gains)
+        out = law.update(core_plant.t, core_plant.state)
+        expected.append(out.voltage)
+        core_plant.step(out.voltage)
+    stamps, volts = commands.series('effort', 0, before_ns=1_000_000_000)
+    np.testing.assert_array_equal(stamps, np.arange(1000) * 1_000_000)
+    np.testing.assert_allclose(volts, expected, rtol=0, atol=1e-12)
+    # And the change mattered from that very sample: with K = 5 throughout, sample 500 differs.
+    unchanged = simulate('csmc', {'duration': 1.0}).command
+    assert abs(volts[500] - unchanged[500]) > 1e-5
+    assert np.max(np.abs(volts[500:] - unchanged[500:])) > 5e-4
+    np.testing.assert_array_equal(volts[:500], unchanged[:500])
+
+
+@pytest.mark.parametrize('name, value, reason', [
+    ('exponent', 1.0, '(0, 1)'),
+    ('exponent', 0.0, '(0, 1)'),
+    ('exponent', 1.5, 'out of range'),
+    ('switching_gain', -1.0, 'out of range'),
+    ('switching_gain', math.nan, ''),
+    ('switching_gain', math.inf, ''),
+    ('switching_gain', 8, 'type'),
+    ('law', 'magic', 'model, paper'),
+    ('state_topic', 'other', 'read-only'),
+], ids=lambda v: str(v))
+def test_rejected_parameter_change_keeps_old_value_and_says_why(ros_context, name, value, reason):
+    ros = ros_context
+    ros.add(IsmcNode(context=ros.context))
+    client = AsyncParameterClient(ros.node('param_client'), '/ismc_node')
+    assert client.wait_for_services(timeout_sec=10.0)
+    before = client.get_parameters([name])
+    ros.spin_until(before.done, 10.0)
+    future = client.set_parameters([Parameter(name, value=value)])
+    ros.spin_until(future.done, 10.0)
+    result = future.result().results[0]
+    assert not result.successful
+    assert result.reason, 'a rejection must say why'
+    assert reason in result.reason
+    after = client.get_parameters([name])
+    ros.spin_until(after.done, 10.0)
+    assert after.result().values[0] == before.result().values[0]
+
+
+def test_invalid_start_up_value_fails_at_construction(ros_context):
+    with pytest.raises(FlmParameterError, match="'exponent'"):
+        IsmcNode(context=ros_context.context, parameter_overrides=_params(exponent=1.0))
+
+
+def test_hostile_commands_are_never_integrated(ros_context):
+    ros = ros_context
+    plant = ros.add(PlantNode(context=ros.context, parameter_overrides=_params(preset='bench')))
+    pub = ros.node('hostile').create_publisher(JointState, TOPICS['voltage_command'], 1000)
+    applied = Recorder(ros, TOPICS['applied_voltage'])
+    ros.spin_until(lambda: pub.get_subscription_count() > 0, 10.0)
+    sent = [math.nan, math.inf, -math.inf, 1e6, -1e6, 5.0]
+    for k, volts in enumerate(sent):
+        pub.publish(voltage_message(stamp_from_nanoseconds(k * 1_000_000), volts))
+        ros.spin_until(lambda k=k: plant.plant.k == k + 1, 10.0)
+    ros.spin_until(lambda: len(applied.by_stamp) == len(sent), 10.0)
+    _, volts = applied.series('effort', 0)
+    np.testing.assert_array_equal(volts, [0.0, 0.0, 0.0, 10.0, -10.0, 5.0])
+    assert np.all(np.isfinite(plant.plant.state))
+    assert plant.counters()['rejected_commands'] == 3
+    assert plant.counters()['saturated_samples'] == 2
+
+
+def test_reset_and_pause_services(ros_context):
+    ros = ros_context
+    plant = ros.add(PlantNode(context=ros.context, parameter_overrides=_params(stop_time=0.3)))
+    ros.add(IsmcNode(context=ros.context))
+    internals = Recorder(ros, TOPICS['controller_state'])
+    _run_until_stopped(ros, plant, timeout=60)
+    last = internals.by_stamp[max(internals.by_stamp)]
+    assert named_values_from_message(last)['error_integral'] != 0.0
+
+    client_node = ros.node('service_client')
+    reset = client_node.create_client(Trigger, 'flm/reset')
+    assert reset.wait_for_service(timeout_sec=10.0)
+    internals.by_stamp.clear()
+    future = reset.call_async(Trigger.Request())
+    ros.spin_until(future.done, 10.0)
+    assert future.result().success
+    ros.spin_until(lambda: 0 in internals.by_stamp, 10.0)
+    # The plant is back at t = 0 with the initial state, and the controller restarted its integral.
+    assert named_values_from_message(internals.by_stamp[0])['error_integral'] == 0.0
+    _run_until_stopped(ros, plant, timeout=60)
+    np.testing.assert_array_equal(
+        plant.plant.state, simulate('ismc', {'duration': 0.3}).final_state)
+
+    pause = client_node.create_client(SetBool, 'flm/pause')
+    assert pause.wait_for_service(timeout_sec=10.0)
+    future = pause.call_async(SetBool.Request(data=True))
+    ros.spin_until(future.done, 10.0)
+    assert future.result().message == 'paused' and plant.paused
+
+
+def test_realtime_mode_counts_missing_commands_and_applies_zero(ros_context):
+    ros = ros_context
+    plant = ros.add(PlantNode(context=ros.context, parameter_overrides=_params(
+        mode='realtime', rate=200.0, command_timeout=0.05)))
+    applied = Recorder(ros, TOPICS['applied_voltage'])
+    ros.spin_until(lambda: plant.plant.k >= 40, 20.0)
+    counters = plant.counters()
+    assert counters['missing_commands'] >= 1
+    assert counters['watchdog_trips'] == 1
+    _, volts = applied.series('effort', 0)
+    assert np.all(volts == 0.0)
