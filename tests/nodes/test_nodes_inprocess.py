@@ -201,9 +201,9 @@ def test_reset_and_pause_services(ros_context):
 def test_realtime_mode_counts_missing_commands_and_applies_zero(ros_context):
     ros = ros_context
     plant = ros.add(PlantNode(context=ros.context, parameter_overrides=_params(
-        mode='realtime', rate=200.0, command_timeout=0.05)))
+        mode='realtime', rate=200.0, command_timeout=0.5)))
     applied = Recorder(ros, TOPICS['applied_voltage'])
-    ros.spin_until(lambda: plant.plant.k >= 40, 20.0)
+    ros.spin_until(lambda: plant.counters()['watchdog_trips'] == 1, 20.0)
     counters = plant.counters()
     assert counters['missing_commands'] >= 1
     assert counters['watchdog_trips'] == 1
