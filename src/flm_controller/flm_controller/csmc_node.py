@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from flm_controller.smc_node import SmcNode, run_controller_node
+from flm_controller.smc_node import SmcNode
+from flm_plant.node_main import run_node
 
 __all__ = ['CsmcNode', 'main']
 
@@ -11,11 +12,12 @@ class CsmcNode(SmcNode):
     """C-SMC: ``s = e_dot + lambda e``; see :class:`flm_controller.laws.ConventionalSmc`."""
 
     kind = 'csmc'
+    executable = 'csmc_node'
 
 
 def main(args=None) -> None:
     """Run ``csmc_node`` until shut down."""
-    run_controller_node(CsmcNode, args)
+    run_node(CsmcNode, args)
 
 
 if __name__ == '__main__':

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from flm_controller.smc_node import SmcNode, run_controller_node
+from flm_controller.smc_node import SmcNode
+from flm_plant.node_main import run_node
 
 __all__ = ['IsmcNode', 'main']
 
@@ -11,11 +12,12 @@ class IsmcNode(SmcNode):
     """I-SMC: ``s = e_dot + 2 lambda e + lambda^2 int e``; see :class:`flm_controller.laws.IntegralSmc`."""
 
     kind = 'ismc'
+    executable = 'ismc_node'
 
 
 def main(args=None) -> None:
     """Run ``ismc_node`` until shut down."""
-    run_controller_node(IsmcNode, args)
+    run_node(IsmcNode, args)
 
 
 if __name__ == '__main__':

@@ -35,7 +35,7 @@ from flm_plant.model import FlexibleLinkParameters
 from flm_plant.parameters import ParameterSpec, SpecTable
 from flm_plant.ros_parameters import ParameterGuard, declare_specs
 
-__all__ = ['SmcNode', 'CONTROLLER_NODE_SPECS', 'run_controller_node']
+__all__ = ['SmcNode', 'CONTROLLER_NODE_SPECS']
 
 DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DATA_QOS_DEPTH,
                       reliability=ReliabilityPolicy.RELIABLE)
@@ -62,6 +62,8 @@ class SmcNode(Node):
     """
 
     kind = 'smc'
+
+    executable = 'smc_node'
 
     def __init__(self, node_name: str | None = None, **kwargs) -> None:
         super().__init__(node_name or f'{self.kind}_node', **kwargs)
@@ -146,26 +148,3 @@ class SmcNode(Node):
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics_pub.publish(array)
-
-
-def run_controller_node(node_class, args=None) -> None:
-    """The Jazzy ``main`` shape for a controller node class."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-
-    from flm_plant.parameters import FlmParameterError
-
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = node_class()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except FlmParameterError as error:
-        print(f'{node_class.kind}_node: error: {error}')
-        raise SystemExit(2) from None
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()

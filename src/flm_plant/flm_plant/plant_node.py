@@ -25,9 +25,7 @@ from __future__ import annotations
 import math
 import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -43,7 +41,8 @@ from flm_plant.interface import (
     voltage_from_message,
     voltage_message,
 )
-from flm_plant.parameters import FlmParameterError, ParameterSpec, SpecTable
+from flm_plant.node_main import run_node
+from flm_plant.parameters import ParameterSpec, SpecTable
 from flm_plant.plant import FlexibleLinkPlant, PlantSettings, plant_specs
 from flm_plant.ros_parameters import ParameterGuard, declare_specs, descriptor_for
 
@@ -85,6 +84,8 @@ class PlantNode(Node):
         Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``, ...).
     """
 
+    executable = 'plant_node'
+
     def __init__(self, node_name: str = 'plant_node', **kwargs) -> None:
         super().__init__(node_name, **kwargs)
         preset_spec = plant_specs()['preset']
@@ -110,7 +111,11 @@ class PlantNode(Node):
         self.late_commands = 0
         self.missing_commands = 0
         self.stale_commands = 0
+        self.rejected_commands = 0
+        self._counted_before_reset = dict.fromkeys(('rejected_samples', 'saturated_samples',
+                                                    'interlock_trips'), 0)
         self.watchdog_trips = 0
+        self.watchdog_samples = 0
         self.watchdog_active = False
         # Lockstep waits for its first controller; the watchdog arms at the first valid command,
         # so a controller that starts late does not find the run already advanced at 0 V.
@@ -192,20 +197,54 @@ class PlantNode(Node):
     def _on_command(self, msg: JointState) -> None:
         stamp_ns = nanoseconds_from_stamp(msg.header.stamp)
         voltage = voltage_from_message(msg)
-        if math.isfinite(voltage):
-            self._last_valid_wall = time.monotonic()
-            self._armed = True
-        self._latest_command = (stamp_ns, voltage)
-        if self._mode != 'lockstep' or self.paused or self._stopped():
+        valid = math.isfinite(voltage)
+        if not valid:
+            # Counted on receipt: a realtime tick applies only the newest command, and every bad
+            # one must show on /diagnostics, also those a tick never applied.
+            self.rejected_commands += 1
+        if self._mode == 'lockstep':
+            self._on_lockstep_command(stamp_ns, voltage, valid)
+        else:
+            self._on_realtime_command(stamp_ns, voltage, valid)
+
+    def _on_lockstep_command(self, stamp_ns: int, voltage: float, valid: bool) -> None:
+        if self.paused or self._stopped():
+            return
+        if self.watchdog_active:
+            # Coasting at real-time pace, the plant is always ahead of a returning controller, so
+            # its answers never match the current stamp: any valid answer to a sample published
+            # since the trip means commands are back. Hold here and wait for the current one.
+            if valid and self._watchdog_stamp <= stamp_ns <= self.stamp_ns:
+                self._feed_watchdog()
+                self._leave_watchdog()
+                if stamp_ns == self.stamp_ns:
+                    self._advance(voltage)
+                    return
+                self._publish_sample()
+            self.stale_commands += 1
             return
         if stamp_ns != self.stamp_ns:
             self.stale_commands += 1
             return
-        if self.watchdog_active:
-            if not math.isfinite(voltage):
-                return
-            self._leave_watchdog()
+        if valid:
+            self._feed_watchdog()
         self._advance(voltage)
+
+    def _on_realtime_command(self, stamp_ns: int, voltage: float, valid: bool) -> None:
+        latest = self._latest_command
+        if stamp_ns > self.stamp_ns or (latest is not None and stamp_ns < latest[0]):
+            # Answers no sample published yet, or older than the command held: never applied.
+            self.stale_commands += 1
+            return
+        self._latest_command = (stamp_ns, voltage)
+        if valid:
+            self._feed_watchdog()
+            if self.watchdog_active:
+                self._leave_watchdog()
+
+    def _feed_watchdog(self) -> None:
+        self._last_valid_wall = time.monotonic()
+        self._armed = True
 
     def _on_realtime_tick(self) -> None:
         if self.paused or self._stopped():
@@ -214,6 +253,7 @@ class PlantNode(Node):
         latest = self._latest_command
         if self.watchdog_active:
             command = 0.0
+            self.watchdog_samples += 1
         elif latest is None or latest[0] < self.stamp_ns - self._period_ns:
             self.missing_commands += 1
             command = latest[1] if latest is not None else 0.0
@@ -233,6 +273,7 @@ class PlantNode(Node):
                 and now - self._last_valid_wall > self._values['command_timeout']):
             self.watchdog_active = True
             self.watchdog_trips += 1
+            self._watchdog_stamp = self.stamp_ns
             self._watchdog_started = now
             self._watchdog_steps = 0
             self.get_logger().warning(
@@ -247,6 +288,7 @@ class PlantNode(Node):
                         break
                     self._advance(0.0)
                     self._watchdog_steps += 1
+                    self.watchdog_samples += 1
             return
         if (self._mode == 'lockstep'
                 and now - self._last_publish_wall > self._values['resend_period']):
@@ -258,6 +300,9 @@ class PlantNode(Node):
 
     # -- services --------------------------------------------------------------------------------
     def _on_reset(self, request, response):
+        # The core's counters restart with the run; /diagnostics keeps counting since start-up.
+        for name, value in self._core_counts().items():
+            self._counted_before_reset[name] += value
         self._plant.reset()
         self.watchdog_active = False
         self._last_valid_wall = time.monotonic()
@@ -279,17 +324,32 @@ class PlantNode(Node):
         return response
 
     # -- diagnostics -------------------------------------------------------------------------------
-    def counters(self) -> dict:
-        """The fault counters reported on ``/diagnostics``."""
+    def _core_counts(self) -> dict:
         p = self._plant
+        return {'rejected_samples': p.rejected_commands, 'saturated_samples': p.saturated_samples,
+                'interlock_trips': p.interlock_trips}
+
+    def counters(self) -> dict:
+        """The fault counters reported on ``/diagnostics``, counted since the node started.
+
+        ``rejected_commands`` counts non-finite commands on receipt, ``rejected_samples`` the
+        samples stepped at 0 V because of one; ``stale_commands`` those whose stamp answers no
+        sample the plant can step (lockstep: not the current one; realtime: from the future or
+        older than the command held).
+        """
+        core = {name: value + self._counted_before_reset[name]
+                for name, value in self._core_counts().items()}
         return {
             'sim_time': self.stamp_ns * 1e-9,
-            'rejected_commands': p.rejected_commands,
-            'saturated_samples': p.saturated_samples,
-            'interlock_trips': p.interlock_trips,
-            'interlock_latched': p.interlock_latched,
+            'rejected_commands': self.rejected_commands,
+            'rejected_samples': core['rejected_samples'],
+            'saturated_samples': core['saturated_samples'],
+            'saturation_time': core['saturated_samples'] * self._period_ns * 1e-9,
+            'interlock_trips': core['interlock_trips'],
+            'interlock_latched': self._plant.interlock_latched,
             'watchdog_trips': self.watchdog_trips,
             'watchdog_active': self.watchdog_active,
+            'watchdog_samples': self.watchdog_samples,
             'late_commands': self.late_commands,
             'missing_commands': self.missing_commands,
             'stale_commands': self.stale_commands,
@@ -311,6 +371,13 @@ class PlantNode(Node):
             problems.append('deflection interlock latched (0 V until reset)')
         if counters['watchdog_active']:
             problems.append('watchdog: no valid commands, 0 V applied')
+        # Counts that grew since the last report: a monitor that shows only the level sees them.
+        before = getattr(self, '_reported', {})
+        for key, text in (('late_commands', 'late commands'), ('missing_commands', 'missing commands'),
+                          ('rejected_commands', 'non-finite commands rejected')):
+            if counters[key] > before.get(key, 0):
+                problems.append(f'{counters[key] - before.get(key, 0)} {text}')
+        self._reported = counters
         status.level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
         status.message = '; '.join(problems) or ('paused' if self.paused else 'running')
         status.values = [KeyValue(key=k, value=str(v)) for k, v in counters.items()]
@@ -329,20 +396,7 @@ def _live(spec: ParameterSpec) -> ParameterSpec:
 
 def main(args=None) -> None:
     """Run ``plant_node`` until shut down."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PlantNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except FlmParameterError as error:
-        print(f'plant_node: error: {error}')
-        raise SystemExit(2) from None
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(PlantNode, args)
 
 
 if __name__ == '__main__':
