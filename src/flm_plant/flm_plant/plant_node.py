@@ -26,6 +26,8 @@ import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock as RclpyClock
+from rclpy.clock import ClockType
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -46,7 +48,7 @@ from flm_plant.parameters import ParameterSpec, SpecTable
 from flm_plant.plant import FlexibleLinkPlant, PlantSettings, plant_specs
 from flm_plant.ros_parameters import ParameterGuard, declare_specs, descriptor_for
 
-__all__ = ['PlantNode', 'NODE_SPECS', 'main']
+__all__ = ['PlantNode', 'NODE_SPECS', 'plant_node_specs', 'main']
 
 DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DATA_QOS_DEPTH,
                       reliability=ReliabilityPolicy.RELIABLE)
@@ -91,8 +93,7 @@ class PlantNode(Node):
         preset_spec = plant_specs()['preset']
         preset = self.declare_parameter('preset', preset_spec.default,
                                         descriptor_for(preset_spec)).value
-        specs = plant_specs(preset)
-        specs = SpecTable([_live(s) for s in specs]) + NODE_SPECS
+        specs = plant_node_specs(preset)
         values = declare_specs(self, specs)
         self._period_ns = round(1e9 / values['rate'])
         self._plant = FlexibleLinkPlant(self._settings(values), self._period_ns * 1e-9)
@@ -128,12 +129,17 @@ class PlantNode(Node):
         self._values = values
 
         self._guard = ParameterGuard(self, specs, values, check=self._check, apply=self._apply)
-        self._watchdog_timer = self.create_timer(0.01, self._on_watchdog_tick)
+        # Every timer on the steady clock: with use_sim_time on (a blanket `/**: use_sim_time:
+        # true` in a params file) the node clock is our own /clock, which stands still exactly
+        # when the watchdog must fire, and the realtime loop would never start.
+        self._steady = RclpyClock(clock_type=ClockType.STEADY_TIME)
+        self._watchdog_timer = self.create_timer(0.01, self._on_watchdog_tick, clock=self._steady)
         self._diagnostics_timer = self.create_timer(values['diagnostics_period'],
-                                                    self._publish_diagnostics)
+                                                    self._publish_diagnostics, clock=self._steady)
         self._step_timer = None
         if self._mode == 'realtime':
-            self._step_timer = self.create_timer(self._period_ns * 1e-9, self._on_realtime_tick)
+            self._step_timer = self.create_timer(self._period_ns * 1e-9, self._on_realtime_tick,
+                                                 clock=self._steady)
         self._publish_sample()
         self.get_logger().info(
             f"plant ready: mode={self._mode} rate={values['rate']:g} Hz preset={preset} "
@@ -157,7 +163,7 @@ class PlantNode(Node):
             self._diagnostics_timer.cancel()
             self.destroy_timer(self._diagnostics_timer)
             self._diagnostics_timer = self.create_timer(values['diagnostics_period'],
-                                                        self._publish_diagnostics)
+                                                        self._publish_diagnostics, clock=self._steady)
 
     # -- time and publishing -----------------------------------------------------------------
     @property
@@ -385,6 +391,11 @@ class PlantNode(Node):
         array.header.stamp = stamp_from_nanoseconds(self.stamp_ns)
         array.status = [status]
         self._diagnostics_pub.publish(array)
+
+
+def plant_node_specs(preset: str = 'paper') -> SpecTable:
+    """Every parameter ``plant_node`` declares (besides ``use_sim_time``), as it declares them."""
+    return SpecTable([_live(s) for s in plant_specs(preset)]) + NODE_SPECS
 
 
 def _live(spec: ParameterSpec) -> ParameterSpec:
