@@ -69,6 +69,10 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f'flm {args.command}: interrupted', file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # `flm table | head`: the reader left; say nothing more and exit as a pipe writer should.
+        sys.stderr.close()
+        return 141
 
 
 if __name__ == '__main__':

@@ -89,7 +89,7 @@ class ParameterSpec:
             return 'any finite value' if self.kind in ('float', 'float_list') else 'any'
         lo = '(' if self.open_low else '['
         hi = ')' if self.open_high else ']'
-        text = f'{lo}{_fmt(self.low)}, {_fmt(self.high)}{hi}'
+        text = f'{lo}{_fmt(self.low)}, {_fmt(self.high, "inf")}{hi}'
         if self.kind == 'float_list':
             count = f'{self.length} ' if self.length else ''
             return f'{count}finite values, each in {text}'
@@ -245,7 +245,9 @@ def parse_value(spec: ParameterSpec, text: str) -> Any:
     return spec.validate(value)
 
 
-def _fmt(number: float | None) -> str:
+def _fmt(number: float | None, missing: str = '-inf') -> str:
     if number is None:
-        return '-inf'
+        return missing
+    if isinstance(number, int) or float(number).is_integer() and abs(number) >= 1e6:
+        return f'{int(number)}'
     return f'{number:g}'

@@ -10,8 +10,8 @@ Two presets set the sensor and amplifier defaults:
 
 ``paper``
     Ideal sensors, no gauge noise, and a 1000 V limit that the paper's controllers never reach
-    (peak about 27 V in its four cases), so the paper's results are reproduced while a hostile
-    command still cannot drive the model to overflow.
+    (peak 0.29 V for C-SMC and 0.41 V for I-SMC in its four cases), so the paper's results are
+    reproduced while a hostile command still cannot drive the model to overflow.
 ``bench``
     The SRV02 as it is wired on a bench: 4096 counts/rev quadrature encoder (1024-line optical
     encoder x 4), +/-10 V amplifier output (the DAQ's analog range), strain gauge with
