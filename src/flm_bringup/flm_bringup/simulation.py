@@ -17,7 +17,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flm_bringup.metrics import compute_metrics
+from flm_controller.damping import DAMPING_SPECS
 from flm_controller.laws import CONTROLLER_SPECS, make_controller
+from flm_controller.observers import OBSERVER_SPECS, make_observer
 from flm_controller.references import REFERENCE_SPECS
 from flm_plant.parameters import FlmParameterError, ParameterSpec, SpecTable
 from flm_plant.plant import FlexibleLinkPlant, PlantSettings, plant_specs
@@ -34,6 +36,9 @@ __all__ = [
 SIMULATION_SPECS = SpecTable([
     ParameterSpec('rate', 1000.0, 'control and plant sample rate (Hz)', 1.0, 1.0e5),
     ParameterSpec('duration', 30.0, 'simulated horizon (s)', 1e-3, 1.0e5),
+    ParameterSpec('feedback', 'true_state',
+                  'state the controller sees: true_state, or observer (fed by the sensors and the '
+                  'applied voltage each sample, observer.* settings)', choices=('true_state', 'observer')),
 ])
 
 #: The paper's four cases of Table 3 with the printed RMS errors (rad).
@@ -56,13 +61,17 @@ def all_specs(preset: str = 'paper') -> SpecTable:
     """
     plant = plant_specs(preset)
     extra = [s for s in CONTROLLER_SPECS if s.name not in plant]
-    return plant + SpecTable(extra) + REFERENCE_SPECS + SIMULATION_SPECS
+    return plant + SpecTable(extra) + DAMPING_SPECS + OBSERVER_SPECS + REFERENCE_SPECS + SIMULATION_SPECS
 
 
 def split_settings(values: Mapping[str, object]) -> tuple[dict, dict, dict]:
-    """Split resolved settings into ``(plant, controller, simulation)`` mappings."""
+    """Split resolved settings into ``(plant, controller, simulation)`` mappings.
+
+    ``damping.*`` and ``observer.*`` settings go with the controller.
+    """
     plant_names = set(plant_specs(values.get('preset', 'paper')).defaults())
-    controller_names = set(CONTROLLER_SPECS.defaults()) | set(REFERENCE_SPECS.defaults())
+    controller_names = (set(CONTROLLER_SPECS.defaults()) | set(REFERENCE_SPECS.defaults())
+                        | set(DAMPING_SPECS.defaults()) | set(OBSERVER_SPECS.defaults()))
     sim_names = set(SIMULATION_SPECS.defaults())
     plant = {k: v for k, v in values.items() if k in plant_names}
     controller = {k: v for k, v in values.items() if k in controller_names}
@@ -96,6 +105,8 @@ class SimulationResult:
         See :data:`flm_bringup.metrics.METRIC_NAMES`.
     settings : dict
         Every setting used.
+    estimates : ndarray, shape (N, 4), or None
+        The observer's estimate the controller saw at ``t_k`` (``feedback='observer'`` only).
     """
 
     controller: str
@@ -109,6 +120,7 @@ class SimulationResult:
     final_state: np.ndarray
     settings: dict = field(default_factory=dict)
     metrics: dict = field(default_factory=dict)
+    estimates: np.ndarray | None = None
 
 
 def simulate(controller: str = 'ismc', settings: Mapping[str, object] | None = None,
@@ -117,7 +129,7 @@ def simulate(controller: str = 'ismc', settings: Mapping[str, object] | None = N
 
     Parameters
     ----------
-    controller : {'csmc', 'ismc'}
+    controller : {'csmc', 'ismc', 'dcsmc', 'dismc'}
         The law.
     settings : mapping, optional
         Overrides of :func:`all_specs` names, e.g. ``{'disturbance.enabled': True,
@@ -147,6 +159,11 @@ def simulate(controller: str = 'ismc', settings: Mapping[str, object] | None = N
     period_ns = round(1e9 / rate)
     plant = FlexibleLinkPlant(PlantSettings.from_mapping(plant_values), period_ns * 1e-9)
     law = make_controller(controller, controller_values)
+    observer = None
+    estimates = None
+    if sim_values['feedback'] == 'observer':
+        observer = make_observer(controller_values, law.nominal, plant.dt)
+        estimates = np.empty((steps, 4))
 
     time = (np.arange(steps, dtype=np.int64) * period_ns) * 1e-9
     states = np.empty((steps, 4))
@@ -156,10 +173,24 @@ def simulate(controller: str = 'ismc', settings: Mapping[str, object] | None = N
     error = np.empty(steps)
     sliding = np.empty(steps)
     # Disturbance increments for every sample at once: the loop then only does the 4x4 product.
-    increments = plant.stepper.disturbance_increment(time)
-    for k in range(steps):
+    # Summed in a fixed order (flm sweep's batch must reproduce them; BLAS's order depends on N).
+    from flm_bringup.sweep import disturbance_increments, fast_closed_loop, supports_fast_loop
+    increments = (np.zeros((steps, 4)) if plant.settings.disturbance is None else
+                  disturbance_increments(plant.stepper.psi,
+                                         plant.settings.disturbance.exogenous(time)))
+    if observer is None and supports_fast_loop(law):
+        # The same computation as the loop below, bit for bit, on Python floats (tests/sweep).
+        states, command, voltage, reference, sliding = fast_closed_loop(law, plant, time, increments)
+        error = states[:, 0] - reference[:, 0]
+    for k in range(steps if not (observer is None and supports_fast_loop(law)) else 0):
         x = plant.state
-        out = law.update(time[k], x)
+        seen = x
+        if observer is not None:
+            reading = plant.measure()
+            seen = observer.update((reading.encoder_angle, reading.gauge_deflection),
+                                   plant.applied_voltage).state
+            estimates[k] = seen
+        out = law.update(time[k], seen)
         states[k] = x
         command[k] = out.voltage
         reference[k] = out.reference
@@ -167,6 +198,6 @@ def simulate(controller: str = 'ismc', settings: Mapping[str, object] | None = N
         sliding[k] = out.sliding
         voltage[k] = plant.step(out.voltage, increments[k])
     result = SimulationResult(controller, time, states, voltage, command, reference, error,
-                              sliding, plant.state.copy(), settings=values)
+                              sliding, plant.state.copy(), settings=values, estimates=estimates)
     result.metrics = compute_metrics(time, error, voltage, states[:, 1])
     return result

@@ -272,10 +272,12 @@ class IntegralSmc(SlidingModeController):
 
 
 _CONTROLLERS = {'csmc': ConventionalSmc, 'ismc': IntegralSmc}
+#: Link-damping laws of flm_controller.damping (imported lazily: that module imports this one).
+_DAMPED_KINDS = ('dcsmc', 'dismc')
 
 
 def make_controller(kind: str, values: Mapping[str, object] | None = None, reference=None):
-    """Build ``'csmc'`` or ``'ismc'`` from parameter values (gains, nominal model, reference).
+    """Build ``'csmc'`` or ``'ismc'`` (or ``'dcsmc'``/``'dismc'``, see :mod:`flm_controller.damping`).
 
     Raises
     ------
@@ -285,8 +287,12 @@ def make_controller(kind: str, values: Mapping[str, object] | None = None, refer
     from flm_controller.references import REFERENCE_SPECS, make_reference
     from flm_plant.parameters import FlmParameterError
 
+    if kind in _DAMPED_KINDS:
+        from flm_controller.damping import make_damped_controller
+        return make_damped_controller(kind, values, reference)
     if kind not in _CONTROLLERS:
-        raise FlmParameterError(f"controller {kind!r} is not one of {', '.join(_CONTROLLERS)}")
+        raise FlmParameterError(
+            f"controller {kind!r} is not one of {', '.join((*_CONTROLLERS, *_DAMPED_KINDS))}")
     values = dict(values or {})
     table = CONTROLLER_SPECS + REFERENCE_SPECS
     resolved = table.resolve({k: v for k, v in values.items() if k in table})

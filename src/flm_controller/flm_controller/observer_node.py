@@ -1,0 +1,247 @@
+"""``observer_node``: the state observer of :mod:`flm_controller.observers` on the ROS graph.
+
+It subscribes to the sensors (``flm/measured_joint_states``: encoder angle and strain-gauge
+deflection) and to the voltage the amplifier applied (``flm/applied_voltage``, stamped with the
+start of the sample it was held over), and publishes the estimate of ``[theta, alpha, theta_dot,
+alpha_dot]`` on ``flm/observer/joint_states`` stamped like the measurement, plus the lumped
+disturbance estimate and the innovations as named values on ``flm/observer/internals``. A
+controller started with ``state_topic:=flm/observer/joint_states`` then closes the loop through it.
+
+The estimate at ``t_k`` needs the measurement at ``t_k`` and the voltage applied from ``t_(k-1)``;
+the two arrive on different topics in either order, so a measurement waits until its voltage is
+there. A measurement re-sent with the stamp already processed (the plant resends while it waits)
+replaces the first one: the update is redone from the estimate before it (keep the last). A stamp
+earlier than the last one means the plant was reset: the observer restarts. The observer's
+parameters take effect on the next sample without losing the estimate.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from flm_controller.observers import OBSERVER_SPECS, make_observer
+from flm_plant.interface import (
+    DATA_QOS_DEPTH,
+    NAMESPACE,
+    TOPICS,
+    named_values_message,
+    nanoseconds_from_stamp,
+    state_message,
+    voltage_from_message,
+)
+from flm_plant.model import PHYSICAL_SPECS, FlexibleLinkParameters
+from flm_plant.node_main import run_node
+from flm_plant.parameters import ParameterSpec, SpecTable
+from flm_plant.ros_parameters import ParameterGuard, declare_specs
+
+__all__ = ['ObserverNode', 'OBSERVER_NODE_SPECS', 'INTERNALS_TOPIC', 'INTERNALS_NAMES', 'main']
+
+DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DATA_QOS_DEPTH,
+                      reliability=ReliabilityPolicy.RELIABLE)
+
+#: Named values the node publishes beside the estimate.
+INTERNALS_TOPIC = f'{NAMESPACE}/observer/internals'
+INTERNALS_NAMES = ['disturbance', 'innovation_theta', 'innovation_alpha']
+
+OBSERVER_NODE_SPECS = SpecTable([
+    ParameterSpec('rate', 1000.0, 'sample rate the observer is designed for; must be the plant rate '
+                  '(Hz)', 1.0, 10000.0, read_only=True),
+    ParameterSpec('diagnostics_period', 1.0, 'period of /diagnostics (wall s)', 0.05, 60.0,
+                  read_only=True),
+])
+
+#: Voltages kept for measurements still to come (a few samples of reordering are plenty).
+_VOLTAGE_HISTORY = 64
+
+
+class ObserverNode(Node):
+    """The observer node.
+
+    Parameters
+    ----------
+    node_name : str, optional
+        Defaults to ``observer_node``.
+    measured_topic, voltage_topic, estimate_topic : str, optional
+        Topic names (defaults from :data:`flm_plant.interface.TOPICS`).
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``, ...).
+    """
+
+    executable = 'observer_node'
+
+    def __init__(self, node_name: str = 'observer_node', measured_topic: str = TOPICS['measured'],
+                 voltage_topic: str = TOPICS['applied_voltage'],
+                 estimate_topic: str = TOPICS['observer_state'], **kwargs) -> None:
+        super().__init__(node_name, **kwargs)
+        if 'use_sim_time' not in self._parameter_overrides:
+            self.set_parameters([Parameter('use_sim_time', value=True)])
+        specs = OBSERVER_SPECS + PHYSICAL_SPECS + OBSERVER_NODE_SPECS
+        values = declare_specs(self, specs)
+        self._period_ns = round(1e9 / values['rate'])
+        self.observer = self._build(values)
+        self.samples = 0
+        self.resets = 0
+        self.duplicates = 0
+        self.missing_voltages = 0
+        self.irregular_samples = 0
+        self.bad_measurements = 0
+        self._voltages: dict[int, float] = {}
+        self._pending = None  # (stamp_ns, measurement, header stamp) waiting for its voltage
+        self._last_stamp_ns = None
+        self._previous_stamp = None  # the stamp processed before the last one
+        self._before_last = None  # observer snapshot before the last processed stamp
+        self._guard = ParameterGuard(self, specs, values, check=self._build, apply=self._apply)
+        self._estimate_pub = self.create_publisher(JointState, estimate_topic, DATA_QOS)
+        self._internals_pub = self.create_publisher(JointState, INTERNALS_TOPIC, DATA_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(JointState, voltage_topic, self._on_voltage, DATA_QOS)
+        self.create_subscription(JointState, measured_topic, self._on_measured, DATA_QOS)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self._diagnostics_wall = time.monotonic()
+        self._samples_at_diagnostics = 0
+        self.create_timer(values['diagnostics_period'], self._publish_diagnostics)
+        self.get_logger().info(
+            f"{values['observer.type']} observer ready: {measured_topic} + {voltage_topic} -> "
+            f"{estimate_topic} at {values['rate']:g} Hz")
+
+    def _build(self, values):
+        return make_observer(values, FlexibleLinkParameters.from_mapping(values),
+                             self._period_ns * 1e-9)
+
+    def _apply(self, changed, values) -> None:
+        # Snapshots are [x, d] vectors of the same model, so the new observer carries on from
+        # the estimate (and a resend of the last stamp is redone from the one before it).
+        snapshot = self.observer.snapshot()
+        self.observer = self._build(values)
+        self.observer.resume(snapshot)
+
+    def _restart(self) -> None:
+        self.observer.reset()
+        self.resets += 1
+        self._voltages.clear()
+        self._pending = None
+        self._last_stamp_ns = None
+        self._previous_stamp = None
+        self._before_last = None
+
+    def _on_reset(self, request, response):
+        self._restart()
+        response.success = True
+        response.message = 'observer restarts from the next measurement'
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_voltage(self, msg: JointState) -> None:
+        stamp_ns = nanoseconds_from_stamp(msg.header.stamp)
+        self._voltages[stamp_ns] = voltage_from_message(msg)
+        if len(self._voltages) > _VOLTAGE_HISTORY:
+            for old in sorted(self._voltages)[:-_VOLTAGE_HISTORY]:
+                del self._voltages[old]
+        if self._pending is not None and self._last_stamp_ns == stamp_ns:
+            pending, self._pending = self._pending, None
+            self._process(*pending)
+
+    def _on_measured(self, msg: JointState) -> None:
+        stamp_ns = nanoseconds_from_stamp(msg.header.stamp)
+        measurement = list(msg.position[:2])
+        if len(measurement) < 2 or not all(math.isfinite(v) for v in measurement):
+            self._count_bad(f'measurement {list(msg.position)!r} is not [encoder, gauge] finite')
+            return
+        last = self._last_stamp_ns
+        if last is not None and stamp_ns < last:
+            self.get_logger().info('measurement time went back (plant reset): observer restarts')
+            self._restart()
+            last = None
+        if last is not None and stamp_ns == last:
+            # A resend of the sample just processed: redo it from the estimate before it.
+            self.duplicates += 1
+            self.observer.resume(self._before_last)
+            self._last_stamp_ns = self._previous_stamp
+            self._process(stamp_ns, measurement, msg.header.stamp)
+            return
+        if self._pending is not None:
+            # A newer sample came before the voltage of the pending one: use the newest voltage.
+            self.missing_voltages += 1
+            pending, self._pending = self._pending, None
+            self._process(*pending, force=True)
+            last = self._last_stamp_ns
+        if last is None or last in self._voltages:
+            self._process(stamp_ns, measurement, msg.header.stamp)
+        else:
+            self._pending = (stamp_ns, measurement, msg.header.stamp)
+
+    def _process(self, stamp_ns: int, measurement, stamp, force: bool = False) -> None:
+        last = self._last_stamp_ns
+        voltage = 0.0
+        if last is not None:
+            if last in self._voltages:
+                voltage = self._voltages[last]
+            elif force and self._voltages:
+                voltage = self._voltages[max(self._voltages)]
+            if stamp_ns - last != self._period_ns:
+                self.irregular_samples += 1
+                if self.irregular_samples == 1:
+                    self.get_logger().warning(
+                        f'samples {(stamp_ns - last) * 1e-9:.6f} s apart, the observer assumes '
+                        f'{self._period_ns * 1e-9:.6f} s (parameter rate)')
+        if not math.isfinite(voltage):
+            voltage = 0.0  # the plant applied 0 V for a non-finite command
+        before = self.observer.snapshot()
+        try:
+            estimate = self.observer.update(measurement, voltage)
+        except ValueError as error:
+            self.observer.resume(before)
+            self._count_bad(str(error))
+            return
+        self._before_last = before
+        self._previous_stamp = last
+        self._last_stamp_ns = stamp_ns
+        self.samples += 1
+        self._estimate_pub.publish(state_message(stamp, estimate.state))
+        self._internals_pub.publish(named_values_message(
+            stamp, INTERNALS_NAMES, (estimate.disturbance, *estimate.innovation)))
+
+    def _count_bad(self, why: str) -> None:
+        self.bad_measurements += 1
+        if self.bad_measurements == 1 or math.log10(self.bad_measurements).is_integer():
+            self.get_logger().error(f'measurement ignored ({self.bad_measurements} so far): {why}')
+
+    def counters(self) -> dict:
+        """The counters reported on ``/diagnostics``."""
+        return {'samples': self.samples, 'resets': self.resets, 'duplicates': self.duplicates,
+                'missing_voltages': self.missing_voltages,
+                'irregular_samples': self.irregular_samples,
+                'bad_measurements': self.bad_measurements,
+                'rejected_parameters': self._guard.rejected}
+
+    def _publish_diagnostics(self) -> None:
+        now = time.monotonic()
+        rate = (self.samples - self._samples_at_diagnostics) / max(now - self._diagnostics_wall, 1e-9)
+        self._diagnostics_wall, self._samples_at_diagnostics = now, self.samples
+        counters = self.counters()
+        status = DiagnosticStatus(name=f'{self.get_name()}: observer', hardware_id='flm_sim')
+        trouble = counters['bad_measurements'] + counters['missing_voltages']
+        status.level = DiagnosticStatus.WARN if trouble else DiagnosticStatus.OK
+        status.message = (f"{counters['bad_measurements']} bad measurements, "
+                          f"{counters['missing_voltages']} missing voltages") if trouble else 'running'
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in {'loop_rate': rate, **counters}.items()]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_pub.publish(array)
+
+
+def main(args=None) -> None:
+    """Run ``observer_node`` until shut down."""
+    run_node(ObserverNode, args)
+
+
+if __name__ == '__main__':
+    main()
