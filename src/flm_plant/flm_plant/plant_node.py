@@ -70,6 +70,9 @@ NODE_SPECS = SpecTable([
     ParameterSpec('diagnostics_period', 1.0, 'period of /diagnostics (wall s)', 0.05, 60.0),
 ])
 
+#: How late (s) a 10 ms watchdog tick may be before the delay counts as the plant's own deafness.
+_WATCHDOG_SLACK = 0.05
+
 #: Names a running plant accepts; the rest are read-only (the model is built once).
 _LIVE = {'command_timeout', 'resend_period', 'stop_time', 'diagnostics_period',
          'amplifier.voltage_limit', 'deflection_limit'}
@@ -98,6 +101,7 @@ class PlantNode(Node):
         self._period_ns = round(1e9 / values['rate'])
         self._plant = FlexibleLinkPlant(self._settings(values), self._period_ns * 1e-9)
         self._mode = values['mode']
+        self._reading = None  # (sample index, SensorReading) of the sample last published
 
         self._clock_pub = self.create_publisher(Clock, '/clock', 10)
         self._state_pub = self.create_publisher(JointState, TOPICS['joint_states'], DATA_QOS)
@@ -123,6 +127,7 @@ class PlantNode(Node):
         self._armed = False
         self._latest_command = None  # (stamp_ns, voltage) newest received
         self._last_valid_wall = time.monotonic()
+        self._last_watchdog_tick = time.monotonic()
         self._last_publish_wall = time.monotonic()
         self._started_wall = time.monotonic()
         self._steps_since_diagnostics = 0
@@ -183,7 +188,11 @@ class PlantNode(Node):
     def _publish_sample(self) -> None:
         stamp = stamp_from_nanoseconds(self.stamp_ns)
         self._clock_pub.publish(Clock(clock=stamp))
-        reading = self._plant.measure()
+        # A re-sent sample carries the same reading: drawing new gauge noise on a resend would make
+        # a lockstep run depend on how often the plant had to wait.
+        if self._reading is None or self._reading[0] != self._plant.k:
+            self._reading = (self._plant.k, self._plant.measure())
+        reading = self._reading[1]
         self._state_pub.publish(state_message(stamp, self._plant.state))
         measured = JointState()
         measured.header.stamp = stamp
@@ -270,10 +279,17 @@ class PlantNode(Node):
         self._advance(command)
 
     def _on_watchdog_tick(self) -> None:
-        if self.paused or self._stopped():
-            self._last_valid_wall = time.monotonic()
-            return
         now = time.monotonic()
+        # A late tick means this process could not listen (a long callback such as a big parameter
+        # request, or no CPU): commands may be waiting in its queue, so that time is not the
+        # controller's silence.
+        deaf = now - self._last_watchdog_tick - _WATCHDOG_SLACK
+        self._last_watchdog_tick = now
+        if deaf > 0.0:
+            self._last_valid_wall += deaf
+        if self.paused or self._stopped():
+            self._last_valid_wall = now
+            return
         armed = self._armed or self._mode == 'realtime'
         if (armed and not self.watchdog_active
                 and now - self._last_valid_wall > self._values['command_timeout']):
@@ -310,6 +326,7 @@ class PlantNode(Node):
         for name, value in self._core_counts().items():
             self._counted_before_reset[name] += value
         self._plant.reset()
+        self._reading = None
         self.watchdog_active = False
         self._last_valid_wall = time.monotonic()
         self._latest_command = None
@@ -325,6 +342,10 @@ class PlantNode(Node):
         response.success = True
         response.message = 'paused' if self.paused else 'running'
         if not self.paused:
+            if self.watchdog_active:
+                # Coast on from here: the paused time is not owed as a burst of 0 V samples.
+                self._watchdog_started = time.monotonic()
+                self._watchdog_steps = 0
             self._publish_sample()
         self.get_logger().info(f'plant {response.message} at t = {self.stamp_ns * 1e-9:.6f} s')
         return response
