@@ -10,7 +10,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+# One BLAS thread: the 14 x 14 matrix exponentials here take ~40x longer with OpenBLAS's thread pool
+# on a loaded 2-core machine, for bit-identical results (measured in bench/). Set before numpy loads.
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 from flm_plant.parameters import FlmParameterError
 
@@ -76,4 +81,8 @@ def main(argv=None) -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    # Run as `python -m flm_bringup.cli`: use the importable module so that its exception classes
+    # are the ones the subcommands raise.
+    from flm_bringup.cli import main as _main
+
+    sys.exit(_main())

@@ -1,0 +1,205 @@
+"""Shared machinery of the benchmark figures: context, repeats, rows and the results files."""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import math
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+#: Lock files shared with the test suite's domain leases (tests/rosutil.py), so a bench run and a
+#: pytest session on the same machine never share a ROS domain.
+DOMAIN_LOCK_DIR = Path(os.environ.get('FLM_DOMAIN_LOCK_DIR', '/tmp/flm-ros-domains'))
+DEFAULT_DOMAIN_IDS = range(110, 233)
+
+
+@dataclass
+class Row:
+    """One line of bench/results.md.
+
+    ``ratio`` is oriented so that larger is better for us (baseline time / our time, or our rate /
+    baseline rate); ``met`` is None when there is no goal or nothing of ours to compare yet.
+    """
+
+    figure: str
+    ours: float | None
+    baseline: float | None
+    unit: str
+    ratio: float | None
+    goal: str
+    met: bool | None
+    bound: str = ''
+    details: dict = field(default_factory=dict)
+
+    def cells(self) -> list[str]:
+        return [self.figure, _fmt(self.ours, self.unit), _fmt(self.baseline, self.unit),
+                '' if self.ratio is None else f'{self.ratio:.3g}x', self.goal,
+                {True: 'yes', False: '**no**', None: 'n/a'}[self.met]]
+
+
+def _fmt(value, unit: str) -> str:
+    if value is None:
+        return 'not yet'
+    if isinstance(value, float) and (abs(value) >= 1e4 or abs(value) < 1e-2):
+        return f'{value:.3g} {unit}'
+    return f'{value:.4g} {unit}'
+
+
+def median(values: Iterable[float]) -> float:
+    return float(statistics.median(list(values)))
+
+
+@dataclass
+class Timing:
+    """Wall and CPU seconds of one call."""
+
+    wall: float
+    cpu: float
+    value: object = None
+
+
+def timed(fn: Callable[[], object]) -> Timing:
+    cpu = time.process_time()
+    wall = time.perf_counter()
+    value = fn()
+    return Timing(time.perf_counter() - wall, time.process_time() - cpu, value)
+
+
+def interleaved(repeats: int, ours: Callable[[], object], baseline: Callable[[], object],
+                ) -> tuple[list[Timing], list[Timing]]:
+    """Run ours, baseline, ours, baseline, ... so both see the same machine load."""
+    mine, theirs = [], []
+    for _ in range(repeats):
+        mine.append(timed(ours))
+        theirs.append(timed(baseline))
+    return mine, theirs
+
+
+class DomainLease:
+    """A ROS_DOMAIN_ID held with an exclusive lock file (the test suite's protocol)."""
+
+    def __init__(self, ids: Iterable[int]) -> None:
+        DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
+        for domain_id in ids:
+            fd = os.open(DOMAIN_LOCK_DIR / f'{domain_id}.lock', os.O_RDWR | os.O_CREAT, 0o666)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                os.close(fd)
+                continue
+            self.domain_id, self._fd = domain_id, fd
+            return
+        raise RuntimeError(f'no free ROS domain among {list(ids)}')
+
+    def release(self) -> None:
+        with contextlib.suppress(OSError):
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+
+
+@dataclass
+class Context:
+    """What a figure gets: repeat count, quick mode, a scratch dir and the ROS environment."""
+
+    repeats: int = 5
+    quick: bool = False
+    scratch: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix='flm-bench-')))
+    domain_ids: tuple = tuple(DEFAULT_DOMAIN_IDS)
+    _lease: DomainLease | None = None
+
+    def ros_env(self) -> dict[str, str]:
+        """Environment for ROS processes: a leased domain, localhost discovery, private ROS_HOME."""
+        if self._lease is None:
+            self._lease = DomainLease(self.domain_ids)
+        env = dict(os.environ)
+        for name in ('ROS_LOCALHOST_ONLY', 'ROS_STATIC_PEERS', 'FASTRTPS_DEFAULT_PROFILES_FILE'):
+            env.pop(name, None)
+        prefix = sys.prefix
+        parts = [p for p in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p and p != prefix]
+        env.update({
+            'ROS_DOMAIN_ID': str(self._lease.domain_id),
+            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+            'RMW_IMPLEMENTATION': env.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp'),
+            'ROS_HOME': str(self.scratch / 'ros_home'),
+            'AMENT_PREFIX_PATH': os.pathsep.join([prefix, *parts]),
+        })
+        return env
+
+    def close(self) -> None:
+        if self._lease is not None:
+            self._lease.release()
+            self._lease = None
+
+
+def machine() -> dict:
+    load = os.getloadavg() if hasattr(os, 'getloadavg') else (math.nan,) * 3
+    return {'python': platform.python_version(), 'cpus': os.cpu_count(), 'platform': platform.platform(),
+            'load_average_at_start': [round(v, 2) for v in load],
+            'blas_threads': os.environ.get('OPENBLAS_NUM_THREADS', 'default')}
+
+
+def write_results(out_dir: Path, rows: list[Row], figures: list[dict], meta: dict) -> None:
+    """Write results.md (table + what bounds each figure) and results.json."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    payload = {'meta': meta, 'figures': figures, 'rows': [asdict(r) for r in rows]}
+    (out_dir / 'results.json').write_text(json.dumps(payload, indent=2, default=_json_default) + '\n')
+    lines = ['# Benchmark results', '',
+             f"Generated by `make bench` (`python bench/run.py`) on {meta['date']}: "
+             f"{meta['machine']['cpus']} CPUs, load average {meta['machine']['load_average_at_start']} "
+             f"at start, {meta['repeats']} repeats per figure (medians; each ratio against a baseline "
+             f"measured in the same run, interleaved), total {meta['total_seconds']:.0f} s"
+             + (' **(quick mode: shortened horizons, not the official figures)**' if meta['quick'] else '')
+             + '.', '',
+             '| figure | ours | baseline | ratio | goal | met? |',
+             '| --- | --- | --- | --- | --- | --- |']
+    lines += ['| ' + ' | '.join(r.cells()) + ' |' for r in rows]
+    lines += ['', 'Ratios are oriented so that larger is better for us (baseline time / our time, or our '
+              'rate / the baseline rate).', '', '## What bounds each figure', '']
+    for r in rows:
+        if r.bound:
+            lines += [f'**{r.figure}.** {r.bound}{_load_note(r, meta)}', '']
+    lines += ['## How each figure is measured', '']
+    for f in figures:
+        lines += [f"**{f['title']}** ({f['seconds']:.0f} s). {f.get('method', '')}", '']
+        if f.get('error'):
+            lines += [f"Failed: `{f['error']}`", '']
+    (out_dir / 'results.md').write_text('\n'.join(lines).rstrip() + '\n')
+
+
+def _load_note(row: Row, meta: dict) -> str:
+    """A warning when our process got much less than a core (a shared machine under load)."""
+    wall, cpu = row.details.get('ours_wall_s'), row.details.get('ours_cpu_s')
+    if not wall or not cpu:
+        return ''
+    share = median(cpu) / median(wall)
+    if share >= 0.7:
+        return ''
+    load = meta['machine']['load_average_at_start']
+    return (f' *Measured under load: our process had {100 * share:.0f} % of a core (median '
+            f'{median(cpu):.2f} s CPU for {median(wall):.2f} s wall; load average {load[0]} at the '
+            'start), so the wall times here are several times an idle run\'s; the ratios, measured '
+            'interleaved, are less affected.*')
+
+
+def render(out_dir: Path) -> None:
+    """Rewrite results.md from results.json (after a change to the page layout)."""
+    payload = json.loads((out_dir / 'results.json').read_text())
+    rows = [Row(**r) for r in payload['rows']]
+    write_results(out_dir, rows, payload['figures'], payload['meta'])
+
+
+def _json_default(value):
+    if hasattr(value, 'tolist'):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f'cannot serialise {type(value).__name__}')
