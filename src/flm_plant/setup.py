@@ -5,6 +5,9 @@ Two install worlds must give what `ros2 run` looks for, `<prefix>/lib/flm_plant/
 * colcon (`setup.py install`/`develop`): setup.cfg sends console scripts to lib/flm_plant.
 * pip (a wheel): console scripts land in bin/ only, so the wheel also carries small
   shell wrappers in lib/flm_plant that exec the bin/ script (which has the right interpreter).
+* pip editable (`pip install -e`, what `make` does): setuptools' editable wheel leaves
+  data_files out, so `editable_wheel` is extended to carry them (index marker,
+  package.xml, lib/ wrappers, launch and config files are copied, the code is live).
 """
 import os
 import sys
@@ -36,6 +39,25 @@ def _ament_lib_wrappers():
     return [(os.path.join('lib', package_name), paths)] if paths else []
 
 
+def _cmdclass():
+    """Make editable wheels install data_files like regular wheels do."""
+    try:
+        from setuptools.command.editable_wheel import editable_wheel
+    except ImportError:  # setuptools < 64 has no PEP 660 editable installs to fix
+        return {}
+
+    class EditableWheelWithData(editable_wheel):
+        # setuptools asks the distribution for has_data(), which does not exist (the method is
+        # has_data_files), so install_data never runs for an editable wheel.
+        def _run_install(self, category):
+            if category == 'data' and self.distribution.has_data_files():
+                self.run_command('install_data')
+            else:
+                super()._run_install(category)
+
+    return {'editable_wheel': EditableWheelWithData}
+
+
 setup(
     name=package_name,
     version='0.1.0',
@@ -52,4 +74,5 @@ setup(
     description='Simulated rotary flexible link plant and its ROS 2 node.',
     license='Apache-2.0',
     entry_points={'console_scripts': console_scripts},
+    cmdclass=_cmdclass(),
 )

@@ -1,0 +1,805 @@
+"""Shared helpers for the flm_ros test suite: ROS domains, private contexts, spinning, processes.
+
+Everything here is plain Python; rclpy is imported lazily, so layer-1 tests (no ROS) can import this
+module on a machine without the ROS wheels.
+
+* :func:`acquire_domain` leases a ROS_DOMAIN_ID that no other pytest session on this machine holds
+  (an exclusive ``fcntl.flock`` on ``/tmp/flm-ros-domains/<id>.lock``; ids 100-109 are kept free for
+  manual experiments).
+* :func:`private_context` initialises a private ``rclpy.context.Context`` on a domain and always shuts
+  it down; :class:`RosTestContext` adds node and executor bookkeeping on top.
+* :func:`spin_until` / :func:`spin_for` spin an executor or node against a deadline.
+* :class:`ProcessLauncher` starts console scripts from the venv's bin directory in their own process
+  group, logs their output to files, and guarantees at :meth:`ProcessLauncher.close` that no process it
+  started (nor any of their descendants) is left running.
+"""
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    'DOMAIN_IDS',
+    'DOMAIN_LOCK_DIR',
+    'DomainLease',
+    'ManagedProcess',
+    'ProcessLauncher',
+    'RosEnv',
+    'RosTestContext',
+    'SpinTimeoutError',
+    'acquire_domain',
+    'ament_prefix_path',
+    'find_processes_with_env',
+    'isolation_environ',
+    'private_context',
+    'ros_param_args',
+    'run_script',
+    'skip_or_fail',
+    'spin_for',
+    'spin_until',
+    'venv_bin',
+    'venv_executable',
+]
+
+#: Where the domain lock files live; shared by every pytest session on the machine.
+DOMAIN_LOCK_DIR = Path(os.environ.get('FLM_DOMAIN_LOCK_DIR', '/tmp/flm-ros-domains'))
+#: Ids kept out of the pool for people's manual experiments.
+RESERVED_DOMAIN_IDS = range(100, 110)
+#: Ids the test suite leases: 1..232 (Fast DDS's limit) without 0 (everyone's default) and 100-109.
+DOMAIN_IDS = tuple(i for i in range(1, 233) if i not in RESERVED_DOMAIN_IDS)
+
+#: Environment marker put on every process the launcher starts; children inherit it, so a sweep of
+#: /proc finds grandchildren that left the process group too.
+PROCESS_TOKEN_VAR = 'FLM_TEST_PROCESS_TOKEN'
+
+#: Environment that isolates DDS traffic to this machine and fixes the middleware.
+ROS_ISOLATION = {
+    'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+    'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp',
+}
+#: Variables that would override the isolation above (ROS_LOCALHOST_ONLY is deprecated in Jazzy and
+#: warns; static peers would widen discovery).
+ROS_UNSET = ('ROS_LOCALHOST_ONLY', 'ROS_STATIC_PEERS', 'FASTRTPS_DEFAULT_PROFILES_FILE')
+
+
+# --------------------------------------------------------------------------------------------------
+# Domains
+# --------------------------------------------------------------------------------------------------
+
+class DomainLease:
+    """An exclusively held ROS_DOMAIN_ID; the lock lasts until :meth:`release` or process exit.
+
+    Parameters
+    ----------
+    domain_id : int
+        The leased id.
+    fd : int
+        Open descriptor of the lock file holding the ``flock``.
+    path : Path
+        The lock file.
+    """
+
+    def __init__(self, domain_id: int, fd: int, path: Path) -> None:
+        self.domain_id = domain_id
+        self.path = path
+        self._fd: int | None = fd
+
+    @property
+    def held(self) -> bool:
+        """Whether the lease is still held."""
+        return self._fd is not None
+
+    def release(self) -> None:
+        """Give the id back (idempotent)."""
+        if self._fd is not None:
+            fd, self._fd = self._fd, None
+            with contextlib.suppress(OSError):
+                fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+
+    def __enter__(self) -> DomainLease:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+    def __repr__(self) -> str:
+        state = 'held' if self.held else 'released'
+        return f'DomainLease({self.domain_id}, {state})'
+
+
+def _lock_age_key(lock_dir: Path, domain_id: int) -> float:
+    try:
+        return (lock_dir / f'{domain_id}.lock').stat().st_mtime
+    except FileNotFoundError:
+        return 0.0
+
+
+def acquire_domain(ids: Iterable[int] = DOMAIN_IDS, lock_dir: Path | None = None) -> DomainLease:
+    """Lease a ROS_DOMAIN_ID that no other process on this machine holds.
+
+    The least recently leased free id is taken (lock-file mtime), so an id just released by one test,
+    whose participants may still be announced for a moment, is not handed straight to the next one.
+
+    Parameters
+    ----------
+    ids : iterable of int
+        Candidate ids, by default :data:`DOMAIN_IDS`.
+    lock_dir : Path, optional
+        Directory of the lock files, by default :data:`DOMAIN_LOCK_DIR`.
+
+    Returns
+    -------
+    DomainLease
+        The held lease; call :meth:`DomainLease.release` (or use it as a context manager).
+
+    Raises
+    ------
+    RuntimeError
+        If every candidate id is held by someone else.
+    """
+    lock_dir = Path(lock_dir or DOMAIN_LOCK_DIR)
+    lock_dir.mkdir(parents=True, exist_ok=True)
+    with contextlib.suppress(OSError):
+        os.chmod(lock_dir, 0o1777)
+    candidates = sorted(set(ids), key=lambda i: (_lock_age_key(lock_dir, i), i))
+    for domain_id in candidates:
+        path = lock_dir / f'{domain_id}.lock'
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            os.close(fd)
+            if exc.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                continue
+            raise
+        os.ftruncate(fd, 0)
+        os.write(fd, f'{os.getpid()}\n'.encode())
+        os.utime(fd)
+        return DomainLease(domain_id, fd, path)
+    raise RuntimeError(f'no free ROS_DOMAIN_ID: all {len(candidates)} candidates in {lock_dir} are locked')
+
+
+# --------------------------------------------------------------------------------------------------
+# Environment
+# --------------------------------------------------------------------------------------------------
+
+class RosEnv(dict):
+    """A complete environment for a subprocess on one ROS domain (a ``dict``, usable as ``env=``)."""
+
+    @property
+    def domain_id(self) -> int:
+        """The ROS_DOMAIN_ID of this environment."""
+        return int(self['ROS_DOMAIN_ID'])
+
+
+def skip_or_fail(reason: str) -> None:
+    """Skip the test, or fail it when the run promised the complete venv.
+
+    ``make test`` sets ``FLM_TEST_REQUIRE_ROS=1``: there, a missing rclpy or a missing install of our
+    packages is a broken venv, not a reason to skip.
+    """
+    import pytest
+
+    if os.environ.get('FLM_TEST_REQUIRE_ROS') == '1':
+        pytest.fail(f'{reason} (FLM_TEST_REQUIRE_ROS=1: the venv is incomplete; re-run `make test`)',
+                    pytrace=False)
+    pytest.skip(reason)
+
+
+def venv_bin() -> Path:
+    """The directory holding this interpreter's console scripts (the venv's ``bin``, unresolved)."""
+    return Path(sys.executable).parent
+
+
+def venv_executable(name: str) -> Path:
+    """Path of console script *name* next to ``sys.executable``.
+
+    Raises
+    ------
+    FileNotFoundError
+        If the script is not installed (the package is not installed into this venv).
+    """
+    path = venv_bin() / name
+    if not path.exists():
+        raise FileNotFoundError(f'{name!r} is not installed in {venv_bin()} (run `make test` to install)')
+    return path
+
+
+def ament_prefix_path(existing: str | None = None, prefix: str = sys.prefix) -> str:
+    """``AMENT_PREFIX_PATH`` with *prefix* first (the ROS wheels keep their ament index there)."""
+    parts = [p for p in (existing or '').split(os.pathsep) if p and p != prefix]
+    return os.pathsep.join([prefix, *parts])
+
+
+def isolation_environ(base: Mapping[str, str], domain_id: int | None = None,
+                      ros_home: str | os.PathLike[str] | None = None) -> dict[str, str]:
+    """A copy of *base* with the suite's ROS isolation applied.
+
+    Parameters
+    ----------
+    base : mapping
+        Environment to start from (usually ``os.environ``).
+    domain_id : int, optional
+        ROS_DOMAIN_ID to set.
+    ros_home : path, optional
+        ROS_HOME to set (logs go to ``ROS_HOME/log``).
+
+    Returns
+    -------
+    dict
+        The new environment.
+    """
+    env = dict(base)
+    env.update(ROS_ISOLATION)
+    for name in ROS_UNSET:
+        env.pop(name, None)
+    env['AMENT_PREFIX_PATH'] = ament_prefix_path(env.get('AMENT_PREFIX_PATH'))
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(int(domain_id))
+    if ros_home is not None:
+        env['ROS_HOME'] = os.fspath(ros_home)
+    return env
+
+
+def ros_param_args(params: Mapping[str, Any] | None = None, *, node_name: str | None = None,
+                   params_file: str | os.PathLike[str] | None = None,
+                   remaps: Mapping[str, str] | None = None) -> list[str]:
+    """Build a ``--ros-args`` argument list.
+
+    Floats are always written with a decimal point or exponent (``5.0``, not ``5``), since a double
+    parameter refuses an integer value; booleans are written ``true``/``false``.
+
+    Parameters
+    ----------
+    params : mapping, optional
+        Parameter name -> value (bool, int, float, str or a list of those).
+    node_name : str, optional
+        ``-r __node:=<name>``.
+    params_file : path, optional
+        ``--params-file <path>``.
+    remaps : mapping, optional
+        ``from -> to`` remappings.
+
+    Returns
+    -------
+    list of str
+        ``['--ros-args', ...]``, or ``[]`` when nothing is given.
+    """
+    args: list[str] = []
+    if node_name:
+        args += ['-r', f'__node:={node_name}']
+    for src, dst in (remaps or {}).items():
+        args += ['-r', f'{src}:={dst}']
+    if params_file is not None:
+        args += ['--params-file', os.fspath(params_file)]
+    for name, value in (params or {}).items():
+        args += ['-p', f'{name}:={_format_param(value)}']
+    return ['--ros-args', *args] if args else []
+
+
+def _format_param(value: Any) -> str:
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f'parameter value {value!r} is not finite')
+        text = repr(value)
+        return text if any(c in text for c in '.eE') else text + '.0'
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, (list, tuple)):
+        return '[' + ','.join(_format_param(v) for v in value) + ']'
+    return str(value)
+
+
+# --------------------------------------------------------------------------------------------------
+# In-process rclpy
+# --------------------------------------------------------------------------------------------------
+
+@contextlib.contextmanager
+def private_context(domain_id: int, args: Sequence[str] | None = None) -> Iterator[Any]:
+    """Initialise a private ``rclpy.context.Context`` on *domain_id*; shut it down on exit.
+
+    No signal handlers are installed, so Ctrl-C still reaches pytest.
+
+    Parameters
+    ----------
+    domain_id : int
+        ROS_DOMAIN_ID for the context.
+    args : sequence of str, optional
+        ROS arguments for ``rclpy.init``.
+
+    Yields
+    ------
+    rclpy.context.Context
+        The initialised context.
+    """
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+
+    context = Context()
+    rclpy.init(args=list(args) if args is not None else None, context=context, domain_id=int(domain_id),
+               signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        yield context
+    finally:
+        context.try_shutdown()
+
+
+class SpinTimeoutError(AssertionError):
+    """:func:`spin_until` reached its deadline before the predicate became true."""
+
+
+_SPIN_SLICE = 0.05  # s: how long one spin_once may block before the predicate is checked again
+
+
+@contextlib.contextmanager
+def _as_executor(executor_or_node: Any) -> Iterator[Any]:
+    """Yield an executor: the given one, or a temporary one on the node's (nodes') context."""
+    if hasattr(executor_or_node, 'spin_once') and hasattr(executor_or_node, 'add_node'):
+        yield executor_or_node
+        return
+    from rclpy.executors import SingleThreadedExecutor
+
+    nodes = list(executor_or_node) if isinstance(executor_or_node, (list, tuple)) else [executor_or_node]
+    executor = SingleThreadedExecutor(context=nodes[0].context)
+    for node in nodes:
+        executor.add_node(node)
+    try:
+        yield executor
+    finally:
+        for node in nodes:
+            executor.remove_node(node)
+        executor.shutdown(timeout_sec=1.0)
+
+
+def spin_until(executor_or_node: Any, predicate: Callable[[], Any], timeout: float,
+               message: str | Callable[[], str] = '') -> Any:
+    """Spin until ``predicate()`` is truthy or *timeout* seconds of wall time pass.
+
+    Parameters
+    ----------
+    executor_or_node : rclpy.executors.Executor or rclpy.node.Node or list of Node
+        What to spin. Nodes get a temporary executor on their own (private) context, never the
+        global executor, which belongs to the default context.
+    predicate : callable
+        Checked before every ``spin_once``; its first truthy value is returned.
+    timeout : float
+        Deadline in seconds (wall clock).
+    message : str or callable, optional
+        Added to the :class:`SpinTimeoutError` message (a callable is evaluated only on timeout).
+
+    Returns
+    -------
+    object
+        The truthy value of ``predicate()``.
+
+    Raises
+    ------
+    SpinTimeoutError
+        If the deadline passes first.
+    """
+    deadline = time.monotonic() + timeout
+    with _as_executor(executor_or_node) as executor:
+        while True:
+            value = predicate()
+            if value:
+                return value
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            executor.spin_once(timeout_sec=min(_SPIN_SLICE, remaining))
+    detail = message() if callable(message) else message
+    name = getattr(predicate, '__name__', 'predicate')
+    raise SpinTimeoutError(f'{name} still false after {timeout:g} s' + (f': {detail}' if detail else ''))
+
+
+def spin_for(executor_or_node: Any, duration: float) -> None:
+    """Spin for *duration* seconds of wall time (for checking that something does NOT happen)."""
+    deadline = time.monotonic() + duration
+    with _as_executor(executor_or_node) as executor:
+        while (remaining := deadline - time.monotonic()) > 0:
+            executor.spin_once(timeout_sec=min(_SPIN_SLICE, remaining))
+
+
+class RosTestContext:
+    """A private context plus an executor, with the nodes created in it destroyed at :meth:`close`.
+
+    Parameters
+    ----------
+    context : rclpy.context.Context
+        An initialised context.
+    env : RosEnv
+        The environment of the domain (for subprocesses that must join this graph).
+    """
+
+    def __init__(self, context: Any, env: RosEnv) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = context
+        self.env = env
+        self.domain_id = env.domain_id
+        self.executor = SingleThreadedExecutor(context=context)
+        self._nodes: list[Any] = []
+
+    def node(self, name: str, **kwargs: Any) -> Any:
+        """Create an ``rclpy.node.Node`` in this context, added to :attr:`executor`."""
+        from rclpy.node import Node
+
+        return self.add(Node(name, context=self.context, **kwargs))
+
+    def add(self, node: Any) -> Any:
+        """Track *node* (built by the test, e.g. a real flm node class) and add it to the executor."""
+        if node.context is not self.context:
+            raise ValueError(f'node {node.get_name()!r} belongs to another context; pass context=ros.context')
+        self._nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def spin_until(self, predicate: Callable[[], Any], timeout: float,
+                   message: str | Callable[[], str] = '') -> Any:
+        """:func:`spin_until` on :attr:`executor`."""
+        return spin_until(self.executor, predicate, timeout, message)
+
+    def spin_for(self, duration: float) -> None:
+        """:func:`spin_for` on :attr:`executor`."""
+        spin_for(self.executor, duration)
+
+    def close(self) -> None:
+        """Destroy the tracked nodes (newest first) and the executor."""
+        while self._nodes:
+            node = self._nodes.pop()
+            with contextlib.suppress(Exception):
+                self.executor.remove_node(node)
+            node.destroy_node()
+        self.executor.shutdown(timeout_sec=1.0)
+
+
+# --------------------------------------------------------------------------------------------------
+# Processes
+# --------------------------------------------------------------------------------------------------
+
+def find_processes_with_env(name: str, value: str) -> list[int]:
+    """Pids of live (non-zombie) processes whose initial environment has ``name=value``."""
+    needle = f'{name}={value}'.encode()
+    me = os.getpid()
+    found = []
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit() or int(entry) == me:
+            continue
+        try:
+            with open(f'/proc/{entry}/environ', 'rb') as stream:
+                environ = stream.read().split(b'\0')
+            state = _proc_stat(entry)[0]
+        except (OSError, IndexError):
+            continue
+        if needle in environ and state not in (b'Z', b'X'):
+            found.append(int(entry))
+    return found
+
+
+def _proc_stat(pid: str) -> list[bytes]:
+    """Fields of /proc/<pid>/stat after the command name: [state, ppid, pgrp, ...]."""
+    with open(f'/proc/{pid}/stat', 'rb') as stream:
+        return stream.read().rsplit(b')', 1)[1].split()
+
+
+def _group_members(pgid: int) -> list[int]:
+    """Live (non-zombie) processes in process group *pgid*."""
+    members = []
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit():
+            continue
+        try:
+            fields = _proc_stat(entry)
+        except (OSError, IndexError):
+            continue
+        if int(fields[2]) == pgid and fields[0] not in (b'Z', b'X'):
+            members.append(int(entry))
+    return members
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        with open(f'/proc/{pid}/cmdline', 'rb') as stream:
+            return stream.read().replace(b'\0', b' ').decode(errors='replace').strip()
+    except OSError:
+        return '?'
+
+
+def _tail(path: Path, limit: int) -> str:
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return ''
+    text = data[-limit:].decode(errors='replace')
+    return ('...' + text) if len(data) > limit else text
+
+
+@dataclass
+class ManagedProcess:
+    """One started console script: its Popen, log files and an escalating :meth:`stop`.
+
+    Built by :meth:`ProcessLauncher.start`; not meant to be constructed directly.
+    """
+
+    name: str
+    argv: list[str]
+    popen: subprocess.Popen
+    stdout_path: Path
+    stderr_path: Path
+    stop_log: list[str] = field(default_factory=list)
+    orphans: list[str] = field(default_factory=list)
+
+    @property
+    def pid(self) -> int:
+        """Process id (also its process group id)."""
+        return self.popen.pid
+
+    @property
+    def returncode(self) -> int | None:
+        """Exit status, negative for a signal, ``None`` while running."""
+        return self.popen.poll()
+
+    @property
+    def running(self) -> bool:
+        """Whether the process has not exited yet."""
+        return self.popen.poll() is None
+
+    def send_signal(self, sig: int) -> None:
+        """Send *sig* to the process group (no-op once the process has exited)."""
+        if self.popen.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.popen.pid, sig)
+
+    def wait(self, timeout: float) -> int:
+        """Wait for exit and return the exit status.
+
+        Raises
+        ------
+        subprocess.TimeoutExpired
+            If it is still running after *timeout* seconds.
+        """
+        return self.popen.wait(timeout=timeout)
+
+    def stop(self, sigint_timeout: float = 10.0, sigterm_timeout: float = 5.0) -> int:
+        """Stop like a person at a terminal would: SIGINT, then SIGTERM, then SIGKILL.
+
+        Each signal goes to the whole process group. Which signals were needed is kept in
+        :attr:`stop_log` (and shown by :meth:`describe`).
+
+        Returns
+        -------
+        int
+            The exit status (negative: killed by that signal).
+        """
+        for sig, timeout in ((signal.SIGINT, sigint_timeout), (signal.SIGTERM, sigterm_timeout),
+                             (signal.SIGKILL, 5.0)):
+            if self.popen.poll() is not None:
+                break
+            self.stop_log.append(sig.name)
+            self.send_signal(sig)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.popen.wait(timeout=timeout)
+        status = self.popen.wait()
+        # The leader is gone; members of its group (children it did not stop) must not outlive it.
+        deadline = time.monotonic() + 2.0
+        while (members := _group_members(self.popen.pid)) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if members:
+            self.orphans += [f'{pid}: {_cmdline(pid)}' for pid in members]
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(self.popen.pid, signal.SIGKILL)
+            deadline = time.monotonic() + 5.0
+            while _group_members(self.popen.pid) and time.monotonic() < deadline:
+                time.sleep(0.05)
+        return status
+
+    def stdout(self) -> str:
+        """Everything written to stdout so far."""
+        return self.stdout_path.read_text(errors='replace') if self.stdout_path.exists() else ''
+
+    def stderr(self) -> str:
+        """Everything written to stderr so far."""
+        return self.stderr_path.read_text(errors='replace') if self.stderr_path.exists() else ''
+
+    def output(self) -> str:
+        """stdout then stderr, for assertion messages."""
+        return f'--- stdout\n{self.stdout()}--- stderr\n{self.stderr()}'
+
+    def wait_for_output(self, pattern: str, timeout: float, stream: str = 'both') -> re.Match:
+        """Wait until *pattern* (a regex) appears in the output.
+
+        Parameters
+        ----------
+        pattern : str
+            Regular expression searched in the whole text so far.
+        timeout : float
+            Seconds of wall time.
+        stream : {'both', 'stdout', 'stderr'}
+            Where to look.
+
+        Returns
+        -------
+        re.Match
+            The first match.
+
+        Raises
+        ------
+        AssertionError
+            On timeout or if the process exits without printing it.
+        """
+        regex = re.compile(pattern)
+        deadline = time.monotonic() + timeout
+        while True:
+            texts = {'stdout': [self.stdout()], 'stderr': [self.stderr()],
+                     'both': [self.stdout(), self.stderr()]}[stream]
+            for text in texts:
+                if match := regex.search(text):
+                    return match
+            if not self.running:
+                raise AssertionError(f'{self.name} exited ({self.returncode}) without printing '
+                                     f'{pattern!r}\n{self.describe()}')
+            if time.monotonic() > deadline:
+                raise AssertionError(f'{self.name} did not print {pattern!r} within {timeout:g} s\n'
+                                     f'{self.describe()}')
+            time.sleep(0.05)
+
+    def describe(self, limit: int = 4000) -> str:
+        """A report for a failing test: command, state, stop signals and the tail of each stream."""
+        state = 'running' if self.running else f'exit status {self.returncode}'
+        stops = f', stopped with {" -> ".join(self.stop_log)}' if self.stop_log else ''
+        return (f'$ {" ".join(self.argv)}\n[{state}{stops}; pid {self.pid}]\n'
+                f'--- stdout ({self.stdout_path})\n{_tail(self.stdout_path, limit)}\n'
+                f'--- stderr ({self.stderr_path})\n{_tail(self.stderr_path, limit)}')
+
+
+class ProcessLauncher:
+    """Starts console scripts for one test and guarantees they are all gone at :meth:`close`.
+
+    Parameters
+    ----------
+    log_dir : Path
+        Where ``<name>-<n>.out``/``.err`` go (the test's ``tmp_path``).
+    env : mapping, optional
+        Default environment for started processes (e.g. the test's :class:`RosEnv`).
+    """
+
+    def __init__(self, log_dir: Path, env: Mapping[str, str] | None = None) -> None:
+        self.log_dir = Path(log_dir)
+        self.env = dict(env) if env is not None else dict(os.environ)
+        self.token = uuid.uuid4().hex
+        self.processes: list[ManagedProcess] = []
+        self.leftovers: list[str] = []
+
+    def start(self, executable: str | os.PathLike[str], *args: str | os.PathLike[str],
+              env: Mapping[str, str] | None = None, extra_env: Mapping[str, str] | None = None,
+              name: str | None = None, cwd: str | os.PathLike[str] | None = None) -> ManagedProcess:
+        """Start *executable* with *args* in its own process group.
+
+        Parameters
+        ----------
+        executable : str or path
+            A console script name (looked up next to ``sys.executable``) or a path.
+        *args : str or path
+            Its arguments.
+        env : mapping, optional
+            Full environment; by default the launcher's.
+        extra_env : mapping, optional
+            Variables added on top.
+        name : str, optional
+            Label for log file names and reports; by default the executable's name.
+        cwd : path, optional
+            Working directory; by default the log directory.
+
+        Returns
+        -------
+        ManagedProcess
+            The running process.
+        """
+        exe = Path(executable)
+        is_path = exe.is_absolute() or os.sep in os.fspath(executable)
+        path = exe if is_path else venv_executable(str(executable))
+        label = name or exe.name
+        index = sum(1 for p in self.processes if p.name == label)
+        stem = f'{label}-{index}' if index else label
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        child_env = dict(self.env if env is None else env)
+        child_env.update(extra_env or {})
+        child_env[PROCESS_TOKEN_VAR] = self.token
+        child_env.setdefault('PYTHONUNBUFFERED', '1')
+        argv = [os.fspath(path), *(os.fspath(a) for a in args)]
+        stdout_path = self.log_dir / f'{stem}.out'
+        stderr_path = self.log_dir / f'{stem}.err'
+        with open(stdout_path, 'wb') as out, open(stderr_path, 'wb') as err:
+            popen = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=err, env=child_env,
+                                     cwd=os.fspath(cwd or self.log_dir), start_new_session=True)
+        process = ManagedProcess(label, argv, popen, stdout_path, stderr_path)
+        self.processes.append(process)
+        return process
+
+    def describe(self) -> str:
+        """:meth:`ManagedProcess.describe` of every process, for a failure report."""
+        return '\n\n'.join(p.describe() for p in self.processes)
+
+    def close(self) -> list[str]:
+        """Stop every process (newest first), then kill any descendant still carrying our token.
+
+        Returns
+        -------
+        list of str
+            Command lines of descendants that were still alive after their parents stopped (a bug
+            in whatever started them); they have been killed.
+        """
+        for process in reversed(self.processes):
+            process.stop()
+        found = [o for p in self.processes for o in p.orphans] + self._sweep()
+        self.leftovers = list(dict.fromkeys(found))
+        return self.leftovers
+
+    def _sweep(self) -> list[str]:
+        pids = find_processes_with_env(PROCESS_TOKEN_VAR, self.token)
+        if not pids:
+            return []
+        found = [f'{pid}: {_cmdline(pid)}' for pid in pids]
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            for pid in pids:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, sig)
+            deadline = time.monotonic() + 3.0
+            while time.monotonic() < deadline and find_processes_with_env(PROCESS_TOKEN_VAR, self.token):
+                time.sleep(0.05)
+            pids = find_processes_with_env(PROCESS_TOKEN_VAR, self.token)
+            if not pids:
+                break
+        return found
+
+
+def run_script(executable: str, *args: str | os.PathLike[str], env: Mapping[str, str] | None = None,
+               timeout: float = 60.0, cwd: str | os.PathLike[str] | None = None,
+               check: bool = False) -> subprocess.CompletedProcess:
+    """Run a console script from the venv to completion and capture its output as text.
+
+    Parameters
+    ----------
+    executable : str
+        Console script name (next to ``sys.executable``) or a path.
+    *args : str or path
+        Its arguments.
+    env : mapping, optional
+        Environment; by default ``os.environ``.
+    timeout : float
+        Seconds before it is killed (raises ``subprocess.TimeoutExpired``).
+    cwd : path, optional
+        Working directory.
+    check : bool
+        Raise ``AssertionError`` with the output if the exit status is not 0.
+
+    Returns
+    -------
+    subprocess.CompletedProcess
+        With ``stdout`` and ``stderr`` as ``str``.
+    """
+    exe = executable if os.sep in executable else os.fspath(venv_executable(executable))
+    result = subprocess.run([exe, *(os.fspath(a) for a in args)], stdin=subprocess.DEVNULL,
+                            capture_output=True, text=True, timeout=timeout, cwd=cwd,
+                            env=dict(env) if env is not None else None)
+    if check and result.returncode != 0:
+        raise AssertionError(f'{executable} {" ".join(map(str, args))} exited {result.returncode}\n'
+                             f'--- stdout\n{result.stdout}--- stderr\n{result.stderr}')
+    return result
