@@ -14,7 +14,27 @@ from rclpy.executors import ExternalShutdownException
 
 from flm_plant.parameters import FlmParameterError
 
-__all__ = ['run_node']
+__all__ = ['run_node', 'hot_path', 'hot_path_subscription']
+
+
+def hot_path() -> dict:
+    """Keyword arguments for a publisher or subscription on the per-sample path.
+
+    rclpy gives every publisher and subscription two QoS event handlers by default (incompatible QoS
+    and type warnings); the executor re-adds each to its wait set on every spin, which costs a
+    lockstep loop about a third of its time here. Our per-sample topics are matched by our own
+    nodes with our own QoS, so they go without; the other topics keep the warnings.
+    """
+    from rclpy.event_handler import PublisherEventCallbacks
+
+    return {'event_callbacks': PublisherEventCallbacks(use_default_callbacks=False)}
+
+
+def hot_path_subscription() -> dict:
+    """As :func:`hot_path`, for a subscription."""
+    from rclpy.event_handler import SubscriptionEventCallbacks
+
+    return {'event_callbacks': SubscriptionEventCallbacks(use_default_callbacks=False)}
 
 
 def run_node(node_class, args=None) -> None:

@@ -43,7 +43,7 @@ from flm_plant.interface import (
     voltage_from_message,
     voltage_message,
 )
-from flm_plant.node_main import run_node
+from flm_plant.node_main import hot_path, hot_path_subscription, run_node
 from flm_plant.parameters import ParameterSpec, SpecTable
 from flm_plant.plant import FlexibleLinkPlant, PlantSettings, plant_specs
 from flm_plant.ros_parameters import ParameterGuard, declare_specs, descriptor_for
@@ -103,12 +103,16 @@ class PlantNode(Node):
         self._mode = values['mode']
         self._reading = None  # (sample index, SensorReading) of the sample last published
 
-        self._clock_pub = self.create_publisher(Clock, '/clock', 10)
-        self._state_pub = self.create_publisher(JointState, TOPICS['joint_states'], DATA_QOS)
-        self._measured_pub = self.create_publisher(JointState, TOPICS['measured'], DATA_QOS)
-        self._applied_pub = self.create_publisher(JointState, TOPICS['applied_voltage'], DATA_QOS)
+        self._clock_pub = self.create_publisher(Clock, '/clock', 10, **hot_path())
+        self._state_pub = self.create_publisher(JointState, TOPICS['joint_states'], DATA_QOS,
+                                                **hot_path())
+        self._measured_pub = self.create_publisher(JointState, TOPICS['measured'], DATA_QOS,
+                                                   **hot_path())
+        self._applied_pub = self.create_publisher(JointState, TOPICS['applied_voltage'], DATA_QOS,
+                                                  **hot_path())
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, TOPICS['voltage_command'], self._on_command, DATA_QOS)
+        self.create_subscription(JointState, TOPICS['voltage_command'], self._on_command, DATA_QOS,
+                                 **hot_path_subscription())
         self.create_service(Trigger, 'flm/reset', self._on_reset)
         self.create_service(SetBool, 'flm/pause', self._on_pause)
 
