@@ -11,10 +11,13 @@ import sys
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 from flm_plant.parameters import FlmParameterError
 
 __all__ = ['run_node', 'hot_path', 'hot_path_subscription']
+
+RCLError = _rclpy.RCLError
 
 
 def hot_path() -> dict:
@@ -50,6 +53,11 @@ def run_node(node_class, args=None) -> None:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        # A signal can shut the context down while the executor builds its wait set; that is a
+        # normal stop ("the given context is not valid"), anything else is a real error.
+        if rclpy.ok():
+            raise
     except FlmParameterError as error:
         print(f'{getattr(node_class, "executable", node_class.__name__)}: error: {error}',
               file=sys.stderr)
