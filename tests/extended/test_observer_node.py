@@ -15,10 +15,11 @@ from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from flm_bringup.simulation import simulate  # noqa: E402
+from flm_controller.dcsmc_node import DcsmcNode  # noqa: E402
+from flm_controller.dismc_node import DismcNode  # noqa: E402
 from flm_controller.ismc_node import IsmcNode  # noqa: E402
 from flm_controller.observer_node import INTERNALS_NAMES, INTERNALS_TOPIC, ObserverNode  # noqa: E402
 from flm_controller.observers import make_observer  # noqa: E402
-from flm_controller.smc_node import SmcNode  # noqa: E402
 from flm_plant.interface import (  # noqa: E402
     TOPICS,
     nanoseconds_from_stamp,
@@ -29,10 +30,10 @@ from flm_plant.model import FlexibleLinkParameters  # noqa: E402
 from flm_plant.parameters import FlmParameterError  # noqa: E402
 from flm_plant.plant_node import PlantNode  # noqa: E402
 
-#: Bench conditions of the extended comparison with a noise-free gauge: the plant node measures on
-#: every (re)publication of a sample, so only a deterministic reading repeats bit for bit.
+#: Bench conditions of the extended comparison, gauge noise included: a re-sent lockstep sample
+#: carries the reading of its first publication, so the run repeats the offline one bit for bit.
 BENCH = {'preset': 'bench', 'disturbance.enabled': True, 'uncertainty.k_stiff': 1.2,
-         'uncertainty.j_eq': 0.8, 'strain_gauge.noise_std': 0.0}
+         'uncertainty.j_eq': 0.8}
 
 
 class Recorder:
@@ -55,10 +56,7 @@ def _params(**values):
     return [Parameter(name, value=value) for name, value in values.items()]
 
 
-class DampedTestNode(SmcNode):
-    """The lead's controller node base with a link-damping law (until dcsmc/dismc nodes exist)."""
-
-    kind = 'dismc'
+NODE_CLASSES = {'ismc': IsmcNode, 'dcsmc': DcsmcNode, 'dismc': DismcNode}
 
 
 #: (controller kind, its settings, observer type) of each lockstep case.
@@ -80,8 +78,7 @@ def test_lockstep_through_the_observer_matches_the_offline_run(ros_context, case
         stop_time=duration, **BENCH)))
     observer = ros.add(ObserverNode(context=ros.context, parameter_overrides=_params(
         **{'observer.type': observer_type})))
-    node_class = IsmcNode if kind == 'ismc' else type('Node', (DampedTestNode,), {'kind': kind})
-    ros.add(node_class(context=ros.context, node_name=f'{kind}_node', parameter_overrides=_params(
+    ros.add(NODE_CLASSES[kind](context=ros.context, parameter_overrides=_params(
         state_topic=TOPICS['observer_state'], voltage_limit=10.0, **gains)))
     states = Recorder(ros, TOPICS['joint_states'])
     estimates = Recorder(ros, TOPICS['observer_state'])

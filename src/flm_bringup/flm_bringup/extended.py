@@ -45,6 +45,7 @@ __all__ = [
     'tail_metrics',
     'extended_comparison',
     'extended_table',
+    'render_extended_markdown',
     'plot_extended',
 ]
 
@@ -190,6 +191,21 @@ class ExtendedComparison:
                 return row
         raise KeyError(f'no row {label!r} with feedback {feedback!r}')
 
+    def as_dict(self) -> dict:
+        """JSON-ready representation: horizon, conditions, floor, rows and goals (NaN as ``None``)."""
+        return {
+            'duration': self.duration,
+            'conditions': dict(self.conditions),
+            'deflection_floor': _json_number(self.deflection_floor),
+            'metrics': dict(EXTENDED_METRICS),
+            'rows': [{'label': row.label, 'controller': row.controller, 'feedback': row.feedback,
+                      'metrics': {k: _json_number(v) for k, v in row.metrics.items()}}
+                     for row in self.rows],
+            'goals': [{'label': g.label, 'feedback': g.feedback, 'metric': g.metric,
+                       'target': g.target, 'reached': _json_number(g.reached), 'met': g.met}
+                      for g in self.goals],
+        }
+
     def text_rows(self) -> list[str]:
         """The table as lines of text: header, one line per run, the goals."""
         names = list(EXTENDED_METRICS)
@@ -313,6 +329,56 @@ def _check_goals(comparison: ExtendedComparison, variants, feedbacks) -> list[Go
                 target = value if kind == 'absolute' else value * paper[metric]
                 checks.append(GoalCheck(variant.label, name, metric, target, reached[metric]))
     return checks
+
+
+def _json_number(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def render_extended_markdown(comparison: ExtendedComparison, figures: Mapping[str, Path] | None = None,
+                             relative_to: Path | None = None) -> str:
+    """The comparison as GitHub markdown: metrics table, deflection floor, goals, figure links.
+
+    Parameters
+    ----------
+    comparison : ExtendedComparison
+        The runs and goals.
+    figures : mapping, optional
+        ``{name: path}`` from :func:`plot_extended`; adds a table linking each run's figures.
+    relative_to : Path, optional
+        Directory the links are written relative to (where the markdown file goes).
+    """
+    names = list(EXTENDED_METRICS)
+    conditions = ', '.join(f'{k} = {v}' for k, v in comparison.conditions.items())
+    lines = [f'*{comparison.duration:g} s per run; {conditions}*', '',
+             '| controller | feedback | ' + ' | '.join(names) + ' |',
+             '|---|---|' + '---:|' * len(names)]
+    for row in comparison.rows:
+        lines.append(f'| {row.label} | {row.feedback} | '
+                     + ' | '.join(f'{row.metrics[n]:.4g}' for n in names) + ' |')
+    lines += ['', f'Deflection floor (exact hub tracking, last {TAIL_SECONDS:g} s): '
+                  f'{comparison.deflection_floor:.4g} rad.', '']
+    lines += ['| goal: law, observer | metric | target | reached | |', '|---|---|---:|---:|---|']
+    for goal in comparison.goals:
+        lines.append(f"| {goal.label}, {goal.feedback} | {goal.metric} | {goal.target:.4g} | "
+                     f"{goal.reached:.4g} | {'met' if goal.met else 'NOT met'} |")
+    lines += ['', 'Metrics: ' + '; '.join(f'`{k}` {v}' for k, v in EXTENDED_METRICS.items()) + '.']
+    if figures:
+        lines += ['', '| run | ' + ' | '.join(FIGURE_KINDS) + ' |',
+                  '|---|' + '---|' * len(FIGURE_KINDS)]
+        for row in comparison.rows:
+            links = []
+            for kind in FIGURE_KINDS:
+                path = figures.get(f'extended_{row.controller}_{row.feedback}_{kind}')
+                if path is None:
+                    links.append('')
+                    continue
+                target = Path(path)
+                if relative_to is not None:
+                    target = target.relative_to(relative_to)
+                links.append(f'[{kind}]({target.as_posix()})')
+            lines.append(f'| {row.label} {row.feedback} | ' + ' | '.join(links) + ' |')
+    return '\n'.join(lines)
 
 
 def extended_table(duration: float = 30.0, **options) -> list[str]:

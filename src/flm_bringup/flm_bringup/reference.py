@@ -42,6 +42,9 @@ TOPIC_ROWS = [
      'one per state received', _DATA_QOS),
     (TOPICS['observer_state'], 'sensor_msgs/msg/JointState', 'observer_node -> controllers, recorder',
      'estimated state, same layout as flm/joint_states', 'one per measurement', _DATA_QOS),
+    (TOPICS['observer_internals'], 'sensor_msgs/msg/JointState', 'observer_node -> recorder',
+     'named values disturbance (lumped input disturbance estimate, V; NaN where the design has none), '
+     'innovation_theta, innovation_alpha (rad) in position[]', 'one per measurement', _DATA_QOS),
     (TOPICS['node_parameters'], 'rcl_interfaces/msg/ParameterEvent', 'every flm node -> recorder',
      'all parameters of the node in new_parameters (node = its full name)',
      'at start and after each accepted change', 'reliable, transient local, keep last 1'),
@@ -86,7 +89,9 @@ def parameter_table(specs: SpecTable) -> str:
 
 def node_spec_tables() -> list[tuple[str, SpecTable]]:
     """``(title, specs)`` for each node whose specs can be imported here."""
+    from flm_controller.damping import DAMPING_SPECS
     from flm_controller.laws import CONTROLLER_SPECS
+    from flm_controller.observers import OBSERVER_SPECS
     from flm_controller.references import REFERENCE_SPECS
     from flm_plant.plant import plant_specs
 
@@ -98,6 +103,10 @@ def node_spec_tables() -> list[tuple[str, SpecTable]]:
     tables.append(('plant_node: what the bench preset changes', changed))
     controller_node = importlib.import_module('flm_controller.smc_node').CONTROLLER_NODE_SPECS
     tables.append(('csmc_node and ismc_node', CONTROLLER_SPECS + REFERENCE_SPECS + controller_node))
+    tables.append(('dcsmc_node and dismc_node (those of csmc_node and ismc_node, plus)', DAMPING_SPECS))
+    observer_node = importlib.import_module('flm_controller.observer_node').OBSERVER_NODE_SPECS
+    tables.append(('observer_node (plus the nominal model: the physical parameters of csmc_node)',
+                   OBSERVER_SPECS + observer_node))
     return tables
 
 

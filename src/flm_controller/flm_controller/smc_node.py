@@ -1,10 +1,12 @@
-"""Common node plumbing of the sliding-mode controller nodes (``csmc_node``, ``ismc_node``).
+"""Common node plumbing of the sliding-mode controller nodes (``csmc_node``, ``ismc_node``, and the
+link-damping ``dcsmc_node``, ``dismc_node``).
 
 The node subscribes to a state topic (``state_topic``, default the plant's true state), computes the
 law from :mod:`flm_controller.laws` and publishes the voltage stamped with the time of the state it
-answers, plus the reference and the controller's internals, so bags hold them. Gains, reference and
-nominal model are parameters that take effect on the next sample; a jump back in the state's time
-(the plant was reset) or the ``~/reset`` service clears the integral state.
+answers, plus the reference and the controller's internals, so bags hold them. Gains, reference,
+nominal model and, for the link-damping laws, the ``damping.*`` surface design of
+:mod:`flm_controller.damping` are parameters that take effect on the next sample; a jump back in the
+state's time (the plant was reset) or the ``~/reset`` service clears the integral state.
 """
 
 from __future__ import annotations
@@ -13,12 +15,14 @@ import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from flm_controller.damping import DAMPED_KINDS, DAMPING_SPECS
 from flm_controller.laws import CONTROLLER_SPECS, SmcGains, make_controller
 from flm_controller.references import REFERENCE_SPECS, make_reference
 from flm_plant.interface import (
@@ -32,6 +36,7 @@ from flm_plant.interface import (
     voltage_message,
 )
 from flm_plant.model import FlexibleLinkParameters
+from flm_plant.node_main import hot_path, hot_path_subscription
 from flm_plant.parameters import ParameterSpec, SpecTable
 from flm_plant.ros_parameters import ParameterGuard, declare_specs
 
@@ -65,12 +70,18 @@ class SmcNode(Node):
 
     executable = 'smc_node'
 
+    @classmethod
+    def parameter_specs(cls) -> SpecTable:
+        """Every parameter this node declares: law, damping design (dcsmc/dismc), reference, node."""
+        law = CONTROLLER_SPECS + DAMPING_SPECS if cls.kind in DAMPED_KINDS else CONTROLLER_SPECS
+        return law + REFERENCE_SPECS + CONTROLLER_NODE_SPECS
+
     def __init__(self, node_name: str | None = None, **kwargs) -> None:
         super().__init__(node_name or f'{self.kind}_node', **kwargs)
         # use_sim_time defaults to true for controllers; an explicit -p use_sim_time:=false wins.
         if 'use_sim_time' not in self._parameter_overrides:
             self.set_parameters([Parameter('use_sim_time', value=True)])
-        specs = CONTROLLER_SPECS + REFERENCE_SPECS + CONTROLLER_NODE_SPECS
+        specs = self.parameter_specs()
         values = declare_specs(self, specs)
         self.controller = make_controller(self.kind, values)
         self.samples = 0
@@ -80,16 +91,21 @@ class SmcNode(Node):
         self._guard = ParameterGuard(self, specs, values,
                                      check=lambda v: make_controller(self.kind, v),
                                      apply=self._apply)
-        self._command_pub = self.create_publisher(JointState, TOPICS['voltage_command'], DATA_QOS)
-        self._reference_pub = self.create_publisher(JointState, TOPICS['reference'], DATA_QOS)
+        self._command_pub = self.create_publisher(JointState, TOPICS['voltage_command'], DATA_QOS,
+                                                  **hot_path())
+        self._reference_pub = self.create_publisher(JointState, TOPICS['reference'], DATA_QOS,
+                                                    **hot_path())
         self._internals_pub = self.create_publisher(JointState, TOPICS['controller_state'],
-                                                    DATA_QOS)
+                                                    DATA_QOS, **hot_path())
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, values['state_topic'], self._on_state, DATA_QOS)
+        self.create_subscription(JointState, values['state_topic'], self._on_state, DATA_QOS,
+                                 **hot_path_subscription())
         self.create_service(Trigger, '~/reset', self._on_reset)
         self._diagnostics_wall = time.monotonic()
         self._samples_at_diagnostics = 0
-        self.create_timer(values['diagnostics_period'], self._publish_diagnostics)
+        # Wall time: on the node's sim-time clock, diagnostics would stop whenever the plant does.
+        self.create_timer(values['diagnostics_period'], self._publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f"{self.kind} ready: state from {values['state_topic']}, K={values['switching_gain']:g} "
             f"lambda={values['lambda']:g} exponent={values['exponent']:g} law={values['law']}")
@@ -101,7 +117,12 @@ class SmcNode(Node):
             reference = make_reference(values)
         if any(name in FlexibleLinkParameters.__dataclass_fields__ for name in changed):
             nominal = FlexibleLinkParameters.from_mapping(values)
-        self.controller.retune(SmcGains.from_mapping(values), nominal, reference)
+        damping = {}
+        if self.kind in DAMPED_KINDS:
+            damping = {'link_frequency': values['damping.link_frequency'],
+                       'link_damping': values['damping.link_damping'],
+                       'start_on_surface': values['damping.start_on_surface']}
+        self.controller.retune(SmcGains.from_mapping(values), nominal, reference, **damping)
 
     def _on_reset(self, request, response):
         self.controller.reset()

@@ -18,6 +18,9 @@ topic                             type                         content
                                                                of the state it answers
 ``flm/reference``                 sensor_msgs/JointState       named values: y_d, y_d_dot, y_d_ddot
 ``flm/controller_state``          sensor_msgs/JointState       named values: see CONTROLLER_STATE_NAMES
+``flm/observer/joint_states``     sensor_msgs/JointState       observer_node's estimate, as joint_states
+``flm/observer/internals``        sensor_msgs/JointState       named values: disturbance estimate and
+                                                               innovations (observer_node)
 ``flm/node_parameters``           rcl_interfaces/ParameterEvent  every parameter of a node, transient local
 ``/diagnostics``                  diagnostic_msgs/DiagnosticArray  node health, counters
 ================================  ===========================  ==========================================
@@ -65,6 +68,7 @@ TOPICS = {
     'controller_state': f'{NAMESPACE}/controller_state',
     'node_parameters': f'{NAMESPACE}/node_parameters',
     'observer_state': f'{NAMESPACE}/observer/joint_states',
+    'observer_internals': f'{NAMESPACE}/observer/internals',
 }
 
 JOINT_NAMES = ['hub', 'link']

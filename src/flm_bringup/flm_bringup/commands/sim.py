@@ -13,7 +13,9 @@ HELP = 'simulate one closed-loop run offline (no ROS) and print its metrics'
 
 def add_arguments(parser) -> None:
     """Add the ``flm sim`` options."""
-    parser.add_argument('--controller', choices=('csmc', 'ismc'), default='ismc')
+    parser.add_argument('--controller', choices=('csmc', 'ismc', 'dcsmc', 'dismc'), default='ismc',
+                        help='law: the paper\'s csmc/ismc, or the link-damping dcsmc/dismc '
+                             '(docs/damping.md; they need law=model)')
     parser.add_argument('--disturbance', action='store_true', help="add eq 27's disturbance")
     parser.add_argument('--duration', type=float, default=None, help='horizon (s), default 30')
     parser.add_argument('--rate', type=float, default=None, help='sample rate (Hz), default 1000')

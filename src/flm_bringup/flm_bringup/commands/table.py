@@ -3,9 +3,18 @@
 ``flm table --offline [--duration S] [--json | --markdown] [--out DIR]`` runs the four cases with the
 offline simulator (no ROS). ``--fit-horizon`` instead searches the horizon that best fits the paper.
 
+``flm table --extended [--duration S] [--json | --markdown] [--out DIR]`` runs issue 8's comparison
+offline instead (:mod:`flm_bringup.extended`): the paper's C-SMC and I-SMC against the link-damping
+D-CSMC and D-ISMC, each with the true state and with each observer, on the bench preset, and the goals
+against what was reached; ``--out`` writes extended.md, extended.json and the figures of theta, alpha
+and u of every run into DIR/figures.
+``flm table --ros --out DIR [--duration S] [--params FILE]`` runs them through the ROS graph instead
+(:func:`flm_bringup.orchestration.ros_table`): four MCAP bags, figures and ``report.md`` in DIR.
+
 The source is a required choice of mutually exclusive flags so that other sources (``--ros``) and
 table variants (``--extended``) slot in: each source is a function ``args -> Table3`` in
-:data:`SOURCES`, and the rendering and ``--out`` files are shared.
+:data:`SOURCES`, and the rendering and ``--out`` files are shared. ``--extended`` has rows of
+another shape (:class:`~flm_bringup.extended.ExtendedComparison`), so it has its own renderers.
 """
 
 from __future__ import annotations
@@ -27,6 +36,9 @@ from flm_plant.parameters import parse_value
 
 HELP = "reproduce the paper's Table 3 (RMS tracking error of the four cases) beside the printed values"
 
+#: Default horizon of ``--extended``: issue 8's goals are stated for the paper's 30 s.
+EXTENDED_HORIZON = 30.0
+
 
 def add_arguments(parser) -> None:
     """Add the ``flm table`` options."""
@@ -37,15 +49,21 @@ def add_arguments(parser) -> None:
                         help='run the four cases through the ROS graph (recorder, plant and controller '
                              'processes, lockstep), one MCAP bag each in --out, with figures and '
                              'report.md')
+    source.add_argument('--extended', action='store_true',
+                        help='issue 8 instead, offline: C-SMC, I-SMC, D-CSMC, D-ISMC, each with the true '
+                             'state and each observer, bench preset; metrics and goals vs reached '
+                             '(default --duration 30; --out writes figures, extended.md and .json)')
     parser.add_argument('--params', type=Path, default=None, metavar='FILE',
                         help='(with --ros) parameter YAML for every node, as flm run --params')
     parser.add_argument('--duration', type=float, default=None, metavar='S',
                         help=f'horizon per case (s), default {DEFAULT_HORIZON:g} (the fitted one); '
-                             'with --fit-horizon the longest horizon searched (default 80)')
+                             'with --fit-horizon the longest horizon searched (default 80); '
+                             f'with --extended default {EXTENDED_HORIZON:g}')
     parser.add_argument('--set', dest='overrides', action='append', default=[], metavar='NAME=VALUE',
                         help='setting applied to all four cases (same names as flm sim --set)')
     parser.add_argument('--out', type=Path, default=None, metavar='DIR',
-                        help='also write table3.md and table3.json into DIR')
+                        help='also write table3.md and table3.json into DIR (--extended: extended.md, '
+                             'extended.json and figures/)')
     output = parser.add_mutually_exclusive_group()
     output.add_argument('--json', action='store_true', help='print one JSON object')
     output.add_argument('--markdown', action='store_true', help='print a markdown table')
@@ -112,6 +130,52 @@ def _write_out(directory: Path, table: Table3) -> None:
         raise FlmUsageError(f'--out {str(directory)!r}: {error.strerror or error}') from None
 
 
+def _run_extended(args) -> int:
+    import math
+    import sys
+
+    from flm_bringup.extended import (
+        EXTENDED_CONDITIONS,
+        FEEDBACKS,
+        VARIANTS,
+        extended_comparison,
+        plot_extended,
+        render_extended_markdown,
+    )
+
+    if args.params is not None:
+        raise FlmUsageError('--params is for --ros; --extended runs offline (use --set NAME=VALUE)')
+    duration = EXTENDED_HORIZON if args.duration is None else args.duration
+    if not (math.isfinite(duration) and duration > 0.0):
+        raise FlmUsageError(f'--duration must be a positive number of seconds, not {duration!r}')
+    overrides = _overrides(args)
+    per_row = {name for v in VARIANTS for name in v.settings} | {n for f in FEEDBACKS.values() for n in f}
+    fixed = sorted(per_row & set(overrides))
+    if fixed:
+        raise FlmUsageError(f'--set {fixed[0]}=... is set per row of the extended table')
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        raise FlmUsageError(f'--out {str(args.out)!r} exists and is not a directory')
+    print(f'flm table --extended: {len(VARIANTS) * len(FEEDBACKS)} offline runs of {duration:g} s',
+          file=sys.stderr)
+    comparison = extended_comparison(duration, conditions={**EXTENDED_CONDITIONS, **overrides},
+                                     keep_results=args.out is not None)
+    if args.out is not None:
+        try:
+            figures = plot_extended(comparison, args.out / 'figures')
+            (args.out / 'extended.md').write_text(
+                render_extended_markdown(comparison, figures, relative_to=args.out) + '\n')
+            (args.out / 'extended.json').write_text(json.dumps(comparison.as_dict(), indent=2) + '\n')
+        except OSError as error:
+            raise FlmUsageError(f'--out {str(args.out)!r}: {error.strerror or error}') from None
+    if args.json:
+        print(json.dumps(comparison.as_dict()))
+    elif args.markdown:
+        print(render_extended_markdown(comparison))
+    else:
+        print('\n'.join(comparison.text_rows()))
+    return 0
+
+
 def _run_fit(args) -> int:
     if not args.offline:
         raise FlmUsageError('--fit-horizon needs --offline')
@@ -127,6 +191,8 @@ def run(args) -> int:
     """Run ``flm table``."""
     if args.fit_horizon:
         return _run_fit(args)
+    if args.extended:
+        return _run_extended(args)
     name = next(key for key in SOURCES if getattr(args, key, False))
     table = SOURCES[name](args)
     if args.out is not None:
