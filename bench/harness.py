@@ -114,6 +114,8 @@ class Context:
     quick: bool = False
     scratch: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix='flm-bench-')))
     domain_ids: tuple = tuple(DEFAULT_DOMAIN_IDS)
+    #: Results one figure leaves for a later one (figure 7 takes figure 6's peak RSS), by key.
+    cache: dict = field(default_factory=dict)
     _lease: DomainLease | None = None
 
     def ros_env(self) -> dict[str, str]:
@@ -138,6 +140,11 @@ class Context:
         if self._lease is not None:
             self._lease.release()
             self._lease = None
+
+
+def load_average() -> float:
+    """The 1-minute load average (NaN where unknown)."""
+    return os.getloadavg()[0] if hasattr(os, 'getloadavg') else math.nan
 
 
 def machine() -> dict:

@@ -7,8 +7,16 @@ effort); the pinger sends the next on receipt. Reliable, keep-last QoS of depth 
 topics; the default ``SingleThreadedExecutor``. Nothing of flm_ros is used.
 
     python -m bench.baselines.rclpy_pingpong echo     # the second process of the two-process variant
+    python -m bench.baselines.rclpy_pingpong pacer --rate 1000 --seconds 10
 
-:func:`measure_round_trips` runs either variant and returns round trips per second per window.
+:func:`measure_round_trips` runs either variant and returns round trips per second per window;
+:class:`PingPongSession` keeps one open so a figure can interleave its windows with its own.
+
+The ``pacer`` is figure 4's baseline, the plain real-time loop a user would write: a 1 kHz
+wall-clock timer (steady clock) publishes ping ``k`` stamped ``k`` ms and, at the next tick,
+counts whether the echo's answer to ``k`` arrived in time (on time), only the answer to ``k - 1``
+(late) or neither (missing): the plant's realtime counters for its commands. It prints one JSON
+line with the counts over ``--seconds`` after ``--warmup``.
 """
 
 from __future__ import annotations
@@ -108,6 +116,75 @@ def _wait_matched(executor, pinger, timeout: float = 30.0) -> None:
     raise TimeoutError('the echo node did not appear within 30 s')
 
 
+class PingPongSession:
+    """A running ping-pong whose windows a figure interleaves with its own measurements.
+
+    Between :meth:`window` calls nothing spins: the echo process sleeps in its executor's wait,
+    so the session costs no CPU while another measurement runs.
+
+    Parameters
+    ----------
+    two_process : bool
+        Echo in a second process (True) or both nodes on one executor in this process.
+    env : dict
+        The ROS environment (domain, discovery range, ROS_HOME); applied to this process too.
+    warmup : float
+        Seconds of ping-pong after matching, before the first window.
+    """
+
+    def __init__(self, two_process: bool, env: dict, warmup: float = 1.0) -> None:
+        os.environ.update(env)
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self._rclpy = rclpy
+        self.echo_proc = None
+        if two_process:
+            self.echo_proc = subprocess.Popen(
+                [sys.executable, '-m', 'bench.baselines.rclpy_pingpong', 'echo'], cwd=ROOT,
+                env=env, start_new_session=True, stdout=subprocess.DEVNULL,
+                stderr=subprocess.PIPE)
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.nodes = []
+        try:
+            self.pinger = _make_pinger(self.context)
+            self.nodes.append(self.pinger)
+            if not two_process:
+                self.nodes.append(_make_echo(self.context))
+            for node in self.nodes:
+                self.executor.add_node(node)
+            _wait_matched(self.executor, self.pinger)
+            self.pinger.send()
+            _spin_rounds(self.executor, self.pinger, warmup)
+        except BaseException:
+            self.close()
+            raise
+
+    def window(self, seconds: float) -> float:
+        """Round trips per second over ``seconds``."""
+        # A pong that arrived between windows waits in the queue and restarts the exchange.
+        return _spin_rounds(self.executor, self.pinger, seconds)
+
+    def close(self) -> None:
+        for node in self.nodes:
+            self.executor.remove_node(node)
+            node.destroy_node()
+        self.nodes = []
+        self.executor.shutdown()
+        self._rclpy.try_shutdown(context=self.context)
+        if self.echo_proc is not None:
+            _stop(self.echo_proc)
+            self.echo_proc = None
+
+    def __enter__(self) -> PingPongSession:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 def measure_round_trips(windows: int, seconds: float, two_process: bool, env: dict) -> list[float]:
     """Round trips per second in each of ``windows`` windows of ``seconds``.
 
@@ -120,38 +197,8 @@ def measure_round_trips(windows: int, seconds: float, two_process: bool, env: di
     env : dict
         The ROS environment (domain, discovery range, ROS_HOME); applied to this process too.
     """
-    os.environ.update(env)
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    echo_proc = None
-    if two_process:
-        echo_proc = subprocess.Popen([sys.executable, '-m', 'bench.baselines.rclpy_pingpong', 'echo'],
-                                     cwd=ROOT, env=env, start_new_session=True,
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    executor = SingleThreadedExecutor(context=context)
-    nodes = []
-    try:
-        pinger = _make_pinger(context)
-        nodes.append(pinger)
-        if not two_process:
-            nodes.append(_make_echo(context))
-        for node in nodes:
-            executor.add_node(node)
-        _wait_matched(executor, pinger)
-        pinger.send()
-        _spin_rounds(executor, pinger, 1.0)      # warm-up
-        return [_spin_rounds(executor, pinger, seconds) for _ in range(windows)]
-    finally:
-        for node in nodes:
-            executor.remove_node(node)
-            node.destroy_node()
-        executor.shutdown()
-        rclpy.try_shutdown(context=context)
-        if echo_proc is not None:
-            _stop(echo_proc)
+    with PingPongSession(two_process, env) as session:
+        return [session.window(seconds) for _ in range(windows)]
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -165,6 +212,82 @@ def _stop(proc: subprocess.Popen) -> None:
             continue
     if proc.stderr is not None:
         proc.stderr.close()
+
+
+def _pacer_main(rate: float, seconds: float, warmup: float, subscribers: int) -> int:
+    import json
+
+    import rclpy
+    from rclpy.clock import Clock, ClockType
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    rclpy.init()
+    node = Node('bench_pacer')
+    pub = node.create_publisher(JointState, PING, _qos())
+    latest = [-1]
+
+    def on_pong(msg):
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        latest[0] = max(latest[0], stamp)
+
+    node.create_subscription(JointState, PONG, on_pong, _qos())
+    period_ns = round(1e9 / rate)
+    state = {'k': -1, 'on_time': 0, 'late': 0, 'missing': 0, 'ticks': 0, 'first': None}
+    phase = {'measuring': False, 'done': False}
+    msg = JointState()
+    msg.name = ['hub', 'link']
+    msg.velocity = [0.0, 0.0]
+
+    def on_tick():
+        k = state['k']
+        if k >= 0 and phase['measuring']:
+            stamp = k * period_ns
+            state['ticks'] += 1
+            if latest[0] >= stamp:
+                state['on_time'] += 1
+            elif latest[0] >= stamp - period_ns:
+                state['late'] += 1
+            else:
+                state['missing'] += 1
+        k += 1
+        state['k'] = k
+        if phase['measuring'] and state['first'] is None:
+            state['first'] = k * period_ns
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * period_ns, 1_000_000_000)
+        msg.position = [0.001 * k, 0.0]
+        pub.publish(msg)
+
+    code = 0
+    try:
+        deadline = time.monotonic() + 30.0
+        while pub.get_subscription_count() < subscribers or node.count_publishers(PONG) < 1:
+            if time.monotonic() > deadline:
+                print(json.dumps({'error': 'the echo (and probe) did not appear within 30 s'}))
+                return 1
+            rclpy.spin_once(node, timeout_sec=0.05)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        node.create_timer(period_ns * 1e-9, on_tick, clock=steady)
+        start = time.monotonic()
+        while time.monotonic() < start + warmup:
+            rclpy.spin_once(node, timeout_sec=0.01)
+        phase['measuring'] = True
+        measured = time.monotonic()
+        while time.monotonic() < measured + seconds:
+            rclpy.spin_once(node, timeout_sec=0.01)
+        wall = time.monotonic() - measured
+        phase['measuring'] = False
+        print(json.dumps({'ticks': state['ticks'], 'on_time': state['on_time'],
+                          'late': state['late'], 'missing': state['missing'], 'wall': wall,
+                          'first_stamp_ns': state['first'], 'last_stamp_ns': state['k'] * period_ns}),
+              flush=True)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 130
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return code
 
 
 def _echo_main() -> int:
@@ -184,7 +307,14 @@ def _echo_main() -> int:
 
 
 if __name__ == '__main__':
-    parser = argparse.ArgumentParser(description='bare rclpy ping-pong: the echo side')
-    parser.add_argument('role', choices=('echo',))
-    parser.parse_args()
-    sys.exit(_echo_main())
+    parser = argparse.ArgumentParser(description='bare rclpy ping-pong: the echo, or the 1 kHz pacer')
+    parser.add_argument('role', choices=('echo', 'pacer'))
+    parser.add_argument('--rate', type=float, default=1000.0, help='pacer: timer rate (Hz)')
+    parser.add_argument('--seconds', type=float, default=10.0, help='pacer: measured time (s)')
+    parser.add_argument('--warmup', type=float, default=1.0, help='pacer: time before it (s)')
+    parser.add_argument('--subscribers', type=int, default=1,
+                        help='pacer: wait for this many subscribers of the pings')
+    options = parser.parse_args()
+    if options.role == 'echo':
+        sys.exit(_echo_main())
+    sys.exit(_pacer_main(options.rate, options.seconds, options.warmup, options.subscribers))

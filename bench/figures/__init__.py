@@ -9,5 +9,9 @@ not ship yet returns rows with ``ours=None`` and says so in ``bound``.
 FIGURES = [
     'offline_simulation',
     'batch_sweep',
-    'dds_pingpong',
+    'closed_loop_lockstep',
+    'closed_loop_realtime',
+    'recorder',
+    'analysis',
+    'memory',
 ]

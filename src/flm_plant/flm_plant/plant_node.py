@@ -126,6 +126,7 @@ class PlantNode(Node):
         self.watchdog_trips = 0
         self.watchdog_samples = 0
         self.watchdog_active = False
+        self._watchdog_stamp = 0  # sample the last trip happened at: older answers prove nothing
         # Lockstep waits for its first controller; the watchdog arms at the first valid command,
         # so a controller that starts late does not find the run already advanced at 0 V.
         self._armed = False
@@ -243,6 +244,10 @@ class PlantNode(Node):
             self.stale_commands += 1
             return
         if stamp_ns != self.stamp_ns:
+            if valid and self._watchdog_stamp <= stamp_ns < self.stamp_ns:
+                # An answer to an earlier sample (a re-send's duplicate, or a controller working
+                # through the states it missed after a cut or the watchdog): late, but alive.
+                self._feed_watchdog()
             self.stale_commands += 1
             return
         if valid:
@@ -332,6 +337,7 @@ class PlantNode(Node):
         self._plant.reset()
         self._reading = None
         self.watchdog_active = False
+        self._watchdog_stamp = 0
         self._last_valid_wall = time.monotonic()
         self._latest_command = None
         self._publish_sample()

@@ -117,8 +117,8 @@ class ParameterGuard:
     ----------
     values : dict
         The parameters in force.
-    rejected : int
-        Number of rejected change requests.
+    requests, accepted : int
+        Change requests received through the parameter services, and those applied.
     """
 
     def __init__(self, node: Node, specs: SpecTable, values: Mapping[str, object],
@@ -129,14 +129,37 @@ class ParameterGuard:
         self.values = dict(values)
         self._check = check
         self._apply = apply
-        self.rejected = 0
+        self.requests = 0
+        self.accepted = 0
+        self._open_request = None
         self._publisher = None
         if publish_snapshots:
             self._publisher = node.create_publisher(
                 ParameterEvent, TOPICS['node_parameters'], NODE_PARAMETERS_QOS)
+        node.add_pre_set_parameters_callback(self._on_pre_set)
         node.add_on_set_parameters_callback(self._on_set)
         node.add_post_set_parameters_callback(self._on_post_set)
         self.publish_snapshot()
+
+    @property
+    def rejected(self) -> int:
+        """Change requests refused, by rclpy (wrong type, out of range, read-only, undeclared name)
+        or by the specs.
+        """
+        return self.requests - self.accepted
+
+    def _on_pre_set(self, parameters: list[Parameter]) -> list[Parameter]:
+        # The one hook every set request passes, also those rclpy refuses before _on_set. rclpy
+        # hands the same Parameter objects on to _on_post_set if the request is applied;
+        # declare_parameter() skips this hook, so its post-set call is not taken for a request.
+        self.requests += 1
+        self._open_request = parameters[0] if parameters else None
+        unknown = [p.name for p in parameters if not self._node.has_parameter(p.name)]
+        if unknown:
+            # rclpy's reason for these lists no names (Jazzy: "undeclared parameter(s): []").
+            self._node.get_logger().warning(
+                f"rejected parameter change: no parameter {', '.join(map(repr, unknown))} on this node")
+        return parameters
 
     def _on_set(self, parameters: list[Parameter]) -> SetParametersResult:
         candidate = dict(self.values)
@@ -153,12 +176,14 @@ class ParameterGuard:
             if self._check is not None:
                 self._check(candidate)
         except FlmParameterError as error:
-            self.rejected += 1
             self._node.get_logger().warning(f'rejected parameter change: {error}')
             return SetParametersResult(successful=False, reason=str(error))
         return SetParametersResult(successful=True)
 
     def _on_post_set(self, parameters: list[Parameter]) -> None:
+        if parameters and parameters[0] is self._open_request:
+            self._open_request = None
+            self.accepted += 1
         changed = {}
         for parameter in parameters:
             if parameter.name in self._specs:

@@ -1,0 +1,194 @@
+"""Figure 3: plant_node + ismc_node in lockstep over DDS, against a bare rclpy ping-pong (same run)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+
+from bench.baselines.rclpy_pingpong import PingPongSession
+from bench.harness import Row, load_average, median
+from bench.procs import Processes, cpu_seconds, python_module
+from bench.rosmon import Monitor
+
+NAME = 'closed_loop_lockstep'
+TITLE = 'Closed loop over DDS, lockstep, 1 kHz'
+GOAL = '>= 0.8x ping-pong; >= 1x real time'
+METHOD = ('Two processes: `plant_node` (lockstep, 1 kHz, `diagnostics_period` 0.1 s) and '
+          '`ismc_node`, the executables as shipped. The bench process resumes the plant '
+          '(`flm/pause`), lets it run 0.3 s, then takes the sim time of the plant\'s latest '
+          '`/diagnostics` report at the start and at the end of a window of W wall seconds '
+          '(W = 4, 1.5 under --quick; a fixed wall time keeps the suite\'s duration bounded on '
+          'a loaded machine), pauses the plant and measures a 2 s window of the bare '
+          'two-process rclpy ping-pong (`bench/baselines/rclpy_pingpong.py`, the same JointState '
+          'message shapes): closed-loop window, ping-pong window, repeated. Ours is in '
+          'samples per second (= 1000 x sim seconds per wall second), the baseline in round '
+          'trips per second. The in-process composition (`bench/composed_loop.py`: PlantNode '
+          'and IsmcNode in one process on one SingleThreadedExecutor) is measured the same way '
+          'against the one-process ping-pong. One extra window of the composition runs under '
+          '`cProfile` (CPU time) for the note on what bounds the loop.')
+
+#: Sim seconds a window spends getting back to speed after the plant is resumed.
+_SETTLE = 0.3
+_PINGPONG_WINDOW = 2.0
+
+
+def _two_process(ctx, env, procs, window: float):
+    ismc = procs.start('ismc_node', python_module('flm_controller.ismc_node'))
+    plant = procs.start('plant_node', python_module(
+        'flm_plant.plant_node', '--ros-args', '-p', 'start_paused:=true',
+        '-p', 'diagnostics_period:=0.1', '-p', 'command_timeout:=5.0'))
+    monitor = Monitor(env)
+    ours, theirs, shares = [], [], []
+    try:
+        monitor.wait_loop_ready(60.0)
+        with PingPongSession(True, env) as pingpong:
+            for _ in range(ctx.repeats):
+                start_sim = monitor.sim_time()
+                monitor.set_paused(False)
+                monitor.wait_sim_time(start_sim + 1e-3, 30.0)
+                monitor.spin_for(_SETTLE)
+                w0, _, r0 = monitor.latest()
+                cpu0 = {p.name: cpu_seconds(p.pid) for p in (plant, ismc)}
+                monitor.spin_for(window)
+                w1, _, r1 = monitor.latest()
+                cpu1 = {p.name: cpu_seconds(p.pid) for p in (plant, ismc)}
+                monitor.set_paused(True)
+                rate = (float(r1['sim_time']) - float(r0['sim_time'])) / (w1 - w0) * 1000.0
+                ours.append(rate)
+                shares.append({name: (cpu1[name] - cpu0[name]) / (w1 - w0) for name in cpu0
+                               if cpu0[name] is not None and cpu1[name] is not None})
+                monitor.spin_for(0.3)  # the pause has taken effect: no stepping during the baseline
+                theirs.append(pingpong.window(_PINGPONG_WINDOW))
+                print(f'   2 processes: {rate:.0f} samples/s, ping-pong {theirs[-1]:.0f} rt/s, '
+                      'CPU ' + ', '.join(f'{k} {100 * v:.0f} %' for k, v in shares[-1].items()),
+                      flush=True)
+        counters = monitor.latest()[2]
+    finally:
+        monitor.close()
+    for managed in (plant, ismc):
+        managed.stop()
+    return ours, theirs, shares, counters
+
+
+def _ask(proc, command: str) -> dict:
+    proc.popen.stdin.write(command + '\n')
+    proc.popen.stdin.flush()
+    return _answer(proc)
+
+
+def _answer(proc) -> dict:
+    line = proc.popen.stdout.readline()
+    if not line:
+        raise RuntimeError(f'composed loop ended: {proc.output()}')
+    answer = json.loads(line)
+    if 'error' in answer:
+        raise RuntimeError(f"composed loop: {answer['error']}: {proc.output()}")
+    return answer
+
+
+def _composed(ctx, env, procs, window: float, profile_seconds: float):
+    proc = procs.start('composed_loop', python_module('bench.composed_loop'),
+                       stdin=subprocess.PIPE, stdout_pipe=True)
+    ours, theirs, cpu_share = [], [], []
+    entities = _answer(proc)['entities']
+    _ask(proc, f'window {_SETTLE}')
+    with PingPongSession(False, env) as pingpong:
+        for _ in range(ctx.repeats):
+            answer = _ask(proc, f'window {window}')
+            ours.append(answer['sim'] / answer['wall'] * 1000.0)
+            cpu_share.append(answer['cpu'] / answer['wall'])
+            theirs.append(pingpong.window(_PINGPONG_WINDOW))
+            print(f'   composed: {ours[-1]:.0f} samples/s ({100 * cpu_share[-1]:.0f} % CPU), '
+                  f'ping-pong (1 process) {theirs[-1]:.0f} rt/s', flush=True)
+    profiled = _ask(proc, f'profile {profile_seconds}')
+    proc.popen.stdin.write('quit\n')
+    proc.popen.stdin.flush()
+    proc.wait(10.0)
+    proc.stop()
+    profiled['entities'] = entities
+    return ours, theirs, cpu_share, profiled
+
+
+def _profile_note(profiled: dict) -> str:
+    cpu = profiled['cpu']
+    groups = profiled['groups']
+    samples = profiled['sim'] * 1000.0
+
+    def share(label):
+        return groups[label]['share']
+
+    def per_sample(label):
+        return groups[label]['share'] * cpu / samples * 1e6
+
+    publish = groups['Publisher.publish']
+    spins = groups['executor: _wait_for_ready_callbacks']['calls'] / samples
+    entities = profiled.get('entities', {})
+    walked = '; '.join(f"{node}: " + ', '.join(f'{v} {k}' for k, v in counts.items() if v)
+                       for node, counts in entities.items())
+    top = ', '.join(f"{p['function'].split(' (')[0]} {100 * p['tottime_s'] / cpu:.0f} %"
+                    for p in profiled['profile'][:5])
+    wait = share('executor: _wait_for_ready_callbacks')
+    return (f'Profile of the composition (cProfile, CPU time, {samples:.0f} samples, '
+            f'{1e6 * cpu / samples:.0f} us of CPU per sample with the profiler on): the executor\'s '
+            f"`_wait_for_ready_callbacks` (rebuilding the wait set, taking the ready entities, "
+            f'excluding our callbacks run after it) {100 * wait:.0f} %, '
+            f'{spins:.1f} spins per sample, each walking every entity of both nodes ({walked}); '
+            f"`Publisher.publish` {100 * share('Publisher.publish'):.0f} % "
+            f"({publish['calls'] / samples:.1f} publishes per sample, "
+            f"{publish['us_per_call']:.0f} us each: serialization and the Fast DDS write); "
+            f"the plant's command callback {100 * share('plant callback _on_command'):.0f} % "
+            f"(of which the ZOH step {per_sample('plant step (FlexibleLinkPlant.step)'):.0f} us "
+            f"per sample), the controller's state callback "
+            f"{100 * share('controller callback _on_state'):.0f} % (the law "
+            f"{per_sample('control law update'):.0f} us per sample), the /clock callback of the "
+            f"controller's TimeSource {100 * share('TimeSource clock callback'):.0f} %. "
+            f'Largest own times: {top}.')
+
+
+def measure(ctx) -> list[Row]:
+    window = 1.5 if ctx.quick else 4.0
+    env = ctx.ros_env()
+    load0 = load_average()
+    with Processes(env, ctx.scratch / 'closed_loop_lockstep') as procs:
+        ours2, base2, shares, counters = _two_process(ctx, env, procs, window)
+        ours1, base1, cpu1, profiled = _composed(ctx, env, procs, window,
+                                                 1.0 if ctx.quick else 2.0)
+    load1 = load_average()
+    rows = []
+    for label, ours, base, extra in (
+            ('2 processes', ours2, base2, {'cpu_share_per_process': shares,
+                                           'plant_counters_at_end': counters}),
+            ('composed, 1 process', ours1, base1, {'cpu_share': cpu1, 'profile': profiled})):
+        rate, baseline = median(ours), median(base)
+        ratio = median(a / b for a, b in zip(ours, base))
+        realtime = rate / 1000.0
+        details = {'samples_per_s': ours, 'pingpong_rt_per_s': base, 'window_wall_s': window,
+                   'realtime_factor': realtime, 'load_average': [load0, load1],
+                   'domain_id': env['ROS_DOMAIN_ID'], **extra}
+        if label == '2 processes':
+            share = {k: median(s[k] for s in shares) for k in shares[0]} if shares else {}
+            bound = (f'{realtime:.2f}x real time ({1e6 / rate:.0f} us per sample) against '
+                     f'{1e6 / baseline:.0f} us per bare round trip. Per sample the plant '
+                     'publishes 4 messages (/clock, joint_states, measured_joint_states, '
+                     'applied_voltage) and takes 1, the controller takes 2 (state, /clock for its '
+                     'sim-time clock) and publishes 3 (voltage_command, reference, '
+                     'controller_state); the ping-pong publishes and takes 1 each. Median CPU '
+                     'share over a window: ' + ', '.join(f'{k} {100 * v:.0f} %'
+                                                         for k, v in share.items())
+                     + ': the two processes alternate (lockstep), each busy with its Python '
+                     'executor and publishes while the other waits, so the loop is bound by the '
+                     'per-message cost of rclpy, not by the machine\'s two cores. '
+                     'rclpy\'s experimental EventsExecutor (a C++ executor) was tried for speed '
+                     'and rejected: it ignores SIGINT in spin() and hangs at exit on these wheels. '
+                     f'Load average {load0:.1f} at the start, {load1:.1f} at the end.')
+        else:
+            bound = (f'{realtime:.2f}x real time ({1e6 / rate:.0f} us per sample, '
+                     f'{100 * median(cpu1):.0f} % of a core) against {1e6 / baseline:.0f} us per '
+                     'bare round trip on one executor. One process runs both nodes\' callbacks '
+                     'serially, and messages still go through Fast DDS (rclpy has no '
+                     'intra-process path): no wait for another process, but all the work on one '
+                     'core. ' + _profile_note(profiled))
+        met = ratio >= 0.8 and realtime >= 1.0
+        rows.append(Row(f'{TITLE} ({label})', rate, baseline, 'samples/s vs rt/s', ratio, GOAL,
+                        met, bound, details))
+    return rows

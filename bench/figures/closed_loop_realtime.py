@@ -1,0 +1,200 @@
+"""Figure 4: plant_node (realtime, 1 kHz) + ismc_node for 60 s, idle and with both cores loaded."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+import numpy as np
+
+from bench.harness import Row, load_average
+from bench.procs import Processes, python_module
+from bench.rosmon import Monitor, counter_delta
+
+NAME = 'closed_loop_realtime'
+TITLE = 'Closed loop, real time 1 kHz'
+GOAL_LATE = '< 1 % late (idle)'
+GOAL_LATENCY = 'p99 < 1 ms (idle)'
+METHOD = ('`plant_node` (`mode:=realtime`, 1 kHz wall-clock timer, `diagnostics_period` 0.5 s) and '
+          '`ismc_node` as shipped, for 60 s (8 s under --quick) after a 1 s warm-up, first on the '
+          'idle machine (other users of the machine aside), then with two busy-loop Python '
+          'processes (one per core, bounded, killed after). Late and missing commands are the '
+          "growth of the plant's own `/diagnostics` counters over the window (late: the command "
+          'held at a tick answers the previous sample; missing: none answers either), as a share '
+          'of the samples stepped; the achieved rate is samples stepped per wall second. Latency: '
+          'a probe in the bench process subscribes to `flm/joint_states` and `flm/voltage_command` '
+          '(raw, drained every 20 ms) and, per stamp, takes the middleware\'s source timestamp of '
+          'the state (the plant sent it) and its reception timestamp of the command (delivered '
+          'here; the plant receives it the same way): state published -> command delivered, on '
+          'the system clock. Baseline in the same run: the plain real-time loop a user would '
+          'write (`bench/baselines/rclpy_pingpong.py pacer`: a 1 kHz steady-clock timer '
+          'publishing a state-shaped ping, the echo process answering each), 15 s per condition '
+          '(4 s under --quick), counted and probed the same way. One run per condition (a 60 s '
+          'run is itself 60 000 samples): the latency percentiles are over its samples, not '
+          'medians of repeats.')
+
+_BUSY = ('import time\n'
+         'end = time.monotonic() + {seconds}\n'
+         'while time.monotonic() < end:\n'
+         '    pass\n')
+
+
+def _percentiles(latencies: np.ndarray) -> dict:
+    if latencies.size == 0:
+        return {'p50_ms': math.nan, 'p99_ms': math.nan, 'max_ms': math.nan, 'n': 0}
+    p50, p99 = np.percentile(latencies, [50, 99])
+    return {'p50_ms': 1e3 * p50, 'p99_ms': 1e3 * p99, 'max_ms': 1e3 * float(latencies.max()),
+            'over_1ms': float(np.mean(latencies > 1e-3)), 'n': int(latencies.size)}
+
+
+def _ours(monitor: Monitor, seconds: float) -> dict:
+    monitor.probe.clear()
+    start_sim = monitor.sim_time()
+    monitor.set_paused(False)
+    monitor.wait_sim_time(start_sim + 1e-3, 30.0)
+    monitor.spin_for(1.0)
+    w0, ns0, r0 = monitor.latest()
+    monitor.spin_for(seconds)
+    w1, ns1, r1 = monitor.latest()
+    monitor.set_paused(True)
+    monitor.spin_for(0.2)
+    steps = round((float(r1['sim_time']) - float(r0['sim_time'])) * 1000.0)
+    late = counter_delta(r0, r1, 'late_commands')
+    missing = counter_delta(r0, r1, 'missing_commands')
+    received, published, unanswered = monitor.probe.latencies(sent_ns=(ns0, ns1))
+    return {'seconds': w1 - w0, 'samples': steps, 'rate_hz': steps / (w1 - w0),
+            'late': late, 'missing': missing,
+            'late_fraction': (late + missing) / steps if steps else math.nan,
+            'watchdog_trips': counter_delta(r0, r1, 'watchdog_trips'),
+            'latency': _percentiles(received), 'latency_to_publish': _percentiles(published),
+            'probe_unanswered': unanswered}
+
+
+def _baseline(procs, env, seconds: float, label: str) -> dict:
+    monitor = Monitor(env, probe=('/bench/ping', '/bench/pong'), name=f'bench_pacer_probe_{label}')
+    try:
+        pacer = procs.start(f'pacer_{label}', python_module(
+            'bench.baselines.rclpy_pingpong', 'pacer', '--seconds', f'{seconds:g}',
+            '--warmup', '1', '--subscribers', '2'), stdout_pipe=True)
+        monitor.spin_until(lambda: not pacer.running() or monitor.probe_matched(), 30.0,
+                           'the pacer did not appear')
+        monitor.spin_until(lambda: not pacer.running(), seconds + 40.0, 'the pacer did not finish')
+        line = pacer.popen.stdout.readline()
+        pacer.stop()
+        result = json.loads(line) if line else {'error': f'pacer: {pacer.output()}'}
+        if 'error' in result:
+            raise RuntimeError(result['error'])
+        period = 1_000_000
+        received, published, unanswered = monitor.probe.latencies(
+            stamps_ns=(result['first_stamp_ns'], result['last_stamp_ns'] - period))
+    finally:
+        monitor.close()
+    ticks = result['ticks']
+    return {'seconds': result['wall'], 'samples': ticks, 'rate_hz': ticks / result['wall'],
+            'late': result['late'], 'missing': result['missing'],
+            'late_fraction': (result['late'] + result['missing']) / ticks if ticks else math.nan,
+            'latency': _percentiles(received), 'latency_to_publish': _percentiles(published),
+            'probe_unanswered': unanswered}
+
+
+def _line(name: str, r: dict) -> str:
+    lat = r['latency']
+    return (f"   {name}: {r['rate_hz']:.1f} Hz, late {r['late']}, missing {r['missing']} of "
+            f"{r['samples']} ({100 * r['late_fraction']:.2f} %), latency p50 {lat['p50_ms']:.3f} "
+            f"p99 {lat['p99_ms']:.3f} max {lat['max_ms']:.1f} ms")
+
+
+def measure(ctx) -> list[Row]:
+    seconds = 8.0 if ctx.quick else 60.0
+    base_seconds = 4.0 if ctx.quick else 15.0
+    env = ctx.ros_env()
+    results = {}
+    loads = {}
+    with Processes(env, ctx.scratch / 'closed_loop_realtime') as procs:
+        procs.start('ismc_node', python_module('flm_controller.ismc_node'))
+        plant = procs.start('plant_node', python_module(
+            'flm_plant.plant_node', '--ros-args', '-p', 'mode:=realtime', '-p', 'start_paused:=true',
+            '-p', 'diagnostics_period:=0.5'))
+        procs.start('echo', python_module('bench.baselines.rclpy_pingpong', 'echo'))
+        monitor = Monitor(env, probe=('/flm/joint_states', '/flm/voltage_command'))
+        try:
+            monitor.wait_loop_ready(60.0)
+            monitor.spin_until(monitor.probe_matched, 30.0, 'the probe did not match the loop')
+            for condition in ('idle', 'loaded'):
+                busy = []
+                if condition == 'loaded':
+                    bound = seconds + base_seconds + 60.0
+                    busy = [procs.start(f'busy_{i}', [sys.executable, '-c',
+                                                       _BUSY.format(seconds=bound)])
+                            for i in range(2)]
+                    monitor.spin_for(0.5)
+                loads[condition] = [load_average()]
+                results[(condition, 'ours')] = ours = _ours(monitor, seconds)
+                print(_line(f'{condition}, plant_node + ismc_node', ours), flush=True)
+                results[(condition, 'baseline')] = base = _baseline(procs, env, base_seconds,
+                                                                    condition)
+                print(_line(f'{condition}, bare rclpy pacer + echo', base), flush=True)
+                loads[condition].append(load_average())
+                for proc in busy:
+                    proc.stop()
+        finally:
+            monitor.close()
+        plant.stop()
+    rows = []
+    for condition in ('idle', 'loaded'):
+        ours, base = results[(condition, 'ours')], results[(condition, 'baseline')]
+        details = {'ours': ours, 'baseline': base, 'window_s': seconds,
+                   'baseline_window_s': base_seconds, 'load_average': loads[condition],
+                   'domain_id': env['ROS_DOMAIN_ID']}
+        idle = condition == 'idle'
+        label = f'{TITLE}, {condition} ({seconds:g} s)'
+        lat, blat = ours['latency'], base['latency']
+        late_ratio = (base['late_fraction'] / ours['late_fraction']
+                      if ours['late_fraction'] > 0 else None)
+        bound_late = (f"{ours['rate_hz']:.1f} Hz achieved ({ours['samples']} samples in "
+                      f"{ours['seconds']:.1f} s); {ours['late']} late and {ours['missing']} "
+                      f"missing commands ({100 * ours['late_fraction']:.2f} %), "
+                      f"{ours['watchdog_trips']} watchdog trips; the bare timer loop: "
+                      f"{base['rate_hz']:.1f} Hz, {base['late']} late, {base['missing']} missing "
+                      f"({100 * base['late_fraction']:.2f} %). "
+                      + _late_note(ours, condition, loads[condition]))
+        bound_latency = (f"State published -> command delivered: p50 {lat['p50_ms']:.3f} ms, "
+                         f"p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.1f} ms over "
+                         f"{lat['n']} samples ({100 * lat.get('over_1ms', math.nan):.2f} % over "
+                         f"1 ms; {ours['probe_unanswered']} states without a command seen); the "
+                         f"bare pacer/echo: p50 {blat['p50_ms']:.3f}, p99 {blat['p99_ms']:.3f}, "
+                         f"max {blat['max_ms']:.1f} ms. "
+                         + _latency_note(ours, base, condition))
+        rows.append(Row(f'{label}: late + missing commands', 100 * ours['late_fraction'],
+                        100 * base['late_fraction'], '%', late_ratio,
+                        GOAL_LATE if idle else 'report (loaded)',
+                        ours['late_fraction'] < 0.01 if idle else None, bound_late, details))
+        rows.append(Row(f'{label}: state->command latency p99', lat['p99_ms'], blat['p99_ms'],
+                        'ms', blat['p99_ms'] / lat['p99_ms'] if lat['p99_ms'] > 0 else None,
+                        GOAL_LATENCY if idle else 'report (loaded)',
+                        lat['p99_ms'] < 1.0 if idle else None, bound_latency, {}))
+    return rows
+
+
+def _late_note(ours: dict, condition: str, loads: list) -> str:
+    load = f'Load average {loads[0]:.1f} at the start of the condition, {loads[-1]:.1f} at its end.'
+    if condition == 'loaded':
+        return ('With both cores busy, the plant\'s timer, the controller and the middleware\'s '
+                'threads wait for the scheduler behind two processes that never sleep (same '
+                'priority, no real-time scheduling in this container): a command arriving after '
+                'the next tick is late, one after two ticks missing. ' + load)
+    return ('A command counts late when it arrives after the plant\'s next 1 ms tick: the '
+            'per-sample work of the two Python executors (see figure 3) plus the scheduling delay '
+            'of a machine shared with other processes. ' + load)
+
+
+def _latency_note(ours: dict, base: dict, condition: str) -> str:
+    lat = ours['latency']
+    pub = ours['latency_to_publish']
+    return (f"Of it, state published -> command published (the controller's side) p50 "
+            f"{pub['p50_ms']:.3f} ms, p99 {pub['p99_ms']:.3f} ms: the controller process wakes "
+            'on the state (Fast DDS delivery), its executor takes it, the law runs and the '
+            'command is the first of its 3 publishes; the delivery of the command adds '
+            f"{lat['p50_ms'] - pub['p50_ms']:.3f} ms at the median. The tail is scheduling: "
+            'a Python process that is not running when its message arrives waits for a core.')

@@ -1,0 +1,133 @@
+"""Figure 7: peak RSS of the nodes and the recorder in a lockstep run, and of ``flm analyze``."""
+
+from __future__ import annotations
+
+import time
+
+from bench.harness import Row, load_average
+from bench.procs import Processes, python_module, run_json
+from bench.rosmon import Monitor
+from bench.synthetic_bag import cached_bag, returned_array_bytes
+
+NAME = 'memory'
+TITLE = 'Memory, peak RSS'
+GOAL_NODE = 'no growth during the run'
+GOAL_ANALYZE = '<= imports + 2x the returned arrays'
+METHOD = ('Peak resident set size from `os.wait4` (the child\'s own `ru_maxrss`), `VmHWM` read '
+          'just before the stop as a cross-check. Nodes: `plant_node` (lockstep, 1 kHz, '
+          '`stop_time` 20 s, 4 s under --quick), `ismc_node` and `recorder` as shipped, run until '
+          'the plant reaches its stop time; `VmRSS` of each sampled every 0.5 s to see whether it '
+          'grows. Baseline: a bare rclpy node process (the ping-pong echo of figure 3, one '
+          'JointState subscription and publisher) run for 3 s. `flm analyze` of the 10-minute '
+          'bag: the run of figure 6 (or one of its own if figure 6 did not run), against a '
+          'process that imports what `flm analyze` imports and fills arrays of the size '
+          '`analyze_bag` returns (`bench/analysis_driver.py arrays`): what an analyzer that kept '
+          'nothing else would need. One run of each: a peak is a maximum over the run, not a '
+          'rate, and varies little between runs.')
+
+
+def _mb(kib) -> float | None:
+    return None if kib is None else kib / 1024.0
+
+
+def _growth(samples: list) -> float:
+    """RSS growth (MB) over the second half of the sampled run."""
+    if len(samples) < 4:
+        return 0.0
+    half = samples[len(samples) // 2:]
+    return (half[-1][1] - half[0][1]) / 1024.0
+
+
+def _lockstep(ctx, env, procs, stop_time: float):
+    bag = ctx.scratch / 'memory' / 'lockstep.mcap'
+    recorder = procs.start('recorder', python_module(
+        'flm_bringup.recorder', '--ros-args', '-p', f'bag:={bag}'))
+    ismc = procs.start('ismc_node', python_module('flm_controller.ismc_node'))
+    plant = procs.start('plant_node', python_module(
+        'flm_plant.plant_node', '--ros-args', '-p', 'start_paused:=true',
+        '-p', f'stop_time:={float(stop_time)!r}', '-p', 'diagnostics_period:=0.5'))
+    nodes = (plant, ismc, recorder)
+    monitor = Monitor(env)
+    try:
+        monitor.wait_loop_ready(60.0)
+        monitor.spin_until(lambda: monitor.node.count_subscribers('/flm/applied_voltage') >= 1,
+                           30.0, 'the recorder did not subscribe')
+        for proc in nodes:
+            proc.sample_rss()
+        monitor.set_paused(False)
+        deadline = time.monotonic() + 60.0 + 40.0 * stop_time
+        while (monitor.sim_time() or 0.0) < stop_time - 1e-9:
+            if time.monotonic() > deadline:
+                raise TimeoutError('the lockstep run did not reach its stop time')
+            monitor.spin_for(0.5)
+            for proc in nodes:
+                proc.sample_rss()
+        monitor.spin_for(1.0)  # the recorder takes the last samples
+    finally:
+        monitor.close()
+    recorder.stop(grace=15.0)
+    plant.stop()
+    ismc.stop()
+    return nodes
+
+
+def measure(ctx) -> list[Row]:
+    stop_time = 4.0 if ctx.quick else 20.0
+    env = ctx.ros_env()
+    load0 = load_average()
+    with Processes(env, ctx.scratch / 'memory') as procs:
+        echo = procs.start('bare_echo', python_module('bench.baselines.rclpy_pingpong', 'echo'))
+        echo.wait(3.0)
+        echo.stop()
+        nodes = _lockstep(ctx, env, procs, stop_time)
+        analyze = ctx.cache.get('analyze')
+        if analyze is None:
+            path, info = cached_bag(60.0 if ctx.quick else 600.0)
+            analyze = run_json(procs, 'analyze', python_module('bench.analysis_driver', 'analyze',
+                                                                str(path)), timeout=600.0)
+        arrays = run_json(procs, 'arrays', python_module('bench.analysis_driver', 'arrays',
+                                                          str(analyze['samples'])))
+    load1 = load_average()
+    base = _mb(echo.maxrss_kib)
+    rows = []
+    for proc in nodes:
+        peak = _mb(proc.maxrss_kib)
+        growth = _growth(proc.rss_samples)
+        rss = [round(v / 1024.0, 1) for _, v in proc.rss_samples]
+        bound = (f'{proc.name}: peak {peak:.0f} MB (VmHWM {_mb(proc.vmhwm_kib) or 0:.0f} MB), '
+                 f'against {base:.0f} MB for a bare rclpy node process; VmRSS over the '
+                 f'{stop_time:g} s lockstep run (MB, every 0.5 s): {rss[0]:.0f} at the start, '
+                 f'{rss[-1]:.0f} at the end, {growth:+.1f} over its second half. Most of it is '
+                 'the interpreter with rclpy and Fast DDS, as in the bare node; ours add numpy '
+                 '(and the plant scipy, for its matrix exponential).')
+        if proc.name == 'recorder':
+            bound += (' The recorder holds at most one open chunk (4 MB or 1 s of messages) '
+                      'plus the chunk and message indexes of the file, which grow with it '
+                      '(a few bytes per message).')
+        rows.append(Row(f'{TITLE}: {proc.name} (lockstep run)', peak, base, 'MB',
+                        base / peak if peak else None, GOAL_NODE, growth <= 2.0, bound,
+                        {'rss_samples_mb': rss, 'vmhwm_mb': _mb(proc.vmhwm_kib),
+                         'growth_second_half_mb': growth, 'stop_time_s': stop_time}))
+    peak = _mb(analyze.get('wait4_maxrss_kib') or analyze['maxrss_kib'])
+    lean = _mb(arrays.get('wait4_maxrss_kib') or arrays['maxrss_kib'])
+    array_mb = returned_array_bytes(analyze['samples']) / 2 ** 20
+    imports = lean - array_mb
+    allowed = imports + 2 * array_mb
+    beyond = peak - imports
+    bound = (f"flm analyze of {analyze['samples']} samples: peak {peak:.0f} MB; the arrays it "
+             f'returns take {array_mb:.0f} MB, and imports plus those arrays alone {lean:.0f} MB, '
+             f'so it needs {beyond:.0f} MB beyond its imports, {beyond / array_mb:.0f}x the '
+             'returned arrays: memory proportional to the bag. `analyze_bag` '
+             '(flm_bringup/analysis.py) keeps every BagMessage of the four aligned topics '
+             f"(applied_voltage, voltage_command, reference, controller_state: 4 x {analyze['samples']} "
+             'objects, each with a copy of its CDR bytes) in lists until the scan ends, then '
+             'builds per-stamp dicts of tuples from them; decoding each message to its few '
+             'floats as it is read, into preallocated arrays, would keep it near the arrays\' '
+             f'size. Load average {load0:.1f} -> {load1:.1f}.') if beyond > 2 * array_mb else (
+             f"flm analyze of {analyze['samples']} samples: peak {peak:.0f} MB; the arrays it "
+             f'returns take {array_mb:.0f} MB, imports plus those arrays alone {lean:.0f} MB.')
+    rows.append(Row(f"{TITLE}: flm analyze ({analyze['samples'] // 60000:g}-minute bag)", peak,
+                    lean, 'MB', lean / peak if peak else None, GOAL_ANALYZE, peak <= allowed,
+                    bound, {'analyze': analyze, 'arrays_only': arrays,
+                            'returned_array_mb': array_mb, 'load_average': [load0, load1]}))
+    return rows

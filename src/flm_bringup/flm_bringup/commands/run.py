@@ -1,0 +1,109 @@
+"""``flm run``: plant, controller and recorder as separate processes, then the bag's analysis.
+
+The system of ``ros2 launch flm_bringup flm.launch.py``, for machines without ``ros2 launch``: see
+:mod:`flm_bringup.orchestration` for how the processes are started, watched and stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from datetime import datetime
+from pathlib import Path
+
+from flm_bringup.cli import FlmUsageError
+
+HELP = ('run plant, controller and recorder as separate ROS processes on a private domain, then '
+        'print the analysis of the bag')
+
+
+def add_arguments(parser) -> None:
+    """Add the ``flm run`` options."""
+    parser.add_argument('--controller', choices=('ismc', 'csmc'), default='ismc')
+    parser.add_argument('--disturbance', action='store_true', help="add eq 27's disturbance")
+    parser.add_argument('--duration', type=float, default=30.0, metavar='S',
+                        help='sim seconds to run (the plant stops at t = S), default 30')
+    parser.add_argument('--bag', type=Path, default=None, metavar='PATH',
+                        help='MCAP bag to write (must not exist); default '
+                             'runs/run_<controller>[_disturbance]_<time>.mcap')
+    parser.add_argument('--params', type=Path, default=None, metavar='FILE',
+                        help='parameter YAML (node_name: ros__parameters: ...) applied after the '
+                             "config files, as the launch file's params_file")
+    parser.add_argument('--mode', choices=('lockstep', 'realtime'), default=None,
+                        help='plant stepping (default from the parameter files: lockstep)')
+    parser.add_argument('--json', action='store_true', help='print one JSON object')
+
+
+def default_bag(controller: str, disturbance: bool, now: datetime | None = None) -> Path:
+    """``runs/run_ismc_disturbance_20250101-120000.mcap`` (``runs/`` is where results go)."""
+    stamp = (now or datetime.now()).strftime('%Y%m%d-%H%M%S')
+    return Path('runs') / f"run_{controller}{'_disturbance' if disturbance else ''}_{stamp}.mcap"
+
+
+def analyze(bag: Path):
+    """The bag's run as a result object (:mod:`flm_bringup.analysis`)."""
+    from flm_bringup.analysis import analyze_bag
+
+    return analyze_bag(bag)
+
+
+def print_result(result, outcome, as_json: bool, stream=None) -> None:
+    """Print the metrics of a ROS run like ``flm sim`` does (``--json``: full precision)."""
+    from flm_bringup.metrics import METRIC_NAMES
+
+    stream = stream or sys.stdout
+    settings = result.settings or {}
+    if as_json:
+        print(json.dumps({
+            'controller': result.controller,
+            'disturbance': bool(settings.get('disturbance.enabled', False)),
+            'duration': outcome.sim_time,
+            'rate': settings.get('rate'),
+            'law': settings.get('law'),
+            'preset': settings.get('preset'),
+            'mode': settings.get('mode'),
+            'bag': str(outcome.bag),
+            'samples': int(len(result.time)),
+            'wall_time': outcome.wall_time,
+            'ros_domain_id': outcome.domain_id,
+            **{name: result.metrics[name] for name in METRIC_NAMES},
+        }), file=stream)
+        return
+    print(f"{result.controller}  disturbance={settings.get('disturbance.enabled', False)}  "
+          f"law={settings.get('law')}  preset={settings.get('preset')}  "
+          f"{outcome.sim_time:g} s at {settings.get('rate', 0):g} Hz  "
+          f"mode={settings.get('mode')}  ROS_DOMAIN_ID={outcome.domain_id}", file=stream)
+    print(f'  bag {outcome.bag}: {len(result.time)} samples, {outcome.wall_time:.1f} s wall',
+          file=stream)
+    for name, meaning in METRIC_NAMES.items():
+        print(f'  {name:<16}{result.metrics[name]:>12.6g}   {meaning}', file=stream)
+
+
+def run(args) -> int:
+    """Run ``flm run``."""
+    from flm_bringup.orchestration import ProgressBar, RunSpec, run_system, sample_problems
+
+    if args.params is not None and not args.params.is_file():
+        raise FlmUsageError(f'--params {args.params}: no such file')
+    bag = args.bag if args.bag is not None else default_bag(args.controller, args.disturbance)
+    if bag.suffix != '.mcap':  # the recorder adds it
+        bag = bag.with_name(bag.name + '.mcap')
+    spec = RunSpec(controller=args.controller, duration=args.duration, bag=bag,
+                   disturbance=True if args.disturbance else None, mode=args.mode,
+                   params_file=args.params)
+    bar = ProgressBar()
+    label = f"{args.controller}{' +disturbance' if args.disturbance else ''}"
+    try:
+        outcome = run_system(spec, progress=lambda sim, wall: bar.update(label, sim, spec.duration, wall),
+                             label='flm run')
+    except KeyboardInterrupt:
+        bar.done('flm run: interrupted; every node stopped'
+                 + (f', partial bag kept: {bag}' if bag.exists() else ''))
+        raise
+    bar.done(f'flm run: {spec.duration:g} s of sim in {outcome.wall_time:.1f} s wall; bag {bag}')
+    result = analyze(bag)
+    problems = sample_problems(result, spec.duration)
+    if problems:
+        print(f'flm run: warning: the bag {problems}', file=sys.stderr)
+    print_result(result, outcome, args.json)
+    return 0

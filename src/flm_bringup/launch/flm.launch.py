@@ -1,0 +1,88 @@
+"""Bring up the flexible-link rig: plant, one sliding-mode controller and (optionally) the recorder.
+
+    ros2 launch flm_bringup flm.launch.py                       # I-SMC, no disturbance, lockstep
+    ros2 launch flm_bringup flm.launch.py controller:=csmc disturbance:=true bag:=runs/csmc_d.mcap
+    ros2 launch flm_bringup flm.launch.py params_file:=my_gains.yaml record:=false
+    ros2 launch flm_bringup flm.launch.py --show-args
+
+Each node reads its own file from ``share/flm_bringup/config`` (``plant_node.yaml``,
+``<controller>_node.yaml``, ``recorder.yaml``: the paper's settings), then ``params_file`` (one
+YAML with a ``node_name: ros__parameters:`` section per node to override, or ``/**`` for all), then
+the launch arguments. ``flm run`` starts the same three processes without ``ros2 launch``.
+
+The nodes start together. In lockstep the plant holds t = 0, re-sending its first sample, until
+the controller answers, so the start-up order does not change the run; the recorder, though, may
+join after the first samples were sent. ``flm run`` starts the recorder first and waits for it.
+"""
+
+import os
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.conditions import IfCondition
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
+from launch_ros.actions import Node
+from launch_ros.substitutions import FindPackageShare
+
+#: name -> (default, description, choices or None). A plain literal: tests read it from the AST.
+ARGUMENTS = {
+    'controller': ('ismc', 'sliding-mode law: ismc (integral SMC, eq 26) or csmc (conventional SMC, '
+                   'eq 23)', ['ismc', 'csmc']),
+    'disturbance': ('false', "add the paper's eq 27 disturbance, 0.02 sin(t), to every state "
+                    'derivative', ['true', 'false']),
+    'mode': ('lockstep', 'plant stepping: lockstep (steps once the command for the sample is in; '
+             'deterministic) or realtime (wall-clock timer at the plant rate)', ['lockstep', 'realtime']),
+    'record': ('true', 'start the MCAP recorder (flm_bringup recorder)', ['true', 'false']),
+    'bag': ('', 'path of the MCAP bag the recorder writes (an existing file is never overwritten); '
+            "empty: the recorder's default name", None),
+    'params_file': ('', 'extra parameter YAML applied after the per-node config files, with a '
+                    'node_name: ros__parameters: section per node (or /** for all); empty: none',
+                    None),
+}
+
+
+def _config(name):
+    """A file of share/flm_bringup/config."""
+    return PathJoinSubstitution([FindPackageShare('flm_bringup'), 'config', name])
+
+
+def _nodes(context):
+    # An empty string is not a valid parameter value or file for launch_ros, so the optional
+    # params_file and bag are resolved here and left out when empty.
+    controller = LaunchConfiguration('controller').perform(context)
+    params_file = LaunchConfiguration('params_file').perform(context)
+    bag = LaunchConfiguration('bag').perform(context)
+    extra = []
+    if params_file:
+        params_file = os.path.abspath(os.path.expanduser(params_file))
+        if not os.path.isfile(params_file):
+            raise RuntimeError(f'params_file:={params_file} is not a file')
+        extra = [params_file]
+    recorder_overrides = [{'bag': os.path.abspath(os.path.expanduser(bag))}] if bag else []
+    return [
+        Node(
+            package='flm_plant', executable='plant_node', name='plant_node', output='screen',
+            parameters=[_config('plant_node.yaml'), *extra,
+                        {'mode': LaunchConfiguration('mode'),
+                         'disturbance.enabled': LaunchConfiguration('disturbance')}],
+        ),
+        Node(
+            package='flm_controller', executable=f'{controller}_node', name=f'{controller}_node',
+            output='screen',
+            parameters=[_config(f'{controller}_node.yaml'), *extra],
+        ),
+        Node(
+            package='flm_bringup', executable='recorder', name='recorder', output='screen',
+            condition=IfCondition(LaunchConfiguration('record')),
+            parameters=[_config('recorder.yaml'), *extra, *recorder_overrides],
+        ),
+    ]
+
+
+def generate_launch_description():
+    arguments = [
+        DeclareLaunchArgument(name, default_value=default, description=description,
+                              **({'choices': choices} if choices else {}))
+        for name, (default, description, choices) in ARGUMENTS.items()
+    ]
+    return LaunchDescription([*arguments, OpaqueFunction(function=_nodes)])

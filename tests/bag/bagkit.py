@@ -1,0 +1,164 @@
+"""Helpers of the bag tests: bags written as the ROS graph would write them, and small fixtures.
+
+:func:`write_run_bag` turns an offline :class:`~flm_bringup.simulation.SimulationResult` into the
+bag the recorder writes for the same run through the nodes: per sample ``t_k`` the plant's
+``/clock``, ``flm/joint_states`` and ``flm/measured_joint_states``, the controller's
+``flm/voltage_command``, ``flm/reference`` and ``flm/controller_state``, the plant's
+``flm/applied_voltage``; the final state at ``t_N``; latched ``flm/node_parameters`` snapshots of
+``plant_node`` and the controller node; ``/diagnostics`` from the plant. Options add lockstep
+re-sends (duplicate stamps) and a plant reset.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterEvent
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from flm_bringup.bag import BagWriter
+from flm_bringup.simulation import split_settings
+from flm_controller.laws import CONTROLLER_SPECS
+from flm_controller.references import REFERENCE_SPECS
+from flm_plant.interface import (
+    CONTROLLER_STATE_NAMES,
+    REFERENCE_NAMES,
+    named_values_message,
+    stamp_from_nanoseconds,
+    state_message,
+    voltage_message,
+)
+
+WALL0 = 1_700_000_000_000_000_000  # a wall-clock epoch for log times (ns)
+PERIOD_NS = 1_000_000
+
+
+def snapshot(node: str, values: Mapping[str, object], stamp_ns: int = 0) -> ParameterEvent:
+    """What ``ParameterGuard.publish_snapshot`` sends: every parameter in ``new_parameters``."""
+    event = ParameterEvent(node=node)
+    event.stamp = stamp_from_nanoseconds(stamp_ns)
+    event.new_parameters = [Parameter(name, value=value).to_parameter_msg()
+                            for name, value in sorted(values.items())]
+    return event
+
+
+def plant_parameters(settings: Mapping[str, object], **node) -> dict:
+    """``plant_node``'s parameters for resolved simulation ``settings``."""
+    plant, _, sim = split_settings(settings)
+    values = dict(plant)
+    values.update({'rate': float(sim['rate']), 'mode': 'lockstep', 'command_timeout': 0.5,
+                   'resend_period': 0.2, 'stop_time': float(sim['duration']),
+                   'start_paused': False, 'diagnostics_period': 1.0, 'use_sim_time': False})
+    values.update(node)
+    return values
+
+
+def controller_parameters(settings: Mapping[str, object]) -> dict:
+    """A controller node's parameters for resolved simulation ``settings``."""
+    names = {s.name for s in CONTROLLER_SPECS} | {s.name for s in REFERENCE_SPECS}
+    values = {k: v for k, v in settings.items() if k in names}
+    values.update({'state_topic': 'flm/joint_states', 'use_sim_time': True})
+    return values
+
+
+def diagnostics(stamp_ns: int, **counters) -> DiagnosticArray:
+    """A plant ``/diagnostics`` report with the given counters."""
+    status = DiagnosticStatus(name='plant_node: plant', hardware_id='flm_sim', message='running')
+    status.values = [KeyValue(key=k, value=str(v)) for k, v in counters.items()]
+    array = DiagnosticArray(status=[status])
+    array.header.stamp = stamp_from_nanoseconds(stamp_ns)
+    return array
+
+
+class RunBag:
+    """Writes the messages of runs into one :class:`BagWriter` with increasing log times."""
+
+    def __init__(self, path: Path, namespace: str = '', **writer) -> None:
+        self.writer = BagWriter(path, **writer)
+        self.prefix = namespace.rstrip('/') + '/flm/'
+        self.log_time = WALL0
+        self.counts: dict[str, int] = {}
+
+    def topic(self, name: str) -> str:
+        return name if name.startswith('/') else self.prefix + name
+
+    def write(self, name: str, message, step_ns: int = 10_000) -> None:
+        self.log_time += step_ns
+        topic = self.topic(name)
+        self.writer.write_message(topic, message, self.log_time, self.log_time - 5_000)
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def run(self, result, controller_node: str = '/ismc_node', resend: int = 0,
+            counters: Mapping[str, int] | None = None, plant_values: Mapping | None = None,
+            duplicate_garbage: bool = False) -> None:
+        """Write the messages of one run (``result`` from :func:`simulate`).
+
+        ``resend`` re-sends each state that many times (lockstep re-sends); with
+        ``duplicate_garbage`` each re-send is first preceded by a different message with the same
+        stamp on every aligned topic, which the last, correct one must win over.
+        """
+        settings = result.settings
+        rate = float(settings['rate'])
+        period = round(1e9 / rate)
+        self.write('node_parameters', snapshot('/plant_node', {**plant_parameters(settings),
+                                                               **(plant_values or {})}))
+        self.write('node_parameters', snapshot(controller_node, controller_parameters(settings)))
+        n = len(result.time)
+        for k in range(n + 1):
+            stamp = stamp_from_nanoseconds(k * period)
+            state = result.states[k] if k < n else result.final_state
+            self.write('/clock', Clock(clock=stamp))
+            for _ in range(1 + resend):
+                if duplicate_garbage:
+                    self.write('joint_states', state_message(stamp, [9.0, 9.0, 9.0, 9.0]))
+                self.write('joint_states', state_message(stamp, state))
+                measured = JointState(name=['hub', 'link'], position=[float(state[0]),
+                                                                       float(state[1])])
+                measured.header.stamp = stamp
+                self.write('measured_joint_states', measured)
+            if k == n:
+                break
+            reference = result.reference[k]
+            if duplicate_garbage:
+                self.write('voltage_command', voltage_message(stamp, 99.0))
+                self.write('reference', named_values_message(stamp, REFERENCE_NAMES, [7, 7, 7]))
+            self.write('voltage_command', voltage_message(stamp, result.command[k]))
+            self.write('reference', named_values_message(stamp, REFERENCE_NAMES, reference))
+            self.write('controller_state', named_values_message(
+                stamp, CONTROLLER_STATE_NAMES,
+                [result.error[k], math.nan, 0.0, result.sliding[k], 0.0, 0.0, result.command[k]]))
+            if duplicate_garbage:
+                self.write('applied_voltage', voltage_message(stamp, -99.0))
+            self.write('applied_voltage', voltage_message(stamp, result.voltage[k]))
+            if k % 250 == 0:
+                self.write('/diagnostics', diagnostics(k * period, **(counters or {})))
+        self.write('/diagnostics', diagnostics(n * period, **(counters or {})))
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def write_run_bag(path: Path, result, **options) -> Path:
+    """A complete bag of one run (see :meth:`RunBag.run` for ``options``)."""
+    namespace = options.pop('namespace', '')
+    writer = {k: options.pop(k) for k in ('chunk_size', 'compression') if k in options}
+    bag = RunBag(path, namespace, **writer)
+    bag.run(result, **options)
+    bag.close()
+    return Path(path)
+
+
+def joint_states(count: int, start: int = 0, period_ns: int = PERIOD_NS, skip=()):
+    """JointStates numbered ``start..start+count-1``: ``position[0]`` = number, stamp = number * period."""
+    out = []
+    for k in range(start, start + count):
+        if k in skip:
+            continue
+        msg = state_message(stamp_from_nanoseconds(k * period_ns), [float(k), 0.5 * k, 1.0, -1.0])
+        out.append(msg)
+    return out

@@ -1,0 +1,229 @@
+"""Layer 1: a bag of a run analyses to the offline simulator's samples and metrics, whatever its quirks."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip('rclpy')
+
+import bagkit  # noqa: E402
+
+from flm_bringup import cli  # noqa: E402
+from flm_bringup.analysis import ParameterChange, RunRecord, analyze_bag  # noqa: E402
+from flm_bringup.bag import BagError  # noqa: E402
+from flm_bringup.metrics import METRIC_NAMES, compute_metrics  # noqa: E402
+from flm_bringup.simulation import PAPER_CASES, SimulationResult, simulate  # noqa: E402
+
+DURATION = 0.3
+
+
+@pytest.fixture(scope='module')
+def runs():
+    return {(c, d): simulate(c, {'duration': DURATION, 'disturbance.enabled': d})
+            for c, d, _ in PAPER_CASES}
+
+
+def assert_same_run(record: RunRecord, result: SimulationResult) -> None:
+    assert isinstance(record, SimulationResult)
+    np.testing.assert_allclose(record.time, result.time, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(record.states, result.states)
+    np.testing.assert_array_equal(record.voltage, result.voltage)
+    np.testing.assert_array_equal(record.command, result.command)
+    np.testing.assert_array_equal(record.reference, result.reference)
+    np.testing.assert_array_equal(record.error, result.error)
+    np.testing.assert_array_equal(record.sliding, result.sliding)
+    np.testing.assert_array_equal(record.final_state, result.final_state)
+    for name in METRIC_NAMES:
+        np.testing.assert_allclose(record.metrics[name], result.metrics[name], rtol=1e-12, atol=0,
+                                   err_msg=name)
+
+
+@pytest.mark.parametrize(('controller', 'disturbance'), [c[:2] for c in PAPER_CASES],
+                         ids=[f"{c}-{'disturbed' if d else 'nominal'}" for c, d, _ in PAPER_CASES])
+def test_bag_of_a_run_gives_the_simulators_samples_and_metrics(tmp_path, runs, controller,
+                                                               disturbance):
+    result = runs[(controller, disturbance)]
+    path = bagkit.write_run_bag(tmp_path / 'run.mcap', result, controller_node=f'/{controller}_node')
+    record = analyze_bag(path)
+    assert_same_run(record, result)
+    assert record.controller == controller and record.controller_node == f'/{controller}_node'
+    assert record.disturbance is disturbance
+    assert record.label == f"{controller}, {'disturbance' if disturbance else 'no disturbance'}"
+    assert record.settings['disturbance.enabled'] is disturbance
+    assert record.settings['rate'] == 1000.0 and record.settings['duration'] == DURATION
+    assert record.settings['law'] == 'model' and record.settings['preset'] == 'paper'
+    assert record.settings['switching_gain'] == result.settings['switching_gain']
+    assert set(record.parameters) == {'/plant_node', f'/{controller}_node'}
+    assert (record.missing_samples, record.incomplete_samples, record.runs_in_bag) == (0, 0, 1)
+    assert record.complete and record.warning is None and record.parameter_changes == []
+
+
+def test_resends_are_deduplicated_keeping_the_last(tmp_path, runs):
+    result = runs[('ismc', True)]
+    path = bagkit.write_run_bag(tmp_path / 'resent.mcap', result, resend=2, duplicate_garbage=True)
+    record = analyze_bag(path)
+    assert_same_run(record, result)
+    n = len(result.time)
+    # Per state stamp: 2 re-sends and 3 garbage copies; per answered stamp one garbage copy on
+    # each of voltage_command, reference and applied_voltage.
+    assert record.duplicate_samples == (n + 1) * 5 + n * 3
+
+
+def test_stop_time_zero_uses_every_sample_with_an_applied_voltage(tmp_path, runs):
+    result = runs[('csmc', False)]
+    path = bagkit.write_run_bag(tmp_path / 'forever.mcap', result,
+                                plant_values={'stop_time': 0.0})
+    record = analyze_bag(path)
+    assert_same_run(record, result)  # the state at t_N has no applied voltage: not a sample
+    assert record.incomplete_samples == 1
+
+
+def test_later_stop_time_change_is_applied(tmp_path, runs):
+    result = runs[('ismc', False)]
+    bag = bagkit.RunBag(tmp_path / 'stop.mcap')
+    bag.run(result, plant_values={'stop_time': 0.0})
+    bag.write('node_parameters', bagkit.snapshot('/plant_node', {
+        **bagkit.plant_parameters(result.settings), 'stop_time': 0.1}, stamp_ns=100))
+    bag.close()
+    record = analyze_bag(tmp_path / 'stop.mcap')
+    assert len(record.time) == 100
+    np.testing.assert_array_equal(record.final_state, result.states[100])
+    assert ParameterChange(record.parameter_changes[0].log_time, 100, '/plant_node', 'stop_time',
+                           0.0, 0.1) == record.parameter_changes[0]
+
+
+def test_metrics_from_t0(tmp_path, runs):
+    result = runs[('ismc', True)]
+    path = bagkit.write_run_bag(tmp_path / 't0.mcap', result)
+    record = analyze_bag(path, t0=0.1)
+    keep = result.time >= 0.1 - 1e-12
+    expected = compute_metrics(result.time[keep], result.error[keep], result.voltage[keep],
+                               result.states[keep, 1])
+    for name in METRIC_NAMES:
+        np.testing.assert_allclose(record.metrics[name], expected[name], rtol=1e-12)
+    assert len(record.time) == len(result.time) and record.t0 == 0.1
+    with pytest.raises(BagError, match='leaves no sample'):
+        analyze_bag(path, t0=DURATION)
+
+
+def test_gain_change_is_reported(tmp_path, runs):
+    result = runs[('ismc', False)]
+    bag = bagkit.RunBag(tmp_path / 'gain.mcap')
+    bag.run(result)
+    values = bagkit.controller_parameters(result.settings)
+    bag.write('node_parameters', bagkit.snapshot('/ismc_node', {**values, 'switching_gain': 8.0},
+                                                 stamp_ns=250_000_000))
+    bag.close()
+    record = analyze_bag(tmp_path / 'gain.mcap')
+    assert [(c.node, c.name, c.old, c.new, c.stamp) for c in record.parameter_changes] == [
+        ('/ismc_node', 'switching_gain', 5.0, 8.0, 250_000_000)]
+    assert record.settings['switching_gain'] == 5.0  # the value the run started with
+
+
+def test_plant_reset_starts_a_new_run_and_the_last_is_analysed(tmp_path, runs):
+    first, second = runs[('ismc', True)], runs[('ismc', False)]
+    bag = bagkit.RunBag(tmp_path / 'reset.mcap')
+    bag.run(first)
+    bag.run(second)
+    bag.close()
+    record = analyze_bag(tmp_path / 'reset.mcap')
+    assert record.runs_in_bag == 2
+    assert_same_run(record, second)
+    assert record.disturbance is False
+
+
+def test_counters_come_from_the_plant_and_the_recorder(tmp_path, runs):
+    result = runs[('csmc', True)]
+    bag = bagkit.RunBag(tmp_path / 'counters.mcap')
+    bag.run(result, counters={'watchdog_trips': 2, 'late_commands': 17, 'missing_commands': 1,
+                              'sim_time': 0.3, 'interlock_latched': 'False'})
+    bag.writer.add_metadata('flm_recorder_summary', {'lost_events': 3, 'stamp_gaps': 4})
+    bag.close()
+    record = analyze_bag(tmp_path / 'counters.mcap')
+    assert record.counters['watchdog_trips'] == 2 and record.counters['late_commands'] == 17
+    assert record.counters['missing_commands'] == 1
+    assert record.counters['interlock_latched'] is False
+    assert 'sim_time' not in record.counters
+    assert (record.counters['recorder_lost_events'], record.counters['recorder_stamp_gaps']) == (3, 4)
+
+
+def test_lost_messages_are_counted_not_guessed(tmp_path, runs):
+    result = runs[('ismc', False)]
+    path = tmp_path / 'full.mcap'
+    bagkit.write_run_bag(path, result)
+    from flm_bringup.bag import BagWriter, read_bag
+
+    full = read_bag(path)
+    lossy = tmp_path / 'lossy.mcap'
+    dropped_states = {10, 11, 12}
+    dropped_voltages = {20}
+    with BagWriter(lossy) as writer:
+        for message in full.messages:
+            topic = message.channel.topic
+            stamp_k = None
+            if topic in ('/flm/joint_states', '/flm/applied_voltage'):
+                from flm_bringup.bag import stamp_from_cdr
+                stamp_k = stamp_from_cdr(message.data) // 1_000_000
+            if topic == '/flm/joint_states' and stamp_k in dropped_states:
+                continue
+            if topic == '/flm/applied_voltage' and stamp_k in dropped_voltages:
+                continue
+            channel = writer.channel_id(topic) or writer.add_topic(topic, message.channel.schema_name)
+            writer.write(channel, message.log_time, message.publish_time, message.data)
+    record = analyze_bag(lossy)
+    assert record.missing_samples == 3
+    assert record.incomplete_samples == 1
+    kept = [k for k in range(len(result.time)) if k not in dropped_states | dropped_voltages]
+    np.testing.assert_array_equal(record.states, result.states[kept])
+
+
+def test_namespaced_rig(tmp_path, runs):
+    result = runs[('csmc', False)]
+    path = bagkit.write_run_bag(tmp_path / 'rig2.mcap', result, namespace='/rig2',
+                                controller_node='/rig2/csmc_node')
+    record = analyze_bag(path)
+    assert_same_run(record, result)
+    assert record.controller == 'csmc'
+
+
+def test_flm_analyze_prints_table3_for_the_four_cases(tmp_path, runs, capsys):
+    paths = []
+    for (controller, disturbance), result in runs.items():
+        name = f"{controller}{'_d' if disturbance else ''}.mcap"
+        paths.append(str(bagkit.write_run_bag(tmp_path / name, result,
+                                              controller_node=f'/{controller}_node')))
+    assert cli.main(['analyze', *paths]) == 0
+    out = capsys.readouterr().out
+    assert 'Table 3' in out and 'ros' in out
+    for row in ('C-SMC         without', 'C-SMC         with', 'I-SMC         without',
+                'I-SMC         with'):
+        assert row in out
+    for result in runs.values():
+        assert f"{result.metrics['rms_error']:>10.4f}" in out
+    assert cli.main(['analyze', *paths, '--json', '--plots', str(tmp_path / 'figs')]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert [r['controller'] for r in report['runs']] == [c for c, _ in runs]
+    rows = {(r['controller'], r['disturbance']): r for r in report['table3']['rows']}
+    for (controller, disturbance), result in runs.items():
+        assert rows[(controller, disturbance)]['rms_error'] == result.metrics['rms_error']
+        assert rows[(controller, disturbance)]['paper_rms'] is not None
+    assert report['table3']['horizon'] == DURATION and report['table3']['source'] == 'ros'
+    pngs = sorted(p.name for p in (tmp_path / 'figs').glob('*.png'))
+    assert len(pngs) == 16 and 'ismc_disturbance_tracking.png' in pngs
+    assert len(report['figures']) == 16
+
+
+def test_flm_analyze_one_bag_has_no_table(tmp_path, runs, capsys):
+    path = bagkit.write_run_bag(tmp_path / 'one.mcap', runs[('ismc', False)],
+                                counters={'watchdog_trips': 0, 'late_commands': 0})
+    assert cli.main(['analyze', str(path), '--json']) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report['table3'] is None
+    (run,) = report['runs']
+    assert run['rms_error'] == runs[('ismc', False)].metrics['rms_error']
+    assert run['samples'] == len(runs[('ismc', False)].time)
+    assert run['counters']['watchdog_trips'] == 0
+    assert cli.main(['analyze', str(path), '--t0', '-1']) == 2

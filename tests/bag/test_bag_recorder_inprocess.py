@@ -1,0 +1,243 @@
+"""Layer 2: the Recorder node in a private context, fed by publishers in the same process over DDS."""
+
+from __future__ import annotations
+
+from datetime import datetime
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+import bagkit  # noqa: E402
+from rcl_interfaces.msg import ParameterEvent  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.serialization import deserialize_message  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from flm_bringup.bag import BagError, decode, joint_state_from_cdr, read_bag  # noqa: E402
+from flm_bringup.recorder import (  # noqa: E402
+    Recorder,
+    RecorderConfigError,
+    default_bag_path,
+    split_path,
+)
+from flm_plant.interface import DATA_QOS_DEPTH, stamp_from_nanoseconds  # noqa: E402
+
+DATA_QOS = QoSProfile(depth=DATA_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def make_recorder(ros, path, **settings):
+    settings.setdefault('chunk_interval', 0.2)
+    settings.setdefault('discovery_period', 0.1)
+    return ros.add(Recorder(bag=str(path), context=ros.context, **settings))
+
+
+def wait_matched(ros, *publishers, count=1):
+    ros.spin_until(lambda: all(p.get_subscription_count() >= count for p in publishers), 20,
+                   'the recorder did not subscribe')
+
+
+def numbers(contents, topic):
+    return [joint_state_from_cdr(m.data)[2][0] for m in contents.messages if m.topic == topic]
+
+
+def test_records_published_messages_and_the_latched_configuration(ros_context, tmp_path):
+    ros = ros_context
+    source = ros.node('source')
+    # Published before the recorder exists: only transient local durability brings it in.
+    configuration = source.create_publisher(ParameterEvent, 'flm/node_parameters', LATCHED)
+    configuration.publish(bagkit.snapshot('/plant_node', {'rate': 1000.0,
+                                                          'disturbance.enabled': True}))
+    path = tmp_path / 'run.mcap'
+    recorder = make_recorder(ros, path)
+    states = source.create_publisher(JointState, 'flm/joint_states', DATA_QOS)
+    reference = source.create_publisher(JointState, 'flm/reference', DATA_QOS)
+    wait_matched(ros, states, reference, configuration)
+    published = bagkit.joint_states(300, skip={50, 51, 52})
+    duplicate = bagkit.joint_states(1, start=100)[0]
+    duplicate.position = [100.0, 1.0]
+    for msg in published:
+        states.publish(msg)
+        reference.publish(msg)
+        if msg.position[0] == 100.0:
+            states.publish(duplicate)
+    expected = 2 * len(published) + 1 + 2  # + the duplicate + two configurations
+    ros.spin_until(lambda: recorder.stats.messages >= expected, 30,
+                   lambda: f'{recorder.stats.messages} of {expected} recorded')
+    status = recorder.diagnostic_status()
+    recorder.close()
+
+    contents = read_bag(path)
+    assert contents.complete
+    state_numbers = numbers(contents, '/flm/joint_states')
+    expected_numbers = [m.position[0] for m in published]
+    expected_numbers.insert(expected_numbers.index(100.0) + 1, 100.0)
+    assert state_numbers == expected_numbers
+    assert numbers(contents, '/flm/reference') == [m.position[0] for m in published]
+    events = {e.node: e for e in (decode(m) for m in contents.messages
+                                  if m.topic == '/flm/node_parameters')}
+    assert set(events) == {'/plant_node', '/recorder'}  # the recorder's own configuration too
+    assert {p.name for p in events['/plant_node'].new_parameters} == {'rate', 'disturbance.enabled'}
+    recorder_values = {p.name: p.value for p in events['/recorder'].new_parameters}
+    assert recorder_values['bag'].string_value == str(path)
+    assert recorder_values['chunk_interval'].double_value == 0.2
+    channels = {c.topic: c for c in contents.channels.values()}
+    offers = channels['/flm/node_parameters'].offered_qos_profiles
+    assert len(offers) == 2  # the source's and the recorder's own publisher
+    assert {(o['reliability'], o['durability']) for o in offers} == {('reliable', 'transient_local')}
+    (offer,) = channels['/flm/joint_states'].offered_qos_profiles
+    assert (offer['reliability'], offer['durability']) == ('reliable', 'volatile')
+    for topic in ('/flm/joint_states', '/flm/reference'):
+        messages = [m for m in contents.messages if m.topic == topic]
+        assert all(m.publish_time <= m.log_time for m in messages)
+        assert [m.publish_time for m in messages] == sorted(m.publish_time for m in messages)
+        assert [m.sequence for m in messages] == list(range(1, len(messages) + 1))
+    assert (recorder.stats.stamp_gaps, recorder.stats.duplicate_stamps) == (3, 1)
+    values = {kv.key: kv.value for kv in status.values}
+    assert (values['stamp_gaps'], values['duplicate_stamps']) == ('3', '1')
+    assert status.level == status.WARN
+    summary = dict(contents.metadata)['flm_recorder_summary']
+    assert (summary['stamp_gaps'], summary['lost_events']) == ('3', '0')
+    assert int(summary['messages']) == recorder.stats.messages
+
+
+def test_diagnostics_of_the_recorder_land_in_its_bag(ros_context, tmp_path):
+    ros = ros_context
+    path = tmp_path / 'diag.mcap'
+    recorder = make_recorder(ros, path)
+    ros.spin_until(lambda: recorder.topics_recorded('/diagnostics') >= 1, 20)
+    recorder.close()
+    reports = [decode(m) for m in read_bag(path).messages if m.topic == '/diagnostics']
+    assert reports and reports[0].status[0].name == 'recorder: bag'
+    assert {kv.key for kv in reports[0].status[0].values} >= {'messages', 'lost_events',
+                                                              'stamp_gaps', 'file'}
+
+
+def test_topics_parameter_narrows_the_recording(ros_context, tmp_path):
+    ros = ros_context
+    source = ros.node('source')
+    path = tmp_path / 'narrow.mcap'
+    recorder = make_recorder(ros, path, topics=['flm/joint_states'])
+    states = source.create_publisher(JointState, 'flm/joint_states', DATA_QOS)
+    other = source.create_publisher(JointState, 'flm/reference', DATA_QOS)
+    wait_matched(ros, states)
+    ros.spin_for(0.5)  # discovery would have found flm/reference by now
+    assert other.get_subscription_count() == 0
+    for msg in bagkit.joint_states(20):
+        states.publish(msg)
+        other.publish(msg)
+    ros.spin_until(lambda: recorder.stats.messages >= 20, 20)
+    recorder.close()
+    topics = {m.topic for m in read_bag(path).messages}
+    assert '/flm/joint_states' in topics and '/flm/reference' not in topics
+
+
+def test_split_by_size_gives_self_contained_files(ros_context, tmp_path):
+    ros = ros_context
+    source = ros.node('source')
+    configuration = source.create_publisher(ParameterEvent, 'flm/node_parameters', LATCHED)
+    configuration.publish(bagkit.snapshot('/ismc_node', {'switching_gain': 5.0, 'lambda': 2.0}))
+    path = tmp_path / 'split.mcap'
+    recorder = make_recorder(ros, path, max_size=12_000, chunk_size=4_000)
+    states = source.create_publisher(JointState, 'flm/joint_states', DATA_QOS)
+    wait_matched(ros, states, configuration)
+    ros.spin_until(lambda: recorder.stats.messages >= 1, 20)  # the configuration
+    published = bagkit.joint_states(600)
+    for msg in published:
+        states.publish(msg)
+    ros.spin_until(lambda: recorder.stats.messages >= 601, 30)
+    recorder.close()
+    assert not path.exists()
+    files = recorder.bag_paths
+    assert files[0] == split_path(path, 0) and len(files) >= 3
+    recorded = []
+    for file in files:
+        contents = read_bag(file)
+        assert contents.complete
+        assert any(m.topic == '/flm/node_parameters' for m in contents.messages), file
+        recorded += numbers(contents, '/flm/joint_states')
+    assert recorded == [m.position[0] for m in published]
+
+
+def test_log_time_is_sim_time_under_use_sim_time(ros_context, tmp_path):
+    ros = ros_context
+    source = ros.node('source')
+    clock = source.create_publisher(Clock, '/clock', 10)
+    path = tmp_path / 'sim.mcap'
+    recorder = make_recorder(ros, path, parameter_overrides=[Parameter('use_sim_time', value=True)])
+    states = source.create_publisher(JointState, 'flm/joint_states', DATA_QOS)
+    wait_matched(ros, states)
+    for seconds in (5, 6):
+        ros.spin_until(lambda: clock.get_subscription_count() > 0, 20)
+        clock.publish(Clock(clock=stamp_from_nanoseconds(seconds * 10 ** 9)))
+        ros.spin_until(lambda s=seconds: recorder.get_clock().now().nanoseconds == s * 10 ** 9, 20)
+        states.publish(bagkit.joint_states(1, start=seconds)[0])
+        ros.spin_until(lambda s=seconds: recorder.topics_recorded('/flm/joint_states') >= s - 4, 20)
+    recorder.close()
+    log_times = [m.log_time for m in read_bag(path).messages if m.topic == '/flm/joint_states']
+    assert log_times == [5 * 10 ** 9, 6 * 10 ** 9]
+
+
+def test_existing_bag_is_never_overwritten(ros_context, tmp_path):
+    path = tmp_path / 'exists.mcap'
+    path.write_bytes(b'keep me')
+    with pytest.raises(BagError, match='already exists'):
+        Recorder(bag=str(path), context=ros_context.context)
+    assert path.read_bytes() == b'keep me'
+
+
+def test_bad_parameters_are_refused(ros_context, tmp_path):
+    with pytest.raises(RecorderConfigError, match='compression'):
+        Recorder(bag=str(tmp_path / 'x.mcap'), compression='gzip', context=ros_context.context)
+    with pytest.raises(RecorderConfigError, match='invalid topic name'):
+        Recorder(bag=str(tmp_path / 'x.mcap'), topics=['bad name'], context=ros_context.context)
+    assert not (tmp_path / 'x.mcap').exists()
+
+
+def test_default_bag_names_never_collide(tmp_path):
+    now = datetime(2025, 1, 2, 3, 4, 5)
+    first = default_bag_path(tmp_path, now)
+    assert first == tmp_path / 'flm_20250102-030405.mcap'
+    first.write_bytes(b'')
+    second = default_bag_path(tmp_path, now)
+    assert second == tmp_path / 'flm_20250102-030405_1.mcap'
+
+
+def test_default_bag_goes_to_bags_and_suffix_is_added(ros_context, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    recorder = Recorder(context=ros_context.context)
+    try:
+        assert (tmp_path / recorder.bag_path).parent == tmp_path / 'bags'
+        assert recorder.bag_path.name.startswith('flm_')
+    finally:
+        recorder.destroy_node()
+    recorder = Recorder(bag='named', context=ros_context.context)
+    try:
+        assert recorder.bag_path.name == 'named.mcap'
+    finally:
+        recorder.destroy_node()
+    assert read_bag(tmp_path / 'named.mcap').complete
+
+
+def test_serialized_bytes_are_recorded_unchanged(ros_context, tmp_path):
+    ros = ros_context
+    source = ros.node('source')
+    path = tmp_path / 'bytes.mcap'
+    recorder = make_recorder(ros, path)
+    states = source.create_publisher(JointState, 'flm/joint_states', DATA_QOS)
+    wait_matched(ros, states)
+    msg = bagkit.joint_states(1)[0]
+    msg.name = ['hub', 'link']
+    msg.header.frame_id = 'base'
+    states.publish(msg)
+    ros.spin_until(lambda: recorder.stats.messages >= 1, 20)
+    recorder.close()
+    (recorded,) = [m for m in read_bag(path).messages if m.topic == '/flm/joint_states']
+    # The wire bytes, decoded by rclpy, are what was sent (serialize_message pads differently).
+    assert deserialize_message(recorded.data, JointState) == msg
+    assert recorded.channel.schema_name == 'sensor_msgs/msg/JointState'
+    assert recorded.channel.schema_encoding == 'ros2msg'

@@ -1,0 +1,197 @@
+"""Layer 3: the ``recorder`` executable as a process, fed by a publisher process, stopped by signals.
+
+SIGINT and SIGTERM must leave a complete file with every message; SIGKILL a readable file that lost
+at most the documented bound: the messages received in the last ``chunk_interval`` before the kill
+(plus what the middleware held but the recorder had not taken). The bound is checked on receive
+times with a slack for a machine too busy to run the recorder's timers on time.
+"""
+
+from __future__ import annotations
+
+import io
+import signal
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip('rclpy')
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from mcap.stream_reader import StreamReader  # noqa: E402
+from mcap_ros2.decoder import DecoderFactory  # noqa: E402
+
+from flm_bringup import cli  # noqa: E402
+from flm_bringup.bag import joint_state_from_cdr, read_bag, stamp_from_cdr  # noqa: E402
+
+PUBLISHER = Path(__file__).with_name('publisher.py')
+EXTRA_TOPICS = ('/flm/measured_joint_states', '/flm/voltage_command', '/flm/controller_state',
+                '/flm/observer/joint_states')
+CHUNK_INTERVAL = 0.5
+#: Slack on the SIGKILL bound (s): timers and callbacks late on a loaded CI machine.
+SLACK = 2.0
+
+
+class RecorderWatch:
+    """Follows the recorder's /diagnostics reports: messages written, in total and per topic."""
+
+    def __init__(self, ros):
+        self.messages = 0
+        self.per_topic = {}
+        node = ros.node('recorder_watch')
+        node.create_subscription(DiagnosticArray, '/diagnostics', self._on_report, 50)
+        self.ros = ros
+
+    def _on_report(self, msg):
+        for status in msg.status:
+            if status.name.startswith('recorder'):
+                values = {kv.key: kv.value for kv in status.values}
+                self.messages = int(values['messages'])
+                self.per_topic = {k[len('messages '):]: int(v) for k, v in values.items()
+                                  if k.startswith('messages /')}
+
+    def wait_for(self, count, timeout):
+        self.ros.spin_until(lambda: self.messages >= count, timeout,
+                            lambda: f'the recorder reports {self.messages} of {count} messages')
+
+
+def start_recorder(processes, path, *params):
+    return processes.start('recorder', '--ros-args', '-p', f'bag:={path}',
+                           '-p', f'chunk_interval:={CHUNK_INTERVAL}', *params)
+
+
+def start_publisher(processes, watch, tmp_path, *args):
+    """Start the publisher; let it go once the recorder has a warm-up sample of every topic."""
+    go = tmp_path / 'go'
+    publisher = processes.start(sys.executable, str(PUBLISHER), *args, '--go', str(go),
+                                name='publisher')
+    count = int(args[args.index('--topics') + 1]) if '--topics' in args else 3
+    topics = ['/flm/joint_states', '/flm/applied_voltage', '/flm/reference',
+              *EXTRA_TOPICS[:count - 3]] + (['/clock'] if '--clock' in args else [])
+    watch.ros.spin_until(lambda: all(watch.per_topic.get(t, 0) > 0 for t in topics), 90,
+                         lambda: f'warm-up seen on {sorted(watch.per_topic)}; '
+                                 f'publisher: {publisher.describe()}')
+    go.touch()
+    publisher.wait_for_output('ready', 60)
+    return publisher
+
+
+def numbered(contents, topic='/flm/joint_states'):
+    """The sample numbers recorded on a state-like topic, without the warm-up samples."""
+    numbers = [joint_state_from_cdr(m.data)[2][0] for m in contents.messages if m.topic == topic]
+    return [n for n in numbers if n >= 0]
+
+
+def samples(contents, topic):
+    """Messages of ``topic`` that are not warm-up samples."""
+    out = []
+    for message in contents.messages:
+        if message.topic != topic:
+            continue
+        position = joint_state_from_cdr(message.data)[2] if topic != '/clock' else ()
+        if position[:1] != (-1.0,):
+            out.append(message)
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_signal_finishes_a_complete_bag(processes, ros_context, tmp_path, sig):
+    path = tmp_path / 'run.mcap'
+    watch = RecorderWatch(ros_context)
+    recorder = start_recorder(processes, path)
+    publisher = start_publisher(processes, watch, tmp_path, '--rate', '1000', '--count', '2000')
+    assert publisher.wait(120) == 0
+    watch.wait_for(6000, 60)
+    recorder.send_signal(sig)
+    assert recorder.wait(30) == 0, recorder.describe()
+    contents = read_bag(path)
+    assert contents.complete and contents.warning is None
+    for topic in ('/flm/joint_states', '/flm/applied_voltage', '/flm/reference'):
+        assert len(samples(contents, topic)) == 2000, topic
+    assert numbered(contents) == [float(k) for k in range(2000)]
+    summary = dict(contents.metadata)['flm_recorder_summary']
+    assert (summary['lost_events'], summary['stamp_gaps']) == ('0', '0')
+    assert f'wrote {path}' in recorder.stderr()
+
+
+@pytest.mark.slow
+def test_sigkill_leaves_a_readable_bag_within_the_loss_bound(processes, ros_context, tmp_path,
+                                                            capsys):
+    path = tmp_path / 'killed.mcap'
+    watch = RecorderWatch(ros_context)
+    recorder = start_recorder(processes, path)
+    publisher = start_publisher(processes, watch, tmp_path, '--rate', '1000', '--forever')
+    watch.wait_for(9000, 90)  # 3 s of the three topics at least
+    killed_at = time.time_ns()
+    recorder.send_signal(signal.SIGKILL)
+    assert recorder.wait(10) == -signal.SIGKILL
+    publisher.send_signal(signal.SIGINT)
+    publisher.wait(30)
+
+    contents = read_bag(path)
+    assert not contents.complete and 'truncated' in contents.warning
+    states = numbered(contents)
+    assert states == [float(k) for k in range(len(states))]  # a prefix: no holes
+    assert len(states) > 1000
+    # The bound: what was received more than chunk_interval before the kill is in the file.
+    last_received = max(m.log_time for m in contents.messages)
+    assert (killed_at - last_received) * 1e-9 <= CHUNK_INTERVAL + SLACK
+
+    # An independent reader recovers the same messages and decodes them.
+    decoder = DecoderFactory()
+    schemas, channels, decoded = {}, {}, []
+    try:
+        for record in StreamReader(io.BytesIO(path.read_bytes())).records:
+            kind = type(record).__name__
+            if kind == 'Schema':
+                schemas[record.id] = record
+            elif kind == 'Channel':
+                channels[record.id] = record
+            elif kind == 'Message' and channels[record.channel_id].topic == '/flm/joint_states':
+                channel = channels[record.channel_id]
+                decode = decoder.decoder_for(channel.message_encoding, schemas[channel.schema_id])
+                decoded.append(decode(record.data).position[0])
+    except Exception:  # the torn chunk at the end
+        pass
+    assert [d for d in decoded if d >= 0] == states
+
+    # flm analyze opens it, with the warning, and analyses every whole sample.
+    assert cli.main(['analyze', str(path), '--json']) == 0
+    captured = capsys.readouterr()
+    assert 'flm analyze: warning:' in captured.err and 'truncated' in captured.err
+    assert '"complete": false' in captured.out
+
+
+@pytest.mark.slow
+def test_keeps_up_with_every_flm_topic_at_1_khz(processes, ros_context, tmp_path):
+    """7 flm topics and /clock at 1 kHz (8000 messages/s) for 4 s: nothing lost, nothing out of order."""
+    path = tmp_path / 'load.mcap'
+    watch = RecorderWatch(ros_context)
+    recorder = start_recorder(processes, path)
+    publisher = start_publisher(processes, watch, tmp_path, '--rate', '1000', '--count', '4000',
+                                '--topics', '7', '--clock')
+    assert publisher.wait(180) == 0
+    watch.wait_for(32000, 120)
+    recorder.send_signal(signal.SIGINT)
+    assert recorder.wait(30) == 0
+    contents = read_bag(path)
+    flm = ['/flm/joint_states', '/flm/applied_voltage', '/flm/reference', *EXTRA_TOPICS]
+    for topic in flm:
+        assert len(samples(contents, topic)) == 4000, topic
+    clock = [stamp_from_cdr(m.data) for m in contents.messages if m.topic == '/clock']
+    assert clock[-4000:] == [k * 1_000_000 for k in range(4000)]  # after the warm-up ticks
+    assert numbered(contents) == [float(k) for k in range(4000)]
+    summary = dict(contents.metadata)['flm_recorder_summary']
+    assert (summary['lost_events'], summary['stamp_gaps']) == ('0', '0')
+    print(publisher.stdout().strip())
+
+
+def test_existing_bag_makes_the_recorder_exit_2(processes, tmp_path):
+    path = tmp_path / 'exists.mcap'
+    path.write_bytes(b'keep')
+    recorder = start_recorder(processes, path)
+    assert recorder.wait(60) == 2
+    assert 'already exists' in recorder.stderr() and 'Traceback' not in recorder.stderr()
+    assert path.read_bytes() == b'keep'

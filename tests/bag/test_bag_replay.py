@@ -1,0 +1,158 @@
+"""Replay: the recorded sequence and timing come back onto the graph, /clock included."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+import bagkit  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from flm_bringup.bag import BagError, BagWriter  # noqa: E402
+from flm_bringup.replay import Replay, ReplayConfigError, plan_replay, schedule  # noqa: E402
+from flm_plant.interface import stamp_from_nanoseconds  # noqa: E402
+
+STEP_NS = 20_000_000  # 20 ms between samples in the bag
+COUNT = 40
+
+
+def write_bag(path, count=COUNT, step_ns=STEP_NS):
+    """``count`` samples: /flm/joint_states k, /clock k ms later; plus /rosout-like noise."""
+    with BagWriter(path) as writer:
+        for k, msg in enumerate(bagkit.joint_states(count)):
+            log_time = bagkit.WALL0 + k * step_ns
+            writer.write_message('/clock', Clock(clock=stamp_from_nanoseconds(k * 1_000_000)),
+                                 log_time)
+            writer.write_message('/flm/joint_states', msg, log_time + 1_000_000)
+        writer.write_message('/parameter_events', bagkit.snapshot('/x', {'a': 1.0}), bagkit.WALL0)
+    return path
+
+
+def test_plan_selects_topics_and_offsets(tmp_path):
+    path = write_bag(tmp_path / 'plan.mcap')
+    plan = plan_replay(path)
+    assert set(plan.topics) == {'/clock', '/flm/joint_states'}  # /parameter_events left out
+    assert plan.offsets[:4] == [0, 1_000_000, STEP_NS, STEP_NS + 1_000_000]
+    assert [m.log_time for m in plan.messages] == sorted(m.log_time for m in plan.messages)
+    assert plan.duration == pytest.approx(((COUNT - 1) * STEP_NS + 1_000_000) * 1e-9)
+    only = plan_replay(path, topics=['flm/joint_states'])
+    assert set(only.topics) == {'/flm/joint_states', '/clock'}  # /clock comes along
+    assert set(plan_replay(path, topics=['/flm/joint_states'], clock=False).topics) == {
+        '/flm/joint_states'}
+    assert set(plan_replay(path, topics=['/parameter_events']).topics) == {'/parameter_events',
+                                                                          '/clock'}
+    later = plan_replay(path, start=0.5)
+    assert later.messages[0].log_time == bagkit.WALL0 + 25 * STEP_NS
+    assert later.offsets[0] == 0
+
+
+def test_plan_refuses_what_it_cannot_replay(tmp_path):
+    path = write_bag(tmp_path / 'plan.mcap')
+    with pytest.raises(BagError, match='no topic /nope'):
+        plan_replay(path, topics=['/nope'])
+    with pytest.raises(BagError, match='past the end'):
+        plan_replay(path, start=100.0)
+    with pytest.raises(ReplayConfigError, match='start'):
+        plan_replay(path, start=-1.0)
+
+
+def test_schedule_scales_with_rate():
+    assert schedule([0, 10_000_000, 30_000_000], 1.0) == [0.0, 0.01, 0.03]
+    assert schedule([0, 10_000_000, 30_000_000], 2.0) == [0.0, 0.005, 0.015]
+    with pytest.raises(ReplayConfigError, match='rate'):
+        schedule([0], 0.0)
+
+
+class Listener:
+    """Records (number, source timestamp) of every JointState on /flm/joint_states, and /clock."""
+
+    def __init__(self, ros, name='listener'):
+        self.states, self.clock = [], []
+        node = ros.node(name)
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        node.create_subscription(JointState, '/flm/joint_states', self._on_state, qos)
+        node.create_subscription(Clock, '/clock', self._on_clock, qos)
+        self.node = node
+
+    def _on_state(self, msg, info):
+        self.states.append((msg.position[0], info['source_timestamp']))
+
+    def _on_clock(self, msg):
+        self.clock.append(msg.clock.sec * 10 ** 9 + msg.clock.nanosec)
+
+
+def test_replay_reproduces_sequence_and_timing(ros_context, tmp_path):
+    ros = ros_context
+    path = write_bag(tmp_path / 'replay.mcap')
+    listener = Listener(ros)
+    sim_node = ros.node('sim_time_node', parameter_overrides=[
+        rclpy.parameter.Parameter('use_sim_time', value=True)])
+    plan = plan_replay(path)
+    # Matched before the first message goes out.
+    replay = ros.add(Replay(plan=plan, rate=2.0, autostart=False, context=ros.context))
+    ros.spin_until(replay.matched, 20)
+    started = time.time_ns()
+    replay.start()
+    ros.spin_until(lambda: replay.done and len(listener.states) == COUNT, 30,
+                   lambda: f'{len(listener.states)} of {COUNT} received')
+    ros.spin_for(0.2)
+    assert [k for k, _ in listener.states] == [float(k) for k in range(COUNT)]
+    assert listener.clock == [k * 1_000_000 for k in range(COUNT)]
+    assert sim_node.get_clock().now().nanoseconds == (COUNT - 1) * 1_000_000
+    # Never early: each message leaves at least its recorded offset (halved by rate 2) after the
+    # playback started (1 ms of slack between the monotonic and the system clock).
+    due = [offset / 2 for offset, m in zip(plan.offsets, plan.messages)
+           if m.topic == '/flm/joint_states']
+    for k, (_, sent) in enumerate(listener.states):
+        assert sent - started >= due[k] - 1_000_000, k
+    assert replay.published == 2 * COUNT and replay.loops == 1
+
+
+def test_loop_starts_over(ros_context, tmp_path):
+    ros = ros_context
+    path = write_bag(tmp_path / 'loop.mcap', count=10, step_ns=1_000_000)
+    listener = Listener(ros)
+    replay = ros.add(Replay(plan=plan_replay(path, topics=['/flm/joint_states'], clock=False),
+                            loop=True, context=ros.context))
+    ros.spin_until(replay.matched, 20)
+    ros.spin_until(lambda: len(listener.states) >= 35, 30)
+    numbers = [k for k, _ in listener.states]
+    assert replay.loops >= 2 and not replay.done
+    # The listener may have matched during the first pass; from the next start on, 0..9 repeat.
+    start = numbers.index(0.0, 1)
+    assert numbers[start:start + 20] == [float(k) for k in range(10)] * 2
+
+
+def test_replay_executable_feeds_a_subscriber(processes, ros_context, tmp_path):
+    ros = ros_context
+    path = write_bag(tmp_path / 'proc.mcap', count=200, step_ns=5_000_000)
+    listener = Listener(ros)
+    # The listener exists first and the replay waits 3 s for it to match; should discovery take
+    # longer still, the head is lost, so the test asks for an in-order tail that ends the run.
+    replay = processes.start('replay', '--ros-args', '-p', f'bag:={path}', '-p', 'rate:=1.0',
+                             '-p', 'delay:=3.0')
+    ros.spin_until(lambda: replay.returncode is not None, 60)
+    assert replay.returncode == 0, replay.describe()
+    ros.spin_for(0.3)
+    numbers = [k for k, _ in listener.states]
+    assert numbers and numbers == [float(k) for k in range(int(numbers[0]), 200)]
+    assert 'replay finished: 400 messages published' in replay.stderr()
+
+
+def test_flm_replay_command(processes, ros_context, tmp_path):
+    ros = ros_context
+    path = write_bag(tmp_path / 'cli.mcap', count=100, step_ns=5_000_000)
+    listener = Listener(ros)
+    flm = processes.start('flm', 'replay', str(path), '--rate', '2', '--topics', 'flm/joint_states',
+                          '--delay', '3.0')
+    ros.spin_until(lambda: flm.returncode is not None, 60)
+    assert flm.returncode == 0, flm.describe()
+    ros.spin_for(0.3)
+    numbers = [k for k, _ in listener.states]
+    assert numbers and numbers == [float(k) for k in range(int(numbers[0]), 100)]
+    assert 'flm replay: 200 messages on /clock, /flm/joint_states' in flm.stderr()

@@ -1,0 +1,132 @@
+"""Layer 3: a lockstep run of the real nodes, recorded and analysed, is the offline simulation.
+
+recorder, plant_node (paused at t = 0) and a controller run as processes; once the recorder and the
+controller are on the graph the plant is resumed through its ``flm/pause`` service, stops stepping
+at ``stop_time``, and the bag's analysis must give the offline simulator's samples and metrics.
+"""
+
+from __future__ import annotations
+
+import signal
+
+import numpy as np
+import pytest
+
+pytest.importorskip('rclpy')
+pytest.importorskip('flm_plant.plant_node', reason="the lead's plant_node is not importable yet")
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from std_srvs.srv import SetBool  # noqa: E402
+
+from flm_bringup import cli  # noqa: E402
+from flm_bringup.analysis import analyze_bag  # noqa: E402
+from flm_bringup.metrics import METRIC_NAMES  # noqa: E402
+from flm_bringup.simulation import simulate  # noqa: E402
+
+STOP_TIME = 1.0
+
+
+class Graph:
+    """The test's view of the run: sim time from /clock, the recorder's message count."""
+
+    def __init__(self, ros):
+        self.ros = ros
+        self.node = ros.node('lockstep_driver')
+        self.sim_ns = 0
+        self.recorded = []
+        latest = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.node.create_subscription(Clock, '/clock', self._on_clock, latest)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_report, 50)
+        self.pause = self.node.create_client(SetBool, '/flm/pause')
+
+    def _on_clock(self, msg):
+        self.sim_ns = max(self.sim_ns, msg.clock.sec * 10 ** 9 + msg.clock.nanosec)
+
+    def _on_report(self, msg):
+        for status in msg.status:
+            if status.name.startswith('recorder'):
+                values = {kv.key: kv.value for kv in status.values}
+                self.recorded.append(int(values['messages']))
+
+    def subscribed(self, node, topic):
+        return any(i.node_name == node for i in self.node.get_subscriptions_info_by_topic(topic))
+
+    def publishes(self, node, topic):
+        return any(i.node_name == node for i in self.node.get_publishers_info_by_topic(topic))
+
+    def resume(self):
+        assert self.pause.wait_for_service(timeout_sec=60), 'no flm/pause service'
+        future = self.pause.call_async(SetBool.Request(data=False))
+        self.ros.spin_until(future.done, 60, 'flm/pause did not answer')
+        assert future.result().success
+
+    def recorder_settled(self):
+        """Two consecutive recorder reports (1 s apart) within a few messages.
+
+        Only the idle graph's /diagnostics and /rosout still arrive: nothing of the run is in flight.
+        """
+        return len(self.recorded) >= 2 and self.recorded[-1] - self.recorded[-2] < 20
+
+
+def alive(*processes):
+    """True; fails the test at once, with the process's output, if one of them has exited."""
+    for process in processes:
+        assert process.running, process.describe()
+    return True
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(('controller', 'disturbance'), [('ismc', False), ('csmc', True)],
+                         ids=['ismc-nominal', 'csmc-disturbed'])
+def test_recorded_lockstep_run_is_the_offline_simulation(processes, ros_context, tmp_path, capsys,
+                                                         controller, disturbance):
+    graph = Graph(ros_context)
+    path = tmp_path / 'lockstep.mcap'
+    recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={path}')
+    ros_context.spin_until(lambda: alive(recorder)
+                           and graph.subscribed('recorder', '/flm/joint_states')
+                           and graph.subscribed('recorder', '/flm/voltage_command'), 60,
+                           'the recorder did not subscribe')
+    plant = processes.start('plant_node', '--ros-args', '-p', f'stop_time:={STOP_TIME}',
+                            '-p', 'start_paused:=true',
+                            '-p', f"disturbance.enabled:={'true' if disturbance else 'false'}")
+    node = f'{controller}_node'
+    control = processes.start(node)
+    ros_context.spin_until(
+        lambda: alive(recorder, plant, control)
+        and graph.publishes('plant_node', '/flm/joint_states')
+        and graph.subscribed(node, '/flm/joint_states')
+        and graph.publishes(node, '/flm/voltage_command')
+        and graph.publishes(node, '/flm/reference'), 60, 'the nodes did not come up')
+    ros_context.spin_for(1.0)  # the endpoints we see have seen each other by now
+    graph.resume()
+    ros_context.spin_until(lambda: alive(recorder, plant, control)
+                           and graph.sim_ns >= round(STOP_TIME * 1e9), 600,
+                           lambda: f'sim time {graph.sim_ns * 1e-9:.3f} s')
+    graph.recorded.clear()
+    ros_context.spin_until(graph.recorder_settled, 60, 'the recorder kept receiving')
+    for process in (control, plant):
+        process.send_signal(signal.SIGINT)
+        assert process.wait(30) == 0, process.describe()
+    recorder.send_signal(signal.SIGINT)
+    assert recorder.wait(30) == 0, recorder.describe()
+
+    record = analyze_bag(path)
+    result = simulate(controller, {'duration': STOP_TIME, 'disturbance.enabled': disturbance})
+    assert record.complete and record.controller == controller
+    assert record.disturbance is disturbance and record.settings['mode'] == 'lockstep'
+    assert (record.missing_samples, record.incomplete_samples) == (0, 0)
+    assert record.counters['watchdog_trips'] == 0
+    np.testing.assert_allclose(record.time, result.time, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(record.states, result.states, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(record.voltage, result.voltage, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(record.final_state, result.final_state, rtol=1e-9, atol=1e-12)
+    for name in METRIC_NAMES:
+        np.testing.assert_allclose(record.metrics[name], result.metrics[name], rtol=1e-9,
+                                   err_msg=name)
+    assert cli.main(['analyze', str(path), '--plots', str(tmp_path / 'figures')]) == 0
+    out = capsys.readouterr().out
+    assert f"{result.metrics['rms_error']:>12.6g}" in out
+    assert len(list((tmp_path / 'figures').glob('*.png'))) == 4

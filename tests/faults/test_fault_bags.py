@@ -1,0 +1,194 @@
+"""Fault: bad bag files given to ``flm analyze`` and ``flm replay``.
+
+A real bag (``flm run``: plant, controller and recorder as processes) is cut at random offsets, has
+single bytes flipped at random offsets, and is joined by files that are empty, not MCAP, MCAP of
+another program, a directory, or missing. Promise: each command exits 2 with one line saying what is
+wrong, or (a truncated bag: what a killed recorder leaves) reads the whole chunks and says so in one
+warning line; never a traceback, never a hang. Every byte of our bags is under a CRC, so a flipped
+byte is always refused. Replaying a file whose log times span months announces it and stops on
+SIGINT.
+
+The bulk of the cases run in-process through ``flm_bringup.cli.main`` (fast); one case of each kind
+runs as the real ``flm`` process, several at once, with a timeout. The recorder's own file-format
+tests (tests/bag) cover writing; these cover what the commands do with a hostile file.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rosutil
+
+from flm_bringup.cli import main as flm_main
+
+pytestmark = pytest.mark.slow
+
+MAGIC = b'\x89MCAP0\r\n'
+TIMEOUT = 90.0  # s per real process: far above what a working command needs
+
+
+@pytest.fixture(scope='module')
+def real_bag(tmp_path_factory) -> Path:
+    """A bag of a short real run: recorder, plant and controller as processes (``flm run``)."""
+    path = tmp_path_factory.mktemp('bags') / 'run.mcap'
+    result = rosutil.run_script('flm', 'run', '--duration', '0.2', '--bag', path, timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    return path
+
+
+def _foreign_json(path: Path) -> Path:
+    from mcap.writer import Writer
+
+    with open(path, 'wb') as stream:
+        writer = Writer(stream)
+        writer.start(profile='', library='another-program 1.0')
+        schema = writer.register_schema(name='Pose', encoding='jsonschema',
+                                        data=json.dumps({'type': 'object'}).encode())
+        channel = writer.register_channel(topic='/pose', message_encoding='json', schema_id=schema)
+        for i in range(50):
+            writer.add_message(channel_id=channel, log_time=i * 10**7, publish_time=i * 10**7,
+                               data=json.dumps({'x': i}).encode())
+        writer.finish()
+    return path
+
+
+def _foreign_ros2(path: Path, topic: str = '/chatter', span_s: float = 0.5) -> Path:
+    """A ROS 2 MCAP written by mcap-ros2-support (another program), std_msgs/String on *topic*."""
+    from mcap_ros2.writer import Writer
+
+    with open(path, 'wb') as stream:
+        writer = Writer(stream)
+        schema = writer.register_msgdef('std_msgs/msg/String', 'string data')
+        for i in range(10):
+            t = round(i * span_s / 9 * 1e9)
+            writer.write_message(topic, schema, {'data': f'message {i}'}, log_time=t, publish_time=t)
+        writer.finish()
+    return path
+
+
+def _cases(real_bag: Path, where: Path) -> dict[str, tuple[Path, str]]:
+    """``{name: (file, kind)}``; kind is what the file is: truncated, flipped, or bad."""
+    data = real_bag.read_bytes()
+    rng = np.random.default_rng(20240611)
+    cases: dict[str, tuple[Path, str]] = {}
+
+    def add(name: str, content: bytes | None, kind: str) -> None:
+        path = where / f'{name}.mcap'
+        if content is not None:
+            path.write_bytes(content)
+        cases[name] = (path, kind)
+
+    add('empty', b'', 'bad')
+    add('text', b'this is not a bag\n', 'bad')
+    add('random', rng.integers(0, 256, 4096, dtype=np.uint8).tobytes(), 'bad')
+    add('magic_only', MAGIC, 'bad')
+    add('magic_then_garbage', MAGIC + rng.integers(0, 256, 4096, dtype=np.uint8).tobytes(), 'bad')
+    add('header_only', data[:64], 'bad')
+    cases['foreign_json'] = (_foreign_json(where / 'foreign_json.mcap'), 'bad')
+    cases['foreign_ros2'] = (_foreign_ros2(where / 'foreign_ros2.mcap'), 'foreign_ros2')
+    (where / 'a_directory.mcap').mkdir()
+    cases['directory'] = (where / 'a_directory.mcap', 'bad')
+    cases['missing'] = (where / 'missing.mcap', 'bad')
+    offsets = sorted({1, 4, 8, 9, 20, 100, len(data) // 2, len(data) - 1,
+                      *rng.integers(9, len(data) - 1, 30).tolist()})
+    for offset in offsets:
+        add(f'truncated_at_{offset}', data[:offset], 'truncated')
+    for offset in sorted(rng.choice(len(data), 40, replace=False).tolist()) + [0, 7, len(data) - 1]:
+        flipped = bytearray(data)
+        flipped[offset] ^= int(rng.integers(1, 256))
+        add(f'flipped_at_{offset}', bytes(flipped), 'flipped')
+    return cases
+
+
+def _check_outcome(command: str, name: str, kind: str, status: int, stdout: str, stderr: str) -> None:
+    label = f'flm {command} on {name}'
+    assert 'Traceback' not in stdout + stderr, f'{label}: traceback\n{stderr}'
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    if status == 2:
+        errors = [line for line in lines if line.startswith(f'flm {command}: error: ')]
+        assert len(errors) == 1 and len(lines) == 1, f'{label}: not one error line\n{stderr}'
+        assert len(errors[0]) > len(f'flm {command}: error: ') + 10, f'{label}: says nothing'
+        return
+    assert status == 0, f'{label}: exit status {status}\n{stdout}\n{stderr}'
+    # Success is for files that hold something valid: a cut bag's whole chunks, or (replay, a
+    # generic tool) another program's ROS 2 bag. A flipped byte never passes.
+    assert kind in ('truncated', 'foreign_ros2') and not (command == 'analyze' and kind == 'foreign_ros2'), \
+        f'{label}: accepted a {kind} file\n{stdout}\n{stderr}'
+    if kind == 'truncated':
+        warnings = [line for line in lines if line.startswith(f'flm {command}: warning: ')]
+        assert len(warnings) == 1 and 'truncated' in warnings[0], f'{label}: no truncation warning\n{stderr}'
+
+
+@pytest.mark.timeout(300)
+def test_analyze_refuses_or_recovers_every_damaged_bag(real_bag, tmp_path, capsys):
+    cases = _cases(real_bag, tmp_path)
+    refused = recovered = 0
+    for name, (path, kind) in cases.items():
+        status = flm_main(['analyze', str(path)])
+        captured = capsys.readouterr()
+        _check_outcome('analyze', name, kind, status, captured.out, captured.err)
+        refused += status == 2
+        recovered += status == 0
+    assert recovered >= 10, 'most cuts after the first chunk leave something to analyse'
+    assert refused >= 50
+
+
+@pytest.mark.timeout(300)
+def test_replay_refuses_every_damaged_bag_before_touching_ros(real_bag, tmp_path, capsys):
+    """What replay must refuse it refuses while reading the bag, before rclpy is even initialised."""
+    from flm_bringup.replay import plan_replay
+
+    for name, (path, kind) in _cases(real_bag, tmp_path).items():
+        if kind in ('truncated', 'foreign_ros2'):
+            try:
+                plan = plan_replay(path, None, 0.0)
+            except Exception as error:
+                assert type(error).__name__ == 'BagError', f'{name}: {error!r}'
+            else:
+                assert plan.messages, f'{name}: a plan with nothing to replay'
+            continue
+        status = flm_main(['replay', '--rate', '1000', str(path)])
+        captured = capsys.readouterr()
+        assert status == 2, f'flm replay on {name} ({kind}) exited {status}\n{captured.err}'
+        _check_outcome('replay', name, kind, status, captured.out, captured.err)
+
+
+def test_real_processes_print_one_line_and_never_hang(real_bag, tmp_path, ros_domain):
+    cases = _cases(real_bag, tmp_path)
+    chosen = ['empty', 'random', 'foreign_json', 'missing', next(n for n in cases if n.startswith('flipped')),
+              f'truncated_at_{real_bag.stat().st_size // 2}']
+    runs = [(command, name) for name in chosen for command in ('analyze', 'replay')]
+
+    def run(command_and_name):
+        command, name = command_and_name
+        path, _ = cases[name]
+        extra = ['--rate', '1000'] if command == 'replay' else []
+        try:
+            return rosutil.run_script('flm', command, *extra, path, env=ros_domain, timeout=TIMEOUT)
+        except subprocess.TimeoutExpired:
+            return None
+
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        results = list(pool.map(run, runs))
+    for (command, name), result in zip(runs, results):
+        assert result is not None, f'flm {command} {name}: still running after {TIMEOUT:g} s (a hang)'
+        _check_outcome(command, name, cases[name][1], result.returncode, result.stdout, result.stderr)
+
+
+def test_replay_of_a_bag_spanning_months_says_so_and_stops_on_sigint(tmp_path, processes):
+    path = _foreign_ros2(tmp_path / 'months.mcap', '/flm/chatter', span_s=1.0e7)
+    replay = processes.start('flm', 'replay', path)
+    replay.wait_for_output(r'10 messages on /flm/chatter \(10000000\.000 s at rate 1\)', timeout=60)
+    time.sleep(1.0)
+    assert replay.running
+    replay.send_signal(signal.SIGINT)
+    status = replay.wait(timeout=20)
+    assert status in (0, 130, -signal.SIGINT), replay.output()
+    assert 'Traceback' not in replay.output()

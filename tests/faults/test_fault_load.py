@@ -1,0 +1,110 @@
+"""Fault: both cores busy with other work while the loop runs.
+
+Promise: in lockstep the results do not depend on the machine's load (the plant waits for each
+command), so a run under load is sample for sample the idle run; in real time the plant cannot wait,
+and every sample that did not get the command computed for it is counted on /diagnostics (late:
+the previous sample's command was applied; missing: an older one or none; watchdog: 0 V), never
+silently.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+import pytest
+from faultkit import (
+    PLANT_STATUS,
+    Probe,
+    assert_grid,
+    busy_loop_code,
+    classify_realtime,
+    offline_loop,
+    start_controller,
+    start_plant,
+)
+from std_srvs.srv import SetBool
+
+pytestmark = pytest.mark.slow
+
+BUSY_SECONDS = 120.0  # upper bound only: the processes are stopped when the test ends
+
+
+def _load_both_cores(processes) -> list:
+    workers = [processes.start(sys.executable, '-c', busy_loop_code(BUSY_SECONDS), name=f'busy{i}')
+               for i in range(max(2, os.cpu_count() or 2))]
+    return workers
+
+
+def _lockstep_run(probe, processes, duration):
+    probe['joint_states'].clear()
+    probe['applied_voltage'].clear()
+    # Identical whatever the load as long as no answer takes longer than command_timeout (then
+    # the watchdog trips, counted and reported: a stalled controller is a failed controller).
+    plant = start_plant(processes, stop_time=duration, command_timeout=5.0)
+    controller = start_controller(processes, 'ismc')
+    stop_ns = round(duration * 1e9)
+    probe.wait_sim_time(duration, timeout=180)
+    probe.wait(lambda: probe['applied_voltage'].newest >= stop_ns - 1_000_000, timeout=30)
+    states = probe['joint_states'].states(hi=stop_ns + 1)
+    applied = probe['applied_voltage'].series('effort', hi=stop_ns)
+    controller.stop()
+    plant.stop()
+    return states, applied
+
+
+def test_lockstep_under_cpu_load_is_identical_to_the_idle_run(ros_context, processes):
+    duration = 0.15
+    probe = Probe(ros_context, topics=('joint_states', 'applied_voltage'))
+    (idle_stamps, idle_states), (_, idle_applied) = _lockstep_run(probe, processes, duration)
+    workers = _load_both_cores(processes)
+    (busy_stamps, busy_states), (_, busy_applied) = _lockstep_run(probe, processes, duration)
+    assert all(w.running for w in workers), 'the load must last the whole loaded run'
+
+    assert_grid(idle_stamps)
+    np.testing.assert_array_equal(busy_stamps, idle_stamps)
+    np.testing.assert_array_equal(busy_states, idle_states)
+    np.testing.assert_array_equal(busy_applied, idle_applied)
+    # And both are the offline loop, so "identical" is not "identically wrong".
+    expected = offline_loop('ismc', round(duration * 1000))
+    np.testing.assert_array_equal(idle_states[:-1], expected['states'])
+    np.testing.assert_array_equal(idle_applied, expected['applied'])
+
+
+def test_realtime_under_cpu_load_counts_every_sample_without_its_command(ros_context, processes):
+    rate = 500.0
+    period = round(1e9 / rate)
+    duration = 1.0
+    samples = round(duration * rate)
+    probe = Probe(ros_context)
+    start_plant(processes, mode='realtime', rate=rate, stop_time=duration, start_paused=True,
+                diagnostics_period=0.2)
+    start_controller(processes, 'ismc', diagnostics_period=0.2)
+    # Connected both ways before the clock starts: the controller hears the states, the plant
+    # hears the controller (and the probe hears both).
+    probe.wait_subscribers('flm/joint_states', 2, timeout=60)
+    probe.wait_subscribers('flm/voltage_command', 2, timeout=60)
+    probe.wait_publishers('flm/voltage_command', 1, timeout=60)
+    workers = _load_both_cores(processes)
+    response = probe.call(probe.node.create_client(SetBool, 'flm/pause'), SetBool.Request(data=False))
+    assert response.success
+    stop_ns = round(duration * 1e9)
+    probe.wait_sim_time(duration, timeout=120)
+    probe.wait(lambda: probe['applied_voltage'].newest >= stop_ns - period, timeout=30)
+    status = probe.fresh_status(PLANT_STATUS, timeout=20)
+    assert all(w.running for w in workers)
+
+    applied_stamps, applied = probe['applied_voltage'].series('effort', hi=stop_ns)
+    np.testing.assert_array_equal(applied_stamps, np.arange(samples, dtype=np.int64) * period)
+    command_at = {k: m.effort[0] for k, m in probe['voltage_command'].by_stamp.items()}
+    counts = classify_realtime(applied_stamps, applied, command_at, period)
+    late, other = counts['late'], counts['other']
+    assert late + other > 0, 'two busy cores and a 500 Hz Python loop: some commands must be late'
+    assert status['late_commands'] == late
+    assert status['missing_commands'] + status['watchdog_samples'] == other
+    assert sum(counts.values()) == samples
+    # Not only counted: the status level says so too (a monitor may show nothing else).
+    warnings = [h for h in probe.status_history if h[1] == PLANT_STATUS and h[2] == 1
+                and ('late commands' in h[3] or 'missing commands' in h[3])]
+    assert warnings, 'late or missing commands must raise the plant status to WARN'

@@ -1,0 +1,76 @@
+"""Fault: the plant goes back to t = 0 under a running controller (flm/reset, or the plant process
+killed and started again).
+
+Promise: the controller notices the jump back in time, clears its integral and switching state, and
+the run after the reset is sample for sample the run of a fresh plant with a fresh controller: the
+integral starts again at 0 and nothing accumulated before (or while the plant was away) winds it up.
+"""
+
+from __future__ import annotations
+
+import signal
+
+import numpy as np
+import pytest
+from faultkit import ISMC_STATUS, Probe, StampLog, assert_grid, offline_loop, start_controller, start_plant
+from std_srvs.srv import Trigger
+
+pytestmark = pytest.mark.slow
+
+DURATION = 0.3  # s of sim time per run
+DURATION_NS = round(DURATION * 1e9)
+
+
+def _second_run(log: StampLog, mark: int) -> StampLog | None:
+    """The messages from the first stamp-0 message after arrival *mark* on (the run after the reset)."""
+    for index in range(mark, len(log.arrivals)):
+        if log.arrivals[index][0] == 0:
+            return log.since(index)
+    return None
+
+
+@pytest.mark.parametrize('how', ['reset_service', 'plant_sigkill_and_restart'])
+def test_plant_reset_restarts_the_controller_integral(ros_context, processes, how):
+    probe = Probe(ros_context)
+    plant = start_plant(processes, stop_time=DURATION, diagnostics_period=0.2)
+    start_controller(processes, 'ismc', diagnostics_period=0.2)
+    probe.wait_sim_time(DURATION / 2, timeout=120, key='controller_state')
+    _, integral = probe['controller_state'].named('error_integral')
+    assert abs(integral[-1]) > 1e-3, 'the integral must be well away from 0 before the reset'
+
+    marks = {key: len(log.arrivals) for key, log in probe.logs.items()}
+    if how == 'reset_service':
+        response = probe.call(probe.node.create_client(Trigger, 'flm/reset'), Trigger.Request())
+        assert response.success, response.message
+    else:
+        plant.send_signal(signal.SIGKILL)
+        plant.wait(timeout=10)
+        # Paused until the probe hears the new plant, so it sees its first sample (t = 0) too.
+        known = probe.publisher_gids('flm/joint_states')
+        start_plant(processes, stop_time=DURATION, diagnostics_period=0.2, start_paused=True)
+        probe.wait(lambda: probe.publisher_gids('flm/joint_states') - known, timeout=60,
+                   message='the new plant does not show up on the graph')
+        ros_context.spin_for(1.0)
+        probe.set_paused(False)
+
+    def finished():
+        run = _second_run(probe['controller_state'], marks['controller_state'])
+        return run is not None and run.newest >= DURATION_NS
+
+    probe.wait(finished, timeout=120, message='the run after the reset did not reach its stop time')
+    states_log = _second_run(probe['joint_states'], marks['joint_states'])
+    internals = _second_run(probe['controller_state'], marks['controller_state'])
+
+    expected = offline_loop('ismc', round(DURATION * 1000))
+    stamps, states = states_log.states(hi=DURATION_NS)
+    assert_grid(stamps)
+    np.testing.assert_array_equal(states, expected['states'])
+    np.testing.assert_array_equal(states_log.states(lo=DURATION_NS)[1][0], expected['final_state'])
+    integral_stamps, integral = internals.named('error_integral', hi=DURATION_NS)
+    assert_grid(integral_stamps)
+    assert integral[0] == 0.0
+    np.testing.assert_array_equal(integral, expected['error_integral'])
+    np.testing.assert_array_equal(internals.named('error', hi=DURATION_NS)[1], expected['error'])
+
+    status = probe.fresh_status(ISMC_STATUS, timeout=10)
+    assert status['resets'] == 1
