@@ -11,7 +11,10 @@ plant_node:
     preset: paper
     rate: 1000.0                # Hz: the plant's sample rate (ZOH period 1 ms)
     mode: lockstep              # step only when the command for the current sample is in
-    command_timeout: 0.5        # wall s without a valid command -> 0 V (watchdog)
+    # wall s without a valid command -> 0 V (watchdog). Generous for experiments: in lockstep a
+    # trip means coasting at 0 V, so an overloaded machine must not trip it (seen at load 20 on
+    # 2 cores with 0.5 s). On a real-time rig use 0.05-0.5.
+    command_timeout: 2.0
     resend_period: 0.2          # lockstep: re-send the waiting sample after this long (wall s)
     stop_time: 0.0              # sim s; 0 = run until shut down
     start_paused: false
