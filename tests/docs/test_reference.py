@@ -24,3 +24,11 @@ def test_every_declared_parameter_is_documented():
     text = (ROOT / 'docs' / 'reference.md').read_text()
     for spec in list(plant_node_specs('paper')) + list(CONTROLLER_SPECS):
         assert f'`{spec.name}`' in text
+
+
+def test_readme_carries_the_generated_reference():
+    from flm_bringup.reference import with_readme_section
+
+    readme = (ROOT / 'README.md').read_text()
+    assert readme == with_readme_section(readme), (
+        'README.md reference section is stale: run `.venv/bin/python -m flm_bringup.reference --readme`')

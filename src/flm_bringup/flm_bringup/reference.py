@@ -13,7 +13,8 @@ import importlib
 from flm_plant.interface import TOPICS
 from flm_plant.parameters import ParameterSpec, SpecTable
 
-__all__ = ['TOPIC_ROWS', 'topic_table', 'parameter_table', 'node_spec_tables', 'render']
+__all__ = ['TOPIC_ROWS', 'topic_table', 'parameter_table', 'node_spec_tables', 'render',
+           'readme_section', 'with_readme_section']
 
 _DATA_QOS = 'reliable, volatile, keep last 1000'
 
@@ -110,6 +111,19 @@ def node_spec_tables() -> list[tuple[str, SpecTable]]:
     return tables
 
 
+def descriptor_table(parameters) -> str:
+    """Markdown table of a ``{name: (default, ParameterDescriptor)}`` mapping (recorder, replay)."""
+    lines = ['| parameter | default | meaning | live |', '|---|---|---|---|']
+    for name, (default, descriptor) in parameters.items():
+        if hasattr(default, 'name') and not isinstance(default, str):  # declared by type only
+            shown = 'unset'
+        else:
+            shown = default if isinstance(default, str) else f'{default!r}'
+        live = 'read-only' if descriptor.read_only else 'yes'
+        lines.append(f'| `{name}` | `{shown}` | {descriptor.description} | {live} |')
+    return '\n'.join(lines)
+
+
 def render() -> str:
     """The whole of docs/reference.md."""
     parts = ['# Topic and parameter reference', '',
@@ -119,8 +133,33 @@ def render() -> str:
              '(controllers default to true).', '', '## Topics', '', topic_table(), '']
     for title, specs in node_spec_tables():
         parts += [f'## Parameters: {title}', '', parameter_table(specs), '']
+    for node in ('recorder', 'replay'):
+        module = importlib.import_module(f'flm_bringup.{node}')
+        parts += [f'## Parameters: {node}', '', descriptor_table(module.PARAMETERS), '']
     return '\n'.join(parts)
 
 
+def readme_section() -> str:
+    """The README's copy: :func:`render` without its title, headings one level down."""
+    body = render().split('\n', 2)[2]
+    return body.replace('\n## ', '\n### ').strip('\n')
+
+
+def with_readme_section(readme: str) -> str:
+    """``readme`` with the text between the reference markers replaced by :func:`readme_section`."""
+    start, end = '<!-- reference:start -->', '<!-- reference:end -->'
+    head, rest = readme.split(start, 1)
+    _, tail = rest.split(end, 1)
+    return f'{head}{start}\n{readme_section()}\n{end}{tail}'
+
+
 if __name__ == '__main__':
+    import sys
+
+    if sys.argv[1:] == ['--readme']:
+        from pathlib import Path
+
+        readme = Path(__file__).resolve().parents[3] / 'README.md'
+        readme.write_text(with_readme_section(readme.read_text()))
+        raise SystemExit(0)
     print(render(), end='')
