@@ -95,12 +95,16 @@ def test_every_key_is_declared_with_a_valid_value(node):
             pytest.fail(f'{FILES[node]}: {error}')
 
 
+#: Rig settings the files set on purpose away from the node's default (the file says why).
+DELIBERATE = {'plant_node': {'command_timeout'}}
+
+
 @pytest.mark.parametrize('node', ['plant_node', 'ismc_node', 'csmc_node'])
 def test_files_hold_the_defaults_so_they_document_the_paper_runs(node):
     """The paper's settings are the defaults; the files must not drift from them."""
     specs = _node_specs(node)
     for name, value in _load(node).items():
-        if name in RCLPY:
+        if name in RCLPY or name in DELIBERATE.get(node, ()):
             continue
         default = specs[name].default
         if isinstance(default, float):
