@@ -25,7 +25,7 @@ class TopicProbe:
     def __init__(self, ros, topic, name):
         self.by_stamp = {}
         self.subscription = ros.node(name).create_subscription(
-            JointState, topic, self._on_message, 1000)
+            JointState, topic, self._on_message, 10_000)
 
     def _on_message(self, msg):
         self.by_stamp[nanoseconds_from_stamp(msg.header.stamp)] = msg

@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import importlib
 
-from flm_plant.interface import TOPICS
+from flm_plant.interface import DATA_QOS_DEPTH, TOPICS
 from flm_plant.parameters import ParameterSpec, SpecTable
 
 __all__ = ['TOPIC_ROWS', 'topic_table', 'parameter_table', 'node_spec_tables', 'render',
            'readme_section', 'with_readme_section']
 
-_DATA_QOS = 'reliable, volatile, keep last 1000'
+_DATA_QOS = f'reliable, volatile, keep last {DATA_QOS_DEPTH}'
 
 #: (topic, type, publisher -> subscribers, content and units, rate)
 TOPIC_ROWS = [

@@ -77,8 +77,9 @@ REFERENCE_NAMES = ['y_d', 'y_d_dot', 'y_d_ddot']
 CONTROLLER_STATE_NAMES = ['error', 'error_rate', 'error_integral', 'sliding', 'u_equivalent',
                           'u_switching', 'voltage']
 
-#: History depth of the data topics (reliable): room for a recorder that lags a few hundred samples.
-DATA_QOS_DEPTH = 1000
+#: History depth of the data topics (reliable): 10 s at 1 kHz of room for a subscriber (a recorder, a
+#: test probe) that falls behind on a loaded machine; at 1000, Fast DDS lost ~100-sample bursts there.
+DATA_QOS_DEPTH = 10_000
 
 
 def nanoseconds_from_stamp(stamp: Time) -> int:
