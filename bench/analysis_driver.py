@@ -5,8 +5,9 @@
     python -m bench.analysis_driver arrays SAMPLES           # imports + the returned arrays only
 
 Each prints one JSON line: ``wall`` and ``cpu`` seconds of the measured call (after the
-interpreter started), ``messages`` it went through, and ``maxrss_kib``, the process's peak
-resident set size. Running each in its own process gives every one its own peak RSS.
+interpreter started), ``messages`` it went through, and ``peak_kib``, the process's peak resident
+set size (``VmHWM``: unlike ``ru_maxrss`` it does not start from the size of the process that
+forked this one). Running each in its own process gives every one its own peak.
 
 ``bare`` is the plain ``mcap`` iteration a user would write, decoding nothing: file order
 (``log_time_order=False``, as ``flm analyze`` reads; the library's default log-time order costs
@@ -27,8 +28,12 @@ import time
 __all__ = ['main']
 
 
-def _maxrss() -> int:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+def _peak_kib() -> int:
+    with open('/proc/self/status') as stream:
+        for line in stream:
+            if line.startswith('VmHWM:'):
+                return int(line.split()[1])
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # not Linux: the best we have
 
 
 def _analyze(bag: str) -> dict:
@@ -87,7 +92,7 @@ def main(argv=None) -> int:
     else:
         print(f'unknown mode {mode!r}', file=sys.stderr)
         return 2
-    answer['maxrss_kib'] = _maxrss()
+    answer['peak_kib'] = _peak_kib()
     print(json.dumps(answer), flush=True)
     return 0 if 'error' not in answer else 1
 

@@ -3,8 +3,10 @@
 :class:`Processes` starts commands (``python -m ...`` of the venv's interpreter, in the repository
 root) with their output in log files, and stops each with SIGINT, then SIGTERM, then SIGKILL of its
 whole process group. It reaps with ``os.wait4``, which returns the child's own resource usage, so
-every stopped process reports its peak resident set size (``ru_maxrss``); ``VmHWM`` from
-``/proc/<pid>/status`` is read just before the stop as a cross-check. :meth:`Processes.close`
+every stopped process reports ``ru_maxrss``; but a forked child's ``ru_maxrss`` starts from its
+parent's resident size at the fork (Linux carries the pre-exec high-water mark over ``exec``), so
+the peak we use is ``VmHWM`` from ``/proc/<pid>/status``, the high-water mark of the process's own
+address space, read just before the stop (:attr:`Managed.peak_kib`). :meth:`Processes.close`
 stops whatever is still running: a figure that fails leaves nothing behind.
 """
 
@@ -56,6 +58,11 @@ class Managed:
     @property
     def pid(self) -> int:
         return self.popen.pid
+
+    @property
+    def peak_kib(self) -> int | None:
+        """Peak RSS of the process's own image (``VmHWM`` before the stop; see the module)."""
+        return self.vmhwm_kib
 
     def running(self) -> bool:
         if self.returncode is not None:
@@ -188,7 +195,8 @@ def cpu_seconds(pid: int) -> float | None:
 
 
 def run_json(procs: Processes, name: str, command: list[str], timeout: float = 60.0) -> dict:
-    """Run ``command`` to its end; return its one JSON line with ``wait4_maxrss_kib`` added.
+    """Run ``command`` to its end; return its one JSON line with ``wait4_maxrss_kib`` added
+    (for reference only: it includes the parent's size at the fork, see the module docstring).
 
     Raises
     ------

@@ -41,12 +41,12 @@ class Probe:
         """``(request->answer received, request->answer sent, unanswered)`` in seconds.
 
         Over the requests sent within ``sent_ns`` (system clock) or stamped within ``stamps_ns``
-        (both inclusive ranges, ns).
+        (both inclusive ranges, ns); the arrays are in stamp order.
         """
         import numpy as np
 
         received, sent_out, unanswered = [], [], 0
-        for stamp, sent in self.sent.items():
+        for stamp, sent in sorted(self.sent.items()):
             if sent_ns is not None and not sent_ns[0] <= sent <= sent_ns[1]:
                 continue
             if stamps_ns is not None and not stamps_ns[0] <= stamp <= stamps_ns[1]:

@@ -3,6 +3,7 @@
     python bench/run.py                 # every figure, 5 repeats (what `make bench` runs)
     python bench/run.py --only batch_sweep --repeats 7
     python bench/run.py --quick         # shortened horizons, for checking the harness
+    FLM_BENCH_DOMAIN_IDS=160-179 make bench   # lease the ROS domains from this range only
 
 Each figure module (bench/figures/) measures ours and its baseline in the same run, interleaved,
 and reports medians. BLAS is held to one thread (before numpy is imported) for ours and the
@@ -52,8 +53,10 @@ def main(argv=None) -> int:
     parser.add_argument('--repeats', type=int, default=5, help='repeats per figure (>= 5 unless --quick)')
     parser.add_argument('--quick', action='store_true', help='short horizons and few repeats')
     parser.add_argument('--out', type=Path, default=ROOT / 'bench', help='where results.* go')
-    parser.add_argument('--domain-ids', type=_domain_ids, default=None, metavar='LO-HI',
-                        help='ROS domains to lease from (default 110-232, shared lock files)')
+    parser.add_argument('--domain-ids', type=_domain_ids,
+                        default=os.environ.get('FLM_BENCH_DOMAIN_IDS') or None, metavar='LO-HI',
+                        help='ROS domains to lease from (default $FLM_BENCH_DOMAIN_IDS, else '
+                             '110-232; shared lock files)')
     parser.add_argument('--list', action='store_true', help='list the figures and exit')
     parser.add_argument('--render', action='store_true',
                         help='only rewrite results.md from results.json (no measuring)')

@@ -22,7 +22,7 @@ METHOD = ('The bag: `bench/synthetic_bag.py` writes, with `flm_bringup.bag.BagWr
           '`iter_messages()`, decoding nothing, in file order (`log_time_order=False`, as we '
           'read; the library\'s default log-time order costs ~2.5x more), in its own process. '
           'One run of ours per figure (about a minute of CPU: five would not fit the suite\'s '
-          '15 minutes); the baseline\'s rate is the median of 5 one-minute windows spread over '
+          '15 minutes); the baseline\'s rate is the median of 5 windows of 30 s spread over '
           'the same file (`iter_messages(start_time, end_time)`, which decompresses only the '
           'chunks of the window; the file\'s minutes are alike, so a window\'s rate is the '
           'file\'s), run around ours. Under --quick: a 1-minute bag, 3 windows of 10 s.')
@@ -34,7 +34,7 @@ def _run(procs, name: str, *args: str) -> dict:
 
 def measure(ctx) -> list[Row]:
     seconds = 60.0 if ctx.quick else 600.0
-    window_s = 10.0 if ctx.quick else 60.0
+    window_s = 10.0 if ctx.quick else 30.0
     windows = 3 if ctx.quick else max(5, ctx.repeats)
     load0 = load_average()
     path, info = cached_bag(seconds)
@@ -74,7 +74,7 @@ def measure(ctx) -> list[Row]:
              f'{bare_cpu:.1f} us of CPU per message: mcap\'s reader parses every record of '
              'every chunk field by field through its stream reader and builds the '
              '(schema, channel, message) objects. '
-             f"Peak RSS of flm analyze {ours['maxrss_kib'] / 1024:.0f} MB: see the memory figure. "
+             f"Peak RSS of flm analyze {ours['peak_kib'] / 1024:.0f} MB: see the memory figure. "
              f'Load average {load0:.1f} -> {load1:.1f}.')
     details = {'bag': str(path), 'bag_bytes': info['bytes'], 'messages': messages,
                'samples': info['samples'], 'ours': ours, 'bare_windows': bare,

@@ -167,23 +167,35 @@ def measure(ctx) -> list[Row]:
                    'domain_id': env['ROS_DOMAIN_ID'], **extra}
         if label == '2 processes':
             share = {k: median(s[k] for s in shares) for k in shares[0]} if shares else {}
+            # CPU per sample of each process: its CPU share over the window / samples per second.
+            per_sample = {k: median(s[k] / (r / 1e6) for s, r in zip(shares, ours))
+                          for k in share}
+            busy = sum(per_sample.values())
             bound = (f'{realtime:.2f}x real time ({1e6 / rate:.0f} us per sample) against '
                      f'{1e6 / baseline:.0f} us per bare round trip. Per sample the plant '
                      'publishes 4 messages (/clock, joint_states, measured_joint_states, '
                      'applied_voltage) and takes 1, the controller takes 2 (state, /clock for its '
                      'sim-time clock) and publishes 3 (voltage_command, reference, '
-                     'controller_state); the ping-pong publishes and takes 1 each. Median CPU '
-                     'share over a window: ' + ', '.join(f'{k} {100 * v:.0f} %'
-                                                         for k, v in share.items())
-                     + ': the two processes alternate (lockstep), each busy with its Python '
-                     'executor and publishes while the other waits, so the loop is bound by the '
-                     'per-message cost of rclpy, not by the machine\'s two cores. '
-                     'rclpy\'s experimental EventsExecutor (a C++ executor) was tried for speed '
+                     'controller_state); the ping-pong publishes and takes 1 each. CPU per '
+                     'sample (median over the windows): '
+                     + ', '.join(f'{k} {v:.0f} us ({100 * share[k]:.0f} % of a core)'
+                                 for k, v in per_sample.items())
+                     + f'. In lockstep the two run in series, so {busy:.0f} us of CPU per sample '
+                     f'against a {1e6 / rate:.0f} us sample period'
+                     + (': the rest is waiting for a core on a machine others loaded, and for '
+                        'the middleware\'s wake-ups' if busy < 0.8e6 / rate else
+                        ': the loop is bound by that per-message Python work (figure 3\'s '
+                        'profile of the composition shows where it goes)')
+                     + '. rclpy\'s experimental EventsExecutor (a C++ executor) was tried for speed '
                      'and rejected: it ignores SIGINT in spin() and hangs at exit on these wheels. '
                      f'Load average {load0:.1f} at the start, {load1:.1f} at the end.')
+            details['cpu_us_per_sample'] = per_sample
         else:
+            cpu_per_sample = median(c / (r / 1e6) for c, r in zip(cpu1, ours))
+            details['cpu_us_per_sample'] = cpu_per_sample
             bound = (f'{realtime:.2f}x real time ({1e6 / rate:.0f} us per sample, '
-                     f'{100 * median(cpu1):.0f} % of a core) against {1e6 / baseline:.0f} us per '
+                     f'{100 * median(cpu1):.0f} % of a core: {cpu_per_sample:.0f} us of CPU per '
+                     f'sample) against {1e6 / baseline:.0f} us per '
                      'bare round trip on one executor. One process runs both nodes\' callbacks '
                      'serially, and messages still go through Fast DDS (rclpy has no '
                      'intra-process path): no wait for another process, but all the work on one '

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import time
 
 import numpy as np
 
@@ -29,7 +30,7 @@ METHOD = ('`plant_node` (`mode:=realtime`, 1 kHz wall-clock timer, `diagnostics_
           'here; the plant receives it the same way): state published -> command delivered, on '
           'the system clock. Baseline in the same run: the plain real-time loop a user would '
           'write (`bench/baselines/rclpy_pingpong.py pacer`: a 1 kHz steady-clock timer '
-          'publishing a state-shaped ping, the echo process answering each), 15 s per condition '
+          'publishing a state-shaped ping, the echo process answering each), 10 s per condition '
           '(4 s under --quick), counted and probed the same way. One run per condition (a 60 s '
           'run is itself 60 000 samples): the latency percentiles are over its samples, not '
           'medians of repeats.')
@@ -41,11 +42,18 @@ _BUSY = ('import time\n'
 
 
 def _percentiles(latencies: np.ndarray) -> dict:
+    """p50, p99, max (ms) of latencies in stamp order, and the medians of their first and last
+    tenths (a latency that grows across the window is a queue building up)."""
     if latencies.size == 0:
-        return {'p50_ms': math.nan, 'p99_ms': math.nan, 'max_ms': math.nan, 'n': 0}
+        return {'p50_ms': math.nan, 'p99_ms': math.nan, 'max_ms': math.nan, 'n': 0,
+                'over_1ms': math.nan, 'first_tenth_p50_ms': math.nan,
+                'last_tenth_p50_ms': math.nan}
     p50, p99 = np.percentile(latencies, [50, 99])
+    tenth = max(1, latencies.size // 10)
     return {'p50_ms': 1e3 * p50, 'p99_ms': 1e3 * p99, 'max_ms': 1e3 * float(latencies.max()),
-            'over_1ms': float(np.mean(latencies > 1e-3)), 'n': int(latencies.size)}
+            'over_1ms': float(np.mean(latencies > 1e-3)), 'n': int(latencies.size),
+            'first_tenth_p50_ms': 1e3 * float(np.median(latencies[:tenth])),
+            'last_tenth_p50_ms': 1e3 * float(np.median(latencies[-tenth:]))}
 
 
 def _ours(monitor: Monitor, seconds: float) -> dict:
@@ -55,7 +63,9 @@ def _ours(monitor: Monitor, seconds: float) -> dict:
     monitor.wait_sim_time(start_sim + 1e-3, 30.0)
     monitor.spin_for(1.0)
     w0, ns0, r0 = monitor.latest()
+    cpu0 = time.process_time()
     monitor.spin_for(seconds)
+    probe_cpu = time.process_time() - cpu0
     w1, ns1, r1 = monitor.latest()
     monitor.set_paused(True)
     monitor.spin_for(0.2)
@@ -68,7 +78,7 @@ def _ours(monitor: Monitor, seconds: float) -> dict:
             'late_fraction': (late + missing) / steps if steps else math.nan,
             'watchdog_trips': counter_delta(r0, r1, 'watchdog_trips'),
             'latency': _percentiles(received), 'latency_to_publish': _percentiles(published),
-            'probe_unanswered': unanswered}
+            'probe_unanswered': unanswered, 'probe_cpu_share': probe_cpu / (w1 - w0)}
 
 
 def _baseline(procs, env, seconds: float, label: str) -> dict:
@@ -107,7 +117,7 @@ def _line(name: str, r: dict) -> str:
 
 def measure(ctx) -> list[Row]:
     seconds = 8.0 if ctx.quick else 60.0
-    base_seconds = 4.0 if ctx.quick else 15.0
+    base_seconds = 4.0 if ctx.quick else 10.0
     env = ctx.ros_env()
     results = {}
     loads = {}
@@ -162,7 +172,8 @@ def measure(ctx) -> list[Row]:
         bound_latency = (f"State published -> command delivered: p50 {lat['p50_ms']:.3f} ms, "
                          f"p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.1f} ms over "
                          f"{lat['n']} samples ({100 * lat.get('over_1ms', math.nan):.2f} % over "
-                         f"1 ms; {ours['probe_unanswered']} states without a command seen); the "
+                         f"1 ms; {ours['probe_unanswered']} states without a command seen; the "
+                         f"probe took {100 * ours['probe_cpu_share']:.0f} % of a core); the "
                          f"bare pacer/echo: p50 {blat['p50_ms']:.3f}, p99 {blat['p99_ms']:.3f}, "
                          f"max {blat['max_ms']:.1f} ms. "
                          + _latency_note(ours, base, condition))
@@ -192,9 +203,25 @@ def _late_note(ours: dict, condition: str, loads: list) -> str:
 def _latency_note(ours: dict, base: dict, condition: str) -> str:
     lat = ours['latency']
     pub = ours['latency_to_publish']
-    return (f"Of it, state published -> command published (the controller's side) p50 "
-            f"{pub['p50_ms']:.3f} ms, p99 {pub['p99_ms']:.3f} ms: the controller process wakes "
-            'on the state (Fast DDS delivery), its executor takes it, the law runs and the '
-            'command is the first of its 3 publishes; the delivery of the command adds '
-            f"{lat['p50_ms'] - pub['p50_ms']:.3f} ms at the median. The tail is scheduling: "
-            'a Python process that is not running when its message arrives waits for a core.')
+    note = (f"Of it, state published -> command published (the controller's side): p50 "
+            f"{pub['p50_ms']:.3f} ms, p99 {pub['p99_ms']:.3f} ms; the delivery of the command adds "
+            f"{lat['p50_ms'] - pub['p50_ms']:.3f} ms at the median. Median latency in the first "
+            f"tenth of the window {lat['first_tenth_p50_ms']:.2f} ms, in the last "
+            f"{lat['last_tenth_p50_ms']:.2f} ms. ")
+    if lat['p50_ms'] > 2.0:
+        note += ('Latencies of many samples mean a queue: the controller answers every state in '
+                 'order from its reliable subscription (keep last 1000), so once it falls behind '
+                 'the 1 kHz ticks (its per-sample work is that of figure 3: 3 publishes and the '
+                 'executor\'s spin per callback) it works through a backlog, and each command '
+                 'answers a state that many samples old, which the plant counts missing. '
+                 + ('The bare pacer/echo pair, with one publish per side, falls behind the same '
+                    'way here. ' if base['latency']['p50_ms'] > 2.0 else
+                    f"The bare pacer/echo pair, one publish per side, keeps up (p50 "
+                    f"{base['latency']['p50_ms']:.2f} ms). ")
+                 + 'A realtime controller that answered only the newest state (depth 1, or skipping '
+                 'stamps older than the newest queued) would trade the backlog for skipped '
+                 'samples; not changed here (the nodes are outside this figure).')
+    else:
+        note += ('The tail is scheduling: a Python process that is not running when its '
+                 'message arrives waits for a core.')
+    return note

@@ -140,6 +140,19 @@ def _writers(ctx):
             'ratios': [b.wall / a.wall for a, b in zip(mine, theirs)]}
 
 
+def _rate_met(table: list[dict], topics: int) -> bool | None:
+    """Met if a step asked for >= 7 k msg/s, got 95 % of it offered and lost nothing (nor did any
+    step before it); not met if a loss came at or below 7 k msg/s; else unknown (the generator
+    never offered 7 k msg/s)."""
+    for step in table:
+        if step['missing']:
+            return False if step['offered'] <= 7350.0 else None
+        asked = step['rate'] * topics
+        if asked >= 7000.0 and step['offered'] >= 0.95 * asked:
+            return True
+    return None
+
+
 def measure(ctx) -> list[Row]:
     from bench.loadgen import TOPICS
 
@@ -148,7 +161,7 @@ def measure(ctx) -> list[Row]:
     env = ctx.ros_env()
     load0 = load_average()
     steps, (counts, distinct, summary), recorder = _ramp(ctx, env, rates, seconds)
-    ctx.cache['recorder_ramp_maxrss_kib'] = recorder.maxrss_kib
+    ctx.cache['recorder_ramp_peak_kib'] = recorder.peak_kib
     topics = ['/' + t.lstrip('/') for t, _ in TOPICS]
     table = []
     sustained = 0.0
@@ -184,7 +197,7 @@ def measure(ctx) -> list[Row]:
                       'taken yet.')
     ramp_bound += (f" The recorder's own count of messages the middleware reported lost: "
                    f"{summary.get('lost_events', '?')}; its peak RSS "
-                   f"{(recorder.maxrss_kib or 0) / 1024:.0f} MB. Load average {load0:.1f} -> "
+                   f"{(recorder.peak_kib or 0) / 1024:.0f} MB. Load average {load0:.1f} -> "
                    f'{load1:.1f}.')
     ours_rate = median(writers['ours_msg_per_s'])
     bare_rate = median(writers['bare_msg_per_s'])
@@ -200,7 +213,7 @@ def measure(ctx) -> list[Row]:
                    'adds the rosbag2 metadata record and QoS channel metadata).')
     rows = [
         Row(f'{TITLE}: sustained rate with zero drops', sustained, top, 'msg/s',
-            sustained / top if top else None, GOAL_RATE, sustained >= 7000.0 if sustained else False,
+            sustained / top if top else None, GOAL_RATE, _rate_met(table, len(TOPICS)),
             ramp_bound, {'steps': table, 'recorder_summary': summary,
                          'load_average': [load0, load1], 'domain_id': env['ROS_DOMAIN_ID']}),
         Row(f'{TITLE}: bag write throughput', ours_rate, bare_rate, 'msg/s', ratio, GOAL_WRITE,
