@@ -147,7 +147,9 @@ class Probe:
         """Spin until a sample stamped at or after *seconds* (sim time) has arrived on *key*."""
         target = round(seconds * 1e9)
         self.wait(lambda: self.logs[key].newest >= target, timeout,
-                  lambda: f'{key} reached only {self.logs[key].newest * 1e-9:.3f} s of sim time')
+                  lambda: f'{key} reached only {self.logs[key].newest * 1e-9:.3f} s of sim time '
+                          f'({self.subscriptions[key].get_publisher_count()} publishers matched, '
+                          f'{len(self.node.get_publishers_info_by_topic("/" + TOPICS[key]))} on the graph)')
 
     def wait_status(self, name: str, predicate, timeout: float) -> dict:
         """Spin until the newest status *name* on /diagnostics satisfies ``predicate(values)``."""

@@ -1,16 +1,13 @@
-"""Fault: bad bag files given to ``flm analyze`` and ``flm replay``.
+"""Fault: bad bag files given to ``flm analyze`` and ``flm replay``: the real processes, a real bag.
 
-A real bag (``flm run``: plant, controller and recorder as processes) is cut at random offsets, has
-single bytes flipped at random offsets, and is joined by files that are empty, not MCAP, MCAP of
-another program, a directory, or missing. Promise: each command exits 2 with one line saying what is
-wrong, or (a truncated bag: what a killed recorder leaves) reads the whole chunks and says so in one
-warning line; never a traceback, never a hang. Every byte of our bags is under a CRC, so a flipped
-byte is always refused. Replaying a file whose log times span months announces it and stops on
-SIGINT.
-
-The bulk of the cases run in-process through ``flm_bringup.cli.main`` (fast); one case of each kind
-runs as the real ``flm`` process, several at once, with a timeout. The recorder's own file-format
-tests (tests/bag) cover writing; these cover what the commands do with a hostile file.
+tests/bag/test_bag_faults.py fuzzes the reader and both commands in-process on bags written like the
+recorder's (truncation anywhere, every flipped byte, empty, not MCAP, foreign MCAP, unreadable paths)
+and runs the ``flm`` executable on a few that must exit 2. What this adds: a bag of a real run
+(``flm run``: recorder, plant and controller as processes), damaged, through both commands as fresh
+processes several at once under a timeout, including the recoverable cuts that ``flm replay`` really
+plays onto the graph; and a replay whose log times span months, which must announce it and stop on
+SIGINT. Promise: exit 2 with one line, or (a truncated bag) one warning line and a normal run;
+never a traceback, never a hang.
 """
 
 from __future__ import annotations
@@ -25,8 +22,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rosutil
-
-from flm_bringup.cli import main as flm_main
 
 pytestmark = pytest.mark.slow
 
@@ -86,21 +81,13 @@ def _cases(real_bag: Path, where: Path) -> dict[str, tuple[Path, str]]:
         cases[name] = (path, kind)
 
     add('empty', b'', 'bad')
-    add('text', b'this is not a bag\n', 'bad')
-    add('random', rng.integers(0, 256, 4096, dtype=np.uint8).tobytes(), 'bad')
-    add('magic_only', MAGIC, 'bad')
     add('magic_then_garbage', MAGIC + rng.integers(0, 256, 4096, dtype=np.uint8).tobytes(), 'bad')
-    add('header_only', data[:64], 'bad')
     cases['foreign_json'] = (_foreign_json(where / 'foreign_json.mcap'), 'bad')
     cases['foreign_ros2'] = (_foreign_ros2(where / 'foreign_ros2.mcap'), 'foreign_ros2')
-    (where / 'a_directory.mcap').mkdir()
-    cases['directory'] = (where / 'a_directory.mcap', 'bad')
     cases['missing'] = (where / 'missing.mcap', 'bad')
-    offsets = sorted({1, 4, 8, 9, 20, 100, len(data) // 2, len(data) - 1,
-                      *rng.integers(9, len(data) - 1, 30).tolist()})
-    for offset in offsets:
+    for offset in (4, len(data) // 2, len(data) - 40):
         add(f'truncated_at_{offset}', data[:offset], 'truncated')
-    for offset in sorted(rng.choice(len(data), 40, replace=False).tolist()) + [0, 7, len(data) - 1]:
+    for offset in sorted(rng.choice(len(data), 2, replace=False).tolist()):
         flipped = bytearray(data)
         flipped[offset] ^= int(rng.integers(1, 256))
         add(f'flipped_at_{offset}', bytes(flipped), 'flipped')
@@ -126,44 +113,9 @@ def _check_outcome(command: str, name: str, kind: str, status: int, stdout: str,
         assert len(warnings) == 1 and 'truncated' in warnings[0], f'{label}: no truncation warning\n{stderr}'
 
 
-@pytest.mark.timeout(300)
-def test_analyze_refuses_or_recovers_every_damaged_bag(real_bag, tmp_path, capsys):
-    cases = _cases(real_bag, tmp_path)
-    refused = recovered = 0
-    for name, (path, kind) in cases.items():
-        status = flm_main(['analyze', str(path)])
-        captured = capsys.readouterr()
-        _check_outcome('analyze', name, kind, status, captured.out, captured.err)
-        refused += status == 2
-        recovered += status == 0
-    assert recovered >= 10, 'most cuts after the first chunk leave something to analyse'
-    assert refused >= 50
-
-
-@pytest.mark.timeout(300)
-def test_replay_refuses_every_damaged_bag_before_touching_ros(real_bag, tmp_path, capsys):
-    """What replay must refuse it refuses while reading the bag, before rclpy is even initialised."""
-    from flm_bringup.replay import plan_replay
-
-    for name, (path, kind) in _cases(real_bag, tmp_path).items():
-        if kind in ('truncated', 'foreign_ros2'):
-            try:
-                plan = plan_replay(path, None, 0.0)
-            except Exception as error:
-                assert type(error).__name__ == 'BagError', f'{name}: {error!r}'
-            else:
-                assert plan.messages, f'{name}: a plan with nothing to replay'
-            continue
-        status = flm_main(['replay', '--rate', '1000', str(path)])
-        captured = capsys.readouterr()
-        assert status == 2, f'flm replay on {name} ({kind}) exited {status}\n{captured.err}'
-        _check_outcome('replay', name, kind, status, captured.out, captured.err)
-
-
 def test_real_processes_print_one_line_and_never_hang(real_bag, tmp_path, ros_domain):
     cases = _cases(real_bag, tmp_path)
-    chosen = ['empty', 'random', 'foreign_json', 'missing', next(n for n in cases if n.startswith('flipped')),
-              f'truncated_at_{real_bag.stat().st_size // 2}']
+    chosen = list(cases)
     runs = [(command, name) for name in chosen for command in ('analyze', 'replay')]
 
     def run(command_and_name):
@@ -180,6 +132,9 @@ def test_real_processes_print_one_line_and_never_hang(real_bag, tmp_path, ros_do
     for (command, name), result in zip(runs, results):
         assert result is not None, f'flm {command} {name}: still running after {TIMEOUT:g} s (a hang)'
         _check_outcome(command, name, cases[name][1], result.returncode, result.stdout, result.stderr)
+    played = [name for (command, name), result in zip(runs, results)
+              if command == 'replay' and cases[name][1] == 'truncated' and result.returncode == 0]
+    assert played, 'a bag cut after its first chunks is replayed, not refused'
 
 
 def test_replay_of_a_bag_spanning_months_says_so_and_stops_on_sigint(tmp_path, processes):

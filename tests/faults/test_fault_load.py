@@ -42,8 +42,10 @@ def _lockstep_run(probe, processes, duration):
     probe['applied_voltage'].clear()
     # Identical whatever the load as long as no answer takes longer than command_timeout (then
     # the watchdog trips, counted and reported: a stalled controller is a failed controller).
-    plant = start_plant(processes, stop_time=duration, command_timeout=5.0)
+    plant = start_plant(processes, stop_time=duration, command_timeout=5.0, start_paused=True)
     controller = start_controller(processes, 'ismc')
+    probe.wait_connected(timeout=120)
+    probe.set_paused(False)
     stop_ns = round(duration * 1e9)
     probe.wait_sim_time(duration, timeout=180)
     probe.wait(lambda: probe['applied_voltage'].newest >= stop_ns - 1_000_000, timeout=30)

@@ -128,8 +128,11 @@ def test_parameter_fuzzing_is_refused_counted_and_leaves_the_loop_alone(ros_cont
                    durability=DurabilityPolicy.TRANSIENT_LOCAL))
     # While the controller works through its few hundred refusals it answers no state; a long
     # watchdog timeout keeps the plant waiting instead of coasting (that fault is tested elsewhere).
-    start_plant(processes, stop_time=DURATION, diagnostics_period=0.2, command_timeout=30.0)
+    start_plant(processes, stop_time=DURATION, diagnostics_period=0.2, command_timeout=30.0,
+                start_paused=True)
     start_controller(processes, 'ismc', diagnostics_period=0.2)
+    probe.wait_connected(timeout=120)
+    probe.set_paused(False)
     clients = {'/plant_node': AsyncParameterClient(probe.node, '/plant_node'),
                '/ismc_node': AsyncParameterClient(probe.node, '/ismc_node')}
     for client in clients.values():
@@ -218,8 +221,11 @@ def test_a_huge_refused_request_does_not_trip_the_plant_watchdog(ros_context, pr
     """The plant cannot listen to commands while it works through a request: not the controller's fault."""
     command_timeout = 0.3
     probe = Probe(ros_context, topics=('joint_states', 'voltage_command'))
-    start_plant(processes, stop_time=DURATION, diagnostics_period=0.2, command_timeout=command_timeout)
+    start_plant(processes, stop_time=DURATION, diagnostics_period=0.2, command_timeout=command_timeout,
+                start_paused=True)
     start_controller(processes, 'ismc')
+    probe.wait_connected(timeout=120)
+    probe.set_paused(False)
     client = AsyncParameterClient(probe.node, '/plant_node')
     assert client.wait_for_services(timeout_sec=60.0)
     probe.wait_sim_time(0.02, timeout=120)

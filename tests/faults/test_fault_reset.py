@@ -32,8 +32,10 @@ def _second_run(log: StampLog, mark: int) -> StampLog | None:
 @pytest.mark.parametrize('how', ['reset_service', 'plant_sigkill_and_restart'])
 def test_plant_reset_restarts_the_controller_integral(ros_context, processes, how):
     probe = Probe(ros_context)
-    plant = start_plant(processes, stop_time=DURATION, diagnostics_period=0.2)
+    plant = start_plant(processes, stop_time=DURATION, diagnostics_period=0.2, start_paused=True)
     start_controller(processes, 'ismc', diagnostics_period=0.2)
+    probe.wait_connected(timeout=120)
+    probe.set_paused(False)
     probe.wait_sim_time(DURATION / 2, timeout=120, key='controller_state')
     _, integral = probe['controller_state'].named('error_integral')
     assert abs(integral[-1]) > 1e-3, 'the integral must be well away from 0 before the reset'

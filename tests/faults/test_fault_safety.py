@@ -146,7 +146,7 @@ def test_plant_with_use_sim_time_on_still_steps_and_guards(ros_context, processe
     counting missing commands, then trips the watchdog; lockstep waits, and trips once armed.
     """
     probe = Probe(ros_context, topics=('joint_states', 'applied_voltage'))
-    start_plant(processes, mode=mode, use_sim_time=True, stop_time=0.5, command_timeout=0.2,
+    start_plant(processes, mode=mode, use_sim_time=True, stop_time=5.0, command_timeout=0.2,
                 diagnostics_period=0.1)
     if mode == 'lockstep':  # arm the watchdog with one valid answer, then fall silent
         publisher = probe.node.create_publisher(JointState, TOPICS['voltage_command'], DATA_QOS)

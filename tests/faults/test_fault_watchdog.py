@@ -3,7 +3,7 @@
 Promise: the plant applies 0 V from the first sample the dead controller does not answer (within
 ``command_timeout`` of wall time it stops waiting and coasts at 0 V, real-time paced), counts the trip
 on /diagnostics, and a restarted controller takes over exactly as a fresh one would: the whole run is
-replayed sample by sample on the core to prove it.
+replayed sample by sample on the core to prove it. A recorder runs alongside: the bag shows the gap.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import signal
 
 import numpy as np
 import pytest
+import rosutil
 from faultkit import (
     ISMC_STATUS,
     PLANT_STATUS,
@@ -19,9 +20,12 @@ from faultkit import (
     assert_grid,
     replay_law,
     replay_states,
+    ros_args,
     start_controller,
     start_plant,
 )
+
+from flm_bringup.bag import read_bag, stamp_from_cdr
 
 pytestmark = pytest.mark.slow
 
@@ -32,8 +36,12 @@ RATE = 200.0
 PERIOD_NS = round(1e9 / RATE)
 
 
-def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_over(ros_context, processes):
+def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_over(ros_context, processes,
+                                                                                  tmp_path):
     probe = Probe(ros_context)
+    bag = tmp_path / 'run.mcap'
+    recorder = processes.start('recorder', *ros_args(bag=str(bag)))
+    probe.wait_subscribers('flm/joint_states', 2, timeout=60)  # the probe and the recorder
     start_plant(processes, rate=RATE, command_timeout=COMMAND_TIMEOUT, diagnostics_period=0.1,
                 stop_time=120.0, start_paused=True)
     first = start_controller(processes, 'ismc')
@@ -56,15 +64,20 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     start_controller(processes, 'ismc')
     probe.wait(lambda: probe.publisher_gids('flm/voltage_command') - known, timeout=60,
                message='the restarted controller does not show up on the graph')
-    ros_context.spin_for(1.0)  # let the probe's reader match it too
+    ros_context.spin_for(2.0)  # let the probe's and the recorder's readers match it too
     probe.set_paused(False)
     probe.wait_status(PLANT_STATUS, lambda s: not s['watchdog_active'], timeout=30)
     resumed_from = probe['joint_states'].newest
-    probe.wait_sim_time(resumed_from * 1e-9 + 2.5, timeout=120)
-    end = probe['joint_states'].newest - 20 * PERIOD_NS  # well inside what every topic has delivered
+    probe.wait_sim_time(resumed_from * 1e-9 + 4.1, timeout=180)
+    # Paused, so that the probe and the recorder get everything sent so far; judge up to there.
+    probe.set_paused(True)
+    ros_context.spin_for(2.0)
+    end = min(log.newest for log in probe.logs.values()) - PERIOD_NS
     final = probe.fresh_status(PLANT_STATUS, timeout=10)
     assert final['watchdog_trips'] == 1 and not final['watchdog_active']
     assert probe.fresh_status(ISMC_STATUS, timeout=10)['resets'] == 0
+    recorder.send_signal(signal.SIGINT)
+    assert recorder.wait(timeout=30) == 0, recorder.describe()
 
     # Every sample was published and stepped: the plant never skipped time, only the input changed.
     stamps, states = probe['joint_states'].states(hi=end + PERIOD_NS)
@@ -105,7 +118,30 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     np.testing.assert_array_equal(commands[command_stamps >= first_second],
                                   replay_law('ismc', stamps[seen], states[seen]))
 
-    # And it tracks again: within 1 s of sim time the error is back to the size of a normal run.
-    error_stamps, error = probe['controller_state'].named('error', lo=resume + 1_000_000_000, hi=end)
-    assert len(error_stamps) >= 0.5 * RATE
+    # And it tracks again: the longer the plant coasted the farther it drifted, but within 3.5 s of
+    # sim time the error is back to the size of a normal run (offline: also after 20 s of coasting).
+    error_stamps, error = probe['controller_state'].named('error', lo=resume + 3_500_000_000, hi=end)
+    assert len(error_stamps) >= 0.4 * RATE
     assert np.max(np.abs(error)) < 0.02, f'max |e| = {np.max(np.abs(error)):.4f} rad after the restart'
+
+    # The bag shows it too: the same one gap in the commands, the plant's samples unbroken, and
+    # flm analyze reports the trip.
+    contents = read_bag(bag)
+    assert contents.complete
+
+    def recorded(topic):
+        return np.array(sorted({stamp_from_cdr(m.data) for m in contents.messages if m.topic == topic}))
+
+    bag_commands = recorded('/flm/voltage_command')
+    bag_commands = bag_commands[bag_commands < end]
+    # (The recorder may have matched the plant and the first controller a little after the probe:
+    # a subscription on the graph is not yet a matched one.)
+    assert bag_commands[0] < last_first
+    np.testing.assert_array_equal(bag_commands, command_stamps[command_stamps >= bag_commands[0]])
+    bag_states = recorded('/flm/joint_states')
+    bag_states = bag_states[bag_states <= end]
+    assert bag_states[0] < last_first
+    assert_grid(bag_states, first=bag_states[0], period_ns=PERIOD_NS)
+    result = rosutil.run_script('flm', 'analyze', bag, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert 'watchdog_trips=1' in result.stdout, result.stdout
