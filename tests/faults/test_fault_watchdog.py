@@ -34,6 +34,7 @@ COMMAND_TIMEOUT = 0.3  # s of wall time
 # even on a loaded machine.
 RATE = 200.0
 PERIOD_NS = round(1e9 / RATE)
+RECORDER_STATUS = 'recorder: bag'
 
 
 def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_over(ros_context, processes,
@@ -41,11 +42,17 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     probe = Probe(ros_context)
     bag = tmp_path / 'run.mcap'
     recorder = processes.start('recorder', *ros_args(bag=str(bag)))
-    probe.wait_subscribers('flm/joint_states', 2, timeout=60)  # the probe and the recorder
+    # Without a controller the lockstep plant waits at t = 0, re-sending its first sample: once the
+    # recorder reports having it, the recorder is matched (being on the graph is not enough).
     start_plant(processes, rate=RATE, command_timeout=COMMAND_TIMEOUT, diagnostics_period=0.1,
-                stop_time=120.0, start_paused=True)
+                stop_time=120.0)
+    probe.wait(lambda: 0 in probe['joint_states'].by_stamp, timeout=60)
+    probe.wait_status(RECORDER_STATUS, lambda s: s.get('messages /flm/joint_states', 0) > 0, timeout=60)
+    # Paused while the controller joins, so the probe hears its very first command.
+    probe.set_paused(True)
     first = start_controller(processes, 'ismc')
-    probe.wait_connected(timeout=60)
+    probe.wait_publishers('flm/voltage_command', 1, timeout=60)
+    ros_context.spin_for(2.0)
     probe.set_paused(False)
     probe.wait_sim_time(0.4, timeout=60)
     first.send_signal(signal.SIGKILL)
