@@ -22,6 +22,7 @@ from rcl_interfaces.msg import (
     ParameterType,
     SetParametersResult,
 )
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -80,13 +81,28 @@ def declare_specs(node: Node, specs: Iterable[ParameterSpec]) -> dict:
         If a given value is invalid (NaN, out of range, wrong list length, unknown choice).
     """
     values = {}
+    overrides = node._parameter_overrides
     for spec in specs:
+        given = overrides.get(spec.name)
+        if (spec.kind == 'float' and given is not None
+                and given.type_ == Parameter.Type.INTEGER):
+            # `-p stop_time:=10` is what people type; YAML and the CLI make it an integer.
+            overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE, float(given.value))
         if node.has_parameter(spec.name):
             value = node.get_parameter(spec.name).value
         else:
-            value = node.declare_parameter(spec.name, spec.default, descriptor_for(spec)).value
+            try:
+                value = node.declare_parameter(spec.name, spec.default, descriptor_for(spec)).value
+            except InvalidParameterTypeException:
+                raise FlmParameterError(
+                    f'{spec.name}: expected {_KIND_NAMES.get(spec.kind, spec.kind)}, got '
+                    f'{given.value!r} ({spec.description})') from None
         values[spec.name] = spec.validate(_plain(value))
     return values
+
+
+_KIND_NAMES = {'float': 'a number', 'int': 'an integer', 'bool': 'true or false',
+               'str': 'a string', 'float_list': 'a list of numbers'}
 
 
 def _plain(value):
