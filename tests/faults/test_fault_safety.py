@@ -118,10 +118,15 @@ def test_controller_refuses_and_counts_states_it_cannot_use(ros_context, process
     short.header.stamp = stamp_from_nanoseconds(4 * PERIOD_NS)
     bad.append(short)
     good = state_message(stamp_from_nanoseconds(5 * PERIOD_NS), [0.1, 0.0, 0.0, 0.0])
-    for msg in [*bad, good]:
+    # One at a time: a controller answers only the newest of the states queued when it wakes, so
+    # a burst would have it look at the last one only (counted as skipped_states).
+    for count, msg in enumerate(bad, start=1):
         rogue.publish(msg)
+        probe.wait_status(ISMC_STATUS, lambda s, count=count: s['bad_states'] == count, timeout=10)
+    rogue.publish(good)
     probe.wait(lambda: 5 * PERIOD_NS in probe['voltage_command'].by_stamp, timeout=30)
-    status = probe.wait_status(ISMC_STATUS, lambda s: s['bad_states'] == len(bad), timeout=10)
+    status = probe.wait_status(ISMC_STATUS, lambda s: s['samples'] == 1, timeout=10)
+    assert status['bad_states'] == len(bad) and status['skipped_states'] == 0
     assert status['level'] == 1 and 'without a command' in status['message']
     assert set(probe['voltage_command'].by_stamp) == {5 * PERIOD_NS}, 'no command for a bad state'
     assert math.isfinite(probe['voltage_command'].by_stamp[5 * PERIOD_NS].effort[0])

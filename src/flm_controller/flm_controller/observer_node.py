@@ -21,6 +21,7 @@ import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -38,7 +39,7 @@ from flm_plant.interface import (
     voltage_from_message,
 )
 from flm_plant.model import PHYSICAL_SPECS, FlexibleLinkParameters
-from flm_plant.node_main import run_node
+from flm_plant.node_main import HotPath, HotSubscription, hot_path, hot_path_subscription, run_node
 from flm_plant.parameters import ParameterSpec, SpecTable
 from flm_plant.ros_parameters import ParameterGuard, declare_specs
 
@@ -99,18 +100,33 @@ class ObserverNode(Node):
         self._previous_stamp = None  # the stamp processed before the last one
         self._before_last = None  # observer snapshot before the last processed stamp
         self._guard = ParameterGuard(self, specs, values, check=self._build, apply=self._apply)
-        self._estimate_pub = self.create_publisher(JointState, estimate_topic, DATA_QOS)
-        self._internals_pub = self.create_publisher(JointState, INTERNALS_TOPIC, DATA_QOS)
+        self._estimate_pub = self.create_publisher(JointState, estimate_topic, DATA_QOS,
+                                                   **hot_path())
+        self._internals_pub = self.create_publisher(JointState, INTERNALS_TOPIC, DATA_QOS,
+                                                    **hot_path())
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, voltage_topic, self._on_voltage, DATA_QOS)
-        self.create_subscription(JointState, measured_topic, self._on_measured, DATA_QOS)
+        # Voltages first: a lean wait that finds both ready then has the voltage of the sample
+        # before the measurement, as the plant published them.
+        self._hot = HotPath(subscriptions=[
+            HotSubscription(self.create_subscription(JointState, voltage_topic, self._on_voltage,
+                                                     DATA_QOS, **hot_path_subscription())),
+            HotSubscription(self.create_subscription(JointState, measured_topic, self._on_measured,
+                                                     DATA_QOS, **hot_path_subscription()))])
         self.create_service(Trigger, '~/reset', self._on_reset)
         self._diagnostics_wall = time.monotonic()
         self._samples_at_diagnostics = 0
-        self.create_timer(values['diagnostics_period'], self._publish_diagnostics)
+        # Wall time: on the node's sim-time clock, diagnostics would stop whenever the plant does.
+        self.create_timer(values['diagnostics_period'], self._publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f"{values['observer.type']} observer ready: {measured_topic} + {voltage_topic} -> "
             f"{estimate_topic} at {values['rate']:g} Hz")
+
+    def hot_path(self) -> HotPath:
+        """The per-sample path (:class:`flm_plant.node_main.HotPathExecutor`): every voltage and
+        measurement, in order.
+        """
+        return self._hot
 
     def _build(self, values):
         return make_observer(values, FlexibleLinkParameters.from_mapping(values),

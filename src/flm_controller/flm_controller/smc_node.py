@@ -36,7 +36,7 @@ from flm_plant.interface import (
     voltage_message,
 )
 from flm_plant.model import FlexibleLinkParameters
-from flm_plant.node_main import hot_path, hot_path_subscription
+from flm_plant.node_main import HotPath, HotSubscription, hot_path, hot_path_subscription
 from flm_plant.parameters import ParameterSpec, SpecTable
 from flm_plant.ros_parameters import ParameterGuard, declare_specs
 
@@ -98,8 +98,10 @@ class SmcNode(Node):
         self._internals_pub = self.create_publisher(JointState, TOPICS['controller_state'],
                                                     DATA_QOS, **hot_path())
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, values['state_topic'], self._on_state, DATA_QOS,
-                                 **hot_path_subscription())
+        self._state_sub = HotSubscription(
+            self.create_subscription(JointState, values['state_topic'], self._on_state, DATA_QOS,
+                                     **hot_path_subscription()),
+            newest_only=True)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self._diagnostics_wall = time.monotonic()
         self._samples_at_diagnostics = 0
@@ -109,6 +111,13 @@ class SmcNode(Node):
         self.get_logger().info(
             f"{self.kind} ready: state from {values['state_topic']}, K={values['switching_gain']:g} "
             f"lambda={values['lambda']:g} exponent={values['exponent']:g} law={values['law']}")
+
+    def hot_path(self) -> HotPath:
+        """The per-sample path (:class:`flm_plant.node_main.HotPathExecutor`): the newest state
+        only. A controller that fell behind answers the sample the plant is at; the states it
+        skipped are counted (``skipped_states`` on /diagnostics).
+        """
+        return HotPath(subscriptions=[self._state_sub])
 
     def _apply(self, changed, values) -> None:
         reference = None
@@ -164,7 +173,8 @@ class SmcNode(Node):
         status.level = DiagnosticStatus.WARN if self.bad_states else DiagnosticStatus.OK
         status.message = f'{self.bad_states} states without a command' if self.bad_states else 'running'
         counters = {'loop_rate': rate, 'samples': self.samples, 'resets': self.resets,
-                    'bad_states': self.bad_states, 'rejected_parameters': self._guard.rejected}
+                    'bad_states': self.bad_states, 'skipped_states': self._state_sub.skipped,
+                    'rejected_parameters': self._guard.rejected}
         status.values = [KeyValue(key=k, value=str(v)) for k, v in counters.items()]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()

@@ -1,8 +1,9 @@
 """``plant_node``: the simulated rig on the ROS graph; it owns simulated time.
 
-Each sample it publishes ``/clock``, the true state (``flm/joint_states``), the sensor readings
-(``flm/measured_joint_states``) and, after stepping, the voltage the amplifier applied
-(``flm/applied_voltage``). It listens to ``flm/voltage_command``.
+Each sample it publishes the true state (``flm/joint_states``), the sensor readings
+(``flm/measured_joint_states``), the voltage the amplifier applied over the step just taken
+(``flm/applied_voltage``, stamped with the step's start) and ``/clock``, in that order. It listens
+to ``flm/voltage_command``.
 
 ``mode: lockstep`` (default)
     The plant steps from ``t_k`` only once it holds a command stamped ``t_k``, i.e. computed from
@@ -43,7 +44,7 @@ from flm_plant.interface import (
     voltage_from_message,
     voltage_message,
 )
-from flm_plant.node_main import hot_path, hot_path_subscription, run_node
+from flm_plant.node_main import HotPath, HotSubscription, hot_path, hot_path_subscription, run_node
 from flm_plant.parameters import ParameterSpec, SpecTable
 from flm_plant.plant import FlexibleLinkPlant, PlantSettings, plant_specs
 from flm_plant.ros_parameters import ParameterGuard, declare_specs, descriptor_for
@@ -111,8 +112,9 @@ class PlantNode(Node):
         self._applied_pub = self.create_publisher(JointState, TOPICS['applied_voltage'], DATA_QOS,
                                                   **hot_path())
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, TOPICS['voltage_command'], self._on_command, DATA_QOS,
-                                 **hot_path_subscription())
+        self._command_sub = self.create_subscription(
+            JointState, TOPICS['voltage_command'], self._on_command, DATA_QOS,
+            **hot_path_subscription())
         self.create_service(Trigger, 'flm/reset', self._on_reset)
         self.create_service(SetBool, 'flm/pause', self._on_pause)
 
@@ -155,6 +157,13 @@ class PlantNode(Node):
             f"plant ready: mode={self._mode} rate={values['rate']:g} Hz preset={preset} "
             f"disturbance={values['disturbance.enabled']} paused={self.paused}")
 
+    def hot_path(self) -> HotPath:
+        """The per-sample path (:class:`flm_plant.node_main.HotPathExecutor`): every command in
+        order, and the realtime tick.
+        """
+        timers = [self._step_timer] if self._step_timer is not None else []
+        return HotPath(subscriptions=[HotSubscription(self._command_sub)], timers=timers)
+
     # -- configuration ---------------------------------------------------------------------
     @staticmethod
     def _settings(values) -> PlantSettings:
@@ -190,9 +199,14 @@ class PlantNode(Node):
         stop = self._values['stop_time']
         return stop > 0.0 and self.stamp_ns >= round(stop * 1e9)
 
-    def _publish_sample(self) -> None:
+    def _publish_sample(self, applied: tuple | None = None) -> None:
+        """Publish the current sample; ``applied`` = (stamp, voltage) of the step just taken.
+
+        The state goes first, the sensor reading and the applied voltage next (what the
+        controller and an observer wait for), ``/clock`` last: each publish costs the
+        middleware ~0.1 ms here, and the controller computes its answer while the rest go out.
+        """
         stamp = stamp_from_nanoseconds(self.stamp_ns)
-        self._clock_pub.publish(Clock(clock=stamp))
         # A re-sent sample carries the same reading: drawing new gauge noise on a resend would make
         # a lockstep run depend on how often the plant had to wait.
         if self._reading is None or self._reading[0] != self._plant.k:
@@ -204,14 +218,16 @@ class PlantNode(Node):
         measured.name = ['hub', 'link']
         measured.position = [reading.encoder_angle, reading.gauge_deflection]
         self._measured_pub.publish(measured)
+        if applied is not None:
+            self._applied_pub.publish(voltage_message(*applied))
+        self._clock_pub.publish(Clock(clock=stamp))
         self._last_publish_wall = time.monotonic()
 
     def _advance(self, command: float) -> None:
         stamp = stamp_from_nanoseconds(self.stamp_ns)
         applied = self._plant.step(command)
-        self._applied_pub.publish(voltage_message(stamp, applied))
         self._steps_since_diagnostics += 1
-        self._publish_sample()
+        self._publish_sample((stamp, applied))
 
     # -- commands ------------------------------------------------------------------------------
     def _on_command(self, msg: JointState) -> None:
