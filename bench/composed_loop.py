@@ -87,13 +87,12 @@ def _profile_summary(profiler: cProfile.Profile, cpu: float, top: int = 15) -> d
 
 def main() -> int:
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
     from flm_controller.ismc_node import IsmcNode
+    from flm_plant.node_main import HotPathExecutor
     from flm_plant.plant_node import PlantNode
 
     rclpy.init()
-    executor = SingleThreadedExecutor()
+    executor = HotPathExecutor()
     plant = PlantNode()
     controller = IsmcNode()
     executor.add_node(plant)

@@ -20,6 +20,7 @@ console_scripts = [
     'flm = flm_bringup.cli:main',
     'recorder = flm_bringup.recorder:main',
     'replay = flm_bringup.replay:main',
+    'composed_loop = flm_bringup.composed:main',
 ]
 
 

@@ -150,6 +150,21 @@ def test_invalid_start_up_value_fails_at_construction(ros_context):
         IsmcNode(context=ros_context.context, parameter_overrides=_params(exponent=1.0))
 
 
+def test_integer_start_up_value_of_a_float_parameter_is_taken_as_a_float(ros_context):
+    # `-p stop_time:=10` is what people type; rclpy alone would refuse it with a traceback.
+    plant = PlantNode(context=ros_context.context, parameter_overrides=_params(stop_time=10))
+    try:
+        value = plant.get_parameter('stop_time')
+        assert value.type_ == Parameter.Type.DOUBLE and value.value == 10.0
+    finally:
+        plant.destroy_node()
+
+
+def test_wrong_type_start_up_value_is_one_clear_error(ros_context):
+    with pytest.raises(FlmParameterError, match=r"stop_time: expected a number, got 'soon'"):
+        PlantNode(context=ros_context.context, parameter_overrides=_params(stop_time='soon'))
+
+
 def test_hostile_commands_are_never_integrated(ros_context):
     ros = ros_context
     plant = ros.add(PlantNode(context=ros.context, parameter_overrides=_params(preset='bench')))

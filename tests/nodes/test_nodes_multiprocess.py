@@ -69,6 +69,30 @@ def test_lockstep_over_dds_matches_flm_sim_and_repeats_exactly(ros_context, proc
     np.testing.assert_array_equal(again, states)
 
 
+def test_composed_loop_is_the_two_process_loop_bit_for_bit(ros_context, processes):
+    from flm_bringup.simulation import simulate
+
+    duration = 3.0
+    probe = TopicProbe(ros_context, TOPICS['joint_states'], 'composed_probe')
+    composed = processes.start('composed_loop', '--controller', 'csmc', *rosutil.ros_param_args(
+        {'stop_time': duration, 'disturbance.enabled': True}))
+    end_ns = round(duration * 1e9)
+    ros_context.spin_until(lambda: end_ns in probe.by_stamp, timeout=240,
+                           message=lambda: f'sim reached {max(probe.by_stamp, default=0) * 1e-9:.3f} s')
+    ros_context.spin_for(0.2)
+    assert composed.stop() == 0, composed.describe()
+    stamps, states = probe.array(end_ns)
+    offline = simulate('csmc', {'duration': duration, 'disturbance.enabled': True})
+    np.testing.assert_array_equal(stamps, np.arange(len(offline.time)) * 1_000_000)
+    np.testing.assert_array_equal(states, offline.states)
+
+
+def test_composed_loop_refuses_an_unknown_controller(ros_domain):
+    result = rosutil.run_script('composed_loop', '--controller', 'pid', env=ros_domain, timeout=60)
+    assert result.returncode == 2
+    assert "invalid choice: 'pid'" in result.stderr
+
+
 def test_flm_param_set_changes_the_running_loop(ros_context, processes, ros_domain):
     ros = ros_context
     commands = TopicProbe(ros, TOPICS['voltage_command'], 'command_probe')

@@ -17,7 +17,7 @@ PACKAGES = ('flm_plant', 'flm_controller', 'flm_bringup')
 REQUIRED_EXECUTABLES = {
     'flm_plant': {'plant_node'},
     'flm_controller': {'csmc_node', 'ismc_node'},
-    'flm_bringup': {'flm', 'recorder', 'replay'},
+    'flm_bringup': {'flm', 'recorder', 'replay', 'composed_loop'},
 }
 
 #: The metric names fixed by the issue; `flm sim --json` prints them.
