@@ -3,9 +3,9 @@
 Everything here is plain Python; rclpy is imported lazily, so layer-1 tests (no ROS) can import this
 module on a machine without the ROS wheels.
 
-* :func:`acquire_domain` leases a ROS_DOMAIN_ID that no other pytest session on this machine holds
-  (an exclusive ``fcntl.flock`` on ``/tmp/flm-ros-domains/<id>.lock``; ids 100-109 are kept free for
-  manual experiments).
+* :func:`acquire_domain` leases a ROS_DOMAIN_ID that no other pytest session or ``flm run`` on this
+  machine holds (an exclusive ``fcntl.flock`` on ``/tmp/flm-ros-domains/<id>.lock``; ids 100-109 are
+  kept free for manual experiments): the scheme of :mod:`flm_bringup.domains`, re-exported here.
 * :func:`private_context` initialises a private ``rclpy.context.Context`` on a domain and always shuts
   it down; :class:`RosTestContext` adds node and executor bookkeeping on top.
 * :func:`spin_until` / :func:`spin_for` spin an executor or node against a deadline.
@@ -16,8 +16,6 @@ module on a machine without the ROS wheels.
 from __future__ import annotations
 
 import contextlib
-import errno
-import fcntl
 import math
 import os
 import re
@@ -26,10 +24,18 @@ import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from flm_bringup.domains import (
+    DOMAIN_IDS,
+    DOMAIN_LOCK_DIR,
+    RESERVED_DOMAIN_IDS,
+    DomainLease,
+    acquire_domain,
+)
 
 __all__ = [
     'DOMAIN_IDS',
@@ -37,6 +43,7 @@ __all__ = [
     'DomainLease',
     'ManagedProcess',
     'ProcessLauncher',
+    'RESERVED_DOMAIN_IDS',
     'RosEnv',
     'RosTestContext',
     'SpinTimeoutError',
@@ -54,13 +61,6 @@ __all__ = [
     'venv_executable',
 ]
 
-#: Where the domain lock files live; shared by every pytest session on the machine.
-DOMAIN_LOCK_DIR = Path(os.environ.get('FLM_DOMAIN_LOCK_DIR', '/tmp/flm-ros-domains'))
-#: Ids kept out of the pool for people's manual experiments.
-RESERVED_DOMAIN_IDS = range(100, 110)
-#: Ids the test suite leases: 1..232 (Fast DDS's limit) without 0 (everyone's default) and 100-109.
-DOMAIN_IDS = tuple(i for i in range(1, 233) if i not in RESERVED_DOMAIN_IDS)
-
 #: Environment marker put on every process the launcher starts; children inherit it, so a sweep of
 #: /proc finds grandchildren that left the process group too.
 PROCESS_TOKEN_VAR = 'FLM_TEST_PROCESS_TOKEN'
@@ -73,104 +73,6 @@ ROS_ISOLATION = {
 #: Variables that would override the isolation above (ROS_LOCALHOST_ONLY is deprecated in Jazzy and
 #: warns; static peers would widen discovery).
 ROS_UNSET = ('ROS_LOCALHOST_ONLY', 'ROS_STATIC_PEERS', 'FASTRTPS_DEFAULT_PROFILES_FILE')
-
-
-# --------------------------------------------------------------------------------------------------
-# Domains
-# --------------------------------------------------------------------------------------------------
-
-class DomainLease:
-    """An exclusively held ROS_DOMAIN_ID; the lock lasts until :meth:`release` or process exit.
-
-    Parameters
-    ----------
-    domain_id : int
-        The leased id.
-    fd : int
-        Open descriptor of the lock file holding the ``flock``.
-    path : Path
-        The lock file.
-    """
-
-    def __init__(self, domain_id: int, fd: int, path: Path) -> None:
-        self.domain_id = domain_id
-        self.path = path
-        self._fd: int | None = fd
-
-    @property
-    def held(self) -> bool:
-        """Whether the lease is still held."""
-        return self._fd is not None
-
-    def release(self) -> None:
-        """Give the id back (idempotent)."""
-        if self._fd is not None:
-            fd, self._fd = self._fd, None
-            with contextlib.suppress(OSError):
-                fcntl.flock(fd, fcntl.LOCK_UN)
-            os.close(fd)
-
-    def __enter__(self) -> DomainLease:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.release()
-
-    def __repr__(self) -> str:
-        state = 'held' if self.held else 'released'
-        return f'DomainLease({self.domain_id}, {state})'
-
-
-def _lock_age_key(lock_dir: Path, domain_id: int) -> float:
-    try:
-        return (lock_dir / f'{domain_id}.lock').stat().st_mtime
-    except FileNotFoundError:
-        return 0.0
-
-
-def acquire_domain(ids: Iterable[int] = DOMAIN_IDS, lock_dir: Path | None = None) -> DomainLease:
-    """Lease a ROS_DOMAIN_ID that no other process on this machine holds.
-
-    The least recently leased free id is taken (lock-file mtime), so an id just released by one test,
-    whose participants may still be announced for a moment, is not handed straight to the next one.
-
-    Parameters
-    ----------
-    ids : iterable of int
-        Candidate ids, by default :data:`DOMAIN_IDS`.
-    lock_dir : Path, optional
-        Directory of the lock files, by default :data:`DOMAIN_LOCK_DIR`.
-
-    Returns
-    -------
-    DomainLease
-        The held lease; call :meth:`DomainLease.release` (or use it as a context manager).
-
-    Raises
-    ------
-    RuntimeError
-        If every candidate id is held by someone else.
-    """
-    lock_dir = Path(lock_dir or DOMAIN_LOCK_DIR)
-    lock_dir.mkdir(parents=True, exist_ok=True)
-    with contextlib.suppress(OSError):
-        os.chmod(lock_dir, 0o1777)
-    candidates = sorted(set(ids), key=lambda i: (_lock_age_key(lock_dir, i), i))
-    for domain_id in candidates:
-        path = lock_dir / f'{domain_id}.lock'
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as exc:
-            os.close(fd)
-            if exc.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
-                continue
-            raise
-        os.ftruncate(fd, 0)
-        os.write(fd, f'{os.getpid()}\n'.encode())
-        os.utime(fd)
-        return DomainLease(domain_id, fd, path)
-    raise RuntimeError(f'no free ROS_DOMAIN_ID: all {len(candidates)} candidates in {lock_dir} are locked')
 
 
 # --------------------------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ from flm_controller.damping import (
     DampedConventionalSmc,
     DampedIntegralSmc,
     DampingDesign,
+    SurfaceGains,
     closed_loop_matrix,
     design_poles,
     design_surface,
@@ -262,3 +263,43 @@ def test_damped_law_stops_the_ringing_the_paper_law_leaves():
     assert_allclose(damped_rms, floor_rms, rtol=0.02)
     assert_allclose(damped.states[tail, 1], floor, atol=2e-5)
     assert damped.metrics['rms_error'] < paper.metrics['rms_error']
+
+
+#: ControlOutput fields compared between a damped law with zero link gains and the paper's law.
+_OUTPUT_FIELDS = ('voltage', 'equivalent', 'switching', 'sliding', 'error', 'error_rate', 'error_integral')
+
+
+def _outputs(controller, states) -> np.ndarray:
+    rows = [controller.update(k * 1e-3, x) for k, x in enumerate(states)]
+    return np.array([[getattr(out, name) for name in _OUTPUT_FIELDS] for out in rows])
+
+
+@pytest.mark.parametrize('switching', ['power', 'boundary_layer', 'super_twisting'])
+@pytest.mark.parametrize('voltage_limit', [1000.0, 1.0], ids=['free', 'saturating'])
+def test_damped_law_with_zero_link_gains_is_the_paper_law(switching, voltage_limit):
+    """With ``k_p = k_v = 0`` the composite surface is the paper's and so is the law (law='model').
+
+    Conventional: bit for bit. Integral: surface, switching term, integral (anti-windup included)
+    bit for bit; the equivalent control adds the same terms in another order, so it may differ in
+    the last bit.
+    """
+    rng = np.random.default_rng(1)
+    states = np.cumsum(rng.normal(scale=[0.01, 0.001, 0.05, 0.2], size=(2000, 4)), axis=0)
+    gains = SmcGains(lambda_=3.0, switching=switching, voltage_limit=voltage_limit)
+    lam = gains.lambda_
+    pairs = [(DampedConventionalSmc, laws.ConventionalSmc, SurfaceGains(lam, 0.0, 0.0, 0.0)),
+             (DampedIntegralSmc, laws.IntegralSmc, SurfaceGains(2.0 * lam, lam * lam, 0.0, 0.0))]
+    for damped_class, paper_class, surface in pairs:
+        damped = damped_class(gains, NOMINAL, PaperReference(), start_on_surface=False)
+        damped.surface = surface
+        ours = _outputs(damped, states)
+        paper = _outputs(paper_class(gains, NOMINAL, PaperReference()), states)
+        saturated = np.count_nonzero(np.abs(paper[:, 0]) >= voltage_limit)
+        assert (saturated > 0) == (voltage_limit == 1.0), saturated  # the clamp path is exercised
+        if damped_class is DampedConventionalSmc:
+            np.testing.assert_array_equal(ours, paper)
+        else:
+            exact = [_OUTPUT_FIELDS.index(n) for n in ('switching', 'sliding', 'error', 'error_rate',
+                                                      'error_integral')]
+            np.testing.assert_array_equal(ours[:, exact], paper[:, exact])
+            assert_allclose(ours[:, :2], paper[:, :2], rtol=0.0, atol=1e-12)

@@ -16,33 +16,19 @@ from collections.abc import Mapping
 import numpy as np
 import rosutil
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from probing import DATA_QOS, status_entry, status_values
 from sensor_msgs.msg import JointState
 
 from flm_controller.laws import make_controller
-from flm_plant.interface import CONTROLLER_STATE_NAMES, DATA_QOS_DEPTH, TOPICS, nanoseconds_from_stamp
+from flm_plant.interface import CONTROLLER_STATE_NAMES, TOPICS, nanoseconds_from_stamp
 from flm_plant.plant import FlexibleLinkPlant, PlantSettings
 
-DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DATA_QOS_DEPTH,
-                      reliability=ReliabilityPolicy.RELIABLE)
 PERIOD_NS = 1_000_000  # the plant's default rate, 1 kHz
 
 #: The nodes' names on the graph and the suffix of their /diagnostics status names.
 PLANT_STATUS = 'plant_node: plant'
 ISMC_STATUS = 'ismc_node: controller'
 CSMC_STATUS = 'csmc_node: controller'
-
-
-def parse_value(text: str):
-    """A diagnostics value (always a string on the wire) back as bool, int or float when it is one."""
-    if text in ('True', 'False'):
-        return text == 'True'
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return text
 
 
 class StampLog:
@@ -132,9 +118,8 @@ class Probe:
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
-            values = {kv.key: parse_value(kv.value) for kv in status.values}
-            entry = {'level': int.from_bytes(status.level, 'little') if isinstance(status.level, bytes)
-                     else int(status.level), 'message': status.message, **values}
+            values = status_values(status)
+            entry = status_entry(status, values)
             self.status[status.name] = entry
             self.status_history.append((time.monotonic(), status.name, entry['level'],
                                         status.message, values))

@@ -23,23 +23,12 @@ import time
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from probing import DATA_QOS, status_entry
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
 
-QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-
-
-def _parse(text: str):
-    if text in ('True', 'False'):
-        return text == 'True'
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return text
+from flm_plant.interface import nanoseconds_from_stamp
 
 
 def main() -> None:
@@ -59,7 +48,7 @@ def main() -> None:
 
     def keep(key):
         def on_message(msg):
-            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            stamp = nanoseconds_from_stamp(msg.header.stamp)
             new = stamp not in data[key]
             data[key][stamp] = (list(msg.position) + list(msg.velocity) if key == 'joint_states'
                                 else [msg.effort[0] if msg.effort else float('nan')])
@@ -67,14 +56,12 @@ def main() -> None:
                 print(f'sample {stamp}', flush=True)
         return on_message
 
-    subscriptions = [node.create_subscription(JointState, f'flm/{key}', keep(key), QOS) for key in data]
+    subscriptions = [node.create_subscription(JointState, f'flm/{key}', keep(key), DATA_QOS) for key in data]
 
     def on_diagnostics(msg):
         for status in msg.status:
             if status.name.endswith(': plant'):
-                level = status.level[0] if isinstance(status.level, bytes) else int(status.level)
-                values = {kv.key: _parse(kv.value) for kv in status.values}
-                print('diag ' + json.dumps({'level': level, 'message': status.message, **values}), flush=True)
+                print('diag ' + json.dumps(status_entry(status)), flush=True)
 
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 100)
     print('ready', flush=True)

@@ -13,6 +13,7 @@ never a traceback, never a hang.
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import time
@@ -145,5 +146,47 @@ def test_replay_of_a_bag_spanning_months_says_so_and_stops_on_sigint(tmp_path, p
     assert replay.running
     replay.send_signal(signal.SIGINT)
     status = replay.wait(timeout=20)
-    assert status in (0, 130, -signal.SIGINT), replay.output()
+    assert status == 130, replay.output()
     assert 'Traceback' not in replay.output()
+
+
+#: When the signal comes, counted from the moment the process is ready for it (see below): at once
+#: (rclpy.init, the node being built), during discovery (the first second), and while playing.
+SIGNAL_DELAYS = (0.0, 0.01, 0.03, 0.06, 0.1, 0.2, 0.35, 0.6, 1.0, 1.6)
+#: What a replay stopped by a signal may print on stderr, and nothing else.
+_CLEAN_STOP_LINES = (r'flm replay: 10 messages on /flm/chatter \(10000000\.000 s at rate 1\)',
+                     r'\[INFO\] \[[0-9.]+\] \[replay\]: replaying 10 messages on 1 topics .*',
+                     r'flm replay: interrupted')
+
+
+@pytest.mark.parametrize('executable', ['flm', 'replay'])
+def test_replay_exits_130_without_traceback_whenever_the_signal_comes(tmp_path, processes, executable):
+    """SIGINT at staggered moments from start-up to playback (and SIGTERM once): exit 130, no traceback.
+
+    ``flm replay`` prints its plan before it starts ROS, so the delays count from that line and the
+    first ones land in ``rclpy.init``, the node's construction and discovery; the ``replay``
+    executable (``ros2 run flm_bringup replay``) is ready once it logs its plan. With rclpy's own
+    signal handlers one such stop in five printed a traceback (the context shut down under the
+    node being built, or under the executor's wait set).
+    """
+    path = _foreign_ros2(tmp_path / 'months.mcap', '/flm/chatter', span_s=1.0e7)
+    if executable == 'flm':
+        argv, ready, delays = ('flm', 'replay', path), _CLEAN_STOP_LINES[0], SIGNAL_DELAYS
+    else:
+        argv, ready = ('replay', '--ros-args', '-p', f'bag:={path}'), _CLEAN_STOP_LINES[1]
+        delays = SIGNAL_DELAYS[::2]
+    signals = [signal.SIGINT] * (len(delays) - 1) + [signal.SIGTERM]
+    for delay, sig in zip(delays, signals):
+        replay = processes.start(*argv, name=f'{executable}-{sig.name}-{delay:g}s')
+        replay.wait_for_output(ready, timeout=60)
+        time.sleep(delay)
+        assert replay.running, replay.describe()
+        replay.send_signal(sig)
+        status = replay.wait(timeout=20)
+        label = f'{executable} stopped by {sig.name} {delay:g} s after it was ready'
+        assert 'Traceback' not in replay.output(), f'{label}: traceback\n{replay.describe()}'
+        assert status == 130, f'{label}: exit status {status}\n{replay.describe()}'
+        other = [line for line in replay.stderr().splitlines()
+                 if line.strip() and not any(re.fullmatch(p, line) for p in _CLEAN_STOP_LINES)]
+        assert not other, f'{label}: unexpected output {other}\n{replay.describe()}'
+        assert not replay.stdout().strip(), f'{label}: wrote on stdout\n{replay.describe()}'

@@ -20,7 +20,9 @@ discovery takes a moment and what is published before it is lost to them).
 from __future__ import annotations
 
 import importlib
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 
@@ -31,6 +33,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from flm_bringup.bag import BagError, BagMessage, read_bag
 from flm_bringup.cli import FlmUsageError
@@ -298,23 +301,43 @@ class Replay(Node):
 def run_replay(args=None, **settings) -> int:
     """Initialise rclpy, replay until the end (or forever with ``loop``), clean up.
 
-    Returns the exit code: 0 at the end, 130 when interrupted. Errors in the bag or the
-    parameters raise (:class:`BagError`, :class:`ReplayConfigError`).
+    Returns the exit code: 0 at the end, 130 when interrupted (SIGINT or SIGTERM). Errors in the
+    bag or the parameters raise (:class:`BagError`, :class:`ReplayConfigError`).
+
+    As in the recorder's ``main``, SIGINT and SIGTERM only set a flag that the loop checks every
+    0.1 s. rclpy's own handlers shut the context down and raise ``KeyboardInterrupt`` wherever the
+    interpreter happens to be: a replay stopped during playback often printed a traceback (an
+    ``RCLError`` from a wait set built on the dead context), and now and then lost the signal and
+    kept running.
     """
-    rclpy.init(args=args)
-    node = None
+    stop = threading.Event()
+
+    def request_stop(signum, frame) -> None:
+        stop.set()
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        node = Replay(**settings)
-        while rclpy.ok() and not node.done:
-            rclpy.spin_once(node, timeout_sec=0.1)
-        node.wait_for_acknowledgements()
-        return 0
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 130
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        node = None
+        try:
+            node = Replay(**settings)
+            while not stop.is_set() and rclpy.ok() and not node.done:
+                rclpy.spin_once(node, timeout_sec=0.1)
+            if not node.done:
+                return 130
+            node.wait_for_acknowledgements()
+            return 0
+        except ExternalShutdownException:
+            return 130
+        finally:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def main(args=None) -> int:
@@ -324,6 +347,9 @@ def main(args=None) -> int:
     except (BagError, ReplayConfigError) as error:
         print(f'replay: error: {error}', file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        # A Ctrl-C before run_replay installed its handler.
+        return 130
 
 
 if __name__ == '__main__':

@@ -254,13 +254,9 @@ class DampedSmc(SlidingModeController):
         self.surface = surface
 
     def _advance_integral(self, t: float, error: float) -> None:
-        if not self.integral or self._last_time is None or t <= self._last_time:
-            return
-        saturation = self._last_saturation
-        # Clamping anti-windup as in IntegralSmc: u falls as the integral rises (c0 > 0).
-        if self.gains.anti_windup and saturation and (saturation > 0) == (error < 0):
-            return
-        self._integral += 0.5 * (t - self._last_time) * (error + self._last_error)
+        # Clamping anti-windup as in IntegralSmc holds here too: u falls as the integral rises (c0 > 0).
+        if self.integral:
+            self._integrate_error(t, error)
 
     def sliding_value(self, error: float, error_rate: float, alpha: float, alpha_dot: float) -> float:
         """The sliding variable for the given errors and the current integral."""
@@ -287,10 +283,7 @@ class DampedSmc(SlidingModeController):
         theta, alpha, theta_dot, alpha_dot = (float(v) for v in state)
         if not all(math.isfinite(v) for v in (theta, alpha, theta_dot, alpha_dot)):
             raise ValueError(f'state {list(state)!r} has a non-finite entry')
-        dt = 0.0 if self._last_time is None else t - self._last_time
-        y_d, dy_d, ddy_d = self.reference(t)
-        error = theta - y_d
-        error_rate = theta_dot - dy_d
+        dt, (y_d, dy_d, ddy_d), error, error_rate = self._tracking(t, theta, theta_dot)
         g = self.surface
         if self._last_time is None and self.integral and self.start_on_surface:
             self._integral = 0.0
@@ -302,14 +295,7 @@ class DampedSmc(SlidingModeController):
         u_eq = (-(a - g.k_v * d) * alpha + g.beta * b * theta_dot + ddy_d - g.c1 * error_rate
                 - g.c0 * error - g.k_p * alpha_dot) / scale
         u_sw = self._switching(s, dt) / scale
-        raw = u_eq + u_sw
-        limit = self.gains.voltage_limit
-        voltage = min(limit, max(-limit, raw))
-        self._last_saturation = (raw > limit) - (raw < -limit)
-        self._last_time = t
-        self._last_error = error
-        return ControlOutput(voltage, u_eq, u_sw, s, error, error_rate, self._integral,
-                             (y_d, dy_d, ddy_d))
+        return self._output(t, u_eq, u_sw, s, error, error_rate, (y_d, dy_d, ddy_d))
 
     def linear_feedback(self) -> np.ndarray:
         r"""Gain row ``F`` of the law inside the boundary layer, for regulation (:math:`y_d = 0`).

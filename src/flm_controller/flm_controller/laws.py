@@ -181,6 +181,20 @@ class SlidingModeController:
     def _advance_integral(self, t: float, error: float) -> None:
         """Trapezoidal integral of e; I-SMC only."""
 
+    def _integrate_error(self, t: float, error: float) -> None:
+        """One trapezoidal step of ``int e`` over the actual sample spacing, with anti-windup.
+
+        While the previous output was clamped, a step that would push further into saturation is
+        skipped (clamping anti-windup): ``u`` falls as the integral rises, so with the output high a
+        negative error is not integrated, and with it low a positive one.
+        """
+        if self._last_time is None or t <= self._last_time:
+            return
+        saturation = self._last_saturation
+        if self.gains.anti_windup and saturation and (saturation > 0) == (error < 0):
+            return
+        self._integral += 0.5 * (t - self._last_time) * (error + self._last_error)
+
     def _switching(self, s: float, dt: float) -> float:
         g = self.gains
         if g.switching == 'power':
@@ -211,24 +225,31 @@ class SlidingModeController:
         theta, alpha, theta_dot, _ = (float(v) for v in state)
         if not (math.isfinite(theta) and math.isfinite(alpha) and math.isfinite(theta_dot)):
             raise ValueError(f'state {list(state)!r} has a non-finite entry')
-        dt = 0.0 if self._last_time is None else t - self._last_time
-        y_d, dy_d, ddy_d = self.reference(t)
-        error = theta - y_d
-        error_rate = theta_dot - dy_d
+        dt, (y_d, dy_d, ddy_d), error, error_rate = self._tracking(t, theta, theta_dot)
         self._advance_integral(t, error)
         s = self._surface(error, error_rate)
         a, b, c, _ = self.coefficients
         damping = b * theta_dot if self.gains.law == 'model' else -b * theta_dot
         u_eq = (-a * alpha + damping + ddy_d + self._feedback(error, error_rate)) / c
         u_sw = self._switching(s, dt) / c
+        return self._output(t, u_eq, u_sw, s, error, error_rate, (y_d, dy_d, ddy_d))
+
+    def _tracking(self, t: float, theta: float, theta_dot: float) -> tuple:
+        """``(dt, (y_d, y_d_dot, y_d_ddot), e, e_dot)`` at ``t``; ``dt`` is 0 at the first sample."""
+        dt = 0.0 if self._last_time is None else t - self._last_time
+        reference = self.reference(t)
+        return dt, reference, theta - reference[0], theta_dot - reference[1]
+
+    def _output(self, t: float, u_eq: float, u_sw: float, s: float, error: float, error_rate: float,
+                reference: tuple) -> ControlOutput:
+        """Clamp ``u_eq + u_sw`` to the voltage limit, remember this sample, and return it all."""
         raw = u_eq + u_sw
         limit = self.gains.voltage_limit
         voltage = min(limit, max(-limit, raw))
         self._last_saturation = (raw > limit) - (raw < -limit)
         self._last_time = t
         self._last_error = error
-        return ControlOutput(voltage, u_eq, u_sw, s, error, error_rate, self._integral,
-                             (y_d, dy_d, ddy_d))
+        return ControlOutput(voltage, u_eq, u_sw, s, error, error_rate, self._integral, reference)
 
 
 class ConventionalSmc(SlidingModeController):
@@ -246,21 +267,14 @@ class ConventionalSmc(SlidingModeController):
 class IntegralSmc(SlidingModeController):
     """I-SMC, eq 26: ``s = e_dot + 2 lambda e + lambda^2 int e``, with anti-windup.
 
-    The integral is trapezoidal over the actual sample spacing. While the previous output was
-    clamped, integration that would push further into saturation is skipped (clamping
-    anti-windup): ``u`` falls as the integral rises, so with the output high a negative error is
-    not integrated, and with it low a positive one.
+    The integral is trapezoidal over the actual sample spacing, with clamping anti-windup
+    (:meth:`SlidingModeController._integrate_error`).
     """
 
     name = 'ismc'
 
     def _advance_integral(self, t: float, error: float) -> None:
-        if self._last_time is None or t <= self._last_time:
-            return
-        saturation = self._last_saturation
-        if self.gains.anti_windup and saturation and (saturation > 0) == (error < 0):
-            return
-        self._integral += 0.5 * (t - self._last_time) * (error + self._last_error)
+        self._integrate_error(t, error)
 
     def _surface(self, error: float, error_rate: float) -> float:
         lam = self.gains.lambda_

@@ -11,11 +11,28 @@ from flm_plant.parameters import FlmParameterError, parse_value
 HELP = 'simulate one closed-loop run offline (no ROS) and print its metrics'
 
 
+#: ``--set`` help of ``flm sim`` (``flm sweep`` words it for its shared settings).
+SET_HELP = 'any plant, controller or reference parameter, e.g. switching_gain=8.0'
+
+
 def add_arguments(parser) -> None:
     """Add the ``flm sim`` options."""
     parser.add_argument('--controller', choices=('csmc', 'ismc', 'dcsmc', 'dismc'), default='ismc',
                         help='law: the paper\'s csmc/ismc, or the link-damping dcsmc/dismc '
                              '(docs/damping.md; they need law=model)')
+    add_settings_arguments(parser)
+
+
+def add_settings_arguments(parser, set_help: str = SET_HELP) -> None:
+    """Add the options :func:`settings_from_args` reads, then ``--json`` (``flm sim``, ``flm sweep``).
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The subcommand's parser.
+    set_help : str
+        Help text of ``--set``.
+    """
     parser.add_argument('--disturbance', action='store_true', help="add eq 27's disturbance")
     parser.add_argument('--duration', type=float, default=None, help='horizon (s), default 30')
     parser.add_argument('--rate', type=float, default=None, help='sample rate (Hz), default 1000')
@@ -23,7 +40,7 @@ def add_arguments(parser) -> None:
                         help='equivalent control: derived from the model (default) or as printed')
     parser.add_argument('--preset', choices=('paper', 'bench'), default='paper')
     parser.add_argument('--set', dest='overrides', action='append', default=[], metavar='NAME=VALUE',
-                        help='any plant, controller or reference parameter, e.g. switching_gain=8.0')
+                        help=set_help)
     parser.add_argument('--json', action='store_true', help='print one JSON object')
 
 

@@ -6,7 +6,7 @@ import json
 import math
 
 from flm_bringup.cli import FlmUsageError
-from flm_bringup.commands.sim import settings_from_args
+from flm_bringup.commands.sim import add_settings_arguments, settings_from_args
 from flm_bringup.metrics import METRIC_NAMES
 from flm_bringup.sweep import MAX_UNCERTAINTY, MODEL_PARAMETERS, sweep
 
@@ -22,15 +22,8 @@ def add_arguments(parser) -> None:
                         help=f'relative half-width of the uniform draws, in [0, {MAX_UNCERTAINTY:g}], '
                              'default 0.2 (+/- 20 %%)')
     parser.add_argument('--seed', type=int, default=0, help='seed of the draws (>= 0), default 0')
-    parser.add_argument('--disturbance', action='store_true', help="add eq 27's disturbance")
-    parser.add_argument('--duration', type=float, default=None, help='horizon (s), default 30')
-    parser.add_argument('--rate', type=float, default=None, help='sample rate (Hz), default 1000')
-    parser.add_argument('--law', choices=('model', 'paper'), default=None,
-                        help='equivalent control: derived from the model (default) or as printed')
-    parser.add_argument('--preset', choices=('paper', 'bench'), default='paper')
-    parser.add_argument('--set', dest='overrides', action='append', default=[], metavar='NAME=VALUE',
-                        help='a shared controller, reference or plant parameter, e.g. switching_gain=8.0')
-    parser.add_argument('--json', action='store_true', help='print one JSON object')
+    add_settings_arguments(
+        parser, set_help='a shared controller, reference or plant parameter, e.g. switching_gain=8.0')
 
 
 def _check(args) -> None:
