@@ -7,7 +7,7 @@ executor rebuilds a wait set of every entity of the node (a dozen services, time
 every wake-up, which bounds a lockstep loop at a third of what the middleware can do here
 (bench/results.md, figure 3); the lean wait set costs a few microseconds. The rest is served at
 least every ``housekeeping_period`` (tasks, added nodes, a shutdown from another thread wait for
-it; SIGINT wakes the hot wait at once).
+it; under rclpy's own signal handlers SIGINT wakes the hot wait at once).
 
 rclpy 7.1's experimental C++ ``EventsExecutor`` was tried for speed and rejected: on these wheels its
 ``spin()`` ignores SIGINT and the process hangs at exit (seen 2026-12-14).
@@ -15,7 +15,9 @@ rclpy 7.1's experimental C++ ``EventsExecutor`` was tried for speed and rejected
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -28,6 +30,7 @@ from rclpy.executors import (
     TimeoutException,
 )
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.signals import SignalHandlerOptions
 
 from flm_plant.parameters import FlmParameterError
 
@@ -256,20 +259,36 @@ def run_nodes(node_factories, args=None, executable: str = 'flm') -> None:
     executable : str
         Name for error messages.
     """
-    rclpy.init(args=args)
+    # Our own SIGINT/SIGTERM handlers, installed before rclpy.init: with rclpy's, a signal that
+    # lands while a node is being built or while the executor builds its wait set shuts the
+    # context down under it and surfaces as a traceback; here it only asks the loop to stop.
+    stop = []
+
+    def request_stop(signum, frame) -> None:
+        stop.append(signum)
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     nodes = []
     executor = None
     try:
         executor = HotPathExecutor()
         for factory in node_factories:
+            if stop:
+                return
             nodes.append(factory())
             executor.add_node(nodes[-1])
-        executor.spin()
+        context = executor.context
+        # Bounded waits: a Python signal handler runs only between waits.
+        while not stop and context.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RCLError:
-        # A signal can shut the context down while the executor builds its wait set; that is a
-        # normal stop ("the given context is not valid"), anything else is a real error.
+        # The context shut down by another path while the executor built its wait set; that is
+        # a normal stop ("the given context is not valid"), anything else is a real error.
         if rclpy.ok():
             raise
     except FlmParameterError as error:
@@ -281,3 +300,5 @@ def run_nodes(node_factories, args=None, executable: str = 'flm') -> None:
         if executor is not None:
             executor.shutdown(timeout_sec=0)
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
