@@ -2,10 +2,10 @@
 
     python -m bench.composed_loop            # then commands on stdin, one per line
 
-The option the issue asks for beside the two executables: both nodes, unchanged, built in one
-process on one ``SingleThreadedExecutor`` (messages still go through Fast DDS, rclpy has no
-intra-process path). Lockstep as in the two-process run; nothing spins between windows, so the
-run stands still while the figure measures its baseline.
+What the ``composed_loop`` executable runs (flm_bringup/composed.py), driven window by window:
+both nodes, unchanged, in one process on one ``HotPathExecutor`` (messages still go through Fast
+DDS, rclpy has no intra-process path). Lockstep as in the two-process run; nothing spins between
+windows, so the run stands still while the figure measures its baseline.
 
 Commands (answers are one JSON line on stdout):
 
@@ -53,6 +53,8 @@ def _entities(node) -> dict:
 #: Profile groups: (label, predicate on (file, line, function)) summed over cumulative time.
 _GROUPS = (
     ('executor: _wait_for_ready_callbacks', lambda f, fn: fn == '_wait_for_ready_callbacks'),
+    ('hot path: lean wait and callbacks', lambda f, fn: fn == '_wait_hot'),
+    ('housekeeping (general wait set)', lambda f, fn: fn == '_housekeeping'),
     ('Publisher.publish', lambda f, fn: fn == 'publish' and f.endswith('publisher.py')),
     ('plant callback _on_command', lambda f, fn: fn == '_on_command'),
     ('controller callback _on_state', lambda f, fn: fn == '_on_state'),
@@ -87,6 +89,7 @@ def _profile_summary(profiler: cProfile.Profile, cpu: float, top: int = 15) -> d
 
 def main() -> int:
     import rclpy
+
     from flm_controller.ismc_node import IsmcNode
     from flm_plant.node_main import HotPathExecutor
     from flm_plant.plant_node import PlantNode

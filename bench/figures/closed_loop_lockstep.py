@@ -23,7 +23,8 @@ METHOD = ('Two processes: `plant_node` (lockstep, 1 kHz, `diagnostics_period` 0.
           'message shapes): closed-loop window, ping-pong window, repeated. Ours is in '
           'samples per second (= 1000 x sim seconds per wall second), the baseline in round '
           'trips per second. The in-process composition (`bench/composed_loop.py`: PlantNode '
-          'and IsmcNode in one process on one SingleThreadedExecutor) is measured the same way '
+          'and IsmcNode in one process on one HotPathExecutor, as the `composed_loop` '
+          'executable runs them) is measured the same way '
           'against the one-process ping-pong. One extra window of the composition runs under '
           '`cProfile` (CPU time) for the note on what bounds the loop.')
 
@@ -121,18 +122,19 @@ def _profile_note(profiled: dict) -> str:
         return groups[label]['share'] * cpu / samples * 1e6
 
     publish = groups['Publisher.publish']
-    spins = groups['executor: _wait_for_ready_callbacks']['calls'] / samples
     entities = profiled.get('entities', {})
     walked = '; '.join(f"{node}: " + ', '.join(f'{v} {k}' for k, v in counts.items() if v)
                        for node, counts in entities.items())
     top = ', '.join(f"{p['function'].split(' (')[0]} {100 * p['tottime_s'] / cpu:.0f} %"
                     for p in profiled['profile'][:5])
     wait = share('executor: _wait_for_ready_callbacks')
+    housekeeping = groups.get('housekeeping (general wait set)', {'calls': 0})['calls']
     return (f'Profile of the composition (cProfile, CPU time, {samples:.0f} samples, '
-            f'{1e6 * cpu / samples:.0f} us of CPU per sample with the profiler on): the executor\'s '
-            f"`_wait_for_ready_callbacks` (rebuilding the wait set, taking the ready entities, "
-            f'excluding our callbacks run after it) {100 * wait:.0f} %, '
-            f'{spins:.1f} spins per sample, each walking every entity of both nodes ({walked}); '
+            f'{1e6 * cpu / samples:.0f} us of CPU per sample with the profiler on): the general '
+            f"wait set (`_wait_for_ready_callbacks`: rebuilding it, taking the ready entities) "
+            f'{100 * wait:.0f} %, {housekeeping / samples:.2f} housekeeping passes per sample, '
+            f'each walking every entity of both nodes ({walked}); the hot path (the lean wait '
+            f"and the callbacks it runs) {100 * share('hot path: lean wait and callbacks'):.0f} %; "
             f"`Publisher.publish` {100 * share('Publisher.publish'):.0f} % "
             f"({publish['calls'] / samples:.1f} publishes per sample, "
             f"{publish['us_per_call']:.0f} us each: serialization and the Fast DDS write); "
@@ -172,22 +174,29 @@ def measure(ctx) -> list[Row]:
                           for k in share}
             busy = sum(per_sample.values())
             bound = (f'{realtime:.2f}x real time ({1e6 / rate:.0f} us per sample) against '
-                     f'{1e6 / baseline:.0f} us per bare round trip. Per sample the plant '
-                     'publishes 4 messages (/clock, joint_states, measured_joint_states, '
-                     'applied_voltage) and takes 1, the controller takes 2 (state, /clock for its '
-                     'sim-time clock) and publishes 3 (voltage_command, reference, '
-                     'controller_state); the ping-pong publishes and takes 1 each. CPU per '
+                     f'{1e6 / baseline:.0f} us per bare round trip. Both nodes spin '
+                     '`HotPathExecutor` (flm_plant/node_main.py): the command and state '
+                     'subscriptions on a wait set of their own, the dozen services, timers and '
+                     'waitables of each node every 20 ms; the default executor rebuilt a wait set '
+                     'of all of them on every wake-up, which cost each process about half its CPU '
+                     'per sample (1050-1250 us per sample per process before, same machine). Per '
+                     'sample the plant publishes 4 messages (joint_states first, then '
+                     'measured_joint_states, applied_voltage and /clock, while the controller '
+                     'computes) and takes 1; the controller takes 1 (and /clock every 20 ms) and '
+                     'publishes 3 (voltage_command first, then reference, controller_state); the '
+                     'ping-pong publishes and takes 1 each, on the default executor. A reliable '
+                     'publish to another process costs about 0.1 ms of CPU here (measured '
+                     'alone: 130 us with its middleware threads, 90 us best-effort). CPU per '
                      'sample (median over the windows): '
                      + ', '.join(f'{k} {v:.0f} us ({100 * share[k]:.0f} % of a core)'
                                  for k, v in per_sample.items())
-                     + f'. In lockstep the two run in series, so {busy:.0f} us of CPU per sample '
-                     f'against a {1e6 / rate:.0f} us sample period'
+                     + f'. The two overlap only while the plant publishes after the state, so '
+                     f'{busy:.0f} us of CPU per sample against a {1e6 / rate:.0f} us sample period'
                      + (': the rest is waiting for a core on a machine others loaded, and for '
                         'the middleware\'s wake-ups' if busy < 0.8e6 / rate else
-                        ': the loop is bound by that per-message Python work (figure 3\'s '
-                        'profile of the composition shows where it goes)')
-                     + '. rclpy\'s experimental EventsExecutor (a C++ executor) was tried for speed '
-                     'and rejected: it ignores SIGINT in spin() and hangs at exit on these wheels. '
+                        ': the loop is bound by the per-message middleware and Python work')
+                     + '. rclpy\'s experimental EventsExecutor (a C++ executor) was tried and '
+                     'rejected: it ignores SIGINT in spin() and hangs at exit on these wheels. '
                      f'Load average {load0:.1f} at the start, {load1:.1f} at the end.')
             details['cpu_us_per_sample'] = per_sample
         else:
@@ -197,9 +206,10 @@ def measure(ctx) -> list[Row]:
                      f'{100 * median(cpu1):.0f} % of a core: {cpu_per_sample:.0f} us of CPU per '
                      f'sample) against {1e6 / baseline:.0f} us per '
                      'bare round trip on one executor. One process runs both nodes\' callbacks '
-                     'serially, and messages still go through Fast DDS (rclpy has no '
-                     'intra-process path): no wait for another process, but all the work on one '
-                     'core. ' + _profile_note(profiled))
+                     'serially on one HotPathExecutor, and messages still go through Fast DDS '
+                     '(rclpy has no intra-process path), which delivers within the process '
+                     'without waking another: no wait for another process, but all the work on '
+                     'one core. ' + _profile_note(profiled))
         met = ratio >= 0.8 and realtime >= 1.0
         rows.append(Row(f'{TITLE} ({label})', rate, baseline, 'samples/s vs rt/s', ratio, GOAL,
                         met, bound, details))

@@ -209,18 +209,16 @@ def _latency_note(ours: dict, base: dict, condition: str) -> str:
             f"tenth of the window {lat['first_tenth_p50_ms']:.2f} ms, in the last "
             f"{lat['last_tenth_p50_ms']:.2f} ms. ")
     if lat['p50_ms'] > 2.0:
-        note += ('Latencies of many samples mean a queue: the controller answers every state in '
-                 'order from its reliable subscription (keep last 1000), so once it falls behind '
-                 'the 1 kHz ticks (its per-sample work is that of figure 3: 3 publishes and the '
-                 'executor\'s spin per callback) it works through a backlog, and each command '
-                 'answers a state that many samples old, which the plant counts missing. '
+        note += ('Latencies of many samples: the controller takes every state queued when it '
+                 'wakes and answers only the newest (`HotPathExecutor`, newest-only; the others '
+                 'count as `skipped_states` on its /diagnostics), so no backlog builds up in '
+                 'it; what is left is the per-sample work of both processes (figure 3: the '
+                 'plant\'s 4 publishes per tick, the controller\'s 3) exceeding the 1 ms tick on '
+                 'a machine shared with other processes, and the middleware\'s own queues. '
                  + ('The bare pacer/echo pair, with one publish per side, falls behind the same '
-                    'way here. ' if base['latency']['p50_ms'] > 2.0 else
+                    'way here.' if base['latency']['p50_ms'] > 2.0 else
                     f"The bare pacer/echo pair, one publish per side, keeps up (p50 "
-                    f"{base['latency']['p50_ms']:.2f} ms). ")
-                 + 'A realtime controller that answered only the newest state (depth 1, or skipping '
-                 'stamps older than the newest queued) would trade the backlog for skipped '
-                 'samples; not changed here (the nodes are outside this figure).')
+                    f"{base['latency']['p50_ms']:.2f} ms)."))
     else:
         note += ('The tail is scheduling: a Python process that is not running when its '
                  'message arrives waits for a core.')
