@@ -130,15 +130,16 @@ def measure(ctx) -> list[Row]:
     bound = (f"flm analyze of {analyze['samples']} samples: peak {peak:.0f} MB; the arrays it "
              f'returns take {array_mb:.0f} MB, and imports plus those arrays alone {lean:.0f} MB, '
              f'so it needs {beyond:.0f} MB beyond its imports, {beyond / array_mb:.0f}x the '
-             'returned arrays: memory proportional to the bag. `analyze_bag` '
-             '(flm_bringup/analysis.py) keeps every BagMessage of the four aligned topics '
-             f"(applied_voltage, voltage_command, reference, controller_state: 4 x {analyze['samples']} "
-             'objects, each with a copy of its CDR bytes) in lists until the scan ends, then '
-             'builds per-stamp dicts of tuples from them; decoding each message to its few '
-             'floats as it is read, into preallocated arrays, would keep it near the arrays\' '
-             f'size. Load average {load0:.1f} -> {load1:.1f}.') if beyond > 2 * array_mb else (
+             'returned arrays: more than the per-topic buffers `analyze_bag` should need '
+             '(flm_bringup/analysis.py decodes each message into array buffers as it reads '
+             f'it). Load average {load0:.1f} -> {load1:.1f}.') if beyond > 2 * array_mb else (
              f"flm analyze of {analyze['samples']} samples: peak {peak:.0f} MB; the arrays it "
-             f'returns take {array_mb:.0f} MB, imports plus those arrays alone {lean:.0f} MB.')
+             f'returns take {array_mb:.0f} MB, imports plus those arrays alone {lean:.0f} MB. '
+             '`analyze_bag` decodes each message to its few numbers as it reads it, into '
+             'per-topic array buffers (about 160 B per sample at the end of the scan, with the '
+             'stamps and log times), dedupes and aligns them with numpy, and the reader drops '
+             'the pages of the mapped file it has read; the rest is one chunk of messages at a '
+             f'time. Load average {load0:.1f} -> {load1:.1f}.')
     rows.append(Row(f"{TITLE}: flm analyze ({analyze['samples'] // 60000:g}-minute bag)", peak,
                     lean, 'MB', lean / peak if peak else None, GOAL_ANALYZE, peak <= allowed,
                     bound, {'analyze': analyze, 'arrays_only': arrays,

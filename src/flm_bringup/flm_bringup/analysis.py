@@ -38,16 +38,17 @@ This module has no rclpy import.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from array import array
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from flm_bringup.bag import BagError, BagMessage, BagReader, decode, joint_state_from_cdr
+from flm_bringup.bag import BagError, BagMessage, BagReader, JointStateDecoder, decode
 from flm_bringup.metrics import compute_metrics
 from flm_bringup.simulation import SimulationResult
-from flm_plant.interface import CONTROLLER_STATE_NAMES, NAMESPACE, REFERENCE_NAMES
+from flm_plant.interface import NAMESPACE, REFERENCE_NAMES
 
 __all__ = [
     'PLANT_COUNTERS',
@@ -158,23 +159,224 @@ def parameter_value(value) -> object:
     return result
 
 
-class _Segment:
-    """Per-stamp values of one run (between plant resets)."""
+class _Run:
+    """``flm/joint_states`` of the current run (since the last plant reset), in stamp order.
 
-    def __init__(self, start_log_time: int) -> None:
-        self.start_log_time = start_log_time
-        self.states: dict[int, tuple] = {}
+    Within a run the stamps never go back (one that does starts a new run), so a re-send has
+    the stamp of the message before it: it overwrites that one (the last received is kept).
+    """
+
+    __slots__ = ('decode', 'runs', 'start_log_time', 'messages', 'bad', 'last', 'stamps',
+                 'values', 'duplicates')
+
+    def __init__(self, decode: Callable) -> None:
+        self.decode = decode
+        self.runs = 0
+        self.start_log_time = 0
+        self.messages = 0
+        self.bad = 0
+        self.last = None
+        self.stamps = array('q')
+        self.values = array('d')  # theta, alpha, theta_dot, alpha_dot per stamp
         self.duplicates = 0
 
+    def add(self, message: BagMessage) -> None:
+        self.messages += 1
+        state = self.decode(message)
+        if state is None or len(state[2]) < 2:
+            self.bad += 1
+            return
+        stamp, _, position, velocity, _ = state
+        if len(velocity) < 2:
+            velocity = (math.nan, math.nan)
+        last = self.last
+        if last is None or stamp < last:
+            self.runs += 1
+            self.start_log_time = message.log_time
+            self.stamps = array('q')
+            self.values = array('d')
+            self.duplicates = 0
+        elif stamp == last:
+            values = self.values
+            values[-4], values[-3], values[-2], values[-1] = (position[0], position[1],
+                                                              velocity[0], velocity[1])
+            self.duplicates += 1
+            return
+        self.last = stamp
+        self.stamps.append(stamp)
+        self.values.extend((position[0], position[1], velocity[0], velocity[1]))
 
-def _keyed(target: dict, stamp: int, value) -> int:
-    duplicate = stamp in target
-    target[stamp] = value
-    return int(duplicate)
+
+class _Aligned:
+    """One aligned topic: stamp, log time and ``width`` values per message, in file order.
+
+    ``extract(state)`` turns a decoded JointState into its ``width`` values; with ``flagged`` it
+    returns ``(values, flag)`` and the flag is kept too. Messages that do not decode are skipped.
+    """
+
+    __slots__ = ('decode', 'extract', 'width', 'stamps', 'log_times', 'values', 'flags')
+
+    def __init__(self, decode: Callable, extract: Callable, width: int,
+                 flagged: bool = False) -> None:
+        self.decode = decode
+        self.extract = extract
+        self.width = width
+        self.stamps = array('q')
+        self.log_times = array('q')
+        self.values = array('d')
+        self.flags = bytearray() if flagged else None
+
+    def add(self, message: BagMessage) -> None:
+        state = self.decode(message)
+        if state is None:
+            return
+        self.stamps.append(state[0])
+        self.log_times.append(message.log_time)
+        if self.flags is None:
+            self.values.extend(self.extract(state))
+        else:
+            values, flag = self.extract(state)
+            self.values.extend(values)
+            self.flags.append(flag)
+
+    def keep_last(self, since: int | None):
+        """``(stamps, values, flags, duplicates)``: one row per stamp (the last received), sorted.
+
+        Only messages logged at or after ``since`` (ns) count, if given.
+        """
+        stamps = np.frombuffer(self.stamps, dtype=np.int64)
+        values = np.frombuffer(self.values, dtype=np.float64).reshape(-1, self.width)
+        flags = (np.frombuffer(self.flags, dtype=np.bool_) if self.flags is not None
+                 else np.zeros(stamps.size, dtype=bool))
+        if since is not None:
+            keep = np.frombuffer(self.log_times, dtype=np.int64) >= since
+            stamps, values, flags = stamps[keep], values[keep], flags[keep]
+        count = stamps.size
+        if count > 1 and not np.all(stamps[1:] > stamps[:-1]):
+            # First occurrence in reverse order = last received (np.unique's sort is stable).
+            stamps, first = np.unique(stamps[::-1], return_index=True)
+            last = count - 1 - first
+            values, flags = values[last], flags[last]
+        return stamps, values, flags, count - stamps.size
+
+
+@dataclass
+class _Samples:
+    """The samples of a run, aligned by stamp (see :func:`_align`)."""
+
+    arrays: tuple
+    """time, states, voltage, command, reference, error, sliding."""
+    final_state: np.ndarray
+    first: int
+    """First and last sample stamps (ns)."""
+    last: int
+    seen: int
+    """State stamps from the first sample to the last (the rest of that grid was lost)."""
+    incomplete: int
+    duplicates: int
+    """Re-sends dropped on the aligned topics."""
+
+
+def _rows(keys: np.ndarray, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row of each of ``stamps`` in the sorted, non-empty ``keys`` and whether it is there."""
+    rows = np.searchsorted(keys, stamps)
+    np.minimum(rows, keys.size - 1, out=rows)
+    return rows, keys[rows] == stamps
+
+
+def _member(keys: np.ndarray, stamps: np.ndarray) -> np.ndarray:
+    """Whether each of ``stamps`` is in the sorted ``keys``."""
+    if keys.size == 0:
+        return np.zeros(stamps.size, dtype=bool)
+    return _rows(keys, stamps)[1]
+
+
+def _gather(keys: np.ndarray, values: np.ndarray, stamps: np.ndarray):
+    """The row of ``values`` of each of ``stamps`` (NaN where ``keys`` lacks it), and presence.
+
+    When ``stamps`` are a run of consecutive keys (a topic with every sample, the usual case)
+    the rows are a slice of ``values``, returned without a copy.
+    """
+    if keys.size == 0:
+        return (np.full((stamps.size, *values.shape[1:]), math.nan),
+                np.zeros(stamps.size, dtype=bool))
+    first = int(np.searchsorted(keys, stamps[0]))
+    end = first + stamps.size
+    if end <= keys.size and np.array_equal(keys[first:end], stamps):
+        return values[first:end], np.ones(stamps.size, dtype=bool)
+    rows, present = _rows(keys, stamps)
+    out = values[rows]
+    out[~present] = math.nan
+    return out, present
+
+
+def _align(run: _Run, aligned: dict, stop_ns: int | None, since: int | None) -> _Samples | None:
+    """Samples of the last run: state stamps with an applied voltage and ``y_d`` (or ``error``).
+
+    Each topic's buffer is released as soon as its column is built, or becomes the column (see
+    :func:`_gather`), so the memory needed stays that of the scan's buffers. None if no stamp is
+    a complete sample.
+    """
+    topics = {role: buffer.keep_last(since) for role, buffer in aligned.items()}
+    aligned.clear()
+    duplicates = sum(found[3] for found in topics.values())
+    state_stamps = np.frombuffer(run.stamps, dtype=np.int64)
+    state_values = np.frombuffer(run.values, dtype=np.float64).reshape(-1, 4)
+    end = state_stamps.size
+    final_state = None
+    if stop_ns is not None:
+        end = int(np.searchsorted(state_stamps, stop_ns))
+        if end < state_stamps.size and state_stamps[end] == stop_ns:
+            final_state = state_values[end].copy()
+    stamps = state_stamps[:end]
+    internal_stamps, _, has_error, _ = topics['controller_state']
+    complete = _member(topics['reference'][0], stamps)
+    complete |= _member(internal_stamps if has_error.all() else internal_stamps[has_error],
+                        stamps)
+    complete &= _member(topics['applied_voltage'][0], stamps)
+    chosen = np.flatnonzero(complete)
+    del complete
+    if not chosen.size:
+        return None
+    # Consecutive state rows (the usual case) are taken as slices of the buffers, not copied.
+    rows = slice(int(chosen[0]), int(chosen[-1]) + 1)
+    if rows.stop - rows.start != chosen.size:
+        rows = chosen
+    sample_stamps = stamps[rows]
+    first, last = int(sample_stamps[0]), int(sample_stamps[-1])
+    seen = int(np.searchsorted(stamps, last, side='right') - np.searchsorted(stamps, first))
+    if final_state is None:
+        later = int(np.searchsorted(state_stamps, last, side='right'))
+        final_state = state_values[later if later < state_stamps.size else chosen[-1]].copy()
+    states = state_values[rows]
+    incomplete = int(stamps.size - chosen.size)
+    del state_stamps, state_values, stamps, chosen, rows
+    run.stamps = run.values = None
+
+    time = sample_stamps / 1e9
+    stamps, values, _, _ = topics.pop('applied_voltage')
+    voltage = _gather(stamps, values[:, 0], sample_stamps)[0]
+    stamps, values, _, _ = topics.pop('voltage_command')
+    commanded = _gather(stamps, values[:, 0], sample_stamps)[0]
+    stamps, values, _, _ = topics.pop('reference')
+    references, referenced = _gather(stamps, values, sample_stamps)
+    error = states[:, 0] - references[:, 0]
+    stamps, values, _, _ = topics.pop('controller_state')
+    del has_error, internal_stamps
+    internals = _gather(stamps, values, sample_stamps)[0]
+    del stamps, values
+    unreferenced = ~referenced
+    error[unreferenced] = internals[unreferenced, 0]
+    sliding = internals[:, 1].copy()
+    return _Samples((time, states, voltage, commanded, references, error, sliding), final_state,
+                    first, last, seen, incomplete, duplicates)
 
 
 def analyze_bag(path, t0: float = 0.0) -> RunRecord:
     """Analyse one recorded run.
+
+    The bag is read once, each message decoded to its few numbers as it comes, so the memory
+    needed is that of the samples (a few times the arrays returned), not of the bag.
 
     Parameters
     ----------
@@ -213,109 +415,58 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
         roles_of[topic] = role
         return role
 
-    segments: list[_Segment] = []
-    by_role: dict[str, list[BagMessage]] = {r: [] for r in ('applied_voltage', 'voltage_command',
-                                                           'reference', 'controller_state')}
+    run = _Run(_joint_state_decoder())
+    aligned = {
+        'applied_voltage': _Aligned(_joint_state_decoder(), _first_effort, 1),
+        'voltage_command': _Aligned(_joint_state_decoder(), _first_effort, 1),
+        'reference': _Aligned(_joint_state_decoder(), _NamedValues(REFERENCE_NAMES), 3),
+        'controller_state': _Aligned(_joint_state_decoder(), _ControllerState(), 2, flagged=True),
+    }
     snapshots: list[BagMessage] = []
     diagnostics: list[BagMessage] = []
-    last_state_stamp = None
-    bad_states = 0
-    state_topics = 0
+    handlers = {'joint_states': run.add, 'node_parameters': snapshots.append,
+                'diagnostics': diagnostics.append,
+                **{role: buffer.add for role, buffer in aligned.items()}}
+    by_channel: dict[int, tuple] = {}
 
     for message in reader.messages(lambda topic: role_of(topic) is not None):
-        role = role_of(message.topic)
-        if not message.channel.is_ros2:
-            raise BagError(f'{reader.path}: {message.topic} is not CDR with a ros2msg schema '
-                           f'({message.channel.message_encoding!r}); not a bag of ours')
-        if role == 'joint_states':
-            state_topics += 1
-            state = _joint_state(message)
-            if state is None or len(state[2]) < 2:
-                bad_states += 1
-                continue
-            stamp, _, position, velocity, _ = state
-            if last_state_stamp is None or stamp < last_state_stamp:
-                segments.append(_Segment(message.log_time))
-            last_state_stamp = stamp
-            velocity = velocity if len(velocity) >= 2 else (math.nan, math.nan)
-            segment = segments[-1]
-            segment.duplicates += _keyed(segment.states, stamp,
-                                         (position[0], position[1], velocity[0], velocity[1]))
-        elif role == 'node_parameters':
-            snapshots.append(message)
-        elif role == 'diagnostics':
-            diagnostics.append(message)
-        else:
-            by_role[role].append(message)
+        channel = message.channel
+        entry = by_channel.get(channel.id)
+        if entry is None or entry[0] is not channel:
+            if not channel.is_ros2:
+                raise BagError(f'{reader.path}: {message.topic} is not CDR with a ros2msg schema '
+                               f'({channel.message_encoding!r}); not a bag of ours')
+            entry = by_channel[channel.id] = (channel, handlers[role_of(channel.topic)])
+        entry[1](message)
+    del handlers, by_channel  # they hold the buffers: _align releases them one by one
 
     if not any(role_of(c.topic) == 'joint_states' for c in reader.channels.values()):
         found = ', '.join(sorted({c.topic for c in reader.channels.values()})) or 'no topics'
         what = 'no messages at all' if reader.message_count == 0 else f'only {found}'
         raise BagError(f'{reader.path} holds none of the flm topics (no .../{NAMESPACE}/'
                        f'joint_states): {what}')
-    if not segments:
-        what = 'no messages' if not state_topics else f'{bad_states} malformed messages'
+    bad_states = run.bad
+    if not run.runs:
+        what = 'no messages' if not run.messages else f'{bad_states} malformed messages'
         raise BagError(f'{reader.path} has {what} on its {NAMESPACE}/joint_states topic: '
                        'nothing to analyse')
-    segment = segments[-1]
-    start = segment.start_log_time
-
-    def current(messages: list[BagMessage]) -> list[BagMessage]:
-        return [m for m in messages if m.log_time >= start] if len(segments) > 1 else messages
-
-    applied, duplicates = _named(current(by_role['applied_voltage']), 'effort', 0)
-    command, more = _named(current(by_role['voltage_command']), 'effort', 0)
-    duplicates += more
-    reference, more = _values(current(by_role['reference']), REFERENCE_NAMES)
-    duplicates += more
-    internals, more = _values(current(by_role['controller_state']), CONTROLLER_STATE_NAMES)
-    duplicates += more
-    duplicates += segment.duplicates
+    start = run.start_log_time
 
     latest, changes, start_snapshot = _parameters(snapshots, start)
     plant_node, plant = _find_plant(start_snapshot)
     controller_node, controller = _find_controller(start_snapshot)
     kind = _controller_kind(controller_node)
     stop_time = float(latest.get(plant_node, plant).get('stop_time', 0.0) or 0.0)
-    rate = float(plant.get('rate', 0.0)) or _rate_from_stamps(segment.states)
-
-    stamps = np.array(sorted(segment.states), dtype=np.int64)
-    final_state = None
-    if stop_time > 0.0:
-        stop_ns = round(stop_time * 1e9)
-        if stop_ns in segment.states:
-            final_state = np.array(segment.states[stop_ns], dtype=float)
-        stamps = stamps[stamps < stop_ns]
-    sample_stamps = []
-    incomplete = 0
-    for stamp in stamps.tolist():
-        has_reference = stamp in reference or 'error' in internals.get(stamp, {})
-        if stamp in applied and has_reference:
-            sample_stamps.append(stamp)
-        else:
-            incomplete += 1
-    if not sample_stamps:
+    rate = float(plant.get('rate', 0.0)) or _rate_from_stamps(np.frombuffer(run.stamps,
+                                                                            dtype=np.int64))
+    samples = _align(run, aligned, round(stop_time * 1e9) if stop_time > 0.0 else None,
+                     start if run.runs > 1 else None)
+    del aligned
+    if samples is None:
         raise BagError(f'{reader.path} has no complete sample (state, applied voltage and '
                        'reference with the same stamp): nothing to analyse')
-    n = len(sample_stamps)
-    time = np.array(sample_stamps, dtype=np.int64) / 1e9
-    states = np.array([segment.states[s] for s in sample_stamps], dtype=float)
-    voltage = np.array([applied[s] for s in sample_stamps], dtype=float)
-    commanded = np.array([command.get(s, math.nan) for s in sample_stamps], dtype=float)
-    references = np.full((n, 3), math.nan)
-    error = np.empty(n)
-    sliding = np.full(n, math.nan)
-    for i, stamp in enumerate(sample_stamps):
-        values = reference.get(stamp)
-        if values is not None:
-            references[i] = [values.get(name, math.nan) for name in REFERENCE_NAMES]
-            error[i] = states[i, 0] - references[i, 0]
-        else:
-            error[i] = internals[stamp]['error']
-        sliding[i] = internals.get(stamp, {}).get('sliding', math.nan)
-    if final_state is None:
-        later = [s for s in segment.states if s > sample_stamps[-1]]
-        final_state = np.array(segment.states[min(later)] if later else states[-1], dtype=float)
+    time, states, voltage, commanded, references, error, sliding = samples.arrays
+    final_state, n = samples.final_state, len(time)
 
     selected = time >= t0 - 1e-12
     if not selected.any():
@@ -333,9 +484,8 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
     settings['disturbance.enabled'] = disturbance
     missing = 0
     if rate:
-        grid = round((sample_stamps[-1] - sample_stamps[0]) * 1e-9 * rate) + 1
-        seen = np.count_nonzero((stamps >= sample_stamps[0]) & (stamps <= sample_stamps[-1]))
-        missing = max(0, grid - int(seen))
+        grid = round((samples.last - samples.first) * 1e-9 * rate) + 1
+        missing = max(0, grid - samples.seen)
     label = f"{kind}, {'disturbance' if disturbance else 'no disturbance'}"
     record = RunRecord(
         controller=kind, time=time, states=states, voltage=voltage, command=commanded,
@@ -345,8 +495,9 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
         parameters={node: dict(values) for node, values in start_snapshot.items()},
         parameter_changes=[c for c in changes if c.log_time >= start],
         counters=_counters(diagnostics, reader.metadata, start, bad_states),
-        duplicate_samples=duplicates, incomplete_samples=incomplete, missing_samples=missing,
-        runs_in_bag=len(segments), complete=reader.complete, warning=reader.warning, t0=t0)
+        duplicate_samples=run.duplicates + samples.duplicates,
+        incomplete_samples=samples.incomplete, missing_samples=missing,
+        runs_in_bag=run.runs, complete=reader.complete, warning=reader.warning, t0=t0)
     return record
 
 
@@ -359,51 +510,82 @@ def analyze_bags(paths: Iterable, t0: float = 0.0) -> list[RunRecord]:
 # Decoding helpers
 
 
-def _joint_state(message: BagMessage):
-    try:
-        fast = joint_state_from_cdr(message.data)
-    except (ValueError, IndexError, UnicodeDecodeError):
-        return None
-    if fast is not None:
-        return fast
-    try:
-        msg = decode(message)
-    except BagError:
-        return None
-    stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-    return stamp, list(msg.name), tuple(msg.position), tuple(msg.velocity), tuple(msg.effort)
+def _joint_state_decoder() -> Callable:
+    """A decoder of one topic's JointStates.
+
+    ``message -> (stamp, names, position, velocity, effort)``, None if it does not decode.
+    """
+    fast = JointStateDecoder()
+
+    def joint_state(message: BagMessage):
+        try:
+            state = fast(message.data)
+        except (ValueError, IndexError, UnicodeDecodeError):
+            return None
+        if state is not None:
+            return state
+        try:
+            msg = decode(message)
+        except BagError:
+            return None
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        return stamp, tuple(msg.name), tuple(msg.position), tuple(msg.velocity), tuple(msg.effort)
+
+    return joint_state
 
 
-def _named(messages: list[BagMessage], array: str, index: int) -> tuple[dict[int, float], int]:
-    """``{stamp: field[index]}`` of JointState messages (NaN if short), duplicates counted."""
-    out: dict[int, float] = {}
-    duplicates = 0
-    position = {'position': 2, 'velocity': 3, 'effort': 4}[array]
-    for message in messages:
-        state = _joint_state(message)
-        if state is None:
-            continue
-        values = state[position]
-        duplicates += _keyed(out, state[0], values[index] if len(values) > index else math.nan)
-    return out, duplicates
+def _first_effort(state) -> tuple[float]:
+    """``effort[0]`` of a JointState (NaN if it has none): the voltage topics' value."""
+    effort = state[4]
+    return (effort[0] if effort else math.nan,)
 
 
-def _values(messages: list[BagMessage], names) -> tuple[dict[int, dict], int]:
-    """``{stamp: {name: value}}`` of named-values JointState messages, duplicates counted."""
-    out: dict[int, dict] = {}
-    duplicates = 0
-    wanted = set(names)
-    for message in messages:
-        state = _joint_state(message)
-        if state is None:
-            continue
-        values = {n: v for n, v in zip(state[1], state[2]) if n in wanted}
-        duplicates += _keyed(out, state[0], values)
-    return out, duplicates
+class _NamedValues:
+    """The values of ``names`` in a named-values JointState (``position`` by ``name``).
+
+    As a ``{name: value}`` of the message would give them: the last of a repeated name, NaN for
+    a name missing or without a value. Where each name sits is worked out once per layout.
+    """
+
+    __slots__ = ('wanted', '_names', '_count', '_rows')
+
+    def __init__(self, names) -> None:
+        self.wanted = tuple(names)
+        self._names = None
+        self._count = -1
+        self._rows: tuple = ()
+
+    def rows(self, names, count: int) -> tuple:
+        """Index in ``position`` of each wanted name (None if absent)."""
+        if names is not self._names or count != self._count:
+            last = {name: i for i, name in enumerate(names[:count])}
+            self._rows = tuple(last.get(name) for name in self.wanted)
+            self._names, self._count = names, count
+        return self._rows
+
+    def __call__(self, state) -> tuple:
+        position = state[2]
+        return tuple(math.nan if i is None else position[i]
+                     for i in self.rows(state[1], len(position)))
 
 
-def _rate_from_stamps(states: Mapping[int, object]) -> float:
-    stamps = np.array(sorted(states), dtype=np.int64)
+class _ControllerState(_NamedValues):
+    """``(error, sliding)`` of ``flm/controller_state`` and whether ``error`` is there at all."""
+
+    __slots__ = ()
+
+    def __init__(self) -> None:
+        super().__init__(('error', 'sliding'))
+
+    def __call__(self, state):
+        position = state[2]
+        error, sliding = self.rows(state[1], len(position))
+        return ((math.nan if error is None else position[error],
+                 math.nan if sliding is None else position[sliding]), error is not None)
+
+
+def _rate_from_stamps(stamps: np.ndarray) -> float:
+    """Sample rate (Hz) from the median step of sorted stamps (ns); 0 if unknown."""
     if stamps.size < 2:
         return 0.0
     step = int(np.median(np.diff(stamps)))

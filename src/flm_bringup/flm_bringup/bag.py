@@ -32,6 +32,7 @@ from __future__ import annotations
 import heapq
 import json
 import mmap
+import operator
 import os
 import re
 import struct
@@ -67,6 +68,7 @@ __all__ = [
     'serialize',
     'decode',
     'joint_state_from_cdr',
+    'JointStateDecoder',
     'stamp_from_cdr',
 ]
 
@@ -94,6 +96,9 @@ _SUMMARY_SECTION = frozenset({_SCHEMA, _CHANNEL, _CHUNK_INDEX, _ATTACHMENT_INDEX
                               _METADATA_INDEX, _SUMMARY_OFFSET})
 #: A chunk that claims more than this uncompressed is treated as corrupt, not allocated.
 _MAX_CHUNK_BYTES = 1 << 31
+#: The scan releases the mapped pages it has read every this many bytes (see BagReader._release).
+_RELEASE_BYTES = 1 << 20
+_MADV_DONTNEED = getattr(mmap, 'MADV_DONTNEED', None)
 _RECORD_HEAD = struct.Struct('<BQ')
 _MESSAGE_HEAD = struct.Struct('<HIQQ')
 
@@ -382,6 +387,13 @@ def joint_state_from_cdr(data: bytes):
 
 
 def _joint_state(data: bytes):
+    sec, nanosec, names, spans = _joint_state_layout(data)
+    arrays = [_doubles(count).unpack_from(data, pos) if count else () for pos, count in spans]
+    return (sec * 1_000_000_000 + nanosec, names, *arrays)
+
+
+def _joint_state_layout(data: bytes):
+    """Stamp, names and ``(offset, count)`` of the position, velocity and effort doubles."""
     size = len(data)
     unpack = _U32.unpack_from
     # CDR aligns relative to the end of the 4-byte encapsulation header: offsets below are
@@ -402,7 +414,7 @@ def _joint_state(data: bytes):
             raise ValueError('joint state name runs past the message')
         names.append(data[pos:pos + length - 1].decode('utf-8'))
         pos += length
-    arrays = []
+    spans = []
     for _ in range(3):
         pos += -pos % 4
         count = unpack(data, pos)[0]
@@ -411,11 +423,104 @@ def _joint_state(data: bytes):
             pos += -(pos - 4) % 8
             if pos + 8 * count > size:
                 raise ValueError('joint state array runs past the message')
-            arrays.append(_doubles(count).unpack_from(data, pos))
+            spans.append((pos, count))
             pos += 8 * count
         else:
-            arrays.append(())
-    return (sec * 1_000_000_000 + nanosec, names, *arrays)
+            spans.append((pos, 0))
+    return sec, nanosec, names, spans
+
+
+class _JointStateLayout:
+    """One JointState layout: a struct over the whole message and the bytes that fix the layout.
+
+    The struct reads the message as ``encapsulation, sec, nanosec, fixed, doubles, fixed, ...``:
+    the ``fixed`` byte strings (frame id, names, sequence counts and padding) determine where the
+    doubles are, so a message of the same size with the same fixed bytes has this layout.
+    """
+
+    __slots__ = ('unpack', 'fixed', 'expected', 'names', 'arrays')
+
+    def __init__(self, data: bytes, names: tuple[str, ...], spans) -> None:
+        fmt = ['<4siI']
+        fixed = [0]
+        cuts = []
+        item = 3
+        pos = 12
+        for start, count in spans:
+            if not count:
+                cuts.append(slice(0, 0))
+                continue
+            fmt.append(f'{start - pos}s{count}d')
+            fixed.append(item)
+            cuts.append(slice(item + 1, item + 1 + count))
+            item += 1 + count
+            pos = start + 8 * count
+        fmt.append(f'{len(data) - pos}s')
+        fixed.append(item)
+        packer = struct.Struct(''.join(fmt))
+        self.unpack = packer.unpack_from
+        self.fixed = operator.itemgetter(*fixed)
+        self.expected = self.fixed(packer.unpack_from(data))
+        self.names = names
+        self.arrays = tuple(cuts)
+
+
+class JointStateDecoder:
+    """:func:`joint_state_from_cdr` for the many messages of one topic, several times faster.
+
+    The messages of one topic nearly always share their layout (frame id, joint names, array
+    lengths). The decoder keeps the layouts it has seen, by message size; a message whose bytes
+    outside the stamp and the doubles equal a kept layout's is decoded with one ``struct`` call,
+    any other one fully (and its layout kept). The result is :func:`joint_state_from_cdr`'s,
+    except that ``names`` is a tuple (shared by the messages of one layout).
+
+    Parameters
+    ----------
+    layouts : int
+        How many layouts to keep (the oldest is forgotten first).
+    """
+
+    def __init__(self, layouts: int = 8) -> None:
+        self._layouts: dict[int, _JointStateLayout] = {}
+        self._limit = max(1, int(layouts))
+
+    def __call__(self, data: bytes):
+        """Decode one message.
+
+        Returns
+        -------
+        tuple or None
+            ``(stamp_ns, names, position, velocity, effort)``, or None if the bytes are not
+            little-endian CDR.
+
+        Raises
+        ------
+        ValueError
+            If the bytes end early or a length is impossible.
+        """
+        layout = self._layouts.get(len(data))
+        if layout is not None:
+            values = layout.unpack(data)
+            if layout.fixed(values) == layout.expected:
+                position, velocity, effort = layout.arrays
+                return (values[1] * 1_000_000_000 + values[2], layout.names, values[position],
+                        values[velocity], values[effort])
+        if data[:2] not in _CDR_LE:
+            return None
+        try:
+            sec, nanosec, names, spans = _joint_state_layout(data)
+        except struct.error:
+            raise ValueError('joint state ends early') from None
+        layout = _JointStateLayout(data, tuple(names), spans)
+        layouts = self._layouts
+        layouts.pop(len(data), None)
+        if len(layouts) >= self._limit:
+            del layouts[next(iter(layouts))]
+        layouts[len(data)] = layout
+        values = layout.unpack(data)
+        position, velocity, effort = layout.arrays
+        return (sec * 1_000_000_000 + nanosec, layout.names, values[position], values[velocity],
+                values[effort])
 
 
 _DOUBLES: dict[int, struct.Struct] = {}
@@ -1002,8 +1107,11 @@ class BagReader:
         offset = 8
         crc = zlib.crc32(_MAGIC)
         first = True
+        released = 0
         try:
             while True:
+                if offset - released >= _RELEASE_BYTES:
+                    released = self._release(released, offset)
                 if offset + 9 > size:
                     self._truncated(offset, first)
                     return
@@ -1057,6 +1165,21 @@ class BagReader:
                 MemoryError) as error:
             raise BagError(f'{self.path} is corrupt at byte {offset} of {self.size}: '
                            f'malformed record ({error})') from None
+
+    def _release(self, start: int, end: int) -> int:
+        """Drop the mapped pages of ``[start, end)`` from this process; return the new start.
+
+        The scan reads the file once, front to back: without this every page read stays in the
+        process's resident set (a long bag's whole size). The pages stay in the page cache, and
+        reading them again (the summary, another scan) maps them back in.
+        """
+        end -= end % mmap.PAGESIZE
+        if end > start and _MADV_DONTNEED is not None:
+            try:
+                self._data.madvise(_MADV_DONTNEED, start, end - start)
+            except (OSError, ValueError):
+                return end  # only a hint
+        return max(start, end)
 
     def _truncated(self, offset: int, before_header: bool) -> None:
         if self._finished:
