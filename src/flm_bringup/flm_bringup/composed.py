@@ -1,4 +1,4 @@
-"""``composed_loop``: plant_node and a controller node (and optionally observer_node) in one process.
+r"""``composed_loop``: plant_node and a controller node (and optionally observer_node) in one process.
 
     ros2 run flm_bringup composed_loop --controller ismc --ros-args \\
         --params-file plant_node.yaml --params-file ismc_node.yaml
