@@ -273,3 +273,159 @@ def test_sigterm_becomes_keyboard_interrupt_inside_the_block():
             os.kill(os.getpid(), signal.SIGTERM)
             time.sleep(5)
     assert signal.getsignal(signal.SIGTERM) is previous
+
+
+# -- flm table --extended --ros: observer runs, the recorder wait, reruns ---------------------------
+
+def test_observer_run_argv(tmp_path, monkeypatch):
+    from flm_bringup.extended import VARIANTS, node_parameters
+
+    monkeypatch.setattr(orch, 'find_executable', lambda name: [f'/bin/{name}'])
+    variant = next(v for v in VARIANTS if v.controller == 'dismc')
+    parameters = node_parameters(variant, 'kalman')
+    spec = orch.RunSpec('dismc', 2.0, tmp_path / 'a.mcap', mode='lockstep', observer=True,
+                        node_parameters=parameters, plant_parameters={'command_timeout': 10.0})
+    assert spec.nodes == ('recorder', 'plant_node', 'observer_node', 'dismc_node')
+    assert spec.state_topic == '/flm/observer/joint_states'
+
+    def overrides(argv):
+        return [argv[i + 1] for i, a in enumerate(argv) if a == '-p']
+
+    def files(argv):
+        return [argv[i + 1] for i, a in enumerate(argv) if a == '--params-file']
+
+    plant = orch._node_argv(spec, 'plant_node')
+    assert files(plant) == [str(orch.config_file('plant_node.yaml'))]
+    given = overrides(plant)
+    assert given[:4] == ['stop_time:=2.0', 'start_paused:=true', 'mode:=lockstep',
+                         'command_timeout:=10.0']
+    # The row's values after the run's: the config file's paper values are all overridden.
+    for expected in ('preset:=bench', 'encoder.counts_per_rev:=4096', 'rate:=1000.0',
+                     'initial_state:=[0.1, 0.0, 0.0, 0.0]', 'uncertainty.k_stiff:=1.2',
+                     'disturbance.enabled:=true', 'amplifier.voltage_limit:=10.0'):
+        assert expected in given
+    assert len(given) == 4 + len(parameters['plant_node'])
+    # No config file ships for these nodes: defaults plus the row's values.
+    observer = orch._node_argv(spec, 'observer_node')
+    assert files(observer) == []
+    assert 'observer.type:=kalman' in overrides(observer)
+    assert 'observer.process_noise:=[0.001, 0.001]' in overrides(observer)
+    controller = orch._node_argv(spec, 'dismc_node')
+    assert files(controller) == []
+    assert overrides(controller)[0] == 'state_topic:=flm/observer/joint_states'
+    assert 'lambda:=10.0' in overrides(controller) and 'switching:=boundary_layer' in overrides(controller)
+    # Without an observer the controller reads the true state; csmc still gets its config file.
+    plain = orch.RunSpec('csmc', 1.0, tmp_path / 'b.mcap')
+    assert plain.nodes == ('recorder', 'plant_node', 'csmc_node')
+    assert plain.state_topic == '/flm/joint_states'
+    assert orch._plant_rate(plain) == 1000.0
+    assert orch._plant_rate(spec) == 1000.0
+
+
+def test_the_link_damping_and_observer_nodes_are_known():
+    pytest.importorskip('rclpy')
+    for node in ('dcsmc_node', 'dismc_node'):
+        names = orch.node_parameter_names(node)
+        assert {'damping.link_damping', 'state_topic', 'switching_gain'} <= names
+    assert {'observer.type', 'rate', 'j_eq'} <= orch.node_parameter_names('observer_node')
+    assert 'damping.link_damping' not in orch.node_parameter_names('ismc_node')
+
+
+def _diagnostics_bag(path, reports):
+    diagnostic_msgs = pytest.importorskip('diagnostic_msgs.msg')
+    from flm_bringup.bag import BagWriter
+
+    with BagWriter(path) as writer:
+        for index, (name, values) in enumerate(reports):
+            status = diagnostic_msgs.DiagnosticStatus(name=name, values=[
+                diagnostic_msgs.KeyValue(key=k, value=str(v)) for k, v in values.items()])
+            writer.write_message('/diagnostics', diagnostic_msgs.DiagnosticArray(status=[status]),
+                                 1_000_000 * (index + 1))
+    return path
+
+
+CLEAN = {'samples': 2000, 'duplicates': 3, 'missing_voltages': 0, 'bad_measurements': 0,
+         'irregular_samples': 0, 'resets': 0}
+
+
+def test_observer_problems_come_from_its_last_report(tmp_path):
+    fine = _diagnostics_bag(tmp_path / 'fine.mcap', [
+        ('observer_node: observer', {**CLEAN, 'missing_voltages': 0}),
+        ('plant_node: plant', {'watchdog_trips': 0}),
+        ('observer_node: observer', CLEAN)])
+    assert orch.observer_problems(fine) == ''  # re-sent samples (duplicates) are normal
+    missed = _diagnostics_bag(tmp_path / 'missed.mcap', [
+        ('observer_node: observer', CLEAN),
+        ('observer_node: observer', {**CLEAN, 'missing_voltages': 1, 'irregular_samples': 2})])
+    assert orch.observer_problems(missed) == ('shows observer_node missing_voltages = 1, '
+                                              'irregular_samples = 2')
+    silent = _diagnostics_bag(tmp_path / 'silent.mcap', [('plant_node: plant', {'watchdog_trips': 0})])
+    assert orch.observer_problems(silent) == 'holds no /diagnostics report of observer_node'
+    (tmp_path / 'junk.mcap').write_bytes(b'not a bag')
+    with pytest.raises(orch.RunError, match='cannot read'):
+        orch.observer_problems(tmp_path / 'junk.mcap')
+
+
+class _FakeMonitor:
+    """Recorder reports as the graph monitor collects them: a settled count, states arriving late."""
+
+    def __init__(self, states_by_spin):
+        self.recorder_messages = []
+        self.recorded_states = 0
+        self._states = list(states_by_spin)
+        self.spins = 0
+
+    def spin(self):
+        self.spins += 1
+        self.recorder_messages.append((time.monotonic(), 6000 + self.spins))  # settled: +1 a report
+        if self._states:
+            self.recorded_states = self._states.pop(0)
+
+
+def test_recorder_wait_goes_on_until_every_plant_state_is_in(tmp_path, capsys):
+    # A reliable sample lost on the way comes back with the writer's next heartbeat: the count
+    # settles first, the last states arrive later.
+    monitor = _FakeMonitor([880, 880, 880, 880, 1001])
+    orch._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=10.0, states=1001)
+    assert monitor.spins == 5 and monitor.recorded_states == 1001
+    assert capsys.readouterr().err == ''
+    # Never there: give up after the timeout and say what is missing (the bag check then reruns).
+    monitor = _FakeMonitor([880])
+    orch._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=0.5, states=1001)
+    assert capsys.readouterr().err.strip() == ('flm table: the recorder holds 880 of the 1001 plant '
+                                               'states 0.5 s after the run ended; stopping it')
+
+
+def test_a_row_whose_bag_fails_its_check_runs_again(tmp_path, monkeypatch, capsys):
+    from flm_bringup import analysis
+
+    calls = []
+
+    def fake_run(spec, *, progress=None, log_dir=None, label=''):
+        calls.append((spec.bag, Path(log_dir).name))
+        Path(log_dir).mkdir(parents=True)  # as the node processes' logs do
+        spec.bag.parent.mkdir(parents=True, exist_ok=True)
+        spec.bag.write_bytes(b'bag %d' % len(calls))
+        return orch.RunOutcome(spec, spec.bag, 102, 1.0, spec.duration)
+
+    def fake_analyze(path):
+        return SimpleNamespace(time=np.arange(1000) * 1e-3, settings={'rate': 1000.0},
+                               missing_samples=0, counters={'watchdog_trips': 0})
+
+    checks = iter(['shows observer_node missing_voltages = 1', ''])
+    monkeypatch.setattr(orch, 'run_system', fake_run)
+    monkeypatch.setattr(analysis, 'analyze_bag', fake_analyze)
+    case = orch._Case('dismc_kalman', '[1/1] D-ISMC kalman',
+                      lambda bag: orch.RunSpec('dismc', 1.0, bag, observer=True),
+                      lambda bag: next(checks))
+    outcomes, records = orch._run_cases([case], tmp_path, 1.0, orch.ProgressBar(io.StringIO()))
+    assert [name for _, name in calls] == ['dismc_kalman', 'dismc_kalman-2']
+    rejected = tmp_path / 'logs' / 'dismc_kalman' / 'dismc_kalman.rejected.mcap'
+    assert rejected.read_bytes() == b'bag 1'
+    assert (tmp_path / 'dismc_kalman.mcap').read_bytes() == b'bag 2'
+    assert len(outcomes) == len(records) == 1
+    # Twice wrong: an error naming the problem and the kept bag.
+    checks = iter(['shows observer_node resets = 1'] * 2)
+    with pytest.raises(orch.RunError, match=r'\[1/1\] D-ISMC kalman: the bag shows observer_node '
+                                            r'resets = 1 twice \(kept as .*rejected.mcap\)'):
+        orch._run_cases([case], tmp_path / 'again', 1.0, orch.ProgressBar(io.StringIO()))

@@ -118,3 +118,24 @@ def test_report_embeds_table_metrics_and_every_figure(results, tmp_path):
             in text)
     # The settings table shows the paper's gains for every run.
     assert re.search(r'\| `switching_gain` \| 5 \| 5 \| 5 \| 5 \|', text)
+
+
+def test_extended_report_names_the_observer_and_its_own_headings(tmp_path):
+    from flm_bringup.extended import extended_comparison, plot_extended, select_variants
+    from flm_bringup.report import TABLE_HEADING, run_label
+
+    comparison = extended_comparison(0.05, feedbacks=('true_state', 'kalman'),
+                                     variants=select_variants(['dismc']), keep_results=True)
+    results = [row.result for row in comparison.rows]
+    assert [run_label(r) for r in results] == ['I-SMC + damping with disturbance',
+                                               'I-SMC + damping with disturbance, kalman observer']
+    figures = plot_extended(comparison, tmp_path / 'figures')
+    (axes,) = plots.run_figures(results[1])['tracking'].axes
+    assert axes.get_title().startswith('I-SMC + damping with disturbance, kalman observer')
+    headings = {'extended_dismc_true_state': 'D-ISMC, true_state', 'extended_dismc_kalman': 'D-ISMC, kalman'}
+    text = write_report(tmp_path, title='t', source='s', table_markdown='| a |', results=results,
+                        figures=figures, table_heading='Extended comparison',
+                        headings=headings).read_text()
+    assert '## Extended comparison\n' in text and TABLE_HEADING not in text
+    assert text.index('### D-ISMC, true_state') < text.index('### D-ISMC, kalman')
+    assert '![D-ISMC, kalman: voltage](figures/extended_dismc_kalman_voltage.png)' in text

@@ -78,19 +78,29 @@ def test_flm_run_node_failing_to_start(processes, tmp_path):
     run = processes.start('flm', 'run', '--duration', '1', '--bag', bag, '--params', params)
     assert _finish(run, processes) == 2, run.describe()
     line = _one_error_line(run)
-    # rclpy refuses the value against the declared range before the node's own check does.
-    assert 'ismc_node exited with status' in line and 'at start-up: ' in line
-    assert 'switching_gain' in line and '-1.0' in line
+    # Checked against the node's spec before any process starts (the node would refuse it too).
+    assert f'parameter file {params}: ismc_node: ' in line
+    assert 'switching_gain' in line and '-1' in line
     assert not bag.exists(), 'a bag without a single sample is not left behind'
 
 
 def test_flm_run_type_mismatch_is_one_line_too(processes, tmp_path):
-    params = tmp_path / 'int.yaml'
-    params.write_text('plant_node:\n  ros__parameters:\n    rate: 500\n')  # an int for a double
+    params = tmp_path / 'str.yaml'
+    params.write_text('plant_node:\n  ros__parameters:\n    rate: fast\n')  # a string for a double
     run = processes.start('flm', 'run', '--duration', '1', '--bag', tmp_path / 'b.mcap', '--params', params)
     assert _finish(run, processes) == 2, run.describe()
     line = _one_error_line(run)
-    assert 'plant_node exited with status' in line and 'rate' in line
+    # Caught before anything starts: rcl would keep config/plant_node.yaml's 1000.0 silently.
+    assert f"parameter file {params}: plant_node: parameter 'rate' = 'fast' must be a number" in line
+    assert not (tmp_path / 'b.mcap').exists()
+
+
+def test_flm_run_takes_an_integer_for_a_float_parameter(processes, tmp_path):
+    params = tmp_path / 'int.yaml'
+    params.write_text('plant_node:\n  ros__parameters:\n    rate: 500\n')  # what people write
+    run = processes.start('flm', 'run', '--duration', '1', '--bag', tmp_path / 'b.mcap', '--params', params)
+    assert _finish(run, processes) == 0, run.describe()
+    assert 'at 500 Hz' in run.stdout() and '500 samples' in run.stdout()
 
 
 def test_flm_run_unknown_parameter_starts_nothing(processes, tmp_path):

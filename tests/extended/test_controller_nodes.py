@@ -14,6 +14,7 @@ from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_srvs.srv import SetBool  # noqa: E402
 
+from flm_bringup.extended import VARIANTS, node_parameters, row_settings  # noqa: E402
 from flm_bringup.simulation import simulate  # noqa: E402
 from flm_controller.csmc_node import CsmcNode  # noqa: E402
 from flm_controller.damping import DAMPING_SPECS, DampingDesign, design_surface  # noqa: E402
@@ -24,16 +25,11 @@ from flm_plant.interface import TOPICS, nanoseconds_from_stamp  # noqa: E402
 from flm_plant.model import FlexibleLinkParameters, coefficients  # noqa: E402
 from flm_plant.parameters import FlmParameterError  # noqa: E402
 
-#: The extended comparison's conditions (flm_bringup.extended), gauge noise included.
-BENCH = {'preset': 'bench', 'disturbance.enabled': True, 'uncertainty.k_stiff': 1.2,
-         'uncertainty.j_eq': 0.8}
-
-#: executable -> (kind, the gains of flm_bringup.extended.VARIANTS, observer type)
+#: case -> (row of flm_bringup.extended.VARIANTS, feedback of its FEEDBACKS)
 CASES = {
-    'dcsmc_node-super_twisting': ('dcsmc', {'lambda': 10.0, 'switching': 'boundary_layer',
-                                            'boundary_layer': 0.3}, 'super_twisting'),
-    'dismc_node-kalman': ('dismc', {'lambda': 10.0, 'switching': 'boundary_layer',
-                                    'boundary_layer': 1.0}, 'kalman'),
+    'dcsmc_node-super_twisting': (next(v for v in VARIANTS if v.controller == 'dcsmc'),
+                                  'super_twisting'),
+    'dismc_node-kalman': (next(v for v in VARIANTS if v.controller == 'dismc'), 'kalman'),
 }
 
 
@@ -58,19 +54,23 @@ class TopicProbe:
 @pytest.mark.parametrize('case', list(CASES))
 def test_executables_in_lockstep_through_the_observer_equal_the_offline_run(
         ros_context, processes, case):
-    kind, gains, observer_type = CASES[case]
+    variant, feedback = CASES[case]
+    kind = variant.controller
     duration = 3.0
     ros = ros_context
     states = TopicProbe(ros, TOPICS['joint_states'])
     estimates = TopicProbe(ros, TOPICS['observer_state'])
     commands = TopicProbe(ros, TOPICS['voltage_command'])
+    # Every parameter of the extended table's row, as flm table --extended --ros starts the nodes.
+    parameters = node_parameters(variant, feedback)
+    assert set(parameters) == {'plant_node', 'observer_node', f'{kind}_node'}
+    assert parameters[f'{kind}_node']['state_topic'] == TOPICS['observer_state']
     # The applied voltage is published once per step (not re-sent): the plant starts paused and
     # is resumed once every node is on the graph, so the observer cannot miss the first one.
     plant = processes.start('plant_node', *rosutil.ros_param_args(
-        {'stop_time': duration, 'start_paused': True, **BENCH}))
-    observer = processes.start('observer_node', *rosutil.ros_param_args({'observer.type': observer_type}))
-    controller = processes.start(f'{kind}_node', *rosutil.ros_param_args(
-        {'state_topic': TOPICS['observer_state'], 'voltage_limit': 10.0, **gains}))
+        {**parameters['plant_node'], 'stop_time': duration, 'start_paused': True}))
+    observer = processes.start('observer_node', *rosutil.ros_param_args(parameters['observer_node']))
+    controller = processes.start(f'{kind}_node', *rosutil.ros_param_args(parameters[f'{kind}_node']))
     graph = ros.node('graph')
     pause = graph.create_client(SetBool, 'flm/pause')
     ros.spin_until(lambda: (all(p.subscription.get_publisher_count() > 0
@@ -90,8 +90,7 @@ def test_executables_in_lockstep_through_the_observer_equal_the_offline_run(
     for process in (controller, observer, plant):
         assert process.stop() == 0, process.describe()
 
-    offline = simulate(kind, {**BENCH, **gains, 'voltage_limit': 10.0, 'feedback': 'observer',
-                              'observer.type': observer_type, 'duration': duration})
+    offline = simulate(kind, row_settings(variant, feedback, duration))
     stamps, true_state = states.series(end_ns, 'position', 'velocity')
     assert_array_equal(stamps, np.arange(3000) * 1_000_000)
     assert_array_equal(true_state, offline.states)

@@ -106,7 +106,7 @@ def test_markdown_renders_nan_and_the_goals():
     (['--set', 'bogus=1'], "unknown parameter 'bogus'"),
     (['--duration', '-1'], '--duration must be a positive number of seconds, not -1.0'),
     (['--duration', 'nan'], 'not nan'),
-    (['--params', 'x.yaml'], '--params is for --ros'),
+    (['--params', 'x.yaml'], '--params is for the paper\'s cases'),
     (['--fit-horizon'], '--fit-horizon needs --offline'),
 ], ids=['per-row', 'observer', 'disturbance', 'unknown', 'negative', 'nan', 'params', 'fit'])
 def test_bad_arguments_exit_2_with_one_line(capsys, argv, fragment):
@@ -124,9 +124,58 @@ def test_out_must_be_a_directory(capsys, tmp_path):
     assert err.strip() == f"flm table: error: --out {str(target)!r} exists and is not a directory"
 
 
-def test_extended_is_a_source_beside_offline_and_ros(capsys):
-    for other in ('--offline', '--ros'):
-        with pytest.raises(SystemExit) as exit_info:
-            main(['table', '--extended', other])
-        assert exit_info.value.code == 2
-        assert f'argument {other}: not allowed with argument --extended' in capsys.readouterr().err
+def test_extended_is_offline_by_default_or_with_offline(capsys):
+    code, out, _ = run(capsys, '--extended', '--offline', '--duration', '0.1', '--json')
+    assert code == 0
+    explicit = json.loads(out)
+    code, out, _ = run(capsys, '--extended', '--duration', '0.1', '--json')
+    assert code == 0 and json.loads(out) == explicit and explicit['source'] == 'offline'
+    with pytest.raises(SystemExit) as exit_info:
+        main(['table', '--extended', '--offline', '--ros'])
+    assert exit_info.value.code == 2
+    assert 'argument --ros: not allowed with argument --offline' in capsys.readouterr().err
+
+
+def test_controllers_and_feedbacks_pick_rows(capsys):
+    code, out, err = run(capsys, '--extended', '--duration', '0.1', '--json',
+                         '--controllers', 'dismc,ismc', '--feedbacks', 'kalman')
+    assert code == 0
+    assert err.strip() == 'flm table --extended: 2 offline runs of 0.1 s'
+    data = json.loads(out)
+    assert [(r['label'], r['feedback']) for r in data['rows']] == [('I-SMC', 'kalman'),
+                                                                    ('D-ISMC', 'kalman')]
+    expected = extended_comparison(0.1, ('kalman',), [v for v in VARIANTS
+                                                      if v.controller in ('ismc', 'dismc')])
+    assert data == json.loads(json.dumps(expected.as_dict()))
+    assert [g['label'] for g in data['goals']] == ['D-ISMC'] * 3
+
+
+@pytest.mark.parametrize('argv,fragment', [
+    (['--extended', '--ros'], '--extended --ros needs --out DIR'),
+    (['--extended', '--ros', '--out', 'x', '--params', 'p.yaml'], '--params is for the paper'),
+    (['--extended', '--ros', '--out', 'x', '--set', 'lambda=3.0'], '--set lambda=... is set per row'),
+    (['--extended', '--ros', '--out', 'x', '--controllers', 'smc'],
+     "controller 'smc' is not one of csmc, ismc, dcsmc, dismc"),
+    (['--extended', '--ros', '--out', 'x', '--feedbacks', 'ekf'], "feedback 'ekf' is not one of"),
+    (['--extended', '--feedbacks', ','], '--controllers and --feedbacks must each name at least one'),
+    (['--extended', '--ros', '--out', 'x', '--duration', '0'], '--duration must be a positive'),
+    (['--offline', '--controllers', 'csmc'], '--controllers picks rows of --extended'),
+    (['--ros', '--out', 'x', '--feedbacks', 'kalman'], '--feedbacks picks rows of --extended'),
+    (['--extended', '--offline', '--fit-horizon'], "--fit-horizon is for the paper's Table 3"),
+], ids=['no-out', 'params', 'per-row', 'controller', 'feedback', 'empty', 'duration',
+        'controllers-offline', 'feedbacks-ros', 'fit'])
+def test_ros_and_row_options_exit_2_with_one_line(capsys, tmp_path, monkeypatch, argv, fragment):
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run(capsys, *argv)
+    assert code == 2 and out == ''
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith('flm table: error: ') and fragment in lines[0], err
+    assert not (tmp_path / 'x').exists(), 'nothing is started or written on a usage error'
+
+
+def test_help_documents_extended_ros(capsys):
+    with pytest.raises(SystemExit):
+        main(['table', '--help'])
+    text = ' '.join(capsys.readouterr().out.split())
+    assert '--extended --ros --out DIR runs every row as node processes' in text
+    assert '--controllers LIST' in text and '--feedbacks LIST' in text

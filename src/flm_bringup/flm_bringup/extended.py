@@ -11,6 +11,13 @@ Each law in :data:`VARIANTS` runs with the true state and with each observer in
 (:data:`GOALS`) are checked for the new laws with an observer against the paper's I-SMC with the
 same observer. ``flm table --extended`` prints :func:`extended_table`.
 
+``flm table --extended --ros`` runs the same rows as node processes
+(:func:`flm_bringup.orchestration.ros_extended_table`): :func:`node_parameters` gives every
+parameter of plant_node, observer_node and the controller node of a row, resolved from the row's
+settings exactly as :func:`~flm_bringup.simulation.simulate` resolves them, and
+:func:`comparison_from_rows` builds the table from the runs read back from their bags, with the
+offline comparison beside it (:attr:`ExtendedComparison.offline`).
+
 This module has no rclpy import; :func:`plot_extended` imports matplotlib only when called.
 """
 
@@ -24,9 +31,13 @@ from pathlib import Path
 import numpy as np
 
 from flm_bringup.simulation import PAPER_CASES, SimulationResult, all_specs, simulate, split_settings
-from flm_controller.damping import exact_tracking_deflection
-from flm_controller.references import PaperReference, make_reference
-from flm_plant.plant import PlantSettings
+from flm_controller.damping import DAMPED_KINDS, DAMPING_SPECS, exact_tracking_deflection
+from flm_controller.laws import CONTROLLER_SPECS
+from flm_controller.observers import OBSERVER_SPECS
+from flm_controller.references import REFERENCE_SPECS, PaperReference, make_reference
+from flm_plant.model import PHYSICAL_SPECS
+from flm_plant.parameters import FlmParameterError
+from flm_plant.plant import PlantSettings, plant_specs
 
 __all__ = [
     'EXTENDED_UNCERTAINTY',
@@ -43,6 +54,11 @@ __all__ = [
     'GoalCheck',
     'ExtendedComparison',
     'tail_metrics',
+    'select_variants',
+    'check_feedbacks',
+    'row_settings',
+    'node_parameters',
+    'comparison_from_rows',
     'extended_comparison',
     'extended_table',
     'render_extended_markdown',
@@ -170,6 +186,11 @@ class ExtendedComparison:
         Horizon of every run (s).
     conditions : dict
         :data:`EXTENDED_CONDITIONS` as used.
+    source : str
+        ``'offline'`` (:func:`~flm_bringup.simulation.simulate`) or ``'ros'`` (the node processes,
+        metrics from their bags).
+    offline : ExtendedComparison, optional
+        For a ``'ros'`` comparison: the same rows simulated offline, shown beside it.
     """
 
     rows: list
@@ -177,6 +198,8 @@ class ExtendedComparison:
     deflection_floor: float
     duration: float
     conditions: dict
+    source: str = 'offline'
+    offline: ExtendedComparison | None = None
 
     def row(self, label: str, feedback: str) -> ExtendedRow:
         """The row of law ``label`` with ``feedback``.
@@ -191,20 +214,64 @@ class ExtendedComparison:
                 return row
         raise KeyError(f'no row {label!r} with feedback {feedback!r}')
 
+    def differences(self) -> dict[tuple[str, str], dict[str, float]]:
+        """``{(label, feedback): {metric: this - offline}}`` for every row (empty without offline)."""
+        if self.offline is None:
+            return {}
+        return {(row.label, row.feedback): {
+            name: row.metrics[name] - self.offline.row(row.label, row.feedback).metrics[name]
+            for name in EXTENDED_METRICS} for row in self.rows}
+
+    def largest_difference(self) -> float:
+        """Largest ``|this - offline|`` over every row and metric (NaN without offline rows).
+
+        A metric that is NaN on both sides (``ringing_tail`` of a run too short to filter) counts
+        as equal, NaN on one side only as an infinite difference.
+        """
+        if self.offline is None:
+            return math.nan
+        values = []
+        for row in self.rows:
+            other = self.offline.row(row.label, row.feedback).metrics
+            for name in EXTENDED_METRICS:
+                ours, theirs = row.metrics[name], other[name]
+                if math.isnan(ours) or math.isnan(theirs):
+                    values.append(0.0 if math.isnan(ours) and math.isnan(theirs) else math.inf)
+                else:
+                    values.append(abs(ours - theirs))
+        return max(values) if values else math.nan
+
     def as_dict(self) -> dict:
-        """JSON-ready representation: horizon, conditions, floor, rows and goals (NaN as ``None``)."""
-        return {
+        """JSON-ready representation: horizon, conditions, floor, rows and goals (NaN as ``None``).
+
+        A ``'ros'`` comparison's rows also carry ``offline`` (the offline metrics) and
+        ``difference`` (``ros - offline``).
+        """
+        differences = self.differences()
+        rows = []
+        for row in self.rows:
+            item = {'label': row.label, 'controller': row.controller, 'feedback': row.feedback,
+                    'metrics': {k: _json_number(v) for k, v in row.metrics.items()}}
+            if differences:
+                offline = self.offline.row(row.label, row.feedback).metrics
+                item['offline'] = {k: _json_number(v) for k, v in offline.items()}
+                item['difference'] = {k: _json_number(v)
+                                      for k, v in differences[row.label, row.feedback].items()}
+            rows.append(item)
+        data = {
+            'source': self.source,
             'duration': self.duration,
             'conditions': dict(self.conditions),
             'deflection_floor': _json_number(self.deflection_floor),
             'metrics': dict(EXTENDED_METRICS),
-            'rows': [{'label': row.label, 'controller': row.controller, 'feedback': row.feedback,
-                      'metrics': {k: _json_number(v) for k, v in row.metrics.items()}}
-                     for row in self.rows],
+            'rows': rows,
             'goals': [{'label': g.label, 'feedback': g.feedback, 'metric': g.metric,
                        'target': g.target, 'reached': _json_number(g.reached), 'met': g.met}
                       for g in self.goals],
         }
+        if differences:
+            data['largest_difference'] = _json_number(self.largest_difference())
+        return data
 
     def text_rows(self) -> list[str]:
         """The table as lines of text: header, one line per run, the goals."""
@@ -222,6 +289,19 @@ class ExtendedComparison:
             verdict = 'met' if goal.met else 'NOT met'
             lines.append(f'goal {goal.label} {goal.feedback} {goal.metric} <= {goal.target:.4g}: '
                          f'{goal.reached:.4g} {verdict}')
+        differences = self.differences()
+        if differences:
+            lines.append(f'{self.source} - offline (the same runs simulated offline, '
+                         f'flm table --extended --duration {self.duration:g}):')
+            lines.append(f"{'controller':<11}{'feedback':<15}{'offline rms_error':>19}" + ''.join(
+                f'{n:>{w}}' for n, w in zip(names, widths)))
+            for row in self.rows:
+                offline = self.offline.row(row.label, row.feedback).metrics['rms_error']
+                lines.append(f'{row.label:<11}{row.feedback:<15}{offline:>19.6g}' + ''.join(
+                    f'{differences[row.label, row.feedback][n]:>{w}.3g}'
+                    for n, w in zip(names, widths)))
+            lines.append(f'largest |{self.source} - offline| over every run and metric: '
+                         f'{self.largest_difference():.3g}')
         return lines
 
 
@@ -265,6 +345,153 @@ def _deflection_floor(conditions: Mapping[str, object], duration: float) -> floa
     return float(np.sqrt(np.mean(alpha ** 2)))
 
 
+def select_variants(kinds: Sequence[str] | None = None) -> tuple[ExtendedVariant, ...]:
+    """The rows of :data:`VARIANTS` whose controller kind is in ``kinds``, in table order.
+
+    Parameters
+    ----------
+    kinds : sequence of str, optional
+        ``csmc``, ``ismc``, ``dcsmc``, ``dismc`` (as ``flm sim --controller``); all when ``None``.
+
+    Raises
+    ------
+    FlmParameterError
+        For a kind no variant has.
+    """
+    if kinds is None:
+        return VARIANTS
+    known = [v.controller for v in VARIANTS]
+    unknown = [kind for kind in kinds if kind not in known]
+    if unknown:
+        raise FlmParameterError(f"controller {unknown[0]!r} is not one of {', '.join(known)}")
+    return tuple(v for v in VARIANTS if v.controller in kinds)
+
+
+def check_feedbacks(feedbacks: Sequence[str]) -> tuple[str, ...]:
+    """``feedbacks`` in :data:`FEEDBACKS` order.
+
+    Raises
+    ------
+    FlmParameterError
+        For a name not in :data:`FEEDBACKS`.
+    """
+    unknown = [name for name in feedbacks if name not in FEEDBACKS]
+    if unknown:
+        raise FlmParameterError(f"feedback {unknown[0]!r} is not one of {', '.join(FEEDBACKS)}")
+    return tuple(name for name in FEEDBACKS if name in feedbacks)
+
+
+def row_settings(variant: ExtendedVariant, feedback: str, duration: float,
+                 conditions: Mapping[str, object] | None = None) -> dict:
+    """The :func:`~flm_bringup.simulation.simulate` settings of one row of the comparison.
+
+    ``conditions`` (default :data:`EXTENDED_CONDITIONS`), then the variant's gains, then the
+    feedback's settings, then ``duration``.
+    """
+    conditions = EXTENDED_CONDITIONS if conditions is None else conditions
+    return {**conditions, **variant.settings, **FEEDBACKS[feedback], 'duration': float(duration)}
+
+
+def _names(*tables) -> set[str]:
+    return {name for table in tables for name in table.defaults()}
+
+
+def node_parameters(variant: ExtendedVariant, feedback: str,
+                    conditions: Mapping[str, object] | None = None) -> dict[str, dict]:
+    """Every parameter of the nodes that run one row over ROS, as the offline row uses them.
+
+    The row's settings (:func:`row_settings`) are resolved against the preset's defaults as
+    :func:`~flm_bringup.simulation.simulate` does and handed out by node, so the nodes compute
+    the offline run whatever their own defaults or config files say:
+
+    ``plant_node``
+        every :func:`~flm_plant.plant.plant_specs` setting (preset, sensors, amplifier, the
+        physical parameters, ``uncertainty.*``, ``disturbance.*``, ``noise_seed``) and ``rate``;
+    ``observer_node`` (observer feedback only)
+        ``observer.*``, the nominal physical parameters (the controller's) and ``rate``;
+    ``<controller>_node``
+        gains, switching, ``voltage_limit``, nominal model, ``reference.*``, ``damping.*`` for the
+        link-damping laws, and ``state_topic`` (the observer's estimate or the true state).
+
+    Run-control parameters (``stop_time``, ``mode``, ``start_paused``, ``command_timeout``) are
+    left to the caller.
+
+    Parameters
+    ----------
+    variant : ExtendedVariant
+        The law.
+    feedback : str
+        A name of :data:`FEEDBACKS`.
+    conditions : mapping, optional
+        Replaces :data:`EXTENDED_CONDITIONS`.
+
+    Returns
+    -------
+    dict
+        ``{executable: {parameter: value}}``.
+
+    Raises
+    ------
+    FlmParameterError
+        For an unknown feedback or an invalid setting.
+    """
+    # The topic contract imports the message types: only needed when there are nodes to run.
+    from flm_plant.interface import TOPICS
+
+    check_feedbacks([feedback])
+    settings = row_settings(variant, feedback, 1.0, conditions)
+    values = all_specs(str(settings.get('preset', 'paper'))).resolve(settings)
+    plant_values, controller_values, sim_values = split_settings(values)
+    rate = float(sim_values['rate'])
+    observed = sim_values['feedback'] == 'observer'
+    law = _names(CONTROLLER_SPECS, REFERENCE_SPECS)
+    if variant.controller in DAMPED_KINDS:
+        law |= _names(DAMPING_SPECS)
+    plant_names = _names(plant_specs(plant_values['preset']))
+    nodes = {'plant_node': {**{k: v for k, v in plant_values.items() if k in plant_names},
+                            'rate': rate}}
+    if observed:
+        nodes['observer_node'] = {**{k: v for k, v in controller_values.items()
+                                     if k in _names(OBSERVER_SPECS, PHYSICAL_SPECS)}, 'rate': rate}
+    nodes[f'{variant.controller}_node'] = {
+        **{k: v for k, v in controller_values.items() if k in law},
+        'state_topic': TOPICS['observer_state'] if observed else TOPICS['joint_states']}
+    return nodes
+
+
+def comparison_from_rows(rows: Sequence[ExtendedRow], duration: float,
+                         conditions: Mapping[str, object] | None = None,
+                         variants: Sequence[ExtendedVariant] = VARIANTS,
+                         feedbacks: Sequence[str] = tuple(FEEDBACKS), *, source: str = 'offline',
+                         offline: ExtendedComparison | None = None) -> ExtendedComparison:
+    """The comparison of rows already run: deflection floor and goal checks added.
+
+    Parameters
+    ----------
+    rows : sequence of ExtendedRow
+        One per variant and feedback (e.g. from recorded bags, metrics by :func:`tail_metrics`).
+    duration : float
+        Their horizon (s).
+    conditions : mapping, optional
+        The conditions they ran under, default :data:`EXTENDED_CONDITIONS`.
+    variants, feedbacks : sequence
+        What the rows cover (the goals need the ``'I-SMC'`` rows).
+    source : str
+        Where the rows come from, ``'offline'`` or ``'ros'``.
+    offline : ExtendedComparison, optional
+        The same rows simulated offline, shown beside these.
+
+    Returns
+    -------
+    ExtendedComparison
+    """
+    conditions = dict(EXTENDED_CONDITIONS if conditions is None else conditions)
+    comparison = ExtendedComparison(list(rows), [], _deflection_floor(conditions, duration),
+                                    float(duration), conditions, source, offline)
+    comparison.goals = _check_goals(comparison, variants, feedbacks)
+    return comparison
+
+
 def extended_comparison(duration: float = 30.0, feedbacks: Sequence[str] = tuple(FEEDBACKS),
                         variants: Sequence[ExtendedVariant] = VARIANTS,
                         conditions: Mapping[str, object] | None = None,
@@ -293,23 +520,15 @@ def extended_comparison(duration: float = 30.0, feedbacks: Sequence[str] = tuple
     FlmParameterError
         For an unknown feedback or an invalid setting.
     """
-    from flm_plant.parameters import FlmParameterError
-
     conditions = dict(EXTENDED_CONDITIONS if conditions is None else conditions)
-    unknown = [name for name in feedbacks if name not in FEEDBACKS]
-    if unknown:
-        raise FlmParameterError(f"feedback {unknown[0]!r} is not one of {', '.join(FEEDBACKS)}")
+    check_feedbacks(feedbacks)
     rows = []
     for variant in variants:
         for name in feedbacks:
-            settings = {**conditions, **variant.settings, **FEEDBACKS[name], 'duration': duration}
-            result = simulate(variant.controller, settings)
+            result = simulate(variant.controller, row_settings(variant, name, duration, conditions))
             rows.append(ExtendedRow(variant.label, variant.controller, name, tail_metrics(result),
                                     result if keep_results else None))
-    comparison = ExtendedComparison(rows, [], _deflection_floor(conditions, duration), duration,
-                                    conditions)
-    comparison.goals = _check_goals(comparison, variants, feedbacks)
-    return comparison
+    return comparison_from_rows(rows, duration, conditions, variants, feedbacks)
 
 
 def _check_goals(comparison: ExtendedComparison, variants, feedbacks) -> list[GoalCheck]:
@@ -350,7 +569,9 @@ def render_extended_markdown(comparison: ExtendedComparison, figures: Mapping[st
     """
     names = list(EXTENDED_METRICS)
     conditions = ', '.join(f'{k} = {v}' for k, v in comparison.conditions.items())
-    lines = [f'*{comparison.duration:g} s per run; {conditions}*', '',
+    where = ('; metrics from the MCAP bags of the ROS nodes in lockstep'
+             if comparison.source == 'ros' else '')
+    lines = [f'*{comparison.duration:g} s per run; {conditions}{where}*', '',
              '| controller | feedback | ' + ' | '.join(names) + ' |',
              '|---|---|' + '---:|' * len(names)]
     for row in comparison.rows:
@@ -358,11 +579,25 @@ def render_extended_markdown(comparison: ExtendedComparison, figures: Mapping[st
                      + ' | '.join(f'{row.metrics[n]:.4g}' for n in names) + ' |')
     lines += ['', f'Deflection floor (exact hub tracking, last {TAIL_SECONDS:g} s): '
                   f'{comparison.deflection_floor:.4g} rad.', '']
-    lines += ['| goal: law, observer | metric | target | reached | |', '|---|---|---:|---:|---|']
+    if comparison.goals:
+        lines += ['| goal: law, observer | metric | target | reached | |', '|---|---|---:|---:|---|']
+    else:
+        lines.append('No goals checked: they need the I-SMC rows and a new law with an observer.')
     for goal in comparison.goals:
         lines.append(f"| {goal.label}, {goal.feedback} | {goal.metric} | {goal.target:.4g} | "
                      f"{goal.reached:.4g} | {'met' if goal.met else 'NOT met'} |")
     lines += ['', 'Metrics: ' + '; '.join(f'`{k}` {v}' for k, v in EXTENDED_METRICS.items()) + '.']
+    differences = comparison.differences()
+    if differences:
+        lines += ['', f'{comparison.source} - offline (the same runs simulated offline, '
+                      f'`flm table --extended --duration {comparison.duration:g}`); largest '
+                      f'|difference| {comparison.largest_difference():.3g}:', '',
+                  '| controller | feedback | offline rms_error | ' + ' | '.join(names) + ' |',
+                  '|---|---|---:|' + '---:|' * len(names)]
+        for row in comparison.rows:
+            offline = comparison.offline.row(row.label, row.feedback).metrics['rms_error']
+            lines.append(f'| {row.label} | {row.feedback} | {offline:.6g} | ' + ' | '.join(
+                f'{differences[row.label, row.feedback][n]:.3g}' for n in names) + ' |')
     if figures:
         lines += ['', '| run | ' + ' | '.join(FIGURE_KINDS) + ' |',
                   '|---|' + '---|' * len(FIGURE_KINDS)]

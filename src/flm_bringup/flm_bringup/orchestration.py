@@ -1,14 +1,16 @@
 """Start, watch and stop the node processes of one run: what ``flm run`` and ``flm table --ros`` do.
 
 One run is the system of ``launch/flm.launch.py``, started as three separate processes on a ROS
-domain of its own:
+domain of its own (four with ``observer_node`` between plant and controller, as
+``flm table --extended --ros`` runs its observer rows):
 
 1. ``recorder`` (writing the bag) is started first, and the run waits until it is subscribed to
    the plant's state topic, so no sample is sent before the bag can hold it;
-2. ``plant_node``, started paused with ``stop_time`` = the duration, and the controller
-   (``ismc_node`` or ``csmc_node``) together; once the plant offers its ``flm/pause`` service
-   and the controller is subscribed to the state and publishes commands, the plant is resumed
-   and re-sends its first sample;
+2. ``plant_node``, started paused with ``stop_time`` = the duration, the observer if any, and the
+   controller (``ismc_node``, ``csmc_node``, ``dcsmc_node`` or ``dismc_node``) together; once the
+   plant offers its ``flm/pause`` service, the observer is subscribed to the sensors and the
+   applied voltage, the controller is subscribed to its state topic and publishes commands, and
+   the recorder holds every node's parameters, the plant is resumed and re-sends its first sample;
 3. the run watches ``/clock`` (a best-effort subscription read a few times a second, so it costs
    nothing at 1 kHz) until sim time reaches the duration, waits for the recorder to write what it
    received (its ``/diagnostics`` message count settles), then stops controller and plant, then
@@ -19,9 +21,9 @@ A process that exits before its time, a parameter file naming a parameter no nod
 run that stops advancing gives a :class:`RunError` (one line, ``flm`` exit code 2); every process
 started is stopped in all cases, Ctrl-C and SIGTERM included.
 
-The ROS domain is leased with the lock-file scheme of the test suite (``tests/rosutil.py``: an
-exclusive ``flock`` on ``/tmp/flm-ros-domains/<id>.lock``), so runs, tests and other runs on the
-machine never share a domain. Discovery is kept on this machine
+The ROS domain is leased with the lock-file scheme of :mod:`flm_bringup.domains`, which the test
+suite (``tests/rosutil.py``) uses too: an exclusive ``flock`` on ``/tmp/flm-ros-domains/<id>.lock``,
+so runs, tests and other runs on the machine never share a domain. Discovery is kept on this machine
 (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``).
 
 rclpy is imported only when a run starts.
@@ -31,8 +33,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import errno
-import fcntl
 import importlib.util
 import math
 import os
@@ -48,7 +48,10 @@ from pathlib import Path
 
 import numpy as np
 
+from flm_bringup import domains as _domains
 from flm_bringup.cli import FlmUsageError
+from flm_bringup.domains import DOMAIN_IDS, DOMAIN_LOCK_DIR, DomainLease
+from flm_plant.parameters import FlmParameterError
 
 __all__ = [
     'DOMAIN_LOCK_DIR',
@@ -74,71 +77,20 @@ __all__ = [
     'terminate_as_interrupt',
     'prepare_out_dir',
     'sample_problems',
+    'observer_problems',
     'RosTable',
     'ros_table',
+    'RosExtendedTable',
+    'ros_extended_table',
 ]
 
 # --------------------------------------------------------------------------------------------------
 # Domains: the scheme of tests/rosutil.py, so leases are exclusive across tests and runs
 # --------------------------------------------------------------------------------------------------
 
-#: Where the domain lock files live; shared by every pytest session and flm run on the machine.
-DOMAIN_LOCK_DIR = Path(os.environ.get('FLM_DOMAIN_LOCK_DIR', '/tmp/flm-ros-domains'))
-#: Ids kept out of the pool for people's manual experiments.
-RESERVED_DOMAIN_IDS = range(100, 110)
-#: Ids that can be leased: 1..232 (Fast DDS's limit) without 0 (everyone's default) and 100-109.
-DOMAIN_IDS = tuple(i for i in range(1, 233) if i not in RESERVED_DOMAIN_IDS)
 #: ``FLM_DOMAIN_IDS=180-189`` (or ``180,181``) narrows the ids runs lease, e.g. to a range of
 #: one's own on a shared machine.
 DOMAIN_IDS_VAR = 'FLM_DOMAIN_IDS'
-
-
-class DomainLease:
-    """An exclusively held ROS_DOMAIN_ID; the lock lasts until :meth:`release` or process exit.
-
-    Parameters
-    ----------
-    domain_id : int
-        The leased id.
-    fd : int
-        Open descriptor of the lock file holding the ``flock``.
-    path : Path
-        The lock file.
-    """
-
-    def __init__(self, domain_id: int, fd: int, path: Path) -> None:
-        self.domain_id = domain_id
-        self.path = path
-        self._fd: int | None = fd
-
-    @property
-    def held(self) -> bool:
-        """Whether the lease is still held."""
-        return self._fd is not None
-
-    def release(self) -> None:
-        """Give the id back (idempotent)."""
-        if self._fd is not None:
-            fd, self._fd = self._fd, None
-            with contextlib.suppress(OSError):
-                fcntl.flock(fd, fcntl.LOCK_UN)
-            os.close(fd)
-
-    def __enter__(self) -> DomainLease:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.release()
-
-    def __repr__(self) -> str:
-        return f"DomainLease({self.domain_id}, {'held' if self.held else 'released'})"
-
-
-def _lock_age(lock_dir: Path, domain_id: int) -> float:
-    try:
-        return (lock_dir / f'{domain_id}.lock').stat().st_mtime
-    except FileNotFoundError:
-        return 0.0
 
 
 def domain_ids_from_environ(environ: Mapping[str, str] | None = None) -> tuple[int, ...]:
@@ -166,48 +118,17 @@ def domain_ids_from_environ(environ: Mapping[str, str] | None = None) -> tuple[i
 
 def acquire_domain(ids: Sequence[int] = DOMAIN_IDS, lock_dir: str | os.PathLike[str] | None = None,
                    ) -> DomainLease:
-    """Lease a ROS_DOMAIN_ID that no other process on this machine holds.
-
-    The least recently leased free id is taken (lock-file mtime), so an id just released, whose
-    participants may still be announced for a moment, is not handed straight to the next run.
-
-    Parameters
-    ----------
-    ids : sequence of int
-        Candidate ids, by default :data:`DOMAIN_IDS`.
-    lock_dir : path, optional
-        Directory of the lock files, by default :data:`DOMAIN_LOCK_DIR`.
-
-    Returns
-    -------
-    DomainLease
-        The held lease (a context manager).
+    """:func:`flm_bringup.domains.acquire_domain`, failing with a :class:`RunError` (``flm`` exit 2).
 
     Raises
     ------
     RunError
         If every candidate id is held by someone else.
     """
-    lock_dir = Path(lock_dir or DOMAIN_LOCK_DIR)
-    lock_dir.mkdir(parents=True, exist_ok=True)
-    with contextlib.suppress(OSError):
-        os.chmod(lock_dir, 0o1777)
-    candidates = sorted(set(ids), key=lambda i: (_lock_age(lock_dir, i), i))
-    for domain_id in candidates:
-        path = lock_dir / f'{domain_id}.lock'
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as exc:
-            os.close(fd)
-            if exc.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
-                continue
-            raise
-        os.ftruncate(fd, 0)
-        os.write(fd, f'{os.getpid()}\n'.encode())
-        os.utime(fd)
-        return DomainLease(domain_id, fd, path)
-    raise RunError(f'no free ROS_DOMAIN_ID: all {len(candidates)} candidates in {lock_dir} are locked')
+    try:
+        return _domains.acquire_domain(ids, lock_dir)
+    except _domains.NoFreeDomainError as error:
+        raise RunError(str(error)) from None
 
 
 # --------------------------------------------------------------------------------------------------
@@ -223,6 +144,8 @@ NODE_PACKAGES = {
     'plant_node': ('flm_plant', 'flm_plant.plant_node'),
     'ismc_node': ('flm_controller', 'flm_controller.ismc_node'),
     'csmc_node': ('flm_controller', 'flm_controller.csmc_node'),
+    'dcsmc_node': ('flm_controller', 'flm_controller.dcsmc_node'),
+    'dismc_node': ('flm_controller', 'flm_controller.dismc_node'),
     'observer_node': ('flm_controller', 'flm_controller.observer_node'),
     'recorder': ('flm_bringup', 'flm_bringup.recorder'),
 }
@@ -299,6 +222,11 @@ def config_file(name: str) -> Path:
     raise RunError(f'config file {name!r} not found in {", ".join(map(str, places))}')
 
 
+#: Node executables with a ``config/<node>.yaml`` of the paper's settings; the others start from
+#: their declared defaults and the run's ``-p`` overrides.
+CONFIGURED_NODES = frozenset({'recorder', 'plant_node', 'ismc_node', 'csmc_node'})
+
+
 #: Parameters rclpy declares on every node.
 _RCLPY_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
 
@@ -311,21 +239,37 @@ def node_parameter_names(node: str) -> frozenset[str]:
     RunError
         For a node that is not one of ours.
     """
+    return frozenset(set(node_parameter_specs(node)) | _RCLPY_PARAMETERS)
+
+
+def node_parameter_specs(node: str) -> dict:
+    """``{name: ParameterSpec}`` of node executable ``node`` (``None`` for the recorder's, which
+    validates its own).
+
+    Raises
+    ------
+    RunError
+        For a node that is not one of ours.
+    """
     if node == 'plant_node':
         from flm_plant.plant_node import plant_node_specs
-        names = {s.name for s in plant_node_specs()}
-    elif node == 'ismc_node':
-        from flm_controller.ismc_node import IsmcNode
-        names = {s.name for s in IsmcNode.parameter_specs()}
-    elif node == 'csmc_node':
-        from flm_controller.csmc_node import CsmcNode
-        names = {s.name for s in CsmcNode.parameter_specs()}
+        specs = list(plant_node_specs())
+    elif node in ('ismc_node', 'csmc_node', 'dcsmc_node', 'dismc_node'):
+        module = importlib.import_module(NODE_PACKAGES[node][1])
+        node_class = next(value for value in vars(module).values()
+                          if getattr(value, 'executable', None) == node)
+        specs = list(node_class.parameter_specs())
+    elif node == 'observer_node':
+        from flm_controller.observer_node import OBSERVER_NODE_SPECS
+        from flm_controller.observers import OBSERVER_SPECS
+        from flm_plant.model import PHYSICAL_SPECS
+        specs = list(OBSERVER_SPECS + PHYSICAL_SPECS + OBSERVER_NODE_SPECS)
     elif node == 'recorder':
         from flm_bringup.recorder import PARAMETERS
-        names = set(PARAMETERS)
+        return dict.fromkeys(PARAMETERS)
     else:
         raise RunError(f'unknown node {node!r}')
-    return frozenset(names | _RCLPY_PARAMETERS)
+    return {spec.name: spec for spec in specs}
 
 
 def flatten_parameters(tree: Mapping, prefix: str = '') -> dict:
@@ -399,7 +343,7 @@ def check_params_file(path: str | os.PathLike[str], nodes: Sequence[str]) -> dic
         For an unknown section or parameter name.
     """
     sections = load_params_file(path)
-    known = {name for name in NODE_PACKAGES if name != 'observer_node'}
+    known = set(NODE_PACKAGES)
     for section, values in sections.items():
         if section == '/**':
             declared = frozenset().union(*(node_parameter_names(n) for n in nodes))
@@ -410,9 +354,18 @@ def check_params_file(path: str | os.PathLike[str], nodes: Sequence[str]) -> dic
         else:
             raise RunError(f'parameter file {path}: section {section!r} is not a node of this run '
                            f'(known: {", ".join(sorted(known))}, /**)')
-        for name in values:
+        for name, value in values.items():
             if name not in declared:
                 raise RunError(f"parameter file {path}: {owner} has no parameter '{name}'")
+            # rcl merges this file over config/<node>.yaml and silently keeps the first value of
+            # a parameter whose type differs (`rate: fast`): check the values here.
+            for node in (nodes if section == '/**' else [section]):
+                spec = node_parameter_specs(node).get(name)
+                if spec is not None:
+                    try:
+                        spec.validate(value)
+                    except FlmParameterError as error:
+                        raise RunError(f'parameter file {path}: {node}: {error}') from None
     return sections
 
 
@@ -572,6 +525,7 @@ class _GraphMonitor:
 
             self.sim_ns: int | None = None
             self.recorder_messages: list[tuple[float, int]] = []
+            self.recorded_states = 0  # the recorder's count on /flm/joint_states, last report
             # Depth 1, best effort: only the newest clock is kept, however fast the plant runs.
             latest = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                                 reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -591,6 +545,8 @@ class _GraphMonitor:
                 values = {kv.key: kv.value for kv in status.values}
                 with contextlib.suppress(KeyError, ValueError):
                     self.recorder_messages.append((time.monotonic(), int(values['messages'])))
+                with contextlib.suppress(KeyError, ValueError):
+                    self.recorded_states = int(values['messages /flm/joint_states'])
 
     def spin(self, budget: float = 0.0) -> None:
         """Handle what is ready now, for at most ``budget`` seconds (a few callbacks)."""
@@ -658,8 +614,8 @@ class RunSpec:
 
     Parameters
     ----------
-    controller : {'ismc', 'csmc'}
-        The law.
+    controller : {'ismc', 'csmc', 'dcsmc', 'dismc'}
+        The law (``<controller>_node``).
     duration : float
         Sim seconds (the plant's ``stop_time``).
     bag : Path
@@ -671,7 +627,14 @@ class RunSpec:
     params_file : Path, optional
         Extra parameter YAML for all nodes, after the config files.
     plant_parameters : dict
-        ``-p NAME:=VALUE`` for the plant after everything else (e.g. ``command_timeout``).
+        ``-p NAME:=VALUE`` for the plant after the files and options (e.g. ``command_timeout``).
+    observer : bool
+        Close the loop through ``observer_node``: it is started too, and the controller's
+        ``state_topic`` is the observer's estimate.
+    node_parameters : dict
+        ``{executable: {NAME: VALUE}}``: ``-p`` overrides per node, after the config files,
+        ``params_file`` and the options above (``flm table --extended --ros`` gives every
+        parameter of a row this way, :func:`flm_bringup.extended.node_parameters`).
     """
 
     controller: str
@@ -681,11 +644,28 @@ class RunSpec:
     mode: str | None = None
     params_file: Path | None = None
     plant_parameters: dict = field(default_factory=dict)
+    observer: bool = False
+    node_parameters: dict = field(default_factory=dict)
 
     @property
-    def nodes(self) -> tuple[str, str, str]:
+    def controller_node(self) -> str:
+        """The controller's executable (and node name)."""
+        return f'{self.controller}_node'
+
+    @property
+    def nodes(self) -> tuple[str, ...]:
         """The node executables, in start order."""
-        return ('recorder', 'plant_node', f'{self.controller}_node')
+        observer = ('observer_node',) if self.observer else ()
+        return ('recorder', 'plant_node', *observer, self.controller_node)
+
+    @property
+    def state_topic(self) -> str:
+        """The (absolute) topic the controller feeds back."""
+        from flm_plant.interface import TOPICS
+
+        default = TOPICS['observer_state'] if self.observer else TOPICS['joint_states']
+        topic = self.node_parameters.get(self.controller_node, {}).get('state_topic', default)
+        return topic if topic.startswith('/') else '/' + topic
 
 
 @dataclass
@@ -707,11 +687,13 @@ def _ros_value(value) -> str:
     if isinstance(value, float):
         text = repr(value)
         return text if any(c in text for c in '.eEn') else text + '.0'
+    if isinstance(value, (list, tuple)):
+        return '[' + ', '.join(_ros_value(v) for v in value) + ']'
     return str(value)
 
 
 def _node_argv(spec: RunSpec, node: str) -> list[str]:
-    files = [config_file(f'{node}.yaml')]
+    files = [config_file(f'{node}.yaml')] if node in CONFIGURED_NODES else []
     if spec.params_file is not None:
         files.append(Path(spec.params_file))
     overrides: dict = {}
@@ -725,6 +707,11 @@ def _node_argv(spec: RunSpec, node: str) -> list[str]:
         if spec.disturbance is not None:
             overrides['disturbance.enabled'] = bool(spec.disturbance)
         overrides.update(spec.plant_parameters)
+    elif node == spec.controller_node and spec.observer:
+        from flm_plant.interface import TOPICS
+
+        overrides['state_topic'] = TOPICS['observer_state']
+    overrides.update(spec.node_parameters.get(node, {}))
     argv = [*find_executable(node), '--ros-args']
     for path in files:
         argv += ['--params-file', os.fspath(path)]
@@ -927,7 +914,8 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
     monitor = None
     started = time.monotonic()
     stop_ns = round(spec.duration * 1e9)
-    controller = f'{spec.controller}_node'
+    controller = spec.controller_node
+    state_topic = spec.state_topic
     try:
         with (acquire_domain(domain_ids_from_environ()) as lease, terminate_as_interrupt(),
               _native_output_to_stderr()):
@@ -943,12 +931,20 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                                 monitor, processes, logs)
                     # The plant starts paused and re-sends its first sample when resumed, so plant
                     # and controller can come up together once the recorder is listening.
-                    processes.append(NodeProcess('plant_node', argvs['plant_node'], env, logs))
-                    processes.append(NodeProcess(controller, argvs[controller], env, logs))
+                    for node in spec.nodes[1:]:
+                        processes.append(NodeProcess(node, argvs[node], env, logs))
                     _wait_until(lambda: (monitor.publishes('plant_node', '/flm/joint_states')
                                          and monitor.pause_ready()),
                                 'plant_node did not come up', start_timeout, monitor, processes, logs)
-                    _wait_until(lambda: (monitor.subscribed(controller, '/flm/joint_states')
+                    if spec.observer:
+                        # The applied voltage is published once per step, never re-sent: the
+                        # observer must be listening before the plant takes its first step.
+                        _wait_until(lambda: (
+                            monitor.subscribed('observer_node', '/flm/measured_joint_states')
+                            and monitor.subscribed('observer_node', '/flm/applied_voltage')
+                            and monitor.publishes('observer_node', '/flm/observer/joint_states')),
+                            'observer_node did not come up', start_timeout, monitor, processes, logs)
+                    _wait_until(lambda: (monitor.subscribed(controller, state_topic)
                                          and monitor.publishes(controller, '/flm/voltage_command')),
                                 f'{controller} did not come up', start_timeout, monitor, processes, logs)
                     # Seeing the nodes on the graph does not mean the recorder has matched their
@@ -957,9 +953,11 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                     # that node, whose data writers were created before the snapshot's: so the
                     # plant resumes once both snapshots are in the bag (chunks reach the file
                     # within a second).
-                    _wait_until(lambda: {'/plant_node', f'/{controller}'} <= _recorded_nodes(bag),
-                                'the recorder did not receive the parameters of plant_node and '
-                                f'{controller}', start_timeout, monitor, processes, logs, period=0.2)
+                    expected = {f'/{node}' for node in spec.nodes[1:]}
+                    _wait_until(lambda: expected <= _recorded_nodes(bag),
+                                'the recorder did not receive the parameters of '
+                                f"{' and '.join(spec.nodes[1:])}", start_timeout, monitor,
+                                processes, logs, period=0.2)
                     monitor.resume(timeout=start_timeout)
                     resumed = True
                     running = time.monotonic()
@@ -979,7 +977,9 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                         elif now - last_change > stall_timeout:
                             raise RunError(f'sim time stuck at {sim_ns * 1e-9:g} s for '
                                            f'{stall_timeout:g} s (logs: {logs})')
-                    _wait_for_recorder(monitor, processes, logs, label)
+                    # t_0 .. t_N: every sample and the final state at stop_time.
+                    samples = round(spec.duration * _plant_rate(spec)) + 1
+                    _wait_for_recorder(monitor, processes, logs, label, states=samples)
                     wall = time.monotonic() - started
                 finally:
                     with _patient_interrupts(label):
@@ -1013,12 +1013,15 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
 
 
 def _wait_for_recorder(monitor: _GraphMonitor, processes: Sequence[NodeProcess], logs: Path,
-                       label: str, timeout: float = 15.0) -> None:
+                       label: str, timeout: float = 15.0, states: int = 0) -> None:
     """Wait until the recorder has written what it received: its message count stops climbing.
 
     After the plant's last sample only ``/diagnostics`` and ``/rosout`` (a few messages a second)
     are still published, so two consecutive recorder reports (1 s apart) differing by fewer than
-    :data:`_SETTLED_MESSAGES` mean its queues are empty.
+    :data:`_SETTLED_MESSAGES` mean its queues are empty. A settled count is not enough when the
+    recorder reports fewer than ``states`` messages on ``/flm/joint_states``: a reliable sample
+    lost on the way is re-sent only at the writer's next heartbeat (seconds later), so the wait
+    goes on, as long as ``timeout`` allows, before the plant is stopped and its history lost.
     """
     start = time.monotonic()
     monitor.recorder_messages.clear()
@@ -1027,9 +1030,28 @@ def _wait_for_recorder(monitor: _GraphMonitor, processes: Sequence[NodeProcess],
         monitor.spin()
         _check_alive(processes, logs, during='at the end of the run')
         reports = monitor.recorder_messages
-        if len(reports) >= 2 and reports[-1][1] - reports[-2][1] < _SETTLED_MESSAGES:
+        if (len(reports) >= 2 and reports[-1][1] - reports[-2][1] < _SETTLED_MESSAGES
+                and monitor.recorded_states >= states):
             return
-    _say(f'{label}: the recorder was still receiving {timeout:g} s after the run ended; stopping it')
+    if monitor.recorded_states < states:
+        _say(f'{label}: the recorder holds {monitor.recorded_states} of the {states} plant states '
+             f'{timeout:g} s after the run ended; stopping it')
+    else:
+        _say(f'{label}: the recorder was still receiving {timeout:g} s after the run ended; '
+             'stopping it')
+
+
+def _plant_rate(spec: RunSpec) -> float:
+    """The plant's sample rate in ``spec`` (its ``-p`` overrides, else the parameter file, else 1 kHz)."""
+    rate = spec.node_parameters.get('plant_node', {}).get('rate')
+    if rate is None and spec.params_file is not None:
+        with contextlib.suppress(RunError):
+            sections = load_params_file(spec.params_file)
+            rate = sections.get('plant_node', {}).get('rate', sections.get('/**', {}).get('rate'))
+    try:
+        return float(rate) if rate else 1000.0
+    except (TypeError, ValueError):
+        return 1000.0
 
 
 _SETTLED_MESSAGES = 50
@@ -1101,6 +1123,116 @@ def prepare_out_dir(out: str | os.PathLike[str]) -> Path | None:
 
 
 @dataclass
+class _Case:
+    """One run of a batch: bag stem, progress label, ``bag -> RunSpec``, and an extra bag check."""
+
+    stem: str
+    label: str
+    spec: Callable[[Path], RunSpec]
+    check: Callable[[Path], str] | None = None
+
+
+def _bag_problems(record, bag: Path, duration: float, check: Callable[[Path], str] | None) -> str:
+    problems = sample_problems(record, duration)
+    if not problems and record.counters.get('watchdog_trips'):
+        problems = (f"shows {record.counters['watchdog_trips']} watchdog trip(s): the "
+                    'plant stepped without waiting for its controller')
+    if not problems and check is not None:
+        problems = check(bag)
+    return problems
+
+
+def _run_cases(cases: Sequence[_Case], out: Path, duration: float, bar: ProgressBar,
+               ) -> tuple[list[RunOutcome], list]:
+    """Run a batch in order: ``<out>/<stem>.mcap`` each, logs in ``<out>/logs/<stem>``.
+
+    A bag that misses samples, shows a watchdog trip or fails the case's own check is kept as
+    ``logs/<stem>/<stem>.rejected.mcap`` and the case is run once more; a second failure is a
+    :class:`RunError`. On Ctrl-C or SIGTERM the finished bags are kept and the running case's is
+    renamed ``*.interrupted.mcap``, then :class:`KeyboardInterrupt` propagates.
+
+    Returns
+    -------
+    tuple
+        The :class:`RunOutcome` and the :class:`~flm_bringup.analysis.RunRecord` of each case.
+    """
+    from flm_bringup.analysis import analyze_bag
+
+    outcomes: list[RunOutcome] = []
+    records = []
+    current: Path | None = None
+    try:
+        for case in cases:
+            for attempt in (1, 2):
+                current = out / f'{case.stem}.mcap'
+                logs = out / 'logs' / (case.stem if attempt == 1 else f'{case.stem}-{attempt}')
+                outcome = run_system(
+                    case.spec(current),
+                    progress=lambda sim, wall, label=case.label: bar.update(label, sim, duration, wall),
+                    log_dir=logs, label='flm table')
+                record = analyze_bag(outcome.bag)
+                problems = _bag_problems(record, outcome.bag, duration, case.check)
+                if not problems:
+                    break
+                rejected = logs / f'{case.stem}.rejected.mcap'
+                current.rename(rejected)
+                if attempt == 2:
+                    raise RunError(f'{case.label}: the bag {problems} twice (kept as {rejected})')
+                bar.done(f'{case.label}: the bag {problems}; running the case again '
+                         f'(that bag is kept as {rejected})')
+            outcomes.append(outcome)
+            records.append(record)
+            current = None
+            bar.done(f'{case.label}: {duration:g} s of sim in {outcome.wall_time:.1f} s wall '
+                     f'-> {outcome.bag}')
+    except KeyboardInterrupt:
+        kept = [o.bag for o in outcomes]
+        text = (f'flm table: interrupted; every node stopped; {len(kept)} complete bag(s) kept'
+                + (': ' + ', '.join(map(str, kept)) if kept else ''))
+        if current is not None and current.exists():
+            partial = current.with_suffix('.interrupted.mcap')
+            current.rename(partial)
+            text += f'; the interrupted case is in {partial}'
+        bar.done(text)
+        raise
+    return outcomes, records
+
+
+#: Counters of observer_node's ``/diagnostics`` that mean its run is not the offline one.
+OBSERVER_TROUBLE = ('missing_voltages', 'bad_measurements', 'irregular_samples', 'resets')
+
+
+def observer_problems(bag: str | os.PathLike[str]) -> str:
+    """What observer_node reported wrong during a recorded run, or ``''``.
+
+    Its last ``/diagnostics`` report in the bag gives the counters of :data:`OBSERVER_TROUBLE`
+    (counted since it started): a missed applied voltage, a malformed or irregular measurement or
+    a restart make the estimate differ from the offline observer's.
+
+    Raises
+    ------
+    RunError
+        If the bag holds no report of observer_node.
+    """
+    from flm_bringup.bag import BagError, BagReader, decode
+
+    last: dict[str, str] | None = None
+    try:
+        for message in BagReader(bag).messages(lambda topic: topic == '/diagnostics'):
+            for status in decode(message).status:
+                if str(status.name).startswith('observer_node'):
+                    last = {str(kv.key): str(kv.value) for kv in status.values}
+    except BagError as error:
+        raise RunError(f'cannot read {bag}: {error}') from None
+    if last is None:
+        return 'holds no /diagnostics report of observer_node'
+    trouble = {name: last.get(name, '0') for name in OBSERVER_TROUBLE if last.get(name, '0') != '0'}
+    if not trouble:
+        return ''
+    return 'shows observer_node ' + ', '.join(f'{name} = {value}' for name, value in trouble.items())
+
+
+@dataclass
 class RosTable:
     """What :func:`ros_table` produced."""
 
@@ -1149,7 +1281,6 @@ def ros_table(out: str | os.PathLike[str], duration: float, *, params_file: Path
         On Ctrl-C or SIGTERM, after the nodes of the running case were stopped; the bags of the
         finished cases are kept, the running case's bag is renamed ``*.interrupted.mcap``.
     """
-    from flm_bringup.analysis import analyze_bag
     from flm_bringup.plots import write_figures
     from flm_bringup.report import CONTROLLER_LABELS, RunEntry, write_report
     from flm_bringup.simulation import PAPER_CASES
@@ -1163,52 +1294,17 @@ def ros_table(out: str | os.PathLike[str], duration: float, *, params_file: Path
     moved = prepare_out_dir(out)
     if moved is not None:
         _say(f'flm table: moved the previous contents of {out} to {moved}')
-    bar = ProgressBar(progress_stream)
-    outcomes: list[RunOutcome] = []
-    current: Path | None = None
     cases = list(PAPER_CASES)
-    records = []
-    try:
-        for index, (controller, disturbance, _) in enumerate(cases, start=1):
-            stem = f"{controller}_{'disturbance' if disturbance else 'nominal'}"
-            label = (f"[{index}/{len(cases)}] {CONTROLLER_LABELS[controller]} "
-                     f"{'with' if disturbance else 'without'} disturbance")
-            for attempt in (1, 2):
-                current = out / f'{stem}.mcap'
-                spec = RunSpec(controller, duration, current, disturbance=disturbance,
-                               mode='lockstep', params_file=params_file,
-                               plant_parameters={'command_timeout': TABLE_COMMAND_TIMEOUT})
-                logs = out / 'logs' / (stem if attempt == 1 else f'{stem}-{attempt}')
-                outcome = run_system(
-                    spec, progress=lambda sim, wall, label=label: bar.update(label, sim, duration, wall),
-                    log_dir=logs, label='flm table')
-                record = analyze_bag(outcome.bag)
-                problems = sample_problems(record, duration)
-                if not problems and record.counters.get('watchdog_trips'):
-                    problems = (f"shows {record.counters['watchdog_trips']} watchdog trip(s): the "
-                                'plant stepped without waiting for its controller')
-                if not problems:
-                    break
-                rejected = logs / f'{stem}.rejected.mcap'
-                current.rename(rejected)
-                if attempt == 2:
-                    raise RunError(f'{label}: the bag {problems} twice (kept as {rejected})')
-                bar.done(f'{label}: the bag {problems}; running the case again '
-                         f'(that bag is kept as {rejected})')
-            outcomes.append(outcome)
-            records.append(record)
-            current = None
-            bar.done(f'{label}: {duration:g} s of sim in {outcome.wall_time:.1f} s wall -> {outcome.bag}')
-    except KeyboardInterrupt:
-        kept = [o.bag for o in outcomes]
-        text = (f'flm table: interrupted; every node stopped; {len(kept)} complete bag(s) kept'
-                + (': ' + ', '.join(map(str, kept)) if kept else ''))
-        if current is not None and current.exists():
-            partial = current.with_suffix('.interrupted.mcap')
-            current.rename(partial)
-            text += f'; the interrupted case is in {partial}'
-        bar.done(text)
-        raise
+    batch = []
+    for index, (controller, disturbance, _) in enumerate(cases, start=1):
+        label = (f"[{index}/{len(cases)}] {CONTROLLER_LABELS[controller]} "
+                 f"{'with' if disturbance else 'without'} disturbance")
+        batch.append(_Case(
+            f"{controller}_{'disturbance' if disturbance else 'nominal'}", label,
+            lambda bag, c=controller, d=disturbance: RunSpec(
+                c, duration, bag, disturbance=d, mode='lockstep', params_file=params_file,
+                plant_parameters={'command_timeout': TABLE_COMMAND_TIMEOUT})))
+    outcomes, records = _run_cases(batch, out, duration, ProgressBar(progress_stream))
     rows = tuple(TableRow(c, d, r.metrics['rms_error'], paper, dict(r.metrics))
                  for (c, d, paper), r in zip(cases, records))
     used = records[-1].settings
@@ -1252,3 +1348,174 @@ def ros_table(out: str | os.PathLike[str], duration: float, *, params_file: Path
         table_markdown=render_markdown(table), results=records, figures=figures, runs=runs,
         command=command, notes=notes)
     return RosTable(table, records, outcomes, figures, report, moved)
+
+
+# --------------------------------------------------------------------------------------------------
+# Issue 8's extended comparison through the ROS graph
+# --------------------------------------------------------------------------------------------------
+
+@dataclass
+class RosExtendedTable:
+    """What :func:`ros_extended_table` produced.
+
+    Attributes
+    ----------
+    comparison : flm_bringup.extended.ExtendedComparison
+        Rows from the bags (``source = 'ros'``), the same rows simulated offline in ``offline``.
+    records : list of flm_bringup.analysis.RunRecord
+        The analysed bags, in row order.
+    outcomes : list of RunOutcome
+    figures : dict
+        ``{name: png}`` of :func:`flm_bringup.extended.plot_extended`.
+    report : Path
+        ``<out>/report.md``.
+    moved : Path or None
+        Where earlier contents of ``out`` went.
+    """
+
+    comparison: object
+    records: list
+    outcomes: list
+    figures: dict
+    report: Path
+    moved: Path | None = None
+
+
+def ros_extended_table(out: str | os.PathLike[str], duration: float, *,
+                       variants: Sequence | None = None, feedbacks: Sequence[str] | None = None,
+                       conditions: Mapping[str, object] | None = None, command: str | None = None,
+                       progress_stream=None) -> RosExtendedTable:
+    """Run issue 8's extended comparison through the ROS graph: bags, figures and report.md.
+
+    Every row of :func:`flm_bringup.extended.extended_comparison` (a law with the true state or
+    an observer) runs as processes on a domain of its own, in lockstep: recorder, plant_node,
+    observer_node for the observer rows, and the law's controller node
+    (``csmc_node``/``ismc_node``/``dcsmc_node``/``dismc_node``), every node given every parameter of
+    the row by :func:`flm_bringup.extended.node_parameters` (bench preset, eq 27 disturbance, the
+    fixed uncertainty draw, the same noise seed), so a run is the offline row sample for sample.
+    Bags are ``<out>/<controller>_<feedback>.mcap``. Each bag is analysed
+    (:func:`flm_bringup.analysis.analyze_bag`) and checked as :func:`ros_table` checks its bags,
+    plus observer_node's counters (:func:`observer_problems`); the metrics are
+    :func:`flm_bringup.extended.tail_metrics` of the recorded samples, and the same rows are also
+    simulated offline and shown beside them.
+
+    Parameters
+    ----------
+    out : path
+        Output directory; an existing non-empty one is first moved aside (:func:`prepare_out_dir`).
+    duration : float
+        Sim seconds per row.
+    variants : sequence of ExtendedVariant, optional
+        The laws (default :data:`flm_bringup.extended.VARIANTS`).
+    feedbacks : sequence of str, optional
+        Names of :data:`flm_bringup.extended.FEEDBACKS` (default all).
+    conditions : mapping, optional
+        Replaces :data:`flm_bringup.extended.EXTENDED_CONDITIONS` for every row.
+    command : str, optional
+        The command line, for the report.
+    progress_stream : file, optional
+        Where the progress bar goes (stderr).
+
+    Returns
+    -------
+    RosExtendedTable
+
+    Raises
+    ------
+    RunError
+        If a row fails (the bags of the rows before it are kept).
+    FlmParameterError
+        For an invalid setting in ``conditions`` (before anything starts).
+    KeyboardInterrupt
+        On Ctrl-C or SIGTERM, as :func:`ros_table`.
+    """
+    from flm_bringup.extended import (
+        EXTENDED_CONDITIONS,
+        FEEDBACKS,
+        TAIL_SECONDS,
+        VARIANTS,
+        ExtendedRow,
+        check_feedbacks,
+        comparison_from_rows,
+        extended_comparison,
+        node_parameters,
+        plot_extended,
+        render_extended_markdown,
+        tail_metrics,
+    )
+    from flm_bringup.report import RunEntry, write_report
+
+    if not (math.isfinite(duration) and duration > 0.0):
+        raise RunError(f'--duration must be a positive number of seconds, not {duration!r}')
+    variants = tuple(VARIANTS if variants is None else variants)
+    feedbacks = check_feedbacks(tuple(FEEDBACKS) if feedbacks is None else feedbacks)
+    conditions = dict(EXTENDED_CONDITIONS if conditions is None else conditions)
+    if not variants or not feedbacks:
+        raise RunError('the extended table needs at least one controller and one feedback')
+    rows = [(variant, feedback) for variant in variants for feedback in feedbacks]
+    # Every row's parameters first: a bad setting fails before any process starts.
+    parameters = {(v.label, f): node_parameters(v, f, conditions) for v, f in rows}
+    out = Path(out)
+    moved = prepare_out_dir(out)
+    if moved is not None:
+        _say(f'flm table: moved the previous contents of {out} to {moved}')
+    batch = []
+    for index, (variant, feedback) in enumerate(rows, start=1):
+        observed = 'observer_node' in parameters[variant.label, feedback]
+        batch.append(_Case(
+            f'{variant.controller}_{feedback}', f'[{index}/{len(rows)}] {variant.label} {feedback}',
+            lambda bag, v=variant, o=observed, p=parameters[variant.label, feedback]: RunSpec(
+                v.controller, duration, bag, mode='lockstep', observer=o, node_parameters=p,
+                plant_parameters={'command_timeout': TABLE_COMMAND_TIMEOUT}),
+            observer_problems if observed else None))
+    outcomes, records = _run_cases(batch, out, duration, ProgressBar(progress_stream))
+
+    table_rows = []
+    for (variant, feedback), record in zip(rows, records):
+        # What the analysis cannot tell from the controller's parameters: what it fed back.
+        record.settings['feedback'] = FEEDBACKS[feedback]['feedback']
+        observer = record.parameters.get('/observer_node')
+        if observer is not None:
+            record.settings['observer.type'] = observer.get('observer.type')
+        table_rows.append(ExtendedRow(variant.label, variant.controller, feedback,
+                                      tail_metrics(record), record))
+    offline = extended_comparison(duration, feedbacks, variants, conditions)
+    comparison = comparison_from_rows(table_rows, duration, conditions, variants, feedbacks,
+                                      source='ros', offline=offline)
+    figures = plot_extended(comparison, out / 'figures')
+    headings = {f'extended_{row.controller}_{row.feedback}': f'{row.label}, {row.feedback}'
+                for row in comparison.rows}
+    notes = [
+        'Each row ran as processes on a ROS domain of its own: recorder, plant_node, observer_node '
+        '(observer rows: it estimates the state from the encoder, the strain gauge and the applied '
+        'voltage, and the controller feeds back flm/observer/joint_states) and the controller node, '
+        'the plant in lockstep: it steps from t_k only once the controller has answered the state '
+        f'stamped t_k (watchdog command_timeout {TABLE_COMMAND_TIMEOUT:g} s for this batch run).',
+        'Every node got every parameter of its row (flm_bringup.extended.node_parameters): the bench '
+        'preset, the eq 27 disturbance, the fixed uncertainty draw and noise seed of the offline '
+        'table.',
+        f'Metrics come from the bags alone: one sample per header stamp of flm/joint_states, '
+        f't_k < duration; the deflection metrics over the last {TAIL_SECONDS:g} s.',
+        f'The offline simulator (flm table --extended --duration {duration:g}) gives the same rows: '
+        f'largest difference over every run and metric {comparison.largest_difference():.3g}.',
+    ]
+    for record in records:
+        faults = {k: v for k, v in record.counters.items()
+                  if k in ('watchdog_trips', 'late_commands', 'missing_commands', 'rejected_commands',
+                           'recorder_lost_events', 'recorder_stamp_gaps') and v}
+        if record.missing_samples or faults:
+            notes.append(f'{record.path.name}: {record.missing_samples} samples missing from the '
+                         f'bag, counters {faults}')
+    runs = [RunEntry(f'{v.label}, {f}', o.bag, o.wall_time,
+                     f'{len(r.time)} samples, ROS_DOMAIN_ID {o.domain_id}')
+            for (v, f), o, r in zip(rows, outcomes, records)]
+    conditions_text = ', '.join(f'{k} = {v}' for k, v in conditions.items())
+    report = write_report(
+        out, title='Beyond the paper (issue 8) through the ROS graph',
+        source=(f"The paper's C-SMC and I-SMC against the link-damping D-CSMC and D-ISMC, each with "
+                f'the true state and with an observer, run through the ROS 2 nodes for {duration:g} s '
+                f'of sim time each ({conditions_text}) and recorded as MCAP bags.'),
+        table_markdown=render_extended_markdown(comparison), table_heading='Extended comparison',
+        results=records, figures=figures, runs=runs, command=command, notes=notes,
+        headings=headings)
+    return RosExtendedTable(comparison, records, outcomes, figures, report, moved)

@@ -1,10 +1,11 @@
 """``report.md``: the Table 3 comparison, the metrics of every run, the settings and the figures.
 
-Shared by ``flm table --ros`` (runs read back from their MCAP bags) and ``flm table --offline``
-(simulated runs): the caller passes the table already rendered as Markdown (``flm_bringup.table``'s
-renderer), the result objects (:class:`~flm_bringup.simulation.SimulationResult` or the analysis
-results with the same fields) and the PNG files of :func:`flm_bringup.plots.write_figures`. Images
-are linked relative to the report, so the directory can be moved or zipped as a whole.
+Shared by ``flm table --ros`` and ``flm table --extended --ros`` (runs read back from their MCAP
+bags) and ``flm table --offline`` (simulated runs): the caller passes the table already rendered as
+Markdown (``flm_bringup.table``'s or ``flm_bringup.extended``'s renderer), the result objects
+(:class:`~flm_bringup.simulation.SimulationResult` or the analysis results with the same fields)
+and the PNG files of :func:`flm_bringup.plots.write_figures`. Images are linked relative to the
+report, so the directory can be moved or zipped as a whole.
 
 This module has no rclpy or matplotlib import.
 """
@@ -19,12 +20,15 @@ from pathlib import Path
 
 from flm_bringup.metrics import METRIC_NAMES
 
-__all__ = ['CONTROLLER_LABELS', 'RunEntry', 'SETTINGS_SHOWN', 'run_label', 'run_stem', 'write_report',
-           'render_report']
+__all__ = ['CONTROLLER_LABELS', 'RunEntry', 'SETTINGS_SHOWN', 'TABLE_HEADING', 'run_label', 'run_stem',
+           'write_report', 'render_report']
 
 #: How the paper names the laws.
 CONTROLLER_LABELS = {'csmc': 'C-SMC', 'ismc': 'I-SMC', 'dcsmc': 'C-SMC + damping',
                      'dismc': 'I-SMC + damping'}
+
+#: Heading of the table section of a report of the paper's cases.
+TABLE_HEADING = 'Table 3: RMS tracking error'
 
 #: Settings listed in the report (when the results carry them), in this order.
 SETTINGS_SHOWN = ('duration', 'rate', 'law', 'switching_gain', 'lambda', 'exponent', 'switching',
@@ -85,9 +89,17 @@ def _disturbed(result) -> bool:
 
 
 def run_label(result) -> str:
-    """``'I-SMC with disturbance'`` and the like, for titles and headings."""
+    """``'I-SMC with disturbance'`` and the like, for titles and headings.
+
+    A run that fed back an observer's estimate (setting ``feedback`` = ``observer``) says which:
+    ``'I-SMC + damping with disturbance, kalman observer'``.
+    """
+    settings = result.settings or {}
     name = CONTROLLER_LABELS.get(result.controller, result.controller)
-    return f"{name} {'with' if _disturbed(result) else 'without'} disturbance"
+    label = f"{name} {'with' if _disturbed(result) else 'without'} disturbance"
+    if settings.get('feedback') == 'observer':
+        label += f", {settings.get('observer.type', 'state')} observer"
+    return label
 
 
 def run_stem(result) -> str:
@@ -129,13 +141,14 @@ def _settings_table(results: Sequence) -> list[str]:
 def render_report(*, title: str, source: str, table_markdown: str, results: Sequence = (),
                   figures: Mapping[str, Path] | None = None, runs: Sequence[RunEntry] = (),
                   command: str | None = None, notes: Sequence[str] = (), base: Path = Path('.'),
-                  now: datetime | None = None) -> str:
+                  now: datetime | None = None, table_heading: str = TABLE_HEADING,
+                  headings: Mapping[str, str] | None = None) -> str:
     """The report's Markdown text (see :func:`write_report` for the parameters)."""
     now = now or datetime.now().astimezone()
     lines = [f'# {title}', '', f'{source}', '']
     if command:
         lines += [f'Produced by `{command}` on {now.strftime("%Y-%m-%d %H:%M %Z").strip()}.', '']
-    lines += ['## Table 3: RMS tracking error', '', table_markdown.strip(), '']
+    lines += [f'## {table_heading}', '', table_markdown.strip(), '']
     if results:
         lines += ['## Metrics of every run', '', *_metrics_table(results), '']
         settings = _settings_table(results)
@@ -161,8 +174,9 @@ def render_report(*, title: str, source: str, table_markdown: str, results: Sequ
         labels = {}
         for result in results:
             labels.setdefault(run_stem(result), _label(result))
+        labels.update(headings or {})
         for stem, items in groups.items():
-            base_stem = stem.split('-')[0]
+            base_stem = stem if stem in labels else stem.split('-')[0]
             heading = labels.get(base_stem, stem)
             if stem != base_stem:
                 heading += f' ({stem.split("-", 1)[1]})'
@@ -175,7 +189,9 @@ def render_report(*, title: str, source: str, table_markdown: str, results: Sequ
 def write_report(out_dir: str | os.PathLike[str], *, title: str, source: str, table_markdown: str,
                  results: Sequence = (), figures: Mapping[str, Path] | None = None,
                  runs: Sequence[RunEntry] = (), command: str | None = None,
-                 notes: Sequence[str] = (), name: str = 'report.md') -> Path:
+                 notes: Sequence[str] = (), name: str = 'report.md',
+                 table_heading: str = TABLE_HEADING, headings: Mapping[str, str] | None = None,
+                 ) -> Path:
     """Write ``<out_dir>/report.md``.
 
     Parameters
@@ -200,6 +216,11 @@ def write_report(out_dir: str | os.PathLike[str], *, title: str, source: str, ta
         Extra bullet points.
     name : str
         File name.
+    table_heading : str
+        Heading of the table's section (``'Table 3: RMS tracking error'``).
+    headings : mapping, optional
+        ``{figure stem: heading}`` for figures whose names are not ``<run_stem>_<kind>``
+        (e.g. those of :func:`flm_bringup.extended.plot_extended`).
 
     Returns
     -------
@@ -210,6 +231,7 @@ def write_report(out_dir: str | os.PathLike[str], *, title: str, source: str, ta
     out.mkdir(parents=True, exist_ok=True)
     path = out / name
     text = render_report(title=title, source=source, table_markdown=table_markdown, results=results,
-                         figures=figures, runs=runs, command=command, notes=notes, base=out)
+                         figures=figures, runs=runs, command=command, notes=notes, base=out,
+                         table_heading=table_heading, headings=headings)
     path.write_text(text)
     return path

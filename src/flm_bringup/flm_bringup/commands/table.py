@@ -7,14 +7,18 @@ offline simulator (no ROS). ``--fit-horizon`` instead searches the horizon that 
 offline instead (:mod:`flm_bringup.extended`): the paper's C-SMC and I-SMC against the link-damping
 D-CSMC and D-ISMC, each with the true state and with each observer, on the bench preset, and the goals
 against what was reached; ``--out`` writes extended.md, extended.json and the figures of theta, alpha
-and u of every run into DIR/figures.
+and u of every run into DIR/figures. ``--controllers`` and ``--feedbacks`` pick rows.
 ``flm table --ros --out DIR [--duration S] [--params FILE]`` runs them through the ROS graph instead
 (:func:`flm_bringup.orchestration.ros_table`): four MCAP bags, figures and ``report.md`` in DIR.
+``flm table --extended --ros --out DIR`` runs the extended rows through the ROS graph
+(:func:`flm_bringup.orchestration.ros_extended_table`): a bag per row, the table from the bags with
+the offline numbers and their difference, figures, ``report.md``, extended.md and extended.json.
 
-The source is a required choice of mutually exclusive flags so that other sources (``--ros``) and
-table variants (``--extended``) slot in: each source is a function ``args -> Table3`` in
-:data:`SOURCES`, and the rendering and ``--out`` files are shared. ``--extended`` has rows of
-another shape (:class:`~flm_bringup.extended.ExtendedComparison`), so it has its own renderers.
+The source is a choice of mutually exclusive flags (``--offline``, ``--ros``) so that other sources
+slot in: each source is a function ``args -> Table3`` in :data:`SOURCES`, and the rendering and
+``--out`` files are shared. ``--extended`` is the other table, offline by default or ``--ros``; its
+rows have another shape (:class:`~flm_bringup.extended.ExtendedComparison`), so it has its own
+renderers.
 """
 
 from __future__ import annotations
@@ -42,25 +46,37 @@ EXTENDED_HORIZON = 30.0
 
 def add_arguments(parser) -> None:
     """Add the ``flm table`` options."""
-    source = parser.add_mutually_exclusive_group(required=True)
+    source = parser.add_mutually_exclusive_group()
     source.add_argument('--offline', action='store_true',
                         help='run the four cases with the offline simulator (no ROS)')
     source.add_argument('--ros', action='store_true',
                         help='run the four cases through the ROS graph (recorder, plant and controller '
                              'processes, lockstep), one MCAP bag each in --out, with figures and '
-                             'report.md')
-    source.add_argument('--extended', action='store_true',
-                        help='issue 8 instead, offline: C-SMC, I-SMC, D-CSMC, D-ISMC, each with the true '
-                             'state and each observer, bench preset; metrics and goals vs reached '
-                             '(default --duration 30; --out writes figures, extended.md and .json)')
+                             'report.md; with --extended, the extended rows')
+    parser.add_argument('--extended', action='store_true',
+                        help='issue 8 instead: C-SMC, I-SMC, D-CSMC, D-ISMC, each with the true state '
+                             'and each observer, bench preset; metrics and goals vs reached (default '
+                             '--duration 30). Offline, --out writes figures, extended.md and .json; '
+                             '--extended --ros --out DIR runs every row as node processes (plant, '
+                             'observer, controller, recorder in lockstep; 12 x 30 s: 20-40 min on 2 cores), '
+                             'prints the table from the bags beside the offline one and writes bags, '
+                             'figures and report.md too')
+    parser.add_argument('--controllers', type=_names, default=None, metavar='LIST',
+                        help='(with --extended) only these laws, comma-separated: '
+                             'csmc,ismc,dcsmc,dismc (the goals need ismc)')
+    parser.add_argument('--feedbacks', type=_names, default=None, metavar='LIST',
+                        help='(with --extended) only these feedbacks, comma-separated: '
+                             'true_state,kalman,super_twisting')
     parser.add_argument('--params', type=Path, default=None, metavar='FILE',
-                        help='(with --ros) parameter YAML for every node, as flm run --params')
+                        help='(with --ros, not --extended) parameter YAML for every node, as '
+                             'flm run --params')
     parser.add_argument('--duration', type=float, default=None, metavar='S',
                         help=f'horizon per case (s), default {DEFAULT_HORIZON:g} (the fitted one); '
                              'with --fit-horizon the longest horizon searched (default 80); '
                              f'with --extended default {EXTENDED_HORIZON:g}')
     parser.add_argument('--set', dest='overrides', action='append', default=[], metavar='NAME=VALUE',
-                        help='setting applied to all four cases (same names as flm sim --set)')
+                        help='setting applied to all four cases (same names as flm sim --set); with '
+                             '--extended to every row, offline and --ros alike')
     parser.add_argument('--out', type=Path, default=None, metavar='DIR',
                         help='also write table3.md and table3.json into DIR (--extended: extended.md, '
                              'extended.json and figures/)')
@@ -70,6 +86,13 @@ def add_arguments(parser) -> None:
     parser.add_argument('--fit-horizon', action='store_true',
                         help='(with --offline) search the horizon that best fits the paper and print '
                              'the fit instead of the table')
+    # run() reports a missing source the way argparse reports the other option errors.
+    parser.set_defaults(_table_parser=parser)
+
+
+def _names(text: str) -> tuple[str, ...]:
+    """``'a,b'`` -> ``('a', 'b')`` (blanks dropped)."""
+    return tuple(name.strip() for name in text.split(',') if name.strip())
 
 
 def _overrides(args) -> dict:
@@ -138,13 +161,16 @@ def _run_extended(args) -> int:
         EXTENDED_CONDITIONS,
         FEEDBACKS,
         VARIANTS,
+        check_feedbacks,
         extended_comparison,
         plot_extended,
         render_extended_markdown,
+        select_variants,
     )
 
     if args.params is not None:
-        raise FlmUsageError('--params is for --ros; --extended runs offline (use --set NAME=VALUE)')
+        raise FlmUsageError('--params is for the paper\'s cases; every row of --extended sets its '
+                            'own node parameters (change the conditions with --set NAME=VALUE)')
     duration = EXTENDED_HORIZON if args.duration is None else args.duration
     if not (math.isfinite(duration) and duration > 0.0):
         raise FlmUsageError(f'--duration must be a positive number of seconds, not {duration!r}')
@@ -153,15 +179,40 @@ def _run_extended(args) -> int:
     fixed = sorted(per_row & set(overrides))
     if fixed:
         raise FlmUsageError(f'--set {fixed[0]}=... is set per row of the extended table')
+    variants = select_variants(args.controllers)
+    feedbacks = tuple(FEEDBACKS) if args.feedbacks is None else check_feedbacks(args.feedbacks)
+    if not variants or not feedbacks:
+        raise FlmUsageError('--controllers and --feedbacks must each name at least one')
+    if args.ros and args.out is None:
+        raise FlmUsageError('--extended --ros needs --out DIR: the bags, figures and report.md go there')
     if args.out is not None and args.out.exists() and not args.out.is_dir():
         raise FlmUsageError(f'--out {str(args.out)!r} exists and is not a directory')
-    print(f'flm table --extended: {len(VARIANTS) * len(FEEDBACKS)} offline runs of {duration:g} s',
-          file=sys.stderr)
-    comparison = extended_comparison(duration, conditions={**EXTENDED_CONDITIONS, **overrides},
-                                     keep_results=args.out is not None)
+    conditions = {**EXTENDED_CONDITIONS, **overrides}
+    runs = len(variants) * len(feedbacks)
+    if args.ros:
+        from flm_bringup.orchestration import ros_extended_table
+
+        command = f'flm table --extended --ros --out {args.out} --duration {duration:g}'
+        command += ''.join(f' --set {item}' for item in args.overrides)
+        if args.controllers is not None:
+            command += f" --controllers {','.join(args.controllers)}"
+        if args.feedbacks is not None:
+            command += f" --feedbacks {','.join(args.feedbacks)}"
+        print(f'flm table --extended --ros: {runs} runs of {duration:g} s through the ROS graph, '
+              'then the same offline', file=sys.stderr)
+        done = ros_extended_table(args.out, duration, variants=variants, feedbacks=feedbacks,
+                                  conditions=conditions, command=command)
+        comparison, figures = done.comparison, done.figures
+        print(f"flm table: bags in {args.out}, figures in {args.out / 'figures'}, report "
+              f'{done.report}', file=sys.stderr)
+    else:
+        print(f'flm table --extended: {runs} offline runs of {duration:g} s', file=sys.stderr)
+        comparison = extended_comparison(duration, feedbacks, variants, conditions,
+                                         keep_results=args.out is not None)
     if args.out is not None:
         try:
-            figures = plot_extended(comparison, args.out / 'figures')
+            if not args.ros:
+                figures = plot_extended(comparison, args.out / 'figures')
             (args.out / 'extended.md').write_text(
                 render_extended_markdown(comparison, figures, relative_to=args.out) + '\n')
             (args.out / 'extended.json').write_text(json.dumps(comparison.as_dict(), indent=2) + '\n')
@@ -189,10 +240,17 @@ def _run_fit(args) -> int:
 
 def run(args) -> int:
     """Run ``flm table``."""
+    if not (args.offline or args.ros or args.extended):
+        args._table_parser.error('one of the arguments --offline --ros --extended is required')
     if args.fit_horizon:
+        if args.extended and args.offline:
+            raise FlmUsageError('--fit-horizon is for the paper\'s Table 3, not --extended')
         return _run_fit(args)
     if args.extended:
         return _run_extended(args)
+    for name in ('controllers', 'feedbacks'):
+        if getattr(args, name) is not None:
+            raise FlmUsageError(f'--{name} picks rows of --extended')
     name = next(key for key in SOURCES if getattr(args, key, False))
     table = SOURCES[name](args)
     if args.out is not None:
