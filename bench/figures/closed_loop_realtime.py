@@ -195,9 +195,16 @@ def _late_note(ours: dict, condition: str, loads: list) -> str:
                 'threads wait for the scheduler behind two processes that never sleep (same '
                 'priority, no real-time scheduling in this container): a command arriving after '
                 'the next tick is late, one after two ticks missing. ' + load)
-    return ('A command counts late when it arrives after the plant\'s next 1 ms tick: the '
-            'per-sample work of the two Python executors (see figure 3) plus the scheduling delay '
-            'of a machine shared with other processes. ' + load)
+    return ('A command counts late when the plant has not taken it by its next 1 ms tick. Each '
+            'tick the plant steps and publishes 4 messages and the controller takes the state and '
+            'publishes 3: about 0.4 ms of CPU per sample in each process (figure 3), with the '
+            'state->command path at about half a millisecond at the median, so a command is on '
+            'time only when neither process, nor the middleware\'s listener threads, are kept off '
+            'a core for a few hundred microseconds; the late ones are that tail (two cores shared '
+            'by both nodes, their Fast DDS threads, the probe and other users; no real-time '
+            'scheduling in this container). The bare executor pacer/echo loses more. Getting '
+            'under 1 % would need the per-tick publishes off the Python path (a C++ plant) or '
+            'real-time priorities. ' + load)
 
 
 def _latency_note(ours: dict, base: dict, condition: str) -> str:

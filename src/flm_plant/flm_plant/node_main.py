@@ -184,13 +184,15 @@ class HotPathExecutor(SingleThreadedExecutor):
         # added nodes and a shutdown from another thread wait for the next housekeeping instead.
         lean.add_guard_condition(sigint.handle)
         lean.wait(timeout_ns)
+        # Messages before timers: a command that arrived with the realtime tick is the tick's
+        # command, not a late one.
+        for index, hot in enumerate(subs):
+            if lean.is_ready('subscription', index):
+                self._take(hot)
         for index, timer in enumerate(timers):
             if lean.is_ready('timer', index) and timer.handle.is_timer_ready():
                 timer.handle.call_timer()
                 timer.callback()
-        for index, hot in enumerate(subs):
-            if lean.is_ready('subscription', index):
-                self._take(hot)
         return lean.is_ready('guard_condition', 0)
 
     @staticmethod
