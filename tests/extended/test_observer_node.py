@@ -188,6 +188,23 @@ def test_resends_reordering_resets_and_bad_readings(ros_context):
     assert node.samples == 5
 
 
+def test_resend_of_a_sample_waiting_for_its_voltage_waits_on(ros_context):
+    ros = ros_context
+    node = ros.add(ObserverNode(context=ros.context))
+    drive = Driver(ros, node)
+    core = make_observer({}, FlexibleLinkParameters(), 1e-3)
+    ms = 1_000_000
+    drive.send_measured(0, 0.10, 0.001)
+    core.update((0.10, 0.001), 0.0)
+    # Sample 1 waits for the voltage of sample 0; the plant re-sends it (its voltage was late).
+    drive.send_measured(1 * ms, 0.11, 0.002, answered=False)
+    drive.send_measured(1 * ms, 0.11, 0.002, answered=False)
+    drive.send_voltage(0, 0.5, answered=True)
+    assert_array_equal(drive.estimate(1 * ms), core.update((0.11, 0.002), 0.5).state)
+    assert node.missing_voltages == 0 and node.duplicates == 1
+    assert node.samples == 2
+
+
 def test_live_retune_keeps_the_estimate_and_bad_values_are_refused(ros_context):
     ros = ros_context
     node = ros.add(ObserverNode(context=ros.context))

@@ -11,6 +11,7 @@ import rosutil
 pytest.importorskip('rclpy')
 
 from sensor_msgs.msg import JointState  # noqa: E402
+from std_srvs.srv import SetBool  # noqa: E402
 
 from flm_controller.laws import make_controller  # noqa: E402
 from flm_plant.interface import TOPICS, nanoseconds_from_stamp  # noqa: E402
@@ -75,7 +76,14 @@ def test_composed_loop_is_the_two_process_loop_bit_for_bit(ros_context, processe
     duration = 3.0
     probe = TopicProbe(ros_context, TOPICS['joint_states'], 'composed_probe')
     composed = processes.start('composed_loop', '--controller', 'csmc', *rosutil.ros_param_args(
-        {'stop_time': duration, 'disturbance.enabled': True}))
+        {'stop_time': duration, 'disturbance.enabled': True, 'start_paused': True}))
+    # Both nodes of one process find each other at once: hold the loop until the probe is matched.
+    ros_context.spin_until(lambda: probe.subscription.get_publisher_count() > 0, timeout=60)
+    resume = ros_context.node('resume').create_client(SetBool, 'flm/pause')
+    assert resume.wait_for_service(timeout_sec=30)
+    future = resume.call_async(SetBool.Request(data=False))
+    ros_context.spin_until(future.done, timeout=30)
+    assert future.result().success
     end_ns = round(duration * 1e9)
     ros_context.spin_until(lambda: end_ns in probe.by_stamp, timeout=240,
                            message=lambda: f'sim reached {max(probe.by_stamp, default=0) * 1e-9:.3f} s')

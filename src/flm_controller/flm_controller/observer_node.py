@@ -183,6 +183,11 @@ class ObserverNode(Node):
             self._last_stamp_ns = self._previous_stamp
             self._process(stamp_ns, measurement, msg.header.stamp)
             return
+        if self._pending is not None and self._pending[0] == stamp_ns:
+            # A resend of the sample still waiting for its voltage: keep the last reading, wait on.
+            self.duplicates += 1
+            self._pending = (stamp_ns, measurement, msg.header.stamp)
+            return
         if self._pending is not None:
             # A newer sample came before the voltage of the pending one: use the newest voltage.
             self.missing_voltages += 1
