@@ -75,9 +75,11 @@ def test_lockstep_under_cpu_load_is_identical_to_the_idle_run(ros_context, proce
 
 
 def test_realtime_under_cpu_load_counts_every_sample_without_its_command(ros_context, processes):
-    rate = 500.0
+    # 5 kHz: a tick every 0.2 ms, below the state->command round trip of two Python processes
+    # (~0.5 ms at the median idle, bench figure 4), so with both cores busy commands are late.
+    rate = 5000.0
     period = round(1e9 / rate)
-    duration = 1.0
+    duration = 0.4
     samples = round(duration * rate)
     probe = Probe(ros_context)
     start_plant(processes, mode='realtime', rate=rate, stop_time=duration, start_paused=True,
@@ -102,7 +104,7 @@ def test_realtime_under_cpu_load_counts_every_sample_without_its_command(ros_con
     command_at = {k: m.effort[0] for k, m in probe['voltage_command'].by_stamp.items()}
     counts = classify_realtime(applied_stamps, applied, command_at, period)
     late, other = counts['late'], counts['other']
-    assert late + other > 0, 'two busy cores and a 500 Hz Python loop: some commands must be late'
+    assert late + other > 0, 'two busy cores and a 5 kHz Python loop: some commands must be late'
     assert status['late_commands'] == late
     assert status['missing_commands'] + status['watchdog_samples'] == other
     assert sum(counts.values()) == samples
