@@ -344,23 +344,31 @@ def check_params_file(path: str | os.PathLike[str], nodes: Sequence[str]) -> dic
     """
     sections = load_params_file(path)
     known = set(NODE_PACKAGES)
+    specs = {}  # node -> {name: spec}, built once per node: spec tables are not cheap
+
+    def specs_of(node):
+        if node not in specs:
+            specs[node] = node_parameter_specs(node)
+        return specs[node]
+
     for section, values in sections.items():
         if section == '/**':
-            declared = frozenset().union(*(node_parameter_names(n) for n in nodes))
+            targets = list(nodes)
             owner = ' or '.join(nodes)
         elif section in known:
-            declared = node_parameter_names(section)
+            targets = [section]
             owner = section
         else:
             raise RunError(f'parameter file {path}: section {section!r} is not a node of this run '
                            f'(known: {", ".join(sorted(known))}, /**)')
+        declared = frozenset().union(*(specs_of(n) for n in targets)) | _RCLPY_PARAMETERS
         for name, value in values.items():
             if name not in declared:
                 raise RunError(f"parameter file {path}: {owner} has no parameter '{name}'")
             # rcl merges this file over config/<node>.yaml and silently keeps the first value of
             # a parameter whose type differs (`rate: fast`): check the values here.
-            for node in (nodes if section == '/**' else [section]):
-                spec = node_parameter_specs(node).get(name)
+            for node in targets:
+                spec = specs_of(node).get(name)
                 if spec is not None:
                     try:
                         spec.validate(value)
