@@ -31,7 +31,7 @@ PIP_VERSION ?= 26.3
 ROOT := $(CURDIR)
 VENV_DIR := $(abspath $(VENV))
 VPY := $(VENV_DIR)/bin/python
-PACKAGES := src/flm_plant src/flm_controller src/flm_bringup
+PACKAGES := src/flm_core src/flm_ros_common src/flm_plant src/flm_controller src/flm_tools src/flm_bringup
 INSTALL_INPUTS := $(sort requirements.txt requirements-dev.txt \
 	$(wildcard $(addsuffix /setup.py,$(PACKAGES)) $(addsuffix /setup.cfg,$(PACKAGES)) \
 	           $(addsuffix /package.xml,$(PACKAGES)) $(addsuffix /resource/*,$(PACKAGES)) \

@@ -37,7 +37,7 @@ def _peak_kib() -> int:
 
 
 def _analyze(bag: str) -> dict:
-    from flm_bringup import cli
+    from flm_tools import cli
 
     out = io.StringIO()
     wall, cpu = time.perf_counter(), time.process_time()
@@ -67,8 +67,8 @@ def _bare(bag: str, start: int | None, end: int | None) -> dict:
 def _arrays(samples: int) -> dict:
     import numpy as np
 
-    import flm_bringup.analysis  # noqa: F401  (what flm analyze imports)
-    import flm_bringup.commands.analyze  # noqa: F401
+    import flm_tools.analysis  # noqa: F401  (what flm analyze imports)
+    import flm_tools.commands.analyze  # noqa: F401
 
     wall, cpu = time.perf_counter(), time.process_time()
     # time, voltage, command, error, sliding; states (N x 4); reference (N x 3): touched pages.

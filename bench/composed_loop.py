@@ -91,8 +91,8 @@ def main() -> int:
     import rclpy
 
     from flm_controller.ismc_node import IsmcNode
-    from flm_plant.node_main import HotPathExecutor
     from flm_plant.plant_node import PlantNode
+    from flm_ros_common.executor import HotPathExecutor
 
     rclpy.init()
     executor = HotPathExecutor()

@@ -33,7 +33,7 @@ def _messages():
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
-    from flm_plant.interface import CONTROLLER_STATE_NAMES, JOINT_NAMES, MOTOR_NAMES, REFERENCE_NAMES
+    from flm_ros_common.interface import CONTROLLER_STATE_NAMES, JOINT_NAMES, MOTOR_NAMES, REFERENCE_NAMES
 
     def joint(names, position=(), velocity=(), effort=()):
         msg = JointState()
@@ -64,7 +64,7 @@ def main(argv=None) -> int:
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
-    from flm_plant.node_main import hot_path
+    from flm_ros_common.executor import hot_path
 
     rclpy.init()
     node = rclpy.create_node('bench_loadgen')

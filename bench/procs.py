@@ -140,8 +140,8 @@ class Processes:
     def __init__(self, env: dict, log_dir: Path) -> None:
         self.env = dict(env)
         # Our sources and the bench package importable however the interpreter was installed.
-        paths = [str(ROOT)] + [str(ROOT / 'src' / p) for p in ('flm_plant', 'flm_controller',
-                                                                 'flm_bringup')]
+        packages = ('flm_core', 'flm_ros_common', 'flm_plant', 'flm_controller', 'flm_tools', 'flm_bringup')
+        paths = [str(ROOT)] + [str(ROOT / 'src' / p) for p in packages]
         existing = self.env.get('PYTHONPATH')
         self.env['PYTHONPATH'] = os.pathsep.join(paths + ([existing] if existing else []))
         self.log_dir = Path(log_dir)

@@ -98,7 +98,7 @@ class Monitor:
         if probe is not None:
             from sensor_msgs.msg import JointState
 
-            from flm_bringup.bag import stamp_from_cdr
+            from flm_tools.bag import stamp_from_cdr
 
             self.probe = Probe()
             qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,

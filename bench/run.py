@@ -30,7 +30,7 @@ from pathlib import Path  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
-for _package in ('flm_plant', 'flm_controller', 'flm_bringup'):
+for _package in ('flm_core', 'flm_ros_common', 'flm_plant', 'flm_controller', 'flm_tools', 'flm_bringup'):
     _src = str(ROOT / 'src' / _package)
     if _src not in sys.path:
         sys.path.append(_src)   # after the installed packages: a venv install wins

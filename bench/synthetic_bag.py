@@ -1,9 +1,9 @@
-"""A long bag of a realistic run, written with ``flm_bringup.bag.BagWriter`` as the recorder would.
+"""A long bag of a realistic run, written with ``flm_tools.bag.BagWriter`` as the recorder would.
 
 Figures 6 and 7 need a 10-minute, 1 kHz bag (600 000 samples per per-sample topic). Recording one
 through the nodes would take ten minutes (and a lockstep run several times that), so
 :func:`write_synthetic_bag` writes the same messages directly: an offline I-SMC run with the
-eq 27 disturbance (:func:`flm_bringup.simulation.simulate`) becomes, per sample ``t_k``, the
+eq 27 disturbance (:func:`flm_core.simulation.simulate`) becomes, per sample ``t_k``, the
 plant's ``/clock``, ``flm/joint_states``, ``flm/measured_joint_states``, ``flm/applied_voltage``
 and the controller's ``flm/voltage_command``, ``flm/reference``, ``flm/controller_state``; plus
 the latched ``flm/node_parameters`` snapshots of ``plant_node`` and ``ismc_node``, and 1 Hz
@@ -101,7 +101,7 @@ def _parameter_snapshot(node: str, values: dict):
 def _diagnostics(stamp_ns: int, name: str, values: dict):
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-    from flm_plant.interface import stamp_from_nanoseconds
+    from flm_ros_common.interface import stamp_from_nanoseconds
 
     status = DiagnosticStatus(name=name, hardware_id='flm_sim', message='running')
     status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
@@ -136,7 +136,7 @@ PER_SAMPLE_TOPICS = (
 
 def run_result(seconds: float, rate: float = 1000.0):
     """The offline run the bag holds: I-SMC with the eq 27 disturbance."""
-    from flm_bringup.simulation import simulate
+    from flm_core.simulation import simulate
 
     return simulate('ismc', {'duration': seconds, 'rate': rate, 'disturbance.enabled': True})
 
@@ -147,7 +147,7 @@ def per_sample_messages(result):
     ``topic_index`` indexes :data:`PER_SAMPLE_TOPICS`. Sample ``k`` of ``N`` gives 7 messages;
     the final state at ``t_N`` gives /clock, the state and the measurement.
     """
-    from flm_plant.interface import CONTROLLER_STATE_NAMES, JOINT_NAMES, MOTOR_NAMES, REFERENCE_NAMES
+    from flm_ros_common.interface import CONTROLLER_STATE_NAMES, JOINT_NAMES, MOTOR_NAMES, REFERENCE_NAMES
 
     rate = float(result.settings['rate'])
     n = len(result.time)
@@ -207,7 +207,7 @@ def write_synthetic_bag(path, seconds: float = 600.0, rate: float = 1000.0) -> d
         ``samples``, ``messages`` (total), ``topics`` (``{topic: count}``), ``bytes``, and
         ``metrics`` (the offline run's, which ``flm analyze`` of the bag must reproduce).
     """
-    from flm_bringup.bag import BagWriter, serialize
+    from flm_tools.bag import BagWriter, serialize
 
     result = run_result(seconds, rate)
     n = len(result.time)

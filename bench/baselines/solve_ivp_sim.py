@@ -1,9 +1,9 @@
 """Baseline of figure 1: the four Table 3 cases as a plain scipy ``solve_ivp`` script would do them.
 
-The same sampled-data loop as ``flm_bringup.simulation.simulate``: at each 1 ms sample the
+The same sampled-data loop as ``flm_core.simulation.simulate``: at each 1 ms sample the
 controller (written out here from the paper's eqs 23 and 26 with the model's sign of B, as a user
 would) computes a voltage from the state; ``solve_ivp`` then integrates
-``flm_plant.model.dynamics`` over the sample with that voltage held, to tight tolerances. No
+``flm_core.model.dynamics`` over the sample with that voltage held, to tight tolerances. No
 matrix exponential, no precomputation: the straightforward script.
 """
 
@@ -14,8 +14,8 @@ import math
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from flm_plant.model import FlexibleLinkParameters, coefficients, dynamics
-from flm_plant.stepper import PAPER_DISTURBANCE
+from flm_core.model import FlexibleLinkParameters, coefficients, dynamics
+from flm_core.stepper import PAPER_DISTURBANCE
 
 #: RK45 tolerances: tight enough that the RMS errors agree with the exact ZOH to ~1e-10.
 RTOL = 1e-9

@@ -11,7 +11,7 @@ from bench.synthetic_bag import cached_bag
 NAME = 'analysis'
 TITLE = 'Analysis, flm analyze of a 10-minute 1 kHz bag'
 GOAL = '>= 0.5x bare mcap iteration'
-METHOD = ('The bag: `bench/synthetic_bag.py` writes, with `flm_bringup.bag.BagWriter`, what the '
+METHOD = ('The bag: `bench/synthetic_bag.py` writes, with `flm_tools.bag.BagWriter`, what the '
           'recorder writes for a 10-minute realtime I-SMC run at 1 kHz (600 000 samples on each '
           'of the 7 per-sample topics, 4.2 M messages, latched parameter snapshots, 1 Hz '
           'diagnostics, zstd chunks of 0.75 s); it is cached under `bench/_work/` (gitignored), '
@@ -66,7 +66,7 @@ def measure(ctx) -> list[Row]:
     bound = (f"Ours: {1e6 * ours['wall'] / messages:.1f} us per message of the bag "
              f"({1e6 * ours['cpu'] / messages:.1f} us of CPU), {ours['samples']} samples out, "
              f"rms_error {'equal to' if rms_ok else 'DIFFERENT from'} the simulated run's. "
-             'flm_bringup.bag.BagReader scans the mapped file record by record (struct unpacks '
+             'flm_tools.bag.BagReader scans the mapped file record by record (struct unpacks '
              'of the record heads, chunks decompressed whole), skips the topics analysis does not '
              'use without copying them (and drops the pages it has read), and decodes each '
              'JointState with one struct call for a layout it has seen (`JointStateDecoder`) '

@@ -9,7 +9,7 @@ from bench.harness import Row, interleaved, median
 NAME = 'batch_sweep'
 TITLE = 'Batch robustness sweep, 1000 runs x 20 s'
 GOAL = '1000 runs <= 10 s'
-METHOD = ('Wall time of `flm_bringup.sweep.sweep("ismc", runs=1000, uncertainty=0.2, seed=0)` over '
+METHOD = ('Wall time of `flm_core.sweep.sweep("ismc", runs=1000, uncertainty=0.2, seed=0)` over '
           '20 s at 1 kHz (what `flm sweep --runs 1000 --duration 20` runs, without printing) against '
           'looping the single-run `simulate` over the same parameter sets. The loop is timed on its '
           'first 10 runs and extrapolated to 1000 (the full loop would take minutes); the looped runs '
@@ -17,8 +17,8 @@ METHOD = ('Wall time of `flm_bringup.sweep.sweep("ismc", runs=1000, uncertainty=
 
 
 def measure(ctx) -> list[Row]:
-    from flm_bringup.simulation import simulate
-    from flm_bringup.sweep import MODEL_PARAMETERS, draw_factors, sweep
+    from flm_core.simulation import simulate
+    from flm_core.sweep import MODEL_PARAMETERS, draw_factors, sweep
 
     runs, duration, looped = (200, 5.0, 4) if ctx.quick else (1000, 20.0, 10)
     factors = draw_factors(runs, 0.2, seed=0)
@@ -65,7 +65,7 @@ def measure(ctx) -> list[Row]:
              f'({cpu:.1f} s of CPU for the {ours_s:.1f} s of wall time). The Python loop is over '
              f'samples only; each sample is ~60 numpy operations on arrays of {runs}, so per-call '
              'overhead and memory traffic bound it, not arithmetic. The largest single item is '
-             '|s|^0.5: it must be the C library pow bit for bit (`flm_bringup.sweep.libm_power`: '
+             '|s|^0.5: it must be the C library pow bit for bit (`flm_core.sweep.libm_power`: '
              'correctly rounded sqrt, plus pow for the ~10 % of elements near a rounding midpoint). '
              'The baseline is bounded by the per-sample Python work of one run at a time '
              f'({median(per_run) / duration / 1000.0 * 1e6:.1f} us per sample). The sweep itself: '

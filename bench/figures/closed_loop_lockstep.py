@@ -175,7 +175,7 @@ def measure(ctx) -> list[Row]:
             busy = sum(per_sample.values())
             bound = (f'{realtime:.2f}x real time ({1e6 / rate:.0f} us per sample) against '
                      f'{1e6 / baseline:.0f} us per bare round trip. Both nodes spin '
-                     '`HotPathExecutor` (flm_plant/node_main.py): the command and state '
+                     '`HotPathExecutor` (flm_ros_common/executor.py): the command and state '
                      'subscriptions on a wait set of their own, the dozen services, timers and '
                      'waitables of each node every 20 ms; the default executor rebuilt a wait set '
                      'of all of them on every wake-up, which cost each process about half its CPU '

@@ -56,7 +56,7 @@ def _bare_node(procs, monitor: Monitor):
 def _lockstep(ctx, monitor: Monitor, procs, stop_time: float):
     bag = ctx.scratch / 'memory' / 'lockstep.mcap'
     recorder = procs.start('recorder', python_module(
-        'flm_bringup.recorder', '--ros-args', '-p', f'bag:={bag}'))
+        'flm_tools.recorder', '--ros-args', '-p', f'bag:={bag}'))
     ismc = procs.start('ismc_node', python_module('flm_controller.ismc_node'))
     plant = procs.start('plant_node', python_module(
         'flm_plant.plant_node', '--ros-args', '-p', 'start_paused:=true',
@@ -131,7 +131,7 @@ def measure(ctx) -> list[Row]:
              f'returns take {array_mb:.0f} MB, and imports plus those arrays alone {lean:.0f} MB, '
              f'so it needs {beyond:.0f} MB beyond its imports, {beyond / array_mb:.0f}x the '
              'returned arrays: more than the per-topic buffers `analyze_bag` should need '
-             '(flm_bringup/analysis.py decodes each message into array buffers as it reads '
+             '(flm_tools/analysis.py decodes each message into array buffers as it reads '
              f'it). Load average {load0:.1f} -> {load1:.1f}.') if beyond > 2 * array_mb else (
              f"flm analyze of {analyze['samples']} samples: peak {peak:.0f} MB; the arrays it "
              f'returns take {array_mb:.0f} MB, imports plus those arrays alone {lean:.0f} MB. '

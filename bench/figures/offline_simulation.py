@@ -11,9 +11,9 @@ GOAL = '>= 20x faster, RMS within 1e-4'
 CASES = (('csmc', False), ('csmc', True), ('ismc', False), ('ismc', True))
 METHOD = ('Wall time of the four cases (C-SMC, I-SMC, without and with the eq 27 disturbance; '
           'K = 5, lambda = 2, exponent 0.5, x0 = [0.1, 0, 0, 0], 1 kHz) with '
-          '`flm_bringup.simulation.simulate` against `bench/baselines/solve_ivp_sim.py`: the same '
+          '`flm_core.simulation.simulate` against `bench/baselines/solve_ivp_sim.py`: the same '
           'sampled-data loop, the controller written out and `solve_ivp` (RK45, '
-          f'rtol {RTOL:g}, atol {ATOL:g}) integrating `flm_plant.model.dynamics` over each 1 ms '
+          f'rtol {RTOL:g}, atol {ATOL:g}) integrating `flm_core.model.dynamics` over each 1 ms '
           'sample with the voltage held. The timed repeats run the first 5 s of each case (2 s '
           'under --quick), ours and the baseline alternating, repeat by repeat: the baseline '
           'over the full 30 s takes about a minute per repeat on an idle machine, five of them '
@@ -23,8 +23,8 @@ METHOD = ('Wall time of the four cases (C-SMC, I-SMC, without and with the eq 27
 
 
 def measure(ctx) -> list[Row]:
-    from flm_bringup.simulation import simulate
-    from flm_controller.references import make_reference
+    from flm_core.references import make_reference
+    from flm_core.simulation import simulate
 
     duration = 5.0 if ctx.quick else 30.0
     timed_horizon = 2.0 if ctx.quick else 5.0
@@ -68,7 +68,7 @@ def measure(ctx) -> list[Row]:
                     for _ in range(3)) / len(times) * 1e6
     details['reference_us_per_sample'] = ref_us
     bound = (f'Ours: {us_per_sample:.1f} us per sample, all of it the Python interpreter running one '
-             'sample of the law and the plant on floats (`flm_bringup.sweep.fast_closed_loop`: the '
+             'sample of the law and the plant on floats (`flm_core.sweep.fast_closed_loop`: the '
              'exact ZOH map is a 4 x 4 multiply-add, the disturbance term is precomputed for the '
              f'run); calling the reference generator alone takes {ref_us:.1f} us of it. Set-up (the '
              'matrix exponential, settings validation) is under 5 %. The baseline pays one '

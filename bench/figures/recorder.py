@@ -21,7 +21,7 @@ METHOD = ('Drops: the `recorder` executable (defaults: zstd, 4 MB chunks, subscr
           'topic and stamp. Ramp run once (each step is thousands of samples; its verdict is a '
           'count, not a timing). Write throughput: the per-sample messages of a 20 s run (5 s '
           'under --quick) of the synthetic bag\'s content (`bench/synthetic_bag.py`), '
-          'serialized once, written by `flm_bringup.bag.BagWriter` (`add_topic` + `write`, what '
+          'serialized once, written by `flm_tools.bag.BagWriter` (`add_topic` + `write`, what '
           'the recorder calls) and by `mcap.writer.Writer` (`register_schema`, '
           '`register_channel`, `add_message`) with the same chunk size (4 MB) and zstd, each '
           'into a new file, close included; interleaved repeats.')
@@ -32,7 +32,7 @@ def _ramp(ctx, env, rates: list[float], seconds: float):
     bag = scratch / 'ramp.mcap'
     with Processes(env, scratch) as procs:
         recorder = procs.start('recorder', python_module(
-            'flm_bringup.recorder', '--ros-args', '-p', f'bag:={bag}'))
+            'flm_tools.recorder', '--ros-args', '-p', f'bag:={bag}'))
         gen = procs.start('loadgen', python_module(
             'bench.loadgen', '--rates', ','.join(f'{r:g}' for r in rates), '--seconds',
             f'{seconds:g}'), stdout_pipe=True)
@@ -58,7 +58,7 @@ def _ramp(ctx, env, rates: list[float], seconds: float):
 def _count(bag):
     """``{(step, topic): messages}`` of the loadgen's stamps, and the recorder's summary."""
     from bench.loadgen import STEP_STAMP_S
-    from flm_bringup.bag import BagReader, stamp_from_cdr
+    from flm_tools.bag import BagReader, stamp_from_cdr
 
     reader = BagReader(bag)
     counts = Counter()
@@ -80,7 +80,7 @@ def _writers(ctx):
     from mcap.writer import CompressionType, Writer
 
     from bench.synthetic_bag import PER_SAMPLE_TOPICS, per_sample_messages, run_result
-    from flm_bringup.bag import BagWriter, message_definition, type_description_hash
+    from flm_tools.bag import BagWriter, message_definition, type_description_hash
 
     result = run_result(5.0 if ctx.quick else 20.0)
     messages = list(per_sample_messages(result))

@@ -17,9 +17,9 @@ from setuptools import find_packages, setup
 
 package_name = 'flm_bringup'
 console_scripts = [
-    'flm = flm_bringup.cli:main',
-    'recorder = flm_bringup.recorder:main',
-    'replay = flm_bringup.replay:main',
+    'flm = flm_tools.cli:main',
+    'recorder = flm_tools.recorder:main',
+    'replay = flm_tools.replay:main',
     'composed_loop = flm_bringup.composed:main',
 ]
 
@@ -78,8 +78,15 @@ setup(
     zip_safe=True,
     maintainer='flm_ros maintainers',
     maintainer_email='flm-ros@example.com',
-    description='Launch, parameters, MCAP recorder and replay, simulation and analysis for flm_ros.',
+    description='flm_ros bringup: launch files, configuration and the launcher (flm run).',
     license='Apache-2.0',
-    entry_points={'console_scripts': console_scripts},
+    entry_points={
+        'console_scripts': console_scripts,
+        # the `flm` subcommands this package owns (flm_tools.cli finds them by this group)
+        'flm.commands': [
+            'table = flm_bringup.commands.table',
+        'run = flm_bringup.commands.run',
+        ],
+    },
     cmdclass=_cmdclass(),
 )

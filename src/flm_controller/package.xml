@@ -7,7 +7,8 @@
   <maintainer email="flm-ros@example.com">flm_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
-  <exec_depend>flm_plant</exec_depend>
+  <exec_depend>flm_core</exec_depend>
+  <exec_depend>flm_ros_common</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>

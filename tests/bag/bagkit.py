@@ -1,6 +1,6 @@
 """Helpers of the bag tests: bags written as the ROS graph would write them, and small fixtures.
 
-:func:`write_run_bag` turns an offline :class:`~flm_bringup.simulation.SimulationResult` into the
+:func:`write_run_bag` turns an offline :class:`~flm_core.simulation.SimulationResult` into the
 bag the recorder writes for the same run through the nodes: per sample ``t_k`` the plant's
 ``/clock``, ``flm/joint_states`` and ``flm/measured_joint_states``, the controller's
 ``flm/voltage_command``, ``flm/reference`` and ``flm/controller_state``, the plant's
@@ -21,11 +21,10 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from flm_bringup.bag import BagWriter
-from flm_bringup.simulation import split_settings
-from flm_controller.laws import CONTROLLER_SPECS
-from flm_controller.references import REFERENCE_SPECS
-from flm_plant.interface import (
+from flm_core.laws import CONTROLLER_SPECS
+from flm_core.references import REFERENCE_SPECS
+from flm_core.simulation import split_settings
+from flm_ros_common.interface import (
     CONTROLLER_STATE_NAMES,
     REFERENCE_NAMES,
     named_values_message,
@@ -33,6 +32,7 @@ from flm_plant.interface import (
     state_message,
     voltage_message,
 )
+from flm_tools.bag import BagWriter
 
 WALL0 = 1_700_000_000_000_000_000  # a wall-clock epoch for log times (ns)
 PERIOD_NS = 1_000_000

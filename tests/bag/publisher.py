@@ -25,7 +25,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from flm_plant.interface import (
+from flm_ros_common.interface import (
     DATA_QOS_DEPTH,
     REFERENCE_NAMES,
     named_values_message,

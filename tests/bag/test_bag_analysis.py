@@ -11,11 +11,11 @@ pytest.importorskip('rclpy')
 
 import bagkit  # noqa: E402
 
-from flm_bringup import cli  # noqa: E402
-from flm_bringup.analysis import ParameterChange, RunRecord, analyze_bag  # noqa: E402
-from flm_bringup.bag import BagError  # noqa: E402
-from flm_bringup.metrics import METRIC_NAMES, compute_metrics  # noqa: E402
-from flm_bringup.simulation import PAPER_CASES, SimulationResult, simulate  # noqa: E402
+from flm_core.errors import BagError  # noqa: E402
+from flm_core.metrics import METRIC_NAMES, compute_metrics  # noqa: E402
+from flm_core.simulation import PAPER_CASES, SimulationResult, simulate  # noqa: E402
+from flm_tools import cli  # noqa: E402
+from flm_tools.analysis import ParameterChange, RunRecord, analyze_bag  # noqa: E402
 
 DURATION = 0.3
 
@@ -154,7 +154,7 @@ def test_lost_messages_are_counted_not_guessed(tmp_path, runs):
     result = runs[('ismc', False)]
     path = tmp_path / 'full.mcap'
     bagkit.write_run_bag(path, result)
-    from flm_bringup.bag import BagWriter, read_bag
+    from flm_tools.bag import BagWriter, read_bag
 
     full = read_bag(path)
     lossy = tmp_path / 'lossy.mcap'
@@ -165,7 +165,7 @@ def test_lost_messages_are_counted_not_guessed(tmp_path, runs):
             topic = message.channel.topic
             stamp_k = None
             if topic in ('/flm/joint_states', '/flm/applied_voltage'):
-                from flm_bringup.bag import stamp_from_cdr
+                from flm_tools.bag import stamp_from_cdr
                 stamp_k = stamp_from_cdr(message.data) // 1_000_000
             if topic == '/flm/joint_states' and stamp_k in dropped_states:
                 continue

@@ -1,6 +1,6 @@
 """Layer 1: hostile bags. Truncated, flipped, empty, foreign: read what is whole, refuse the rest in one line.
 
-Every fault here goes through the reader (:mod:`flm_bringup.bag`), the analysis and the ``flm
+Every fault here goes through the reader (:mod:`flm_tools.bag`), the analysis and the ``flm
 analyze`` / ``flm replay`` commands (in-process ``cli.main``: a bad bag is refused before ROS starts).
 """
 
@@ -19,9 +19,12 @@ from mcap.stream_reader import StreamReader  # noqa: E402
 from mcap.writer import Writer  # noqa: E402
 from mcap_ros2.decoder import DecoderFactory  # noqa: E402
 
-from flm_bringup import bag, cli  # noqa: E402
-from flm_bringup.analysis import analyze_bag  # noqa: E402
-from flm_bringup.simulation import simulate  # noqa: E402
+from flm_core.simulation import simulate  # noqa: E402
+from flm_tools import (
+    bag,  # noqa: E402
+    cli,  # noqa: E402
+)
+from flm_tools.analysis import analyze_bag  # noqa: E402
 
 
 @pytest.fixture(scope='module')

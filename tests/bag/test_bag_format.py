@@ -25,8 +25,8 @@ from rclpy.serialization import deserialize_message, serialize_message  # noqa: 
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from flm_bringup import bag  # noqa: E402
-from flm_plant.interface import stamp_from_nanoseconds, state_message  # noqa: E402
+from flm_ros_common.interface import stamp_from_nanoseconds, state_message  # noqa: E402
+from flm_tools import bag  # noqa: E402
 
 SEPARATOR = '=' * 80
 RELIABLE_OFFER = {

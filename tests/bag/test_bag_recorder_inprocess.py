@@ -16,14 +16,15 @@ from rclpy.serialization import deserialize_message  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from flm_bringup.bag import BagError, decode, joint_state_from_cdr, read_bag  # noqa: E402
-from flm_bringup.recorder import (  # noqa: E402
+from flm_core.errors import BagError  # noqa: E402
+from flm_ros_common.interface import DATA_QOS_DEPTH, stamp_from_nanoseconds  # noqa: E402
+from flm_tools.bag import decode, joint_state_from_cdr, read_bag  # noqa: E402
+from flm_tools.recorder import (  # noqa: E402
     Recorder,
     RecorderConfigError,
     default_bag_path,
     split_path,
 )
-from flm_plant.interface import DATA_QOS_DEPTH, stamp_from_nanoseconds  # noqa: E402
 
 DATA_QOS = QoSProfile(depth=DATA_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

@@ -22,8 +22,8 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from mcap.stream_reader import StreamReader  # noqa: E402
 from mcap_ros2.decoder import DecoderFactory  # noqa: E402
 
-from flm_bringup import cli  # noqa: E402
-from flm_bringup.bag import joint_state_from_cdr, read_bag, stamp_from_cdr  # noqa: E402
+from flm_tools import cli  # noqa: E402
+from flm_tools.bag import joint_state_from_cdr, read_bag, stamp_from_cdr  # noqa: E402
 
 PUBLISHER = Path(__file__).with_name('publisher.py')
 EXTRA_TOPICS = ('/flm/measured_joint_states', '/flm/voltage_command', '/flm/controller_state',

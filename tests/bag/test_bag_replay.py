@@ -13,9 +13,10 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from flm_bringup.bag import BagError, BagWriter  # noqa: E402
-from flm_bringup.replay import Replay, ReplayConfigError, plan_replay, schedule  # noqa: E402
-from flm_plant.interface import stamp_from_nanoseconds  # noqa: E402
+from flm_core.errors import BagError  # noqa: E402
+from flm_ros_common.interface import stamp_from_nanoseconds  # noqa: E402
+from flm_tools.bag import BagWriter  # noqa: E402
+from flm_tools.replay import Replay, ReplayConfigError, plan_replay, schedule  # noqa: E402
 
 STEP_NS = 20_000_000  # 20 ms between samples in the bag
 COUNT = 40

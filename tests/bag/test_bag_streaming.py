@@ -1,6 +1,6 @@
 """Layer 1: ``analyze_bag`` streams: the per-stamp results of the whole-bag algorithm, in bounded memory.
 
-The analysis decodes each message to its few numbers as it is read (``flm_bringup.bag.JointStateDecoder``
+The analysis decodes each message to its few numbers as it is read (``flm_tools.bag.JointStateDecoder``
 for the JointStates of one topic) and aligns the topics at the end with numpy. Here its results are
 checked against a plain re-statement of the rules (every message kept, per-stamp dicts, the last
 received wins) on bags with re-sends, lost and malformed messages, messages out of order and a plant
@@ -24,23 +24,23 @@ from hypothesis import strategies as st  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from flm_bringup import bag  # noqa: E402
-from flm_bringup.analysis import analyze_bag  # noqa: E402
-from flm_bringup.bag import (  # noqa: E402
-    BagReader,
-    BagWriter,
-    JointStateDecoder,
-    joint_state_from_cdr,
-    read_bag,
-)
-from flm_bringup.simulation import simulate  # noqa: E402
-from flm_plant.interface import (  # noqa: E402
+from flm_core.simulation import simulate  # noqa: E402
+from flm_ros_common.interface import (  # noqa: E402
     CONTROLLER_STATE_NAMES,
     REFERENCE_NAMES,
     named_values_message,
     stamp_from_nanoseconds,
     state_message,
     voltage_message,
+)
+from flm_tools import bag  # noqa: E402
+from flm_tools.analysis import analyze_bag  # noqa: E402
+from flm_tools.bag import (  # noqa: E402
+    BagReader,
+    BagWriter,
+    JointStateDecoder,
+    joint_state_from_cdr,
+    read_bag,
 )
 
 ALIGNED = ('applied_voltage', 'voltage_command', 'reference', 'controller_state')

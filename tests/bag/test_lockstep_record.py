@@ -20,10 +20,10 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_srvs.srv import SetBool  # noqa: E402
 
-from flm_bringup import cli  # noqa: E402
-from flm_bringup.analysis import analyze_bag  # noqa: E402
-from flm_bringup.metrics import METRIC_NAMES  # noqa: E402
-from flm_bringup.simulation import simulate  # noqa: E402
+from flm_core.metrics import METRIC_NAMES  # noqa: E402
+from flm_core.simulation import simulate  # noqa: E402
+from flm_tools import cli  # noqa: E402
+from flm_tools.analysis import analyze_bag  # noqa: E402
 
 STOP_TIME = 1.0
 

@@ -19,16 +19,16 @@ from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_srvs.srv import SetBool  # noqa: E402
 
-from flm_bringup.simulation import simulate  # noqa: E402
 from flm_controller.ismc_node import IsmcNode  # noqa: E402
-from flm_plant.interface import (  # noqa: E402
+from flm_core.simulation import simulate  # noqa: E402
+from flm_plant.plant_node import PlantNode  # noqa: E402
+from flm_ros_common.executor import HotPath, HotPathExecutor, HotSubscription  # noqa: E402
+from flm_ros_common.interface import (  # noqa: E402
     TOPICS,
     nanoseconds_from_stamp,
     stamp_from_nanoseconds,
     state_message,
 )
-from flm_plant.node_main import HotPath, HotPathExecutor, HotSubscription  # noqa: E402
-from flm_plant.plant_node import PlantNode  # noqa: E402
 
 
 @pytest.fixture

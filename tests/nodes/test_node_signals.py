@@ -1,6 +1,6 @@
 """Layer 3: Ctrl-C or SIGTERM at any moment stops a node executable cleanly (exit 0, no traceback).
 
-The nodes install their own handlers before ``rclpy.init`` (flm_plant/node_main.py): a signal
+The nodes install their own handlers before ``rclpy.init`` (flm_ros_common/executor.py): a signal
 that lands while a node is being built, or while the executor waits, only asks the loop to stop.
 The moment the handlers are in is read from ``/proc/<pid>/status`` (SIGTERM appears among the
 caught signals; Python itself catches only SIGINT), so the signals below land from that moment

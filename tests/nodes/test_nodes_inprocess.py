@@ -14,20 +14,20 @@ from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_srvs.srv import SetBool, Trigger  # noqa: E402
 
-from flm_bringup.simulation import simulate  # noqa: E402
 from flm_controller.csmc_node import CsmcNode  # noqa: E402
 from flm_controller.ismc_node import IsmcNode  # noqa: E402
-from flm_controller.laws import make_controller  # noqa: E402
-from flm_plant.interface import (  # noqa: E402
+from flm_core.errors import FlmParameterError  # noqa: E402
+from flm_core.laws import make_controller  # noqa: E402
+from flm_core.plant import FlexibleLinkPlant, PlantSettings  # noqa: E402
+from flm_core.simulation import simulate  # noqa: E402
+from flm_plant.plant_node import PlantNode  # noqa: E402
+from flm_ros_common.interface import (  # noqa: E402
     TOPICS,
     named_values_from_message,
     nanoseconds_from_stamp,
     stamp_from_nanoseconds,
     voltage_message,
 )
-from flm_plant.parameters import FlmParameterError  # noqa: E402
-from flm_plant.plant import FlexibleLinkPlant, PlantSettings  # noqa: E402
-from flm_plant.plant_node import PlantNode  # noqa: E402
 
 
 class Recorder:

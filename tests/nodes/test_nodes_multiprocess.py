@@ -13,9 +13,9 @@ pytest.importorskip('rclpy')
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_srvs.srv import SetBool  # noqa: E402
 
-from flm_controller.laws import make_controller  # noqa: E402
-from flm_plant.interface import TOPICS, nanoseconds_from_stamp  # noqa: E402
-from flm_plant.plant import FlexibleLinkPlant, PlantSettings  # noqa: E402
+from flm_core.laws import make_controller  # noqa: E402
+from flm_core.plant import FlexibleLinkPlant, PlantSettings  # noqa: E402
+from flm_ros_common.interface import TOPICS, nanoseconds_from_stamp  # noqa: E402
 
 pytestmark = [pytest.mark.slow]
 
@@ -71,7 +71,7 @@ def test_lockstep_over_dds_matches_flm_sim_and_repeats_exactly(ros_context, proc
 
 
 def test_composed_loop_is_the_two_process_loop_bit_for_bit(ros_context, processes):
-    from flm_bringup.simulation import simulate
+    from flm_core.simulation import simulate
 
     duration = 3.0
     probe = TopicProbe(ros_context, TOPICS['joint_states'], 'composed_probe')

@@ -63,8 +63,9 @@ def test_lib_executables(install, package):
     declared = spec.installed_console_scripts(package)
     assert spec.REQUIRED_EXECUTABLES[package] <= declared
     assert spec.lib_executables(install / package, package) == declared
-    script = (install / package / 'lib' / package / sorted(declared)[0]).read_text()
-    assert script.startswith(f'#!{sys.executable}\n')
+    if declared:
+        script = (install / package / 'lib' / package / sorted(declared)[0]).read_text()
+        assert script.startswith(f'#!{sys.executable}\n')
 
 
 def test_ismc_node_is_where_the_issue_says(install):

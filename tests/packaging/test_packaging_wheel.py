@@ -7,6 +7,7 @@ downloaded and the editable install of the project venv is not involved.
 
 from __future__ import annotations
 
+import configparser
 import importlib.metadata
 import json
 import os
@@ -68,8 +69,11 @@ def test_wheel_carries_ament_files_and_executable_wrappers(wheels, package):
         assert f'{data}share/ament_index/resource_index/packages/{package}' in names
         assert wheel.read(f'{data}share/{package}/package.xml') == \
             (spec.SRC / package / 'package.xml').read_bytes()
-        entry_points = wheel.read(f'{package}-0.1.0.dist-info/entry_points.txt').decode()
-        declared = {line.split('=')[0].strip() for line in entry_points.splitlines() if '=' in line}
+        entry_points = configparser.ConfigParser(delimiters=('=',))
+        if f'{package}-0.1.0.dist-info/entry_points.txt' in names:  # a package with no executables has none
+            entry_points.read_string(wheel.read(f'{package}-0.1.0.dist-info/entry_points.txt').decode())
+        declared = (set(entry_points['console_scripts'])
+                    if entry_points.has_section('console_scripts') else set())
         assert spec.REQUIRED_EXECUTABLES[package] <= declared
         for exe in declared:
             info = wheel.getinfo(f'{data}lib/{package}/{exe}')

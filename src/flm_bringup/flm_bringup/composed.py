@@ -6,7 +6,7 @@ r"""``composed_loop``: plant_node and a controller node (and optionally observer
 The in-process composition of the closed loop, the option beside the separate executables when the
 loop's rate matters more than process isolation: the same node classes, names, topics, services and
 parameters (``ros2 param set /ismc_node switching_gain 8.0`` works the same), spun by one
-:class:`flm_plant.node_main.HotPathExecutor`. Messages still go through the middleware (rclpy has
+:class:`flm_ros_common.executor.HotPathExecutor`. Messages still go through the middleware (rclpy has
 no intra-process delivery), but within one process Fast DDS hands them over without a wake-up of
 another process; a lockstep run is bit for bit the two-process run and the offline simulation.
 
@@ -28,8 +28,8 @@ from flm_controller.dcsmc_node import DcsmcNode
 from flm_controller.dismc_node import DismcNode
 from flm_controller.ismc_node import IsmcNode
 from flm_controller.observer_node import ObserverNode
-from flm_plant.node_main import run_nodes
 from flm_plant.plant_node import PlantNode
+from flm_ros_common.executor import run_nodes
 
 __all__ = ['CONTROLLER_NODES', 'main']
 

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 from flm_controller.smc_node import SmcNode
-from flm_plant.node_main import run_node
+from flm_ros_common.executor import run_node
 
 __all__ = ['CsmcNode', 'main']
 
 
 class CsmcNode(SmcNode):
-    """C-SMC: ``s = e_dot + lambda e``; see :class:`flm_controller.laws.ConventionalSmc`."""
+    """C-SMC: ``s = e_dot + lambda e``; see :class:`flm_core.laws.ConventionalSmc`."""
 
     kind = 'csmc'
     executable = 'csmc_node'

@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 from flm_controller.smc_node import SmcNode
-from flm_plant.node_main import run_node
+from flm_ros_common.executor import run_node
 
 __all__ = ['DcsmcNode', 'main']
 
 
 class DcsmcNode(SmcNode):
     """D-CSMC: ``s = e_dot + c1 e + k_p alpha + k_v alpha_dot``; see
-    :class:`flm_controller.damping.DampedConventionalSmc` (``damping.*`` parameters).
+    :class:`flm_core.damping.DampedConventionalSmc` (``damping.*`` parameters).
     """
 
     kind = 'dcsmc'

@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 from flm_controller.smc_node import SmcNode
-from flm_plant.node_main import run_node
+from flm_ros_common.executor import run_node
 
 __all__ = ['DismcNode', 'main']
 
 
 class DismcNode(SmcNode):
     """D-ISMC: ``s = e_dot + c1 e + c0 int e + k_p alpha + k_v alpha_dot``; see
-    :class:`flm_controller.damping.DampedIntegralSmc` (``damping.*`` parameters).
+    :class:`flm_core.damping.DampedIntegralSmc` (``damping.*`` parameters).
     """
 
     kind = 'dismc'

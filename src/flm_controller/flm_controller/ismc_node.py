@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 from flm_controller.smc_node import SmcNode
-from flm_plant.node_main import run_node
+from flm_ros_common.executor import run_node
 
 __all__ = ['IsmcNode', 'main']
 
 
 class IsmcNode(SmcNode):
-    """I-SMC: ``s = e_dot + 2 lambda e + lambda^2 int e``; see :class:`flm_controller.laws.IntegralSmc`."""
+    """I-SMC: ``s = e_dot + 2 lambda e + lambda^2 int e``; see :class:`flm_core.laws.IntegralSmc`."""
 
     kind = 'ismc'
     executable = 'ismc_node'

@@ -1,4 +1,4 @@
-"""``observer_node``: the state observer of :mod:`flm_controller.observers` on the ROS graph.
+"""``observer_node``: the state observer of :mod:`flm_core.observers` on the ROS graph.
 
 It subscribes to the sensors (``flm/measured_joint_states``: encoder angle and strain-gauge
 deflection) and to the voltage the amplifier applied (``flm/applied_voltage``, stamped with the
@@ -28,8 +28,11 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from flm_controller.observers import OBSERVER_SPECS, make_observer
-from flm_plant.interface import (
+from flm_core.model import PHYSICAL_SPECS, FlexibleLinkParameters
+from flm_core.observers import OBSERVER_SPECS, make_observer
+from flm_core.parameters import ParameterSpec, SpecTable
+from flm_ros_common.executor import HotPath, HotSubscription, hot_path, hot_path_subscription, run_node
+from flm_ros_common.interface import (
     DATA_QOS_DEPTH,
     NAMESPACE,
     TOPICS,
@@ -38,10 +41,7 @@ from flm_plant.interface import (
     state_message,
     voltage_from_message,
 )
-from flm_plant.model import PHYSICAL_SPECS, FlexibleLinkParameters
-from flm_plant.node_main import HotPath, HotSubscription, hot_path, hot_path_subscription, run_node
-from flm_plant.parameters import ParameterSpec, SpecTable
-from flm_plant.ros_parameters import ParameterGuard, declare_specs
+from flm_ros_common.ros_parameters import ParameterGuard, declare_specs
 
 __all__ = ['ObserverNode', 'OBSERVER_NODE_SPECS', 'INTERNALS_TOPIC', 'INTERNALS_NAMES', 'main']
 
@@ -71,7 +71,7 @@ class ObserverNode(Node):
     node_name : str, optional
         Defaults to ``observer_node``.
     measured_topic, voltage_topic, estimate_topic : str, optional
-        Topic names (defaults from :data:`flm_plant.interface.TOPICS`).
+        Topic names (defaults from :data:`flm_ros_common.interface.TOPICS`).
     **kwargs
         Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``, ...).
     """
@@ -123,7 +123,7 @@ class ObserverNode(Node):
             f"{estimate_topic} at {values['rate']:g} Hz")
 
     def hot_path(self) -> HotPath:
-        """The per-sample path (:class:`flm_plant.node_main.HotPathExecutor`): every voltage and
+        """The per-sample path (:class:`flm_ros_common.executor.HotPathExecutor`): every voltage and
         measurement, in order.
         """
         return self._hot

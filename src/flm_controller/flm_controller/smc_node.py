@@ -2,10 +2,10 @@
 link-damping ``dcsmc_node``, ``dismc_node``).
 
 The node subscribes to a state topic (``state_topic``, default the plant's true state), computes the
-law from :mod:`flm_controller.laws` and publishes the voltage stamped with the time of the state it
+law from :mod:`flm_core.laws` and publishes the voltage stamped with the time of the state it
 answers, plus the reference and the controller's internals, so bags hold them. Gains, reference,
 nominal model and, for the link-damping laws, the ``damping.*`` surface design of
-:mod:`flm_controller.damping` are parameters that take effect on the next sample; a jump back in the
+:mod:`flm_core.damping` are parameters that take effect on the next sample; a jump back in the
 state's time (the plant was reset) or the ``~/reset`` service clears the integral state.
 """
 
@@ -22,10 +22,13 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from flm_controller.damping import DAMPED_KINDS, DAMPING_SPECS
-from flm_controller.laws import CONTROLLER_SPECS, SmcGains, make_controller
-from flm_controller.references import REFERENCE_SPECS, make_reference
-from flm_plant.interface import (
+from flm_core.damping import DAMPED_KINDS, DAMPING_SPECS
+from flm_core.laws import CONTROLLER_SPECS, SmcGains, make_controller
+from flm_core.model import FlexibleLinkParameters
+from flm_core.parameters import ParameterSpec, SpecTable
+from flm_core.references import REFERENCE_SPECS, make_reference
+from flm_ros_common.executor import HotPath, HotSubscription, hot_path, hot_path_subscription
+from flm_ros_common.interface import (
     CONTROLLER_STATE_NAMES,
     DATA_QOS_DEPTH,
     REFERENCE_NAMES,
@@ -35,10 +38,7 @@ from flm_plant.interface import (
     state_from_message,
     voltage_message,
 )
-from flm_plant.model import FlexibleLinkParameters
-from flm_plant.node_main import HotPath, HotSubscription, hot_path, hot_path_subscription
-from flm_plant.parameters import ParameterSpec, SpecTable
-from flm_plant.ros_parameters import ParameterGuard, declare_specs
+from flm_ros_common.ros_parameters import ParameterGuard, declare_specs
 
 __all__ = ['SmcNode', 'CONTROLLER_NODE_SPECS']
 
@@ -113,7 +113,7 @@ class SmcNode(Node):
             f"lambda={values['lambda']:g} exponent={values['exponent']:g} law={values['law']}")
 
     def hot_path(self) -> HotPath:
-        """The per-sample path (:class:`flm_plant.node_main.HotPathExecutor`): the newest state
+        """The per-sample path (:class:`flm_ros_common.executor.HotPathExecutor`): the newest state
         only. A controller that fell behind answers the sample the plant is at; the states it
         skipped are counted (``skipped_states`` on /diagnostics).
         """

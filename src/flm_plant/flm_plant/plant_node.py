@@ -35,7 +35,10 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 
-from flm_plant.interface import (
+from flm_core.parameters import ParameterSpec, SpecTable
+from flm_core.plant import FlexibleLinkPlant, PlantSettings, plant_specs
+from flm_ros_common.executor import HotPath, HotSubscription, hot_path, hot_path_subscription, run_node
+from flm_ros_common.interface import (
     DATA_QOS_DEPTH,
     TOPICS,
     nanoseconds_from_stamp,
@@ -44,10 +47,7 @@ from flm_plant.interface import (
     voltage_from_message,
     voltage_message,
 )
-from flm_plant.node_main import HotPath, HotSubscription, hot_path, hot_path_subscription, run_node
-from flm_plant.parameters import ParameterSpec, SpecTable
-from flm_plant.plant import FlexibleLinkPlant, PlantSettings, plant_specs
-from flm_plant.ros_parameters import ParameterGuard, declare_specs, descriptor_for
+from flm_ros_common.ros_parameters import ParameterGuard, declare_specs, descriptor_for
 
 __all__ = ['PlantNode', 'NODE_SPECS', 'plant_node_specs', 'main']
 
@@ -158,7 +158,7 @@ class PlantNode(Node):
             f"disturbance={values['disturbance.enabled']} paused={self.paused}")
 
     def hot_path(self) -> HotPath:
-        """The per-sample path (:class:`flm_plant.node_main.HotPathExecutor`): every command in
+        """The per-sample path (:class:`flm_ros_common.executor.HotPathExecutor`): every command in
         order, and the realtime tick.
         """
         timers = [self._step_timer] if self._step_timer is not None else []

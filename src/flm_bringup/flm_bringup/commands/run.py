@@ -1,7 +1,7 @@
 """``flm run``: plant, controller and recorder as separate processes, then the bag's analysis.
 
 The system of ``ros2 launch flm_bringup flm.launch.py``, for machines without ``ros2 launch``: see
-:mod:`flm_bringup.orchestration` for how the processes are started, watched and stopped.
+:mod:`flm_bringup.launcher` for how the processes are started, watched and stopped.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-from flm_bringup.cli import FlmUsageError
+from flm_core.errors import FlmUsageError
 
 HELP = ('run plant, controller and recorder as separate ROS processes on a private domain, then '
         'print the analysis of the bag')
@@ -41,15 +41,15 @@ def default_bag(controller: str, disturbance: bool, now: datetime | None = None)
 
 
 def analyze(bag: Path):
-    """The bag's run as a result object (:mod:`flm_bringup.analysis`)."""
-    from flm_bringup.analysis import analyze_bag
+    """The bag's run as a result object (:mod:`flm_tools.analysis`)."""
+    from flm_tools.analysis import analyze_bag
 
     return analyze_bag(bag)
 
 
 def print_result(result, outcome, as_json: bool, stream=None) -> None:
     """Print the metrics of a ROS run like ``flm sim`` does (``--json``: full precision)."""
-    from flm_bringup.metrics import METRIC_NAMES
+    from flm_core.metrics import METRIC_NAMES
 
     stream = stream or sys.stdout
     settings = result.settings or {}
@@ -81,7 +81,7 @@ def print_result(result, outcome, as_json: bool, stream=None) -> None:
 
 def run(args) -> int:
     """Run ``flm run``."""
-    from flm_bringup.orchestration import ProgressBar, RunSpec, run_system, sample_problems
+    from flm_bringup.launcher import ProgressBar, RunSpec, run_system, sample_problems
 
     if args.params is not None and not args.params.is_file():
         raise FlmUsageError(f'--params {args.params}: no such file')

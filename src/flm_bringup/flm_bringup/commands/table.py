@@ -4,20 +4,20 @@
 offline simulator (no ROS). ``--fit-horizon`` instead searches the horizon that best fits the paper.
 
 ``flm table --extended [--duration S] [--json | --markdown] [--out DIR]`` runs issue 8's comparison
-offline instead (:mod:`flm_bringup.extended`): the paper's C-SMC and I-SMC against the link-damping
+offline instead (:mod:`flm_core.extended`): the paper's C-SMC and I-SMC against the link-damping
 D-CSMC and D-ISMC, each with the true state and with each observer, on the bench preset, and the goals
 against what was reached; ``--out`` writes extended.md, extended.json and the figures of theta, alpha
 and u of every run into DIR/figures. ``--controllers`` and ``--feedbacks`` pick rows.
 ``flm table --ros --out DIR [--duration S] [--params FILE]`` runs them through the ROS graph instead
-(:func:`flm_bringup.orchestration.ros_table`): four MCAP bags, figures and ``report.md`` in DIR.
+(:func:`flm_bringup.launcher.ros_table`): four MCAP bags, figures and ``report.md`` in DIR.
 ``flm table --extended --ros --out DIR`` runs the extended rows through the ROS graph
-(:func:`flm_bringup.orchestration.ros_extended_table`): a bag per row, the table from the bags with
+(:func:`flm_bringup.launcher.ros_extended_table`): a bag per row, the table from the bags with
 the offline numbers and their difference, figures, ``report.md``, extended.md and extended.json.
 
 The source is a choice of mutually exclusive flags (``--offline``, ``--ros``) so that other sources
 slot in: each source is a function ``args -> Table3`` in :data:`SOURCES`, and the rendering and
 ``--out`` files are shared. ``--extended`` is the other table, offline by default or ``--ros``; its
-rows have another shape (:class:`~flm_bringup.extended.ExtendedComparison`), so it has its own
+rows have another shape (:class:`~flm_core.extended.ExtendedComparison`), so it has its own
 renderers.
 """
 
@@ -26,8 +26,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from flm_bringup.cli import FlmUsageError
-from flm_bringup.table import (
+from flm_core.errors import FlmUsageError
+from flm_core.parameters import parse_value
+from flm_core.table3 import (
     DEFAULT_HORIZON,
     Table3,
     fit_horizon,
@@ -36,7 +37,6 @@ from flm_bringup.table import (
     render_markdown,
     render_text,
 )
-from flm_plant.parameters import parse_value
 
 HELP = "reproduce the paper's Table 3 (RMS tracking error of the four cases) beside the printed values"
 
@@ -97,7 +97,7 @@ def _names(text: str) -> tuple[str, ...]:
 
 def _overrides(args) -> dict:
     """``--set NAME=VALUE`` items as validated settings (``disturbance.enabled`` is per case)."""
-    from flm_bringup.simulation import all_specs
+    from flm_core.simulation import all_specs
 
     specs = all_specs()
     settings: dict = {}
@@ -121,7 +121,7 @@ def _ros(args) -> Table3:
     """The four cases through the ROS graph: bags, figures and report.md in ``--out``."""
     import sys
 
-    from flm_bringup.orchestration import ros_table
+    from flm_bringup.launcher import ros_table
 
     if args.out is None:
         raise FlmUsageError('--ros needs --out DIR: the bags, figures and report.md go there')
@@ -157,16 +157,16 @@ def _run_extended(args) -> int:
     import math
     import sys
 
-    from flm_bringup.extended import (
+    from flm_core.extended import (
         EXTENDED_CONDITIONS,
         FEEDBACKS,
         VARIANTS,
         check_feedbacks,
         extended_comparison,
-        plot_extended,
         render_extended_markdown,
         select_variants,
     )
+    from flm_tools.plots import plot_extended
 
     if args.params is not None:
         raise FlmUsageError('--params is for the paper\'s cases; every row of --extended sets its '
@@ -190,7 +190,7 @@ def _run_extended(args) -> int:
     conditions = {**EXTENDED_CONDITIONS, **overrides}
     runs = len(variants) * len(feedbacks)
     if args.ros:
-        from flm_bringup.orchestration import ros_extended_table
+        from flm_bringup.launcher import ros_extended_table
 
         command = f'flm table --extended --ros --out {args.out} --duration {duration:g}'
         command += ''.join(f' --set {item}' for item in args.overrides)

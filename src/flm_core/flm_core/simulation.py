@@ -1,0 +1,204 @@
+"""Offline closed-loop simulation: plant, controller and reference, no ROS and no wall clock.
+
+The loop is the same sampled-data loop the ROS nodes run in lockstep: at sample ``k`` the
+controller sees the state at ``t_k = k / rate`` and returns ``u_k``; the plant integrates exactly
+over ``[t_k, t_k+1)`` with ``u_k`` held. The result holds samples ``k = 0 .. N-1`` with
+``N = round(duration * rate)``, i.e. the horizon ``[0, duration)``, and the final state at
+``t_N = duration`` separately.
+
+This module has no rclpy import.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flm_core.damping import DAMPING_SPECS
+from flm_core.errors import FlmParameterError
+from flm_core.laws import CONTROLLER_SPECS, make_controller
+from flm_core.metrics import compute_metrics
+from flm_core.observers import OBSERVER_SPECS, make_observer
+from flm_core.parameters import ParameterSpec, SpecTable
+from flm_core.plant import FlexibleLinkPlant, PlantSettings, plant_specs
+from flm_core.references import REFERENCE_SPECS
+
+__all__ = [
+    'SIMULATION_SPECS',
+    'PAPER_CASES',
+    'SimulationResult',
+    'all_specs',
+    'split_settings',
+    'simulate',
+]
+
+SIMULATION_SPECS = SpecTable([
+    ParameterSpec('rate', 1000.0, 'control and plant sample rate (Hz)', 1.0, 1.0e5),
+    ParameterSpec('duration', 30.0, 'simulated horizon (s)', 1e-3, 1.0e5),
+    ParameterSpec('feedback', 'true_state',
+                  'state the controller sees: true_state, or observer (fed by the sensors and the '
+                  'applied voltage each sample, observer.* settings)', choices=('true_state', 'observer')),
+])
+
+#: The paper's four cases of Table 3 with the printed RMS errors (rad).
+PAPER_CASES = (
+    ('csmc', False, 0.0099),
+    ('csmc', True, 0.0129),
+    ('ismc', False, 0.0082),
+    ('ismc', True, 0.0098),
+)
+
+#: Settings that belong to the plant but share a name with the controller's nominal model.
+_PLANT_ONLY_PREFIXES = ('uncertainty.', 'disturbance.', 'encoder.', 'strain_gauge.', 'amplifier.')
+
+
+def all_specs(preset: str = 'paper') -> SpecTable:
+    """Every name ``flm sim --set`` accepts: plant, controller, reference and simulation.
+
+    The physical parameters (``j_eq``, ...) are shared: they set the nominal model of the
+    controller and the plant alike; ``uncertainty.*`` makes the simulated plant differ.
+    """
+    plant = plant_specs(preset)
+    extra = [s for s in CONTROLLER_SPECS if s.name not in plant]
+    return plant + SpecTable(extra) + DAMPING_SPECS + OBSERVER_SPECS + REFERENCE_SPECS + SIMULATION_SPECS
+
+
+def split_settings(values: Mapping[str, object]) -> tuple[dict, dict, dict]:
+    """Split resolved settings into ``(plant, controller, simulation)`` mappings.
+
+    ``damping.*`` and ``observer.*`` settings go with the controller.
+    """
+    plant_names = set(plant_specs(values.get('preset', 'paper')).defaults())
+    controller_names = (set(CONTROLLER_SPECS.defaults()) | set(REFERENCE_SPECS.defaults())
+                        | set(DAMPING_SPECS.defaults()) | set(OBSERVER_SPECS.defaults()))
+    sim_names = set(SIMULATION_SPECS.defaults())
+    plant = {k: v for k, v in values.items() if k in plant_names}
+    controller = {k: v for k, v in values.items() if k in controller_names}
+    sim = {k: v for k, v in values.items() if k in sim_names}
+    return plant, controller, sim
+
+
+@dataclass
+class SimulationResult:
+    """Samples of one closed-loop run over ``[0, duration)``.
+
+    Attributes
+    ----------
+    time : ndarray, shape (N,)
+        ``t_k`` (s).
+    states : ndarray, shape (N, 4)
+        True plant state at ``t_k``.
+    voltage : ndarray, shape (N,)
+        Voltage applied over ``[t_k, t_k+1)`` (after the amplifier).
+    command : ndarray, shape (N,)
+        Voltage the controller commanded.
+    reference : ndarray, shape (N, 3)
+        ``y_d, y_d_dot, y_d_ddot``.
+    error : ndarray, shape (N,)
+        ``theta - y_d``.
+    sliding : ndarray, shape (N,)
+        Sliding variable.
+    final_state : ndarray, shape (4,)
+        State at ``t_N``.
+    metrics : dict
+        See :data:`flm_core.metrics.METRIC_NAMES`.
+    settings : dict
+        Every setting used.
+    estimates : ndarray, shape (N, 4), or None
+        The observer's estimate the controller saw at ``t_k`` (``feedback='observer'`` only).
+    """
+
+    controller: str
+    time: np.ndarray
+    states: np.ndarray
+    voltage: np.ndarray
+    command: np.ndarray
+    reference: np.ndarray
+    error: np.ndarray
+    sliding: np.ndarray
+    final_state: np.ndarray
+    settings: dict = field(default_factory=dict)
+    metrics: dict = field(default_factory=dict)
+    estimates: np.ndarray | None = None
+
+
+def simulate(controller: str = 'ismc', settings: Mapping[str, object] | None = None,
+             ) -> SimulationResult:
+    """Simulate one closed-loop run.
+
+    Parameters
+    ----------
+    controller : {'csmc', 'ismc', 'dcsmc', 'dismc'}
+        The law.
+    settings : mapping, optional
+        Overrides of :func:`all_specs` names, e.g. ``{'disturbance.enabled': True,
+        'switching_gain': 8.0, 'duration': 10.0}``.
+
+    Returns
+    -------
+    SimulationResult
+
+    Raises
+    ------
+    FlmParameterError
+        For an unknown name or an invalid value.
+    """
+    settings = dict(settings or {})
+    values = all_specs(settings.get('preset', 'paper')).resolve(settings)
+    plant_values, controller_values, sim_values = split_settings(values)
+    rate = sim_values['rate']
+    steps = int(round(sim_values['duration'] * rate))
+    if steps < 1:
+        raise FlmParameterError(
+            f"parameter 'duration' = {sim_values['duration']!r} is shorter than one sample at "
+            f'{rate:g} Hz')
+    # Time on the integer-nanosecond grid of the plant node's stamps, so that a lockstep run over
+    # ROS computes bit-for-bit the same samples (the power law |s|^p is not Lipschitz at s = 0 and
+    # would amplify a 1e-16 difference in t).
+    period_ns = round(1e9 / rate)
+    plant = FlexibleLinkPlant(PlantSettings.from_mapping(plant_values), period_ns * 1e-9)
+    law = make_controller(controller, controller_values)
+    observer = None
+    estimates = None
+    if sim_values['feedback'] == 'observer':
+        observer = make_observer(controller_values, law.nominal, plant.dt)
+        estimates = np.empty((steps, 4))
+
+    time = (np.arange(steps, dtype=np.int64) * period_ns) * 1e-9
+    states = np.empty((steps, 4))
+    voltage = np.empty(steps)
+    command = np.empty(steps)
+    reference = np.empty((steps, 3))
+    error = np.empty(steps)
+    sliding = np.empty(steps)
+    # Disturbance increments for every sample at once: the loop then only does the 4x4 product.
+    # Summed in a fixed order (flm sweep's batch must reproduce them; BLAS's order depends on N).
+    from flm_core.sweep import disturbance_increments, fast_closed_loop, supports_fast_loop
+    increments = (np.zeros((steps, 4)) if plant.settings.disturbance is None else
+                  disturbance_increments(plant.stepper.psi,
+                                         plant.settings.disturbance.exogenous(time)))
+    if observer is None and supports_fast_loop(law):
+        # The same computation as the loop below, bit for bit, on Python floats (tests/sweep).
+        states, command, voltage, reference, sliding = fast_closed_loop(law, plant, time, increments)
+        error = states[:, 0] - reference[:, 0]
+    for k in range(steps if not (observer is None and supports_fast_loop(law)) else 0):
+        x = plant.state
+        seen = x
+        if observer is not None:
+            reading = plant.measure()
+            seen = observer.update((reading.encoder_angle, reading.gauge_deflection),
+                                   plant.applied_voltage).state
+            estimates[k] = seen
+        out = law.update(time[k], seen)
+        states[k] = x
+        command[k] = out.voltage
+        reference[k] = out.reference
+        error[k] = x[0] - out.reference[0]
+        sliding[k] = out.sliding
+        voltage[k] = plant.step(out.voltage, increments[k])
+    result = SimulationResult(controller, time, states, voltage, command, reference, error,
+                              sliding, plant.state.copy(), settings=values, estimates=estimates)
+    result.metrics = compute_metrics(time, error, voltage, states[:, 1])
+    return result

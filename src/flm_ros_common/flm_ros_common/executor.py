@@ -1,0 +1,306 @@
+"""The Jazzy ``main`` shape shared by every flm executable, and the executor that spins it.
+
+Every flm node spins on :class:`HotPathExecutor`: rclpy's ``SingleThreadedExecutor`` for everything
+(services, parameters, timers, ``/clock``), except the few entities a node names as its per-sample
+path (:meth:`hot_path` on the node), which it serves from a wait set of their own. The default
+executor rebuilds a wait set of every entity of the node (a dozen services, timers, waitables) on
+every wake-up, which bounds a lockstep loop at a third of what the middleware can do here
+(bench/results.md, figure 3); the lean wait set costs a few microseconds. The rest is served at
+least every ``housekeeping_period`` (tasks, added nodes, a shutdown from another thread wait for
+it; under rclpy's own signal handlers SIGINT wakes the hot wait at once).
+
+rclpy 7.1's experimental C++ ``EventsExecutor`` was tried for speed and rejected: on these wheels its
+``spin()`` ignores SIGINT and the process hangs at exit (seen 2026-12-14).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+import rclpy
+from rclpy.executors import (
+    ConditionReachedException,
+    ExternalShutdownException,
+    ShutdownException,
+    SingleThreadedExecutor,
+    TimeoutException,
+)
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.signals import SignalHandlerOptions
+
+from flm_core.errors import FlmParameterError
+
+__all__ = ['run_node', 'run_nodes', 'hot_path', 'hot_path_subscription', 'HotPath', 'HotSubscription',
+           'HotPathExecutor']
+
+RCLError = _rclpy.RCLError
+
+
+def hot_path() -> dict:
+    """Keyword arguments for a publisher or subscription on the per-sample path.
+
+    rclpy gives every publisher and subscription two QoS event handlers by default (incompatible QoS
+    and type warnings); the executor re-adds each to its wait set on every spin, which costs a
+    lockstep loop about a third of its time here. Our per-sample topics are matched by our own
+    nodes with our own QoS, so they go without; the other topics keep the warnings.
+    """
+    from rclpy.event_handler import PublisherEventCallbacks
+
+    return {'event_callbacks': PublisherEventCallbacks(use_default_callbacks=False)}
+
+
+def hot_path_subscription() -> dict:
+    """As :func:`hot_path`, for a subscription."""
+    from rclpy.event_handler import SubscriptionEventCallbacks
+
+    return {'event_callbacks': SubscriptionEventCallbacks(use_default_callbacks=False)}
+
+
+@dataclass
+class HotSubscription:
+    """A subscription on a node's per-sample path.
+
+    Parameters
+    ----------
+    subscription : rclpy.subscription.Subscription
+        Created on the node as usual (its callback is what gets called).
+    newest_only : bool
+        Take every message queued and call the callback with the newest one only: a controller
+        that fell behind answers the state that is current, not a backlog the plant has moved
+        past. ``False`` calls the callback for each message in order.
+
+    Attributes
+    ----------
+    skipped : int
+        Messages taken and dropped because a newer one was queued behind them.
+    """
+
+    subscription: object
+    newest_only: bool = False
+    skipped: int = 0
+
+
+@dataclass
+class HotPath:
+    """What a node puts on its per-sample path: subscriptions and timers (e.g. a realtime tick)."""
+
+    subscriptions: list = field(default_factory=list)
+    timers: list = field(default_factory=list)
+
+
+class HotPathExecutor(SingleThreadedExecutor):
+    """A single-threaded executor that serves the nodes' per-sample entities from a lean wait set.
+
+    A node added with a ``hot_path()`` method returning a :class:`HotPath` has those subscriptions
+    and timers taken out of the general wait set; each :meth:`spin_once` waits on them (plus the
+    SIGINT guard condition) only, and serves whatever else is ready every ``housekeeping_period``,
+    for at most a tenth of it. Callbacks run in this
+    thread, in the order their entities become ready, as with ``SingleThreadedExecutor``; with no
+    hot path it behaves as ``SingleThreadedExecutor``.
+
+    Parameters
+    ----------
+    context : rclpy.context.Context, optional
+    housekeeping_period : float
+        Longest time (s) services, parameter requests and the nodes' other timers and
+        subscriptions wait while the hot path is busy.
+    """
+
+    def __init__(self, *, context=None, housekeeping_period: float = 0.02) -> None:
+        if not housekeeping_period > 0.0:
+            raise ValueError(f'housekeeping_period must be > 0 s, got {housekeeping_period!r}')
+        super().__init__(context=context)
+        self._housekeeping_ns = int(housekeeping_period * 1e9)
+        self._next_housekeeping = 0
+        self._hot = {}  # node -> HotPath
+        self._hot_subscriptions = []
+        self._hot_timers = []
+        self._hot_ids = set()
+        self._lean = None
+
+    # -- registration -------------------------------------------------------------------------------
+    def add_node(self, node) -> bool:
+        """Add ``node``; its ``hot_path()`` entities, if it has the method, go on the lean wait set."""
+        added = super().add_node(node)
+        hot = getattr(node, 'hot_path', None)
+        if added and callable(hot):
+            self._hot[node] = hot()
+            self._rebuild()
+        return added
+
+    def remove_node(self, node) -> None:
+        """Remove ``node`` and its hot path."""
+        super().remove_node(node)
+        if self._hot.pop(node, None) is not None:
+            self._rebuild()
+
+    def _rebuild(self) -> None:
+        self._hot_subscriptions = [h for path in self._hot.values() for h in path.subscriptions]
+        self._hot_timers = [t for path in self._hot.values() for t in path.timers]
+        self._hot_ids = {id(h.subscription) for h in self._hot_subscriptions}
+        self._hot_ids.update(id(t) for t in self._hot_timers)
+        self._lean = None
+        self._next_housekeeping = 0
+
+    def can_execute(self, entity) -> bool:
+        """Whether the general wait set serves ``entity`` (the hot path's entities: never)."""
+        return id(entity) not in self._hot_ids and super().can_execute(entity)
+
+    # -- spinning -----------------------------------------------------------------------------------
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        """Serve the hot path for up to ``timeout_sec`` (``None``: until something happens)."""
+        if not self._hot_ids:
+            super().spin_once(timeout_sec)
+            return
+        now = time.monotonic_ns()
+        wait_ns = max(0, self._next_housekeeping - now)
+        if timeout_sec is not None and timeout_sec >= 0:
+            wait_ns = min(wait_ns, int(timeout_sec * 1e9))
+        woken = self._wait_hot(wait_ns)
+        if woken or time.monotonic_ns() >= self._next_housekeeping:
+            self._housekeeping()
+
+    def _wait_hot(self, timeout_ns: int) -> bool:
+        """Wait up to ``timeout_ns`` on the hot path and serve it; ``True`` if SIGINT woke it."""
+        subs, timers = self._hot_subscriptions, self._hot_timers
+        lean = self._lean
+        if lean is None:
+            lean = self._lean = _rclpy.WaitSet(len(subs), 1, len(timers), 0, 0, 0,
+                                               self._context.handle)
+        sigint = self._sigint_gc
+        if sigint is None:  # shut down
+            return True
+        lean.clear_entities()
+        for hot in subs:
+            lean.add_subscription(hot.subscription.handle)
+        for timer in timers:
+            lean.add_timer(timer.handle)
+        # Not the executor's own guard condition: every callback the general wait set runs
+        # triggers it, so it would turn each housekeeping into the next one's wake-up. Tasks,
+        # added nodes and a shutdown from another thread wait for the next housekeeping instead.
+        lean.add_guard_condition(sigint.handle)
+        lean.wait(timeout_ns)
+        # Messages before timers: a command that arrived with the realtime tick is the tick's
+        # command, not a late one.
+        for index, hot in enumerate(subs):
+            if lean.is_ready('subscription', index):
+                self._take(hot)
+        for index, timer in enumerate(timers):
+            if lean.is_ready('timer', index) and timer.handle.is_timer_ready():
+                timer.handle.call_timer()
+                timer.callback()
+        return lean.is_ready('guard_condition', 0)
+
+    @staticmethod
+    def _take(hot: HotSubscription) -> None:
+        sub = hot.subscription
+        taken = sub.handle.take_message(sub.msg_type, sub.raw)
+        if taken is None:
+            return
+        if not hot.newest_only:
+            while taken is not None:
+                sub.callback(taken[0])
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            return
+        newest = taken
+        while taken is not None:
+            newest = taken
+            taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            if taken is not None:
+                hot.skipped += 1
+        sub.callback(newest[0])
+
+    def _housekeeping(self) -> None:
+        """Run the callbacks of the general wait set that are ready, for at most a tenth of the
+        housekeeping period (a backlog there must not starve the hot path).
+        """
+        now = time.monotonic_ns()
+        self._next_housekeeping = now + self._housekeeping_ns
+        budget_end = now + self._housekeeping_ns // 10
+        while True:
+            try:
+                handler, _, _ = self.wait_for_ready_callbacks(timeout_sec=0.0)
+            except (ShutdownException, ExternalShutdownException, TimeoutException,
+                    ConditionReachedException):
+                return
+            handler()
+            if handler.exception() is not None:
+                raise handler.exception()
+            handler.result()
+            if time.monotonic_ns() >= budget_end:
+                return
+
+    def spin(self) -> None:
+        """Execute callbacks until shutdown."""
+        while self._context.ok() and not self._is_shutdown:
+            self.spin_once()
+
+
+def run_node(node_class, args=None) -> None:
+    """Initialise rclpy, build ``node_class()``, spin it until shutdown, then clean up.
+
+    A :class:`FlmParameterError` while building the node (a bad ``-p`` value) is printed as one
+    line on stderr and exits with code 2.
+    """
+    run_nodes([node_class], args, getattr(node_class, 'executable', node_class.__name__))
+
+
+def run_nodes(node_factories, args=None, executable: str = 'flm') -> None:
+    """Build every node of ``node_factories`` in one process and spin them on one executor.
+
+    Parameters
+    ----------
+    node_factories : sequence of callables
+        Each returns a node of the default context (node classes, or ``functools.partial``).
+    args : list of str, optional
+        Command line with ROS arguments, for ``rclpy.init``.
+    executable : str
+        Name for error messages.
+    """
+    # Our own SIGINT/SIGTERM handlers, installed before rclpy.init: with rclpy's, a signal that
+    # lands while a node is being built or while the executor builds its wait set shuts the
+    # context down under it and surfaces as a traceback; here it only asks the loop to stop.
+    stop = []
+
+    def request_stop(signum, frame) -> None:
+        stop.append(signum)
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    nodes = []
+    executor = None
+    try:
+        executor = HotPathExecutor()
+        for factory in node_factories:
+            if stop:
+                return
+            nodes.append(factory())
+            executor.add_node(nodes[-1])
+        context = executor.context
+        # Bounded waits: a Python signal handler runs only between waits.
+        while not stop and context.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RCLError:
+        # The context shut down by another path while the executor built its wait set; that is
+        # a normal stop ("the given context is not valid"), anything else is a real error.
+        if rclpy.ok():
+            raise
+    except FlmParameterError as error:
+        print(f'{executable}: error: {error}', file=sys.stderr)
+        raise SystemExit(2) from None
+    finally:
+        for node in reversed(nodes):
+            node.destroy_node()
+        if executor is not None:
+            executor.shutdown(timeout_sec=0)
+        rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

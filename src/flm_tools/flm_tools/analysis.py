@@ -1,0 +1,700 @@
+"""Offline analysis of recorded runs: a bag in, the samples, settings and metrics of ``flm sim`` out.
+
+:func:`analyze_bag` reads one bag (:mod:`flm_tools.bag`) and returns a :class:`RunRecord`, a
+:class:`~flm_core.simulation.SimulationResult` with extra fields, so the plots and tables take
+a recorded run and an offline simulation alike.
+
+Samples
+    One sample per header stamp ``t_k`` of ``flm/joint_states`` (the true state): ``theta``,
+    ``alpha`` and their rates. Messages with the same stamp (lockstep re-sends) are deduplicated,
+    the last received kept, on every topic. The other topics are aligned by stamp:
+    ``flm/applied_voltage`` (the voltage held over ``[t_k, t_k+1)``, stamped ``t_k``),
+    ``flm/reference`` (``y_d``, ``y_d_dot``, ``y_d_ddot``), ``flm/voltage_command`` and
+    ``flm/controller_state`` (``sliding``). A sample needs the state, the applied voltage and
+    ``y_d`` (or the controller's ``error``); stamps missing one are counted, not guessed. When
+    the plant's ``stop_time`` is positive only ``t_k < stop_time`` are samples and the state at
+    ``stop_time`` is :attr:`final_state`, exactly the horizon of ``flm sim``. A stamp that goes back
+    (the plant was reset) starts a new run; the last run in the bag is analysed.
+
+Configuration
+    The parameters of every node come from ``flm/node_parameters`` (each node's full set,
+    latched, re-published after every change); the snapshot in force when the analysed run
+    starts gives :attr:`~flm_core.simulation.SimulationResult.settings`, and later snapshots
+    give :attr:`RunRecord.parameter_changes`. The controller is the node with controller gains
+    (``csmc_node`` -> ``csmc``), the disturbance the plant's ``disturbance.enabled``.
+
+Health
+    The last ``/diagnostics`` report of the plant gives its counters (``watchdog_trips``,
+    ``late_commands``, ``missing_commands``, ``rejected_commands``, ``saturated_samples``,
+    ``interlock_trips``, ... as the plant names them, counted since the plant started); the
+    recorder's own report (or its closing metadata) gives the drops it saw.
+
+Metrics are :func:`flm_core.metrics.compute_metrics` of the samples (from ``t0`` on), the
+definition ``flm sim`` uses, so a lockstep run's bag reproduces the offline simulator.
+
+This module has no rclpy import.
+"""
+
+from __future__ import annotations
+
+import math
+from array import array
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from flm_core.errors import BagError
+from flm_core.metrics import compute_metrics
+from flm_core.simulation import SimulationResult
+from flm_ros_common.interface import NAMESPACE, REFERENCE_NAMES
+from flm_tools.bag import BagMessage, BagReader, JointStateDecoder, decode
+
+__all__ = [
+    'PLANT_COUNTERS',
+    'ParameterChange',
+    'RunRecord',
+    'analyze_bag',
+    'analyze_bags',
+    'parameter_value',
+]
+
+#: Plant counters reported by ``flm analyze`` (the plant's ``/diagnostics`` keys).
+PLANT_COUNTERS = ('watchdog_trips', 'late_commands', 'missing_commands', 'rejected_commands',
+                  'saturated_samples', 'interlock_trips')
+#: The recorder's drop counters (``/diagnostics`` and its ``flm_recorder_summary`` metadata).
+RECORDER_COUNTERS = ('lost_events', 'stamp_gaps')
+
+_ROLES = {
+    'joint_states': 'joint_states',
+    'applied_voltage': 'applied_voltage',
+    'voltage_command': 'voltage_command',
+    'reference': 'reference',
+    'controller_state': 'controller_state',
+    'node_parameters': 'node_parameters',
+}
+_PARAMETER_FIELDS = {1: 'bool_value', 2: 'integer_value', 3: 'double_value', 4: 'string_value',
+                     5: 'byte_array_value', 6: 'bool_array_value', 7: 'integer_array_value',
+                     8: 'double_array_value', 9: 'string_array_value'}
+#: A controller node is recognised by parameters only the sliding-mode nodes declare.
+_CONTROLLER_MARKERS = ('switching_gain', 'lambda')
+
+
+@dataclass(frozen=True)
+class ParameterChange:
+    """One parameter of one node changed during the recording."""
+
+    log_time: int
+    """Receive time of the snapshot that shows the change (ns, the bag's clock)."""
+    stamp: int
+    """The snapshot's stamp on the node's clock (ns; sim time for a sim-time node)."""
+    node: str
+    name: str
+    old: object
+    new: object
+
+
+@dataclass
+class RunRecord(SimulationResult):
+    """A run read back from a bag: :class:`SimulationResult`'s fields and what only a bag has.
+
+    Attributes
+    ----------
+    path : Path
+        The bag.
+    label : str
+        ``'ismc, disturbance'`` / ``'csmc, no disturbance'``.
+    disturbance : bool
+        The plant's ``disturbance.enabled`` when the run started.
+    controller_node : str
+        Fully qualified name of the controller node (``''`` if none recorded).
+    parameters : dict
+        ``{node: {name: value}}`` in force when the run started.
+    parameter_changes : list of ParameterChange
+        Changes during the run, in order.
+    counters : dict
+        Plant and recorder counters (see the module docstring); absent ones are missing.
+    duplicate_samples : int
+        Messages dropped as re-sends of a stamp already seen (all aligned topics).
+    incomplete_samples : int
+        State stamps without an applied voltage or a reference (not samples).
+    missing_samples : int
+        Stamps missing from the run's grid ``t_0 + k / rate``: lost messages.
+    runs_in_bag : int
+        Runs (separated by plant resets) in the bag; the last one is this record.
+    complete : bool
+        False if the bag was truncated (see :attr:`warning`).
+    warning : str or None
+        The reader's note on a truncated bag.
+    t0 : float
+        Metrics are over ``time >= t0``.
+    """
+
+    path: Path = Path()
+    label: str = ''
+    disturbance: bool = False
+    controller_node: str = ''
+    parameters: dict = field(default_factory=dict)
+    parameter_changes: list = field(default_factory=list)
+    counters: dict = field(default_factory=dict)
+    duplicate_samples: int = 0
+    incomplete_samples: int = 0
+    missing_samples: int = 0
+    runs_in_bag: int = 1
+    complete: bool = True
+    warning: str | None = None
+    t0: float = 0.0
+
+
+def parameter_value(value) -> object:
+    """The Python value of a decoded ``rcl_interfaces/ParameterValue`` (None if not set)."""
+    name = _PARAMETER_FIELDS.get(int(getattr(value, 'type', 0)))
+    if name is None:
+        return None
+    result = getattr(value, name)
+    if isinstance(result, (bytes, bytearray)):
+        return bytes(result)
+    if isinstance(result, (list, tuple)) or hasattr(result, 'tolist'):
+        return list(result.tolist() if hasattr(result, 'tolist') else result)
+    return result
+
+
+class _Run:
+    """``flm/joint_states`` of the current run (since the last plant reset), in stamp order.
+
+    Within a run the stamps never go back (one that does starts a new run), so a re-send has
+    the stamp of the message before it: it overwrites that one (the last received is kept).
+    """
+
+    __slots__ = ('decode', 'runs', 'start_log_time', 'messages', 'bad', 'last', 'stamps',
+                 'values', 'duplicates')
+
+    def __init__(self, decode: Callable) -> None:
+        self.decode = decode
+        self.runs = 0
+        self.start_log_time = 0
+        self.messages = 0
+        self.bad = 0
+        self.last = None
+        self.stamps = array('q')
+        self.values = array('d')  # theta, alpha, theta_dot, alpha_dot per stamp
+        self.duplicates = 0
+
+    def add(self, message: BagMessage) -> None:
+        self.messages += 1
+        state = self.decode(message)
+        if state is None or len(state[2]) < 2:
+            self.bad += 1
+            return
+        stamp, _, position, velocity, _ = state
+        if len(velocity) < 2:
+            velocity = (math.nan, math.nan)
+        last = self.last
+        if last is None or stamp < last:
+            self.runs += 1
+            self.start_log_time = message.log_time
+            self.stamps = array('q')
+            self.values = array('d')
+            self.duplicates = 0
+        elif stamp == last:
+            values = self.values
+            values[-4], values[-3], values[-2], values[-1] = (position[0], position[1],
+                                                              velocity[0], velocity[1])
+            self.duplicates += 1
+            return
+        self.last = stamp
+        self.stamps.append(stamp)
+        self.values.extend((position[0], position[1], velocity[0], velocity[1]))
+
+
+class _Aligned:
+    """One aligned topic: stamp, log time and ``width`` values per message, in file order.
+
+    ``extract(state)`` turns a decoded JointState into its ``width`` values; with ``flagged`` it
+    returns ``(values, flag)`` and the flag is kept too. Messages that do not decode are skipped.
+    """
+
+    __slots__ = ('decode', 'extract', 'width', 'stamps', 'log_times', 'values', 'flags')
+
+    def __init__(self, decode: Callable, extract: Callable, width: int,
+                 flagged: bool = False) -> None:
+        self.decode = decode
+        self.extract = extract
+        self.width = width
+        self.stamps = array('q')
+        self.log_times = array('q')
+        self.values = array('d')
+        self.flags = bytearray() if flagged else None
+
+    def add(self, message: BagMessage) -> None:
+        state = self.decode(message)
+        if state is None:
+            return
+        self.stamps.append(state[0])
+        self.log_times.append(message.log_time)
+        if self.flags is None:
+            self.values.extend(self.extract(state))
+        else:
+            values, flag = self.extract(state)
+            self.values.extend(values)
+            self.flags.append(flag)
+
+    def keep_last(self, since: int | None):
+        """``(stamps, values, flags, duplicates)``: one row per stamp (the last received), sorted.
+
+        Only messages logged at or after ``since`` (ns) count, if given.
+        """
+        stamps = np.frombuffer(self.stamps, dtype=np.int64)
+        values = np.frombuffer(self.values, dtype=np.float64).reshape(-1, self.width)
+        flags = (np.frombuffer(self.flags, dtype=np.bool_) if self.flags is not None
+                 else np.zeros(stamps.size, dtype=bool))
+        if since is not None:
+            keep = np.frombuffer(self.log_times, dtype=np.int64) >= since
+            stamps, values, flags = stamps[keep], values[keep], flags[keep]
+        count = stamps.size
+        if count > 1 and not np.all(stamps[1:] > stamps[:-1]):
+            # First occurrence in reverse order = last received (np.unique's sort is stable).
+            stamps, first = np.unique(stamps[::-1], return_index=True)
+            last = count - 1 - first
+            values, flags = values[last], flags[last]
+        return stamps, values, flags, count - stamps.size
+
+
+@dataclass
+class _Samples:
+    """The samples of a run, aligned by stamp (see :func:`_align`)."""
+
+    arrays: tuple
+    """time, states, voltage, command, reference, error, sliding."""
+    final_state: np.ndarray
+    first: int
+    """First and last sample stamps (ns)."""
+    last: int
+    seen: int
+    """State stamps from the first sample to the last (the rest of that grid was lost)."""
+    incomplete: int
+    duplicates: int
+    """Re-sends dropped on the aligned topics."""
+
+
+def _rows(keys: np.ndarray, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row of each of ``stamps`` in the sorted, non-empty ``keys`` and whether it is there."""
+    rows = np.searchsorted(keys, stamps)
+    np.minimum(rows, keys.size - 1, out=rows)
+    return rows, keys[rows] == stamps
+
+
+def _member(keys: np.ndarray, stamps: np.ndarray) -> np.ndarray:
+    """Whether each of ``stamps`` is in the sorted ``keys``."""
+    if keys.size == 0:
+        return np.zeros(stamps.size, dtype=bool)
+    return _rows(keys, stamps)[1]
+
+
+def _gather(keys: np.ndarray, values: np.ndarray, stamps: np.ndarray):
+    """The row of ``values`` of each of ``stamps`` (NaN where ``keys`` lacks it), and presence.
+
+    When ``stamps`` are a run of consecutive keys (a topic with every sample, the usual case)
+    the rows are a slice of ``values``, returned without a copy.
+    """
+    if keys.size == 0:
+        return (np.full((stamps.size, *values.shape[1:]), math.nan),
+                np.zeros(stamps.size, dtype=bool))
+    first = int(np.searchsorted(keys, stamps[0]))
+    end = first + stamps.size
+    if end <= keys.size and np.array_equal(keys[first:end], stamps):
+        return values[first:end], np.ones(stamps.size, dtype=bool)
+    rows, present = _rows(keys, stamps)
+    out = values[rows]
+    out[~present] = math.nan
+    return out, present
+
+
+def _align(run: _Run, aligned: dict, stop_ns: int | None, since: int | None) -> _Samples | None:
+    """Samples of the last run: state stamps with an applied voltage and ``y_d`` (or ``error``).
+
+    Each topic's buffer is released as soon as its column is built, or becomes the column (see
+    :func:`_gather`), so the memory needed stays that of the scan's buffers. None if no stamp is
+    a complete sample.
+    """
+    topics = {role: buffer.keep_last(since) for role, buffer in aligned.items()}
+    aligned.clear()
+    duplicates = sum(found[3] for found in topics.values())
+    state_stamps = np.frombuffer(run.stamps, dtype=np.int64)
+    state_values = np.frombuffer(run.values, dtype=np.float64).reshape(-1, 4)
+    end = state_stamps.size
+    final_state = None
+    if stop_ns is not None:
+        end = int(np.searchsorted(state_stamps, stop_ns))
+        if end < state_stamps.size and state_stamps[end] == stop_ns:
+            final_state = state_values[end].copy()
+    stamps = state_stamps[:end]
+    internal_stamps, _, has_error, _ = topics['controller_state']
+    complete = _member(topics['reference'][0], stamps)
+    complete |= _member(internal_stamps if has_error.all() else internal_stamps[has_error],
+                        stamps)
+    complete &= _member(topics['applied_voltage'][0], stamps)
+    chosen = np.flatnonzero(complete)
+    del complete
+    if not chosen.size:
+        return None
+    # Consecutive state rows (the usual case) are taken as slices of the buffers, not copied.
+    rows = slice(int(chosen[0]), int(chosen[-1]) + 1)
+    if rows.stop - rows.start != chosen.size:
+        rows = chosen
+    sample_stamps = stamps[rows]
+    first, last = int(sample_stamps[0]), int(sample_stamps[-1])
+    seen = int(np.searchsorted(stamps, last, side='right') - np.searchsorted(stamps, first))
+    if final_state is None:
+        later = int(np.searchsorted(state_stamps, last, side='right'))
+        final_state = state_values[later if later < state_stamps.size else chosen[-1]].copy()
+    states = state_values[rows]
+    incomplete = int(stamps.size - chosen.size)
+    del state_stamps, state_values, stamps, chosen, rows
+    run.stamps = run.values = None
+
+    time = sample_stamps / 1e9
+    stamps, values, _, _ = topics.pop('applied_voltage')
+    voltage = _gather(stamps, values[:, 0], sample_stamps)[0]
+    stamps, values, _, _ = topics.pop('voltage_command')
+    commanded = _gather(stamps, values[:, 0], sample_stamps)[0]
+    stamps, values, _, _ = topics.pop('reference')
+    references, referenced = _gather(stamps, values, sample_stamps)
+    error = states[:, 0] - references[:, 0]
+    stamps, values, _, _ = topics.pop('controller_state')
+    del has_error, internal_stamps
+    internals = _gather(stamps, values, sample_stamps)[0]
+    del stamps, values
+    unreferenced = ~referenced
+    error[unreferenced] = internals[unreferenced, 0]
+    sliding = internals[:, 1].copy()
+    return _Samples((time, states, voltage, commanded, references, error, sliding), final_state,
+                    first, last, seen, incomplete, duplicates)
+
+
+def analyze_bag(path, t0: float = 0.0) -> RunRecord:
+    """Analyse one recorded run.
+
+    The bag is read once, each message decoded to its few numbers as it comes, so the memory
+    needed is that of the samples (a few times the arrays returned), not of the bag.
+
+    Parameters
+    ----------
+    path : str or Path
+        The bag.
+    t0 : float
+        Compute the metrics over samples with ``time >= t0`` (s), e.g. to skip the transient.
+
+    Returns
+    -------
+    RunRecord
+
+    Raises
+    ------
+    BagError
+        If the bag cannot be read, holds none of the flm topics, holds no complete sample, or
+        ``t0`` leaves no sample.
+    """
+    reader = BagReader(path)
+    base: list[str] = []
+    roles_of: dict[str, str | None] = {}
+
+    def role_of(topic: str) -> str | None:
+        role = roles_of.get(topic, '')
+        if role != '':
+            return role
+        role = 'diagnostics' if topic == '/diagnostics' else None
+        for name, suffix in _ROLES.items():
+            ending = f'/{NAMESPACE}/{suffix}'
+            if topic.endswith(ending):
+                prefix = topic[:-len(ending)]
+                if not base:
+                    base.append(prefix)
+                role = name if prefix == base[0] else None
+                break
+        roles_of[topic] = role
+        return role
+
+    run = _Run(_joint_state_decoder())
+    aligned = {
+        'applied_voltage': _Aligned(_joint_state_decoder(), _first_effort, 1),
+        'voltage_command': _Aligned(_joint_state_decoder(), _first_effort, 1),
+        'reference': _Aligned(_joint_state_decoder(), _NamedValues(REFERENCE_NAMES), 3),
+        'controller_state': _Aligned(_joint_state_decoder(), _ControllerState(), 2, flagged=True),
+    }
+    snapshots: list[BagMessage] = []
+    diagnostics: list[BagMessage] = []
+    handlers = {'joint_states': run.add, 'node_parameters': snapshots.append,
+                'diagnostics': diagnostics.append,
+                **{role: buffer.add for role, buffer in aligned.items()}}
+    by_channel: dict[int, tuple] = {}
+
+    for message in reader.messages(lambda topic: role_of(topic) is not None):
+        channel = message.channel
+        entry = by_channel.get(channel.id)
+        if entry is None or entry[0] is not channel:
+            if not channel.is_ros2:
+                raise BagError(f'{reader.path}: {message.topic} is not CDR with a ros2msg schema '
+                               f'({channel.message_encoding!r}); not a bag of ours')
+            entry = by_channel[channel.id] = (channel, handlers[role_of(channel.topic)])
+        entry[1](message)
+    del handlers, by_channel  # they hold the buffers: _align releases them one by one
+
+    if not any(role_of(c.topic) == 'joint_states' for c in reader.channels.values()):
+        found = ', '.join(sorted({c.topic for c in reader.channels.values()})) or 'no topics'
+        what = 'no messages at all' if reader.message_count == 0 else f'only {found}'
+        raise BagError(f'{reader.path} holds none of the flm topics (no .../{NAMESPACE}/'
+                       f'joint_states): {what}')
+    bad_states = run.bad
+    if not run.runs:
+        what = 'no messages' if not run.messages else f'{bad_states} malformed messages'
+        raise BagError(f'{reader.path} has {what} on its {NAMESPACE}/joint_states topic: '
+                       'nothing to analyse')
+    start = run.start_log_time
+
+    latest, changes, start_snapshot = _parameters(snapshots, start)
+    plant_node, plant = _find_plant(start_snapshot)
+    controller_node, controller = _find_controller(start_snapshot)
+    kind = _controller_kind(controller_node)
+    stop_time = float(latest.get(plant_node, plant).get('stop_time', 0.0) or 0.0)
+    rate = float(plant.get('rate', 0.0)) or _rate_from_stamps(np.frombuffer(run.stamps,
+                                                                            dtype=np.int64))
+    samples = _align(run, aligned, round(stop_time * 1e9) if stop_time > 0.0 else None,
+                     start if run.runs > 1 else None)
+    del aligned
+    if samples is None:
+        raise BagError(f'{reader.path} has no complete sample (state, applied voltage and '
+                       'reference with the same stamp): nothing to analyse')
+    time, states, voltage, commanded, references, error, sliding = samples.arrays
+    final_state, n = samples.final_state, len(time)
+
+    selected = time >= t0 - 1e-12
+    if not selected.any():
+        raise BagError(f'--t0 {t0:g} s leaves no sample: the run ends at {time[-1]:g} s')
+    metrics = compute_metrics(time[selected], error[selected], voltage[selected],
+                              states[selected, 1])
+
+    settings = {**plant, **controller}
+    settings['rate'] = rate
+    if stop_time > 0.0:
+        settings['duration'] = stop_time
+    else:
+        settings['duration'] = n / rate if rate else float(time[-1] - time[0])
+    disturbance = bool(plant.get('disturbance.enabled', False))
+    settings['disturbance.enabled'] = disturbance
+    missing = 0
+    if rate:
+        grid = round((samples.last - samples.first) * 1e-9 * rate) + 1
+        missing = max(0, grid - samples.seen)
+    label = f"{kind}, {'disturbance' if disturbance else 'no disturbance'}"
+    record = RunRecord(
+        controller=kind, time=time, states=states, voltage=voltage, command=commanded,
+        reference=references, error=error, sliding=sliding, final_state=final_state,
+        settings=settings, metrics=metrics, path=reader.path, label=label,
+        disturbance=disturbance, controller_node=controller_node,
+        parameters={node: dict(values) for node, values in start_snapshot.items()},
+        parameter_changes=[c for c in changes if c.log_time >= start],
+        counters=_counters(diagnostics, reader.metadata, start, bad_states),
+        duplicate_samples=run.duplicates + samples.duplicates,
+        incomplete_samples=samples.incomplete, missing_samples=missing,
+        runs_in_bag=run.runs, complete=reader.complete, warning=reader.warning, t0=t0)
+    return record
+
+
+def analyze_bags(paths: Iterable, t0: float = 0.0) -> list[RunRecord]:
+    """:func:`analyze_bag` of each path, in order (the first bad bag raises)."""
+    return [analyze_bag(path, t0) for path in paths]
+
+
+# --------------------------------------------------------------------------------------------
+# Decoding helpers
+
+
+def _joint_state_decoder() -> Callable:
+    """A decoder of one topic's JointStates.
+
+    ``message -> (stamp, names, position, velocity, effort)``, None if it does not decode.
+    """
+    fast = JointStateDecoder()
+
+    def joint_state(message: BagMessage):
+        try:
+            state = fast(message.data)
+        except (ValueError, IndexError, UnicodeDecodeError):
+            return None
+        if state is not None:
+            return state
+        try:
+            msg = decode(message)
+        except BagError:
+            return None
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        return stamp, tuple(msg.name), tuple(msg.position), tuple(msg.velocity), tuple(msg.effort)
+
+    return joint_state
+
+
+def _first_effort(state) -> tuple[float]:
+    """``effort[0]`` of a JointState (NaN if it has none): the voltage topics' value."""
+    effort = state[4]
+    return (effort[0] if effort else math.nan,)
+
+
+class _NamedValues:
+    """The values of ``names`` in a named-values JointState (``position`` by ``name``).
+
+    As a ``{name: value}`` of the message would give them: the last of a repeated name, NaN for
+    a name missing or without a value. Where each name sits is worked out once per layout.
+    """
+
+    __slots__ = ('wanted', '_names', '_count', '_rows')
+
+    def __init__(self, names) -> None:
+        self.wanted = tuple(names)
+        self._names = None
+        self._count = -1
+        self._rows: tuple = ()
+
+    def rows(self, names, count: int) -> tuple:
+        """Index in ``position`` of each wanted name (None if absent)."""
+        if names is not self._names or count != self._count:
+            last = {name: i for i, name in enumerate(names[:count])}
+            self._rows = tuple(last.get(name) for name in self.wanted)
+            self._names, self._count = names, count
+        return self._rows
+
+    def __call__(self, state) -> tuple:
+        position = state[2]
+        return tuple(math.nan if i is None else position[i]
+                     for i in self.rows(state[1], len(position)))
+
+
+class _ControllerState(_NamedValues):
+    """``(error, sliding)`` of ``flm/controller_state`` and whether ``error`` is there at all."""
+
+    __slots__ = ()
+
+    def __init__(self) -> None:
+        super().__init__(('error', 'sliding'))
+
+    def __call__(self, state):
+        position = state[2]
+        error, sliding = self.rows(state[1], len(position))
+        return ((math.nan if error is None else position[error],
+                 math.nan if sliding is None else position[sliding]), error is not None)
+
+
+def _rate_from_stamps(stamps: np.ndarray) -> float:
+    """Sample rate (Hz) from the median step of sorted stamps (ns); 0 if unknown."""
+    if stamps.size < 2:
+        return 0.0
+    step = int(np.median(np.diff(stamps)))
+    return 1e9 / step if step > 0 else 0.0
+
+
+# --------------------------------------------------------------------------------------------
+# Parameters
+
+
+def _parameters(snapshots: list[BagMessage], start: int):
+    """Per-node parameters in force at log time ``start``, every node's latest, and the changes."""
+    latest: dict[str, dict] = {}
+    at_start: dict[str, dict] = {}
+    changes: list[ParameterChange] = []
+    for message in sorted(snapshots, key=lambda m: m.log_time):
+        try:
+            event = decode(message)
+        except BagError:
+            continue
+        node = str(event.node)
+        values = {str(p.name): parameter_value(p.value) for p in event.new_parameters}
+        previous = latest.get(node)
+        stamp = event.stamp.sec * 1_000_000_000 + event.stamp.nanosec
+        if previous is not None:
+            for name, value in values.items():
+                if previous.get(name) != value:
+                    changes.append(ParameterChange(message.log_time, stamp, node, name,
+                                                   previous.get(name), value))
+        latest[node] = values
+        if message.log_time <= start or node not in at_start:
+            at_start[node] = values
+    return latest, changes, at_start
+
+
+def _find_plant(parameters: Mapping[str, dict]) -> tuple[str, dict]:
+    for node, values in parameters.items():
+        if 'disturbance.enabled' in values and 'stop_time' in values:
+            return node, values
+    return '', {}
+
+
+def _find_controller(parameters: Mapping[str, dict]) -> tuple[str, dict]:
+    found = [(node, values) for node, values in parameters.items()
+             if all(name in values for name in _CONTROLLER_MARKERS)]
+    if len(found) == 1:
+        return found[0]
+    if not found:
+        return '', {}
+    nodes = ' and '.join(sorted(node for node, _ in found))
+    return nodes, found[-1][1]
+
+
+def _controller_kind(node: str) -> str:
+    if not node:
+        return 'unknown'
+    names = [part.strip().rsplit('/', 1)[-1] for part in node.split(' and ')]
+    kinds = [name[:-len('_node')] if name.endswith('_node') else name for name in names]
+    return '+'.join(kinds)
+
+
+# --------------------------------------------------------------------------------------------
+# Counters
+
+
+def _number(text: str):
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        lowered = text.strip().lower()
+        if lowered in ('true', 'false'):
+            return lowered == 'true'
+        return text
+
+
+def _counters(diagnostics: list[BagMessage], metadata, start: int, bad_states: int) -> dict:
+    counters: dict[str, object] = {}
+    plant_values: dict[str, str] = {}
+    recorder_values: dict[str, str] = {}
+    for message in diagnostics:
+        try:
+            array = decode(message)
+        except BagError:
+            continue
+        for status in array.status:
+            name = str(status.name)
+            values = {str(kv.key): str(kv.value) for kv in status.values}
+            if name.endswith(': plant') or 'plant' in name.split(':')[0]:
+                if message.log_time >= start or not plant_values:
+                    plant_values = values
+            elif name.startswith('recorder'):
+                recorder_values = values
+    for name, values in metadata:
+        if name == 'flm_recorder_summary':
+            recorder_values = dict(values)
+    for key in PLANT_COUNTERS:
+        if key in plant_values:
+            counters[key] = _number(plant_values[key])
+    for key, value in plant_values.items():
+        if key not in counters and key not in ('sim_time', 'loop_rate'):
+            counters[key] = _number(value)
+    for key in RECORDER_COUNTERS:
+        if key in recorder_values:
+            counters[f'recorder_{key}'] = _number(recorder_values[key])
+    if bad_states:
+        counters['malformed_states'] = bad_states
+    return counters

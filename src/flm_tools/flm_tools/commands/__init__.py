@@ -1,0 +1,1 @@
+"""Subcommands of the ``flm`` command line (see :mod:`flm_tools.cli`)."""

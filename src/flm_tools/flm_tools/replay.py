@@ -1,0 +1,356 @@
+"""The ``replay`` node: publish a bag's messages again with their recorded timing.
+
+Messages are published in log-time order, message ``i`` at ``(log_time_i - log_time_first) /
+rate`` seconds of wall time after playback started, as the CDR bytes that were recorded (no
+decoding), on the recorded topic names, with the QoS the recorded publishers offered (reliability
+and durability; depth at least 1000). ``/clock`` is replayed like any other topic (the plant
+recorded it), so nodes with ``use_sim_time`` follow the bag's simulated time. ``/rosout`` and
+``/parameter_events`` are left out unless named in ``topics``: replayed they would pass the
+recorded nodes' logs and parameter changes off as the live graph's.
+
+Parameters (all read-only): ``bag`` (the file), ``rate`` (speed factor), ``loop`` (start over at
+the end), ``topics`` (only these; relative names are taken as ``/name``), ``start`` (skip the
+first seconds of log time), ``clock`` (replay ``/clock`` even when ``topics`` leaves it out),
+``delay`` (seconds to wait before the first message, so that subscribers can match: DDS
+discovery takes a moment and what is published before it is lost to them).
+
+``flm replay BAG`` runs the same node (:mod:`flm_tools.commands.replay`).
+"""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from flm_core.errors import BagError, FlmUsageError
+from flm_tools.bag import BagMessage, read_bag
+from flm_tools.recorder import publish_configuration
+
+__all__ = ['Replay', 'ReplayPlan', 'plan_replay', 'schedule', 'main']
+
+#: Left out of a replay unless asked for by name (see the module docstring).
+_HIDDEN_BY_DEFAULT = ('/rosout', '/parameter_events')
+#: Timer period of the playback loop (s): messages go out at most this late.
+_TICK = 0.001
+
+
+class ReplayConfigError(FlmUsageError):
+    """A replay parameter is invalid (exit code 2)."""
+
+
+@dataclass
+class ReplayPlan:
+    """What a replay publishes: messages in log-time order and their offsets (ns, at rate 1)."""
+
+    messages: list[BagMessage]
+    offsets: list[int]
+    topics: dict[str, str]
+    warning: str | None = None
+
+    @property
+    def duration(self) -> float:
+        """Log time covered (s, at rate 1)."""
+        return self.offsets[-1] * 1e-9 if self.offsets else 0.0
+
+
+def _absolute(topic: str) -> str:
+    return topic if topic.startswith('/') else '/' + topic
+
+
+def plan_replay(path, topics=None, start: float = 0.0, clock: bool = True) -> ReplayPlan:
+    """Read a bag and select what to replay.
+
+    Parameters
+    ----------
+    path : str or Path
+        The bag.
+    topics : iterable of str, optional
+        Only these topics (``flm/joint_states`` and ``/flm/joint_states`` are the same);
+        default every ROS 2 topic except ``/rosout`` and ``/parameter_events``.
+    start : float
+        Skip messages in the first ``start`` seconds of the bag's log time.
+    clock : bool
+        Add ``/clock`` (if recorded) even when ``topics`` does not list it.
+
+    Returns
+    -------
+    ReplayPlan
+
+    Raises
+    ------
+    BagError
+        If the bag is unreadable, has no CDR messages to replay, a requested topic is not in
+        it, or ``start`` is past its end.
+    """
+    if start < 0.0:
+        raise ReplayConfigError(f'start {start!r} must be >= 0 s')
+    bag = read_bag(path, log_time_order=True)
+    ros_topics = {c.topic: c.schema_name for c in bag.channels.values() if c.is_ros2}
+    if not ros_topics:
+        raise BagError(f'{bag.path} has no ROS 2 (CDR) channels to replay'
+                       + (f" (found {', '.join(sorted(bag.topics))})" if bag.topics else ''))
+    if topics:
+        chosen = {_absolute(t) for t in topics}
+        unknown = sorted(chosen - set(ros_topics))
+        if unknown:
+            raise BagError(f"{bag.path} has no topic {', '.join(unknown)}; it has "
+                           f"{', '.join(sorted(ros_topics))}")
+        if clock and '/clock' in ros_topics:
+            chosen.add('/clock')
+    else:
+        chosen = {t for t in ros_topics if t not in _HIDDEN_BY_DEFAULT}
+    messages = [m for m in bag.messages if m.channel.topic in chosen and m.channel.is_ros2]
+    if not messages:
+        raise BagError(f'{bag.path} has no messages on {", ".join(sorted(chosen))}')
+    first = messages[0].log_time
+    begin = first + round(start * 1e9)
+    messages = [m for m in messages if m.log_time >= begin]
+    if not messages:
+        span = (bag.messages[-1].log_time - first) * 1e-9 if bag.messages else 0.0
+        raise BagError(f'start {start:g} s is past the end of {bag.path} ({span:.3f} s of log time)')
+    offsets = [m.log_time - begin for m in messages]
+    return ReplayPlan(messages, offsets, {t: ros_topics[t] for t in sorted(chosen)}, bag.warning)
+
+
+def schedule(offsets, rate: float) -> list[float]:
+    """Wall-clock seconds after playback start at which each message is due."""
+    if not rate > 0.0:
+        raise ReplayConfigError(f'rate {rate!r} must be > 0')
+    scale = 1e9 * rate
+    return [offset / scale for offset in offsets]
+
+
+def _qos(channel) -> QoSProfile:
+    offers = channel.offered_qos_profiles
+    reliable = all(o.get('reliability') != 'best_effort' for o in offers)
+    latched = bool(offers) and all(o.get('durability') == 'transient_local' for o in offers)
+    depth = max([1000] + [int(o.get('depth') or 0) for o in offers])
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+#: name -> (default, descriptor).
+PARAMETERS = {
+    'bag': ('', ParameterDescriptor(type=ParameterType.PARAMETER_STRING, read_only=True,
+                                    description='the MCAP bag to replay (required)')),
+    'rate': (1.0, ParameterDescriptor(
+        type=ParameterType.PARAMETER_DOUBLE, read_only=True,
+        description='playback speed factor (2.0 = twice as fast)',
+        floating_point_range=[FloatingPointRange(from_value=1e-3, to_value=1000.0, step=0.0)])),
+    'loop': (False, ParameterDescriptor(type=ParameterType.PARAMETER_BOOL, read_only=True,
+                                        description='start over at the end')),
+    'topics': (Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+        type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
+        description='replay only these topics (default: all but /rosout, /parameter_events)')),
+    'start': (0.0, ParameterDescriptor(
+        type=ParameterType.PARAMETER_DOUBLE, read_only=True,
+        description='skip the first seconds of the bag (s of log time)',
+        floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e9, step=0.0)])),
+    'clock': (True, ParameterDescriptor(type=ParameterType.PARAMETER_BOOL, read_only=True,
+                                        description='replay /clock even if topics leaves it out')),
+    'delay': (0.0, ParameterDescriptor(
+        type=ParameterType.PARAMETER_DOUBLE, read_only=True,
+        description='wait this long before the first message (s): time for subscribers to match',
+        floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0, step=0.0)])),
+}
+
+
+class Replay(Node):
+    """Publishes a bag's messages with their recorded timing (see the module docstring).
+
+    Parameters
+    ----------
+    node_name : str
+        ``replay`` by default.
+    plan : ReplayPlan, optional
+        What to publish (by default planned from the parameters).
+    autostart : bool
+        Start playing at once; with False, :meth:`start` does (e.g. once subscribers matched).
+    **settings
+        Values for :data:`PARAMETERS` (``bag=..., rate=2.0``); other keyword arguments go to
+        :class:`rclpy.node.Node`.
+
+    Raises
+    ------
+    BagError, ReplayConfigError
+        For a bag that cannot be replayed or an invalid parameter.
+    """
+
+    def __init__(self, node_name: str = 'replay', plan: ReplayPlan | None = None,
+                 autostart: bool = True, **settings) -> None:
+        node_kwargs = {k: v for k, v in settings.items() if k not in PARAMETERS}
+        overrides = [Parameter(k, value=v) for k, v in settings.items() if k in PARAMETERS]
+        if overrides:
+            node_kwargs['parameter_overrides'] = (list(node_kwargs.get('parameter_overrides', []))
+                                                  + overrides)
+        super().__init__(node_name, **node_kwargs)
+        values = {name: self.declare_parameter(name, default, descriptor).value
+                  for name, (default, descriptor) in PARAMETERS.items()}
+        if plan is None:
+            if not values['bag']:
+                raise ReplayConfigError("parameter 'bag' is required (the MCAP file to replay)")
+            plan = plan_replay(values['bag'], values['topics'] or None, values['start'],
+                               values['clock'])
+        if plan.warning:
+            self.get_logger().warning(plan.warning)
+        self.plan = plan
+        self.rate = float(values['rate'])
+        self.loop = bool(values['loop'])
+        self.due = schedule(plan.offsets, self.rate)
+        self.published = 0
+        self.loops = 0
+        self.done = False
+        self._replay_publishers = {}
+        for message in plan.messages:
+            channel = message.channel
+            if channel.topic in self._replay_publishers:
+                continue
+            self._replay_publishers[channel.topic] = self._publisher_for(channel)
+        self._index = 0
+        self._started = time.monotonic() + float(values['delay'])
+        self._timer = self.create_timer(_TICK, self.step, autostart=autostart)
+        publish_configuration(self)
+        self.get_logger().info(
+            f'replaying {len(plan.messages)} messages on {len(plan.topics)} topics '
+            f'({plan.duration:.3f} s at rate {self.rate:g}{", looping" if self.loop else ""})')
+
+    def _publisher_for(self, channel):
+        try:
+            package, kind, name = channel.schema_name.split('/')
+            msg_type = getattr(importlib.import_module(f'{package}.{kind}'), name)
+        except (ValueError, ImportError, AttributeError):
+            self.get_logger().warning(f'not replaying {channel.topic}: type '
+                                      f'{channel.schema_name} is not installed')
+            return None
+        return self.create_publisher(msg_type, channel.topic, _qos(channel))
+
+    @property
+    def publishers_by_topic(self) -> dict:
+        """``{topic: publisher}`` (None for a topic whose type is not installed)."""
+        return dict(self._replay_publishers)
+
+    def matched(self) -> bool:
+        """True once every publisher has at least one subscription."""
+        return all(p is None or p.get_subscription_count() > 0
+                   for p in self._replay_publishers.values())
+
+    def start(self) -> None:
+        """(Re)start playback from the first message now."""
+        self._index = 0
+        self.done = False
+        self._started = time.monotonic()
+        self._timer.reset()
+
+    def wait_for_acknowledgements(self, timeout: float = 2.0) -> bool:
+        """Wait until reliable subscribers acknowledged everything published.
+
+        A process that exits at once would take its unacknowledged last messages with it.
+        """
+        deadline = time.monotonic() + timeout
+        acked = True
+        for publisher in self._replay_publishers.values():
+            if publisher is None:
+                continue
+            left = max(0.0, deadline - time.monotonic())
+            acked &= publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+        return acked
+
+    def step(self) -> float:
+        """Publish every message that is due; return seconds until the next one (inf at the end)."""
+        if self.done:
+            return float('inf')
+        elapsed = time.monotonic() - self._started
+        if elapsed < 0.0:
+            return -elapsed
+        messages, due = self.plan.messages, self.due
+        while self._index < len(messages) and due[self._index] <= elapsed:
+            message = messages[self._index]
+            publisher = self._replay_publishers.get(message.channel.topic)
+            if publisher is not None:
+                publisher.publish(message.data)
+                self.published += 1
+            self._index += 1
+        if self._index < len(messages):
+            return due[self._index] - elapsed
+        self.loops += 1
+        if self.loop:
+            self._index = 0
+            self._started = time.monotonic()
+            return 0.0
+        self.done = True
+        self._timer.cancel()
+        self.get_logger().info(f'replay finished: {self.published} messages published')
+        return float('inf')
+
+
+def run_replay(args=None, **settings) -> int:
+    """Initialise rclpy, replay until the end (or forever with ``loop``), clean up.
+
+    Returns the exit code: 0 at the end, 130 when interrupted (SIGINT or SIGTERM). Errors in the
+    bag or the parameters raise (:class:`BagError`, :class:`ReplayConfigError`).
+
+    As in the recorder's ``main``, SIGINT and SIGTERM only set a flag that the loop checks every
+    0.1 s. rclpy's own handlers shut the context down and raise ``KeyboardInterrupt`` wherever the
+    interpreter happens to be: a replay stopped during playback often printed a traceback (an
+    ``RCLError`` from a wait set built on the dead context), and now and then lost the signal and
+    kept running.
+    """
+    stop = threading.Event()
+
+    def request_stop(signum, frame) -> None:
+        stop.set()
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        node = None
+        try:
+            node = Replay(**settings)
+            while not stop.is_set() and rclpy.ok() and not node.done:
+                rclpy.spin_once(node, timeout_sec=0.1)
+            if not node.done:
+                return 130
+            node.wait_for_acknowledgements()
+            return 0
+        except ExternalShutdownException:
+            return 130
+        finally:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def main(args=None) -> int:
+    """Entry point of ``ros2 run flm_bringup replay``."""
+    try:
+        return run_replay(args)
+    except (BagError, ReplayConfigError) as error:
+        print(f'replay: error: {error}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        # A Ctrl-C before run_replay installed its handler.
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,290 @@
+"""The vectorized batch simulation of ``flm sweep``: every run is the single-run simulation, exactly.
+
+The closed loop amplifies a one-ulp difference to ~1e-5 rad in the sliding regime (|s|^p is not
+Lipschitz at 0), so "equal to 1e-9" can only hold if the batch does the same arithmetic; these tests
+hold it to that, and check the fast single-run loop against the plain law.update/plant.step loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flm_core import sweep as sweep_module
+from flm_core.errors import FlmParameterError
+from flm_core.laws import make_controller
+from flm_core.metrics import compute_metrics
+from flm_core.model import PHYSICAL_SPECS, FlexibleLinkParameters
+from flm_core.plant import FlexibleLinkPlant, PlantSettings
+from flm_core.simulation import all_specs, simulate, split_settings
+from flm_core.stepper import PAPER_DISTURBANCE, SinusoidalDisturbance, ZeroOrderHoldStepper
+from flm_core.sweep import (
+    MODEL_PARAMETERS,
+    BatchPlant,
+    distribution,
+    disturbance_increments,
+    draw_factors,
+    factor_bounds,
+    libm_power,
+    simulate_batch,
+    sweep,
+)
+
+CASES = {
+    'ismc': ('ismc', {}),
+    'csmc-disturbance': ('csmc', {'disturbance.enabled': True}),
+    'ismc-disturbance-paper-law': ('ismc', {'disturbance.enabled': True, 'law': 'paper'}),
+    'ismc-antiwindup': ('ismc', {'voltage_limit': 0.15, 'disturbance.enabled': True}),
+    'ismc-bench-amplifier': ('ismc', {'preset': 'bench', 'amplifier.voltage_limit': 0.15}),
+    'csmc-interlock': ('csmc', {'deflection_limit': 0.03, 'initial_state': [0.6, 0.0, 0.0, 0.0]}),
+    'ismc-super-twisting': ('ismc', {'switching': 'super_twisting'}),
+    'csmc-boundary-layer': ('csmc', {'switching': 'boundary_layer'}),
+    'ismc-exponent-0.3': ('ismc', {'exponent': 0.3, 'reference.type': 'square'}),
+}
+
+SIGNALS = ('states', 'voltage', 'command', 'sliding', 'error')
+
+
+def _single(controller, settings, factors):
+    overrides = {f'uncertainty.{name}': float(f) for name, f in zip(MODEL_PARAMETERS, factors)}
+    return simulate(controller, {**settings, **overrides})
+
+
+@pytest.fixture(scope='module')
+def factors():
+    return draw_factors(4, 0.4, seed=7)
+
+
+@pytest.mark.parametrize('case', CASES.values(), ids=CASES.keys())
+def test_batch_run_equals_single_run(case, factors):
+    controller, settings = case
+    settings = {'duration': 2.5, **settings}
+    batch = simulate_batch(controller, factors, settings, record=True)
+    assert batch.matvec == 'pairs'     # this machine's numpy groups phi @ x in pairs
+    for i, row in enumerate(factors):
+        single = _single(controller, settings, row)
+        for name in SIGNALS:
+            np.testing.assert_allclose(getattr(batch, name)[i], getattr(single, name),
+                                       rtol=0, atol=1e-9, err_msg=f'run {i}, {name}')
+        np.testing.assert_allclose(batch.final_state[i], single.final_state, rtol=0, atol=1e-9)
+        for name, value in single.metrics.items():
+            np.testing.assert_allclose(batch.metrics[name][i], value, rtol=1e-12, err_msg=name)
+
+
+def test_cases_reach_what_they_test(factors):
+    """The saturation, anti-windup and interlock cases above really saturate and latch."""
+    aw = simulate_batch('ismc', factors, {'duration': 2.5, **CASES['ismc-antiwindup'][1]}, record=True)
+    assert np.all(np.abs(aw.command).max(axis=1) == 0.15)
+    amp = simulate_batch('ismc', factors, {'duration': 2.5, **CASES['ismc-bench-amplifier'][1]},
+                         record=True)
+    assert np.all(np.abs(amp.voltage).max(axis=1) == 0.15)
+    assert np.all(np.abs(amp.command).max(axis=1) > 0.15)
+    latch = simulate_batch('csmc', factors, {'duration': 2.5, **CASES['csmc-interlock'][1]},
+                           record=True)
+    tripped = np.abs(latch.states[:, :, 1]).max(axis=1) > 0.03
+    assert tripped.any()
+    for i in np.flatnonzero(tripped):
+        first = np.argmax(np.abs(latch.states[i, :, 1]) > 0.03)
+        assert np.all(latch.voltage[i, first:] == 0.0)
+
+
+def test_exact_matmul_fallback_equals_single_run(factors, monkeypatch):
+    """Where numpy's grouping of phi @ x is not recognised, the stacked matmul is exact too."""
+    monkeypatch.setattr(BatchPlant, '_choose_matvec', lambda self: 'matmul')
+    settings = {'duration': 1.5, 'disturbance.enabled': True}
+    batch = simulate_batch('ismc', factors[:2], settings, record=True)
+    assert batch.matvec == 'matmul'
+    for i in range(2):
+        single = _single('ismc', settings, factors[i])
+        np.testing.assert_allclose(batch.states[i], single.states, rtol=0, atol=1e-9)
+
+
+def test_block_accumulated_metrics_match_compute_metrics(monkeypatch):
+    """Metrics summed block by block (chattering across block edges too) equal compute_metrics."""
+    monkeypatch.setattr(sweep_module, '_BLOCK_ELEMENTS', 7)   # 3 runs -> blocks of 2 samples
+    f = draw_factors(3, 0.2, seed=1)
+    batch = simulate_batch('csmc', f, {'duration': 0.5, 'disturbance.enabled': True}, record=True)
+    for i in range(3):
+        expected = compute_metrics(batch.time, batch.error[i], batch.voltage[i], batch.states[i, :, 1])
+        for name, value in expected.items():
+            np.testing.assert_allclose(batch.metrics[name][i], value, rtol=1e-12, err_msg=name)
+
+
+# ----------------------------------------------------------------------------- fast single loop
+def _plain_loop(controller, settings):
+    """simulate()'s loop written the obvious way: law.update and plant.step each sample."""
+    values = all_specs(settings.get('preset', 'paper')).resolve(settings)
+    plant_values, controller_values, sim_values = split_settings(values)
+    period_ns = round(1e9 / sim_values['rate'])
+    steps = int(round(sim_values['duration'] * sim_values['rate']))
+    plant = FlexibleLinkPlant(PlantSettings.from_mapping(plant_values), period_ns * 1e-9)
+    law = make_controller(controller, controller_values)
+    time = (np.arange(steps, dtype=np.int64) * period_ns) * 1e-9
+    disturbance = plant.settings.disturbance
+    increments = (np.zeros((steps, 4)) if disturbance is None
+                  else disturbance_increments(plant.stepper.psi, disturbance.exogenous(time)))
+    states, voltage, command = [], [], []
+    for k in range(steps):
+        states.append(plant.state)
+        out = law.update(time[k], plant.state)
+        command.append(out.voltage)
+        voltage.append(plant.step(out.voltage, increments[k]))
+    return np.array(states), np.array(voltage), np.array(command), plant
+
+
+@pytest.mark.parametrize('case', [CASES[k] for k in ('ismc', 'csmc-disturbance', 'ismc-antiwindup',
+                                                      'ismc-bench-amplifier', 'csmc-interlock',
+                                                      'ismc-super-twisting', 'ismc-exponent-0.3')],
+                         ids=['ismc', 'csmc-disturbance', 'ismc-antiwindup', 'ismc-bench-amplifier',
+                              'csmc-interlock', 'ismc-super-twisting', 'ismc-exponent-0.3'])
+def test_simulate_fast_loop_equals_plain_loop(case):
+    controller, settings = case
+    settings = {'duration': 2.5, **settings}
+    states, voltage, command, plant = _plain_loop(controller, settings)
+    result = simulate(controller, settings)
+    np.testing.assert_array_equal(result.states, states)
+    np.testing.assert_array_equal(result.voltage, voltage)
+    np.testing.assert_array_equal(result.command, command)
+    np.testing.assert_array_equal(result.final_state, plant.state)
+
+
+# ------------------------------------------------------------------------------------ pieces
+def test_batched_expm_equals_single_stepper():
+    nominal = FlexibleLinkParameters()
+    f = draw_factors(5, 0.5, seed=3)
+    params = [nominal.scaled(dict(zip(MODEL_PARAMETERS, row))) for row in f]
+    settings = PlantSettings.from_mapping({'disturbance.enabled': True})
+    plant = BatchPlant(settings, params, 1e-3)
+    for i, p in enumerate(params):
+        stepper = ZeroOrderHoldStepper(p, 1e-3, settings.disturbance)
+        np.testing.assert_array_equal(plant.phi[i], stepper.phi)
+        np.testing.assert_array_equal(plant.gamma[i], stepper.gamma)
+        np.testing.assert_array_equal(plant.psi[i], stepper.psi)
+
+
+def test_disturbance_increments_do_not_depend_on_the_block():
+    disturbance = SinusoidalDisturbance(amplitude=(0.02, 0.01, 0.03, 0.02), frequency=(1.0, 2.0, 0.5, 3.0),
+                                        phase=(0.0, 0.1, 0.2, 0.3), bias=(0.001, 0.0, 0.0, 0.002))
+    stepper = ZeroOrderHoldStepper(FlexibleLinkParameters(), 1e-3, disturbance)
+    w = disturbance.exogenous(np.arange(3000) * 1e-3)
+    whole = disturbance_increments(stepper.psi, w)
+    pieces = np.concatenate([disturbance_increments(stepper.psi, w[k:k + 7]) for k in range(0, 3000, 7)])
+    np.testing.assert_array_equal(whole, pieces)
+    batch = disturbance_increments(np.stack([stepper.psi, stepper.psi]), w[:50])
+    np.testing.assert_array_equal(batch[:, :, 1], whole[:50])
+    np.testing.assert_allclose(whole, w @ stepper.psi.T, rtol=1e-13, atol=1e-22)
+
+
+def test_libm_power_is_python_pow():
+    rng = np.random.default_rng(5)
+    base = rng.random(200_000) * 10.0 ** rng.uniform(-300, 10, 200_000)
+    base[:6] = [0.0, 5e-324, 1e-310, 1.0, 4.0, 2.0]
+    for exponent in (0.5, 0.37):
+        values = base if exponent == 0.5 else base[:2000]
+        expected = np.array([v ** exponent for v in values.tolist()])
+        np.testing.assert_array_equal(libm_power(values, exponent), expected)
+
+
+# ------------------------------------------------------------------------------------ draws
+def test_draws_are_reproducible_and_prefix_stable():
+    a = draw_factors(50, 0.2, seed=11)
+    np.testing.assert_array_equal(a, draw_factors(50, 0.2, seed=11))
+    np.testing.assert_array_equal(a[:5], draw_factors(5, 0.2, seed=11))
+    assert not np.array_equal(a, draw_factors(50, 0.2, seed=12))
+    assert a.shape == (50, len(MODEL_PARAMETERS))
+
+
+@pytest.mark.parametrize('uncertainty', [0.0, 0.2, 0.9])
+def test_drawn_parameters_stay_within_the_band_and_their_ranges(uncertainty):
+    f = draw_factors(2000, uncertainty, seed=2)
+    assert np.all(f >= 1.0 - uncertainty) and np.all(f <= 1.0 + uncertainty)
+    nominal = FlexibleLinkParameters()
+    for row in f[:200]:
+        params = nominal.scaled(dict(zip(MODEL_PARAMETERS, row)))   # validates every value
+        for name in MODEL_PARAMETERS:
+            ratio = getattr(params, name) / getattr(nominal, name)
+            assert 1.0 - uncertainty - 1e-12 <= ratio <= 1.0 + uncertainty + 1e-12
+            assert getattr(params, name) <= PHYSICAL_SPECS[name].high
+    if uncertainty == 0.0:
+        np.testing.assert_array_equal(f, 1.0)
+
+
+def test_efficiency_band_is_cut_at_one():
+    low, high = factor_bounds(0.2)
+    j = MODEL_PARAMETERS.index('eta_g')
+    np.testing.assert_allclose(high[j], 1.0 / 0.9, rtol=1e-11)
+    np.testing.assert_allclose(low[j], 0.8)
+    draws = draw_factors(5000, 0.2, seed=0)[:, j] * 0.9
+    assert draws.max() <= 1.0 and draws.max() > 0.99
+
+
+@pytest.mark.parametrize(('runs', 'uncertainty', 'seed', 'message'), [
+    (0, 0.2, 0, 'runs = 0 must be an integer >= 1'),
+    (5, -0.1, 0, 'uncertainty = -0.1 must be a number in [0, 0.9]'),
+    (5, 0.95, 0, 'uncertainty = 0.95 must be a number in [0, 0.9]'),
+    (5, float('nan'), 0, 'uncertainty = nan must be a number in [0, 0.9]'),
+    (5, 0.2, -3, 'seed = -3 must be an integer >= 0'),
+], ids=['runs', 'negative', 'too-large', 'nan', 'seed'])
+def test_bad_draw_arguments_raise(runs, uncertainty, seed, message):
+    with pytest.raises(FlmParameterError, match=message.replace('[', r'\[').replace(']', r'\]')):
+        draw_factors(runs, uncertainty, seed)
+
+
+def test_simulate_batch_rejects_what_it_cannot_simulate():
+    f = draw_factors(2, 0.1)
+    with pytest.raises(FlmParameterError, match="controller 'dismc' cannot be swept"):
+        simulate_batch('dismc', f, {'duration': 0.1})
+    with pytest.raises(FlmParameterError, match="'feedback' must be 'true_state'"):
+        simulate_batch('ismc', f, {'duration': 0.1, 'feedback': 'observer'})
+    with pytest.raises(FlmParameterError, match=r'factors have shape \(2, 3\)'):
+        simulate_batch('ismc', f[:, :3], {'duration': 0.1})
+    with pytest.raises(FlmParameterError, match='uncertainty.k_g is drawn by the sweep'):
+        sweep('ismc', 2, 0.1, settings={'uncertainty.k_g': 1.1})
+
+
+def test_sweep_summary_and_worst_run():
+    result = sweep('csmc', 12, 0.3, seed=4, settings={'duration': 1.0, 'disturbance.enabled': True})
+    rms = result.batch.metrics['rms_error']
+    assert result.worst == int(np.argmax(rms))
+    assert result.summary['rms_error'] == distribution(rms)
+    np.testing.assert_allclose(result.summary['rms_error']['p95'], np.percentile(rms, 95))
+    worst = result.worst_parameters()
+    np.testing.assert_allclose([worst[n]['factor'] for n in MODEL_PARAMETERS],
+                               draw_factors(12, 0.3, seed=4)[result.worst])
+    nominal = FlexibleLinkParameters()
+    for name in MODEL_PARAMETERS:
+        np.testing.assert_allclose(worst[name]['value'], getattr(nominal, name) * worst[name]['factor'])
+
+
+def test_nominal_batch_equals_nominal_simulation():
+    """Zero uncertainty: every run is the nominal plant, i.e. flm sim's numbers."""
+    result = sweep('ismc', 3, 0.0, settings={'duration': 2.0, 'disturbance.enabled': True})
+    single = simulate('ismc', {'duration': 2.0, 'disturbance.enabled': True})
+    np.testing.assert_allclose(result.batch.metrics['rms_error'], single.metrics['rms_error'], rtol=1e-12)
+    np.testing.assert_allclose(result.batch.final_state, np.tile(single.final_state, (3, 1)), rtol=0,
+                               atol=1e-12)
+
+
+def test_paper_disturbance_is_the_default_one():
+    assert PlantSettings.from_mapping({'disturbance.enabled': True}).disturbance == PAPER_DISTURBANCE
+
+
+def test_non_finite_state_stops_the_fast_loop_like_the_law():
+    plant = FlexibleLinkPlant(PlantSettings.from_mapping({}), 1e-3)
+    law = make_controller('ismc', {})
+    time = np.arange(10) * 1e-3
+    plant.stepper.phi = plant.stepper.phi.copy()
+    plant.stepper.phi[2, 2] = np.nan          # a broken map: theta_dot becomes NaN after one step
+    with pytest.raises(ValueError, match='non-finite entry'):
+        sweep_module.fast_closed_loop(law, plant, time, np.zeros((10, 4)))
+
+
+def test_non_finite_state_stops_the_batch_and_names_the_run(monkeypatch):
+    original = BatchPlant.reset
+
+    def broken_reset(self):
+        original(self)
+        self.state[2, 1] = np.inf               # run 1 starts with an infinite hub rate
+    monkeypatch.setattr(BatchPlant, 'reset', broken_reset)
+    with pytest.raises(ValueError, match=r'the state of run\(s\) \[1\] became non-finite'):
+        simulate_batch('csmc', draw_factors(3, 0.1), {'duration': 0.05})

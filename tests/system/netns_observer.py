@@ -1,0 +1,105 @@
+"""A probe for the two-host tests, run as its own process inside the plant's network namespace.
+
+The test process lives in the machine's namespace and cannot join the namespaces' DDS traffic, so
+this script does the watching: it records ``flm/joint_states``, ``flm/applied_voltage``,
+``flm/voltage_command`` and the plant's ``/diagnostics``, prints one line per event the test waits
+for, and on SIGINT (or ``--duration`` s of wall time) writes everything to ``--out`` (.npz) and exits.
+
+stdout lines: ``sample <stamp_ns>`` every ``--every`` joint-state samples, ``newest <state_ns>
+<command_ns>`` (the newest stamps heard) five times a second, ``diag <json>`` per
+plant diagnostics message, and with ``--unpause`` ``resumed`` once it has resumed the plant (started
+paused) after plant, controller and this observer all found each other, so no sample is missed.
+
+Usage: ``ip netns exec NS python netns_observer.py --out FILE [--every N] [--duration S] [--unpause]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import time
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from probing import DATA_QOS, status_entry
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool
+
+from flm_ros_common.interface import nanoseconds_from_stamp
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument('--out', required=True)
+    parser.add_argument('--every', type=int, default=50)
+    parser.add_argument('--duration', type=float, default=600.0)
+    parser.add_argument('--unpause', action='store_true')
+    args = parser.parse_args()
+
+    stop = []
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node('netns_observer')
+    data = {'joint_states': {}, 'applied_voltage': {}, 'voltage_command': {}}
+
+    def keep(key):
+        def on_message(msg):
+            stamp = nanoseconds_from_stamp(msg.header.stamp)
+            new = stamp not in data[key]
+            data[key][stamp] = (list(msg.position) + list(msg.velocity) if key == 'joint_states'
+                                else [msg.effort[0] if msg.effort else float('nan')])
+            if key == 'joint_states' and new and len(data[key]) % args.every == 0:
+                print(f'sample {stamp}', flush=True)
+        return on_message
+
+    subscriptions = [node.create_subscription(JointState, f'flm/{key}', keep(key), DATA_QOS) for key in data]
+
+    def on_diagnostics(msg):
+        for status in msg.status:
+            if status.name.endswith(': plant'):
+                print('diag ' + json.dumps(status_entry(status)), flush=True)
+
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 100)
+    print('ready', flush=True)
+    end = time.monotonic() + args.duration
+    pending = None
+    connected_at = None
+    next_report = 0.0
+    try:
+        while not stop and time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.05)
+            if time.monotonic() > next_report:
+                next_report = time.monotonic() + 0.2
+                print(f"newest {max(data['joint_states'], default=-1)} "
+                      f"{max(data['voltage_command'], default=-1)}", flush=True)
+            if not args.unpause:
+                continue
+            if connected_at is None and all(s.get_publisher_count() for s in subscriptions) and \
+                    node.count_subscribers('/flm/joint_states') >= 2 and \
+                    node.count_subscribers('/flm/voltage_command') >= 2:
+                connected_at = time.monotonic()
+            if connected_at is not None and pending is None and time.monotonic() - connected_at > 1.0:
+                client = node.create_client(SetBool, 'flm/pause')
+                if client.wait_for_service(timeout_sec=0.0):
+                    pending = client.call_async(SetBool.Request(data=False))
+            if pending is not None and pending.done():
+                print('resumed', flush=True)
+                args.unpause = False
+    finally:
+        arrays = {}
+        for key, rows in data.items():
+            stamps = sorted(rows)
+            arrays[f'{key}_stamps'] = np.array(stamps, dtype=np.int64)
+            arrays[key] = np.array([rows[s] for s in stamps], dtype=float)
+        np.savez(args.out, **arrays)
+        node.destroy_node()
+        rclpy.try_shutdown()
+        print('saved', flush=True)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,154 @@
+"""Fault: the controller process dies (SIGKILL) in the middle of a lockstep run, then comes back.
+
+Promise: the plant applies 0 V from the first sample the dead controller does not answer (within
+``command_timeout`` of wall time it stops waiting and coasts at 0 V, real-time paced), counts the trip
+on /diagnostics, and a restarted controller takes over exactly as a fresh one would: the whole run is
+replayed sample by sample on the core to prove it. A recorder runs alongside: the bag shows the gap.
+"""
+
+from __future__ import annotations
+
+import signal
+
+import numpy as np
+import pytest
+import rosutil
+from faultkit import (
+    ISMC_STATUS,
+    PLANT_STATUS,
+    Probe,
+    assert_grid,
+    replay_law,
+    replay_states,
+    ros_args,
+    start_controller,
+    start_plant,
+)
+
+from flm_tools.bag import read_bag, stamp_from_cdr
+
+pytestmark = pytest.mark.slow
+
+COMMAND_TIMEOUT = 0.3  # s of wall time
+# 200 Hz: while the plant coasts it publishes at real-time pace, and the probe must keep every sample
+# even on a loaded machine.
+RATE = 200.0
+PERIOD_NS = round(1e9 / RATE)
+RECORDER_STATUS = 'recorder: bag'
+
+
+def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_over(ros_context, processes,
+                                                                                  tmp_path):
+    probe = Probe(ros_context)
+    bag = tmp_path / 'run.mcap'
+    recorder = processes.start('recorder', *ros_args(bag=str(bag)))
+    # Without a controller the lockstep plant waits at t = 0, re-sending its first sample: once the
+    # recorder reports having it, the recorder is matched (being on the graph is not enough).
+    start_plant(processes, rate=RATE, command_timeout=COMMAND_TIMEOUT, diagnostics_period=0.1,
+                stop_time=120.0)
+    probe.wait(lambda: 0 in probe['joint_states'].by_stamp, timeout=60)
+    probe.wait_status(RECORDER_STATUS, lambda s: s.get('messages /flm/joint_states', 0) > 0, timeout=60)
+    # Paused while the controller joins, so the probe hears its very first command.
+    probe.set_paused(True)
+    first = start_controller(processes, 'ismc')
+    probe.wait_publishers('flm/voltage_command', 1, timeout=60)
+    ros_context.spin_for(2.0)
+    probe.set_paused(False)
+    probe.wait_sim_time(0.4, timeout=60)
+    first.send_signal(signal.SIGKILL)
+    first.wait(timeout=10)
+
+    # The plant notices within command_timeout, reports it and coasts at 0 V.
+    status = probe.wait_status(PLANT_STATUS, lambda s: s['watchdog_active'], timeout=20)
+    assert status['watchdog_trips'] == 1
+    assert status['level'] == 1 and 'watchdog' in status['message']
+    killed_at = probe['voltage_command'].newest
+    probe.wait_sim_time(killed_at * 1e-9 + 0.3, timeout=20)  # some coasting to see in the record
+
+    # Paused while the new controller joins, so the probe hears its very first command.
+    probe.set_paused(True)
+    known = probe.publisher_gids('flm/voltage_command')
+    start_controller(processes, 'ismc')
+    probe.wait(lambda: probe.publisher_gids('flm/voltage_command') - known, timeout=60,
+               message='the restarted controller does not show up on the graph')
+    ros_context.spin_for(2.0)  # let the probe's and the recorder's readers match it too
+    probe.set_paused(False)
+    probe.wait_status(PLANT_STATUS, lambda s: not s['watchdog_active'], timeout=30)
+    resumed_from = probe['joint_states'].newest
+    probe.wait_sim_time(resumed_from * 1e-9 + 4.1, timeout=180)
+    # Paused, so that the probe and the recorder get everything sent so far; judge up to there.
+    probe.set_paused(True)
+    ros_context.spin_for(2.0)
+    end = min(log.newest for log in probe.logs.values()) - PERIOD_NS
+    final = probe.fresh_status(PLANT_STATUS, timeout=10)
+    assert final['watchdog_trips'] == 1 and not final['watchdog_active']
+    assert probe.fresh_status(ISMC_STATUS, timeout=10)['resets'] == 0
+    recorder.send_signal(signal.SIGINT)
+    assert recorder.wait(timeout=30) == 0, recorder.describe()
+
+    # Every sample was published and stepped: the plant never skipped time, only the input changed.
+    stamps, states = probe['joint_states'].states(hi=end + PERIOD_NS)
+    assert_grid(stamps, period_ns=PERIOD_NS)
+    applied_stamps, applied = probe['applied_voltage'].series('effort', hi=end)
+    assert_grid(applied_stamps, period_ns=PERIOD_NS)
+    np.testing.assert_array_equal(states, replay_states(applied, PERIOD_NS), err_msg='the plant integrated '
+                                  'something other than the voltage it reports as applied')
+
+    # The command record shows the gap: nothing between the last answer of the first controller
+    # and the first answer of the second.
+    command_stamps, commands = probe['voltage_command'].series('effort', hi=end)
+    gaps = np.flatnonzero(np.diff(command_stamps) > PERIOD_NS)
+    assert len(gaps) == 1, f'expected one gap in the commands, found {len(gaps)}'
+    last_first = command_stamps[gaps[0]]      # last sample the first controller answered
+    first_second = command_stamps[gaps[0] + 1]  # first sample the second controller saw
+    assert last_first == killed_at
+    command_at = dict(zip(command_stamps.tolist(), commands))
+
+    applied_at = dict(zip(applied_stamps.tolist(), applied))
+    before = applied_stamps <= last_first
+    np.testing.assert_array_equal(applied[before], [command_at[s] for s in applied_stamps[before]])
+    # From the first unanswered sample on, 0 V until the plant accepts an answer of the new
+    # controller for the sample it is at; from then on that controller's commands.
+    resume = next(s for s in applied_stamps.tolist()
+                  if s >= first_second and s in command_at and applied_at[s] == command_at[s])
+    coasting = (applied_stamps > last_first) & (applied_stamps < resume)
+    assert np.count_nonzero(coasting) >= 0.25 * RATE, 'the record must show the coasting gap'
+    np.testing.assert_array_equal(applied[coasting], 0.0)
+    tail = applied_stamps >= resume
+    np.testing.assert_array_equal(applied[tail], [command_at[s] for s in applied_stamps[tail]])
+
+    # Both controllers computed exactly what a fresh law computes from the states they saw.
+    np.testing.assert_array_equal(commands[command_stamps <= last_first],
+                                  replay_law('ismc', stamps[stamps <= last_first],
+                                             states[stamps <= last_first]))
+    seen = (stamps >= first_second) & (stamps < end)
+    np.testing.assert_array_equal(commands[command_stamps >= first_second],
+                                  replay_law('ismc', stamps[seen], states[seen]))
+
+    # And it tracks again: the longer the plant coasted the farther it drifted, but within 3.5 s of
+    # sim time the error is back to the size of a normal run (offline: also after 20 s of coasting).
+    error_stamps, error = probe['controller_state'].named('error', lo=resume + 3_500_000_000, hi=end)
+    assert len(error_stamps) >= 0.4 * RATE
+    assert np.max(np.abs(error)) < 0.02, f'max |e| = {np.max(np.abs(error)):.4f} rad after the restart'
+
+    # The bag shows it too: the same one gap in the commands, the plant's samples unbroken, and
+    # flm analyze reports the trip.
+    contents = read_bag(bag)
+    assert contents.complete
+
+    def recorded(topic):
+        return np.array(sorted({stamp_from_cdr(m.data) for m in contents.messages if m.topic == topic}))
+
+    bag_commands = recorded('/flm/voltage_command')
+    bag_commands = bag_commands[bag_commands < end]
+    # (The recorder may have matched the plant and the first controller a little after the probe:
+    # a subscription on the graph is not yet a matched one.)
+    assert bag_commands[0] < last_first
+    np.testing.assert_array_equal(bag_commands, command_stamps[command_stamps >= bag_commands[0]])
+    bag_states = recorded('/flm/joint_states')
+    bag_states = bag_states[bag_states <= end]
+    assert bag_states[0] < last_first
+    assert_grid(bag_states, first=bag_states[0], period_ns=PERIOD_NS)
+    result = rosutil.run_script('flm', 'analyze', bag, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert 'watchdog_trips=1' in result.stdout, result.stdout

@@ -1,0 +1,431 @@
+"""orchestration.py without a ROS graph: parameter files, domains, executables, argv, stopping."""
+
+from __future__ import annotations
+
+import io
+import os
+import signal
+import sys
+import textwrap
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from flm_bringup import launcher as orch
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+# -- parameter files ---------------------------------------------------------------------------
+
+def test_params_file_names_are_checked_per_node(tmp_path):
+    pytest.importorskip('rclpy')
+    good = _write(tmp_path / 'good.yaml', """\
+        /**:
+          ros__parameters:
+            use_sim_time: false
+        plant_node:
+          ros__parameters:
+            disturbance:
+              enabled: true
+            amplifier.voltage_limit: 10.0
+        csmc_node:
+          ros__parameters:
+            switching_gain: 8.0
+        ismc_node:
+          ros__parameters:
+            reference: {type: step}
+        """)
+    sections = orch.check_params_file(good, ('recorder', 'plant_node', 'ismc_node'))
+    assert sections['plant_node'] == {'disturbance.enabled': True, 'amplifier.voltage_limit': 10.0}
+    assert sections['ismc_node'] == {'reference.type': 'step'}
+
+
+@pytest.mark.parametrize('text, message', [
+    ('plant_node:\n  ros__parameters:\n    stop_tim: 1.0\n', "plant_node has no parameter 'stop_tim'"),
+    ('ismc_node:\n  ros__parameters:\n    disturbance.enabled: true\n',
+     "ismc_node has no parameter 'disturbance.enabled'"),
+    ('/**:\n  ros__parameters:\n    swiching_gain: 8.0\n',
+     "recorder or plant_node or ismc_node has no parameter 'swiching_gain'"),
+    ('ismc_nod:\n  ros__parameters:\n    lambda: 3.0\n', "section 'ismc_nod' is not a node of this run"),
+    ('plant_node:\n  stop_time: 1.0\n', "section 'plant_node' needs a ros__parameters: mapping"),
+    ('plant_node: [1, 2\n', 'is not valid YAML (line 2)'),
+    ('- 1\n- 2\n', 'must map node names to'),
+], ids=['plant-typo', 'wrong-node', 'wildcard-typo', 'unknown-node', 'no-ros-parameters', 'bad-yaml',
+        'not-a-mapping'])
+def test_bad_params_files_are_refused_with_one_line(tmp_path, text, message):
+    pytest.importorskip('rclpy')
+    path = _write(tmp_path / 'bad.yaml', text)
+    with pytest.raises(orch.RunError) as error:
+        orch.check_params_file(path, ('recorder', 'plant_node', 'ismc_node'))
+    assert message in str(error.value)
+    assert '\n' not in str(error.value)
+
+
+def test_missing_params_file(tmp_path):
+    with pytest.raises(orch.RunError, match=r'cannot read parameter file .*nothere.yaml'):
+        orch.load_params_file(tmp_path / 'nothere.yaml')
+
+
+# -- domains -----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize('text, ids', [('', orch.DOMAIN_IDS), ('180-182', (180, 181, 182)),
+                                       ('5,7, 9-10', (5, 7, 9, 10))])
+def test_domain_ids_from_environ(text, ids):
+    assert orch.domain_ids_from_environ({'FLM_DOMAIN_IDS': text}) == ids
+
+
+@pytest.mark.parametrize('text', ['abc', '0-3', '230-240', '5-'])
+def test_domain_ids_from_environ_refuses_bad_text(text):
+    with pytest.raises(orch.RunError, match='FLM_DOMAIN_IDS'):
+        orch.domain_ids_from_environ({'FLM_DOMAIN_IDS': text})
+
+
+def test_domain_leases_are_exclusive(tmp_path):
+    with orch.acquire_domain((40, 41), tmp_path) as first:
+        with orch.acquire_domain((40, 41), tmp_path) as second:
+            assert {first.domain_id, second.domain_id} == {40, 41}
+            with pytest.raises(orch.RunError, match='no free ROS_DOMAIN_ID'):
+                orch.acquire_domain((40, 41), tmp_path)
+    assert not first.held and not second.held
+    with orch.acquire_domain((40,), tmp_path) as again:
+        assert again.domain_id == 40
+
+
+# -- executables and argv ------------------------------------------------------------------------
+
+def test_find_executable_prefers_our_console_script(tmp_path, monkeypatch):
+    fake_bin = tmp_path / 'venv' / 'bin'
+    fake_bin.mkdir(parents=True)
+    python = fake_bin / 'python'
+    python.symlink_to(sys.executable)
+    namesake = fake_bin / 'recorder'
+    _write(namesake, '#!/bin/sh\necho a sound recorder\n')
+    namesake.chmod(0o755)
+    monkeypatch.setattr(sys, 'executable', str(python))
+    monkeypatch.setenv('AMENT_PREFIX_PATH', str(tmp_path / 'none'))
+    monkeypatch.setattr(sys, 'prefix', str(tmp_path / 'none'))
+    # A namesake that is not ours is skipped: the module is run with this interpreter instead.
+    assert orch.find_executable('recorder') == [str(python), '-m', 'flm_tools.recorder']
+    _write(namesake, '#!/x/python\nimport sys\nfrom flm_tools.recorder import main\n')
+    assert orch.find_executable('recorder') == [str(namesake)]
+    # colcon layout: <prefix>/lib/<package>/<exe>
+    namesake.unlink()
+    lib = tmp_path / 'install' / 'lib' / 'flm_plant'
+    lib.mkdir(parents=True)
+    (lib / 'plant_node').write_text('#!/bin/sh\n')
+    (lib / 'plant_node').chmod(0o755)
+    monkeypatch.setenv('AMENT_PREFIX_PATH', str(tmp_path / 'install'))
+    assert orch.find_executable('plant_node') == [str(lib / 'plant_node')]
+    with pytest.raises(orch.RunError, match='unknown node executable'):
+        orch.find_executable('talker')
+
+
+def test_node_argv_applies_the_options_after_the_files(tmp_path, monkeypatch):
+    monkeypatch.setattr(orch, 'find_executable', lambda name: [f'/bin/{name}'])
+    extra = _write(tmp_path / 'extra.yaml', 'plant_node:\n  ros__parameters:\n    stop_time: 9.0\n')
+    spec = orch.RunSpec('csmc', 2.5, tmp_path / 'a.mcap', disturbance=True, mode='realtime',
+                        params_file=extra)
+    plant = orch._node_argv(spec, 'plant_node')
+    assert plant[:2] == ['/bin/plant_node', '--ros-args']
+    files = [plant[i + 1] for i, a in enumerate(plant) if a == '--params-file']
+    assert files == [str(orch.config_file('plant_node.yaml')), str(extra)]
+    overrides = [plant[i + 1] for i, a in enumerate(plant) if a == '-p']
+    assert overrides == ['stop_time:=2.5', 'start_paused:=true', 'mode:=realtime',
+                         'disturbance.enabled:=true']
+    # rcl applies them in order: every -p comes after every file.
+    assert max(i for i, a in enumerate(plant) if a == '--params-file') < plant.index('-p')
+    recorder = orch._node_argv(spec, 'recorder')
+    assert recorder[-2:] == ['-p', f'bag:={tmp_path / "a.mcap"}']
+    controller = orch._node_argv(spec, 'csmc_node')
+    assert '-p' not in controller
+    assert str(orch.config_file('csmc_node.yaml')) in controller
+    timed = orch._node_argv(orch.RunSpec('ismc', 1.0, tmp_path / 'c.mcap',
+                                         plant_parameters={'command_timeout': 10.0}), 'plant_node')
+    assert timed[-2:] == ['-p', 'command_timeout:=10.0']
+    # Unset options are left to the files.
+    quiet = orch._node_argv(orch.RunSpec('ismc', 1.0, tmp_path / 'b.mcap'), 'plant_node')
+    assert [quiet[i + 1] for i, a in enumerate(quiet) if a == '-p'] == ['stop_time:=1.0',
+                                                                         'start_paused:=true']
+
+
+# -- stopping ------------------------------------------------------------------------------------
+
+STUBBORN = textwrap.dedent("""\
+    import signal, sys, time
+    ignore = sys.argv[1].split(',')
+    for name in ignore:
+        if name:
+            signal.signal(getattr(signal, name), lambda *a: print('ignored', a[0], flush=True))
+    print('ready', flush=True)
+    while True:
+        time.sleep(0.05)
+    """)
+
+
+def _stubborn(tmp_path, name, ignore):
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    script = tmp_path / 'stubborn.py'
+    script.write_text(STUBBORN)
+    process = orch.NodeProcess(name, [sys.executable, str(script), ignore], dict(os.environ),
+                               tmp_path / 'logs')
+    deadline = time.monotonic() + 30
+    while 'ready' not in process.output():
+        assert time.monotonic() < deadline and process.returncode is None, process.output()
+        time.sleep(0.05)
+    return process
+
+
+@pytest.mark.parametrize('ignore, signals, status', [
+    ('', ['SIGINT'], -signal.SIGINT),  # an uncaught KeyboardInterrupt ends Python by SIGINT
+    ('SIGINT', ['SIGINT', 'SIGTERM'], -signal.SIGTERM),
+    ('SIGINT,SIGTERM', ['SIGINT', 'SIGTERM', 'SIGKILL'], -signal.SIGKILL),
+], ids=['sigint', 'needs-sigterm', 'needs-sigkill'])
+def test_stop_escalates_and_says_so(tmp_path, capsys, ignore, signals, status):
+    process = _stubborn(tmp_path, 'stubborn_node', ignore)
+    assert process.stop(sigint_timeout=1.0, sigterm_timeout=1.0, label='flm test') == status
+    assert process.stop_signals == signals
+    err = capsys.readouterr().err
+    if len(signals) > 1:
+        assert 'flm test: stubborn_node did not stop 1 s after SIGINT: sending SIGTERM' in err
+    if len(signals) > 2:
+        assert 'flm test: stubborn_node did not stop 1 s after SIGTERM: sending SIGKILL' in err
+    if len(signals) == 1:
+        assert err == ''
+
+
+def test_stop_processes_stops_them_together(tmp_path):
+    first = _stubborn(tmp_path / 'a', 'a', 'SIGINT')
+    second = _stubborn(tmp_path / 'b', 'b', 'SIGINT')
+    started = time.monotonic()
+    orch.stop_processes([first, second], sigint_timeout=2.0, sigterm_timeout=2.0, label='t')
+    # Both got SIGINT at once and waited out the same 2 s, not 2 s each.
+    assert time.monotonic() - started < 3.9
+    assert first.stop_signals == second.stop_signals == ['SIGINT', 'SIGTERM']
+
+
+def test_failure_line_prefers_the_error_line(tmp_path):
+    process = orch.NodeProcess('n', [sys.executable, '-c', (
+        "import sys; print('[INFO] [1] [n]: hello', file=sys.stderr); "
+        "print('n: error: parameter x = 1 is outside [2, 3]'); sys.exit(2)")], dict(os.environ), tmp_path)
+    assert process.popen.wait(timeout=30) == 2
+    assert process.failure_line() == 'n: error: parameter x = 1 is outside [2, 3]'
+
+
+# -- progress, output directory, sample check -------------------------------------------------------
+
+def test_progress_bar_without_a_terminal_prints_a_line_per_tenth():
+    stream = io.StringIO()
+    bar = orch.ProgressBar(stream, width=10)
+    for k in range(101):
+        bar.update('[1/4] C-SMC', k * 0.3, 30.0, k * 0.1)
+    bar.done('finished')
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 12
+    assert lines[0].startswith('[1/4] C-SMC [..........]   0.00/30 s sim')
+    assert lines[10].startswith('[1/4] C-SMC [##########]  30.00/30 s sim   10.0 s wall  (3.00x)')
+    assert lines[-1] == 'finished'
+
+
+def test_prepare_out_dir_moves_old_results_aside(tmp_path):
+    out = tmp_path / 'runs' / 'latest'
+    assert orch.prepare_out_dir(out) is None and out.is_dir()
+    (out / 'report.md').write_text('old')
+    moved = orch.prepare_out_dir(out)
+    assert moved.parent == out.parent and moved.name.startswith('latest-')
+    assert (moved / 'report.md').read_text() == 'old'
+    assert out.is_dir() and not any(out.iterdir())
+    (tmp_path / 'file').write_text('x')
+    with pytest.raises(orch.RunError, match='is not a directory'):
+        orch.prepare_out_dir(tmp_path / 'file')
+
+
+def test_sample_problems():
+    def record(time):
+        return SimpleNamespace(time=np.asarray(time), settings={'rate': 1000.0}, missing_samples=0)
+
+    assert orch.sample_problems(record(np.arange(2000) * 1e-3), 2.0) == ''
+    assert orch.sample_problems(record(np.arange(83, 2000) * 1e-3), 2.0) == (
+        'holds 1917 of the 2000 samples of [0, 2) s (first at 0.083 s, 0 missing in between)')
+    assert 'holds 0 of the 2000' in orch.sample_problems(record([]), 2.0)
+
+
+def test_run_refuses_an_existing_bag_before_starting_anything(tmp_path):
+    bag = tmp_path / 'old.mcap'
+    bag.write_bytes(b'precious')
+    with pytest.raises(orch.RunError, match='already exists'):
+        orch.run_system(orch.RunSpec('ismc', 1.0, bag))
+    assert bag.read_bytes() == b'precious'
+    with pytest.raises(orch.RunError, match='positive number'):
+        orch.run_system(orch.RunSpec('ismc', float('nan'), tmp_path / 'new.mcap'))
+
+
+def test_sigterm_becomes_keyboard_interrupt_inside_the_block():
+    previous = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(KeyboardInterrupt, match='SIGTERM'):
+        with orch.terminate_as_interrupt():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)
+    assert signal.getsignal(signal.SIGTERM) is previous
+
+
+# -- flm table --extended --ros: observer runs, the recorder wait, reruns ---------------------------
+
+def test_observer_run_argv(tmp_path, monkeypatch):
+    from flm_core.extended import VARIANTS
+
+    monkeypatch.setattr(orch, 'find_executable', lambda name: [f'/bin/{name}'])
+    variant = next(v for v in VARIANTS if v.controller == 'dismc')
+    parameters = orch.node_parameters(variant, 'kalman')
+    spec = orch.RunSpec('dismc', 2.0, tmp_path / 'a.mcap', mode='lockstep', observer=True,
+                        node_parameters=parameters, plant_parameters={'command_timeout': 10.0})
+    assert spec.nodes == ('recorder', 'plant_node', 'observer_node', 'dismc_node')
+    assert spec.state_topic == '/flm/observer/joint_states'
+
+    def overrides(argv):
+        return [argv[i + 1] for i, a in enumerate(argv) if a == '-p']
+
+    def files(argv):
+        return [argv[i + 1] for i, a in enumerate(argv) if a == '--params-file']
+
+    plant = orch._node_argv(spec, 'plant_node')
+    assert files(plant) == [str(orch.config_file('plant_node.yaml'))]
+    given = overrides(plant)
+    assert given[:4] == ['stop_time:=2.0', 'start_paused:=true', 'mode:=lockstep',
+                         'command_timeout:=10.0']
+    # The row's values after the run's: the config file's paper values are all overridden.
+    for expected in ('preset:=bench', 'encoder.counts_per_rev:=4096', 'rate:=1000.0',
+                     'initial_state:=[0.1, 0.0, 0.0, 0.0]', 'uncertainty.k_stiff:=1.2',
+                     'disturbance.enabled:=true', 'amplifier.voltage_limit:=10.0'):
+        assert expected in given
+    assert len(given) == 4 + len(parameters['plant_node'])
+    # No config file ships for these nodes: defaults plus the row's values.
+    observer = orch._node_argv(spec, 'observer_node')
+    assert files(observer) == []
+    assert 'observer.type:=kalman' in overrides(observer)
+    assert 'observer.process_noise:=[0.001, 0.001]' in overrides(observer)
+    controller = orch._node_argv(spec, 'dismc_node')
+    assert files(controller) == []
+    assert overrides(controller)[0] == 'state_topic:=flm/observer/joint_states'
+    assert 'lambda:=10.0' in overrides(controller) and 'switching:=boundary_layer' in overrides(controller)
+    # Without an observer the controller reads the true state; csmc still gets its config file.
+    plain = orch.RunSpec('csmc', 1.0, tmp_path / 'b.mcap')
+    assert plain.nodes == ('recorder', 'plant_node', 'csmc_node')
+    assert plain.state_topic == '/flm/joint_states'
+    assert orch._plant_rate(plain) == 1000.0
+    assert orch._plant_rate(spec) == 1000.0
+
+
+def test_the_link_damping_and_observer_nodes_are_known():
+    pytest.importorskip('rclpy')
+    for node in ('dcsmc_node', 'dismc_node'):
+        names = orch.node_parameter_names(node)
+        assert {'damping.link_damping', 'state_topic', 'switching_gain'} <= names
+    assert {'observer.type', 'rate', 'j_eq'} <= orch.node_parameter_names('observer_node')
+    assert 'damping.link_damping' not in orch.node_parameter_names('ismc_node')
+
+
+def _diagnostics_bag(path, reports):
+    diagnostic_msgs = pytest.importorskip('diagnostic_msgs.msg')
+    from flm_tools.bag import BagWriter
+
+    with BagWriter(path) as writer:
+        for index, (name, values) in enumerate(reports):
+            status = diagnostic_msgs.DiagnosticStatus(name=name, values=[
+                diagnostic_msgs.KeyValue(key=k, value=str(v)) for k, v in values.items()])
+            writer.write_message('/diagnostics', diagnostic_msgs.DiagnosticArray(status=[status]),
+                                 1_000_000 * (index + 1))
+    return path
+
+
+CLEAN = {'samples': 2000, 'duplicates': 3, 'missing_voltages': 0, 'bad_measurements': 0,
+         'irregular_samples': 0, 'resets': 0}
+
+
+def test_observer_problems_come_from_its_last_report(tmp_path):
+    fine = _diagnostics_bag(tmp_path / 'fine.mcap', [
+        ('observer_node: observer', {**CLEAN, 'missing_voltages': 0}),
+        ('plant_node: plant', {'watchdog_trips': 0}),
+        ('observer_node: observer', CLEAN)])
+    assert orch.observer_problems(fine) == ''  # re-sent samples (duplicates) are normal
+    missed = _diagnostics_bag(tmp_path / 'missed.mcap', [
+        ('observer_node: observer', CLEAN),
+        ('observer_node: observer', {**CLEAN, 'missing_voltages': 1, 'irregular_samples': 2})])
+    assert orch.observer_problems(missed) == ('shows observer_node missing_voltages = 1, '
+                                              'irregular_samples = 2')
+    silent = _diagnostics_bag(tmp_path / 'silent.mcap', [('plant_node: plant', {'watchdog_trips': 0})])
+    assert orch.observer_problems(silent) == 'holds no /diagnostics report of observer_node'
+    (tmp_path / 'junk.mcap').write_bytes(b'not a bag')
+    with pytest.raises(orch.RunError, match='cannot read'):
+        orch.observer_problems(tmp_path / 'junk.mcap')
+
+
+class _FakeMonitor:
+    """Recorder reports as the graph monitor collects them: a settled count, states arriving late."""
+
+    def __init__(self, states_by_spin):
+        self.recorder_messages = []
+        self.recorded_states = 0
+        self._states = list(states_by_spin)
+        self.spins = 0
+
+    def spin(self):
+        self.spins += 1
+        self.recorder_messages.append((time.monotonic(), 6000 + self.spins))  # settled: +1 a report
+        if self._states:
+            self.recorded_states = self._states.pop(0)
+
+
+def test_recorder_wait_goes_on_until_every_plant_state_is_in(tmp_path, capsys):
+    # A reliable sample lost on the way comes back with the writer's next heartbeat: the count
+    # settles first, the last states arrive later.
+    monitor = _FakeMonitor([880, 880, 880, 880, 1001])
+    orch._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=10.0, states=1001)
+    assert monitor.spins == 5 and monitor.recorded_states == 1001
+    assert capsys.readouterr().err == ''
+    # Never there: give up after the timeout and say what is missing (the bag check then reruns).
+    monitor = _FakeMonitor([880])
+    orch._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=0.5, states=1001)
+    assert capsys.readouterr().err.strip() == ('flm table: the recorder holds 880 of the 1001 plant '
+                                               'states 0.5 s after the run ended; stopping it')
+
+
+def test_a_row_whose_bag_fails_its_check_runs_again(tmp_path, monkeypatch, capsys):
+    from flm_tools import analysis
+
+    calls = []
+
+    def fake_run(spec, *, progress=None, log_dir=None, label=''):
+        calls.append((spec.bag, Path(log_dir).name))
+        Path(log_dir).mkdir(parents=True)  # as the node processes' logs do
+        spec.bag.parent.mkdir(parents=True, exist_ok=True)
+        spec.bag.write_bytes(b'bag %d' % len(calls))
+        return orch.RunOutcome(spec, spec.bag, 102, 1.0, spec.duration)
+
+    def fake_analyze(path):
+        return SimpleNamespace(time=np.arange(1000) * 1e-3, settings={'rate': 1000.0},
+                               missing_samples=0, counters={'watchdog_trips': 0})
+
+    checks = iter(['shows observer_node missing_voltages = 1', ''])
+    monkeypatch.setattr(orch, 'run_system', fake_run)
+    monkeypatch.setattr(analysis, 'analyze_bag', fake_analyze)
+    case = orch._Case('dismc_kalman', '[1/1] D-ISMC kalman',
+                      lambda bag: orch.RunSpec('dismc', 1.0, bag, observer=True),
+                      lambda bag: next(checks))
+    outcomes, records = orch._run_cases([case], tmp_path, 1.0, orch.ProgressBar(io.StringIO()))
+    assert [name for _, name in calls] == ['dismc_kalman', 'dismc_kalman-2']
+    rejected = tmp_path / 'logs' / 'dismc_kalman' / 'dismc_kalman.rejected.mcap'
+    assert rejected.read_bytes() == b'bag 1'
+    assert (tmp_path / 'dismc_kalman.mcap').read_bytes() == b'bag 2'
+    assert len(outcomes) == len(records) == 1
+    # Twice wrong: an error naming the problem and the kept bag.
+    checks = iter(['shows observer_node resets = 1'] * 2)
+    with pytest.raises(orch.RunError, match=r'\[1/1\] D-ISMC kalman: the bag shows observer_node '
+                                            r'resets = 1 twice \(kept as .*rejected.mcap\)'):
+        orch._run_cases([case], tmp_path / 'again', 1.0, orch.ProgressBar(io.StringIO()))

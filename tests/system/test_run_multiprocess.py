@@ -1,0 +1,154 @@
+"""Layer 3: ``flm run`` and ``flm table --ros`` start the real executables as processes.
+
+Each test starts ``flm`` through the ``processes`` fixture, whose token every descendant inherits,
+so "no process left" is checked by looking for that token in /proc the moment ``flm`` has exited.
+``flm`` leases its own ROS domains (the lock files the fixture uses too).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import textwrap
+
+import numpy as np
+import pytest
+import rosutil
+
+pytest.importorskip('rclpy')
+
+from flm_bringup.launcher import sample_problems  # noqa: E402
+from flm_core.simulation import simulate  # noqa: E402
+from flm_core.table3 import offline_table  # noqa: E402
+from flm_tools.analysis import analyze_bag  # noqa: E402
+
+pytestmark = [pytest.mark.slow]
+
+METRICS = ('rms_error', 'max_abs_error', 'peak_voltage', 'peak_deflection', 'rms_voltage', 'chattering')
+#: Wall-clock budget of one flm command on a loaded 2-core machine (lockstep runs at ~100-1000
+#: samples/s there); a hang fails the test instead of the suite.
+BUDGET = 900
+
+
+def _left_behind(processes):
+    return rosutil.find_processes_with_env(rosutil.PROCESS_TOKEN_VAR, processes.token)
+
+
+def _finish(process, processes, timeout=BUDGET):
+    status = process.wait(timeout=timeout)
+    assert _left_behind(processes) == [], 'processes left running after flm exited'
+    return status
+
+
+def test_flm_run_prints_the_rms_of_flm_sim(processes, tmp_path):
+    bag = tmp_path / 'run.mcap'
+    run = processes.start('flm', 'run', '--controller', 'ismc', '--duration', '2', '--bag', bag, '--json')
+    assert _finish(run, processes) == 0, run.describe()
+    printed = json.loads(run.stdout())
+    offline = simulate('ismc', {'duration': 2.0})
+    for name in METRICS:
+        assert abs(printed[name] - offline.metrics[name]) <= 1e-9, name
+    assert printed['samples'] == 2000 and printed['controller'] == 'ismc'
+    assert printed['disturbance'] is False and printed['mode'] == 'lockstep'
+    # The bag alone holds the whole run, sample for sample.
+    record = analyze_bag(bag)
+    assert sample_problems(record, 2.0) == ''
+    np.testing.assert_array_equal(record.states, offline.states)
+    np.testing.assert_array_equal(record.voltage, offline.voltage)
+    assert record.complete
+    assert 'flm run: 2 s of sim in' in run.stderr()
+
+
+def _one_error_line(process, command='flm run'):
+    lines = [line for line in process.stderr().splitlines() if line.startswith(f'{command}:')]
+    assert len(lines) == 1, process.describe()
+    assert lines[0].startswith(f'{command}: error: ')
+    assert 'Traceback' not in process.stderr()
+    return lines[0]
+
+
+def test_flm_run_node_failing_to_start(processes, tmp_path):
+    params = tmp_path / 'bad.yaml'
+    params.write_text(textwrap.dedent("""\
+        ismc_node:
+          ros__parameters:
+            switching_gain: -1.0
+        """))
+    bag = tmp_path / 'never.mcap'
+    run = processes.start('flm', 'run', '--duration', '1', '--bag', bag, '--params', params)
+    assert _finish(run, processes) == 2, run.describe()
+    line = _one_error_line(run)
+    # Checked against the node's spec before any process starts (the node would refuse it too).
+    assert f'parameter file {params}: ismc_node: ' in line
+    assert 'switching_gain' in line and '-1' in line
+    assert not bag.exists(), 'a bag without a single sample is not left behind'
+
+
+def test_flm_run_type_mismatch_is_one_line_too(processes, tmp_path):
+    params = tmp_path / 'str.yaml'
+    params.write_text('plant_node:\n  ros__parameters:\n    rate: fast\n')  # a string for a double
+    run = processes.start('flm', 'run', '--duration', '1', '--bag', tmp_path / 'b.mcap', '--params', params)
+    assert _finish(run, processes) == 2, run.describe()
+    line = _one_error_line(run)
+    # Caught before anything starts: rcl would keep config/plant_node.yaml's 1000.0 silently.
+    assert f"parameter file {params}: plant_node: parameter 'rate' = 'fast' must be a number" in line
+    assert not (tmp_path / 'b.mcap').exists()
+
+
+def test_flm_run_takes_an_integer_for_a_float_parameter(processes, tmp_path):
+    params = tmp_path / 'int.yaml'
+    params.write_text('plant_node:\n  ros__parameters:\n    rate: 500\n')  # what people write
+    run = processes.start('flm', 'run', '--duration', '1', '--bag', tmp_path / 'b.mcap', '--params', params)
+    assert _finish(run, processes) == 0, run.describe()
+    assert 'at 500 Hz' in run.stdout() and '500 samples' in run.stdout()
+
+
+def test_flm_run_unknown_parameter_starts_nothing(processes, tmp_path):
+    params = tmp_path / 'typo.yaml'
+    params.write_text('plant_node:\n  ros__parameters:\n    stop_tim: 1.0\n')
+    run = processes.start('flm', 'run', '--duration', '1', '--bag', tmp_path / 'b.mcap', '--params', params)
+    assert _finish(run, processes, timeout=120) == 2, run.describe()
+    line = _one_error_line(run)
+    assert line.endswith(f"parameter file {params}: plant_node has no parameter 'stop_tim'")
+    assert not (tmp_path / 'b.mcap').exists()
+
+
+def test_flm_table_ros_writes_bags_figures_and_report(processes, tmp_path):
+    out = tmp_path / 'runs' / 'short'
+    table = processes.start('flm', 'table', '--ros', '--out', out, '--duration', '0.5', '--json')
+    assert _finish(table, processes) == 0, table.describe()
+    printed = json.loads(table.stdout())
+    offline = offline_table(0.5)
+    assert printed['source'] == 'ros' and printed['horizon'] == 0.5
+    for ours, expected in zip(printed['rows'], offline.rows):
+        assert (ours['controller'], ours['disturbance']) == (expected.controller, expected.disturbance)
+        assert abs(ours['rms_error'] - expected.rms_error) <= 1e-9
+        assert ours['paper_rms'] == expected.paper_rms
+    stems = [f'{c}_{d}' for c in ('csmc', 'ismc') for d in ('nominal', 'disturbance')]
+    for stem in stems:
+        assert sample_problems(analyze_bag(out / f'{stem}.mcap'), 0.5) == ''
+    pngs = sorted(p.name for p in (out / 'figures').glob('*.png'))
+    assert len(pngs) == 16
+    report = (out / 'report.md').read_text()
+    for png in pngs:
+        assert f'](figures/{png})' in report
+    assert '| C-SMC | without |' in report and '| I-SMC | with |' in report
+    assert 'largest difference' in report
+    assert json.loads((out / 'table3.json').read_text())['source'] == 'ros'
+    # Progress went to stderr, one line per tenth of each case without a terminal.
+    assert '[4/4] I-SMC with disturbance [' in table.stderr()
+
+
+def test_ctrl_c_keeps_the_completed_bags(processes, tmp_path):
+    out = tmp_path / 'interrupted'
+    table = processes.start('flm', 'table', '--ros', '--out', out, '--duration', '0.5')
+    table.wait_for_output(r'\[1/4\] C-SMC without disturbance: 0\.5 s of sim in', timeout=BUDGET,
+                          stream='stderr')
+    table.send_signal(signal.SIGINT)
+    assert _finish(table, processes, timeout=120) == 130, table.describe()
+    err = table.stderr()
+    assert 'flm table: interrupted; every node stopped; 1 complete bag(s) kept: ' in err
+    assert str(out / 'csmc_nominal.mcap') in err
+    assert sample_problems(analyze_bag(out / 'csmc_nominal.mcap'), 0.5) == ''
+    assert not (out / 'report.md').exists()
+    assert 'Traceback' not in err
