@@ -2,8 +2,9 @@
 #
 # Every key is a parameter plant_node declares (`flm param describe plant_node NAME` or
 # `ros2 param describe /plant_node NAME` for its meaning and allowed range); the values are the
-# defaults, written out so this file documents the configuration of the paper's runs:
-# Table 1 of Kumar & Ohri for the model, eq 27 for the disturbance, x(0) = [0.1, 0, 0, 0].
+# defaults, written out so this file documents the configuration of the paper's runs (Table 1 of
+# Kumar & Ohri for the model, eq 27 for the disturbance, x(0) = [0.1, 0, 0, 0]), except
+# command_timeout: 2.0 s here, against the node's default of 0.5 s (why: at the key).
 # Floats are written with a decimal point: a double parameter refuses an integer value.
 plant_node:
   ros__parameters:

@@ -2,8 +2,11 @@
 
 A lease is an exclusive ``fcntl.flock`` on ``<DOMAIN_LOCK_DIR>/<id>.lock``
 (``/tmp/flm-ros-domains`` unless ``FLM_DOMAIN_LOCK_DIR`` says otherwise), so runs, pytest sessions
-and other runs on the machine never share a domain; the lock goes with the process, so a killed
-holder frees its id. Ids 100-109 are kept out of the pool for people's manual experiments.
+and other runs on the machine never share a domain. The lock belongs to the open file, not to one
+process: a holder that passes the descriptor to its children (``flm run`` does, to every node it
+starts) keeps the id leased until the last of them is gone, so an id is never leased again while
+anything of the old run lives; a killed holder with no child left frees its id.
+Ids 100-109 are kept out of the pool for people's manual experiments.
 
 The standard library only: ``tests/rosutil.py`` imports this on machines without ROS.
 """
@@ -57,16 +60,23 @@ class DomainLease:
         self._fd: int | None = fd
 
     @property
+    def fd(self) -> int | None:
+        """The lock file's descriptor (``None`` once released): pass it to child processes that
+        must keep the id leased while they live.
+        """
+        return self._fd
+
+    @property
     def held(self) -> bool:
         """Whether the lease is still held."""
         return self._fd is not None
 
     def release(self) -> None:
-        """Give the id back (idempotent)."""
+        """Close this process's descriptor (idempotent): the id is free once no process that
+        inherited it is left. No ``LOCK_UN``: that would free it under those processes.
+        """
         if self._fd is not None:
             fd, self._fd = self._fd, None
-            with contextlib.suppress(OSError):
-                fcntl.flock(fd, fcntl.LOCK_UN)
             os.close(fd)
 
     def __enter__(self) -> DomainLease:

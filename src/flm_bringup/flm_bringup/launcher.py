@@ -1,25 +1,31 @@
 """Start, watch and stop the node processes of one run: what ``flm run`` and ``flm table --ros`` do.
 
-One run is the system of ``launch/flm.launch.py``, started as three separate processes on a ROS
-domain of its own (four with ``observer_node`` between plant and controller, as
-``flm table --extended --ros`` runs its observer rows):
+One run is the rig of :mod:`flm_bringup.system` (the definition ``launch/flm.launch.py`` is
+built from too), each node a process, on a ROS domain of its own: recorder, plant_node,
+observer_node for ``flm table --extended --ros``'s observer rows, and the controller.
 
-1. ``recorder`` (writing the bag) is started first, and the run waits until it is subscribed to
-   the plant's state topic, so no sample is sent before the bag can hold it;
-2. ``plant_node``, started paused with ``stop_time`` = the duration, the observer if any, and the
-   controller (``ismc_node``, ``csmc_node``, ``dcsmc_node`` or ``dismc_node``) together; once the
-   plant offers its ``flm/pause`` service, the observer is subscribed to the sensors and the
-   applied voltage, the controller is subscribed to its state topic and publishes commands, and
-   the recorder holds every node's parameters, the plant is resumed and re-sends its first sample;
+0. the bag path is claimed (an exclusive lock, :func:`claim_bag`) and must not exist, then the
+   domain is leased; both locks are inherited by every node process, so neither is free again
+   while anything of the run lives;
+1. ``recorder`` is started first; it is up once its latched status (``/flm/recorder/status``) is
+   on the graph;
+2. ``plant_node`` (paused, ``stop_time`` = the duration), the observer if any, and the controller
+   are started together; each is up once the graph shows what the system definition says it
+   subscribes, publishes and serves; the plant is resumed only when the recorder's status says it
+   holds the parameter snapshot of every node and has matched a publisher on every per-sample
+   topic (:func:`flm_bringup.system.recorder_problems`), in lockstep as in realtime;
 3. the run watches ``/clock`` (a best-effort subscription read a few times a second, so it costs
-   nothing at 1 kHz) until sim time reaches the duration, waits for the recorder to write what it
-   received (its ``/diagnostics`` message count settles), then stops controller and plant, then
+   nothing at 1 kHz) until sim time reaches the duration, waits until the recorder's status shows
+   every plant state written and its message count settled, then stops controller and plant, then
    the recorder, with SIGINT, then SIGTERM, then SIGKILL, saying so when a process needed more
    than SIGINT.
 
 A process that exits before its time, a parameter file naming a parameter no node declares, or a
 run that stops advancing gives a :class:`RunError` (one line, ``flm`` exit code 2); every process
-started is stopped in all cases, Ctrl-C and SIGTERM included.
+started is stopped in all cases, Ctrl-C and SIGTERM included (SIGINT is handled even when the run
+was started with it ignored, as a shell does for ``&`` jobs). Whatever kills the launcher, even
+SIGKILL, its nodes die with it (``PR_SET_PDEATHSIG``: SIGTERM for the recorder, so it finishes
+the bag, SIGKILL for the others). A run only ever removes files its own recorder reported.
 
 The ROS domain is leased with the lock-file scheme of :mod:`flm_bringup.domains`, which the test
 suite (``tests/rosutil.py``) uses too: an exclusive ``flock`` on ``/tmp/flm-ros-domains/<id>.lock``,
@@ -32,7 +38,10 @@ rclpy is imported only when a run starts.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import dataclasses
+import fcntl
+import hashlib
 import importlib.util
 import math
 import os
@@ -49,6 +58,7 @@ from pathlib import Path
 import numpy as np
 
 from flm_bringup import domains as _domains
+from flm_bringup import system as _system
 from flm_bringup.domains import DOMAIN_IDS, DOMAIN_LOCK_DIR, DomainLease
 from flm_core.damping import DAMPED_KINDS, DAMPING_SPECS
 from flm_core.errors import FlmParameterError, FlmUsageError
@@ -60,6 +70,7 @@ from flm_core.plant import plant_specs
 from flm_core.references import REFERENCE_SPECS
 from flm_core.simulation import all_specs, split_settings
 from flm_ros_common.interface import TOPICS
+from flm_tools.recorder_status import RecorderStatus, split_path
 
 __all__ = [
     'node_parameters',
@@ -69,6 +80,8 @@ __all__ = [
     'acquire_domain',
     'domain_ids_from_environ',
     'RunError',
+    'BagClaim',
+    'claim_bag',
     'NODE_PACKAGES',
     'find_executable',
     'config_file',
@@ -83,6 +96,7 @@ __all__ = [
     'RunOutcome',
     'ProgressBar',
     'run_system',
+    'analyze_outcome',
     'terminate_as_interrupt',
     'prepare_out_dir',
     'sample_problems',
@@ -148,16 +162,8 @@ class RunError(FlmUsageError):
     """A run could not be started or did not finish (one line, exit code 2)."""
 
 
-#: executable -> (ament package, module whose ``main`` it runs)
-NODE_PACKAGES = {
-    'plant_node': ('flm_plant', 'flm_plant.plant_node'),
-    'ismc_node': ('flm_controller', 'flm_controller.ismc_node'),
-    'csmc_node': ('flm_controller', 'flm_controller.csmc_node'),
-    'dcsmc_node': ('flm_controller', 'flm_controller.dcsmc_node'),
-    'dismc_node': ('flm_controller', 'flm_controller.dismc_node'),
-    'observer_node': ('flm_controller', 'flm_controller.observer_node'),
-    'recorder': ('flm_bringup', 'flm_tools.recorder'),
-}
+#: executable -> (ament package, module whose ``main`` it runs), from :data:`flm_bringup.system.NODES`
+NODE_PACKAGES = {node.executable: (node.package, node.module) for node in _system.NODES.values()}
 
 
 def _is_our_script(path: Path, module: str) -> bool:
@@ -215,25 +221,17 @@ def find_executable(name: str) -> list[str]:
 
 
 def config_file(name: str) -> Path:
-    """A file of flm_bringup's ``config`` directory: the source tree's, else the installed one.
+    """A file of the installed ``share/flm_bringup/config`` (:func:`flm_bringup.system.config_path`).
 
     Raises
     ------
     RunError
-        If it is in neither place.
+        If flm_bringup is not installed or the file is not there.
     """
-    places = [Path(__file__).resolve().parent.parent / 'config']
-    prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
-    places += [Path(prefix) / 'share' / 'flm_bringup' / 'config' for prefix in [*prefixes, sys.prefix]]
-    for place in places:
-        if (place / name).is_file():
-            return place / name
-    raise RunError(f'config file {name!r} not found in {", ".join(map(str, places))}')
-
-
-#: Node executables with a ``config/<node>.yaml`` of the paper's settings; the others start from
-#: their declared defaults and the run's ``-p`` overrides.
-CONFIGURED_NODES = frozenset({'recorder', 'plant_node', 'ismc_node', 'csmc_node'})
+    try:
+        return _system.config_path(name)
+    except FlmUsageError as error:
+        raise RunError(str(error)) from None
 
 
 #: Parameters rclpy declares on every node.
@@ -386,6 +384,108 @@ def check_params_file(path: str | os.PathLike[str], nodes: Sequence[str]) -> dic
     return sections
 
 
+# --------------------------------------------------------------------------------------------------
+# The bag path: claimed before anything starts
+# --------------------------------------------------------------------------------------------------
+
+#: Where the bag claims live (one lock file per bag path, named by its hash).
+BAG_LOCK_DIR = Path(os.environ.get('FLM_BAG_LOCK_DIR', '/tmp/flm-ros-bags'))
+
+
+class BagClaim:
+    """An exclusive ``flock`` on the lock file of one bag path, held by a run and its nodes.
+
+    The descriptor is inherited by the node processes (:class:`NodeProcess` ``keep_fds``), so the
+    claim lasts until the last process of the run is gone, whatever killed the launcher.
+
+    Attributes
+    ----------
+    bag : Path
+        The claimed bag path.
+    fd : int
+        Descriptor of the lock file.
+    path : Path
+        The lock file.
+    """
+
+    def __init__(self, bag: Path, fd: int, path: Path) -> None:
+        self.bag = bag
+        self.fd = fd
+        self.path = path
+
+    def release(self) -> None:
+        """Give the path back (idempotent); the lock file is removed while still locked."""
+        if self.fd is None:
+            return
+        with contextlib.suppress(OSError):
+            os.unlink(self.path)
+        os.close(self.fd)
+        self.fd = None
+
+    def __enter__(self) -> BagClaim:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def claim_bag(bag: str | os.PathLike[str], lock_dir: str | os.PathLike[str] | None = None) -> BagClaim:
+    """Claim ``bag`` for this run: no other run may write it, and it (or a split file) must not exist.
+
+    Parameters
+    ----------
+    bag : path
+        The bag path the recorder will write (``.mcap``).
+    lock_dir : path, optional
+        Directory of the lock files, :data:`BAG_LOCK_DIR` by default.
+
+    Returns
+    -------
+    BagClaim
+
+    Raises
+    ------
+    RunError
+        If another run holds the path, or the bag or its first split file exists.
+    """
+    bag = Path(os.path.abspath(Path(bag).expanduser()))
+    lock_dir = Path(lock_dir or BAG_LOCK_DIR)
+    try:
+        lock_dir.mkdir(parents=True, exist_ok=True)
+        with contextlib.suppress(OSError):
+            os.chmod(lock_dir, 0o1777)
+        key = hashlib.sha256(os.fsencode(bag)).hexdigest()[:32]
+        path = lock_dir / f'{key}.lock'
+        while True:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(fd, 64, 0).decode(errors='replace').split('\n')[0].strip()
+                os.close(fd)
+                raise RunError(f'bag {bag} is being written by another run'
+                               + (f' (pid {holder})' if holder else '')
+                               + ': choose another path') from None
+            # The holder before us may have removed the file after we opened it: retry on the
+            # file now at that path, so two runs never lock two different files.
+            try:
+                same = os.stat(path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+    except OSError as error:
+        raise RunError(f'cannot claim bag {bag}: {error.strerror or error} ({lock_dir})') from None
+    claim = BagClaim(bag, fd, path)
+    if bag.exists() or split_path(bag, 0).exists():
+        claim.release()
+        raise RunError(f'bag {bag} already exists (a bag is never overwritten): choose another path')
+    os.ftruncate(fd, 0)
+    os.write(fd, f'{os.getpid()}\n{bag}\n'.encode())
+    return claim
+
+
 def run_environ(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
     """Environment of the run's processes: our domain, discovery on this machine only."""
     env = dict(os.environ if base is None else base)
@@ -406,6 +506,25 @@ def _say(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
+_PR_SET_PDEATHSIG = 1
+try:
+    _LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith('linux') else None
+except OSError:  # no C library to call: children are still stopped, except after SIGKILL
+    _LIBC = None
+
+
+def _child_setup(parent: int, death_signal: int) -> None:
+    """In the child, before exec: die with the launcher, and take the default SIGINT/SIGTERM."""
+    # A shell starts `&` jobs with SIGINT ignored, and exec keeps an ignored disposition.
+    with contextlib.suppress(ValueError):  # Popen from another thread than the main one
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if _LIBC is not None:
+        _LIBC.prctl(_PR_SET_PDEATHSIG, int(death_signal), 0, 0, 0)
+    if os.getppid() != parent:
+        os.kill(os.getpid(), death_signal)  # the launcher died before prctl took hold
+
+
 class NodeProcess:
     """One node executable in its own process group, output to log files.
 
@@ -419,9 +538,15 @@ class NodeProcess:
         Environment.
     log_dir : Path
         Where ``<name>.out`` and ``<name>.err`` go.
+    keep_fds : sequence of int
+        Descriptors the process inherits (the run's domain lease and bag claim, so they are held
+        until the last process of the run is gone).
+    death_signal : int
+        What the process gets when the launcher dies, however (``PR_SET_PDEATHSIG``).
     """
 
-    def __init__(self, name: str, argv: Sequence[str], env: Mapping[str, str], log_dir: Path) -> None:
+    def __init__(self, name: str, argv: Sequence[str], env: Mapping[str, str], log_dir: Path,
+                 *, keep_fds: Sequence[int] = (), death_signal: int = signal.SIGKILL) -> None:
         self.name = name
         self.argv = list(argv)
         log_dir.mkdir(parents=True, exist_ok=True)
@@ -430,8 +555,11 @@ class NodeProcess:
         with open(self.stdout_path, 'wb') as out, open(self.stderr_path, 'wb') as err:
             # A session of its own: Ctrl-C at the terminal reaches flm only, which then stops the
             # nodes in order (the recorder last, so it can finish the bag).
-            self.popen = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=out, stderr=err,
-                                          env=dict(env), start_new_session=True)
+            parent = os.getpid()
+            self.popen = subprocess.Popen(
+                self.argv, stdin=subprocess.DEVNULL, stdout=out, stderr=err, env=dict(env),
+                start_new_session=True, pass_fds=tuple(keep_fds),
+                preexec_fn=lambda: _child_setup(parent, death_signal))
         self.stop_signals: list[str] = []
 
     @property
@@ -516,7 +644,11 @@ def stop_processes(processes: Sequence[NodeProcess], sigint_timeout: float = 10.
 # --------------------------------------------------------------------------------------------------
 
 class _GraphMonitor:
-    """Graph queries, the sim clock and the plant's pause service, on a private context."""
+    """Graph queries, the sim clock, the recorder's status and the plant's pause service.
+
+    On a private context. ``status`` is the recorder's latest :class:`RecorderStatus` (``None``
+    before the first), ``status_history`` its ``(monotonic time, messages)`` as received.
+    """
 
     def __init__(self, domain_id: int) -> None:
         import rclpy
@@ -537,17 +669,23 @@ class _GraphMonitor:
                              enable_rosout=False)
             self.executor = SingleThreadedExecutor(context=self.context)
             self.executor.add_node(self.node)
-            from diagnostic_msgs.msg import DiagnosticArray
+            from diagnostic_msgs.msg import DiagnosticStatus
+            from rclpy.qos import DurabilityPolicy
             from rosgraph_msgs.msg import Clock
 
             self.sim_ns: int | None = None
-            self.recorder_messages: list[tuple[float, int]] = []
-            self.recorded_states = 0  # the recorder's count on /flm/joint_states, last report
+            self.status: RecorderStatus | None = None
+            self.status_history: list[tuple[float, int]] = []
             # Depth 1, best effort: only the newest clock is kept, however fast the plant runs.
             latest = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                                 reliability=ReliabilityPolicy.BEST_EFFORT)
             self.node.create_subscription(Clock, '/clock', self._on_clock, latest)
-            self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 50)
+            # The recorder's status is latched: the newest one arrives however late we join.
+            latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            self.node.create_subscription(DiagnosticStatus, _system.STATUS_TOPIC, self._on_status,
+                                          latched)
             self._pause_client = None
         except BaseException:
             self.close()
@@ -556,14 +694,29 @@ class _GraphMonitor:
     def _on_clock(self, msg) -> None:
         self.sim_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
 
-    def _on_diagnostics(self, msg) -> None:
-        for status in msg.status:
-            if status.name.startswith('recorder'):
-                values = {kv.key: kv.value for kv in status.values}
-                with contextlib.suppress(KeyError, ValueError):
-                    self.recorder_messages.append((time.monotonic(), int(values['messages'])))
-                with contextlib.suppress(KeyError, ValueError):
-                    self.recorded_states = int(values['messages /flm/joint_states'])
+    def _on_status(self, msg) -> None:
+        self.status = RecorderStatus.from_values((kv.key, kv.value) for kv in msg.values)
+        self.status_history.append((time.monotonic(), self.status.messages))
+
+    @property
+    def recorded_states(self) -> int:
+        """Plant states the recorder has written (its latest status)."""
+        if self.status is None:
+            return 0
+        return self.status.topic_messages.get('/' + TOPICS['joint_states'], 0)
+
+    def node_ready(self, node: _system.RigNode) -> bool:
+        """Whether the graph shows what the system definition says ``node`` subscribes,
+        publishes and serves.
+        """
+        return (all(self.subscribed(node.name, topic) for topic in node.subscribes)
+                and all(self.publishes(node.name, topic) for topic in node.publishes)
+                and all(self.pause_ready() if service == _system.PAUSE_SERVICE
+                        else self.service_ready(service) for service in node.services))
+
+    def service_ready(self, service: str) -> bool:
+        """Whether the graph has a server of ``service``."""
+        return any(name == service for name, _ in self.node.get_service_names_and_types())
 
     def spin(self, budget: float = 0.0) -> None:
         """Handle what is ready now, for at most ``budget`` seconds (a few callbacks)."""
@@ -670,10 +823,14 @@ class RunSpec:
         return f'{self.controller}_node'
 
     @property
+    def rig(self) -> tuple[_system.RigNode, ...]:
+        """The nodes (:func:`flm_bringup.system.rig`), in start order."""
+        return _system.rig(self.controller, observer=self.observer, state_topic=self.state_topic)
+
+    @property
     def nodes(self) -> tuple[str, ...]:
         """The node executables, in start order."""
-        observer = ('observer_node',) if self.observer else ()
-        return ('recorder', 'plant_node', *observer, self.controller_node)
+        return tuple(node.executable for node in self.rig)
 
     @property
     def state_topic(self) -> str:
@@ -696,6 +853,13 @@ class RunOutcome:
     sim_time: float
     exit_codes: dict = field(default_factory=dict)
     stop_signals: dict = field(default_factory=dict)
+    #: Every file the recorder wrote, in order (``[bag]`` unless it split the recording).
+    bags: list = field(default_factory=list)
+
+    @property
+    def files(self) -> list[Path]:
+        """:attr:`bags`, or ``[bag]`` when it was not filled in."""
+        return list(self.bags) or [self.bag]
 
 
 def _ros_value(value) -> str:
@@ -710,7 +874,7 @@ def _ros_value(value) -> str:
 
 
 def _node_argv(spec: RunSpec, node: str) -> list[str]:
-    files = [config_file(f'{node}.yaml')] if node in CONFIGURED_NODES else []
+    files = [config_file(_system.NODES[node].config)]
     if spec.params_file is not None:
         files.append(Path(spec.params_file))
     overrides: dict = {}
@@ -786,19 +950,24 @@ class ProgressBar:
 
 @contextlib.contextmanager
 def terminate_as_interrupt() -> Iterator[None]:
-    """Within the block, SIGTERM raises :class:`KeyboardInterrupt` (so clean-up runs) as Ctrl-C does."""
+    """Within the block, SIGINT and SIGTERM raise :class:`KeyboardInterrupt` (so clean-up runs).
+
+    SIGINT's handler is installed explicitly: a process started in the background by a shell
+    inherits SIGINT ignored, and a run that ignored it could not be stopped as documented.
+    """
     def handler(signum, frame):
         raise KeyboardInterrupt(f'signal {signal.Signals(signum).name}')
 
     try:
-        previous = signal.signal(signal.SIGTERM, handler)
+        previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     except ValueError:  # not the main thread: leave signals alone
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, old in previous.items():
+            signal.signal(sig, old)
 
 
 @contextlib.contextmanager
@@ -841,8 +1010,9 @@ def _patient_interrupts(label: str) -> Iterator[None]:
         signal.signal(signal.SIGINT, previous)
 
 
-def _wait_until(predicate: Callable[[], bool], what: str, timeout: float, monitor: _GraphMonitor,
-                processes: Sequence[NodeProcess], logs: Path, period: float = 0.05) -> None:
+def _wait_until(predicate: Callable[[], bool], what: str | Callable[[], str], timeout: float,
+                monitor: _GraphMonitor, processes: Sequence[NodeProcess], logs: Path,
+                period: float = 0.05) -> None:
     deadline = time.monotonic() + timeout
     while True:
         monitor.spin()
@@ -850,24 +1020,21 @@ def _wait_until(predicate: Callable[[], bool], what: str, timeout: float, monito
             return
         _check_alive(processes, logs, during='at start-up')
         if time.monotonic() > deadline:
-            raise RunError(f'{what} within {timeout:g} s (logs: {logs})')
+            raise RunError(f'{what() if callable(what) else what} within {timeout:g} s (logs: {logs})')
         time.sleep(period)
 
 
-def _recorded_nodes(bag: Path) -> set[str]:
-    """Nodes whose ``flm/node_parameters`` snapshot is already in the (growing) bag."""
-    from flm_core.errors import BagError
-    from flm_tools.bag import BagReader, decode
-
-    if not bag.is_file():
-        return set()
-    nodes = set()
-    try:
-        for message in BagReader(bag).messages(lambda topic: topic.endswith('/flm/node_parameters')):
-            nodes.add(str(decode(message).node))
-    except BagError:  # nothing whole in it yet
-        pass
-    return nodes
+def _recorded_files(bag: Path, status: RecorderStatus | None) -> list[Path]:
+    """The files of the run's bag, in order: those the recorder reported, then any later split
+    file it wrote after its last report (the path was claimed, so they are its own).
+    """
+    files = [Path(path) for path in status.files] if status is not None else []
+    if files and files[0] != bag:
+        index = len(files)
+        while split_path(bag, index).is_file():
+            files.append(split_path(bag, index))
+            index += 1
+    return [path for path in files if path.is_file()]
 
 
 def _check_alive(processes: Sequence[NodeProcess], logs: Path, during: str) -> None:
@@ -918,138 +1085,137 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
     if bag.suffix != '.mcap':  # as the recorder names it
         bag = bag.with_name(bag.name + '.mcap')
     spec = dataclasses.replace(spec, bag=bag)
-    if bag.exists():
-        raise RunError(f'bag {bag} already exists (a bag is never overwritten): choose another path')
     if spec.params_file is not None:
         check_params_file(spec.params_file, spec.nodes)
-    argvs = {node: _node_argv(spec, node) for node in spec.nodes}
-    bag.parent.mkdir(parents=True, exist_ok=True)
+    rig = spec.rig
+    argvs = {node.executable: _node_argv(spec, node.executable) for node in rig}
+    try:
+        bag.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise RunError(f'cannot create the folder of bag {bag}: {error.strerror or error}') from None
     own_logs = log_dir is None
-    logs = Path(tempfile.mkdtemp(prefix='flm-run-')) if own_logs else Path(log_dir)
     ok = False
     resumed = False
     processes: list[NodeProcess] = []
     monitor = None
+    status: RecorderStatus | None = None
     started = time.monotonic()
     stop_ns = round(spec.duration * 1e9)
-    controller = spec.controller_node
-    state_topic = spec.state_topic
-    try:
-        with (acquire_domain(domain_ids_from_environ()) as lease, terminate_as_interrupt(),
-              _native_output_to_stderr()):
-            env = run_environ(lease.domain_id)
-            saved = {k: os.environ.get(k) for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE',)}
-            os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-            try:
-                monitor = _GraphMonitor(lease.domain_id)
+    with claim_bag(bag) as claim:
+        logs = Path(tempfile.mkdtemp(prefix='flm-run-')) if own_logs else Path(log_dir)
+        try:
+            with (acquire_domain(domain_ids_from_environ()) as lease, terminate_as_interrupt(),
+                  _native_output_to_stderr()):
+                env = run_environ(lease.domain_id)
+                # Every node holds the domain lease and the bag claim until it is gone.
+                keep = (lease.fd, claim.fd)
+                saved = {k: os.environ.get(k) for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE',)}
+                os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
                 try:
-                    processes.append(NodeProcess('recorder', argvs['recorder'], env, logs))
-                    _wait_until(lambda: monitor.subscribed('recorder', '/flm/joint_states'),
-                                'the recorder did not subscribe to /flm/joint_states', start_timeout,
-                                monitor, processes, logs)
-                    # The plant starts paused and re-sends its first sample when resumed, so plant
-                    # and controller can come up together once the recorder is listening.
-                    for node in spec.nodes[1:]:
-                        processes.append(NodeProcess(node, argvs[node], env, logs))
-                    _wait_until(lambda: (monitor.publishes('plant_node', '/flm/joint_states')
-                                         and monitor.pause_ready()),
-                                'plant_node did not come up', start_timeout, monitor, processes, logs)
-                    if spec.observer:
-                        # The applied voltage is published once per step, never re-sent: the
-                        # observer must be listening before the plant takes its first step.
-                        _wait_until(lambda: (
-                            monitor.subscribed('observer_node', '/flm/measured_joint_states')
-                            and monitor.subscribed('observer_node', '/flm/applied_voltage')
-                            and monitor.publishes('observer_node', '/flm/observer/joint_states')),
-                            'observer_node did not come up', start_timeout, monitor, processes, logs)
-                    _wait_until(lambda: (monitor.subscribed(controller, state_topic)
-                                         and monitor.publishes(controller, '/flm/voltage_command')),
-                                f'{controller} did not come up', start_timeout, monitor, processes, logs)
-                    # Seeing the nodes on the graph does not mean the recorder has matched their
-                    # publishers yet (on a loaded machine it can lag by seconds). The latched
-                    # parameter snapshot of a node reaches the recorder only once it has matched
-                    # that node, whose data writers were created before the snapshot's: so the
-                    # plant resumes once both snapshots are in the bag (chunks reach the file
-                    # within a second).
-                    expected = {f'/{node}' for node in spec.nodes[1:]}
-                    _wait_until(lambda: expected <= _recorded_nodes(bag),
-                                'the recorder did not receive the parameters of '
-                                f"{' and '.join(spec.nodes[1:])}", start_timeout, monitor,
-                                processes, logs, period=0.2)
-                    monitor.resume(timeout=start_timeout)
-                    resumed = True
-                    running = time.monotonic()
-                    last_ns, last_change = -1, running
-                    while True:
-                        time.sleep(0.2)
-                        monitor.spin()
-                        now = time.monotonic()
-                        sim_ns = monitor.sim_ns if monitor.sim_ns is not None else 0
-                        if progress is not None:
-                            progress(sim_ns * 1e-9, now - running)
-                        if sim_ns >= stop_ns:
-                            break
-                        _check_alive(processes, logs, during='during the run')
-                        if sim_ns != last_ns:
-                            last_ns, last_change = sim_ns, now
-                        elif now - last_change > stall_timeout:
-                            raise RunError(f'sim time stuck at {sim_ns * 1e-9:g} s for '
-                                           f'{stall_timeout:g} s (logs: {logs})')
-                    # t_0 .. t_N: every sample and the final state at stop_time.
-                    samples = round(spec.duration * _plant_rate(spec)) + 1
-                    _wait_for_recorder(monitor, processes, logs, label, states=samples)
-                    wall = time.monotonic() - started
+                    monitor = _GraphMonitor(lease.domain_id)
+                    try:
+                        recorder, others = rig[0], rig[1:]
+                        # SIGTERM when the launcher dies: the recorder then finishes the bag.
+                        processes.append(NodeProcess(recorder.executable, argvs[recorder.executable],
+                                                     env, logs, keep_fds=keep,
+                                                     death_signal=signal.SIGTERM))
+                        _wait_until(lambda: monitor.status is not None,
+                                    f'the recorder did not report on {_system.STATUS_TOPIC}',
+                                    start_timeout, monitor, processes, logs)
+                        # The plant starts paused and re-sends its first sample when resumed, so
+                        # the others can come up together once the recorder is listening.
+                        for node in others:
+                            processes.append(NodeProcess(node.executable, argvs[node.executable],
+                                                         env, logs, keep_fds=keep))
+                        for node in others:
+                            _wait_until(lambda node=node: monitor.node_ready(node),
+                                        f'{node.name} did not come up', start_timeout, monitor,
+                                        processes, logs)
+                        # Seeing the nodes on the graph does not mean the recorder has matched
+                        # their publishers (on a loaded machine it can lag by seconds): its status
+                        # says so, and the plant's clock starts only then.
+                        _wait_until(lambda: not _system.recorder_problems(rig, monitor.status),
+                                    lambda: 'the recorder did not get '
+                                    + ', '.join(_system.recorder_problems(rig, monitor.status)),
+                                    start_timeout, monitor, processes, logs)
+                        monitor.resume(timeout=start_timeout)
+                        resumed = True
+                        running = time.monotonic()
+                        last_ns, last_change = -1, running
+                        while True:
+                            time.sleep(0.2)
+                            monitor.spin()
+                            now = time.monotonic()
+                            sim_ns = monitor.sim_ns if monitor.sim_ns is not None else 0
+                            if progress is not None:
+                                progress(sim_ns * 1e-9, now - running)
+                            if sim_ns >= stop_ns:
+                                break
+                            _check_alive(processes, logs, during='during the run')
+                            if sim_ns != last_ns:
+                                last_ns, last_change = sim_ns, now
+                            elif now - last_change > stall_timeout:
+                                raise RunError(f'sim time stuck at {sim_ns * 1e-9:g} s for '
+                                               f'{stall_timeout:g} s (logs: {logs})')
+                        # t_0 .. t_N: every sample and the final state at stop_time.
+                        samples = round(spec.duration * _plant_rate(spec)) + 1
+                        _wait_for_recorder(monitor, processes, logs, label, states=samples)
+                        wall = time.monotonic() - started
+                    finally:
+                        with _patient_interrupts(label):
+                            # Recorder last: it keeps receiving until the others are gone.
+                            stop_processes(processes[1:], label=label)
+                            stop_processes(processes[:1], label=label)
+                            status = monitor.status
+                            monitor.close()
                 finally:
-                    with _patient_interrupts(label):
-                        # Recorder last: it keeps receiving until the others are gone.
-                        stop_processes(processes[1:], label=label)
-                        stop_processes(processes[:1], label=label)
-                        monitor.close()
-            finally:
-                for name, value in saved.items():
-                    if value is None:
-                        os.environ.pop(name, None)
-                    else:
-                        os.environ[name] = value
-            recorder = processes[0]
-            if recorder.returncode != 0:
-                raise RunError(f'the recorder exited with status {recorder.returncode}: '
-                               f'{recorder.failure_line()} (logs: {logs})')
-            if not bag.is_file():
-                raise RunError(f'the recorder did not write {bag} (logs: {logs})')
-            ok = True
-            return RunOutcome(spec, bag, lease.domain_id, wall, stop_ns * 1e-9,
-                              {p.name: p.returncode for p in processes},
-                              {p.name: p.stop_signals for p in processes if p.stop_signals != ['SIGINT']})
-    finally:
-        if not resumed and bag.is_file():
-            # The plant never ran: the bag holds no sample, only the start-up chatter.
-            with contextlib.suppress(OSError):
-                bag.unlink()
-        if own_logs and ok:
-            shutil.rmtree(logs, ignore_errors=True)
+                    for name, value in saved.items():
+                        if value is None:
+                            os.environ.pop(name, None)
+                        else:
+                            os.environ[name] = value
+                files = _recorded_files(bag, status)
+                recorder = processes[0]
+                if recorder.returncode != 0:
+                    raise RunError(f'the recorder exited with status {recorder.returncode}: '
+                                   f'{recorder.failure_line()} (logs: {logs})')
+                if not files:
+                    raise RunError(f'the recorder did not write {bag} (logs: {logs})')
+                ok = True
+                return RunOutcome(spec, files[0] if len(files) == 1 else bag, lease.domain_id,
+                                  wall, stop_ns * 1e-9, {p.name: p.returncode for p in processes},
+                                  {p.name: p.stop_signals for p in processes
+                                   if p.stop_signals != ['SIGINT']}, files)
+        finally:
+            if not resumed:
+                # The plant never ran: the files hold no sample, only the start-up chatter.
+                # Only what our own recorder reported is removed (the path was claimed).
+                for path in _recorded_files(bag, status if status is not None else
+                                            (monitor.status if monitor is not None else None)):
+                    with contextlib.suppress(OSError):
+                        path.unlink()
+            if own_logs and ok:
+                shutil.rmtree(logs, ignore_errors=True)
 
 
 def _wait_for_recorder(monitor: _GraphMonitor, processes: Sequence[NodeProcess], logs: Path,
                        label: str, timeout: float = 15.0, states: int = 0) -> None:
-    """Wait until the recorder has written what it received: its message count stops climbing.
+    """Wait until the recorder has written what it received: its status shows every plant state
+    and its message count has stopped climbing.
 
     After the plant's last sample only ``/diagnostics`` and ``/rosout`` (a few messages a second)
-    are still published, so two consecutive recorder reports (1 s apart) differing by fewer than
-    :data:`_SETTLED_MESSAGES` mean its queues are empty. A settled count is not enough when the
-    recorder reports fewer than ``states`` messages on ``/flm/joint_states``: a reliable sample
-    lost on the way is re-sent only at the writer's next heartbeat (seconds later), so the wait
-    goes on, as long as ``timeout`` allows, before the plant is stopped and its history lost.
+    are still published, so a count that grew by fewer than :data:`_SETTLED_MESSAGES` over the
+    last second means its queues are empty. A settled count is not enough when the recorder
+    holds fewer than ``states`` messages on ``/flm/joint_states``: a reliable sample lost on the
+    way is re-sent only at the writer's next heartbeat (seconds later), so the wait goes on, as
+    long as ``timeout`` allows, before the plant is stopped and its history lost.
     """
     start = time.monotonic()
-    monitor.recorder_messages.clear()
     while time.monotonic() - start < timeout:
         time.sleep(0.1)
         monitor.spin()
         _check_alive(processes, logs, during='at the end of the run')
-        reports = monitor.recorder_messages
-        if (len(reports) >= 2 and reports[-1][1] - reports[-2][1] < _SETTLED_MESSAGES
-                and monitor.recorded_states >= states):
+        if monitor.recorded_states >= states and _settled(monitor.status_history):
             return
     if monitor.recorded_states < states:
         _say(f'{label}: the recorder holds {monitor.recorded_states} of the {states} plant states '
@@ -1057,6 +1223,30 @@ def _wait_for_recorder(monitor: _GraphMonitor, processes: Sequence[NodeProcess],
     else:
         _say(f'{label}: the recorder was still receiving {timeout:g} s after the run ended; '
              'stopping it')
+
+
+def _settled(history: Sequence[tuple[float, int]], window: float = 1.0) -> bool:
+    """Whether the recorder's message count grew by fewer than :data:`_SETTLED_MESSAGES` over the
+    last ``window`` seconds (reports come every 0.2 s while it changes, none when it does not).
+    """
+    if not history:
+        return False
+    now = time.monotonic()
+    last_time, last_count = history[-1]
+    if now - last_time >= window:
+        return True  # no report for a second: nothing written
+    before = [count for when, count in history if when <= now - window]
+    return bool(before) and last_count - before[-1] < _SETTLED_MESSAGES
+
+
+def analyze_outcome(outcome: RunOutcome):
+    """The analysis of a run's bag: :func:`flm_tools.analysis.analyze_bag` of every file it wrote,
+    in order, as one run.
+    """
+    from flm_tools.analysis import analyze_bag
+
+    files = outcome.files
+    return analyze_bag(files[0] if len(files) == 1 else files)
 
 
 def _plant_rate(spec: RunSpec) -> float:
@@ -1104,6 +1294,23 @@ def sample_problems(record, duration: float) -> str:
 #: The plant's watchdog (wall s) in ``flm table --ros``: a batch run must not depend on the
 #: machine's load, and a controller that died is seen as a process exit anyway.
 TABLE_COMMAND_TIMEOUT = 10.0
+
+
+def _watchdog_used(records) -> str:
+    """The plant's ``command_timeout`` as the bags recorded it (``'10 s'``), for the report."""
+    values = sorted({float(record.parameters.get('/plant_node', {}).get('command_timeout',
+                                                                          TABLE_COMMAND_TIMEOUT))
+                     for record in records})
+    return ' / '.join(f'{value:g} s' for value in values) or f'{TABLE_COMMAND_TIMEOUT:g} s'
+
+
+def _configured_watchdog() -> str:
+    """``command_timeout`` of the installed config/plant_node.yaml (``'2 s'``), for the report."""
+    try:
+        value = load_params_file(config_file('plant_node.yaml'))['plant_node']['command_timeout']
+    except (RunError, KeyError):
+        return "the node's default"
+    return f'{float(value):g} s'
 
 
 def prepare_out_dir(out: str | os.PathLike[str]) -> Path | None:
@@ -1174,8 +1381,6 @@ def _run_cases(cases: Sequence[_Case], out: Path, duration: float, bar: Progress
     tuple
         The :class:`RunOutcome` and the :class:`~flm_tools.analysis.RunRecord` of each case.
     """
-    from flm_tools.analysis import analyze_bag
-
     outcomes: list[RunOutcome] = []
     records = []
     current: Path | None = None
@@ -1188,7 +1393,7 @@ def _run_cases(cases: Sequence[_Case], out: Path, duration: float, bar: Progress
                     case.spec(current),
                     progress=lambda sim, wall, label=case.label: bar.update(label, sim, duration, wall),
                     log_dir=logs, label='flm table')
-                record = analyze_bag(outcome.bag)
+                record = analyze_outcome(outcome)
                 problems = _bag_problems(record, outcome.bag, duration, case.check)
                 if not problems:
                     break
@@ -1336,8 +1541,8 @@ def ros_table(out: str | os.PathLike[str], duration: float, *, params_file: Path
         'Each case ran as three processes (recorder, plant_node, and csmc_node or ismc_node) on a '
         'ROS domain of its own, the plant in lockstep: it steps from t_k only once the controller '
         'has answered the state stamped t_k, so the run does not depend on the machine\'s load '
-        f'(its watchdog, command_timeout, was set to {TABLE_COMMAND_TIMEOUT:g} s for this batch '
-        'run instead of the rig\'s 0.5 s).',
+        f'(its watchdog, command_timeout, was {_watchdog_used(records)} for this batch run; '
+        f'config/plant_node.yaml sets {_configured_watchdog()}).',
         'Numbers and figures come from the bags alone (flm analyze gives the same): one sample '
         'per header stamp of flm/joint_states, t_k < duration.',
     ]

@@ -24,6 +24,14 @@ What a kill can lose
     middleware had received but the node had not yet taken; the file stays readable (see
     :class:`flm_tools.bag.BagReader`). SIGINT and SIGTERM finish the file (summary, footer).
 
+Status
+    A latched ``diagnostic_msgs/DiagnosticStatus`` on ``flm/recorder/status``
+    (:mod:`flm_tools.recorder_status`): the bag's files, the nodes whose parameter snapshot it
+    holds, per topic the publishers matched now and the messages written. Published at once when
+    a publisher is matched or lost or a snapshot arrives, every 0.2 s while the counts change, and
+    when the bag is closed; ``flm run`` waits on it (never on the file) before it resumes the
+    plant. It is not recorded.
+
 Drops
     Lost-message events of the middleware and gaps in the header stamps of ``flm/joint_states``
     (a stamp step larger than 1.5 times the smallest step seen counts the missing samples) are
@@ -64,6 +72,7 @@ from flm_core.errors import BagError, FlmUsageError
 from flm_ros_common.interface import NAMESPACE, TOPICS
 from flm_ros_common.ros_parameters import NODE_PARAMETERS_QOS
 from flm_tools.bag import BagWriter, qos_profile_dict, stamp_from_cdr
+from flm_tools.recorder_status import STATUS_TOPIC, RecorderStatus, split_path
 
 __all__ = ['Recorder', 'RecorderStats', 'default_bag_path', 'split_path', 'publish_configuration',
            'main']
@@ -79,6 +88,12 @@ GAP_TOPIC = TOPICS['joint_states']
 _DRAIN_LIMIT = 5000
 #: ... this many from each topic in turn.
 _DRAIN_BATCH = 100
+#: Period (s, wall) of the status while its counts change.
+_STATUS_PERIOD = 0.2
+#: The status is latched: reliable, transient local, the newest only.
+STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Pause of the spin loop of ``main`` between wake-ups (s): batches ~2 ms of traffic per wake-up.
 _BATCH_PERIOD = 0.002
 
@@ -104,11 +119,6 @@ def default_bag_path(directory: str | Path = 'bags', now: datetime | None = None
         n += 1
         path = Path(f'{base}_{n}.mcap')
     return path
-
-
-def split_path(path: Path, index: int) -> Path:
-    """File ``index`` of a split bag: ``run.mcap`` -> ``run_0.mcap``, ``run_1.mcap``, ..."""
-    return path.with_name(f'{path.stem}_{index}{path.suffix}')
 
 
 @dataclass
@@ -236,6 +246,9 @@ class Recorder(Node):
         self._flm_prefix = f'{prefix}{NAMESPACE}/'
         self._gap_topic = prefix + GAP_TOPIC
         self._node_parameters_topic = prefix + TOPICS['node_parameters']
+        self._status_topic = prefix + STATUS_TOPIC
+        self._status_pub = self.create_publisher(DiagnosticStatus, self._status_topic, STATUS_QOS)
+        self._status_sent: tuple | None = None
         self._open_file()
         self._subscribe_known()
         self._discovery_timer = self.create_timer(self._config['discovery_period'], self._discover)
@@ -243,9 +256,11 @@ class Recorder(Node):
                                               self._flush_if_due)
         self._diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._diagnostics_timer = self.create_timer(1.0, self._publish_diagnostics)
+        self._status_timer = self.create_timer(_STATUS_PERIOD, self._publish_status_if_changed)
         # Like every flm node, its configuration goes out latched (and so into its own bag).
         publish_configuration(self)
         self._discover()
+        self.publish_status()
         self.get_logger().info(f'recording to {self.bag_path}')
 
     # -- configuration
@@ -359,6 +374,7 @@ class Recorder(Node):
             return
         self._closing = True
         self._close_file()
+        self.publish_status()
 
     def destroy_node(self) -> None:
         """Close the bag, then destroy the node."""
@@ -370,6 +386,8 @@ class Recorder(Node):
     def _wanted(self, topic: str) -> bool:
         if topic in EXTRA_TOPICS or topic == self._node_parameters_topic:
             return True
+        if topic == self._status_topic:
+            return False  # our own report, not part of the run
         if self._config['topics']:
             return topic in self._config['topics']
         return topic.startswith(self._flm_prefix)
@@ -416,9 +434,12 @@ class Recorder(Node):
             self.get_logger().warning(f'{status.total_count_change} messages lost on '
                                       f'{entry.topic} (middleware report)')
 
+        def on_matched(status, entry=entry):
+            self.publish_status()
+
         entry.subscription = self.create_subscription(
             msg_type, topic, on_message, qos, raw=True,
-            event_callbacks=SubscriptionEventCallbacks(message_lost=on_lost))
+            event_callbacks=SubscriptionEventCallbacks(message_lost=on_lost, matched=on_matched))
         self._subscribed.append(entry)
         self.get_logger().info(f'recording {topic} [{type_name}]')
 
@@ -538,7 +559,10 @@ class Recorder(Node):
             node = data[16:16 + length].rstrip(b'\0').decode('utf-8')
         except UnicodeDecodeError:
             return
+        new = node not in self._last_parameters
         self._last_parameters[node] = (bytes(data), publish_time)
+        if new:
+            self.publish_status()
 
     def _flush(self) -> None:
         writer = self._writer
@@ -570,6 +594,39 @@ class Recorder(Node):
         values.update({f'messages {e.topic}': e.count for e in self._subscribed})
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         return status
+
+    def status(self) -> RecorderStatus:
+        """What the recorder holds now (:mod:`flm_tools.recorder_status`)."""
+        publishers = {}
+        for entry in self._subscribed:
+            try:
+                publishers[entry.topic] = entry.subscription.get_publisher_count()
+            except Exception:  # the context is going away
+                publishers[entry.topic] = 0
+        closed = self._writer is None or self._writer.closed
+        return RecorderStatus(
+            state='closed' if closed else 'recording', bag=str(self.bag_path),
+            files=list(self.bag_paths), parameters=frozenset(self._last_parameters),
+            messages=self.stats.messages, publishers=publishers,
+            topic_messages={e.topic: e.count for e in self._subscribed})
+
+    def publish_status(self) -> None:
+        """Publish :meth:`status` on ``flm/recorder/status`` (latched)."""
+        status = self.status()
+        values = status.to_values()
+        self._status_sent = tuple(values)
+        message = DiagnosticStatus(
+            level=DiagnosticStatus.OK, name=self.get_fully_qualified_name(),
+            hardware_id=status.bag, message=status.state,
+            values=[KeyValue(key=k, value=v) for k, v in values])
+        try:
+            self._status_pub.publish(message)
+        except Exception:  # the context is shut down: nobody to tell
+            pass
+
+    def _publish_status_if_changed(self) -> None:
+        if tuple(self.status().to_values()) != self._status_sent:
+            self.publish_status()
 
     def _publish_diagnostics(self) -> None:
         array = DiagnosticArray(status=[self.diagnostic_status()])

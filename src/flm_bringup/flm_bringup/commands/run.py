@@ -40,11 +40,13 @@ def default_bag(controller: str, disturbance: bool, now: datetime | None = None)
     return Path('runs') / f"run_{controller}{'_disturbance' if disturbance else ''}_{stamp}.mcap"
 
 
-def analyze(bag: Path):
-    """The bag's run as a result object (:mod:`flm_tools.analysis`)."""
-    from flm_tools.analysis import analyze_bag
+def analyze(outcome):
+    """The run's bag (every file of a split one, in order) as a result object
+    (:mod:`flm_tools.analysis`).
+    """
+    from flm_bringup.launcher import analyze_outcome
 
-    return analyze_bag(bag)
+    return analyze_outcome(outcome)
 
 
 def print_result(result, outcome, as_json: bool, stream=None) -> None:
@@ -101,7 +103,7 @@ def run(args) -> int:
                  + (f', partial bag kept: {bag}' if bag.exists() else ''))
         raise
     bar.done(f'flm run: {spec.duration:g} s of sim in {outcome.wall_time:.1f} s wall; bag {bag}')
-    result = analyze(bag)
+    result = analyze(outcome)
     problems = sample_problems(result, spec.duration)
     if problems:
         print(f'flm run: warning: the bag {problems}', file=sys.stderr)

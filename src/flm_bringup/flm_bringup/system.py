@@ -1,0 +1,228 @@
+"""The flm rig, defined once: which nodes make it, their packages and config files, the start
+order and what "ready" means.
+
+``launch/flm.launch.py`` builds its ``LaunchDescription`` from :func:`rig`, and ``flm run`` /
+``flm table --ros`` / ``flm table --extended --ros`` (:mod:`flm_bringup.launcher`) build their
+processes from it; neither repeats what is written here.
+
+A rig, in start order
+    1. ``recorder`` (package ``flm_bringup``, optional in the launch file: ``record:=false``);
+    2. ``plant_node`` (``flm_plant``);
+    3. ``observer_node`` (``flm_controller``), only when the controller feeds back the estimate;
+    4. the controller, ``<law>_node`` for a law of :data:`CONTROLLERS` (``flm_controller``).
+
+Each node reads ``share/flm_bringup/config/<executable>.yaml`` (:func:`config_path`, found with
+``ament_index_python``), then the run's parameter file, then the run's own overrides.
+
+Ready
+    The recorder is ready once its latched status (:data:`STATUS_TOPIC`,
+    :mod:`flm_tools.recorder_status`) is on the graph. Every other node is ready once the graph
+    shows what :attr:`RigNode.subscribes`, :attr:`RigNode.publishes` and :attr:`RigNode.services`
+    list. The plant starts paused (``start_paused``) and is resumed through :data:`PAUSE_SERVICE`
+    only when, besides, the recorder's status says it holds the parameter snapshot of every other
+    node of the rig and has matched a publisher on every per-sample topic they publish
+    (:func:`recorder_problems`): so no sample is sent before the bag can hold it, in lockstep as
+    in realtime.
+
+Required
+    Every node of a rig is required: one that exits ends the run (the launch file's
+    ``OnProcessExit`` handlers emit ``Shutdown``; ``flm run`` stops the others and fails).
+
+No rclpy here: the launch file and the offline commands import this module.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from flm_core.errors import FlmUsageError
+from flm_ros_common.interface import TOPICS
+from flm_tools.recorder_status import STATUS_TOPIC as RELATIVE_STATUS_TOPIC
+from flm_tools.recorder_status import RecorderStatus
+
+__all__ = [
+    'BRINGUP_PACKAGE',
+    'CONTROLLERS',
+    'PAUSE_SERVICE',
+    'STATUS_TOPIC',
+    'RigNode',
+    'NODES',
+    'rig',
+    'config_path',
+    'recorder_problems',
+]
+
+#: The package whose share directory holds ``config/`` and ``launch/``.
+BRINGUP_PACKAGE = 'flm_bringup'
+#: The sliding-mode laws, each a ``<law>_node`` executable of flm_controller.
+CONTROLLERS = ('ismc', 'csmc', 'dcsmc', 'dismc')
+#: The plant's pause service (``std_srvs/SetBool``): ``false`` resumes it.
+PAUSE_SERVICE = '/flm/pause'
+#: The recorder's latched status (``diagnostic_msgs/DiagnosticStatus``).
+STATUS_TOPIC = '/' + RELATIVE_STATUS_TOPIC
+
+
+def _absolute(*roles: str) -> tuple[str, ...]:
+    return tuple('/' + TOPICS[role] for role in roles)
+
+
+@dataclass(frozen=True)
+class RigNode:
+    """One node of the rig.
+
+    Attributes
+    ----------
+    executable : str
+        Executable, node name and config file stem.
+    package : str
+        Ament package that installs the executable (``ros2 run <package> <executable>``).
+    module : str
+        Python module whose ``main`` the executable runs.
+    role : {'recorder', 'plant', 'observer', 'controller'}
+    publishes : tuple of str
+        Per-sample topics (absolute) it publishes: the recorder must have matched each before
+        the plant is resumed; the graph must show them for the node to be ready.
+    subscribes : tuple of str
+        Topics (absolute) the graph must show it subscribed to for it to be ready.
+    services : tuple of str
+        Services it must offer to be ready.
+    """
+
+    executable: str
+    package: str
+    module: str
+    role: str
+    publishes: tuple[str, ...] = ()
+    subscribes: tuple[str, ...] = ()
+    services: tuple[str, ...] = ()
+
+    @property
+    def name(self) -> str:
+        """The node's name (no namespace): the executable's."""
+        return self.executable
+
+    @property
+    def full_name(self) -> str:
+        """The node's fully qualified name, as its parameter snapshot carries it."""
+        return '/' + self.executable
+
+    @property
+    def config(self) -> str:
+        """Its file of ``share/flm_bringup/config``."""
+        return f'{self.executable}.yaml'
+
+
+def _controller(law: str) -> RigNode:
+    return RigNode(f'{law}_node', 'flm_controller', f'flm_controller.{law}_node', 'controller',
+                   publishes=_absolute('voltage_command', 'reference', 'controller_state'))
+
+
+#: Every node a rig can have, by executable.
+NODES: dict[str, RigNode] = {
+    'recorder': RigNode('recorder', BRINGUP_PACKAGE, 'flm_tools.recorder', 'recorder'),
+    'plant_node': RigNode('plant_node', 'flm_plant', 'flm_plant.plant_node', 'plant',
+                          publishes=('/clock', *_absolute('joint_states', 'measured',
+                                                          'applied_voltage')),
+                          services=(PAUSE_SERVICE,)),
+    'observer_node': RigNode('observer_node', 'flm_controller', 'flm_controller.observer_node',
+                             'observer',
+                             publishes=_absolute('observer_state', 'observer_internals'),
+                             # the applied voltage is published once per step, never re-sent
+                             subscribes=_absolute('measured', 'applied_voltage')),
+    **{f'{law}_node': _controller(law) for law in CONTROLLERS},
+}
+
+
+def rig(controller: str = 'ismc', *, observer: bool = False, record: bool = True,
+        state_topic: str | None = None) -> tuple[RigNode, ...]:
+    """The nodes of one rig, in start order.
+
+    Parameters
+    ----------
+    controller : str
+        A law of :data:`CONTROLLERS`.
+    observer : bool
+        Put ``observer_node`` between plant and controller (the controller then feeds back
+        ``flm/observer/joint_states``).
+    record : bool
+        Include the recorder (first).
+    state_topic : str, optional
+        The controller's feedback topic (absolute) when it is neither default.
+
+    Returns
+    -------
+    tuple of RigNode
+
+    Raises
+    ------
+    FlmUsageError
+        For an unknown controller.
+    """
+    if controller not in CONTROLLERS:
+        raise FlmUsageError(f'unknown controller {controller!r}; known: {", ".join(CONTROLLERS)}')
+    feedback = state_topic or ('/' + TOPICS['observer_state'] if observer
+                               else '/' + TOPICS['joint_states'])
+    law = NODES[f'{controller}_node']
+    law = RigNode(law.executable, law.package, law.module, law.role, law.publishes,
+                  subscribes=(feedback,))
+    nodes = [NODES['recorder']] if record else []
+    nodes.append(NODES['plant_node'])
+    if observer:
+        nodes.append(NODES['observer_node'])
+    nodes.append(law)
+    return tuple(nodes)
+
+
+def config_path(node: RigNode | str) -> Path:
+    """``share/flm_bringup/config/<file>`` of the installed package.
+
+    Parameters
+    ----------
+    node : RigNode or str
+        A node (its :attr:`RigNode.config`) or a file name.
+
+    Raises
+    ------
+    FlmUsageError
+        If flm_bringup is not installed or the file is not in its share directory.
+    """
+    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
+    name = node.config if isinstance(node, RigNode) else str(node)
+    try:
+        share = Path(get_package_share_directory(BRINGUP_PACKAGE))
+    except PackageNotFoundError:
+        raise FlmUsageError(f'package {BRINGUP_PACKAGE} is not in the ament index (AMENT_PREFIX_PATH): '
+                            'install it (make venv, or colcon build and source it)') from None
+    path = share / 'config' / name
+    if not path.is_file():
+        raise FlmUsageError(f'config file {name!r} is not in {share / "config"}: reinstall '
+                            f'{BRINGUP_PACKAGE} (make venv)')
+    return path
+
+
+def recorder_problems(nodes: tuple[RigNode, ...], status: RecorderStatus | None) -> list[str]:
+    """What the recorder still lacks before the plant may be resumed (empty: ready).
+
+    Parameters
+    ----------
+    nodes : tuple of RigNode
+        The rig (:func:`rig`).
+    status : RecorderStatus or None
+        The recorder's latest status, ``None`` before the first.
+
+    Returns
+    -------
+    list of str
+        One phrase per missing item: a node whose parameter snapshot it does not hold, a
+        per-sample topic on which it has matched no publisher.
+    """
+    if status is None:
+        return ['no status from the recorder']
+    others = [node for node in nodes if node.role != 'recorder']
+    problems = [f'the parameters of {node.name}' for node in others
+                if node.full_name not in status.parameters]
+    problems += [f'a publisher on {topic}' for node in others for topic in node.publishes
+                 if status.publishers.get(topic, 0) < 1]
+    return problems
