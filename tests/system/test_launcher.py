@@ -305,13 +305,13 @@ def test_observer_run_argv(tmp_path, monkeypatch):
                      'disturbance.enabled:=true', 'amplifier.voltage_limit:=10.0'):
         assert expected in given
     assert len(given) == 4 + len(parameters['plant_node'])
-    # No config file ships for these nodes: defaults plus the row's values.
+    # Every node reads its config file, then the row's values.
     observer = orch._node_argv(spec, 'observer_node')
-    assert files(observer) == []
+    assert files(observer) == [str(orch.config_file('observer_node.yaml'))]
     assert 'observer.type:=kalman' in overrides(observer)
     assert 'observer.process_noise:=[0.001, 0.001]' in overrides(observer)
     controller = orch._node_argv(spec, 'dismc_node')
-    assert files(controller) == []
+    assert files(controller) == [str(orch.config_file('dismc_node.yaml'))]
     assert overrides(controller)[0] == 'state_topic:=flm/observer/joint_states'
     assert 'lambda:=10.0' in overrides(controller) and 'switching:=boundary_layer' in overrides(controller)
     # Without an observer the controller reads the true state; csmc still gets its config file.
@@ -367,17 +367,18 @@ def test_observer_problems_come_from_its_last_report(tmp_path):
 
 
 class _FakeMonitor:
-    """Recorder reports as the graph monitor collects them: a settled count, states arriving late."""
+    """Recorder statuses as the graph monitor collects them: a settled count, states arriving late."""
 
     def __init__(self, states_by_spin):
-        self.recorder_messages = []
+        # An old report: the count has not grown over the last second (settled).
+        self.status_history = [(time.monotonic() - 2.0, 6000)]
         self.recorded_states = 0
         self._states = list(states_by_spin)
         self.spins = 0
 
     def spin(self):
         self.spins += 1
-        self.recorder_messages.append((time.monotonic(), 6000 + self.spins))  # settled: +1 a report
+        self.status_history.append((time.monotonic(), 6000 + self.spins))  # settled: +1 a report
         if self._states:
             self.recorded_states = self._states.pop(0)
 

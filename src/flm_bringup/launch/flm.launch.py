@@ -5,24 +5,41 @@
     ros2 launch flm_bringup flm.launch.py params_file:=my_gains.yaml record:=false
     ros2 launch flm_bringup flm.launch.py --show-args
 
-Each node reads its own file from ``share/flm_bringup/config`` (``plant_node.yaml``,
+The nodes, their packages and config files and their order come from the system definition,
+:mod:`flm_bringup.system` (``flm run`` starts its processes from the same definition). Each node
+reads its own file from ``share/flm_bringup/config`` (``plant_node.yaml``,
 ``<controller>_node.yaml``, ``recorder.yaml``: the paper's settings), then ``params_file`` (one
 YAML with a ``node_name: ros__parameters:`` section per node to override, or ``/**`` for all), then
-the launch arguments. ``flm run`` starts the same three processes without ``ros2 launch``.
+the launch arguments.
+
+Every node is required: when one exits (a refused parameter, a bag that exists, a crash) the
+launch is shut down with the reason printed, so a rig never runs on without its recorder or with
+half its nodes.
 
 The nodes start together. In lockstep the plant holds t = 0, re-sending its first sample, until
 the controller answers, so the start-up order does not change the run; the recorder, though, may
-join after the first samples were sent. ``flm run`` starts the recorder first and waits for it.
+join after the first samples were sent. ``flm run`` starts the plant paused and resumes it only
+once the recorder's status says it is ready (the definition's "ready").
 """
 
 import os
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import (
+    DeclareLaunchArgument,
+    EmitEvent,
+    LogInfo,
+    OpaqueFunction,
+    RegisterEventHandler,
+)
 from launch.conditions import IfCondition
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
+
+from flm_bringup.system import rig
 
 #: name -> (default, description, choices or None). A plain literal: tests read it from the AST.
 ARGUMENTS = {
@@ -46,6 +63,18 @@ def _config(name):
     return PathJoinSubstitution([FindPackageShare('flm_bringup'), 'config', name])
 
 
+def _required(action, name):
+    """End the launch, saying why, when the node of ``action`` exits (unless it is ending anyway)."""
+    def on_exit(event, context):
+        if context.is_shutdown:
+            return None
+        reason = f'{name} exited with status {event.returncode}: the rig needs every node'
+        return [LogInfo(msg=f'flm.launch.py: {reason}; shutting down'),
+                EmitEvent(event=Shutdown(reason=reason))]
+
+    return RegisterEventHandler(OnProcessExit(target_action=action, on_exit=on_exit))
+
+
 def _nodes(context):
     # An empty string is not a valid parameter value or file for launch_ros, so the optional
     # params_file and bag are resolved here and left out when empty.
@@ -58,25 +87,22 @@ def _nodes(context):
         if not os.path.isfile(params_file):
             raise RuntimeError(f'params_file:={params_file} is not a file')
         extra = [params_file]
-    recorder_overrides = [{'bag': os.path.abspath(os.path.expanduser(bag))}] if bag else []
-    return [
-        Node(
-            package='flm_plant', executable='plant_node', name='plant_node', output='screen',
-            parameters=[_config('plant_node.yaml'), *extra,
-                        {'mode': LaunchConfiguration('mode'),
-                         'disturbance.enabled': LaunchConfiguration('disturbance')}],
-        ),
-        Node(
-            package='flm_controller', executable=f'{controller}_node', name=f'{controller}_node',
-            output='screen',
-            parameters=[_config(f'{controller}_node.yaml'), *extra],
-        ),
-        Node(
-            package='flm_bringup', executable='recorder', name='recorder', output='screen',
-            condition=IfCondition(LaunchConfiguration('record')),
-            parameters=[_config('recorder.yaml'), *extra, *recorder_overrides],
-        ),
-    ]
+    # What the launch arguments set, by role, after the files.
+    overrides = {
+        'plant': [{'mode': LaunchConfiguration('mode'),
+                   'disturbance.enabled': LaunchConfiguration('disturbance')}],
+        'recorder': [{'bag': os.path.abspath(os.path.expanduser(bag))}] if bag else [],
+    }
+    actions = []
+    for node in rig(controller):
+        action = Node(
+            package=node.package, executable=node.executable, name=node.name, output='screen',
+            parameters=[_config(node.config), *extra, *overrides.get(node.role, [])],
+            condition=(IfCondition(LaunchConfiguration('record')) if node.role == 'recorder'
+                       else None),
+        )
+        actions += [action, _required(action, node.name)]
+    return actions
 
 
 def generate_launch_description():
