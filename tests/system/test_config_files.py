@@ -19,7 +19,8 @@ from flm_core.errors import FlmParameterError
 
 CONFIG = Path(__file__).resolve().parents[2] / 'src' / 'flm_bringup' / 'config'
 FILES = {'plant_node': 'plant_node.yaml', 'ismc_node': 'ismc_node.yaml', 'csmc_node': 'csmc_node.yaml',
-         'recorder': 'recorder.yaml'}
+         'dcsmc_node': 'dcsmc_node.yaml', 'dismc_node': 'dismc_node.yaml',
+         'observer_node': 'observer_node.yaml', 'recorder': 'recorder.yaml'}
 #: Declared by rclpy on every node.
 RCLPY = {'use_sim_time': False, 'start_type_description_service': True}
 
@@ -43,6 +44,9 @@ def _node_specs(node):
     if node == 'csmc_node':
         from flm_controller.csmc_node import CsmcNode
         return {s.name: s for s in CsmcNode.parameter_specs()}
+    if node in ('dcsmc_node', 'dismc_node', 'observer_node'):
+        from flm_bringup.launcher import node_parameter_specs
+        return node_parameter_specs(node)
     from flm_tools.recorder import PARAMETERS
     return dict(PARAMETERS)
 
@@ -99,7 +103,8 @@ def test_every_key_is_declared_with_a_valid_value(node):
 DELIBERATE = {'plant_node': {'command_timeout'}}
 
 
-@pytest.mark.parametrize('node', ['plant_node', 'ismc_node', 'csmc_node'])
+@pytest.mark.parametrize('node', ['plant_node', 'ismc_node', 'csmc_node', 'dcsmc_node', 'dismc_node',
+                                  'observer_node'])
 def test_files_hold_the_defaults_so_they_document_the_paper_runs(node):
     """The paper's settings are the defaults; the files must not drift from them."""
     specs = _node_specs(node)
@@ -149,6 +154,15 @@ def test_the_node_started_on_its_file_has_every_value(node, ros_domain, tmp_path
         elif node == 'csmc_node':
             from flm_controller.csmc_node import CsmcNode
             instance = CsmcNode(context=context)
+        elif node == 'dcsmc_node':
+            from flm_controller.dcsmc_node import DcsmcNode
+            instance = DcsmcNode(context=context)
+        elif node == 'dismc_node':
+            from flm_controller.dismc_node import DismcNode
+            instance = DismcNode(context=context)
+        elif node == 'observer_node':
+            from flm_controller.observer_node import ObserverNode
+            instance = ObserverNode(context=context)
         else:
             from flm_tools.recorder import Recorder
             instance = Recorder(context=context, bag=str(tmp_path / 'config.mcap'))
@@ -160,3 +174,13 @@ def test_the_node_started_on_its_file_has_every_value(node, ros_domain, tmp_path
                 assert actual == value, f'{node} {name}: {actual!r} != {value!r}'
         finally:
             instance.destroy_node()
+
+
+def test_plant_file_says_which_value_is_not_the_default():
+    """Issue 13 item 11: the header must not claim every value is the default."""
+    text = (CONFIG / 'plant_node.yaml').read_text()
+    header = text.split('\nplant_node:')[0]
+    assert 'except\n# command_timeout: 2.0 s here' in header
+    assert "default of 0.5 s" in header
+    specs = _node_specs('plant_node')
+    assert specs['command_timeout'].default == 0.5 and _load('plant_node')['command_timeout'] == 2.0

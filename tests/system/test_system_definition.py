@@ -1,0 +1,236 @@
+"""The system definition, the recorder's status, bag claims and process ownership, without ROS.
+
+Layer 1 of issue 12 item 3 and issue 13 items 1 and 2: what a rig is (nodes, packages, config
+files, order, readiness), the status the launcher waits on, the bag claim two runs contend for, and
+the locks and death signal every node process inherits from the launcher.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from flm_bringup import domains, system
+from flm_bringup import launcher as orch
+from flm_tools.recorder_status import RecorderStatus, split_path
+
+CONFIG = Path(__file__).resolve().parents[2] / 'src' / 'flm_bringup' / 'config'
+
+
+# -- the rig ---------------------------------------------------------------------------------------
+
+def test_a_rig_in_start_order():
+    assert [n.executable for n in system.rig('ismc')] == ['recorder', 'plant_node', 'ismc_node']
+    assert [n.executable for n in system.rig('dismc', observer=True)] == [
+        'recorder', 'plant_node', 'observer_node', 'dismc_node']
+    assert [n.executable for n in system.rig('csmc', record=False)] == ['plant_node', 'csmc_node']
+    packages = {n.executable: n.package for n in system.rig('dcsmc', observer=True)}
+    assert packages == {'recorder': 'flm_bringup', 'plant_node': 'flm_plant',
+                        'observer_node': 'flm_controller', 'dcsmc_node': 'flm_controller'}
+    with pytest.raises(orch.FlmUsageError, match="unknown controller 'pid'"):
+        system.rig('pid')
+
+
+def test_the_controller_feeds_back_what_the_rig_says():
+    assert system.rig('ismc')[-1].subscribes == ('/flm/joint_states',)
+    assert system.rig('ismc', observer=True)[-1].subscribes == ('/flm/observer/joint_states',)
+    plant = system.NODES['plant_node']
+    assert plant.services == (system.PAUSE_SERVICE,)
+    assert set(plant.publishes) == {'/clock', '/flm/joint_states', '/flm/measured_joint_states',
+                                    '/flm/applied_voltage'}
+
+
+@pytest.mark.parametrize('node', sorted(system.NODES))
+def test_every_node_has_its_config_file(node):
+    rig_node = system.NODES[node]
+    assert (CONFIG / rig_node.config).is_file()
+    # found through the ament index, in the installed share directory
+    installed = system.config_path(rig_node)
+    assert installed.parts[-3:] == ('flm_bringup', 'config', f'{node}.yaml')
+    assert installed.read_text() == (CONFIG / rig_node.config).read_text(), 'make venv reinstalls'
+
+
+def test_the_launcher_has_no_second_copy_of_the_rig():
+    assert orch.NODE_PACKAGES == {n.executable: (n.package, n.module) for n in system.NODES.values()}
+    spec = orch.RunSpec('dismc', 1.0, Path('x.mcap'), observer=True)
+    assert spec.nodes == tuple(n.executable for n in system.rig('dismc', observer=True))
+    source = Path(orch.__file__).read_text()
+    assert 'CONFIGURED_NODES' not in source and "'flm_plant.plant_node')" not in source
+
+
+# -- readiness from the recorder's status ------------------------------------------------------------
+
+def _status(**changes):
+    status = RecorderStatus(
+        bag='/b/run.mcap', files=[Path('/b/run.mcap')],
+        parameters=frozenset({'/recorder', '/plant_node', '/ismc_node'}), messages=12,
+        publishers={topic: 1 for node in system.rig('ismc') for topic in node.publishes},
+        topic_messages={'/flm/joint_states': 3})
+    for name, value in changes.items():
+        setattr(status, name, value)
+    return status
+
+
+def test_status_round_trip():
+    status = _status(files=[Path('/b/run_0.mcap'), Path('/b/run_1.mcap')], state='closed')
+    again = RecorderStatus.from_values(status.to_values())
+    assert again == status
+    assert ('parameters', '/ismc_node,/plant_node,/recorder') in status.to_values()
+    assert RecorderStatus.from_values({'messages': 'x', 'file 1': '/b', 'odd key': '1'}).messages == 0
+
+
+def test_the_plant_waits_for_every_snapshot_and_per_sample_topic():
+    rig = system.rig('ismc')
+    assert system.recorder_problems(rig, _status()) == []
+    assert system.recorder_problems(rig, None) == ['no status from the recorder']
+    missing = _status(parameters=frozenset({'/recorder', '/plant_node'}))
+    assert system.recorder_problems(rig, missing) == ['the parameters of ismc_node']
+    unmatched = _status()
+    unmatched.publishers['/flm/applied_voltage'] = 0
+    del unmatched.publishers['/clock']
+    assert system.recorder_problems(rig, unmatched) == ['a publisher on /clock',
+                                                        'a publisher on /flm/applied_voltage']
+    # the observer's topics only count when it is part of the rig
+    assert 'a publisher on /flm/observer/joint_states' in system.recorder_problems(
+        system.rig('ismc', observer=True), _status(parameters=frozenset(
+            {'/plant_node', '/ismc_node', '/observer_node'})))
+
+
+def test_settled_means_fewer_than_50_messages_over_a_second():
+    now = time.monotonic()
+    assert not orch._settled([])
+    assert orch._settled([(now - 1.5, 100)])  # no report for a second: nothing written
+    assert orch._settled([(now - 1.2, 100), (now - 0.1, 140)])
+    assert not orch._settled([(now - 1.2, 100), (now - 0.1, 150)])
+    assert not orch._settled([(now - 0.5, 100), (now - 0.1, 101)])  # not a second of reports yet
+
+
+def test_the_files_of_a_split_bag_in_order(tmp_path):
+    bag = tmp_path / 'run.mcap'
+    assert orch._recorded_files(bag, None) == []
+    for index in range(3):
+        split_path(bag, index).write_bytes(b'x')
+    # the last status named two files; the third was opened after it
+    status = _status(files=[split_path(bag, 0), split_path(bag, 1)])
+    assert orch._recorded_files(bag, status) == [split_path(bag, i) for i in range(3)]
+    bag.write_bytes(b'x')
+    assert orch._recorded_files(bag, _status(files=[bag])) == [bag]
+
+
+# -- the bag claim -----------------------------------------------------------------------------------
+
+def test_a_bag_path_is_claimed_by_one_run(tmp_path):
+    bag = tmp_path / 'run.mcap'
+    locks = tmp_path / 'locks'
+    with orch.claim_bag(bag, locks) as claim:
+        with pytest.raises(orch.RunError, match=rf'bag {bag} is being written by another run '
+                                                rf'\(pid {os.getpid()}\): choose another path'):
+            orch.claim_bag(bag, locks)
+        # another spelling of the same path is the same claim
+        with pytest.raises(orch.RunError, match='being written by another run'):
+            orch.claim_bag(tmp_path / '.' / 'run.mcap', locks)
+        assert claim.path.is_file()
+    assert not claim.path.exists(), 'the claim is removed with the run'
+    orch.claim_bag(bag, locks).release()
+    split_path(bag, 0).write_bytes(b'x')
+    with pytest.raises(orch.RunError, match='already exists'):
+        orch.claim_bag(bag, locks)
+    assert split_path(bag, 0).read_bytes() == b'x'
+
+
+def test_run_refuses_a_bag_another_run_holds_and_touches_nothing(tmp_path, monkeypatch):
+    monkeypatch.setattr(orch, 'BAG_LOCK_DIR', tmp_path / 'locks')
+    bag = tmp_path / 'run.mcap'
+    with orch.claim_bag(bag):
+        with pytest.raises(orch.RunError, match='being written by another run'):
+            orch.run_system(orch.RunSpec('ismc', 1.0, bag))
+
+
+# -- what every node process inherits --------------------------------------------------------------
+
+SLEEPER = [sys.executable, '-c', 'import time; print("up", flush=True); time.sleep(60)']
+
+
+def _wait_gone(pid, timeout):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with open(f'/proc/{pid}/stat') as stream:
+                if stream.read().split(')')[-1].split()[0] in ('Z', 'X'):
+                    return True
+        except FileNotFoundError:
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_the_domain_stays_leased_while_a_node_of_the_run_lives(tmp_path):
+    lease = domains.acquire_domain((50,), tmp_path)
+    child = orch.NodeProcess('sleeper', SLEEPER, os.environ, tmp_path / 'logs', keep_fds=(lease.fd,))
+    try:
+        lease.release()  # the launcher is gone, its node is not
+        with pytest.raises(domains.NoFreeDomainError):
+            domains.acquire_domain((50,), tmp_path)
+    finally:
+        child.stop(sigint_timeout=2.0)
+    with domains.acquire_domain((50,), tmp_path) as again:
+        assert again.domain_id == 50
+
+
+LAUNCHER = r'''
+import os, sys, time
+from pathlib import Path
+from flm_bringup.launcher import NodeProcess
+import signal
+child = NodeProcess('sleeper', {argv!r}, os.environ, Path({logs!r}), death_signal=signal.{sig})
+print(child.pid, flush=True)
+time.sleep(60)
+'''
+
+
+@pytest.mark.parametrize('sig', ['SIGKILL', 'SIGTERM'])
+def test_a_node_dies_with_its_launcher_whatever_kills_it(tmp_path, sig):
+    script = LAUNCHER.format(argv=SLEEPER, logs=str(tmp_path / 'logs'), sig=sig)
+    launcher = subprocess.Popen([sys.executable, '-c', script], stdout=subprocess.PIPE, text=True)
+    try:
+        child = int(launcher.stdout.readline())
+        assert not _wait_gone(child, 0.2), 'the node runs while its launcher does'
+        launcher.kill()  # SIGKILL: no clean-up code of the launcher runs
+        launcher.wait(timeout=10)
+        assert _wait_gone(child, 2.0), f'node {child} outlived its launcher'
+    finally:
+        launcher.kill()
+        launcher.wait()
+
+
+def test_a_node_takes_sigint_even_when_the_launcher_ignores_it(tmp_path):
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as a shell starts `&` jobs
+    try:
+        child = orch.NodeProcess('sleeper', SLEEPER, os.environ, tmp_path / 'logs')
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    try:
+        with open(f'/proc/{child.pid}/status') as stream:
+            ignored = int(next(line for line in stream if line.startswith('SigIgn:')).split()[1], 16)
+        assert not ignored & (1 << (signal.SIGINT - 1))
+    finally:
+        assert child.stop(sigint_timeout=5.0) != 0
+        assert child.stop_signals == ['SIGINT']
+
+
+def test_sigint_raises_keyboard_interrupt_inside_the_block_even_if_ignored():
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with pytest.raises(KeyboardInterrupt, match='SIGINT'):
+            with orch.terminate_as_interrupt():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(5)
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
