@@ -1,0 +1,68 @@
+"""Layer 2: the recorder's latched status (flm/recorder/status), what ``flm run`` waits on.
+
+A Recorder in a private context and a probe node in the same process: the status arrives however
+late the probe subscribes (transient local), names the nodes whose parameter snapshot the recorder
+holds and the publishers matched per topic, counts what was written, and is not itself recorded.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+import bagkit  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
+from rcl_interfaces.msg import ParameterEvent  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from flm_ros_common.interface import DATA_QOS_DEPTH  # noqa: E402
+from flm_tools.bag import read_bag  # noqa: E402
+from flm_tools.recorder import STATUS_QOS, Recorder  # noqa: E402
+from flm_tools.recorder_status import RecorderStatus  # noqa: E402
+
+DATA_QOS = QoSProfile(depth=DATA_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def test_the_status_says_what_the_recorder_holds(ros_context, tmp_path):
+    ros = ros_context
+    path = tmp_path / 'run.mcap'
+    recorder = ros.add(Recorder(bag=str(path), context=ros.context, chunk_interval=0.2,
+                                discovery_period=0.1))
+    source = ros.node('plant_node')
+    states = source.create_publisher(JointState, 'flm/joint_states', DATA_QOS)
+    configuration = source.create_publisher(ParameterEvent, 'flm/node_parameters', LATCHED)
+    configuration.publish(bagkit.snapshot('/plant_node', {'rate': 1000.0}))
+    # The probe joins late: the newest status is handed to it at once.
+    probe = ros.node('probe')
+    received = []
+    probe.create_subscription(DiagnosticStatus, 'flm/recorder/status',
+                              lambda msg: received.append(RecorderStatus.from_values(
+                                  (kv.key, kv.value) for kv in msg.values)), STATUS_QOS)
+
+    def latest():
+        return received[-1] if received else None
+
+    ros.spin_until(lambda: latest() is not None and '/plant_node' in latest().parameters
+                   and latest().publishers.get('/flm/joint_states') == 1, 30,
+                   lambda: f'status: {latest()}')
+    status = latest()
+    assert status.state == 'recording' and status.bag == str(path) and status.files == [path]
+    assert status.parameters == {'/plant_node', '/recorder'}
+    for msg in bagkit.joint_states(50):
+        states.publish(msg)
+    ros.spin_until(lambda: latest().topic_messages.get('/flm/joint_states') == 50, 30,
+                   lambda: f'status: {latest()}')
+    assert latest().messages >= 52  # + the two snapshots
+    # A publisher that goes away is seen too.
+    source.destroy_publisher(states)
+    ros.spin_until(lambda: latest().publishers.get('/flm/joint_states') == 0, 30,
+                   lambda: f'status: {latest()}')
+    recorder.close()
+    ros.spin_until(lambda: latest().state == 'closed', 30, lambda: f'status: {latest()}')
+    contents = read_bag(path)
+    assert '/flm/recorder/status' not in {m.topic for m in contents.messages}
+    assert sum(m.topic == '/flm/joint_states' for m in contents.messages) == 50
