@@ -12,6 +12,7 @@
   <exec_depend>flm_tools</exec_depend>
   <exec_depend>flm_plant</exec_depend>
   <exec_depend>flm_controller</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>

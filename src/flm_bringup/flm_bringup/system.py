@@ -36,6 +36,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
 from flm_core.errors import FlmUsageError
 from flm_ros_common.interface import TOPICS
 from flm_tools.recorder_status import STATUS_TOPIC as RELATIVE_STATUS_TOPIC
@@ -187,8 +189,6 @@ def config_path(node: RigNode | str) -> Path:
     FlmUsageError
         If flm_bringup is not installed or the file is not in its share directory.
     """
-    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-
     name = node.config if isinstance(node, RigNode) else str(node)
     try:
         share = Path(get_package_share_directory(BRINGUP_PACKAGE))
