@@ -804,7 +804,7 @@ class RunSpec:
     node_parameters : dict
         ``{executable: {NAME: VALUE}}``: ``-p`` overrides per node, after the config files,
         ``params_file`` and the options above (``flm table --extended --ros`` gives every
-        parameter of a row this way, :func:`flm_core.extended.node_parameters`).
+        parameter of a row this way, :func:`node_parameters`).
     """
 
     controller: str
@@ -1679,7 +1679,7 @@ def ros_extended_table(out: str | os.PathLike[str], duration: float, *,
     an observer) runs as processes on a domain of its own, in lockstep: recorder, plant_node,
     observer_node for the observer rows, and the law's controller node
     (``csmc_node``/``ismc_node``/``dcsmc_node``/``dismc_node``), every node given every parameter of
-    the row by :func:`flm_core.extended.node_parameters` (bench preset, eq 27 disturbance, the
+    the row by :func:`node_parameters` (bench preset, eq 27 disturbance, the
     fixed uncertainty draw, the same noise seed), so a run is the offline row sample for sample.
     Bags are ``<out>/<controller>_<feedback>.mcap``. Each bag is analysed
     (:func:`flm_tools.analysis.analyze_bag`) and checked as :func:`ros_table` checks its bags,
@@ -1726,7 +1726,6 @@ def ros_extended_table(out: str | os.PathLike[str], duration: float, *,
         check_feedbacks,
         comparison_from_rows,
         extended_comparison,
-        node_parameters,
         render_extended_markdown,
         tail_metrics,
     )
@@ -1779,7 +1778,7 @@ def ros_extended_table(out: str | os.PathLike[str], duration: float, *,
         'voltage, and the controller feeds back flm/observer/joint_states) and the controller node, '
         'the plant in lockstep: it steps from t_k only once the controller has answered the state '
         f'stamped t_k (watchdog command_timeout {TABLE_COMMAND_TIMEOUT:g} s for this batch run).',
-        'Every node got every parameter of its row (flm_core.extended.node_parameters): the bench '
+        'Every node got every parameter of its row (flm_bringup.launcher.node_parameters): the bench '
         'preset, the eq 27 disturbance, the fixed uncertainty draw and noise seed of the offline '
         'table.',
         f'Metrics come from the bags alone: one sample per header stamp of flm/joint_states, '
