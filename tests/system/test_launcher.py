@@ -1,4 +1,4 @@
-"""orchestration.py without a ROS graph: parameter files, domains, executables, argv, stopping."""
+"""launcher.py without a ROS graph: parameter files, domains, executables, argv, stopping."""
 
 from __future__ import annotations
 
