@@ -134,6 +134,9 @@ def test_flm_table_ros_writes_bags_figures_and_report(processes, tmp_path):
         assert f'](figures/{png})' in report
     assert '| C-SMC | without |' in report and '| I-SMC | with |' in report
     assert 'largest difference' in report
+    # The watchdog the nodes used, from the bags, and what the config file sets (issue 13 item 11).
+    assert ('command_timeout, was 10 s for this batch run; config/plant_node.yaml sets 2 s'
+            in ' '.join(report.split()))
     assert json.loads((out / 'table3.json').read_text())['source'] == 'ros'
     # Progress went to stderr, one line per tenth of each case without a terminal.
     assert '[4/4] I-SMC with disturbance [' in table.stderr()
