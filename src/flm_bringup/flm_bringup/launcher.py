@@ -1513,7 +1513,8 @@ def ros_table(out: str | os.PathLike[str], duration: float, *, params_file: Path
     if not (math.isfinite(duration) and duration > 0.0):
         raise RunError(f'--duration must be a positive number of seconds, not {duration!r}')
     if params_file is not None:
-        check_params_file(params_file, ('recorder', 'plant_node', 'ismc_node', 'csmc_node'))
+        rigs = [_system.rig(controller) for controller, _, _ in PAPER_CASES]
+        check_params_file(params_file, tuple(dict.fromkeys(n.executable for r in rigs for n in r)))
     out = Path(out)
     moved = prepare_out_dir(out)
     if moved is not None:
