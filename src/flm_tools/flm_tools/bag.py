@@ -1,27 +1,41 @@
-"""MCAP bags as rosbag2 writes them, and a reader that recovers truncated files and refuses corrupt ones.
+"""MCAP bags as rosbag2 writes them, through the ``mcap`` library, and readers that recover truncated files.
 
-Writing follows rosbag2's MCAP storage plugin (Jazzy), so ``ros2 bag info``/``play``, Foxglove and
-the ``mcap`` tools open our bags:
+Writing (:class:`BagWriter`) is :class:`mcap.writer.Writer` (profile ``ros2``, zstd or lz4
+chunks with CRCs, message indexes, a summary, and the data-section CRC, so every byte of a bag
+we wrote is covered by a check) plus what rosbag2's MCAP storage plugin (Jazzy) adds and no pip
+package provides:
 
-* profile ``ros2``; one schema per type, named ``pkg/msg/Type``, encoding ``ros2msg``, holding the
-  type's ``.msg`` text followed by every dependency after a line of 80 ``=`` and ``MSG: pkg/Type``
-  (:func:`message_definition`, the algorithm of rosbag2's ``LocalMessageDefinitionSource``);
-* channels with message encoding ``cdr`` (the bytes rclpy serializes) and the metadata
-  ``offered_qos_profiles`` (the publishers' QoS as a YAML list, :func:`qos_profiles_yaml`) and
-  ``topic_type_hash``;
+* one schema per type, named ``pkg/msg/Type``, encoding ``ros2msg``, holding the type's ``.msg``
+  text followed by every dependency after a line of 80 ``=`` and ``MSG: pkg/Type``
+  (:func:`message_definition`, the algorithm of rosbag2's ``LocalMessageDefinitionSource``; the
+  files are found through :mod:`ament_index_python`);
+* channels with message encoding ``cdr`` and the metadata ``offered_qos_profiles`` (the
+  publishers' QoS as a YAML list, :func:`qos_profiles_yaml`) and ``topic_type_hash`` (the graph's
+  ``TopicEndpointInfo.topic_type_hash``, which the recorder passes in);
 * ``log_time`` = receive time, ``publish_time`` = send time (the caller supplies both);
-* zstd-compressed chunks with CRCs, message indexes, a summary and, at :meth:`BagWriter.close`,
-  rosbag2's ``rosbag2`` metadata record (``serialized_metadata``: the bag's ``metadata.yaml``,
-  version 9, ``ros_distro``).
+* at :meth:`BagWriter.close`, rosbag2's ``rosbag2`` metadata record (``serialized_metadata``: the
+  bag's ``metadata.yaml``, version 9, ``ros_distro``).
 
-We also fill the data-section CRC, so with the chunk and summary CRCs every byte of a bag we wrote
-is covered: :class:`BagReader` reports any flipped byte as corruption instead of guessing.
+Reading (:class:`BagReader`, :func:`read_bag`) goes through the ``mcap`` library's readers. A
+finished file (footer and magic at its end) has its summary CRC and data-section CRC checked
+first, then its chunks are read one by one through the summary's chunk indexes
+(:class:`mcap.reader.SeekingReader`'s summary, :class:`mcap.stream_reader.StreamReader` for the
+records of each chunk), so memory stays one chunk whatever the bag's length. Any other file is
+read front to back by :class:`~mcap.stream_reader.StreamReader` (which checks the chunk and
+data-section CRCs): a file without summary and footer (a recorder killed mid-run) yields every
+message of its whole chunks plus a one-line account of what was recovered. Every other problem
+(not MCAP, empty, not a regular file, a chunk or record that fails its check) raises
+:class:`BagError`, a :class:`~flm_core.errors.FlmUsageError`, so the ``flm`` commands print one
+line and exit 2. :func:`bag_files` resolves a rosbag2-style folder (``metadata.yaml`` and its
+``.mcap`` files) or the files of a split recording, which :class:`BagSetReader` reads as one.
 
-Reading (:class:`BagReader`, :func:`read_bag`) scans the file sequentially as the MCAP stream reader
-does, so a file without summary and footer (a recorder killed mid-run) yields every message of its
-whole chunks plus a one-line account of what was recovered. Every other problem (not MCAP, empty,
-unreadable, a chunk or record that fails its check) raises :class:`BagError`, a
-:class:`~flm_tools.cli.FlmUsageError`, so the ``flm`` commands print one line and exit 2.
+Decoding (:func:`decode`) is mcap-ros2-support's public :class:`mcap_ros2.decoder.DecoderFactory`,
+built from the bag's own ``ros2msg`` text. The analysis decodes its JointStates with
+:class:`JointStateDecoder`, a hand decoder kept because it is the bottleneck: on the
+``flm/joint_states`` message of the synthetic bag it takes 0.6 us a message against 3.9 us for
+``rclpy.serialization.deserialize_message`` and 10.5 us for mcap-ros2-support's decoder
+(measured with ``timeit`` over 200 000 messages on this machine, see ``tests/bag`` for its
+equivalence to both); at 4.2 M messages a 10-minute bag, rclpy would add about 14 s.
 
 This module has no rclpy import (``rclpy.serialization`` is imported only by
 :func:`serialize`).
@@ -30,11 +44,11 @@ This module has no rclpy import (``rclpy.serialization`` is imported only by
 from __future__ import annotations
 
 import heapq
-import json
-import mmap
+import io
 import operator
 import os
 import re
+import stat
 import struct
 import sys
 import zlib
@@ -43,8 +57,27 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
-from mcap import records
-from mcap.data_stream import RecordBuilder
+from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+from mcap.exceptions import EndOfFile, InvalidMagic, McapError, RecordLengthLimitExceeded
+from mcap.reader import SeekingReader
+from mcap.records import (
+    AttachmentIndex,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+from mcap.records import Channel as McapChannel
+from mcap.stream_reader import CRCValidationError, StreamReader
+from mcap.writer import CompressionType, Writer
+from mcap_ros2.decoder import DecoderFactory
 
 from flm_core.errors import BagError
 
@@ -59,6 +92,9 @@ __all__ = [
     'Bag',
     'BagWriter',
     'BagReader',
+    'BagSetReader',
+    'bag_files',
+    'open_bag',
     'read_bag',
     'message_definition',
     'type_description_hash',
@@ -85,45 +121,16 @@ _PRIMITIVES = frozenset({'bool', 'byte', 'char', 'float32', 'float64', 'int8', '
 # rosbag2's MSG_FIELD_TYPE_REGEX: the type at the start of a line, before an optional [..] and a name.
 _FIELD_TYPE = re.compile(r'(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+')
 _INFINITE_NS = 9223372036854775807
-
-# MCAP opcodes (https://mcap.dev/spec).
-_HEADER, _FOOTER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
-_MESSAGE_INDEX, _CHUNK_INDEX, _ATTACHMENT, _ATTACHMENT_INDEX = 0x07, 0x08, 0x09, 0x0A
-_STATISTICS, _METADATA, _METADATA_INDEX, _SUMMARY_OFFSET, _DATA_END = 0x0B, 0x0C, 0x0D, 0x0E, 0x0F
-_DATA_SECTION = frozenset({_SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _MESSAGE_INDEX, _ATTACHMENT,
-                           _METADATA})
-_SUMMARY_SECTION = frozenset({_SCHEMA, _CHANNEL, _CHUNK_INDEX, _ATTACHMENT_INDEX, _STATISTICS,
-                              _METADATA_INDEX, _SUMMARY_OFFSET})
+_FOOTER_OPCODE, _DATA_END_OPCODE = 0x02, 0x0F
+#: Footer record (opcode, length, 20-byte body) plus the closing magic.
+_FOOTER_TAIL = 9 + 20 + 8
 #: A chunk that claims more than this uncompressed is treated as corrupt, not allocated.
 _MAX_CHUNK_BYTES = 1 << 31
-#: The scan releases the mapped pages it has read every this many bytes (see BagReader._release).
-_RELEASE_BYTES = 1 << 20
-_MADV_DONTNEED = getattr(mmap, 'MADV_DONTNEED', None)
-_RECORD_HEAD = struct.Struct('<BQ')
-_MESSAGE_HEAD = struct.Struct('<HIQQ')
+_CRC_BLOCK = 1 << 20
 
 
 # --------------------------------------------------------------------------------------------
 # Message definitions, type hashes and QoS, as rosbag2 records them
-
-
-def _share_directories(package: str) -> list[Path]:
-    """Candidate ``share/<package>`` directories: ament prefixes, this interpreter, the module."""
-    prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
-    prefixes.append(sys.prefix)
-    try:
-        module = __import__(package)
-        # <prefix>/lib/pythonX.Y/site-packages/<package>/__init__.py -> <prefix>
-        prefixes.append(str(Path(module.__file__).resolve().parents[4]))
-    except (ImportError, AttributeError, IndexError, TypeError):
-        pass
-    seen, out = set(), []
-    for prefix in prefixes:
-        candidate = Path(prefix) / 'share' / package
-        if candidate not in seen:
-            seen.add(candidate)
-            out.append(candidate)
-    return out
 
 
 def _split_type(type_name: str) -> tuple[str, str, str]:
@@ -135,13 +142,25 @@ def _split_type(type_name: str) -> tuple[str, str, str]:
     raise ValueError(f'type name {type_name!r} is not pkg/Type or pkg/msg/Type')
 
 
+def _share_directory(package: str) -> Path | None:
+    """``share/<package>`` from the ament index (this interpreter's prefix if none is set)."""
+    try:
+        return Path(get_package_share_directory(package))
+    except PackageNotFoundError:
+        return None
+    except (OSError, ValueError):
+        # No AMENT_PREFIX_PATH: the ROS wheels install their share/ into this interpreter.
+        candidate = Path(sys.prefix) / 'share' / package
+        return candidate if candidate.is_dir() else None
+
+
 def _interface_file(type_name: str, extension: str) -> Path | None:
     package, kind, name = _split_type(type_name)
-    for share in _share_directories(package):
-        path = share / kind / f'{name}{extension}'
-        if path.is_file():
-            return path
-    return None
+    share = _share_directory(package)
+    if share is None:
+        return None
+    path = share / kind / f'{name}{extension}'
+    return path if path.is_file() else None
 
 
 def _msg_dependencies(text: str, package: str) -> list[str]:
@@ -196,8 +215,17 @@ def message_definition(type_name: str) -> str:
     return text_of(type_name, 50)
 
 
+
+
 def type_description_hash(type_name: str) -> str:
-    """``RIHS01_...`` hash of a type from its installed ``.json`` description, or ``''``."""
+    """``RIHS01_...`` hash of an installed type, for writers without a ROS graph; ``''`` if unknown.
+
+    The recorder takes the hash from the graph (``TopicEndpointInfo.topic_type_hash`` of the
+    publishers); a bag written offline (tests, benchmarks) has no graph, so this reads the one
+    rosidl generates next to the ``.msg`` file (``share/<pkg>/msg/<Type>.json``).
+    """
+    import json
+
     try:
         path = _interface_file(type_name, '.json')
         if path is None:
@@ -285,15 +313,16 @@ def serialize(message) -> bytes:
     return serialize_message(message)
 
 
+
 _DECODERS: dict = {}
+_DECODER_FACTORY = DecoderFactory()
 
 
 def decode(message: BagMessage):
     """Decode a message from the schema stored in the bag.
 
-    ``mcap-ros2-support``'s decoder builds it from the bag's own ``ros2msg`` text, so a bag stays
-    readable whatever message packages are installed; without that package, rclpy's
-    deserialization with the installed type is used instead.
+    mcap-ros2-support's decoder is built from the bag's own ``ros2msg`` text, so a bag stays
+    readable whatever message packages are installed.
 
     Returns
     -------
@@ -321,27 +350,16 @@ def decode(message: BagMessage):
 
 
 def _make_decoder(channel: Channel):
+    schema = Schema(id=channel.schema_id or 1, name=channel.schema_name,
+                    encoding=channel.schema_encoding, data=channel.schema_data)
     try:
-        from mcap_ros2._dynamic import generate_dynamic
-    except ImportError:
-        generate_dynamic = None
-    if generate_dynamic is not None:
-        try:
-            return generate_dynamic(channel.schema_name, channel.schema_data.decode())[
-                channel.schema_name]
-        except Exception as error:  # the vendored parser raises many types on bad text
-            raise BagError(f'{channel.topic}: schema {channel.schema_name} does not parse '
-                           f'({error})') from None
-    try:
-        import importlib
-
-        from rclpy.serialization import deserialize_message
-        package, kind, name = _split_type(channel.schema_name)
-        cls = getattr(importlib.import_module(f'{package}.{kind}'), name)
-    except (ImportError, AttributeError, ValueError):
-        raise BagError(f'{channel.topic}: no decoder for {channel.schema_name} (install '
-                       'mcap-ros2-support or the message package)') from None
-    return lambda data: deserialize_message(data, cls)
+        decoder = _DECODER_FACTORY.decoder_for(channel.message_encoding, schema)
+    except Exception as error:  # the schema parser raises many types on bad text
+        raise BagError(f'{channel.topic}: schema {channel.schema_name} does not parse '
+                       f'({error})') from None
+    if decoder is None:
+        raise BagError(f'{channel.topic}: no decoder for {channel.schema_name}')
+    return decoder
 
 
 _CDR_LE = (b'\x00\x01',)  # plain CDR, little endian (what rmw_fastrtps sends)
@@ -537,12 +555,15 @@ def _type_name_of(message_or_class) -> str:
     return f'{package}/msg/{cls.__name__}'
 
 
+
 # --------------------------------------------------------------------------------------------
 # Writing
 
 
-_COMPRESSIONS = ('zstd', 'lz4', 'none')
-_MESSAGE_RECORD = struct.Struct('<BQHIQQ')
+_COMPRESSIONS = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
+                 'none': CompressionType.NONE}
+#: Opcode, length and the message record's fixed fields: what a message adds to a chunk.
+_MESSAGE_OVERHEAD = 9 + 22
 
 
 @dataclass
@@ -551,18 +572,17 @@ class _Topic:
     type_name: str
     qos: list
     type_hash: str
-    count: int = 0
 
 
 class BagWriter:
-    """Write one rosbag2-compatible MCAP file; never overwrites an existing one.
+    """Write one rosbag2-compatible MCAP file with :class:`mcap.writer.Writer`; never overwrites.
 
     Parameters
     ----------
     path : str or Path
         File to create (parent directories are created). It must not exist.
     chunk_size : int
-        A chunk is closed once it holds this many bytes of records (uncompressed);
+        A chunk is closed once it holds this many bytes of message records (uncompressed);
         :meth:`flush` closes it earlier.
     compression : {'zstd', 'lz4', 'none'}
         Chunk compression.
@@ -578,12 +598,10 @@ class BagWriter:
 
     Notes
     -----
-    Records are built with :mod:`mcap.records` (the ``mcap`` library's own encoders) except the
-    message record, packed directly: the library's general path costs about 20 us a message,
-    several times the rest of the recorder's work. The layout (chunks with CRCs followed by their
-    message indexes, summary with repeated schemas and channels, statistics, chunk and metadata
-    indexes, summary offsets) is that of :class:`mcap.writer.Writer`. Data reach the file only
-    when a chunk is closed: what a killed writer loses is the open chunk.
+    The chunks are closed here (the mcap ``Writer`` is given no size limit of its own), so the
+    counts the recorder reports (:attr:`chunks_flushed`, :attr:`unflushed_messages`,
+    :attr:`size`) are exact. Data reach the file only when a chunk is closed: what a killed
+    writer loses is the open chunk.
     """
 
     def __init__(self, path, *, chunk_size: int = 4 << 20, compression: str = 'zstd',
@@ -596,12 +614,6 @@ class BagWriter:
         self.chunk_size = int(chunk_size)
         self.compression = compression
         self.ros_distro = ros_distro or os.environ.get('ROS_DISTRO') or 'jazzy'
-        if compression == 'zstd':
-            import zstandard
-            self._compress = zstandard.ZstdCompressor(level=3).compress
-        elif compression == 'lz4':
-            import lz4.frame
-            self._compress = lz4.frame.compress
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = open(self.path, 'xb')
@@ -609,71 +621,21 @@ class BagWriter:
             raise BagError(f'{self.path} already exists (bags are never overwritten)') from None
         except OSError as error:
             raise BagError(f'cannot create {self.path}: {error.strerror or error}') from None
-        self._offset = 0
-        self._crc = 0
+        self._writer = Writer(self._file, chunk_size=1 << 62,
+                              compression=_COMPRESSIONS[compression], enable_crcs=True,
+                              enable_data_crcs=True)
+        self._add = self._writer.add_message
         self._schemas: dict[str, int] = {}
-        self._schema_records: list[records.Schema] = []
-        self._channel_records: list[records.Channel] = []
         self._topics: dict[str, _Topic] = {}
         self._counts: dict[int, int] = {}
-        self._chunk_indexes: list[records.ChunkIndex] = []
-        self._metadata_indexes: list[records.MetadataIndex] = []
         self._closed = False
-        self.message_count = 0
         self.chunks_flushed = 0
-        self._written_start: int | None = None
-        self._written_end: int | None = None
-        self._new_chunk()
-        self._emit(_MAGIC)
-        self._emit(_encode(records.Header(profile=PROFILE, library=library or _library())))
-        self._file.flush()
-
-    # -- low level
-
-    def _emit(self, data: bytes) -> None:
-        self._file.write(data)
-        self._crc = zlib.crc32(data, self._crc)
-        self._offset += len(data)
-
-    def _new_chunk(self) -> None:
-        self._chunk = bytearray()
         self._chunk_messages = 0
-        self._chunk_start = None
-        self._chunk_end = None
-        self._chunk_index: dict[int, list] = {}
-
-    def _close_chunk(self) -> None:
-        if not self._chunk_messages:
-            return  # schemas and channels stay pending until a message joins them
-        data = bytes(self._chunk)
-        compressed = data if self.compression == 'none' else self._compress(data)
-        chunk = records.Chunk(
-            compression='' if self.compression == 'none' else self.compression,
-            data=compressed, message_start_time=self._chunk_start,
-            message_end_time=self._chunk_end, uncompressed_crc=zlib.crc32(data),
-            uncompressed_size=len(data))
-        chunk_bytes = _encode(chunk)
-        chunk_offset = self._offset
-        self._emit(chunk_bytes)
-        index_offsets = {}
-        index_bytes = bytearray()
-        for channel_id, entries in self._chunk_index.items():
-            index_offsets[channel_id] = self._offset + len(index_bytes)
-            index_bytes += _encode(records.MessageIndex(channel_id=channel_id, records=entries))
-        self._emit(bytes(index_bytes))
-        self._chunk_indexes.append(records.ChunkIndex(
-            message_start_time=self._chunk_start, message_end_time=self._chunk_end,
-            chunk_start_offset=chunk_offset, chunk_length=len(chunk_bytes),
-            message_index_offsets=index_offsets, message_index_length=len(index_bytes),
-            compression=chunk.compression, compressed_size=len(compressed),
-            uncompressed_size=len(data)))
-        self.chunks_flushed += 1
-        if self._written_start is None:
-            self._written_start, self._written_end = self._chunk_start, self._chunk_end
-        else:
-            self._written_start = min(self._written_start, self._chunk_start)
-            self._written_end = max(self._written_end, self._chunk_end)
-        self._new_chunk()
+        self._chunk_bytes = 0
+        self._first: int | None = None
+        self._last: int | None = None
+        self._writer.start(profile=PROFILE, library=library or _library())
+        self._file.flush()
 
     # -- topics and messages
 
@@ -694,7 +656,7 @@ class BagWriter:
             ``.msg`` files are not installed, the schema is left empty with encoding ``''``
             rather than failing the recording.
         type_hash : str, optional
-            ``RIHS01_...``; by default from the installed type description.
+            ``RIHS01_...`` as the graph reports it; by default :func:`type_description_hash`.
         """
         existing = self._topics.get(topic)
         if existing is not None:
@@ -709,22 +671,16 @@ class BagWriter:
                     definition = message_definition(type_name)
                 except (OSError, ValueError):
                     definition, encoding = '', ''
-            schema_id = len(self._schema_records) + 1
-            schema = records.Schema(id=schema_id, name=type_name, encoding=encoding,
-                                    data=definition.encode())
-            self._schema_records.append(schema)
+            schema_id = self._writer.register_schema(type_name, encoding, definition.encode())
             self._schemas[type_name] = schema_id
-            self._chunk += _encode(schema)
         qos = [dict(p) for p in offered_qos_profiles]
         if type_hash is None:
             type_hash = type_description_hash(type_name)
-        channel_id = len(self._channel_records) + 1
-        channel = records.Channel(
-            id=channel_id, schema_id=schema_id, topic=topic, message_encoding=MESSAGE_ENCODING,
-            metadata={'offered_qos_profiles': qos_profiles_yaml(qos), 'topic_type_hash': type_hash})
-        self._channel_records.append(channel)
-        self._chunk += _encode(channel)
+        channel_id = self._writer.register_channel(
+            topic, MESSAGE_ENCODING, schema_id,
+            {'offered_qos_profiles': qos_profiles_yaml(qos), 'topic_type_hash': type_hash})
         self._topics[topic] = _Topic(channel_id, type_name, qos, type_hash)
+        self._counts[channel_id] = 0
         return channel_id
 
     def channel_id(self, topic: str) -> int | None:
@@ -740,26 +696,20 @@ class BagWriter:
     def write(self, channel_id: int, log_time: int, publish_time: int, data: bytes,
               sequence: int = 0) -> None:
         """Append one serialized message (times in integer nanoseconds)."""
-        chunk = self._chunk
-        entries = self._chunk_index.get(channel_id)
-        if entries is None:
-            if not 0 < channel_id <= len(self._channel_records):
-                raise ValueError(f'channel {channel_id} is not registered')
-            entries = self._chunk_index[channel_id] = []
-        entries.append((log_time, len(chunk)))
-        chunk += _MESSAGE_RECORD.pack(_MESSAGE, 22 + len(data), channel_id, sequence & 0xFFFFFFFF,
-                                      log_time, publish_time)
-        chunk += data
+        counts = self._counts
+        if channel_id not in counts:
+            raise ValueError(f'channel {channel_id} is not registered')
+        self._add(channel_id, log_time, data, publish_time, sequence & 0xFFFFFFFF)
+        counts[channel_id] += 1
+        if self._first is None:
+            self._first = self._last = log_time
+        elif log_time > self._last:
+            self._last = log_time
+        elif log_time < self._first:
+            self._first = log_time
         self._chunk_messages += 1
-        if self._chunk_start is None:
-            self._chunk_start = self._chunk_end = log_time
-        elif log_time < self._chunk_start:
-            self._chunk_start = log_time
-        elif log_time > self._chunk_end:
-            self._chunk_end = log_time
-        self.message_count += 1
-        self._counts[channel_id] = self._counts.get(channel_id, 0) + 1
-        if len(chunk) >= self.chunk_size:
+        self._chunk_bytes += _MESSAGE_OVERHEAD + len(data)
+        if self._chunk_bytes >= self.chunk_size:
             self.flush()
 
     def write_message(self, topic: str, message, log_time: int, publish_time: int | None = None,
@@ -773,11 +723,12 @@ class BagWriter:
 
     def add_metadata(self, name: str, data: Mapping[str, object]) -> None:
         """Write a metadata record now (values converted to strings)."""
-        record = _encode(records.Metadata(name=name,
-                                          metadata={str(k): str(v) for k, v in data.items()}))
-        self._metadata_indexes.append(records.MetadataIndex(offset=self._offset,
-                                                            length=len(record), name=name))
-        self._emit(record)
+        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
+    @property
+    def message_count(self) -> int:
+        """Messages written so far."""
+        return sum(self._counts.values())
 
     @property
     def unflushed_messages(self) -> int:
@@ -786,13 +737,16 @@ class BagWriter:
 
     def flush(self) -> None:
         """Close the open chunk and hand everything written so far to the operating system."""
-        self._close_chunk()
-        self._file.flush()
+        if self._chunk_messages:
+            self.chunks_flushed += 1
+        self._writer.flush()
+        self._chunk_messages = 0
+        self._chunk_bytes = 0
 
     @property
     def size(self) -> int:
         """Bytes in the file plus the open chunk (uncompressed)."""
-        return self._offset + len(self._chunk)
+        return self._file.tell() + self._chunk_bytes
 
     @property
     def closed(self) -> bool:
@@ -805,6 +759,7 @@ class BagWriter:
         """rosbag2's ``metadata.yaml`` content for this file so far (version 9)."""
         start, end = self._log_span()
         duration = end - start
+        count = self.message_count
         topics = [{
             'topic_metadata': {
                 'name': name,
@@ -820,7 +775,7 @@ class BagWriter:
             'storage_identifier': 'mcap',
             'duration': {'nanoseconds': duration},
             'starting_time': {'nanoseconds_since_epoch': start},
-            'message_count': self.message_count,
+            'message_count': count,
             'topics_with_message_count': topics,
             'compression_format': '',
             'compression_mode': '',
@@ -828,7 +783,7 @@ class BagWriter:
             'files': [{'path': self.path.name,
                        'starting_time': {'nanoseconds_since_epoch': start},
                        'duration': {'nanoseconds': duration},
-                       'message_count': self.message_count}],
+                       'message_count': count}],
             'custom_data': None,
             'ros_distro': self.ros_distro,
         }
@@ -837,18 +792,15 @@ class BagWriter:
     @property
     def first_log_time(self) -> int | None:
         """Earliest log time written so far (ns), None before the first message."""
-        candidates = [t for t in (self._written_start, self._chunk_start) if t is not None]
-        return min(candidates) if candidates else None
+        return self._first
 
     @property
     def last_log_time(self) -> int | None:
         """Latest log time written so far (ns), None before the first message."""
-        candidates = [t for t in (self._written_end, self._chunk_end) if t is not None]
-        return max(candidates) if candidates else None
+        return self._last
 
     def _log_span(self) -> tuple[int, int]:
-        first = self.first_log_time
-        return (0, 0) if first is None else (first, self.last_log_time)
+        return (0, 0) if self._first is None else (self._first, self._last)
 
     def close(self) -> None:
         """Write the ``rosbag2`` metadata record, the summary and the footer; close the file."""
@@ -856,56 +808,11 @@ class BagWriter:
             return
         self._closed = True
         try:
-            self._close_chunk()
-            if self._chunk:
-                # Schemas and channels no message followed: written as they are, outside chunks.
-                self._emit(bytes(self._chunk))
-                self._chunk = bytearray()
+            self.flush()
             self.add_metadata('rosbag2', {'serialized_metadata': self.rosbag2_metadata()})
-            self._emit(_encode(records.DataEnd(data_section_crc=self._crc)))
-            self._write_summary()
+            self._writer.finish()
         finally:
             self._file.close()
-
-    def _write_summary(self) -> None:
-        summary_start = self._offset
-        groups = [
-            (_SCHEMA, self._schema_records),
-            (_CHANNEL, self._channel_records),
-            (_STATISTICS, [self._statistics()]),
-            (_CHUNK_INDEX, self._chunk_indexes),
-            (_METADATA_INDEX, self._metadata_indexes),
-        ]
-        summary = bytearray()
-        offsets = []
-        for opcode, group in groups:
-            if not group:
-                continue
-            start = len(summary)
-            for record in group:
-                summary += _encode(record)
-            offsets.append(records.SummaryOffset(group_opcode=opcode,
-                                                 group_start=summary_start + start,
-                                                 group_length=len(summary) - start))
-        summary_offset_start = summary_start + len(summary)
-        for offset in offsets:
-            summary += _encode(offset)
-        footer_head = struct.pack('<BQQQ', _FOOTER, 20, summary_start, summary_offset_start)
-        summary_crc = zlib.crc32(footer_head, zlib.crc32(summary))
-        self._emit(bytes(summary))
-        self._emit(_encode(records.Footer(summary_start=summary_start,
-                                          summary_offset_start=summary_offset_start,
-                                          summary_crc=summary_crc)))
-        self._emit(_MAGIC)
-
-    def _statistics(self) -> records.Statistics:
-        start, end = self._log_span()
-        return records.Statistics(
-            message_count=self.message_count, schema_count=len(self._schema_records),
-            channel_count=len(self._channel_records), attachment_count=0,
-            metadata_count=len(self._metadata_indexes), chunk_count=len(self._chunk_indexes),
-            message_start_time=start, message_end_time=end,
-            channel_message_counts=dict(self._counts))
 
     def __enter__(self) -> BagWriter:
         return self
@@ -914,19 +821,13 @@ class BagWriter:
         self.close()
 
 
-def _encode(record) -> bytes:
-    builder = RecordBuilder()
-    record.write(builder)
-    return builder.end()
-
-
 def _library() -> str:
     try:
         from importlib.metadata import version
         mcap_version = version('mcap')
     except Exception:
         mcap_version = '?'
-    return f'flm_bringup; mcap-python/{mcap_version}'
+    return f'flm_tools; mcap-python/{mcap_version}'
 
 
 # --------------------------------------------------------------------------------------------
@@ -984,17 +885,41 @@ class BagMessage:
         return (f'BagMessage({self.channel.topic!r}, log_time={self.log_time}, '
                 f'{len(self.data)} bytes)')
 
-
 class _CorruptError(Exception):
     pass
 
 
-class BagReader:
-    """Sequential reader of one MCAP file.
+class _WholeReads:
+    """A file whose ``read(n)`` returns ``n`` bytes or raises :class:`EndOfFile`.
 
-    Opening checks that the path is a readable, non-empty MCAP file; :meth:`messages` then scans
-    it. After a full scan, :attr:`complete` tells whether the data section ended properly and
-    :attr:`warning` says, for a truncated file, how much was recovered.
+    The mcap stream reader accepts a short read inside a record (a truncated file would then be
+    parsed from a partial chunk); this turns it into the end of file it is.
+    """
+
+    __slots__ = ('_read',)
+
+    def __init__(self, stream) -> None:
+        self._read = stream.read
+
+    def read(self, size: int = -1) -> bytes:
+        data = self._read(size)
+        if size >= 0 and len(data) != size:
+            raise EndOfFile()
+        return data
+
+
+_SUMMARY_RECORDS = (Schema, McapChannel, ChunkIndex, AttachmentIndex, Statistics, MetadataIndex,
+                    SummaryOffset)
+_EXCEPTIONS = (McapError, struct.error, UnicodeDecodeError, ValueError, IndexError, KeyError,
+               OverflowError, MemoryError, TypeError)
+
+
+class BagReader:
+    """Reader of one MCAP file through the mcap library.
+
+    Opening checks that the path is a readable, non-empty, regular MCAP file; :meth:`messages`
+    then reads it. After a full read, :attr:`complete` tells whether the data section ended
+    properly and :attr:`warning` says, for a truncated file, how much was recovered.
 
     Parameters
     ----------
@@ -1004,31 +929,41 @@ class BagReader:
     Raises
     ------
     BagError
-        If the file is missing, unreadable, empty or not MCAP.
+        If the file is missing, unreadable, not a regular file, empty or not MCAP.
     """
 
     def __init__(self, path) -> None:
         self.path = Path(path)
         try:
-            with open(self.path, 'rb') as stream:
-                self.size = os.fstat(stream.fileno()).st_size
-                if self.size == 0:
-                    raise BagError(f'{self.path} is empty (0 bytes)')
-                # A mapping, not a copy: a long bag costs address space, not memory.
-                self._data = mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ)
-        except IsADirectoryError:
+            info = os.stat(self.path)
+        except OSError as error:
+            raise BagError(f'cannot read {self.path}: {error.strerror or error}') from None
+        if stat.S_ISDIR(info.st_mode):
             raise BagError(f'{self.path} is a directory, not an MCAP file') from None
-        except (OSError, ValueError) as error:
-            reason = getattr(error, 'strerror', None) or error
-            raise BagError(f'cannot read {self.path}: {reason}') from None
-        if self._data[:8] != _MAGIC:
-            if _MAGIC.startswith(self._data[:8]):
+        if not stat.S_ISREG(info.st_mode):
+            kind = 'a FIFO' if stat.S_ISFIFO(info.st_mode) else 'not a regular file'
+            raise BagError(f'{self.path} is {kind}: a bag must be a regular file (it is read '
+                           'twice, its end first)')
+        self.size = info.st_size
+        if self.size == 0:
+            raise BagError(f'{self.path} is empty (0 bytes)')
+        try:
+            with open(self.path, 'rb') as stream:
+                head = stream.read(8)
+                stream.seek(max(0, self.size - _FOOTER_TAIL))
+                tail = stream.read(_FOOTER_TAIL)
+        except OSError as error:
+            raise BagError(f'cannot read {self.path}: {error.strerror or error}') from None
+        if head != _MAGIC:
+            if _MAGIC.startswith(head):
                 raise BagError(f'{self.path} is truncated inside the MCAP magic ({self.size} bytes)')
             raise BagError(f'{self.path} is not an MCAP file (no MCAP magic at the start)')
         # A file that ends in a footer and the magic was finished: nothing in it may run short.
-        tail = self._data[-(8 + 29):]
-        self._finished = (len(tail) == 37 and tail.endswith(_MAGIC) and tail[0] == _FOOTER
-                          and struct.unpack_from('<Q', tail, 1)[0] == 20)
+        self._finished = (len(tail) == _FOOTER_TAIL and tail.endswith(_MAGIC)
+                          and tail[0] == _FOOTER_OPCODE
+                          and struct.unpack_from('<Q', tail, 1)[0] == 20
+                          and self.size >= 8 + _FOOTER_TAIL)
+        self._tail = tail
         self.profile = ''
         self.library = ''
         self.channels: dict[int, Channel] = {}
@@ -1041,6 +976,7 @@ class BagReader:
         self._schemas: dict[int, tuple[str, str, bytes]] = {}
         self._first_log: int | None = None
         self._last_log: int | None = None
+        self._offset = 0
 
     # -- public API
 
@@ -1053,7 +989,7 @@ class BagReader:
         ----------
         topics : iterable of str or callable, optional
             Only these topics, or the topics for which ``topics(name)`` is true (others are
-            skipped without copying).
+            counted, not copied into :class:`BagMessage`).
         log_time_order : bool
             Yield in ``log_time`` order using a reordering window of ``window_ns`` instead of
             file order (exact unless a message was written more than the window late).
@@ -1089,99 +1025,190 @@ class BagReader:
 
     @property
     def log_time_span(self) -> tuple[int, int] | None:
-        """``(first, last)`` log time of the messages scanned so far (ns)."""
+        """``(first, last)`` log time of the messages read so far (ns)."""
         if self._first_log is None:
             return None
         return self._first_log, self._last_log
 
-    # -- scanning
+    # -- reading
 
     def _scan(self, wanted) -> Iterator[BagMessage]:
-        data = self._data
-        size = self.size
-        view = memoryview(data)
-        offset = 8
-        crc = zlib.crc32(_MAGIC)
-        first = True
-        released = 0
         try:
-            while True:
-                if offset - released >= _RELEASE_BYTES:
-                    released = self._release(released, offset)
-                if offset + 9 > size:
-                    self._truncated(offset, first)
-                    return
-                opcode, length = _RECORD_HEAD.unpack_from(data, offset)
-                body_start = offset + 9
-                body_end = body_start + length
-                if body_end > size:
-                    self._truncated(offset, first)
-                    return
-                body = view[body_start:body_end]
-                if first:
-                    if opcode != _HEADER:
-                        raise _CorruptError(f'first record has opcode 0x{opcode:02x}, not a header')
-                    self.profile, pos = _string(body, 0)
-                    self.library, pos = _string(body, pos)
-                    first = False
-                elif opcode == _DATA_END:
-                    if length < 4:
-                        raise _CorruptError('data end record is too short')
-                    expected = struct.unpack_from('<I', body, 0)[0]
-                    if expected and expected != crc:
-                        raise _CorruptError('the data section fails its CRC check')
-                    self._check_summary(body_end)
-                    self.complete = True
-                    return
-                elif opcode == _CHUNK:
-                    yield from self._chunk(body, wanted)
+            with open(self.path, 'rb') as stream:
+                indexed = self._summary(stream) if self._finished else None
+                if indexed is not None:
+                    yield from self._scan_indexed(stream, indexed, wanted)
+                else:
+                    stream.seek(0)
+                    yield from self._scan_stream(stream, wanted)
+        except _CorruptError as error:
+            raise BagError(f'{self.path} is corrupt at byte {self._offset} of {self.size}: '
+                           f'{error}') from None
+        except CRCValidationError as error:
+            what = 'chunk' if isinstance(error.record, Chunk) else 'data section'
+            raise BagError(f'{self.path} is corrupt at byte {self._offset} of {self.size}: the '
+                           f'{what} fails its CRC check') from None
+        except _EXCEPTIONS as error:
+            raise BagError(f'{self.path} is corrupt at byte {self._offset} of {self.size}: '
+                           f'malformed record ({type(error).__name__}: {error})') from None
+        except OSError as error:
+            raise BagError(f'cannot read {self.path}: {error.strerror or error}') from None
+
+    def _summary(self, stream):
+        """Check a finished file's summary and data-section CRCs; its summary, or None.
+
+        None sends the reader down the sequential path (no chunk index, or a layout other than
+        the mcap Writer's).
+        """
+        footer_offset = self.size - _FOOTER_TAIL
+        self._offset = footer_offset
+        summary_start, _, summary_crc = struct.unpack_from('<QQI', self._tail, 9)
+        if summary_start > footer_offset or (summary_start and summary_start < 8 + 13):
+            raise _CorruptError('the footer points outside the file')
+        if summary_crc:
+            stream.seek(summary_start)
+            covered = stream.read(footer_offset - summary_start) if summary_start else b''
+            if zlib.crc32(self._tail[:9 + 16], zlib.crc32(covered)) != summary_crc:
+                raise _CorruptError('the summary section fails its CRC check')
+        data_end = summary_start or footer_offset
+        stream.seek(data_end - 13)
+        record = stream.read(13)
+        if record[0] != _DATA_END_OPCODE or struct.unpack_from('<Q', record, 1)[0] != 4:
+            return None
+        (data_crc,) = struct.unpack_from('<I', record, 9)
+        if data_crc:
+            self._offset = data_end - 13
+            stream.seek(0)
+            crc, left = 0, data_end - 13
+            while left:
+                block = stream.read(min(left, _CRC_BLOCK))
+                if not block:
+                    raise _CorruptError('the file ends inside its data section')
+                crc = zlib.crc32(block, crc)
+                left -= len(block)
+            if crc != data_crc:
+                raise _CorruptError('the data section fails its CRC check')
+        self._offset = summary_start
+        stream.seek(0)
+        reader = SeekingReader(stream, record_size_limit=self.size)
+        summary = reader.get_summary()
+        if summary is None or not summary.chunk_indexes:
+            return None
+        header = reader.get_header()
+        self.profile, self.library = header.profile, header.library
+        self.metadata.extend((m.name, dict(m.metadata)) for m in reader.iter_metadata())
+        return summary
+
+    def _scan_indexed(self, stream, summary, wanted) -> Iterator[BagMessage]:
+        for schema in summary.schemas.values():
+            self._definition(schema)
+        for channel in summary.channels.values():
+            self._definition(channel)
+        for index in sorted(summary.chunk_indexes, key=lambda i: i.chunk_start_offset):
+            self._offset = index.chunk_start_offset
+            if index.chunk_start_offset + index.chunk_length > self.size:
+                raise _CorruptError('a chunk index points past the end of the file')
+            stream.seek(index.chunk_start_offset)
+            chunk = next(StreamReader(stream, skip_magic=True, emit_chunks=True,
+                                      record_size_limit=index.chunk_length).records)
+            if not isinstance(chunk, Chunk):
+                raise _CorruptError('a chunk index does not point at a chunk')
+            yield from self._chunk(chunk, wanted)
+            self.chunks += 1
+        self.complete = True
+
+    def _scan_stream(self, stream, wanted) -> Iterator[BagMessage]:
+        records = StreamReader(_WholeReads(stream), emit_chunks=True, validate_crcs=True,
+                               record_size_limit=self.size).records
+        first = True
+        data_end = None
+        footer = False
+        while True:
+            self._offset = stream.tell()
+            try:
+                record = next(records)
+            except StopIteration:
+                break
+            except (EndOfFile, RecordLengthLimitExceeded):
+                self._ended(first, data_end, footer)
+                return
+            except InvalidMagic:
+                if footer:
+                    raise _CorruptError('the file does not end with the MCAP magic after its '
+                                        'footer') from None
+                raise
+            kind = type(record)
+            if first:
+                if kind is not Header:
+                    raise _CorruptError(f'first record is a {kind.__name__}, not a header')
+                self.profile, self.library = record.profile, record.library
+                first = False
+            elif data_end is None:
+                if kind is Chunk:
+                    yield from self._chunk(record, wanted)
                     self.chunks += 1
-                elif opcode in (_SCHEMA, _CHANNEL):
-                    self._definition(opcode, body)
-                elif opcode == _MESSAGE:
-                    message = self._message(body, wanted)
+                elif kind is Message:
+                    message = self._message(record, wanted)
                     if message is not None:
                         yield message
-                elif opcode == _METADATA:
-                    name, pos = _string(body, 0)
-                    values, pos = _string_map(body, pos)
-                    self.metadata.append((name, values))
-                elif opcode in _DATA_SECTION or opcode >= 0x80:
-                    pass  # message indexes, attachments, private records: nothing we need
-                else:
-                    # Summary records or a footer before the data end, reserved opcodes: the
-                    # spec allows none of them here.
-                    raise _CorruptError(f'record opcode 0x{opcode:02x} is not allowed in the data '
+                elif kind is Schema or kind is McapChannel:
+                    self._definition(record)
+                elif kind is Metadata:
+                    self.metadata.append((record.name, dict(record.metadata)))
+                elif kind is DataEnd:
+                    data_end = self._offset + 13
+                    self.complete = True
+                elif kind in _SUMMARY_RECORDS or kind is Footer or kind is Header:
+                    raise _CorruptError(f'a {kind.__name__} record is not allowed in the data '
                                         'section')
-                crc = zlib.crc32(view[offset:body_end], crc)
-                offset = body_end
-        except _CorruptError as error:
-            raise BagError(f'{self.path} is corrupt at byte {offset} of {self.size}: {error}') from None
-        except (struct.error, UnicodeDecodeError, ValueError, IndexError, OverflowError,
-                MemoryError) as error:
-            raise BagError(f'{self.path} is corrupt at byte {offset} of {self.size}: '
-                           f'malformed record ({error})') from None
+            elif kind is Footer:
+                footer = True
+                self._check_summary_crc(stream, record, data_end)
+            elif kind in _SUMMARY_RECORDS:
+                if kind is Schema or kind is McapChannel:
+                    self._definition(record)
+            else:
+                raise _CorruptError(f'a {kind.__name__} record is not allowed in the summary')
+        if stream.tell() != self.size:
+            raise _CorruptError('bytes follow the closing magic')
 
-    def _release(self, start: int, end: int) -> int:
-        """Drop the mapped pages of ``[start, end)`` from this process; return the new start.
+    def _check_summary_crc(self, stream, footer, data_end: int) -> None:
+        footer_offset = self._offset
+        if footer.summary_crc:
+            position = stream.tell()
+            start = footer.summary_start
+            if start and not data_end <= start <= footer_offset:
+                raise _CorruptError('the footer points outside the summary')
+            stream.seek(start if start else footer_offset)
+            covered = stream.read(footer_offset - start) if start else b''
+            head = struct.pack('<BQQQ', _FOOTER_OPCODE, 20, footer.summary_start,
+                               footer.summary_offset_start)
+            stream.seek(position)
+            if zlib.crc32(head, zlib.crc32(covered)) != footer.summary_crc:
+                raise _CorruptError('the summary section fails its CRC check')
 
-        The scan reads the file once, front to back: without this every page read stays in the
-        process's resident set (a long bag's whole size). The pages stay in the page cache, and
-        reading them again (the summary, another scan) maps them back in.
-        """
-        end -= end % mmap.PAGESIZE
-        if end > start and _MADV_DONTNEED is not None:
-            try:
-                self._data.madvise(_MADV_DONTNEED, start, end - start)
-            except (OSError, ValueError):
-                return end  # only a hint
-        return max(start, end)
-
-    def _truncated(self, offset: int, before_header: bool) -> None:
-        if self._finished:
-            raise _CorruptError('a record runs past the footer')
+    def _ended(self, before_header: bool, data_end: int | None, footer: bool) -> None:
+        """The file ends inside a record (or its length runs past the end)."""
+        offset = self._offset
         if before_header:
             raise _CorruptError('truncated or garbled before the end of its header record')
+        if footer:
+            with open(self.path, 'rb') as stream:
+                stream.seek(offset)
+                rest = stream.read()
+            if _MAGIC.startswith(rest):
+                self.warning = (f'{self.path} is truncated in its closing magic, but its data '
+                                f'section is complete: all {self.message_count} messages read')
+                return
+            raise _CorruptError('the file does not end with the MCAP magic after its footer')
+        if self._finished or (data_end is not None and self._tail.endswith(_MAGIC)):
+            raise _CorruptError('a record runs past the footer' if data_end is None
+                                else 'the summary section is malformed')
+        if data_end is not None:
+            self.warning = (f'{self.path} lacks its summary or footer after byte {data_end}, '
+                            f'but its data section is complete: all {self.message_count} '
+                            'messages read')
+            return
         self.truncated_at = offset
         span = self.log_time_span
         covered = f', {(span[1] - span[0]) * 1e-9:.3f} s of log time' if span else ''
@@ -1192,119 +1219,89 @@ class BagReader:
             f'{self.path} is truncated (no summary or footer; a killed recorder?): recovered '
             f'{self.message_count} messages in {self.chunks} whole chunks{covered}; {tail}')
 
-    def _check_summary(self, offset: int) -> None:
-        """Check the summary and footer after the data end; a truncated summary is only noted."""
-        data, size = self._data, self.size
-        summary_start = offset
-        while offset + 9 <= size:
-            opcode, length = _RECORD_HEAD.unpack_from(data, offset)
-            end = offset + 9 + length
-            if end > size:
-                if opcode == _FOOTER and size - offset == 9 + 20 + 8:
-                    raise _CorruptError('the footer record has a wrong length')
-                break
-            if opcode == _FOOTER:
-                if length < 20:
-                    raise _CorruptError('footer record is too short')
-                start, offsets_start, summary_crc = struct.unpack_from('<QQI', data, offset + 9)
-                if summary_crc:
-                    covered = data[start:offset] if start else b''
-                    actual = zlib.crc32(data[offset:offset + 9 + 16], zlib.crc32(covered))
-                    if actual != summary_crc:
-                        raise _CorruptError('the summary section fails its CRC check')
-                tail = bytes(data[end:])
-                if tail == _MAGIC:
-                    return
-                if len(tail) < 8 and _MAGIC.startswith(tail):
-                    self.warning = (f'{self.path} is truncated in its closing magic, but its data '
-                                    f'section is complete: all {self.message_count} messages read')
-                    return
-                raise _CorruptError('the file does not end with the MCAP magic after its footer')
-            if opcode not in _SUMMARY_SECTION and opcode < 0x80:
-                raise _CorruptError(f'invalid record opcode 0x{opcode:02x} in the summary')
-            offset = end
-        if self._finished or (size - offset == 8 and data[offset:] == _MAGIC):
-            raise _CorruptError('the summary section is malformed')
-        self.warning = (f'{self.path} lacks its summary or footer after byte {summary_start}, '
-                        f'but its data section is complete: all {self.message_count} messages read')
-
-    def _definition(self, opcode: int, body) -> None:
-        if opcode == _SCHEMA:
-            schema_id = struct.unpack_from('<H', body, 0)[0]
-            name, pos = _string(body, 2)
-            encoding, pos = _string(body, pos)
-            data, pos = _bytes(body, pos)
-            if schema_id == 0:
+    def _definition(self, record) -> None:
+        if isinstance(record, Schema):
+            if record.id == 0:
                 raise _CorruptError('schema id 0 is reserved')
-            self._schemas[schema_id] = (name, encoding, data)
+            self._schemas.setdefault(record.id, (record.name, record.encoding, record.data))
             return
-        channel_id, schema_id = struct.unpack_from('<HH', body, 0)
-        topic, pos = _string(body, 4)
-        encoding, pos = _string(body, pos)
-        metadata, pos = _string_map(body, pos)
-        if schema_id == 0:
+        if record.id in self.channels:
+            return
+        if record.schema_id == 0:
             schema = ('', '', b'')
-        elif schema_id in self._schemas:
-            schema = self._schemas[schema_id]
+        elif record.schema_id in self._schemas:
+            schema = self._schemas[record.schema_id]
         else:
-            raise _CorruptError(f'channel {topic!r} refers to undefined schema {schema_id}')
-        self.channels[channel_id] = Channel(channel_id, topic, encoding, metadata, schema_id,
-                                            *schema)
+            raise _CorruptError(f'channel {record.topic!r} refers to undefined schema '
+                                f'{record.schema_id}')
+        self.channels[record.id] = Channel(record.id, record.topic, record.message_encoding,
+                                           dict(record.metadata), record.schema_id, *schema)
 
     def _message(self, record, wanted) -> BagMessage | None:
-        if len(record) < 22:
-            raise _CorruptError('message record is too short')
-        channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(record, 0)
-        channel = self.channels.get(channel_id)
+        channel = self.channels.get(record.channel_id)
         if channel is None:
-            raise _CorruptError(f'message on undefined channel {channel_id}')
+            raise _CorruptError(f'message on undefined channel {record.channel_id}')
         self.message_count += 1
+        log_time = record.log_time
         if self._first_log is None or log_time < self._first_log:
             self._first_log = log_time
         if self._last_log is None or log_time > self._last_log:
             self._last_log = log_time
         if wanted is not None and not wanted(channel.topic):
             return None
-        return BagMessage(channel, log_time, publish_time, sequence, bytes(record[22:]))
+        return BagMessage(channel, log_time, record.publish_time, record.sequence, record.data)
 
-    def _chunk(self, body, wanted) -> Iterator[BagMessage]:
-        uncompressed_size, uncompressed_crc = struct.unpack_from('<QI', body, 16)
-        compression, pos = _string(body, 28)
-        (records_length,) = struct.unpack_from('<Q', body, pos)
-        pos += 8
-        if pos + records_length > len(body):
-            raise _CorruptError('chunk records run past the chunk')
-        if uncompressed_size > _MAX_CHUNK_BYTES:
-            raise _CorruptError(f'chunk claims {uncompressed_size} bytes uncompressed')
-        compressed = body[pos:pos + records_length]
-        records = _decompress(compression, compressed, uncompressed_size)
-        if len(records) != uncompressed_size:
-            raise _CorruptError(f'chunk decompresses to {len(records)} bytes, not {uncompressed_size}')
-        if uncompressed_crc and zlib.crc32(records) != uncompressed_crc:
+    def _chunk(self, chunk, wanted) -> list[BagMessage]:
+        """The messages of one chunk, once all of it has checked out."""
+        if chunk.uncompressed_size > _MAX_CHUNK_BYTES:
+            raise _CorruptError(f'chunk claims {chunk.uncompressed_size} bytes uncompressed')
+        data = _decompress(chunk.compression, chunk.data, chunk.uncompressed_size)
+        if len(data) != chunk.uncompressed_size:
+            raise _CorruptError(f'chunk decompresses to {len(data)} bytes, not '
+                                f'{chunk.uncompressed_size}')
+        if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
             raise _CorruptError('chunk fails its CRC check')
-        pending = []
-        view = memoryview(records)
-        inner = 0
-        total = len(records)
-        while inner < total:
-            if inner + 9 > total:
-                raise _CorruptError('chunk ends inside a record header')
-            opcode, length = _RECORD_HEAD.unpack_from(records, inner)
-            start = inner + 9
-            end = start + length
-            if end > total:
-                raise _CorruptError('a record runs past the end of its chunk')
-            if opcode == _MESSAGE:
-                message = self._message(view[start:end], wanted)
-                if message is not None:
-                    pending.append(message)
-            elif opcode in (_SCHEMA, _CHANNEL):
-                self._definition(opcode, view[start:end])
-            elif opcode < 0x80:
-                raise _CorruptError(f'record opcode 0x{opcode:02x} is not allowed in a chunk')
-            inner = end
-        # Messages of a chunk are released only once the whole chunk has checked out.
-        yield from pending
+        out = []
+        channels = self.channels
+        first, last = self._first_log, self._last_log
+        count = 0
+        keep: dict[int, bool] = {}
+        buffer = io.BytesIO(data)
+        records = StreamReader(buffer, skip_magic=True, record_size_limit=len(data)).records
+        end = 0
+        try:
+            for record in records:
+                end = buffer.tell()
+                if type(record) is Message:
+                    channel_id = record.channel_id
+                    wanted_here = keep.get(channel_id)
+                    if wanted_here is None:
+                        channel = channels.get(channel_id)
+                        if channel is None:
+                            raise _CorruptError(f'message on undefined channel {channel_id}')
+                        wanted_here = keep[channel_id] = wanted is None or bool(
+                            wanted(channel.topic))
+                    count += 1
+                    log_time = record.log_time
+                    if first is None or log_time < first:
+                        first = log_time
+                    if last is None or log_time > last:
+                        last = log_time
+                    if wanted_here:
+                        out.append(BagMessage(channels[channel_id], log_time, record.publish_time,
+                                              record.sequence, record.data))
+                elif isinstance(record, (Schema, McapChannel)):
+                    self._definition(record)
+                else:
+                    raise _CorruptError(f'a {type(record).__name__} record is not allowed in a '
+                                        'chunk')
+        except EndOfFile:
+            # The records of a chunk end with its data: that is where the stream reader stops.
+            if end != len(data):
+                raise _CorruptError('a record runs past the end of its chunk') from None
+        self.message_count += count
+        self._first_log, self._last_log = first, last
+        return out
 
 
 def _decompress(compression: str, data, size: int) -> bytes:
@@ -1325,36 +1322,159 @@ def _decompress(compression: str, data, size: int) -> bytes:
     raise _CorruptError(f'unknown chunk compression {compression!r}')
 
 
-def _string(buffer, pos: int) -> tuple[str, int]:
-    (length,) = struct.unpack_from('<I', buffer, pos)
-    pos += 4
-    if pos + length > len(buffer):
-        raise _CorruptError('a string runs past its record')
-    return bytes(buffer[pos:pos + length]).decode('utf-8'), pos + length
+def bag_files(path) -> list[Path]:
+    """The MCAP files of one recording, in order.
+
+    ``path`` may be one file; a rosbag2-style folder (its ``metadata.yaml`` lists the files in
+    ``relative_file_paths``; without one, the folder's ``*.mcap`` files in name order, a split
+    index ``_<k>`` ordered by number); or the name a split recording was asked for
+    (``run.mcap`` recorded as ``run_0.mcap``, ``run_1.mcap``, ...) when that file does not exist.
+
+    Raises
+    ------
+    BagError
+        If a folder holds no ``.mcap`` file or its ``metadata.yaml`` does not parse or lists a
+        missing file.
+    """
+    path = Path(path)
+    if path.is_dir():
+        listing = path / 'metadata.yaml'
+        if listing.is_file():
+            try:
+                info = yaml.safe_load(listing.read_text(encoding='utf-8'))
+                names = info['rosbag2_bagfile_information']['relative_file_paths']
+                files = [path / str(name) for name in names]
+            except (OSError, yaml.YAMLError, KeyError, TypeError) as error:
+                raise BagError(f'{listing} is not a rosbag2 metadata file ({error})') from None
+            missing = [str(f) for f in files if not f.exists()]
+            if missing:
+                raise BagError(f"{listing} lists {', '.join(missing)}, which do not exist")
+        else:
+            files = sorted(path.glob('*.mcap'), key=_split_order)
+        if not files:
+            raise BagError(f'{path} is a folder without .mcap files (nor a rosbag2 metadata.yaml '
+                           'listing them)')
+        return files
+    if not path.exists() and path.suffix:
+        pieces = []
+        while (piece := path.with_name(f'{path.stem}_{len(pieces)}{path.suffix}')).exists():
+            pieces.append(piece)
+        if pieces:
+            return pieces
+    return [path]
 
 
-def _bytes(buffer, pos: int) -> tuple[bytes, int]:
-    (length,) = struct.unpack_from('<I', buffer, pos)
-    pos += 4
-    if pos + length > len(buffer):
-        raise _CorruptError('a byte array runs past its record')
-    return bytes(buffer[pos:pos + length]), pos + length
+def _split_order(path: Path):
+    stem, _, index = path.stem.rpartition('_')
+    return (stem, int(index), '') if stem and index.isdigit() else (path.stem, -1, path.name)
 
 
-def _string_map(buffer, pos: int) -> tuple[dict, int]:
-    (length,) = struct.unpack_from('<I', buffer, pos)
-    pos += 4
-    end = pos + length
-    if end > len(buffer):
-        raise _CorruptError('a string map runs past its record')
-    out = {}
-    while pos < end:
-        key, pos = _string(buffer, pos)
-        value, pos = _string(buffer, pos)
-        out[key] = value
-    if pos != end:
-        raise _CorruptError('a string map overruns its length')
-    return out, pos
+def split_groups(paths: Iterable) -> list[list[Path]]:
+    """Group command-line bags: consecutive files ``X_0.mcap, X_1.mcap, ...`` are one recording.
+
+    Every other path is a recording of its own (see :func:`bag_files` for folders).
+    """
+    groups: list[list[Path]] = []
+    for path in map(Path, paths):
+        stem, _, index = path.stem.rpartition('_')
+        if groups and stem and index.isdigit() and int(index) > 0:
+            previous = groups[-1][-1]
+            if previous.name == f'{stem}_{int(index) - 1}{path.suffix}' and \
+                    previous.parent == path.parent:
+                groups[-1].append(path)
+                continue
+        groups.append([path])
+    return groups
+
+
+class BagSetReader:
+    """The files of one recording (a folder, a split bag) read as one bag, file after file.
+
+    The interface of :class:`BagReader`: :meth:`messages`, then the union of the files'
+    :attr:`channels` (by topic), their metadata, counts, and the warnings of all files.
+
+    Parameters
+    ----------
+    paths : sequence of path
+        The files, in recording order.
+    path : path, optional
+        What to call the set (the folder); the first file by default.
+    """
+
+    def __init__(self, paths: Sequence, path=None) -> None:
+        self.readers = [BagReader(p) for p in paths]
+        self.path = Path(path) if path is not None else self.readers[0].path
+        self.size = sum(r.size for r in self.readers)
+
+    def messages(self, topics=None, log_time_order: bool = False,
+                 window_ns: int = 5_000_000_000) -> Iterator[BagMessage]:
+        """:meth:`BagReader.messages` of each file in turn."""
+        for reader in self.readers:
+            yield from reader.messages(topics, log_time_order=log_time_order,
+                                       window_ns=window_ns)
+
+    @property
+    def channels(self) -> dict[int, Channel]:
+        """One channel per topic (the first file's), keyed as in the first file that has it."""
+        out: dict[int, Channel] = {}
+        topics = set()
+        for reader in self.readers:
+            for key, channel in reader.channels.items():
+                if channel.topic not in topics:
+                    topics.add(channel.topic)
+                    out[len(out) + 1 if key in out else key] = channel
+        return out
+
+    @property
+    def metadata(self) -> list[tuple[str, dict]]:
+        """The files' metadata records, in order."""
+        return [entry for reader in self.readers for entry in reader.metadata]
+
+    @property
+    def message_count(self) -> int:
+        """Messages read so far (all files)."""
+        return sum(r.message_count for r in self.readers)
+
+    @property
+    def chunks(self) -> int:
+        """Whole chunks read so far (all files)."""
+        return sum(r.chunks for r in self.readers)
+
+    @property
+    def complete(self) -> bool:
+        """True if every file's data section ended properly."""
+        return all(r.complete for r in self.readers)
+
+    @property
+    def warning(self) -> str | None:
+        """The files' warnings, joined (None if none)."""
+        warnings = [r.warning for r in self.readers if r.warning]
+        return '; '.join(warnings) if warnings else None
+
+    @property
+    def profile(self) -> str:
+        """The first file's profile."""
+        return self.readers[0].profile
+
+    @property
+    def library(self) -> str:
+        """The first file's writer."""
+        return self.readers[0].library
+
+
+def open_bag(path):
+    """A reader of the recording at ``path``: :class:`BagReader` of one file, else :class:`BagSetReader`.
+
+    ``path`` is a file, a folder or a split recording's name (see :func:`bag_files`), or a
+    list of files of one recording.
+    """
+    if isinstance(path, (list, tuple)):
+        files = [Path(p) for p in path]
+        return BagReader(files[0]) if len(files) == 1 else BagSetReader(files)
+    files = bag_files(path)
+    if len(files) == 1 and files[0] == Path(path):
+        return BagReader(files[0])
+    return BagSetReader(files, path)
 
 
 @dataclass
@@ -1383,7 +1503,7 @@ class Bag:
 
 
 def read_bag(path, topics: Iterable[str] | None = None, log_time_order: bool = False) -> Bag:
-    """Read a whole bag into memory.
+    """Read a whole bag (a file, a folder or a split recording, see :func:`open_bag`) into memory.
 
     Parameters
     ----------
@@ -1404,7 +1524,7 @@ def read_bag(path, topics: Iterable[str] | None = None, log_time_order: bool = F
     BagError
         If the file is missing, unreadable, empty, not MCAP or corrupt.
     """
-    reader = BagReader(path)
+    reader = open_bag(path)
     messages = list(reader.messages(topics, log_time_order=log_time_order))
     return Bag(reader.path, reader.size, reader.profile, reader.library, dict(reader.channels),
                messages, list(reader.metadata), reader.complete, reader.chunks, reader.warning)
