@@ -371,7 +371,7 @@ def _rss_file_kib() -> int | None:
 
 
 def test_the_scan_does_not_keep_the_file_resident(tmp_path):
-    """The reader maps the file; pages it has scanned leave the resident set as it goes on."""
+    """The reader holds one chunk at a time: the file it has read does not stay resident."""
     if _rss_file_kib() is None:
         pytest.skip('no RssFile in /proc/self/status (not Linux)')
     path = tmp_path / 'large.mcap'
@@ -389,24 +389,23 @@ def test_the_scan_does_not_keep_the_file_resident(tmp_path):
     assert grown < 16 << 10, f'{grown} KiB of the 32 MiB file still resident'
 
 
-def test_released_pages_read_back_the_same(tmp_path, monkeypatch):
-    """Pages dropped from the scan are read again from the file where needed: nothing changes."""
+def test_indexed_and_sequential_reads_agree(tmp_path):
+    """A finished bag is read through its chunk indexes, a torn one front to back: same messages."""
     result = simulate('csmc', {'duration': 0.2})
     path = bagkit.write_run_bag(tmp_path / 'run.mcap', result, chunk_size=4096)
-    expected = [(m.channel.topic, m.log_time, m.data) for m in read_bag(path).messages]
-    monkeypatch.setattr(bag, '_RELEASE_BYTES', 4096)
-    released = []
-    original = BagReader._release
-
-    def release(self, start, end):
-        released.append((start, end))
-        return original(self, start, end)
-
-    monkeypatch.setattr(BagReader, '_release', release)
-    contents = read_bag(path)
-    assert [(m.channel.topic, m.log_time, m.data) for m in contents.messages] == expected
-    assert contents.complete and contents.warning is None
-    assert len(released) > 10
-    record = analyze_bag(path)
-    np.testing.assert_array_equal(record.states, result.states)
-    np.testing.assert_array_equal(record.voltage, result.voltage)
+    indexed = read_bag(path)
+    assert indexed.complete and indexed.warning is None and indexed.chunks > 10
+    torn = tmp_path / 'torn.mcap'
+    torn.write_bytes(path.read_bytes()[:-3])  # the closing magic cut: read sequentially
+    sequential = read_bag(torn)
+    assert 'closing magic' in sequential.warning and sequential.complete
+    assert [(m.channel.topic, m.log_time, m.publish_time, m.sequence, m.data)
+            for m in sequential.messages] == [
+        (m.channel.topic, m.log_time, m.publish_time, m.sequence, m.data)
+        for m in indexed.messages]
+    assert sequential.metadata == indexed.metadata and sequential.chunks == indexed.chunks
+    assert sequential.topics == indexed.topics
+    for bag_path in (path, torn):
+        record = analyze_bag(bag_path)
+        np.testing.assert_array_equal(record.states, result.states)
+        np.testing.assert_array_equal(record.voltage, result.voltage)

@@ -1352,7 +1352,7 @@ def bag_files(path) -> list[Path]:
         else:
             files = sorted(path.glob('*.mcap'), key=_split_order)
         if not files:
-            raise BagError(f'{path} is a folder without .mcap files (nor a rosbag2 metadata.yaml '
+            raise BagError(f'{path} is a directory without .mcap files (nor a rosbag2 metadata.yaml '
                            'listing them)')
         return files
     if not path.exists() and path.suffix:
