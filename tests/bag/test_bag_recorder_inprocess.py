@@ -92,6 +92,10 @@ def test_records_published_messages_and_the_latched_configuration(ros_context, t
     assert {(o['reliability'], o['durability']) for o in offers} == {('reliable', 'transient_local')}
     (offer,) = channels['/flm/joint_states'].offered_qos_profiles
     assert (offer['reliability'], offer['durability']) == ('reliable', 'volatile')
+    # The type hash is the one the graph reports for the publisher, as rosbag2 records it.
+    graph_hash = str(source.get_publishers_info_by_topic('/flm/joint_states')[0].topic_type_hash)
+    assert graph_hash.startswith('RIHS01_')
+    assert channels['/flm/joint_states'].metadata['topic_type_hash'] == graph_hash
     for topic in ('/flm/joint_states', '/flm/reference'):
         messages = [m for m in contents.messages if m.topic == topic]
         assert all(m.publish_time <= m.log_time for m in messages)

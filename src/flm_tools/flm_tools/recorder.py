@@ -106,6 +106,19 @@ def default_bag_path(directory: str | Path = 'bags', now: datetime | None = None
     return path
 
 
+def _graph_type_hash(publishers) -> str | None:
+    """The ``RIHS01_...`` type hash the graph reports for a topic's publishers.
+
+    None if no publisher reports a valid one (the writer then falls back to the installed type
+    description, see :func:`flm_tools.bag.type_description_hash`).
+    """
+    for info in publishers:
+        text = str(info.topic_type_hash)
+        if text.startswith('RIHS'):
+            return text
+    return None
+
+
 def split_path(path: Path, index: int) -> Path:
     """File ``index`` of a split bag: ``run.mcap`` -> ``run_0.mcap``, ``run_1.mcap``, ..."""
     return path.with_name(f'{path.stem}_{index}{path.suffix}')
@@ -325,11 +338,12 @@ class Recorder(Node):
         """
         if entry.channel is None:
             try:
-                offers = [qos_profile_dict(info.qos_profile)
-                          for info in self.get_publishers_info_by_topic(entry.topic)]
+                publishers = self.get_publishers_info_by_topic(entry.topic)
             except Exception:  # graph queries fail once the context is shut down
-                offers = []
-            entry.channel = self._writer.add_topic(entry.topic, entry.type_name, offers)
+                publishers = []
+            offers = [qos_profile_dict(info.qos_profile) for info in publishers]
+            entry.channel = self._writer.add_topic(entry.topic, entry.type_name, offers,
+                                                   type_hash=_graph_type_hash(publishers))
         return entry.channel
 
     def _rotate(self) -> None:
