@@ -1,6 +1,7 @@
 """Offline analysis of recorded runs: a bag in, the samples, settings and metrics of ``flm sim`` out.
 
-:func:`analyze_bag` reads one bag (:mod:`flm_tools.bag`) and returns a :class:`RunRecord`, a
+:func:`analyze_bag` reads one recording (a bag, a rosbag2-style folder or the files of a split
+recording, :func:`flm_tools.bag.open_bag`) and returns a :class:`RunRecord`, a
 :class:`~flm_core.simulation.SimulationResult` with extra fields, so the plots and tables take
 a recorded run and an offline simulation alike.
 
@@ -48,8 +49,8 @@ import numpy as np
 from flm_core.errors import BagError
 from flm_core.metrics import compute_metrics
 from flm_core.simulation import SimulationResult
-from flm_ros_common.interface import NAMESPACE, REFERENCE_NAMES
-from flm_tools.bag import BagMessage, BagReader, JointStateDecoder, decode
+from flm_ros_common.interface import JOINT_NAMES, NAMESPACE, REFERENCE_NAMES
+from flm_tools.bag import BagMessage, JointStateDecoder, decode, open_bag
 
 __all__ = [
     'PLANT_COUNTERS',
@@ -66,6 +67,7 @@ PLANT_COUNTERS = ('watchdog_trips', 'late_commands', 'missing_commands', 'reject
 #: The recorder's drop counters (``/diagnostics`` and its ``flm_recorder_summary`` metadata).
 RECORDER_COUNTERS = ('lost_events', 'stamp_gaps')
 
+_JOINT_NAMES = tuple(JOINT_NAMES)
 _ROLES = {
     'joint_states': 'joint_states',
     'applied_voltage': 'applied_voltage',
@@ -168,7 +170,7 @@ class _Run:
     """
 
     __slots__ = ('decode', 'runs', 'start_log_time', 'messages', 'bad', 'last', 'stamps',
-                 'values', 'duplicates')
+                 'values', 'duplicates', 'names', 'foreign')
 
     def __init__(self, decode: Callable) -> None:
         self.decode = decode
@@ -180,6 +182,8 @@ class _Run:
         self.stamps = array('q')
         self.values = array('d')  # theta, alpha, theta_dot, alpha_dot per stamp
         self.duplicates = 0
+        self.names = None
+        self.foreign: tuple | None = None
 
     def add(self, message: BagMessage) -> None:
         self.messages += 1
@@ -187,7 +191,14 @@ class _Run:
         if state is None or len(state[2]) < 2:
             self.bad += 1
             return
-        stamp, _, position, velocity, _ = state
+        stamp, names, position, velocity, _ = state
+        if names is not self.names:
+            # The decoder shares one names tuple per message layout: compared once per layout.
+            if tuple(names) != _JOINT_NAMES:
+                if self.foreign is None:
+                    self.foreign = tuple(names)
+                return
+            self.names = names
         if len(velocity) < 2:
             velocity = (math.nan, math.nan)
         last = self.last
@@ -381,8 +392,12 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
 
     Parameters
     ----------
-    path : str or Path
-        The bag.
+    path : str, Path or list of them
+        The bag: one MCAP file, a rosbag2-style folder (``metadata.yaml`` and its ``.mcap``
+        files), the name a split recording was asked for (``run.mcap`` for ``run_0.mcap``,
+        ``run_1.mcap``, ...), or a list of the files of one recording. The files of a folder
+        or a split recording are read in order as one recording (see
+        :func:`flm_tools.bag.bag_files`).
     t0 : float
         Compute the metrics over samples with ``time >= t0`` (s), e.g. to skip the transient.
 
@@ -393,10 +408,11 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
     Raises
     ------
     BagError
-        If the bag cannot be read, holds none of the flm topics, holds no complete sample, or
+        If the bag cannot be read, holds none of the flm topics, names its joints otherwise
+        than the flm plant (a foreign bag on our topic names), holds no complete sample, or
         ``t0`` leaves no sample.
     """
-    reader = BagReader(path)
+    reader = open_bag(path)
     base: list[str] = []
     roles_of: dict[str, str | None] = {}
 
@@ -446,6 +462,12 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
         what = 'no messages at all' if reader.message_count == 0 else f'only {found}'
         raise BagError(f'{reader.path} holds none of the flm topics (no .../{NAMESPACE}/'
                        f'joint_states): {what}')
+    if run.foreign is not None:
+        topic = next(c.topic for c in reader.channels.values()
+                     if role_of(c.topic) == 'joint_states')
+        raise BagError(f"{reader.path}: {topic} carries the joints {', '.join(run.foreign) or '(none)'}"
+                       f", not {', '.join(JOINT_NAMES)} as the flm plant names them: not a run of "
+                       'this rig, not analysed')
     bad_states = run.bad
     if not run.runs:
         what = 'no messages' if not run.messages else f'{bad_states} malformed messages'

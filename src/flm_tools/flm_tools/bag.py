@@ -94,6 +94,7 @@ __all__ = [
     'BagReader',
     'BagSetReader',
     'bag_files',
+    'split_groups',
     'open_bag',
     'read_bag',
     'message_definition',

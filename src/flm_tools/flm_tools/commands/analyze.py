@@ -14,7 +14,9 @@ HELP = "analyse recorded MCAP bags: flm sim's metrics, counters, Table 3 and fig
 
 def add_arguments(parser) -> None:
     """Add the ``flm analyze`` options."""
-    parser.add_argument('bags', nargs='+', type=Path, metavar='BAG', help='MCAP bags of runs')
+    parser.add_argument('bags', nargs='+', type=Path, metavar='BAG',
+                        help='MCAP bags of runs; a rosbag2-style folder, or the files X_0.mcap '
+                             'X_1.mcap ... of a split recording given in a row, is one run')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     parser.add_argument('--plots', type=Path, default=None, metavar='DIR',
                         help='write PNG figures (tracking, error, voltage, deflection) to DIR')
@@ -123,12 +125,13 @@ def _print_record(record, stream) -> None:
 def run(args) -> int:
     """Run ``flm analyze``."""
     from flm_tools.analysis import analyze_bag
+    from flm_tools.bag import split_groups
 
     if args.t0 < 0 or args.t0 != args.t0:
         raise FlmUsageError(f'--t0 {args.t0!r} must be a time >= 0 s')
     records = []
-    for path in args.bags:
-        record = analyze_bag(path, t0=args.t0)
+    for group in split_groups(args.bags):
+        record = analyze_bag(group[0] if len(group) == 1 else group, t0=args.t0)
         if record.warning:
             print(f'flm analyze: warning: {record.warning}', file=sys.stderr)
         records.append(record)
