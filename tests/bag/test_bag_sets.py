@@ -1,4 +1,4 @@
-"""Layer 1 and the real ``flm``: split recordings and rosbag2 folders are one run; FIFOs, foreign bags refused.
+"""Layer 1 and the real ``flm``: split recordings and rosbag2 folders are one run; FIFOs, foreign bags fail.
 
 A split recording is made as the recorder makes one (``max_size`` / ``max_duration``): the
 messages of one run cut into ``run_0.mcap``, ``run_1.mcap``, ... at arbitrary points, each new

@@ -33,7 +33,6 @@ from flm_ros_common.interface import (  # noqa: E402
     state_message,
     voltage_message,
 )
-from flm_tools import bag  # noqa: E402
 from flm_tools.analysis import analyze_bag  # noqa: E402
 from flm_tools.bag import (  # noqa: E402
     BagReader,
