@@ -373,3 +373,21 @@ def test_many_messages_read_fast_enough_to_matter(tmp_path):
 def _states(count):
     return [state_message(stamp_from_nanoseconds(k * 1_000_000), [float(k), 0.0, math.pi, -1.0])
             for k in range(count)]
+
+
+def test_decoders_of_two_bags_with_the_same_schema_ids_do_not_mix(tmp_path):
+    """Schema id 1 is JointState in one bag and Clock in the other: each decodes as its own."""
+    from rosgraph_msgs.msg import Clock
+
+    first, second = tmp_path / 'states.mcap', tmp_path / 'clock.mcap'
+    with bag.BagWriter(first) as writer:
+        writer.write_message('/flm/joint_states', JointState(name=['hub'], position=[1.5]), 1)
+    clock = Clock()
+    clock.clock.nanosec = 77
+    with bag.BagWriter(second) as writer:
+        writer.write_message('/clock', clock, 1)
+    (state,) = bag.read_bag(first).messages
+    (tick,) = bag.read_bag(second).messages
+    assert state.channel.schema_id == tick.channel.schema_id == 1
+    assert list(bag.decode(state).position) == [1.5]
+    assert bag.decode(tick).clock.nanosec == 77

@@ -316,7 +316,6 @@ def serialize(message) -> bytes:
 
 
 _DECODERS: dict = {}
-_DECODER_FACTORY = DecoderFactory()
 
 
 def decode(message: BagMessage):
@@ -354,7 +353,9 @@ def _make_decoder(channel: Channel):
     schema = Schema(id=channel.schema_id or 1, name=channel.schema_name,
                     encoding=channel.schema_encoding, data=channel.schema_data)
     try:
-        decoder = _DECODER_FACTORY.decoder_for(channel.message_encoding, schema)
+        # A factory per schema text: a factory caches its decoders by schema id, and ids repeat
+        # from bag to bag.
+        decoder = DecoderFactory().decoder_for(channel.message_encoding, schema)
     except Exception as error:  # the schema parser raises many types on bad text
         raise BagError(f'{channel.topic}: schema {channel.schema_name} does not parse '
                        f'({error})') from None
