@@ -66,16 +66,17 @@ def measure(ctx) -> list[Row]:
     bound = (f"Ours: {1e6 * ours['wall'] / messages:.1f} us per message of the bag "
              f"({1e6 * ours['cpu'] / messages:.1f} us of CPU), {ours['samples']} samples out, "
              f"rms_error {'equal to' if rms_ok else 'DIFFERENT from'} the simulated run's. "
-             'flm_tools.bag.BagReader scans the mapped file record by record (struct unpacks '
-             'of the record heads, chunks decompressed whole), skips the topics analysis does not '
-             'use without copying them (and drops the pages it has read), and decodes each '
-             'JointState with one struct call for a layout it has seen (`JointStateDecoder`) '
-             'straight into per-topic arrays; what remains is Python work per message: the '
-             'BagMessage object and the appends; deduplication and alignment by stamp are numpy '
-             '(`np.unique`, `searchsorted`) at the end. The bare iteration costs '
-             f'{bare_cpu:.1f} us of CPU per message: mcap\'s reader parses every record of '
-             'every chunk field by field through its stream reader and builds the '
-             '(schema, channel, message) objects. '
+             'flm_tools.bag.BagReader checks the summary and data-section CRCs (zlib over the '
+             'file in 1 MB blocks), then reads the chunks through the summary\'s chunk indexes '
+             '(mcap\'s SeekingReader summary, one chunk in memory at a time), parses each '
+             'chunk\'s records with mcap\'s StreamReader, skips the topics analysis does not '
+             'use without building a BagMessage, and decodes each JointState with one struct '
+             'call for a layout it has seen (`JointStateDecoder`, kept: rclpy\'s '
+             'deserialize_message costs about 12x more a message) straight into per-topic '
+             'arrays; deduplication and alignment by stamp are numpy (`np.unique`, '
+             '`searchsorted`) at the end. The bare iteration costs '
+             f'{bare_cpu:.1f} us of CPU per message: the same mcap record parsing, plus its '
+             'message queue. '
              f"Peak RSS of flm analyze {ours['peak_kib'] / 1024:.0f} MB: see the memory figure. "
              f'Load average {load0:.1f} -> {load1:.1f}.')
     details = {'bag': str(path), 'bag_bytes': info['bytes'], 'messages': messages,

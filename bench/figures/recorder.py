@@ -205,10 +205,10 @@ def measure(ctx) -> list[Row]:
     payload = writers['payload_bytes'] / writers['messages']
     write_bound = (f"{writers['messages']} messages ({payload:.0f} bytes each on average): ours "
                    f"{1e6 / ours_rate:.1f} us per message, the bare Writer {1e6 / bare_rate:.1f} "
-                   'us. BagWriter packs the message record with one struct call and appends to a '
-                   'bytearray, the chunk index as tuples; mcap.writer.Writer builds each record '
-                   'through its general record encoder and keeps per-message index objects. What '
-                   'is left of ours is the Python call and the zstd compression of each chunk. '
+                   'us. BagWriter is mcap.writer.Writer (add_message) plus its own per-message '
+                   'counts (per channel, first and last log time, bytes of the open chunk, '
+                   'which it closes itself) and, unlike the bare Writer here, the '
+                   'data-section CRC. '
                    f"File sizes {writers['ours_bytes']} and {writers['bare_bytes']} bytes (ours "
                    'adds the rosbag2 metadata record and QoS channel metadata).')
     rows = [
