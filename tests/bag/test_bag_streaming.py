@@ -21,7 +21,7 @@ pytest.importorskip('rclpy')
 import bagkit  # noqa: E402
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
-from rclpy.serialization import serialize_message  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from flm_core.simulation import simulate  # noqa: E402
@@ -62,6 +62,11 @@ def _assert_decodes_alike(decoder, data):
     got = decoder(data)
     stamp, names, position, velocity, effort = expected
     assert got == (stamp, tuple(names), position, velocity, effort)
+    # The hand decoders against rclpy's own deserialization, which they stand in for.
+    msg = deserialize_message(data, JointState)
+    assert stamp == msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+    assert (list(names), list(position), list(velocity), list(effort)) == (
+        list(msg.name), list(msg.position), list(msg.velocity), list(msg.effort))
 
 
 #: A few layouts (frame id, names, array lengths), as the topics of a run have.

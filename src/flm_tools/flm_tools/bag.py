@@ -31,11 +31,12 @@ line and exit 2. :func:`bag_files` resolves a rosbag2-style folder (``metadata.y
 
 Decoding (:func:`decode`) is mcap-ros2-support's public :class:`mcap_ros2.decoder.DecoderFactory`,
 built from the bag's own ``ros2msg`` text. The analysis decodes its JointStates with
-:class:`JointStateDecoder`, a hand decoder kept because it is the bottleneck: on the
-``flm/joint_states`` message of the synthetic bag it takes 0.6 us a message against 3.9 us for
-``rclpy.serialization.deserialize_message`` and 10.5 us for mcap-ros2-support's decoder
-(measured with ``timeit`` over 200 000 messages on this machine, see ``tests/bag`` for its
-equivalence to both); at 4.2 M messages a 10-minute bag, rclpy would add about 14 s.
+:class:`JointStateDecoder`, a hand decoder kept because decoding is its bottleneck: on 200 000
+``flm/joint_states`` messages (``timeit``, this shared 2-core machine under its usual load) it
+took 2.5 us a message, against 30.8 us for ``rclpy.serialization.deserialize_message`` and
+25.0 us for mcap-ros2-support's decoder. A 10-minute 1 kHz bag has about 3 M JointStates the
+analysis needs: rclpy would add about 85 s to a run that takes about 30 s. ``tests/bag`` checks
+it against rclpy's deserialization.
 
 This module has no rclpy import (``rclpy.serialization`` is imported only by
 :func:`serialize`).
