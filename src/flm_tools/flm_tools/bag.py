@@ -1418,15 +1418,12 @@ class BagSetReader:
 
     @property
     def channels(self) -> dict[int, Channel]:
-        """One channel per topic (the first file's), keyed as in the first file that has it."""
-        out: dict[int, Channel] = {}
-        topics = set()
+        """One channel per topic (of the first file that has it), numbered from 1 in file order."""
+        first: dict[str, Channel] = {}
         for reader in self.readers:
-            for key, channel in reader.channels.items():
-                if channel.topic not in topics:
-                    topics.add(channel.topic)
-                    out[len(out) + 1 if key in out else key] = channel
-        return out
+            for channel in reader.channels.values():
+                first.setdefault(channel.topic, channel)
+        return {key: channel for key, channel in enumerate(first.values(), start=1)}
 
     @property
     def metadata(self) -> list[tuple[str, dict]]:
