@@ -391,3 +391,20 @@ def test_decoders_of_two_bags_with_the_same_schema_ids_do_not_mix(tmp_path):
     assert state.channel.schema_id == tick.channel.schema_id == 1
     assert list(bag.decode(state).position) == [1.5]
     assert bag.decode(tick).clock.nanosec == 77
+
+
+def test_writer_tracks_the_log_time_span_in_any_order(tmp_path):
+    writer = bag.BagWriter(tmp_path / 'span.mcap')
+    assert (writer.first_log_time, writer.last_log_time) == (None, None)
+    channel = writer.add_topic('/clock', 'rosgraph_msgs/msg/Clock')
+    for log_time in (50, 70, 20, 90, 60):
+        writer.write(channel, log_time, log_time, b'\x00\x01\x00\x00' + bytes(8))
+    assert (writer.first_log_time, writer.last_log_time) == (20, 90)
+    assert writer.message_count == 5 and writer.unflushed_messages == 5
+    with pytest.raises(ValueError, match='not registered'):
+        writer.write(channel + 1, 1, 1, b'')
+    writer.close()
+    info = yaml.safe_load(dict(bag.read_bag(tmp_path / 'span.mcap').metadata)['rosbag2'][
+        'serialized_metadata'])
+    assert info['starting_time'] == {'nanoseconds_since_epoch': 20}
+    assert info['duration'] == {'nanoseconds': 70} and info['message_count'] == 5

@@ -567,6 +567,7 @@ _COMPRESSIONS = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
                  'none': CompressionType.NONE}
 #: Opcode, length and the message record's fixed fields: what a message adds to a chunk.
 _MESSAGE_OVERHEAD = 9 + 22
+_NO_TIME_FIRST, _NO_TIME_LAST = 1 << 64, -1
 
 
 @dataclass
@@ -635,8 +636,10 @@ class BagWriter:
         self.chunks_flushed = 0
         self._chunk_messages = 0
         self._chunk_bytes = 0
-        self._first: int | None = None
-        self._last: int | None = None
+        self._chunk_size = self.chunk_size
+        # Sentinels that any time replaces, so a message costs two comparisons, no None test.
+        self._first = _NO_TIME_FIRST
+        self._last = _NO_TIME_LAST
         self._writer.start(profile=PROFILE, library=library or _library())
         self._file.flush()
 
@@ -699,20 +702,18 @@ class BagWriter:
     def write(self, channel_id: int, log_time: int, publish_time: int, data: bytes,
               sequence: int = 0) -> None:
         """Append one serialized message (times in integer nanoseconds)."""
-        counts = self._counts
-        if channel_id not in counts:
-            raise ValueError(f'channel {channel_id} is not registered')
+        try:
+            self._counts[channel_id] += 1
+        except KeyError:
+            raise ValueError(f'channel {channel_id} is not registered') from None
         self._add(channel_id, log_time, data, publish_time, sequence & 0xFFFFFFFF)
-        counts[channel_id] += 1
-        if self._first is None:
-            self._first = self._last = log_time
-        elif log_time > self._last:
+        if log_time > self._last:
             self._last = log_time
-        elif log_time < self._first:
+        if log_time < self._first:
             self._first = log_time
         self._chunk_messages += 1
         self._chunk_bytes += _MESSAGE_OVERHEAD + len(data)
-        if self._chunk_bytes >= self.chunk_size:
+        if self._chunk_bytes >= self._chunk_size:
             self.flush()
 
     def write_message(self, topic: str, message, log_time: int, publish_time: int | None = None,
@@ -795,15 +796,16 @@ class BagWriter:
     @property
     def first_log_time(self) -> int | None:
         """Earliest log time written so far (ns), None before the first message."""
-        return self._first
+        return None if self._first == _NO_TIME_FIRST else self._first
 
     @property
     def last_log_time(self) -> int | None:
         """Latest log time written so far (ns), None before the first message."""
-        return self._last
+        return None if self._last == _NO_TIME_LAST else self._last
 
     def _log_span(self) -> tuple[int, int]:
-        return (0, 0) if self._first is None else (self._first, self._last)
+        first = self.first_log_time
+        return (0, 0) if first is None else (first, self.last_log_time)
 
     def close(self) -> None:
         """Write the ``rosbag2`` metadata record, the summary and the footer; close the file."""
