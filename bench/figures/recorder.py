@@ -135,7 +135,8 @@ def _writers(ctx):
     return {'messages': n, 'payload_bytes': payload,
             'ours_msg_per_s': [n / t.wall for t in mine], 'bare_msg_per_s': [n / t.wall for t in theirs],
             'ours_wall_s': [t.wall for t in mine], 'ours_cpu_s': [t.cpu for t in mine],
-            'bare_wall_s': [t.wall for t in theirs],
+            'bare_wall_s': [t.wall for t in theirs], 'bare_cpu_s': [t.cpu for t in theirs],
+            'cpu_ratios': [b.cpu / a.cpu for a, b in zip(mine, theirs)],
             'ours_bytes': mine[0].value, 'bare_bytes': theirs[0].value,
             'ratios': [b.wall / a.wall for a, b in zip(mine, theirs)]}
 
@@ -209,6 +210,10 @@ def measure(ctx) -> list[Row]:
                    'counts (per channel, first and last log time, bytes of the open chunk, '
                    'which it closes itself) and, unlike the bare Writer here, the '
                    'data-section CRC. '
+                   f"Of CPU (both single-threaded, so load from other processes does not count): "
+                   f"ours {1e6 * median(writers['ours_cpu_s']) / writers['messages']:.1f} us, the "
+                   f"bare Writer {1e6 * median(writers['bare_cpu_s']) / writers['messages']:.1f} us "
+                   f"a message, ratio {median(writers['cpu_ratios']):.2f}x. "
                    f"File sizes {writers['ours_bytes']} and {writers['bare_bytes']} bytes (ours "
                    'adds the rosbag2 metadata record and QoS channel metadata).')
     rows = [
