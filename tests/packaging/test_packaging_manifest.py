@@ -25,6 +25,7 @@ THIRD_PARTY_KEYS = {
     'matplotlib': 'python3-matplotlib',
     'yaml': 'python3-yaml',
     'mcap': 'python3-mcap',
+    'mcap_ros2': 'python3-mcap-ros2-support-pip',
     'zstandard': 'python3-zstandard',
     'lz4': 'python3-lz4',
 }
