@@ -76,7 +76,8 @@ def plan_replay(path, topics=None, start: float = 0.0, clock: bool = True) -> Re
     Parameters
     ----------
     path : str or Path
-        The bag.
+        The bag: a file, a rosbag2-style folder or a split recording
+        (:func:`flm_tools.bag.open_bag`), replayed as one.
     topics : iterable of str, optional
         Only these topics (``flm/joint_states`` and ``/flm/joint_states`` are the same);
         default every ROS 2 topic except ``/rosout`` and ``/parameter_events``.
