@@ -1,8 +1,9 @@
 """Layer 3: a lockstep run of the real nodes, recorded and analysed, is the offline simulation.
 
-recorder, plant_node (paused at t = 0) and a controller run as processes; once the recorder and the
-controller are on the graph the plant is resumed through its ``flm/pause`` service, stops stepping
-at ``stop_time``, and the bag's analysis must give the offline simulator's samples and metrics.
+recorder, plant_node (paused at t = 0) and a controller run as processes; once the recorder reports
+(flm/recorder/status) every publisher matched and every parameter snapshot held, the plant is
+resumed through its ``flm/pause`` service, stops stepping at ``stop_time``, and the bag's analysis
+must give the offline simulator's samples and metrics.
 """
 
 from __future__ import annotations
@@ -15,15 +16,17 @@ import pytest
 pytest.importorskip('rclpy')
 pytest.importorskip('flm_plant.plant_node', reason="the lead's plant_node is not importable yet")
 
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_srvs.srv import SetBool  # noqa: E402
 
+from flm_bringup.system import STATUS_TOPIC, recorder_problems, rig  # noqa: E402
 from flm_core.metrics import METRIC_NAMES  # noqa: E402
 from flm_core.simulation import simulate  # noqa: E402
 from flm_tools import cli  # noqa: E402
 from flm_tools.analysis import analyze_bag  # noqa: E402
+from flm_tools.recorder_status import RecorderStatus  # noqa: E402
 
 STOP_TIME = 1.0
 
@@ -40,6 +43,17 @@ class Graph:
         self.node.create_subscription(Clock, '/clock', self._on_clock, latest)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_report, 50)
         self.pause = self.node.create_client(SetBool, '/flm/pause')
+        self.status = None
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.node.create_subscription(DiagnosticStatus, STATUS_TOPIC, self._on_status, latched)
+
+    def _on_status(self, msg):
+        self.status = RecorderStatus.from_values((kv.key, kv.value) for kv in msg.values)
+
+    def recorder_ready(self, controller):
+        """The recorder's own word that it matched every per-sample publisher and holds each snapshot."""
+        return not recorder_problems(rig(controller), self.status)
 
     def _on_clock(self, msg):
         self.sim_ns = max(self.sim_ns, msg.clock.sec * 10 ** 9 + msg.clock.nanosec)
@@ -100,7 +114,10 @@ def test_recorded_lockstep_run_is_the_offline_simulation(processes, ros_context,
         and graph.subscribed(node, '/flm/joint_states')
         and graph.publishes(node, '/flm/voltage_command')
         and graph.publishes(node, '/flm/reference'), 60, 'the nodes did not come up')
-    ros_context.spin_for(1.0)  # the endpoints we see have seen each other by now
+    # Our graph view shows the plant's publishers before the recorder's readers have matched them
+    # (its first ~80 ms of samples were lost so): the recorder's latched status says when it has.
+    ros_context.spin_until(lambda: alive(recorder, plant, control) and graph.recorder_ready(controller),
+                           60, lambda: f'not ready: {recorder_problems(rig(controller), graph.status)}')
     graph.resume()
     ros_context.spin_until(lambda: alive(recorder, plant, control)
                            and graph.sim_ns >= round(STOP_TIME * 1e9), 600,

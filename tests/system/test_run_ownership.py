@@ -178,11 +178,7 @@ def test_a_split_recording_is_one_run(processes, tmp_path):
     assert len(files) >= 2 and not bag.exists()
     assert list(dict.fromkeys(_stamps(files, '/flm/joint_states'))) == list(range(2001))
     assert time.monotonic() - started < BUDGET
-    try:
-        record = analyze_bag(files)
-    except TypeError:
-        pytest.skip('flm_tools.analysis.analyze_bag does not take the files of a split bag yet '
-                    '(the bag helper\'s change); the launcher part above holds')
+    record = analyze_bag(files)
     assert run.returncode == 0, run.describe()
     assert sample_problems(record, 2.0) == ''
     _assert_offline(json.loads(run.stdout()), 2.0, 2000)
