@@ -288,3 +288,44 @@ def test_non_finite_state_stops_the_batch_and_names_the_run(monkeypatch):
     monkeypatch.setattr(BatchPlant, 'reset', broken_reset)
     with pytest.raises(ValueError, match=r'the state of run\(s\) \[1\] became non-finite'):
         simulate_batch('csmc', draw_factors(3, 0.1), {'duration': 0.05})
+
+
+# ------------------------------------------------------------------------------ per-run gains
+PER_RUN = {
+    'ismc-power': ('ismc', {}, {'switching_gain': [3.0, 5.0, 8.0, 5.0], 'lambda': [1.5, 2.0, 3.0, 2.5],
+                                'exponent': [0.5, 0.3, 0.5, 0.7]}),
+    'csmc-boundary-layer': ('csmc', {'switching': 'boundary_layer', 'disturbance.enabled': True},
+                            {'boundary_layer': [0.01, 0.05, 0.2, 1.0],
+                             'switching_gain': [2.0, 5.0, 9.0, 5.0]}),
+    'ismc-super-twisting-clamped': ('ismc', {'switching': 'super_twisting'},
+                                    {'super_twisting_gain': [1.0, 10.0, 30.0, 0.0],
+                                     'voltage_limit': [0.15, 1000.0, 0.3, 0.2]}),
+}
+
+
+@pytest.mark.parametrize('case', PER_RUN.values(), ids=PER_RUN.keys())
+def test_per_run_gains_equal_single_runs_with_those_gains(case, factors):
+    controller, settings, gains = case
+    settings = {'duration': 2.0, **settings}
+    batch = simulate_batch(controller, factors, settings, record=True, gains=gains)
+    for i, row in enumerate(factors):
+        single = _single(controller, {**settings, **{k: v[i] for k, v in gains.items()}}, row)
+        for name in SIGNALS:
+            np.testing.assert_array_equal(getattr(batch, name)[i], getattr(single, name),
+                                          err_msg=f'run {i}, {name}')
+    np.testing.assert_array_equal(batch.gains['lambda' if 'lambda' in gains else next(iter(gains))],
+                                  np.asarray(gains['lambda' if 'lambda' in gains else next(iter(gains))]))
+
+
+@pytest.mark.parametrize(('gains', 'message'), [
+    ({'switching_gain': [5.0, -1.0]},
+     r"run 1: parameter 'switching_gain' = -1.0 is outside the allowed range \[0, 10000\]"),
+    ({'exponent': [0.5, 1.0]}, r"run 1: parameter 'exponent' = 1.0 is outside the allowed range \(0, 1\)"),
+    ({'lambda': [float('nan'), 2.0]}, r"run 0: parameter 'lambda' = nan must be finite"),
+    ({'lambda': [1.0, 2.0, 3.0]}, r"per-run parameter 'lambda' has shape \(3,\), expected \(2,\)"),
+    ({'law': ['model', 'paper']}, r"parameter 'law' cannot be set per run"),
+    ({'j_eq': [0.002, 0.003]}, r"parameter 'j_eq' cannot be set per run"),
+], ids=['range', 'open-range', 'nan', 'shape', 'string', 'physical'])
+def test_bad_per_run_gains_name_the_parameter_and_the_run(gains, message):
+    with pytest.raises(FlmParameterError, match=message):
+        simulate_batch('ismc', draw_factors(2, 0.1), {'duration': 0.01}, gains=gains)

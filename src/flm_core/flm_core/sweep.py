@@ -41,12 +41,19 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from itertools import repeat
+from types import SimpleNamespace
 
 import numpy as np
 from scipy.linalg import expm
 
 from flm_core.errors import FlmParameterError
-from flm_core.laws import ConventionalSmc, IntegralSmc, SlidingModeController, make_controller
+from flm_core.laws import (
+    GAIN_SPECS,
+    ConventionalSmc,
+    IntegralSmc,
+    SlidingModeController,
+    make_controller,
+)
 from flm_core.metrics import METRIC_NAMES
 from flm_core.model import PHYSICAL_SPECS, UNCERTAINTY_SPECS, FlexibleLinkParameters, state_space
 from flm_core.plant import FlexibleLinkPlant, PlantSettings
@@ -54,6 +61,8 @@ from flm_core.plant import FlexibleLinkPlant, PlantSettings
 __all__ = [
     'MODEL_PARAMETERS',
     'MAX_UNCERTAINTY',
+    'PER_RUN_GAINS',
+    'per_run_gains',
     'factor_bounds',
     'draw_factors',
     'disturbance_increments',
@@ -81,6 +90,62 @@ MAX_UNCERTAINTY = 0.9
 _BLOCK_ELEMENTS = 262_144
 
 _BATCH_KINDS = {'csmc': ConventionalSmc, 'ismc': IntegralSmc}
+
+#: Controller parameters that :func:`simulate_batch` accepts per run (``gains=``), with the
+#: attribute of :class:`~flm_core.laws.SmcGains` each sets.
+PER_RUN_GAINS = {
+    'switching_gain': 'switching_gain',
+    'lambda': 'lambda_',
+    'exponent': 'exponent',
+    'boundary_layer': 'boundary_layer',
+    'super_twisting_gain': 'super_twisting_gain',
+    'voltage_limit': 'voltage_limit',
+}
+
+
+def per_run_gains(gains: Mapping[str, object] | None, runs: int) -> dict[str, np.ndarray]:
+    """Validate per-run controller parameters: ``{name: ndarray shape (runs,)}``.
+
+    Parameters
+    ----------
+    gains : mapping of str to array_like, shape (runs,), or None
+        Values of :data:`PER_RUN_GAINS` parameters, one per run.
+    runs : int
+        Number of runs ``R``.
+
+    Returns
+    -------
+    dict of str to ndarray
+        Float arrays of shape ``(runs,)``, each value checked against its spec.
+
+    Raises
+    ------
+    FlmParameterError
+        For a name that cannot be set per run, a wrong shape, or a value outside its range (the
+        message names the parameter, the run and the allowed range).
+    """
+    out = {}
+    for name, values in (gains or {}).items():
+        if name not in PER_RUN_GAINS:
+            raise FlmParameterError(
+                f"parameter {name!r} cannot be set per run; per-run gains are "
+                f"{', '.join(PER_RUN_GAINS)}")
+        spec = GAIN_SPECS[name]
+        array = np.asarray(values)
+        if array.shape != (runs,):
+            raise FlmParameterError(
+                f"per-run parameter '{name}' has shape {array.shape}, expected ({runs},): one "
+                'value per run')
+        if array.dtype.kind not in 'iuf':
+            raise FlmParameterError(f"per-run parameter '{name}' must be numbers, not {array.dtype}")
+        checked = np.empty(runs)
+        for i, value in enumerate(array.tolist()):
+            try:
+                checked[i] = spec.validate(float(value))
+            except FlmParameterError as error:
+                raise FlmParameterError(f'run {i}: {error}') from None
+        out[name] = checked
+    return out
 
 
 # --------------------------------------------------------------------------------------- draws
@@ -367,7 +432,7 @@ def _numpy_closed_loop(law, plant, time, increments) -> tuple[np.ndarray, ...]:
     return states, command, voltage, reference, sliding
 
 
-def libm_power(base: np.ndarray, exponent: float) -> np.ndarray:
+def libm_power(base: np.ndarray, exponent) -> np.ndarray:
     """``base ** exponent`` elementwise, equal to Python's float ``**`` (the C library's ``pow``).
 
     ``numpy.power`` is a different approximation (SIMD, or ``sqrt`` for 0.5) that differs in the last
@@ -380,8 +445,8 @@ def libm_power(base: np.ndarray, exponent: float) -> np.ndarray:
     ----------
     base : ndarray of float
         Non-negative values.
-    exponent : float
-        The power.
+    exponent : float or ndarray of float
+        The power, one for all elements or one per element (same shape as ``base``).
 
     Returns
     -------
@@ -389,9 +454,25 @@ def libm_power(base: np.ndarray, exponent: float) -> np.ndarray:
         Same shape as ``base``.
     """
     base = np.asarray(base, dtype=float)
-    if exponent != 0.5:
+    if np.ndim(exponent) == 0:
+        if exponent == 0.5:
+            return _libm_sqrt(base)
         flat = base.ravel().tolist()
-        return np.fromiter(map(pow, flat, repeat(exponent)), float, count=len(flat)).reshape(base.shape)
+        return np.fromiter(map(pow, flat, repeat(float(exponent))), float,
+                           count=len(flat)).reshape(base.shape)
+    exponent = np.broadcast_to(np.asarray(exponent, dtype=float), base.shape)
+    half = exponent == 0.5
+    out = np.empty(base.shape)
+    out[half] = _libm_sqrt(base[half])
+    other = ~half
+    if other.any():
+        values = base[other].tolist()
+        out[other] = np.fromiter(map(pow, values, exponent[other].tolist()), float, count=len(values))
+    return out
+
+
+def _libm_sqrt(base: np.ndarray) -> np.ndarray:
+    """``base ** 0.5`` as the C library's ``pow`` rounds it (see :func:`libm_power`)."""
     root = np.sqrt(base)
     # exact residual base - root**2 (Veltkamp split, every step exact), then compare it with
     # 0.45 of the distance to the midpoint, 0.5 * 2 root ulp(root)
@@ -561,8 +642,12 @@ class BatchSlidingModeController:
 
     integral = False
 
-    def __init__(self, law: SlidingModeController, runs: int) -> None:
-        self.gains = law.gains
+    def __init__(self, law: SlidingModeController, runs: int,
+                 gains: Mapping[str, np.ndarray] | None = None) -> None:
+        shared = {name: getattr(law.gains, name) for name, _ in law.gains._names()}
+        for name, values in (gains or {}).items():
+            shared[PER_RUN_GAINS[name]] = values
+        self.gains = SimpleNamespace(**shared)
         self.coefficients = law.coefficients
         self.reference = law.reference
         self.runs = int(runs)
@@ -620,7 +705,7 @@ class BatchSlidingModeController:
         voltage = np.maximum(raw, -limit)
         np.minimum(voltage, limit, out=voltage)                # min(limit, max(-limit, raw))
         if self.integral and g.anti_windup:
-            if raw.max() > limit or raw.min() < -limit:
+            if np.any(raw > limit) or np.any(raw < -limit):
                 self.saturation = (raw > limit).astype(np.int8) - (raw < -limit)
                 self.saturated = True
             elif self.saturated:
@@ -691,8 +776,11 @@ class BatchIntegralSmc(BatchSlidingModeController):
 
 
 def make_batch_controller(kind: str, values: Mapping[str, object] | None, runs: int,
+                          gains: Mapping[str, np.ndarray] | None = None,
                           ) -> BatchSlidingModeController:
     """Build the batch twin of ``make_controller(kind, values)`` for ``runs`` runs.
+
+    ``gains`` are validated per-run values (:func:`per_run_gains`) replacing shared ones.
 
     Raises
     ------
@@ -703,7 +791,7 @@ def make_batch_controller(kind: str, values: Mapping[str, object] | None, runs: 
         raise FlmParameterError(f"batch controller {kind!r} is not one of {', '.join(_BATCH_KINDS)}")
     law = make_controller(kind, values)
     twin = BatchIntegralSmc if kind == 'ismc' else BatchConventionalSmc
-    return twin(law, runs)
+    return twin(law, runs, gains)
 
 
 # ------------------------------------------------------------------------------ batch simulation
@@ -748,10 +836,12 @@ class BatchResult:
     command: np.ndarray | None = None
     error: np.ndarray | None = None
     sliding: np.ndarray | None = None
+    gains: dict = field(default_factory=dict)
 
 
 def simulate_batch(controller: str, factors, settings: Mapping[str, object] | None = None,
-                   names: Sequence[str] = MODEL_PARAMETERS, record: bool = False) -> BatchResult:
+                   names: Sequence[str] = MODEL_PARAMETERS, record: bool = False,
+                   gains: Mapping[str, object] | None = None) -> BatchResult:
     """Simulate one closed loop per row of ``factors``, all runs at once.
 
     Run ``i`` is ``simulate(controller, {**settings, 'uncertainty.<name>': factors[i, j], ...})``
@@ -769,6 +859,9 @@ def simulate_batch(controller: str, factors, settings: Mapping[str, object] | No
         Physical parameters the factors scale.
     record : bool
         Keep the trajectories (``R x N`` values per signal).
+    gains : mapping of str to array_like, shape (R,), optional
+        Controller parameters that differ per run (:data:`PER_RUN_GAINS`), overriding
+        ``settings``: run ``i`` is ``simulate`` with ``settings[name] = gains[name][i]``.
 
     Returns
     -------
@@ -823,7 +916,8 @@ def simulate_batch(controller: str, factors, settings: Mapping[str, object] | No
         parameters.append(base.nominal.scaled(run_factors))
     runs = len(parameters)
     plant = BatchPlant(base, parameters, dt)
-    law = make_batch_controller(controller, controller_values, runs)
+    run_gains = per_run_gains(gains, runs)
+    law = make_batch_controller(controller, controller_values, runs, run_gains)
 
     disturbance = base.disturbance
     exogenous = disturbance.exogenous(time) if disturbance is not None else None
@@ -852,7 +946,8 @@ def simulate_batch(controller: str, factors, settings: Mapping[str, object] | No
     assert set(metrics) == set(METRIC_NAMES)
     values_array = np.array([[getattr(p, name) for name in names] for p in parameters])
     result = BatchResult(controller, names, factors, values_array, metrics,
-                         np.ascontiguousarray(plant.state.T), settings=values, matvec=plant.matvec)
+                         np.ascontiguousarray(plant.state.T), settings=values, matvec=plant.matvec,
+                         gains=run_gains)
     if recorded is not None:
         recorded.finish(result, time)
     return result
