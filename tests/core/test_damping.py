@@ -11,20 +11,17 @@ from numpy.testing import assert_allclose
 from flm_core import laws
 from flm_core.damping import (
     DAMPED_KINDS,
-    DampedConventionalSmc,
-    DampedIntegralSmc,
     DampingDesign,
     SurfaceGains,
     closed_loop_matrix,
     design_poles,
     design_surface,
     exact_tracking_deflection,
-    make_damped_controller,
     sampled_loop_matrix,
     sliding_matrix,
 )
 from flm_core.errors import FlmParameterError
-from flm_core.laws import SmcGains, make_controller
+from flm_core.laws import DampedConventionalSmc, DampedIntegralSmc, SmcGains, make_controller
 from flm_core.model import FlexibleLinkParameters, coefficients
 from flm_core.observers import KalmanObserver
 from flm_core.references import PaperReference
@@ -218,7 +215,7 @@ def test_non_finite_state_is_refused():
 
 
 def test_make_controller_builds_the_damped_kinds():
-    assert laws._DAMPED_KINDS == DAMPED_KINDS
+    assert set(DAMPED_KINDS) <= set(laws.CONTROLLER_KINDS)
     law = make_controller('dismc', {'lambda': 10.0, 'damping.link_damping': 0.9,
                                     'reference.type': 'step', 'boundary_layer': 0.5})
     assert isinstance(law, DampedIntegralSmc)
@@ -226,8 +223,6 @@ def test_make_controller_builds_the_damped_kinds():
     assert law.reference(0.0) == (0.0, 0.0, 0.0)
     with pytest.raises(FlmParameterError, match='is not one of csmc, ismc, dcsmc, dismc'):
         make_controller('dsmc')
-    with pytest.raises(FlmParameterError, match='is not one of dcsmc, dismc'):
-        make_damped_controller('csmc')
 
 
 def test_exact_tracking_deflection_solves_the_forced_link_equation():

@@ -1,8 +1,10 @@
 """The vectorized batch simulation of ``flm sweep``: every run is the single-run simulation, exactly.
 
 The closed loop amplifies a one-ulp difference to ~1e-5 rad in the sliding regime (|s|^p is not
-Lipschitz at 0), so "equal to 1e-9" can only hold if the batch does the same arithmetic; these tests
-hold it to that, and check the fast single-run loop against the plain law.update/plant.step loop.
+Lipschitz at 0), so "equal to 1e-9" can only hold if the batch does the same arithmetic. The law and
+the plant are written once (flm_core.laws, flm_core.plant) and run on floats or arrays; these tests
+check that the array run is the float run, for every controller kind, switching term and per-run
+gain, and that simulate's loop (law.step) is the node path's (law.update + plant.step).
 """
 
 from __future__ import annotations
@@ -11,21 +13,25 @@ import numpy as np
 import pytest
 
 from flm_core import sweep as sweep_module
+from flm_core.backend import libm_power
 from flm_core.errors import FlmParameterError
 from flm_core.laws import make_controller
 from flm_core.metrics import compute_metrics
 from flm_core.model import PHYSICAL_SPECS, FlexibleLinkParameters
-from flm_core.plant import FlexibleLinkPlant, PlantSettings
+from flm_core.plant import BatchPlant, FlexibleLinkPlant, PlantSettings
 from flm_core.simulation import all_specs, simulate, split_settings
-from flm_core.stepper import PAPER_DISTURBANCE, SinusoidalDisturbance, ZeroOrderHoldStepper
+from flm_core.stepper import (
+    PAPER_DISTURBANCE,
+    SinusoidalDisturbance,
+    ZeroOrderHoldStepper,
+    disturbance_increments,
+    zoh_map,
+)
 from flm_core.sweep import (
     MODEL_PARAMETERS,
-    BatchPlant,
     distribution,
-    disturbance_increments,
     draw_factors,
     factor_bounds,
-    libm_power,
     simulate_batch,
     sweep,
 )
@@ -40,6 +46,11 @@ CASES = {
     'ismc-super-twisting': ('ismc', {'switching': 'super_twisting'}),
     'csmc-boundary-layer': ('csmc', {'switching': 'boundary_layer'}),
     'ismc-exponent-0.3': ('ismc', {'exponent': 0.3, 'reference.type': 'square'}),
+    'dcsmc': ('dcsmc', {'disturbance.enabled': True}),
+    'dismc-boundary-layer': ('dismc', {'lambda': 10.0, 'switching': 'boundary_layer',
+                                       'boundary_layer': 1.0, 'disturbance.enabled': True}),
+    'dismc-super-twisting-clamped': ('dismc', {'switching': 'super_twisting', 'voltage_limit': 0.3}),
+    'dcsmc-interlock': ('dcsmc', {'deflection_limit': 0.03, 'initial_state': [0.6, 0.0, 0.0, 0.0]}),
 }
 
 SIGNALS = ('states', 'voltage', 'command', 'sliding', 'error')
@@ -88,15 +99,17 @@ def test_cases_reach_what_they_test(factors):
         assert np.all(latch.voltage[i, first:] == 0.0)
 
 
-def test_exact_matmul_fallback_equals_single_run(factors, monkeypatch):
-    """Where numpy's grouping of phi @ x is not recognised, the stacked matmul is exact too."""
-    monkeypatch.setattr(BatchPlant, '_choose_matvec', lambda self: 'matmul')
-    settings = {'duration': 1.5, 'disturbance.enabled': True}
-    batch = simulate_batch('ismc', factors[:2], settings, record=True)
-    assert batch.matvec == 'matmul'
-    for i in range(2):
-        single = _single('ismc', settings, factors[i])
-        np.testing.assert_allclose(batch.states[i], single.states, rtol=0, atol=1e-9)
+def test_zoh_map_is_numpys_phi_times_x_on_this_machine():
+    """The written-out order of zoh_map is numpy's own ``phi @ x`` here (the numbers before the
+    redesign came from ``phi @ x``), and the batch's (4, R) form is the per-row float form."""
+    rng = np.random.default_rng(12345)
+    stepper = ZeroOrderHoldStepper(FlexibleLinkParameters(), 1e-3)
+    plant = BatchPlant(PlantSettings.from_mapping({}), [FlexibleLinkParameters()] * 3, 1e-3)
+    for v in rng.standard_normal((50, 4)) * 10.0 ** rng.uniform(-4, 1, (50, 4)):
+        floats = stepper.step_values(v.tolist(), 0.0)
+        assert list(floats) == (stepper.phi @ v).tolist()
+        batch = zoh_map(plant._coefficients, plant._gamma, np.repeat(v[:, None], 3, axis=1), 0.0, 0.0)
+        assert batch[:, 1].tolist() == list(floats)
 
 
 def test_block_accumulated_metrics_match_compute_metrics(monkeypatch):
@@ -134,10 +147,12 @@ def _plain_loop(controller, settings):
 
 @pytest.mark.parametrize('case', [CASES[k] for k in ('ismc', 'csmc-disturbance', 'ismc-antiwindup',
                                                       'ismc-bench-amplifier', 'csmc-interlock',
-                                                      'ismc-super-twisting', 'ismc-exponent-0.3')],
+                                                      'ismc-super-twisting', 'ismc-exponent-0.3',
+                                                      'dismc-boundary-layer')],
                          ids=['ismc', 'csmc-disturbance', 'ismc-antiwindup', 'ismc-bench-amplifier',
-                              'csmc-interlock', 'ismc-super-twisting', 'ismc-exponent-0.3'])
-def test_simulate_fast_loop_equals_plain_loop(case):
+                              'csmc-interlock', 'ismc-super-twisting', 'ismc-exponent-0.3',
+                              'dismc-boundary-layer'])
+def test_simulate_loop_equals_the_node_path(case):
     controller, settings = case
     settings = {'duration': 2.5, **settings}
     states, voltage, command, plant = _plain_loop(controller, settings)
@@ -232,8 +247,8 @@ def test_bad_draw_arguments_raise(runs, uncertainty, seed, message):
 
 def test_simulate_batch_rejects_what_it_cannot_simulate():
     f = draw_factors(2, 0.1)
-    with pytest.raises(FlmParameterError, match="controller 'dismc' cannot be swept"):
-        simulate_batch('dismc', f, {'duration': 0.1})
+    with pytest.raises(FlmParameterError, match="controller 'pid' cannot be swept"):
+        simulate_batch('pid', f, {'duration': 0.1})
     with pytest.raises(FlmParameterError, match="'feedback' must be 'true_state'"):
         simulate_batch('ismc', f, {'duration': 0.1, 'feedback': 'observer'})
     with pytest.raises(FlmParameterError, match=r'factors have shape \(2, 3\)'):
@@ -269,14 +284,15 @@ def test_paper_disturbance_is_the_default_one():
     assert PlantSettings.from_mapping({'disturbance.enabled': True}).disturbance == PAPER_DISTURBANCE
 
 
-def test_non_finite_state_stops_the_fast_loop_like_the_law():
-    plant = FlexibleLinkPlant(PlantSettings.from_mapping({}), 1e-3)
-    law = make_controller('ismc', {})
-    time = np.arange(10) * 1e-3
-    plant.stepper.phi = plant.stepper.phi.copy()
-    plant.stepper.phi[2, 2] = np.nan          # a broken map: theta_dot becomes NaN after one step
+def test_non_finite_state_stops_simulate_like_the_law(monkeypatch):
+    original = FlexibleLinkPlant.reset
+
+    def broken_reset(self):
+        original(self)
+        self.state = [0.1, 0.0, np.inf, 0.0]     # an infinite hub rate from the start
+    monkeypatch.setattr(FlexibleLinkPlant, 'reset', broken_reset)
     with pytest.raises(ValueError, match='non-finite entry'):
-        sweep_module.fast_closed_loop(law, plant, time, np.zeros((10, 4)))
+        simulate('ismc', {'duration': 0.01})
 
 
 def test_non_finite_state_stops_the_batch_and_names_the_run(monkeypatch):
@@ -300,6 +316,12 @@ PER_RUN = {
     'ismc-super-twisting-clamped': ('ismc', {'switching': 'super_twisting'},
                                     {'super_twisting_gain': [1.0, 10.0, 30.0, 0.0],
                                      'voltage_limit': [0.15, 1000.0, 0.3, 0.2]}),
+    'dismc-design-per-run': ('dismc', {'switching': 'boundary_layer', 'boundary_layer': 1.0},
+                             {'lambda': [5.0, 10.0, 10.0, 8.0],
+                              'damping.link_frequency': [0.0, 15.0, 25.0, 0.0],
+                              'damping.link_damping': [0.7, 0.5, 1.2, 2.0]}),
+    'dcsmc-design-per-run': ('dcsmc', {'disturbance.enabled': True},
+                             {'damping.link_damping': [0.3, 0.7, 1.0, 1.5]}),
 }
 
 
@@ -325,7 +347,19 @@ def test_per_run_gains_equal_single_runs_with_those_gains(case, factors):
     ({'lambda': [1.0, 2.0, 3.0]}, r"per-run parameter 'lambda' has shape \(3,\), expected \(2,\)"),
     ({'law': ['model', 'paper']}, r"parameter 'law' cannot be set per run"),
     ({'j_eq': [0.002, 0.003]}, r"parameter 'j_eq' cannot be set per run"),
-], ids=['range', 'open-range', 'nan', 'shape', 'string', 'physical'])
+    ({'damping.link_damping': [0.7, 0.9]}, r"'damping.link_damping' applies to dcsmc, dismc only"),
+], ids=['range', 'open-range', 'nan', 'shape', 'string', 'physical', 'damping-on-ismc'])
 def test_bad_per_run_gains_name_the_parameter_and_the_run(gains, message):
     with pytest.raises(FlmParameterError, match=message):
         simulate_batch('ismc', draw_factors(2, 0.1), {'duration': 0.01}, gains=gains)
+
+
+def test_per_run_damping_designs_are_checked_per_run():
+    with pytest.raises(FlmParameterError, match=r"run 1: parameter 'damping.link_frequency' = 56.6 "
+                                                r"cannot be placed"):
+        simulate_batch('dismc', draw_factors(2, 0.1), {'duration': 0.01, 'lambda': 100.0},
+                       gains={'damping.link_frequency': [0.0, 56.6]})
+    with pytest.raises(FlmParameterError, match=r"run 0: parameter 'damping.link_damping' = 0.0 is "
+                                                r"outside the allowed range \(0, 10\]"):
+        simulate_batch('dcsmc', draw_factors(2, 0.1), {'duration': 0.01},
+                       gains={'damping.link_damping': [0.0, 0.7]})

@@ -22,7 +22,9 @@ at :math:`-\lambda` (twice for the integral surface, as in I-SMC) and at a link 
 frequency :math:`\omega_n` and damping ratio :math:`\zeta`.
 
 Requiring :math:`\dot s = \sigma(s)` (the switching term of :mod:`flm_core.laws`) gives the
-control from the full model, since :math:`\ddot\theta + k_v\ddot\alpha = (A - k_v D)\alpha
+control from the full model (the law itself, :class:`flm_core.laws.DampedSmc`, is written with the
+other laws; this module designs its surface and analyses the loop), since
+:math:`\ddot\theta + k_v\ddot\alpha = (A - k_v D)\alpha
 - \beta B\dot\theta + \beta C u`:
 
 .. math::
@@ -36,20 +38,14 @@ This module has no rclpy import.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from typing import NamedTuple
 
 import numpy as np
 
 from flm_core.errors import FlmParameterError
-from flm_core.laws import (
-    CONTROLLER_SPECS,
-    ControlOutput,
-    SlidingModeController,
-    SmcGains,
-)
 from flm_core.model import FlexibleLinkParameters, LinkCoefficients, coefficients, state_space
 from flm_core.parameters import ParameterSpec, SpecTable
+from flm_core.stepper import ZeroOrderHoldStepper
 
 __all__ = [
     'DAMPING_SPECS',
@@ -58,10 +54,6 @@ __all__ = [
     'SurfaceGains',
     'design_poles',
     'design_surface',
-    'DampedSmc',
-    'DampedConventionalSmc',
-    'DampedIntegralSmc',
-    'make_damped_controller',
     'sliding_matrix',
     'closed_loop_matrix',
     'sampled_loop_matrix',
@@ -80,7 +72,7 @@ DAMPING_SPECS = SpecTable([
                   '(no reaching phase)'),
 ])
 
-#: Controller kinds added by this module (``make_controller`` accepts them).
+#: The link-damping controller kinds (:class:`flm_core.laws.DampedSmc`).
 DAMPED_KINDS = ('dcsmc', 'dismc')
 
 
@@ -181,185 +173,7 @@ def design_surface(design: DampingDesign, coeffs: LinkCoefficients) -> SurfaceGa
     return SurfaceGains(float(c1), float(c0), float(k_p), float(1.0 - beta))
 
 
-class DampedSmc(SlidingModeController):
-    """Sliding-mode law on the composite surface (module docstring), conventional or integral.
-
-    Parameters
-    ----------
-    gains : SmcGains
-        Gains and options shared with C-SMC/I-SMC; ``lambda`` is the tracking pole, ``law`` must
-        be ``'model'`` (the printed law has no counterpart here).
-    nominal : FlexibleLinkParameters
-        The design model.
-    reference : callable
-        ``t -> (y_d, y_d_dot, y_d_ddot)``.
-    link_frequency, link_damping : float
-        Link pole pair on the surface (see :data:`DAMPING_SPECS`).
-    start_on_surface : bool
-        Integral surface only: at the first sample after construction or :meth:`reset`, set the
-        error integral so that ``s = 0`` (integral sliding mode without a reaching phase).
-    """
-
-    name = 'damped'
-    integral = False
-
-    def __init__(self, gains: SmcGains, nominal: FlexibleLinkParameters, reference,
-                 link_frequency: float = 0.0, link_damping: float = 0.7,
-                 start_on_surface: bool = True) -> None:
-        self.link_frequency = DAMPING_SPECS['damping.link_frequency'].validate(link_frequency)
-        self.link_damping = DAMPING_SPECS['damping.link_damping'].validate(link_damping)
-        self.start_on_surface = DAMPING_SPECS['damping.start_on_surface'].validate(start_on_surface)
-        self.surface = self._design(gains, coefficients(nominal), self.link_frequency,
-                                    self.link_damping)
-        super().__init__(gains, nominal, reference)
-
-    @property
-    def design(self) -> DampingDesign:
-        """The pole specification in use."""
-        return DampingDesign(self.gains.lambda_, self.link_frequency, self.link_damping,
-                             self.integral)
-
-    def _design(self, gains: SmcGains, coeffs: LinkCoefficients, link_frequency: float,
-                link_damping: float) -> SurfaceGains:
-        if gains.law != 'model':
-            raise FlmParameterError(
-                f"parameter 'law' = {gains.law!r} must be 'model' for the {self.name} controller")
-        return design_surface(DampingDesign(gains.lambda_, link_frequency, link_damping,
-                                            self.integral), coeffs)
-
-    def retune(self, gains: SmcGains | None = None, nominal: FlexibleLinkParameters | None = None,
-               reference=None, link_frequency: float | None = None,
-               link_damping: float | None = None, start_on_surface: bool | None = None) -> None:
-        """Replace gains, model, reference or damping design from the next sample on.
-
-        The surface is redesigned; the integral state is kept. Nothing changes if the new
-        design is invalid.
-
-        Raises
-        ------
-        FlmParameterError
-            If ``law`` is not ``'model'``, a damping value is out of range or the surface cannot
-            be designed.
-        """
-        frequency = self.link_frequency if link_frequency is None else \
-            DAMPING_SPECS['damping.link_frequency'].validate(link_frequency)
-        damping = self.link_damping if link_damping is None else \
-            DAMPING_SPECS['damping.link_damping'].validate(link_damping)
-        start = self.start_on_surface if start_on_surface is None else \
-            DAMPING_SPECS['damping.start_on_surface'].validate(start_on_surface)
-        surface = self._design(gains or self.gains,
-                               coefficients(nominal) if nominal is not None else self.coefficients,
-                               frequency, damping)
-        super().retune(gains, nominal, reference)
-        self.link_frequency, self.link_damping, self.start_on_surface = frequency, damping, start
-        self.surface = surface
-
-    def _advance_integral(self, t: float, error: float) -> None:
-        # Clamping anti-windup as in IntegralSmc holds here too: u falls as the integral rises (c0 > 0).
-        if self.integral:
-            self._integrate_error(t, error)
-
-    def sliding_value(self, error: float, error_rate: float, alpha: float, alpha_dot: float) -> float:
-        """The sliding variable for the given errors and the current integral."""
-        g = self.surface
-        return (error_rate + g.c1 * error + g.c0 * self._integral + g.k_p * alpha
-                + g.k_v * alpha_dot)
-
-    def update(self, t: float, state) -> ControlOutput:
-        """Compute the voltage for the (measured or estimated) state at time ``t``.
-
-        Parameters
-        ----------
-        t : float
-            Time of the state (s).
-        state : sequence of float, length 4
-            ``[theta, alpha, theta_dot, alpha_dot]``; all four are used.
-
-        Raises
-        ------
-        ValueError
-            If the state has a NaN or infinite entry.
-        """
-        t = float(t)
-        theta, alpha, theta_dot, alpha_dot = (float(v) for v in state)
-        if not all(math.isfinite(v) for v in (theta, alpha, theta_dot, alpha_dot)):
-            raise ValueError(f'state {list(state)!r} has a non-finite entry')
-        dt, (y_d, dy_d, ddy_d), error, error_rate = self._tracking(t, theta, theta_dot)
-        g = self.surface
-        if self._last_time is None and self.integral and self.start_on_surface:
-            self._integral = 0.0
-            self._integral = -self.sliding_value(error, error_rate, alpha, alpha_dot) / g.c0
-        self._advance_integral(t, error)
-        s = self.sliding_value(error, error_rate, alpha, alpha_dot)
-        a, b, c, d = self.coefficients
-        scale = g.beta * c
-        u_eq = (-(a - g.k_v * d) * alpha + g.beta * b * theta_dot + ddy_d - g.c1 * error_rate
-                - g.c0 * error - g.k_p * alpha_dot) / scale
-        u_sw = self._switching(s, dt) / scale
-        return self._output(t, u_eq, u_sw, s, error, error_rate, (y_d, dy_d, ddy_d))
-
-    def linear_feedback(self) -> np.ndarray:
-        r"""Gain row ``F`` of the law inside the boundary layer, for regulation (:math:`y_d = 0`).
-
-        With ``switching='boundary_layer'`` and :math:`|s| < \phi` the law is linear,
-        :math:`u = F [\theta, \alpha, \dot\theta, \dot\alpha, \int e]^T`.
-
-        Raises
-        ------
-        ValueError
-            If ``switching`` is not ``'boundary_layer'`` (the others have no linearization at 0).
-        """
-        if self.gains.switching != 'boundary_layer':
-            raise ValueError(f"linear_feedback needs switching 'boundary_layer', "
-                             f'not {self.gains.switching!r}')
-        a, b, c, d = self.coefficients
-        g = self.surface
-        k = self.gains.switching_gain / self.gains.boundary_layer
-        surface_row = np.array([g.c1, g.k_p, 1.0, g.k_v, g.c0])
-        equivalent_row = np.array([-g.c0, -(a - g.k_v * d), g.beta * b - g.c1, -g.k_p, 0.0])
-        return (equivalent_row - k * surface_row) / (g.beta * c)
-
-
-class DampedConventionalSmc(DampedSmc):
-    """``dcsmc``: C-SMC-like composite surface, poles at ``-lambda`` and the link pair."""
-
-    name = 'dcsmc'
-    integral = False
-
-
-class DampedIntegralSmc(DampedSmc):
-    """``dismc``: I-SMC-like composite surface, poles twice at ``-lambda`` and the link pair."""
-
-    name = 'dismc'
-    integral = True
-
-
-_DAMPED = {'dcsmc': DampedConventionalSmc, 'dismc': DampedIntegralSmc}
-
-
-def make_damped_controller(kind: str, values: Mapping[str, object] | None = None, reference=None):
-    """Build ``'dcsmc'`` or ``'dismc'`` from parameter values (gains, damping, model, reference).
-
-    Raises
-    ------
-    FlmParameterError
-        For an unknown controller, parameter name or an invalid value.
-    """
-    from flm_core.references import REFERENCE_SPECS, make_reference
-
-    if kind not in _DAMPED:
-        raise FlmParameterError(f"controller {kind!r} is not one of {', '.join(_DAMPED)}")
-    values = dict(values or {})
-    table = CONTROLLER_SPECS + DAMPING_SPECS + REFERENCE_SPECS
-    resolved = table.resolve({k: v for k, v in values.items() if k in table})
-    gains = SmcGains.from_mapping(resolved)
-    nominal = FlexibleLinkParameters.from_mapping(resolved)
-    return _DAMPED[kind](gains, nominal, reference or make_reference(resolved),
-                         resolved['damping.link_frequency'], resolved['damping.link_damping'],
-                         resolved['damping.start_on_surface'])
-
-
-def sliding_matrix(controller: DampedSmc) -> np.ndarray:
+def sliding_matrix(controller) -> np.ndarray:
     r"""State matrix of the motion on :math:`s = 0` (nominal model, regulation).
 
     Built from the state equations, not from the characteristic polynomial, so its eigenvalues
@@ -382,7 +196,7 @@ def sliding_matrix(controller: DampedSmc) -> np.ndarray:
     return matrix if controller.integral else matrix[1:, 1:]
 
 
-def closed_loop_matrix(controller: DampedSmc, plant: FlexibleLinkParameters | None = None,
+def closed_loop_matrix(controller, plant: FlexibleLinkParameters | None = None,
                        ) -> np.ndarray:
     """Continuous closed-loop state matrix with the boundary-layer law, regulation about 0.
 
@@ -400,7 +214,7 @@ def closed_loop_matrix(controller: DampedSmc, plant: FlexibleLinkParameters | No
     return closed if controller.integral else closed[:4, :4]
 
 
-def sampled_loop_matrix(controller: DampedSmc, dt: float, plant: FlexibleLinkParameters | None = None,
+def sampled_loop_matrix(controller, dt: float, plant: FlexibleLinkParameters | None = None,
                         observer=None) -> np.ndarray:
     r"""One-sample map of the sampled closed loop with the boundary-layer law (regulation about 0).
 
@@ -427,8 +241,6 @@ def sampled_loop_matrix(controller: DampedSmc, dt: float, plant: FlexibleLinkPar
         Square matrix over ``[x_k, z_k^-, E_{k-1}, e_{k-1}]`` (observer prediction only with an
         observer; the integral states only for the integral surface).
     """
-    from flm_core.stepper import ZeroOrderHoldStepper
-
     stepper = ZeroOrderHoldStepper(plant or controller.nominal, dt)
     gain = controller.linear_feedback()
     n_obs = 0 if observer is None else observer.phi.shape[0]

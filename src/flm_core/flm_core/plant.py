@@ -6,6 +6,12 @@ rules a real amplifier and interlock apply to a command: a non-finite command is
 counted), the voltage is clamped to ``amplifier.voltage_limit``, and once ``|alpha|`` passes
 ``deflection_limit`` the output is held at 0 V until :meth:`FlexibleLinkPlant.reset`.
 
+Those rules (:func:`amplifier_output`, :func:`interlock`) and the exact ZOH map
+(:func:`flm_core.stepper.zoh_map`) are written once over values that are floats or numpy arrays
+(:mod:`flm_core.backend`): :class:`FlexibleLinkPlant` steps one rig on floats, :class:`BatchPlant`
+steps ``R`` rigs with different physical parameters as arrays (``flm sweep``), the same
+expressions, so run ``i`` of a batch is the single rig bit for bit.
+
 Two presets set the sensor and amplifier defaults:
 
 ``paper``
@@ -27,16 +33,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flm_core.backend import ARRAY, SCALAR
 from flm_core.model import PHYSICAL_SPECS, UNCERTAINTY_SPECS, FlexibleLinkParameters
 from flm_core.parameters import ParameterSpec, SpecTable
-from flm_core.stepper import DISTURBANCE_SPECS, SinusoidalDisturbance, ZeroOrderHoldStepper
+from flm_core.stepper import (
+    DISTURBANCE_SPECS,
+    SinusoidalDisturbance,
+    ZeroOrderHoldStepper,
+    zoh_map,
+    zoh_matrices,
+)
 
 __all__ = [
     'PRESETS',
     'plant_specs',
     'PlantSettings',
     'SensorReading',
+    'amplifier_output',
+    'interlock',
     'FlexibleLinkPlant',
+    'BatchPlant',
 ]
 
 PRESETS = {
@@ -148,6 +164,25 @@ class SensorReading:
     """Strain-gauge reading of the link deflection, calibrated to rad, with noise."""
 
 
+def amplifier_output(xp, command, limit, latched):
+    """``(applied, rejected, saturated)``: what the amplifier applies for ``command``.
+
+    A non-finite command is rejected (0 V); a latched interlock gives 0 V; otherwise the command
+    is clamped to ``+/- limit`` (``saturated`` where that changed it). ``xp`` is the backend of
+    :mod:`flm_core.backend`: floats and bools, or arrays over runs.
+    """
+    rejected = xp.logical_not(xp.isfinite(command))
+    held = rejected | latched
+    clamped = xp.clip(command, -limit, limit)
+    saturated = xp.logical_not(held) & (clamped != command)
+    return xp.where(held, 0.0, clamped), rejected, saturated
+
+
+def interlock(xp, alpha, limit, latched):
+    """The interlock after a sample: latched, or tripped by ``|alpha| > limit``, until reset."""
+    return latched | (xp.abs(alpha) > limit)
+
+
 class FlexibleLinkPlant:
     """The simulated rig, stepped one sample at a time with the voltage held.
 
@@ -164,6 +199,8 @@ class FlexibleLinkPlant:
         Sample index; time is ``k * dt``.
     state : ndarray, shape (4,)
         True state ``[theta, alpha, theta_dot, alpha_dot]``.
+    values : tuple of float
+        The same state as four floats (what :meth:`step` advances).
     rejected_commands : int
         Non-finite commands refused (0 V applied instead).
     saturated_samples : int
@@ -184,10 +221,19 @@ class FlexibleLinkPlant:
         """Simulated time of the current state (s), on the node's integer-nanosecond grid."""
         return (self.k * self._period_ns) * 1e-9
 
+    @property
+    def state(self) -> np.ndarray:
+        """True state ``[theta, alpha, theta_dot, alpha_dot]`` (a new array; assign to set it)."""
+        return np.array(self.values)
+
+    @state.setter
+    def state(self, value) -> None:
+        self.values = tuple(np.asarray(value, dtype=float).tolist())
+
     def reset(self) -> None:
         """Return to the initial state at t = 0; clear the interlock and counters; re-seed noise."""
         self.k = 0
-        self.state = np.array(self.settings.initial_state, dtype=float)
+        self.values = tuple(float(v) for v in self.settings.initial_state)
         self.applied_voltage = 0.0
         self.rejected_commands = 0
         self.saturated_samples = 0
@@ -199,34 +245,37 @@ class FlexibleLinkPlant:
         """Voltage the amplifier applies for ``command``, updating the safety counters.
 
         Non-finite commands give 0 V and count as rejected; the interlock forces 0 V; otherwise
-        the command is clamped to the voltage limit.
+        the command is clamped to the voltage limit (:func:`amplifier_output`).
         """
-        limit = self.settings.voltage_limit
         try:
             command = float(command)
         except (TypeError, ValueError):
             command = math.nan
-        if not math.isfinite(command):
-            self.rejected_commands += 1
-            return 0.0
-        if self.interlock_latched:
-            return 0.0
-        if command > limit or command < -limit:
-            self.saturated_samples += 1
-            return limit if command > 0 else -limit
-        return command
+        applied, rejected, saturated = amplifier_output(
+            SCALAR, command, self.settings.voltage_limit, self.interlock_latched)
+        self.rejected_commands += rejected
+        self.saturated_samples += saturated
+        return applied
 
     def step(self, command: float, increment=None) -> float:
         """Apply ``command`` through the amplifier for one sample and advance; return the volts.
 
         ``increment`` is the disturbance's effect over this sample when the caller has computed
-        it for a whole run at once (:meth:`ZeroOrderHoldStepper.disturbance_increment`).
+        it for a whole run at once (:meth:`ZeroOrderHoldStepper.disturbance_increment`), as
+        4 floats or an array.
         """
         applied = self.condition(command)
         self.applied_voltage = applied
-        self.state = self.stepper.step(self.state, applied, self.t, increment)
+        if increment is None:
+            increment = (self.stepper.disturbance_increment(self.t).tolist()
+                         if self.stepper.disturbance is not None else (0.0, 0.0, 0.0, 0.0))
+        elif isinstance(increment, np.ndarray):
+            increment = increment.tolist()
+        self.values = self.stepper.step_values(self.values, applied, increment)
         self.k += 1
-        if abs(self.state[1]) > self.settings.deflection_limit and not self.interlock_latched:
+        latched = interlock(SCALAR, self.values[1], self.settings.deflection_limit,
+                            self.interlock_latched)
+        if latched and not self.interlock_latched:
             self.interlock_latched = True
             self.interlock_trips += 1
         return applied
@@ -234,11 +283,70 @@ class FlexibleLinkPlant:
     def measure(self) -> SensorReading:
         """Read the encoder and the strain gauge at the current state."""
         s = self.settings
-        theta = float(self.state[0])
+        theta = self.values[0]
         if s.counts_per_rev > 0:
             quantum = 2.0 * math.pi / s.counts_per_rev
             theta = math.floor(theta / quantum + 0.5) * quantum
-        alpha = s.gauge_gain * float(self.state[1])
+        alpha = s.gauge_gain * self.values[1]
         if s.gauge_noise_std > 0.0:
             alpha += s.gauge_noise_std * float(self._rng.standard_normal())
         return SensorReading(theta, alpha)
+
+
+class BatchPlant:
+    """``R`` rigs stepped together: :class:`FlexibleLinkPlant`'s rules on arrays over runs.
+
+    Parameters
+    ----------
+    settings : PlantSettings
+        Initial state, disturbance, amplifier and interlock, shared by all runs (sensors are not
+        simulated: the batch feeds the controller the true state).
+    parameters : sequence of FlexibleLinkParameters
+        The simulated plant of each run.
+    dt : float
+        Sample time (s).
+
+    Attributes
+    ----------
+    phi : ndarray, shape (R, 4, 4)
+    gamma : ndarray, shape (R, 4)
+    psi : ndarray, shape (R, 4, 9)
+        Per-run ZOH maps (:func:`~flm_core.stepper.zoh_matrices`); slice ``i`` equals
+        ``ZeroOrderHoldStepper(parameters[i], dt, settings.disturbance)`` bit for bit.
+    state : ndarray, shape (4, R)
+        True states, one column per run (rows contiguous for the loop).
+    latched : ndarray of bool, shape (R,)
+        Interlock of each run.
+    matvec : str
+        ``'pairs'``: the summation order of :func:`~flm_core.stepper.zoh_map`.
+    """
+
+    matvec = 'pairs'
+
+    def __init__(self, settings: PlantSettings, parameters, dt: float) -> None:
+        runs = len(parameters)
+        if runs < 1:
+            raise ValueError('a batch needs at least one run')
+        self.settings = settings
+        self.runs = runs
+        self.dt = float(dt)
+        self.phi, self.gamma, self.psi = zoh_matrices(parameters, self.dt, settings.disturbance)
+        # p_j of zoh_map: column j of every run's phi, shape (4, R)
+        self._coefficients = tuple(np.ascontiguousarray(self.phi[:, :, j].T) for j in range(4))
+        self._gamma = np.ascontiguousarray(self.gamma.T)
+        self.reset()
+
+    def reset(self) -> None:
+        """Every run back to the initial state, interlocks cleared."""
+        self.state = np.repeat(np.asarray(self.settings.initial_state, dtype=float)[:, None],
+                               self.runs, axis=1)
+        self.latched = np.zeros(self.runs, dtype=bool)
+
+    def step(self, command: np.ndarray, increment: np.ndarray | None = None) -> np.ndarray:
+        """Apply each run's command through its amplifier for one sample; return the volts."""
+        s = self.settings
+        applied, _, _ = amplifier_output(ARRAY, command, s.voltage_limit, self.latched)
+        self.state = zoh_map(self._coefficients, self._gamma, self.state, applied,
+                             0.0 if increment is None else increment)
+        self.latched = interlock(ARRAY, self.state[1], s.deflection_limit, self.latched)
+        return applied

@@ -6,6 +6,10 @@ over ``[t_k, t_k+1)`` with ``u_k`` held. The result holds samples ``k = 0 .. N-1
 ``N = round(duration * rate)``, i.e. the horizon ``[0, duration)``, and the final state at
 ``t_N = duration`` separately.
 
+The loop runs the law's :meth:`~flm_core.laws.SlidingModeController.step` and the rig's
+:meth:`~flm_core.plant.FlexibleLinkPlant.step` on Python floats: the same definitions the nodes run
+(through ``update``) and, on arrays, ``flm sweep``. No copy of either is kept here.
+
 This module has no rclpy import.
 """
 
@@ -24,6 +28,7 @@ from flm_core.observers import OBSERVER_SPECS, make_observer
 from flm_core.parameters import ParameterSpec, SpecTable
 from flm_core.plant import FlexibleLinkPlant, PlantSettings, plant_specs
 from flm_core.references import REFERENCE_SPECS
+from flm_core.stepper import disturbance_increments
 
 __all__ = [
     'SIMULATION_SPECS',
@@ -167,38 +172,46 @@ def simulate(controller: str = 'ismc', settings: Mapping[str, object] | None = N
         estimates = np.empty((steps, 4))
 
     time = (np.arange(steps, dtype=np.int64) * period_ns) * 1e-9
-    states = np.empty((steps, 4))
-    voltage = np.empty(steps)
-    command = np.empty(steps)
-    reference = np.empty((steps, 3))
-    error = np.empty(steps)
-    sliding = np.empty(steps)
     # Disturbance increments for every sample at once: the loop then only does the 4x4 product.
     # Summed in a fixed order (flm sweep's batch must reproduce them; BLAS's order depends on N).
-    from flm_core.sweep import disturbance_increments, fast_closed_loop, supports_fast_loop
-    increments = (np.zeros((steps, 4)) if plant.settings.disturbance is None else
-                  disturbance_increments(plant.stepper.psi,
-                                         plant.settings.disturbance.exogenous(time)))
-    if observer is None and supports_fast_loop(law):
-        # The same computation as the loop below, bit for bit, on Python floats (tests/sweep).
-        states, command, voltage, reference, sliding = fast_closed_loop(law, plant, time, increments)
-        error = states[:, 0] - reference[:, 0]
-    for k in range(steps if not (observer is None and supports_fast_loop(law)) else 0):
-        x = plant.state
-        seen = x
-        if observer is not None:
+    disturbance = plant.settings.disturbance
+    increments = ([(0.0, 0.0, 0.0, 0.0)] * steps if disturbance is None else
+                  disturbance_increments(plant.stepper.psi, disturbance.exogenous(time)).tolist())
+    rows = []
+    append = rows.append
+    step_law, step_plant = law.step, plant.step
+    if observer is None:
+        for t, increment in zip(time.tolist(), increments):
+            x = plant.values
+            voltage, _, _, s, _, _, ref = step_law(t, *x)
+            append((*x, voltage, step_plant(voltage, increment), *ref, s))
+    else:
+        for k, (t, increment) in enumerate(zip(time.tolist(), increments)):
+            x = plant.values
             reading = plant.measure()
             seen = observer.update((reading.encoder_angle, reading.gauge_deflection),
                                    plant.applied_voltage).state
             estimates[k] = seen
-        out = law.update(time[k], seen)
-        states[k] = x
-        command[k] = out.voltage
-        reference[k] = out.reference
-        error[k] = x[0] - out.reference[0]
-        sliding[k] = out.sliding
-        voltage[k] = plant.step(out.voltage, increments[k])
+            out = law.update(t, seen)
+            append((*x, out.voltage, step_plant(out.voltage, increment), *out.reference, out.sliding))
+    table = np.array(rows, dtype=float).reshape(steps, 10)
+    states = np.ascontiguousarray(table[:, 0:4])
+    _check_finite(states, plant)
+    command, voltage = table[:, 4].copy(), table[:, 5].copy()
+    reference = np.ascontiguousarray(table[:, 6:9])
+    sliding = table[:, 9].copy()
+    error = states[:, 0] - reference[:, 0]
     result = SimulationResult(controller, time, states, voltage, command, reference, error,
                               sliding, plant.state.copy(), settings=values, estimates=estimates)
     result.metrics = compute_metrics(time, error, voltage, states[:, 1])
     return result
+
+
+def _check_finite(states: np.ndarray, plant: FlexibleLinkPlant) -> None:
+    """Raise as the law does (``ValueError``) if the simulated state became NaN or infinite."""
+    bad = ~np.isfinite(states[:, :3])
+    if bad.any():
+        first = states[int(np.argmax(bad.any(axis=1)))]
+        raise ValueError(f'state {first.tolist()!r} has a non-finite entry')
+    if not all(np.isfinite(plant.values[:3])):
+        raise ValueError(f'state {list(plant.values)!r} has a non-finite entry')

@@ -16,6 +16,12 @@ is linear and one matrix exponential gives the exact map
 :math:`x_{k+1} = \Phi x_k + \Gamma u_k + \Psi w(t_k)`. ``w(t_k)`` is evaluated from ``t_k`` directly, so
 no phase error accumulates over long runs.
 
+The map is written once, :func:`zoh_map`, in a fixed summation order, and used by the single plant
+(on floats, row by row) and the batch of ``flm sweep`` (on arrays of runs); the matrices of one
+plant or of many come from one batched matrix exponential (:func:`zoh_matrices`), and the
+disturbance term from :func:`disturbance_increments`, whose order does not depend on how many
+samples are computed at once.
+
 This module has no rclpy import.
 """
 
@@ -34,6 +40,9 @@ __all__ = [
     'DISTURBANCE_SPECS',
     'PAPER_DISTURBANCE',
     'SinusoidalDisturbance',
+    'zoh_map',
+    'zoh_matrices',
+    'disturbance_increments',
     'ZeroOrderHoldStepper',
 ]
 
@@ -115,6 +124,101 @@ class SinusoidalDisturbance:
 PAPER_DISTURBANCE = SinusoidalDisturbance(amplitude=(0.02,) * 4, frequency=(1.0,) * 4)
 
 
+def zoh_map(coefficients, gamma, x, u, increment):
+    r"""One sample of the exact map, :math:`\Phi x + \Gamma u + \Psi w`, in a fixed order.
+
+    ``(p0 x0 + p2 x2) + (p1 x1 + p3 x3) + gamma u + increment``, where ``p_j`` multiplies state
+    ``x_j``. This grouping is the one numpy's ``phi @ x`` uses for a 4 x 4 matrix on this
+    project's machines; writing it out makes it the definition, whatever the BLAS.
+
+    Parameters
+    ----------
+    coefficients : 4 values
+        ``p_j``: one row's ``phi[i, j]`` (floats, one state at a time), or the columns
+        ``phi[..., j]`` as arrays of shape (4, R) for a batch.
+    gamma : float or ndarray
+        ``gamma[i]``, or shape (4, R).
+    x : 4 values
+        The state, floats or arrays of shape (R,).
+    u : float or ndarray
+        The held voltage, float or shape (R,).
+    increment : float or ndarray
+        The disturbance term :math:`\Psi w(t_k)` (0.0 without a disturbance).
+
+    Returns
+    -------
+    float or ndarray
+        State ``i`` one sample later, or every state of every run, shape (4, R).
+    """
+    p0, p1, p2, p3 = coefficients
+    x0, x1, x2, x3 = x
+    return (p0 * x0 + p2 * x2) + (p1 * x1 + p3 * x3) + gamma * u + increment
+
+
+def zoh_matrices(parameters, dt: float, disturbance: SinusoidalDisturbance | None = None,
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(phi, gamma, psi)`` of each plant, shapes (R, 4, 4), (R, 4), (R, 4, 9), from one expm.
+
+    Parameters
+    ----------
+    parameters : sequence of FlexibleLinkParameters
+        The ``R`` plants.
+    dt : float
+        Sample time (s).
+    disturbance : SinusoidalDisturbance, optional
+        Shared by all plants; ``psi`` is zero without one.
+    """
+    runs = len(parameters)
+    big = np.zeros((runs, 14, 14))
+    for i, params in enumerate(parameters):
+        amat, bvec = state_space(params)
+        big[i, :4, :4] = amat
+        big[i, :4, 4] = bvec
+    if disturbance is not None:
+        emat, smat = disturbance.exosystem()
+        big[:, :4, 5:] = emat
+        big[:, 5:, 5:] = smat
+    transfer = expm(big * float(dt))
+    return (transfer[:, :4, :4].copy(), transfer[:, :4, 4].copy(), transfer[:, :4, 5:].copy())
+
+
+def disturbance_increments(psi: np.ndarray, exogenous: np.ndarray) -> np.ndarray:
+    r"""State increments :math:`\Psi w(t_k)` in a fixed summation order.
+
+    ``inc[k, i] = psi[i, j0] w[k, j0] + psi[i, j1] w[k, j1] + ...`` summed left to right over the
+    exosystem states ``j`` in ascending order, skipping those whose column of ``psi`` is zero
+    (adding an exact zero changes nothing). The result for a sample does not depend on how many
+    samples are computed in one call, unlike ``w @ psi.T``.
+
+    Parameters
+    ----------
+    psi : ndarray, shape (4, 9), or (R, 4, 9) for R runs
+        Response to the exosystem state (:attr:`ZeroOrderHoldStepper.psi`).
+    exogenous : ndarray, shape (K, 9)
+        Exosystem states ``w(t_k)`` (:meth:`SinusoidalDisturbance.exogenous`).
+
+    Returns
+    -------
+    ndarray, shape (K, 4), or (K, 4, R) for R runs (runs last, like the batch plant's state)
+    """
+    psi = np.asarray(psi, dtype=float)
+    w = np.asarray(exogenous, dtype=float)
+    if psi.ndim == 2:
+        columns = psi.T[:, None, :]                 # (9, 1, 4)
+        weights = w.T[:, :, None]                   # (9, K, 1)
+    else:
+        columns = np.transpose(psi, (2, 1, 0))[:, None, :, :]   # (9, 1, 4, R)
+        weights = w.T[:, :, None, None]                          # (9, K, 1, 1)
+    used = [j for j in range(psi.shape[-1]) if np.any(psi[..., j] != 0.0)]
+    shape = (w.shape[0],) + columns.shape[2:]
+    if not used:
+        return np.zeros(shape)
+    out = weights[used[0]] * columns[used[0]]
+    for j in used[1:]:
+        out += weights[j] * columns[j]
+    return out
+
+
 class ZeroOrderHoldStepper:
     """Exact one-sample map of the plant with the voltage held and the disturbance generated.
 
@@ -144,34 +248,28 @@ class ZeroOrderHoldStepper:
         self.params = params
         self.dt = float(dt)
         self.disturbance = disturbance
-        amat, bvec = state_space(params)
-        big = np.zeros((14, 14))
-        big[:4, :4] = amat
-        big[:4, 4] = bvec
-        if disturbance is not None:
-            emat, smat = disturbance.exosystem()
-            big[:4, 5:] = emat
-            big[5:, 5:] = smat
-        transfer = expm(big * self.dt)
-        self.phi = transfer[:4, :4].copy()
-        self.gamma = transfer[:4, 4].copy()
-        self.psi = transfer[:4, 5:].copy()
+        phi, gamma, psi = zoh_matrices([params], self.dt, disturbance)
+        self.phi, self.gamma, self.psi = phi[0], gamma[0], psi[0]
+        self._rows = tuple((tuple(row), g) for row, g in zip(self.phi.tolist(), self.gamma.tolist()))
 
     def disturbance_increment(self, t: np.ndarray | float) -> np.ndarray:
         """State increment from the disturbance over the sample starting at ``t``.
 
-        Vectorized: pass the N sample times to get an (N, 4) array for a whole run. The product
-        with ``psi`` is written as element-wise operations in a fixed order so that a row of the
-        vectorized result is bit-for-bit the scalar result (a BLAS product need not be).
+        Vectorized: pass the N sample times to get an (N, 4) array for a whole run
+        (:func:`disturbance_increments`: a row is the same whatever N).
         """
         t = np.asarray(t, dtype=float)
         if self.disturbance is None:
             return np.zeros(t.shape + (4,))
-        w = self.disturbance.exogenous(t)
-        out = w[..., 0:1] * self.psi[:, 0]
-        for j in range(1, 9):
-            out = out + w[..., j:j + 1] * self.psi[:, j]
-        return out
+        out = disturbance_increments(self.psi, self.disturbance.exogenous(np.atleast_1d(t)))
+        return out.reshape(t.shape + (4,))
+
+    def step_values(self, x, u: float, increment=(0.0, 0.0, 0.0, 0.0)) -> tuple:
+        """:func:`zoh_map` on floats: the state (4 floats) one sample later, as a tuple."""
+        (r0, g0), (r1, g1), (r2, g2), (r3, g3) = self._rows
+        i0, i1, i2, i3 = increment
+        return (zoh_map(r0, g0, x, u, i0), zoh_map(r1, g1, x, u, i1),
+                zoh_map(r2, g2, x, u, i2), zoh_map(r3, g3, x, u, i3))
 
     def step(self, x: np.ndarray, u: float, t: float = 0.0,
              increment: np.ndarray | None = None) -> np.ndarray:
@@ -179,9 +277,9 @@ class ZeroOrderHoldStepper:
 
         ``increment`` is :meth:`disturbance_increment` of ``t`` if the caller computed it already.
         """
-        out = self.phi @ x + self.gamma * u
-        if increment is None and self.disturbance is not None:
-            increment = self.disturbance_increment(t)
-        if increment is not None:
-            out = out + increment
-        return out
+        if increment is None:
+            increment = (self.disturbance_increment(t).tolist() if self.disturbance is not None
+                         else (0.0, 0.0, 0.0, 0.0))
+        else:
+            increment = np.asarray(increment, dtype=float).tolist()
+        return np.array(self.step_values(np.asarray(x, dtype=float).tolist(), float(u), increment))

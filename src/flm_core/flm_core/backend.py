@@ -1,0 +1,176 @@
+r"""The arithmetic the control laws and the plant are written in: Python floats, or numpy over runs.
+
+Each control law (:mod:`flm_core.laws`), the amplifier and interlock (:mod:`flm_core.plant`) and the
+exact ZOH map (:mod:`flm_core.stepper`) are written *once*, as expressions over values that are
+either Python floats (one run: the nodes and ``flm sim``) or numpy arrays over a batch axis
+(``flm sweep``, ``flm tune``). Plain ``+ - * /``, comparisons and ``&``/``|`` are the same code for
+both; the few operations that are not (``abs`` and ``sqrt`` of an array, a power, the sign, a
+clamp, a select) come from a backend the caller picks: :data:`SCALAR` or :data:`ARRAY`.
+
+Why not numpy everywhere? A numpy operation on a 4-element array costs ~1 us against ~30 ns
+for a float operation; ``flm sim`` runs the law and the plant in ~4 us per sample on floats.
+
+Why the two backends give the *same numbers*: run ``i`` of a batch must be, bit for bit, the single
+run with its parameters (the power law :math:`|s|^p` is not Lipschitz at 0, so in the sliding
+regime a one-ulp difference grows to ~1e-8 rad). numpy's elementwise ``+ - * /``, ``abs``,
+``sqrt``, ``minimum``/``maximum`` round exactly like Python's float operations, so the same
+expression evaluated in the same order gives the same bits. The exception is the power:
+``numpy.power`` is a SIMD approximation that differs from the C library's ``pow`` (what Python's
+``**`` calls) in the last bit for a few per cent of inputs, so :func:`libm_power` reproduces
+``pow`` elementwise.
+
+This module has no rclpy import.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from itertools import repeat
+
+import numpy as np
+
+__all__ = ['ScalarMath', 'ArrayMath', 'SCALAR', 'ARRAY', 'libm_power']
+
+
+def _sign(x: float) -> float:
+    return math.copysign(1.0, x) if x else 0.0
+
+
+def _clip(x: float, low: float, high: float) -> float:
+    # min(high, max(low, x)) (NaN gives low, as there), without the builtins' call overhead
+    return low if not x >= low else (high if x > high else x)
+
+
+def _where(condition, if_true, if_false):
+    return if_true if condition else if_false
+
+
+class ScalarMath:
+    """Operations on Python floats and bools (one run)."""
+
+    name = 'scalar'
+    abs = staticmethod(abs)
+    sqrt = staticmethod(math.sqrt)
+    power = staticmethod(operator.pow)
+    sign = staticmethod(_sign)
+    clip = staticmethod(_clip)
+    where = staticmethod(_where)
+    isfinite = staticmethod(math.isfinite)
+    logical_not = staticmethod(operator.not_)
+
+    @staticmethod
+    def zeros(runs: int | None) -> float:
+        """The zero of a per-run state."""
+        return 0.0
+
+    @staticmethod
+    def falses(runs: int | None) -> bool:
+        """The false of a per-run flag."""
+        return False
+
+
+def _array_clip(x, low, high):
+    return np.minimum(np.maximum(x, low), high)
+
+
+class ArrayMath:
+    """The same operations elementwise on numpy arrays (a batch of runs on the last axis)."""
+
+    name = 'array'
+    abs = staticmethod(np.abs)
+    sqrt = staticmethod(np.sqrt)
+    sign = staticmethod(np.sign)
+    clip = staticmethod(_array_clip)
+    where = staticmethod(np.where)
+    isfinite = staticmethod(np.isfinite)
+    logical_not = staticmethod(np.logical_not)
+
+    @staticmethod
+    def power(base, exponent):
+        """``base ** exponent`` rounded as the C library's ``pow`` (:func:`libm_power`)."""
+        return libm_power(base, exponent)
+
+    @staticmethod
+    def zeros(runs: int) -> np.ndarray:
+        """Zeros, one per run."""
+        return np.zeros(runs)
+
+    @staticmethod
+    def falses(runs: int) -> np.ndarray:
+        """False, one per run."""
+        return np.zeros(runs, dtype=bool)
+
+
+def _instance(cls):
+    """An instance holding the operations as instance attributes (a faster lookup per call)."""
+    backend = cls()
+    for name in dir(cls):
+        if not name.startswith('_'):
+            setattr(backend, name, getattr(cls, name))
+    return backend
+
+
+SCALAR = _instance(ScalarMath)
+ARRAY = _instance(ArrayMath)
+
+
+def libm_power(base: np.ndarray, exponent) -> np.ndarray:
+    """``base ** exponent`` elementwise, equal to Python's float ``**`` (the C library's ``pow``).
+
+    ``numpy.power`` is a different approximation (SIMD, or ``sqrt`` for 0.5) that differs in the last
+    bit for some inputs. For ``exponent = 0.5`` the correctly rounded ``sqrt`` is used where the
+    exact root is not within 0.05 ulp of a rounding midpoint, since only there can a ``pow`` with
+    an error below 0.55 ulp round the other way (glibc's is below 0.52); ``pow`` itself is called
+    for the remaining ~10 % of elements. Other exponents call ``pow`` for every element.
+
+    Parameters
+    ----------
+    base : ndarray of float
+        Non-negative values.
+    exponent : float or ndarray of float
+        The power, one for all elements or one per element (broadcast to ``base``).
+
+    Returns
+    -------
+    ndarray
+        Same shape as ``base``.
+    """
+    base = np.asarray(base, dtype=float)
+    if np.ndim(exponent) == 0:
+        if exponent == 0.5:
+            return _libm_sqrt(base)
+        flat = base.ravel().tolist()
+        return np.fromiter(map(pow, flat, repeat(float(exponent))), float,
+                           count=len(flat)).reshape(base.shape)
+    exponent = np.broadcast_to(np.asarray(exponent, dtype=float), base.shape)
+    half = exponent == 0.5
+    out = np.empty(base.shape)
+    out[half] = _libm_sqrt(base[half])
+    other = ~half
+    if other.any():
+        values = base[other].tolist()
+        out[other] = np.fromiter(map(pow, values, exponent[other].tolist()), float, count=len(values))
+    return out
+
+
+def _libm_sqrt(base: np.ndarray) -> np.ndarray:
+    """``base ** 0.5`` as the C library's ``pow`` rounds it (see :func:`libm_power`)."""
+    root = np.sqrt(base)
+    # exact residual base - root**2 (Veltkamp split, every step exact), then compare it with
+    # 0.45 of the distance to the midpoint, 0.5 * 2 root ulp(root)
+    high = root * 134217729.0
+    high -= root
+    np.subtract(root * 134217729.0, high, out=high)
+    low = root - high
+    residual = base - high * high
+    residual -= (2.0 * high) * low
+    residual -= low * low
+    np.abs(residual, out=residual)
+    scale = np.spacing(root)
+    scale *= root
+    scale *= 0.9
+    near = np.flatnonzero(residual > scale)
+    if near.size:
+        root[near] = [value ** 0.5 for value in base[near].tolist()]
+    return root
