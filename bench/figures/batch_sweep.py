@@ -63,9 +63,10 @@ def measure(ctx) -> list[Row]:
           f'{agreement:.1e}')
     bound = (f'Ours: {ours_s / (runs * duration * 1000.0) * 1e9:.0f} ns per run-sample '
              f'({cpu:.1f} s of CPU for the {ours_s:.1f} s of wall time). The Python loop is over '
-             f'samples only; each sample is ~60 numpy operations on arrays of {runs}, so per-call '
-             'overhead and memory traffic bound it, not arithmetic. The largest single item is '
-             '|s|^0.5: it must be the C library pow bit for bit (`flm_core.sweep.libm_power`: '
+             f'samples only; each sample is ~70 numpy operations on arrays of {runs} (the law and '
+             'the plant of `flm sim`, the same expressions on the array backend of `flm_core.backend`), '
+             'so per-call overhead and memory traffic bound it, not arithmetic. The largest single '
+             'item is |s|^0.5: it must be the C library pow bit for bit (`flm_core.backend.libm_power`: '
              'correctly rounded sqrt, plus pow for the ~10 % of elements near a rounding midpoint). '
              'The baseline is bounded by the per-sample Python work of one run at a time '
              f'({median(per_run) / duration / 1000.0 * 1e6:.1f} us per sample). The sweep itself: '

@@ -68,9 +68,11 @@ def measure(ctx) -> list[Row]:
                     for _ in range(3)) / len(times) * 1e6
     details['reference_us_per_sample'] = ref_us
     bound = (f'Ours: {us_per_sample:.1f} us per sample, all of it the Python interpreter running one '
-             'sample of the law and the plant on floats (`flm_core.sweep.fast_closed_loop`: the '
-             'exact ZOH map is a 4 x 4 multiply-add, the disturbance term is precomputed for the '
-             f'run); calling the reference generator alone takes {ref_us:.1f} us of it. Set-up (the '
+             'sample of the law and the plant on floats: the one definition the nodes and the batch '
+             'run too (`SlidingModeController.step` and `FlexibleLinkPlant.step` with the float '
+             'backend of `flm_core.backend`; the exact ZOH map `flm_core.stepper.zoh_map` is a 4 x 4 '
+             'multiply-add, the disturbance term is precomputed for the run), about 15 Python calls '
+             f'per sample; calling the reference generator alone takes {ref_us:.1f} us of it. Set-up (the '
              'matrix exponential, settings validation) is under 5 %. The baseline pays one '
              '`solve_ivp` call per sample (about 8 right-hand-side evaluations plus the solver set-up). '
              f'Over the full {duration:g} s, once: ours {full_ours.wall:.2f} s, solve_ivp '

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.signal import butter, sosfiltfilt
 
 from flm_core.damping import exact_tracking_deflection
 from flm_core.errors import FlmParameterError
@@ -305,8 +306,6 @@ def tail_metrics(result: SimulationResult, tail: float = TAIL_SECONDS) -> dict[s
 
     The tail window is the last ``tail`` seconds, or the whole run if it is shorter.
     """
-    from scipy.signal import butter, sosfiltfilt
-
     time, alpha = result.time, result.states[:, 1]
     window = time >= time[-1] - tail + 0.5 * _sample_time(time)
     rate = 1.0 / _sample_time(time)
