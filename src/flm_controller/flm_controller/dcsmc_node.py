@@ -10,7 +10,7 @@ __all__ = ['DcsmcNode', 'main']
 
 class DcsmcNode(SmcNode):
     """D-CSMC: ``s = e_dot + c1 e + k_p alpha + k_v alpha_dot``; see
-    :class:`flm_core.damping.DampedConventionalSmc` (``damping.*`` parameters).
+    :class:`flm_core.laws.DampedConventionalSmc` (``damping.*`` parameters).
     """
 
     kind = 'dcsmc'

@@ -10,7 +10,7 @@ __all__ = ['DismcNode', 'main']
 
 class DismcNode(SmcNode):
     """D-ISMC: ``s = e_dot + c1 e + c0 int e + k_p alpha + k_v alpha_dot``; see
-    :class:`flm_core.damping.DampedIntegralSmc` (``damping.*`` parameters).
+    :class:`flm_core.laws.DampedIntegralSmc` (``damping.*`` parameters).
     """
 
     kind = 'dismc'
