@@ -10,6 +10,8 @@ import pytest
 
 from flm_core.backend import ARRAY, SCALAR, libm_power
 from flm_core.laws import SWITCHING_TERMS, SmcGains, clamp_output, integrate_error
+from flm_core.model import FlexibleLinkParameters
+from flm_core.observers import make_observer
 from flm_core.plant import amplifier_output, interlock
 
 RNG = np.random.default_rng(3)
@@ -93,3 +95,20 @@ def test_libm_power_takes_an_exponent_per_element():
     base = RNG.random(2000) * 10.0 ** RNG.uniform(-300, 5, 2000)
     exponent = np.where(RNG.random(2000) < 0.5, 0.5, RNG.uniform(0.05, 0.95, 2000))
     _same(libm_power(base, exponent), [b ** p for b, p in zip(base.tolist(), exponent.tolist())])
+
+
+@pytest.mark.parametrize('settings', [{}, {'observer.disturbance_state': False},
+                                      {'observer.type': 'super_twisting'},
+                                      {'observer.type': 'super_twisting', 'observer.st_model': False}],
+                         ids=['kalman-5', 'kalman-4', 'st-model', 'st-differentiator'])
+def test_array_matvec_is_numpys_product_per_run(settings):
+    """The observers' matrix-vector products on a batch are, per run, numpy's ``matrix @ v``."""
+    observer = make_observer(settings, FlexibleLinkParameters(), 1e-3)
+    matrices = [observer.phi] + ([observer.gain, observer.h] if hasattr(observer, 'gain') else [])
+    for runs in (1, 3, 64, 1000):
+        rng = np.random.default_rng(runs)
+        for matrix in matrices:
+            n = matrix.shape[1]
+            vectors = rng.standard_normal((runs, n)) * 10.0 ** rng.uniform(-4, 1, (runs, n))
+            np.testing.assert_array_equal(ARRAY.matvec(matrix, vectors),
+                                          np.array([SCALAR.matvec(matrix, v) for v in vectors]))

@@ -51,6 +51,15 @@ CASES = {
                                        'boundary_layer': 1.0, 'disturbance.enabled': True}),
     'dismc-super-twisting-clamped': ('dismc', {'switching': 'super_twisting', 'voltage_limit': 0.3}),
     'dcsmc-interlock': ('dcsmc', {'deflection_limit': 0.03, 'initial_state': [0.6, 0.0, 0.0, 0.0]}),
+    'dismc-kalman-bench': ('dismc', {'preset': 'bench', 'feedback': 'observer', 'lambda': 10.0,
+                                     'switching': 'boundary_layer', 'boundary_layer': 1.0,
+                                     'disturbance.enabled': True}),
+    'dcsmc-super-twisting-observer': ('dcsmc', {'preset': 'bench', 'feedback': 'observer',
+                                                'observer.type': 'super_twisting'}),
+    'ismc-kalman-no-disturbance-state': ('ismc', {'preset': 'bench', 'feedback': 'observer',
+                                                  'observer.disturbance_state': False}),
+    'csmc-differentiator': ('csmc', {'preset': 'bench', 'feedback': 'observer', 'noise_seed': 5,
+                                     'observer.type': 'super_twisting', 'observer.st_model': False}),
 }
 
 SIGNALS = ('states', 'voltage', 'command', 'sliding', 'error')
@@ -71,13 +80,13 @@ def test_batch_run_equals_single_run(case, factors):
     controller, settings = case
     settings = {'duration': 2.5, **settings}
     batch = simulate_batch(controller, factors, settings, record=True)
-    assert batch.matvec == 'pairs'     # this machine's numpy groups phi @ x in pairs
+    assert batch.matvec == 'pairs'     # the order of flm_core.stepper.zoh_map
     for i, row in enumerate(factors):
         single = _single(controller, settings, row)
         for name in SIGNALS:
-            np.testing.assert_allclose(getattr(batch, name)[i], getattr(single, name),
-                                       rtol=0, atol=1e-9, err_msg=f'run {i}, {name}')
-        np.testing.assert_allclose(batch.final_state[i], single.final_state, rtol=0, atol=1e-9)
+            np.testing.assert_array_equal(getattr(batch, name)[i], getattr(single, name),
+                                          err_msg=f'run {i}, {name}')
+        np.testing.assert_array_equal(batch.final_state[i], single.final_state)
         for name, value in single.metrics.items():
             np.testing.assert_allclose(batch.metrics[name][i], value, rtol=1e-12, err_msg=name)
 
@@ -249,8 +258,6 @@ def test_simulate_batch_rejects_what_it_cannot_simulate():
     f = draw_factors(2, 0.1)
     with pytest.raises(FlmParameterError, match="controller 'pid' cannot be swept"):
         simulate_batch('pid', f, {'duration': 0.1})
-    with pytest.raises(FlmParameterError, match="'feedback' must be 'true_state'"):
-        simulate_batch('ismc', f, {'duration': 0.1, 'feedback': 'observer'})
     with pytest.raises(FlmParameterError, match=r'factors have shape \(2, 3\)'):
         simulate_batch('ismc', f[:, :3], {'duration': 0.1})
     with pytest.raises(FlmParameterError, match='uncertainty.k_g is drawn by the sweep'):

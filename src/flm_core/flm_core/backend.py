@@ -58,6 +58,8 @@ class ScalarMath:
     where = staticmethod(_where)
     isfinite = staticmethod(math.isfinite)
     logical_not = staticmethod(operator.not_)
+    floor = staticmethod(math.floor)
+    matvec = staticmethod(operator.matmul)
 
     @staticmethod
     def zeros(runs: int | None) -> float:
@@ -85,6 +87,17 @@ class ArrayMath:
     where = staticmethod(np.where)
     isfinite = staticmethod(np.isfinite)
     logical_not = staticmethod(np.logical_not)
+    floor = staticmethod(np.floor)
+
+    @staticmethod
+    def matvec(matrix, vectors):
+        """``matrix @ v`` for each row ``v`` of ``vectors`` (R, n): numpy's own ``matrix @ v``.
+
+        ``matmul`` of the 2-D matrix against the stack (R, n, 1) runs the kernel of the single
+        product once per run (checked by tests/core/test_backend.py); a materialized (R, n, n)
+        stack would not (its 5 x 5 products are summed in another order).
+        """
+        return np.matmul(matrix, vectors[..., None])[..., 0]
 
     @staticmethod
     def power(base, exponent):

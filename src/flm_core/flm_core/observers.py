@@ -35,6 +35,10 @@ nominal model (the controller's model, not the simulated plant's). See docs/obse
     acceleration the drift does not explain. The drift is integrated exactly (ZOH), the
     injections by one explicit Euler step.
 
+Both are written once over one estimate (shape (n,), the node and ``flm sim``) or a batch of
+estimates (shape (R, n), ``flm sweep`` with ``feedback='observer'``): ``runs=R`` picks the array
+backend of :mod:`flm_core.backend`, whose matrix-vector product is numpy's own per run.
+
 This module has no rclpy import.
 """
 
@@ -47,6 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm, solve_discrete_are
 
+from flm_core.backend import ARRAY, SCALAR
 from flm_core.errors import FlmParameterError
 from flm_core.model import FlexibleLinkParameters, state_space
 from flm_core.parameters import ParameterSpec, SpecTable
@@ -157,12 +162,17 @@ class StateObserver:
     initial_estimate : sequence of float, length 4, optional
         Estimate before the first measurement. ``None``: start from the first measurement
         (positions measured, rates zero).
+    runs : int, optional
+        ``None``: one estimate. ``R``: a batch, :meth:`step` takes measurements of shape (R, 2)
+        and voltages of shape (R,).
     """
 
     name = 'observer'
 
     def __init__(self, nominal: FlexibleLinkParameters, dt: float,
-                 initial_estimate: Sequence[float] | None = None) -> None:
+                 initial_estimate: Sequence[float] | None = None, runs: int | None = None) -> None:
+        self.math = SCALAR if runs is None else ARRAY
+        self.runs = runs
         self.nominal = nominal
         self.stepper = ZeroOrderHoldStepper(nominal, dt)
         self.dt = self.stepper.dt
@@ -219,17 +229,26 @@ class StateObserver:
         if y.shape != (2,) or not np.all(np.isfinite(y)):
             raise ValueError(f'measurement {list(np.ravel(y))!r} must be two finite numbers '
                              '[encoder angle, gauge deflection]')
-        if not self._started:
-            start = self._initial if self._initial is not None else np.array([y[0], y[1], 0.0, 0.0])
-            self._start(start)
-            self._started = True
-        else:
+        if self._started:
             voltage = float(voltage)
             if not math.isfinite(voltage):
                 raise ValueError(f'applied voltage {voltage!r} must be finite')
-            self._predict(voltage)
+        return self.step(y, voltage)
+
+    def step(self, measurement: np.ndarray, voltage) -> ObserverEstimate:
+        """:meth:`update` unchecked, for one run (shape (2,)) or a batch (shapes (R, 2), (R,))."""
+        if not self._started:
+            if self._initial is not None:
+                start = np.broadcast_to(self._initial, measurement.shape[:-1] + (4,)).copy()
+            else:
+                start = np.zeros(measurement.shape[:-1] + (4,))
+                start[..., :2] = measurement
+            self._start(start)
+            self._started = True
+        else:
+            self._predict(voltage if np.ndim(voltage) == 0 else voltage[:, None])
         self.samples += 1
-        return self._correct(y)
+        return self._correct(measurement)
 
     def _start(self, state: np.ndarray) -> None:
         raise NotImplementedError
@@ -273,9 +292,9 @@ class KalmanObserver(StateObserver):
 
     def __init__(self, nominal: FlexibleLinkParameters, dt: float,
                  initial_estimate: Sequence[float] | None = None,
-                 settings: ObserverSettings | None = None) -> None:
+                 settings: ObserverSettings | None = None, runs: int | None = None) -> None:
         self.settings = settings or ObserverSettings()
-        super().__init__(nominal, dt, initial_estimate)
+        super().__init__(nominal, dt, initial_estimate, runs)
         self._design()
 
     def _design(self) -> None:
@@ -317,8 +336,8 @@ class KalmanObserver(StateObserver):
         return (np.eye(n) - self.gain @ self.h) @ self.phi
 
     def _start(self, state: np.ndarray) -> None:
-        self._z = np.zeros(self.phi.shape[0])
-        self._z[:4] = state
+        self._z = np.zeros(state.shape[:-1] + self.phi.shape[:1])
+        self._z[..., :4] = state
 
     def _resume_extra(self, extra: np.ndarray) -> None:
         if self._z.shape[0] == 5 and extra.shape[0] >= 1 and math.isfinite(extra[0]):
@@ -327,14 +346,17 @@ class KalmanObserver(StateObserver):
     def _vector(self) -> np.ndarray:
         return self._z
 
-    def _predict(self, voltage: float) -> None:
-        self._z = self.phi @ self._z + self.gamma * voltage
+    def _predict(self, voltage) -> None:
+        self._z = self.math.matvec(self.phi, self._z) + self.gamma * voltage
 
     def _correct(self, y: np.ndarray) -> ObserverEstimate:
-        innovation = y - self.h @ self._z
-        self._z = self._z + self.gain @ innovation
-        disturbance = float(self._z[4]) if self._z.shape[0] == 5 else math.nan
-        return ObserverEstimate(self._z[:4].copy(), disturbance, innovation)
+        innovation = y - self.math.matvec(self.h, self._z)
+        self._z = self._z + self.math.matvec(self.gain, innovation)
+        if self._z.shape[-1] == 5:
+            disturbance = self._z[..., 4].copy() if self.runs is not None else float(self._z[4])
+        else:
+            disturbance = math.nan
+        return ObserverEstimate(self._z[..., :4].copy(), disturbance, innovation)
 
 
 class SuperTwistingObserver(StateObserver):
@@ -352,9 +374,9 @@ class SuperTwistingObserver(StateObserver):
 
     def __init__(self, nominal: FlexibleLinkParameters, dt: float,
                  initial_estimate: Sequence[float] | None = None,
-                 settings: ObserverSettings | None = None) -> None:
+                 settings: ObserverSettings | None = None, runs: int | None = None) -> None:
         self.settings = settings or ObserverSettings()
-        super().__init__(nominal, dt, initial_estimate)
+        super().__init__(nominal, dt, initial_estimate, runs)
         s = self.settings
         lipschitz = np.asarray(s.st_lipschitz, dtype=float)
         self.root_gain = s.st_lambda1 * np.sqrt(lipschitz)
@@ -372,14 +394,14 @@ class SuperTwistingObserver(StateObserver):
     def _vector(self) -> np.ndarray:
         return self._x
 
-    def _predict(self, voltage: float) -> None:
-        self._x = self.phi @ self._x + self.gamma * voltage
+    def _predict(self, voltage) -> None:
+        self._x = self.math.matvec(self.phi, self._x) + self.gamma * voltage
 
     def _correct(self, y: np.ndarray) -> ObserverEstimate:
-        error = y - self._x[:2]
+        error = y - self._x[..., :2]
         sign = np.sign(error)
-        self._x[:2] += self.dt * self.root_gain * np.sqrt(np.abs(error)) * sign
-        self._x[2:] += self.dt * self.sign_gain * sign
+        self._x[..., :2] += self.dt * self.root_gain * np.sqrt(np.abs(error)) * sign
+        self._x[..., 2:] += self.dt * self.sign_gain * sign
         return ObserverEstimate(self._x.copy(), math.nan, error)
 
 
@@ -387,8 +409,9 @@ _OBSERVERS = {'kalman': KalmanObserver, 'super_twisting': SuperTwistingObserver}
 
 
 def make_observer(values: Mapping[str, object] | None, nominal: FlexibleLinkParameters, dt: float,
-                  initial_estimate: Sequence[float] | None = None) -> StateObserver:
-    """Build the observer that the ``observer.*`` settings describe.
+                  initial_estimate: Sequence[float] | None = None,
+                  runs: int | None = None) -> StateObserver:
+    """Build the observer that the ``observer.*`` settings describe (``runs=R``: a batch).
 
     Raises
     ------
@@ -398,7 +421,7 @@ def make_observer(values: Mapping[str, object] | None, nominal: FlexibleLinkPara
     observer_values = {k: v for k, v in (values or {}).items() if k.startswith('observer.')}
     resolved = OBSERVER_SPECS.resolve(observer_values)
     settings = ObserverSettings.from_mapping(resolved)
-    return _OBSERVERS[settings.type](nominal, dt, initial_estimate, settings)
+    return _OBSERVERS[settings.type](nominal, dt, initial_estimate, settings, runs)
 
 
 def _state_vector(values: Sequence[float]) -> np.ndarray:

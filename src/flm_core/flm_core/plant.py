@@ -50,6 +50,7 @@ __all__ = [
     'PlantSettings',
     'SensorReading',
     'amplifier_output',
+    'sensor_readings',
     'interlock',
     'FlexibleLinkPlant',
     'BatchPlant',
@@ -178,6 +179,21 @@ def amplifier_output(xp, command, limit, latched):
     return xp.where(held, 0.0, clamped), rejected, saturated
 
 
+def sensor_readings(xp, settings: PlantSettings, theta, alpha, rng: np.random.Generator):
+    """``(encoder angle, gauge deflection)`` of the state: quantized angle, calibrated noisy gauge.
+
+    The gauge noise is one draw of ``rng`` per reading, shared by the runs of a batch (they all
+    have the seed ``noise_seed``, so each run gets the noise a single run would).
+    """
+    if settings.counts_per_rev > 0:
+        quantum = 2.0 * math.pi / settings.counts_per_rev
+        theta = xp.floor(theta / quantum + 0.5) * quantum
+    alpha = settings.gauge_gain * alpha
+    if settings.gauge_noise_std > 0.0:
+        alpha = alpha + settings.gauge_noise_std * float(rng.standard_normal())
+    return theta, alpha
+
+
 def interlock(xp, alpha, limit, latched):
     """The interlock after a sample: latched, or tripped by ``|alpha| > limit``, until reset."""
     return latched | (xp.abs(alpha) > limit)
@@ -282,15 +298,8 @@ class FlexibleLinkPlant:
 
     def measure(self) -> SensorReading:
         """Read the encoder and the strain gauge at the current state."""
-        s = self.settings
-        theta = self.values[0]
-        if s.counts_per_rev > 0:
-            quantum = 2.0 * math.pi / s.counts_per_rev
-            theta = math.floor(theta / quantum + 0.5) * quantum
-        alpha = s.gauge_gain * self.values[1]
-        if s.gauge_noise_std > 0.0:
-            alpha += s.gauge_noise_std * float(self._rng.standard_normal())
-        return SensorReading(theta, alpha)
+        return SensorReading(*sensor_readings(SCALAR, self.settings, self.values[0], self.values[1],
+                                              self._rng))
 
 
 class BatchPlant:
@@ -317,6 +326,8 @@ class BatchPlant:
         True states, one column per run (rows contiguous for the loop).
     latched : ndarray of bool, shape (R,)
         Interlock of each run.
+    applied_voltage : ndarray, shape (R,)
+        Voltage applied over the last sample.
     matvec : str
         ``'pairs'``: the summation order of :func:`~flm_core.stepper.zoh_map`.
     """
@@ -341,6 +352,12 @@ class BatchPlant:
         self.state = np.repeat(np.asarray(self.settings.initial_state, dtype=float)[:, None],
                                self.runs, axis=1)
         self.latched = np.zeros(self.runs, dtype=bool)
+        self.applied_voltage = np.zeros(self.runs)
+        self._rng = np.random.default_rng(self.settings.noise_seed)
+
+    def measure(self) -> tuple[np.ndarray, np.ndarray]:
+        """Encoder angles and gauge deflections of every run, shapes (R,) (:func:`sensor_readings`)."""
+        return sensor_readings(ARRAY, self.settings, self.state[0], self.state[1], self._rng)
 
     def step(self, command: np.ndarray, increment: np.ndarray | None = None) -> np.ndarray:
         """Apply each run's command through its amplifier for one sample; return the volts."""
@@ -349,4 +366,5 @@ class BatchPlant:
         self.state = zoh_map(self._coefficients, self._gamma, self.state, applied,
                              0.0 if increment is None else increment)
         self.latched = interlock(ARRAY, self.state[1], s.deflection_limit, self.latched)
+        self.applied_voltage = applied
         return applied

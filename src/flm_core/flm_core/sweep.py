@@ -35,6 +35,7 @@ from flm_core.errors import FlmParameterError
 from flm_core.laws import CONTROLLER_KINDS, PER_RUN_GAINS, make_controller, per_run_gains
 from flm_core.metrics import METRIC_NAMES
 from flm_core.model import PHYSICAL_SPECS, UNCERTAINTY_SPECS, FlexibleLinkParameters
+from flm_core.observers import make_observer
 from flm_core.plant import BatchPlant, PlantSettings
 from flm_core.simulation import all_specs, split_settings
 from flm_core.stepper import disturbance_increments
@@ -201,7 +202,8 @@ def simulate_batch(controller: str, factors, settings: Mapping[str, object] | No
     factors : array_like, shape (R, P)
         Scale factor of each of ``names`` for each run.
     settings : mapping, optional
-        Settings shared by all runs (as for ``simulate``); ``feedback`` must be ``true_state``.
+        Settings shared by all runs (as for ``simulate``), ``feedback='observer'`` included: the
+        sensors and the observer (:mod:`flm_core.observers`, on the nominal model) are batched too.
     names : sequence of str
         Physical parameters the factors scale.
     record : bool
@@ -220,8 +222,7 @@ def simulate_batch(controller: str, factors, settings: Mapping[str, object] | No
     Raises
     ------
     FlmParameterError
-        For an invalid setting, factor or per-run gain (naming the run), an unknown controller or
-        ``feedback='observer'``.
+        For an invalid setting, factor or per-run gain (naming the run) or an unknown controller.
     ValueError
         If a run's state becomes non-finite.
     """
@@ -235,8 +236,6 @@ def simulate_batch(controller: str, factors, settings: Mapping[str, object] | No
     settings = dict(settings or {})
     values = all_specs(settings.get('preset', 'paper')).resolve(settings)
     plant_values, controller_values, sim_values = split_settings(values)
-    if sim_values.get('feedback', 'true_state') != 'true_state':
-        raise FlmParameterError("parameter 'feedback' must be 'true_state' for a batch simulation")
     rate = sim_values['rate']
     steps = int(round(sim_values['duration'] * rate))
     if steps < 1:
@@ -267,6 +266,8 @@ def simulate_batch(controller: str, factors, settings: Mapping[str, object] | No
     plant = BatchPlant(base, parameters, dt)
     run_gains = per_run_gains(gains, runs, controller)
     law = make_controller(controller, controller_values, runs=runs, gains=run_gains)
+    observer = (make_observer(controller_values, law.nominal, dt, runs=runs)
+                if sim_values['feedback'] == 'observer' else None)
 
     disturbance = base.disturbance
     exogenous = disturbance.exogenous(time) if disturbance is not None else None
@@ -280,8 +281,8 @@ def simulate_batch(controller: str, factors, settings: Mapping[str, object] | No
     times = time.tolist()
     # A run that diverges to inf/NaN is reported once, at the end of its block, not warned per sample.
     with np.errstate(invalid='ignore', over='ignore'):
-        _run_blocks(plant, law, times, steps, block, exogenous, (err_buf, volt_buf, alpha_buf),
-                    sums, peaks, recorded)
+        _run_blocks(plant, law, observer, times, steps, block, exogenous,
+                    (err_buf, volt_buf, alpha_buf), sums, peaks, recorded)
 
     horizon = (time[-1] - time[0]) + (time[1] - time[0] if steps > 1 else 0.0)
     metrics = {
@@ -302,7 +303,8 @@ def simulate_batch(controller: str, factors, settings: Mapping[str, object] | No
     return result
 
 
-def _run_blocks(plant, law, times, steps, block, exogenous, buffers, sums, peaks, recorded) -> None:
+def _run_blocks(plant, law, observer, times, steps, block, exogenous, buffers, sums, peaks,
+                recorded) -> None:
     """The sample loop of :func:`simulate_batch`, block by block, accumulating the metrics."""
     err_buf, volt_buf, alpha_buf = buffers
     disturbance = exogenous is not None
@@ -314,7 +316,14 @@ def _run_blocks(plant, law, times, steps, block, exogenous, buffers, sums, peaks
         for j in range(stop - start):
             x = plant.state
             alpha_buf[j] = x[1]
-            voltage, _, _, s, error, _, _ = law.step(times[start + j], x[0], x[1], x[2], x[3])
+            if observer is None:
+                seen = x
+            else:   # what simulate() does with feedback='observer', on every run at once
+                seen = observer.step(np.stack(plant.measure(), axis=-1),
+                                     plant.applied_voltage).state.T
+            voltage, _, _, s, _, _, ref = law.step(times[start + j], seen[0], seen[1], seen[2],
+                                                   seen[3])
+            error = x[0] - ref[0]
             err_buf[j] = error
             applied = plant.step(voltage, increments[j] if increments is not None else None)
             volt_buf[j] = applied
@@ -331,8 +340,11 @@ def _run_blocks(plant, law, times, steps, block, exogenous, buffers, sums, peaks
         np.maximum(peaks['e'], np.abs(e).max(axis=0), out=peaks['e'])
         np.maximum(peaks['v'], np.abs(v).max(axis=0), out=peaks['v'])
         np.maximum(peaks['alpha'], np.abs(al).max(axis=0), out=peaks['alpha'])
-        if not np.all(np.isfinite(plant.state)):
-            bad = np.flatnonzero(~np.all(np.isfinite(plant.state), axis=0))
+        finite = np.all(np.isfinite(plant.state), axis=0)
+        if observer is not None:
+            finite &= np.all(np.isfinite(observer.snapshot()), axis=-1)
+        if not np.all(finite):
+            bad = np.flatnonzero(~finite)
             raise ValueError(f'the state of run(s) {bad[:10].tolist()} became non-finite')
 
 
