@@ -263,14 +263,17 @@ class FlexibleLinkPlant:
         Non-finite commands give 0 V and count as rejected; the interlock forces 0 V; otherwise
         the command is clamped to the voltage limit (:func:`amplifier_output`).
         """
-        try:
-            command = float(command)
-        except (TypeError, ValueError):
-            command = math.nan
+        if type(command) is not float:
+            try:
+                command = float(command)
+            except (TypeError, ValueError):
+                command = math.nan
         applied, rejected, saturated = amplifier_output(
             SCALAR, command, self.settings.voltage_limit, self.interlock_latched)
-        self.rejected_commands += rejected
-        self.saturated_samples += saturated
+        if rejected:
+            self.rejected_commands += 1
+        if saturated:
+            self.saturated_samples += 1
         return applied
 
     def step(self, command: float, increment=None) -> float:
@@ -285,7 +288,7 @@ class FlexibleLinkPlant:
         if increment is None:
             increment = (self.stepper.disturbance_increment(self.t).tolist()
                          if self.stepper.disturbance is not None else (0.0, 0.0, 0.0, 0.0))
-        elif isinstance(increment, np.ndarray):
+        elif type(increment) is np.ndarray:
             increment = increment.tolist()
         self.values = self.stepper.step_values(self.values, applied, increment)
         self.k += 1
