@@ -50,6 +50,15 @@ def test_json_output_matches_the_library(capsys):
     assert set(out['worst']['parameters']) == set(MODEL_PARAMETERS)
 
 
+@pytest.mark.parametrize('controller', ['dcsmc', 'dismc'])
+def test_the_damped_laws_sweep_too(capsys, controller):
+    argv = ['sweep', '--controller', controller, '--runs', '3', '--duration', '0.5', '--seed', '2', '--json']
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    expected = sweep(controller, 3, 0.2, 2, {'duration': 0.5, 'preset': 'paper'})
+    assert out['controller'] == controller and out['rms_error'] == expected.summary['rms_error']
+
+
 def test_text_output_names_the_distribution_and_worst_run(capsys):
     assert main(['sweep', '--runs', '4', '--duration', '0.5', '--seed', '9']) == 0
     out = capsys.readouterr().out

@@ -16,7 +16,7 @@ HELP = ('simulate N plants whose physical parameters are drawn within +/- uncert
 
 def add_arguments(parser) -> None:
     """Add the ``flm sweep`` options."""
-    parser.add_argument('--controller', choices=('csmc', 'ismc'), default='ismc')
+    parser.add_argument('--controller', choices=('csmc', 'ismc', 'dcsmc', 'dismc'), default='ismc')
     parser.add_argument('--runs', type=int, default=100, help='number of plants (>= 1), default 100')
     parser.add_argument('--uncertainty', type=float, default=0.2,
                         help=f'relative half-width of the uniform draws, in [0, {MAX_UNCERTAINTY:g}], '
