@@ -31,11 +31,13 @@ PIP_VERSION ?= 26.3
 ROOT := $(CURDIR)
 VENV_DIR := $(abspath $(VENV))
 VPY := $(VENV_DIR)/bin/python
-PACKAGES := src/flm_core src/flm_ros_common src/flm_plant src/flm_controller src/flm_tools src/flm_bringup
+PACKAGES := src/flm_core src/flm_ros_common src/flm_description src/flm_plant src/flm_controller src/flm_tools \
+	src/flm_bringup
 INSTALL_INPUTS := $(sort requirements.txt requirements-dev.txt \
 	$(wildcard $(addsuffix /setup.py,$(PACKAGES)) $(addsuffix /setup.cfg,$(PACKAGES)) \
 	           $(addsuffix /package.xml,$(PACKAGES)) $(addsuffix /resource/*,$(PACKAGES)) \
-	           src/flm_bringup/launch/*.launch.py src/flm_bringup/config/*.yaml))
+	           src/flm_bringup/launch/*.launch.py src/flm_bringup/config/*.yaml \
+	           src/flm_description/urdf/* src/flm_description/rviz/* src/flm_description/foxglove/*))
 INSTALL_HASH := $(shell cd $(ROOT) && sha256sum $(INSTALL_INPUTS) | sha256sum | cut -c1-16)
 STAMP := $(VENV_DIR)/.flm-installed-$(INSTALL_HASH)
 # Serialises venv updates between concurrent `make` runs in this work tree.

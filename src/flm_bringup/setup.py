@@ -21,6 +21,7 @@ console_scripts = [
     'recorder = flm_tools.recorder:main',
     'replay = flm_tools.replay:main',
     'composed_loop = flm_bringup.composed:main',
+    'live_view = flm_tools.live_view:main',
 ]
 
 

@@ -11,12 +11,14 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 SRC = REPO / 'src'
-PACKAGES = ('flm_core', 'flm_ros_common', 'flm_plant', 'flm_controller', 'flm_tools', 'flm_bringup')
+PACKAGES = ('flm_core', 'flm_ros_common', 'flm_description', 'flm_plant', 'flm_controller', 'flm_tools',
+            'flm_bringup')
 
 #: Executables `ros2 run` must find, per package (the issue's list; setup.py may declare more).
 REQUIRED_EXECUTABLES = {
     'flm_core': set(),
     'flm_ros_common': set(),
+    'flm_description': set(),
     'flm_tools': set(),
     'flm_plant': {'plant_node'},
     'flm_controller': {'csmc_node', 'ismc_node'},

@@ -27,6 +27,7 @@ THIRD_PARTY_KEYS = {
     'mcap': 'python3-mcap',
     'zstandard': 'python3-zstandard',
     'lz4': 'python3-lz4',
+    'foxglove': 'python3-foxglove-sdk-pip',
 }
 #: ROS packages that are not in the venv's ament index (no PyPI wheel) but may be imported.
 ROS_PACKAGES_OUTSIDE_VENV = {'launch', 'launch_ros', 'launch_testing', 'launch_testing_ros'}

@@ -1,0 +1,265 @@
+"""The rig's robot description as geometry: URDF joints and visuals, forward kinematics.
+
+Reads the subset of URDF that ``share/flm_description/urdf/flm.urdf`` uses (links with box and
+cylinder visuals and named materials; fixed, revolute and continuous joints with ``origin``,
+``axis`` and ``mimic``) and gives each joint's transform for a JointState, and each link's pose in
+the root frame. :mod:`flm_tools.live_view` builds its Foxglove scene from it; the picture in
+``docs/`` draws the rig with it. The URDF is validated by a maintained parser in the tests
+(``yourdfpy``), which also checks these poses against its own.
+
+No rclpy here; :func:`description_path` finds the installed file through ``ament_index_python``.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ElementTree
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from ament_index_python.packages import get_package_share_directory
+
+__all__ = ['Visual', 'Joint', 'RobotDescription', 'quaternion_about_axis', 'quaternion_from_matrix',
+           'rotation_from_rpy',
+           'description_path']
+
+_MOVING = ('revolute', 'continuous', 'prismatic')
+
+
+@dataclass(frozen=True)
+class Visual:
+    """One visual of a link: a box (``size`` x, y, z) or a cylinder (``size`` = radius, length)."""
+
+    link: str
+    shape: str
+    size: tuple[float, ...]
+    xyz: tuple[float, float, float]
+    rpy: tuple[float, float, float]
+    rgba: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class Joint:
+    """A URDF joint; ``mimic`` is ``(joint, multiplier, offset)`` or ``None``."""
+
+    name: str
+    type: str
+    parent: str
+    child: str
+    xyz: tuple[float, float, float]
+    rpy: tuple[float, float, float]
+    axis: tuple[float, float, float]
+    mimic: tuple[str, float, float] | None = None
+
+
+def _floats(text: str | None, default: tuple[float, ...]) -> tuple[float, ...]:
+    return tuple(float(v) for v in text.split()) if text else default
+
+
+def rotation_from_rpy(rpy) -> np.ndarray:
+    """3 x 3 rotation of URDF roll-pitch-yaw (fixed axes x, y, z: ``R = Rz(y) Ry(p) Rx(r)``)."""
+    roll, pitch, yaw = rpy
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+                              math.cos(yaw), math.sin(yaw))
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def quaternion_about_axis(axis, angle: float) -> tuple[float, float, float, float]:
+    """``(x, y, z, w)`` of a rotation by ``angle`` (rad) about the unit vector ``axis``."""
+    s = math.sin(angle / 2.0)
+    return (axis[0] * s, axis[1] * s, axis[2] * s, math.cos(angle / 2.0))
+
+
+def quaternion_from_matrix(rotation: np.ndarray) -> tuple[float, float, float, float]:
+    """``(x, y, z, w)`` of a 3 x 3 rotation matrix."""
+    w = math.sqrt(max(0.0, 1.0 + rotation[0, 0] + rotation[1, 1] + rotation[2, 2])) / 2.0
+    x = math.copysign(math.sqrt(max(0.0, 1.0 + rotation[0, 0] - rotation[1, 1] - rotation[2, 2])) / 2.0,
+                      rotation[2, 1] - rotation[1, 2])
+    y = math.copysign(math.sqrt(max(0.0, 1.0 - rotation[0, 0] + rotation[1, 1] - rotation[2, 2])) / 2.0,
+                      rotation[0, 2] - rotation[2, 0])
+    z = math.copysign(math.sqrt(max(0.0, 1.0 - rotation[0, 0] - rotation[1, 1] + rotation[2, 2])) / 2.0,
+                      rotation[1, 0] - rotation[0, 1])
+    return (x, y, z, w)
+
+
+def _homogeneous(rotation: np.ndarray, translation) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = rotation
+    out[:3, 3] = translation
+    return out
+
+
+def _axis_rotation(axis, angle: float) -> np.ndarray:
+    x, y, z = axis
+    c, s = math.cos(angle), math.sin(angle)
+    t = 1.0 - c
+    return np.array([[t * x * x + c, t * x * y - s * z, t * x * z + s * y],
+                     [t * x * y + s * z, t * y * y + c, t * y * z - s * x],
+                     [t * x * z - s * y, t * y * z + s * x, t * z * z + c]])
+
+
+@dataclass
+class RobotDescription:
+    """Links, joints and visuals of a URDF, with forward kinematics.
+
+    Parameters
+    ----------
+    name : str
+        The robot's name.
+    root : str
+        The link no joint has as child.
+    joints : list of Joint
+        In the file's order.
+    visuals : list of Visual
+    """
+
+    name: str
+    root: str
+    joints: list[Joint]
+    visuals: list[Visual]
+    _by_child: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        self._by_child = {j.child: j for j in self.joints}
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> RobotDescription:
+        """Read a URDF file.
+
+        Raises
+        ------
+        ValueError
+            If the file is not a URDF this reader understands (no single root link, an unknown
+            material, a mimic of a joint that does not exist, a joint type it cannot move).
+        """
+        return cls.from_string(Path(path).read_text(encoding='utf-8'), str(path))
+
+    @classmethod
+    def from_string(cls, text: str, where: str = '<urdf>') -> RobotDescription:
+        """Read URDF text (see :meth:`from_file`)."""
+        robot = ElementTree.fromstring(text)
+        if robot.tag != 'robot':
+            raise ValueError(f'{where}: the root element is <{robot.tag}>, not <robot>')
+        materials = {}
+        for material in robot.iter('material'):
+            color = material.find('color')
+            if color is not None and material.get('name'):
+                materials[material.get('name')] = _floats(color.get('rgba'), (0.5, 0.5, 0.5, 1.0))
+        visuals = []
+        links = []
+        for link in robot.findall('link'):
+            links.append(link.get('name'))
+            for visual in link.findall('visual'):
+                origin = visual.find('origin')
+                geometry = visual.find('geometry')
+                material = visual.find('material')
+                rgba = (0.5, 0.5, 0.5, 1.0)
+                if material is not None:
+                    color = material.find('color')
+                    if color is not None:
+                        rgba = _floats(color.get('rgba'), rgba)
+                    elif material.get('name') in materials:
+                        rgba = materials[material.get('name')]
+                    else:
+                        raise ValueError(f'{where}: link {link.get("name")}: unknown material '
+                                         f'{material.get("name")!r}')
+                box, cylinder = geometry.find('box'), geometry.find('cylinder')
+                if box is not None:
+                    shape, size = 'box', _floats(box.get('size'), ())
+                elif cylinder is not None:
+                    shape, size = 'cylinder', (float(cylinder.get('radius')), float(cylinder.get('length')))
+                else:
+                    raise ValueError(f'{where}: link {link.get("name")}: only box and cylinder visuals '
+                                     'are drawn')
+                visuals.append(Visual(
+                    link.get('name'), shape, size,
+                    _floats(origin.get('xyz') if origin is not None else None, (0.0, 0.0, 0.0)),
+                    _floats(origin.get('rpy') if origin is not None else None, (0.0, 0.0, 0.0)),
+                    rgba))
+        joints = []
+        for joint in robot.findall('joint'):
+            origin = joint.find('origin')
+            axis = joint.find('axis')
+            mimic = joint.find('mimic')
+            if joint.get('type') not in ('revolute', 'continuous', 'fixed'):
+                raise ValueError(f'{where}: joint {joint.get("name")}: type {joint.get("type")!r} '
+                                 'is not drawn (fixed, revolute, continuous only)')
+            joints.append(Joint(
+                joint.get('name'), joint.get('type'), joint.find('parent').get('link'),
+                joint.find('child').get('link'),
+                _floats(origin.get('xyz') if origin is not None else None, (0.0, 0.0, 0.0)),
+                _floats(origin.get('rpy') if origin is not None else None, (0.0, 0.0, 0.0)),
+                _floats(axis.get('xyz') if axis is not None else None, (1.0, 0.0, 0.0)),
+                None if mimic is None else (mimic.get('joint'), float(mimic.get('multiplier', 1.0)),
+                                            float(mimic.get('offset', 0.0)))))
+        names = {j.name for j in joints}
+        for joint in joints:
+            if joint.mimic is not None and joint.mimic[0] not in names:
+                raise ValueError(f'{where}: joint {joint.name} mimics {joint.mimic[0]!r}, which does '
+                                 'not exist')
+        children = {j.child for j in joints}
+        roots = [name for name in links if name not in children]
+        if len(roots) != 1:
+            raise ValueError(f'{where}: expected one root link, found {roots}')
+        return cls(robot.get('name', ''), roots[0], joints, visuals)
+
+    @property
+    def actuated_joints(self) -> list[str]:
+        """Names of the moving joints that mimic none (what a JointState must give)."""
+        return [j.name for j in self.joints if j.type in _MOVING and j.mimic is None]
+
+    def joint_positions(self, positions: dict[str, float]) -> dict[str, float]:
+        """Every moving joint's position, mimic joints included (missing ones at 0)."""
+        out = {}
+        for joint in self.joints:
+            if joint.type not in _MOVING:
+                continue
+            if joint.mimic is None:
+                out[joint.name] = float(positions.get(joint.name, 0.0))
+            else:
+                source, multiplier, offset = joint.mimic
+                out[joint.name] = multiplier * float(positions.get(source, 0.0)) + offset
+        return out
+
+    def joint_transforms(self, positions: dict[str, float]):
+        r"""``(joint, translation xyz, quaternion xyzw)`` of each joint: child frame in parent frame.
+
+        .. math:: T = T_{origin}(xyz, rpy) \; R_{axis}(q)
+        """
+        values = self.joint_positions(positions)
+        out = []
+        for joint in self.joints:
+            rotation = rotation_from_rpy(joint.rpy)
+            if joint.name in values:
+                rotation = rotation @ _axis_rotation(joint.axis, values[joint.name])
+            out.append((joint, joint.xyz, quaternion_from_matrix(rotation)))
+        return out
+
+    def link_poses(self, positions: dict[str, float]) -> dict[str, np.ndarray]:
+        """4 x 4 pose of every link in the root frame."""
+        values = self.joint_positions(positions)
+        local = {}
+        for joint in self.joints:
+            rotation = rotation_from_rpy(joint.rpy)
+            if joint.name in values:
+                rotation = rotation @ _axis_rotation(joint.axis, values[joint.name])
+            local[joint.child] = (joint.parent, _homogeneous(rotation, joint.xyz))
+        poses = {self.root: np.eye(4)}
+
+        def pose(link):
+            if link not in poses:
+                parent, transform = local[link]
+                poses[link] = pose(parent) @ transform
+            return poses[link]
+
+        for link in local:
+            pose(link)
+        return poses
+
+
+def description_path() -> Path:
+    """``share/flm_description/urdf/flm.urdf`` of the installed package (via the ament index)."""
+    return Path(get_package_share_directory('flm_description')) / 'urdf' / 'flm.urdf'

@@ -1,0 +1,426 @@
+"""live_view: the rig on a Foxglove WebSocket server, with the controllers' parameters.
+
+    ros2 run flm_bringup live_view                      # ws://127.0.0.1:8765
+    ros2 run flm_bringup live_view --host 0.0.0.0 --port 9000
+    flm run --live                                      # the same, next to a run
+
+Built on the official Foxglove SDK (``foxglove-sdk``); a Foxglove app opens ``ws://localhost:8765``.
+
+* Every topic of the interface contract (:data:`flm_ros_common.interface.TOPICS`, plus
+  ``/diagnostics`` and ``/clock``) is advertised from the start as a channel with encoding ``cdr``
+  and its ``ros2msg`` schema (the definition text a rosbag2 MCAP holds). A ROS topic is subscribed,
+  with ``raw=True``, only while some client subscribes to its channel, and the CDR bytes are
+  forwarded as they came: nothing is decoded or re-encoded on the way.
+* ``flm/live/transforms`` (``foxglove.FrameTransforms``) and ``flm/live/scene``
+  (``foxglove.SceneUpdate``) draw the rig from ``share/flm_description/urdf/flm.urdf``: one transform
+  per URDF joint from the live ``flm/joint_states`` (the link bent through its mimic joints), at most
+  ``--scene-rate`` times a second; the visuals are re-sent each second so a late client gets them.
+  Only these messages are decoded, and only while a client subscribes to one of the two.
+* The parameters capability exposes the parameters of the controller nodes on the graph (names
+  ``/ismc_node.switching_gain``). A set goes through rclpy's parameter service client, as
+  ``ros2 param set`` does: the node validates it, a refusal is sent back as an error status with the
+  node's reason and the value stays; values changed elsewhere reach the clients through
+  ``/parameter_events``.
+
+Bad options and a port already taken end the executable with one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import sys
+import threading
+import time
+from functools import partial
+
+import foxglove
+from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel
+from foxglove.messages import (
+    Color,
+    CubePrimitive,
+    CylinderPrimitive,
+    FrameTransform,
+    FrameTransforms,
+    Pose,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    Timestamp,
+    Vector3,
+)
+from foxglove.websocket import Capability, Parameter, ParameterType, StatusLevel
+from rcl_interfaces.msg import ParameterEvent
+from rclpy.node import Node
+from rclpy.parameter import Parameter as RosParameter
+from rclpy.parameter import parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rclpy.utilities import remove_ros_args
+from sensor_msgs.msg import JointState
+
+from flm_core.errors import FlmError, FlmUsageError
+from flm_ros_common.executor import hot_path_subscription, run_nodes
+from flm_ros_common.interface import TOPICS
+from flm_tools.bag import message_definition
+from flm_tools.live_scene import RobotDescription, description_path, quaternion_from_matrix, rotation_from_rpy
+
+__all__ = ['LiveView', 'CONTROLLER_NODES', 'SCENE_TOPIC', 'TRANSFORMS_TOPIC', 'served_topics', 'main']
+
+#: Nodes whose parameters the Parameters panel shows (the controller executables' node names).
+CONTROLLER_NODES = ('ismc_node', 'csmc_node', 'dcsmc_node', 'dismc_node')
+SCENE_TOPIC = 'flm/live/scene'
+TRANSFORMS_TOPIC = 'flm/live/transforms'
+DEFAULT_PORT = 8765
+DEFAULT_HOST = '127.0.0.1'
+
+_ABSOLUTE_TOPICS = {'/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+                    '/clock': 'rosgraph_msgs/msg/Clock'}
+_SCENE_RESEND = 1.0  # s (wall) between two copies of the visuals
+_SET_TIMEOUT = 5.0  # s a parameter set may take before it is reported as failed
+
+
+def served_topics(namespace: str = '/') -> dict[str, str]:
+    """``{absolute topic: type}`` of every ROS topic the live view forwards."""
+    prefix = namespace.rstrip('/') + '/'
+    topics = {prefix + relative: ('rcl_interfaces/msg/ParameterEvent' if key == 'node_parameters'
+                                  else 'sensor_msgs/msg/JointState')
+              for key, relative in TOPICS.items()}
+    topics.update(_ABSOLUTE_TOPICS)
+    return topics
+
+
+def _subscription_qos(type_name: str) -> QoSProfile:
+    # Best effort: the live view must never hold a reliable writer back; a client that falls
+    # behind loses samples (the SDK drops the oldest), the run does not slow down.
+    if type_name == 'rcl_interfaces/msg/ParameterEvent':  # the latched snapshot of each node
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def _message_class(type_name: str):
+    package, _, name = type_name.split('/')
+    module = __import__(f'{package}.msg', fromlist=[name])
+    return getattr(module, name)
+
+
+def _vector(xyz) -> Vector3:
+    return Vector3(x=float(xyz[0]), y=float(xyz[1]), z=float(xyz[2]))
+
+
+def _quaternion(xyzw) -> Quaternion:
+    return Quaternion(x=float(xyzw[0]), y=float(xyzw[1]), z=float(xyzw[2]), w=float(xyzw[3]))
+
+
+def scene_entities(description: RobotDescription, stamp: Timestamp) -> SceneUpdate:
+    """One frame-locked entity per link with visuals, in the link's own frame."""
+    by_link = collections.defaultdict(lambda: {'cubes': [], 'cylinders': []})
+    for visual in description.visuals:
+        pose = Pose(position=_vector(visual.xyz),
+                    orientation=_quaternion(quaternion_from_matrix(rotation_from_rpy(visual.rpy))))
+        color = Color(r=visual.rgba[0], g=visual.rgba[1], b=visual.rgba[2], a=visual.rgba[3])
+        if visual.shape == 'box':
+            by_link[visual.link]['cubes'].append(CubePrimitive(pose=pose, size=_vector(visual.size),
+                                                               color=color))
+        else:
+            radius, length = visual.size
+            by_link[visual.link]['cylinders'].append(CylinderPrimitive(
+                pose=pose, size=Vector3(x=2 * radius, y=2 * radius, z=length), bottom_scale=1.0,
+                top_scale=1.0, color=color))
+    return SceneUpdate(entities=[
+        SceneEntity(timestamp=stamp, frame_id=link, id=link, frame_locked=True, **primitives)
+        for link, primitives in by_link.items()])
+
+
+def frame_transforms(description: RobotDescription, positions: dict[str, float],
+                     stamp: Timestamp) -> FrameTransforms:
+    """One transform per URDF joint (child frame in parent frame) for the joint positions."""
+    return FrameTransforms(transforms=[
+        FrameTransform(timestamp=stamp, parent_frame_id=joint.parent, child_frame_id=joint.child,
+                       translation=_vector(xyz), rotation=_quaternion(xyzw))
+        for joint, xyz, xyzw in description.joint_transforms(positions)])
+
+
+def _to_foxglove(name: str, value) -> Parameter:
+    if isinstance(value, float):
+        return Parameter(name, value=value, type=ParameterType.Float64)
+    if isinstance(value, (list, tuple)) and value and all(isinstance(v, float) for v in value):
+        return Parameter(name, value=list(value), type=ParameterType.Float64Array)
+    if isinstance(value, tuple):
+        value = list(value)
+    return Parameter(name, value=value)
+
+
+def _to_ros(name: str, parameter: Parameter) -> RosParameter:
+    value = parameter.get_value()
+    # The wire type decides, as the typed value of `ros2 param set` does: an integer sent for a
+    # double parameter is refused by the node, not converted here.
+    if parameter.type == ParameterType.Float64:
+        value = float(value)
+    elif parameter.type == ParameterType.Float64Array:
+        value = [float(v) for v in value]
+    return RosParameter(name, value=value)
+
+
+class LiveView(Node):
+    """The Foxglove server, the forwarding subscriptions, the scene and the parameter bridge.
+
+    Parameters
+    ----------
+    host, port : str, int
+        Where the WebSocket server listens (port 0: any free port, see :attr:`port`).
+    description : RobotDescription, optional
+        The rig; by default the installed ``flm_description`` URDF.
+    parameter_nodes : sequence of str
+        Node names whose parameters are exposed.
+    scene_rate : float
+        Most transforms per wall second.
+    node_name : str
+    """
+
+    def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
+                 description: RobotDescription | None = None,
+                 parameter_nodes=CONTROLLER_NODES, scene_rate: float = 30.0,
+                 node_name: str = 'live_view') -> None:
+        super().__init__(node_name)
+        if not scene_rate > 0.0:
+            raise FlmUsageError(f'--scene-rate must be > 0, not {scene_rate!r}')
+        if description is None:
+            try:
+                description = RobotDescription.from_file(description_path())
+            except (LookupError, OSError, ValueError) as error:  # not installed, or unreadable
+                raise FlmUsageError(f'cannot read the flm_description URDF: {error}') from None
+        self.description = description
+        self._scene_period = 1.0 / scene_rate
+        self._parameter_nodes = tuple(parameter_nodes)
+        self._foxglove = foxglove.Context()
+        self._topics = served_topics(self.get_namespace())
+        self._channels = {
+            topic: foxglove.Channel(topic, message_encoding='cdr', context=self._foxglove,
+                                    schema=foxglove.Schema(name=type_name, encoding='ros2msg',
+                                                           data=message_definition(type_name).encode()))
+            for topic, type_name in self._topics.items()}
+        self._state_topic = self.resolve_topic_name(TOPICS['joint_states'])
+        self._scene_channel = SceneUpdateChannel(self.resolve_topic_name(SCENE_TOPIC), context=self._foxglove)
+        self._transforms_channel = FrameTransformsChannel(self.resolve_topic_name(TRANSFORMS_TOPIC),
+                                                          context=self._foxglove)
+        self._scene_ids = {self._scene_channel.id(), self._transforms_channel.id()}
+        self._topic_of_channel = {channel.id(): topic for topic, channel in self._channels.items()}
+        # Written by the server's threads, read by the executor's: guarded by _lock.
+        self._lock = threading.Lock()
+        self._watchers = collections.Counter()  # channel id -> clients subscribed
+        self._forwarding = {}  # ROS topic -> rclpy subscription
+        self._scene_wanted = False
+        self._last_scene = -float('inf')
+        self._last_visuals = -float('inf')
+        self.forwarded = collections.Counter()  # ROS topic -> messages forwarded
+        self._update = self.create_guard_condition(self._sync_subscriptions)
+        # Parameters: one client per exposed node, values cached from its snapshot and its events.
+        self._parameter_clients: dict[str, AsyncParameterClient] = {}
+        self._present: set[str] = set()
+        self._values: dict[str, dict[str, object]] = {}
+        self.create_subscription(ParameterEvent, '/parameter_events', self._on_parameter_event,
+                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        self.create_timer(1.0, self._discover_nodes)
+        try:
+            self._server = foxglove.start_server(
+                name='flm live_view', host=host, port=port, capabilities=[Capability.Parameters],
+                server_listener=self, context=self._foxglove)
+        except Exception as error:  # the SDK raises a bare RuntimeError for a port in use
+            raise FlmUsageError(f'cannot serve on {host}:{port}: {error}') from None
+        self.get_logger().info(f'Foxglove server on ws://{host}:{self._server.port} '
+                               f'({len(self._channels)} ROS topics, scene {SCENE_TOPIC})')
+
+    @property
+    def port(self) -> int:
+        """The port the server listens on."""
+        return self._server.port
+
+    def destroy_node(self) -> None:
+        """Stop the server, then the node."""
+        self._server.stop()
+        super().destroy_node()
+
+    # -- subscriptions follow the clients (server threads -> executor thread)
+
+    def on_subscribe(self, client, channel) -> None:
+        """A client subscribed to ``channel``: subscribe its topic (from the executor thread)."""
+        with self._lock:
+            self._watchers[channel.id] += 1
+        self._update.trigger()
+
+    def on_unsubscribe(self, client, channel) -> None:
+        """A client left ``channel``: drop the topic once nobody watches it."""
+        with self._lock:
+            self._watchers[channel.id] -= 1
+        self._update.trigger()
+
+    def _sync_subscriptions(self) -> None:
+        with self._lock:
+            watched = {cid for cid, count in self._watchers.items() if count > 0}
+        self._scene_wanted = bool(watched & self._scene_ids)
+        wanted = {self._topic_of_channel[cid] for cid in watched if cid in self._topic_of_channel}
+        if self._scene_wanted:
+            wanted.add(self._state_topic)
+            self._last_visuals = -float('inf')
+        for topic in set(self._forwarding) - wanted:
+            self.destroy_subscription(self._forwarding.pop(topic))
+        for topic in wanted - set(self._forwarding):
+            type_name = self._topics[topic]
+            self._forwarding[topic] = self.create_subscription(
+                _message_class(type_name), topic, partial(self._forward, topic),
+                _subscription_qos(type_name), raw=True, **hot_path_subscription())
+
+    @property
+    def subscribed_topics(self) -> set[str]:
+        """The ROS topics subscribed now."""
+        return set(self._forwarding)
+
+    def _forward(self, topic: str, data: bytes) -> None:
+        self._channels[topic].log(data)
+        self.forwarded[topic] += 1
+        if topic == self._state_topic and self._scene_wanted:
+            now = time.monotonic()
+            if now - self._last_scene >= self._scene_period:
+                self._last_scene = now
+                self._publish_scene(deserialize_message(data, JointState), now)
+
+    def _publish_scene(self, msg: JointState, now: float) -> None:
+        stamp = Timestamp(sec=msg.header.stamp.sec, nsec=msg.header.stamp.nanosec)
+        if now - self._last_visuals >= _SCENE_RESEND:
+            self._last_visuals = now
+            self._scene_channel.log(scene_entities(self.description, stamp))
+        self._transforms_channel.log(frame_transforms(self.description, dict(zip(msg.name, msg.position)),
+                                                      stamp))
+
+    # -- parameters
+
+    def _discover_nodes(self) -> None:
+        present = set()
+        for name, namespace in self.get_node_names_and_namespaces():
+            if name in self._parameter_nodes:
+                present.add(namespace.rstrip('/') + '/' + name)
+        for node in present - self._present:
+            if node not in self._parameter_clients:
+                self._parameter_clients[node] = AsyncParameterClient(self, node)
+            self._parameter_clients[node].list_parameters(callback=partial(self._on_list, node))
+        for node in self._present - present:
+            with self._lock:  # a node that comes back is read again (its client is kept)
+                self._values.pop(node, None)
+        self._present = present
+
+    def _on_list(self, node: str, future) -> None:
+        result = future.result()
+        client = self._parameter_clients.get(node)
+        if result is None or client is None:
+            return
+        names = list(result.result.names)
+        client.get_parameters(names, callback=partial(self._on_get, node, names))
+
+    def _on_get(self, node: str, names: list[str], future) -> None:
+        result = future.result()
+        if result is None:
+            return
+        values = {name: parameter_value_to_python(value) for name, value in zip(names, result.values)}
+        with self._lock:
+            self._values.setdefault(node, {}).update(values)
+        self._server.publish_parameter_values([_to_foxglove(f'{node}.{k}', v) for k, v in values.items()])
+
+    def _on_parameter_event(self, event: ParameterEvent) -> None:
+        node = event.node
+        with self._lock:
+            if node not in self._values:
+                return
+            changed = {p.name: parameter_value_to_python(p.value)
+                       for p in (*event.new_parameters, *event.changed_parameters)}
+            self._values[node].update(changed)
+            for p in event.deleted_parameters:
+                self._values[node].pop(p.name, None)
+        if changed:
+            self._server.publish_parameter_values([_to_foxglove(f'{node}.{k}', v)
+                                                   for k, v in changed.items()])
+
+    def _split(self, name: str) -> tuple[str, str]:
+        node, _, parameter = name.partition('.')
+        return node, parameter
+
+    def on_get_parameters(self, client, param_names, request_id=None) -> list[Parameter]:
+        """The cached values of ``param_names`` (all exposed ones if empty)."""
+        with self._lock:
+            values = {f'{node}.{name}': value for node, table in self._values.items()
+                      for name, value in table.items()}
+        names = param_names or sorted(values)
+        return [_to_foxglove(name, values[name]) for name in names if name in values]
+
+    def on_set_parameters(self, client, parameters, request_id=None) -> list[Parameter]:
+        """Set through each node's parameter service; refusals go back as error statuses."""
+        by_node = collections.defaultdict(list)
+        for parameter in parameters:
+            node, name = self._split(parameter.name)
+            by_node[node].append((name, parameter))
+        for node, items in by_node.items():
+            ros_client = self._parameter_clients.get(node) if node in self._present else None
+            if ros_client is None:
+                self._server.publish_status(f'{node}: no such node among {sorted(self._present)}',
+                                            StatusLevel.Error, id=request_id)
+                continue
+            try:
+                ros_parameters = [_to_ros(name, parameter) for name, parameter in items]
+            except (TypeError, ValueError) as error:
+                self._server.publish_status(f'{node}: {error}', StatusLevel.Error, id=request_id)
+                continue
+            done = threading.Event()
+            future = ros_client.set_parameters(ros_parameters, callback=lambda _future, done=done: done.set())
+            if not done.wait(_SET_TIMEOUT) or future.result() is None:
+                self._server.publish_status(f'{node}: no answer to the parameter set within '
+                                            f'{_SET_TIMEOUT:g} s', StatusLevel.Error, id=request_id)
+                continue
+            for (name, _), ros_parameter, result in zip(items, ros_parameters, future.result().results):
+                if result.successful:
+                    with self._lock:
+                        self._values.setdefault(node, {})[name] = ros_parameter.value
+                else:
+                    self._server.publish_status(f'{node}: {name}: {result.reason}', StatusLevel.Error,
+                                                id=request_id)
+        with self._lock:
+            current = {f'{node}.{name}': value for node, table in self._values.items()
+                       for name, value in table.items()}
+        return [_to_foxglove(p.name, current[p.name]) for p in parameters if p.name in current]
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='live_view', description=__doc__.splitlines()[0])
+    parser.add_argument('--host', default=DEFAULT_HOST,
+                        help=f'address to listen on (default {DEFAULT_HOST}: this machine only)')
+    parser.add_argument('--port', type=int, default=DEFAULT_PORT,
+                        help=f'TCP port (default {DEFAULT_PORT}; 0: any free port)')
+    parser.add_argument('--scene-rate', type=float, default=30.0, metavar='HZ',
+                        help='most scene transforms per wall second (default 30)')
+    parser.add_argument('--parameter-node', action='append', default=None, metavar='NAME',
+                        help='node whose parameters are exposed (repeatable; default the controllers: '
+                             + ', '.join(CONTROLLER_NODES) + ')')
+    return parser
+
+
+def main(args=None) -> int:
+    """Entry point of ``ros2 run flm_bringup live_view``."""
+    argv = list(sys.argv if args is None else args)
+    parser = _parser()
+    options = parser.parse_args(remove_ros_args(argv)[1:])
+    if not 0 <= options.port <= 65535:
+        parser.error(f'--port must be within 0-65535, not {options.port}')
+    try:
+        run_nodes([partial(LiveView, host=options.host, port=options.port, scene_rate=options.scene_rate,
+                           parameter_nodes=tuple(options.parameter_node or CONTROLLER_NODES))],
+                  argv, 'live_view')
+    except FlmError as error:
+        print(f'live_view: error: {error}', file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
