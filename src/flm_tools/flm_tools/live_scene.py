@@ -21,7 +21,7 @@ import numpy as np
 from ament_index_python.packages import get_package_share_directory
 
 __all__ = ['Visual', 'Joint', 'RobotDescription', 'quaternion_about_axis', 'quaternion_from_matrix',
-           'rotation_from_rpy',
+           'quaternion_from_rpy', 'quaternion_multiply', 'rotation_from_rpy',
            'description_path']
 
 _MOVING = ('revolute', 'continuous', 'prismatic')
@@ -71,6 +71,23 @@ def quaternion_about_axis(axis, angle: float) -> tuple[float, float, float, floa
     """``(x, y, z, w)`` of a rotation by ``angle`` (rad) about the unit vector ``axis``."""
     s = math.sin(angle / 2.0)
     return (axis[0] * s, axis[1] * s, axis[2] * s, math.cos(angle / 2.0))
+
+
+def quaternion_from_rpy(rpy) -> tuple[float, float, float, float]:
+    """``(x, y, z, w)`` of URDF roll-pitch-yaw (the rotation of :func:`rotation_from_rpy`)."""
+    roll, pitch, yaw = (v / 2.0 for v in rpy)
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+                              math.cos(yaw), math.sin(yaw))
+    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy)
+
+
+def quaternion_multiply(a, b) -> tuple[float, float, float, float]:
+    """Hamilton product ``a b`` of two ``(x, y, z, w)`` quaternions."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
 
 
 def quaternion_from_matrix(rotation: np.ndarray) -> tuple[float, float, float, float]:
@@ -232,10 +249,12 @@ class RobotDescription:
         values = self.joint_positions(positions)
         out = []
         for joint in self.joints:
-            rotation = rotation_from_rpy(joint.rpy)
+            # Composed as quaternions, not through a matrix: the angle comes back to the last bit.
+            rotation = quaternion_from_rpy(joint.rpy)
             if joint.name in values:
-                rotation = rotation @ _axis_rotation(joint.axis, values[joint.name])
-            out.append((joint, joint.xyz, quaternion_from_matrix(rotation)))
+                turn = quaternion_about_axis(joint.axis, values[joint.name])
+                rotation = quaternion_multiply(rotation, turn)
+            out.append((joint, joint.xyz, rotation))
         return out
 
     def link_poses(self, positions: dict[str, float]) -> dict[str, np.ndarray]:

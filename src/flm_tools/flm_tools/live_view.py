@@ -64,7 +64,7 @@ from flm_core.errors import FlmError, FlmUsageError
 from flm_ros_common.executor import hot_path_subscription, run_nodes
 from flm_ros_common.interface import TOPICS
 from flm_tools.bag import message_definition
-from flm_tools.live_scene import RobotDescription, description_path, quaternion_from_matrix, rotation_from_rpy
+from flm_tools.live_scene import RobotDescription, description_path, quaternion_from_rpy
 
 __all__ = ['LiveView', 'CONTROLLER_NODES', 'SCENE_TOPIC', 'TRANSFORMS_TOPIC', 'served_topics', 'main']
 
@@ -120,7 +120,7 @@ def scene_entities(description: RobotDescription, stamp: Timestamp) -> SceneUpda
     by_link = collections.defaultdict(lambda: {'cubes': [], 'cylinders': []})
     for visual in description.visuals:
         pose = Pose(position=_vector(visual.xyz),
-                    orientation=_quaternion(quaternion_from_matrix(rotation_from_rpy(visual.rpy))))
+                    orientation=_quaternion(quaternion_from_rpy(visual.rpy)))
         color = Color(r=visual.rgba[0], g=visual.rgba[1], b=visual.rgba[2], a=visual.rgba[3])
         if visual.shape == 'box':
             by_link[visual.link]['cubes'].append(CubePrimitive(pose=pose, size=_vector(visual.size),

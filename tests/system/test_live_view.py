@@ -1,0 +1,268 @@
+"""live_view as a process, spoken to by a real Foxglove-protocol WebSocket client (issue 16).
+
+One lockstep run (recorder, plant_node, ismc_node) with ``live_view`` beside it and a client
+(``websockets``, subprotocol ``foxglove.sdk.v1``) that subscribes to the joint states and the scene:
+
+* every flm topic is advertised with its type as schema name, encoding ``cdr`` and the ``ros2msg``
+  definition rosbag2 would store; nothing is subscribed on the ROS side before a client asks;
+* the joint states the client receives are the bytes the bag of the same run holds, and decode
+  (rclpy.serialization) to the same values;
+* the scene's transform hub_link -> link_chord turns by the alpha of the joint state of its stamp;
+* a parameter set through the protocol changes the node's value (read back with rclpy's parameter
+  client); an out-of-range value and an integer for a double are refused with the node's own reason
+  (the one ``ros2 param set`` gets), and the value stays.
+
+Faults through the real executable: a port already in use and a bad ``--port`` end it with one line
+and exit code 2.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+import re
+import socket
+import struct
+import time
+
+import pytest
+from faultkit import start_controller, start_plant
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool
+from websockets.sync.client import connect
+
+from flm_tools.bag import BagReader, message_definition
+from flm_tools.live_view import SCENE_TOPIC, TRANSFORMS_TOPIC, served_topics
+
+pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
+
+SUBPROTOCOL = 'foxglove.sdk.v1'
+STOP_TIME = 2.0
+STATES = '/flm/joint_states'
+
+
+def _start_live_view(processes, *args):
+    live = processes.start('live_view', '--port', '0', *args)
+    match = live.wait_for_output(r'Foxglove server on ws://127\.0\.0\.1:(\d+)', timeout=60)
+    return live, int(match.group(1))
+
+
+class Client:
+    """A minimal Foxglove WebSocket protocol client: JSON ops and binary message data."""
+
+    def __init__(self, port: int) -> None:
+        self._connection = connect(f'ws://127.0.0.1:{port}', subprotocols=[SUBPROTOCOL], open_timeout=30)
+        self.ws = self._connection.__enter__()
+        assert self.ws.subprotocol == SUBPROTOCOL
+        self.data: dict[int, list[tuple[int, bytes]]] = {}
+        self.ops: list[dict] = []
+        self.info = self.next_op('serverInfo')
+        self.channels = {c['topic']: c for c in self.next_op('advertise')['channels']}
+
+    def close(self) -> None:
+        self._connection.__exit__(None, None, None)
+
+    def _take(self, message) -> dict | None:
+        if isinstance(message, bytes):
+            assert message[0] == 0x01, f'unexpected binary opcode {message[0]}'
+            subscription, log_time = struct.unpack_from('<IQ', message, 1)
+            self.data.setdefault(subscription, []).append((log_time, message[13:]))
+            return None
+        op = json.loads(message)
+        self.ops.append(op)
+        return op
+
+    def next_op(self, name: str, timeout: float = 30.0, **match) -> dict:
+        for op in self.ops:
+            if op['op'] == name and all(op.get(k) == v for k, v in match.items()):
+                self.ops.remove(op)
+                return op
+        deadline = time.monotonic() + timeout
+        while (remaining := deadline - time.monotonic()) > 0:
+            try:
+                op = self._take(self.ws.recv(timeout=remaining))
+            except TimeoutError:
+                break
+            if op is not None and op['op'] == name and all(op.get(k) == v for k, v in match.items()):
+                self.ops.remove(op)
+                return op
+        raise AssertionError(f'no {name} {match} within {timeout} s; other ops: {self.ops[-5:]}')
+
+    def pump(self, until, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while not until():
+            remaining = deadline - time.monotonic()
+            assert remaining > 0, 'timed out waiting for data from the live view'
+            try:
+                self._take(self.ws.recv(timeout=min(remaining, 1.0)))
+            except TimeoutError:
+                pass
+
+    def send(self, **op) -> None:
+        self.ws.send(json.dumps(op))
+
+
+def _protobuf_class(channel: dict):
+    assert channel['encoding'] == 'protobuf' and channel['schemaEncoding'] == 'protobuf'
+    files = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(channel['schema']))
+    pool = descriptor_pool.DescriptorPool()
+    for file in files.file:
+        pool.Add(file)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(channel['schemaName']))
+
+
+def _subscribers(node, topic: str) -> set[str]:
+    return {info.node_name for info in node.get_subscriptions_info_by_topic(topic)}
+
+
+def _set_directly(ros_context, node_name: str, value) -> tuple[bool, str]:
+    """What `ros2 param set` gets: the node's own answer through its parameter service."""
+    node = ros_context.node('param_probe')
+    client = AsyncParameterClient(node, node_name)
+    ros_context.spin_until(lambda: client.services_are_ready(), 30, 'parameter services of ismc_node')
+    future = client.set_parameters([Parameter('switching_gain', value=value)])
+    ros_context.spin_until(future.done, 30, 'no answer from ismc_node')
+    result = future.result().results[0]
+    return result.successful, result.reason
+
+
+def _get_directly(ros_context, node_name: str) -> float:
+    node = ros_context.node('param_reader')
+    client = AsyncParameterClient(node, node_name)
+    ros_context.spin_until(lambda: client.services_are_ready(), 30, 'parameter services of ismc_node')
+    future = client.get_parameters(['switching_gain'])
+    ros_context.spin_until(future.done, 30, 'no answer from ismc_node')
+    return future.result().values[0].double_value
+
+
+def test_live_view_serves_a_lockstep_run(processes, ros_context, tmp_path):
+    probe = ros_context.node('live_probe')
+    live, port = _start_live_view(processes)
+    client = Client(port)
+    try:
+        # Advertised: every flm topic, schema name = type, ros2msg = the bag's definition text.
+        assert set(client.info['capabilities']) >= {'parameters'}
+        for topic, type_name in served_topics('/').items():
+            channel = client.channels[topic]
+            assert (channel['encoding'], channel['schemaName'], channel['schemaEncoding']) == \
+                ('cdr', type_name, 'ros2msg'), topic
+            assert channel['schema'] == message_definition(type_name), topic
+        assert client.channels['/' + SCENE_TOPIC]['schemaName'] == 'foxglove.SceneUpdate'
+        transforms_class = _protobuf_class(client.channels['/' + TRANSFORMS_TOPIC])
+        # No client subscribed yet: no ROS subscription either.
+        ros_context.spin_for(1.0)
+        assert 'live_view' not in _subscribers(probe, STATES)
+
+        bag = tmp_path / 'run.mcap'
+        recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={bag}')
+        start_plant(processes, start_paused=True, stop_time=STOP_TIME)
+        start_controller(processes, 'ismc')
+        subscriptions = {1: STATES, 2: '/' + TRANSFORMS_TOPIC, 3: '/' + SCENE_TOPIC}
+        client.send(op='subscribe', subscriptions=[{'id': sid, 'channelId': client.channels[t]['id']}
+                                                   for sid, t in subscriptions.items()])
+        pause = probe.create_client(SetBool, 'flm/pause')
+        ros_context.spin_until(
+            lambda: ({'live_view', 'recorder'} <= _subscribers(probe, STATES)
+                     and pause.service_is_ready()
+                     and {'ismc_node'} <= _subscribers(probe, STATES)),
+            60, lambda: f'subscribers of {STATES}: {_subscribers(probe, STATES)}')
+        # The recorder holds the controller's parameter snapshot once it has matched its writers.
+        ros_context.spin_for(2.0)
+        resumed = pause.call_async(SetBool.Request(data=False))
+        ros_context.spin_until(resumed.done, 30, 'flm/pause did not answer')
+        final_ns = round(STOP_TIME * 1e9)
+        stamps = {}
+
+        def got_final():
+            for _, data in client.data.get(1, [])[len(stamps):]:
+                msg = deserialize_message(data, JointState)
+                stamps[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = (data, msg)
+            return final_ns in stamps and client.data.get(2)
+
+        client.pump(got_final, timeout=120)
+        assert client.data.get(3), 'no scene update'
+
+        # A parameter set through the protocol is the node's set.
+        client.send(op='setParameters', id='ok',
+                    parameters=[{'name': '/ismc_node.switching_gain', 'value': 7.25, 'type': 'float64'}])
+        reply = client.next_op('parameterValues', id='ok')
+        assert reply['parameters'] == [{'name': '/ismc_node.switching_gain', 'type': 'float64',
+                                        'value': 7.25}]
+        assert _get_directly(ros_context, 'ismc_node') == 7.25
+        # Refusals carry the node's own reason, and the value stays.
+        for request_id, value, wire in (('range', 1e9, {'type': 'float64'}), ('type', 5, {})):
+            client.send(op='setParameters', id=request_id,
+                        parameters=[{'name': '/ismc_node.switching_gain', 'value': value, **wire}])
+            status = client.next_op('status', id=request_id)
+            reply = client.next_op('parameterValues', id=request_id)
+            assert reply['parameters'][0]['value'] == 7.25
+            successful, reason = _set_directly(ros_context, 'ismc_node', value)
+            assert not successful and reason
+            assert status['level'] == 2
+            assert status['message'] == f'/ismc_node: switching_gain: {reason}'
+        assert _get_directly(ros_context, 'ismc_node') == 7.25
+        client.send(op='unsubscribe', subscriptionIds=[1, 2, 3])
+        ros_context.spin_until(lambda: 'live_view' not in _subscribers(probe, STATES), 30,
+                               'live_view kept its subscription after the client left')
+    finally:
+        client.close()
+    assert recorder.stop() == 0
+    assert live.stop() == 0
+
+    # The joint states forwarded are the bag's bytes and values, sample for sample.
+    recorded = {}
+    for message in BagReader(bag).messages([STATES]):
+        msg = deserialize_message(message.data, JointState)
+        recorded[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = (message.data, msg)
+    common = sorted(set(stamps) & set(recorded))
+    # Best effort on the live side: a loaded machine may drop a few, never most.
+    assert len(common) >= 0.5 * STOP_TIME * 1000, (len(stamps), len(recorded))
+    for stamp in common:
+        (live_bytes, live_msg), (bag_bytes, bag_msg) = stamps[stamp], recorded[stamp]
+        assert live_bytes == bag_bytes
+        assert list(live_msg.name) == ['hub', 'link']
+        assert list(live_msg.position) == list(bag_msg.position)
+        assert list(live_msg.velocity) == list(bag_msg.velocity)
+    assert any(abs(recorded[s][1].position[1]) > 1e-4 for s in common), 'the link never deflected'
+
+    # The scene: the link's transform turns by the alpha of the joint state with its stamp.
+    checked = 0
+    for _, data in client.data[2]:
+        transforms = transforms_class.FromString(data).transforms
+        chord = [t for t in transforms if (t.parent_frame_id, t.child_frame_id) == ('hub_link', 'link_chord')]
+        hub = [t for t in transforms if (t.parent_frame_id, t.child_frame_id) == ('base_link', 'hub_link')]
+        assert len(chord) == 1 and len(hub) == 1
+        stamp = chord[0].timestamp.seconds * 10**9 + chord[0].timestamp.nanos
+        if stamp not in recorded:
+            continue
+        theta, alpha = recorded[stamp][1].position
+        rotation = chord[0].rotation
+        assert (rotation.x, rotation.y) == (0.0, 0.0)
+        assert 2.0 * math.atan2(rotation.z, rotation.w) == pytest.approx(alpha, abs=1e-12)
+        assert 2.0 * math.atan2(hub[0].rotation.z, hub[0].rotation.w) == pytest.approx(theta, abs=1e-12)
+        checked += 1
+    assert checked >= 10, f'only {checked} scene transforms matched a recorded stamp'
+
+
+def test_port_in_use_is_one_line_and_exit_2(processes):
+    with socket.socket() as taken:
+        taken.bind(('127.0.0.1', 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        live = processes.start('live_view', '--port', str(port))
+        assert live.wait(timeout=60) == 2
+    err = live.stderr_path.read_text().strip().splitlines()
+    assert len(err) == 1, err
+    assert re.match(rf'live_view: error: cannot serve on 127\.0\.0\.1:{port}: ', err[0]), err
+
+
+@pytest.mark.parametrize('port', ['70000', 'http'])
+def test_bad_port_is_refused(processes, port):
+    live = processes.start('live_view', '--port', port)
+    assert live.wait(timeout=60) == 2
+    assert '--port' in live.stderr_path.read_text()
