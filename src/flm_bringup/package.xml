@@ -7,6 +7,7 @@
   <maintainer email="flm-ros@example.com">flm_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>flm_description</exec_depend>
   <exec_depend>flm_core</exec_depend>
   <exec_depend>flm_ros_common</exec_depend>
   <exec_depend>flm_tools</exec_depend>

@@ -7,7 +7,10 @@
   <maintainer email="flm-ros@example.com">flm_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
-  <!-- Readers of the description on a full ROS install (flm.launch.py rviz:=true). -->
+  <!-- launch/view.launch.py (flm.launch.py rviz:=true), on a full ROS install. -->
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>robot_state_publisher</exec_depend>
   <exec_depend>rviz2</exec_depend>
 

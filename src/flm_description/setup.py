@@ -7,7 +7,7 @@ Two install worlds must give what `ros2 run` looks for, `<prefix>/lib/flm_descri
   shell wrappers in lib/flm_description that exec the bin/ script (which has the right interpreter).
 * pip editable (`pip install -e`, what `make` does): setuptools' editable wheel leaves
   data_files out, so `editable_wheel` is extended to carry them (index marker,
-  package.xml, lib/ wrappers, urdf, rviz and foxglove files are copied, the code is live).
+  package.xml, lib/ wrappers, launch, urdf, rviz and foxglove files are copied, the code is live).
 """
 import os
 import sys
@@ -66,6 +66,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
         ('share/' + package_name + '/urdf', glob('urdf/*.urdf')),
         ('share/' + package_name + '/rviz', glob('rviz/*.rviz')),
         ('share/' + package_name + '/foxglove', glob('foxglove/*.json')),

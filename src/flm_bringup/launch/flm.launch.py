@@ -3,6 +3,7 @@
     ros2 launch flm_bringup flm.launch.py                       # I-SMC, no disturbance, lockstep
     ros2 launch flm_bringup flm.launch.py controller:=csmc disturbance:=true bag:=runs/csmc_d.mcap
     ros2 launch flm_bringup flm.launch.py params_file:=my_gains.yaml record:=false
+    ros2 launch flm_bringup flm.launch.py rviz:=true            # + robot_state_publisher and rviz2
     ros2 launch flm_bringup flm.launch.py --show-args
 
 Each node reads its own file from ``share/flm_bringup/config`` (``plant_node.yaml``,
@@ -18,8 +19,9 @@ join after the first samples were sent. ``flm run`` starts the recorder first an
 import os
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, IncludeLaunchDescription, OpaqueFunction
 from launch.conditions import IfCondition
+from launch.launch_description_sources import PythonLaunchDescriptionSource
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
@@ -79,10 +81,16 @@ def _nodes(context):
     ]
 
 
+def _robot_view():
+    # rviz:=true (declared there): robot_state_publisher + rviz2, where installed (issue 16).
+    return IncludeLaunchDescription(PythonLaunchDescriptionSource(
+        PathJoinSubstitution([FindPackageShare('flm_description'), 'launch', 'view.launch.py'])))
+
+
 def generate_launch_description():
     arguments = [
         DeclareLaunchArgument(name, default_value=default, description=description,
                               **({'choices': choices} if choices else {}))
         for name, (default, description, choices) in ARGUMENTS.items()
     ]
-    return LaunchDescription([*arguments, OpaqueFunction(function=_nodes)])
+    return LaunchDescription([*arguments, OpaqueFunction(function=_nodes), _robot_view()])
