@@ -1,0 +1,176 @@
+"""The robot description (issue 16): a valid URDF by a maintained parser, Table 1's numbers, a link
+that bends by alpha, and the view files that go with it (RViz config, Foxglove layout).
+
+``yourdfpy`` (requirements-dev.txt) parses and validates the URDF and computes its own forward
+kinematics, against which :mod:`flm_tools.live_scene` (what the live view draws with) is checked.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+import yourdfpy
+
+from flm_core.model import PHYSICAL_SPECS
+from flm_tools.live_scene import RobotDescription
+
+DESCRIPTION = Path(__file__).resolve().parents[2] / 'src' / 'flm_description'
+URDF = DESCRIPTION / 'urdf' / 'flm.urdf'
+TABLE_1 = {spec.name: spec.default for spec in PHYSICAL_SPECS}
+SEGMENTS = [f'link_segment_{k}' for k in range(1, 5)]
+
+
+@pytest.fixture(scope='module')
+def robot():
+    return yourdfpy.URDF.load(str(URDF), load_meshes=False, build_collision_scene_graph=False)
+
+
+@pytest.fixture(scope='module')
+def ours():
+    return RobotDescription.from_file(URDF)
+
+
+def test_urdf_is_valid_and_names_the_joint_states_joints(robot, ours):
+    assert robot.validate()
+    assert robot.base_link == ours.root == 'base_link'
+    # The joints a JointState must give are exactly flm/joint_states' names (flm_ros_common.interface).
+    assert robot.actuated_joint_names == ours.actuated_joints == ['hub', 'link']
+    assert robot.joint_map['hub'].type == 'continuous'
+    assert robot.joint_map['link'].type == 'revolute'
+    mimics = {name: (j.mimic.joint, j.mimic.multiplier) for name, j in robot.joint_map.items() if j.mimic}
+    assert mimics == {'link_bend_1': ('link', 0.34375), 'link_bend_2': ('link', 0.5625),
+                      'link_bend_3': ('link', 0.375), 'link_bend_4': ('link', 0.1875)}
+    assert 'strain_gauge' in robot.link_map and robot.link_map['strain_gauge'].visuals
+
+
+def test_table_1_length_masses_and_inertia(robot):
+    length = TABLE_1['link_length']
+    segments = [robot.link_map[name] for name in SEGMENTS]
+    assert sum(s.visuals[0].geometry.box.size[0] for s in segments) == pytest.approx(length, rel=1e-12)
+    assert sum(s.inertial.mass for s in segments) == pytest.approx(TABLE_1['link_mass'], rel=1e-12)
+    robot.update_cfg({'hub': 0.0, 'link': 0.0})
+    tip = robot.get_transform('link_tip', 'link_chord')[:3, 3]
+    np.testing.assert_allclose(tip, [length, 0.0, 0.0], atol=1e-15)
+    # The segments' inertia about the hub axis is a uniform rod's, m l^2 / 3: Table 1's J_link.
+    j_link = 0.0
+    for segment in segments:
+        pose = robot.get_transform(segment.name, 'hub_link')
+        com = (pose @ np.append(segment.inertial.origin[:3, 3], 1.0))[:2]
+        j_link += segment.inertial.inertia[2, 2] + segment.inertial.mass * float(com @ com)
+    assert j_link == pytest.approx(TABLE_1['link_mass'] * length ** 2 / 3, rel=1e-3)
+    assert j_link == pytest.approx(TABLE_1['j_link'], rel=0.01)
+    assert robot.link_map['hub_link'].inertial.inertia[2, 2] == TABLE_1['j_eq']
+
+
+@pytest.mark.parametrize('alpha', [-0.12, -0.01, 0.003, 0.05, 0.12])
+def test_link_bends_on_the_cantilever_shape_and_ends_on_the_chord(robot, alpha):
+    length = TABLE_1['link_length']
+    robot.update_cfg({'hub': 0.7, 'link': alpha})
+    hub = robot.get_transform('hub_link', 'base_link')
+    to_hub = np.linalg.inv(hub)
+    ends = []
+    for name in SEGMENTS:
+        end = robot.get_transform(name, 'base_link') @ np.array([length / 4, 0.0, 0.0, 1.0])
+        ends.append((to_hub @ end)[:2])
+    for k, (_, y) in enumerate(ends, start=1):
+        xi = k / 4
+        # w(x) = l alpha (3 xi^2 - xi^3) / 2: the clamped cantilever under a tip load, to first order.
+        assert y == pytest.approx(length * alpha * (3 * xi ** 2 - xi ** 3) / 2, abs=2 * length * alpha ** 2)
+    tip = ends[-1]
+    assert math.atan2(tip[1], tip[0]) == pytest.approx(alpha, abs=abs(alpha) ** 2)
+    chord = robot.get_transform('link_chord', 'hub_link')
+    assert math.atan2(chord[1, 0], chord[0, 0]) == pytest.approx(alpha, abs=1e-15)
+
+
+def test_live_scene_kinematics_match_yourdfpy(robot, ours):
+    rng = np.random.default_rng(16)
+    for theta, alpha in rng.uniform(-3.0, 3.0, size=(20, 2)) * [1.0, 0.1]:
+        robot.update_cfg({'hub': theta, 'link': alpha})
+        poses = ours.link_poses({'hub': theta, 'link': alpha})
+        assert set(poses) == set(robot.link_map)
+        for link, pose in poses.items():
+            np.testing.assert_allclose(pose, robot.get_transform(link, 'base_link'), atol=1e-14)
+        # The per-joint transforms (what the scene sends) compose to the same poses.
+        composed = {ours.root: np.eye(4)}
+        for joint, xyz, (x, y, z, w) in ours.joint_transforms({'hub': theta, 'link': alpha}):
+            rotation = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                                 [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                                 [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+            local = np.eye(4)
+            local[:3, :3], local[:3, 3] = rotation, xyz
+            composed[joint.child] = composed[joint.parent] @ local
+        for link, pose in composed.items():
+            np.testing.assert_allclose(pose, poses[link], atol=1e-14)
+
+
+def test_visuals_read_with_their_colours(ours):
+    shapes = {(v.link, v.shape) for v in ours.visuals}
+    assert shapes == {('base_link', 'box'), ('hub_link', 'cylinder'), ('strain_gauge', 'box'),
+                      *((name, 'box') for name in SEGMENTS)}
+    assert all(len(v.rgba) == 4 and v.rgba[3] == 1.0 for v in ours.visuals)
+
+
+@pytest.mark.parametrize(('text', 'message'), [
+    ('<robot name="r"><link name="a"/><link name="b"/></robot>', 'expected one root link'),
+    ('<robot name="r"><link name="a"/><link name="b"/><joint name="j" type="prismatic"><parent link="a"/>'
+     '<child link="b"/></joint></robot>', "type 'prismatic' is not drawn"),
+    ('<robot name="r"><link name="a"/><link name="b"/><joint name="j" type="revolute"><parent link="a"/>'
+     '<child link="b"/><mimic joint="k"/></joint></robot>', "mimics 'k'"),
+    ('<urdf/>', 'not <robot>'),
+], ids=['two-roots', 'prismatic', 'mimic-unknown', 'not-robot'])
+def test_unusable_descriptions_are_refused_with_a_reason(text, message):
+    with pytest.raises(ValueError, match=message):
+        RobotDescription.from_string(text)
+
+
+def test_rviz_config_shows_the_model_from_base_link():
+    config = yaml.safe_load((DESCRIPTION / 'rviz' / 'flm.rviz').read_text())
+    manager = config['Visualization Manager']
+    assert manager['Global Options']['Fixed Frame'] == 'base_link'
+    model = next(d for d in manager['Displays'] if d['Class'] == 'rviz_default_plugins/RobotModel')
+    assert model['Description Topic']['Value'] == '/robot_description'
+    assert model['Description Topic']['Durability Policy'] == 'Transient Local'
+
+
+def test_foxglove_layout_has_the_issue_panels_on_served_topics():
+    pytest.importorskip('rclpy')
+    from flm_tools.live_view import SCENE_TOPIC, TRANSFORMS_TOPIC, served_topics
+
+    layout = json.loads((DESCRIPTION / 'foxglove' / 'flm_layout.json').read_text())
+    panels = layout['configById']
+    kinds = {key.split('!')[0] for key in panels}
+    assert {'3D', 'Plot', 'Parameters', 'DiagnosticSummary'} <= kinds
+
+    def placed(node):
+        return {node} if isinstance(node, str) else placed(node['first']) | placed(node['second'])
+
+    assert placed(layout['layout']) == set(panels)
+    topics = set(served_topics('/')) | {'/' + SCENE_TOPIC, '/' + TRANSFORMS_TOPIC}
+    assert set(panels['3D!rig']['topics']) == {'/' + SCENE_TOPIC, '/' + TRANSFORMS_TOPIC}
+    assert panels['3D!rig']['followTf'] == 'base_link'
+    plotted = {p['value'] for key, panel in panels.items() if key.startswith('Plot!') for p in panel['paths']}
+    # theta and y_d, the error, alpha, commanded and applied voltage (interface: positions by name).
+    assert plotted == {'/flm/joint_states.position[0]', '/flm/reference.position[0]',
+                       '/flm/controller_state.position[0]', '/flm/joint_states.position[1]',
+                       '/flm/measured_joint_states.position[1]', '/flm/voltage_command.effort[0]',
+                       '/flm/applied_voltage.effort[0]'}
+    assert {path.split('.')[0] for path in plotted} <= topics
+    assert panels['DiagnosticSummary!diag']['topicToRender'] in topics
+    from flm_ros_common.interface import CONTROLLER_STATE_NAMES, JOINT_NAMES, REFERENCE_NAMES
+
+    assert (JOINT_NAMES[0], REFERENCE_NAMES[0], CONTROLLER_STATE_NAMES[0]) == ('hub', 'y_d', 'error')
+
+
+def test_installed_share_matches_the_source():
+    ament = pytest.importorskip('ament_index_python.packages')
+    try:
+        share = Path(ament.get_package_share_directory('flm_description'))
+    except ament.PackageNotFoundError:
+        pytest.skip('flm_description is not installed (make venv)')
+    for sub in ('urdf/flm.urdf', 'rviz/flm.rviz', 'foxglove/flm_layout.json', 'launch/view.launch.py'):
+        assert (share / sub).read_bytes() == (DESCRIPTION / sub).read_bytes(), sub
