@@ -266,3 +266,41 @@ def test_bad_port_is_refused(processes, port):
     live = processes.start('live_view', '--port', port)
     assert live.wait(timeout=60) == 2
     assert '--port' in live.stderr_path.read_text()
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(('127.0.0.1', 0))
+        return probe.getsockname()[1]
+
+
+def test_flm_run_live_serves_the_run(processes, tmp_path):
+    port = _free_port()
+    bag = tmp_path / 'live.mcap'
+    run = processes.start('flm', 'run', '--duration', '3', '--bag', bag, '--json', '--live',
+                          '--live-port', str(port))
+    run.wait_for_output(rf'live view on ws://127\.0\.0\.1:{port}', timeout=120, stream='stderr')
+    client = Client(port)
+    try:
+        client.send(op='subscribe', subscriptions=[{'id': 1, 'channelId': client.channels[STATES]['id']}])
+        client.pump(lambda: len(client.data.get(1, [])) >= 100, timeout=120)
+    finally:
+        client.close()
+    assert run.wait(timeout=300) == 0
+    result = json.loads(run.stdout_path.read_text())
+    assert result['samples'] == 3000  # the analysis' samples t_0 .. t_2999 (see flm run)
+    recorded = {m.data for m in BagReader(bag).messages([STATES])}
+    assert all(data in recorded for _, data in client.data[1])
+
+
+def test_flm_run_live_on_a_taken_port_fails_before_the_run(processes, tmp_path):
+    with socket.socket() as taken:
+        taken.bind(('127.0.0.1', 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        run = processes.start('flm', 'run', '--duration', '1', '--bag', tmp_path / 'x.mcap', '--live',
+                              '--live-port', str(port))
+        assert run.wait(timeout=180) == 2
+    last = run.stderr_path.read_text().strip().splitlines()[-1]
+    assert 'live_view exited with status 2' in last and f'cannot serve on 127.0.0.1:{port}' in last, last
+    assert not (tmp_path / 'x.mcap').exists()

@@ -157,6 +157,7 @@ NODE_PACKAGES = {
     'dismc_node': ('flm_controller', 'flm_controller.dismc_node'),
     'observer_node': ('flm_controller', 'flm_controller.observer_node'),
     'recorder': ('flm_bringup', 'flm_tools.recorder'),
+    'live_view': ('flm_bringup', 'flm_tools.live_view'),
 }
 
 
@@ -652,6 +653,9 @@ class RunSpec:
         ``{executable: {NAME: VALUE}}``: ``-p`` overrides per node, after the config files,
         ``params_file`` and the options above (``flm table --extended --ros`` gives every
         parameter of a row this way, :func:`flm_core.extended.node_parameters`).
+    live : (str, int) or None
+        ``(host, port)``: also run ``live_view`` there (a Foxglove WebSocket server), started
+        after the recorder and stopped with the nodes (``flm run --live``).
     """
 
     controller: str
@@ -663,6 +667,7 @@ class RunSpec:
     plant_parameters: dict = field(default_factory=dict)
     observer: bool = False
     node_parameters: dict = field(default_factory=dict)
+    live: tuple[str, int] | None = None
 
     @property
     def controller_node(self) -> str:
@@ -854,6 +859,18 @@ def _wait_until(predicate: Callable[[], bool], what: str, timeout: float, monito
         time.sleep(period)
 
 
+def _start_live_view(live: tuple[str, int], env, logs: Path, monitor: _GraphMonitor,
+                     processes: list[NodeProcess], timeout: float, label: str) -> None:
+    """Start ``live_view`` on ``(host, port)`` and wait until it is on the graph (``--live``)."""
+    host, port = live
+    argv = [*find_executable('live_view'), '--host', host, '--port', str(port)]
+    processes.append(NodeProcess('live_view', argv, env, logs))
+    _wait_until(lambda: monitor.subscribed('live_view', '/parameter_events'),
+                'live_view did not come up', timeout, monitor, processes, logs)
+    _say(f'{label}: live view on ws://{host}:{port} (Foxglove: Open connection; layout '
+         'share/flm_description/foxglove/flm_layout.json)')
+
+
 def _recorded_nodes(bag: Path) -> set[str]:
     """Nodes whose ``flm/node_parameters`` snapshot is already in the (growing) bag."""
     from flm_core.errors import BagError
@@ -947,6 +964,8 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                     _wait_until(lambda: monitor.subscribed('recorder', '/flm/joint_states'),
                                 'the recorder did not subscribe to /flm/joint_states', start_timeout,
                                 monitor, processes, logs)
+                    if spec.live is not None:
+                        _start_live_view(spec.live, env, logs, monitor, processes, start_timeout, label)
                     # The plant starts paused and re-sends its first sample when resumed, so plant
                     # and controller can come up together once the recorder is listening.
                     for node in spec.nodes[1:]:

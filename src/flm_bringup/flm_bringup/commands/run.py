@@ -1,5 +1,7 @@
 """``flm run``: plant, controller and recorder as separate processes, then the bag's analysis.
 
+``--live`` adds ``live_view`` (:mod:`flm_tools.live_view`), to watch the run in Foxglove.
+
 The system of ``ros2 launch flm_bringup flm.launch.py``, for machines without ``ros2 launch``: see
 :mod:`flm_bringup.launcher` for how the processes are started, watched and stopped.
 """
@@ -32,6 +34,13 @@ def add_arguments(parser) -> None:
     parser.add_argument('--mode', choices=('lockstep', 'realtime'), default=None,
                         help='plant stepping (default from the parameter files: lockstep)')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
+    parser.add_argument('--live', action='store_true',
+                        help='also run live_view: the run on a Foxglove WebSocket server '
+                             '(ws://127.0.0.1:8765 unless --live-host/--live-port)')
+    parser.add_argument('--live-host', default='127.0.0.1', metavar='HOST',
+                        help='address live_view listens on (default 127.0.0.1: this machine only)')
+    parser.add_argument('--live-port', type=int, default=8765, metavar='PORT',
+                        help='port of live_view (default 8765)')
 
 
 def default_bag(controller: str, disturbance: bool, now: datetime | None = None) -> Path:
@@ -85,12 +94,15 @@ def run(args) -> int:
 
     if args.params is not None and not args.params.is_file():
         raise FlmUsageError(f'--params {args.params}: no such file')
+    if not 0 < args.live_port <= 65535:
+        raise FlmUsageError(f'--live-port must be within 1-65535, not {args.live_port}')
     bag = args.bag if args.bag is not None else default_bag(args.controller, args.disturbance)
     if bag.suffix != '.mcap':  # the recorder adds it
         bag = bag.with_name(bag.name + '.mcap')
     spec = RunSpec(controller=args.controller, duration=args.duration, bag=bag,
                    disturbance=True if args.disturbance else None, mode=args.mode,
-                   params_file=args.params)
+                   params_file=args.params,
+                   live=(args.live_host, args.live_port) if args.live else None)
     bar = ProgressBar()
     label = f"{args.controller}{' +disturbance' if args.disturbance else ''}"
     try:
