@@ -9,8 +9,11 @@ Built on the official Foxglove SDK (``foxglove-sdk``); a Foxglove app opens ``ws
 * Every topic of the interface contract (:data:`flm_ros_common.interface.TOPICS`, plus
   ``/diagnostics`` and ``/clock``) is advertised from the start as a channel with encoding ``cdr``
   and its ``ros2msg`` schema (the definition text a rosbag2 MCAP holds). A ROS topic is subscribed,
-  with ``raw=True``, only while some client subscribes to its channel, and the CDR bytes are
-  forwarded as they came: nothing is decoded or re-encoded on the way.
+  with ``raw=True`` and best effort, only while some client subscribes to its channel, and the CDR
+  bytes are forwarded as they came: nothing is decoded or re-encoded on the way. The executor never
+  wakes up for these subscriptions: a timer takes what has queued every ``--batch`` seconds (20 ms),
+  so a 1 kHz topic costs one wake-up per batch, not one per message (what keeps a watched lockstep
+  run within a few per cent of an unwatched one, bench/figures/live_view.py).
 * ``flm/live/transforms`` (``foxglove.FrameTransforms``) and ``flm/live/scene``
   (``foxglove.SceneUpdate``) draw the rig from ``share/flm_description/urdf/flm.urdf``: one transform
   per URDF joint from the live ``flm/joint_states`` (the link bent through its mimic joints), at most
@@ -29,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import os
 import sys
 import threading
 import time
@@ -51,6 +55,7 @@ from foxglove.messages import (
 )
 from foxglove.websocket import Capability, Parameter, ParameterType, StatusLevel
 from rcl_interfaces.msg import ParameterEvent
+from rclpy.callback_groups import CallbackGroup
 from rclpy.node import Node
 from rclpy.parameter import Parameter as RosParameter
 from rclpy.parameter import parameter_value_to_python
@@ -79,6 +84,7 @@ _ABSOLUTE_TOPICS = {'/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
                     '/clock': 'rosgraph_msgs/msg/Clock'}
 _SCENE_RESEND = 1.0  # s (wall) between two copies of the visuals
 _SET_TIMEOUT = 5.0  # s a parameter set may take before it is reported as failed
+_DEPTH = 1000  # messages a forwarding subscription holds between two batches (1 s at 1 kHz)
 
 
 def served_topics(namespace: str = '/') -> dict[str, str]:
@@ -97,8 +103,25 @@ def _subscription_qos(type_name: str) -> QoSProfile:
     if type_name == 'rcl_interfaces/msg/ParameterEvent':  # the latched snapshot of each node
         return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.BEST_EFFORT,
-                      durability=DurabilityPolicy.VOLATILE)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=_DEPTH,
+                      reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+
+
+class _TakenByTimer(CallbackGroup):
+    """Subscriptions the executor never waits on: the live view's batch timer takes their messages."""
+
+    def can_execute(self, entity) -> bool:
+        return False
+
+    def beginning_execution(self, entity) -> bool:
+        return False
+
+    def ending_execution(self, entity) -> None:
+        pass
+
+
+def _never_called(message) -> None:  # the batch timer takes these subscriptions' messages
+    raise AssertionError('a forwarding subscription was served by the executor')
 
 
 def _message_class(type_name: str):
@@ -183,11 +206,13 @@ class LiveView(Node):
 
     def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
                  description: RobotDescription | None = None,
-                 parameter_nodes=CONTROLLER_NODES, scene_rate: float = 30.0,
+                 parameter_nodes=CONTROLLER_NODES, scene_rate: float = 30.0, batch: float = 0.02,
                  node_name: str = 'live_view') -> None:
         super().__init__(node_name)
         if not scene_rate > 0.0:
             raise FlmUsageError(f'--scene-rate must be > 0, not {scene_rate!r}')
+        if not 0.0 < batch <= 1.0:
+            raise FlmUsageError(f'--batch must be within (0, 1] s, not {batch!r}')
         if description is None:
             try:
                 description = RobotDescription.from_file(description_path())
@@ -218,6 +243,8 @@ class LiveView(Node):
         self._last_visuals = -float('inf')
         self.forwarded = collections.Counter()  # ROS topic -> messages forwarded
         self._update = self.create_guard_condition(self._sync_subscriptions)
+        self._taken_by_timer = _TakenByTimer()
+        self.create_timer(batch, self._take_batch)
         # Parameters: one client per exposed node, values cached from its snapshot and its events.
         self._parameter_clients: dict[str, AsyncParameterClient] = {}
         self._present: set[str] = set()
@@ -271,22 +298,30 @@ class LiveView(Node):
         for topic in wanted - set(self._forwarding):
             type_name = self._topics[topic]
             self._forwarding[topic] = self.create_subscription(
-                _message_class(type_name), topic, partial(self._forward, topic),
-                _subscription_qos(type_name), raw=True, **hot_path_subscription())
+                _message_class(type_name), topic, _never_called, _subscription_qos(type_name), raw=True,
+                callback_group=self._taken_by_timer, **hot_path_subscription())
 
     @property
     def subscribed_topics(self) -> set[str]:
         """The ROS topics subscribed now."""
         return set(self._forwarding)
 
-    def _forward(self, topic: str, data: bytes) -> None:
-        self._channels[topic].log(data)
-        self.forwarded[topic] += 1
-        if topic == self._state_topic and self._scene_wanted:
-            now = time.monotonic()
-            if now - self._last_scene >= self._scene_period:
-                self._last_scene = now
-                self._publish_scene(deserialize_message(data, JointState), now)
+    def _take_batch(self) -> None:
+        for topic, subscription in self._forwarding.items():
+            log = self._channels[topic].log
+            newest = None
+            count = 0
+            with subscription.handle:
+                while (taken := subscription.handle.take_message(subscription.msg_type, True)) is not None:
+                    log(taken[0])
+                    newest = taken[0]
+                    count += 1
+            self.forwarded[topic] += count
+            if newest is not None and topic == self._state_topic and self._scene_wanted:
+                now = time.monotonic()
+                if now - self._last_scene >= self._scene_period:
+                    self._last_scene = now
+                    self._publish_scene(deserialize_message(newest, JointState), now)
 
     def _publish_scene(self, msg: JointState, now: float) -> None:
         stamp = Timestamp(sec=msg.header.stamp.sec, nsec=msg.header.stamp.nanosec)
@@ -399,6 +434,12 @@ def _parser() -> argparse.ArgumentParser:
                         help=f'TCP port (default {DEFAULT_PORT}; 0: any free port)')
     parser.add_argument('--scene-rate', type=float, default=30.0, metavar='HZ',
                         help='most scene transforms per wall second (default 30)')
+    parser.add_argument('--batch', type=float, default=0.02, metavar='S',
+                        help='seconds between two takes of the queued messages (default 0.02)')
+    parser.add_argument('--nice', type=int, default=19, metavar='N',
+                        help='scheduling niceness added to this process (default 19, the lowest '
+                             'priority: on a loaded machine the run gets the cores first, the view '
+                             'drops samples); 0 keeps it')
     parser.add_argument('--parameter-node', action='append', default=None, metavar='NAME',
                         help='node whose parameters are exposed (repeatable; default the controllers: '
                              + ', '.join(CONTROLLER_NODES) + ')')
@@ -412,10 +453,15 @@ def main(args=None) -> int:
     options = parser.parse_args(remove_ros_args(argv)[1:])
     if not 0 <= options.port <= 65535:
         parser.error(f'--port must be within 0-65535, not {options.port}')
+    if not 0 <= options.nice <= 19:
+        parser.error(f'--nice must be within 0-19, not {options.nice}')
+    # Before rclpy and the server start their threads, which inherit it.
+    os.nice(options.nice)
     try:
-        run_nodes([partial(LiveView, host=options.host, port=options.port, scene_rate=options.scene_rate,
-                           parameter_nodes=tuple(options.parameter_node or CONTROLLER_NODES))],
-                  argv, 'live_view')
+        factory = partial(LiveView, host=options.host, port=options.port, scene_rate=options.scene_rate,
+                          batch=options.batch,
+                          parameter_nodes=tuple(options.parameter_node or CONTROLLER_NODES))
+        run_nodes([factory], argv, 'live_view')
     except FlmError as error:
         print(f'live_view: error: {error}', file=sys.stderr)
         return 2

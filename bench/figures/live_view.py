@@ -1,0 +1,162 @@
+"""Figure: a lockstep run with and without a connected live view client (issue 16), same run."""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+
+from websockets.sync.client import connect
+
+from bench.harness import Row, load_average, median
+from bench.procs import Processes, cpu_seconds, python_module
+from bench.rosmon import Monitor
+
+NAME = 'live_view'
+TITLE = 'Lockstep run watched live (Foxglove client on live_view)'
+GOAL = '>= 0.95x the same run unwatched'
+METHOD = ('Three processes: `plant_node` (lockstep, 1 kHz, `diagnostics_period` 0.1 s), '
+          '`ismc_node` and `live_view` (the executables as shipped), running all the time. A repeat '
+          'is 8 windows of W wall seconds each (W = 1; 4 windows of 0.75 s under --quick) in ABBA '
+          'order, unwatched and watched; the rate of a window is the plant\'s sim time over it '
+          '(from its /diagnostics reports). For a watched window the bench connects a WebSocket '
+          'client speaking the Foxglove protocol (subprotocol foxglove.sdk.v1, the `websockets` '
+          'package, draining in a thread) that subscribes to every channel the shipped layout '
+          'shows (joint_states, measured_joint_states, reference, controller_state, '
+          'voltage_command, applied_voltage, /diagnostics, the scene and its transforms), lets it '
+          'settle 0.5 s, measures, and disconnects. Ours is the watched rate, the baseline the '
+          'unwatched one; the ratio is the median over repeats of each repeat\'s watched / '
+          'unwatched medians (the load other work puts on the machine moves both alike).')
+
+_SETTLE = 0.5
+#: The channels of share/flm_description/foxglove/flm_layout.json.
+_LAYOUT_TOPICS = ('/flm/joint_states', '/flm/measured_joint_states', '/flm/reference',
+                  '/flm/controller_state', '/flm/voltage_command', '/flm/applied_voltage',
+                  '/diagnostics', '/flm/live/scene', '/flm/live/transforms')
+
+
+class _Client:
+    """A Foxglove-protocol client subscribed to the layout's channels, draining in a thread."""
+
+    def __init__(self, port: int) -> None:
+        self._connection = connect(f'ws://127.0.0.1:{port}', subprotocols=['foxglove.sdk.v1'],
+                                   open_timeout=30)
+        self.ws = self._connection.__enter__()
+        channels = {}
+        while not channels:
+            op = json.loads(self.ws.recv(timeout=30))
+            if op['op'] == 'advertise':
+                channels = {c['topic']: c['id'] for c in op['channels']}
+        self.ws.send(json.dumps({'op': 'subscribe', 'subscriptions': [
+            {'id': k, 'channelId': channels[t]} for k, t in enumerate(_LAYOUT_TOPICS)]}))
+        self.messages = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._drain, daemon=True)
+        self._thread.start()
+
+    def _drain(self) -> None:
+        while not self._stop.is_set():
+            try:
+                message = self.ws.recv(timeout=0.2)
+            except TimeoutError:
+                continue
+            except Exception:  # closed
+                return
+            if isinstance(message, bytes):
+                self.messages += 1
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self._connection.__exit__(None, None, None)
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(('127.0.0.1', 0))
+        return probe.getsockname()[1]
+
+
+def _window(monitor: Monitor, window: float, log: dict | None = None, key: str = '') -> float:
+    w0, _, r0 = monitor.latest()
+    own0 = time.process_time()
+    monitor.spin_for(window)
+    w1, _, r1 = monitor.latest()
+    if log is not None:  # the bench process's own CPU (the monitor, and the client when watched)
+        log.setdefault(key, []).append((time.process_time() - own0) / (w1 - w0))
+    return (float(r1['sim_time']) - float(r0['sim_time'])) / (w1 - w0) * 1000.0
+
+
+def _watched_window(monitor: Monitor, live, port: int, window: float, log: dict) -> float:
+    client = _Client(port)
+    try:
+        monitor.spin_for(_SETTLE)
+        cpu0, count0, t0 = cpu_seconds(live.pid), client.messages, time.perf_counter()
+        rate = _window(monitor, window, log, 'bench_cpu_watched')
+        cpu1, count1, t1 = cpu_seconds(live.pid), client.messages, time.perf_counter()
+    finally:
+        client.close()
+    log['live_cpu'].append((cpu1 - cpu0) / (t1 - t0) if None not in (cpu0, cpu1) else float('nan'))
+    log['received'].append((count1 - count0) / (t1 - t0))
+    return rate
+
+
+def measure(ctx) -> list[Row]:
+    window = 0.75 if ctx.quick else 1.0
+    pairs = 2 if ctx.quick else 4
+    env = ctx.ros_env()
+    load0 = load_average()
+    port = _free_port()
+    watched, unwatched, ratios = [], [], []
+    log = {'live_cpu': [], 'received': []}
+    with Processes(env, ctx.scratch / 'live_view') as procs:
+        live = procs.start('live_view', python_module('flm_tools.live_view', '--port', str(port)))
+        procs.start('ismc_node', python_module('flm_controller.ismc_node'))
+        procs.start('plant_node', python_module(
+            'flm_plant.plant_node', '--ros-args', '-p', 'diagnostics_period:=0.1',
+            '-p', 'command_timeout:=5.0'))
+        monitor = Monitor(env)
+        try:
+            monitor.wait_loop_ready(60.0)
+            monitor.spin_for(_SETTLE)
+            for _ in range(ctx.repeats):
+                # ABBA order: a drift of the machine's load over the repeat falls on both alike.
+                ours, theirs = [], []
+                for index in range(2 * pairs):
+                    if index % 4 in (1, 2):
+                        ours.append(_watched_window(monitor, live, port, window, log))
+                        monitor.spin_for(_SETTLE)
+                    else:
+                        theirs.append(_window(monitor, window, log, 'bench_cpu_unwatched'))
+                watched += ours
+                unwatched += theirs
+                ratios.append(median(ours) / median(theirs))
+                print(f'   unwatched {median(theirs):.0f} samples/s, watched {median(ours):.0f} '
+                      f'samples/s ({ratios[-1]:.3f}x); live_view {100 * median(log["live_cpu"]):.0f} % '
+                      f'of a core, client {median(log["received"]):.0f} messages/s; bench process '
+                      f'{100 * median(log["bench_cpu_unwatched"]):.0f} % / '
+                      f'{100 * median(log["bench_cpu_watched"]):.0f} % of a core', flush=True)
+        finally:
+            monitor.close()
+    load1 = load_average()
+    ratio = median(ratios)
+    rate, baseline = median(watched), median(unwatched)
+    live_cpu, received = log['live_cpu'], log['received']
+    bound = (f'Watched {rate:.0f} samples/s against {baseline:.0f} unwatched (median per-repeat '
+             f'ratio {ratio:.3f}). live_view used {100 * median(live_cpu):.0f} % of a core while '
+             f'the client received {median(received):.0f} messages/s: it subscribes best effort '
+             '(a slow viewer drops samples, it cannot hold a reliable writer back), forwards the '
+             'CDR bytes without decoding them, and decodes one joint state per scene update '
+             '(at most 30 a second). What it costs the loop is each extra matched reader of the '
+             'plant\'s and the controller\'s writers (one more delivery per publish) and the '
+             f'CPU it takes on a 2-core machine. Load average {load0:.1f} at the start, '
+             f'{load1:.1f} at the end.')
+    details = {'watched_samples_per_s': watched, 'unwatched_samples_per_s': unwatched,
+               'live_view_cpu_share': live_cpu, 'client_messages_per_s': received,
+               'bench_cpu_share_unwatched': log['bench_cpu_unwatched'],
+               'bench_cpu_share_watched': log['bench_cpu_watched'], 'per_repeat_ratio': ratios,
+               'pairs_per_repeat': pairs,
+               'window_wall_s': window, 'load_average': [load0, load1],
+               'domain_id': env['ROS_DOMAIN_ID']}
+    return [Row(TITLE, rate, baseline, 'samples/s', ratio, GOAL, ratio >= 0.95, bound, details)]
