@@ -77,18 +77,26 @@ def render(bag: str | Path, out: str | Path, instants: int = 6, magnify: float =
     for color, index in zip(colors, picks):
         points = _link_outline(description, theta[index], alpha[index])
         top.plot(points[:, 0], points[:, 1], '-', color=color, lw=2.5, label=f't = {t[index]:.1f} s')
+    # The bend through one swing: around the largest deflection of the run.
+    peak = int(np.argmax(np.abs(alpha)))
+    swing = np.flatnonzero((t >= t[peak] - 0.15) & (t <= t[peak] + 0.2))
+    bends = swing[np.linspace(0, len(swing) - 1, instants).round().astype(int)]
+    bend_colors = matplotlib.colormaps['plasma'](np.linspace(0.0, 0.85, instants))
+    for color, index in zip(bend_colors, bends):
         bent_points = _link_outline(description, 0.0, magnify * alpha[index], frame='hub_link')
-        bent.plot(bent_points[:, 0], bent_points[:, 1], '-o', color=color, ms=3, lw=2)
+        bent.plot(bent_points[:, 0], bent_points[:, 1], '-o', color=color, ms=3, lw=2,
+                  label=f't = {t[index]:.2f} s, alpha = {alpha[index]:+.4f}')
     top.set_aspect('equal')
     top.set_title('the rig from above (URDF geometry, joint states of the bag)')
     top.set_xlabel('x (m)')
     top.set_ylabel('y (m)')
     top.legend(fontsize=7, loc='lower left')
-    bent.set_title(f'the link in the hub frame, deflection x {magnify:g} (4 segments sharing alpha)')
+    bent.set_title(f'one swing of the link in the hub frame, deflection x {magnify:g}\n'
+                   '(the URDF\'s 4 segments, mimic joints sharing alpha)', fontsize=10)
+    bent.legend(fontsize=7, loc='upper left')
     bent.set_xlabel('along the link (m)')
     bent.set_ylabel(f'across (m, x {magnify:g})')
     bent.axhline(0.0, color='0.6', lw=0.8)
-    bent.set_aspect('equal')
     plots = [
         ('theta and y_d (rad)', [(theta, 'theta'), (record.reference[:, 0], 'y_d')]),
         ('error (rad)', [(record.error, 'error')]),
@@ -101,6 +109,7 @@ def render(bag: str | Path, out: str | Path, instants: int = 6, magnify: float =
             axes.plot(t, values, lw=1, label=label)
         for color, index in zip(colors, picks):
             axes.axvline(t[index], color=color, lw=0.8, ls=':')
+        axes.axvspan(t[bends[0]], t[bends[-1]], color='orange', alpha=0.25)
         axes.set_ylabel(title, fontsize=8)
         axes.legend(fontsize=7, loc='upper right')
         axes.grid(alpha=0.3)
