@@ -37,6 +37,7 @@ from std_srvs.srv import SetBool
 from websockets.sync.client import connect
 
 from flm_tools.bag import BagReader, message_definition
+from flm_tools.live_picture import render
 from flm_tools.live_view import SCENE_TOPIC, TRANSFORMS_TOPIC, served_topics
 
 pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
@@ -291,6 +292,10 @@ def test_flm_run_live_serves_the_run(processes, tmp_path):
     assert result['samples'] == 3000  # the analysis' samples t_0 .. t_2999 (see flm run)
     recorded = {m.data for m in BagReader(bag).messages([STATES])}
     assert all(data in recorded for _, data in client.data[1])
+    # The README's picture is drawn from such a bag: 13 x 7.5 in at 90 dpi.
+    picture = render(bag, tmp_path / 'live.png', instants=3)
+    assert picture.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    assert struct.unpack('>II', picture.read_bytes()[16:24]) == (1170, 675)
 
 
 def test_flm_run_live_on_a_taken_port_fails_before_the_run(processes, tmp_path):

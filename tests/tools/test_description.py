@@ -17,6 +17,7 @@ import yaml
 import yourdfpy
 
 from flm_core.model import PHYSICAL_SPECS
+from flm_tools.live_picture import _link_outline
 from flm_tools.live_scene import RobotDescription
 
 DESCRIPTION = Path(__file__).resolve().parents[2] / 'src' / 'flm_description'
@@ -106,6 +107,17 @@ def test_live_scene_kinematics_match_yourdfpy(robot, ours):
             composed[joint.child] = composed[joint.parent] @ local
         for link, pose in composed.items():
             np.testing.assert_allclose(pose, poses[link], atol=1e-14)
+
+
+def test_picture_outline_ends_at_the_chord_tip(ours):
+    length = TABLE_1['link_length']
+    for theta, alpha in ((0.0, 0.0), (0.6, 0.05), (-1.2, -0.1)):
+        points = _link_outline(ours, theta, alpha)
+        np.testing.assert_allclose(points[0], [0.0, 0.0], atol=1e-15)
+        tip = length * np.array([math.cos(theta + alpha), math.sin(theta + alpha)])
+        assert np.linalg.norm(points[-1] - tip) <= length * alpha ** 2
+        bent = _link_outline(ours, theta, alpha, frame='hub_link')
+        assert math.atan2(bent[-1][1], bent[-1][0]) == pytest.approx(alpha, abs=alpha ** 2)
 
 
 def test_visuals_read_with_their_colours(ours):

@@ -1,0 +1,85 @@
+"""live_view's pieces without a server: topics served, parameter type mapping, the scene messages."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+pytest.importorskip('rclpy')
+pytest.importorskip('foxglove')
+
+from foxglove.messages import Timestamp  # noqa: E402
+from foxglove.websocket import Parameter, ParameterType  # noqa: E402
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory  # noqa: E402
+from rclpy.parameter import Parameter as RosParameter  # noqa: E402
+
+from flm_tools.live_scene import RobotDescription, description_path  # noqa: E402
+from flm_tools.live_view import (  # noqa: E402
+    _to_foxglove,
+    _to_ros,
+    frame_transforms,
+    scene_entities,
+    served_topics,
+)
+
+
+def test_served_topics_follow_the_namespace():
+    topics = served_topics('/rig2')
+    assert topics['/rig2/flm/joint_states'] == 'sensor_msgs/msg/JointState'
+    assert topics['/rig2/flm/node_parameters'] == 'rcl_interfaces/msg/ParameterEvent'
+    assert topics['/diagnostics'] == 'diagnostic_msgs/msg/DiagnosticArray'
+    assert topics['/clock'] == 'rosgraph_msgs/msg/Clock'
+    assert len(topics) == 11
+
+
+@pytest.mark.parametrize(('wire', 'ros_type', 'value'), [
+    (Parameter('k', value=7.0, type=ParameterType.Float64), RosParameter.Type.DOUBLE, 7.0),
+    (Parameter('k', value=5), RosParameter.Type.INTEGER, 5),   # refused by a double, as ros2 param set
+    (Parameter('k', value=True), RosParameter.Type.BOOL, True),
+    (Parameter('k', value='paper'), RosParameter.Type.STRING, 'paper'),
+    (Parameter('k', value=[1.0, 2.0], type=ParameterType.Float64Array), RosParameter.Type.DOUBLE_ARRAY,
+     [1.0, 2.0]),
+], ids=['double', 'integer', 'bool', 'string', 'double-array'])
+def test_wire_types_reach_rclpy_unchanged(wire, ros_type, value):
+    ros = _to_ros('k', wire)
+    assert ros.type_ == ros_type
+    assert list(ros.value) == value if isinstance(value, list) else ros.value == value
+
+
+def test_doubles_go_out_typed_float64():
+    assert _to_foxglove('/n.k', 5.0).type == ParameterType.Float64
+    assert _to_foxglove('/n.k', 5.0).get_value() == 5.0
+    assert _to_foxglove('/n.k', 5).type is None
+    assert _to_foxglove('/n.k', (1.0, 2.0)).type == ParameterType.Float64Array
+
+
+def _decoded(message):
+    """An SDK message read back with protobuf, from the schema the SDK advertises for it."""
+    schema = type(message).get_schema()
+    files = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
+    pool = descriptor_pool.DescriptorPool()
+    for file in files.file:
+        pool.Add(file)
+    decoder = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+    return decoder.FromString(message.encode())
+
+
+def test_scene_has_every_visual_and_a_transform_per_joint():
+    description = RobotDescription.from_file(description_path())
+    stamp = Timestamp(sec=3, nsec=250)
+    update = _decoded(scene_entities(description, stamp))
+    entities = {e.frame_id: e for e in update.entities}
+    assert set(entities) == {v.link for v in description.visuals}
+    assert all(e.frame_locked for e in entities.values())
+    assert len(entities['hub_link'].cylinders) == 1 and len(entities['link_segment_3'].cubes) == 1
+    assert entities['link_segment_3'].cubes[0].size.x == pytest.approx(0.105)
+    assert entities['hub_link'].cylinders[0].size.x == pytest.approx(0.05)
+    transforms = _decoded(frame_transforms(description, {'hub': 0.4, 'link': -0.02}, stamp)).transforms
+    assert all((t.timestamp.seconds, t.timestamp.nanos) == (3, 250) for t in transforms)
+    assert [(t.parent_frame_id, t.child_frame_id) for t in transforms] == \
+        [(j.parent, j.child) for j in description.joints]
+    chord = next(t for t in transforms if t.child_frame_id == 'link_chord')
+    assert 2 * math.atan2(chord.rotation.z, chord.rotation.w) == pytest.approx(-0.02, abs=1e-15)
+    bend = next(t for t in transforms if t.child_frame_id == 'link_segment_2')
+    assert 2 * math.atan2(bend.rotation.z, bend.rotation.w) == pytest.approx(-0.02 * 0.5625, abs=1e-15)
