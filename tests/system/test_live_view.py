@@ -19,6 +19,7 @@ and exit code 2.
 from __future__ import annotations
 
 import base64
+import itertools
 import json
 import math
 import re
@@ -45,6 +46,7 @@ pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
 SUBPROTOCOL = 'foxglove.sdk.v1'
 STOP_TIME = 2.0
 STATES = '/flm/joint_states'
+_NODE_IDS = itertools.count()
 
 
 def _start_live_view(processes, *args):
@@ -104,6 +106,14 @@ class Client:
             except TimeoutError:
                 pass
 
+    def pump_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while (remaining := deadline - time.monotonic()) > 0:
+            try:
+                self._take(self.ws.recv(timeout=remaining))
+            except TimeoutError:
+                return
+
     def send(self, **op) -> None:
         self.ws.send(json.dumps(op))
 
@@ -123,7 +133,7 @@ def _subscribers(node, topic: str) -> set[str]:
 
 def _set_directly(ros_context, node_name: str, value) -> tuple[bool, str]:
     """What `ros2 param set` gets: the node's own answer through its parameter service."""
-    node = ros_context.node('param_probe')
+    node = ros_context.node(f'param_probe_{next(_NODE_IDS)}')
     client = AsyncParameterClient(node, node_name)
     ros_context.spin_until(lambda: client.services_are_ready(), 30, 'parameter services of ismc_node')
     future = client.set_parameters([Parameter('switching_gain', value=value)])
@@ -133,7 +143,7 @@ def _set_directly(ros_context, node_name: str, value) -> tuple[bool, str]:
 
 
 def _get_directly(ros_context, node_name: str) -> float:
-    node = ros_context.node('param_reader')
+    node = ros_context.node(f'param_reader_{next(_NODE_IDS)}')
     client = AsyncParameterClient(node, node_name)
     ros_context.spin_until(lambda: client.services_are_ready(), 30, 'parameter services of ismc_node')
     future = client.get_parameters(['switching_gain'])
@@ -166,28 +176,44 @@ def test_live_view_serves_a_lockstep_run(processes, ros_context, tmp_path):
         subscriptions = {1: STATES, 2: '/' + TRANSFORMS_TOPIC, 3: '/' + SCENE_TOPIC}
         client.send(op='subscribe', subscriptions=[{'id': sid, 'channelId': client.channels[t]['id']}
                                                    for sid, t in subscriptions.items()])
+        seen = []
+        probe.create_subscription(JointState, STATES, lambda m: seen.append(
+            m.header.stamp.sec * 10**9 + m.header.stamp.nanosec), 100)
         pause = probe.create_client(SetBool, 'flm/pause')
         ros_context.spin_until(
-            lambda: ({'live_view', 'recorder'} <= _subscribers(probe, STATES)
-                     and pause.service_is_ready()
-                     and {'ismc_node'} <= _subscribers(probe, STATES)),
+            lambda: ({'live_view', 'recorder', 'ismc_node'} <= _subscribers(probe, STATES)
+                     and pause.service_is_ready()),
             60, lambda: f'subscribers of {STATES}: {_subscribers(probe, STATES)}')
         # The recorder holds the controller's parameter snapshot once it has matched its writers.
         ros_context.spin_for(2.0)
         resumed = pause.call_async(SetBool.Request(data=False))
         ros_context.spin_until(resumed.done, 30, 'flm/pause did not answer')
+        # Until the plant's last sample is out (seen on a reliable probe: the live view's own
+        # subscription is best effort and may drop one), then what is still in flight.
         final_ns = round(STOP_TIME * 1e9)
+        deadline = time.monotonic() + 120
+        while not (seen and max(seen) >= final_ns):
+            assert time.monotonic() < deadline, f'the run did not reach {STOP_TIME} s: {seen[-1:]}'
+            ros_context.spin_for(0.05)
+            client.pump_for(0.05)
+        client.pump_for(1.0)
+        assert client.data.get(2) and client.data.get(3), 'no scene transforms or visuals'
         stamps = {}
+        for _, data in client.data.get(1, []):
+            msg = deserialize_message(data, JointState)
+            stamps[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = (data, msg)
 
-        def got_final():
-            for _, data in client.data.get(1, [])[len(stamps):]:
-                msg = deserialize_message(data, JointState)
-                stamps[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = (data, msg)
-            return final_ns in stamps and client.data.get(2)
-
-        client.pump(got_final, timeout=120)
-        assert client.data.get(3), 'no scene update'
-
+        # The controller's parameters are exposed once live_view has found the node (1 s discovery).
+        deadline = time.monotonic() + 30
+        while True:
+            client.send(op='getParameters', parameterNames=['/ismc_node.switching_gain'], id='get')
+            exposed = client.next_op('parameterValues', id='get')['parameters']
+            if exposed:
+                break
+            assert time.monotonic() < deadline, 'live_view never exposed /ismc_node.switching_gain'
+            client.pump_for(0.2)
+        assert exposed == [{'name': '/ismc_node.switching_gain', 'type': 'float64',
+                            'value': _get_directly(ros_context, 'ismc_node')}]
         # A parameter set through the protocol is the node's set.
         client.send(op='setParameters', id='ok',
                     parameters=[{'name': '/ismc_node.switching_gain', 'value': 7.25, 'type': 'float64'}])
@@ -289,7 +315,7 @@ def test_flm_run_live_serves_the_run(processes, tmp_path):
         client.close()
     assert run.wait(timeout=300) == 0
     result = json.loads(run.stdout_path.read_text())
-    assert result['samples'] == 3000  # the analysis' samples t_0 .. t_2999 (see flm run)
+    assert result['samples'] == 3000  # 3 s at 1 kHz, as flm run counts them
     recorded = {m.data for m in BagReader(bag).messages([STATES])}
     assert all(data in recorded for _, data in client.data[1])
     # The README's picture is drawn from such a bag: 13 x 7.5 in at 90 dpi.
