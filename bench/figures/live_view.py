@@ -17,7 +17,8 @@ NAME = 'live_view'
 TITLE = 'Lockstep run watched live (Foxglove client on live_view)'
 GOAL = '>= 0.95x the same run unwatched'
 METHOD = ('Three processes: `plant_node` (lockstep, 1 kHz, `diagnostics_period` 0.1 s), '
-          '`ismc_node` and `live_view` (the executables as shipped), running all the time. A repeat '
+          '`ismc_node` and `live_view` (the executables as shipped; live_view at its default '
+          '`--nice 19` and 20 ms batches), running all the time. A repeat '
           'is 8 windows of W wall seconds each (W = 1; 4 windows of 0.75 s under --quick) in ABBA '
           'order, unwatched and watched; the rate of a window is the plant\'s sim time over it '
           '(from its /diagnostics reports). For a watched window the bench connects a WebSocket '
@@ -144,14 +145,17 @@ def measure(ctx) -> list[Row]:
     rate, baseline = median(watched), median(unwatched)
     live_cpu, received = log['live_cpu'], log['received']
     bound = (f'Watched {rate:.0f} samples/s against {baseline:.0f} unwatched (median per-repeat '
-             f'ratio {ratio:.3f}). live_view used {100 * median(live_cpu):.0f} % of a core while '
-             f'the client received {median(received):.0f} messages/s: it subscribes best effort '
-             '(a slow viewer drops samples, it cannot hold a reliable writer back), forwards the '
-             'CDR bytes without decoding them, and decodes one joint state per scene update '
-             '(at most 30 a second). What it costs the loop is each extra matched reader of the '
-             'plant\'s and the controller\'s writers (one more delivery per publish) and the '
-             f'CPU it takes on a 2-core machine. Load average {load0:.1f} at the start, '
-             f'{load1:.1f} at the end.')
+             f'ratio {ratio:.3f}, per repeat {min(ratios):.2f}-{max(ratios):.2f}). live_view used '
+             f'{100 * median(live_cpu):.0f} % of a core while the client received '
+             f'{median(received):.0f} messages/s: it subscribes best effort (a slow viewer drops '
+             'samples, it cannot hold a reliable writer back), takes what has queued every 20 ms '
+             'instead of waking per message (before that: 40-70 % of a core and 0.69-0.82x), '
+             'forwards the CDR bytes undecoded, decodes one joint state per scene update (at most '
+             '30 a second), and runs at the lowest CPU priority. What remains on the loop is one '
+             'more matched reader per plant and controller writer (one more delivery per publish) '
+             'and the viewer\'s share of a 2-core machine; the per-repeat spread is the load other '
+             f'work puts on the machine. Load average {load0:.1f} at the start, {load1:.1f} at '
+             'the end.')
     details = {'watched_samples_per_s': watched, 'unwatched_samples_per_s': unwatched,
                'live_view_cpu_share': live_cpu, 'client_messages_per_s': received,
                'bench_cpu_share_unwatched': log['bench_cpu_unwatched'],
