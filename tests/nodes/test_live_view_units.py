@@ -16,6 +16,7 @@ from rclpy.parameter import Parameter as RosParameter  # noqa: E402
 
 from flm_tools.live_scene import RobotDescription, description_path  # noqa: E402
 from flm_tools.live_view import (  # noqa: E402
+    _MESSAGE_CLASSES,
     _to_foxglove,
     _to_ros,
     frame_transforms,
@@ -31,6 +32,9 @@ def test_served_topics_follow_the_namespace():
     assert topics['/diagnostics'] == 'diagnostic_msgs/msg/DiagnosticArray'
     assert topics['/clock'] == 'rosgraph_msgs/msg/Clock'
     assert len(topics) == 11
+    for type_name in set(topics.values()):
+        cls = _MESSAGE_CLASSES[type_name]
+        assert f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}' == type_name
 
 
 @pytest.mark.parametrize(('wire', 'ros_type', 'value'), [

@@ -39,6 +39,7 @@ import time
 from functools import partial
 
 import foxglove
+from diagnostic_msgs.msg import DiagnosticArray
 from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel
 from foxglove.messages import (
     Color,
@@ -63,6 +64,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rclpy.utilities import remove_ros_args
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from flm_core.errors import FlmError, FlmUsageError
@@ -124,10 +126,13 @@ def _never_called(message) -> None:  # the batch timer takes these subscriptions
     raise AssertionError('a forwarding subscription was served by the executor')
 
 
-def _message_class(type_name: str):
-    package, _, name = type_name.split('/')
-    module = __import__(f'{package}.msg', fromlist=[name])
-    return getattr(module, name)
+#: The message classes of the served topics' types.
+_MESSAGE_CLASSES = {
+    'sensor_msgs/msg/JointState': JointState,
+    'rcl_interfaces/msg/ParameterEvent': ParameterEvent,
+    'diagnostic_msgs/msg/DiagnosticArray': DiagnosticArray,
+    'rosgraph_msgs/msg/Clock': Clock,
+}
 
 
 def _vector(xyz) -> Vector3:
@@ -298,7 +303,7 @@ class LiveView(Node):
         for topic in wanted - set(self._forwarding):
             type_name = self._topics[topic]
             self._forwarding[topic] = self.create_subscription(
-                _message_class(type_name), topic, _never_called, _subscription_qos(type_name), raw=True,
+                _MESSAGE_CLASSES[type_name], topic, _never_called, _subscription_qos(type_name), raw=True,
                 callback_group=self._taken_by_timer, **hot_path_subscription())
 
     @property
