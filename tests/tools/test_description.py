@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -186,3 +188,16 @@ def test_installed_share_matches_the_source():
         pytest.skip('flm_description is not installed (make venv)')
     for sub in ('urdf/flm.urdf', 'rviz/flm.rviz', 'foxglove/flm_layout.json', 'launch/view.launch.py'):
         assert (share / sub).read_bytes() == (DESCRIPTION / sub).read_bytes(), sub
+
+
+@pytest.mark.skipif(shutil.which('check_urdf') is None,
+                    reason="check_urdf (Debian's liburdfdom-tools) is not installed; yourdfpy validates "
+                           'the URDF above')
+def test_check_urdf_parses_the_tree():
+    result = subprocess.run(['check_urdf', str(URDF)], capture_output=True, text=True, timeout=60,
+                            check=False)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert 'Successfully Parsed XML' in result.stdout
+    assert 'root Link: base_link has 1 child(ren)' in result.stdout
+    for link in ('hub_link', 'link_chord', 'link_tip', 'strain_gauge', *SEGMENTS):
+        assert f':  {link}' in result.stdout, link
