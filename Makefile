@@ -97,7 +97,12 @@ $(STAMP):
 	touch '$@'
 
 test: $(STAMP)
-	@echo '$$ ruff check .'
+	@if ! command -v check_urdf >/dev/null && [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+	  echo "make: installing liburdfdom-tools with apt-get (check_urdf, for tests/tools/test_description.py)"
+	  { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq liburdfdom-tools; } \
+	    >/dev/null 2>&1 || echo "make: warning: liburdfdom-tools could not be installed; its test skips" >&2
+	fi
+	echo '$$ ruff check .'
 	'$(VENV_DIR)/bin/ruff' check .
 	# Inside `make test` a missing rclpy or package install fails the tests that would skip.
 	export FLM_TEST_REQUIRE_ROS=1
