@@ -805,6 +805,9 @@ class RunSpec:
         ``{executable: {NAME: VALUE}}``: ``-p`` overrides per node, after the config files,
         ``params_file`` and the options above (``flm table --extended --ros`` gives every
         parameter of a row this way, :func:`node_parameters`).
+    live : (str, int) or None
+        ``(host, port)``: also run ``live_view`` there (a Foxglove WebSocket server), started
+        after the recorder and stopped with the nodes (``flm run --live``).
     """
 
     controller: str
@@ -816,6 +819,7 @@ class RunSpec:
     plant_parameters: dict = field(default_factory=dict)
     observer: bool = False
     node_parameters: dict = field(default_factory=dict)
+    live: tuple[str, int] | None = None
 
     @property
     def controller_node(self) -> str:
@@ -1037,6 +1041,19 @@ def _recorded_files(bag: Path, status: RecorderStatus | None) -> list[Path]:
     return [path for path in files if path.is_file()]
 
 
+def _start_live_view(live: tuple[str, int], env, logs: Path, monitor: _GraphMonitor,
+                     processes: list[NodeProcess], timeout: float, label: str,
+                     keep_fds: Sequence[int] = ()) -> None:
+    """Start ``live_view`` on ``(host, port)`` and wait until it is on the graph (``--live``)."""
+    host, port = live
+    argv = [*find_executable('live_view'), '--host', host, '--port', str(port)]
+    processes.append(NodeProcess('live_view', argv, env, logs, keep_fds=keep_fds))
+    _wait_until(lambda: monitor.subscribed('live_view', '/parameter_events'),
+                'live_view did not come up', timeout, monitor, processes, logs)
+    _say(f'{label}: live view on ws://{host}:{port} (Foxglove: Open connection; layout '
+         'share/flm_description/foxglove/flm_layout.json)')
+
+
 def _check_alive(processes: Sequence[NodeProcess], logs: Path, during: str) -> None:
     for process in processes:
         status = process.returncode
@@ -1122,6 +1139,9 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                         _wait_until(lambda: monitor.status is not None,
                                     f'the recorder did not report on {_system.STATUS_TOPIC}',
                                     start_timeout, monitor, processes, logs)
+                        if spec.live is not None:
+                            _start_live_view(spec.live, env, logs, monitor, processes,
+                                             start_timeout, label, keep_fds=keep)
                         # The plant starts paused and re-sends its first sample when resumed, so
                         # the others can come up together once the recorder is listening.
                         for node in others:

@@ -81,7 +81,7 @@ class RigNode:
         Ament package that installs the executable (``ros2 run <package> <executable>``).
     module : str
         Python module whose ``main`` the executable runs.
-    role : {'recorder', 'plant', 'observer', 'controller'}
+    role : {'recorder', 'plant', 'observer', 'controller', 'viewer'}
     publishes : tuple of str
         Per-sample topics (absolute) it publishes: the recorder must have matched each before
         the plant is resumed; the graph must show them for the node to be ready.
@@ -133,6 +133,8 @@ NODES: dict[str, RigNode] = {
                              # the applied voltage is published once per step, never re-sent
                              subscribes=_absolute('measured', 'applied_voltage')),
     **{f'{law}_node': _controller(law) for law in CONTROLLERS},
+    # not part of a rig: `flm run --live` starts it beside one (a Foxglove WebSocket server)
+    'live_view': RigNode('live_view', BRINGUP_PACKAGE, 'flm_tools.live_view', 'viewer'),
 }
 
 

@@ -3,6 +3,7 @@
     ros2 launch flm_bringup flm.launch.py                       # I-SMC, no disturbance, lockstep
     ros2 launch flm_bringup flm.launch.py controller:=csmc disturbance:=true bag:=runs/csmc_d.mcap
     ros2 launch flm_bringup flm.launch.py params_file:=my_gains.yaml record:=false
+    ros2 launch flm_bringup flm.launch.py rviz:=true            # + robot_state_publisher and rviz2
     ros2 launch flm_bringup flm.launch.py --show-args
 
 The nodes, their packages and config files and their order come from the system definition,
@@ -28,6 +29,7 @@ from launch import LaunchDescription
 from launch.actions import (
     DeclareLaunchArgument,
     EmitEvent,
+    IncludeLaunchDescription,
     LogInfo,
     OpaqueFunction,
     RegisterEventHandler,
@@ -35,6 +37,7 @@ from launch.actions import (
 from launch.conditions import IfCondition
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
+from launch.launch_description_sources import PythonLaunchDescriptionSource
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
@@ -105,10 +108,16 @@ def _nodes(context):
     return actions
 
 
+def _robot_view():
+    # rviz:=true (declared there): robot_state_publisher + rviz2, where installed (issue 16).
+    return IncludeLaunchDescription(PythonLaunchDescriptionSource(
+        PathJoinSubstitution([FindPackageShare('flm_description'), 'launch', 'view.launch.py'])))
+
+
 def generate_launch_description():
     arguments = [
         DeclareLaunchArgument(name, default_value=default, description=description,
                               **({'choices': choices} if choices else {}))
         for name, (default, description, choices) in ARGUMENTS.items()
     ]
-    return LaunchDescription([*arguments, OpaqueFunction(function=_nodes)])
+    return LaunchDescription([*arguments, OpaqueFunction(function=_nodes), _robot_view()])
