@@ -133,7 +133,8 @@ NODES: dict[str, RigNode] = {
                              # the applied voltage is published once per step, never re-sent
                              subscribes=_absolute('measured', 'applied_voltage')),
     **{f'{law}_node': _controller(law) for law in CONTROLLERS},
-    # not part of a rig: `flm run --live` starts it beside one (a Foxglove WebSocket server)
+    # not part of a rig: `flm run --live` starts it beside one (a Foxglove WebSocket server); it
+    # takes command-line options (--host, --port), no parameters, so it has no config file
     'live_view': RigNode('live_view', BRINGUP_PACKAGE, 'flm_tools.live_view', 'viewer'),
 }
 
