@@ -1,5 +1,9 @@
 """ament_python packaging for flm_ros_common.
 
+The helpers below repeat in every package's setup.py on purpose: a release (bloom), an sdist
+and tests/packaging's wheel build each build a package from its own folder alone, where a
+helper shared with its siblings does not exist.
+
 Two install worlds must give what `ros2 run` looks for, `<prefix>/lib/flm_ros_common/<exe>`:
 
 * colcon (`setup.py install`/`develop`): setup.cfg sends console scripts to lib/flm_ros_common.
