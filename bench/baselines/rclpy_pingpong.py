@@ -4,9 +4,11 @@ A pinger publishes a ``sensor_msgs/JointState`` shaped like the plant's state (h
 positions and velocities, stamped) and waits; an echo node answers each one with a
 ``sensor_msgs/JointState`` shaped like the controller's voltage command (the same stamp, one
 effort); the pinger sends the next on receipt. Reliable, keep-last QoS of depth 1000 like the data
-topics; the default ``SingleThreadedExecutor``. Nothing of flm_ros is used.
+topics. Each side spins either rclpy's ``SingleThreadedExecutor`` (``--executor single``) or its
+C++ ``rclpy.experimental.EventsExecutor`` (``events``), both in a ``spin_once`` loop: the figures
+measure both and take the faster as the middleware's limit. Nothing of flm_ros is used.
 
-    python -m bench.baselines.rclpy_pingpong echo     # the second process of the two-process variant
+    python -m bench.baselines.rclpy_pingpong echo --executor events   # the second process
     python -m bench.baselines.rclpy_pingpong pacer --rate 1000 --seconds 10
 
 :func:`measure_round_trips` runs either variant and returns round trips per second per window;
@@ -31,6 +33,18 @@ from pathlib import Path
 
 PING, PONG = 'bench/ping', 'bench/pong'
 ROOT = Path(__file__).resolve().parents[2]
+EXECUTORS = ('single', 'events')
+
+
+def make_executor(kind: str, context=None):
+    """``SingleThreadedExecutor`` (``'single'``) or ``EventsExecutor`` (``'events'``) on ``context``."""
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    if kind == 'single':
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+    raise ValueError(f'executor {kind!r} must be one of {EXECUTORS}')
 
 
 def _qos():
@@ -71,6 +85,7 @@ def _make_pinger(context):
             self.seq = 0
             self.count = 0
             self.sent_at = 0.0
+            self.rtts = []  # seconds, one per answered ping
 
         def send(self):
             msg = JointState()
@@ -85,6 +100,7 @@ def _make_pinger(context):
         def on_pong(self, msg):
             sec, nanosec = divmod(self.seq, 1000)
             if msg.header.stamp.sec == sec and msg.header.stamp.nanosec == nanosec * 1_000_000:
+                self.rtts.append(time.perf_counter() - self.sent_at)
                 self.count += 1
                 self.seq += 1
                 self.send()
@@ -95,6 +111,7 @@ def _make_pinger(context):
 def _spin_rounds(executor, pinger, seconds: float) -> float:
     """Round trips per second over ``seconds`` of ping-pong (resend after 0.5 s of silence)."""
     start_count = pinger.count
+    pinger.rtts = []
     start = time.perf_counter()
     end = start + seconds
     while True:
@@ -132,21 +149,21 @@ class PingPongSession:
         Seconds of ping-pong after matching, before the first window.
     """
 
-    def __init__(self, two_process: bool, env: dict, warmup: float = 1.0) -> None:
+    def __init__(self, two_process: bool, env: dict, warmup: float = 1.0,
+                 executor: str = 'single') -> None:
         os.environ.update(env)
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
 
         self._rclpy = rclpy
         self.echo_proc = None
         if two_process:
             self.echo_proc = subprocess.Popen(
-                [sys.executable, '-m', 'bench.baselines.rclpy_pingpong', 'echo'], cwd=ROOT,
-                env=env, start_new_session=True, stdout=subprocess.DEVNULL,
-                stderr=subprocess.PIPE)
+                [sys.executable, '-m', 'bench.baselines.rclpy_pingpong', 'echo', '--executor',
+                 executor], cwd=ROOT, env=env, start_new_session=True,
+                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = make_executor(executor, self.context)
         self.nodes = []
         try:
             self.pinger = _make_pinger(self.context)
@@ -167,6 +184,10 @@ class PingPongSession:
         # A pong that arrived between windows waits in the queue and restarts the exchange.
         return _spin_rounds(self.executor, self.pinger, seconds)
 
+    def rtts(self) -> list[float]:
+        """Round-trip times (s) of the last window."""
+        return list(self.pinger.rtts)
+
     def close(self) -> None:
         for node in self.nodes:
             self.executor.remove_node(node)
@@ -185,7 +206,8 @@ class PingPongSession:
         self.close()
 
 
-def measure_round_trips(windows: int, seconds: float, two_process: bool, env: dict) -> list[float]:
+def measure_round_trips(windows: int, seconds: float, two_process: bool, env: dict,
+                        executor: str = 'single') -> list[float]:
     """Round trips per second in each of ``windows`` windows of ``seconds``.
 
     Parameters
@@ -197,7 +219,7 @@ def measure_round_trips(windows: int, seconds: float, two_process: bool, env: di
     env : dict
         The ROS environment (domain, discovery range, ROS_HOME); applied to this process too.
     """
-    with PingPongSession(two_process, env) as session:
+    with PingPongSession(two_process, env, executor=executor) as session:
         return [session.window(seconds) for _ in range(windows)]
 
 
@@ -290,17 +312,23 @@ def _pacer_main(rate: float, seconds: float, warmup: float, subscribers: int) ->
     return code
 
 
-def _echo_main() -> int:
+def _echo_main(executor_kind: str) -> int:
     import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init()
+    # Our own handlers and a spin_once loop: the EventsExecutor's spin() does not stop on SIGINT.
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: stop.append(signum))
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = _make_echo(None)
+    executor = make_executor(executor_kind)
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     finally:
+        executor.shutdown(timeout_sec=0)
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
@@ -312,9 +340,11 @@ if __name__ == '__main__':
     parser.add_argument('--rate', type=float, default=1000.0, help='pacer: timer rate (Hz)')
     parser.add_argument('--seconds', type=float, default=10.0, help='pacer: measured time (s)')
     parser.add_argument('--warmup', type=float, default=1.0, help='pacer: time before it (s)')
+    parser.add_argument('--executor', choices=EXECUTORS, default='single',
+                        help='echo: the executor it spins')
     parser.add_argument('--subscribers', type=int, default=1,
                         help='pacer: wait for this many subscribers of the pings')
     options = parser.parse_args()
     if options.role == 'echo':
-        sys.exit(_echo_main())
+        sys.exit(_echo_main(options.executor))
     sys.exit(_pacer_main(options.rate, options.seconds, options.warmup, options.subscribers))

@@ -11,8 +11,12 @@ to ``flm/voltage_command``.
     current sample every ``resend_period`` while waiting (a controller that starts late still
     gets it).
 ``mode: realtime``
-    A wall-clock timer steps at ``rate``; the newest command is held (ZOH); commands answering an
-    older sample are counted late, samples with no new command counted missing.
+    A wall-clock timer steps at ``rate``; the newest command is held (ZOH). Every stepped sample is
+    counted once: its own command on time, the previous sample's (late), an older one or none
+    (missing), or 0 V held by the watchdog, so ``on_time + late + missing + held == samples``.
+    Ticks the plant itself could not make (its timer fired more than a period late, e.g. no CPU)
+    are ``overruns``; ``drift`` is sim time minus wall time since the clock started (paused time
+    left out). Both modes time every command's state->command latency into a histogram.
 
 Safety as on a real amplifier, whatever the controller sends: non-finite commands give 0 V and are
 counted; the voltage is clamped to ``amplifier.voltage_limit``; ``|alpha| > deflection_limit``
@@ -74,6 +78,14 @@ NODE_SPECS = SpecTable([
 #: How late (s) a 10 ms watchdog tick may be before the delay counts as the plant's own deafness.
 _WATCHDOG_SLACK = 0.05
 
+#: Upper edges (us) of the state->command latency histogram on /diagnostics; one more bin holds
+#: the rest (``latency_over_5000us``).
+LATENCY_EDGES_US = (250, 500, 750, 1000, 1500, 2000, 3000, 5000)
+
+#: Publish times kept per sample for the latency histogram: answers to older samples are late
+#: anyway and counted as such.
+_PUBLISHED_KEPT = 16
+
 #: Names a running plant accepts; the rest are read-only (the model is built once).
 _LIVE = {'command_timeout', 'resend_period', 'stop_time', 'diagnostics_period',
          'amplifier.voltage_limit', 'deflection_limit'}
@@ -121,6 +133,16 @@ class PlantNode(Node):
         self.paused = bool(values['start_paused'])
         self.late_commands = 0
         self.missing_commands = 0
+        self.on_time_commands = 0
+        self.realtime_samples = 0
+        self.overruns = 0
+        self._overruns_before = 0  # overruns of the clock segments before the current one
+        self._drift_before_ns = 0
+        self._segment = None  # (wall ns, k) of the current segment's first tick, or None
+        self._segment_drift_ns = 0
+        self.latency_histogram = [0] * (len(LATENCY_EDGES_US) + 1)
+        self.latency_max_ns = 0
+        self._published_ns = {}  # stamp ns -> wall ns of its first publish, unanswered yet
         self.stale_commands = 0
         self.rejected_commands = 0
         self._counted_before_reset = dict.fromkeys(('rejected_samples', 'saturated_samples',
@@ -159,10 +181,12 @@ class PlantNode(Node):
 
     def hot_path(self) -> HotPath:
         """The per-sample path (:class:`flm_ros_common.executor.HotPathExecutor`): every command in
-        order, and the realtime tick.
+        order, the realtime tick, and the 10 ms watchdog tick (served with the rest every 20 ms
+        it could fire 20 ms late, and a lockstep resend or a coast wait that long).
         """
         timers = [self._step_timer] if self._step_timer is not None else []
-        return HotPath(subscriptions=[HotSubscription(self._command_sub)], timers=timers)
+        return HotPath(subscriptions=[HotSubscription(self._command_sub)],
+                       timers=[*timers, self._watchdog_timer])
 
     # -- configuration ---------------------------------------------------------------------
     @staticmethod
@@ -222,6 +246,11 @@ class PlantNode(Node):
             self._applied_pub.publish(voltage_message(*applied))
         self._clock_pub.publish(Clock(clock=stamp))
         self._last_publish_wall = time.monotonic()
+        published = self._published_ns
+        if self.stamp_ns not in published:
+            published[self.stamp_ns] = time.monotonic_ns()
+            if len(published) > _PUBLISHED_KEPT:
+                del published[next(iter(published))]
 
     def _advance(self, command: float) -> None:
         stamp = stamp_from_nanoseconds(self.stamp_ns)
@@ -232,6 +261,9 @@ class PlantNode(Node):
     # -- commands ------------------------------------------------------------------------------
     def _on_command(self, msg: JointState) -> None:
         stamp_ns = nanoseconds_from_stamp(msg.header.stamp)
+        sent = self._published_ns.pop(stamp_ns, None)
+        if sent is not None:
+            self._time_latency(time.monotonic_ns() - sent)
         voltage = voltage_from_message(msg)
         valid = math.isfinite(voltage)
         if not valid:
@@ -282,15 +314,64 @@ class PlantNode(Node):
             if self.watchdog_active:
                 self._leave_watchdog()
 
+    def _time_latency(self, latency_ns: int) -> None:
+        """Count the first answer to a sample in the state->command latency histogram."""
+        latency_us = latency_ns / 1000.0
+        index = 0
+        for edge in LATENCY_EDGES_US:
+            if latency_us <= edge:
+                break
+            index += 1
+        self.latency_histogram[index] += 1
+        self.latency_max_ns = max(self.latency_max_ns, latency_ns)
+
+    def _end_segment(self) -> None:
+        """Close the clock's current run of ticks (pause, stop, reset): its overruns and drift are
+        kept, and the next tick starts a new one.
+        """
+        if self._segment is not None:
+            self._overruns_before = self.overruns
+            self._drift_before_ns += self._segment_drift_ns
+            self._segment_drift_ns = 0
+            self._segment = None
+
+    def _account_tick(self) -> None:
+        """Overruns and drift of the realtime clock at a tick, before it steps.
+
+        The segment starts at its first tick; by the n-th tick after it, ``n`` ticks are due at
+        ``period`` each. rcl's timer skips the periods it missed when its callback runs late, so
+        every tick due and not made is one the plant could not make: it shows as an overrun, and
+        sim time falls behind wall time by a period.
+        """
+        now = time.monotonic_ns()
+        if self._segment is None:
+            self._segment = (now, self._plant.k)
+            return
+        wall0, k0 = self._segment
+        made = self._plant.k - k0
+        due = (now - wall0) // self._period_ns
+        self.overruns = max(self.overruns, self._overruns_before + due - made)
+        self._segment_drift_ns = made * self._period_ns - (now - wall0)
+
+    @property
+    def drift(self) -> float:
+        """Realtime: sim time minus wall time (s) over the clock's running time; negative when the
+        plant falls behind.
+        """
+        return (self._drift_before_ns + self._segment_drift_ns) * 1e-9
+
     def _feed_watchdog(self) -> None:
         self._last_valid_wall = time.monotonic()
         self._armed = True
 
     def _on_realtime_tick(self) -> None:
         if self.paused or self._stopped():
+            self._end_segment()
             return
+        self._account_tick()
         command = 0.0
         latest = self._latest_command
+        self.realtime_samples += 1
         if self.watchdog_active:
             command = 0.0
             self.watchdog_samples += 1
@@ -300,6 +381,8 @@ class PlantNode(Node):
         else:
             if latest[0] != self.stamp_ns:
                 self.late_commands += 1
+            else:
+                self.on_time_commands += 1
             command = latest[1]
         self._advance(command)
 
@@ -352,6 +435,8 @@ class PlantNode(Node):
             self._counted_before_reset[name] += value
         self._plant.reset()
         self._reading = None
+        self._end_segment()
+        self._published_ns.clear()
         self.watchdog_active = False
         self._watchdog_stamp = 0
         self._last_valid_wall = time.monotonic()
@@ -364,6 +449,7 @@ class PlantNode(Node):
 
     def _on_pause(self, request, response):
         self.paused = bool(request.data)
+        self._end_segment()
         self._last_valid_wall = time.monotonic()
         response.success = True
         response.message = 'paused' if self.paused else 'running'
@@ -407,7 +493,25 @@ class PlantNode(Node):
             'missing_commands': self.missing_commands,
             'stale_commands': self.stale_commands,
             'rejected_parameters': self._guard.rejected,
+            **self.timing(),
         }
+
+    def timing(self) -> dict:
+        """Realtime accounting and the latency histogram, as reported on ``/diagnostics``.
+
+        ``realtime_samples`` = ``on_time_commands + late_commands + missing_commands`` + the
+        watchdog's realtime samples; ``overruns`` and ``drift`` are explained in the module
+        docstring; ``latency_le_<N>us`` counts first answers to a sample within N us of its
+        publication (not cumulative), ``latency_max_ms`` the slowest.
+        """
+        values = {'realtime_samples': self.realtime_samples,
+                  'on_time_commands': self.on_time_commands,
+                  'overruns': self.overruns, 'drift': self.drift}
+        for edge, count in zip(LATENCY_EDGES_US, self.latency_histogram):
+            values[f'latency_le_{edge}us'] = count
+        values[f'latency_over_{LATENCY_EDGES_US[-1]}us'] = self.latency_histogram[-1]
+        values['latency_max_ms'] = self.latency_max_ns * 1e-6
+        return values
 
     def _publish_diagnostics(self) -> None:
         now = time.monotonic()
@@ -427,6 +531,7 @@ class PlantNode(Node):
         # Counts that grew since the last report: a monitor that shows only the level sees them.
         before = getattr(self, '_reported', {})
         for key, text in (('late_commands', 'late commands'), ('missing_commands', 'missing commands'),
+                          ('overruns', 'ticks the plant could not make (overruns)'),
                           ('rejected_commands', 'non-finite commands rejected')):
             if counters[key] > before.get(key, 0):
                 problems.append(f'{counters[key] - before.get(key, 0)} {text}')

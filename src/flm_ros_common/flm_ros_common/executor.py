@@ -9,8 +9,13 @@ every wake-up, which bounds a lockstep loop at a third of what the middleware ca
 least every ``housekeeping_period`` (tasks, added nodes, a shutdown from another thread wait for
 it; under rclpy's own signal handlers SIGINT wakes the hot wait at once).
 
-rclpy 7.1's experimental C++ ``EventsExecutor`` was tried for speed and rejected: on these wheels its
-``spin()`` ignores SIGINT and the process hangs at exit (seen 2026-12-14).
+rclpy 7.1's experimental C++ ``EventsExecutor`` (driven by a ``spin_once`` loop under our own signal
+handlers, which stops it cleanly) was measured against this one, interleaved in one run
+(2026-12-16, load 2.8, ``bench/figures/closed_loop_lockstep.py``): it is the faster executor for a
+bare ping-pong (2817 against 1091 round trips/s for ``SingleThreadedExecutor``), but it runs the
+lockstep loop of plant_node + ismc_node at 1487 samples/s against 2206 here (median of 3 windows
+of 3 s): with a dozen services, timers and parameter events per node it takes an event for every
+one, while this executor waits on the two or three per-sample entities only.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import rclpy
 from rclpy.executors import (
@@ -31,6 +37,7 @@ from rclpy.executors import (
 )
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
 
 from flm_core.errors import FlmParameterError
 
@@ -38,6 +45,7 @@ __all__ = ['run_node', 'run_nodes', 'hot_path', 'hot_path_subscription', 'HotPat
            'HotPathExecutor']
 
 RCLError = _rclpy.RCLError
+InvalidHandle = _rclpy.InvalidHandle
 
 
 def hot_path() -> dict:
@@ -92,6 +100,20 @@ class HotPath:
     timers: list = field(default_factory=list)
 
 
+class _Lean(NamedTuple):
+    """One consistent snapshot of the hot path: its entities and the wait set sized for them.
+
+    Built whole by :meth:`HotPathExecutor._rebuild` and swapped in with one assignment, so a spin
+    in another thread sees either the old snapshot or the new one, never lists of one and a wait
+    set of the other.
+    """
+
+    subscriptions: tuple
+    timers: tuple
+    entities: frozenset
+    wait_set: object
+
+
 class HotPathExecutor(SingleThreadedExecutor):
     """A single-threaded executor that serves the nodes' per-sample entities from a lean wait set.
 
@@ -117,43 +139,48 @@ class HotPathExecutor(SingleThreadedExecutor):
         self._housekeeping_ns = int(housekeeping_period * 1e9)
         self._next_housekeeping = 0
         self._hot = {}  # node -> HotPath
-        self._hot_subscriptions = []
-        self._hot_timers = []
-        self._hot_ids = set()
-        self._lean = None
+        self._hot_lock = threading.RLock()  # add_node re-enters through node.executor = self
+        self._lean = _Lean((), (), frozenset(), None)
 
     # -- registration -------------------------------------------------------------------------------
     def add_node(self, node) -> bool:
         """Add ``node``; its ``hot_path()`` entities, if it has the method, go on the lean wait set."""
-        added = super().add_node(node)
         hot = getattr(node, 'hot_path', None)
-        if added and callable(hot):
-            self._hot[node] = hot()
-            self._rebuild()
+        with self._hot_lock:
+            added = super().add_node(node)
+            if added and callable(hot):
+                self._hot[node] = hot()
+                self._rebuild()
         return added
 
     def remove_node(self, node) -> None:
         """Remove ``node`` and its hot path."""
-        super().remove_node(node)
-        if self._hot.pop(node, None) is not None:
-            self._rebuild()
+        with self._hot_lock:
+            super().remove_node(node)
+            if self._hot.pop(node, None) is not None:
+                self._rebuild()
 
     def _rebuild(self) -> None:
-        self._hot_subscriptions = [h for path in self._hot.values() for h in path.subscriptions]
-        self._hot_timers = [t for path in self._hot.values() for t in path.timers]
-        self._hot_ids = {id(h.subscription) for h in self._hot_subscriptions}
-        self._hot_ids.update(id(t) for t in self._hot_timers)
-        self._lean = None
+        subscriptions = tuple(h for path in self._hot.values() for h in path.subscriptions)
+        timers = tuple(t for path in self._hot.values() for t in path.timers)
+        # The entities themselves, not their id(): an id is reused once its entity is collected,
+        # and a new entity that got it would never be served.
+        entities = frozenset([h.subscription for h in subscriptions] + list(timers))
+        wait_set = None
+        if entities:
+            wait_set = _rclpy.WaitSet(len(subscriptions), 1, len(timers), 0, 0, 0,
+                                      self._context.handle)
+        self._lean = _Lean(subscriptions, timers, entities, wait_set)
         self._next_housekeeping = 0
 
     def can_execute(self, entity) -> bool:
         """Whether the general wait set serves ``entity`` (the hot path's entities: never)."""
-        return id(entity) not in self._hot_ids and super().can_execute(entity)
+        return entity not in self._lean.entities and super().can_execute(entity)
 
     # -- spinning -----------------------------------------------------------------------------------
     def spin_once(self, timeout_sec: float | None = None) -> None:
         """Serve the hot path for up to ``timeout_sec`` (``None``: until something happens)."""
-        if not self._hot_ids:
+        if not self._lean.entities:
             super().spin_once(timeout_sec)
             return
         now = time.monotonic_ns()
@@ -164,55 +191,78 @@ class HotPathExecutor(SingleThreadedExecutor):
         if woken or time.monotonic_ns() >= self._next_housekeeping:
             self._housekeeping()
 
+    def spin_once_until_future_complete(self, future, timeout_sec=None) -> None:
+        """As :meth:`spin_once` (so ``spin_until_future_complete`` serves the hot path too); the
+        caller checks the future between spins.
+        """
+        timeout = getattr(timeout_sec, 'timeout', timeout_sec)
+        self.spin_once(timeout)
+
     def _wait_hot(self, timeout_ns: int) -> bool:
         """Wait up to ``timeout_ns`` on the hot path and serve it; ``True`` if SIGINT woke it."""
-        subs, timers = self._hot_subscriptions, self._hot_timers
-        lean = self._lean
-        if lean is None:
-            lean = self._lean = _rclpy.WaitSet(len(subs), 1, len(timers), 0, 0, 0,
-                                               self._context.handle)
+        subs, timers, _, lean = self._lean  # one snapshot: another thread may swap in a new one
         sigint = self._sigint_gc
         if sigint is None:  # shut down
             return True
-        lean.clear_entities()
-        for hot in subs:
-            lean.add_subscription(hot.subscription.handle)
-        for timer in timers:
-            lean.add_timer(timer.handle)
-        # Not the executor's own guard condition: every callback the general wait set runs
-        # triggers it, so it would turn each housekeeping into the next one's wake-up. Tasks,
-        # added nodes and a shutdown from another thread wait for the next housekeeping instead.
-        lean.add_guard_condition(sigint.handle)
-        lean.wait(timeout_ns)
+        try:
+            lean.clear_entities()
+            for hot in subs:
+                lean.add_subscription(hot.subscription.handle)
+            for timer in timers:
+                lean.add_timer(timer.handle)
+            # Not the executor's own guard condition: every callback the general wait set runs
+            # triggers it, so it would turn each housekeeping into the next one's wake-up. Tasks,
+            # added nodes and a shutdown from another thread wait for the next housekeeping.
+            lean.add_guard_condition(sigint.handle)
+            lean.wait(timeout_ns)
+        except InvalidHandle:
+            # An entity was destroyed under us (its node is being removed): the next spin has
+            # the new snapshot.
+            return False
         # Messages before timers: a command that arrived with the realtime tick is the tick's
         # command, not a late one.
         for index, hot in enumerate(subs):
             if lean.is_ready('subscription', index):
                 self._take(hot)
         for index, timer in enumerate(timers):
-            if lean.is_ready('timer', index) and timer.handle.is_timer_ready():
-                timer.handle.call_timer()
-                timer.callback()
+            if lean.is_ready('timer', index):
+                self._call_timer(timer)
         return lean.is_ready('guard_condition', 0)
+
+    @staticmethod
+    def _call_timer(timer) -> None:
+        try:
+            with timer.handle:
+                if not timer.handle.is_timer_ready():
+                    return
+                timer.handle.call_timer()
+        except InvalidHandle:
+            return
+        timer.callback()
 
     @staticmethod
     def _take(hot: HotSubscription) -> None:
         sub = hot.subscription
-        taken = sub.handle.take_message(sub.msg_type, sub.raw)
-        if taken is None:
-            return
-        if not hot.newest_only:
-            while taken is not None:
-                sub.callback(taken[0])
+        with_info = sub._callback_type is Subscription.CallbackType.WithMessageInfo
+        try:
+            with sub.handle:
                 taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None:
+                    return
+                if not hot.newest_only:
+                    while taken is not None:
+                        _deliver(sub, taken, with_info)
+                        taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                    return
+                newest = taken
+                while taken is not None:
+                    newest = taken
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                    if taken is not None:
+                        hot.skipped += 1
+        except InvalidHandle:
             return
-        newest = taken
-        while taken is not None:
-            newest = taken
-            taken = sub.handle.take_message(sub.msg_type, sub.raw)
-            if taken is not None:
-                hot.skipped += 1
-        sub.callback(newest[0])
+        _deliver(sub, newest, with_info)
 
     def _housekeeping(self) -> None:
         """Run the callbacks of the general wait set that are ready, for at most a tenth of the
@@ -238,6 +288,14 @@ class HotPathExecutor(SingleThreadedExecutor):
         """Execute callbacks until shutdown."""
         while self._context.ok() and not self._is_shutdown:
             self.spin_once()
+
+
+def _deliver(sub, taken: tuple, with_info: bool) -> None:
+    """Call ``sub``'s callback with the message, and its ``MessageInfo`` if it takes two arguments."""
+    if with_info:
+        sub.callback(*taken)
+    else:
+        sub.callback(taken[0])
 
 
 def run_node(node_class, args=None) -> None:

@@ -54,10 +54,12 @@ from flm_tools.bag import BagMessage, BagReader, JointStateDecoder, decode
 __all__ = [
     'PLANT_COUNTERS',
     'ParameterChange',
+    'RealtimeAccounting',
     'RunRecord',
     'analyze_bag',
     'analyze_bags',
     'parameter_value',
+    'realtime_accounting',
 ]
 
 #: Plant counters reported by ``flm analyze`` (the plant's ``/diagnostics`` keys).
@@ -698,3 +700,92 @@ def _counters(diagnostics: list[BagMessage], metadata, start: int, bad_states: i
     if bad_states:
         counters['malformed_states'] = bad_states
     return counters
+
+
+# --------------------------------------------------------------------------------------------
+# Realtime accounting (the plant's timing keys on /diagnostics)
+
+
+@dataclass
+class RealtimeAccounting:
+    """How a realtime run kept its clock, from the plant's last ``/diagnostics`` counters.
+
+    Attributes
+    ----------
+    samples : int
+        Samples the realtime clock stepped.
+    on_time, late, missing, held : int
+        Samples that applied their own command, the previous sample's, an older one or none, and
+        0 V held by the watchdog.
+    overruns : int
+        Ticks the plant itself could not make (its timer ran more than a period late).
+    drift : float
+        Sim time minus wall time (s) over the clock's running time.
+    histogram : list of (str, int)
+        State->command latency bins (``'<=250us'``, ..., ``'>5000us'``) and their counts.
+    latency_max_ms : float
+        Slowest first answer to a sample.
+    """
+
+    samples: int
+    on_time: int
+    late: int
+    missing: int
+    held: int
+    overruns: int
+    drift: float
+    histogram: list
+    latency_max_ms: float
+
+    @property
+    def consistent(self) -> bool:
+        """Every sample counted once: ``on_time + late + missing + held == samples``."""
+        return self.on_time + self.late + self.missing + self.held == self.samples
+
+    @property
+    def late_fraction(self) -> float:
+        """``(late + missing) / samples`` (NaN without samples)."""
+        return (self.late + self.missing) / self.samples if self.samples else math.nan
+
+    def lines(self) -> list[str]:
+        """The section ``flm analyze`` prints."""
+        share = (lambda n: f'{100 * n / self.samples:.2f} %') if self.samples else (lambda n: '-')
+        out = [f'realtime: {self.samples} samples: on time {self.on_time} ({share(self.on_time)}), '
+               f'late {self.late} ({share(self.late)}), missing {self.missing} '
+               f'({share(self.missing)}), held by the watchdog {self.held}'
+               + ('' if self.consistent else '  (counts do not add up: plant report inconsistent)'),
+               f'  overruns {self.overruns} (ticks the plant could not make), drift '
+               f'{1e3 * self.drift:+.3f} ms (sim - wall)']
+        answered = sum(count for _, count in self.histogram)
+        if answered:
+            out.append('  state->command latency: ' + '  '.join(
+                f'{label} {count}' for label, count in self.histogram if count)
+                + f'  (max {self.latency_max_ms:.3f} ms, {answered} answers)')
+        return out
+
+
+def realtime_accounting(counters: Mapping) -> RealtimeAccounting | None:
+    """The realtime accounting of a run's plant counters (:attr:`RunRecord.counters`).
+
+    Returns ``None`` for a plant that did not report it (a lockstep run, or an older plant).
+    """
+    if not counters.get('realtime_samples'):
+        return None
+    histogram = []
+    for key, value in counters.items():
+        if key.startswith('latency_le_') and key.endswith('us'):
+            histogram.append((int(key[11:-2]), f'<={key[11:]}', int(value)))
+        elif key.startswith('latency_over_') and key.endswith('us'):
+            histogram.append((math.inf, f'>{key[13:]}', int(value)))
+    histogram.sort(key=lambda item: item[0])
+
+    def count(key: str) -> int:
+        return int(counters.get(key, 0))
+
+    return RealtimeAccounting(
+        samples=count('realtime_samples'), on_time=count('on_time_commands'),
+        late=count('late_commands'), missing=count('missing_commands'),
+        held=count('watchdog_samples'), overruns=count('overruns'),
+        drift=float(counters.get('drift', math.nan)),
+        histogram=[(label, n) for _, label, n in histogram],
+        latency_max_ms=float(counters.get('latency_max_ms', math.nan)))

@@ -106,6 +106,11 @@ def _print_record(record, stream) -> None:
     else:
         print('  (no plant diagnostics in the bag: watchdog and late-command counts unknown)',
               file=stream)
+    from flm_tools.analysis import realtime_accounting
+    timing = realtime_accounting(record.counters)
+    if timing is not None:
+        for line in timing.lines():
+            print(f'  {line}', file=stream)
     lost = {k: v for k, v in record.counters.items() if k.startswith('recorder_')}
     gaps = record.missing_samples + record.incomplete_samples
     if gaps or any(lost.values()):
