@@ -144,3 +144,136 @@ def test_realtime_tick_runs_on_the_hot_path(hot):
     # No controller: every stepped sample is missing its command, at 0 V.
     assert counters['missing_commands'] + counters['watchdog_samples'] == 300
     assert plant.stamp_ns == 300_000_000
+
+
+class InfoProbe(Node):
+    """A hot-path subscription whose callback takes ``(msg, MessageInfo)``."""
+
+    def __init__(self, ros, topic, name):
+        super().__init__(name, context=ros.context)
+        self.received = []
+        self.subscription = self.create_subscription(
+            JointState, topic, lambda msg, info: self.received.append((msg, info)), 10)
+        ros.add(self)
+
+    def hot_path(self):
+        return HotPath(subscriptions=[HotSubscription(self.subscription)])
+
+
+def _feeder(hot, topic):
+    publisher = hot.node('feeder').create_publisher(JointState, topic, 10)
+    return publisher
+
+
+def test_two_argument_callbacks_get_the_message_info(hot):
+    probe = InfoProbe(hot, 'flm_test/info', 'info_probe')
+    publisher = _feeder(hot, 'flm_test/info')
+    hot.spin_until(lambda: publisher.get_subscription_count() >= 1, 30)
+    publisher.publish(state_message(stamp_from_nanoseconds(7_000_000), [0.1, 0.0, 0.0, 0.0]))
+    hot.spin_until(lambda: probe.received, 10)
+    msg, info = probe.received[0]
+    assert nanoseconds_from_stamp(msg.header.stamp) == 7_000_000
+    assert info['source_timestamp'] > 0 and info['received_timestamp'] >= info['source_timestamp']
+
+
+def test_spin_until_future_complete_serves_the_hot_path(hot):
+    # A future completed by a hot-path callback: rclpy's own spin_until_future_complete went
+    # round the general wait set only, which never holds the hot entities, and timed out.
+    probe = InfoProbe(hot, 'flm_test/future', 'future_probe')
+    publisher = _feeder(hot, 'flm_test/future')
+    hot.spin_until(lambda: publisher.get_subscription_count() >= 1, 30)
+    future = rclpy.task.Future()
+    probe.subscription.callback = lambda msg, info: future.set_result(msg)
+    publisher.publish(state_message(stamp_from_nanoseconds(3_000_000), [0.1, 0.0, 0.0, 0.0]))
+    hot.executor.spin_until_future_complete(future, timeout_sec=30)
+    assert future.done()
+    assert nanoseconds_from_stamp(future.result().header.stamp) == 3_000_000
+
+
+def test_a_removed_hot_node_leaves_nothing_behind(hot):
+    first = StampProbe(hot, 'flm_test/removed', 'removed_probe')
+    hot.executor.remove_node(first)
+    first.destroy_node()
+    assert not hot.executor._lean.entities
+    # A plain node added afterwards is served by the general wait set as usual.
+    plain = hot.node('plain')
+    received = []
+    plain.create_subscription(JointState, 'flm_test/removed', received.append, 10)
+    publisher = _feeder(hot, 'flm_test/removed')
+    hot.spin_until(lambda: publisher.get_subscription_count() >= 1, 30)
+    publisher.publish(state_message(stamp_from_nanoseconds(0), [0.0] * 4))
+    hot.spin_until(lambda: received, 10)
+
+
+def test_nodes_added_and_removed_from_another_thread_while_it_spins(hot):
+    import threading
+
+    states = StampProbe(hot, 'flm_test/threads', 'threads_probe')
+    publisher = _feeder(hot, 'flm_test/threads')
+    hot.spin_until(lambda: publisher.get_subscription_count() >= 1, 30)
+    done = threading.Event()
+    errors = []
+
+    def churn():
+        try:
+            for index in range(30):
+                node = StampProbe.__new__(StampProbe)
+                Node.__init__(node, f'churn_{index}', context=hot.context)
+                node.messages = []
+                node.subscription = node.create_subscription(JointState, 'flm_test/churn',
+                                                             node.messages.append, 10)
+                hot.executor.add_node(node)
+                hot.executor.remove_node(node)
+                node.destroy_node()
+        except Exception as error:  # noqa: BLE001 - reported by the main thread
+            errors.append(error)
+        finally:
+            done.set()
+
+    worker = threading.Thread(target=churn)
+    worker.start()
+    sent = 0
+    while not done.is_set():
+        publisher.publish(state_message(stamp_from_nanoseconds(sent * 1_000_000), [0.0] * 4))
+        sent += 1
+        hot.executor.spin_once(timeout_sec=0.01)
+    worker.join()
+    hot.spin_until(lambda: len(states.messages) == sent, 30, lambda: f'{len(states.messages)}/{sent}')
+    assert not errors
+    assert states.stamps() == [k * 1_000_000 for k in range(sent)]
+
+
+def test_the_watchdog_tick_is_on_the_hot_path(ros_context):
+    # Housekeeping once a minute: only the hot path can run the plant's 10 ms watchdog tick, and
+    # with no controller at all the realtime watchdog must trip.
+    ros_context.executor.shutdown(timeout_sec=0)
+    ros_context.executor = HotPathExecutor(context=ros_context.context, housekeeping_period=60.0)
+    plant = ros_context.add(PlantNode(context=ros_context.context, parameter_overrides=_params(
+        mode='realtime', stop_time=0.5, command_timeout=0.05)))
+    ros_context.spin_until(plant._stopped, 60, lambda: f'plant at t = {plant.stamp_ns * 1e-9:.3f} s')
+    counters = plant.counters()
+    assert counters['watchdog_trips'] == 1
+    assert counters['watchdog_samples'] > 0
+
+
+def test_realtime_accounting_counts_every_sample_once(hot):
+    plant = hot.add(PlantNode(context=hot.context, parameter_overrides=_params(
+        mode='realtime', stop_time=0.6, start_paused=True)))
+    hot.add(IsmcNode(context=hot.context))
+    commands = StampProbe(hot, TOPICS['voltage_command'], 'probe_rt_commands')
+    pause = hot.node('pauser').create_client(SetBool, 'flm/pause')
+    hot.spin_until(lambda: plant._command_sub.get_publisher_count() >= 1, 30)
+    future = pause.call_async(SetBool.Request(data=False))
+    hot.spin_until(future.done, 10)
+    hot.spin_until(plant._stopped, 60, lambda: f'plant at t = {plant.stamp_ns * 1e-9:.3f} s')
+    hot.spin_for(0.1)
+    c = plant.counters()
+    assert c['realtime_samples'] == 600
+    assert (c['on_time_commands'] + c['late_commands'] + c['missing_commands']
+            + c['watchdog_samples']) == c['realtime_samples']
+    histogram = [v for k, v in c.items() if k.startswith(('latency_le_', 'latency_over_'))]
+    # Every sample the controller answered was timed once (the last one may go unanswered).
+    assert sum(histogram) == len(set(commands.stamps()))
+    assert c['latency_max_ms'] > 0.0
+    # One process, one thread: a tick it could not make is a wall-clock period it lost.
+    assert c['drift'] == pytest.approx(-c['overruns'] * 1e-3, abs=1e-3)
