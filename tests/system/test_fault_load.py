@@ -4,7 +4,9 @@ Promise: in lockstep the results do not depend on the machine's load (the plant 
 command), so a run under load is sample for sample the idle run; in real time the plant cannot wait,
 and every sample that did not get the command computed for it is counted on /diagnostics (late:
 the previous sample's command was applied; missing: an older one or none; watchdog: 0 V), never
-silently.
+silently, and the plant's own accounting adds up (on time + late + missing + held by the watchdog
+= samples stepped; the ticks it could not make itself are its overruns, and its sim-vs-wall drift
+is what they cost).
 """
 
 from __future__ import annotations
@@ -108,6 +110,16 @@ def test_realtime_under_cpu_load_counts_every_sample_without_its_command(ros_con
     assert status['late_commands'] == late
     assert status['missing_commands'] + status['watchdog_samples'] == other
     assert sum(counts.values()) == samples
+    # The plant's own accounting adds up: every stepped sample counted once.
+    assert status['realtime_samples'] == samples
+    assert status['on_time_commands'] == counts['on_time']
+    assert (status['on_time_commands'] + status['late_commands'] + status['missing_commands']
+            + status['watchdog_samples']) == samples
+    # Ticks it could not make itself are reported, and the drift is what they cost.
+    assert status['overruns'] >= 0
+    assert -(status['overruns'] + 1) * period * 1e-9 <= status['drift'] <= 0.0
+    answered = sum(v for k, v in status.items() if k.startswith(('latency_le_', 'latency_over_')))
+    assert 0 < answered <= len(command_at)
     # Not only counted: the status level says so too (a monitor may show nothing else).
     warnings = [h for h in probe.status_history if h[1] == PLANT_STATUS and h[2] == 1
                 and ('late commands' in h[3] or 'missing commands' in h[3])]

@@ -345,7 +345,12 @@ class PlantNode(Node):
         """
         now = time.monotonic_ns()
         if self._segment is None:
-            self._segment = (now, self._plant.k)
+            # Anchored on the timer's schedule, not on this tick's (possibly late) wall time: the
+            # executor has already called the timer, so its next call is one period after the
+            # time this tick was due.
+            until_next = self._step_timer.time_until_next_call()
+            due_at = now + until_next - self._period_ns if until_next is not None else now
+            self._segment = (min(now, due_at), self._plant.k)
             return
         wall0, k0 = self._segment
         made = self._plant.k - k0
