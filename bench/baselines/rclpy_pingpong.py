@@ -36,6 +36,14 @@ ROOT = Path(__file__).resolve().parents[2]
 EXECUTORS = ('single', 'events')
 
 
+def topics(executor: str) -> tuple[str, str]:
+    """Ping and pong topics of a session on ``executor``: sessions on both executors run side by
+    side in one domain, and an echo must answer its own pinger only."""
+    if executor == 'single':
+        return PING, PONG
+    return f'{PING}_{executor}', f'{PONG}_{executor}'
+
+
 def make_executor(kind: str, context=None):
     """``SingleThreadedExecutor`` (``'single'``) or ``EventsExecutor`` (``'events'``) on ``context``."""
     if kind == 'events':
@@ -53,15 +61,16 @@ def _qos():
                       depth=1000)
 
 
-def _make_echo(context):
+def _make_echo(context, executor: str = 'single'):
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
     class Echo(Node):
         def __init__(self):
-            super().__init__('bench_echo', context=context)
-            self.pub = self.create_publisher(JointState, PONG, _qos())
-            self.create_subscription(JointState, PING, self.on_ping, _qos())
+            super().__init__(f'bench_echo_{executor}', context=context)
+            ping, pong = topics(executor)
+            self.pub = self.create_publisher(JointState, pong, _qos())
+            self.create_subscription(JointState, ping, self.on_ping, _qos())
 
         def on_ping(self, msg):
             out = JointState()
@@ -73,15 +82,16 @@ def _make_echo(context):
     return Echo()
 
 
-def _make_pinger(context):
+def _make_pinger(context, executor: str = 'single'):
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
     class Pinger(Node):
         def __init__(self):
-            super().__init__('bench_pinger', context=context)
-            self.pub = self.create_publisher(JointState, PING, _qos())
-            self.sub = self.create_subscription(JointState, PONG, self.on_pong, _qos())
+            super().__init__(f'bench_pinger_{executor}', context=context)
+            ping, pong = topics(executor)
+            self.pub = self.create_publisher(JointState, ping, _qos())
+            self.sub = self.create_subscription(JointState, pong, self.on_pong, _qos())
             self.seq = 0
             self.count = 0
             self.sent_at = 0.0
@@ -166,10 +176,10 @@ class PingPongSession:
         self.executor = make_executor(executor, self.context)
         self.nodes = []
         try:
-            self.pinger = _make_pinger(self.context)
+            self.pinger = _make_pinger(self.context, executor)
             self.nodes.append(self.pinger)
             if not two_process:
-                self.nodes.append(_make_echo(self.context))
+                self.nodes.append(_make_echo(self.context, executor))
             for node in self.nodes:
                 self.executor.add_node(node)
             _wait_matched(self.executor, self.pinger)
@@ -321,7 +331,7 @@ def _echo_main(executor_kind: str) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: stop.append(signum))
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    node = _make_echo(None)
+    node = _make_echo(None, executor_kind)
     executor = make_executor(executor_kind)
     executor.add_node(node)
     try:

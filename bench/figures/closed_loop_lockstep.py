@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 import subprocess
 
-from bench.baselines.rclpy_pingpong import PingPongSession
+import numpy as np
+
+from bench.baselines.rclpy_pingpong import EXECUTORS, PingPongSession
 from bench.harness import Row, load_average, median
 from bench.procs import Processes, cpu_seconds, python_module
 from bench.rosmon import Monitor
@@ -20,7 +22,10 @@ METHOD = ('Two processes: `plant_node` (lockstep, 1 kHz, `diagnostics_period` 0.
           '(W = 4, 1.5 under --quick; a fixed wall time keeps the suite\'s duration bounded on '
           'a loaded machine), pauses the plant and measures a 2 s window of the bare '
           'two-process rclpy ping-pong (`bench/baselines/rclpy_pingpong.py`, the same JointState '
-          'message shapes): closed-loop window, ping-pong window, repeated. Ours is in '
+          'message shapes), once on `SingleThreadedExecutor` and once on the C++ '
+          '`EventsExecutor`, both in a `spin_once` loop, the faster of the two taken as the '
+          'baseline (the middleware\'s limit here) with its p99 round-trip time: closed-loop '
+          'window, ping-pong windows, repeated. Ours is in '
           'samples per second (= 1000 x sim seconds per wall second), the baseline in round '
           'trips per second. The in-process composition (`bench/composed_loop.py`: PlantNode '
           'and IsmcNode in one process on one HotPathExecutor, as the `composed_loop` '
@@ -33,6 +38,46 @@ _SETTLE = 0.3
 _PINGPONG_WINDOW = 2.0
 
 
+class _Baselines:
+    """A ping-pong session on each executor; :meth:`window` measures both and keeps the faster."""
+
+    def __init__(self, two_process: bool, env: dict) -> None:
+        self.sessions = {}
+        try:
+            for kind in EXECUTORS:
+                self.sessions[kind] = PingPongSession(two_process, env, executor=kind)
+        except BaseException:
+            self.close()
+            raise
+        self.windows = {kind: [] for kind in EXECUTORS}
+        self.p99_us = {kind: [] for kind in EXECUTORS}
+
+    def window(self, seconds: float) -> float:
+        for kind, session in self.sessions.items():
+            self.windows[kind].append(session.window(seconds))
+            rtts = session.rtts()
+            self.p99_us[kind].append(1e6 * float(np.percentile(rtts, 99)) if rtts else float('nan'))
+        return max(rates[-1] for rates in self.windows.values())
+
+    def best(self) -> str:
+        """The executor with the higher median round-trip rate."""
+        return max(self.windows, key=lambda kind: median(self.windows[kind]))
+
+    def summary(self) -> dict:
+        return {kind: {'rt_per_s': median(self.windows[kind]), 'p99_us': median(self.p99_us[kind]),
+                       'windows': self.windows[kind]} for kind in self.windows}
+
+    def close(self) -> None:
+        for session in self.sessions.values():
+            session.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 def _two_process(ctx, env, procs, window: float):
     ismc = procs.start('ismc_node', python_module('flm_controller.ismc_node'))
     plant = procs.start('plant_node', python_module(
@@ -42,7 +87,7 @@ def _two_process(ctx, env, procs, window: float):
     ours, theirs, shares = [], [], []
     try:
         monitor.wait_loop_ready(60.0)
-        with PingPongSession(True, env) as pingpong:
+        with _Baselines(True, env) as pingpong:
             for _ in range(ctx.repeats):
                 start_sim = monitor.sim_time()
                 monitor.set_paused(False)
@@ -63,12 +108,13 @@ def _two_process(ctx, env, procs, window: float):
                 print(f'   2 processes: {rate:.0f} samples/s, ping-pong {theirs[-1]:.0f} rt/s, '
                       'CPU ' + ', '.join(f'{k} {100 * v:.0f} %' for k, v in shares[-1].items()),
                       flush=True)
+            baselines = pingpong.summary()
         counters = monitor.latest()[2]
     finally:
         monitor.close()
     for managed in (plant, ismc):
         managed.stop()
-    return ours, theirs, shares, counters
+    return ours, theirs, shares, counters, baselines
 
 
 def _ask(proc, command: str) -> dict:
@@ -93,7 +139,7 @@ def _composed(ctx, env, procs, window: float, profile_seconds: float):
     ours, theirs, cpu_share = [], [], []
     entities = _answer(proc)['entities']
     _ask(proc, f'window {_SETTLE}')
-    with PingPongSession(False, env) as pingpong:
+    with _Baselines(False, env) as pingpong:
         for _ in range(ctx.repeats):
             answer = _ask(proc, f'window {window}')
             ours.append(answer['sim'] / answer['wall'] * 1000.0)
@@ -101,13 +147,14 @@ def _composed(ctx, env, procs, window: float, profile_seconds: float):
             theirs.append(pingpong.window(_PINGPONG_WINDOW))
             print(f'   composed: {ours[-1]:.0f} samples/s ({100 * cpu_share[-1]:.0f} % CPU), '
                   f'ping-pong (1 process) {theirs[-1]:.0f} rt/s', flush=True)
+        baselines = pingpong.summary()
     profiled = _ask(proc, f'profile {profile_seconds}')
     proc.popen.stdin.write('quit\n')
     proc.popen.stdin.flush()
     proc.wait(10.0)
     proc.stop()
     profiled['entities'] = entities
-    return ours, theirs, cpu_share, profiled
+    return ours, theirs, cpu_share, profiled, baselines
 
 
 def _profile_note(profiled: dict) -> str:
@@ -152,18 +199,23 @@ def measure(ctx) -> list[Row]:
     env = ctx.ros_env()
     load0 = load_average()
     with Processes(env, ctx.scratch / 'closed_loop_lockstep') as procs:
-        ours2, base2, shares, counters = _two_process(ctx, env, procs, window)
-        ours1, base1, cpu1, profiled = _composed(ctx, env, procs, window,
-                                                 1.0 if ctx.quick else 2.0)
+        ours2, base2, shares, counters, pp2 = _two_process(ctx, env, procs, window)
+        ours1, base1, cpu1, profiled, pp1 = _composed(ctx, env, procs, window,
+                                                      1.0 if ctx.quick else 2.0)
     load1 = load_average()
     rows = []
     for label, ours, base, extra in (
             ('2 processes', ours2, base2, {'cpu_share_per_process': shares,
-                                           'plant_counters_at_end': counters}),
-            ('composed, 1 process', ours1, base1, {'cpu_share': cpu1, 'profile': profiled})):
+                                           'plant_counters_at_end': counters, 'pingpong': pp2}),
+            ('composed, 1 process', ours1, base1, {'cpu_share': cpu1, 'profile': profiled,
+                                                   'pingpong': pp1})):
         rate, baseline = median(ours), median(base)
         ratio = median(a / b for a, b in zip(ours, base))
         realtime = rate / 1000.0
+        pp = extra['pingpong']
+        pp_note = ('Ping-pong baseline, the faster executor each window: ' + '; '.join(
+            f"{kind} {v['rt_per_s']:.0f} rt/s (p99 RTT {v['p99_us']:.0f} us)"
+            for kind, v in pp.items()) + '. ')
         details = {'samples_per_s': ours, 'pingpong_rt_per_s': base, 'window_wall_s': window,
                    'realtime_factor': realtime, 'load_average': [load0, load1],
                    'domain_id': env['ROS_DOMAIN_ID'], **extra}
@@ -173,7 +225,7 @@ def measure(ctx) -> list[Row]:
             per_sample = {k: median(s[k] / (r / 1e6) for s, r in zip(shares, ours))
                           for k in share}
             busy = sum(per_sample.values())
-            bound = (f'{realtime:.2f}x real time ({1e6 / rate:.0f} us per sample) against '
+            bound = (pp_note + f'{realtime:.2f}x real time ({1e6 / rate:.0f} us per sample) against '
                      f'{1e6 / baseline:.0f} us per bare round trip. Both nodes spin '
                      '`HotPathExecutor` (flm_ros_common/executor.py): the command and state '
                      'subscriptions on a wait set of their own, the dozen services, timers and '
@@ -195,14 +247,17 @@ def measure(ctx) -> list[Row]:
                      + (': the rest is waiting for a core on a machine others loaded, and for '
                         'the middleware\'s wake-ups' if busy < 0.8e6 / rate else
                         ': the loop is bound by the per-message middleware and Python work')
-                     + '. rclpy\'s experimental EventsExecutor (a C++ executor) was tried and '
-                     'rejected: it ignores SIGINT in spin() and hangs at exit on these wheels. '
+                     + '. rclpy\'s experimental EventsExecutor (a C++ executor, driven by a '
+                     'spin_once loop under our own signal handlers) runs the bare ping-pong '
+                     'fastest, but the lockstep loop slower than HotPathExecutor (1487 against '
+                     '2206 samples/s, interleaved, 2026-12-16): it takes an event for each of '
+                     'the dozen services, timers and parameter events of a node. '
                      f'Load average {load0:.1f} at the start, {load1:.1f} at the end.')
             details['cpu_us_per_sample'] = per_sample
         else:
             cpu_per_sample = median(c / (r / 1e6) for c, r in zip(cpu1, ours))
             details['cpu_us_per_sample'] = cpu_per_sample
-            bound = (f'{realtime:.2f}x real time ({1e6 / rate:.0f} us per sample, '
+            bound = (pp_note + f'{realtime:.2f}x real time ({1e6 / rate:.0f} us per sample, '
                      f'{100 * median(cpu1):.0f} % of a core: {cpu_per_sample:.0f} us of CPU per '
                      f'sample) against {1e6 / baseline:.0f} us per '
                      'bare round trip on one executor. One process runs both nodes\' callbacks '

@@ -1,4 +1,5 @@
-"""Figure 4: plant_node (realtime, 1 kHz) + ismc_node for 60 s, idle and with both cores loaded."""
+"""Figure 4: plant_node (realtime) + ismc_node for 60 s: 1 kHz idle and with two CPU hogs, 500 Hz with
+two CPU hogs."""
 
 from __future__ import annotations
 
@@ -14,16 +15,21 @@ from bench.procs import Processes, python_module
 from bench.rosmon import Monitor, counter_delta
 
 NAME = 'closed_loop_realtime'
-TITLE = 'Closed loop, real time 1 kHz'
+TITLE = 'Closed loop, real time'
+#: (rate Hz, condition) measured, in this order.
+CONDITIONS = ((1000.0, 'idle'), (1000.0, 'loaded'), (500.0, 'loaded'))
 GOAL_LATE = '< 1 % late (idle)'
 GOAL_LATENCY = 'p99 < 1 ms (idle)'
 METHOD = ('`plant_node` (`mode:=realtime`, 1 kHz wall-clock timer, `diagnostics_period` 0.5 s) and '
           '`ismc_node` as shipped, for 60 s (8 s under --quick) after a 1 s warm-up, first on the '
           'idle machine (other users of the machine aside), then with two busy-loop Python '
-          'processes (one per core, bounded, killed after). Late and missing commands are the '
+          'processes (one per core, bounded, killed after), and at 500 Hz with the same two '
+          'hogs. Late and missing commands are the '
           "growth of the plant's own `/diagnostics` counters over the window (late: the command "
           'held at a tick answers the previous sample; missing: none answers either), as a share '
-          'of the samples stepped; the achieved rate is samples stepped per wall second. Latency: '
+          'of the samples stepped; the achieved rate is samples stepped per wall second; the '
+          "plant's overruns (ticks it could not make itself) and its sim-minus-wall drift are the "
+          'growth of its own counters too. Latency: '
           'a probe in the bench process subscribes to `flm/joint_states` and `flm/voltage_command` '
           '(raw, drained every 20 ms) and, per stamp, takes the middleware\'s source timestamp of '
           'the state (the plant sent it) and its reception timestamp of the command (delivered '
@@ -56,7 +62,7 @@ def _percentiles(latencies: np.ndarray) -> dict:
             'last_tenth_p50_ms': 1e3 * float(np.median(latencies[-tenth:]))}
 
 
-def _ours(monitor: Monitor, seconds: float) -> dict:
+def _ours(monitor: Monitor, seconds: float, rate: float) -> dict:
     monitor.probe.clear()
     start_sim = monitor.sim_time()
     monitor.set_paused(False)
@@ -69,7 +75,7 @@ def _ours(monitor: Monitor, seconds: float) -> dict:
     w1, ns1, r1 = monitor.latest()
     monitor.set_paused(True)
     monitor.spin_for(0.2)
-    steps = round((float(r1['sim_time']) - float(r0['sim_time'])) * 1000.0)
+    steps = round((float(r1['sim_time']) - float(r0['sim_time'])) * rate)
     late = counter_delta(r0, r1, 'late_commands')
     missing = counter_delta(r0, r1, 'missing_commands')
     received, published, unanswered = monitor.probe.latencies(sent_ns=(ns0, ns1))
@@ -77,15 +83,19 @@ def _ours(monitor: Monitor, seconds: float) -> dict:
             'late': late, 'missing': missing,
             'late_fraction': (late + missing) / steps if steps else math.nan,
             'watchdog_trips': counter_delta(r0, r1, 'watchdog_trips'),
+            'on_time': counter_delta(r0, r1, 'on_time_commands'),
+            'held': counter_delta(r0, r1, 'watchdog_samples'),
+            'overruns': counter_delta(r0, r1, 'overruns'),
+            'drift_ms': 1e3 * (float(r1.get('drift', 'nan')) - float(r0.get('drift', 'nan'))),
             'latency': _percentiles(received), 'latency_to_publish': _percentiles(published),
             'probe_unanswered': unanswered, 'probe_cpu_share': probe_cpu / (w1 - w0)}
 
 
-def _baseline(procs, env, seconds: float, label: str) -> dict:
+def _baseline(procs, env, seconds: float, label: str, rate: float) -> dict:
     monitor = Monitor(env, probe=('/bench/ping', '/bench/pong'), name=f'bench_pacer_probe_{label}')
     try:
         pacer = procs.start(f'pacer_{label}', python_module(
-            'bench.baselines.rclpy_pingpong', 'pacer', '--seconds', f'{seconds:g}',
+            'bench.baselines.rclpy_pingpong', 'pacer', '--rate', f'{rate:g}', '--seconds', f'{seconds:g}',
             '--warmup', '1', '--subscribers', '2'), stdout_pipe=True)
         monitor.spin_until(lambda: not pacer.running() or monitor.probe_matched(), 30.0,
                            'the pacer did not appear')
@@ -95,7 +105,7 @@ def _baseline(procs, env, seconds: float, label: str) -> dict:
         result = json.loads(line) if line else {'error': f'pacer: {pacer.output()}'}
         if 'error' in result:
             raise RuntimeError(result['error'])
-        period = 1_000_000
+        period = round(1e9 / rate)
         received, published, unanswered = monitor.probe.latencies(
             stamps_ns=(result['first_stamp_ns'], result['last_stamp_ns'] - period))
     finally:
@@ -110,9 +120,11 @@ def _baseline(procs, env, seconds: float, label: str) -> dict:
 
 def _line(name: str, r: dict) -> str:
     lat = r['latency']
+    extra = (f", overruns {r['overruns']}, drift {r['drift_ms']:+.1f} ms" if 'overruns' in r
+             else '')
     return (f"   {name}: {r['rate_hz']:.1f} Hz, late {r['late']}, missing {r['missing']} of "
             f"{r['samples']} ({100 * r['late_fraction']:.2f} %), latency p50 {lat['p50_ms']:.3f} "
-            f"p99 {lat['p99_ms']:.3f} max {lat['max_ms']:.1f} ms")
+            f"p99 {lat['p99_ms']:.3f} max {lat['max_ms']:.1f} ms" + extra)
 
 
 def measure(ctx) -> list[Row]:
@@ -123,52 +135,67 @@ def measure(ctx) -> list[Row]:
     loads = {}
     with Processes(env, ctx.scratch / 'closed_loop_realtime') as procs:
         procs.start('ismc_node', python_module('flm_controller.ismc_node'))
-        plant = procs.start('plant_node', python_module(
-            'flm_plant.plant_node', '--ros-args', '-p', 'mode:=realtime', '-p', 'start_paused:=true',
-            '-p', 'diagnostics_period:=0.5'))
         procs.start('echo', python_module('bench.baselines.rclpy_pingpong', 'echo'))
-        monitor = Monitor(env, probe=('/flm/joint_states', '/flm/voltage_command'))
-        try:
-            monitor.wait_loop_ready(60.0)
-            monitor.spin_until(monitor.probe_matched, 30.0, 'the probe did not match the loop')
-            for condition in ('idle', 'loaded'):
-                busy = []
-                if condition == 'loaded':
-                    bound = seconds + base_seconds + 60.0
-                    busy = [procs.start(f'busy_{i}', [sys.executable, '-c',
-                                                       _BUSY.format(seconds=bound)])
-                            for i in range(2)]
-                    monitor.spin_for(0.5)
-                loads[condition] = [load_average()]
-                results[(condition, 'ours')] = ours = _ours(monitor, seconds)
-                print(_line(f'{condition}, plant_node + ismc_node', ours), flush=True)
-                results[(condition, 'baseline')] = base = _baseline(procs, env, base_seconds,
-                                                                    condition)
-                print(_line(f'{condition}, bare rclpy pacer + echo', base), flush=True)
-                loads[condition].append(load_average())
-                for proc in busy:
-                    proc.stop()
-        finally:
-            monitor.close()
-        plant.stop()
+        for rate in dict.fromkeys(r for r, _ in CONDITIONS):
+            plant = procs.start(f'plant_node_{rate:g}', python_module(
+                'flm_plant.plant_node', '--ros-args', '-p', 'mode:=realtime',
+                '-p', f'rate:={rate:g}', '-p', 'start_paused:=true', '-p', 'diagnostics_period:=0.5'))
+            monitor = Monitor(env, probe=('/flm/joint_states', '/flm/voltage_command'),
+                              name=f'bench_monitor_{rate:g}')
+            try:
+                monitor.wait_loop_ready(60.0)
+                monitor.spin_until(monitor.probe_matched, 30.0, 'the probe did not match the loop')
+                for condition in [c for r, c in CONDITIONS if r == rate]:
+                    key = (rate, condition)
+                    busy = []
+                    if condition == 'loaded':
+                        bound = seconds + base_seconds + 60.0
+                        busy = [procs.start(f'busy_{rate:g}_{i}', [sys.executable, '-c',
+                                                                   _BUSY.format(seconds=bound)])
+                                for i in range(2)]
+                        monitor.spin_for(0.5)
+                    loads[key] = [load_average()]
+                    results[(key, 'ours')] = ours = _ours(monitor, seconds, rate)
+                    print(_line(f'{rate:g} Hz {condition}, plant_node + ismc_node', ours), flush=True)
+                    results[(key, 'baseline')] = base = _baseline(
+                        procs, env, base_seconds, f'{condition}_{rate:g}', rate)
+                    print(_line(f'{rate:g} Hz {condition}, bare rclpy pacer + echo', base),
+                          flush=True)
+                    loads[key].append(load_average())
+                    for proc in busy:
+                        proc.stop()
+            finally:
+                monitor.close()
+            plant.stop()
     rows = []
-    for condition in ('idle', 'loaded'):
-        ours, base = results[(condition, 'ours')], results[(condition, 'baseline')]
+    idle_p99 = results[((1000.0, 'idle'), 'ours')]['latency']['p99_ms']
+    for rate, condition in CONDITIONS:
+        key = (rate, condition)
+        ours, base = results[(key, 'ours')], results[(key, 'baseline')]
         details = {'ours': ours, 'baseline': base, 'window_s': seconds,
-                   'baseline_window_s': base_seconds, 'load_average': loads[condition],
+                   'baseline_window_s': base_seconds, 'load_average': loads[key], 'rate': rate,
                    'domain_id': env['ROS_DOMAIN_ID']}
         idle = condition == 'idle'
-        label = f'{TITLE}, {condition} ({seconds:g} s)'
+        label = f'{TITLE} {rate:g} Hz, {condition} ({seconds:g} s)'
+        goal_late = (GOAL_LATE if idle else
+                     '< 1 % late (two hogs)' if rate == 500.0 else 'report (loaded)')
+        met_late = ours['late_fraction'] < 0.01 if idle or rate == 500.0 else None
+        goal_latency = GOAL_LATENCY if idle else 'p99 within 3x idle'
+        met_latency = (ours['latency']['p99_ms'] < 1.0 if idle
+                       else ours['latency']['p99_ms'] <= 3.0 * idle_p99)
         lat, blat = ours['latency'], base['latency']
         late_ratio = (base['late_fraction'] / ours['late_fraction']
                       if ours['late_fraction'] > 0 else None)
         bound_late = (f"{ours['rate_hz']:.1f} Hz achieved ({ours['samples']} samples in "
                       f"{ours['seconds']:.1f} s); {ours['late']} late and {ours['missing']} "
                       f"missing commands ({100 * ours['late_fraction']:.2f} %), "
-                      f"{ours['watchdog_trips']} watchdog trips; the bare timer loop: "
+                      f"{ours['watchdog_trips']} watchdog trips, {ours['on_time']} on time, "
+                      f"{ours['held']} held by the watchdog; the plant's own overruns "
+                      f"{ours['overruns']} (ticks it could not make), sim - wall drift "
+                      f"{ours['drift_ms']:+.1f} ms over the window; the bare timer loop: "
                       f"{base['rate_hz']:.1f} Hz, {base['late']} late, {base['missing']} missing "
                       f"({100 * base['late_fraction']:.2f} %). "
-                      + _late_note(ours, condition, loads[condition]))
+                      + _late_note(ours, condition, loads[key]))
         bound_latency = (f"State published -> command delivered: p50 {lat['p50_ms']:.3f} ms, "
                          f"p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.1f} ms over "
                          f"{lat['n']} samples ({100 * lat.get('over_1ms', math.nan):.2f} % over "
@@ -179,12 +206,10 @@ def measure(ctx) -> list[Row]:
                          + _latency_note(ours, base, condition))
         rows.append(Row(f'{label}: late + missing commands', 100 * ours['late_fraction'],
                         100 * base['late_fraction'], '%', late_ratio,
-                        GOAL_LATE if idle else 'report (loaded)',
-                        ours['late_fraction'] < 0.01 if idle else None, bound_late, details))
+                        goal_late, met_late, bound_late, details))
         rows.append(Row(f'{label}: state->command latency p99', lat['p99_ms'], blat['p99_ms'],
                         'ms', blat['p99_ms'] / lat['p99_ms'] if lat['p99_ms'] > 0 else None,
-                        GOAL_LATENCY if idle else 'report (loaded)',
-                        lat['p99_ms'] < 1.0 if idle else None, bound_latency, {}))
+                        goal_latency, met_latency, bound_latency, {}))
     return rows
 
 
