@@ -923,7 +923,10 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
     if spec.params_file is not None:
         check_params_file(spec.params_file, spec.nodes)
     argvs = {node: _node_argv(spec, node) for node in spec.nodes}
-    bag.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        bag.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise RunError(f'cannot create the folder of bag {bag}: {error.strerror}') from None
     own_logs = log_dir is None
     logs = Path(tempfile.mkdtemp(prefix='flm-run-')) if own_logs else Path(log_dir)
     ok = False

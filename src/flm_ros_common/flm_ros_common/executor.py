@@ -32,7 +32,8 @@ from rclpy.executors import (
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.signals import SignalHandlerOptions
 
-from flm_core.errors import FlmParameterError
+from flm_core.errors import FlmError
+from flm_ros_common.startup import init_ros
 
 __all__ = ['run_node', 'run_nodes', 'hot_path', 'hot_path_subscription', 'HotPath', 'HotSubscription',
            'HotPathExecutor']
@@ -243,8 +244,8 @@ class HotPathExecutor(SingleThreadedExecutor):
 def run_node(node_class, args=None) -> None:
     """Initialise rclpy, build ``node_class()``, spin it until shutdown, then clean up.
 
-    A :class:`FlmParameterError` while building the node (a bad ``-p`` value) is printed as one
-    line on stderr and exits with code 2.
+    A :class:`~flm_core.errors.FlmError` at start-up (a bad ``-p`` value, ROS_DOMAIN_ID, a missing
+    ``--params-file``) is printed as one line on stderr and exits with code 2.
     """
     run_nodes([node_class], args, getattr(node_class, 'executable', node_class.__name__))
 
@@ -272,7 +273,13 @@ def run_nodes(node_factories, args=None, executable: str = 'flm') -> None:
     previous = {}
     if threading.current_thread() is threading.main_thread():
         previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        init_ros(args, signal_handler_options=SignalHandlerOptions.NO)
+    except FlmError as error:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        print(f'{executable}: error: {error}', file=sys.stderr)
+        raise SystemExit(2) from None
     nodes = []
     executor = None
     try:
@@ -293,7 +300,7 @@ def run_nodes(node_factories, args=None, executable: str = 'flm') -> None:
         # a normal stop ("the given context is not valid"), anything else is a real error.
         if rclpy.ok():
             raise
-    except FlmParameterError as error:
+    except FlmError as error:
         print(f'{executable}: error: {error}', file=sys.stderr)
         raise SystemExit(2) from None
     finally:

@@ -22,7 +22,7 @@ from rcl_interfaces.msg import (
     ParameterType,
     SetParametersResult,
 )
-from rclpy.exceptions import InvalidParameterTypeException
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -98,8 +98,22 @@ def declare_specs(node: Node, specs: Iterable[ParameterSpec]) -> dict:
                 raise FlmParameterError(
                     f'{spec.name}: expected {_KIND_NAMES.get(spec.kind, spec.kind)}, got '
                     f'{given.value!r} ({spec.description})') from None
+            except InvalidParameterValueException:
+                # rclpy's own check of the descriptor's bounds refused the given value: say it
+                # as the spec does (the parameter, the value, its allowed range), in one line.
+                raise _range_error(spec, given.value) from None
         values[spec.name] = spec.validate(_plain(value))
     return values
+
+
+def _range_error(spec: ParameterSpec, value) -> FlmParameterError:
+    """The spec's own refusal of ``value`` (or a generic one naming the range)."""
+    try:
+        spec.validate(_plain(value))
+    except FlmParameterError as error:
+        return error
+    return FlmParameterError(f"parameter '{spec.name}' = {value!r} is outside the allowed range "
+                             f'{spec.range_text()} ({spec.description})')
 
 
 _KIND_NAMES = {'float': 'a number', 'int': 'an integer', 'bool': 'true or false',

@@ -60,9 +60,10 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
-from flm_core.errors import BagError, FlmUsageError
+from flm_core.errors import BagError, FlmError, FlmUsageError
 from flm_ros_common.interface import NAMESPACE, TOPICS
 from flm_ros_common.ros_parameters import NODE_PARAMETERS_QOS
+from flm_ros_common.startup import init_ros
 from flm_tools.bag import BagWriter, qos_profile_dict, stamp_from_cdr
 
 __all__ = ['Recorder', 'RecorderStats', 'default_bag_path', 'split_path', 'publish_configuration',
@@ -601,7 +602,11 @@ def main(args=None) -> int:
     received but the node not yet taken are written too; then the bag is closed outside any
     signal handler, and further signals during the close are ignored.
     """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        init_ros(args, signal_handler_options=SignalHandlerOptions.NO)
+    except FlmError as error:
+        print(f'recorder: error: {error}', file=sys.stderr)
+        return 2
     stop = threading.Event()
 
     def request_stop(signum, frame) -> None:
@@ -611,6 +616,7 @@ def main(args=None) -> int:
     recorder = None
     executor = SingleThreadedExecutor()
     code = 0
+    write_error = None
     try:
         recorder = Recorder()
         executor.add_node(recorder)
@@ -623,17 +629,33 @@ def main(args=None) -> int:
     except (BagError, RecorderConfigError) as error:
         print(f'recorder: error: {error}', file=sys.stderr)
         code = 2
+    except OSError as error:
+        # Disk full, file system gone read-only, quota: the bag holds what its closed chunks
+        # hold (readable, flm analyze warns it is truncated); say so once, no traceback.
+        write_error = error
+        code = 2
     finally:
         if recorder is not None:
-            # What the middleware already holds goes into the bag too (a lagging recorder
-            # would otherwise drop its backlog on Ctrl-C); at most a few seconds.
-            deadline = time.monotonic() + 5.0
-            while rclpy.ok() and time.monotonic() < deadline and recorder.drain():
-                pass
+            if write_error is None:
+                # What the middleware already holds goes into the bag too (a lagging recorder
+                # would otherwise drop its backlog on Ctrl-C); at most a few seconds.
+                deadline = time.monotonic() + 5.0
+                while rclpy.ok() and time.monotonic() < deadline and recorder.drain():
+                    pass
             executor.remove_node(recorder)
-            recorder.destroy_node()
-            print(f'recorder: wrote {", ".join(map(str, recorder.bag_paths))} '
-                  f'({recorder.stats.messages} messages)', file=sys.stderr)
+            try:
+                recorder.destroy_node()
+            except OSError as error:  # the summary did not fit either
+                write_error = write_error or error
+                code = 2
+            paths = ', '.join(map(str, recorder.bag_paths))
+            if write_error is not None:
+                print(f'recorder: error: cannot write {paths}: {write_error.strerror or write_error} '
+                      f'(after {recorder.stats.messages} messages; the bag keeps the chunks written '
+                      'before)', file=sys.stderr)
+            else:
+                print(f'recorder: wrote {paths} ({recorder.stats.messages} messages)',
+                      file=sys.stderr)
         executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown()
         for sig, handler in previous.items():

@@ -29,13 +29,15 @@ from dataclasses import dataclass
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
 from rclpy.duration import Duration
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from flm_core.errors import BagError, FlmUsageError
+from flm_core.errors import BagError, FlmError, FlmUsageError
+from flm_ros_common.startup import init_ros
 from flm_tools.bag import BagMessage, read_bag
 from flm_tools.recorder import publish_configuration
 
@@ -170,6 +172,26 @@ PARAMETERS = {
 }
 
 
+def parameter_range(name: str) -> tuple[float, float]:
+    """``(low, high)`` of a number parameter of :data:`PARAMETERS` (inclusive)."""
+    bound = PARAMETERS[name][1].floating_point_range[0]
+    return bound.from_value, bound.to_value
+
+
+def _declare(node: Node, name: str, default, descriptor: ParameterDescriptor):
+    """Declare one replay parameter; a refused value is a one-line :class:`ReplayConfigError`."""
+    try:
+        return node.declare_parameter(name, default, descriptor).value
+    except (InvalidParameterValueException, InvalidParameterTypeException):
+        allowed = (f'[{descriptor.floating_point_range[0].from_value:g}, '
+                   f'{descriptor.floating_point_range[0].to_value:g}]'
+                   if descriptor.floating_point_range else f'type {Parameter.Type(descriptor.type).name}')
+        given = node._parameter_overrides.get(name)
+        raise ReplayConfigError(f"parameter '{name}' = {given.value if given else default!r} is "
+                                f'outside the allowed range {allowed} ({descriptor.description})'
+                                ) from None
+
+
 class Replay(Node):
     """Publishes a bag's messages with their recorded timing (see the module docstring).
 
@@ -199,7 +221,7 @@ class Replay(Node):
             node_kwargs['parameter_overrides'] = (list(node_kwargs.get('parameter_overrides', []))
                                                   + overrides)
         super().__init__(node_name, **node_kwargs)
-        values = {name: self.declare_parameter(name, default, descriptor).value
+        values = {name: _declare(self, name, default, descriptor)
                   for name, (default, descriptor) in PARAMETERS.items()}
         if plan is None:
             if not values['bag']:
@@ -319,7 +341,7 @@ def run_replay(args=None, **settings) -> int:
     if threading.current_thread() is threading.main_thread():
         previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        init_ros(args, signal_handler_options=SignalHandlerOptions.NO)
         node = None
         try:
             node = Replay(**settings)
@@ -344,7 +366,7 @@ def main(args=None) -> int:
     """Entry point of ``ros2 run flm_bringup replay``."""
     try:
         return run_replay(args)
-    except (BagError, ReplayConfigError) as error:
+    except FlmError as error:
         print(f'replay: error: {error}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:

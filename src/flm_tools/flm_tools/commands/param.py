@@ -11,6 +11,9 @@ import yaml
 
 HELP = 'list, get or set parameters of a running node (same rules as ros2 param)'
 
+#: Longest ``--timeout`` (s) accepted.
+MAX_TIMEOUT = 3600.0
+
 
 def add_arguments(parser) -> None:
     """Add the ``flm param`` arguments."""
@@ -19,7 +22,7 @@ def add_arguments(parser) -> None:
     parser.add_argument('name', nargs='?', help='parameter name')
     parser.add_argument('value', nargs='?', help='new value (YAML), for set')
     parser.add_argument('--timeout', type=float, default=5.0,
-                        help='seconds to wait for the node (default 5)')
+                        help='seconds to wait for the node, in (0, 3600] (default 5)')
 
 
 def parameter_value_from_text(text: str):
@@ -83,16 +86,22 @@ def describe_value(value) -> str:
 
 def run(args) -> int:
     """Run ``flm param``."""
+    import math
+
     import rclpy
     from rclpy.parameter_client import AsyncParameterClient
 
     from flm_core.errors import FlmUsageError
+    from flm_ros_common.startup import init_ros
 
     if args.verb in ('get', 'set', 'describe') and not args.name:
         raise FlmUsageError(f'param {args.verb} needs a parameter NAME')
     if args.verb == 'set' and args.value is None:
         raise FlmUsageError('param set needs a VALUE')
-    rclpy.init(args=[])
+    # NaN would make every wait end at once, and the node look absent.
+    if not (math.isfinite(args.timeout) and 0.0 < args.timeout <= MAX_TIMEOUT):
+        raise FlmUsageError(f'--timeout {args.timeout!r} must be in (0, {MAX_TIMEOUT:g}] s')
+    init_ros([])
     node = rclpy.create_node('_flm_param_client', start_parameter_services=False)
     try:
         client = AsyncParameterClient(node, args.node)

@@ -14,7 +14,7 @@ def add_arguments(parser) -> None:
     """Add the ``flm replay`` options."""
     parser.add_argument('bag', type=Path, metavar='BAG', help='the MCAP bag')
     parser.add_argument('--rate', type=float, default=1.0, metavar='F',
-                        help='speed factor (default 1: the recorded pace)')
+                        help='speed factor in [0.001, 1000] (default 1: the recorded pace)')
     parser.add_argument('--loop', action='store_true', help='start over at the end, until Ctrl-C')
     parser.add_argument('--topics', nargs='+', default=None, metavar='T',
                         help='replay only these topics (/clock is added if recorded)')
@@ -26,14 +26,17 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     """Run ``flm replay``."""
-    from flm_tools.replay import plan_replay, run_replay, schedule
+    from flm_ros_common.startup import check_domain_id
+    from flm_tools.replay import parameter_range, plan_replay, run_replay, schedule
 
-    if not (args.rate > 0.0 and args.rate <= 1000.0):
-        raise FlmUsageError(f'--rate {args.rate!r} must be in (0, 1000]')
-    if not args.start >= 0.0:
-        raise FlmUsageError(f'--start {args.start!r} must be >= 0 s')
-    if not 0.0 <= args.delay <= 3600.0:
-        raise FlmUsageError(f'--delay {args.delay!r} must be in [0, 3600] s')
+    # The replay node's own ranges: the command line refuses what the node would.
+    for option, name, unit in (('--rate', 'rate', ''), ('--start', 'start', ' s'),
+                               ('--delay', 'delay', ' s')):
+        low, high = parameter_range(name)
+        value = getattr(args, name)
+        if not low <= value <= high:
+            raise FlmUsageError(f'{option} {value!r} must be in [{low:g}, {high:g}]{unit}')
+    check_domain_id()
     # Read and check the bag before touching ROS: a bad bag is a one-line error, nothing started.
     plan = plan_replay(args.bag, args.topics, args.start)
     schedule(plan.offsets, args.rate)

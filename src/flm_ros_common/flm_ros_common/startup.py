@@ -1,0 +1,97 @@
+"""Start-up checks every flm executable shares: the ROS environment and ``rclpy.init``.
+
+A wrong ``ROS_DOMAIN_ID`` or a ``--params-file`` that does not exist surfaces in rcl as an
+``RCLError`` with a C stack in it (or, for some domain ids, only when the first node is built).
+:func:`init_ros` checks what it can before ``rclpy.init`` and turns what rcl refuses into one
+:class:`~flm_core.errors.FlmUsageError` line, which every ``main`` prints with exit code 2.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+
+import rclpy
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+from flm_core.errors import FlmUsageError
+
+__all__ = ['MAX_DOMAIN_ID', 'check_domain_id', 'check_params_files', 'init_ros']
+
+#: Largest ROS_DOMAIN_ID the DDS port mapping allows (Fast DDS: 232 with the default ports).
+MAX_DOMAIN_ID = 232
+
+
+def check_domain_id(environ: Mapping[str, str] | None = None) -> int | None:
+    """The ROS_DOMAIN_ID of ``environ`` (default ``os.environ``); ``None`` if unset or empty.
+
+    Raises
+    ------
+    FlmUsageError
+        If it is not an integer in ``[0, MAX_DOMAIN_ID]``.
+    """
+    text = (os.environ if environ is None else environ).get('ROS_DOMAIN_ID', '')
+    if not text.strip():
+        return None
+    stripped = text.strip()
+    if not stripped.isdigit() or int(stripped) > MAX_DOMAIN_ID:
+        raise FlmUsageError(f'ROS_DOMAIN_ID={text!r} must be an integer in [0, {MAX_DOMAIN_ID}] '
+                            '(or unset for 0)')
+    return int(stripped)
+
+
+def check_params_files(args: Sequence[str] | None) -> None:
+    """Refuse a ``--params-file PATH`` of ``args`` that is not a readable file.
+
+    Raises
+    ------
+    FlmUsageError
+        Naming the missing or unreadable file.
+    """
+    words = list(args or [])
+    for index, word in enumerate(words):
+        if word == '--params-file':
+            if index + 1 >= len(words):
+                raise FlmUsageError('--params-file needs a PATH')
+            path = words[index + 1]
+            if not os.path.isfile(path):
+                raise FlmUsageError(f'--params-file {path!r}: no such file')
+            if not os.access(path, os.R_OK):
+                raise FlmUsageError(f'--params-file {path!r}: not readable')
+
+
+def init_ros(args: Sequence[str] | None = None, **kwargs) -> None:
+    """``rclpy.init(args=args, **kwargs)`` after :func:`check_domain_id` and
+    :func:`check_params_files`; whatever rcl still refuses becomes one line.
+
+    Raises
+    ------
+    FlmUsageError
+        For a bad ROS_DOMAIN_ID, a missing params file, or ROS arguments rcl cannot parse.
+    """
+    check_domain_id()
+    ros_args = list(args) if args is not None else None
+    if ros_args is None:
+        import sys
+
+        ros_args = sys.argv
+    check_params_files(_ros_part(ros_args))
+    try:
+        rclpy.init(args=args, **kwargs)
+    except _rclpy.RCLError as error:
+        rclpy.try_shutdown()
+        first = str(error).strip().splitlines()[0] if str(error).strip() else 'rclpy.init failed'
+        raise FlmUsageError(f'cannot start ROS: {first.split(", at ")[0]}') from None
+
+
+def _ros_part(args: Sequence[str]) -> list[str]:
+    """The words between ``--ros-args`` and the next ``--`` (where rcl looks for its flags)."""
+    out, inside = [], False
+    for word in args:
+        if word == '--ros-args':
+            inside = True
+        elif word == '--' and inside:
+            inside = False
+        elif inside:
+            out.append(word)
+    return out
