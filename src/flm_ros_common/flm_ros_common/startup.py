@@ -9,6 +9,7 @@ A wrong ``ROS_DOMAIN_ID`` or a ``--params-file`` that does not exist surfaces in
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Mapping, Sequence
 
 import rclpy
@@ -72,8 +73,6 @@ def init_ros(args: Sequence[str] | None = None, **kwargs) -> None:
     check_domain_id()
     ros_args = list(args) if args is not None else None
     if ros_args is None:
-        import sys
-
         ros_args = sys.argv
     check_params_files(_ros_part(ros_args))
     try:

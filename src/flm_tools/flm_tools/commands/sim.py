@@ -73,9 +73,56 @@ def settings_from_args(args) -> dict:
     return settings
 
 
+#: Peak memory of ``simulate`` per sample (bytes): its result arrays plus the fast loop's Python
+#: floats, measured with ``/usr/bin/time -f %M flm sim`` at 50 and 200 s (1 kHz) and 20 and 80 s
+#: (10 kHz): 808 to 827 B per sample, with margin. The observer loop needs less (about 150 B).
+BYTES_PER_SAMPLE = 900
+#: What the process needs besides (numpy, scipy, the model): about 65 MB measured, with margin.
+BASE_BYTES = 128 * 2**20
+
+
+def available_memory() -> int | None:
+    """Bytes the kernel says a new allocation can get (``MemAvailable``), None if unknown."""
+    try:
+        with open('/proc/meminfo', encoding='ascii') as meminfo:
+            for line in meminfo:
+                if line.startswith('MemAvailable:'):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def check_memory(settings, available: int | None = None) -> int:
+    """Bytes one run of ``settings`` needs; refuse up front a run that cannot fit in memory.
+
+    ``simulate`` keeps every sample (the metrics need the whole record), so the memory grows with
+    ``duration * rate``: ``flm sim --duration 100000`` would need some 90 GB and die in numpy.
+
+    Raises
+    ------
+    FlmParameterError
+        If the run needs more than ``available`` bytes (default: MemAvailable), naming the
+        memory needed and the longest duration that fits at this rate.
+    """
+    values = all_specs(settings.get('preset', 'paper')).resolve(dict(settings))
+    rate, duration = values['rate'], values['duration']
+    steps = int(round(duration * rate))
+    needed = BASE_BYTES + steps * BYTES_PER_SAMPLE
+    available = available_memory() if available is None else available
+    if available is not None and needed > available:
+        longest = max(0.0, (available - BASE_BYTES) / BYTES_PER_SAMPLE / rate)
+        raise FlmParameterError(
+            f'--duration {duration:g} s at {rate:g} Hz is {steps} samples and needs about '
+            f'{needed / 1e9:.1f} GB of memory, {available / 1e9:.1f} GB are available: at most '
+            f'{longest:.0f} s at this rate')
+    return needed
+
+
 def run(args) -> int:
     """Run ``flm sim``."""
     settings = settings_from_args(args)
+    check_memory(settings)
     result = simulate(args.controller, settings)
     if args.json:
         print(json.dumps({'controller': args.controller,
