@@ -57,5 +57,5 @@ def test_the_limit_follows_the_available_memory(available, allowed):
     if allowed:
         assert check_memory(settings, available) == 128 * 2**20 + 100_000 * BYTES_PER_SAMPLE
     else:
-        with pytest.raises(ValueError, match=r'at most 81 s at this rate'):
+        with pytest.raises(ValueError, match=r'at most 84 s at this rate'):
             check_memory(settings, available)
