@@ -66,9 +66,15 @@ def test_records_published_messages_and_the_latched_configuration(ros_context, t
         reference.publish(msg)
         if msg.position[0] == 100.0:
             states.publish(duplicate)
-    expected = 2 * len(published) + 1 + 2  # + the duplicate + two configurations
-    ros.spin_until(lambda: recorder.stats.messages >= expected, 30,
-                   lambda: f'{recorder.stats.messages} of {expected} recorded')
+    # Counted per topic: the recorder also records /rosout, /diagnostics and /parameter_events
+    # (its own log lines and reports among them, as many as discovery timing gives), so a total
+    # could be reached before the last state arrived; that closed the bag early now and then.
+    expected = {'/flm/joint_states': len(published) + 1,  # + the duplicate
+                '/flm/reference': len(published),
+                '/flm/node_parameters': 2}  # the source's configuration and the recorder's own
+    ros.spin_until(lambda: all(recorder.topics_recorded(t) >= n for t, n in expected.items()), 30,
+                   lambda: f'recorded {({t: recorder.topics_recorded(t) for t in expected})} of '
+                           f'{expected}')
     status = recorder.diagnostic_status()
     recorder.close()
 
