@@ -11,7 +11,7 @@ import rosutil
 pytest.importorskip('rclpy')
 
 from sensor_msgs.msg import JointState  # noqa: E402
-from std_srvs.srv import SetBool  # noqa: E402
+from std_srvs.srv import SetBool, Trigger  # noqa: E402
 
 from flm_core.laws import make_controller  # noqa: E402
 from flm_core.plant import FlexibleLinkPlant, PlantSettings  # noqa: E402
@@ -78,8 +78,24 @@ def test_composed_loop_is_the_two_process_loop_bit_for_bit(ros_context, processe
     composed = processes.start('composed_loop', '--controller', 'csmc', *rosutil.ros_param_args(
         {'stop_time': duration, 'disturbance.enabled': True, 'start_paused': True}))
     # Both nodes of one process find each other at once: hold the loop until the probe is matched.
+    # Matched on the probe's side (its reader knows the plant's writer) is not enough: a volatile
+    # writer sends only to the readers *it* has matched, which under load can come later, and the
+    # first samples were lost (the test reran once in CI). Proof of the writer's side: a sample
+    # that arrives. While paused, flm/reset publishes sample 0 again (the controller's answer to
+    # the repeat is ignored while paused, and it answers a re-sent sample as it does any resend).
     ros_context.spin_until(lambda: probe.subscription.get_publisher_count() > 0, timeout=60)
-    resume = ros_context.node('resume').create_client(SetBool, 'flm/pause')
+    control = ros_context.node('resume')
+    reset = control.create_client(Trigger, 'flm/reset')
+    assert reset.wait_for_service(timeout_sec=30)
+
+    for _ in range(120):
+        done = reset.call_async(Trigger.Request())
+        ros_context.spin_until(done.done, timeout=30)
+        ros_context.spin_for(0.5)
+        if 0 in probe.by_stamp:
+            break
+    assert 0 in probe.by_stamp, "the plant's samples never reached the probe"
+    resume = control.create_client(SetBool, 'flm/pause')
     assert resume.wait_for_service(timeout_sec=30)
     future = resume.call_async(SetBool.Request(data=False))
     ros_context.spin_until(future.done, timeout=30)
