@@ -25,10 +25,10 @@ from flm_ros_common.interface import CONTROLLER_STATE_NAMES, TOPICS, nanoseconds
 
 PERIOD_NS = 1_000_000  # the plant's default rate, 1 kHz
 
-#: The nodes' names on the graph and the suffix of their /diagnostics status names.
-PLANT_STATUS = 'plant_node: plant'
-ISMC_STATUS = 'ismc_node: controller'
-CSMC_STATUS = 'csmc_node: controller'
+#: /diagnostics status names: the node's full name and the report's kind.
+PLANT_STATUS = '/plant_node: plant'
+ISMC_STATUS = '/ismc_node: controller'
+CSMC_STATUS = '/csmc_node: controller'
 
 
 class StampLog:

@@ -29,7 +29,11 @@ from flm_tools.bag import read_bag, stamp_from_cdr
 
 pytestmark = pytest.mark.slow
 
-COMMAND_TIMEOUT = 0.3  # s of wall time
+# s of wall time. A controller that stalls this long before the kill trips the watchdog by design
+# (a stalled controller is a failed one), and the test would see two trips: 0.3 s is within reach
+# of a scheduling stall on two cores shared by several test runs, 2 s leaves a wide margin; the
+# coasting the test judges starts at the trip whatever its length.
+COMMAND_TIMEOUT = 2.0
 # 200 Hz: while the plant coasts it publishes at real-time pace, and the probe must keep every sample
 # even on a loaded machine.
 RATE = 200.0
@@ -55,6 +59,8 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     ros_context.spin_for(2.0)
     probe.set_paused(False)
     probe.wait_sim_time(0.4, timeout=60)
+    before_kill = probe.fresh_status(PLANT_STATUS, timeout=10)
+    assert before_kill['watchdog_trips'] == 0, f'the watchdog tripped before the kill: {before_kill}'
     first.send_signal(signal.SIGKILL)
     first.wait(timeout=10)
 
@@ -95,10 +101,14 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
                                   'something other than the voltage it reports as applied')
 
     # The command record shows the gap: nothing between the last answer of the first controller
-    # and the first answer of the second.
+    # and the first answer of the second. The new controller's first answers may be to samples
+    # the plant coasted past while it computed them (the plant then re-sends the sample it is at,
+    # and the controller answers the newest state only): further gaps, but only before the plant
+    # accepts its first answer. (This test expected exactly one gap, which held only when the
+    # first answer beat the watchdog's next 10 ms tick: it reran once in CI.)
     command_stamps, commands = probe['voltage_command'].series('effort', hi=end)
     gaps = np.flatnonzero(np.diff(command_stamps) > PERIOD_NS)
-    assert len(gaps) == 1, f'expected one gap in the commands, found {len(gaps)}'
+    assert len(gaps) >= 1, 'expected a gap in the commands'
     last_first = command_stamps[gaps[0]]      # last sample the first controller answered
     first_second = command_stamps[gaps[0] + 1]  # first sample the second controller saw
     assert last_first == killed_at
@@ -111,19 +121,22 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     # controller for the sample it is at; from then on that controller's commands.
     resume = next(s for s in applied_stamps.tolist()
                   if s >= first_second and s in command_at and applied_at[s] == command_at[s])
+    rejoin_gaps = command_stamps[gaps[1:] + 1]
+    assert np.all(rejoin_gaps <= resume), (f'commands missing after the new controller took over '
+                                           f'at {resume}: gaps before {rejoin_gaps.tolist()}')
     coasting = (applied_stamps > last_first) & (applied_stamps < resume)
     assert np.count_nonzero(coasting) >= 0.25 * RATE, 'the record must show the coasting gap'
     np.testing.assert_array_equal(applied[coasting], 0.0)
     tail = applied_stamps >= resume
     np.testing.assert_array_equal(applied[tail], [command_at[s] for s in applied_stamps[tail]])
 
-    # Both controllers computed exactly what a fresh law computes from the states they saw.
-    np.testing.assert_array_equal(commands[command_stamps <= last_first],
-                                  replay_law('ismc', stamps[stamps <= last_first],
-                                             states[stamps <= last_first]))
-    seen = (stamps >= first_second) & (stamps < end)
-    np.testing.assert_array_equal(commands[command_stamps >= first_second],
-                                  replay_law('ismc', stamps[seen], states[seen]))
+    # Both controllers computed exactly what a fresh law computes from the states they saw (each
+    # answers every state it takes, so the states it saw are those of its answers' stamps).
+    state_at = dict(zip(stamps.tolist(), states))
+    for answered in (command_stamps <= last_first, command_stamps >= first_second):
+        seen = command_stamps[answered]
+        np.testing.assert_array_equal(
+            commands[answered], replay_law('ismc', seen, np.array([state_at[k] for k in seen.tolist()])))
 
     # And it tracks again: the longer the plant coasted the farther it drifted, but within 3.5 s of
     # sim time the error is back to the size of a normal run (offline: also after 20 s of coasting).

@@ -35,6 +35,7 @@ from flm_ros_common.interface import (
     TOPICS,
     named_values_message,
     nanoseconds_from_stamp,
+    rig_hardware_id,
     state_from_message,
     voltage_message,
 )
@@ -169,7 +170,8 @@ class SmcNode(Node):
         now = time.monotonic()
         rate = (self.samples - self._samples_at_diagnostics) / max(now - self._diagnostics_wall, 1e-9)
         self._diagnostics_wall, self._samples_at_diagnostics = now, self.samples
-        status = DiagnosticStatus(name=f'{self.get_name()}: controller', hardware_id='flm_sim')
+        status = DiagnosticStatus(name=f'{self.get_fully_qualified_name()}: controller',
+                                  hardware_id=rig_hardware_id(self.get_namespace()))
         status.level = DiagnosticStatus.WARN if self.bad_states else DiagnosticStatus.OK
         status.message = f'{self.bad_states} states without a command' if self.bad_states else 'running'
         counters = {'loop_rate': rate, 'samples': self.samples, 'resets': self.resets,

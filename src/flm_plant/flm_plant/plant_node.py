@@ -42,6 +42,7 @@ from flm_ros_common.interface import (
     DATA_QOS_DEPTH,
     TOPICS,
     nanoseconds_from_stamp,
+    rig_hardware_id,
     stamp_from_nanoseconds,
     state_message,
     voltage_from_message,
@@ -70,6 +71,9 @@ NODE_SPECS = SpecTable([
     ParameterSpec('start_paused', False, 'start paused (resume with the flm/pause service)'),
     ParameterSpec('diagnostics_period', 1.0, 'period of /diagnostics (wall s)', 0.05, 60.0),
 ])
+
+#: Samples whose publications and answers are counted (the two-controller check).
+_ANSWERS_KEPT = 4096
 
 #: How late (s) a 10 ms watchdog tick may be before the delay counts as the plant's own deafness.
 _WATCHDOG_SLACK = 0.05
@@ -127,6 +131,12 @@ class PlantNode(Node):
                                                     'interlock_trips'), 0)
         self.watchdog_trips = 0
         self.watchdog_samples = 0
+        # One plant, one controller: a controller answers each publication of a sample at most
+        # once, so more answers to a sample than its publications means a second answerer.
+        self._publications = {}  # stamp_ns -> [publications, answers], recent samples only
+        self.controller_conflicts = 0
+        self.conflict_latched = False
+        self.command_publishers: list[str] = []
         self.watchdog_active = False
         self._watchdog_stamp = 0  # sample the last trip happened at: older answers prove nothing
         # Lockstep waits for its first controller; the watchdog arms at the first valid command,
@@ -211,6 +221,10 @@ class PlantNode(Node):
         # a lockstep run depend on how often the plant had to wait.
         if self._reading is None or self._reading[0] != self._plant.k:
             self._reading = (self._plant.k, self._plant.measure())
+        counts = self._publications.setdefault(self.stamp_ns, [0, 0])
+        counts[0] += 1
+        if len(self._publications) > _ANSWERS_KEPT:
+            del self._publications[next(iter(self._publications))]
         reading = self._reading[1]
         self._state_pub.publish(state_message(stamp, self._plant.state))
         measured = JointState()
@@ -224,6 +238,8 @@ class PlantNode(Node):
         self._last_publish_wall = time.monotonic()
 
     def _advance(self, command: float) -> None:
+        if self.conflict_latched:
+            command = 0.0
         stamp = stamp_from_nanoseconds(self.stamp_ns)
         applied = self._plant.step(command)
         self._steps_since_diagnostics += 1
@@ -232,6 +248,11 @@ class PlantNode(Node):
     # -- commands ------------------------------------------------------------------------------
     def _on_command(self, msg: JointState) -> None:
         stamp_ns = nanoseconds_from_stamp(msg.header.stamp)
+        counts = self._publications.get(stamp_ns)
+        if counts is not None:
+            counts[1] += 1
+            if counts[1] > counts[0] and not self.conflict_latched:
+                self._on_second_answer(stamp_ns)
         voltage = voltage_from_message(msg)
         valid = math.isfinite(voltage)
         if not valid:
@@ -281,6 +302,23 @@ class PlantNode(Node):
             self._feed_watchdog()
             if self.watchdog_active:
                 self._leave_watchdog()
+
+    def _on_second_answer(self, stamp_ns: int) -> None:
+        """A sample was answered more often than it was published: if the graph holds more than
+        one command publisher, two controllers drive this plant. Latch 0 V until flm/reset.
+        """
+        infos = self.get_publishers_info_by_topic(self._command_sub.topic_name)
+        names = sorted({f"{info.node_namespace.rstrip('/')}/{info.node_name}" for info in infos})
+        if len(infos) < 2:
+            return  # one publisher sending twice (a test's hostile publisher): not a second rig
+        self.conflict_latched = True
+        self.controller_conflicts += 1
+        self.command_publishers = names
+        self.get_logger().error(
+            f'{len(infos)} publishers answer on {self._command_sub.topic_name} '
+            f"({', '.join(names)}; sample {stamp_ns * 1e-9:.6f} s answered twice): applying 0 V "
+            'until flm/reset; run one controller per plant')
+        self._publish_diagnostics()
 
     def _feed_watchdog(self) -> None:
         self._last_valid_wall = time.monotonic()
@@ -352,6 +390,8 @@ class PlantNode(Node):
             self._counted_before_reset[name] += value
         self._plant.reset()
         self._reading = None
+        self._publications.clear()
+        self.conflict_latched = False
         self.watchdog_active = False
         self._watchdog_stamp = 0
         self._last_valid_wall = time.monotonic()
@@ -407,6 +447,8 @@ class PlantNode(Node):
             'missing_commands': self.missing_commands,
             'stale_commands': self.stale_commands,
             'rejected_parameters': self._guard.rejected,
+            'controller_conflicts': self.controller_conflicts,
+            'conflict_latched': self.conflict_latched,
         }
 
     def _publish_diagnostics(self) -> None:
@@ -417,9 +459,14 @@ class PlantNode(Node):
         counters['loop_rate'] = self._steps_since_diagnostics / elapsed
         self._steps_since_diagnostics = 0
         status = DiagnosticStatus()
-        status.name = f'{self.get_name()}: plant'
-        status.hardware_id = 'flm_sim'
+        # The node's full name and a hardware_id per namespace: /diagnostics is global, and two
+        # rigs on one graph (-r __ns:=/rig2) must be told apart by their reports.
+        status.name = f'{self.get_fully_qualified_name()}: plant'
+        status.hardware_id = rig_hardware_id(self.get_namespace())
         problems = []
+        if counters['conflict_latched']:
+            problems.append(f"{len(self.command_publishers)} controllers on one plant "
+                            f"({', '.join(self.command_publishers)}): 0 V latched until reset")
         if counters['interlock_latched']:
             problems.append('deflection interlock latched (0 V until reset)')
         if counters['watchdog_active']:
@@ -432,8 +479,13 @@ class PlantNode(Node):
                 problems.append(f'{counters[key] - before.get(key, 0)} {text}')
         self._reported = counters
         status.level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
+        if counters['conflict_latched']:
+            status.level = DiagnosticStatus.ERROR
         status.message = '; '.join(problems) or ('paused' if self.paused else 'running')
         status.values = [KeyValue(key=k, value=str(v)) for k, v in counters.items()]
+        if self.command_publishers:
+            status.values.append(KeyValue(key='command_publishers',
+                                          value=','.join(self.command_publishers)))
         array = DiagnosticArray()
         array.header.stamp = stamp_from_nanoseconds(self.stamp_ns)
         array.status = [status]

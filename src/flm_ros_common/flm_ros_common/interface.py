@@ -54,6 +54,7 @@ __all__ = [
     'voltage_from_message',
     'named_values_message',
     'named_values_from_message',
+    'rig_hardware_id',
 ]
 
 NAMESPACE = 'flm'
@@ -156,3 +157,11 @@ def named_values_message(stamp: Time, names, values) -> JointState:
 def named_values_from_message(msg: JointState) -> dict[str, float]:
     """``{name: value}`` of a named-values JointState."""
     return dict(zip(msg.name, msg.position))
+
+
+def rig_hardware_id(namespace: str) -> str:
+    """``hardware_id`` of a rig's /diagnostics reports: ``flm_sim``, or ``flm_sim/rig2`` for the
+    rig in namespace ``/rig2`` (two rigs on one graph share the global /diagnostics topic).
+    """
+    namespace = namespace.rstrip('/')
+    return f'flm_sim{namespace}' if namespace else 'flm_sim'

@@ -62,7 +62,7 @@ __all__ = [
 
 #: Plant counters reported by ``flm analyze`` (the plant's ``/diagnostics`` keys).
 PLANT_COUNTERS = ('watchdog_trips', 'late_commands', 'missing_commands', 'rejected_commands',
-                  'saturated_samples', 'interlock_trips')
+                  'saturated_samples', 'interlock_trips', 'controller_conflicts')
 #: The recorder's drop counters (``/diagnostics`` and its ``flm_recorder_summary`` metadata).
 RECORDER_COUNTERS = ('lost_events', 'stamp_gaps')
 
@@ -495,10 +495,13 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
         disturbance=disturbance, controller_node=controller_node,
         parameters={node: dict(values) for node, values in start_snapshot.items()},
         parameter_changes=[c for c in changes if c.log_time >= start],
-        counters=_counters(diagnostics, reader.metadata, start, bad_states),
+        counters=_counters(diagnostics, reader.metadata, start, bad_states, plant_node),
         duplicate_samples=run.duplicates + samples.duplicates,
         incomplete_samples=samples.incomplete, missing_samples=missing,
         runs_in_bag=run.runs, complete=reader.complete, warning=reader.warning, t0=t0)
+    trouble = rig_integrity(latest, record.counters)
+    if trouble:
+        record.warning = '; '.join(filter(None, (record.warning, trouble)))
     return record
 
 
@@ -666,7 +669,41 @@ def _number(text: str):
         return text
 
 
-def _counters(diagnostics: list[BagMessage], metadata, start: int, bad_states: int) -> dict:
+def own_plant_status(name: str, plant_node: str = '') -> bool:
+    """Whether /diagnostics status ``name`` is the report of this bag's plant ``plant_node``.
+
+    /diagnostics is one global topic: with two rigs on a graph (``-r __ns:=/rig2``) each bag
+    holds both plants' reports. They carry the node's full name (``/rig2/plant_node: plant``);
+    the bag's own plant is known from its namespaced ``flm/node_parameters`` snapshot. Without
+    a snapshot (or in a bag of before full names) any plant's report is taken.
+    """
+    node = name.split(':')[0].strip()
+    if not (name.endswith(': plant') or 'plant' in node):
+        return False
+    if not plant_node or not node.startswith('/'):
+        return True
+    return node == plant_node
+
+
+def rig_integrity(parameters: Mapping[str, dict], counters: Mapping[str, object]) -> str:
+    """What in a bag says its rig was not one plant driven by one controller ('' if nothing).
+
+    Two controllers show as two controller configurations on the rig's ``flm/node_parameters``,
+    or as the plant's ``controller_conflicts`` count (it latched 0 V).
+    """
+    controllers = sorted(node for node, values in parameters.items()
+                         if all(name in values for name in _CONTROLLER_MARKERS))
+    conflicts = counters.get('controller_conflicts', 0)
+    publishers = str(counters.get('command_publishers', '') or '')
+    if len(controllers) < 2 and not (isinstance(conflicts, int) and conflicts > 0):
+        return ''
+    names = sorted(set(controllers) | {n for n in publishers.split(',') if n})
+    return (f"{max(len(names), 2)} controllers drove one plant ({', '.join(names)}); "
+            f'controller_conflicts={conflicts}: the samples are not one controller\'s run')
+
+
+def _counters(diagnostics: list[BagMessage], metadata, start: int, bad_states: int,
+              plant_node: str = '') -> dict:
     counters: dict[str, object] = {}
     plant_values: dict[str, str] = {}
     recorder_values: dict[str, str] = {}
@@ -678,7 +715,7 @@ def _counters(diagnostics: list[BagMessage], metadata, start: int, bad_states: i
         for status in array.status:
             name = str(status.name)
             values = {str(kv.key): str(kv.value) for kv in status.values}
-            if name.endswith(': plant') or 'plant' in name.split(':')[0]:
+            if own_plant_status(name, plant_node):
                 if message.log_time >= start or not plant_values:
                     plant_values = values
             elif name.startswith('recorder'):
