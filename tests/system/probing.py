@@ -39,5 +39,5 @@ def status_entry(status, values: dict | None = None) -> dict:
     """``{'level': int, 'message': str, **values}`` of one DiagnosticStatus (*values* if parsed already)."""
     level = status.level
     level = int.from_bytes(level, 'little') if isinstance(level, bytes) else int(level)
-    return {'level': level, 'message': status.message,
+    return {'level': level, 'message': status.message, 'hardware_id': status.hardware_id,
             **(status_values(status) if values is None else values)}

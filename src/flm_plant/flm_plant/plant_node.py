@@ -320,6 +320,21 @@ class PlantNode(Node):
             'until flm/reset; run one controller per plant')
         self._publish_diagnostics()
 
+    def _other_clock_publishers(self) -> list[str]:
+        """Full names of the nodes other than this one that publish on our /clock topic.
+
+        A node that died without leaving the graph stays listed until the middleware's lease
+        runs out (Fast DDS: 20 s after a SIGKILL).
+        """
+        me = self.get_fully_qualified_name()
+        names = {f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                 for info in self.get_publishers_info_by_topic(self._clock_pub.topic_name)}
+        others = sorted(names - {me})
+        if others and others != getattr(self, '_clocks_reported', None):
+            self.get_logger().error(f"another /clock publisher on this graph: {', '.join(others)}")
+        self._clocks_reported = others
+        return others
+
     def _feed_watchdog(self) -> None:
         self._last_valid_wall = time.monotonic()
         self._armed = True
@@ -464,6 +479,10 @@ class PlantNode(Node):
         status.name = f'{self.get_fully_qualified_name()}: plant'
         status.hardware_id = rig_hardware_id(self.get_namespace())
         problems = []
+        clocks = self._other_clock_publishers()
+        if clocks:
+            problems.append(f"another /clock publisher on this graph ({', '.join(clocks)}): "
+                            'two rigs share one sim time; remap /clock per rig')
         if counters['conflict_latched']:
             problems.append(f"{len(self.command_publishers)} controllers on one plant "
                             f"({', '.join(self.command_publishers)}): 0 V latched until reset")
@@ -479,10 +498,11 @@ class PlantNode(Node):
                 problems.append(f'{counters[key] - before.get(key, 0)} {text}')
         self._reported = counters
         status.level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
-        if counters['conflict_latched']:
+        if counters['conflict_latched'] or clocks:
             status.level = DiagnosticStatus.ERROR
         status.message = '; '.join(problems) or ('paused' if self.paused else 'running')
         status.values = [KeyValue(key=k, value=str(v)) for k, v in counters.items()]
+        status.values.append(KeyValue(key='clock_publishers', value=str(1 + len(clocks))))
         if self.command_publishers:
             status.values.append(KeyValue(key='command_publishers',
                                           value=','.join(self.command_publishers)))

@@ -1,0 +1,147 @@
+"""Fault: one rig with two owners, and two rigs on one graph.
+
+* Two controllers on one plant (ismc_node, then csmc_node on the same graph): the plant sees a
+  sample answered more often than it published it, with two publishers on its command topic; it
+  latches 0 V, reports ERROR on /diagnostics naming both nodes, counts it, and ``flm analyze`` of
+  the recorded bag warns and prints the count.
+* Two rigs on one graph, each in its namespace with /clock remapped into it (the README's recipe):
+  both run in lockstep at once; each bag's samples equal the offline run, and each bag's counters
+  are its own rig's (rig 2 trips its deflection interlock, rig 1 does not).
+* Two rigs in namespaces that share the global /clock: each plant reports the other /clock
+  publisher by its full name (ERROR on /diagnostics).
+"""
+
+from __future__ import annotations
+
+import signal
+
+import numpy as np
+import pytest
+import rosutil
+from faultkit import PERIOD_NS, Probe, offline_loop, replay_states, ros_args
+
+from flm_tools.bag import joint_state_from_cdr, read_bag
+
+pytestmark = pytest.mark.slow
+
+
+def _rig_args(namespace: str, clock: bool = True, **params) -> list[str]:
+    args = ros_args(**params) if params else ['--ros-args']
+    args += ['-r', f'__ns:={namespace}']
+    if clock:
+        args += ['-r', f'/clock:={namespace}/clock']
+    return args
+
+
+def _states(bag, topic='/flm/joint_states') -> tuple[np.ndarray, np.ndarray]:
+    by_stamp = {}
+    for message in read_bag(bag).messages:
+        if message.topic == topic:
+            stamp, _, position, velocity, _ = joint_state_from_cdr(message.data)
+            by_stamp[stamp] = list(position[:2]) + list(velocity[:2])
+    stamps = np.array(sorted(by_stamp), dtype=np.int64)
+    return stamps, np.array([by_stamp[k] for k in stamps.tolist()]).reshape(-1, 4)
+
+
+def test_two_controllers_on_one_plant_latch_zero_volts_and_are_reported(ros_context, processes,
+                                                                        tmp_path):
+    probe = Probe(ros_context, topics=('joint_states', 'applied_voltage'))
+    bag = tmp_path / 'two.mcap'
+    recorder = processes.start('recorder', *ros_args(bag=str(bag)))
+    processes.start('plant_node', *ros_args(stop_time=60.0, diagnostics_period=0.2,
+                                            command_timeout=30.0))
+    processes.start('ismc_node')
+    probe.wait_sim_time(0.2, timeout=120)
+    status = probe.status.get('/plant_node: plant', {})
+    assert not status.get('conflict_latched', False)
+    processes.start('csmc_node')
+    status = probe.wait_status('/plant_node: plant', lambda s: s['conflict_latched'], timeout=120)
+    assert status['level'] == 2, status
+    assert '2 controllers on one plant (/csmc_node, /ismc_node)' in status['message'], status
+    assert status['controller_conflicts'] == 1
+    assert status['command_publishers'] == '/csmc_node,/ismc_node'
+    # The report goes out the moment it latches: its sim_time is the first sample stepped at 0 V.
+    latched_at = round(status['sim_time'] * 1e9)
+    probe.wait(lambda: probe['applied_voltage'].newest >= latched_at + 200 * PERIOD_NS, timeout=120)
+    # From the latch on every sample is stepped at 0 V, whatever the two send; the plant
+    # integrated exactly what it reports as applied.
+    stamps, applied = probe['applied_voltage'].series('effort', lo=latched_at)
+    np.testing.assert_array_equal(applied, 0.0)
+    assert len(stamps) >= 200
+    assert probe.fresh_status('/plant_node: plant', timeout=10)['controller_conflicts'] == 1
+    recorder.send_signal(signal.SIGINT)
+    assert recorder.wait(timeout=30) == 0, recorder.describe()
+
+    result = rosutil.run_script('flm', 'analyze', bag, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert 'controller_conflicts=1' in result.stdout, result.stdout
+    assert ('flm analyze: warning: 2 controllers drove one plant (/csmc_node, /ismc_node)'
+            in result.stderr), result.stderr
+
+
+def test_two_namespaced_rigs_run_at_once_each_bag_its_own(ros_context, processes, tmp_path):
+    duration = 0.5
+    samples = round(duration * 1e3)
+    limit = 0.01  # rad: rig 2's link passes it about 80 ms into the run, rig 1 keeps 1.5 rad
+    probe = Probe(ros_context, topics=())
+    bags = {rig: tmp_path / f'{rig.strip("/")}.mcap' for rig in ('/rig1', '/rig2')}
+    recorders = {}
+    for rig, bag in bags.items():
+        recorders[rig] = processes.start('recorder', *_rig_args(rig, bag=str(bag)), name=f'recorder{rig[-1]}')
+    extra = {'/rig1': {}, '/rig2': {'deflection_limit': limit}}
+    for rig in bags:
+        processes.start('plant_node', *_rig_args(rig, stop_time=duration, diagnostics_period=0.2,
+                                                 **extra[rig]), name=f'plant{rig[-1]}')
+    # Lockstep waits for the controller, re-sending sample 0: once each recorder reports having
+    # it, that recorder is matched to its plant and misses nothing.
+    for rig in bags:
+        key = f'messages {rig}/flm/joint_states'
+        probe.wait(lambda key=key: any(h[4].get(key, 0) > 0 for h in probe.status_history),
+                   timeout=120, message=f'no recorder reports {key}')
+    for rig in bags:
+        processes.start('ismc_node', *_rig_args(rig), name=f'ismc{rig[-1]}')
+    for rig in bags:
+        probe.wait_status(f'{rig}/plant_node: plant', lambda s: s['sim_time'] >= duration, timeout=240)
+    for rig in bags:
+        status = probe.fresh_status(f'{rig}/plant_node: plant', timeout=10)
+        assert status['clock_publishers'] == 1, status  # its own, in its namespace
+        assert status['controller_conflicts'] == 0
+    assert probe.status['/rig1/plant_node: plant']['interlock_trips'] == 0
+    assert probe.status['/rig2/plant_node: plant']['interlock_trips'] == 1
+    assert probe.status['/rig2/ismc_node: controller']['resets'] == 0
+    for recorder in recorders.values():
+        recorder.send_signal(signal.SIGINT)
+        assert recorder.wait(timeout=30) == 0, recorder.describe()
+
+    offline = offline_loop('ismc', samples)
+    stamps, states = _states(bags['/rig1'], '/rig1/flm/joint_states')
+    np.testing.assert_array_equal(stamps[:samples], offline['stamps'])
+    np.testing.assert_array_equal(states[:samples], offline['states'])
+    # Rig 2: the plant core with rig 2's interlock, driven by what its plant applied.
+    stamps2, states2 = _states(bags['/rig2'], '/rig2/flm/joint_states')
+    applied = [joint_state_from_cdr(m.data) for m in read_bag(bags['/rig2']).messages
+               if m.topic == '/rig2/flm/applied_voltage']
+    volts = np.array([a[4][0] for a in sorted(applied)][:samples])
+    np.testing.assert_array_equal(stamps2[:samples], offline['stamps'])
+    np.testing.assert_array_equal(states2[:samples + 1], replay_states(volts, deflection_limit=limit))
+    assert np.any(volts == 0.0) and not np.array_equal(states2[:samples], offline['states'])
+
+    for rig, trips in (('/rig1', 'interlock_trips=0'), ('/rig2', 'interlock_trips=1')):
+        result = rosutil.run_script('flm', 'analyze', bags[rig], timeout=120)
+        assert result.returncode == 0, result.stderr
+        assert trips in result.stdout, (rig, result.stdout)
+        assert 'controller_conflicts=0' in result.stdout
+        assert 'warning' not in result.stderr, result.stderr
+
+
+def test_a_second_clock_publisher_on_the_graph_is_reported_by_name(ros_context, processes):
+    probe = Probe(ros_context, topics=())
+    for rig in ('/rig1', '/rig2'):
+        processes.start('plant_node', *_rig_args(rig, clock=False, diagnostics_period=0.2),
+                        name=f'plant{rig[-1]}')
+    for rig, other in (('/rig1', '/rig2'), ('/rig2', '/rig1')):
+        status = probe.wait_status(f'{rig}/plant_node: plant', lambda s: s['clock_publishers'] == 2,
+                                   timeout=120)
+        assert status['level'] == 2, status
+        assert f'another /clock publisher on this graph ({other}/plant_node)' in status['message']
+        assert status['hardware_id'] == f'flm_sim{rig}'
