@@ -80,20 +80,24 @@ def test_two_controllers_on_one_plant_latch_zero_volts_and_are_reported(ros_cont
 
 
 def test_two_namespaced_rigs_run_at_once_each_bag_its_own(ros_context, processes, tmp_path):
-    duration = 0.5
+    duration = 2.0
     samples = round(duration * 1e3)
     limit = 0.01  # rad: rig 2's link passes it about 80 ms into the run, rig 1 keeps 1.5 rad
     probe = Probe(ros_context, topics=())
     bags = {rig: tmp_path / f'{rig.strip("/")}.mcap' for rig in ('/rig1', '/rig2')}
     recorders = {}
     for rig, bag in bags.items():
-        recorders[rig] = processes.start('recorder', *_rig_args(rig, bag=str(bag)), name=f'recorder{rig[-1]}')
+        recorders[rig] = processes.start('recorder', *_rig_args(rig, bag=str(bag), discovery_period=0.1),
+                                         name=f'recorder{rig[-1]}')
     extra = {'/rig1': {}, '/rig2': {'deflection_limit': limit}}
     for rig in bags:
         processes.start('plant_node', *_rig_args(rig, stop_time=duration, diagnostics_period=0.2,
                                                  **extra[rig]), name=f'plant{rig[-1]}')
     # Lockstep waits for the controller, re-sending sample 0: once each recorder reports having
-    # it, that recorder is matched to its plant and misses nothing.
+    # it, the plant's writers reach that recorder and it misses none of the plant's samples. (A
+    # reader matched on the recorder's side is not enough: paused plants and a settle of 1 s
+    # still lost the first 100 samples once.) The controller's topics the recorder finds on the
+    # graph once the controller is up: its first answers may be missing from the bag.
     for rig in bags:
         key = f'messages {rig}/flm/joint_states'
         probe.wait(lambda key=key: any(h[4].get(key, 0) > 0 for h in probe.status_history),
