@@ -19,6 +19,7 @@ discovery takes a moment and what is published before it is lost to them).
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import signal
 import sys
@@ -27,6 +28,7 @@ import time
 from dataclasses import dataclass
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
@@ -34,6 +36,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.signals import SignalHandlerOptions
 
 from flm_core.errors import BagError, FlmError, FlmUsageError
@@ -41,7 +44,7 @@ from flm_ros_common.startup import init_ros
 from flm_tools.bag import BagMessage, read_bag
 from flm_tools.recorder import publish_configuration
 
-__all__ = ['Replay', 'ReplayPlan', 'plan_replay', 'schedule', 'main']
+__all__ = ['Replay', 'ReplayPlan', 'plan_replay', 'schedule', 'live_rig', 'parameter_range', 'main']
 
 #: Left out of a replay unless asked for by name (see the module docstring).
 _HIDDEN_BY_DEFAULT = ('/rosout', '/parameter_events')
@@ -165,11 +168,72 @@ PARAMETERS = {
         floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e9, step=0.0)])),
     'clock': (True, ParameterDescriptor(type=ParameterType.PARAMETER_BOOL, read_only=True,
                                         description='replay /clock even if topics leaves it out')),
+    'force': (False, ParameterDescriptor(
+        type=ParameterType.PARAMETER_BOOL, read_only=True,
+        description='replay even onto a live graph (a plant_node or another /clock publisher)')),
     'delay': (0.0, ParameterDescriptor(
         type=ParameterType.PARAMETER_DOUBLE, read_only=True,
         description='wait this long before the first message (s): time for subscribers to match',
         floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0, step=0.0)])),
 }
+
+
+#: How long (s) :func:`live_rig` watches the graph when it finds nothing. A new participant here
+#: saw a running plant after 0 to 0.9 s (idle machine; its name arrives after its endpoints), so
+#: an empty graph costs a replay this long; a rig it does not see within it is not refused.
+LIVE_GRAPH_WAIT = 3.0
+
+
+def live_rig(node: Node, wait: float = LIVE_GRAPH_WAIT) -> str:
+    """What on ``node``'s graph says a rig is running: ``'/plant_node publishes /clock'``, ...
+
+    Looks for another node publishing ``/clock`` (as remapped for ``node``) and for a node named
+    ``plant_node``, for up to ``wait`` seconds of discovery; ``''`` if none shows up.
+    """
+    clock = node.resolve_topic_name('/clock')
+    deadline = time.monotonic() + wait
+    while True:
+        infos = node.get_publishers_info_by_topic(clock)
+        # The endpoint shows up before its node's name does (_NODE_NAME_UNKNOWN_): wait for it.
+        named = [i for i in infos if not i.node_name.startswith('_NODE_NAME_UNKNOWN')]
+        # (Called before this node has a /clock publisher: every one found is another's, also
+        # one of another node named replay.)
+        clocks = sorted({f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in named})
+        if clocks:
+            return f"{', '.join(clocks)} publishes {clock}"
+        if len(named) < len(infos) and time.monotonic() >= deadline:
+            return f'a node publishes {clock}'
+        plants = sorted(f"{ns.rstrip('/')}/{name}" for name, ns in
+                        node.get_node_names_and_namespaces() if name == 'plant_node')
+        if plants:
+            return f"{', '.join(plants)} runs"
+        if time.monotonic() >= deadline:
+            return ''
+        time.sleep(0.05)
+
+
+#: Marks of a replayed /diagnostics report: a key, and a suffix of its hardware_id.
+REPLAYED_KEY = 'replayed'
+REPLAYED_SUFFIX = '/replayed'
+
+
+def _mark_replayed(plan: ReplayPlan) -> ReplayPlan:
+    """The plan with each /diagnostics report marked as replayed (``replayed: true``, hardware_id
+    ``...'/replayed'``): old statuses must not pass for the live rig's.
+    """
+    messages = []
+    for message in plan.messages:
+        if (message.channel.topic == '/diagnostics'
+                and message.channel.schema_name == 'diagnostic_msgs/msg/DiagnosticArray'):
+            array = deserialize_message(message.data, DiagnosticArray)
+            for status in array.status:
+                if not status.hardware_id.endswith(REPLAYED_SUFFIX):
+                    status.hardware_id += REPLAYED_SUFFIX
+                    status.values.append(KeyValue(key=REPLAYED_KEY, value='true'))
+            message = BagMessage(message.channel, message.log_time, message.publish_time,
+                                 message.sequence, serialize_message(array))
+        messages.append(message)
+    return dataclasses.replace(plan, messages=messages)
 
 
 def parameter_range(name: str) -> tuple[float, float]:
@@ -230,7 +294,14 @@ class Replay(Node):
                                values['clock'])
         if plan.warning:
             self.get_logger().warning(plan.warning)
-        self.plan = plan
+        if not values['force']:
+            live = live_rig(self)
+            if live:
+                raise ReplayConfigError(
+                    f'the graph on this ROS_DOMAIN_ID is live ({live}): a replay would feed old '
+                    'commands and time into the running rig; stop it, replay on another '
+                    'ROS_DOMAIN_ID, or pass --force')
+        self.plan = _mark_replayed(plan)
         self.rate = float(values['rate'])
         self.loop = bool(values['loop'])
         self.due = schedule(plan.offsets, self.rate)

@@ -20,6 +20,9 @@ def add_arguments(parser) -> None:
                         help='replay only these topics (/clock is added if recorded)')
     parser.add_argument('--start', type=float, default=0.0, metavar='S',
                         help='skip the first S seconds of the bag')
+    parser.add_argument('--force', action='store_true',
+                        help='replay even onto a live graph (a plant_node or another /clock '
+                             'publisher on this ROS_DOMAIN_ID); refused by default')
     parser.add_argument('--delay', type=float, default=0.0, metavar='S',
                         help='wait S seconds before the first message (subscribers match meanwhile)')
 
@@ -46,4 +49,4 @@ def run(args) -> int:
           f'({plan.duration:.3f} s at rate {args.rate:g}{", looping" if args.loop else ""})',
           file=sys.stderr)
     return run_replay(plan=plan, bag=str(args.bag), rate=float(args.rate), loop=bool(args.loop),
-                      start=float(args.start), delay=float(args.delay))
+                      start=float(args.start), delay=float(args.delay), force=bool(args.force))
