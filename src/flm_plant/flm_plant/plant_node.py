@@ -137,6 +137,7 @@ class PlantNode(Node):
         self.controller_conflicts = 0
         self.conflict_latched = False
         self.command_publishers: list[str] = []
+        self._next_publisher_check = 0.0
         self.watchdog_active = False
         self._watchdog_stamp = 0  # sample the last trip happened at: older answers prove nothing
         # Lockstep waits for its first controller; the watchdog arms at the first valid command,
@@ -307,6 +308,12 @@ class PlantNode(Node):
         """A sample was answered more often than it was published: if the graph holds more than
         one command publisher, two controllers drive this plant. Latch 0 V until flm/reset.
         """
+        now = time.monotonic()
+        if now < self._next_publisher_check:
+            return
+        # A graph query per duplicate would slow a plant flooded by one publisher; twice a second
+        # is enough to catch a second controller, which answers every sample.
+        self._next_publisher_check = now + 0.5
         infos = self.get_publishers_info_by_topic(self._command_sub.topic_name)
         names = sorted({f"{info.node_namespace.rstrip('/')}/{info.node_name}" for info in infos})
         if len(infos) < 2:
