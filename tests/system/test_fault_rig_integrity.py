@@ -113,6 +113,11 @@ def test_two_namespaced_rigs_run_at_once_each_bag_its_own(ros_context, processes
     assert probe.status['/rig1/plant_node: plant']['interlock_trips'] == 0
     assert probe.status['/rig2/plant_node: plant']['interlock_trips'] == 1
     assert probe.status['/rig2/ismc_node: controller']['resets'] == 0
+    # A recorder lagging behind its plant (two rigs on two cores) gets the rest before it stops.
+    for rig in bags:
+        key = f'messages {rig}/flm/joint_states'
+        probe.wait(lambda key=key: any(h[4].get(key, 0) > samples for h in probe.status_history),
+                   timeout=120, message=f'a recorder did not get all of {key}')
     for recorder in recorders.values():
         recorder.send_signal(signal.SIGINT)
         assert recorder.wait(timeout=30) == 0, recorder.describe()
