@@ -116,7 +116,9 @@ def test_two_namespaced_rigs_run_at_once_each_bag_its_own(ros_context, processes
     # A recorder lagging behind its plant (two rigs on two cores) gets the rest before it stops.
     for rig in bags:
         key = f'messages {rig}/flm/joint_states'
-        probe.wait(lambda key=key: any(h[4].get(key, 0) > samples for h in probe.status_history),
+        # (The plant re-sent sample 0 while it waited for its controller: duplicate_stamps.)
+        probe.wait(lambda key=key: any(h[4].get(key, 0) - h[4].get('duplicate_stamps', 0) > samples
+                                       for h in probe.status_history),
                    timeout=120, message=f'a recorder did not get all of {key}')
     for recorder in recorders.values():
         recorder.send_signal(signal.SIGINT)
