@@ -68,8 +68,13 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     status = probe.wait_status(PLANT_STATUS, lambda s: s['watchdog_active'], timeout=20)
     assert status['watchdog_trips'] == 1
     assert status['level'] == 1 and 'watchdog' in status['message']
+    # Some coasting to see in the record. The last command is read only then: under load the
+    # probe's command backlog lags behind the /diagnostics report (read at once, it was 0.6 s
+    # short of the true last answer once).
+    coasting_at = round(status['sim_time'] * 1e9)
+    probe.wait_sim_time(coasting_at * 1e-9 + 0.3, timeout=20)
     killed_at = probe['voltage_command'].newest
-    probe.wait_sim_time(killed_at * 1e-9 + 0.3, timeout=20)  # some coasting to see in the record
+    assert killed_at < coasting_at
 
     # Paused while the new controller joins, so the probe hears its very first command.
     probe.set_paused(True)
