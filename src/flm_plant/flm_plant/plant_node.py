@@ -46,6 +46,7 @@ from flm_ros_common.interface import (
     DATA_QOS_DEPTH,
     TOPICS,
     nanoseconds_from_stamp,
+    rig_hardware_id,
     stamp_from_nanoseconds,
     state_message,
     voltage_from_message,
@@ -75,16 +76,16 @@ NODE_SPECS = SpecTable([
     ParameterSpec('diagnostics_period', 1.0, 'period of /diagnostics (wall s)', 0.05, 60.0),
 ])
 
+#: Samples whose publications, answers and first publish time are kept (the two-controller check
+#: and the latency histogram).
+_ANSWERS_KEPT = 4096
+
 #: How late (s) a 10 ms watchdog tick may be before the delay counts as the plant's own deafness.
 _WATCHDOG_SLACK = 0.05
 
 #: Upper edges (us) of the state->command latency histogram on /diagnostics; one more bin holds
 #: the rest (``latency_over_5000us``).
 LATENCY_EDGES_US = (250, 500, 750, 1000, 1500, 2000, 3000, 5000)
-
-#: Publish times kept per sample for the latency histogram: answers to older samples are late
-#: anyway and counted as such.
-_PUBLISHED_KEPT = 16
 
 #: Names a running plant accepts; the rest are read-only (the model is built once).
 _LIVE = {'command_timeout', 'resend_period', 'stop_time', 'diagnostics_period',
@@ -142,13 +143,20 @@ class PlantNode(Node):
         self._segment_drift_ns = 0
         self.latency_histogram = [0] * (len(LATENCY_EDGES_US) + 1)
         self.latency_max_ns = 0
-        self._published_ns = {}  # stamp ns -> wall ns of its first publish, unanswered yet
         self.stale_commands = 0
         self.rejected_commands = 0
         self._counted_before_reset = dict.fromkeys(('rejected_samples', 'saturated_samples',
                                                     'interlock_trips'), 0)
         self.watchdog_trips = 0
         self.watchdog_samples = 0
+        # One plant, one controller: a controller answers each publication of a sample at most
+        # once, so more answers to a sample than its publications means a second answerer. The
+        # wall time of the first publish times the first answer (the latency histogram).
+        self._publications = {}  # stamp_ns -> [publications, answers, wall ns of first publish]
+        self.controller_conflicts = 0
+        self.conflict_latched = False
+        self.command_publishers: list[str] = []
+        self._next_publisher_check = 0.0
         self.watchdog_active = False
         self._watchdog_stamp = 0  # sample the last trip happened at: older answers prove nothing
         # Lockstep waits for its first controller; the watchdog arms at the first valid command,
@@ -246,13 +254,17 @@ class PlantNode(Node):
             self._applied_pub.publish(voltage_message(*applied))
         self._clock_pub.publish(Clock(clock=stamp))
         self._last_publish_wall = time.monotonic()
-        published = self._published_ns
-        if self.stamp_ns not in published:
-            published[self.stamp_ns] = time.monotonic_ns()
-            if len(published) > _PUBLISHED_KEPT:
-                del published[next(iter(published))]
+        record = self._publications.get(self.stamp_ns)
+        if record is None:
+            self._publications[self.stamp_ns] = [1, 0, time.monotonic_ns()]
+            if len(self._publications) > _ANSWERS_KEPT:
+                del self._publications[next(iter(self._publications))]
+        else:
+            record[0] += 1
 
     def _advance(self, command: float) -> None:
+        if self.conflict_latched:
+            command = 0.0
         stamp = stamp_from_nanoseconds(self.stamp_ns)
         applied = self._plant.step(command)
         self._steps_since_diagnostics += 1
@@ -261,9 +273,13 @@ class PlantNode(Node):
     # -- commands ------------------------------------------------------------------------------
     def _on_command(self, msg: JointState) -> None:
         stamp_ns = nanoseconds_from_stamp(msg.header.stamp)
-        sent = self._published_ns.pop(stamp_ns, None)
-        if sent is not None:
-            self._time_latency(time.monotonic_ns() - sent)
+        record = self._publications.get(stamp_ns)
+        if record is not None:
+            record[1] += 1
+            if record[1] == 1:
+                self._time_latency(time.monotonic_ns() - record[2])
+            elif record[1] > record[0] and not self.conflict_latched:
+                self._on_second_answer(stamp_ns)
         voltage = voltage_from_message(msg)
         valid = math.isfinite(voltage)
         if not valid:
@@ -365,6 +381,44 @@ class PlantNode(Node):
         """
         return (self._drift_before_ns + self._segment_drift_ns) * 1e-9
 
+    def _on_second_answer(self, stamp_ns: int) -> None:
+        """A sample was answered more often than it was published: if the graph holds more than
+        one command publisher, two controllers drive this plant. Latch 0 V until flm/reset.
+        """
+        now = time.monotonic()
+        if now < self._next_publisher_check:
+            return
+        # A graph query per duplicate would slow a plant flooded by one publisher; twice a second
+        # is enough to catch a second controller, which answers every sample.
+        self._next_publisher_check = now + 0.5
+        infos = self.get_publishers_info_by_topic(self._command_sub.topic_name)
+        names = sorted({f"{info.node_namespace.rstrip('/')}/{info.node_name}" for info in infos})
+        if len(infos) < 2:
+            return  # one publisher sending twice (a test's hostile publisher): not a second rig
+        self.conflict_latched = True
+        self.controller_conflicts += 1
+        self.command_publishers = names
+        self.get_logger().error(
+            f'{len(infos)} publishers answer on {self._command_sub.topic_name} '
+            f"({', '.join(names)}; sample {stamp_ns * 1e-9:.6f} s answered twice): applying 0 V "
+            'until flm/reset; run one controller per plant')
+        self._publish_diagnostics()
+
+    def _other_clock_publishers(self) -> list[str]:
+        """Full names of the nodes other than this one that publish on our /clock topic.
+
+        A node that died without leaving the graph stays listed until the middleware's lease
+        runs out (Fast DDS: 20 s after a SIGKILL).
+        """
+        me = self.get_fully_qualified_name()
+        names = {f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                 for info in self.get_publishers_info_by_topic(self._clock_pub.topic_name)}
+        others = sorted(names - {me})
+        if others and others != getattr(self, '_clocks_reported', None):
+            self.get_logger().error(f"another /clock publisher on this graph: {', '.join(others)}")
+        self._clocks_reported = others
+        return others
+
     def _feed_watchdog(self) -> None:
         self._last_valid_wall = time.monotonic()
         self._armed = True
@@ -441,7 +495,8 @@ class PlantNode(Node):
         self._plant.reset()
         self._reading = None
         self._end_segment()
-        self._published_ns.clear()
+        self._publications.clear()
+        self.conflict_latched = False
         self.watchdog_active = False
         self._watchdog_stamp = 0
         self._last_valid_wall = time.monotonic()
@@ -499,6 +554,8 @@ class PlantNode(Node):
             'stale_commands': self.stale_commands,
             'rejected_parameters': self._guard.rejected,
             **self.timing(),
+            'controller_conflicts': self.controller_conflicts,
+            'conflict_latched': self.conflict_latched,
         }
 
     def timing(self) -> dict:
@@ -526,9 +583,18 @@ class PlantNode(Node):
         counters['loop_rate'] = self._steps_since_diagnostics / elapsed
         self._steps_since_diagnostics = 0
         status = DiagnosticStatus()
-        status.name = f'{self.get_name()}: plant'
-        status.hardware_id = 'flm_sim'
+        # The node's full name and a hardware_id per namespace: /diagnostics is global, and two
+        # rigs on one graph (-r __ns:=/rig2) must be told apart by their reports.
+        status.name = f'{self.get_fully_qualified_name()}: plant'
+        status.hardware_id = rig_hardware_id(self.get_namespace())
         problems = []
+        clocks = self._other_clock_publishers()
+        if clocks:
+            problems.append(f"another /clock publisher on this graph ({', '.join(clocks)}): "
+                            'two rigs share one sim time; remap /clock per rig')
+        if counters['conflict_latched']:
+            problems.append(f"{len(self.command_publishers)} controllers on one plant "
+                            f"({', '.join(self.command_publishers)}): 0 V latched until reset")
         if counters['interlock_latched']:
             problems.append('deflection interlock latched (0 V until reset)')
         if counters['watchdog_active']:
@@ -542,8 +608,14 @@ class PlantNode(Node):
                 problems.append(f'{counters[key] - before.get(key, 0)} {text}')
         self._reported = counters
         status.level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
+        if counters['conflict_latched'] or clocks:
+            status.level = DiagnosticStatus.ERROR
         status.message = '; '.join(problems) or ('paused' if self.paused else 'running')
         status.values = [KeyValue(key=k, value=str(v)) for k, v in counters.items()]
+        status.values.append(KeyValue(key='clock_publishers', value=str(1 + len(clocks))))
+        if self.command_publishers:
+            status.values.append(KeyValue(key='command_publishers',
+                                          value=','.join(self.command_publishers)))
         array = DiagnosticArray()
         array.header.stamp = stamp_from_nanoseconds(self.stamp_ns)
         array.status = [status]
