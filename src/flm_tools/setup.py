@@ -79,6 +79,7 @@ setup(
         'flm.commands': [
             'sim = flm_tools.commands.sim',
         'sweep = flm_tools.commands.sweep',
+        'tune = flm_tools.commands.tune',
         'analyze = flm_tools.commands.analyze',
         'replay = flm_tools.commands.replay',
         'param = flm_tools.commands.param',

@@ -122,7 +122,8 @@ class Variable:
     def decode(self, x: np.ndarray) -> np.ndarray:
         """Parameter values of the search coordinates ``x`` (numbers, or choice indices)."""
         if self.choices is None:
-            return np.clip(np.asarray(x, dtype=float), self.low, self.high)
+            # not clipped to the box: the paper's gains are scored even where the box excludes them
+            return np.asarray(x, dtype=float)
         return np.clip(np.floor(x).astype(int), 0, len(self.choices) - 1)
 
     def value(self, x: float):
@@ -326,8 +327,15 @@ def make_problem(controller: str = 'ismc', variables: Sequence[str] | None = Non
             raise FlmParameterError(f"constraint {item.metric} < {item.limit!r}: the limit must be a "
                                     'positive number')
     factors = draw_factors(int(draws), float(uncertainty), int(seed), MODEL_PARAMETERS)
-    return TuneProblem(controller, chosen, objectives, statistic, tuple(constraints), int(draws),
+    problem = TuneProblem(controller, chosen, objectives, statistic, tuple(constraints), int(draws),
                        float(uncertainty), int(seed), settings, int(batch_runs), factors)
+    # One sample of one run: the batch sweep refuses what it cannot run (a controller kind or a
+    # feedback it has no batch form of) here, in one line, not after the first generation.
+    probe = problem.coordinates(problem.paper_gains())
+    simulate_batch(controller, factors[:1], {**settings, 'duration': 1.0 / values['rate']},
+                   MODEL_PARAMETERS, gains={v.name: np.array([v.decode(np.array([xi]))[0]])
+                                            for v, xi in zip(chosen, probe) if v.choices is None})
+    return problem
 
 
 # ------------------------------------------------------------------------------- the batches
@@ -381,6 +389,8 @@ def evaluate_task(task: BatchTask) -> dict:
                                       MODEL_PARAMETERS, gains=task.gains).metrics)
         metrics['failed'] = np.zeros(len(task.factors), dtype=bool)
         return metrics
+    except FlmParameterError:
+        raise
     except ValueError:
         if task.candidates == 1:
             metrics = {name: np.full(len(task.factors), _PENALTY) for name in METRIC_NAMES}
