@@ -163,3 +163,16 @@ def test_same_seed_same_front_bit_for_bit_with_workers_2(tmp_path):
     assert (cluster / 'front.json').read_bytes() == (embedded / 'front.json').read_bytes()
     a = json.loads((embedded / 'front.json').read_text())
     assert np.isfinite([p['robust']['rms_error'] for p in a['front']]).all()
+
+
+def test_verify_of_a_point_without_yaml_exits_2(tmp_path):
+    out = tmp_path / 'front'
+    assert _flm(*SMALL, '--out', out).returncode == 0
+    path = out / 'front.json'
+    document = json.loads(path.read_text())
+    document['front'][0].update(labels=[], yaml=None)
+    path.write_text(json.dumps(document))
+    done = _flm('--verify', '0', '--out', out)
+    assert done.returncode == 2
+    assert done.stderr.strip() == ('flm tune: error: --verify 0: point 0 has no params YAML (only the '
+                                   'labelled points have one)')
