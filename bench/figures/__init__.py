@@ -14,4 +14,5 @@ FIGURES = [
     'recorder',
     'analysis',
     'memory',
+    'tune',
 ]

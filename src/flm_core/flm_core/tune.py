@@ -84,7 +84,7 @@ STATISTICS = ('p90', 'worst', 'mean')
 #: spec's range (the spec is what a node accepts, up to K = 1e4; a rig lives far below that).
 #: ``--bounds NAME=LO:HI`` replaces a box by any range inside the spec.
 SEARCH_BOXES = {
-    'switching_gain': (0.5, 50.0),
+    'switching_gain': (0.5, 100.0),
     'lambda': (0.5, 30.0),
     'exponent': (0.05, 0.95),
     'boundary_layer': (0.005, 2.0),
@@ -734,7 +734,7 @@ def _result(problem: TuneProblem, archive: list[Evaluation], evaluator, history:
                       generations, merged.f, merged.x, merged.feasible)
 
 
-def tune(problem: TuneProblem, population: int = 40, generations: int = 25, evaluator=None,
+def tune(problem: TuneProblem, population: int = 40, generations: int = 20, evaluator=None,
          progress: Callable[[dict, int], None] | None = None) -> TuneResult:
     """Find the robust Pareto front of ``problem`` with NSGA-II.
 

@@ -64,7 +64,7 @@ def add_arguments(parser) -> None:
                         help=f'relative half-width of the draws, in [0, {MAX_UNCERTAINTY:g}], default 0.2')
     parser.add_argument('--seed', type=int, default=0, help='seed of draws and optimiser, default 0')
     parser.add_argument('--population', type=int, default=40, help='NSGA-II population, default 40')
-    parser.add_argument('--generations', type=int, default=25, help='generations, default 25')
+    parser.add_argument('--generations', type=int, default=20, help='generations, default 20')
     parser.add_argument('--batch-runs', type=int, default=1024, metavar='R',
                         help='largest batch of runs simulated at once (the unit sent to a worker); '
                              'the front depends on it, not on where batches run; default 1024')
