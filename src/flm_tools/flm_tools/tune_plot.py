@@ -27,6 +27,8 @@ def _unit(metric: str) -> str:
 def front_figure(document: Mapping) -> Figure:
     """One panel per pair of objectives: front points, labelled choices, the paper's gains.
 
+    Axes are logarithmic where every value is positive.
+
     Parameters
     ----------
     document : mapping
@@ -56,6 +58,11 @@ def front_figure(document: Mapping) -> Figure:
                      facecolors='none', edgecolors='black', label='YAML written')
         axes.scatter([paper['robust'][a]], [paper['robust'][b]], marker='*', s=160,
                      color='tab:red', label="paper's gains", zorder=5)
+        # the paper's gains can sit decades away from the front (an unstable tail of plants)
+        for name, scale in ((a, axes.set_xscale), (b, axes.set_yscale)):
+            values = [p['robust'][name] for p in front] + [paper['robust'][name]]
+            if min(values) > 0.0:
+                scale('log')
         axes.set_xlabel(f'{statistic} {a} ({_unit(a)})')
         axes.set_ylabel(f'{statistic} {b} ({_unit(b)})')
         axes.grid(True, alpha=0.3)
