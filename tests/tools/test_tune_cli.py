@@ -61,7 +61,7 @@ def test_outputs_front_json_plot_and_loadable_params(tmp_path):
         plant = _flatten(sections['plant_node']['ros__parameters'])
         assert {k: controller[k] for k in point['gains']} == point['gains']
         assert plant['preset'] == 'bench' and plant['amplifier.voltage_limit'] == 10.0
-        assert controller['state_topic'] == 'flm/joint_states'
+        assert controller['state_topic'] == 'flm/joint_states' and controller['use_sim_time'] is True
         # the file alone reproduces the point's nominal metrics offline
         specs = all_specs('bench')
         settings = {k: v for k, v in {**plant, **controller}.items() if k in specs and k != 'rate'}

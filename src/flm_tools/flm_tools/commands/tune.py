@@ -168,6 +168,11 @@ def _write_points(problem, result, out: Path) -> dict:
             continue
         nodes = node_parameters(problem, point.gains)
         controller_node = f'{problem.controller}_node'
+        for node in nodes:
+            if node != 'plant_node':
+                # as config/<controller>_node.yaml: follow the plant's /clock, so the file alone
+                # configures `ros2 run ... --params-file` like the launch file does
+                nodes[node] = {'use_sim_time': True, **nodes[node]}
         nodes[controller_node]['state_topic'] = (
             TOPICS['observer_state'] if problem.settings.get('feedback') == 'observer'
             else TOPICS['joint_states'])
