@@ -27,6 +27,10 @@ THIRD_PARTY_KEYS = {
     'mcap': 'python3-mcap',
     'zstandard': 'python3-zstandard',
     'lz4': 'python3-lz4',
+    # flm tune: pymoo has no system package, rosdep's pip key; Dask and tqdm have
+    'pymoo': 'python3-pymoo-pip',
+    'dask': 'python3-dask',
+    'tqdm': 'python3-tqdm',
 }
 #: ROS packages that are not in the venv's ament index (no PyPI wheel) but may be imported.
 ROS_PACKAGES_OUTSIDE_VENV = {'launch', 'launch_ros', 'launch_testing', 'launch_testing_ros'}
