@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -20,7 +21,8 @@ METHOD = ('`flm_core.tune.tune` on the default problem of `flm tune --disturbanc
           'is scored on the same draws; hypervolumes of both feasible fronts after scaling each '
           'objective to [0, 1] over their union, reference point 1.1. Dask: a LocalCluster of 2 '
           'worker processes (1 thread each, started once, start-up reported apart) against '
-          'in-process on a 3-generation run, interleaved, median of the repeats; fronts compared '
+          'in-process on a 3-generation run, both with --batch-runs 640 (2 batches per generation; '
+          'the default, 2048, makes a generation one batch), interleaved, median of the repeats; fronts compared '
           'as JSON text (every float to the last bit).')
 
 
@@ -97,6 +99,9 @@ def measure(ctx) -> list[Row]:
                     {'nsga2_hv': hv_ours, 'grid_hv': hv_grid, 'grid_evaluations': grid.evaluations,
                      'grid_front': len(grid.front)}))
 
+    # the default generation is one batch; a cluster needs at least one per worker: both sides
+    # get the same cut (so the same front), 2 batches per generation
+    problem = dataclasses.replace(problem, batch_runs=population * problem.draws // 2)
     small_generations = 2 if ctx.quick else 3
     started = timed(lambda: LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                          dashboard_address=None, silence_logs=40))

@@ -236,7 +236,7 @@ def make_problem(controller: str = 'ismc', variables: Sequence[str] | None = Non
                  draws: int = 32, uncertainty: float = 0.2, seed: int = 0,
                  settings: Mapping[str, object] | None = None,
                  constraints: Sequence[Constraint] | None = None,
-                 batch_runs: int = 1024) -> TuneProblem:
+                 batch_runs: int = 2048) -> TuneProblem:
     """Check and assemble a tuning problem.
 
     Parameters

@@ -65,9 +65,11 @@ def add_arguments(parser) -> None:
     parser.add_argument('--seed', type=int, default=0, help='seed of draws and optimiser, default 0')
     parser.add_argument('--population', type=int, default=40, help='NSGA-II population, default 40')
     parser.add_argument('--generations', type=int, default=20, help='generations, default 20')
-    parser.add_argument('--batch-runs', type=int, default=1024, metavar='R',
-                        help='largest batch of runs simulated at once (the unit sent to a worker); '
-                             'the front depends on it, not on where batches run; default 1024')
+    parser.add_argument('--batch-runs', type=int, default=2048, metavar='R',
+                        help='largest batch of runs simulated at once (the unit sent to a worker; '
+                             'default 2048: a default generation is one batch); the front depends '
+                             'on it, not on where batches run. On a cluster, lower it to get a '
+                             'batch per worker')
     parser.add_argument('--feedback', choices=('true_state', 'observer'), default=None,
                         help='state the controller sees (default true_state)')
     parser.add_argument('--workers', type=int, default=None, metavar='N',
