@@ -21,9 +21,9 @@ METHOD = ('`flm_core.tune.tune` on the default problem of `flm tune --disturbanc
           'is scored on the same draws; hypervolumes of both feasible fronts after scaling each '
           'objective to [0, 1] over their union, reference point 1.1. Dask: a LocalCluster of 2 '
           'worker processes (1 thread each, started once, start-up reported apart) against '
-          'in-process on a 3-generation run, both with --batch-runs 640 (2 batches per generation; '
-          'the default, 2048, makes a generation one batch), interleaved, median of the repeats; fronts compared '
-          'as JSON text (every float to the last bit).')
+          'in-process on a 3-generation run, both with --batch-runs 640 (2 batches per '
+          'generation; the default, 2048, makes a generation one batch), interleaved, median of '
+          'the repeats; fronts compared as JSON text (every float to the last bit).')
 
 
 def _problem(ctx):
