@@ -104,7 +104,7 @@ def measure(ctx) -> list[Row]:
     problem = dataclasses.replace(problem, batch_runs=population * problem.draws // 2)
     small_generations = 2 if ctx.quick else 3
     started = timed(lambda: LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                         dashboard_address=None, silence_logs=40))
+                                         dashboard_address=':0', silence_logs=40))
     cluster = started.value
     with cluster, Client(cluster) as client:
         evaluator = DaskEvaluator(client)

@@ -106,7 +106,8 @@ def open_evaluator(workers: int | None = None, scheduler: str | None = None,
         return
     if workers < 1:
         raise FlmUsageError(f'--workers must be at least 1, got {workers}')
+    # dashboard on any free port: None still binds :8787, which another cluster here may hold
     cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR)
+                           dashboard_address=':0', silence_logs=logging.ERROR)
     with contextlib.closing(cluster), contextlib.closing(Client(cluster)) as client:
         yield DaskEvaluator(client)
