@@ -63,10 +63,8 @@ def test_defaults_come_from_the_specs_and_the_preset():
     ({'batch_runs': 4}, 'batch_runs = 4 must be at least draws = 6'),
     ({'settings': {'switching_gain': 3.0}}, "'switching_gain' is a decision variable"),
     ({'settings': {'uncertainty.k_stiff': 1.1}}, 'uncertainty.k_stiff is drawn by tune'),
-    ({'settings': {'feedback': 'observer'}}, "'feedback' must be 'true_state'"),
 ], ids=['gain-below-spec', 'open-bound', 'reversed', 'physical', 'damping-on-ismc', 'objective',
-        'statistic', 'draws', 'uncertainty', 'batch', 'fixed-and-tuned', 'uncertainty-set',
-        'observer-without-batch'])
+        'statistic', 'draws', 'uncertainty', 'batch', 'fixed-and-tuned', 'uncertainty-set'])
 def test_bad_problems_are_refused_in_one_line(kwargs, message):
     kwargs.setdefault('draws', 6)
     with pytest.raises(FlmParameterError) as caught:
@@ -206,3 +204,18 @@ def test_node_parameters_reproduce_the_offline_run():
     rebuilt = {k: v for k, v in {**plant, **controller}.items() if k in specs and k != 'rate'}
     assert simulate('ismc', {**rebuilt, 'duration': 1.0}).metrics == \
         simulate('ismc', {**problem.settings, **gains}).metrics
+
+
+@pytest.mark.parametrize(('controller', 'variables', 'x', 'settings'), [
+    ('ismc', None, [6.0, 2.5, 0.6], {'feedback': 'observer', 'preset': 'bench'}),
+    ('dismc', ['lambda', 'damping.link_damping'], [10.0, 0.9],
+     {'switching': 'boundary_layer', 'boundary_layer': 1.0}),
+], ids=['observer-feedback', 'damped-law'])
+def test_observer_feedback_and_damped_laws_score_as_their_batch(controller, variables, x, settings):
+    settings = {**SHORT, **settings}
+    problem = make_problem(controller, variables, draws=4, settings=settings)
+    scored = evaluate(problem, np.array([x]))
+    gains = dict(zip(problem.names, x))
+    batch = simulate_batch(controller, problem.factors, {**settings, **gains})
+    for name in METRIC_NAMES:
+        assert scored.worst[name][0] == pytest.approx(batch.metrics[name].max(), rel=1e-12)
