@@ -131,9 +131,11 @@ def test_tune_is_deterministic_and_its_front_is_non_dominated():
         dominated = np.all(f <= row, axis=1) & np.any(f < row, axis=1)
         assert not dominated.any(), f'front point {i} is dominated'
     assert all(p.feasible for p in first.front)
-    # nominal metrics are the single offline run that flm run repeats
+    # nominal metrics are the offline run that flm run repeats (batch sums: to ~1e-15)
     point = first.front[0]
-    assert point.nominal == simulate('ismc', {**SHORT, **point.gains}).metrics
+    single = simulate('ismc', {**SHORT, **point.gains}).metrics
+    assert point.nominal == pytest.approx(single, rel=1e-12)
+    assert point.nominal['peak_voltage'] == single['peak_voltage']     # a maximum: no sum
     assert first.paper.gains == {'switching_gain': 5.0, 'lambda': 2.0, 'exponent': 0.5}
     labels = {label for p in first.front for label in p.labels}
     assert {'knee', 'best_rms_error', 'best_chattering', 'best_peak_deflection'} <= labels

@@ -42,7 +42,8 @@ def test_verify_runs_the_knee_through_ros_and_matches_offline(processes, tmp_pat
     assert printed['largest_relative_difference'] <= 1e-9
     offline = simulate('ismc', {**document['settings'], **knee['gains']})
     for row in printed['metrics']:
-        assert row['offline'] == offline.metrics[row['metric']] == knee['nominal'][row['metric']]
+        assert row['offline'] == offline.metrics[row['metric']]
+        assert row['offline'] == pytest.approx(knee['nominal'][row['metric']], rel=1e-12)
         assert abs(row['ros'] - row['offline']) <= 1e-9 * abs(row['offline'])
     # the bag holds the tuned run: the nodes loaded the YAML (bench amplifier, tuned gains)
     record = analyze_bag(printed['bag'])

@@ -65,7 +65,8 @@ def test_outputs_front_json_plot_and_loadable_params(tmp_path):
         # the file alone reproduces the point's nominal metrics offline
         specs = all_specs('bench')
         settings = {k: v for k, v in {**plant, **controller}.items() if k in specs and k != 'rate'}
-        assert simulate('ismc', {**settings, 'duration': 0.5}).metrics == point['nominal']
+        assert simulate('ismc', {**settings, 'duration': 0.5}).metrics == pytest.approx(
+            point['nominal'], rel=1e-12)
 
 
 def test_yaml_passes_the_launchers_params_check(tmp_path):

@@ -23,6 +23,7 @@ one lives in :mod:`flm_tools.tune_cluster` (this module imports no Dask and no r
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -511,7 +512,8 @@ class TunePoint:
     worst : dict
         Every metric's worst draw.
     nominal : dict
-        Every metric on the nominal plant (``simulate``, the run ``flm run`` repeats).
+        Every metric on the nominal plant (the batch sweep's run, ``simulate`` bit for bit in
+        the samples, the run ``flm run`` repeats; sums to ~1e-15).
     feasible : bool
     labels : list of str
         Why it was chosen (``knee``, ``best_<objective>``, ``beats_paper``), if it was.
@@ -620,13 +622,24 @@ def nominal_metrics(problem: TuneProblem, gains: Mapping[str, object]) -> dict:
     return dict(simulate(problem.controller, {**problem.settings, **gains}).metrics)
 
 
-def _points(problem: TuneProblem, ev: Evaluation, rows: np.ndarray) -> list[TunePoint]:
+def _nominal(problem: TuneProblem, x: np.ndarray, evaluator) -> dict:
+    """Every metric of each candidate on the nominal plant, all candidates in one batch sweep.
+
+    The batch's runs are ``simulate``'s bit for bit; its metric sums agree to ~1e-15
+    (:func:`nominal_metrics` is the single run).
+    """
+    nominal = dataclasses.replace(problem, draws=1, factors=np.ones((1, problem.factors.shape[1])))
+    return evaluate(nominal, x, evaluator).worst
+
+
+def _points(problem: TuneProblem, ev: Evaluation, rows: np.ndarray, evaluator) -> list[TunePoint]:
+    nominal = _nominal(problem, ev.x[rows], evaluator) if len(rows) else {}
     points = []
     for i, row in enumerate(rows):
         gains = problem.gains_of(ev.x[row])
         points.append(TunePoint(i, gains, {k: float(v[row]) for k, v in ev.robust.items()},
                                 {k: float(v[row]) for k, v in ev.worst.items()},
-                                nominal_metrics(problem, gains), bool(ev.feasible[row])))
+                                {k: float(v[i]) for k, v in nominal.items()}, bool(ev.feasible[row])))
     return points
 
 
@@ -723,9 +736,9 @@ def _result(problem: TuneProblem, archive: list[Evaluation], evaluator, history:
     merged = _merge(archive)
     rows = non_dominated(merged.f, merged.feasible)
     rows = rows[np.lexsort(merged.f[rows].T[::-1])]   # by the first objective, then the next
-    front = _points(problem, merged, rows)
+    front = _points(problem, merged, rows, evaluator)
     paper_eval = evaluate(problem, problem.coordinates(problem.paper_gains())[None, :], evaluator)
-    paper = _points(problem, paper_eval, np.array([0]))[0]
+    paper = _points(problem, paper_eval, np.array([0]), evaluator)[0]
     paper.index = -1
     paper.labels = ['paper']
     comparison = compare_to_paper(front, paper)
