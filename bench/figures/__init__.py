@@ -15,4 +15,5 @@ FIGURES = [
     'recorder',
     'analysis',
     'memory',
+    'tune',
 ]
