@@ -26,10 +26,16 @@ def _finish(process, processes, timeout=BUDGET):
     return status
 
 
-def test_verify_runs_the_knee_through_ros_and_matches_offline(processes, tmp_path):
+@pytest.mark.parametrize(('controller', 'extra'), [
+    ('ismc', ()),
+    # a damped law fed back by the observer: flm run --controller dismc --observer
+    ('dismc', ('--controller', 'dismc', '--feedback', 'observer')),
+], ids=['ismc', 'dismc-observer'])
+def test_verify_runs_the_knee_through_ros_and_matches_offline(processes, tmp_path, controller, extra):
     out = tmp_path / 'front'
     tuned = processes.start('flm', 'tune', '--draws', '4', '--population', '6', '--generations', '2',
-                            '--duration', '1', '--disturbance', '--preset', 'bench', '--out', out)
+                            '--duration', '1', '--disturbance', '--preset', 'bench', *extra,
+                            '--out', out)
     assert _finish(tuned, processes) == 0, tuned.describe()
     document = json.loads((out / 'front.json').read_text())
     knee = next(p for p in document['front'] if 'knee' in p['labels'])
@@ -40,7 +46,7 @@ def test_verify_runs_the_knee_through_ros_and_matches_offline(processes, tmp_pat
     printed = json.loads(verify.stdout().strip().splitlines()[-1])
     assert printed['point'] == knee['index'] and printed['equal'] is True
     assert printed['largest_relative_difference'] <= 1e-9
-    offline = simulate('ismc', {**document['settings'], **knee['gains']})
+    offline = simulate(controller, {**document['settings'], **knee['gains']})
     for row in printed['metrics']:
         assert row['offline'] == offline.metrics[row['metric']]
         assert row['offline'] == pytest.approx(knee['nominal'][row['metric']], rel=1e-12)
@@ -49,5 +55,7 @@ def test_verify_runs_the_knee_through_ros_and_matches_offline(processes, tmp_pat
     record = analyze_bag(printed['bag'])
     assert record.settings['preset'] == 'bench'
     assert record.settings['switching_gain'] == knee['gains']['switching_gain']
-    assert len(record.time) == 1000
+    assert len(record.time) == 1000 and record.controller == controller
+    if controller == 'dismc':
+        assert '/observer_node' in record.parameters
 

@@ -60,15 +60,9 @@ import numpy as np
 from flm_bringup import domains as _domains
 from flm_bringup import system as _system
 from flm_bringup.domains import DOMAIN_IDS, DOMAIN_LOCK_DIR, DomainLease
-from flm_core.damping import DAMPED_KINDS, DAMPING_SPECS
 from flm_core.errors import FlmParameterError, FlmUsageError
 from flm_core.extended import ExtendedVariant, check_feedbacks, row_settings
-from flm_core.laws import CONTROLLER_SPECS
-from flm_core.model import PHYSICAL_SPECS
-from flm_core.observers import OBSERVER_SPECS
-from flm_core.plant import plant_specs
-from flm_core.references import REFERENCE_SPECS
-from flm_core.simulation import all_specs, split_settings
+from flm_core.simulation import node_parameters as simulation_node_parameters
 from flm_ros_common.interface import TOPICS
 from flm_tools.recorder_status import RecorderStatus, split_path
 
@@ -1626,38 +1620,21 @@ class RosExtendedTable:
     moved: Path | None = None
 
 
-def _names(*tables) -> set[str]:
-    return {name for table in tables for name in table.defaults()}
-
-
 def node_parameters(variant: ExtendedVariant, feedback: str,
                     conditions: Mapping[str, object] | None = None) -> dict[str, dict]:
-    """Every parameter of the nodes that run one row over ROS, as the offline row uses them.
-
-    The row's settings (:func:`row_settings`) are resolved against the preset's defaults as
-    :func:`~flm_core.simulation.simulate` does and handed out by node, so the nodes compute
-    the offline run whatever their own defaults or config files say:
-
-    ``plant_node``
-        every :func:`~flm_core.plant.plant_specs` setting (preset, sensors, amplifier, the
-        physical parameters, ``uncertainty.*``, ``disturbance.*``, ``noise_seed``) and ``rate``;
-    ``observer_node`` (observer feedback only)
-        ``observer.*``, the nominal physical parameters (the controller's) and ``rate``;
-    ``<controller>_node``
-        gains, switching, ``voltage_limit``, nominal model, ``reference.*``, ``damping.*`` for the
-        link-damping laws, and ``state_topic`` (the observer's estimate or the true state).
-
-    Run-control parameters (``stop_time``, ``mode``, ``start_paused``, ``command_timeout``) are
-    left to the caller.
+    """Every parameter of the nodes that run one extended-table row over ROS, as the offline row
+    uses them: :func:`flm_core.simulation.node_parameters` of the row's settings
+    (:func:`flm_core.extended.row_settings`), plus the controller's ``state_topic`` (the
+    observer's estimate or the true state).
 
     Parameters
     ----------
     variant : ExtendedVariant
         The law.
     feedback : str
-        A name of :data:`FEEDBACKS`.
+        A name of :data:`flm_core.extended.FEEDBACKS`.
     conditions : mapping, optional
-        Replaces :data:`EXTENDED_CONDITIONS`.
+        Replaces :data:`flm_core.extended.EXTENDED_CONDITIONS`.
 
     Returns
     -------
@@ -1670,23 +1647,9 @@ def node_parameters(variant: ExtendedVariant, feedback: str,
         For an unknown feedback or an invalid setting.
     """
     check_feedbacks([feedback])
-    settings = row_settings(variant, feedback, 1.0, conditions)
-    values = all_specs(str(settings.get('preset', 'paper'))).resolve(settings)
-    plant_values, controller_values, sim_values = split_settings(values)
-    rate = float(sim_values['rate'])
-    observed = sim_values['feedback'] == 'observer'
-    law = _names(CONTROLLER_SPECS, REFERENCE_SPECS)
-    if variant.controller in DAMPED_KINDS:
-        law |= _names(DAMPING_SPECS)
-    plant_names = _names(plant_specs(plant_values['preset']))
-    nodes = {'plant_node': {**{k: v for k, v in plant_values.items() if k in plant_names},
-                            'rate': rate}}
-    if observed:
-        nodes['observer_node'] = {**{k: v for k, v in controller_values.items()
-                                     if k in _names(OBSERVER_SPECS, PHYSICAL_SPECS)}, 'rate': rate}
-    nodes[f'{variant.controller}_node'] = {
-        **{k: v for k, v in controller_values.items() if k in law},
-        'state_topic': TOPICS['observer_state'] if observed else TOPICS['joint_states']}
+    nodes = simulation_node_parameters(variant.controller, row_settings(variant, feedback, 1.0, conditions))
+    nodes[f'{variant.controller}_node']['state_topic'] = (
+        TOPICS['observer_state'] if 'observer_node' in nodes else TOPICS['joint_states'])
     return nodes
 
 

@@ -20,10 +20,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flm_core.damping import DAMPING_SPECS
+from flm_core.damping import DAMPED_KINDS, DAMPING_SPECS
 from flm_core.errors import FlmParameterError
 from flm_core.laws import CONTROLLER_SPECS, make_controller
 from flm_core.metrics import compute_metrics
+from flm_core.model import PHYSICAL_SPECS
 from flm_core.observers import OBSERVER_SPECS, make_observer
 from flm_core.parameters import ParameterSpec, SpecTable
 from flm_core.plant import FlexibleLinkPlant, PlantSettings, plant_specs
@@ -31,6 +32,7 @@ from flm_core.references import REFERENCE_SPECS
 from flm_core.stepper import disturbance_increments
 
 __all__ = [
+    'node_parameters',
     'SIMULATION_SPECS',
     'PAPER_CASES',
     'SimulationResult',
@@ -215,3 +217,50 @@ def _check_finite(states: np.ndarray, plant: FlexibleLinkPlant) -> None:
         raise ValueError(f'state {first.tolist()!r} has a non-finite entry')
     if not all(np.isfinite(plant.values[:3])):
         raise ValueError(f'state {list(plant.values)!r} has a non-finite entry')
+
+
+def node_parameters(controller: str, settings: Mapping[str, object] | None = None) -> dict[str, dict]:
+    """Every parameter of the nodes that run ``simulate(controller, settings)`` over ROS.
+
+    The settings are resolved against the preset's defaults as :func:`simulate` does and handed
+    out by node, so the nodes compute the offline run whatever their own defaults or config files
+    say:
+
+    ``plant_node``
+        every :func:`~flm_core.plant.plant_specs` setting (preset, sensors, amplifier, the
+        physical parameters, ``uncertainty.*``, ``disturbance.*``, ``noise_seed``) and ``rate``;
+    ``observer_node`` (``feedback: observer`` only)
+        ``observer.*``, the nominal physical parameters (the controller's) and ``rate``;
+    ``<controller>_node``
+        gains, switching, ``voltage_limit``, nominal model, ``reference.*`` and, for the
+        link-damping laws, ``damping.*``.
+
+    Run control (``stop_time``, ``mode``, ``start_paused``, ``command_timeout``) and the topic the
+    controller feeds back (``state_topic``, a ROS name) are left to the caller.
+
+    Returns
+    -------
+    dict
+        ``{executable: {parameter: value}}``.
+
+    Raises
+    ------
+    FlmParameterError
+        For an invalid setting.
+    """
+    settings = dict(settings or {})
+    values = all_specs(str(settings.get('preset', 'paper'))).resolve(settings)
+    plant_values, controller_values, sim_values = split_settings(values)
+    rate = float(sim_values['rate'])
+    law = set(CONTROLLER_SPECS.defaults()) | set(REFERENCE_SPECS.defaults())
+    if controller in DAMPED_KINDS:
+        law |= set(DAMPING_SPECS.defaults())
+    plant_names = set(plant_specs(plant_values['preset']).defaults())
+    nodes = {'plant_node': {**{k: v for k, v in plant_values.items() if k in plant_names},
+                            'rate': rate}}
+    if sim_values['feedback'] == 'observer':
+        observer = set(OBSERVER_SPECS.defaults()) | set(PHYSICAL_SPECS.defaults())
+        nodes['observer_node'] = {**{k: v for k, v in controller_values.items() if k in observer},
+                                  'rate': rate}
+    nodes[f'{controller}_node'] = {k: v for k, v in controller_values.items() if k in law}
+    return nodes

@@ -37,15 +37,13 @@ from pymoo.indicators.hv import HV
 from pymoo.optimize import minimize
 from pymoo.util.nds.non_dominated_sorting import NonDominatedSorting
 
+from flm_core import simulation
 from flm_core.damping import DAMPED_KINDS, DAMPING_SPECS
 from flm_core.errors import FlmParameterError
 from flm_core.laws import CONTROLLER_SPECS
 from flm_core.metrics import METRIC_NAMES
 from flm_core.model import PHYSICAL_SPECS
-from flm_core.observers import OBSERVER_SPECS
-from flm_core.plant import plant_specs
-from flm_core.references import REFERENCE_SPECS
-from flm_core.simulation import all_specs, simulate, split_settings
+from flm_core.simulation import all_specs, simulate
 from flm_core.sweep import MAX_UNCERTAINTY, MODEL_PARAMETERS, draw_factors, simulate_batch
 
 __all__ = [
@@ -805,31 +803,12 @@ def grid_search(problem: TuneProblem, budget: int, evaluator=None) -> TuneResult
 
 # ------------------------------------------------------------------------------- node params
 def node_parameters(problem: TuneProblem, gains: Mapping[str, object]) -> dict[str, dict]:
-    """Every parameter of the nodes that run one point over ROS, as the offline run uses them.
-
-    ``plant_node`` gets every :func:`~flm_core.plant.plant_specs` setting and ``rate`` (so the
-    config file's paper defaults cannot override a bench preset); ``<controller>_node`` the
-    gains, switching, voltage limit, nominal model, reference and, for the link-damping laws,
-    ``damping.*``; with observer feedback, ``observer_node`` its settings and the nominal model.
-    Run control (``stop_time``, ``mode``) is left to the caller.
+    """Every parameter of the nodes that run one point over ROS, as the offline run uses them
+    (:func:`flm_core.simulation.node_parameters` of the problem's settings with the point's gains).
 
     Returns
     -------
     dict
         ``{executable: {parameter: value}}``.
     """
-    settings = {**problem.settings, **gains}
-    values = all_specs(str(settings.get('preset', 'paper'))).resolve(settings)
-    plant_values, controller_values, sim_values = split_settings(values)
-    law = set(CONTROLLER_SPECS.defaults()) | set(REFERENCE_SPECS.defaults())
-    if problem.controller in DAMPED_KINDS:
-        law |= set(DAMPING_SPECS.defaults())
-    plant_names = set(plant_specs(plant_values['preset']).defaults())
-    nodes = {'plant_node': {**{k: v for k, v in plant_values.items() if k in plant_names},
-                            'rate': float(sim_values['rate'])}}
-    if sim_values['feedback'] == 'observer':
-        observer = set(OBSERVER_SPECS.defaults()) | set(PHYSICAL_SPECS.defaults())
-        nodes['observer_node'] = {**{k: v for k, v in controller_values.items() if k in observer},
-                                  'rate': float(sim_values['rate'])}
-    nodes[f'{problem.controller}_node'] = {k: v for k, v in controller_values.items() if k in law}
-    return nodes
+    return simulation.node_parameters(problem.controller, {**problem.settings, **gains})

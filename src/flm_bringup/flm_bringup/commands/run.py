@@ -13,6 +13,7 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
+from flm_bringup.system import CONTROLLERS
 from flm_core.errors import FlmUsageError
 
 HELP = ('run plant, controller and recorder as separate ROS processes on a private domain, then '
@@ -21,7 +22,11 @@ HELP = ('run plant, controller and recorder as separate ROS processes on a priva
 
 def add_arguments(parser) -> None:
     """Add the ``flm run`` options."""
-    parser.add_argument('--controller', choices=('ismc', 'csmc'), default='ismc')
+    parser.add_argument('--controller', choices=CONTROLLERS, default='ismc',
+                        help='the law: <law>_node of flm_controller (default ismc)')
+    parser.add_argument('--observer', action='store_true',
+                        help='close the loop through observer_node: the controller feeds back its '
+                             'estimate from the encoder and strain gauge (flm/observer/joint_states)')
     parser.add_argument('--disturbance', action='store_true', help="add eq 27's disturbance")
     parser.add_argument('--duration', type=float, default=30.0, metavar='S',
                         help='sim seconds to run (the plant stops at t = S), default 30')
@@ -103,10 +108,11 @@ def run(args) -> int:
         bag = bag.with_name(bag.name + '.mcap')
     spec = RunSpec(controller=args.controller, duration=args.duration, bag=bag,
                    disturbance=True if args.disturbance else None, mode=args.mode,
-                   params_file=args.params,
+                   params_file=args.params, observer=args.observer,
                    live=(args.live_host, args.live_port) if args.live else None)
     bar = ProgressBar()
-    label = f"{args.controller}{' +disturbance' if args.disturbance else ''}"
+    label = (f"{args.controller}{' +observer' if args.observer else ''}"
+             f"{' +disturbance' if args.disturbance else ''}")
     try:
         outcome = run_system(spec, progress=lambda sim, wall: bar.update(label, sim, spec.duration, wall),
                              label='flm run')

@@ -280,19 +280,16 @@ def _run_verify(args) -> int:
         raise FlmUsageError(f"--verify {args.verify}: point {point['index']} has no params YAML "
                             '(only the labelled points have one)')
     settings = {**document['settings'], **point['gains']}
-    if settings.get('feedback', 'true_state') != 'true_state':
-        raise FlmUsageError('--verify: flm run feeds the controller the true state; a point tuned '
-                            'with observer feedback cannot be checked through it')
+    observer = settings.get('feedback', 'true_state') == 'observer'
     controller = document['controller']
-    if controller not in ('ismc', 'csmc'):
-        raise FlmUsageError(f'--verify: flm run runs ismc or csmc, not {controller}')
     offline = simulate(controller, settings).metrics
     duration = float(settings['duration'])
     number = 0
     while (bag := args.out / f"verify_point_{point['index']}_{number}.mcap").exists():
         number += 1
     printed = _flm_run(['--controller', controller, '--params', os.fspath(args.out / point['yaml']),
-                        '--duration', repr(duration), '--bag', os.fspath(bag), '--mode', 'lockstep'])
+                        '--duration', repr(duration), '--bag', os.fspath(bag), '--mode', 'lockstep',
+                        *(['--observer'] if observer else [])])
     worst = 0.0
     rows = []
     for name in METRIC_NAMES:
