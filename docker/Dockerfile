@@ -9,14 +9,15 @@ FROM ros:jazzy-ros-base
 SHELL ["/bin/bash", "-o", "pipefail", "-c"]
 
 # The image has rclpy, launch, launch_ros, the message packages and colcon. Our package.xml's
-# python3-* exec_depends come from Ubuntu, except mcap, which has no Ubuntu package: pip, pinned
-# as in requirements.txt.
+# python3-* exec_depends come from Ubuntu, except those with no Ubuntu package (their rosdep keys
+# end in -pip): pip, pinned as in requirements.txt.
 RUN apt-get update \
  && apt-get install -y --no-install-recommends \
       python3-numpy python3-scipy python3-matplotlib python3-yaml python3-zstandard python3-lz4 \
-      python3-pip \
+      python3-dask python3-distributed python3-tqdm python3-pip \
  && rm -rf /var/lib/apt/lists/* \
- && pip3 install --no-cache-dir --break-system-packages mcap==1.6.0
+ && pip3 install --no-cache-dir --break-system-packages mcap==1.6.0 mcap-ros2-support==0.6.0 \
+      foxglove-sdk==0.30.3 pymoo==0.6.2
 
 WORKDIR /ws
 COPY src/ src/

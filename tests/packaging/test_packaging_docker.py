@@ -56,7 +56,10 @@ def test_dockerfile_installs_every_python_exec_depend():
         declared |= set(re.findall(r'<exec_depend>(python3-[a-z0-9-]+)</exec_depend>',
                                    (spec.SRC / package / 'package.xml').read_text()))
     apt = set(re.findall(r'\bpython3-[a-z0-9-]+', installs.split('pip3 install')[0]))
-    pip = {f'python3-{name}' for name in re.findall(r'--break-system-packages\s+([a-z0-9-]+)==', installs)}
+    pip_args = installs.partition('--break-system-packages')[2]
+    names = re.findall(r'\b([a-z0-9-]+)==', pip_args)
+    # rosdep's key of a package that only pip has: python3-<name>-pip
+    pip = {f'python3-{name}' for name in names} | {f'python3-{name}-pip' for name in names}
     assert declared - apt - pip == set()
 
 
