@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -32,6 +33,8 @@ from flm_core.references import REFERENCE_SPECS
 from flm_core.stepper import disturbance_increments
 
 __all__ = [
+    'ResolvedRun',
+    'resolve_run',
     'node_parameters',
     'SIMULATION_SPECS',
     'PAPER_CASES',
@@ -131,6 +134,48 @@ class SimulationResult:
     estimates: np.ndarray | None = None
 
 
+class ResolvedRun(NamedTuple):
+    """What :func:`resolve_run` returns."""
+
+    values: dict
+    plant_values: dict
+    controller_values: dict
+    sim_values: dict
+    time: np.ndarray
+
+
+def resolve_run(settings: Mapping[str, object] | None) -> ResolvedRun:
+    """Settings of one run resolved against the preset's defaults, split by owner, and its times.
+
+    Returns
+    -------
+    ResolvedRun
+        ``values`` every setting resolved; ``plant_values``, ``controller_values``,
+        ``sim_values`` as :func:`split_settings` splits them; ``time``, shape (N,):
+        ``t_k = k * period`` for ``k < N = round(duration * rate)``, on the integer-nanosecond
+        grid of the plant node's stamps, so that a lockstep run over ROS computes bit-for-bit the
+        same samples (the power law ``|s|^p`` is not Lipschitz at ``s = 0`` and would amplify a
+        1e-16 difference in ``t``).
+
+    Raises
+    ------
+    FlmParameterError
+        For an invalid setting, or a duration shorter than one sample.
+    """
+    settings = dict(settings or {})
+    values = all_specs(settings.get('preset', 'paper')).resolve(settings)
+    plant_values, controller_values, sim_values = split_settings(values)
+    rate = sim_values['rate']
+    steps = int(round(sim_values['duration'] * rate))
+    if steps < 1:
+        raise FlmParameterError(
+            f"parameter 'duration' = {sim_values['duration']!r} is shorter than one sample at "
+            f'{rate:g} Hz')
+    period_ns = round(1e9 / rate)
+    time = (np.arange(steps, dtype=np.int64) * period_ns) * 1e-9
+    return ResolvedRun(values, plant_values, controller_values, sim_values, time)
+
+
 def simulate(controller: str = 'ismc', settings: Mapping[str, object] | None = None,
              ) -> SimulationResult:
     """Simulate one closed-loop run.
@@ -152,19 +197,9 @@ def simulate(controller: str = 'ismc', settings: Mapping[str, object] | None = N
     FlmParameterError
         For an unknown name or an invalid value.
     """
-    settings = dict(settings or {})
-    values = all_specs(settings.get('preset', 'paper')).resolve(settings)
-    plant_values, controller_values, sim_values = split_settings(values)
-    rate = sim_values['rate']
-    steps = int(round(sim_values['duration'] * rate))
-    if steps < 1:
-        raise FlmParameterError(
-            f"parameter 'duration' = {sim_values['duration']!r} is shorter than one sample at "
-            f'{rate:g} Hz')
-    # Time on the integer-nanosecond grid of the plant node's stamps, so that a lockstep run over
-    # ROS computes bit-for-bit the same samples (the power law |s|^p is not Lipschitz at s = 0 and
-    # would amplify a 1e-16 difference in t).
-    period_ns = round(1e9 / rate)
+    values, plant_values, controller_values, sim_values, time = resolve_run(settings)
+    steps = time.shape[0]
+    period_ns = round(1e9 / sim_values['rate'])
     plant = FlexibleLinkPlant(PlantSettings.from_mapping(plant_values), period_ns * 1e-9)
     law = make_controller(controller, controller_values)
     observer = None
@@ -173,7 +208,6 @@ def simulate(controller: str = 'ismc', settings: Mapping[str, object] | None = N
         observer = make_observer(controller_values, law.nominal, plant.dt)
         estimates = np.empty((steps, 4))
 
-    time = (np.arange(steps, dtype=np.int64) * period_ns) * 1e-9
     # Disturbance increments for every sample at once: the loop then only does the 4x4 product.
     # Summed in a fixed order (flm sweep's batch must reproduce them; BLAS's order depends on N).
     disturbance = plant.settings.disturbance

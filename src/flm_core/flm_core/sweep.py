@@ -37,7 +37,7 @@ from flm_core.metrics import METRIC_NAMES
 from flm_core.model import PHYSICAL_SPECS, UNCERTAINTY_SPECS, FlexibleLinkParameters
 from flm_core.observers import make_observer
 from flm_core.plant import BatchPlant, PlantSettings
-from flm_core.simulation import all_specs, split_settings
+from flm_core.simulation import resolve_run
 from flm_core.stepper import disturbance_increments
 
 __all__ = [
@@ -233,19 +233,10 @@ def simulate_batch(controller: str, factors, settings: Mapping[str, object] | No
     names = tuple(names)
     if factors.ndim != 2 or factors.shape[1] != len(names) or factors.shape[0] < 1:
         raise FlmParameterError(f'factors have shape {factors.shape}, expected (runs >= 1, {len(names)})')
-    settings = dict(settings or {})
-    values = all_specs(settings.get('preset', 'paper')).resolve(settings)
-    plant_values, controller_values, sim_values = split_settings(values)
+    values, plant_values, controller_values, sim_values, time = resolve_run(settings)
     rate = sim_values['rate']
-    steps = int(round(sim_values['duration'] * rate))
-    if steps < 1:
-        raise FlmParameterError(
-            f"parameter 'duration' = {sim_values['duration']!r} is shorter than one sample at "
-            f'{rate:g} Hz')
-    # the sample grid of simulate(): integer nanoseconds
-    period_ns = round(1e9 / rate)
-    dt = period_ns * 1e-9
-    time = (np.arange(steps, dtype=np.int64) * period_ns) * 1e-9
+    steps = time.shape[0]
+    dt = round(1e9 / rate) * 1e-9  # the sample grid of simulate(): integer nanoseconds
 
     base = PlantSettings.from_mapping(plant_values)
     base_factors = {name: plant_values[name] for name in UNCERTAINTY_SPECS.defaults()
