@@ -80,6 +80,9 @@ NODE_SPECS = SpecTable([
 #: and the latency histogram).
 _ANSWERS_KEPT = 4096
 
+#: What rmw calls a publisher's node before discovery has told it the node's name.
+_UNNAMED_NODE = '_NODE_NAME_UNKNOWN_'
+
 #: How late (s) a 10 ms watchdog tick may be before the delay counts as the plant's own deafness.
 _WATCHDOG_SLACK = 0.05
 
@@ -408,11 +411,14 @@ class PlantNode(Node):
         """Full names of the nodes other than this one that publish on our /clock topic.
 
         A node that died without leaving the graph stays listed until the middleware's lease
-        runs out (Fast DDS: 20 s after a SIGKILL).
+        runs out (Fast DDS: 20 s after a SIGKILL). A publisher whose node discovery has not named
+        yet (rmw reports ``_NODE_NAME_UNKNOWN_`` for a few milliseconds after the endpoint appears)
+        is left out until it is named, so a report always names the node it is about.
         """
         me = self.get_fully_qualified_name()
         names = {f"{info.node_namespace.rstrip('/')}/{info.node_name}"
-                 for info in self.get_publishers_info_by_topic(self._clock_pub.topic_name)}
+                 for info in self.get_publishers_info_by_topic(self._clock_pub.topic_name)
+                 if info.node_name != _UNNAMED_NODE}
         others = sorted(names - {me})
         if others and others != getattr(self, '_clocks_reported', None):
             self.get_logger().error(f"another /clock publisher on this graph: {', '.join(others)}")
