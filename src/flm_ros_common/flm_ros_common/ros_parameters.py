@@ -32,6 +32,7 @@ from flm_core.parameters import ParameterSpec, SpecTable
 from flm_ros_common.interface import TOPICS
 
 __all__ = [
+    'node_options',
     'NODE_PARAMETERS_QOS',
     'descriptor_for',
     'declare_specs',
@@ -239,3 +240,18 @@ class ParameterGuard:
         names = sorted(self._node.list_parameters([], 0).names)
         event.new_parameters = [self._node.get_parameter(name).to_parameter_msg() for name in names]
         self._publisher.publish(event)
+
+
+def node_options(settings: Mapping[str, object], parameter_names: Iterable[str]) -> dict:
+    """``Node.__init__`` keyword arguments from a constructor's ``**settings``.
+
+    Settings named in ``parameter_names`` become ``parameter_overrides`` (after any given
+    explicitly), so a test or a composition can build the node with its parameters as keywords;
+    the rest (``context``, ``namespace``, ...) are passed on to ``Node`` as they are.
+    """
+    names = set(parameter_names)
+    options = {k: v for k, v in settings.items() if k not in names}
+    overrides = [Parameter(k, value=v) for k, v in settings.items() if k in names]
+    if overrides:
+        options['parameter_overrides'] = list(options.get('parameter_overrides', [])) + overrides
+    return options

@@ -70,7 +70,7 @@ from sensor_msgs.msg import JointState
 
 from flm_core.errors import BagError, FlmError, FlmUsageError
 from flm_ros_common.interface import NAMESPACE, TOPICS
-from flm_ros_common.ros_parameters import NODE_PARAMETERS_QOS
+from flm_ros_common.ros_parameters import NODE_PARAMETERS_QOS, node_options
 from flm_ros_common.startup import init_ros
 from flm_tools.bag import BagWriter, qos_profile_dict, stamp_from_cdr
 from flm_tools.recorder_status import STATUS_TOPIC, RecorderStatus, split_path
@@ -236,12 +236,7 @@ class Recorder(Node):
     """
 
     def __init__(self, node_name: str = 'recorder', **settings) -> None:
-        node_kwargs = {k: v for k, v in settings.items() if k not in PARAMETERS}
-        overrides = [Parameter(k, value=v) for k, v in settings.items() if k in PARAMETERS]
-        if overrides:
-            node_kwargs['parameter_overrides'] = (list(node_kwargs.get('parameter_overrides', []))
-                                                  + overrides)
-        super().__init__(node_name, **node_kwargs)
+        super().__init__(node_name, **node_options(settings, PARAMETERS))
         values = {}
         for name, (default, descriptor) in PARAMETERS.items():
             values[name] = self.declare_parameter(name, default, descriptor).value

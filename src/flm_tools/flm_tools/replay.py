@@ -40,6 +40,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.signals import SignalHandlerOptions
 
 from flm_core.errors import BagError, FlmError, FlmUsageError
+from flm_ros_common.ros_parameters import node_options
 from flm_ros_common.startup import init_ros
 from flm_tools.bag import BagMessage, read_bag
 from flm_tools.recorder import publish_configuration
@@ -280,12 +281,7 @@ class Replay(Node):
 
     def __init__(self, node_name: str = 'replay', plan: ReplayPlan | None = None,
                  autostart: bool = True, **settings) -> None:
-        node_kwargs = {k: v for k, v in settings.items() if k not in PARAMETERS}
-        overrides = [Parameter(k, value=v) for k, v in settings.items() if k in PARAMETERS]
-        if overrides:
-            node_kwargs['parameter_overrides'] = (list(node_kwargs.get('parameter_overrides', []))
-                                                  + overrides)
-        super().__init__(node_name, **node_kwargs)
+        super().__init__(node_name, **node_options(settings, PARAMETERS))
         values = {name: _declare(self, name, default, descriptor)
                   for name, (default, descriptor) in PARAMETERS.items()}
         if plan is None:
