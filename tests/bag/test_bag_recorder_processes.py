@@ -9,6 +9,7 @@ times with a slack for a machine too busy to run the recorder's timers on time.
 from __future__ import annotations
 
 import io
+import os
 import signal
 import sys
 import time
@@ -114,6 +115,28 @@ def test_signal_finishes_a_complete_bag(processes, ros_context, tmp_path, sig):
     summary = dict(contents.metadata)['flm_recorder_summary']
     assert (summary['lost_events'], summary['stamp_gaps']) == ('0', '0')
     assert f'wrote {path}' in recorder.stderr()
+
+
+@pytest.mark.slow
+def test_a_storm_of_stop_signals_still_finishes_the_bag_at_once(processes, ros_context, tmp_path):
+    # A second signal landing inside the first handler deadlocked the recorder for good (its
+    # handler set a threading.Event, whose lock the interrupted set() held): seen once in ten
+    # when SIGKILL of flm run sent the parent-death SIGTERM during another stop.
+    path = tmp_path / 'run.mcap'
+    watch = RecorderWatch(ros_context)
+    recorder = start_recorder(processes, path)
+    publisher = start_publisher(processes, watch, tmp_path, '--rate', '1000', '--count', '500')
+    assert publisher.wait(120) == 0
+    watch.wait_for(1500, 60)
+    for k in range(400):
+        if recorder.popen.poll() is not None:
+            break
+        os.kill(recorder.pid, (signal.SIGINT, signal.SIGTERM)[k % 2])
+        time.sleep(0.0005 * (k % 7))
+    assert recorder.wait(30) == 0, recorder.describe()
+    contents = read_bag(path)
+    assert contents.complete and contents.warning is None
+    assert numbered(contents) == [float(k) for k in range(500)]
 
 
 @pytest.mark.slow

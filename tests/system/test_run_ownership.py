@@ -14,6 +14,7 @@ import signal
 import subprocess
 import textwrap
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -37,6 +38,17 @@ BUDGET = 900
 def _ours(processes, but=()):
     return sorted(set(rosutil.find_processes_with_env(rosutil.PROCESS_TOKEN_VAR, processes.token))
                   - set(but))
+
+
+def _described(pids):
+    named = []
+    for pid in pids:
+        try:
+            argv = Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0')
+        except OSError:
+            argv = [b'(gone)']
+        named.append(f'{pid} {Path(argv[0].decode()).name} {b" ".join(argv[1:4]).decode()}')
+    return ', '.join(named)
 
 
 def _gone_within(processes, seconds):
@@ -90,7 +102,7 @@ def test_sigkill_takes_the_nodes_and_the_domain_is_free_only_then(processes, tmp
     assert len(nodes) == 3, first.describe()  # recorder, plant_node, ismc_node
     os.kill(first.pid, signal.SIGKILL)
     assert first.wait(timeout=30) == -signal.SIGKILL
-    assert _gone_within(processes, 2.0), f'nodes {_ours(processes)} outlived the killed flm run'
+    assert _gone_within(processes, 2.0), f'nodes {_described(_ours(processes))} outlived the killed flm run'
     # The same single domain: leased again only now that nothing of the old run lives, and the
     # new run is the offline run sample for sample (no orphan answering, no shared bag).
     bag = tmp_path / 'next.mcap'

@@ -367,5 +367,8 @@ def run_nodes(node_factories, args=None, executable: str = 'flm') -> None:
         if executor is not None:
             executor.shutdown(timeout_sec=0)
         rclpy.try_shutdown()
+        # Once a stop was asked for, further ones are ignored to the end: Python resets its
+        # handlers to the default when it finalizes, and a repeated Ctrl-C then would kill a
+        # process whose work is done (exit -2).
         for sig, handler in previous.items():
-            signal.signal(sig, handler)
+            signal.signal(sig, signal.SIG_IGN if stop else handler)

@@ -44,7 +44,6 @@ from __future__ import annotations
 import importlib
 import signal
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from datetime import datetime
@@ -673,10 +672,13 @@ def main(args=None) -> int:
     except FlmError as error:
         print(f'recorder: error: {error}', file=sys.stderr)
         return 2
-    stop = threading.Event()
+    # A list, not a threading.Event: Event.set takes a lock, and a second signal landing inside
+    # the first handler's set() deadlocked the recorder for good (seen when SIGKILL of flm run
+    # sent the parent-death SIGTERM while another stop signal was being handled).
+    stop: list[int] = []
 
     def request_stop(signum, frame) -> None:
-        stop.set()
+        stop.append(signum)
 
     previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     recorder = None
@@ -686,7 +688,7 @@ def main(args=None) -> int:
     try:
         recorder = Recorder()
         executor.add_node(recorder)
-        while not stop.is_set() and rclpy.ok():
+        while not stop and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
             # Let messages pile up for a moment: the next wake-up drains them all at once.
             time.sleep(_BATCH_PERIOD)
@@ -724,8 +726,11 @@ def main(args=None) -> int:
                       file=sys.stderr)
         executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown()
+        # Once a stop was asked for, further ones are ignored to the end: Python resets its
+        # handlers to the default when it finalizes, and a repeated Ctrl-C then would kill a
+        # process whose work is done (exit -2 after a complete bag).
         for sig, handler in previous.items():
-            signal.signal(sig, handler)
+            signal.signal(sig, signal.SIG_IGN if stop else handler)
     return code
 
 

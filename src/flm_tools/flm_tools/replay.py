@@ -400,10 +400,12 @@ def run_replay(args=None, **settings) -> int:
     ``RCLError`` from a wait set built on the dead context), and now and then lost the signal and
     kept running.
     """
-    stop = threading.Event()
+    # A list, not a threading.Event: Event.set takes a lock, so a second signal landing inside
+    # the first handler would deadlock (it did in the recorder).
+    stop: list[int] = []
 
     def request_stop(signum, frame) -> None:
-        stop.set()
+        stop.append(signum)
 
     previous = {}
     if threading.current_thread() is threading.main_thread():
@@ -413,7 +415,7 @@ def run_replay(args=None, **settings) -> int:
         node = None
         try:
             node = Replay(**settings)
-            while not stop.is_set() and rclpy.ok() and not node.done:
+            while not stop and rclpy.ok() and not node.done:
                 rclpy.spin_once(node, timeout_sec=0.1)
             if not node.done:
                 return 130
@@ -426,8 +428,11 @@ def run_replay(args=None, **settings) -> int:
                 node.destroy_node()
             rclpy.try_shutdown()
     finally:
+        # Once a stop was asked for, further ones are ignored to the end: Python resets its
+        # handlers to the default when it finalizes, and a repeated Ctrl-C then would kill a
+        # process whose work is done (exit -2 after a clean stop).
         for sig, handler in previous.items():
-            signal.signal(sig, handler)
+            signal.signal(sig, signal.SIG_IGN if stop else handler)
 
 
 def main(args=None) -> int:
