@@ -376,6 +376,53 @@ class RosTestContext:
 # Processes
 # --------------------------------------------------------------------------------------------------
 
+MATCHED_PREFIX = 'subscriptions /'
+
+
+def sending_to_all(node: Any, values: Mapping[str, Any]) -> bool:
+    """Whether one node's /diagnostics ``values`` say each per-sample publisher it counts has
+    matched, on its own side, every subscription ``node``'s graph shows on that topic.
+
+    A subscriber on the graph, or one matched from its own side, may still miss what is published
+    next (flm_ros_common.executor.PublisherMatches): tests that start a rig by hand wait on this
+    instead of a fixed settle time.
+    """
+    counts = {key[len('subscriptions '):]: int(value) for key, value in values.items()
+              if key.startswith(MATCHED_PREFIX)}
+    return bool(counts) and all(count >= node.count_subscribers(topic) for topic, count in counts.items())
+
+
+class DiagnosticsWatch:
+    """The newest /diagnostics values per status name, on a node of the test's context."""
+
+    def __init__(self, ros: RosTestContext, name: str = 'diagnostics_watch') -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.ros = ros
+        self.node = ros.node(name)
+        self.reports: dict[str, dict[str, str]] = {}
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 100)
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        for status in msg.status:
+            self.reports[status.name] = {kv.key: kv.value for kv in status.values}
+
+    def wait_sending_to_all(self, names: Sequence[str], timeout: float) -> None:
+        """Spin until every status of ``names`` reports its publishers matched to all subscribers
+        (:func:`sending_to_all`); reports from before a call to :meth:`forget` do not count.
+        """
+        self.ros.spin_until(
+            lambda: all(name in self.reports and sending_to_all(self.node, self.reports[name])
+                        for name in names), timeout,
+            lambda: f'publishers short of their subscribers: '
+                    f'{ {name: self.reports.get(name) for name in names} }')
+
+    def forget(self, *names: str) -> None:
+        """Drop the reports of ``names`` (a restarted node's predecessor had the same name)."""
+        for name in names:
+            self.reports.pop(name, None)
+
+
 def find_processes_with_env(name: str, value: str) -> list[int]:
     """Pids of live (non-zombie) processes whose initial environment has ``name=value``."""
     needle = f'{name}={value}'.encode()

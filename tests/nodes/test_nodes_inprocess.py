@@ -224,3 +224,29 @@ def test_realtime_mode_counts_missing_commands_and_applies_zero(ros_context):
     assert counters['watchdog_trips'] == 1
     _, volts = applied.series('effort', 0)
     assert np.all(volts == 0.0)
+
+
+def test_a_controller_reports_whom_its_publishers_send_to_when_it_changes(ros_context):
+    # Writer side, and at once (diagnostics_period is 60 s here): flm run resumes the plant only
+    # when every per-sample publisher says it sends to every subscriber.
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from flm_ros_common.interface import matched_key
+
+    ros = ros_context
+    controller = ros.add(IsmcNode(context=ros.context, parameter_overrides=_params(
+        diagnostics_period=60.0)))
+    reports = []
+    probe = ros.node('diagnostics_probe')
+    probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: reports.extend(
+        {kv.key: kv.value for kv in status.values} for status in msg.status
+        if status.name == '/ismc_node: controller'), 100)
+    key = matched_key('/flm/voltage_command')
+    assert controller.get_fully_qualified_name() == '/ismc_node'
+    # (the report goes out once: it must find the probe already matched)
+    ros.spin_until(lambda: controller._diagnostics_pub.get_subscription_count() >= 1, 30)
+    listener = probe.create_subscription(JointState, TOPICS['voltage_command'], lambda msg: None, 10)
+    ros.spin_until(lambda: reports and reports[-1].get(key) == '1', 30, lambda: f'reports: {reports[-3:]}')
+    assert reports[-1][matched_key('/flm/reference')] == '0'
+    probe.destroy_subscription(listener)
+    ros.spin_until(lambda: reports[-1].get(key) == '0', 30, lambda: f'reports: {reports[-3:]}')

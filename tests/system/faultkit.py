@@ -128,6 +128,20 @@ class Probe:
         """Spin until ``predicate()`` is truthy (wall-clock *timeout*, seconds)."""
         return self.ros.spin_until(predicate, timeout, message)
 
+    def wait_sending_to_all(self, names, timeout: float, since: int = 0) -> None:
+        """Spin until each status of ``names``, in a report at or after index ``since`` of
+        :attr:`status_history`, says its per-sample publishers have matched every subscriber
+        the graph shows (:func:`rosutil.sending_to_all`): a subscriber on the graph may still miss
+        what is published next.
+        """
+        def ready(name):
+            return any(entry[1] == name and rosutil.sending_to_all(self.node, entry[4])
+                       for entry in reversed(self.status_history[since:]))
+
+        self.wait(lambda: all(ready(name) for name in names), timeout,
+                  lambda: 'publishers short of their subscribers: '
+                          f'{ {name: self.status.get(name) for name in names} }')
+
     def wait_sim_time(self, seconds: float, timeout: float, key: str = 'joint_states') -> None:
         """Spin until a sample stamped at or after *seconds* (sim time) has arrived on *key*."""
         target = round(seconds * 1e9)

@@ -62,6 +62,7 @@ def test_executables_in_lockstep_through_the_observer_equal_the_offline_run(
     states = TopicProbe(ros, TOPICS['joint_states'])
     estimates = TopicProbe(ros, TOPICS['observer_state'])
     commands = TopicProbe(ros, TOPICS['voltage_command'])
+    watch = rosutil.DiagnosticsWatch(ros)
     # Every parameter of the extended table's row, as flm table --extended --ros starts the nodes.
     parameters = node_parameters(variant, feedback)
     assert set(parameters) == {'plant_node', 'observer_node', f'{kind}_node'}
@@ -80,7 +81,9 @@ def test_executables_in_lockstep_through_the_observer_equal_the_offline_run(
                             and graph.count_subscribers('/' + TOPICS['measured']) > 0
                             and graph.count_subscribers('/' + TOPICS['observer_state']) > 1
                             and pause.service_is_ready()), timeout=60)
-    ros.spin_for(1.0)
+    # Seen on the graph is not yet sent to: each node says whom its publishers send to.
+    watch.wait_sending_to_all(['/plant_node: plant', '/observer_node: observer',
+                               f'/{kind}_node: controller'], timeout=60)
     resumed = pause.call_async(SetBool.Request(data=False))
     ros.spin_until(resumed.done, timeout=30)
     assert resumed.result().success

@@ -12,7 +12,16 @@ import signal
 
 import numpy as np
 import pytest
-from faultkit import ISMC_STATUS, Probe, StampLog, assert_grid, offline_loop, start_controller, start_plant
+from faultkit import (
+    ISMC_STATUS,
+    PLANT_STATUS,
+    Probe,
+    StampLog,
+    assert_grid,
+    offline_loop,
+    start_controller,
+    start_plant,
+)
 from std_srvs.srv import Trigger
 
 pytestmark = pytest.mark.slow
@@ -49,10 +58,11 @@ def test_plant_reset_restarts_the_controller_integral(ros_context, processes, ho
         plant.wait(timeout=10)
         # Paused until the probe hears the new plant, so it sees its first sample (t = 0) too.
         known = probe.publisher_gids('flm/joint_states')
+        since = len(probe.status_history)
         start_plant(processes, stop_time=DURATION, diagnostics_period=0.2, start_paused=True)
         probe.wait(lambda: probe.publisher_gids('flm/joint_states') - known, timeout=60,
                    message='the new plant does not show up on the graph')
-        ros_context.spin_for(1.0)
+        probe.wait_sending_to_all([PLANT_STATUS], timeout=60, since=since)
         probe.set_paused(False)
 
     def finished():

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import rosutil
 from faultkit import PERIOD_NS, Probe, offline_loop, replay_states, ros_args
+from std_srvs.srv import SetBool
 
 from flm_tools.bag import joint_state_from_cdr, read_bag
 
@@ -92,18 +93,17 @@ def test_two_namespaced_rigs_run_at_once_each_bag_its_own(ros_context, processes
     extra = {'/rig1': {}, '/rig2': {'deflection_limit': limit}}
     for rig in bags:
         processes.start('plant_node', *_rig_args(rig, stop_time=duration, diagnostics_period=0.2,
-                                                 **extra[rig]), name=f'plant{rig[-1]}')
-    # Lockstep waits for the controller, re-sending sample 0: once each recorder reports having
-    # it, the plant's writers reach that recorder and it misses none of the plant's samples. (A
-    # reader matched on the recorder's side is not enough: paused plants and a settle of 1 s
-    # still lost the first 100 samples once.) The controller's topics the recorder finds on the
-    # graph once the controller is up: its first answers may be missing from the bag.
+                                                 start_paused=True, **extra[rig]),
+                        name=f'plant{rig[-1]}')
+        processes.start('ismc_node', *_rig_args(rig, diagnostics_period=0.2), name=f'ismc{rig[-1]}')
+    # As flm run does it: the plants stay paused until each node says its per-sample publishers
+    # send to every subscriber (its rig's recorder among them). Seen on the graph, or a settle
+    # time, is not enough: a rig's bag once missed its controller's topics for the whole run.
+    probe.wait_sending_to_all([f'{rig}/{node}' for rig in bags
+                               for node in ('plant_node: plant', 'ismc_node: controller')],
+                              timeout=120)
     for rig in bags:
-        key = f'messages {rig}/flm/joint_states'
-        probe.wait(lambda key=key: any(h[4].get(key, 0) > 0 for h in probe.status_history),
-                   timeout=120, message=f'no recorder reports {key}')
-    for rig in bags:
-        processes.start('ismc_node', *_rig_args(rig), name=f'ismc{rig[-1]}')
+        probe.call(probe.node.create_client(SetBool, f'{rig}/flm/pause'), SetBool.Request(data=False))
     for rig in bags:
         probe.wait_status(f'{rig}/plant_node: plant', lambda s: s['sim_time'] >= duration, timeout=240)
     for rig in bags:

@@ -54,9 +54,12 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     probe.wait_status(RECORDER_STATUS, lambda s: s.get('messages /flm/joint_states', 0) > 0, timeout=60)
     # Paused while the controller joins, so the probe hears its very first command.
     probe.set_paused(True)
+    since = len(probe.status_history)
     first = start_controller(processes, 'ismc')
     probe.wait_publishers('flm/voltage_command', 1, timeout=60)
-    ros_context.spin_for(2.0)
+    # The plant, the recorder and the probe must each get its first command (a fixed 2 s wait
+    # lost the restarted controller's first 2.7 s of commands in the bag once).
+    probe.wait_sending_to_all([ISMC_STATUS], timeout=60, since=since)
     probe.set_paused(False)
     probe.wait_sim_time(0.4, timeout=60)
     before_kill = probe.fresh_status(PLANT_STATUS, timeout=10)
@@ -74,15 +77,20 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     coasting_at = round(status['sim_time'] * 1e9)
     probe.wait_sim_time(coasting_at * 1e-9 + 0.3, timeout=20)
     killed_at = probe['voltage_command'].newest
-    assert killed_at < coasting_at
+    # (<=: SIGKILL can land between the deliveries of one command, so the probe may hold an
+    # answer the plant never got; the plant then tripped at that very sample.)
+    assert killed_at <= coasting_at
 
     # Paused while the new controller joins, so the probe hears its very first command.
     probe.set_paused(True)
     known = probe.publisher_gids('flm/voltage_command')
+    since = len(probe.status_history)
     start_controller(processes, 'ismc')
     probe.wait(lambda: probe.publisher_gids('flm/voltage_command') - known, timeout=60,
                message='the restarted controller does not show up on the graph')
-    ros_context.spin_for(2.0)  # let the probe's and the recorder's readers match it too
+    # The plant, the recorder and the probe must each get its first command (a fixed 2 s wait
+    # lost the restarted controller's first 2.7 s of commands in the bag once).
+    probe.wait_sending_to_all([ISMC_STATUS], timeout=60, since=since)
     probe.set_paused(False)
     probe.wait_status(PLANT_STATUS, lambda s: not s['watchdog_active'], timeout=30)
     resumed_from = probe['joint_states'].newest
@@ -120,7 +128,12 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     command_at = dict(zip(command_stamps.tolist(), commands))
 
     applied_at = dict(zip(applied_stamps.tolist(), applied))
-    before = applied_stamps <= last_first
+    # The first sample the plant stepped without an answer: the one after the last answer, or
+    # that last one itself when the kill stopped it from reaching the plant.
+    unanswered = next(s for s in applied_stamps.tolist()
+                      if s not in command_at or applied_at[s] != command_at[s])
+    assert unanswered in (last_first, last_first + PERIOD_NS), (unanswered, last_first)
+    before = applied_stamps < unanswered
     np.testing.assert_array_equal(applied[before], [command_at[s] for s in applied_stamps[before]])
     # From the first unanswered sample on, 0 V until the plant accepts an answer of the new
     # controller for the sample it is at; from then on that controller's commands.
@@ -129,7 +142,7 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     rejoin_gaps = command_stamps[gaps[1:] + 1]
     assert np.all(rejoin_gaps <= resume), (f'commands missing after the new controller took over '
                                            f'at {resume}: gaps before {rejoin_gaps.tolist()}')
-    coasting = (applied_stamps > last_first) & (applied_stamps < resume)
+    coasting = (applied_stamps >= unanswered) & (applied_stamps < resume)
     assert np.count_nonzero(coasting) >= 0.25 * RATE, 'the record must show the coasting gap'
     np.testing.assert_array_equal(applied[coasting], 0.0)
     tail = applied_stamps >= resume

@@ -28,6 +28,7 @@ import struct
 import time
 
 import pytest
+import rosutil
 from faultkit import start_controller, start_plant
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from rclpy.parameter import Parameter
@@ -153,6 +154,7 @@ def _get_directly(ros_context, node_name: str) -> float:
 
 def test_live_view_serves_a_lockstep_run(processes, ros_context, tmp_path):
     probe = ros_context.node('live_probe')
+    watch = rosutil.DiagnosticsWatch(ros_context)
     live, port = _start_live_view(processes)
     client = Client(port)
     try:
@@ -184,8 +186,9 @@ def test_live_view_serves_a_lockstep_run(processes, ros_context, tmp_path):
             lambda: ({'live_view', 'recorder', 'ismc_node'} <= _subscribers(probe, STATES)
                      and pause.service_is_ready()),
             60, lambda: f'subscribers of {STATES}: {_subscribers(probe, STATES)}')
-        # The recorder holds the controller's parameter snapshot once it has matched its writers.
-        ros_context.spin_for(2.0)
+        # Seen on the graph is not yet sent to: the nodes say whom their publishers send to (the
+        # recorder, the live view, the probe).
+        watch.wait_sending_to_all(['/plant_node: plant', '/ismc_node: controller'], timeout=60)
         resumed = pause.call_async(SetBool.Request(data=False))
         ros_context.spin_until(resumed.done, 30, 'flm/pause did not answer')
         # Until the plant's last sample is out (seen on a reliable probe: the live view's own

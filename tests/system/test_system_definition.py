@@ -77,6 +77,32 @@ def _status(**changes):
     return status
 
 
+def test_the_plant_waits_until_every_publisher_sends_to_every_subscriber():
+    rig = system.rig('ismc')
+    plant = {f'subscriptions {t}': '1' for t in ('/clock', '/flm/measured_joint_states',
+                                                 '/flm/applied_voltage')}
+    plant['subscriptions /flm/joint_states'] = '2'  # the recorder and the controller
+    controller = {f'subscriptions {t}': '1' for t in ('/flm/reference', '/flm/controller_state')}
+    controller['subscriptions /flm/voltage_command'] = '2'  # the recorder and the plant
+    reports = {'/plant_node: plant': plant, '/ismc_node: controller': controller}
+    assert system.publisher_problems(rig, reports, {}) == []
+    # the controller has matched the recorder only, not yet the plant
+    short = {**reports, '/ismc_node: controller': {**controller,
+                                                   'subscriptions /flm/voltage_command': '1'}}
+    assert system.publisher_problems(rig, short, {}) == [
+        'ismc_node sending /flm/voltage_command to all 2 subscribers (1 matched)']
+    # a third subscriber the graph shows (a probe, a live view) must be matched too
+    assert system.publisher_problems(rig, reports, {'/flm/joint_states': 3}) == [
+        'plant_node sending /flm/joint_states to all 3 subscribers (2 matched)']
+    # no report yet: every topic of that node is short
+    assert len(system.publisher_problems(rig, {'/plant_node: plant': plant}, {})) == 3
+    # without a recorder a topic nobody in the rig subscribes to needs nobody
+    bare = system.rig('ismc', record=False)
+    assert system.publisher_problems(bare, {}, {}) == [
+        'plant_node sending /flm/joint_states to all 1 subscribers (0 matched)',
+        'ismc_node sending /flm/voltage_command to all 1 subscribers (0 matched)']
+
+
 def test_status_round_trip():
     status = _status(files=[Path('/b/run_0.mcap'), Path('/b/run_1.mcap')], state='closed')
     again = RecorderStatus.from_values(status.to_values())

@@ -13,7 +13,9 @@ observer_node for ``flm table --extended --ros``'s observer rows, and the contro
    are started together; each is up once the graph shows what the system definition says it
    subscribes, publishes and serves; the plant is resumed only when the recorder's status says it
    holds the parameter snapshot of every node and has matched a publisher on every per-sample
-   topic (:func:`flm_bringup.system.recorder_problems`), in lockstep as in realtime;
+   topic (:func:`flm_bringup.system.recorder_problems`) and every node reports its per-sample
+   publishers matched, on their side, to every subscriber (:func:`flm_bringup.system.
+   publisher_problems`), in lockstep as in realtime;
 3. the run watches ``/clock`` (a best-effort subscription read a few times a second, so it costs
    nothing at 1 kHz) until sim time reaches the duration, waits until the recorder's status shows
    every plant state written and its message count settled, then stops controller and plant, then
@@ -663,7 +665,7 @@ class _GraphMonitor:
                              enable_rosout=False)
             self.executor = SingleThreadedExecutor(context=self.context)
             self.executor.add_node(self.node)
-            from diagnostic_msgs.msg import DiagnosticStatus
+            from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
             from rclpy.qos import DurabilityPolicy
             from rosgraph_msgs.msg import Clock
 
@@ -680,6 +682,9 @@ class _GraphMonitor:
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
             self.node.create_subscription(DiagnosticStatus, _system.STATUS_TOPIC, self._on_status,
                                           latched)
+            # The nodes' reports: among them, whom each per-sample publisher sends to.
+            self.reports: dict[str, dict[str, str]] = {}
+            self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 100)
             self._pause_client = None
         except BaseException:
             self.close()
@@ -691,6 +696,16 @@ class _GraphMonitor:
     def _on_status(self, msg) -> None:
         self.status = RecorderStatus.from_values((kv.key, kv.value) for kv in msg.values)
         self.status_history.append((time.monotonic(), self.status.messages))
+
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            self.reports[status.name] = {kv.key: kv.value for kv in status.values}
+
+    def publisher_problems(self, rig: tuple[_system.RigNode, ...]) -> list[str]:
+        """:func:`flm_bringup.system.publisher_problems` from the reports and the graph now."""
+        topics = {topic for node in rig for topic in node.publishes}
+        return _system.publisher_problems(
+            rig, self.reports, {topic: self.node.count_subscribers(topic) for topic in topics})
 
     @property
     def recorded_states(self) -> int:
@@ -1152,6 +1167,12 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                                     lambda: 'the recorder did not get '
                                     + ', '.join(_system.recorder_problems(rig, monitor.status)),
                                     start_timeout, monitor, processes, logs)
+                        # Nor does it mean the publishers send to the recorder yet: each side
+                        # matches the other on its own, and the nodes report their side.
+                        _wait_until(lambda: not monitor.publisher_problems(rig),
+                                    lambda: 'the publishers did not match their subscribers: '
+                                    + ', '.join(monitor.publisher_problems(rig)),
+                                    start_timeout, monitor, processes, logs)
                         monitor.resume(timeout=start_timeout)
                         resumed = True
                         running = time.monotonic()
@@ -1458,7 +1479,7 @@ def observer_problems(bag: str | os.PathLike[str]) -> str:
     try:
         for message in BagReader(bag).messages(lambda topic: topic == '/diagnostics'):
             for status in decode(message).status:
-                if str(status.name).startswith('observer_node'):
+                if str(status.name).endswith('observer_node: observer'):
                     last = {str(kv.key): str(kv.value) for kv in status.values}
     except BagError as error:
         raise RunError(f'cannot read {bag}: {error}') from None

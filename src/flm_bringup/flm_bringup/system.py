@@ -21,8 +21,10 @@ Ready
     list. The plant starts paused (``start_paused``) and is resumed through :data:`PAUSE_SERVICE`
     only when, besides, the recorder's status says it holds the parameter snapshot of every other
     node of the rig and has matched a publisher on every per-sample topic they publish
-    (:func:`recorder_problems`): so no sample is sent before the bag can hold it, in lockstep as
-    in realtime.
+    (:func:`recorder_problems`), and every node reports on /diagnostics that each of its
+    per-sample publishers has matched, on its own side, every subscriber of the topic
+    (:func:`publisher_problems`): so no sample is sent before the bag can hold it, in lockstep
+    as in realtime.
 
 Required
     Every node of a rig is required: one that exits ends the run (the launch file's
@@ -39,7 +41,7 @@ from pathlib import Path
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 
 from flm_core.errors import FlmUsageError
-from flm_ros_common.interface import TOPICS
+from flm_ros_common.interface import TOPICS, matched_key
 from flm_tools.recorder_status import STATUS_TOPIC as RELATIVE_STATUS_TOPIC
 from flm_tools.recorder_status import RecorderStatus
 
@@ -53,6 +55,7 @@ __all__ = [
     'rig',
     'config_path',
     'recorder_problems',
+    'publisher_problems',
 ]
 
 #: The package whose share directory holds ``config/`` and ``launch/``.
@@ -110,6 +113,11 @@ class RigNode:
         return '/' + self.executable
 
     @property
+    def status_name(self) -> str:
+        """The name of its /diagnostics status (``/plant_node: plant``)."""
+        return f'{self.full_name}: {self.role}'
+
+    @property
     def config(self) -> str:
         """Its file of ``share/flm_bringup/config``."""
         return f'{self.executable}.yaml'
@@ -126,6 +134,7 @@ NODES: dict[str, RigNode] = {
     'plant_node': RigNode('plant_node', 'flm_plant', 'flm_plant.plant_node', 'plant',
                           publishes=('/clock', *_absolute('joint_states', 'measured',
                                                           'applied_voltage')),
+                          subscribes=_absolute('voltage_command'),
                           services=(PAUSE_SERVICE,)),
     'observer_node': RigNode('observer_node', 'flm_controller', 'flm_controller.observer_node',
                              'observer',
@@ -228,4 +237,47 @@ def recorder_problems(nodes: tuple[RigNode, ...], status: RecorderStatus | None)
                 if node.full_name not in status.parameters]
     problems += [f'a publisher on {topic}' for node in others for topic in node.publishes
                  if status.publishers.get(topic, 0) < 1]
+    return problems
+
+
+def publisher_problems(nodes: tuple[RigNode, ...], reports: dict[str, dict[str, str]],
+                       graph_subscribers: dict[str, int]) -> list[str]:
+    """The per-sample publishers that do not yet send to every subscriber of their topic.
+
+    A subscription the recorder reports matched, or the graph shows, may still miss what is
+    published next: the publisher sends only to the subscriptions it has matched itself
+    (:class:`flm_ros_common.executor.PublisherMatches`), which each node reports on /diagnostics.
+
+    Parameters
+    ----------
+    nodes : tuple of RigNode
+        The rig (:func:`rig`).
+    reports : dict
+        The newest /diagnostics values per status name (``{'/plant_node: plant': {key: value}}``).
+    graph_subscribers : dict
+        ``{topic: subscriptions the graph shows}`` for the rig's per-sample topics.
+
+    Returns
+    -------
+    list of str
+        One phrase per publisher short of its subscribers (empty: every one is matched). A topic
+        needs at least the recorder and the rig's nodes that subscribe to it, and at least as many
+        as the graph shows.
+    """
+    recording = any(node.role == 'recorder' for node in nodes)
+    problems = []
+    for node in nodes:
+        if node.role in ('recorder', 'viewer'):
+            continue
+        values = reports.get(node.status_name, {})
+        for topic in node.publishes:
+            need = max(int(recording) + sum(topic in other.subscribes for other in nodes),
+                       graph_subscribers.get(topic, 0))
+            try:
+                have = int(values.get(matched_key(topic), 0))
+            except ValueError:
+                have = 0
+            if have < need:
+                problems.append(f'{node.name} sending {topic} to all {need} subscribers '
+                                f'({have} matched)')
     return problems

@@ -31,13 +31,21 @@ from std_srvs.srv import Trigger
 from flm_core.model import PHYSICAL_SPECS, FlexibleLinkParameters
 from flm_core.observers import OBSERVER_SPECS, make_observer
 from flm_core.parameters import ParameterSpec, SpecTable
-from flm_ros_common.executor import HotPath, HotSubscription, hot_path, hot_path_subscription, run_node
+from flm_ros_common.executor import (
+    HotPath,
+    HotSubscription,
+    PublisherMatches,
+    hot_path_subscription,
+    run_node,
+)
 from flm_ros_common.interface import (
     DATA_QOS_DEPTH,
+    DIAGNOSTICS_QOS_DEPTH,
     NAMESPACE,
     TOPICS,
     named_values_message,
     nanoseconds_from_stamp,
+    rig_hardware_id,
     state_message,
     voltage_from_message,
 )
@@ -100,11 +108,14 @@ class ObserverNode(Node):
         self._previous_stamp = None  # the stamp processed before the last one
         self._before_last = None  # observer snapshot before the last processed stamp
         self._guard = ParameterGuard(self, specs, values, check=self._build, apply=self._apply)
-        self._estimate_pub = self.create_publisher(JointState, estimate_topic, DATA_QOS,
-                                                   **hot_path())
-        self._internals_pub = self.create_publisher(JointState, INTERNALS_TOPIC, DATA_QOS,
-                                                    **hot_path())
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # Reported on /diagnostics at once when one changes: flm run resumes the plant only then.
+        self._matches = PublisherMatches(on_change=self._publish_diagnostics)
+        per_sample = self._matches.publisher_options()
+        self._estimate_pub = self._matches.watch(self.create_publisher(
+            JointState, estimate_topic, DATA_QOS, **per_sample))
+        self._internals_pub = self._matches.watch(self.create_publisher(
+            JointState, INTERNALS_TOPIC, DATA_QOS, **per_sample))
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS_DEPTH)
         # Voltages first: a lean wait that finds both ready then has the voltage of the sample
         # before the measurement, as the plant published them.
         self._hot = HotPath(subscriptions=[
@@ -248,12 +259,14 @@ class ObserverNode(Node):
         rate = (self.samples - self._samples_at_diagnostics) / max(now - self._diagnostics_wall, 1e-9)
         self._diagnostics_wall, self._samples_at_diagnostics = now, self.samples
         counters = self.counters()
-        status = DiagnosticStatus(name=f'{self.get_name()}: observer', hardware_id='flm_sim')
+        status = DiagnosticStatus(name=f'{self.get_fully_qualified_name()}: observer',
+                                  hardware_id=rig_hardware_id(self.get_namespace()))
         trouble = counters['bad_measurements'] + counters['missing_voltages']
         status.level = DiagnosticStatus.WARN if trouble else DiagnosticStatus.OK
         status.message = (f"{counters['bad_measurements']} bad measurements, "
                           f"{counters['missing_voltages']} missing voltages") if trouble else 'running'
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in {'loop_rate': rate, **counters}.items()]
+        counters = {'loop_rate': rate, **counters, **self._matches.counts()}
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in counters.items()]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics_pub.publish(array)

@@ -27,10 +27,11 @@ from flm_core.laws import CONTROLLER_SPECS, SmcGains, make_controller
 from flm_core.model import FlexibleLinkParameters
 from flm_core.parameters import ParameterSpec, SpecTable
 from flm_core.references import REFERENCE_SPECS, make_reference
-from flm_ros_common.executor import HotPath, HotSubscription, hot_path, hot_path_subscription
+from flm_ros_common.executor import HotPath, HotSubscription, PublisherMatches, hot_path_subscription
 from flm_ros_common.interface import (
     CONTROLLER_STATE_NAMES,
     DATA_QOS_DEPTH,
+    DIAGNOSTICS_QOS_DEPTH,
     REFERENCE_NAMES,
     TOPICS,
     named_values_message,
@@ -92,13 +93,13 @@ class SmcNode(Node):
         self._guard = ParameterGuard(self, specs, values,
                                      check=lambda v: make_controller(self.kind, v),
                                      apply=self._apply)
-        self._command_pub = self.create_publisher(JointState, TOPICS['voltage_command'], DATA_QOS,
-                                                  **hot_path())
-        self._reference_pub = self.create_publisher(JointState, TOPICS['reference'], DATA_QOS,
-                                                    **hot_path())
-        self._internals_pub = self.create_publisher(JointState, TOPICS['controller_state'],
-                                                    DATA_QOS, **hot_path())
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # Reported on /diagnostics at once when one changes: flm run resumes the plant only then.
+        self._matches = PublisherMatches(on_change=self._publish_diagnostics)
+        per_sample = self._matches.publisher_options()
+        self._command_pub, self._reference_pub, self._internals_pub = (
+            self._matches.watch(self.create_publisher(JointState, TOPICS[role], DATA_QOS, **per_sample))
+            for role in ('voltage_command', 'reference', 'controller_state'))
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS_DEPTH)
         self._state_sub = HotSubscription(
             self.create_subscription(JointState, values['state_topic'], self._on_state, DATA_QOS,
                                      **hot_path_subscription()),
@@ -177,6 +178,7 @@ class SmcNode(Node):
         counters = {'loop_rate': rate, 'samples': self.samples, 'resets': self.resets,
                     'bad_states': self.bad_states, 'skipped_states': self._state_sub.skipped,
                     'rejected_parameters': self._guard.rejected}
+        counters.update(self._matches.counts())
         status.values = [KeyValue(key=k, value=str(v)) for k, v in counters.items()]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()

@@ -41,9 +41,16 @@ from std_srvs.srv import SetBool, Trigger
 
 from flm_core.parameters import ParameterSpec, SpecTable
 from flm_core.plant import FlexibleLinkPlant, PlantSettings, plant_specs
-from flm_ros_common.executor import HotPath, HotSubscription, hot_path, hot_path_subscription, run_node
+from flm_ros_common.executor import (
+    HotPath,
+    HotSubscription,
+    PublisherMatches,
+    hot_path_subscription,
+    run_node,
+)
 from flm_ros_common.interface import (
     DATA_QOS_DEPTH,
+    DIAGNOSTICS_QOS_DEPTH,
     TOPICS,
     nanoseconds_from_stamp,
     rig_hardware_id,
@@ -120,14 +127,17 @@ class PlantNode(Node):
         self._mode = values['mode']
         self._reading = None  # (sample index, SensorReading) of the sample last published
 
-        self._clock_pub = self.create_publisher(Clock, '/clock', 10, **hot_path())
-        self._state_pub = self.create_publisher(JointState, TOPICS['joint_states'], DATA_QOS,
-                                                **hot_path())
-        self._measured_pub = self.create_publisher(JointState, TOPICS['measured'], DATA_QOS,
-                                                   **hot_path())
-        self._applied_pub = self.create_publisher(JointState, TOPICS['applied_voltage'], DATA_QOS,
-                                                  **hot_path())
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # Reported on /diagnostics at once when one changes: flm run resumes only then.
+        self._matches = PublisherMatches(on_change=self._publish_diagnostics)
+        per_sample = self._matches.publisher_options()
+        self._clock_pub = self._matches.watch(self.create_publisher(Clock, '/clock', 10, **per_sample))
+        self._state_pub = self._matches.watch(self.create_publisher(
+            JointState, TOPICS['joint_states'], DATA_QOS, **per_sample))
+        self._measured_pub = self._matches.watch(self.create_publisher(
+            JointState, TOPICS['measured'], DATA_QOS, **per_sample))
+        self._applied_pub = self._matches.watch(self.create_publisher(
+            JointState, TOPICS['applied_voltage'], DATA_QOS, **per_sample))
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS_DEPTH)
         self._command_sub = self.create_subscription(
             JointState, TOPICS['voltage_command'], self._on_command, DATA_QOS,
             **hot_path_subscription())
@@ -619,6 +629,7 @@ class PlantNode(Node):
         status.message = '; '.join(problems) or ('paused' if self.paused else 'running')
         status.values = [KeyValue(key=k, value=str(v)) for k, v in counters.items()]
         status.values.append(KeyValue(key='clock_publishers', value=str(1 + len(clocks))))
+        status.values += [KeyValue(key=k, value=str(v)) for k, v in self._matches.counts().items()]
         if self.command_publishers:
             status.values.append(KeyValue(key='command_publishers',
                                           value=','.join(self.command_publishers)))

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import rclpy
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import (
     ConditionReachedException,
     ExternalShutdownException,
@@ -40,32 +41,75 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 
 from flm_core.errors import FlmError
+from flm_ros_common.interface import matched_key
 from flm_ros_common.startup import init_ros
 
 __all__ = ['run_node', 'run_nodes', 'hot_path', 'hot_path_subscription', 'HotPath', 'HotSubscription',
-           'HotPathExecutor']
+           'HotPathExecutor', 'PublisherMatches']
 
 RCLError = _rclpy.RCLError
 InvalidHandle = _rclpy.InvalidHandle
 
 
-def hot_path() -> dict:
-    """Keyword arguments for a publisher or subscription on the per-sample path.
+def hot_path(matched=None) -> dict:
+    """Keyword arguments for a publisher on the per-sample path.
 
     rclpy gives every publisher and subscription two QoS event handlers by default (incompatible QoS
     and type warnings); the executor re-adds each to its wait set on every spin, which costs a
     lockstep loop about a third of its time here. Our per-sample topics are matched by our own
     nodes with our own QoS, so they go without; the other topics keep the warnings.
-    """
-    from rclpy.event_handler import PublisherEventCallbacks
 
-    return {'event_callbacks': PublisherEventCallbacks(use_default_callbacks=False)}
+    Parameters
+    ----------
+    matched : callable, optional
+        Called with rclpy's ``QoSPublisherMatchedInfo`` when the publisher matches or loses a
+        subscription (:class:`PublisherMatches`); served with the housekeeping, never on the
+        per-sample wait.
+    """
+    return {'event_callbacks': PublisherEventCallbacks(matched=matched, use_default_callbacks=False)}
+
+
+class PublisherMatches:
+    """The subscriptions a node's per-sample publishers have matched, counted writer side.
+
+    A subscriber that the graph shows, or that has matched the publisher from its side, may still
+    miss what is published next: the publisher sends to the subscriptions *it* has matched, and
+    the two sides discover each other independently (on a loaded machine seconds apart; the
+    recorder lost a restarted controller's first 2.7 s of commands that way). Each node reports
+    these counts on /diagnostics (:func:`~flm_ros_common.interface.matched_key`) and publishes a
+    report as soon as one changes, so ``flm run`` can resume the plant only when every publisher
+    sends to every subscriber.
+
+    Parameters
+    ----------
+    on_change : callable
+        Called with no argument after a publisher's match count changed.
+    """
+
+    def __init__(self, on_change) -> None:
+        self._publishers = []
+        self._on_change = on_change
+
+    def publisher_options(self) -> dict:
+        """``create_publisher`` keyword arguments: :func:`hot_path` with the match event."""
+        return hot_path(matched=self._matched)
+
+    def watch(self, publisher):
+        """Count ``publisher``'s matches (created with :meth:`publisher_options`); returns it."""
+        self._publishers.append(publisher)
+        return publisher
+
+    def counts(self) -> dict[str, int]:
+        """``{matched_key(topic): subscriptions matched}`` for every watched publisher."""
+        return {matched_key(publisher.topic_name): publisher.get_subscription_count()
+                for publisher in self._publishers}
+
+    def _matched(self, info) -> None:
+        self._on_change()
 
 
 def hot_path_subscription() -> dict:
     """As :func:`hot_path`, for a subscription."""
-    from rclpy.event_handler import SubscriptionEventCallbacks
-
     return {'event_callbacks': SubscriptionEventCallbacks(use_default_callbacks=False)}
 
 

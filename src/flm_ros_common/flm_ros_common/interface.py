@@ -44,6 +44,7 @@ __all__ = [
     'REFERENCE_NAMES',
     'CONTROLLER_STATE_NAMES',
     'DATA_QOS_DEPTH',
+    'DIAGNOSTICS_QOS_DEPTH',
     'time_from_stamp',
     'stamp_from_time',
     'stamp_from_nanoseconds',
@@ -55,6 +56,7 @@ __all__ = [
     'named_values_message',
     'named_values_from_message',
     'rig_hardware_id',
+    'matched_key',
 ]
 
 NAMESPACE = 'flm'
@@ -81,6 +83,10 @@ CONTROLLER_STATE_NAMES = ['error', 'error_rate', 'error_integral', 'sliding', 'u
 #: History depth of the data topics (reliable): 10 s at 1 kHz of room for a subscriber (a recorder, a
 #: test probe) that falls behind on a loaded machine; at 1000, Fast DDS lost ~100-sample bursts there.
 DATA_QOS_DEPTH = 10_000
+#: History depth of the nodes' /diagnostics publishers: reports are few (1-10 Hz) but a recorder
+#: that lags a fast lockstep run by seconds must still get each one (at depth 10 a loaded
+#: recorder lost the plant's latched conflict report; flm analyze then printed 0 conflicts).
+DIAGNOSTICS_QOS_DEPTH = 100
 
 
 def nanoseconds_from_stamp(stamp: Time) -> int:
@@ -165,3 +171,15 @@ def rig_hardware_id(namespace: str) -> str:
     """
     namespace = namespace.rstrip('/')
     return f'flm_sim{namespace}' if namespace else 'flm_sim'
+
+
+def matched_key(topic: str) -> str:
+    """Key of a node's /diagnostics value that counts the subscriptions its publisher on ``topic``
+    (fully qualified) has matched, writer side.
+
+    A subscription that has matched a publisher from its own side, or that the graph shows, is
+    not yet one the publisher sends to: the two sides discover each other independently, and on a
+    loaded machine seconds apart. ``flm run`` resumes the plant only when every per-sample
+    publisher reports all its subscribers matched.
+    """
+    return f'subscriptions {topic}'

@@ -68,7 +68,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from flm_core.errors import BagError, FlmError, FlmUsageError
-from flm_ros_common.interface import NAMESPACE, TOPICS
+from flm_ros_common.interface import DIAGNOSTICS_QOS_DEPTH, NAMESPACE, TOPICS
 from flm_ros_common.ros_parameters import NODE_PARAMETERS_QOS, node_options
 from flm_ros_common.startup import init_ros
 from flm_tools.bag import BagWriter, qos_profile_dict, stamp_from_cdr
@@ -262,7 +262,7 @@ class Recorder(Node):
         self._discovery_timer = self.create_timer(self._config['discovery_period'], self._discover)
         self._flush_timer = self.create_timer(self._config['chunk_interval'] / 4.0,
                                               self._flush_if_due)
-        self._diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS_DEPTH)
         self._diagnostics_timer = self.create_timer(1.0, self._publish_diagnostics)
         self._status_timer = self.create_timer(_STATUS_PERIOD, self._publish_status_if_changed)
         # Like every flm node, its configuration goes out latched (and so into its own bag).
