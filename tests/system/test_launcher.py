@@ -8,6 +8,7 @@ import signal
 import sys
 import textwrap
 import time
+import types
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -367,34 +368,44 @@ def test_observer_problems_come_from_its_last_report(tmp_path):
 
 
 class _FakeMonitor:
-    """Recorder statuses as the graph monitor collects them: a settled count, states arriving late."""
+    """Recorder statuses as the graph monitor collects them: a settled count, messages arriving late."""
 
-    def __init__(self, states_by_spin):
+    def __init__(self, held_by_spin):
         # An old report: the count has not grown over the last second (settled).
         self.status_history = [(time.monotonic() - 2.0, 6000)]
-        self.recorded_states = 0
-        self._states = list(states_by_spin)
+        self.status = types.SimpleNamespace(topic_messages={})
+        self._held = list(held_by_spin)
         self.spins = 0
 
     def spin(self):
         self.spins += 1
         self.status_history.append((time.monotonic(), 6000 + self.spins))  # settled: +1 a report
-        if self._states:
-            self.recorded_states = self._states.pop(0)
+        if self._held:
+            self.status.topic_messages = self._held.pop(0)
 
 
-def test_recorder_wait_goes_on_until_every_plant_state_is_in(tmp_path, capsys):
+STATES, APPLIED = '/flm/joint_states', '/flm/applied_voltage'
+
+
+def test_recorder_wait_goes_on_until_every_expected_message_is_in(tmp_path, capsys):
     # A reliable sample lost on the way comes back with the writer's next heartbeat: the count
     # settles first, the last states arrive later.
-    monitor = _FakeMonitor([880, 880, 880, 880, 1001])
-    orch._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=10.0, states=1001)
-    assert monitor.spins == 5 and monitor.recorded_states == 1001
+    expected = {STATES: 1001, APPLIED: 1000}
+    monitor = _FakeMonitor([{STATES: 880, APPLIED: 1000}] * 4 + [{STATES: 1001, APPLIED: 1000}])
+    orch._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=10.0, expected=expected)
+    assert monitor.spins == 5
     assert capsys.readouterr().err == ''
+    # Every state in but not every applied voltage (a recorder starved of CPU sends no report
+    # for a second, which looked settled): still waiting.
+    monitor = _FakeMonitor([{STATES: 1001, APPLIED: 750}] * 3 + [{STATES: 1001, APPLIED: 1000}])
+    orch._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=10.0, expected=expected)
+    assert monitor.spins == 4
     # Never there: give up after the timeout and say what is missing (the bag check then reruns).
-    monitor = _FakeMonitor([880])
-    orch._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=0.5, states=1001)
-    assert capsys.readouterr().err.strip() == ('flm table: the recorder holds 880 of the 1001 plant '
-                                               'states 0.5 s after the run ended; stopping it')
+    monitor = _FakeMonitor([{STATES: 880, APPLIED: 1000}])
+    orch._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=0.5, expected=expected)
+    assert capsys.readouterr().err.strip() == (
+        'flm table: 0.5 s after the run ended the recorder holds 880 of the 1001 messages on '
+        '/flm/joint_states; stopping it')
 
 
 def test_a_row_whose_bag_fails_its_check_runs_again(tmp_path, monkeypatch, capsys):
@@ -430,3 +441,30 @@ def test_a_row_whose_bag_fails_its_check_runs_again(tmp_path, monkeypatch, capsy
     with pytest.raises(orch.RunError, match=r'\[1/1\] D-ISMC kalman: the bag shows observer_node '
                                             r'resets = 1 twice \(kept as .*rejected.mcap\)'):
         orch._run_cases([case], tmp_path / 'again', 1.0, orch.ProgressBar(io.StringIO()))
+
+
+def test_a_ctrl_c_while_a_node_starts_finds_it_in_the_list(tmp_path, monkeypatch):
+    # The worst moment: the child is forked, the launcher has not listed it yet. Held back
+    # until it is listed, the interrupt then stops a run that knows every process it started.
+    started = []
+    real_init = orch.NodeProcess.__init__
+
+    def init_then_interrupted(self, *args, **kwargs):
+        real_init(self, *args, **kwargs)
+        started.append(self)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(orch.NodeProcess, '__init__', init_then_interrupted)
+    processes = []
+    with pytest.raises(KeyboardInterrupt):
+        orch.start_node(processes, 'sleeper', [sys.executable, '-c', 'import time; time.sleep(30)'],
+                        os.environ, tmp_path)
+    try:
+        assert processes == started and len(processes) == 1
+        # and the child does not inherit the held-back signals: SIGINT stops it
+        processes[0].popen.send_signal(signal.SIGINT)
+        assert processes[0].popen.wait(timeout=30) != 0
+    finally:
+        for process in started:
+            process.popen.kill()
+            process.popen.wait()

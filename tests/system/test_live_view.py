@@ -38,6 +38,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
 from websockets.sync.client import connect
 
+from flm_ros_common.live import live_topic
 from flm_tools.bag import BagReader, message_definition
 from flm_tools.live_picture import render
 from flm_tools.live_view import SCENE_TOPIC, TRANSFORMS_TOPIC, served_topics
@@ -47,6 +48,10 @@ pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
 SUBPROTOCOL = 'foxglove.sdk.v1'
 STOP_TIME = 2.0
 STATES = '/flm/joint_states'
+#: Where live_view reads the states from: the plant's live copy (flm_ros_common.live).
+LIVE_STATES = live_topic(STATES)
+#: The copy's samples: the first of each 20 ms of sim time (live_rate 50, config/plant_node.yaml).
+LIVE_PERIOD_NS = 20_000_000
 _NODE_IDS = itertools.count()
 
 
@@ -169,7 +174,7 @@ def test_live_view_serves_a_lockstep_run(processes, ros_context, tmp_path):
         transforms_class = _protobuf_class(client.channels['/' + TRANSFORMS_TOPIC])
         # No client subscribed yet: no ROS subscription either.
         ros_context.spin_for(1.0)
-        assert 'live_view' not in _subscribers(probe, STATES)
+        assert 'live_view' not in _subscribers(probe, LIVE_STATES)
 
         bag = tmp_path / 'run.mcap'
         recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={bag}')
@@ -183,9 +188,13 @@ def test_live_view_serves_a_lockstep_run(processes, ros_context, tmp_path):
             m.header.stamp.sec * 10**9 + m.header.stamp.nanosec), 100)
         pause = probe.create_client(SetBool, 'flm/pause')
         ros_context.spin_until(
-            lambda: ({'live_view', 'recorder', 'ismc_node'} <= _subscribers(probe, STATES)
+            lambda: ({'recorder', 'ismc_node'} <= _subscribers(probe, STATES)
+                     and 'live_view' in _subscribers(probe, LIVE_STATES)
                      and pause.service_is_ready()),
-            60, lambda: f'subscribers of {STATES}: {_subscribers(probe, STATES)}')
+            60, lambda: f'subscribers of {STATES}: {_subscribers(probe, STATES)}, of {LIVE_STATES}: '
+                        f'{_subscribers(probe, LIVE_STATES)}')
+        # The 1 kHz topic itself keeps the loop's and the recorder's readers only.
+        assert 'live_view' not in _subscribers(probe, STATES)
         # Seen on the graph is not yet sent to: the nodes say whom their publishers send to (the
         # recorder, the live view, the probe).
         watch.wait_sending_to_all(['/plant_node: plant', '/ismc_node: controller'], timeout=60)
@@ -237,7 +246,7 @@ def test_live_view_serves_a_lockstep_run(processes, ros_context, tmp_path):
             assert status['message'] == f'/ismc_node: switching_gain: {reason}'
         assert _get_directly(ros_context, 'ismc_node') == 7.25
         client.send(op='unsubscribe', subscriptionIds=[1, 2, 3])
-        ros_context.spin_until(lambda: 'live_view' not in _subscribers(probe, STATES), 30,
+        ros_context.spin_until(lambda: 'live_view' not in _subscribers(probe, LIVE_STATES), 30,
                                'live_view kept its subscription after the client left')
     finally:
         client.close()
@@ -250,8 +259,11 @@ def test_live_view_serves_a_lockstep_run(processes, ros_context, tmp_path):
         msg = deserialize_message(message.data, JointState)
         recorded[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = (message.data, msg)
     common = sorted(set(stamps) & set(recorded))
+    # The live copy: the samples that open each 20 ms of sim time, every one of them in the bag.
+    assert set(stamps) <= set(recorded)
+    assert all(stamp % LIVE_PERIOD_NS == 0 for stamp in stamps), sorted(stamps)[:10]
     # Best effort on the live side: a loaded machine may drop a few, never most.
-    assert len(common) >= 0.5 * STOP_TIME * 1000, (len(stamps), len(recorded))
+    assert len(common) >= 0.5 * STOP_TIME * 1e9 / LIVE_PERIOD_NS, (len(stamps), len(recorded))
     for stamp in common:
         (live_bytes, live_msg), (bag_bytes, bag_msg) = stamps[stamp], recorded[stamp]
         assert live_bytes == bag_bytes
@@ -313,7 +325,8 @@ def test_flm_run_live_serves_the_run(processes, tmp_path):
     client = Client(port)
     try:
         client.send(op='subscribe', subscriptions=[{'id': 1, 'channelId': client.channels[STATES]['id']}])
-        client.pump(lambda: len(client.data.get(1, [])) >= 100, timeout=120)
+        # 150 live samples in the run (3 s at 50 a sim second): most of them, not all (best effort)
+        client.pump(lambda: len(client.data.get(1, [])) >= 50, timeout=120)
     finally:
         client.close()
     assert run.wait(timeout=300) == 0

@@ -509,16 +509,35 @@ except OSError:  # no C library to call: children are still stopped, except afte
     _LIBC = None
 
 
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
 def _child_setup(parent: int, death_signal: int) -> None:
     """In the child, before exec: die with the launcher, and take the default SIGINT/SIGTERM."""
     # A shell starts `&` jobs with SIGINT ignored, and exec keeps an ignored disposition.
     with contextlib.suppress(ValueError):  # Popen from another thread than the main one
         signal.signal(signal.SIGINT, signal.SIG_DFL)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    # exec keeps the signal mask too: the launcher holds these back while it starts a child.
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
     if _LIBC is not None:
         _LIBC.prctl(_PR_SET_PDEATHSIG, int(death_signal), 0, 0, 0)
     if os.getppid() != parent:
         os.kill(os.getpid(), death_signal)  # the launcher died before prctl took hold
+
+
+def start_node(processes: list, *args, **kwargs) -> NodeProcess:
+    """Start a :class:`NodeProcess` and append it to ``processes``, with SIGINT and SIGTERM held
+    back in between: a Ctrl-C that landed after the child was forked but before it was in the
+    list left it running after ``flm`` had stopped "every node" (seen in a test, 1 run in 3).
+    """
+    held = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    try:
+        process = NodeProcess(*args, **kwargs)
+        processes.append(process)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, held)
+    return process
 
 
 class NodeProcess:
@@ -706,13 +725,6 @@ class _GraphMonitor:
         topics = {topic for node in rig for topic in node.publishes}
         return _system.publisher_problems(
             rig, self.reports, {topic: self.node.count_subscribers(topic) for topic in topics})
-
-    @property
-    def recorded_states(self) -> int:
-        """Plant states the recorder has written (its latest status)."""
-        if self.status is None:
-            return 0
-        return self.status.topic_messages.get('/' + TOPICS['joint_states'], 0)
 
     def node_ready(self, node: _system.RigNode) -> bool:
         """Whether the graph shows what the system definition says ``node`` subscribes,
@@ -1056,7 +1068,7 @@ def _start_live_view(live: tuple[str, int], env, logs: Path, monitor: _GraphMoni
     """Start ``live_view`` on ``(host, port)`` and wait until it is on the graph (``--live``)."""
     host, port = live
     argv = [*find_executable('live_view'), '--host', host, '--port', str(port)]
-    processes.append(NodeProcess('live_view', argv, env, logs, keep_fds=keep_fds))
+    start_node(processes, 'live_view', argv, env, logs, keep_fds=keep_fds)
     _wait_until(lambda: monitor.subscribed('live_view', '/parameter_events'),
                 'live_view did not come up', timeout, monitor, processes, logs)
     _say(f'{label}: live view on ws://{host}:{port} (Foxglove: Open connection; layout '
@@ -1142,9 +1154,8 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                     try:
                         recorder, others = rig[0], rig[1:]
                         # SIGTERM when the launcher dies: the recorder then finishes the bag.
-                        processes.append(NodeProcess(recorder.executable, argvs[recorder.executable],
-                                                     env, logs, keep_fds=keep,
-                                                     death_signal=signal.SIGTERM))
+                        start_node(processes, recorder.executable, argvs[recorder.executable], env,
+                                   logs, keep_fds=keep, death_signal=signal.SIGTERM)
                         _wait_until(lambda: monitor.status is not None,
                                     f'the recorder did not report on {_system.STATUS_TOPIC}',
                                     start_timeout, monitor, processes, logs)
@@ -1154,8 +1165,8 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                         # The plant starts paused and re-sends its first sample when resumed, so
                         # the others can come up together once the recorder is listening.
                         for node in others:
-                            processes.append(NodeProcess(node.executable, argvs[node.executable],
-                                                         env, logs, keep_fds=keep))
+                            start_node(processes, node.executable, argvs[node.executable], env,
+                                       logs, keep_fds=keep)
                         for node in others:
                             _wait_until(lambda node=node: monitor.node_ready(node),
                                         f'{node.name} did not come up', start_timeout, monitor,
@@ -1194,7 +1205,13 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                                                f'{stall_timeout:g} s (logs: {logs})')
                         # t_0 .. t_N: every sample and the final state at stop_time.
                         samples = round(spec.duration * _plant_rate(spec)) + 1
-                        _wait_for_recorder(monitor, processes, logs, label, states=samples)
+                        # Every step's applied voltage, and in lockstep every step's answer.
+                        expected = {'/' + TOPICS['joint_states']: samples,
+                                    '/' + TOPICS['applied_voltage']: samples - 1}
+                        if _lockstep(spec):
+                            expected.update({'/' + TOPICS[role]: samples - 1 for role in
+                                             ('voltage_command', 'reference', 'controller_state')})
+                        _wait_for_recorder(monitor, processes, logs, label, expected=expected)
                         wall = time.monotonic() - started
                     finally:
                         with _patient_interrupts(label):
@@ -1234,27 +1251,37 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
 
 
 def _wait_for_recorder(monitor: _GraphMonitor, processes: Sequence[NodeProcess], logs: Path,
-                       label: str, timeout: float = 15.0, states: int = 0) -> None:
-    """Wait until the recorder has written what it received: its status shows every plant state
-    and its message count has stopped climbing.
+                       label: str, timeout: float = 15.0,
+                       expected: dict[str, int] | None = None) -> None:
+    """Wait until the recorder has written what it received: its status shows at least
+    ``expected`` messages per topic and its message count has stopped climbing.
 
     After the plant's last sample only ``/diagnostics`` and ``/rosout`` (a few messages a second)
     are still published, so a count that grew by fewer than :data:`_SETTLED_MESSAGES` over the
-    last second means its queues are empty. A settled count is not enough when the recorder
-    holds fewer than ``states`` messages on ``/flm/joint_states``: a reliable sample lost on the
-    way is re-sent only at the writer's next heartbeat (seconds later), so the wait goes on, as
-    long as ``timeout`` allows, before the plant is stopped and its history lost.
+    last second means its queues are empty. That alone is not enough: a recorder that gets no CPU
+    for a second sends no report either (seen under load: a bag 250 answers short), and a
+    reliable sample lost on the way is re-sent only at the writer's next heartbeat (seconds
+    later); so the wait goes on while a topic is short, as long as ``timeout`` allows, before the
+    nodes are stopped and their history lost.
     """
+    expected = expected or {}
+
+    def short() -> dict[str, tuple[int, int]]:
+        held = monitor.status.topic_messages if monitor.status is not None else {}
+        return {topic: (held.get(topic, 0), count) for topic, count in expected.items()
+                if held.get(topic, 0) < count}
+
     start = time.monotonic()
     while time.monotonic() - start < timeout:
         time.sleep(0.1)
         monitor.spin()
         _check_alive(processes, logs, during='at the end of the run')
-        if monitor.recorded_states >= states and _settled(monitor.status_history):
+        if not short() and _settled(monitor.status_history):
             return
-    if monitor.recorded_states < states:
-        _say(f'{label}: the recorder holds {monitor.recorded_states} of the {states} plant states '
-             f'{timeout:g} s after the run ended; stopping it')
+    if short():
+        _say(f'{label}: {timeout:g} s after the run ended the recorder holds '
+             + ', '.join(f'{held} of the {count} messages on {topic}'
+                         for topic, (held, count) in short().items()) + '; stopping it')
     else:
         _say(f'{label}: the recorder was still receiving {timeout:g} s after the run ended; '
              'stopping it')
@@ -1284,17 +1311,28 @@ def analyze_outcome(outcome: RunOutcome):
     return analyze_bag(files[0] if len(files) == 1 else files)
 
 
-def _plant_rate(spec: RunSpec) -> float:
-    """The plant's sample rate in ``spec`` (its ``-p`` overrides, else the parameter file, else 1 kHz)."""
-    rate = spec.node_parameters.get('plant_node', {}).get('rate')
-    if rate is None and spec.params_file is not None:
+def _plant_setting(spec: RunSpec, name: str):
+    """A plant parameter as ``spec`` sets it (its ``-p`` overrides, else the parameter file), or None."""
+    value = spec.node_parameters.get('plant_node', {}).get(name)
+    if value is None and spec.params_file is not None:
         with contextlib.suppress(RunError):
             sections = load_params_file(spec.params_file)
-            rate = sections.get('plant_node', {}).get('rate', sections.get('/**', {}).get('rate'))
+            value = sections.get('plant_node', {}).get(name, sections.get('/**', {}).get(name))
+    return value
+
+
+def _plant_rate(spec: RunSpec) -> float:
+    """The plant's sample rate in ``spec`` (its ``-p`` overrides, else the parameter file, else 1 kHz)."""
+    rate = _plant_setting(spec, 'rate')
     try:
         return float(rate) if rate else 1000.0
     except (TypeError, ValueError):
         return 1000.0
+
+
+def _lockstep(spec: RunSpec) -> bool:
+    """Whether the plant of ``spec`` steps in lockstep (the default)."""
+    return (spec.mode or _plant_setting(spec, 'mode') or 'lockstep') == 'lockstep'
 
 
 _SETTLED_MESSAGES = 50

@@ -49,6 +49,7 @@ from flm_ros_common.interface import (
     state_message,
     voltage_from_message,
 )
+from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
 from flm_ros_common.ros_parameters import ParameterGuard, declare_specs
 
 __all__ = ['ObserverNode', 'OBSERVER_NODE_SPECS', 'INTERNALS_TOPIC', 'INTERNALS_NAMES', 'main']
@@ -65,6 +66,7 @@ OBSERVER_NODE_SPECS = SpecTable([
                   '(Hz)', 1.0, 10000.0, read_only=True),
     ParameterSpec('diagnostics_period', 1.0, 'period of /diagnostics (wall s)', 0.05, 60.0,
                   read_only=True),
+    LIVE_RATE_SPEC,
 ])
 
 #: Voltages kept for measurements still to come (a few samples of reordering are plenty).
@@ -116,6 +118,10 @@ class ObserverNode(Node):
         self._internals_pub = self._matches.watch(self.create_publisher(
             JointState, INTERNALS_TOPIC, DATA_QOS, **per_sample))
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS_DEPTH)
+        # What viewers read (flm/live/*): a viewer on the per-sample topics would slow the loop.
+        self._estimate_live, self._internals_live = (
+            LiveCopy(self, JointState, topic, values['live_rate'])
+            for topic in (estimate_topic, INTERNALS_TOPIC))
         # Voltages first: a lean wait that finds both ready then has the voltage of the sample
         # before the measurement, as the plant published them.
         self._hot = HotPath(subscriptions=[
@@ -237,9 +243,13 @@ class ObserverNode(Node):
         self._previous_stamp = last
         self._last_stamp_ns = stamp_ns
         self.samples += 1
-        self._estimate_pub.publish(state_message(stamp, estimate.state))
-        self._internals_pub.publish(named_values_message(
-            stamp, INTERNALS_NAMES, (estimate.disturbance, *estimate.innovation)))
+        estimate_msg = state_message(stamp, estimate.state)
+        self._estimate_pub.publish(estimate_msg)
+        internals = named_values_message(stamp, INTERNALS_NAMES,
+                                         (estimate.disturbance, *estimate.innovation))
+        self._internals_pub.publish(internals)
+        self._estimate_live.offer(stamp_ns, estimate_msg)
+        self._internals_live.offer(stamp_ns, internals)
 
     def _count_bad(self, why: str) -> None:
         self.bad_measurements += 1

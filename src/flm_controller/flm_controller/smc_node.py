@@ -40,6 +40,7 @@ from flm_ros_common.interface import (
     state_from_message,
     voltage_message,
 )
+from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
 from flm_ros_common.ros_parameters import ParameterGuard, declare_specs
 
 __all__ = ['SmcNode', 'CONTROLLER_NODE_SPECS']
@@ -54,6 +55,7 @@ CONTROLLER_NODE_SPECS = SpecTable([
                   read_only=True),
     ParameterSpec('diagnostics_period', 1.0, 'period of /diagnostics (wall s)', 0.05, 60.0,
                   read_only=True),
+    LIVE_RATE_SPEC,
 ])
 
 
@@ -100,6 +102,10 @@ class SmcNode(Node):
             self._matches.watch(self.create_publisher(JointState, TOPICS[role], DATA_QOS, **per_sample))
             for role in ('voltage_command', 'reference', 'controller_state'))
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS_DEPTH)
+        # What viewers read (flm/live/*): a viewer on the per-sample topics would slow the loop.
+        self._command_live, self._reference_live, self._internals_live = (
+            LiveCopy(self, JointState, TOPICS[role], values['live_rate'])
+            for role in ('voltage_command', 'reference', 'controller_state'))
         self._state_sub = HotSubscription(
             self.create_subscription(JointState, values['state_topic'], self._on_state, DATA_QOS,
                                      **hot_path_subscription()),
@@ -160,12 +166,18 @@ class SmcNode(Node):
         self._last_stamp_ns = stamp_ns
         self.samples += 1
         stamp = msg.header.stamp
-        self._command_pub.publish(voltage_message(stamp, output.voltage))
-        self._reference_pub.publish(named_values_message(stamp, REFERENCE_NAMES, output.reference))
-        self._internals_pub.publish(named_values_message(
+        command = voltage_message(stamp, output.voltage)
+        self._command_pub.publish(command)
+        reference = named_values_message(stamp, REFERENCE_NAMES, output.reference)
+        self._reference_pub.publish(reference)
+        internals = named_values_message(
             stamp, CONTROLLER_STATE_NAMES,
             (output.error, output.error_rate, output.error_integral, output.sliding,
-             output.equivalent, output.switching, output.voltage)))
+             output.equivalent, output.switching, output.voltage))
+        self._internals_pub.publish(internals)
+        self._command_live.offer(stamp_ns, command)
+        self._reference_live.offer(stamp_ns, reference)
+        self._internals_live.offer(stamp_ns, internals)
 
     def _publish_diagnostics(self) -> None:
         now = time.monotonic()

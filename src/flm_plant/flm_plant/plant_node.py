@@ -59,6 +59,7 @@ from flm_ros_common.interface import (
     voltage_from_message,
     voltage_message,
 )
+from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
 from flm_ros_common.ros_parameters import ParameterGuard, declare_specs, descriptor_for
 
 __all__ = ['PlantNode', 'NODE_SPECS', 'plant_node_specs', 'main']
@@ -81,6 +82,7 @@ NODE_SPECS = SpecTable([
                   0.0, 1.0e6),
     ParameterSpec('start_paused', False, 'start paused (resume with the flm/pause service)'),
     ParameterSpec('diagnostics_period', 1.0, 'period of /diagnostics (wall s)', 0.05, 60.0),
+    LIVE_RATE_SPEC,
 ])
 
 #: Samples whose publications, answers and first publish time are kept (the two-controller check
@@ -138,6 +140,10 @@ class PlantNode(Node):
         self._applied_pub = self._matches.watch(self.create_publisher(
             JointState, TOPICS['applied_voltage'], DATA_QOS, **per_sample))
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS_DEPTH)
+        # What viewers read (flm/live/*): a viewer on the per-sample topics would slow the loop.
+        self._state_live, self._measured_live, self._applied_live = (
+            LiveCopy(self, JointState, TOPICS[role], values['live_rate'])
+            for role in ('joint_states', 'measured', 'applied_voltage'))
         self._command_sub = self.create_subscription(
             JointState, TOPICS['voltage_command'], self._on_command, DATA_QOS,
             **hot_path_subscription())
@@ -257,15 +263,22 @@ class PlantNode(Node):
         if self._reading is None or self._reading[0] != self._plant.k:
             self._reading = (self._plant.k, self._plant.measure())
         reading = self._reading[1]
-        self._state_pub.publish(state_message(stamp, self._plant.state))
+        state = state_message(stamp, self._plant.state)
+        self._state_pub.publish(state)
         measured = JointState()
         measured.header.stamp = stamp
         measured.name = ['hub', 'link']
         measured.position = [reading.encoder_angle, reading.gauge_deflection]
         self._measured_pub.publish(measured)
         if applied is not None:
-            self._applied_pub.publish(voltage_message(*applied))
+            applied_msg = voltage_message(*applied)
+            self._applied_pub.publish(applied_msg)
         self._clock_pub.publish(Clock(clock=stamp))
+        # After the loop's own publishes: the controller is computing while these go out.
+        self._state_live.offer(self.stamp_ns, state)
+        self._measured_live.offer(self.stamp_ns, measured)
+        if applied is not None:
+            self._applied_live.offer(nanoseconds_from_stamp(applied[0]), applied_msg)
         self._last_publish_wall = time.monotonic()
         record = self._publications.get(self.stamp_ns)
         if record is None:

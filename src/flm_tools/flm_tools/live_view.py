@@ -8,12 +8,14 @@ Built on the official Foxglove SDK (``foxglove-sdk``); a Foxglove app opens ``ws
 
 * Every topic of the interface contract (:data:`flm_ros_common.interface.TOPICS`, plus
   ``/diagnostics`` and ``/clock``) is advertised from the start as a channel with encoding ``cdr``
-  and its ``ros2msg`` schema (the definition text a rosbag2 MCAP holds). A ROS topic is subscribed,
-  with ``raw=True`` and best effort, only while some client subscribes to its channel, and the CDR
-  bytes are forwarded as they came: nothing is decoded or re-encoded on the way. The executor never
-  wakes up for these subscriptions: a timer takes what has queued every ``--batch`` seconds (20 ms),
-  so a 1 kHz topic costs one wake-up per batch, not one per message (what keeps a watched lockstep
-  run within a few per cent of an unwatched one, bench/figures/live_view.py).
+  and its ``ros2msg`` schema (the definition text a rosbag2 MCAP holds), under the topic's own
+  name, so the shipped layout works live and on a bag alike. A ROS topic is subscribed, with
+  ``raw=True`` and best effort, only while some client subscribes to its channel, and the CDR
+  bytes are forwarded as they came: nothing is decoded or re-encoded on the way. A per-sample
+  topic is read from its live copy ``flm/live/<name>`` (:mod:`flm_ros_common.live`: the nodes'
+  samples at ``live_rate``, 50 per sim second by default, same bytes and stamps), never from the
+  1 kHz topic itself, whose every extra reader the loop would pay for. The executor never wakes
+  up for these subscriptions: a timer takes what has queued every ``--batch`` seconds (20 ms).
 * ``flm/live/transforms`` (``foxglove.FrameTransforms``) and ``flm/live/scene``
   (``foxglove.SceneUpdate``) draw the rig from ``share/flm_description/urdf/flm.urdf``: one transform
   per URDF joint from the live ``flm/joint_states`` (the link bent through its mimic joints), at most
@@ -70,10 +72,12 @@ from sensor_msgs.msg import JointState
 from flm_core.errors import FlmError, FlmUsageError
 from flm_ros_common.executor import hot_path_subscription, run_nodes
 from flm_ros_common.interface import TOPICS
+from flm_ros_common.live import live_topic
 from flm_tools.bag import message_definition
 from flm_tools.live_scene import RobotDescription, description_path, quaternion_from_rpy
 
-__all__ = ['LiveView', 'CONTROLLER_NODES', 'SCENE_TOPIC', 'TRANSFORMS_TOPIC', 'served_topics', 'main']
+__all__ = ['LiveView', 'CONTROLLER_NODES', 'SCENE_TOPIC', 'TRANSFORMS_TOPIC', 'served_topics', 'source_topic',
+           'main']
 
 #: Nodes whose parameters the Parameters panel shows (the controller executables' node names).
 CONTROLLER_NODES = ('ismc_node', 'csmc_node', 'dcsmc_node', 'dismc_node')
@@ -89,8 +93,15 @@ _SET_TIMEOUT = 5.0  # s a parameter set may take before it is reported as failed
 _DEPTH = 1000  # messages a forwarding subscription holds between two batches (1 s at 1 kHz)
 
 
+def source_topic(topic: str, type_name: str) -> str:
+    """The ROS topic a served channel is fed from: the live copy (:mod:`flm_ros_common.live`)
+    for a per-sample JointState topic, the topic itself for the others.
+    """
+    return live_topic(topic) if type_name == 'sensor_msgs/msg/JointState' else topic
+
+
 def served_topics(namespace: str = '/') -> dict[str, str]:
-    """``{absolute topic: type}`` of every ROS topic the live view forwards."""
+    """``{absolute topic: type}`` of every channel the live view serves under a ROS topic's name."""
     prefix = namespace.rstrip('/') + '/'
     topics = {prefix + relative: ('rcl_interfaces/msg/ParameterEvent' if key == 'node_parameters'
                                   else 'sensor_msgs/msg/JointState')
@@ -303,13 +314,14 @@ class LiveView(Node):
         for topic in wanted - set(self._forwarding):
             type_name = self._topics[topic]
             self._forwarding[topic] = self.create_subscription(
-                _MESSAGE_CLASSES[type_name], topic, _never_called, _subscription_qos(type_name), raw=True,
-                callback_group=self._taken_by_timer, **hot_path_subscription())
+                _MESSAGE_CLASSES[type_name], source_topic(topic, type_name), _never_called,
+                _subscription_qos(type_name), raw=True, callback_group=self._taken_by_timer,
+                **hot_path_subscription())
 
     @property
     def subscribed_topics(self) -> set[str]:
-        """The ROS topics subscribed now."""
-        return set(self._forwarding)
+        """The ROS topics subscribed now (the live copies for the per-sample topics)."""
+        return {subscription.topic_name for subscription in self._forwarding.values()}
 
     def _take_batch(self) -> None:
         for topic, subscription in self._forwarding.items():

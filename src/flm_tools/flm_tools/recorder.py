@@ -399,7 +399,8 @@ class Recorder(Node):
             return False  # our own report, not part of the run
         if self._config['topics']:
             return topic in self._config['topics']
-        return topic.startswith(self._flm_prefix)
+        # not the viewers' copies (flm/live/*) of samples the bag has (flm_ros_common.live)
+        return topic.startswith(self._flm_prefix) and not topic.startswith(self._flm_prefix + 'live/')
 
     def _subscribe_known(self) -> None:
         prefix = self.get_namespace().rstrip('/') + '/'

@@ -56,9 +56,14 @@ TOPIC_ROWS = [
     (TOPICS['node_parameters'], 'rcl_interfaces/msg/ParameterEvent', 'every flm node -> recorder',
      'all parameters of the node in new_parameters (node = its full name)',
      'at start and after each accepted change', 'reliable, transient local, keep last 1'),
+    ('flm/live/<name>', 'sensor_msgs/msg/JointState', 'plant_node, controller, observer_node -> '
+     'live_view, RViz', 'copy of flm/<name> (each per-sample topic above): the samples opening each '
+     '1/live_rate of sim time, same bytes; not recorded', 'live_rate (50 per sim s)',
+     'best effort, volatile, keep last 1'),
     ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'every flm node -> recorder',
-     'loop rate and fault counters as key/values', 'diagnostics_period (1 s)',
-     'reliable, volatile, keep last 10'),
+     'loop rate and fault counters as key/values; `subscriptions <topic>`: the subscriptions each '
+     'per-sample publisher has matched (flm run resumes the plant when all are)',
+     'diagnostics_period (1 s), and at once when a match changes', 'reliable, volatile, keep last 100'),
     ('/parameter_events', 'rcl_interfaces/msg/ParameterEvent', 'rclpy -> recorder',
      'every parameter change on the graph', 'on change', 'ROS default for parameter events'),
 ]
