@@ -194,22 +194,27 @@ def live_rig(node: Node, wait: float = LIVE_GRAPH_WAIT) -> str:
     """
     clock = node.resolve_topic_name('/clock')
     deadline = time.monotonic() + wait
+    named_by = None  # when an unnamed /clock publisher must have its name
     while True:
         infos = node.get_publishers_info_by_topic(clock)
-        # The endpoint shows up before its node's name does (_NODE_NAME_UNKNOWN_): wait for it.
+        # The endpoint shows up before its node's name does (_NODE_NAME_UNKNOWN_): wait for it,
+        # as long again as the whole watch from when the endpoint was seen (seen at the end of
+        # the watch under load, it was refused as "a node" once).
         named = [i for i in infos if not i.node_name.startswith('_NODE_NAME_UNKNOWN')]
         # (Called before this node has a /clock publisher: every one found is another's, also
         # one of another node named replay.)
         clocks = sorted({f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in named})
         if clocks:
             return f"{', '.join(clocks)} publishes {clock}"
-        if len(named) < len(infos) and time.monotonic() >= deadline:
-            return f'a node publishes {clock}'
+        if len(named) < len(infos):
+            named_by = named_by or time.monotonic() + wait
+            if time.monotonic() >= named_by:
+                return f'a node publishes {clock}'
         plants = sorted(f"{ns.rstrip('/')}/{name}" for name, ns in
                         node.get_node_names_and_namespaces() if name == 'plant_node')
         if plants:
             return f"{', '.join(plants)} runs"
-        if time.monotonic() >= deadline:
+        if time.monotonic() >= deadline and named_by is None:
             return ''
         time.sleep(0.05)
 
