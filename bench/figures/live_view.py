@@ -147,15 +147,16 @@ def measure(ctx) -> list[Row]:
     bound = (f'Watched {rate:.0f} samples/s against {baseline:.0f} unwatched (median per-repeat '
              f'ratio {ratio:.3f}, per repeat {min(ratios):.2f}-{max(ratios):.2f}). live_view used '
              f'{100 * median(live_cpu):.0f} % of a core while the client received '
-             f'{median(received):.0f} messages/s: it subscribes best effort (a slow viewer drops '
-             'samples, it cannot hold a reliable writer back), takes what has queued every 20 ms '
-             'instead of waking per message (before that: 40-70 % of a core and 0.69-0.82x), '
-             'forwards the CDR bytes undecoded, decodes one joint state per scene update (at most '
-             '30 a second), and runs at the lowest CPU priority. What remains on the loop is one '
-             'more matched reader per plant and controller writer (one more delivery per publish) '
-             'and the viewer\'s share of a 2-core machine; the per-repeat spread is the load other '
-             f'work puts on the machine. Load average {load0:.1f} at the start, {load1:.1f} at '
-             'the end.')
+             f'{median(received):.0f} messages/s. It reads the nodes\' live copies '
+             '(flm/live/*: the samples opening each 1/live_rate of sim time, live_rate 50, best '
+             'effort), never the 1 kHz topics, so the loop\'s writers gain no reader (reading the '
+             '1 kHz topics themselves, best effort and batched, it was 0.64x on 2026-12-16; '
+             'waking per message 0.69-0.82x at 40-70 % of a core); it takes what has queued every '
+             '20 ms, forwards the CDR bytes undecoded, decodes one joint state per scene update (at '
+             'most 30 a second), and runs at the lowest CPU priority. What remains on the loop is '
+             'the live copies\' publishes (3 per node per 20 ms of sim time) and the viewer\'s share '
+             'of a 2-core machine; the per-repeat spread is the load other work puts on the '
+             f'machine. Load average {load0:.1f} at the start, {load1:.1f} at the end.')
     details = {'watched_samples_per_s': watched, 'unwatched_samples_per_s': unwatched,
                'live_view_cpu_share': live_cpu, 'client_messages_per_s': received,
                'bench_cpu_share_unwatched': log['bench_cpu_unwatched'],
