@@ -50,8 +50,8 @@ STOP_TIME = 2.0
 STATES = '/flm/joint_states'
 #: Where live_view reads the states from: the plant's live copy (flm_ros_common.live).
 LIVE_STATES = live_topic(STATES)
-#: The copy's samples: the first of each 20 ms of sim time (live_rate 50, config/plant_node.yaml).
-LIVE_PERIOD_NS = 20_000_000
+#: The copy's samples: the first of each 50 ms of sim time (live_rate 20, config/plant_node.yaml).
+LIVE_PERIOD_NS = 50_000_000
 _NODE_IDS = itertools.count()
 
 
@@ -259,7 +259,7 @@ def test_live_view_serves_a_lockstep_run(processes, ros_context, tmp_path):
         msg = deserialize_message(message.data, JointState)
         recorded[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = (message.data, msg)
     common = sorted(set(stamps) & set(recorded))
-    # The live copy: the samples that open each 20 ms of sim time, every one of them in the bag.
+    # The live copy: the samples that open each 50 ms of sim time, every one of them in the bag.
     assert set(stamps) <= set(recorded)
     assert all(stamp % LIVE_PERIOD_NS == 0 for stamp in stamps), sorted(stamps)[:10]
     # Best effort on the live side: a loaded machine may drop a few, never most.
@@ -325,8 +325,8 @@ def test_flm_run_live_serves_the_run(processes, tmp_path):
     client = Client(port)
     try:
         client.send(op='subscribe', subscriptions=[{'id': 1, 'channelId': client.channels[STATES]['id']}])
-        # 150 live samples in the run (3 s at 50 a sim second): most of them, not all (best effort)
-        client.pump(lambda: len(client.data.get(1, [])) >= 50, timeout=120)
+        # 60 live samples in the run (3 s at 20 a sim second): most of them, not all (best effort)
+        client.pump(lambda: len(client.data.get(1, [])) >= 20, timeout=120)
     finally:
         client.close()
     assert run.wait(timeout=300) == 0

@@ -12,7 +12,7 @@ dismc_node:
     use_sim_time: true          # follow the plant's /clock
     state_topic: flm/joint_states   # feed back the true state (flm/observer/joint_states: estimate)
     diagnostics_period: 1.0     # wall s
-    live_rate: 50.0             # samples per sim second copied to flm/live/* for viewers
+    live_rate: 20.0             # samples per sim second copied to flm/live/* for viewers
     switching_gain: 5.0         # K
     lambda: 2.0                 # rad/s
     exponent: 0.5               # |s|^exponent sgn(s)

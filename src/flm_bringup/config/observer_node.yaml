@@ -11,7 +11,7 @@ observer_node:
   ros__parameters:
     rate: 1000.0                # Hz: must be the plant's rate
     diagnostics_period: 1.0     # wall s
-    live_rate: 50.0             # samples per sim second copied to flm/live/* for viewers
+    live_rate: 20.0             # samples per sim second copied to flm/live/* for viewers
     observer:
       type: kalman              # kalman (steady-state, ZOH model) or super_twisting
       # kalman

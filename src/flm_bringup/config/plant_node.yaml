@@ -20,7 +20,7 @@ plant_node:
     stop_time: 0.0              # sim s; 0 = run until shut down
     start_paused: false
     diagnostics_period: 1.0     # wall s
-    live_rate: 50.0             # samples per sim second copied to flm/live/* for viewers
+    live_rate: 20.0             # samples per sim second copied to flm/live/* for viewers
     initial_state: [0.1, 0.0, 0.0, 0.0]   # [theta, alpha, theta_dot, alpha_dot] (rad, rad/s)
     noise_seed: 0
     deflection_limit: 1.5       # rad: interlock latches 0 V above this

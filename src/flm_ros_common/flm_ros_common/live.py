@@ -5,10 +5,12 @@ deliver to: watched through ``live_view`` that way (best effort, batched, at the
 priority) a lockstep run went at 0.64x its unwatched rate (bench/results.md, 2026-12-16), the
 loop's writers delivering each sample once more. So the nodes publish, besides each per-sample
 topic ``flm/<name>``, a copy ``flm/live/<name>`` of the samples that open a new ``1 / live_rate``
-interval of sim time (50 a sim second by default): the same messages, same stamps, same bytes,
-for the same sample on every topic of every node (the choice depends on the stamp alone), best
-effort and depth 1. A viewer reads those; the per-sample topics keep only the loop and the
-recorder as readers. The bag holds every sample, the live copies are not recorded.
+interval of sim time: the same messages, same stamps, same bytes, for the same sample on every
+topic of every node (the choice depends on the stamp alone), best effort and depth 1. A viewer
+reads those; the per-sample topics keep only the loop and the recorder as readers. The bag holds
+every sample, the live copies are not recorded. ``live_rate`` is 20 a sim second by default: a
+viewer of a lockstep run at 50 slowed it to 0.90x, at 20 to 0.955x (bench figure ``live_view``);
+raise it for finer plots.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ LIVE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Reli
 
 #: The parameter every node with per-sample topics declares.
 LIVE_RATE_SPEC = ParameterSpec(
-    'live_rate', 50.0, 'samples per second of sim time copied to flm/live/* for viewers (the first '
+    'live_rate', 20.0, 'samples per second of sim time copied to flm/live/* for viewers (the first '
     'sample of each 1/live_rate interval; every sample once it is the plant rate or more)', 1.0, 10000.0,
     read_only=True)
 

@@ -13,7 +13,7 @@ Built on the official Foxglove SDK (``foxglove-sdk``); a Foxglove app opens ``ws
   ``raw=True`` and best effort, only while some client subscribes to its channel, and the CDR
   bytes are forwarded as they came: nothing is decoded or re-encoded on the way. A per-sample
   topic is read from its live copy ``flm/live/<name>`` (:mod:`flm_ros_common.live`: the nodes'
-  samples at ``live_rate``, 50 per sim second by default, same bytes and stamps), never from the
+  samples at ``live_rate``, 20 per sim second by default, same bytes and stamps), never from the
   1 kHz topic itself, whose every extra reader the loop would pay for. The executor never wakes
   up for these subscriptions: a timer takes what has queued every ``--batch`` seconds (20 ms).
 * ``flm/live/transforms`` (``foxglove.FrameTransforms``) and ``flm/live/scene``

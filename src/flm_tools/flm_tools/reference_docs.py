@@ -58,7 +58,7 @@ TOPIC_ROWS = [
      'at start and after each accepted change', 'reliable, transient local, keep last 1'),
     ('flm/live/<name>', 'sensor_msgs/msg/JointState', 'plant_node, controller, observer_node -> '
      'live_view, RViz', 'copy of flm/<name> (each per-sample topic above): the samples opening each '
-     '1/live_rate of sim time, same bytes; not recorded', 'live_rate (50 per sim s)',
+     '1/live_rate of sim time, same bytes; not recorded', 'live_rate (20 per sim s)',
      'best effort, volatile, keep last 1'),
     ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'every flm node -> recorder',
      'loop rate and fault counters as key/values; `subscriptions <topic>`: the subscriptions each '
