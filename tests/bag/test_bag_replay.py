@@ -157,3 +157,27 @@ def test_flm_replay_command(processes, ros_context, tmp_path):
     numbers = [k for k, _ in listener.states]
     assert numbers and numbers == [float(k) for k in range(int(numbers[0]), 100)]
     assert 'flm replay: 200 messages on /clock, /flm/joint_states' in flm.stderr()
+
+
+def test_a_replay_publishes_the_live_copies_a_viewer_reads(ros_context, tmp_path):
+    # live_view reads flm/live/* (flm_ros_common.live), never the per-sample topics: a replay
+    # publishes those copies as the rig's nodes do, or a viewer of a replay would show nothing.
+    ros = ros_context
+    path = write_bag(tmp_path / 'live.mcap', count=200, step_ns=5_000_000)
+    Listener(ros)  # the per-sample topics' subscriber the replay waits for
+    live = []
+    viewer = ros.node('viewer')
+    viewer.create_subscription(JointState, '/flm/live/joint_states', live.append,
+                               QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT))
+    replay = ros.add(Replay(plan=plan_replay(path), rate=1.0, autostart=False, context=ros.context))
+    copy = replay._live_copies['/flm/joint_states']
+    ros.spin_until(lambda: replay.matched() and copy.publisher.get_subscription_count() > 0, 20)
+    replay.start()
+    ros.spin_until(lambda: replay.done, 30)
+    ros.spin_for(0.3)
+    # The first sample of each 50 ms of stamps (live_rate 20), with the bag's values.
+    every = round(50_000_000 / bagkit.PERIOD_NS)
+    assert [m.position[0] for m in live] == [float(k) for k in range(0, 200, every)]
+    assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in live] == [
+        k * bagkit.PERIOD_NS for k in range(0, 200, every)]
+    assert '/clock' not in replay._live_copies

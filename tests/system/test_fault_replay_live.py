@@ -63,8 +63,9 @@ def test_replay_onto_a_live_rig_is_refused_unless_forced(ros_context, processes,
     reports = []
     probe.node.create_subscription(DiagnosticArray, '/diagnostics',
                                    lambda m: reports.extend(m.status), 1000)
+    # (the delay is the probe's time to match the replay's publishers: 2 s was short under load)
     forced = processes.start('flm', 'replay', recorded_bag, '--force', '--topics', '/diagnostics',
-                             '--delay', '2.0')
+                             '--delay', '5.0')
     probe.wait(lambda: forced.returncode is not None, timeout=120)
     assert forced.returncode == 0, forced.describe()
     probe.ros.spin_for(0.5)

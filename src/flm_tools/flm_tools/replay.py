@@ -38,11 +38,13 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
 
 from flm_core.errors import BagError, FlmError, FlmUsageError
-from flm_ros_common.ros_parameters import node_options
+from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
+from flm_ros_common.ros_parameters import descriptor_for, node_options
 from flm_ros_common.startup import init_ros
-from flm_tools.bag import BagMessage, read_bag
+from flm_tools.bag import BagMessage, read_bag, stamp_from_cdr
 from flm_tools.recorder import publish_configuration
 
 __all__ = ['Replay', 'ReplayPlan', 'plan_replay', 'schedule', 'live_rig', 'parameter_range', 'main']
@@ -173,6 +175,8 @@ PARAMETERS = {
     'force': (False, ParameterDescriptor(
         type=ParameterType.PARAMETER_BOOL, read_only=True,
         description='replay even onto a live graph (a plant_node or another /clock publisher)')),
+    # as the nodes declare it: a viewer (live_view) of a replay reads the live copies too
+    'live_rate': (LIVE_RATE_SPEC.default, descriptor_for(LIVE_RATE_SPEC)),
     'delay': (0.0, ParameterDescriptor(
         type=ParameterType.PARAMETER_DOUBLE, read_only=True,
         description='wait this long before the first message (s): time for subscribers to match',
@@ -181,9 +185,10 @@ PARAMETERS = {
 
 
 #: How long (s) :func:`live_rig` watches the graph when it finds nothing. A new participant here
-#: saw a running plant after 0 to 0.9 s (idle machine; its name arrives after its endpoints), so
-#: an empty graph costs a replay this long; a rig it does not see within it is not refused.
-LIVE_GRAPH_WAIT = 3.0
+#: saw a running plant after 0 to 0.9 s (idle machine; its name arrives after its endpoints), and
+#: after more than 3 s with two test suites on the 2 cores; so an empty graph costs a replay this
+#: long; a rig it does not see within it is not refused.
+LIVE_GRAPH_WAIT = 5.0
 
 
 def live_rig(node: Node, wait: float = LIVE_GRAPH_WAIT) -> str:
@@ -311,11 +316,18 @@ class Replay(Node):
         self.loops = 0
         self.done = False
         self._replay_publishers = {}
+        # The nodes' live copies (flm_ros_common.live) of the per-sample topics, as the rig
+        # publishes them: what live_view reads.
+        self._live_copies = {}
         for message in plan.messages:
             channel = message.channel
             if channel.topic in self._replay_publishers:
                 continue
             self._replay_publishers[channel.topic] = self._publisher_for(channel)
+            if (channel.schema_name == 'sensor_msgs/msg/JointState' and '/flm/' in channel.topic
+                    and '/flm/live/' not in channel.topic):
+                self._live_copies[channel.topic] = LiveCopy(self, JointState, channel.topic,
+                                                            values['live_rate'])
         self._index = 0
         self._started = time.monotonic() + float(values['delay'])
         self._timer = self.create_timer(_TICK, self.step, autostart=autostart)
@@ -379,6 +391,10 @@ class Replay(Node):
             if publisher is not None:
                 publisher.publish(message.data)
                 self.published += 1
+                copy = self._live_copies.get(message.channel.topic)
+                stamp = copy and stamp_from_cdr(message.data)
+                if stamp is not None:
+                    copy.offer(stamp, message.data)
             self._index += 1
         if self._index < len(messages):
             return due[self._index] - elapsed
