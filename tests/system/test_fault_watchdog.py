@@ -175,7 +175,15 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     # (The recorder may have matched the plant and the first controller a little after the probe:
     # a subscription on the graph is not yet a matched one.)
     assert bag_commands[0] < last_first
-    np.testing.assert_array_equal(bag_commands, command_stamps[command_stamps >= bag_commands[0]])
+    first_part = command_stamps[(command_stamps >= bag_commands[0]) & (command_stamps <= last_first)]
+    np.testing.assert_array_equal(bag_commands[bag_commands <= last_first], first_part)
+    # The restarted controller: its writer reports the recorder matched before the plant resumes,
+    # but the recorder's reader must match that writer too, and it may still count the killed
+    # one (its lease has not run out), so it cannot say when: its first answers may be missing
+    # from the bag, never one after the first it holds (CI once lost 1.2 s of sim that way).
+    second = bag_commands[bag_commands >= first_second]
+    assert len(second) and second[0] <= resume + 2_000_000_000, (second[:1], resume)
+    np.testing.assert_array_equal(second, command_stamps[command_stamps >= second[0]])
     bag_states = recorded('/flm/joint_states')
     bag_states = bag_states[bag_states <= end]
     assert bag_states[0] < last_first
