@@ -61,11 +61,15 @@ def test_replay_onto_a_live_rig_is_refused_unless_forced(ros_context, processes,
 
     # Forced: it plays, and its reports say they are replayed.
     reports = []
-    probe.node.create_subscription(DiagnosticArray, '/diagnostics',
-                                   lambda m: reports.extend(m.status), 1000)
-    # (the delay is the probe's time to match the replay's publishers: 2 s was short under load)
+    listener = probe.node.create_subscription(DiagnosticArray, '/diagnostics',
+                                              lambda m: reports.extend(m.status), 1000)
+    before = listener.get_publisher_count()
+    # The delay is the probe's time to match the replay's publisher: a fixed 2 s, then 5 s, were
+    # short under load; the probe now sees the replay's writer before its delay ends.
     forced = processes.start('flm', 'replay', recorded_bag, '--force', '--topics', '/diagnostics',
-                             '--delay', '5.0')
+                             '--delay', '10.0')
+    probe.wait(lambda: listener.get_publisher_count() > before or forced.returncode is not None,
+               timeout=60, message="the probe never matched the replay's /diagnostics publisher")
     probe.wait(lambda: forced.returncode is not None, timeout=120)
     assert forced.returncode == 0, forced.describe()
     probe.ros.spin_for(0.5)

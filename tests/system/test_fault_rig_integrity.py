@@ -56,13 +56,18 @@ def test_two_controllers_on_one_plant_latch_zero_volts_and_are_reported(ros_cont
     status = probe.status.get('/plant_node: plant', {})
     assert not status.get('conflict_latched', False)
     processes.start('csmc_node')
-    status = probe.wait_status('/plant_node: plant', lambda s: s['conflict_latched'], timeout=120)
+    # Named in the report once discovery has named the second node (the first report after the
+    # latch said "(not yet named)" for it once, under load).
+    status = probe.wait_status('/plant_node: plant', lambda s: s['conflict_latched'] and '(not yet'
+                               not in s['message'], timeout=120)
     assert status['level'] == 2, status
     assert '2 controllers on one plant (/csmc_node, /ismc_node)' in status['message'], status
     assert status['controller_conflicts'] == 1
     assert status['command_publishers'] == '/csmc_node,/ismc_node'
     # The report goes out the moment it latches: its sim_time is the first sample stepped at 0 V.
-    latched_at = round(status['sim_time'] * 1e9)
+    first_latched = next(values for _, name, _, _, values in probe.status_history
+                         if name == '/plant_node: plant' and values.get('conflict_latched'))
+    latched_at = round(first_latched['sim_time'] * 1e9)
     probe.wait(lambda: probe['applied_voltage'].newest >= latched_at + 200 * PERIOD_NS, timeout=120)
     # From the latch on every sample is stepped at 0 V, whatever the two send; the plant
     # integrated exactly what it reports as applied.

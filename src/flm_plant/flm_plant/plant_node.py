@@ -418,17 +418,25 @@ class PlantNode(Node):
         # is enough to catch a second controller, which answers every sample.
         self._next_publisher_check = now + 0.5
         infos = self.get_publishers_info_by_topic(self._command_sub.topic_name)
-        names = sorted({f"{info.node_namespace.rstrip('/')}/{info.node_name}" for info in infos})
         if len(infos) < 2:
             return  # one publisher sending twice (a test's hostile publisher): not a second rig
         self.conflict_latched = True
         self.controller_conflicts += 1
-        self.command_publishers = names
+        names = self.command_publishers = self._command_publisher_names()
         self.get_logger().error(
             f'{len(infos)} publishers answer on {self._command_sub.topic_name} '
             f"({', '.join(names)}; sample {stamp_ns * 1e-9:.6f} s answered twice): applying 0 V "
             'until flm/reset; run one controller per plant')
         self._publish_diagnostics()
+
+    def _command_publisher_names(self) -> list[str]:
+        """Full names of the nodes publishing on our command topic; one that discovery has not
+        named yet (``_NODE_NAME_UNKNOWN_``, seen in a latch report under load) is ``(not yet
+        named)`` until a later report, which asks again.
+        """
+        return sorted({f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                       if info.node_name != _UNNAMED_NODE else '(not yet named)'
+                       for info in self.get_publishers_info_by_topic(self._command_sub.topic_name)})
 
     def _other_clock_publishers(self) -> list[str]:
         """Full names of the nodes other than this one that publish on our /clock topic.
@@ -621,6 +629,8 @@ class PlantNode(Node):
         if clocks:
             problems.append(f"another /clock publisher on this graph ({', '.join(clocks)}): "
                             'two rigs share one sim time; remap /clock per rig')
+        if counters['conflict_latched'] and '(not yet named)' in self.command_publishers:
+            self.command_publishers = self._command_publisher_names()
         if counters['conflict_latched']:
             problems.append(f"{len(self.command_publishers)} controllers on one plant "
                             f"({', '.join(self.command_publishers)}): 0 V latched until reset")
