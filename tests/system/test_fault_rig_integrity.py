@@ -75,6 +75,16 @@ def test_two_controllers_on_one_plant_latch_zero_volts_and_are_reported(ros_cont
     np.testing.assert_array_equal(applied, 0.0)
     assert len(stamps) >= 200
     assert probe.fresh_status('/plant_node: plant', timeout=10)['controller_conflicts'] == 1
+    # A free-running lockstep loop on 2 cores outruns the recorder (it reports /clock samples
+    # lost): paused, and caught up, before it stops, or the latched report may still be in its
+    # queue when its drain ends (CI: the bag's last plant report said 0 conflicts).
+    probe.set_paused(True)
+    states = len(probe['joint_states'].by_stamp)
+    probe.wait_status('recorder: bag', lambda s: s.get('messages /flm/joint_states', 0) >= states,
+                      timeout=180)
+    since = len(probe.status_history)
+    probe.wait(lambda: sum(h[1] == '/plant_node: plant' for h in probe.status_history[since:]) >= 2
+               and any(h[1] == 'recorder: bag' for h in probe.status_history[since:]), timeout=60)
     recorder.send_signal(signal.SIGINT)
     assert recorder.wait(timeout=30) == 0, recorder.describe()
 
