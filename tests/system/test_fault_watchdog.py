@@ -176,7 +176,12 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     # a subscription on the graph is not yet a matched one.)
     assert bag_commands[0] < last_first
     first_part = command_stamps[(command_stamps >= bag_commands[0]) & (command_stamps <= last_first)]
-    np.testing.assert_array_equal(bag_commands[bag_commands <= last_first], first_part)
+    # The killed controller's last answers may be missing from the bag (never one before them):
+    # a lagging reader cannot get what a SIGKILLed writer had not yet delivered, since nobody is
+    # left to repeat it (ci-f: the probe had 45 answers the recorder never got).
+    first_bag = bag_commands[bag_commands <= last_first]
+    np.testing.assert_array_equal(first_bag, first_part[:len(first_bag)])
+    assert last_first - first_bag[-1] <= 1_000_000_000, (first_bag[-1], last_first)
     # The restarted controller: its writer reports the recorder matched before the plant resumes,
     # but the recorder's reader must match that writer too, and it may still count the killed
     # one (its lease has not run out), so it cannot say when: its first answers may be missing
