@@ -376,7 +376,6 @@ class RosTestContext:
 # Processes
 # --------------------------------------------------------------------------------------------------
 
-MATCHED_PREFIX = 'subscriptions /'
 
 
 def sending_to_all(node: Any, values: Mapping[str, Any]) -> bool:
@@ -387,8 +386,11 @@ def sending_to_all(node: Any, values: Mapping[str, Any]) -> bool:
     next (flm_ros_common.executor.PublisherMatches): tests that start a rig by hand wait on this
     instead of a fixed settle time.
     """
-    counts = {key[len('subscriptions '):]: int(value) for key, value in values.items()
-              if key.startswith(MATCHED_PREFIX)}
+    from flm_ros_common.interface import matched_key
+
+    prefix = matched_key('')
+    counts = {key[len(prefix):]: int(value) for key, value in values.items()
+              if key.startswith(prefix + '/')}
     return bool(counts) and all(count >= node.count_subscribers(topic) for topic, count in counts.items())
 
 

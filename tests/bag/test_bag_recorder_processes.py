@@ -96,15 +96,21 @@ def samples(contents, topic):
     return out
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
-def test_signal_finishes_a_complete_bag(processes, ros_context, tmp_path, sig):
+def _recorded(processes, ros_context, tmp_path, count):
+    """A recorder that holds ``count`` samples on each of the publisher's 3 topics, still running."""
     path = tmp_path / 'run.mcap'
     watch = RecorderWatch(ros_context)
     recorder = start_recorder(processes, path)
-    publisher = start_publisher(processes, watch, tmp_path, '--rate', '1000', '--count', '2000')
+    publisher = start_publisher(processes, watch, tmp_path, '--rate', '1000', '--count', str(count))
     assert publisher.wait(120) == 0
-    watch.wait_for(6000, 60)
+    watch.wait_for(3 * count, 60)
+    return path, recorder
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_signal_finishes_a_complete_bag(processes, ros_context, tmp_path, sig):
+    path, recorder = _recorded(processes, ros_context, tmp_path, 2000)
     recorder.send_signal(sig)
     assert recorder.wait(30) == 0, recorder.describe()
     contents = read_bag(path)
@@ -122,12 +128,7 @@ def test_a_storm_of_stop_signals_still_finishes_the_bag_at_once(processes, ros_c
     # A second signal landing inside the first handler deadlocked the recorder for good (its
     # handler set a threading.Event, whose lock the interrupted set() held): seen once in ten
     # when SIGKILL of flm run sent the parent-death SIGTERM during another stop.
-    path = tmp_path / 'run.mcap'
-    watch = RecorderWatch(ros_context)
-    recorder = start_recorder(processes, path)
-    publisher = start_publisher(processes, watch, tmp_path, '--rate', '1000', '--count', '500')
-    assert publisher.wait(120) == 0
-    watch.wait_for(1500, 60)
+    path, recorder = _recorded(processes, ros_context, tmp_path, 500)
     for k in range(400):
         if recorder.popen.poll() is not None:
             break
