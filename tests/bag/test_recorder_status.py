@@ -61,6 +61,12 @@ def test_the_status_says_what_the_recorder_holds(ros_context, tmp_path):
     source.destroy_publisher(states)
     ros.spin_until(lambda: latest().publishers.get('/flm/joint_states') == 0, 30,
                    lambda: f'status: {latest()}')
+    # ...and its replacement is counted as a new match, whatever the current count says.
+    assert latest().matches.get('/flm/joint_states') == 1
+    source.create_publisher(JointState, 'flm/joint_states', DATA_QOS)
+    ros.spin_until(lambda: latest().matches.get('/flm/joint_states') == 2, 30,
+                   lambda: f'status: {latest()}')
+    assert latest().publishers.get('/flm/joint_states') == 1
     recorder.close()
     ros.spin_until(lambda: latest().state == 'closed', 30, lambda: f'status: {latest()}')
     contents = read_bag(path)

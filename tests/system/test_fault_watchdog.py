@@ -39,6 +39,7 @@ COMMAND_TIMEOUT = 2.0
 RATE = 200.0
 PERIOD_NS = round(1e9 / RATE)
 RECORDER_STATUS = 'recorder: bag'
+RECORDER_MATCHES = 'matches /flm/voltage_command'
 
 
 def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_over(ros_context, processes,
@@ -84,13 +85,19 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     # Paused while the new controller joins, so the probe hears its very first command.
     probe.set_paused(True)
     known = probe.publisher_gids('flm/voltage_command')
+    matched = probe.fresh_status(RECORDER_STATUS, timeout=10)[RECORDER_MATCHES]
     since = len(probe.status_history)
     start_controller(processes, 'ismc')
     probe.wait(lambda: probe.publisher_gids('flm/voltage_command') - known, timeout=60,
                message='the restarted controller does not show up on the graph')
-    # The plant, the recorder and the probe must each get its first command (a fixed 2 s wait
-    # lost the restarted controller's first 2.7 s of commands in the bag once).
+    # The plant, the recorder and the probe must each get its first command: its writer must
+    # have matched each of them (a fixed 2 s wait lost its first 2.7 s of commands in the bag
+    # once), and the recorder's reader must have matched it too. The reader may still count
+    # the killed writer (its lease has not run out), so its current count cannot say; its
+    # matches since it subscribed can (without this wait the bag lacked 1.2 s of its answers
+    # once, and 1.9 s mid-stream another time).
     probe.wait_sending_to_all([ISMC_STATUS], timeout=60, since=since)
+    probe.wait_status(RECORDER_STATUS, lambda s: s[RECORDER_MATCHES] > matched, timeout=60)
     probe.set_paused(False)
     probe.wait_status(PLANT_STATUS, lambda s: not s['watchdog_active'], timeout=30)
     resumed_from = probe['joint_states'].newest
@@ -182,13 +189,10 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     first_bag = bag_commands[bag_commands <= last_first]
     np.testing.assert_array_equal(first_bag, first_part[:len(first_bag)])
     assert last_first - first_bag[-1] <= 1_000_000_000, (first_bag[-1], last_first)
-    # The restarted controller: its writer reports the recorder matched before the plant resumes,
-    # but the recorder's reader must match that writer too, and it may still count the killed
-    # one (its lease has not run out), so it cannot say when: its first answers may be missing
-    # from the bag, never one after the first it holds (CI once lost 1.2 s of sim that way).
+    # The restarted controller was matched on both sides before the plant resumed: the bag holds
+    # every one of its answers.
     second = bag_commands[bag_commands >= first_second]
-    assert len(second) and second[0] <= resume + 2_000_000_000, (second[:1], resume)
-    np.testing.assert_array_equal(second, command_stamps[command_stamps >= second[0]])
+    np.testing.assert_array_equal(second, command_stamps[command_stamps >= first_second])
     bag_states = recorded('/flm/joint_states')
     bag_states = bag_states[bag_states <= end]
     assert bag_states[0] < last_first

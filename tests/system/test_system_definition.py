@@ -71,7 +71,7 @@ def _status(**changes):
         bag='/b/run.mcap', files=[Path('/b/run.mcap')],
         parameters=frozenset({'/recorder', '/plant_node', '/ismc_node'}), messages=12,
         publishers={topic: 1 for node in system.rig('ismc') for topic in node.publishes},
-        topic_messages={'/flm/joint_states': 3})
+        matches={'/flm/joint_states': 2}, topic_messages={'/flm/joint_states': 3})
     for name, value in changes.items():
         setattr(status, name, value)
     return status

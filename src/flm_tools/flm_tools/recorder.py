@@ -153,8 +153,8 @@ class RecorderStats:
 class _Entry:
     """A recorded topic: its subscription, channel and per-topic counters."""
 
-    __slots__ = ('topic', 'type_name', 'msg_type', 'subscription', 'channel', 'count', 'gaps',
-                 'last_stamp', 'min_step')
+    __slots__ = ('topic', 'type_name', 'msg_type', 'subscription', 'channel', 'count', 'matches',
+                 'gaps', 'last_stamp', 'min_step')
 
     def __init__(self, topic: str, type_name: str, msg_type, gaps: bool) -> None:
         self.topic = topic
@@ -163,6 +163,10 @@ class _Entry:
         self.subscription = None
         self.channel: int | None = None
         self.count = 0
+        # Publishers matched since the subscription was made (the matched event's total_count):
+        # unlike the current count it rises when a restarted publisher is matched even while
+        # its killed predecessor still counts (until its lease runs out).
+        self.matches = 0
         self.gaps = gaps
         self.last_stamp: int | None = None
         self.min_step: int | None = None
@@ -445,6 +449,7 @@ class Recorder(Node):
                                       f'{entry.topic} (middleware report)')
 
         def on_matched(status, entry=entry):
+            entry.matches = status.total_count
             self.publish_status()
 
         entry.subscription = self.create_subscription(
@@ -602,6 +607,7 @@ class Recorder(Node):
                   'file': str(self.bag_path),
                   'bytes': self._writer.size if self._writer is not None else 0}
         values.update({f'messages {e.topic}': e.count for e in self._subscribed})
+        values.update({f'matches {e.topic}': e.matches for e in self._subscribed})
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         return status
 
@@ -618,6 +624,7 @@ class Recorder(Node):
             state='closed' if closed else 'recording', bag=str(self.bag_path),
             files=list(self.bag_paths), parameters=frozenset(self._last_parameters),
             messages=self.stats.messages, publishers=publishers,
+            matches={e.topic: e.matches for e in self._subscribed},
             topic_messages={e.topic: e.count for e in self._subscribed})
 
     def publish_status(self) -> None:

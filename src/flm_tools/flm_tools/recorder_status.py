@@ -13,6 +13,9 @@ Keys
     ``parameters``            comma-separated full names of the nodes whose parameter snapshot it holds
     ``messages``              messages written, all topics
     ``publishers <topic>``    publishers its subscription on ``<topic>`` has matched now
+    ``matches <topic>``       publishers it has matched on ``<topic>`` since it subscribed (a
+                              restarted publisher raises it even while the middleware still
+                              counts the dead one it replaces)
     ``messages <topic>``      messages of ``<topic>`` written
 
 No rclpy here: :mod:`flm_bringup.system` reads it in processes that never load ROS.
@@ -43,6 +46,8 @@ class RecorderStatus:
     messages : int
     publishers : dict
         ``{topic: matched publishers}``.
+    matches : dict
+        ``{topic: publishers matched since subscribing}``.
     topic_messages : dict
         ``{topic: messages written}``.
     """
@@ -53,6 +58,7 @@ class RecorderStatus:
     parameters: frozenset = frozenset()
     messages: int = 0
     publishers: dict = field(default_factory=dict)
+    matches: dict = field(default_factory=dict)
     topic_messages: dict = field(default_factory=dict)
 
     def to_values(self) -> list[tuple[str, str]]:
@@ -62,6 +68,7 @@ class RecorderStatus:
         values += [('parameters', ','.join(sorted(self.parameters))),
                    ('messages', str(int(self.messages)))]
         values += [(f'publishers {topic}', str(int(n))) for topic, n in sorted(self.publishers.items())]
+        values += [(f'matches {topic}', str(int(n))) for topic, n in sorted(self.matches.items())]
         values += [(f'messages {topic}', str(int(n)))
                    for topic, n in sorted(self.topic_messages.items())]
         return values
@@ -86,6 +93,8 @@ class RecorderStatus:
                 status.messages = _count(value)
             elif key.startswith('publishers '):
                 status.publishers[key[11:]] = _count(value)
+            elif key.startswith('matches '):
+                status.matches[key[8:]] = _count(value)
             elif key.startswith('messages '):
                 status.topic_messages[key[9:]] = _count(value)
         status.files = [files[i] for i in sorted(files)]
