@@ -108,7 +108,7 @@ test: $(STAMP)
 	export FLM_TEST_REQUIRE_ROS=1
 	echo '$$ pytest --timeout=$(TEST_TIMEOUT) tests $(PYTEST_ARGS)'
 	status=0
-	'$(VENV_DIR)/bin/pytest' --timeout=$(TEST_TIMEOUT) --reruns 1 --reruns-delay 2 --rerun-show-tracebacks tests $(PYTEST_ARGS) || status=$$?
+	'$(VENV_DIR)/bin/pytest' --timeout=$(TEST_TIMEOUT) tests $(PYTEST_ARGS) || status=$$?
 	if [ $$status -eq 5 ]; then echo "error: pytest collected no tests" >&2; fi
 	exit $$status
 
