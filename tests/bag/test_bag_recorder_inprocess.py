@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from datetime import datetime
 
+import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
@@ -17,8 +18,8 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from flm_core.errors import BagError  # noqa: E402
-from flm_ros_common.interface import DATA_QOS_DEPTH, stamp_from_nanoseconds  # noqa: E402
-from flm_tools.bag import decode, joint_state_from_cdr, read_bag  # noqa: E402
+from flm_ros_common.interface import DATA_QOS_DEPTH, stamp_from_nanoseconds, state_message  # noqa: E402
+from flm_tools.bag import decode, joint_state_from_cdr, read_bag, stamp_from_cdr  # noqa: E402
 from flm_tools.recorder import (  # noqa: E402
     Recorder,
     RecorderConfigError,
@@ -252,3 +253,85 @@ def test_serialized_bytes_are_recorded_unchanged(ros_context, tmp_path):
     assert deserialize_message(recorded.data, JointState) == msg
     assert recorded.channel.schema_name == 'sensor_msgs/msg/JointState'
     assert recorded.channel.schema_encoding == 'ros2msg'
+
+
+def test_the_bag_draws_the_rig_for_the_3d_view(ros_context, tmp_path):
+    """flm/rig_markers: every URDF visual, posed by the samples that open each 1/scene_rate of sim
+    time, decoded by Foxglove's own reader and checked against yourdfpy's kinematics."""
+    yourdfpy = pytest.importorskip('yourdfpy')
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from flm_tools.live_scene import description_path
+
+    ros = ros_context
+    source = ros.node('source')
+    path = tmp_path / 'scene.mcap'
+    recorder = make_recorder(ros, path, scene_rate=50.0)
+    states = source.create_publisher(JointState, 'flm/joint_states', DATA_QOS)
+    wait_matched(ros, states)
+    # 1 kHz, the hub turning and the link bending more and more
+    positions = {k: (0.01 * k, 0.004 * k) for k in range(100)}
+    for k, (theta, alpha) in positions.items():
+        states.publish(state_message(stamp_from_nanoseconds(k * bagkit.PERIOD_NS),
+                                            [theta, alpha, 0.0, 0.0]))
+        if k == 40:  # a lockstep re-send of a drawn sample: drawn once
+            states.publish(state_message(stamp_from_nanoseconds(k * bagkit.PERIOD_NS),
+                                                [theta, alpha, 0.0, 0.0]))
+    ros.spin_until(lambda: recorder.topics_recorded('/flm/joint_states') >= 101, 30,
+                   lambda: f'recorded {recorder.topics_recorded("/flm/joint_states")} of 101 states')
+    recorder.close()
+
+    log_times = {}  # of each stamp's first joint state (the re-send is not drawn again)
+    for m in read_bag(path).messages:
+        if m.topic == '/flm/joint_states':
+            log_times.setdefault(stamp_from_cdr(m.data), m.log_time)
+    with open(path, 'rb') as stream:
+        drawings = [(message.log_time, decoded) for _, _, message, decoded in
+                    make_reader(stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                        topics=['/flm/rig_markers'])]
+    stamps = [d.markers[0].header.stamp.sec * 10**9 + d.markers[0].header.stamp.nanosec for _, d in drawings]
+    assert stamps == [0, 20_000_000, 40_000_000, 60_000_000, 80_000_000]
+    assert [log_time for log_time, _ in drawings] == [log_times[s] for s in stamps]
+    robot = yourdfpy.URDF.load(str(description_path()), load_meshes=False, build_collision_scene_graph=False)
+    visuals = [(name, visual) for name, link in robot.link_map.items() for visual in link.visuals]
+    for stamp, (_, drawing) in zip(stamps, drawings):
+        theta, alpha = positions[stamp // bagkit.PERIOD_NS]
+        robot.update_cfg({'hub': theta, 'link': alpha})
+        assert len(drawing.markers) == len(visuals)
+        assert {m.header.frame_id for m in drawing.markers} == {'base_link'}
+        for marker in drawing.markers:
+            expected = [robot.get_transform(name, 'base_link') @ (visual.origin if visual.origin is not None
+                                                                  else np.eye(4))
+                        for name, visual in visuals if name == marker.ns]
+            position = [marker.pose.position.x, marker.pose.position.y, marker.pose.position.z]
+            q = marker.pose.orientation
+            rotation = _rotation(q.x, q.y, q.z, q.w)
+            assert any(np.allclose(position, pose[:3, 3], atol=1e-12)
+                       and np.allclose(rotation, pose[:3, :3], atol=1e-12) for pose in expected), (
+                marker.ns, stamp, position, rotation, expected)
+    # The link is drawn bent: its tip segment turns alpha further than the hub, each time.
+    tip = [m for m in drawings[-1][1].markers if m.ns == 'link_segment_4'][0]
+    root = [m for m in drawings[-1][1].markers if m.ns == 'link_segment_1'][0]
+    assert tip.pose.orientation != root.pose.orientation
+
+
+def _rotation(x, y, z, w):
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def test_scene_rate_zero_writes_no_drawing(ros_context, tmp_path):
+    ros = ros_context
+    source = ros.node('source')
+    path = tmp_path / 'plain.mcap'
+    recorder = make_recorder(ros, path, scene_rate=0.0)
+    states = source.create_publisher(JointState, 'flm/joint_states', DATA_QOS)
+    wait_matched(ros, states)
+    for msg in bagkit.joint_states(30):
+        states.publish(msg)
+    ros.spin_until(lambda: recorder.topics_recorded('/flm/joint_states') >= 30, 30)
+    recorder.close()
+    topics = {m.topic for m in read_bag(path).messages}
+    assert '/flm/joint_states' in topics and '/flm/rig_markers' not in topics

@@ -17,10 +17,15 @@ import rosutil
 
 pytest.importorskip('rclpy')
 
+from rclpy.serialization import deserialize_message  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from visualization_msgs.msg import MarkerArray  # noqa: E402
+
 from flm_bringup.launcher import sample_problems  # noqa: E402
 from flm_core.simulation import simulate  # noqa: E402
 from flm_core.table3 import offline_table  # noqa: E402
 from flm_tools.analysis import analyze_bag  # noqa: E402
+from flm_tools.bag import read_bag, stamp_from_cdr  # noqa: E402
 
 pytestmark = [pytest.mark.slow]
 
@@ -57,6 +62,17 @@ def test_flm_run_prints_the_rms_of_flm_sim(processes, tmp_path):
     np.testing.assert_array_equal(record.voltage, offline.voltage)
     assert record.complete
     assert 'flm run: 2 s of sim in' in run.stderr()
+    # And the 3D view of it: the rig drawn at the states of the 50 ms grid (the recorder's
+    # scene_rate, 20 a sim second), each as the states say: hub turned by theta.
+    states = {stamp_from_cdr(m.data): m for m in read_bag(bag).messages if m.topic == '/flm/joint_states'}
+    drawings = [deserialize_message(m.data, MarkerArray) for m in read_bag(bag).messages
+                if m.topic == '/flm/rig_markers']
+    stamps = [d.markers[0].header.stamp.sec * 10**9 + d.markers[0].header.stamp.nanosec for d in drawings]
+    assert stamps == list(range(0, 2_000_000_001, 50_000_000))
+    for stamp, drawing in zip(stamps, drawings):
+        theta = deserialize_message(states[stamp].data, JointState).position[0]
+        hub = next(m for m in drawing.markers if m.ns == 'hub_link').pose.orientation
+        assert 2 * np.arctan2(hub.z, hub.w) == pytest.approx(theta, abs=1e-12)
 
 
 def _one_error_line(process, command='flm run'):

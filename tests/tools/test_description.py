@@ -20,7 +20,7 @@ import yourdfpy
 
 from flm_core.model import PHYSICAL_SPECS
 from flm_tools.live_picture import _link_outline
-from flm_tools.live_scene import RobotDescription
+from flm_tools.live_scene import RobotDescription, quaternion_from_matrix
 
 DESCRIPTION = Path(__file__).resolve().parents[2] / 'src' / 'flm_description'
 URDF = DESCRIPTION / 'urdf' / 'flm.urdf'
@@ -90,6 +90,22 @@ def test_link_bends_on_the_cantilever_shape_and_ends_on_the_chord(robot, alpha):
     assert math.atan2(chord[1, 0], chord[0, 0]) == pytest.approx(alpha, abs=1e-15)
 
 
+def test_quaternion_from_matrix_matches_scipy_to_the_last_bits():
+    rotation = pytest.importorskip('scipy.spatial.transform').Rotation
+    rng = np.random.default_rng(3)
+    turns = list(rotation.random(300, random_state=7))
+    # about one axis (the rig's joints), and near half turns, where a branch must take over
+    turns += [rotation.from_rotvec(axis * angle) for axis in np.eye(3) for angle in rng.uniform(-7, 7, 30)]
+    turns += [rotation.from_rotvec(axis * math.pi * f) for axis in np.eye(3) for f in (0.999, 1.0, -1.0)]
+    for turn in turns:
+        expected = turn.as_quat()
+        expected = -expected if expected[3] < 0 else expected
+        ours_q = np.array(quaternion_from_matrix(turn.as_matrix()))
+        assert np.abs(ours_q - expected).max() <= 1e-15 or np.abs(ours_q + expected).max() <= 1e-15
+    # An exact zero stays one (four square roots gave 7e-9 for it).
+    assert quaternion_from_matrix(rotation.from_rotvec([0.0, 0.0, 0.3]).as_matrix())[:2] == (0.0, 0.0)
+
+
 def test_live_scene_kinematics_match_yourdfpy(robot, ours):
     rng = np.random.default_rng(16)
     for theta, alpha in rng.uniform(-3.0, 3.0, size=(20, 2)) * [1.0, 0.1]:
@@ -154,6 +170,7 @@ def test_rviz_config_shows_the_model_from_base_link():
 def test_foxglove_layout_has_the_issue_panels_on_served_topics():
     pytest.importorskip('rclpy')
     from flm_tools.live_view import SCENE_TOPIC, TRANSFORMS_TOPIC, served_topics
+    from flm_tools.scene_markers import SCENE_TOPIC as BAG_SCENE_TOPIC
 
     layout = json.loads((DESCRIPTION / 'foxglove' / 'flm_layout.json').read_text())
     panels = layout['configById']
@@ -165,7 +182,9 @@ def test_foxglove_layout_has_the_issue_panels_on_served_topics():
 
     assert placed(layout['layout']) == set(panels)
     topics = set(served_topics('/')) | {'/' + SCENE_TOPIC, '/' + TRANSFORMS_TOPIC}
-    assert set(panels['3D!rig']['topics']) == {'/' + SCENE_TOPIC, '/' + TRANSFORMS_TOPIC}
+    # live: the live view's scene; on a bag: the recorder's drawing of the rig
+    assert set(panels['3D!rig']['topics']) == {'/' + SCENE_TOPIC, '/' + TRANSFORMS_TOPIC,
+                                               '/' + BAG_SCENE_TOPIC}
     assert panels['3D!rig']['followTf'] == 'base_link'
     plotted = {p['value'] for key, panel in panels.items() if key.startswith('Plot!') for p in panel['paths']}
     # theta and y_d, the error, alpha, commanded and applied voltage (interface: positions by name).

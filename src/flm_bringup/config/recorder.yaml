@@ -19,3 +19,4 @@ recorder:
     max_size: 0                 # bytes per file; 0 = one file
     discovery_period: 0.5       # s: how often the graph is searched for new flm/ topics
     qos_depth: 10000            # messages the middleware holds while the recorder is busy
+    scene_rate: 20.0            # rig drawings (flm/rig_markers) per sim s for the bag's 3D view; 0 = none

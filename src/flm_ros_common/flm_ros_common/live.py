@@ -20,7 +20,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from flm_core.parameters import ParameterSpec
 from flm_ros_common.executor import hot_path
 
-__all__ = ['LIVE_QOS', 'LIVE_RATE_SPEC', 'LiveCopy', 'live_topic']
+__all__ = ['LIVE_QOS', 'LIVE_RATE_SPEC', 'DisplayGrid', 'LiveCopy', 'live_topic']
 
 #: The live copies' QoS: a viewer that falls behind drops samples, it never holds a writer back.
 LIVE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
@@ -42,6 +42,44 @@ def live_topic(topic: str) -> str:
     if not marker:
         raise ValueError(f'{topic!r} is not an flm topic')
     return f'{head}flm/live/{tail}'
+
+
+class DisplayGrid:
+    """Which samples a display takes: the first of each ``1 / rate`` interval of sim time.
+
+    The live copies and the recorder's scene (:mod:`flm_tools.scene_markers`) choose with it, so
+    they pick the same samples from the same stamps.
+
+    Parameters
+    ----------
+    rate : float
+        Samples per second of sim time, > 0.
+    """
+
+    def __init__(self, rate: float) -> None:
+        if not rate > 0.0:
+            raise ValueError(f'the display rate must be > 0, got {rate!r}')
+        self._interval_ns = max(1, round(1e9 / rate))
+        self._last_interval = None
+        self._last_stamp = None
+        self._due = False
+
+    def due(self, stamp_ns: int) -> bool:
+        """Whether the sample stamped ``stamp_ns`` is taken: the first one of its interval.
+
+        The stamps offered rise sample by sample, so every topic of every node picks the same
+        samples. The same stamp again (a re-sent sample) gets the same answer; an earlier one (a
+        plant reset) starts over.
+        """
+        if stamp_ns == self._last_stamp:
+            return self._due
+        interval = stamp_ns // self._interval_ns
+        restarted = self._last_stamp is not None and stamp_ns < self._last_stamp
+        self._due = restarted or interval != self._last_interval
+        if self._due:
+            self._last_interval = interval
+        self._last_stamp = stamp_ns
+        return self._due
 
 
 class LiveCopy:
@@ -69,29 +107,13 @@ class LiveCopy:
         if not live_rate > 0.0:
             raise ValueError(f'live_rate must be > 0, got {live_rate!r}')
         self.publisher = node.create_publisher(msg_type, live_topic(topic), LIVE_QOS, **hot_path())
-        self._interval_ns = max(1, round(1e9 / live_rate))
-        self._last_interval = None
-        self._last_stamp = None
-        self._due = False
+        self._grid = DisplayGrid(live_rate)
 
     def due(self, stamp_ns: int) -> bool:
-        """Whether the sample stamped ``stamp_ns`` is copied: the first one of its interval.
-
-        The stamps offered to one copy rise sample by sample, so every topic of every node picks
-        the same samples. The same stamp again (a re-sent sample) gets the same answer; an earlier
-        one (a plant reset) starts over.
-        """
-        if stamp_ns == self._last_stamp:
-            return self._due
-        interval = stamp_ns // self._interval_ns
-        restarted = self._last_stamp is not None and stamp_ns < self._last_stamp
-        self._due = restarted or interval != self._last_interval
-        if self._due:
-            self._last_interval = interval
-        self._last_stamp = stamp_ns
-        return self._due
+        """Whether the sample stamped ``stamp_ns`` is copied (:meth:`DisplayGrid.due`)."""
+        return self._grid.due(stamp_ns)
 
     def offer(self, stamp_ns: int, msg) -> None:
         """Publish ``msg`` (the sample stamped ``stamp_ns``) on the live topic if it is due."""
-        if self.due(stamp_ns):
+        if self._grid.due(stamp_ns):
             self.publisher.publish(msg)

@@ -91,15 +91,33 @@ def quaternion_multiply(a, b) -> tuple[float, float, float, float]:
 
 
 def quaternion_from_matrix(rotation: np.ndarray) -> tuple[float, float, float, float]:
-    """``(x, y, z, w)`` of a 3 x 3 rotation matrix."""
-    w = math.sqrt(max(0.0, 1.0 + rotation[0, 0] + rotation[1, 1] + rotation[2, 2])) / 2.0
-    x = math.copysign(math.sqrt(max(0.0, 1.0 + rotation[0, 0] - rotation[1, 1] - rotation[2, 2])) / 2.0,
-                      rotation[2, 1] - rotation[1, 2])
-    y = math.copysign(math.sqrt(max(0.0, 1.0 - rotation[0, 0] + rotation[1, 1] - rotation[2, 2])) / 2.0,
-                      rotation[0, 2] - rotation[2, 0])
-    z = math.copysign(math.sqrt(max(0.0, 1.0 - rotation[0, 0] - rotation[1, 1] + rotation[2, 2])) / 2.0,
-                      rotation[1, 0] - rotation[0, 1])
-    return (x, y, z, w)
+    """``(x, y, z, w)``, ``w >= 0``, of a 3 x 3 rotation matrix.
+
+    Shepperd's method: the component with the largest magnitude comes from a square root, the
+    others from sums of off-diagonal terms divided by it, so no component is the square root of
+    rounding noise (four square roots gave 7e-9 for an exact 0 about a vertical axis).
+    """
+    r = rotation
+    trace = r[0, 0] + r[1, 1] + r[2, 2]
+    if trace >= max(r[0, 0], r[1, 1], r[2, 2]):
+        w = math.sqrt(1.0 + trace) / 2.0
+        x, y, z = ((r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w),
+                   (r[1, 0] - r[0, 1]) / (4 * w))
+    elif r[0, 0] >= r[1, 1] and r[0, 0] >= r[2, 2]:
+        x = math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2]) / 2.0
+        w, y, z = ((r[2, 1] - r[1, 2]) / (4 * x), (r[0, 1] + r[1, 0]) / (4 * x),
+                   (r[0, 2] + r[2, 0]) / (4 * x))
+    elif r[1, 1] >= r[2, 2]:
+        y = math.sqrt(1.0 - r[0, 0] + r[1, 1] - r[2, 2]) / 2.0
+        w, x, z = ((r[0, 2] - r[2, 0]) / (4 * y), (r[0, 1] + r[1, 0]) / (4 * y),
+                   (r[1, 2] + r[2, 1]) / (4 * y))
+    else:
+        z = math.sqrt(1.0 - r[0, 0] - r[1, 1] + r[2, 2]) / 2.0
+        w, x, y = ((r[1, 0] - r[0, 1]) / (4 * z), (r[0, 2] + r[2, 0]) / (4 * z),
+                   (r[1, 2] + r[2, 1]) / (4 * z))
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    return (float(x), float(y), float(z), float(w))
 
 
 def _homogeneous(rotation: np.ndarray, translation) -> np.ndarray:

@@ -32,6 +32,13 @@ Status
     when the bag is closed; ``flm run`` waits on it (never on the file) before it resumes the
     plant. It is not recorded.
 
+The rig's 3D view
+    Besides ``flm/joint_states`` it writes ``flm/rig_markers`` (``visualization_msgs/MarkerArray``,
+    :mod:`flm_tools.scene_markers`): the rig drawn from the URDF at the samples that open each
+    ``1 / scene_rate`` of sim time, with their stamps and log times, so that Foxglove's 3D panel
+    (the shipped layout) and RViz show a bag as ``live_view`` shows the live rig. Not a topic of
+    the graph: derived from the recorded joint states; ``scene_rate`` 0 leaves it out.
+
 Drops
     Lost-message events of the middleware and gaps in the header stamps of ``flm/joint_states``
     (a stamp step larger than 1.5 times the smallest step seen counts the missing samples) are
@@ -64,15 +71,19 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from flm_core.errors import BagError, FlmError, FlmUsageError
 from flm_ros_common.interface import DIAGNOSTICS_QOS_DEPTH, NAMESPACE, TOPICS
+from flm_ros_common.live import DisplayGrid
 from flm_ros_common.ros_parameters import NODE_PARAMETERS_QOS, node_options
 from flm_ros_common.startup import init_ros
 from flm_tools.bag import BagWriter, qos_profile_dict, stamp_from_cdr
+from flm_tools.live_scene import RobotDescription, description_path
 from flm_tools.recorder_status import STATUS_TOPIC, RecorderStatus, split_path
+from flm_tools.scene_markers import SCENE_TOPIC, SCENE_TYPE, rig_markers
 
 __all__ = ['Recorder', 'RecorderStats', 'default_bag_path', 'split_path', 'publish_configuration',
            'main']
@@ -209,6 +220,10 @@ PARAMETERS = {
     'compression': _string_param('zstd', 'chunk compression: zstd, lz4 or none'),
     'discovery_period': _double_param(0.5, 0.01, 60.0, 'how often the graph is searched for new '
                                                         'topics (s)'),
+    'scene_rate': _double_param(20.0, 0.0, 10000.0, 'drawings of the rig per second of sim time '
+                                'written to flm/rig_markers (visualization_msgs/MarkerArray, from '
+                                'the URDF and flm/joint_states) for the 3D view of the bag; 0 = '
+                                'none'),
     'qos_depth': _int_param(10000, 1, 1_000_000, 'history depth of the subscriptions: messages '
                                                  'the middleware holds while the node is busy'),
 }
@@ -254,7 +269,13 @@ class Recorder(Node):
         self._closing = False
         self._chunks_closed_files = 0
         self.bag_paths: list[Path] = []
+        self.scene_messages = 0
+        self._scene = self._scene_description()
+        self._scene_grid = DisplayGrid(self._config['scene_rate']) if self._scene is not None else None
+        self._scene_channel: int | None = None
+        self._scene_stamp: int | None = None
         prefix = self.get_namespace().rstrip('/') + '/'
+        self._scene_topic = prefix + SCENE_TOPIC
         self._flm_prefix = f'{prefix}{NAMESPACE}/'
         self._gap_topic = prefix + GAP_TOPIC
         self._node_parameters_topic = prefix + TOPICS['node_parameters']
@@ -337,6 +358,7 @@ class Recorder(Node):
         })
         for entry in self._entries.values():
             entry.channel = None
+        self._scene_channel = None
         # Each file of a split bag carries the latest configuration of every node.
         entry = self._entries.get(self._node_parameters_topic)
         if entry is not None and self._last_parameters:
@@ -401,6 +423,8 @@ class Recorder(Node):
             return True
         if topic == self._status_topic:
             return False  # our own report, not part of the run
+        if topic == self._scene_topic and self._scene is not None:
+            return False  # drawn here from the joint states (a replay publishes a bag's drawing)
         if self._config['topics']:
             return topic in self._config['topics']
         # not the viewers' copies (flm/live/*) of samples the bag has (flm_ros_common.live)
@@ -529,6 +553,9 @@ class Recorder(Node):
         self.stats.messages += 1
         if entry.gaps:
             self._count_gaps(entry, data)
+            if self._scene is not None:
+                self._draw_scene(data, info['received_timestamp'] if now is None else now,
+                                 info['source_timestamp'])
         if entry.topic == self._node_parameters_topic:
             self._remember_parameters(data, info['source_timestamp'])
         if self._unflushed_since is None:
@@ -539,6 +566,32 @@ class Recorder(Node):
             self._flush()
         if self._config['split'] and self._split_due(writer):
             self._rotate()
+
+    def _scene_description(self) -> RobotDescription | None:
+        if self._config['scene_rate'] == 0.0:
+            return None
+        try:
+            return RobotDescription.from_file(description_path())
+        except (LookupError, OSError, ValueError, SyntaxError) as error:  # missing or broken URDF
+            self.get_logger().warning(f'no {SCENE_TOPIC} in this bag: the robot description cannot '
+                                      f'be read ({error})')
+            return None
+
+    def _draw_scene(self, data: bytes, log_time: int, publish_time: int) -> None:
+        """Write the rig drawn at this joint state if it opens a ``1 / scene_rate`` interval
+        (:mod:`flm_tools.scene_markers`); a re-sent sample is drawn once.
+        """
+        stamp = stamp_from_cdr(data)
+        if stamp is None or stamp == self._scene_stamp or not self._scene_grid.due(stamp):
+            return
+        self._scene_stamp = stamp
+        state = deserialize_message(data, JointState)
+        markers = rig_markers(self._scene, dict(zip(state.name, state.position)), state.header.stamp)
+        if self._scene_channel is None:
+            self._scene_channel = self._writer.add_topic(self._scene_topic, SCENE_TYPE)
+        self._writer.write(self._scene_channel, log_time, publish_time, serialize_message(markers))
+        self.scene_messages += 1
+        self.stats.messages += 1
 
     def _split_due(self, writer: BagWriter) -> bool:
         config = self._config

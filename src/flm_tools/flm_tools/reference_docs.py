@@ -19,6 +19,7 @@ from flm_core.references import REFERENCE_SPECS
 from flm_plant.plant_node import plant_node_specs
 from flm_ros_common.interface import DATA_QOS_DEPTH, TOPICS
 from flm_tools import recorder, replay
+from flm_tools.scene_markers import SCENE_TOPIC, SCENE_TYPE
 
 __all__ = ['TOPIC_ROWS', 'topic_table', 'parameter_table', 'node_spec_tables', 'render',
            'readme_section', 'with_readme_section']
@@ -60,6 +61,10 @@ TOPIC_ROWS = [
      'live_view, RViz', 'copy of flm/<name> (each per-sample topic above): the samples opening each '
      '1/live_rate of sim time, same bytes; not recorded', 'live_rate (20 per sim s)',
      'best effort, volatile, keep last 1'),
+    (SCENE_TOPIC, SCENE_TYPE, 'recorder -> the bag (not the graph; replay publishes it)',
+     'the rig drawn from the URDF at a state: each visual a CUBE/CYLINDER marker in base_link, '
+     'the link bent by alpha; for the 3D view of a bag (Foxglove, RViz)',
+     'scene_rate (20 per sim s) of flm/joint_states', 'written, not published'),
     ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'every flm node -> recorder',
      'loop rate and fault counters as key/values; `subscriptions <topic>`: the subscriptions each '
      'per-sample publisher has matched (flm run resumes the plant when all are)',
