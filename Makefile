@@ -106,6 +106,11 @@ test: $(STAMP)
 	'$(VENV_DIR)/bin/ruff' check .
 	# Inside `make test` a missing rclpy or package install fails the tests that would skip.
 	export FLM_TEST_REQUIRE_ROS=1
+	# tests/core/test_recorded.py holds trajectories bit for bit as OpenBLAS's AVX2 (Haswell)
+	# kernels compute them; on an AVX-512 machine OpenBLAS picks SkylakeX kernels, whose products
+	# (scipy's expm, the observer's gain) differ in the last bit. Every test process and node
+	# inherits the same choice, so within the suite offline and ROS runs still compare exactly.
+	if grep -qw avx2 /proc/cpuinfo 2>/dev/null; then export OPENBLAS_CORETYPE=Haswell; fi
 	echo '$$ pytest --timeout=$(TEST_TIMEOUT) tests $(PYTEST_ARGS)'
 	status=0
 	'$(VENV_DIR)/bin/pytest' --timeout=$(TEST_TIMEOUT) tests $(PYTEST_ARGS) || status=$$?

@@ -8,10 +8,20 @@ updates), recorded by the same code as below; -0.0 is folded into 0.0 (the sign 
 returns at s = 0 exactly is not part of the behaviour). Bit for bit, not to a tolerance: in the
 sliding regime a one-ulp change grows to ~1e-8 rad, so equal hashes are the only proof the
 arithmetic is the same.
+
+They were recorded with OpenBLAS's Haswell (AVX2) kernels (Zen's give the same bits). The BLAS
+enters through scipy's ``expm`` (the ZOH maps) and the observer's design and products; its
+AVX-512 (SkylakeX) kernels round those products differently, so on such a machine every
+trajectory that goes through them differs from the recording in the last bits although the code
+is the same. ``make test`` pins ``OPENBLAS_CORETYPE=Haswell`` where the CPU has AVX2; under
+another kernel a fingerprint that differs skips, naming the kernel in use (those that do not go
+through the BLAS still match).
 """
 from __future__ import annotations
 
+import ctypes
 import hashlib
+import importlib.util
 import json
 from pathlib import Path
 
@@ -22,6 +32,41 @@ from flm_core.laws import make_controller
 from flm_core.plant import FlexibleLinkPlant, PlantSettings
 from flm_core.simulation import simulate
 from flm_core.sweep import draw_factors, simulate_batch
+
+#: OpenBLAS kernels under which the recorded bits hold.
+RECORDED_KERNELS = frozenset({'Haswell', 'Zen'})
+
+
+def openblas_kernels() -> set[str]:
+    """The kernels (OpenBLAS core names) of the OpenBLAS builds numpy and scipy loaded."""
+    import numpy  # noqa: F401  (loaded: the libraries are those of this process)
+    import scipy.linalg  # noqa: F401
+
+    kernels = set()
+    for package in ('numpy', 'scipy'):
+        libs = Path(importlib.util.find_spec(package).origin).parent.with_name(f'{package}.libs')
+        for path in libs.glob('libscipy_openblas*.so'):
+            library = ctypes.CDLL(str(path))
+            for symbol in ('scipy_openblas_get_corename64_', 'scipy_openblas_get_corename'):
+                get = getattr(library, symbol, None)
+                if get is not None:
+                    get.restype = ctypes.c_char_p
+                    kernels.add(get().decode().strip())
+                    break
+    return kernels
+
+
+KERNELS = openblas_kernels()
+
+
+def check(key: str, digest: str) -> None:
+    """Assert ``digest`` is the recorded one; under other kernels a mismatch skips instead."""
+    if digest != RECORDED[key] and not KERNELS <= RECORDED_KERNELS:
+        pytest.skip(f'{key}: recorded under OpenBLAS kernels {sorted(RECORDED_KERNELS)}; this process '
+                    f'has {sorted(KERNELS) or "no OpenBLAS it can name"} (make test pins '
+                    'OPENBLAS_CORETYPE=Haswell)')
+    assert digest == RECORDED[key], key
+
 
 RECORDED = json.loads((Path(__file__).parent / 'data' / 'fingerprints_before_redesign.json').read_text())
 
@@ -61,19 +106,18 @@ def fingerprint(*arrays) -> str:
 def test_simulate_reproduces_the_recorded_trajectory(name):
     kind, settings = SIMULATIONS[name]
     r = simulate(kind, {'duration': 4.0, **settings})
-    assert fingerprint(r.states, r.voltage, r.command, r.reference, r.error, r.sliding, r.final_state,
-                       [r.metrics[k] for k in sorted(r.metrics)]) == RECORDED[f'sim/{name}']
+    check(f'sim/{name}', fingerprint(r.states, r.voltage, r.command, r.reference, r.error, r.sliding,
+                                     r.final_state, [r.metrics[k] for k in sorted(r.metrics)]))
     if r.estimates is not None:
-        assert fingerprint(r.estimates) == RECORDED[f'sim/{name}/est']
+        check(f'sim/{name}/est', fingerprint(r.estimates))
 
 
 @pytest.mark.parametrize('name', BATCHES)
 def test_simulate_batch_reproduces_the_recorded_runs(name):
     kind, settings = SIMULATIONS[name]
     b = simulate_batch(kind, draw_factors(5, 0.3, seed=3), {'duration': 3.0, **settings}, record=True)
-    assert fingerprint(b.states, b.voltage, b.command, b.error, b.sliding,
-                       b.final_state) == RECORDED[f'batch/{name}']
-    assert fingerprint(*[b.metrics[k] for k in sorted(b.metrics)]) == RECORDED[f'batch/{name}/metrics']
+    check(f'batch/{name}', fingerprint(b.states, b.voltage, b.command, b.error, b.sliding, b.final_state))
+    check(f'batch/{name}/metrics', fingerprint(*[b.metrics[k] for k in sorted(b.metrics)]))
 
 
 @pytest.mark.parametrize('limit', [1000.0, 1.0], ids=['free', 'clamped'])
@@ -89,7 +133,7 @@ def test_node_path_update_reproduces_the_recorded_outputs(kind, switching, limit
         o = law.update(k * 1e-3 + (0.0005 if k % 7 == 0 else 0.0), x)
         rows.append([o.voltage, o.equivalent, o.switching, o.sliding, o.error, o.error_rate,
                      o.error_integral, *o.reference])
-    assert fingerprint(rows) == RECORDED[f'update/{kind}/{switching}/{limit}']
+    check(f'update/{kind}/{switching}/{limit}', fingerprint(rows))
 
 
 def test_plant_step_reproduces_the_recorded_rig():
@@ -99,4 +143,4 @@ def test_plant_step_reproduces_the_recorded_rig():
     for k in range(3000):
         v = plant.step(np.sin(k * 0.01) * 12.0)
         rows.append([v, *plant.state, plant.saturated_samples])
-    assert fingerprint(rows) == RECORDED['plant/bench']
+    check('plant/bench', fingerprint(rows))

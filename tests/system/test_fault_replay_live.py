@@ -9,6 +9,8 @@ suffix ``/replayed``), the live plant's are not.
 
 from __future__ import annotations
 
+import signal
+
 import numpy as np
 import pytest
 import rosutil
@@ -61,18 +63,16 @@ def test_replay_onto_a_live_rig_is_refused_unless_forced(ros_context, processes,
 
     # Forced: it plays, and its reports say they are replayed.
     reports = []
-    listener = probe.node.create_subscription(DiagnosticArray, '/diagnostics',
-                                              lambda m: reports.extend(m.status), 1000)
-    before = listener.get_publisher_count()
-    # The delay is the probe's time to match the replay's publisher: a fixed 2 s, then 5 s, were
-    # short under load; the probe now sees the replay's writer before its delay ends.
-    forced = processes.start('flm', 'replay', recorded_bag, '--force', '--topics', '/diagnostics',
-                             '--delay', '10.0')
-    probe.wait(lambda: listener.get_publisher_count() > before or forced.returncode is not None,
-               timeout=60, message="the probe never matched the replay's /diagnostics publisher")
-    probe.wait(lambda: forced.returncode is not None, timeout=120)
-    assert forced.returncode == 0, forced.describe()
-    probe.ros.spin_for(0.5)
+    probe.node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: reports.extend(m.status), 1000)
+    # Looping until one of its reports reaches the probe, however long the two take to match
+    # under load (a fixed --delay of 2 s, then 5 s, then 10 s was short in CI), then stopped.
+    forced = processes.start('flm', 'replay', recorded_bag, '--force', '--topics', '/diagnostics', '--loop')
+    probe.wait(lambda: any(s.hardware_id.endswith('/replayed') for s in reports)
+               or forced.returncode is not None, timeout=120,
+               message='no replayed report reached the probe')
+    assert forced.returncode is None, forced.describe()
+    forced.send_signal(signal.SIGINT)
+    assert forced.wait(timeout=60) == 130, forced.describe()
     replayed = [s for s in reports if s.hardware_id.endswith('/replayed')]
     assert replayed, 'no replayed report reached the probe'
     assert all({kv.key: kv.value for kv in s.values}.get('replayed') == 'true' for s in replayed)

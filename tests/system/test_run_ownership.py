@@ -127,7 +127,8 @@ def test_two_runs_on_one_bag(processes, tmp_path):
     assert sorted(codes) == [0, 2], '\n'.join(run.describe() for run in runs)
     winner, loser = runs if codes[0] == 0 else runs[::-1]
     line = _one_error_line(loser)
-    assert (f'bag {bag} is being written by another run (pid ' in line
+    # (the pid is there once the winner has written it into the lock file, just after taking it)
+    assert (f'bag {bag} is being written by another run' in line
             or f'bag {bag} already exists' in line), line
     # The first run's bag is intact and complete.
     offline = _assert_offline(json.loads(winner.stdout()), 2.0, 2000)
