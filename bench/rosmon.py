@@ -71,10 +71,12 @@ class Monitor:
         ``(request_topic, answer_topic)`` of ``sensor_msgs/JointState`` to probe.
     name : str
         Node name (the probe's node is ``<name>_probe``).
+    probe_best_effort : bool
+        Probe best effort (a reliable probe does not match best-effort publishers).
     """
 
     def __init__(self, env: dict, probe: tuple[str, str] | None = None,
-                 name: str = 'bench_monitor') -> None:
+                 name: str = 'bench_monitor', probe_best_effort: bool = False) -> None:
         os.environ.update(env)
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
@@ -102,7 +104,8 @@ class Monitor:
 
             self.probe = Probe()
             qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                             reliability=ReliabilityPolicy.RELIABLE)
+                             reliability=(ReliabilityPolicy.BEST_EFFORT if probe_best_effort
+                                          else ReliabilityPolicy.RELIABLE))
             sent, answered, answer_sent = self.probe.sent, self.probe.answered, self.probe.answer_sent
 
             def on_request(data, info):

@@ -11,6 +11,7 @@ FIGURES = [
     'batch_sweep',
     'closed_loop_lockstep',
     'closed_loop_realtime',
+    'per_sample_candidates',
     'live_view',
     'recorder',
     'analysis',

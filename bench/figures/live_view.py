@@ -19,18 +19,21 @@ GOAL = '>= 0.95x the same run unwatched'
 METHOD = ('Three processes: `plant_node` (lockstep, 1 kHz, `diagnostics_period` 0.1 s), '
           '`ismc_node` and `live_view` (the executables as shipped; live_view at its default '
           '`--nice 19` and 20 ms batches), running all the time. A repeat '
-          'is 8 windows of W wall seconds each (W = 1; 4 windows of 0.75 s under --quick) in ABBA '
+          'is 8 windows of W wall seconds each (W = 2; 4 windows of 0.75 s under --quick) in ABBA '
           'order, unwatched and watched; the rate of a window is the plant\'s sim time over it '
           '(from its /diagnostics reports). For a watched window the bench connects a WebSocket '
           'client speaking the Foxglove protocol (subprotocol foxglove.sdk.v1, the `websockets` '
           'package, draining in a thread) that subscribes to every channel the shipped layout '
           'shows (joint_states, measured_joint_states, reference, controller_state, '
           'voltage_command, applied_voltage, /diagnostics, the scene and its transforms), lets it '
-          'settle 0.5 s, measures, and disconnects. Ours is the watched rate, the baseline the '
+          'settle 1 s, measures, disconnects and lets the graph settle 1 s again (connecting and '
+          'disconnecting make and remove live_view\'s subscriptions, which every participant '
+          'discovers: that is not watching, and with 0.5 s it fell in the windows). Ours is the '
+          'watched rate, the baseline the '
           'unwatched one; the ratio is the median over repeats of each repeat\'s watched / '
           'unwatched medians (the load other work puts on the machine moves both alike).')
 
-_SETTLE = 0.5
+_SETTLE = 1.0
 #: The channels of share/flm_description/foxglove/flm_layout.json.
 _LAYOUT_TOPICS = ('/flm/joint_states', '/flm/measured_joint_states', '/flm/reference',
                   '/flm/controller_state', '/flm/voltage_command', '/flm/applied_voltage',
@@ -104,7 +107,7 @@ def _watched_window(monitor: Monitor, live, port: int, window: float, log: dict)
 
 
 def measure(ctx) -> list[Row]:
-    window = 0.75 if ctx.quick else 1.0
+    window = 0.75 if ctx.quick else 2.0
     pairs = 2 if ctx.quick else 4
     env = ctx.ros_env()
     load0 = load_average()

@@ -255,6 +255,14 @@ def test_serialized_bytes_are_recorded_unchanged(ros_context, tmp_path):
     assert recorded.channel.schema_encoding == 'ros2msg'
 
 
+def _recording_states(ros, path, **settings):
+    """A recorder on ``path`` and a matched flm/joint_states publisher."""
+    recorder = make_recorder(ros, path, **settings)
+    states = ros.node('source').create_publisher(JointState, 'flm/joint_states', DATA_QOS)
+    wait_matched(ros, states)
+    return recorder, states
+
+
 def test_the_bag_draws_the_rig_for_the_3d_view(ros_context, tmp_path):
     """flm/rig_markers: every URDF visual, posed by the samples that open each 1/scene_rate of sim
     time, decoded by Foxglove's own reader and checked against yourdfpy's kinematics."""
@@ -265,11 +273,8 @@ def test_the_bag_draws_the_rig_for_the_3d_view(ros_context, tmp_path):
     from flm_tools.live_scene import description_path
 
     ros = ros_context
-    source = ros.node('source')
     path = tmp_path / 'scene.mcap'
-    recorder = make_recorder(ros, path, scene_rate=50.0)
-    states = source.create_publisher(JointState, 'flm/joint_states', DATA_QOS)
-    wait_matched(ros, states)
+    recorder, states = _recording_states(ros, path, scene_rate=50.0)
     # 1 kHz, the hub turning and the link bending more and more
     positions = {k: (0.01 * k, 0.004 * k) for k in range(100)}
     for k, (theta, alpha) in positions.items():
@@ -324,11 +329,8 @@ def _rotation(x, y, z, w):
 
 def test_scene_rate_zero_writes_no_drawing(ros_context, tmp_path):
     ros = ros_context
-    source = ros.node('source')
     path = tmp_path / 'plain.mcap'
-    recorder = make_recorder(ros, path, scene_rate=0.0)
-    states = source.create_publisher(JointState, 'flm/joint_states', DATA_QOS)
-    wait_matched(ros, states)
+    recorder, states = _recording_states(ros, path, scene_rate=0.0)
     for msg in bagkit.joint_states(30):
         states.publish(msg)
     ros.spin_until(lambda: recorder.topics_recorded('/flm/joint_states') >= 30, 30)

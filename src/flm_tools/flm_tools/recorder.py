@@ -585,8 +585,13 @@ class Recorder(Node):
         if stamp is None or stamp == self._scene_stamp or not self._scene_grid.due(stamp):
             return
         self._scene_stamp = stamp
-        state = deserialize_message(data, JointState)
-        markers = rig_markers(self._scene, dict(zip(state.name, state.position)), state.header.stamp)
+        try:
+            state = deserialize_message(data, JointState)
+            markers = rig_markers(self._scene, dict(zip(state.name, state.position)), state.header.stamp)
+        except Exception as error:  # a drawing never costs the recording: the state is written
+            self.get_logger().warning(f'no drawing of the rig at stamp {stamp} ns: {error}',
+                                      throttle_duration_sec=10.0)
+            return
         if self._scene_channel is None:
             self._scene_channel = self._writer.add_topic(self._scene_topic, SCENE_TYPE)
         self._writer.write(self._scene_channel, log_time, publish_time, serialize_message(markers))
