@@ -244,7 +244,7 @@ def test_a_controller_reports_whom_its_publishers_send_to_when_it_changes(ros_co
     key = matched_key('/flm/voltage_command')
     assert controller.get_fully_qualified_name() == '/ismc_node'
     # (the report goes out once: it must find the probe already matched)
-    ros.spin_until(lambda: controller._diagnostics_pub.get_subscription_count() >= 1, 30)
+    ros.spin_until(lambda: controller._report.publisher.get_subscription_count() >= 1, 30)
     listener = probe.create_subscription(JointState, TOPICS['voltage_command'], lambda msg: None, 10)
     ros.spin_until(lambda: reports and reports[-1].get(key) == '1', 30, lambda: f'reports: {reports[-3:]}')
     assert reports[-1][matched_key('/flm/reference')] == '0'

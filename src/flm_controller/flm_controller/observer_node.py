@@ -18,9 +18,8 @@ parameters take effect on the next sample without losing the estimate.
 from __future__ import annotations
 
 import math
-import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -43,9 +42,9 @@ from flm_ros_common.interface import (
     DIAGNOSTICS_QOS_DEPTH,
     NAMESPACE,
     TOPICS,
+    LoopReport,
     named_values_message,
     nanoseconds_from_stamp,
-    rig_hardware_id,
     state_message,
     voltage_from_message,
 )
@@ -117,7 +116,8 @@ class ObserverNode(Node):
             JointState, estimate_topic, DATA_QOS, **per_sample))
         self._internals_pub = self._matches.watch(self.create_publisher(
             JointState, INTERNALS_TOPIC, DATA_QOS, **per_sample))
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS_DEPTH)
+        self._report = LoopReport(self, 'observer', self.create_publisher(
+            DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS_DEPTH))
         # What viewers read (flm/live/*): a viewer on the per-sample topics would slow the loop.
         self._estimate_live, self._internals_live = (
             LiveCopy(self, JointState, topic, values['live_rate'])
@@ -130,8 +130,6 @@ class ObserverNode(Node):
             HotSubscription(self.create_subscription(JointState, measured_topic, self._on_measured,
                                                      DATA_QOS, **hot_path_subscription()))])
         self.create_service(Trigger, '~/reset', self._on_reset)
-        self._diagnostics_wall = time.monotonic()
-        self._samples_at_diagnostics = 0
         # Wall time: on the node's sim-time clock, diagnostics would stop whenever the plant does.
         self.create_timer(values['diagnostics_period'], self._publish_diagnostics,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -265,21 +263,11 @@ class ObserverNode(Node):
                 'rejected_parameters': self._guard.rejected}
 
     def _publish_diagnostics(self) -> None:
-        now = time.monotonic()
-        rate = (self.samples - self._samples_at_diagnostics) / max(now - self._diagnostics_wall, 1e-9)
-        self._diagnostics_wall, self._samples_at_diagnostics = now, self.samples
         counters = self.counters()
-        status = DiagnosticStatus(name=f'{self.get_fully_qualified_name()}: observer',
-                                  hardware_id=rig_hardware_id(self.get_namespace()))
         trouble = counters['bad_measurements'] + counters['missing_voltages']
-        status.level = DiagnosticStatus.WARN if trouble else DiagnosticStatus.OK
-        status.message = (f"{counters['bad_measurements']} bad measurements, "
-                          f"{counters['missing_voltages']} missing voltages") if trouble else 'running'
-        counters = {'loop_rate': rate, **counters, **self._matches.counts()}
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in counters.items()]
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
-        self._diagnostics_pub.publish(array)
+        problems = (f"{counters['bad_measurements']} bad measurements, "
+                    f"{counters['missing_voltages']} missing voltages") if trouble else ''
+        self._report.publish(self.samples, problems, {**counters, **self._matches.counts()})
 
 
 def main(args=None) -> None:

@@ -12,9 +12,8 @@ state's time (the plant was reset) or the ``~/reset`` service clears the integra
 from __future__ import annotations
 
 import math
-import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -34,9 +33,9 @@ from flm_ros_common.interface import (
     DIAGNOSTICS_QOS_DEPTH,
     REFERENCE_NAMES,
     TOPICS,
+    LoopReport,
     named_values_message,
     nanoseconds_from_stamp,
-    rig_hardware_id,
     state_from_message,
     voltage_message,
 )
@@ -101,7 +100,8 @@ class SmcNode(Node):
         self._command_pub, self._reference_pub, self._internals_pub = (
             self._matches.watch(self.create_publisher(JointState, TOPICS[role], DATA_QOS, **per_sample))
             for role in ('voltage_command', 'reference', 'controller_state'))
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS_DEPTH)
+        self._report = LoopReport(self, 'controller', self.create_publisher(
+            DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS_DEPTH))
         # What viewers read (flm/live/*): a viewer on the per-sample topics would slow the loop.
         self._command_live, self._reference_live, self._internals_live = (
             LiveCopy(self, JointState, TOPICS[role], values['live_rate'])
@@ -111,8 +111,6 @@ class SmcNode(Node):
                                      **hot_path_subscription()),
             newest_only=True)
         self.create_service(Trigger, '~/reset', self._on_reset)
-        self._diagnostics_wall = time.monotonic()
-        self._samples_at_diagnostics = 0
         # Wall time: on the node's sim-time clock, diagnostics would stop whenever the plant does.
         self.create_timer(values['diagnostics_period'], self._publish_diagnostics,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -180,18 +178,8 @@ class SmcNode(Node):
         self._internals_live.offer(stamp_ns, internals)
 
     def _publish_diagnostics(self) -> None:
-        now = time.monotonic()
-        rate = (self.samples - self._samples_at_diagnostics) / max(now - self._diagnostics_wall, 1e-9)
-        self._diagnostics_wall, self._samples_at_diagnostics = now, self.samples
-        status = DiagnosticStatus(name=f'{self.get_fully_qualified_name()}: controller',
-                                  hardware_id=rig_hardware_id(self.get_namespace()))
-        status.level = DiagnosticStatus.WARN if self.bad_states else DiagnosticStatus.OK
-        status.message = f'{self.bad_states} states without a command' if self.bad_states else 'running'
-        counters = {'loop_rate': rate, 'samples': self.samples, 'resets': self.resets,
+        counters = {'samples': self.samples, 'resets': self.resets,
                     'bad_states': self.bad_states, 'skipped_states': self._state_sub.skipped,
-                    'rejected_parameters': self._guard.rejected}
-        counters.update(self._matches.counts())
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in counters.items()]
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
-        self._diagnostics_pub.publish(array)
+                    'rejected_parameters': self._guard.rejected, **self._matches.counts()}
+        problems = f'{self.bad_states} states without a command' if self.bad_states else ''
+        self._report.publish(self.samples, problems, counters)

@@ -52,6 +52,7 @@ from flm_ros_common.interface import (
     DATA_QOS_DEPTH,
     DIAGNOSTICS_QOS_DEPTH,
     TOPICS,
+    UNNAMED_NODE,
     nanoseconds_from_stamp,
     rig_hardware_id,
     stamp_from_nanoseconds,
@@ -88,9 +89,6 @@ NODE_SPECS = SpecTable([
 #: Samples whose publications, answers and first publish time are kept (the two-controller check
 #: and the latency histogram).
 _ANSWERS_KEPT = 4096
-
-#: What rmw calls a publisher's node before discovery has told it the node's name.
-_UNNAMED_NODE = '_NODE_NAME_UNKNOWN_'
 
 #: How late (s) a 10 ms watchdog tick may be before the delay counts as the plant's own deafness.
 _WATCHDOG_SLACK = 0.05
@@ -435,7 +433,7 @@ class PlantNode(Node):
         named)`` until a later report, which asks again.
         """
         return sorted({f"{info.node_namespace.rstrip('/')}/{info.node_name}"
-                       if info.node_name != _UNNAMED_NODE else '(not yet named)'
+                       if info.node_name != UNNAMED_NODE else '(not yet named)'
                        for info in self.get_publishers_info_by_topic(self._command_sub.topic_name)})
 
     def _other_clock_publishers(self) -> list[str]:
@@ -449,7 +447,7 @@ class PlantNode(Node):
         me = self.get_fully_qualified_name()
         names = {f"{info.node_namespace.rstrip('/')}/{info.node_name}"
                  for info in self.get_publishers_info_by_topic(self._clock_pub.topic_name)
-                 if info.node_name != _UNNAMED_NODE}
+                 if info.node_name != UNNAMED_NODE}
         others = sorted(names - {me})
         if others and others != getattr(self, '_clocks_reported', None):
             self.get_logger().error(f"another /clock publisher on this graph: {', '.join(others)}")

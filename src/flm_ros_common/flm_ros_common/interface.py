@@ -33,7 +33,11 @@ This module imports message packages but not rclpy.
 
 from __future__ import annotations
 
+import time
+from collections.abc import Mapping
+
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 
 __all__ = [
@@ -45,6 +49,8 @@ __all__ = [
     'CONTROLLER_STATE_NAMES',
     'DATA_QOS_DEPTH',
     'DIAGNOSTICS_QOS_DEPTH',
+    'LoopReport',
+    'UNNAMED_NODE',
     'time_from_stamp',
     'stamp_from_time',
     'stamp_from_nanoseconds',
@@ -87,6 +93,9 @@ DATA_QOS_DEPTH = 10_000
 #: that lags a fast lockstep run by seconds must still get each one (at depth 10 a loaded
 #: recorder lost the plant's latched conflict report; flm analyze then printed 0 conflicts).
 DIAGNOSTICS_QOS_DEPTH = 100
+#: The node name rmw gives an endpoint whose node discovery has not named yet (for a few
+#: milliseconds after the endpoint appears; seconds under load).
+UNNAMED_NODE = '_NODE_NAME_UNKNOWN_'
 
 
 def nanoseconds_from_stamp(stamp: Time) -> int:
@@ -171,6 +180,45 @@ def rig_hardware_id(namespace: str) -> str:
     """
     namespace = namespace.rstrip('/')
     return f'flm_sim{namespace}' if namespace else 'flm_sim'
+
+
+class LoopReport:
+    """The /diagnostics report of a node that answers samples (a controller, the observer).
+
+    Status ``<full name>: <role>`` with the rig's hardware_id (:func:`rig_hardware_id`), level WARN
+    with the problems as message if there are any (OK and ``running`` otherwise), and as values
+    ``loop_rate`` (samples per wall second since the previous report) then the node's counters.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+    role : str
+        ``controller``, ``observer``.
+    publisher : rclpy.publisher.Publisher
+        The node's ``/diagnostics`` publisher (``DiagnosticArray``), kept as :attr:`publisher`.
+    """
+
+    def __init__(self, node, role: str, publisher) -> None:
+        self._node = node
+        self._role = role
+        self.publisher = publisher
+        self._wall = time.monotonic()
+        self._samples = 0
+
+    def publish(self, samples: int, problems: str, counters: Mapping[str, object]) -> None:
+        """Publish a report; ``samples`` is the node's count of samples answered so far."""
+        now = time.monotonic()
+        rate = (samples - self._samples) / max(now - self._wall, 1e-9)
+        self._wall, self._samples = now, samples
+        node = self._node
+        status = DiagnosticStatus(name=f'{node.get_fully_qualified_name()}: {self._role}',
+                                  hardware_id=rig_hardware_id(node.get_namespace()),
+                                  level=DiagnosticStatus.WARN if problems else DiagnosticStatus.OK,
+                                  message=problems or 'running')
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in {'loop_rate': rate, **counters}.items()]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = node.get_clock().now().to_msg()
+        self.publisher.publish(array)
 
 
 def matched_key(topic: str) -> str:

@@ -41,6 +41,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from flm_core.errors import BagError, FlmError, FlmUsageError
+from flm_ros_common.interface import UNNAMED_NODE
 from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
 from flm_ros_common.ros_parameters import descriptor_for, node_options
 from flm_ros_common.startup import init_ros
@@ -205,7 +206,7 @@ def live_rig(node: Node, wait: float = LIVE_GRAPH_WAIT) -> str:
         # The endpoint shows up before its node's name does (_NODE_NAME_UNKNOWN_): wait for it,
         # as long again as the whole watch from when the endpoint was seen (seen at the end of
         # the watch under load, it was refused as "a node" once).
-        named = [i for i in infos if not i.node_name.startswith('_NODE_NAME_UNKNOWN')]
+        named = [i for i in infos if i.node_name != UNNAMED_NODE]
         # (Called before this node has a /clock publisher: every one found is another's, also
         # one of another node named replay.)
         clocks = sorted({f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in named})
