@@ -20,7 +20,6 @@ one, while this executor waits on the two or three per-sample entities only.
 
 from __future__ import annotations
 
-import signal
 import sys
 import threading
 import time
@@ -42,7 +41,7 @@ from rclpy.subscription import Subscription
 
 from flm_core.errors import FlmError
 from flm_ros_common.interface import matched_key
-from flm_ros_common.startup import init_ros
+from flm_ros_common.startup import init_ros, stop_signals
 
 __all__ = ['run_node', 'run_nodes', 'hot_path', 'hot_path_subscription', 'HotPath', 'HotSubscription',
            'HotPathExecutor', 'PublisherMatches']
@@ -364,55 +363,38 @@ def run_nodes(node_factories, args=None, executable: str = 'flm') -> None:
     executable : str
         Name for error messages.
     """
-    # Our own SIGINT/SIGTERM handlers, installed before rclpy.init: with rclpy's, a signal that
-    # lands while a node is being built or while the executor builds its wait set shuts the
-    # context down under it and surfaces as a traceback; here it only asks the loop to stop.
-    stop = []
-
-    def request_stop(signum, frame) -> None:
-        stop.append(signum)
-
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        init_ros(args, signal_handler_options=SignalHandlerOptions.NO)
-    except FlmError as error:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-        print(f'{executable}: error: {error}', file=sys.stderr)
-        raise SystemExit(2) from None
-    nodes = []
-    executor = None
-    try:
-        executor = HotPathExecutor()
-        for factory in node_factories:
-            if stop:
-                return
-            nodes.append(factory())
-            executor.add_node(nodes[-1])
-        context = executor.context
-        # Bounded waits: a Python signal handler runs only between waits.
-        while not stop and context.ok():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RCLError:
-        # The context shut down by another path while the executor built its wait set; that is
-        # a normal stop ("the given context is not valid"), anything else is a real error.
-        if rclpy.ok():
-            raise
-    except FlmError as error:
-        print(f'{executable}: error: {error}', file=sys.stderr)
-        raise SystemExit(2) from None
-    finally:
-        for node in reversed(nodes):
-            node.destroy_node()
-        if executor is not None:
-            executor.shutdown(timeout_sec=0)
-        rclpy.try_shutdown()
-        # Once a stop was asked for, further ones are ignored to the end: Python resets its
-        # handlers to the default when it finalizes, and a repeated Ctrl-C then would kill a
-        # process whose work is done (exit -2).
-        for sig, handler in previous.items():
-            signal.signal(sig, signal.SIG_IGN if stop else handler)
+    with stop_signals() as stop:
+        try:
+            init_ros(args, signal_handler_options=SignalHandlerOptions.NO)
+        except FlmError as error:
+            print(f'{executable}: error: {error}', file=sys.stderr)
+            raise SystemExit(2) from None
+        nodes = []
+        executor = None
+        try:
+            executor = HotPathExecutor()
+            for factory in node_factories:
+                if stop:
+                    return
+                nodes.append(factory())
+                executor.add_node(nodes[-1])
+            context = executor.context
+            # Bounded waits: a Python signal handler runs only between waits.
+            while not stop and context.ok():
+                executor.spin_once(timeout_sec=0.1)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except RCLError:
+            # The context shut down by another path while the executor built its wait set; that
+            # is a normal stop ("the given context is not valid"), anything else a real error.
+            if rclpy.ok():
+                raise
+        except FlmError as error:
+            print(f'{executable}: error: {error}', file=sys.stderr)
+            raise SystemExit(2) from None
+        finally:
+            for node in reversed(nodes):
+                node.destroy_node()
+            if executor is not None:
+                executor.shutdown(timeout_sec=0)
+            rclpy.try_shutdown()

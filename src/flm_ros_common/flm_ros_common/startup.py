@@ -1,23 +1,29 @@
-"""Start-up checks every flm executable shares: the ROS environment and ``rclpy.init``.
+"""Start-up every flm executable shares: the ROS environment, ``rclpy.init``, the stop signals.
 
 A wrong ``ROS_DOMAIN_ID`` or a ``--params-file`` that does not exist surfaces in rcl as an
 ``RCLError`` with a C stack in it (or, for some domain ids, only when the first node is built).
 :func:`init_ros` checks what it can before ``rclpy.init`` and turns what rcl refuses into one
 :class:`~flm_core.errors.FlmUsageError` line, which every ``main`` prints with exit code 2.
+
+:func:`stop_signals` is how every executable stops: SIGINT and SIGTERM only ask the spin loop to
+end, instead of rclpy's handlers shutting the context down wherever the interpreter is.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import sys
-from collections.abc import Mapping, Sequence
+import threading
+from collections.abc import Iterator, Mapping, Sequence
 
 import rclpy
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 from flm_core.errors import FlmUsageError
 
-__all__ = ['MAX_DOMAIN_ID', 'check_domain_id', 'check_params_files', 'init_ros']
+__all__ = ['MAX_DOMAIN_ID', 'check_domain_id', 'check_params_files', 'init_ros', 'stop_signals']
 
 #: Largest ROS_DOMAIN_ID the DDS port mapping allows (Fast DDS: 232 with the default ports).
 MAX_DOMAIN_ID = 232
@@ -94,3 +100,34 @@ def _ros_part(args: Sequence[str]) -> list[str]:
         elif inside:
             out.append(word)
     return out
+
+
+@contextlib.contextmanager
+def stop_signals() -> Iterator[list[int]]:
+    """SIGINT and SIGTERM ask to stop: the list yielded gets each signal's number.
+
+    Use with ``init_ros(..., signal_handler_options=SignalHandlerOptions.NO)`` and a spin loop
+    with bounded waits that ends once the list is not empty. With rclpy's own handlers a signal
+    that lands while a node is built, or while the executor builds its wait set, shuts the
+    context down under it and surfaces as a traceback; here it only asks the loop to stop.
+
+    A list, not a ``threading.Event``: ``Event.set`` takes a lock, and a second signal landing
+    inside the first handler's ``set()`` deadlocked the recorder for good. On leaving, the
+    previous handlers come back, except that once a stop was asked for, further SIGINT/SIGTERM
+    are ignored to the end: Python resets its handlers to the default when it finalizes, and a
+    repeated Ctrl-C would then kill a process whose work is done (exit -2 after a complete bag).
+    Outside the main thread (signals go to the main thread only) it installs nothing.
+    """
+    stop: list[int] = []
+
+    def request_stop(signum, frame) -> None:
+        stop.append(signum)
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, signal.SIG_IGN if stop else handler)

@@ -49,7 +49,6 @@ Drops
 from __future__ import annotations
 
 import importlib
-import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -79,7 +78,7 @@ from flm_core.errors import BagError, FlmError, FlmUsageError
 from flm_ros_common.interface import DIAGNOSTICS_QOS_DEPTH, NAMESPACE, TOPICS
 from flm_ros_common.live import DisplayGrid
 from flm_ros_common.ros_parameters import NODE_PARAMETERS_QOS, node_options
-from flm_ros_common.startup import init_ros
+from flm_ros_common.startup import init_ros, stop_signals
 from flm_tools.bag import BagWriter, qos_profile_dict, stamp_from_cdr
 from flm_tools.live_scene import RobotDescription, description_path
 from flm_tools.recorder_status import STATUS_TOPIC, RecorderStatus, split_path
@@ -726,77 +725,64 @@ def publish_configuration(node: Node) -> None:
 def main(args=None) -> int:
     """Entry point of ``ros2 run flm_bringup recorder``.
 
-    Unlike the other nodes' ``main``, SIGINT and SIGTERM only set a flag that the spin loop
-    checks every 0.1 s: rclpy's own handlers shut the context down and raise
-    ``KeyboardInterrupt`` asynchronously, which could land inside the code that finishes the
-    file. Here the context is still up when the loop ends, so the messages the middleware has
-    received but the node not yet taken are written too; then the bag is closed outside any
-    signal handler, and further signals during the close are ignored.
+    As in every flm executable (:func:`flm_ros_common.startup.stop_signals`), SIGINT and SIGTERM
+    only set a flag that the spin loop checks every 0.1 s: rclpy's own handlers shut the context
+    down and raise ``KeyboardInterrupt`` asynchronously, which could land inside the code that
+    finishes the file. Here the context is still up when the loop ends, so the messages the
+    middleware has received but the node not yet taken are written too; then the bag is closed
+    outside any signal handler, and further signals during the close only ask again.
     """
     try:
         init_ros(args, signal_handler_options=SignalHandlerOptions.NO)
     except FlmError as error:
         print(f'recorder: error: {error}', file=sys.stderr)
         return 2
-    # A list, not a threading.Event: Event.set takes a lock, and a second signal landing inside
-    # the first handler's set() deadlocked the recorder for good (seen when SIGKILL of flm run
-    # sent the parent-death SIGTERM while another stop signal was being handled).
-    stop: list[int] = []
-
-    def request_stop(signum, frame) -> None:
-        stop.append(signum)
-
-    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    recorder = None
-    executor = SingleThreadedExecutor()
-    code = 0
-    write_error = None
-    try:
-        recorder = Recorder()
-        executor.add_node(recorder)
-        while not stop and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-            # Let messages pile up for a moment: the next wake-up drains them all at once.
-            time.sleep(_BATCH_PERIOD)
-    except ExternalShutdownException:
-        pass
-    except (BagError, RecorderConfigError) as error:
-        print(f'recorder: error: {error}', file=sys.stderr)
-        code = 2
-    except OSError as error:
-        # Disk full, file system gone read-only, quota: the bag holds what its closed chunks
-        # hold (readable, flm analyze warns it is truncated); say so once, no traceback.
-        write_error = error
-        code = 2
-    finally:
-        if recorder is not None:
-            if write_error is None:
-                # What the middleware already holds goes into the bag too (a lagging recorder
-                # would otherwise drop its backlog on Ctrl-C); at most a few seconds.
-                deadline = time.monotonic() + 5.0
-                while rclpy.ok() and time.monotonic() < deadline and recorder.drain():
-                    pass
-            executor.remove_node(recorder)
-            try:
-                recorder.destroy_node()
-            except OSError as error:  # the summary did not fit either
-                write_error = write_error or error
-                code = 2
-            paths = ', '.join(map(str, recorder.bag_paths))
-            if write_error is not None:
-                print(f'recorder: error: cannot write {paths}: {write_error.strerror or write_error} '
-                      f'(after {recorder.stats.messages} messages; the bag keeps the chunks written '
-                      'before)', file=sys.stderr)
-            else:
-                print(f'recorder: wrote {paths} ({recorder.stats.messages} messages)',
-                      file=sys.stderr)
-        executor.shutdown(timeout_sec=1.0)
-        rclpy.try_shutdown()
-        # Once a stop was asked for, further ones are ignored to the end: Python resets its
-        # handlers to the default when it finalizes, and a repeated Ctrl-C then would kill a
-        # process whose work is done (exit -2 after a complete bag).
-        for sig, handler in previous.items():
-            signal.signal(sig, signal.SIG_IGN if stop else handler)
+    with stop_signals() as stop:
+        recorder = None
+        executor = SingleThreadedExecutor()
+        code = 0
+        write_error = None
+        try:
+            recorder = Recorder()
+            executor.add_node(recorder)
+            while not stop and rclpy.ok():
+                executor.spin_once(timeout_sec=0.1)
+                # Let messages pile up for a moment: the next wake-up drains them all at once.
+                time.sleep(_BATCH_PERIOD)
+        except ExternalShutdownException:
+            pass
+        except (BagError, RecorderConfigError) as error:
+            print(f'recorder: error: {error}', file=sys.stderr)
+            code = 2
+        except OSError as error:
+            # Disk full, file system gone read-only, quota: the bag holds what its closed chunks
+            # hold (readable, flm analyze warns it is truncated); say so once, no traceback.
+            write_error = error
+            code = 2
+        finally:
+            if recorder is not None:
+                if write_error is None:
+                    # What the middleware already holds goes into the bag too (a lagging recorder
+                    # would otherwise drop its backlog on Ctrl-C); at most a few seconds.
+                    deadline = time.monotonic() + 5.0
+                    while rclpy.ok() and time.monotonic() < deadline and recorder.drain():
+                        pass
+                executor.remove_node(recorder)
+                try:
+                    recorder.destroy_node()
+                except OSError as error:  # the summary did not fit either
+                    write_error = write_error or error
+                    code = 2
+                paths = ', '.join(map(str, recorder.bag_paths))
+                if write_error is not None:
+                    print(f'recorder: error: cannot write {paths}: {write_error.strerror or write_error} '
+                          f'(after {recorder.stats.messages} messages; the bag keeps the chunks written '
+                          'before)', file=sys.stderr)
+                else:
+                    print(f'recorder: wrote {paths} ({recorder.stats.messages} messages)',
+                          file=sys.stderr)
+            executor.shutdown(timeout_sec=1.0)
+            rclpy.try_shutdown()
     return code
 
 

@@ -21,9 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-import signal
 import sys
-import threading
 import time
 from dataclasses import dataclass
 
@@ -44,7 +42,7 @@ from flm_core.errors import BagError, FlmError, FlmUsageError
 from flm_ros_common.interface import UNNAMED_NODE
 from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
 from flm_ros_common.ros_parameters import descriptor_for, node_options
-from flm_ros_common.startup import init_ros
+from flm_ros_common.startup import init_ros, stop_signals
 from flm_tools.bag import BagMessage, read_bag, stamp_from_cdr
 from flm_tools.recorder import publish_configuration
 
@@ -422,17 +420,7 @@ def run_replay(args=None, **settings) -> int:
     ``RCLError`` from a wait set built on the dead context), and now and then lost the signal and
     kept running.
     """
-    # A list, not a threading.Event: Event.set takes a lock, so a second signal landing inside
-    # the first handler would deadlock (it did in the recorder).
-    stop: list[int] = []
-
-    def request_stop(signum, frame) -> None:
-        stop.append(signum)
-
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with stop_signals() as stop:
         init_ros(args, signal_handler_options=SignalHandlerOptions.NO)
         node = None
         try:
@@ -449,12 +437,6 @@ def run_replay(args=None, **settings) -> int:
             if node is not None:
                 node.destroy_node()
             rclpy.try_shutdown()
-    finally:
-        # Once a stop was asked for, further ones are ignored to the end: Python resets its
-        # handlers to the default when it finalizes, and a repeated Ctrl-C then would kill a
-        # process whose work is done (exit -2 after a clean stop).
-        for sig, handler in previous.items():
-            signal.signal(sig, signal.SIG_IGN if stop else handler)
 
 
 def main(args=None) -> int:
