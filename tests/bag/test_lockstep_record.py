@@ -16,12 +16,12 @@ import pytest
 pytest.importorskip('rclpy')
 pytest.importorskip('flm_plant.plant_node', reason="the lead's plant_node is not importable yet")
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_srvs.srv import SetBool  # noqa: E402
 
-from flm_bringup.system import STATUS_TOPIC, recorder_problems, rig  # noqa: E402
+from flm_bringup.system import STATUS_TOPIC, recorder_problems, rig, run_messages  # noqa: E402
 from flm_core.metrics import METRIC_NAMES  # noqa: E402
 from flm_core.simulation import simulate  # noqa: E402
 from flm_tools import cli  # noqa: E402
@@ -32,16 +32,14 @@ STOP_TIME = 1.0
 
 
 class Graph:
-    """The test's view of the run: sim time from /clock, the recorder's message count."""
+    """The test's view of the run: sim time from /clock, the recorder's latched status."""
 
     def __init__(self, ros):
         self.ros = ros
         self.node = ros.node('lockstep_driver')
         self.sim_ns = 0
-        self.recorded = []
         latest = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
         self.node.create_subscription(Clock, '/clock', self._on_clock, latest)
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_report, 50)
         self.pause = self.node.create_client(SetBool, '/flm/pause')
         self.status = None
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -58,12 +56,6 @@ class Graph:
     def _on_clock(self, msg):
         self.sim_ns = max(self.sim_ns, msg.clock.sec * 10 ** 9 + msg.clock.nanosec)
 
-    def _on_report(self, msg):
-        for status in msg.status:
-            if status.name.startswith('recorder'):
-                values = {kv.key: kv.value for kv in status.values}
-                self.recorded.append(int(values['messages']))
-
     def subscribed(self, node, topic):
         return any(i.node_name == node for i in self.node.get_subscriptions_info_by_topic(topic))
 
@@ -75,13 +67,6 @@ class Graph:
         future = self.pause.call_async(SetBool.Request(data=False))
         self.ros.spin_until(future.done, 60, 'flm/pause did not answer')
         assert future.result().success
-
-    def recorder_settled(self):
-        """Two consecutive recorder reports (1 s apart) within a few messages.
-
-        Only the idle graph's /diagnostics and /rosout still arrive: nothing of the run is in flight.
-        """
-        return len(self.recorded) >= 2 and self.recorded[-1] - self.recorded[-2] < 20
 
 
 def alive(*processes):
@@ -122,8 +107,13 @@ def test_recorded_lockstep_run_is_the_offline_simulation(processes, ros_context,
     ros_context.spin_until(lambda: alive(recorder, plant, control)
                            and graph.sim_ns >= round(STOP_TIME * 1e9), 600,
                            lambda: f'sim time {graph.sim_ns * 1e-9:.3f} s')
-    graph.recorded.clear()
-    ros_context.spin_until(graph.recorder_settled, 60, 'the recorder kept receiving')
+    # Every message of the run in the bag before the nodes stop (their history goes with them):
+    # its silence alone is not enough, a recorder starved of CPU sends no report either (under
+    # load a sample went missing that way).
+    expected = run_messages(STOP_TIME, 1000.0, lockstep=True)
+    ros_context.spin_until(lambda: graph.status is not None and all(
+        graph.status.topic_messages.get(topic, 0) >= count for topic, count in expected.items()), 120,
+        lambda: f'the recorder holds {graph.status.topic_messages if graph.status else None} of {expected}')
     for process in (control, plant):
         process.send_signal(signal.SIGINT)
         assert process.wait(30) == 0, process.describe()

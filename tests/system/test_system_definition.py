@@ -260,3 +260,13 @@ def test_sigint_raises_keyboard_interrupt_inside_the_block_even_if_ignored():
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def test_a_run_ends_when_the_recorder_holds_every_message_of_it():
+    lockstep = system.run_messages(2.0, 1000.0, lockstep=True)
+    assert lockstep == {'/flm/joint_states': 2001, '/flm/applied_voltage': 2000,
+                        '/flm/voltage_command': 2000, '/flm/reference': 2000,
+                        '/flm/controller_state': 2000}
+    # in real time a late answer may be dropped: only the plant's own topics are owed
+    assert system.run_messages(0.5, 500.0, lockstep=False) == {'/flm/joint_states': 251,
+                                                               '/flm/applied_voltage': 250}

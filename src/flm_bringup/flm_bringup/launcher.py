@@ -1203,15 +1203,8 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                             elif now - last_change > stall_timeout:
                                 raise RunError(f'sim time stuck at {sim_ns * 1e-9:g} s for '
                                                f'{stall_timeout:g} s (logs: {logs})')
-                        # t_0 .. t_N: every sample and the final state at stop_time.
-                        samples = round(spec.duration * _plant_rate(spec)) + 1
-                        # Every step's applied voltage, and in lockstep every step's answer.
-                        expected = {'/' + TOPICS['joint_states']: samples,
-                                    '/' + TOPICS['applied_voltage']: samples - 1}
-                        if _lockstep(spec):
-                            expected.update({'/' + TOPICS[role]: samples - 1 for role in
-                                             ('voltage_command', 'reference', 'controller_state')})
-                        _wait_for_recorder(monitor, processes, logs, label, expected=expected)
+                        _wait_for_recorder(monitor, processes, logs, label, expected=_system.run_messages(
+                            spec.duration, _plant_rate(spec), _lockstep(spec)))
                         wall = time.monotonic() - started
                     finally:
                         with _patient_interrupts(label):

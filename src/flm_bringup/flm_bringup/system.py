@@ -56,6 +56,7 @@ __all__ = [
     'config_path',
     'recorder_problems',
     'publisher_problems',
+    'run_messages',
 ]
 
 #: The package whose share directory holds ``config/`` and ``launch/``.
@@ -238,6 +239,36 @@ def recorder_problems(nodes: tuple[RigNode, ...], status: RecorderStatus | None)
     problems += [f'a publisher on {topic}' for node in others for topic in node.publishes
                  if status.publishers.get(topic, 0) < 1]
     return problems
+
+
+def run_messages(duration: float, rate: float, lockstep: bool) -> dict[str, int]:
+    """The messages per topic a recorder holds at least once a run has ended.
+
+    Every sample ``t_0 .. t_N`` of ``flm/joint_states`` (the final state at ``duration``
+    included), every step's ``flm/applied_voltage`` and, in lockstep, every step's answer on each
+    controller topic (a re-sent sample may add more). A recorder's own silence does not say it
+    is done (starved of CPU it sends no report either): waiting until it holds these does.
+
+    Parameters
+    ----------
+    duration : float
+        The run's sim time (s).
+    rate : float
+        The plant's rate (Hz).
+    lockstep : bool
+        Whether the plant waited for each answer.
+
+    Returns
+    -------
+    dict
+        ``{absolute topic: messages}``.
+    """
+    samples = round(duration * rate) + 1
+    expected = {'/' + TOPICS['joint_states']: samples, '/' + TOPICS['applied_voltage']: samples - 1}
+    if lockstep:
+        expected.update({'/' + TOPICS[role]: samples - 1
+                         for role in ('voltage_command', 'reference', 'controller_state')})
+    return expected
 
 
 def publisher_problems(nodes: tuple[RigNode, ...], reports: dict[str, dict[str, str]],
