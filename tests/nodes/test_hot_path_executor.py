@@ -278,3 +278,24 @@ def test_realtime_accounting_counts_every_sample_once(hot):
     # A tick the plant could not make is a period of wall time it lost: the drift is the
     # overruns' periods plus less than one period of the last tick's own lateness.
     assert -(c['overruns'] + 1) * 1e-3 <= c['drift'] <= 0.0
+
+
+def test_a_paused_or_stopped_realtime_plant_does_not_tick(hot):
+    plant = hot.add(PlantNode(context=hot.context, parameter_overrides=_params(
+        mode='realtime', stop_time=0.2, start_paused=True, command_timeout=5.0)))
+    hot.spin_for(0.3)
+    # Paused: the 1 kHz tick is off, not waking to do nothing.
+    assert plant._step_timer.is_canceled() and plant.counters()['realtime_samples'] == 0
+    pause = hot.node('pauser').create_client(SetBool, 'flm/pause')
+    future = pause.call_async(SetBool.Request(data=False))
+    hot.spin_until(future.done, 10)
+    hot.spin_until(plant._stopped, 30, lambda: f'plant at t = {plant.stamp_ns * 1e-9:.3f} s')
+    hot.spin_for(0.1)
+    # Stopped at stop_time: off again, every sample made once.
+    assert plant._step_timer.is_canceled() and plant.counters()['realtime_samples'] == 200
+    # A later stop_time (a live parameter) lets the clock run on to it.
+    assert plant.set_parameters([Parameter('stop_time', value=0.3)])[0].successful
+    hot.spin_until(lambda: plant._stopped() and plant.counters()['realtime_samples'] == 300, 30,
+                   lambda: f"{plant.counters()['realtime_samples']} samples")
+    hot.spin_for(0.1)
+    assert plant._step_timer.is_canceled() and plant.counters()['realtime_samples'] == 300

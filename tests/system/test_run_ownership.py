@@ -167,9 +167,13 @@ def test_every_realtime_sample_from_k0_is_in_the_bag(processes, tmp_path):
         stamps = _stamps([bag], topic)
         assert list(dict.fromkeys(stamps)) == list(range(last + 1)), topic
         assert len(stamps) - (last + 1) <= 1, topic
-    # (Commands: a realtime controller skips a state it cannot answer in time; the plant counts
-    # those as missing. The first one it answers is the first sample.)
-    assert _stamps([bag], '/flm/voltage_command')[0] == 0
+    # Commands: a realtime controller answers the newest state it holds, so one that wakes late
+    # skips a state (the first after the resume too: cores that idled through the pause wake
+    # slowly); the plant counted each sample it stepped without that sample's command.
+    commands = set(_stamps([bag], '/flm/voltage_command'))
+    assert commands and commands <= set(range(1001))
+    counters = analyze_bag(bag).counters
+    assert 1000 - len(commands & set(range(1000))) <= counters['late_commands'] + counters['missing_commands']
 
 
 def test_a_split_recording_is_one_run(processes, tmp_path):

@@ -199,6 +199,7 @@ class PlantNode(Node):
         if self._mode == 'realtime':
             self._step_timer = self.create_timer(self._period_ns * 1e-9, self._on_realtime_tick,
                                                  clock=self._steady)
+            self._sync_step_timer()
         self._publish_sample()
         self.get_logger().info(
             f"plant ready: mode={self._mode} rate={values['rate']:g} Hz preset={preset} "
@@ -227,6 +228,8 @@ class PlantNode(Node):
         if {'amplifier.voltage_limit', 'deflection_limit'} & set(changed):
             # Only the amplifier and interlock change: keep the stepper, state and counters.
             self._plant.settings = self._settings(values)
+        if 'stop_time' in changed:
+            self._sync_step_timer()
         if 'diagnostics_period' in changed:
             self._diagnostics_timer.cancel()
             self.destroy_timer(self._diagnostics_timer)
@@ -458,9 +461,23 @@ class PlantNode(Node):
         self._last_valid_wall = time.monotonic()
         self._armed = True
 
+    def _sync_step_timer(self) -> None:
+        """Realtime: the tick runs only while the clock does (not paused, not past stop_time).
+
+        A paused or stopped plant would otherwise wake at the plant rate to do nothing (at 1 kHz
+        about a tenth of a core here, taken from the nodes starting beside it).
+        """
+        if self._step_timer is None:
+            return
+        if self.paused or self._stopped():
+            self._step_timer.cancel()
+        elif self._step_timer.is_canceled():
+            self._step_timer.reset()
+
     def _on_realtime_tick(self) -> None:
         if self.paused or self._stopped():
             self._end_segment()
+            self._sync_step_timer()
             return
         self._account_tick()
         command = 0.0
@@ -536,6 +553,7 @@ class PlantNode(Node):
         self._watchdog_stamp = 0
         self._last_valid_wall = time.monotonic()
         self._latest_command = None
+        self._sync_step_timer()
         self._publish_sample()
         response.success = True
         response.message = 'plant reset to the initial state at t = 0'
@@ -545,6 +563,7 @@ class PlantNode(Node):
     def _on_pause(self, request, response):
         self.paused = bool(request.data)
         self._end_segment()
+        self._sync_step_timer()
         self._last_valid_wall = time.monotonic()
         response.success = True
         response.message = 'paused' if self.paused else 'running'
