@@ -9,8 +9,8 @@ interval of sim time: the same messages, same stamps, same bytes, for the same s
 topic of every node (the choice depends on the stamp alone), best effort and depth 1. A viewer
 reads those; the per-sample topics keep only the loop and the recorder as readers. The bag holds
 every sample, the live copies are not recorded. ``live_rate`` is 20 a sim second by default: a
-viewer of a lockstep run at 50 slowed it to 0.90x, at 20 to 0.955x (bench figure ``live_view``);
-raise it for finer plots.
+viewer of a lockstep run at 50 slowed it to 0.90x, at 20 to 0.955x, later 0.99x (bench figure
+``live_view``); raise it for finer plots.
 """
 
 from __future__ import annotations
