@@ -13,6 +13,7 @@ never a traceback, never a hang.
 from __future__ import annotations
 
 import json
+import os
 import re
 import signal
 import subprocess
@@ -114,6 +115,13 @@ def _check_outcome(command: str, name: str, kind: str, status: int, stdout: str,
         assert len(warnings) == 1 and 'truncated' in warnings[0], f'{label}: no truncation warning\n{stderr}'
 
 
+def _run(command: str, path: Path, env, *extra: str):
+    try:
+        return rosutil.run_script('flm', command, *extra, path, env=env, timeout=TIMEOUT)
+    except subprocess.TimeoutExpired:
+        return None
+
+
 def test_real_processes_print_one_line_and_never_hang(real_bag, tmp_path, ros_domain):
     cases = _cases(real_bag, tmp_path)
     chosen = list(cases)
@@ -122,11 +130,13 @@ def test_real_processes_print_one_line_and_never_hang(real_bag, tmp_path, ros_do
     def run(command_and_name):
         command, name = command_and_name
         path, _ = cases[name]
-        extra = ['--rate', '1000'] if command == 'replay' else []
-        try:
-            return rosutil.run_script('flm', command, *extra, path, env=ros_domain, timeout=TIMEOUT)
-        except subprocess.TimeoutExpired:
-            return None
+        if command == 'analyze':
+            return _run('analyze', path, ros_domain)
+        # Each replay on a domain of its own: replays side by side on one domain see each other's
+        # /clock and refuse, as a replay onto a live graph must (ci-d: "/replay publishes /clock").
+        with rosutil.acquire_domain() as lease:
+            env = rosutil.RosEnv(rosutil.isolation_environ(os.environ, lease.domain_id))
+            return _run('replay', path, env, '--rate', '1000')
 
     with ThreadPoolExecutor(max_workers=4) as pool:
         results = list(pool.map(run, runs))

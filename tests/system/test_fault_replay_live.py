@@ -9,6 +9,7 @@ suffix ``/replayed``), the live plant's are not.
 
 from __future__ import annotations
 
+import re
 import signal
 
 import numpy as np
@@ -50,7 +51,9 @@ def test_replay_onto_a_live_rig_is_refused_unless_forced(ros_context, processes,
         assert 'Traceback' not in result.stderr, result.stderr
         errors = _error_lines(result.stderr)
         assert len(errors) == 1, result.stderr
-        assert 'the graph on this ROS_DOMAIN_ID is live (/plant_node publishes /clock)' in errors[0]
+        # (whichever discovery shows first: the plant's /clock publisher or the plant node itself)
+        assert re.search(r'the graph on this ROS_DOMAIN_ID is live \(/plant_node (publishes /clock|runs)\)',
+                         errors[0]), errors[0]
         assert '--force' in errors[0]
 
     # Nothing was published: the live loop is still the offline loop, sample for sample.
@@ -67,9 +70,11 @@ def test_replay_onto_a_live_rig_is_refused_unless_forced(ros_context, processes,
     # Looping until one of its reports reaches the probe, however long the two take to match
     # under load (a fixed --delay of 2 s, then 5 s, then 10 s was short in CI), then stopped.
     forced = processes.start('flm', 'replay', recorded_bag, '--force', '--topics', '/diagnostics', '--loop')
-    probe.wait(lambda: any(s.hardware_id.endswith('/replayed') for s in reports)
+    # (and one of the live plant's, which the listener, made just now, must have matched too)
+    probe.wait(lambda: (any(s.hardware_id.endswith('/replayed') for s in reports)
+                        and any(s.name == PLANT_STATUS and s.hardware_id == 'flm_sim' for s in reports))
                or forced.returncode is not None, timeout=120,
-               message='no replayed report reached the probe')
+               message='no replayed report and live report both reached the probe')
     assert forced.returncode is None, forced.describe()
     forced.send_signal(signal.SIGINT)
     assert forced.wait(timeout=60) == 130, forced.describe()
