@@ -7,6 +7,7 @@ import os
 import signal
 import sys
 import textwrap
+import threading
 import time
 import types
 from pathlib import Path
@@ -443,9 +444,16 @@ def test_a_row_whose_bag_fails_its_check_runs_again(tmp_path, monkeypatch, capsy
         orch._run_cases([case], tmp_path / 'again', 1.0, orch.ProgressBar(io.StringIO()))
 
 
-def test_a_ctrl_c_while_a_node_starts_finds_it_in_the_list(tmp_path, monkeypatch):
+@pytest.mark.parametrize('other_thread', [False, True], ids=['main-thread-only', 'with-another-thread'])
+def test_a_ctrl_c_while_a_node_starts_finds_it_in_the_list(tmp_path, monkeypatch, other_thread):
     # The worst moment: the child is forked, the launcher has not listed it yet. Held back
     # until it is listed, the interrupt then stops a run that knows every process it started.
+    # With another thread alive (flm run has the middleware's), the kernel hands the signal to
+    # it when the main thread blocks it, and Python still runs the handler in the main thread
+    # (ci-g: a signal mask alone let the interrupt land before the listing).
+    stop = threading.Event()
+    if other_thread:
+        threading.Thread(target=stop.wait, daemon=True).start()
     started = []
     real_init = orch.NodeProcess.__init__
 
@@ -453,6 +461,7 @@ def test_a_ctrl_c_while_a_node_starts_finds_it_in_the_list(tmp_path, monkeypatch
         real_init(self, *args, **kwargs)
         started.append(self)
         os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.1)  # time for another thread to take it: Python's handler is then due at once
 
     monkeypatch.setattr(orch.NodeProcess, '__init__', init_then_interrupted)
     processes = []
@@ -465,6 +474,7 @@ def test_a_ctrl_c_while_a_node_starts_finds_it_in_the_list(tmp_path, monkeypatch
         processes[0].popen.send_signal(signal.SIGINT)
         assert processes[0].popen.wait(timeout=30) != 0
     finally:
+        stop.set()
         for process in started:
             process.popen.kill()
             process.popen.wait()

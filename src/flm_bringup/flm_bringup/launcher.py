@@ -52,6 +52,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -530,14 +531,47 @@ def start_node(processes: list, *args, **kwargs) -> NodeProcess:
     """Start a :class:`NodeProcess` and append it to ``processes``, with SIGINT and SIGTERM held
     back in between: a Ctrl-C that landed after the child was forked but before it was in the
     list left it running after ``flm`` had stopped "every node" (seen in a test, 1 run in 3).
+
+    Held back at the Python level (our handlers, swapped for one that notes the signal, then the
+    noted ones raised again), not only with the main thread's signal mask: a process-directed
+    signal goes to any thread that does not block it (the middleware's), and Python then runs
+    its handler in the main thread all the same (ci-g: the interrupt landed before the listing).
     """
+    if threading.current_thread() is not threading.main_thread():
+        process = NodeProcess(*args, **kwargs)
+        processes.append(process)
+        return process
+    noted: list[int] = []
+    listing = [True]
+
+    def hold(signum, frame) -> None:
+        if listing:
+            noted.append(signum)
+        else:  # left installed by an interrupted restore below: behave as the handler it replaced
+            _forward(signum, frame, previous[signum])
+
+    previous = {sig: signal.signal(sig, hold) for sig in _STOP_SIGNALS}
     held = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
     try:
         process = NodeProcess(*args, **kwargs)
         processes.append(process)
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, held)
+        listing.clear()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    for sig in noted:
+        signal.raise_signal(sig)  # now handled as it would have been, the process listed
     return process
+
+
+def _forward(signum: int, frame, handler) -> None:
+    """Handle ``signum`` as ``handler`` (a callable, ``SIG_IGN`` or ``SIG_DFL``) would."""
+    if callable(handler):
+        handler(signum, frame)
+    elif handler != signal.SIG_IGN:
+        signal.signal(signum, handler)
+        signal.raise_signal(signum)
 
 
 class NodeProcess:

@@ -763,8 +763,9 @@ def main(args=None) -> int:
             if recorder is not None:
                 if write_error is None:
                     # What the middleware already holds goes into the bag too (a lagging recorder
-                    # would otherwise drop its backlog on Ctrl-C); at most a few seconds.
-                    deadline = time.monotonic() + 5.0
+                    # would otherwise drop its backlog on Ctrl-C); at most 1 s, so that a recorder
+                    # whose flm run was killed is gone within 2 s (ci-g: 5 s of backlog outlived it).
+                    deadline = time.monotonic() + 1.0
                     while rclpy.ok() and time.monotonic() < deadline and recorder.drain():
                         pass
                 executor.remove_node(recorder)
