@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.linalg  # noqa: F401  (loaded, so that its OpenBLAS is the one this process uses)
 
 from flm_core.laws import make_controller
 from flm_core.plant import FlexibleLinkPlant, PlantSettings
@@ -39,9 +40,6 @@ RECORDED_KERNELS = frozenset({'Haswell', 'Zen'})
 
 def openblas_kernels() -> set[str]:
     """The kernels (OpenBLAS core names) of the OpenBLAS builds numpy and scipy loaded."""
-    import numpy  # noqa: F401  (loaded: the libraries are those of this process)
-    import scipy.linalg  # noqa: F401
-
     kernels = set()
     for package in ('numpy', 'scipy'):
         libs = Path(importlib.util.find_spec(package).origin).parent.with_name(f'{package}.libs')

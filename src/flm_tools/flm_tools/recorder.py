@@ -268,11 +268,9 @@ class Recorder(Node):
         self._closing = False
         self._chunks_closed_files = 0
         self.bag_paths: list[Path] = []
-        self.scene_messages = 0
         self._scene = self._scene_description()
         self._scene_grid = DisplayGrid(self._config['scene_rate']) if self._scene is not None else None
         self._scene_channel: int | None = None
-        self._scene_stamp: int | None = None
         prefix = self.get_namespace().rstrip('/') + '/'
         self._scene_topic = prefix + SCENE_TOPIC
         self._flm_prefix = f'{prefix}{NAMESPACE}/'
@@ -546,15 +544,18 @@ class Recorder(Node):
         if writer is None or writer.closed:
             return
         channel = entry.channel if entry.channel is not None else self._channel_for(entry)
-        writer.write(channel, info['received_timestamp'] if now is None else now,
-                     info['source_timestamp'], data, info.get('publication_sequence_number') or 0)
+        log_time = info['received_timestamp'] if now is None else now
+        writer.write(channel, log_time, info['source_timestamp'], data,
+                     info.get('publication_sequence_number') or 0)
         entry.count += 1
         self.stats.messages += 1
         if entry.gaps:
-            self._count_gaps(entry, data)
-            if self._scene is not None:
-                self._draw_scene(data, info['received_timestamp'] if now is None else now,
-                                 info['source_timestamp'])
+            stamp = stamp_from_cdr(data)
+            if stamp is not None:
+                # a re-sent sample (the stamp just written again) is drawn once
+                if self._scene is not None and stamp != entry.last_stamp:
+                    self._draw_scene(stamp, data, log_time, info['source_timestamp'])
+                self._count_gaps(entry, stamp)
         if entry.topic == self._node_parameters_topic:
             self._remember_parameters(data, info['source_timestamp'])
         if self._unflushed_since is None:
@@ -576,14 +577,12 @@ class Recorder(Node):
                                       f'be read ({error})')
             return None
 
-    def _draw_scene(self, data: bytes, log_time: int, publish_time: int) -> None:
-        """Write the rig drawn at this joint state if it opens a ``1 / scene_rate`` interval
-        (:mod:`flm_tools.scene_markers`); a re-sent sample is drawn once.
+    def _draw_scene(self, stamp: int, data: bytes, log_time: int, publish_time: int) -> None:
+        """Write the rig drawn at this joint state (stamped ``stamp`` ns) if it opens a
+        ``1 / scene_rate`` interval (:mod:`flm_tools.scene_markers`).
         """
-        stamp = stamp_from_cdr(data)
-        if stamp is None or stamp == self._scene_stamp or not self._scene_grid.due(stamp):
+        if not self._scene_grid.due(stamp):
             return
-        self._scene_stamp = stamp
         try:
             state = deserialize_message(data, JointState)
             markers = rig_markers(self._scene, dict(zip(state.name, state.position)), state.header.stamp)
@@ -594,7 +593,6 @@ class Recorder(Node):
         if self._scene_channel is None:
             self._scene_channel = self._writer.add_topic(self._scene_topic, SCENE_TYPE)
         self._writer.write(self._scene_channel, log_time, publish_time, serialize_message(markers))
-        self.scene_messages += 1
         self.stats.messages += 1
 
     def _split_due(self, writer: BagWriter) -> bool:
@@ -605,10 +603,7 @@ class Recorder(Node):
             return writer.last_log_time - writer.first_log_time >= config['max_duration'] * 1e9
         return False
 
-    def _count_gaps(self, entry: _Entry, data: bytes) -> None:
-        stamp = stamp_from_cdr(data)
-        if stamp is None:
-            return
+    def _count_gaps(self, entry: _Entry, stamp: int) -> None:
         last = entry.last_stamp
         entry.last_stamp = stamp
         if last is None:
