@@ -66,8 +66,10 @@ def test_plant_reset_restarts_the_controller_integral(ros_context, processes, ho
         probe.set_paused(False)
 
     def finished():
-        run = _second_run(probe['controller_state'], marks['controller_state'])
-        return run is not None and run.newest >= DURATION_NS
+        # both logs: the controller's answer to the final state may reach the probe before the
+        # plant's state does (two writers; ci-h judged the states one sample short)
+        runs = [_second_run(probe[key], marks[key]) for key in ('controller_state', 'joint_states')]
+        return all(run is not None and run.newest >= DURATION_NS for run in runs)
 
     probe.wait(finished, timeout=120, message='the run after the reset did not reach its stop time')
     states_log = _second_run(probe['joint_states'], marks['joint_states'])
