@@ -378,20 +378,27 @@ class RosTestContext:
 
 
 
-def sending_to_all(node: Any, values: Mapping[str, Any]) -> bool:
+def matched_all(node: Any, values: Mapping[str, Any]) -> bool:
     """Whether one node's /diagnostics ``values`` say each per-sample publisher it counts has
-    matched, on its own side, every subscription ``node``'s graph shows on that topic.
+    matched, on its own side, every subscription ``node``'s graph shows on that topic, and each
+    per-sample subscription it counts every publisher the graph shows on that topic.
 
     A subscriber on the graph, or one matched from its own side, may still miss what is published
-    next (flm_ros_common.executor.PublisherMatches): tests that start a rig by hand wait on this
+    next, and a subscription drops what a publisher it has not matched sends
+    (flm_ros_common.executor.EndpointMatches): tests that start a rig by hand wait on this
     instead of a fixed settle time.
     """
-    from flm_ros_common.interface import matched_key
+    from flm_ros_common.interface import matched_key, matched_publishers_key
 
-    prefix = matched_key('')
-    counts = {key[len(prefix):]: int(value) for key, value in values.items()
-              if key.startswith(prefix + '/')}
-    return bool(counts) and all(count >= node.count_subscribers(topic) for topic, count in counts.items())
+    def counts(prefix):
+        return {key[len(prefix):]: int(value) for key, value in values.items()
+                if key.startswith(prefix + '/')}
+
+    sending = counts(matched_key(''))
+    hearing = counts(matched_publishers_key(''))
+    return (bool(sending or hearing)
+            and all(count >= node.count_subscribers(topic) for topic, count in sending.items())
+            and all(count >= node.count_publishers(topic) for topic, count in hearing.items()))
 
 
 class DiagnosticsWatch:
@@ -409,14 +416,15 @@ class DiagnosticsWatch:
         for status in msg.status:
             self.reports[status.name] = {kv.key: kv.value for kv in status.values}
 
-    def wait_sending_to_all(self, names: Sequence[str], timeout: float) -> None:
+    def wait_matched_all(self, names: Sequence[str], timeout: float) -> None:
         """Spin until every status of ``names`` reports its publishers matched to all subscribers
-        (:func:`sending_to_all`); reports from before a call to :meth:`forget` do not count.
+        and its subscriptions to all publishers (:func:`matched_all`); reports from before a call
+        to :meth:`forget` do not count.
         """
         self.ros.spin_until(
-            lambda: all(name in self.reports and sending_to_all(self.node, self.reports[name])
+            lambda: all(name in self.reports and matched_all(self.node, self.reports[name])
                         for name in names), timeout,
-            lambda: f'publishers short of their subscribers: '
+            lambda: f'endpoints short of their matches: '
                     f'{ {name: self.reports.get(name) for name in names} }')
 
     def forget(self, *names: str) -> None:

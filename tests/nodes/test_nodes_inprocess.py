@@ -250,3 +250,27 @@ def test_a_controller_reports_whom_its_publishers_send_to_when_it_changes(ros_co
     assert reports[-1][matched_key('/flm/reference')] == '0'
     probe.destroy_subscription(listener)
     ros.spin_until(lambda: reports[-1].get(key) == '0', 30, lambda: f'reports: {reports[-3:]}')
+
+
+def test_a_controller_reports_whom_its_state_subscription_hears_when_it_changes(ros_context):
+    # Reader side, at once: a subscription drops what a publisher it has not matched yet sends,
+    # so flm run also waits until every per-sample subscription hears the rig's publishers.
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from flm_ros_common.interface import matched_publishers_key
+
+    ros = ros_context
+    controller = ros.add(IsmcNode(context=ros.context, parameter_overrides=_params(
+        diagnostics_period=60.0)))
+    reports = []
+    probe = ros.node('diagnostics_probe')
+    probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: reports.extend(
+        {kv.key: kv.value for kv in status.values} for status in msg.status
+        if status.name == '/ismc_node: controller'), 100)
+    key = matched_publishers_key('/flm/joint_states')
+    ros.spin_until(lambda: controller._report.publisher.get_subscription_count() >= 1, 30)
+    rogue = probe.create_publisher(JointState, TOPICS['joint_states'], 10)
+    ros.spin_until(lambda: reports and reports[-1].get(key) == '1', 30, lambda: f'reports: {reports[-3:]}')
+    assert controller._state_sub.subscription.get_publisher_count() == 1
+    probe.destroy_publisher(rogue)
+    ros.spin_until(lambda: reports[-1].get(key) == '0', 30, lambda: f'reports: {reports[-3:]}')

@@ -128,18 +128,19 @@ class Probe:
         """Spin until ``predicate()`` is truthy (wall-clock *timeout*, seconds)."""
         return self.ros.spin_until(predicate, timeout, message)
 
-    def wait_sending_to_all(self, names, timeout: float, since: int = 0) -> None:
+    def wait_matched_all(self, names, timeout: float, since: int = 0) -> None:
         """Spin until each status of ``names``, in a report at or after index ``since`` of
         :attr:`status_history`, says its per-sample publishers have matched every subscriber
-        the graph shows (:func:`rosutil.sending_to_all`): a subscriber on the graph may still miss
-        what is published next.
+        the graph shows and its per-sample subscriptions every publisher
+        (:func:`rosutil.matched_all`): a subscriber on the graph may still miss what is published
+        next.
         """
         def ready(name):
-            return any(entry[1] == name and rosutil.sending_to_all(self.node, entry[4])
+            return any(entry[1] == name and rosutil.matched_all(self.node, entry[4])
                        for entry in reversed(self.status_history[since:]))
 
         self.wait(lambda: all(ready(name) for name in names), timeout,
-                  lambda: 'publishers short of their subscribers: '
+                  lambda: 'endpoints short of their matches: '
                           f'{ {name: self.status.get(name) for name in names} }')
 
     def wait_sim_time(self, seconds: float, timeout: float, key: str = 'joint_states') -> None:
@@ -175,16 +176,18 @@ class Probe:
         self.wait(lambda: self.node.count_publishers(name) >= count, timeout,
                   lambda: f'{name} has {self.node.count_publishers(name)} publishers, expected {count}')
 
-    def wait_connected(self, timeout: float, settle: float = 0.5) -> None:
-        """Spin until every recorded topic has a publisher matched to the probe, then *settle* s more.
+    def wait_connected(self, timeout: float, nodes=(PLANT_STATUS, ISMC_STATUS)) -> None:
+        """Spin until every recorded topic has a publisher matched to the probe, and the statuses
+        ``nodes`` say their endpoints have matched everything the graph shows
+        (:meth:`wait_matched_all`).
 
         Start the plant paused, wait for this, then resume it: no sample is sent before the probe
-        can hold it.
+        and the nodes can take it.
         """
         self.wait(lambda: all(s.get_publisher_count() > 0 for s in self.subscriptions.values()), timeout,
                   lambda: 'no publisher yet on ' + ', '.join(
                       k for k, s in self.subscriptions.items() if s.get_publisher_count() == 0))
-        self.ros.spin_for(settle)
+        self.wait_matched_all(nodes, timeout)
 
     def publisher_gids(self, topic: str) -> set[tuple]:
         """Identities of the publishers the probe's participant knows on *topic* (dead ones included)."""

@@ -82,7 +82,7 @@ def test_executables_in_lockstep_through_the_observer_equal_the_offline_run(
                             and graph.count_subscribers('/' + TOPICS['observer_state']) > 1
                             and pause.service_is_ready()), timeout=60)
     # Seen on the graph is not yet sent to: each node says whom its publishers send to.
-    watch.wait_sending_to_all(['/plant_node: plant', '/observer_node: observer',
+    watch.wait_matched_all(['/plant_node: plant', '/observer_node: observer',
                                f'/{kind}_node: controller'], timeout=60)
     resumed = pause.call_async(SetBool.Request(data=False))
     ros.spin_until(resumed.done, timeout=30)

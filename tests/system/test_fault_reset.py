@@ -62,7 +62,7 @@ def test_plant_reset_restarts_the_controller_integral(ros_context, processes, ho
         start_plant(processes, stop_time=DURATION, diagnostics_period=0.2, start_paused=True)
         probe.wait(lambda: probe.publisher_gids('flm/joint_states') - known, timeout=60,
                    message='the new plant does not show up on the graph')
-        probe.wait_sending_to_all([PLANT_STATUS], timeout=60, since=since)
+        probe.wait_matched_all([PLANT_STATUS], timeout=60, since=since)
         probe.set_paused(False)
 
     def finished():

@@ -114,7 +114,7 @@ def test_two_namespaced_rigs_run_at_once_each_bag_its_own(ros_context, processes
     # As flm run does it: the plants stay paused until each node says its per-sample publishers
     # send to every subscriber (its rig's recorder among them). Seen on the graph, or a settle
     # time, is not enough: a rig's bag once missed its controller's topics for the whole run.
-    probe.wait_sending_to_all([f'{rig}/{node}' for rig in bags
+    probe.wait_matched_all([f'{rig}/{node}' for rig in bags
                                for node in ('plant_node: plant', 'ismc_node: controller')],
                               timeout=120)
     for rig in bags:

@@ -111,7 +111,9 @@ def test_controller_refuses_and_counts_states_it_cannot_use(ros_context, process
     rogue = probe.node.create_publisher(JointState, TOPICS['joint_states'], DATA_QOS)
     probe.wait(lambda: rogue.get_subscription_count() > 0, timeout=60)
     probe.wait_publishers('flm/voltage_command', 1, timeout=60)
-    probe.ros.spin_for(0.5)
+    # The rogue sends to the controller; the controller must also have matched the rogue, or it
+    # drops the first bad state.
+    probe.wait_matched_all([ISMC_STATUS], timeout=60)
     bad = [state_message(stamp_from_nanoseconds(k * PERIOD_NS), [math.nan, 0.0, 0.0, 0.0]) for k in range(3)]
     bad.append(state_message(stamp_from_nanoseconds(3 * PERIOD_NS), [0.1, math.inf, 0.0, 0.0]))
     short = JointState(name=['hub'], position=[0.1])

@@ -60,7 +60,7 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     probe.wait_publishers('flm/voltage_command', 1, timeout=60)
     # The plant, the recorder and the probe must each get its first command (a fixed 2 s wait
     # lost the restarted controller's first 2.7 s of commands in the bag once).
-    probe.wait_sending_to_all([ISMC_STATUS], timeout=60, since=since)
+    probe.wait_matched_all([ISMC_STATUS], timeout=60, since=since)
     probe.set_paused(False)
     probe.wait_sim_time(0.4, timeout=60)
     before_kill = probe.fresh_status(PLANT_STATUS, timeout=10)
@@ -96,7 +96,7 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     # the killed writer (its lease has not run out), so its current count cannot say; its
     # matches since it subscribed can (without this wait the bag lacked 1.2 s of its answers
     # once, and 1.9 s mid-stream another time).
-    probe.wait_sending_to_all([ISMC_STATUS], timeout=60, since=since)
+    probe.wait_matched_all([ISMC_STATUS], timeout=60, since=since)
     probe.wait_status(RECORDER_STATUS, lambda s: s[RECORDER_MATCHES] > matched, timeout=60)
     probe.set_paused(False)
     probe.wait_status(PLANT_STATUS, lambda s: not s['watchdog_active'], timeout=30)

@@ -197,7 +197,7 @@ def test_live_view_serves_a_lockstep_run(processes, ros_context, tmp_path):
         assert 'live_view' not in _subscribers(probe, STATES)
         # Seen on the graph is not yet sent to: the nodes say whom their publishers send to (the
         # recorder, the live view, the probe).
-        watch.wait_sending_to_all(['/plant_node: plant', '/ismc_node: controller'], timeout=60)
+        watch.wait_matched_all(['/plant_node: plant', '/ismc_node: controller'], timeout=60)
         resumed = pause.call_async(SetBool.Request(data=False))
         ros_context.spin_until(resumed.done, 30, 'flm/pause did not answer')
         # Until the plant's last sample is out (seen on a reliable probe: the live view's own

@@ -82,25 +82,40 @@ def test_the_plant_waits_until_every_publisher_sends_to_every_subscriber():
     plant = {f'subscriptions {t}': '1' for t in ('/clock', '/flm/measured_joint_states',
                                                  '/flm/applied_voltage')}
     plant['subscriptions /flm/joint_states'] = '2'  # the recorder and the controller
+    plant['publishers /flm/voltage_command'] = '1'  # the controller
     controller = {f'subscriptions {t}': '1' for t in ('/flm/reference', '/flm/controller_state')}
     controller['subscriptions /flm/voltage_command'] = '2'  # the recorder and the plant
+    controller['publishers /flm/joint_states'] = '1'  # the plant
     reports = {'/plant_node: plant': plant, '/ismc_node: controller': controller}
-    assert system.publisher_problems(rig, reports, {}) == []
+    assert system.match_problems(rig, reports, {}) == []
     # the controller has matched the recorder only, not yet the plant
     short = {**reports, '/ismc_node: controller': {**controller,
                                                    'subscriptions /flm/voltage_command': '1'}}
-    assert system.publisher_problems(rig, short, {}) == [
+    assert system.match_problems(rig, short, {}) == [
         'ismc_node sending /flm/voltage_command to all 2 subscribers (1 matched)']
+    # the plant sends to the controller, but the controller has not matched the plant: it would
+    # drop the first state
+    deaf = {**reports, '/ismc_node: controller': {**controller, 'publishers /flm/joint_states': '0'}}
+    assert system.match_problems(rig, deaf, {}) == [
+        'ismc_node hearing /flm/joint_states from all 1 publishers (0 matched)']
     # a third subscriber the graph shows (a probe, a live view) must be matched too
-    assert system.publisher_problems(rig, reports, {'/flm/joint_states': 3}) == [
+    assert system.match_problems(rig, reports, {'/flm/joint_states': 3}) == [
         'plant_node sending /flm/joint_states to all 3 subscribers (2 matched)']
-    # no report yet: every topic of that node is short
-    assert len(system.publisher_problems(rig, {'/plant_node: plant': plant}, {})) == 3
+    # no report yet: every topic of that node is short, the ones it publishes and the one it hears
+    assert len(system.match_problems(rig, {'/plant_node: plant': plant}, {})) == 4
     # without a recorder a topic nobody in the rig subscribes to needs nobody
     bare = system.rig('ismc', record=False)
-    assert system.publisher_problems(bare, {}, {}) == [
+    assert system.match_problems(bare, {}, {}) == [
         'plant_node sending /flm/joint_states to all 1 subscribers (0 matched)',
-        'ismc_node sending /flm/voltage_command to all 1 subscribers (0 matched)']
+        'plant_node hearing /flm/voltage_command from all 1 publishers (0 matched)',
+        'ismc_node sending /flm/voltage_command to all 1 subscribers (0 matched)',
+        'ismc_node hearing /flm/joint_states from all 1 publishers (0 matched)']
+    # with the observer between them, each hears the node that feeds it
+    observed = system.rig('ismc', observer=True, record=False)
+    problems = system.match_problems(observed, {}, {})
+    assert 'observer_node hearing /flm/measured_joint_states from all 1 publishers (0 matched)' in problems
+    assert 'ismc_node hearing /flm/observer/joint_states from all 1 publishers (0 matched)' in problems
+    assert not any('ismc_node hearing /flm/joint_states' in p for p in problems)
 
 
 def test_status_round_trip():

@@ -14,8 +14,9 @@ observer_node for ``flm table --extended --ros``'s observer rows, and the contro
    subscribes, publishes and serves; the plant is resumed only when the recorder's status says it
    holds the parameter snapshot of every node and has matched a publisher on every per-sample
    topic (:func:`flm_bringup.system.recorder_problems`) and every node reports its per-sample
-   publishers matched, on their side, to every subscriber (:func:`flm_bringup.system.
-   publisher_problems`), in lockstep as in realtime;
+   publishers matched, on their side, to every subscriber and its per-sample subscriptions to
+   every publisher of the rig (:func:`flm_bringup.system.match_problems`), in lockstep as in
+   realtime;
 3. the run watches ``/clock`` (a best-effort subscription read a few times a second, so it costs
    nothing at 1 kHz) until sim time reaches the duration, waits until the recorder's status shows
    every plant state written and its message count settled, then stops controller and plant, then
@@ -754,10 +755,10 @@ class _GraphMonitor:
         for status in msg.status:
             self.reports[status.name] = {kv.key: kv.value for kv in status.values}
 
-    def publisher_problems(self, rig: tuple[_system.RigNode, ...]) -> list[str]:
-        """:func:`flm_bringup.system.publisher_problems` from the reports and the graph now."""
+    def match_problems(self, rig: tuple[_system.RigNode, ...]) -> list[str]:
+        """:func:`flm_bringup.system.match_problems` from the reports and the graph now."""
         topics = {topic for node in rig for topic in node.publishes}
-        return _system.publisher_problems(
+        return _system.match_problems(
             rig, self.reports, {topic: self.node.count_subscribers(topic) for topic in topics})
 
     def node_ready(self, node: _system.RigNode) -> bool:
@@ -1214,9 +1215,9 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                                     start_timeout, monitor, processes, logs)
                         # Nor does it mean the publishers send to the recorder yet: each side
                         # matches the other on its own, and the nodes report their side.
-                        _wait_until(lambda: not monitor.publisher_problems(rig),
-                                    lambda: 'the publishers did not match their subscribers: '
-                                    + ', '.join(monitor.publisher_problems(rig)),
+                        _wait_until(lambda: not monitor.match_problems(rig),
+                                    lambda: 'the nodes did not match each other: '
+                                    + ', '.join(monitor.match_problems(rig)),
                                     start_timeout, monitor, processes, logs)
                         monitor.resume(timeout=start_timeout)
                         resumed = True

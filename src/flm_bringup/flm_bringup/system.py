@@ -22,9 +22,9 @@ Ready
     only when, besides, the recorder's status says it holds the parameter snapshot of every other
     node of the rig and has matched a publisher on every per-sample topic they publish
     (:func:`recorder_problems`), and every node reports on /diagnostics that each of its
-    per-sample publishers has matched, on its own side, every subscriber of the topic
-    (:func:`publisher_problems`): so no sample is sent before the bag can hold it, in lockstep
-    as in realtime.
+    per-sample publishers has matched, on its own side, every subscriber of the topic, and each
+    of its per-sample subscriptions every publisher of the rig (:func:`match_problems`): so no
+    sample is sent before the bag and the nodes it is for can take it, in lockstep as in realtime.
 
 Required
     Every node of a rig is required: one that exits ends the run (the launch file's
@@ -41,7 +41,7 @@ from pathlib import Path
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 
 from flm_core.errors import FlmUsageError
-from flm_ros_common.interface import TOPICS, matched_key
+from flm_ros_common.interface import TOPICS, matched_key, matched_publishers_key
 from flm_tools.recorder_status import STATUS_TOPIC as RELATIVE_STATUS_TOPIC
 from flm_tools.recorder_status import RecorderStatus
 
@@ -55,7 +55,7 @@ __all__ = [
     'rig',
     'config_path',
     'recorder_problems',
-    'publisher_problems',
+    'match_problems',
     'run_messages',
 ]
 
@@ -271,13 +271,15 @@ def run_messages(duration: float, rate: float, lockstep: bool) -> dict[str, int]
     return expected
 
 
-def publisher_problems(nodes: tuple[RigNode, ...], reports: dict[str, dict[str, str]],
-                       graph_subscribers: dict[str, int]) -> list[str]:
-    """The per-sample publishers that do not yet send to every subscriber of their topic.
+def match_problems(nodes: tuple[RigNode, ...], reports: dict[str, dict[str, str]],
+                   graph_subscribers: dict[str, int]) -> list[str]:
+    """The per-sample publishers that do not yet send to every subscriber of their topic, and the
+    per-sample subscriptions that do not yet hear every publisher of the rig on theirs.
 
     A subscription the recorder reports matched, or the graph shows, may still miss what is
-    published next: the publisher sends only to the subscriptions it has matched itself
-    (:class:`flm_ros_common.executor.PublisherMatches`), which each node reports on /diagnostics.
+    published next: the publisher sends only to the subscriptions it has matched itself, and a
+    subscription takes only what publishers it has matched itself send
+    (:class:`flm_ros_common.executor.EndpointMatches`); each node reports both on /diagnostics.
 
     Parameters
     ----------
@@ -291,24 +293,34 @@ def publisher_problems(nodes: tuple[RigNode, ...], reports: dict[str, dict[str, 
     Returns
     -------
     list of str
-        One phrase per publisher short of its subscribers (empty: every one is matched). A topic
-        needs at least the recorder and the rig's nodes that subscribe to it, and at least as many
-        as the graph shows.
+        One phrase per endpoint short of its matches (empty: every one is matched). A published
+        topic needs at least the recorder and the rig's nodes that subscribe to it, and at least as
+        many as the graph shows; a subscribed topic needs the rig's nodes that publish it (the
+        recorder's own side is :func:`recorder_problems`).
     """
     recording = any(node.role == 'recorder' for node in nodes)
+    members = [node for node in nodes if node.role not in ('recorder', 'viewer')]
     problems = []
-    for node in nodes:
-        if node.role in ('recorder', 'viewer'):
-            continue
+
+    def count(values, key):
+        try:
+            return int(values.get(key, 0))
+        except ValueError:
+            return 0
+
+    for node in members:
         values = reports.get(node.status_name, {})
         for topic in node.publishes:
             need = max(int(recording) + sum(topic in other.subscribes for other in nodes),
                        graph_subscribers.get(topic, 0))
-            try:
-                have = int(values.get(matched_key(topic), 0))
-            except ValueError:
-                have = 0
+            have = count(values, matched_key(topic))
             if have < need:
                 problems.append(f'{node.name} sending {topic} to all {need} subscribers '
+                                f'({have} matched)')
+        for topic in node.subscribes:
+            need = sum(topic in other.publishes for other in members)
+            have = count(values, matched_publishers_key(topic))
+            if have < need:
+                problems.append(f'{node.name} hearing {topic} from all {need} publishers '
                                 f'({have} matched)')
     return problems

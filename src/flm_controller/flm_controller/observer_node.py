@@ -31,10 +31,9 @@ from flm_core.model import PHYSICAL_SPECS, FlexibleLinkParameters
 from flm_core.observers import OBSERVER_SPECS, make_observer
 from flm_core.parameters import ParameterSpec, SpecTable
 from flm_ros_common.executor import (
+    EndpointMatches,
     HotPath,
     HotSubscription,
-    PublisherMatches,
-    hot_path_subscription,
     run_node,
 )
 from flm_ros_common.interface import (
@@ -110,7 +109,7 @@ class ObserverNode(Node):
         self._before_last = None  # observer snapshot before the last processed stamp
         self._guard = ParameterGuard(self, specs, values, check=self._build, apply=self._apply)
         # Reported on /diagnostics at once when one changes: flm run resumes the plant only then.
-        self._matches = PublisherMatches(on_change=self._publish_diagnostics)
+        self._matches = EndpointMatches(on_change=self._publish_diagnostics)
         per_sample = self._matches.publisher_options()
         self._estimate_pub = self._matches.watch(self.create_publisher(
             JointState, estimate_topic, DATA_QOS, **per_sample))
@@ -125,10 +124,12 @@ class ObserverNode(Node):
         # Voltages first: a lean wait that finds both ready then has the voltage of the sample
         # before the measurement, as the plant published them.
         self._hot = HotPath(subscriptions=[
-            HotSubscription(self.create_subscription(JointState, voltage_topic, self._on_voltage,
-                                                     DATA_QOS, **hot_path_subscription())),
-            HotSubscription(self.create_subscription(JointState, measured_topic, self._on_measured,
-                                                     DATA_QOS, **hot_path_subscription()))])
+            HotSubscription(self._matches.watch(self.create_subscription(
+                JointState, voltage_topic, self._on_voltage, DATA_QOS,
+                **self._matches.subscription_options()))),
+            HotSubscription(self._matches.watch(self.create_subscription(
+                JointState, measured_topic, self._on_measured, DATA_QOS,
+                **self._matches.subscription_options())))])
         self.create_service(Trigger, '~/reset', self._on_reset)
         # Wall time: on the node's sim-time clock, diagnostics would stop whenever the plant does.
         self.create_timer(values['diagnostics_period'], self._publish_diagnostics,

@@ -26,7 +26,7 @@ from flm_core.laws import CONTROLLER_SPECS, SmcGains, make_controller
 from flm_core.model import FlexibleLinkParameters
 from flm_core.parameters import ParameterSpec, SpecTable
 from flm_core.references import REFERENCE_SPECS, make_reference
-from flm_ros_common.executor import HotPath, HotSubscription, PublisherMatches, hot_path_subscription
+from flm_ros_common.executor import EndpointMatches, HotPath, HotSubscription
 from flm_ros_common.interface import (
     CONTROLLER_STATE_NAMES,
     DATA_QOS_DEPTH,
@@ -95,7 +95,7 @@ class SmcNode(Node):
                                      check=lambda v: make_controller(self.kind, v),
                                      apply=self._apply)
         # Reported on /diagnostics at once when one changes: flm run resumes the plant only then.
-        self._matches = PublisherMatches(on_change=self._publish_diagnostics)
+        self._matches = EndpointMatches(on_change=self._publish_diagnostics)
         per_sample = self._matches.publisher_options()
         self._command_pub, self._reference_pub, self._internals_pub = (
             self._matches.watch(self.create_publisher(JointState, TOPICS[role], DATA_QOS, **per_sample))
@@ -107,8 +107,9 @@ class SmcNode(Node):
             LiveCopy(self, JointState, TOPICS[role], values['live_rate'])
             for role in ('voltage_command', 'reference', 'controller_state'))
         self._state_sub = HotSubscription(
-            self.create_subscription(JointState, values['state_topic'], self._on_state, DATA_QOS,
-                                     **hot_path_subscription()),
+            self._matches.watch(self.create_subscription(
+                JointState, values['state_topic'], self._on_state, DATA_QOS,
+                **self._matches.subscription_options())),
             newest_only=True)
         self.create_service(Trigger, '~/reset', self._on_reset)
         # Wall time: on the node's sim-time clock, diagnostics would stop whenever the plant does.

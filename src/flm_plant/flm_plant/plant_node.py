@@ -42,10 +42,9 @@ from std_srvs.srv import SetBool, Trigger
 from flm_core.parameters import ParameterSpec, SpecTable
 from flm_core.plant import FlexibleLinkPlant, PlantSettings, plant_specs
 from flm_ros_common.executor import (
+    EndpointMatches,
     HotPath,
     HotSubscription,
-    PublisherMatches,
-    hot_path_subscription,
     run_node,
 )
 from flm_ros_common.interface import (
@@ -128,7 +127,7 @@ class PlantNode(Node):
         self._reading = None  # (sample index, SensorReading) of the sample last published
 
         # Reported on /diagnostics at once when one changes: flm run resumes only then.
-        self._matches = PublisherMatches(on_change=self._publish_diagnostics)
+        self._matches = EndpointMatches(on_change=self._publish_diagnostics)
         per_sample = self._matches.publisher_options()
         self._clock_pub = self._matches.watch(self.create_publisher(Clock, '/clock', 10, **per_sample))
         self._state_pub = self._matches.watch(self.create_publisher(
@@ -142,9 +141,9 @@ class PlantNode(Node):
         self._state_live, self._measured_live, self._applied_live = (
             LiveCopy(self, JointState, TOPICS[role], values['live_rate'])
             for role in ('joint_states', 'measured', 'applied_voltage'))
-        self._command_sub = self.create_subscription(
+        self._command_sub = self._matches.watch(self.create_subscription(
             JointState, TOPICS['voltage_command'], self._on_command, DATA_QOS,
-            **hot_path_subscription())
+            **self._matches.subscription_options()))
         self.create_service(Trigger, 'flm/reset', self._on_reset)
         self.create_service(SetBool, 'flm/pause', self._on_pause)
 

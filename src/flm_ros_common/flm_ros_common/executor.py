@@ -36,15 +36,16 @@ from rclpy.executors import (
     TimeoutException,
 )
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.publisher import Publisher
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 
 from flm_core.errors import FlmError
-from flm_ros_common.interface import matched_key
+from flm_ros_common.interface import matched_key, matched_publishers_key
 from flm_ros_common.startup import init_ros, stop_signals
 
 __all__ = ['run_node', 'run_nodes', 'hot_path', 'hot_path_subscription', 'HotPath', 'HotSubscription',
-           'HotPathExecutor', 'PublisherMatches']
+           'HotPathExecutor', 'EndpointMatches']
 
 RCLError = _rclpy.RCLError
 InvalidHandle = _rclpy.InvalidHandle
@@ -62,54 +63,75 @@ def hot_path(matched=None) -> dict:
     ----------
     matched : callable, optional
         Called with rclpy's ``QoSPublisherMatchedInfo`` when the publisher matches or loses a
-        subscription (:class:`PublisherMatches`); served with the housekeeping, never on the
+        subscription (:class:`EndpointMatches`); served with the housekeeping, never on the
         per-sample wait.
     """
     return {'event_callbacks': PublisherEventCallbacks(matched=matched, use_default_callbacks=False)}
 
 
-class PublisherMatches:
-    """The subscriptions a node's per-sample publishers have matched, counted writer side.
+def hot_path_subscription(matched=None) -> dict:
+    """As :func:`hot_path`, for a subscription (``matched`` gets rclpy's
+    ``QoSSubscriptionMatchedInfo``).
+    """
+    return {'event_callbacks': SubscriptionEventCallbacks(matched=matched, use_default_callbacks=False)}
+
+
+class EndpointMatches:
+    """What a node's per-sample publishers and subscriptions have matched, each counted on its own side.
 
     A subscriber that the graph shows, or that has matched the publisher from its side, may still
     miss what is published next: the publisher sends to the subscriptions *it* has matched, and
     the two sides discover each other independently (on a loaded machine seconds apart; the
-    recorder lost a restarted controller's first 2.7 s of commands that way). Each node reports
-    these counts on /diagnostics (:func:`~flm_ros_common.interface.matched_key`) and publishes a
-    report as soon as one changes, so ``flm run`` can resume the plant only when every publisher
-    sends to every subscriber.
+    recorder lost a restarted controller's first 2.7 s of commands that way). The other way round,
+    a subscription drops what a publisher it has not matched yet sends to it. Each node reports
+    both counts on /diagnostics (:func:`~flm_ros_common.interface.matched_key`,
+    :func:`~flm_ros_common.interface.matched_publishers_key`) and publishes a report as soon as
+    one changes, so ``flm run`` can resume the plant only when every publisher sends to every
+    subscriber and every subscriber hears every publisher.
 
     Parameters
     ----------
     on_change : callable
-        Called with no argument after a publisher's match count changed.
+        Called with no argument after a publisher's or a subscription's match count changed.
     """
 
     def __init__(self, on_change) -> None:
-        self._publishers = []
+        self._endpoints = []
         self._on_change = on_change
 
     def publisher_options(self) -> dict:
         """``create_publisher`` keyword arguments: :func:`hot_path` with the match event."""
         return hot_path(matched=self._matched)
 
-    def watch(self, publisher):
-        """Count ``publisher``'s matches (created with :meth:`publisher_options`); returns it."""
-        self._publishers.append(publisher)
-        return publisher
+    def subscription_options(self) -> dict:
+        """``create_subscription`` keyword arguments: :func:`hot_path_subscription` with the match
+        event.
+        """
+        return hot_path_subscription(matched=self._matched)
+
+    def watch(self, endpoint):
+        """Count the matches of ``endpoint``, a publisher created with :meth:`publisher_options` or
+        a subscription created with :meth:`subscription_options`; returns it.
+        """
+        if not isinstance(endpoint, (Publisher, Subscription)):
+            raise TypeError(f'a publisher or a subscription, not {type(endpoint).__name__}')
+        self._endpoints.append(endpoint)
+        return endpoint
 
     def counts(self) -> dict[str, int]:
-        """``{matched_key(topic): subscriptions matched}`` for every watched publisher."""
-        return {matched_key(publisher.topic_name): publisher.get_subscription_count()
-                for publisher in self._publishers}
+        """``{matched_key(topic): subscriptions matched}`` for every watched publisher and
+        ``{matched_publishers_key(topic): publishers matched}`` for every watched subscription.
+        """
+        counts = {}
+        for endpoint in self._endpoints:
+            if isinstance(endpoint, Publisher):
+                counts[matched_key(endpoint.topic_name)] = endpoint.get_subscription_count()
+            else:
+                counts[matched_publishers_key(endpoint.topic_name)] = endpoint.get_publisher_count()
+        return counts
 
     def _matched(self, info) -> None:
         self._on_change()
-
-
-def hot_path_subscription() -> dict:
-    """As :func:`hot_path`, for a subscription."""
-    return {'event_callbacks': SubscriptionEventCallbacks(use_default_callbacks=False)}
 
 
 @dataclass

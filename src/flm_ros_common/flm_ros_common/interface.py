@@ -63,6 +63,7 @@ __all__ = [
     'named_values_from_message',
     'rig_hardware_id',
     'matched_key',
+    'matched_publishers_key',
 ]
 
 NAMESPACE = 'flm'
@@ -231,3 +232,15 @@ def matched_key(topic: str) -> str:
     publisher reports all its subscribers matched.
     """
     return f'subscriptions {topic}'
+
+
+def matched_publishers_key(topic: str) -> str:
+    """Key of a node's /diagnostics value that counts the publishers its subscription on ``topic``
+    (fully qualified) has matched, reader side.
+
+    The other half of :func:`matched_key`: a reader drops what a writer it has not matched yet
+    sends, even when that writer has matched the reader and sends to it. ``flm run`` resumes the
+    plant only when every per-sample subscription reports the rig's publishers of its topic
+    matched too.
+    """
+    return f'publishers {topic}'

@@ -67,7 +67,8 @@ TOPIC_ROWS = [
      'scene_rate (20 per sim s) of flm/joint_states', 'written, not published'),
     ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'every flm node -> recorder',
      'loop rate and fault counters as key/values; `subscriptions <topic>`: the subscriptions each '
-     'per-sample publisher has matched (flm run resumes the plant when all are)',
+     'per-sample publisher has matched, `publishers <topic>`: the publishers each per-sample '
+     'subscription has matched (flm run resumes the plant when all are)',
      'diagnostics_period (1 s), and at once when a match changes', 'reliable, volatile, keep last 100'),
     ('/parameter_events', 'rcl_interfaces/msg/ParameterEvent', 'rclpy -> recorder',
      'every parameter change on the graph', 'on change', 'ROS default for parameter events'),
