@@ -164,6 +164,25 @@ class Probe:
                   lambda: f'no new diagnostics {name!r} within {timeout} s')
         return self.status[name]
 
+    def wait_commands_taken(self, timeout: float, name: str = ISMC_STATUS) -> None:
+        """Spin until the probe has taken every command the controller *name* had published when
+        it sent a report after this call.
+
+        The plant's last applied voltage reaching the probe says nothing about the commands: they
+        come from another writer, and a probe starved of CPU takes each topic's queue at its own
+        pace (a command the plant applied mid-run was not yet in the probe's log when the applied
+        voltages were all in). Call it once the plant has stopped: every command it applied was
+        published before a report sent now.
+        """
+        start = len(self.status_history)
+
+        def taken():
+            reports = [h[4] for h in self.status_history[start:] if h[1] == name]
+            return bool(reports) and len(self.logs['voltage_command'].arrivals) >= reports[-1]['samples']
+
+        self.wait(taken, timeout, lambda: f"the probe took {len(self.logs['voltage_command'].arrivals)} "
+                                          f"commands; {name!r} reports {self.status.get(name)}")
+
     def wait_subscribers(self, topic: str, count: int, timeout: float) -> None:
         """Spin until *topic* (relative names resolve in the root namespace) has *count* subscribers."""
         name = '/' + topic.lstrip('/')

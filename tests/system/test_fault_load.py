@@ -87,11 +87,9 @@ def test_realtime_under_cpu_load_counts_every_sample_without_its_command(ros_con
     start_plant(processes, mode='realtime', rate=rate, stop_time=duration, start_paused=True,
                 diagnostics_period=0.2)
     start_controller(processes, 'ismc', diagnostics_period=0.2)
-    # Connected both ways before the clock starts: the controller hears the states, the plant
-    # hears the controller (and the probe hears both).
-    probe.wait_subscribers('flm/joint_states', 2, timeout=60)
-    probe.wait_subscribers('flm/voltage_command', 2, timeout=60)
-    probe.wait_publishers('flm/voltage_command', 1, timeout=60)
+    # Connected both ways before the clock starts, each side matched on its own: the controller
+    # hears the states, the plant hears the controller (and the probe hears both).
+    probe.wait_connected(timeout=60)
     workers = _load_both_cores(processes)
     response = probe.call(probe.node.create_client(SetBool, 'flm/pause'), SetBool.Request(data=False))
     assert response.success
@@ -99,6 +97,7 @@ def test_realtime_under_cpu_load_counts_every_sample_without_its_command(ros_con
     probe.wait_sim_time(duration, timeout=120)
     probe.wait(lambda: probe['applied_voltage'].newest >= stop_ns - period, timeout=30)
     status = probe.fresh_status(PLANT_STATUS, timeout=20)
+    probe.wait_commands_taken(timeout=30)
     assert all(w.running for w in workers)
 
     applied_stamps, applied = probe['applied_voltage'].series('effort', hi=stop_ns)
