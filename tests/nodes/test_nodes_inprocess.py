@@ -226,14 +226,13 @@ def test_realtime_mode_counts_missing_commands_and_applies_zero(ros_context):
     assert np.all(volts == 0.0)
 
 
-def test_a_controller_reports_whom_its_publishers_send_to_when_it_changes(ros_context):
-    # Writer side, and at once (diagnostics_period is 60 s here): flm run resumes the plant only
-    # when every per-sample publisher says it sends to every subscriber.
+def _reporting_controller(ros):
+    """An ismc node that reports only on a match change (diagnostics_period is 60 s), a probe node,
+    and the list its controller reports are collected in (once the report publisher has matched
+    the probe: a report goes out once).
+    """
     from diagnostic_msgs.msg import DiagnosticArray
 
-    from flm_ros_common.interface import matched_key
-
-    ros = ros_context
     controller = ros.add(IsmcNode(context=ros.context, parameter_overrides=_params(
         diagnostics_period=60.0)))
     reports = []
@@ -241,10 +240,19 @@ def test_a_controller_reports_whom_its_publishers_send_to_when_it_changes(ros_co
     probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: reports.extend(
         {kv.key: kv.value for kv in status.values} for status in msg.status
         if status.name == '/ismc_node: controller'), 100)
-    key = matched_key('/flm/voltage_command')
-    assert controller.get_fully_qualified_name() == '/ismc_node'
-    # (the report goes out once: it must find the probe already matched)
     ros.spin_until(lambda: controller._report.publisher.get_subscription_count() >= 1, 30)
+    return controller, probe, reports
+
+
+def test_a_controller_reports_whom_its_publishers_send_to_when_it_changes(ros_context):
+    # Writer side, and at once: flm run resumes the plant only when every per-sample publisher
+    # says it sends to every subscriber.
+    from flm_ros_common.interface import matched_key
+
+    ros = ros_context
+    controller, probe, reports = _reporting_controller(ros)
+    assert controller.get_fully_qualified_name() == '/ismc_node'
+    key = matched_key('/flm/voltage_command')
     listener = probe.create_subscription(JointState, TOPICS['voltage_command'], lambda msg: None, 10)
     ros.spin_until(lambda: reports and reports[-1].get(key) == '1', 30, lambda: f'reports: {reports[-3:]}')
     assert reports[-1][matched_key('/flm/reference')] == '0'
@@ -255,22 +263,13 @@ def test_a_controller_reports_whom_its_publishers_send_to_when_it_changes(ros_co
 def test_a_controller_reports_whom_its_state_subscription_hears_when_it_changes(ros_context):
     # Reader side, at once: a subscription drops what a publisher it has not matched yet sends,
     # so flm run also waits until every per-sample subscription hears the rig's publishers.
-    from diagnostic_msgs.msg import DiagnosticArray
-
     from flm_ros_common.interface import matched_publishers_key
 
     ros = ros_context
-    controller = ros.add(IsmcNode(context=ros.context, parameter_overrides=_params(
-        diagnostics_period=60.0)))
-    reports = []
-    probe = ros.node('diagnostics_probe')
-    probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: reports.extend(
-        {kv.key: kv.value for kv in status.values} for status in msg.status
-        if status.name == '/ismc_node: controller'), 100)
+    controller, probe, reports = _reporting_controller(ros)
     key = matched_publishers_key('/flm/joint_states')
-    ros.spin_until(lambda: controller._report.publisher.get_subscription_count() >= 1, 30)
-    rogue = probe.create_publisher(JointState, TOPICS['joint_states'], 10)
+    writer = probe.create_publisher(JointState, TOPICS['joint_states'], 10)
     ros.spin_until(lambda: reports and reports[-1].get(key) == '1', 30, lambda: f'reports: {reports[-3:]}')
     assert controller._state_sub.subscription.get_publisher_count() == 1
-    probe.destroy_publisher(rogue)
+    probe.destroy_publisher(writer)
     ros.spin_until(lambda: reports[-1].get(key) == '0', 30, lambda: f'reports: {reports[-3:]}')
