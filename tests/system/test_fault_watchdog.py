@@ -142,6 +142,14 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     assert unanswered in (last_first, last_first + PERIOD_NS), (unanswered, last_first)
     before = applied_stamps < unanswered
     np.testing.assert_array_equal(applied[before], [command_at[s] for s in applied_stamps[before]])
+    # SIGKILL can land between the deliveries the other way round too: the plant got the dead
+    # controller's answer to the next sample and the probe did not (nobody is left to repeat it,
+    # ci-k). The plant then applied a voltage the probe never saw at that one sample, and coasts
+    # from the next.
+    coast_from = unanswered
+    if unanswered not in command_at and applied_at[unanswered] != 0.0:
+        assert unanswered == last_first + PERIOD_NS, (unanswered, last_first)
+        coast_from = unanswered + PERIOD_NS
     # From the first unanswered sample on, 0 V until the plant accepts an answer of the new
     # controller for the sample it is at; from then on that controller's commands.
     resume = next(s for s in applied_stamps.tolist()
@@ -149,7 +157,7 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     rejoin_gaps = command_stamps[gaps[1:] + 1]
     assert np.all(rejoin_gaps <= resume), (f'commands missing after the new controller took over '
                                            f'at {resume}: gaps before {rejoin_gaps.tolist()}')
-    coasting = (applied_stamps >= unanswered) & (applied_stamps < resume)
+    coasting = (applied_stamps >= coast_from) & (applied_stamps < resume)
     assert np.count_nonzero(coasting) >= 0.25 * RATE, 'the record must show the coasting gap'
     np.testing.assert_array_equal(applied[coasting], 0.0)
     tail = applied_stamps >= resume
