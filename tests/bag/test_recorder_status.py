@@ -12,7 +12,7 @@ import pytest
 rclpy = pytest.importorskip('rclpy')
 
 import bagkit  # noqa: E402
-from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from rcl_interfaces.msg import ParameterEvent  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
@@ -57,6 +57,23 @@ def test_the_status_says_what_the_recorder_holds(ros_context, tmp_path):
     ros.spin_until(lambda: latest().topic_messages.get('/flm/joint_states') == 50, 30,
                    lambda: f'status: {latest()}')
     assert latest().messages >= 52  # + the two snapshots
+    # The newest sim time of each node's /diagnostics reports written (flm run stops the rig once
+    # the plant's report from the end of the run is in); other reports and keys are not counted.
+    reports = source.create_publisher(DiagnosticArray, '/diagnostics', 10)
+    # (matched on both sides first: the recorder subscribes once it sees a publisher, and a
+    # report sent before that, or before its writer matched the recorder, is not for the bag)
+    ros.spin_until(lambda: reports.get_subscription_count() >= 1
+                   and latest().publishers.get('/diagnostics', 0) >= 2, 30,
+                   lambda: f'status: {latest()}')
+    for sim_time in ('0.5', '1.25', '0.75', 'nan?'):
+        reports.publish(DiagnosticArray(status=[
+            DiagnosticStatus(name='/plant_node: plant', values=[KeyValue(key='late_commands', value='3'),
+                                                                 KeyValue(key='sim_time', value=sim_time)]),
+            DiagnosticStatus(name='/ismc_node: controller', values=[KeyValue(key='samples', value='9')])]))
+    ros.spin_until(lambda: latest().topic_messages.get('/diagnostics', 0) >= 4, 30,
+                   lambda: f'status: {latest()}')
+    assert latest().reported_sim_time.get('/plant_node: plant') == 1.25
+    assert '/ismc_node: controller' not in latest().reported_sim_time
     # A publisher that goes away is seen too.
     source.destroy_publisher(states)
     ros.spin_until(lambda: latest().publishers.get('/flm/joint_states') == 0, 30,

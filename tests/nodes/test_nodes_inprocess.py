@@ -273,3 +273,25 @@ def test_a_controller_reports_whom_its_state_subscription_hears_when_it_changes(
     assert controller._state_sub.subscription.get_publisher_count() == 1
     probe.destroy_publisher(writer)
     ros.spin_until(lambda: reports[-1].get(key) == '0', 30, lambda: f'reports: {reports[-3:]}')
+
+
+def test_the_plant_reports_at_once_when_the_run_reaches_its_stop_time(ros_context):
+    # flm run stops the rig once the bag holds the plant's report from the end of the run (its
+    # counters are what flm analyze prints): the report goes out at the last step, not a
+    # diagnostics_period later (60 s here).
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    ros = ros_context
+    plant = ros.add(PlantNode(context=ros.context, parameter_overrides=_params(
+        stop_time=0.2, diagnostics_period=60.0)))
+    ros.add(IsmcNode(context=ros.context, parameter_overrides=_params(diagnostics_period=60.0)))
+    reports = []
+    probe = ros.node('diagnostics_probe')
+    probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: reports.extend(
+        {kv.key: kv.value for kv in status.values} for status in msg.status
+        if status.name == '/plant_node: plant'), 100)
+    _run_until_stopped(ros, plant, timeout=60)
+    ros.spin_until(lambda: any(float(r['sim_time']) == 0.2 for r in reports), 10,
+                   lambda: f'reports: {[r["sim_time"] for r in reports]}')
+    final = next(r for r in reports if float(r['sim_time']) == 0.2)
+    assert int(final['missing_commands']) == 0 and int(final['watchdog_trips']) == 0

@@ -135,6 +135,13 @@ def test_two_namespaced_rigs_run_at_once_each_bag_its_own(ros_context, processes
         probe.wait(lambda key=key: any(h[4].get(key, 0) - h[4].get('duplicate_stamps', 0) > samples
                                        for h in probe.status_history),
                    timeout=120, message=f'a recorder did not get all of {key}')
+        # ...and its plant's report from the end of the run, which carries the counters flm analyze
+        # prints (ci-k: lost on the way, it would have come back at the writer's next heartbeat,
+        # after this recorder had stopped; the bag's last rig 2 report was from 0.041 s).
+        report = f'sim_time {rig}/plant_node: plant'
+        probe.wait(lambda key=key, report=report: any(
+            key in h[4] and h[4].get(report, -1.0) >= duration for h in probe.status_history),
+                   timeout=120, message=f'a recorder did not get the final report of {rig}/plant_node')
     for recorder in recorders.values():
         recorder.send_signal(signal.SIGINT)
         assert recorder.wait(timeout=30) == 0, recorder.describe()

@@ -371,11 +371,12 @@ def test_observer_problems_come_from_its_last_report(tmp_path):
 class _FakeMonitor:
     """Recorder statuses as the graph monitor collects them: a settled count, messages arriving late."""
 
-    def __init__(self, held_by_spin):
+    def __init__(self, held_by_spin, reported_by_spin=()):
         # An old report: the count has not grown over the last second (settled).
         self.status_history = [(time.monotonic() - 2.0, 6000)]
-        self.status = types.SimpleNamespace(topic_messages={})
+        self.status = types.SimpleNamespace(topic_messages={}, reported_sim_time={})
         self._held = list(held_by_spin)
+        self._reported = list(reported_by_spin)
         self.spins = 0
 
     def spin(self):
@@ -383,6 +384,8 @@ class _FakeMonitor:
         self.status_history.append((time.monotonic(), 6000 + self.spins))  # settled: +1 a report
         if self._held:
             self.status.topic_messages = self._held.pop(0)
+        if self._reported:
+            self.status.reported_sim_time = self._reported.pop(0)
 
 
 STATES, APPLIED = '/flm/joint_states', '/flm/applied_voltage'
@@ -478,3 +481,23 @@ def test_a_ctrl_c_while_a_node_starts_finds_it_in_the_list(tmp_path, monkeypatch
         for process in started:
             process.popen.kill()
             process.popen.wait()
+
+
+def test_recorder_wait_goes_on_until_the_plant_report_from_the_end_is_in(tmp_path, capsys):
+    # Every sample is in, but the plant's last reports were lost on the way and come back with
+    # the writer's next heartbeat, seconds later (ci-k: a bag whose last plant report was from
+    # 0.041 s of a 2 s run, so flm analyze printed interlock_trips=0 for a rig that tripped).
+    expected = {STATES: 1001}
+    plant = '/plant_node: plant'
+    held = [{STATES: 1001}] * 5
+    monitor = _FakeMonitor(held, [{plant: 0.041}] * 3 + [{plant: 1.0}])
+    orch._wait_for_recorder(monitor, [], tmp_path, 'flm run', timeout=10.0, expected=expected,
+                            reports={plant: 0.9995})
+    assert monitor.spins == 4
+    assert capsys.readouterr().err == ''
+    monitor = _FakeMonitor(held, [{plant: 0.041}])
+    orch._wait_for_recorder(monitor, [], tmp_path, 'flm run', timeout=0.5, expected=expected,
+                            reports={plant: 0.9995})
+    assert capsys.readouterr().err.strip() == (
+        'flm run: 0.5 s after the run ended the recorder holds no report of /plant_node: plant '
+        'from the end of the run; stopping it')

@@ -71,7 +71,8 @@ def _status(**changes):
         bag='/b/run.mcap', files=[Path('/b/run.mcap')],
         parameters=frozenset({'/recorder', '/plant_node', '/ismc_node'}), messages=12,
         publishers={topic: 1 for node in system.rig('ismc') for topic in node.publishes},
-        matches={'/flm/joint_states': 2}, topic_messages={'/flm/joint_states': 3})
+        matches={'/flm/joint_states': 2}, topic_messages={'/flm/joint_states': 3},
+        reported_sim_time={'/plant_node: plant': 0.30000000000000004})
     for name, value in changes.items():
         setattr(status, name, value)
     return status

@@ -1238,8 +1238,12 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                             elif now - last_change > stall_timeout:
                                 raise RunError(f'sim time stuck at {sim_ns * 1e-9:g} s for '
                                                f'{stall_timeout:g} s (logs: {logs})')
+                        # The plant's report from the end of the run carries the run's counters
+                        # (late commands, trips) that flm analyze prints: the bag must hold it.
+                        plant = next(node for node in rig if node.role == 'plant')
                         _wait_for_recorder(monitor, processes, logs, label, expected=_system.run_messages(
-                            spec.duration, _plant_rate(spec), _lockstep(spec)))
+                            spec.duration, _plant_rate(spec), _lockstep(spec)),
+                            reports={plant.status_name: spec.duration - 0.5 / _plant_rate(spec)})
                         wall = time.monotonic() - started
                     finally:
                         with _patient_interrupts(label):
@@ -1280,9 +1284,11 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
 
 def _wait_for_recorder(monitor: _GraphMonitor, processes: Sequence[NodeProcess], logs: Path,
                        label: str, timeout: float = 15.0,
-                       expected: dict[str, int] | None = None) -> None:
+                       expected: dict[str, int] | None = None,
+                       reports: dict[str, float] | None = None) -> None:
     """Wait until the recorder has written what it received: its status shows at least
-    ``expected`` messages per topic and its message count has stopped climbing.
+    ``expected`` messages per topic, a /diagnostics report of each status of ``reports`` from at
+    least that sim time (s), and its message count has stopped climbing.
 
     After the plant's last sample only ``/diagnostics`` and ``/rosout`` (a few messages a second)
     are still published, so a count that grew by fewer than :data:`_SETTLED_MESSAGES` over the
@@ -1293,23 +1299,30 @@ def _wait_for_recorder(monitor: _GraphMonitor, processes: Sequence[NodeProcess],
     nodes are stopped and their history lost.
     """
     expected = expected or {}
+    reports = reports or {}
 
     def short() -> dict[str, tuple[int, int]]:
         held = monitor.status.topic_messages if monitor.status is not None else {}
         return {topic: (held.get(topic, 0), count) for topic, count in expected.items()
                 if held.get(topic, 0) < count}
 
+    def unreported() -> list[str]:
+        held = monitor.status.reported_sim_time if monitor.status is not None else {}
+        return [name for name, sim_time in reports.items() if held.get(name, -1.0) < sim_time]
+
     start = time.monotonic()
     while time.monotonic() - start < timeout:
         time.sleep(0.1)
         monitor.spin()
         _check_alive(processes, logs, during='at the end of the run')
-        if not short() and _settled(monitor.status_history):
+        if not short() and not unreported() and _settled(monitor.status_history):
             return
-    if short():
+    if short() or unreported():
         _say(f'{label}: {timeout:g} s after the run ended the recorder holds '
-             + ', '.join(f'{held} of the {count} messages on {topic}'
-                         for topic, (held, count) in short().items()) + '; stopping it')
+             + ', '.join([f'{held} of the {count} messages on {topic}'
+                          for topic, (held, count) in short().items()]
+                         + [f'no report of {name} from the end of the run' for name in unreported()])
+             + '; stopping it')
     else:
         _say(f'{label}: the recorder was still receiving {timeout:g} s after the run ended; '
              'stopping it')

@@ -295,6 +295,9 @@ class PlantNode(Node):
         applied = self._plant.step(command)
         self._steps_since_diagnostics += 1
         self._publish_sample((stamp, applied))
+        if self._stopped():
+            # At once: a recorder holding this report has the run's counters (flm run waits for it).
+            self._publish_diagnostics()
 
     # -- commands ------------------------------------------------------------------------------
     def _on_command(self, msg: JointState) -> None:

@@ -265,6 +265,7 @@ class Recorder(Node):
         self._file_index = 0
         self._unflushed_since: float | None = None
         self._last_parameters: dict[str, tuple] = {}
+        self._reported_sim_time: dict[str, float] = {}
         self._closing = False
         self._chunks_closed_files = 0
         self.bag_paths: list[Path] = []
@@ -558,6 +559,8 @@ class Recorder(Node):
                 self._count_gaps(entry, stamp)
         if entry.topic == self._node_parameters_topic:
             self._remember_parameters(data, info['source_timestamp'])
+        elif entry.topic == '/diagnostics':
+            self._remember_report(data)
         if self._unflushed_since is None:
             self._unflushed_since = time.monotonic()
         elif not writer.unflushed_messages:
@@ -631,6 +634,19 @@ class Recorder(Node):
         if new:
             self.publish_status()
 
+    def _remember_report(self, data: bytes) -> None:
+        # A few reports a second: decoding them costs nothing beside the per-sample topics.
+        for status in deserialize_message(data, DiagnosticArray).status:
+            for value in status.values:
+                if value.key == 'sim_time':
+                    try:
+                        sim_time = float(value.value)
+                    except ValueError:
+                        break
+                    if sim_time > self._reported_sim_time.get(status.name, -1.0):
+                        self._reported_sim_time[status.name] = sim_time
+                    break
+
     def _flush(self) -> None:
         writer = self._writer
         if writer is None or writer.closed:
@@ -660,6 +676,7 @@ class Recorder(Node):
                   'bytes': self._writer.size if self._writer is not None else 0}
         values.update({f'messages {e.topic}': e.count for e in self._subscribed})
         values.update({f'matches {e.topic}': e.matches for e in self._subscribed})
+        values.update({f'sim_time {name}': t for name, t in self._reported_sim_time.items()})
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         return status
 
@@ -677,7 +694,8 @@ class Recorder(Node):
             files=list(self.bag_paths), parameters=frozenset(self._last_parameters),
             messages=self.stats.messages, publishers=publishers,
             matches={e.topic: e.matches for e in self._subscribed},
-            topic_messages={e.topic: e.count for e in self._subscribed})
+            topic_messages={e.topic: e.count for e in self._subscribed},
+            reported_sim_time=dict(self._reported_sim_time))
 
     def publish_status(self) -> None:
         """Publish :meth:`status` on ``flm/recorder/status`` (latched)."""

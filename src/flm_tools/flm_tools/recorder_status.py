@@ -17,6 +17,11 @@ Keys
                               restarted publisher raises it even while the middleware still
                               counts the dead one it replaces)
     ``messages <topic>``      messages of ``<topic>`` written
+    ``sim_time <status>``     the latest ``sim_time`` in a ``/diagnostics`` report of the status
+                              named ``<status>`` (``/plant_node: plant``) written: ``flm run``
+                              stops the rig only once the bag holds the plant's report from the
+                              end of the run (a report lost on the way is re-sent only at the
+                              writer's next heartbeat, seconds later)
 
 No rclpy here: :mod:`flm_bringup.system` reads it in processes that never load ROS.
 """
@@ -50,6 +55,8 @@ class RecorderStatus:
         ``{topic: publishers matched since subscribing}``.
     topic_messages : dict
         ``{topic: messages written}``.
+    reported_sim_time : dict
+        ``{status name: latest sim time (s) its reports in the bag carry}``.
     """
 
     state: str = 'recording'
@@ -60,6 +67,7 @@ class RecorderStatus:
     publishers: dict = field(default_factory=dict)
     matches: dict = field(default_factory=dict)
     topic_messages: dict = field(default_factory=dict)
+    reported_sim_time: dict = field(default_factory=dict)
 
     def to_values(self) -> list[tuple[str, str]]:
         """``(key, value)`` pairs, in the order of the module docstring."""
@@ -71,11 +79,15 @@ class RecorderStatus:
         values += [(f'matches {topic}', str(int(n))) for topic, n in sorted(self.matches.items())]
         values += [(f'messages {topic}', str(int(n)))
                    for topic, n in sorted(self.topic_messages.items())]
+        values += [(f'sim_time {name}', repr(float(t)))
+                   for name, t in sorted(self.reported_sim_time.items())]
         return values
 
     @classmethod
     def from_values(cls, values: Iterable[tuple[str, str]] | Mapping[str, str]) -> RecorderStatus:
-        """Parse :meth:`to_values` (unknown keys are ignored, malformed counts read as 0)."""
+        """Parse :meth:`to_values` (unknown keys are ignored, malformed counts read as 0,
+        malformed times are left out).
+        """
         items = values.items() if isinstance(values, Mapping) else values
         status = cls()
         files = {}
@@ -97,6 +109,11 @@ class RecorderStatus:
                 status.matches[key[8:]] = _count(value)
             elif key.startswith('messages '):
                 status.topic_messages[key[9:]] = _count(value)
+            elif key.startswith('sim_time '):
+                try:
+                    status.reported_sim_time[key[9:]] = float(value)
+                except ValueError:
+                    pass
         status.files = [files[i] for i in sorted(files)]
         return status
 
