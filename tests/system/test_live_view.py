@@ -38,6 +38,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
 from websockets.sync.client import connect
 
+from flm_bringup import system
 from flm_ros_common.live import live_topic
 from flm_tools.bag import BagReader, message_definition
 from flm_tools.live_picture import render
@@ -250,6 +251,14 @@ def test_live_view_serves_a_lockstep_run(processes, ros_context, tmp_path):
                                'live_view kept its subscription after the client left')
     finally:
         client.close()
+    # The recorder holds every message of the run before it is stopped, as flm run waits for
+    # (ci-m: 147 states lost on the way were due back at the writer's next heartbeat, seconds
+    # later, after the recorder had been stopped).
+    expected = system.run_messages(STOP_TIME, 1000.0, lockstep=True)
+    ros_context.spin_until(
+        lambda: all(int(watch.reports.get('recorder: bag', {}).get(f'messages {topic}', 0)) >= count
+                    for topic, count in expected.items()), 60,
+        lambda: f"the recorder holds {watch.reports.get('recorder: bag')} of {expected}")
     assert recorder.stop() == 0
     assert live.stop() == 0
 
