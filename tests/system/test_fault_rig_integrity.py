@@ -82,9 +82,11 @@ def test_two_controllers_on_one_plant_latch_zero_volts_and_are_reported(ros_cont
     states = len(probe['joint_states'].by_stamp)
     probe.wait_status('recorder: bag', lambda s: s.get('messages /flm/joint_states', 0) >= states,
                       timeout=180)
-    since = len(probe.status_history)
-    probe.wait(lambda: sum(h[1] == '/plant_node: plant' for h in probe.status_history[since:]) >= 2
-               and any(h[1] == 'recorder: bag' for h in probe.status_history[since:]), timeout=60)
+    # ...and holds a plant report from after the latch: seen by the probe is not in the bag (ci-n:
+    # the reports after it were lost on the way, due back at the writer's next heartbeat after the
+    # recorder had stopped, and the bag's last plant report said 0 conflicts).
+    probe.wait_status('recorder: bag', lambda s: s.get('sim_time /plant_node: plant', -1.0)
+                      > first_latched['sim_time'], timeout=60)
     recorder.send_signal(signal.SIGINT)
     assert recorder.wait(timeout=30) == 0, recorder.describe()
 

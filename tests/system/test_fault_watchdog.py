@@ -109,6 +109,10 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     final = probe.fresh_status(PLANT_STATUS, timeout=10)
     assert final['watchdog_trips'] == 1 and not final['watchdog_active']
     assert probe.fresh_status(ISMC_STATUS, timeout=10)['resets'] == 0
+    # The bag holds a plant report from the pause too (a report lost on the way comes back only
+    # at the writer's next heartbeat): flm analyze reads the trip from it.
+    probe.wait_status(RECORDER_STATUS, lambda s: s.get('sim_time /plant_node: plant', -1.0)
+                      >= final['sim_time'], timeout=60)
     recorder.send_signal(signal.SIGINT)
     assert recorder.wait(timeout=30) == 0, recorder.describe()
 
