@@ -21,6 +21,7 @@ import rosutil
 from faultkit import PERIOD_NS, Probe, offline_loop, replay_states, ros_args
 from std_srvs.srv import SetBool
 
+from flm_bringup import system
 from flm_tools.bag import joint_state_from_cdr, read_bag
 
 pytestmark = pytest.mark.slow
@@ -131,12 +132,21 @@ def test_two_namespaced_rigs_run_at_once_each_bag_its_own(ros_context, processes
     assert probe.status['/rig2/plant_node: plant']['interlock_trips'] == 1
     assert probe.status['/rig2/ismc_node: controller']['resets'] == 0
     # A recorder lagging behind its plant (two rigs on two cores) gets the rest before it stops.
+    expected = system.run_messages(duration, 1000.0, lockstep=True)
     for rig in bags:
         key = f'messages {rig}/flm/joint_states'
-        # (The plant re-sent sample 0 while it waited for its controller: duplicate_stamps.)
-        probe.wait(lambda key=key: any(h[4].get(key, 0) - h[4].get('duplicate_stamps', 0) > samples
-                                       for h in probe.status_history),
-                   timeout=120, message=f'a recorder did not get all of {key}')
+        # Every message of the run, each topic (ci-p: rig 2's bag had every state but 276 applied
+        # voltages were still due; the plant re-sent sample 0 while it waited for its
+        # controller: duplicate_stamps).
+        counts = {f'messages {rig}{topic}': count for topic, count in expected.items()}
+
+        def complete(values, counts=counts):
+            return all(values.get(name, 0) - (values.get('duplicate_stamps', 0)
+                                               if name.endswith('/flm/joint_states') else 0) >= count
+                       for name, count in counts.items())
+
+        probe.wait(lambda complete=complete: any(complete(h[4]) for h in probe.status_history),
+                   timeout=120, message=f'a recorder did not get all of {rig} ({counts})')
         # ...and its plant's report from the end of the run, which carries the counters flm analyze
         # prints (ci-k: lost on the way, it would have come back at the writer's next heartbeat,
         # after this recorder had stopped; the bag's last rig 2 report was from 0.041 s).
