@@ -21,7 +21,13 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_srvs.srv import SetBool  # noqa: E402
 
-from flm_bringup.system import STATUS_TOPIC, recorder_problems, rig, run_messages  # noqa: E402
+from flm_bringup.system import (  # noqa: E402
+    STATUS_TOPIC,
+    recorder_problems,
+    recorder_shortfall,
+    rig,
+    run_messages,
+)
 from flm_core.metrics import METRIC_NAMES  # noqa: E402
 from flm_core.simulation import simulate  # noqa: E402
 from flm_tools import cli  # noqa: E402
@@ -111,9 +117,9 @@ def test_recorded_lockstep_run_is_the_offline_simulation(processes, ros_context,
     # its silence alone is not enough, a recorder starved of CPU sends no report either (under
     # load a sample went missing that way).
     expected = run_messages(STOP_TIME, 1000.0, lockstep=True)
-    ros_context.spin_until(lambda: graph.status is not None and all(
-        graph.status.topic_messages.get(topic, 0) >= count for topic, count in expected.items()), 120,
-        lambda: f'the recorder holds {graph.status.topic_messages if graph.status else None} of {expected}')
+    ros_context.spin_until(
+        lambda: not recorder_shortfall(graph.status, expected), 120,
+        lambda: 'the recorder holds ' + ', '.join(recorder_shortfall(graph.status, expected)))
     for process in (control, plant):
         process.send_signal(signal.SIGINT)
         assert process.wait(30) == 0, process.describe()

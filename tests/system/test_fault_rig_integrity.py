@@ -23,6 +23,7 @@ from std_srvs.srv import SetBool
 
 from flm_bringup import system
 from flm_tools.bag import joint_state_from_cdr, read_bag
+from flm_tools.recorder_status import RecorderStatus
 
 pytestmark = pytest.mark.slow
 
@@ -134,26 +135,20 @@ def test_two_namespaced_rigs_run_at_once_each_bag_its_own(ros_context, processes
     # A recorder lagging behind its plant (two rigs on two cores) gets the rest before it stops.
     expected = system.run_messages(duration, 1000.0, lockstep=True)
     for rig in bags:
-        key = f'messages {rig}/flm/joint_states'
         # Every message of the run, each topic (ci-p: rig 2's bag had every state but 276 applied
-        # voltages were still due; the plant re-sent sample 0 while it waited for its
-        # controller: duplicate_stamps).
-        counts = {f'messages {rig}{topic}': count for topic, count in expected.items()}
+        # voltages were still due), and its plant's report from the end of the run, which
+        # carries the counters flm analyze prints (ci-k: lost on the way, it would have come back
+        # at the writer's next heartbeat, after this recorder had stopped; the bag's last rig 2
+        # report was from 0.041 s). (The other rig's recorder holds none of this rig's topics.)
+        def lacking(values, rig=rig):
+            counts = {rig + topic: count for topic, count in expected.items()}
+            # (the plant re-sent sample 0 while it waited for its controller: duplicate_stamps)
+            counts[f'{rig}/flm/joint_states'] += values.get('duplicate_stamps', 0)
+            return system.recorder_shortfall(RecorderStatus.from_values(values), counts,
+                                             {f'{rig}/plant_node: plant': duration})
 
-        def complete(values, counts=counts):
-            return all(values.get(name, 0) - (values.get('duplicate_stamps', 0)
-                                               if name.endswith('/flm/joint_states') else 0) >= count
-                       for name, count in counts.items())
-
-        probe.wait(lambda complete=complete: any(complete(h[4]) for h in probe.status_history),
-                   timeout=120, message=f'a recorder did not get all of {rig} ({counts})')
-        # ...and its plant's report from the end of the run, which carries the counters flm analyze
-        # prints (ci-k: lost on the way, it would have come back at the writer's next heartbeat,
-        # after this recorder had stopped; the bag's last rig 2 report was from 0.041 s).
-        report = f'sim_time {rig}/plant_node: plant'
-        probe.wait(lambda key=key, report=report: any(
-            key in h[4] and h[4].get(report, -1.0) >= duration for h in probe.status_history),
-                   timeout=120, message=f'a recorder did not get the final report of {rig}/plant_node')
+        probe.wait(lambda lacking=lacking: any(not lacking(h[4]) for h in probe.status_history),
+                   timeout=120, message=f'the recorder of {rig} did not get all of its run')
     for recorder in recorders.values():
         recorder.send_signal(signal.SIGINT)
         assert recorder.wait(timeout=30) == 0, recorder.describe()

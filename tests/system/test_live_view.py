@@ -43,6 +43,7 @@ from flm_ros_common.live import live_topic
 from flm_tools.bag import BagReader, message_definition
 from flm_tools.live_picture import render
 from flm_tools.live_view import SCENE_TOPIC, TRANSFORMS_TOPIC, served_topics
+from flm_tools.recorder_status import RecorderStatus
 
 pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
 
@@ -255,10 +256,12 @@ def test_live_view_serves_a_lockstep_run(processes, ros_context, tmp_path):
     # (ci-m: 147 states lost on the way were due back at the writer's next heartbeat, seconds
     # later, after the recorder had been stopped).
     expected = system.run_messages(STOP_TIME, 1000.0, lockstep=True)
-    ros_context.spin_until(
-        lambda: all(int(watch.reports.get('recorder: bag', {}).get(f'messages {topic}', 0)) >= count
-                    for topic, count in expected.items()), 60,
-        lambda: f"the recorder holds {watch.reports.get('recorder: bag')} of {expected}")
+
+    def lacking():
+        return system.recorder_shortfall(RecorderStatus.from_values(watch.reports.get('recorder: bag', {})),
+                                         expected)
+
+    ros_context.spin_until(lambda: not lacking(), 60, lambda: 'the recorder holds ' + ', '.join(lacking()))
     assert recorder.stop() == 0
     assert live.stop() == 0
 

@@ -1298,31 +1298,19 @@ def _wait_for_recorder(monitor: _GraphMonitor, processes: Sequence[NodeProcess],
     later); so the wait goes on while a topic is short, as long as ``timeout`` allows, before the
     nodes are stopped and their history lost.
     """
-    expected = expected or {}
-    reports = reports or {}
-
-    def short() -> dict[str, tuple[int, int]]:
-        held = monitor.status.topic_messages if monitor.status is not None else {}
-        return {topic: (held.get(topic, 0), count) for topic, count in expected.items()
-                if held.get(topic, 0) < count}
-
-    def unreported() -> list[str]:
-        held = monitor.status.reported_sim_time if monitor.status is not None else {}
-        return [name for name, sim_time in reports.items() if held.get(name, -1.0) < sim_time]
+    def lacking() -> list[str]:
+        return _system.recorder_shortfall(monitor.status, expected or {}, reports)
 
     start = time.monotonic()
     while time.monotonic() - start < timeout:
         time.sleep(0.1)
         monitor.spin()
         _check_alive(processes, logs, during='at the end of the run')
-        if not short() and not unreported() and _settled(monitor.status_history):
+        if not lacking() and _settled(monitor.status_history):
             return
-    if short() or unreported():
+    if lacking():
         _say(f'{label}: {timeout:g} s after the run ended the recorder holds '
-             + ', '.join([f'{held} of the {count} messages on {topic}'
-                          for topic, (held, count) in short().items()]
-                         + [f'no report of {name} from the end of the run' for name in unreported()])
-             + '; stopping it')
+             + ', '.join(lacking()) + '; stopping it')
     else:
         _say(f'{label}: the recorder was still receiving {timeout:g} s after the run ended; '
              'stopping it')

@@ -57,6 +57,7 @@ __all__ = [
     'recorder_problems',
     'match_problems',
     'run_messages',
+    'recorder_shortfall',
 ]
 
 #: The package whose share directory holds ``config/`` and ``launch/``.
@@ -269,6 +270,37 @@ def run_messages(duration: float, rate: float, lockstep: bool) -> dict[str, int]
         expected.update({'/' + TOPICS[role]: samples - 1
                          for role in ('voltage_command', 'reference', 'controller_state')})
     return expected
+
+
+def recorder_shortfall(status: RecorderStatus | None, expected: dict[str, int],
+                       reports: dict[str, float] | None = None) -> list[str]:
+    """What a recorder's status says its bag still lacks of a run.
+
+    Parameters
+    ----------
+    status : RecorderStatus or None
+        The recorder's newest status (None: none yet, everything is lacking).
+    expected : dict
+        ``{absolute topic: messages}`` (:func:`run_messages`).
+    reports : dict, optional
+        ``{status name: sim time (s)}``: the bag must hold a /diagnostics report of each from at
+        least that sim time (the plant's from the end of the run carries its counters).
+
+    Returns
+    -------
+    list of str
+        One phrase per topic short of its messages and per report not yet held; empty when the
+        bag holds the run.
+    """
+    status = status if status is not None else RecorderStatus()
+    lacking = []
+    for topic, count in expected.items():
+        held = status.topic_messages.get(topic, 0)
+        if held < count:
+            lacking.append(f'{held} of the {count} messages on {topic}')
+    lacking += [f'no report of {name} from the end of the run' for name, sim_time in (reports or {}).items()
+                if status.reported_sim_time.get(name, -1.0) < sim_time]
+    return lacking
 
 
 def match_problems(nodes: tuple[RigNode, ...], reports: dict[str, dict[str, str]],
