@@ -111,6 +111,9 @@ def test_records_published_messages_and_the_latched_configuration(ros_context, t
     assert (recorder.stats.stamp_gaps, recorder.stats.duplicate_stamps) == (3, 1)
     values = {kv.key: kv.value for kv in status.values}
     assert (values['stamp_gaps'], values['duplicate_stamps']) == ('3', '1')
+    # the duplicate is a message of its topic, not a sample (the missing three are neither)
+    assert (values['messages /flm/joint_states'], values['samples /flm/joint_states']) == ('298', '297')
+    assert values['samples /flm/reference'] == '297'
     assert status.level == status.WARN
     summary = dict(contents.metadata)['flm_recorder_summary']
     assert (summary['stamp_gaps'], summary['lost_events']) == ('3', '0')

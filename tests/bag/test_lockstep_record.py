@@ -26,7 +26,7 @@ from flm_bringup.system import (  # noqa: E402
     recorder_problems,
     recorder_shortfall,
     rig,
-    run_messages,
+    run_samples,
 )
 from flm_core.metrics import METRIC_NAMES  # noqa: E402
 from flm_core.simulation import simulate  # noqa: E402
@@ -116,7 +116,7 @@ def test_recorded_lockstep_run_is_the_offline_simulation(processes, ros_context,
     # Every message of the run in the bag before the nodes stop (their history goes with them):
     # its silence alone is not enough, a recorder starved of CPU sends no report either (under
     # load a sample went missing that way).
-    expected = run_messages(STOP_TIME, 1000.0, lockstep=True)
+    expected = run_samples(STOP_TIME, 1000.0, lockstep=True)
     ros_context.spin_until(
         lambda: not recorder_shortfall(graph.status, expected), 120,
         lambda: 'the recorder holds ' + ', '.join(recorder_shortfall(graph.status, expected)))

@@ -52,11 +52,15 @@ def test_the_status_says_what_the_recorder_holds(ros_context, tmp_path):
     status = latest()
     assert status.state == 'recording' and status.bag == str(path) and status.files == [path]
     assert status.parameters == {'/plant_node', '/recorder'}
-    for msg in bagkit.joint_states(50):
+    sent = bagkit.joint_states(50)
+    for msg in sent:
         states.publish(msg)
-    ros.spin_until(lambda: latest().topic_messages.get('/flm/joint_states') == 50, 30,
+    states.publish(sent[-1])  # re-sent, as a lockstep plant does while it waits for an answer
+    ros.spin_until(lambda: latest().topic_messages.get('/flm/joint_states') == 51, 30,
                    lambda: f'status: {latest()}')
-    assert latest().messages >= 52  # + the two snapshots
+    # the copy is a message, not a sample: flm run waits for samples
+    assert latest().topic_samples.get('/flm/joint_states') == 50
+    assert latest().messages >= 53  # + the two snapshots
     # The newest sim time of each node's /diagnostics reports written (flm run stops the rig once
     # the plant's report from the end of the run is in); other reports and keys are not counted.
     reports = source.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -74,6 +78,10 @@ def test_the_status_says_what_the_recorder_holds(ros_context, tmp_path):
                    lambda: f'status: {latest()}')
     assert latest().reported_sim_time.get('/plant_node: plant') == 1.25
     assert '/ismc_node: controller' not in latest().reported_sim_time
+    # only per-sample topics (JointState) count samples: reports of two nodes may share a stamp
+    samples = latest().topic_samples
+    assert '/diagnostics' not in samples and '/flm/node_parameters' not in samples
+    assert samples['/flm/applied_voltage'] == 0 and samples['/flm/joint_states'] == 50
     # A publisher that goes away is seen too.
     source.destroy_publisher(states)
     ros.spin_until(lambda: latest().publishers.get('/flm/joint_states') == 0, 30,
@@ -88,4 +96,4 @@ def test_the_status_says_what_the_recorder_holds(ros_context, tmp_path):
     ros.spin_until(lambda: latest().state == 'closed', 30, lambda: f'status: {latest()}')
     contents = read_bag(path)
     assert '/flm/recorder/status' not in {m.topic for m in contents.messages}
-    assert sum(m.topic == '/flm/joint_states' for m in contents.messages) == 50
+    assert sum(m.topic == '/flm/joint_states' for m in contents.messages) == 51  # the copy too

@@ -133,17 +133,16 @@ def test_two_namespaced_rigs_run_at_once_each_bag_its_own(ros_context, processes
     assert probe.status['/rig2/plant_node: plant']['interlock_trips'] == 1
     assert probe.status['/rig2/ismc_node: controller']['resets'] == 0
     # A recorder lagging behind its plant (two rigs on two cores) gets the rest before it stops.
-    expected = system.run_messages(duration, 1000.0, lockstep=True)
+    expected = system.run_samples(duration, 1000.0, lockstep=True)
     for rig in bags:
-        # Every message of the run, each topic (ci-p: rig 2's bag had every state but 276 applied
+        # Every sample of the run, each topic (ci-p: rig 2's bag had every state but 276 applied
         # voltages were still due), and its plant's report from the end of the run, which
         # carries the counters flm analyze prints (ci-k: lost on the way, it would have come back
         # at the writer's next heartbeat, after this recorder had stopped; the bag's last rig 2
         # report was from 0.041 s). (The other rig's recorder holds none of this rig's topics.)
+        # A sample the plant re-sent while it waited for its controller counts once.
         def lacking(values, rig=rig):
             counts = {rig + topic: count for topic, count in expected.items()}
-            # (the plant re-sent sample 0 while it waited for its controller: duplicate_stamps)
-            counts[f'{rig}/flm/joint_states'] += values.get('duplicate_stamps', 0)
             return system.recorder_shortfall(RecorderStatus.from_values(values), counts,
                                              {f'{rig}/plant_node: plant': duration})
 

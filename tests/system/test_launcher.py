@@ -374,7 +374,7 @@ class _FakeMonitor:
     def __init__(self, held_by_spin, reported_by_spin=()):
         # An old report: the count has not grown over the last second (settled).
         self.status_history = [(time.monotonic() - 2.0, 6000)]
-        self.status = types.SimpleNamespace(topic_messages={}, reported_sim_time={})
+        self.status = types.SimpleNamespace(topic_samples={}, reported_sim_time={})
         self._held = list(held_by_spin)
         self._reported = list(reported_by_spin)
         self.spins = 0
@@ -383,7 +383,7 @@ class _FakeMonitor:
         self.spins += 1
         self.status_history.append((time.monotonic(), 6000 + self.spins))  # settled: +1 a report
         if self._held:
-            self.status.topic_messages = self._held.pop(0)
+            self.status.topic_samples = self._held.pop(0)
         if self._reported:
             self.status.reported_sim_time = self._reported.pop(0)
 
@@ -391,7 +391,7 @@ class _FakeMonitor:
 STATES, APPLIED = '/flm/joint_states', '/flm/applied_voltage'
 
 
-def test_recorder_wait_goes_on_until_every_expected_message_is_in(tmp_path, capsys):
+def test_recorder_wait_goes_on_until_every_expected_sample_is_in(tmp_path, capsys):
     # A reliable sample lost on the way comes back with the writer's next heartbeat: the count
     # settles first, the last states arrive later.
     expected = {STATES: 1001, APPLIED: 1000}
@@ -408,7 +408,7 @@ def test_recorder_wait_goes_on_until_every_expected_message_is_in(tmp_path, caps
     monitor = _FakeMonitor([{STATES: 880, APPLIED: 1000}])
     orch._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=0.5, expected=expected)
     assert capsys.readouterr().err.strip() == (
-        'flm table: 0.5 s after the run ended the recorder holds 880 of the 1001 messages on '
+        'flm table: 0.5 s after the run ended the recorder holds 880 of the 1001 samples on '
         '/flm/joint_states; stopping it')
 
 

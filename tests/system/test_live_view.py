@@ -252,10 +252,10 @@ def test_live_view_serves_a_lockstep_run(processes, ros_context, tmp_path):
                                'live_view kept its subscription after the client left')
     finally:
         client.close()
-    # The recorder holds every message of the run before it is stopped, as flm run waits for
+    # The recorder holds every sample of the run before it is stopped, as flm run waits for
     # (ci-m: 147 states lost on the way were due back at the writer's next heartbeat, seconds
     # later, after the recorder had been stopped).
-    expected = system.run_messages(STOP_TIME, 1000.0, lockstep=True)
+    expected = system.run_samples(STOP_TIME, 1000.0, lockstep=True)
 
     def lacking():
         return system.recorder_shortfall(RecorderStatus.from_values(watch.reports.get('recorder: bag', {})),

@@ -278,26 +278,30 @@ def test_sigint_raises_keyboard_interrupt_inside_the_block_even_if_ignored():
         signal.signal(signal.SIGINT, previous)
 
 
-def test_a_run_ends_when_the_recorder_holds_every_message_of_it():
-    lockstep = system.run_messages(2.0, 1000.0, lockstep=True)
+def test_a_run_ends_when_the_recorder_holds_every_sample_of_it():
+    lockstep = system.run_samples(2.0, 1000.0, lockstep=True)
     assert lockstep == {'/flm/joint_states': 2001, '/flm/applied_voltage': 2000,
                         '/flm/voltage_command': 2000, '/flm/reference': 2000,
                         '/flm/controller_state': 2000}
     # in real time a late answer may be dropped: only the plant's own topics are owed
-    assert system.run_messages(0.5, 500.0, lockstep=False) == {'/flm/joint_states': 251,
-                                                               '/flm/applied_voltage': 250}
+    assert system.run_samples(0.5, 500.0, lockstep=False) == {'/flm/joint_states': 251,
+                                                              '/flm/applied_voltage': 250}
 
 
 def test_recorder_shortfall_names_every_topic_and_report_the_bag_still_lacks():
-    expected = system.run_messages(1.0, 1000.0, lockstep=False)
+    expected = system.run_samples(1.0, 1000.0, lockstep=False)
     assert system.recorder_shortfall(None, expected, {'/plant_node: plant': 1.0}) == [
-        '0 of the 1001 messages on /flm/joint_states', '0 of the 1000 messages on /flm/applied_voltage',
+        '0 of the 1001 samples on /flm/joint_states', '0 of the 1000 samples on /flm/applied_voltage',
         'no report of /plant_node: plant from the end of the run']
-    status = _status(topic_messages={'/flm/joint_states': 1001, '/flm/applied_voltage': 999},
+    status = _status(topic_samples={'/flm/joint_states': 1001, '/flm/applied_voltage': 999},
                      reported_sim_time={'/plant_node: plant': 1.0})
     assert system.recorder_shortfall(status, expected, {'/plant_node: plant': 1.0}) == [
-        '999 of the 1000 messages on /flm/applied_voltage']
-    status.topic_messages['/flm/applied_voltage'] = 1000
+        '999 of the 1000 samples on /flm/applied_voltage']
+    # re-sent copies raise the messages, not the samples: a copy never stands in for one due
+    status.topic_messages = {'/flm/joint_states': 1003, '/flm/applied_voltage': 1000}
+    assert system.recorder_shortfall(status, expected, {'/plant_node: plant': 1.0}) == [
+        '999 of the 1000 samples on /flm/applied_voltage']
+    status.topic_samples['/flm/applied_voltage'] = 1000
     assert system.recorder_shortfall(status, expected, {'/plant_node: plant': 1.0}) == []
     assert system.recorder_shortfall(status, expected, {'/plant_node: plant': 1.5}) == [
         'no report of /plant_node: plant from the end of the run']

@@ -1241,7 +1241,7 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                         # The plant's report from the end of the run carries the run's counters
                         # (late commands, trips) that flm analyze prints: the bag must hold it.
                         plant = next(node for node in rig if node.role == 'plant')
-                        _wait_for_recorder(monitor, processes, logs, label, expected=_system.run_messages(
+                        _wait_for_recorder(monitor, processes, logs, label, expected=_system.run_samples(
                             spec.duration, _plant_rate(spec), _lockstep(spec)),
                             reports={plant.status_name: spec.duration - 0.5 / _plant_rate(spec)})
                         wall = time.monotonic() - started
@@ -1287,7 +1287,7 @@ def _wait_for_recorder(monitor: _GraphMonitor, processes: Sequence[NodeProcess],
                        expected: dict[str, int] | None = None,
                        reports: dict[str, float] | None = None) -> None:
     """Wait until the recorder has written what it received: its status shows at least
-    ``expected`` messages per topic, a /diagnostics report of each status of ``reports`` from at
+    ``expected`` distinct samples per topic, a /diagnostics report of each status of ``reports`` from at
     least that sim time (s), and its message count has stopped climbing.
 
     After the plant's last sample only ``/diagnostics`` and ``/rosout`` (a few messages a second)

@@ -56,7 +56,7 @@ __all__ = [
     'config_path',
     'recorder_problems',
     'match_problems',
-    'run_messages',
+    'run_samples',
     'recorder_shortfall',
 ]
 
@@ -242,13 +242,15 @@ def recorder_problems(nodes: tuple[RigNode, ...], status: RecorderStatus | None)
     return problems
 
 
-def run_messages(duration: float, rate: float, lockstep: bool) -> dict[str, int]:
-    """The messages per topic a recorder holds at least once a run has ended.
+def run_samples(duration: float, rate: float, lockstep: bool) -> dict[str, int]:
+    """The distinct samples per topic a recorder holds once a run has ended.
 
     Every sample ``t_0 .. t_N`` of ``flm/joint_states`` (the final state at ``duration``
     included), every step's ``flm/applied_voltage`` and, in lockstep, every step's answer on each
-    controller topic (a re-sent sample may add more). A recorder's own silence does not say it
-    is done (starved of CPU it sends no report either): waiting until it holds these does.
+    controller topic. Counted as the recorder's ``samples <topic>`` counts them: a re-sent sample
+    (and each answer to it) once, so that a copy cannot stand in for a sample still on the way.
+    A recorder's own silence does not say it is done (starved of CPU it sends no report either):
+    waiting until it holds these does.
 
     Parameters
     ----------
@@ -262,7 +264,7 @@ def run_messages(duration: float, rate: float, lockstep: bool) -> dict[str, int]
     Returns
     -------
     dict
-        ``{absolute topic: messages}``.
+        ``{absolute topic: samples}``.
     """
     samples = round(duration * rate) + 1
     expected = {'/' + TOPICS['joint_states']: samples, '/' + TOPICS['applied_voltage']: samples - 1}
@@ -281,7 +283,7 @@ def recorder_shortfall(status: RecorderStatus | None, expected: dict[str, int],
     status : RecorderStatus or None
         The recorder's newest status (None: none yet, everything is lacking).
     expected : dict
-        ``{absolute topic: messages}`` (:func:`run_messages`).
+        ``{absolute topic: distinct samples}`` (:func:`run_samples`).
     reports : dict, optional
         ``{status name: sim time (s)}``: the bag must hold a /diagnostics report of each from at
         least that sim time (the plant's from the end of the run carries its counters).
@@ -289,15 +291,15 @@ def recorder_shortfall(status: RecorderStatus | None, expected: dict[str, int],
     Returns
     -------
     list of str
-        One phrase per topic short of its messages and per report not yet held; empty when the
+        One phrase per topic short of its samples and per report not yet held; empty when the
         bag holds the run.
     """
     status = status if status is not None else RecorderStatus()
     lacking = []
     for topic, count in expected.items():
-        held = status.topic_messages.get(topic, 0)
+        held = status.topic_samples.get(topic, 0)
         if held < count:
-            lacking.append(f'{held} of the {count} messages on {topic}')
+            lacking.append(f'{held} of the {count} samples on {topic}')
     lacking += [f'no report of {name} from the end of the run' for name, sim_time in (reports or {}).items()
                 if status.reported_sim_time.get(name, -1.0) < sim_time]
     return lacking

@@ -27,7 +27,8 @@ What a kill can lose
 Status
     A latched ``diagnostic_msgs/DiagnosticStatus`` on ``flm/recorder/status``
     (:mod:`flm_tools.recorder_status`): the bag's files, the nodes whose parameter snapshot it
-    holds, per topic the publishers matched now and the messages written. Published at once when
+    holds, per topic the publishers matched now and the messages written (and, per per-sample
+    topic, the distinct samples: a re-sent one counts once). Published at once when
     a publisher is matched or lost or a snapshot arrives, every 0.2 s while the counts change, and
     when the bag is closed; ``flm run`` waits on it (never on the file) before it resumes the
     plant. It is not recorded.
@@ -164,7 +165,7 @@ class _Entry:
     """A recorded topic: its subscription, channel and per-topic counters."""
 
     __slots__ = ('topic', 'type_name', 'msg_type', 'subscription', 'channel', 'count', 'matches',
-                 'gaps', 'last_stamp', 'min_step')
+                 'per_sample', 'samples', 'gaps', 'last_stamp', 'min_step')
 
     def __init__(self, topic: str, type_name: str, msg_type, gaps: bool) -> None:
         self.topic = topic
@@ -177,6 +178,10 @@ class _Entry:
         # unlike the current count it rises when a restarted publisher is matched even while
         # its killed predecessor still counts (until its lease runs out).
         self.matches = 0
+        # A per-sample topic (a JointState per plant sample) counts its distinct samples: a message
+        # that repeats the stamp just before it is a re-send (in order: one writer per topic).
+        self.per_sample = type_name == 'sensor_msgs/msg/JointState'
+        self.samples = 0
         self.gaps = gaps
         self.last_stamp: int | None = None
         self.min_step: int | None = None
@@ -550,13 +555,18 @@ class Recorder(Node):
                      info.get('publication_sequence_number') or 0)
         entry.count += 1
         self.stats.messages += 1
-        if entry.gaps:
+        if entry.per_sample:
             stamp = stamp_from_cdr(data)
+            previous = entry.last_stamp
+            if stamp is None or stamp != previous:
+                entry.samples += 1
             if stamp is not None:
-                # a re-sent sample (the stamp just written again) is drawn once
-                if self._scene is not None and stamp != entry.last_stamp:
-                    self._draw_scene(stamp, data, log_time, info['source_timestamp'])
-                self._count_gaps(entry, stamp)
+                entry.last_stamp = stamp
+                if entry.gaps:
+                    # a re-sent sample (the stamp just written again) is drawn once
+                    if self._scene is not None and stamp != previous:
+                        self._draw_scene(stamp, data, log_time, info['source_timestamp'])
+                    self._count_gaps(entry, previous, stamp)
         if entry.topic == self._node_parameters_topic:
             self._remember_parameters(data, info['source_timestamp'])
         elif entry.topic == '/diagnostics':
@@ -606,9 +616,7 @@ class Recorder(Node):
             return writer.last_log_time - writer.first_log_time >= config['max_duration'] * 1e9
         return False
 
-    def _count_gaps(self, entry: _Entry, stamp: int) -> None:
-        last = entry.last_stamp
-        entry.last_stamp = stamp
+    def _count_gaps(self, entry: _Entry, last: int | None, stamp: int) -> None:
         if last is None:
             return
         step = stamp - last
@@ -675,6 +683,7 @@ class Recorder(Node):
                   'file': str(self.bag_path),
                   'bytes': self._writer.size if self._writer is not None else 0}
         values.update({f'messages {e.topic}': e.count for e in self._subscribed})
+        values.update({f'samples {e.topic}': e.samples for e in self._subscribed if e.per_sample})
         values.update({f'matches {e.topic}': e.matches for e in self._subscribed})
         values.update({f'sim_time {name}': t for name, t in self._reported_sim_time.items()})
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
@@ -695,6 +704,7 @@ class Recorder(Node):
             messages=self.stats.messages, publishers=publishers,
             matches={e.topic: e.matches for e in self._subscribed},
             topic_messages={e.topic: e.count for e in self._subscribed},
+            topic_samples={e.topic: e.samples for e in self._subscribed if e.per_sample},
             reported_sim_time=dict(self._reported_sim_time))
 
     def publish_status(self) -> None:

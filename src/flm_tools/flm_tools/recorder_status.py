@@ -17,6 +17,11 @@ Keys
                               restarted publisher raises it even while the middleware still
                               counts the dead one it replaces)
     ``messages <topic>``      messages of ``<topic>`` written
+    ``samples <topic>``       samples of a per-sample topic (``sensor_msgs/JointState``) written:
+                              its messages less those that repeat the stamp just before them
+                              (a lockstep plant re-sends a sample it waits on, a controller
+                              answers each copy), so a re-sent sample cannot stand in for one
+                              still on the way
     ``sim_time <status>``     the latest ``sim_time`` in a ``/diagnostics`` report of the status
                               named ``<status>`` (``/plant_node: plant``) written: ``flm run``
                               stops the rig only once the bag holds the plant's report from the
@@ -55,6 +60,8 @@ class RecorderStatus:
         ``{topic: publishers matched since subscribing}``.
     topic_messages : dict
         ``{topic: messages written}``.
+    topic_samples : dict
+        ``{per-sample topic: distinct samples written}`` (a re-sent sample counts once).
     reported_sim_time : dict
         ``{status name: latest sim time (s) its reports in the bag carry}``.
     """
@@ -67,6 +74,7 @@ class RecorderStatus:
     publishers: dict = field(default_factory=dict)
     matches: dict = field(default_factory=dict)
     topic_messages: dict = field(default_factory=dict)
+    topic_samples: dict = field(default_factory=dict)
     reported_sim_time: dict = field(default_factory=dict)
 
     def to_values(self) -> list[tuple[str, str]]:
@@ -79,6 +87,7 @@ class RecorderStatus:
         values += [(f'matches {topic}', str(int(n))) for topic, n in sorted(self.matches.items())]
         values += [(f'messages {topic}', str(int(n)))
                    for topic, n in sorted(self.topic_messages.items())]
+        values += [(f'samples {topic}', str(int(n))) for topic, n in sorted(self.topic_samples.items())]
         values += [(f'sim_time {name}', repr(float(t)))
                    for name, t in sorted(self.reported_sim_time.items())]
         return values
@@ -109,6 +118,8 @@ class RecorderStatus:
                 status.matches[key[8:]] = _count(value)
             elif key.startswith('messages '):
                 status.topic_messages[key[9:]] = _count(value)
+            elif key.startswith('samples '):
+                status.topic_samples[key[8:]] = _count(value)
             elif key.startswith('sim_time '):
                 try:
                     status.reported_sim_time[key[9:]] = float(value)
