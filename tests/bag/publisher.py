@@ -9,7 +9,7 @@ sends warm-up samples (number -1, stamp 0) on every topic every 50 ms until FILE
 volatile reader gets only what is published after *it* has matched the writer, which the writer
 cannot see, so the test creates FILE once the recorder reports a warm-up sample on each topic. Then
 it prints ``ready``, publishes (pacing itself to the rate; on a busy machine it falls behind, it
-never skips), and ``published N``.
+never skips), prints ``published N``, and exits once every reader has acknowledged every sample.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import sys
 import time
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -97,12 +98,21 @@ def main() -> int:
             ahead = start + k / args.rate - time.monotonic()
             if ahead > 0:
                 time.sleep(ahead)
-    except KeyboardInterrupt:
-        pass
+    except KeyboardInterrupt:  # stopped by the test (--forever): its reader may be gone
+        node.destroy_node()
+        rclpy.try_shutdown()
+        return 0
     elapsed = time.monotonic() - start
     print(f'published {k} samples on {len(publishers)} topics in {elapsed:.2f} s '
           f'({k * len(publishers) / max(elapsed, 1e-9):.0f} msg/s)', flush=True)
-    time.sleep(1.0)  # let reliable delivery finish before the writers go away
+    # The writers' history goes with them: a sample lost on the way is repaired only after the
+    # writer's next heartbeat (seconds), so wait until every reader has acknowledged everything.
+    deadline = time.monotonic() + 60
+    for publisher in publishers:
+        left = max(deadline - time.monotonic(), 0.0)
+        if not publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+            print(f'{publisher.topic_name}: not acknowledged within 60 s', file=sys.stderr)
+            return 1
     node.destroy_node()
     rclpy.try_shutdown()
     return 0

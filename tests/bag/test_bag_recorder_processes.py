@@ -35,11 +35,13 @@ SLACK = 2.0
 
 
 class RecorderWatch:
-    """Follows the recorder's /diagnostics reports: messages written, in total and per topic."""
+    """Follows the recorder's /diagnostics reports: messages written, in total and per topic, and
+    distinct samples per flm topic."""
 
     def __init__(self, ros):
         self.messages = 0
         self.per_topic = {}
+        self.samples = {}
         node = ros.node('recorder_watch')
         node.create_subscription(DiagnosticArray, '/diagnostics', self._on_report, 50)
         self.ros = ros
@@ -51,10 +53,21 @@ class RecorderWatch:
                 self.messages = int(values['messages'])
                 self.per_topic = {k[len('messages '):]: int(v) for k, v in values.items()
                                   if k.startswith('messages /')}
+                self.samples = {k[len('samples '):]: int(v) for k, v in values.items()
+                                if k.startswith('samples /')}
 
-    def wait_for(self, count, timeout):
-        self.ros.spin_until(lambda: self.messages >= count, timeout,
-                            lambda: f'the recorder reports {self.messages} of {count} messages')
+    def wait_for_samples(self, topics, count, timeout):
+        """Wait until the recorder holds the stamps ``0 .. count - 1`` on each of ``topics``
+        (the warm-up samples are stamped 0 like sample 0: one distinct stamp).
+
+        Per topic, not a total: /rosout, /diagnostics and the warm-ups are counted there too, and
+        a total reached with a topic's last samples still due let the test stop the recorder early.
+        """
+        def short():
+            return {t: self.samples.get(t, 0) for t in topics if self.samples.get(t, 0) < count}
+
+        self.ros.spin_until(lambda: not short(), timeout,
+                            lambda: f'the recorder reports {short()} of {count} samples')
 
 
 def start_recorder(processes, path, *params):
@@ -103,7 +116,7 @@ def _recorded(processes, ros_context, tmp_path, count):
     recorder = start_recorder(processes, path)
     publisher = start_publisher(processes, watch, tmp_path, '--rate', '1000', '--count', str(count))
     assert publisher.wait(120) == 0
-    watch.wait_for(3 * count, 60)
+    watch.wait_for_samples(['/flm/joint_states', '/flm/applied_voltage', '/flm/reference'], count, 60)
     return path, recorder
 
 
@@ -147,7 +160,7 @@ def test_sigkill_leaves_a_readable_bag_within_the_loss_bound(processes, ros_cont
     watch = RecorderWatch(ros_context)
     recorder = start_recorder(processes, path)
     publisher = start_publisher(processes, watch, tmp_path, '--rate', '1000', '--forever')
-    watch.wait_for(9000, 90)  # 3 s of the three topics at least
+    watch.wait_for_samples(['/flm/joint_states', '/flm/applied_voltage', '/flm/reference'], 3000, 90)
     killed_at = time.time_ns()
     recorder.send_signal(signal.SIGKILL)
     assert recorder.wait(10) == -signal.SIGKILL
@@ -197,11 +210,12 @@ def test_keeps_up_with_every_flm_topic_at_1_khz(processes, ros_context, tmp_path
     publisher = start_publisher(processes, watch, tmp_path, '--rate', '1000', '--count', '4000',
                                 '--topics', '7', '--clock')
     assert publisher.wait(180) == 0
-    watch.wait_for(32000, 120)
+    flm = ['/flm/joint_states', '/flm/applied_voltage', '/flm/reference', *EXTRA_TOPICS]
+    # (/clock has no samples count; its writer has had every tick acknowledged before it exited)
+    watch.wait_for_samples(flm, 4000, 120)
     recorder.send_signal(signal.SIGINT)
     assert recorder.wait(30) == 0
     contents = read_bag(path)
-    flm = ['/flm/joint_states', '/flm/applied_voltage', '/flm/reference', *EXTRA_TOPICS]
     for topic in flm:
         assert len(samples(contents, topic)) == 4000, topic
     clock = [stamp_from_cdr(m.data) for m in contents.messages if m.topic == '/clock']
