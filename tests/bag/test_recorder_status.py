@@ -60,6 +60,9 @@ def test_the_status_says_what_the_recorder_holds(ros_context, tmp_path):
                    lambda: f'status: {latest()}')
     # the copy is a message, not a sample: flm run waits for samples
     assert latest().topic_samples.get('/flm/joint_states') == 50
+    # and the bag holds every sample up to the last stamp written (reliable, in order)
+    assert latest().topic_stamps.get('/flm/joint_states') == sent[-1].header.stamp.sec * 10**9 \
+        + sent[-1].header.stamp.nanosec
     assert latest().messages >= 53  # + the two snapshots
     # The newest sim time of each node's /diagnostics reports written (flm run stops the rig once
     # the plant's report from the end of the run is in); other reports and keys are not counted.
@@ -82,6 +85,7 @@ def test_the_status_says_what_the_recorder_holds(ros_context, tmp_path):
     samples = latest().topic_samples
     assert '/diagnostics' not in samples and '/flm/node_parameters' not in samples
     assert samples['/flm/applied_voltage'] == 0 and samples['/flm/joint_states'] == 50
+    assert set(latest().topic_stamps) == {'/flm/joint_states'}  # none written on the others yet
     # A publisher that goes away is seen too.
     source.destroy_publisher(states)
     ros.spin_until(lambda: latest().publishers.get('/flm/joint_states') == 0, 30,

@@ -25,6 +25,7 @@ from faultkit import (
     start_plant,
 )
 
+from flm_ros_common.interface import TOPICS
 from flm_tools.bag import read_bag, stamp_from_cdr
 
 pytestmark = pytest.mark.slow
@@ -110,9 +111,14 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     assert final['watchdog_trips'] == 1 and not final['watchdog_active']
     assert probe.fresh_status(ISMC_STATUS, timeout=10)['resets'] == 0
     # The bag holds a plant report from the pause too (a report lost on the way comes back only
-    # at the writer's next heartbeat): flm analyze reads the trip from it.
+    # at the writer's next heartbeat): flm analyze reads the trip from it. And every sample up
+    # to the end judged: the last stamp the recorder wrote on each topic is past it (delivery is
+    # in order per writer; the restarted controller is the only one left on its topic).
     probe.wait_status(RECORDER_STATUS, lambda s: s.get('sim_time /plant_node: plant', -1.0)
-                      >= final['sim_time'], timeout=60)
+                      >= final['sim_time']
+                      and all(s.get(f'stamp /{TOPICS[key]}', -1) >= end
+                              for key in ('joint_states', 'applied_voltage', 'voltage_command')),
+                      timeout=60)
     recorder.send_signal(signal.SIGINT)
     assert recorder.wait(timeout=30) == 0, recorder.describe()
 

@@ -28,9 +28,9 @@ Status
     A latched ``diagnostic_msgs/DiagnosticStatus`` on ``flm/recorder/status``
     (:mod:`flm_tools.recorder_status`): the bag's files, the nodes whose parameter snapshot it
     holds, per topic the publishers matched now and the messages written (and, per per-sample
-    topic, the distinct samples: a re-sent one counts once). Published at once when
-    a publisher is matched or lost or a snapshot arrives, every 0.2 s while the counts change, and
-    when the bag is closed; ``flm run`` waits on it (never on the file) before it resumes the
+    topic, the distinct samples, a re-sent one once, and the stamp of the last). Published at
+    once when a publisher is matched or lost or a snapshot arrives, every 0.2 s while the counts
+    change, and when the bag is closed; ``flm run`` waits on it (never on the file) before it resumes the
     plant. It is not recorded.
 
 The rig's 3D view
@@ -684,6 +684,8 @@ class Recorder(Node):
                   'bytes': self._writer.size if self._writer is not None else 0}
         values.update({f'messages {e.topic}': e.count for e in self._subscribed})
         values.update({f'samples {e.topic}': e.samples for e in self._subscribed if e.per_sample})
+        values.update({f'stamp {e.topic}': e.last_stamp for e in self._subscribed
+                       if e.per_sample and e.last_stamp is not None})
         values.update({f'matches {e.topic}': e.matches for e in self._subscribed})
         values.update({f'sim_time {name}': t for name, t in self._reported_sim_time.items()})
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
@@ -705,6 +707,8 @@ class Recorder(Node):
             matches={e.topic: e.matches for e in self._subscribed},
             topic_messages={e.topic: e.count for e in self._subscribed},
             topic_samples={e.topic: e.samples for e in self._subscribed if e.per_sample},
+            topic_stamps={e.topic: e.last_stamp for e in self._subscribed
+                          if e.per_sample and e.last_stamp is not None},
             reported_sim_time=dict(self._reported_sim_time))
 
     def publish_status(self) -> None:

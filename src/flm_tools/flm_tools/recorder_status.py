@@ -22,6 +22,9 @@ Keys
                               (a lockstep plant re-sends a sample it waits on, a controller
                               answers each copy), so a re-sent sample cannot stand in for one
                               still on the way
+    ``stamp <topic>``         the header stamp (ns) of the last message written on a per-sample
+                              topic: delivery is reliable and in order per writer, so with one
+                              writer on the topic the bag holds every sample up to it
     ``sim_time <status>``     the latest ``sim_time`` in a ``/diagnostics`` report of the status
                               named ``<status>`` (``/plant_node: plant``) written: ``flm run``
                               stops the rig only once the bag holds the plant's report from the
@@ -62,6 +65,8 @@ class RecorderStatus:
         ``{topic: messages written}``.
     topic_samples : dict
         ``{per-sample topic: distinct samples written}`` (a re-sent sample counts once).
+    topic_stamps : dict
+        ``{per-sample topic: header stamp (ns) of the last message written}``.
     reported_sim_time : dict
         ``{status name: latest sim time (s) its reports in the bag carry}``.
     """
@@ -75,6 +80,7 @@ class RecorderStatus:
     matches: dict = field(default_factory=dict)
     topic_messages: dict = field(default_factory=dict)
     topic_samples: dict = field(default_factory=dict)
+    topic_stamps: dict = field(default_factory=dict)
     reported_sim_time: dict = field(default_factory=dict)
 
     def to_values(self) -> list[tuple[str, str]]:
@@ -88,6 +94,7 @@ class RecorderStatus:
         values += [(f'messages {topic}', str(int(n)))
                    for topic, n in sorted(self.topic_messages.items())]
         values += [(f'samples {topic}', str(int(n))) for topic, n in sorted(self.topic_samples.items())]
+        values += [(f'stamp {topic}', str(int(n))) for topic, n in sorted(self.topic_stamps.items())]
         values += [(f'sim_time {name}', repr(float(t)))
                    for name, t in sorted(self.reported_sim_time.items())]
         return values
@@ -120,6 +127,8 @@ class RecorderStatus:
                 status.topic_messages[key[9:]] = _count(value)
             elif key.startswith('samples '):
                 status.topic_samples[key[8:]] = _count(value)
+            elif key.startswith('stamp '):
+                status.topic_stamps[key[6:]] = _count(value)
             elif key.startswith('sim_time '):
                 try:
                     status.reported_sim_time[key[9:]] = float(value)
