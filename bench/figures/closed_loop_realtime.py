@@ -17,12 +17,19 @@ from bench.rosmon import Monitor, counter_delta
 NAME = 'closed_loop_realtime'
 TITLE = 'Closed loop, real time'
 #: (rate Hz, condition) measured, in this order.
-CONDITIONS = ((1000.0, 'idle'), (1000.0, 'loaded'), (500.0, 'loaded'))
+CONDITIONS = ((1000.0, 'idle'), (1000.0, 'recorded'), (1000.0, 'loaded'), (500.0, 'loaded'))
+#: The per-sample topics the recorder must read before a recorded window, and the readers the
+#: loop and the bench's probe have of each without it.
+_RECORDED = {'/flm/joint_states': 2, '/flm/measured_joint_states': 0, '/flm/applied_voltage': 0,
+             '/flm/voltage_command': 2, '/flm/reference': 0, '/flm/controller_state': 0}
 GOAL_LATE = '< 1 % late (idle)'
 GOAL_LATENCY = 'p99 < 1 ms (idle)'
 METHOD = ('`plant_node` (`mode:=realtime`, 1 kHz wall-clock timer, `diagnostics_period` 0.5 s) and '
           '`ismc_node` as shipped, for 60 s (8 s under --quick) after a 1 s warm-up, first on the '
-          'idle machine (other users of the machine aside), then with two busy-loop Python '
+          'idle machine (other users of the machine aside), then on the idle machine with the '
+          "recorder `flm run` starts (`flm_tools.recorder`, as shipped, reading every per-sample "
+          'topic into a bag; the window starts once it reads each of them and 2 s have passed), '
+          'then with two busy-loop Python '
           'processes (one per core, bounded, killed after), and at 500 Hz with the same two '
           'hogs. Late and missing commands are the '
           "growth of the plant's own `/diagnostics` counters over the window (late: the command "
@@ -60,6 +67,10 @@ def _percentiles(latencies: np.ndarray) -> dict:
             'over_1ms': float(np.mean(latencies > 1e-3)), 'n': int(latencies.size),
             'first_tenth_p50_ms': 1e3 * float(np.median(latencies[:tenth])),
             'last_tenth_p50_ms': 1e3 * float(np.median(latencies[-tenth:]))}
+
+
+def _recorder_reads_all(monitor: Monitor) -> bool:
+    return all(monitor.node.count_subscribers(topic) > readers for topic, readers in _RECORDED.items())
 
 
 def _ours(monitor: Monitor, seconds: float, rate: float) -> dict:
@@ -147,7 +158,14 @@ def measure(ctx) -> list[Row]:
                 monitor.spin_until(monitor.probe_matched, 30.0, 'the probe did not match the loop')
                 for condition in [c for r, c in CONDITIONS if r == rate]:
                     key = (rate, condition)
-                    busy = []
+                    busy, recorder = [], None
+                    if condition == 'recorded':
+                        recorder = procs.start(f'recorder_{rate:g}', python_module(
+                            'flm_tools.recorder', '--ros-args', '-p',
+                            f"bag:={ctx.scratch / f'closed_loop_realtime_{rate:g}.mcap'}"))
+                        monitor.spin_until(lambda m=monitor: _recorder_reads_all(m), 60.0,
+                                           'the recorder did not read every per-sample topic')
+                        monitor.spin_for(2.0)
                     if condition == 'loaded':
                         bound = seconds + base_seconds + 60.0
                         busy = [procs.start(f'busy_{rate:g}_{i}', [sys.executable, '-c',
@@ -164,6 +182,8 @@ def measure(ctx) -> list[Row]:
                     loads[key].append(load_average())
                     for proc in busy:
                         proc.stop()
+                    if recorder is not None:
+                        recorder.stop()
             finally:
                 monitor.close()
             plant.stop()
@@ -178,7 +198,7 @@ def measure(ctx) -> list[Row]:
         idle = condition == 'idle'
         label = f'{TITLE} {rate:g} Hz, {condition} ({seconds:g} s)'
         goal_late = (GOAL_LATE if idle else
-                     '< 1 % late (two hogs)' if rate == 500.0 else 'report (loaded)')
+                     '< 1 % late (two hogs)' if rate == 500.0 else f'report ({condition})')
         met_late = ours['late_fraction'] < 0.01 if idle or rate == 500.0 else None
         goal_latency = GOAL_LATENCY if idle else 'p99 within 3x idle'
         met_latency = (ours['latency']['p99_ms'] < 1.0 if idle
@@ -195,7 +215,9 @@ def measure(ctx) -> list[Row]:
                       f"{ours['drift_ms']:+.1f} ms over the window; the bare timer loop: "
                       f"{base['rate_hz']:.1f} Hz, {base['late']} late, {base['missing']} missing "
                       f"({100 * base['late_fraction']:.2f} %). "
-                      + _late_note(ours, condition, loads[key]))
+                      + _late_note(ours, condition, loads[key])
+                      + (_recorded_note(ours, results[((rate, 'idle'), 'ours')])
+                         if condition == 'recorded' else ''))
         bound_latency = (f"State published -> command delivered: p50 {lat['p50_ms']:.3f} ms, "
                          f"p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.1f} ms over "
                          f"{lat['n']} samples ({100 * lat.get('over_1ms', math.nan):.2f} % over "
@@ -215,6 +237,11 @@ def measure(ctx) -> list[Row]:
 
 def _late_note(ours: dict, condition: str, loads: list) -> str:
     load = f'Load average {loads[0]:.1f} at the start of the condition, {loads[-1]:.1f} at its end.'
+    if condition == 'recorded':
+        return ('With the recorder reading every per-sample topic, as in `flm run`: a third '
+                'Python process on the two cores, woken by every message, and each of the '
+                'loop\'s publishes goes to one more reader (about 55 us more CPU per sample in '
+                'each loop process, figure per_sample_candidates). ' + load)
     if condition == 'loaded':
         return ('With both cores busy, the plant\'s timer, the controller and the middleware\'s '
                 'threads wait for the scheduler behind two processes that never sleep (same '
@@ -230,6 +257,15 @@ def _late_note(ours: dict, condition: str, loads: list) -> str:
             'scheduling in this container). The bare executor pacer/echo loses more. Getting '
             'under 1 % would need the per-tick publishes off the Python path (a C++ plant) or '
             'real-time priorities. ' + load)
+
+
+def _recorded_note(ours: dict, idle: dict) -> str:
+    ratio = ours['late_fraction'] / idle['late_fraction'] if idle['late_fraction'] > 0 else math.nan
+    return (f" Against this run's idle window without the recorder: {100 * idle['late_fraction']:.2f} % "
+            f"late + missing, {idle['overruns']} overruns, drift {idle['drift_ms']:+.1f} ms "
+            f"({ratio:.1f}x the late + missing with it). The bare loop of this condition runs while the "
+            'recorder has nothing to read (the plant paused): it is the machine at that moment, '
+            "not the recorder's cost.")
 
 
 def _latency_note(ours: dict, base: dict, condition: str) -> str:
