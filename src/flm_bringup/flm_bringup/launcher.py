@@ -1287,8 +1287,8 @@ def _wait_for_recorder(monitor: _GraphMonitor, processes: Sequence[NodeProcess],
                        expected: dict[str, int] | None = None,
                        reports: dict[str, float] | None = None) -> None:
     """Wait until the recorder has written what it received: its status shows at least
-    ``expected`` distinct samples per topic, a /diagnostics report of each status of ``reports`` from at
-    least that sim time (s), and its message count has stopped climbing.
+    ``expected`` distinct samples per topic, a /diagnostics report of each status of ``reports``
+    from at least that sim time (s), and its message count has stopped climbing.
 
     After the plant's last sample only ``/diagnostics`` and ``/rosout`` (a few messages a second)
     are still published, so a count that grew by fewer than :data:`_SETTLED_MESSAGES` over the

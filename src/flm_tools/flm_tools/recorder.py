@@ -30,8 +30,8 @@ Status
     holds, per topic the publishers matched now and the messages written (and, per per-sample
     topic, the distinct samples, a re-sent one once, and the stamp of the last). Published at
     once when a publisher is matched or lost or a snapshot arrives, every 0.2 s while the counts
-    change, and when the bag is closed; ``flm run`` waits on it (never on the file) before it resumes the
-    plant. It is not recorded.
+    change, and when the bag is closed; ``flm run`` waits on it (never on the file) before it
+    resumes the plant and before it stops the rig. It is not recorded.
 
 The rig's 3D view
     Besides ``flm/joint_states`` it writes ``flm/rig_markers`` (``visualization_msgs/MarkerArray``,
