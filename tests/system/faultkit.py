@@ -17,6 +17,7 @@ import numpy as np
 import rosutil
 from diagnostic_msgs.msg import DiagnosticArray
 from probing import DATA_QOS, status_entry, status_values
+from rclpy.event_handler import SubscriptionEventCallbacks
 from sensor_msgs.msg import JointState
 
 from flm_core.laws import make_controller
@@ -104,10 +105,17 @@ class Probe:
         self.node = ros.node(name)
         self.logs: dict[str, StampLog] = {}
         self.subscriptions = {}
+        # Publishers each subscription has matched since it was made (the matched event's
+        # total_count): unlike the current count it rises when a restarted node's writer is
+        # matched while its killed predecessor still counts (until its lease runs out).
+        self.matches: dict[str, int] = {}
         for key in topics:
             log = StampLog()
+            self.matches[key] = 0
             self.subscriptions[key] = self.node.create_subscription(
-                JointState, TOPICS[key], log.on_message, DATA_QOS)
+                JointState, TOPICS[key], log.on_message, DATA_QOS,
+                event_callbacks=SubscriptionEventCallbacks(
+                    matched=lambda status, key=key: self.matches.__setitem__(key, status.total_count)))
             self.logs[key] = log
         self.status: dict[str, dict] = {}
         self.status_history: list[tuple[float, str, int, str, dict]] = []
@@ -207,6 +215,25 @@ class Probe:
                   lambda: 'no publisher yet on ' + ', '.join(
                       k for k, s in self.subscriptions.items() if s.get_publisher_count() == 0))
         self.wait_matched_all(nodes, timeout)
+
+    def wait_rig_gone(self, timeout: float) -> None:
+        """Spin until the graph shows no publisher on the probe's topics and ``/diagnostics``: the
+        rig's nodes have left this participant's view (at once when they stop cleanly, when their
+        lease runs out when killed).
+
+        Before a second rig is started for a fresh :class:`Probe` in the same context: a
+        subscription made while a stopped writer is still known matches it, and a stopped node's
+        last reports (same status name as its successor's) say it matched everything, so
+        :meth:`wait_connected` could pass before the new probe hears the new plant (ci-v: the
+        probe of a second run missed its sample 0).
+        """
+        names = ['/diagnostics'] + ['/' + TOPICS[key] for key in self.logs]
+
+        def left():
+            return {name: self.node.count_publishers(name) for name in names
+                    if self.node.count_publishers(name)}
+
+        self.wait(lambda: not left(), timeout, lambda: f'publishers still on the graph: {left()}')
 
     def publisher_gids(self, topic: str) -> set[tuple]:
         """Identities of the publishers the probe's participant knows on *topic* (dead ones included)."""

@@ -39,9 +39,11 @@ def _load_both_cores(processes) -> list:
     return workers
 
 
-def _lockstep_run(probe, processes, duration):
-    probe['joint_states'].clear()
-    probe['applied_voltage'].clear()
+def _lockstep_run(ros_context, processes, duration, label):
+    # A probe of its own per run: one reused across two rigs took the stopped plant's reports
+    # ("matched everything") and its own match of the stopped writer for the new rig's, and the
+    # plant resumed before the probe heard it (ci-v: sample 0 missing from the second run).
+    probe = Probe(ros_context, topics=('joint_states', 'applied_voltage'), name=f'fault_probe_{label}')
     # Identical whatever the load as long as no answer takes longer than command_timeout (then
     # the watchdog trips, counted and reported: a stalled controller is a failed controller).
     plant = start_plant(processes, stop_time=duration, command_timeout=5.0, start_paused=True)
@@ -55,15 +57,15 @@ def _lockstep_run(probe, processes, duration):
     applied = probe['applied_voltage'].series('effort', hi=stop_ns)
     controller.stop()
     plant.stop()
+    probe.wait_rig_gone(timeout=60)
     return states, applied
 
 
 def test_lockstep_under_cpu_load_is_identical_to_the_idle_run(ros_context, processes):
     duration = 0.15
-    probe = Probe(ros_context, topics=('joint_states', 'applied_voltage'))
-    (idle_stamps, idle_states), (_, idle_applied) = _lockstep_run(probe, processes, duration)
+    (idle_stamps, idle_states), (_, idle_applied) = _lockstep_run(ros_context, processes, duration, 'idle')
     workers = _load_both_cores(processes)
-    (busy_stamps, busy_states), (_, busy_applied) = _lockstep_run(probe, processes, duration)
+    (busy_stamps, busy_states), (_, busy_applied) = _lockstep_run(ros_context, processes, duration, 'busy')
     assert all(w.running for w in workers), 'the load must last the whole loaded run'
 
     assert_grid(idle_stamps)

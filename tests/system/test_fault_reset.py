@@ -58,11 +58,20 @@ def test_plant_reset_restarts_the_controller_integral(ros_context, processes, ho
         plant.wait(timeout=10)
         # Paused until the probe hears the new plant, so it sees its first sample (t = 0) too.
         known = probe.publisher_gids('flm/joint_states')
-        since = len(probe.status_history)
+        matched = dict(probe.matches)
         start_plant(processes, stop_time=DURATION, diagnostics_period=0.2, start_paused=True)
         probe.wait(lambda: probe.publisher_gids('flm/joint_states') - known, timeout=60,
                    message='the new plant does not show up on the graph')
+        # Reports from here on are the new plant's: the killed one's last, still queued at the
+        # kill, were taken while the new one was awaited (same status name; they said it had
+        # matched everything). Its writers must have matched the probe (its report), and the
+        # probe's subscriptions its writers (their matches since made rise: the current count
+        # still holds the killed plant until its lease runs out).
+        since = len(probe.status_history)
         probe.wait_matched_all([PLANT_STATUS], timeout=60, since=since)
+        plant_topics = ('joint_states', 'applied_voltage')
+        probe.wait(lambda: all(probe.matches[key] > matched[key] for key in plant_topics), timeout=60,
+                   message=lambda: f'the probe matched {probe.matches}, before the restart {matched}')
         probe.set_paused(False)
 
     def finished():
