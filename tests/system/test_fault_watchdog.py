@@ -87,6 +87,7 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     probe.set_paused(True)
     known = probe.publisher_gids('flm/voltage_command')
     matched = probe.fresh_status(RECORDER_STATUS, timeout=10)[RECORDER_MATCHES]
+    probe_matched = dict(probe.matches)
     since = len(probe.status_history)
     start_controller(processes, 'ismc')
     probe.wait(lambda: probe.publisher_gids('flm/voltage_command') - known, timeout=60,
@@ -99,6 +100,11 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     # once, and 1.9 s mid-stream another time).
     probe.wait_matched_all([ISMC_STATUS], timeout=60, since=since)
     probe.wait_status(RECORDER_STATUS, lambda s: s[RECORDER_MATCHES] > matched, timeout=60)
+    # ...and the probe's own subscriptions have matched its writers (matches since made: the
+    # current count still holds the killed controller).
+    probe.wait(lambda: all(probe.matches[key] > probe_matched[key]
+                           for key in ('voltage_command', 'controller_state')), timeout=60,
+               message=lambda: f'the probe matched {probe.matches}, before the restart {probe_matched}')
     probe.set_paused(False)
     probe.wait_status(PLANT_STATUS, lambda s: not s['watchdog_active'], timeout=30)
     resumed_from = probe['joint_states'].newest
