@@ -27,6 +27,8 @@ from flm_tools import cli  # noqa: E402
 from flm_tools.bag import joint_state_from_cdr, read_bag, stamp_from_cdr  # noqa: E402
 
 PUBLISHER = Path(__file__).with_name('publisher.py')
+#: The publisher's topics without --topics.
+BASIC_TOPICS = ['/flm/joint_states', '/flm/applied_voltage', '/flm/reference']
 EXTRA_TOPICS = ('/flm/measured_joint_states', '/flm/voltage_command', '/flm/controller_state',
                 '/flm/observer/joint_states')
 CHUNK_INTERVAL = 0.5
@@ -35,11 +37,10 @@ SLACK = 2.0
 
 
 class RecorderWatch:
-    """Follows the recorder's /diagnostics reports: messages written, in total and per topic, and
-    distinct samples per flm topic."""
+    """Follows the recorder's /diagnostics reports: messages written per topic, and distinct
+    samples per flm topic."""
 
     def __init__(self, ros):
-        self.messages = 0
         self.per_topic = {}
         self.samples = {}
         node = ros.node('recorder_watch')
@@ -50,7 +51,6 @@ class RecorderWatch:
         for status in msg.status:
             if status.name.startswith('recorder'):
                 values = {kv.key: kv.value for kv in status.values}
-                self.messages = int(values['messages'])
                 self.per_topic = {k[len('messages '):]: int(v) for k, v in values.items()
                                   if k.startswith('messages /')}
                 self.samples = {k[len('samples '):]: int(v) for k, v in values.items()
@@ -81,8 +81,7 @@ def start_publisher(processes, watch, tmp_path, *args):
     publisher = processes.start(sys.executable, str(PUBLISHER), *args, '--go', str(go),
                                 name='publisher')
     count = int(args[args.index('--topics') + 1]) if '--topics' in args else 3
-    topics = ['/flm/joint_states', '/flm/applied_voltage', '/flm/reference',
-              *EXTRA_TOPICS[:count - 3]] + (['/clock'] if '--clock' in args else [])
+    topics = [*BASIC_TOPICS, *EXTRA_TOPICS[:count - 3]] + (['/clock'] if '--clock' in args else [])
     watch.ros.spin_until(lambda: all(watch.per_topic.get(t, 0) > 0 for t in topics), 90,
                          lambda: f'warm-up seen on {sorted(watch.per_topic)}; '
                                  f'publisher: {publisher.describe()}')
@@ -116,7 +115,7 @@ def _recorded(processes, ros_context, tmp_path, count):
     recorder = start_recorder(processes, path)
     publisher = start_publisher(processes, watch, tmp_path, '--rate', '1000', '--count', str(count))
     assert publisher.wait(120) == 0
-    watch.wait_for_samples(['/flm/joint_states', '/flm/applied_voltage', '/flm/reference'], count, 60)
+    watch.wait_for_samples(BASIC_TOPICS, count, 60)
     return path, recorder
 
 
@@ -160,7 +159,7 @@ def test_sigkill_leaves_a_readable_bag_within_the_loss_bound(processes, ros_cont
     watch = RecorderWatch(ros_context)
     recorder = start_recorder(processes, path)
     publisher = start_publisher(processes, watch, tmp_path, '--rate', '1000', '--forever')
-    watch.wait_for_samples(['/flm/joint_states', '/flm/applied_voltage', '/flm/reference'], 3000, 90)
+    watch.wait_for_samples(BASIC_TOPICS, 3000, 90)
     killed_at = time.time_ns()
     recorder.send_signal(signal.SIGKILL)
     assert recorder.wait(10) == -signal.SIGKILL
@@ -210,7 +209,7 @@ def test_keeps_up_with_every_flm_topic_at_1_khz(processes, ros_context, tmp_path
     publisher = start_publisher(processes, watch, tmp_path, '--rate', '1000', '--count', '4000',
                                 '--topics', '7', '--clock')
     assert publisher.wait(180) == 0
-    flm = ['/flm/joint_states', '/flm/applied_voltage', '/flm/reference', *EXTRA_TOPICS]
+    flm = [*BASIC_TOPICS, *EXTRA_TOPICS]
     # (/clock has no samples count; its writer has had every tick acknowledged before it exited)
     watch.wait_for_samples(flm, 4000, 120)
     recorder.send_signal(signal.SIGINT)

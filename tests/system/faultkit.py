@@ -230,10 +230,18 @@ class Probe:
         names = ['/diagnostics'] + ['/' + TOPICS[key] for key in self.logs]
 
         def left():
-            return {name: self.node.count_publishers(name) for name in names
-                    if self.node.count_publishers(name)}
+            counts = {name: self.node.count_publishers(name) for name in names}
+            return {name: count for name, count in counts.items() if count}
 
         self.wait(lambda: not left(), timeout, lambda: f'publishers still on the graph: {left()}')
+
+    def wait_matched_since(self, before: dict[str, int], keys, timeout: float) -> None:
+        """Spin until each subscription of ``keys`` has matched a publisher since ``before`` (a copy
+        of :attr:`matches`): a restarted node's writer, heard on the probe's side while the
+        current count still holds its killed predecessor.
+        """
+        self.wait(lambda: all(self.matches[key] > before[key] for key in keys), timeout,
+                  lambda: f'the probe matched {self.matches}, before the restart {before}')
 
     def publisher_gids(self, topic: str) -> set[tuple]:
         """Identities of the publishers the probe's participant knows on *topic* (dead ones included)."""

@@ -69,9 +69,7 @@ def test_plant_reset_restarts_the_controller_integral(ros_context, processes, ho
         # still holds the killed plant until its lease runs out).
         since = len(probe.status_history)
         probe.wait_matched_all([PLANT_STATUS], timeout=60, since=since)
-        plant_topics = ('joint_states', 'applied_voltage')
-        probe.wait(lambda: all(probe.matches[key] > matched[key] for key in plant_topics), timeout=60,
-                   message=lambda: f'the probe matched {probe.matches}, before the restart {matched}')
+        probe.wait_matched_since(matched, ('joint_states', 'applied_voltage'), timeout=60)
         probe.set_paused(False)
 
     def finished():

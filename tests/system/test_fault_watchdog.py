@@ -102,9 +102,7 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     probe.wait_status(RECORDER_STATUS, lambda s: s[RECORDER_MATCHES] > matched, timeout=60)
     # ...and the probe's own subscriptions have matched its writers (matches since made: the
     # current count still holds the killed controller).
-    probe.wait(lambda: all(probe.matches[key] > probe_matched[key]
-                           for key in ('voltage_command', 'controller_state')), timeout=60,
-               message=lambda: f'the probe matched {probe.matches}, before the restart {probe_matched}')
+    probe.wait_matched_since(probe_matched, ('voltage_command', 'controller_state'), timeout=60)
     probe.set_paused(False)
     probe.wait_status(PLANT_STATUS, lambda s: not s['watchdog_active'], timeout=30)
     resumed_from = probe['joint_states'].newest
