@@ -100,9 +100,16 @@ def test_sigkill_takes_the_nodes_and_the_domain_is_free_only_then(processes, tmp
     first.wait_for_output(r'ismc \[', timeout=BUDGET, stream='stderr')  # the plant is running
     nodes = _ours(processes, but=[first.pid])
     assert len(nodes) == 3, first.describe()  # recorder, plant_node, ismc_node
+    recorder, = (pid for pid in nodes
+                 if Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0')[1].endswith(b'/recorder'))
+    recorder_log = Path(os.readlink(f'/proc/{recorder}/fd/2'))  # flm run's log of its stderr
     os.kill(first.pid, signal.SIGKILL)
     assert first.wait(timeout=30) == -signal.SIGKILL
     assert _gone_within(processes, 2.0), f'nodes {_described(_ours(processes))} outlived the killed flm run'
+    # It finished the bag and left without tearing DDS down (the killed peers may hold its
+    # shared-memory port's lock: flm_tools.recorder.main).
+    said = recorder_log.read_text()
+    assert f'recorder: wrote {killed_bag} (' in said and 'leaving without tearing down DDS' in said, said
     # The same single domain: leased again only now that nothing of the old run lives, and the
     # new run is the offline run sample for sample (no orphan answering, no shared bag).
     bag = tmp_path / 'next.mcap'

@@ -50,6 +50,9 @@ Drops
 from __future__ import annotations
 
 import importlib
+import os
+import select
+import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -406,13 +409,21 @@ class Recorder(Node):
         self._chunks_closed_files += writer.chunks_flushed
         self.stats.chunks = self._chunks_closed_files
 
-    def close(self) -> None:
-        """Finish the bag (summary and footer); idempotent, safe after the context shut down."""
+    def close(self, report: bool = True) -> None:
+        """Finish the bag (summary and footer); idempotent, safe after the context shut down.
+
+        Parameters
+        ----------
+        report : bool
+            Publish the final status (the closed files) once the bag is finished. ``False`` when
+            nobody is left to read it and publishing could wait on a dead peer (:func:`main`).
+        """
         if self._closing:
             return
         self._closing = True
         self._close_file()
-        self.publish_status()
+        if report:
+            self.publish_status()
 
     def destroy_node(self) -> None:
         """Close the bag, then destroy the node."""
@@ -758,7 +769,20 @@ def main(args=None) -> int:
     finishes the file. Here the context is still up when the loop ends, so the messages the
     middleware has received but the node not yet taken are written too; then the bag is closed
     outside any signal handler, and further signals during the close only ask again.
+
+    A recorder whose launcher has died (``flm run`` killed: the kernel's ``PR_SET_PDEATHSIG``
+    SIGTERM, the plant and controller SIGKILLed with it) finishes the bag and leaves without
+    tearing down DDS (``os._exit``). A process SIGKILLed while it held the mutex of another's
+    Fast DDS shared-memory port leaves it locked, and destroying the participant waits on that
+    lock: measured beside a full ``make test``, 3 of 60 such kills kept the recorder 2.0 s,
+    4.5 s and 1 s (then a segfault in ``rcl_node_fini``) after its bag was complete, past the 2 s
+    in which a killed run's nodes must be gone. Nobody is left to read its last status or see
+    its participant leave; the killed peers' participants linger as long.
     """
+    launcher = os.getppid()
+    # Readable once the launcher has exited (a zombie too): getppid() is no test, since a killed
+    # launcher's exiting threads adopt its children before the last one is gone.
+    launcher_fd = os.pidfd_open(launcher) if hasattr(os, 'pidfd_open') else None
     try:
         init_ros(args, signal_handler_options=SignalHandlerOptions.NO)
     except FlmError as error:
@@ -787,17 +811,23 @@ def main(args=None) -> int:
             write_error = error
             code = 2
         finally:
+            if recorder is not None and write_error is None:
+                # What the middleware already holds goes into the bag too (a lagging recorder
+                # would otherwise drop its backlog on Ctrl-C); at most 1 s, so that a recorder
+                # whose flm run was killed is gone within 2 s (ci-g: 5 s of backlog outlived it).
+                deadline = time.monotonic() + 1.0
+                while rclpy.ok() and time.monotonic() < deadline and recorder.drain():
+                    pass
+            # The launcher's death sends SIGTERM: then give its exit a moment to complete.
+            orphaned = launcher_fd is not None and bool(
+                select.select([launcher_fd], [], [], 0.5 if signal.SIGTERM in stop else 0.0)[0])
             if recorder is not None:
-                if write_error is None:
-                    # What the middleware already holds goes into the bag too (a lagging recorder
-                    # would otherwise drop its backlog on Ctrl-C); at most 1 s, so that a recorder
-                    # whose flm run was killed is gone within 2 s (ci-g: 5 s of backlog outlived it).
-                    deadline = time.monotonic() + 1.0
-                    while rclpy.ok() and time.monotonic() < deadline and recorder.drain():
-                        pass
                 executor.remove_node(recorder)
                 try:
-                    recorder.destroy_node()
+                    if orphaned:
+                        recorder.close(report=False)
+                    else:
+                        recorder.destroy_node()
                 except OSError as error:  # the summary did not fit either
                     write_error = write_error or error
                     code = 2
@@ -809,6 +839,12 @@ def main(args=None) -> int:
                 else:
                     print(f'recorder: wrote {paths} ({recorder.stats.messages} messages)',
                           file=sys.stderr)
+            if orphaned:
+                print(f'recorder: its launcher (pid {launcher}) is gone; leaving without tearing '
+                      'down DDS', file=sys.stderr)
+                sys.stderr.flush()
+                sys.stdout.flush()
+                os._exit(code)
             executor.shutdown(timeout_sec=1.0)
             rclpy.try_shutdown()
     return code
