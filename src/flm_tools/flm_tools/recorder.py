@@ -773,11 +773,13 @@ def main(args=None) -> int:
     A recorder whose launcher has died (``flm run`` killed: the kernel's ``PR_SET_PDEATHSIG``
     SIGTERM, the plant and controller SIGKILLed with it) finishes the bag and leaves without
     tearing down DDS (``os._exit``). A process SIGKILLed while it held the mutex of another's
-    Fast DDS shared-memory port leaves it locked, and destroying the participant waits on that
-    lock: measured beside a full ``make test``, 3 of 60 such kills kept the recorder 2.0 s,
-    4.5 s and 1 s (then a segfault in ``rcl_node_fini``) after its bag was complete, past the 2 s
-    in which a killed run's nodes must be gone. Nobody is left to read its last status or see
-    its participant leave; the killed peers' participants linger as long.
+    Fast DDS shared-memory port leaves it locked, and a publish or the participant's teardown
+    waits on that lock (gdb: ``interprocess_mutex::lock`` under ``Port::try_push`` and under
+    ``SharedMemChannelResource::release``). Measured beside a full ``make test``: of 67 such
+    kills, 6 kept the recorder 1.0 to 4.5 s after its bag was complete (4 past the 2 s in which
+    a killed run's nodes must be gone; 4 ended in a segfault in ``destroy_node``); leaving this
+    way, 25 of 25 were gone within 0.16 s. Nobody is left to read its last status or see its
+    participant leave; the killed peers' participants linger as long.
     """
     launcher = os.getppid()
     # Readable once the launcher has exited (a zombie too): getppid() is no test, since a killed
