@@ -11,6 +11,7 @@ from bench.baselines.rclpy_pingpong import EXECUTORS, PingPongSession
 from bench.harness import Row, load_average, median
 from bench.procs import Processes, cpu_seconds, python_module
 from bench.rosmon import Monitor
+from flm_ros_common.transport import TRANSPORT_VAR
 
 NAME = 'closed_loop_lockstep'
 TITLE = 'Closed loop over DDS, lockstep, 1 kHz'
@@ -31,7 +32,11 @@ METHOD = ('Two processes: `plant_node` (lockstep, 1 kHz, `diagnostics_period` 0.
           'and IsmcNode in one process on one HotPathExecutor, as the `composed_loop` '
           'executable runs them) is measured the same way '
           'against the one-process ping-pong. One extra window of the composition runs under '
-          '`cProfile` (CPU time) for the note on what bounds the loop.')
+          '`cProfile` (CPU time) for the note on what bounds the loop. The two processes run '
+          'once more, after the composition, with `FLM_FASTDDS_TRANSPORT=middleware` (Fast DDS '
+          "shared memory beside UDP, rmw_fastrtps's setup for LOCALHOST) instead of the shipped "
+          'UDP on the loopback (flm_ros_common/transport.py), the same windows against their own '
+          'ping-pong windows: the cost of leaving shared memory out.')
 
 #: Sim seconds a window spends getting back to speed after the plant is resumed.
 _SETTLE = 0.3
@@ -202,13 +207,20 @@ def measure(ctx) -> list[Row]:
         ours2, base2, shares, counters, pp2 = _two_process(ctx, env, procs, window)
         ours1, base1, cpu1, profiled, pp1 = _composed(ctx, env, procs, window,
                                                       1.0 if ctx.quick else 2.0)
+    shm_env = {**env, TRANSPORT_VAR: 'middleware'}
+    with Processes(shm_env, ctx.scratch / 'closed_loop_lockstep_shm') as procs:
+        ours_shm, base_shm, shares_shm, counters_shm, pp_shm = _two_process(ctx, shm_env, procs,
+                                                                            window)
     load1 = load_average()
     rows = []
     for label, ours, base, extra in (
             ('2 processes', ours2, base2, {'cpu_share_per_process': shares,
                                            'plant_counters_at_end': counters, 'pingpong': pp2}),
             ('composed, 1 process', ours1, base1, {'cpu_share': cpu1, 'profile': profiled,
-                                                   'pingpong': pp1})):
+                                                   'pingpong': pp1}),
+            ('2 processes, shared memory', ours_shm, base_shm,
+             {'cpu_share_per_process': shares_shm, 'plant_counters_at_end': counters_shm,
+              'pingpong': pp_shm})):
         rate, baseline = median(ours), median(base)
         ratio = median(a / b for a, b in zip(ours, base))
         realtime = rate / 1000.0
@@ -254,6 +266,15 @@ def measure(ctx) -> list[Row]:
                      'the dozen services, timers and parameter events of a node. '
                      f'Load average {load0:.1f} at the start, {load1:.1f} at the end.')
             details['cpu_us_per_sample'] = per_sample
+        elif label == '2 processes, shared memory':
+            udp = median(ours2)
+            bound = (pp_note + f'The two processes with Fast DDS shared memory '
+                     f'(`{TRANSPORT_VAR}=middleware`): {rate:.0f} samples/s, against {udp:.0f} '
+                     f'over the shipped UDP on the loopback in this run (UDP at '
+                     f'{udp / rate:.2f}x; the UDP windows ran first, the composition between). '
+                     'Shared memory is left out because a process killed inside a push, or '
+                     'started again after a kill, can wedge the ports of the others '
+                     '(flm_ros_common/transport.py).')
         else:
             cpu_per_sample = median(c / (r / 1e6) for c, r in zip(cpu1, ours))
             details['cpu_us_per_sample'] = cpu_per_sample

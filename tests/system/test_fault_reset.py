@@ -78,7 +78,17 @@ def test_plant_reset_restarts_the_controller_integral(ros_context, processes, ho
         runs = [_second_run(probe[key], marks[key]) for key in ('controller_state', 'joint_states')]
         return all(run is not None and run.newest >= DURATION_NS for run in runs)
 
-    probe.wait(finished, timeout=120, message='the run after the reset did not reach its stop time')
+    def seen():
+        # what a stall leaves to go on: which side went quiet (states, answers, or both)
+        parts = []
+        for key in ('joint_states', 'voltage_command', 'controller_state'):
+            run = _second_run(probe[key], marks[key]) if key in marks else None
+            arrived = len(probe[key].arrivals) - marks.get(key, 0)
+            newest = 'no t = 0 yet' if run is None else f'newest {run.newest * 1e-9:.3f} s'
+            parts.append(f'{key}: {arrived} since the reset, {newest}')
+        return 'the run after the reset did not reach its stop time; ' + '; '.join(parts)
+
+    probe.wait(finished, timeout=120, message=seen)
     states_log = _second_run(probe['joint_states'], marks['joint_states'])
     internals = _second_run(probe['controller_state'], marks['controller_state'])
 

@@ -2,7 +2,8 @@
 
 Each case runs the real console script as a fresh process (``ros2 run`` runs the same wrappers):
 values outside a parameter's range (rclpy's own ``InvalidParameterValueException`` included), NaN,
-a missing ``--params-file``, ``ROS_DOMAIN_ID=abc`` for every executable, ``flm replay --rate``
+a missing ``--params-file``, ``ROS_DOMAIN_ID=abc`` for every executable, an unknown
+``FLM_FASTDDS_TRANSPORT``, ``flm replay --rate``
 below the replay node's range, ``flm param --timeout nan``, ``flm run --bag`` under a read-only
 folder, and the recorder on a full disk. Promise: stderr holds exactly one error line (the
 recorder's may follow its INFO log lines) naming the parameter or file and the allowed range, the
@@ -63,6 +64,12 @@ _CASES = [
 ] + [
     ('flm-replay-domain-300', 'flm', ['replay', '/nonexistent.mcap'], {'ROS_DOMAIN_ID': '300'},
      ('ROS_DOMAIN_ID', "'300'", '[0, 232]')),
+] + [
+    (f'{exe}-fastdds-transport-shm', exe, list(args), {'FLM_FASTDDS_TRANSPORT': 'shm'},
+     ('FLM_FASTDDS_TRANSPORT', "'shm'", 'udp_loopback, middleware'))
+    for exe, args in [('plant_node', []), ('ismc_node', []),
+                      ('recorder', ['--ros-args', '-p', 'bag:=/tmp/never-written.mcap']),
+                      ('flm', ['run', '--duration', '0.1', '--bag', '/tmp/never-written.mcap'])]
 ]
 
 

@@ -68,6 +68,7 @@ from flm_core.errors import FlmParameterError, FlmUsageError
 from flm_core.extended import ExtendedVariant, check_feedbacks, row_settings
 from flm_core.simulation import node_parameters as simulation_node_parameters
 from flm_ros_common.interface import TOPICS
+from flm_ros_common.transport import use_loopback_udp
 from flm_tools.recorder_status import RecorderStatus, split_path
 
 __all__ = [
@@ -1182,8 +1183,11 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                 env = run_environ(lease.domain_id)
                 # Every node holds the domain lease and the bag claim until it is gone.
                 keep = (lease.fd, claim.fd)
-                saved = {k: os.environ.get(k) for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE',)}
+                saved = {k: os.environ.get(k) for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE',
+                                                        'FASTRTPS_DEFAULT_PROFILES_FILE')}
                 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+                # The monitor is a peer of the nodes like any other (and dies with a killed run).
+                use_loopback_udp()
                 try:
                     monitor = _GraphMonitor(lease.domain_id)
                     try:

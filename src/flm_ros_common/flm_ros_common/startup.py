@@ -22,6 +22,7 @@ import rclpy
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 from flm_core.errors import FlmUsageError
+from flm_ros_common.transport import use_loopback_udp
 
 __all__ = ['MAX_DOMAIN_ID', 'check_domain_id', 'check_params_files', 'init_ros', 'stop_signals']
 
@@ -68,15 +69,18 @@ def check_params_files(args: Sequence[str] | None) -> None:
 
 
 def init_ros(args: Sequence[str] | None = None, **kwargs) -> None:
-    """``rclpy.init(args=args, **kwargs)`` after :func:`check_domain_id` and
-    :func:`check_params_files`; whatever rcl still refuses becomes one line.
+    """``rclpy.init(args=args, **kwargs)`` after :func:`check_domain_id`,
+    :func:`check_params_files` and :func:`~flm_ros_common.transport.use_loopback_udp` (UDP on
+    the loopback instead of Fast DDS shared memory); whatever rcl still refuses becomes one line.
 
     Raises
     ------
     FlmUsageError
-        For a bad ROS_DOMAIN_ID, a missing params file, or ROS arguments rcl cannot parse.
+        For a bad ROS_DOMAIN_ID, a missing params file, a bad FLM_FASTDDS_TRANSPORT, or ROS
+        arguments rcl cannot parse.
     """
     check_domain_id()
+    use_loopback_udp()
     ros_args = list(args) if args is not None else None
     if ros_args is None:
         ros_args = sys.argv
