@@ -266,12 +266,20 @@ def measure(ctx) -> list[Row]:
                      'the dozen services, timers and parameter events of a node. '
                      f'Load average {load0:.1f} at the start, {load1:.1f} at the end.')
             details['cpu_us_per_sample'] = per_sample
+            details_udp = details
         elif label == '2 processes, shared memory':
             udp = median(ours2)
+            per_sample = {k: median(s[k] / (r / 1e6) for s, r in zip(shares_shm, ours_shm))
+                          for k in (shares_shm[0] if shares_shm else {})}
+            udp_per_sample = details_udp['cpu_us_per_sample']
+            details['cpu_us_per_sample'] = per_sample
             bound = (pp_note + f'The two processes with Fast DDS shared memory '
                      f'(`{TRANSPORT_VAR}=middleware`): {rate:.0f} samples/s, against {udp:.0f} '
                      f'over the shipped UDP on the loopback in this run (UDP at '
                      f'{udp / rate:.2f}x; the UDP windows ran first, the composition between). '
+                     'CPU per sample, shared memory against UDP: '
+                     + ', '.join(f'{k} {v:.0f} us against {udp_per_sample.get(k, float("nan")):.0f}'
+                                 for k, v in per_sample.items()) + '. '
                      'Shared memory is left out because a process killed inside a push, or '
                      'started again after a kill, can wedge the ports of the others '
                      '(flm_ros_common/transport.py).')

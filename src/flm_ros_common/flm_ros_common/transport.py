@@ -19,9 +19,14 @@ in two ways seen here with Fast DDS 2.14.5, the version the Jazzy wheels carry:
 ``fastdds_udp_loopback.xml`` next to this module: UDPv4 bound to 127.0.0.1 with 127.0.0.1 as the
 initial peer (the reach of LOCALHOST), and the discovery range ``SYSTEM_DEFAULT`` so that rmw adds
 nothing to it. Processes of the default setup (``ros2 topic echo``, rviz2) still discover and talk
-to ours, over UDP. The cost: the lockstep loop (plant_node and ismc_node) ran at a median of 1528
-samples/s over UDP against 1571 over shared memory (three interleaved 10 s runs each,
-2026-12-22); bench/'s ``closed_loop_lockstep`` measures both in one run.
+to ours, over UDP. The cost, measured here on 2026-12-22: the lockstep loop (plant_node and
+ismc_node) ran at a median of 1528 samples/s over UDP against 1571 over shared memory (three
+interleaved 10 s runs each, a loaded machine), and at 2855 against 2961 in bench/'s
+``closed_loop_lockstep``, which measures both in one run (CPU per sample: plant 282 against 258 us,
+controller 261 against 243 us). At 1 kHz in real time (``closed_loop_realtime --quick``, UDP and
+shared memory interleaved, two 8 s runs each) UDP was no worse idle (0.64 and 0.71 % of commands
+late or missing against 1.05 and 0.93 %) and worse with the recorder reading every topic (5.8 and
+9.4 % against 3.9 and 5.7 %): each reader of a topic costs the writer one more UDP send.
 
 It changes nothing when the middleware is not Fast DDS, the range is not LOCALHOST, static peers
 are set, the user names a Fast DDS profile of their own (``FASTRTPS_DEFAULT_PROFILES_FILE``,
@@ -32,7 +37,7 @@ or ``FLM_FASTDDS_TRANSPORT=middleware`` asks for the middleware's own setup.
 from __future__ import annotations
 
 import os
-from collections.abc import MutableMapping
+from collections.abc import Mapping, MutableMapping
 from pathlib import Path
 
 from flm_core.errors import FlmUsageError
@@ -51,7 +56,7 @@ _PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FIL
 _CWD_PROFILES = ('DEFAULT_FASTRTPS_PROFILES.xml', 'DEFAULT_FASTDDS_PROFILES.xml')
 
 
-def loopback_udp_changes(environ: MutableMapping[str, str], cwd: str | os.PathLike = '.') -> dict[str, str]:
+def loopback_udp_changes(environ: Mapping[str, str], cwd: str | os.PathLike = '.') -> dict[str, str]:
     """The variables to set in *environ* so that Fast DDS uses UDP on the loopback only.
 
     Parameters
