@@ -52,6 +52,7 @@ __all__ = [
     'find_processes_with_env',
     'isolation_environ',
     'private_context',
+    'process_argv',
     'ros_param_args',
     'run_script',
     'skip_or_fail',
@@ -473,12 +474,18 @@ def _group_members(pgid: int) -> list[int]:
     return members
 
 
-def _cmdline(pid: int) -> str:
+def process_argv(pid: int) -> list[bytes] | None:
+    """The arguments of process *pid* from ``/proc/<pid>/cmdline``; None once it is gone."""
     try:
         with open(f'/proc/{pid}/cmdline', 'rb') as stream:
-            return stream.read().replace(b'\0', b' ').decode(errors='replace').strip()
+            return stream.read().rstrip(b'\0').split(b'\0')
     except OSError:
-        return '?'
+        return None
+
+
+def _cmdline(pid: int) -> str:
+    argv = process_argv(pid)
+    return '?' if argv is None else b' '.join(argv).decode(errors='replace').strip()
 
 
 def _tail(path: Path, limit: int) -> str:

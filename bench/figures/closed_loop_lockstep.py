@@ -199,6 +199,13 @@ def _profile_note(profiled: dict) -> str:
             f'Largest own times: {top}.')
 
 
+def _cpu_us_per_sample(shares: list[dict], rates: list[float]) -> dict[str, float]:
+    """CPU microseconds per sample of each process, median over the windows: its CPU share over
+    a window divided by the window's samples per second."""
+    return {k: median(s[k] / (r / 1e6) for s, r in zip(shares, rates))
+            for k in (shares[0] if shares else {})}
+
+
 def measure(ctx) -> list[Row]:
     window = 1.5 if ctx.quick else 4.0
     env = ctx.ros_env()
@@ -233,9 +240,7 @@ def measure(ctx) -> list[Row]:
                    'domain_id': env['ROS_DOMAIN_ID'], **extra}
         if label == '2 processes':
             share = {k: median(s[k] for s in shares) for k in shares[0]} if shares else {}
-            # CPU per sample of each process: its CPU share over the window / samples per second.
-            per_sample = {k: median(s[k] / (r / 1e6) for s, r in zip(shares, ours))
-                          for k in share}
+            per_sample = _cpu_us_per_sample(shares, ours)
             busy = sum(per_sample.values())
             bound = (pp_note + f'{realtime:.2f}x real time ({1e6 / rate:.0f} us per sample) against '
                      f'{1e6 / baseline:.0f} us per bare round trip. Both nodes spin '
@@ -266,12 +271,10 @@ def measure(ctx) -> list[Row]:
                      'the dozen services, timers and parameter events of a node. '
                      f'Load average {load0:.1f} at the start, {load1:.1f} at the end.')
             details['cpu_us_per_sample'] = per_sample
-            details_udp = details
         elif label == '2 processes, shared memory':
             udp = median(ours2)
-            per_sample = {k: median(s[k] / (r / 1e6) for s, r in zip(shares_shm, ours_shm))
-                          for k in (shares_shm[0] if shares_shm else {})}
-            udp_per_sample = details_udp['cpu_us_per_sample']
+            per_sample = _cpu_us_per_sample(shares_shm, ours_shm)
+            udp_per_sample = _cpu_us_per_sample(shares, ours2)
             details['cpu_us_per_sample'] = per_sample
             bound = (pp_note + f'The two processes with Fast DDS shared memory '
                      f'(`{TRANSPORT_VAR}=middleware`): {rate:.0f} samples/s, against {udp:.0f} '

@@ -40,17 +40,10 @@ def _ours(processes, but=()):
                   - set(but))
 
 
-def _argv(pid):
-    try:
-        return Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0')
-    except OSError:
-        return [b'(gone)']
-
-
 def _described(pids):
     named = []
     for pid in pids:
-        argv = _argv(pid)
+        argv = rosutil.process_argv(pid) or [b'(gone)']
         named.append(f'{pid} {Path(argv[0].decode()).name} {b" ".join(argv[1:4]).decode()}')
     return ', '.join(named)
 
@@ -104,7 +97,7 @@ def test_sigkill_takes_the_nodes_and_the_domain_is_free_only_then(processes, tmp
     first.wait_for_output(r'ismc \[', timeout=BUDGET, stream='stderr')  # the plant is running
     nodes = _ours(processes, but=[first.pid])
     assert len(nodes) == 3, first.describe()  # recorder, plant_node, ismc_node
-    recorder, = (pid for pid in nodes if _argv(pid)[1].endswith(b'/recorder'))
+    recorder, = (pid for pid in nodes if rosutil.process_argv(pid)[1].endswith(b'/recorder'))
     recorder_log = Path(os.readlink(f'/proc/{recorder}/fd/2'))  # flm run's log of its stderr
     os.kill(first.pid, signal.SIGKILL)
     assert first.wait(timeout=30) == -signal.SIGKILL
