@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import ast
 import importlib.util
+import os
+import sys
 from pathlib import Path
 
 import pytest
+import rosutil
 
 BRINGUP = Path(__file__).resolve().parents[2] / 'src' / 'flm_bringup'
 LAUNCH = BRINGUP / 'launch' / 'flm.launch.py'
@@ -153,11 +156,6 @@ sys.exit(service.run())
 def test_launch_ends_when_the_recorder_refuses_its_bag(processes, tmp_path):
     """Issue 13 item 7, for real: bag:=EXISTING makes the recorder exit 2, and the launch ends
     with the reason instead of running plant and controller unrecorded."""
-    import os
-    import sys
-
-    import rosutil
-
     existing = tmp_path / 'existing.mcap'
     existing.write_bytes(b'precious')
     roots = {str(Path(importlib.util.find_spec(name).origin).parents[1])
