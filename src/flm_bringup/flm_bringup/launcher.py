@@ -950,8 +950,6 @@ def _node_argv(spec: RunSpec, node: str) -> list[str]:
             overrides['disturbance.enabled'] = bool(spec.disturbance)
         overrides.update(spec.plant_parameters)
     elif node == spec.controller_node and spec.observer:
-        from flm_ros_common.interface import TOPICS
-
         overrides['state_topic'] = TOPICS['observer_state']
     overrides.update(spec.node_parameters.get(node, {}))
     argv = [*find_executable(node), '--ros-args']
