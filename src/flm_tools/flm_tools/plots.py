@@ -31,11 +31,13 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from flm_core import extended
+from flm_core import extended, spillover
 from flm_tools.report import CONTROLLER_LABELS, run_label, run_stem
 
 __all__ = [
     'plot_extended',
+    'plot_spillover',
+    'spillover_figures',
     'FIGURE_KINDS',
     'CONTROLLER_LABELS',
     'PAPER_FIGURES',
@@ -265,3 +267,49 @@ def plot_extended(comparison: extended.ExtendedComparison, directory) -> dict[st
             if kind in extended.FIGURE_KINDS:
                 figures[f'extended_{row.controller}_{row.feedback}_{kind}'] = figure
     return save_figures(figures, directory)
+
+
+#: Marker of each spillover verdict in :func:`plot_spillover`'s figures.
+_VERDICT_MARKERS = {'tracks': 'o', 'limit cycle': 's', 'interlock': 'X', 'diverged': 'D'}
+
+
+def spillover_figures(study: spillover.SpilloverStudy) -> dict[str, Figure]:
+    """One figure per metric of the spillover study: the metric of every law and feedback per plant.
+
+    Plants along the x axis (in :data:`flm_core.spillover.PLANTS` order), one line per law and
+    feedback, a figure per disturbance setting the study has; the marker says the verdict
+    (``o`` tracks, square limit cycle, ``X`` interlock, diamond diverged); the y axis is
+    logarithmic. Names ``spillover_<metric>_<dist|nodist>``.
+    """
+    plants = [p.label for p in spillover.PLANTS if any(r.case.plant.label == p.label for r in study.rows)]
+    figures = {}
+    for disturbance in sorted({row.case.disturbance for row in study.rows}):
+        rows = [row for row in study.rows if row.case.disturbance == disturbance]
+        lines = {}
+        for row in rows:
+            lines.setdefault((row.case.variant.label, row.case.feedback), []).append(row)
+        for metric, meaning in spillover.SPILLOVER_METRICS.items():
+            title = f"{metric}, {'with' if disturbance else 'without'} disturbance"
+            figure = Figure(figsize=(_SIZE[0] * 1.4, _SIZE[1]), dpi=_DPI, layout='constrained')
+            FigureCanvasAgg(figure)
+            axes = figure.add_subplot()
+            axes.set_title(title)
+            axes.set_ylabel(meaning)
+            axes.grid(True, alpha=0.3)
+            for (label, feedback), members in lines.items():
+                x = [plants.index(row.case.plant.label) for row in members]
+                y = [row.metrics[metric] if row.metrics[metric] > 0 else np.nan for row in members]
+                line, = axes.plot(x, y, '-', alpha=0.6, label=f'{label}, {feedback}')
+                for xi, yi, row in zip(x, y, members):
+                    axes.plot([xi], [yi], _VERDICT_MARKERS[row.verdict], color=line.get_color())
+            axes.set_xticks(range(len(plants)), plants, rotation=30, ha='right')
+            if any(np.isfinite(row.metrics[metric]) and row.metrics[metric] > 0 for row in rows):
+                axes.set_yscale('log')
+            axes.legend(loc='best', fontsize='small')
+            figures[f"spillover_{metric}_{'dist' if disturbance else 'nodist'}"] = figure
+    return figures
+
+
+def plot_spillover(study: spillover.SpilloverStudy, directory) -> dict[str, Path]:
+    """Write :func:`spillover_figures` as PNG files into ``directory``; ``{name: path}``."""
+    return save_figures(spillover_figures(study), directory)

@@ -10,6 +10,10 @@ against what was reached; ``--out`` writes extended.md, extended.json and the fi
 and u of every run into DIR/figures. ``--controllers`` and ``--feedbacks`` pick rows.
 ``flm table --ros --out DIR [--duration S] [--params FILE]`` runs them through the ROS graph instead
 (:func:`flm_bringup.launcher.ros_table`): four MCAP bags, figures and ``report.md`` in DIR.
+``flm table --spillover [--ros] [--out DIR]`` runs issue 26's study instead (:mod:`flm_core.spillover`):
+every law with the true state and the Kalman observer on the lumped link and on the beam, with a
+verdict per run; ``--plants`` and ``--disturbance`` pick rows as ``--controllers`` and ``--feedbacks``
+do; ``--ros`` runs them through the graph (:func:`flm_bringup.tables.ros_spillover_table`).
 ``flm table --extended --ros --out DIR`` runs the extended rows through the ROS graph
 (:func:`flm_bringup.launcher.ros_extended_table`): a bag per row, the table from the bags with
 the offline numbers and their difference, figures, ``report.md``, extended.md and extended.json.
@@ -28,6 +32,7 @@ from pathlib import Path
 
 from flm_core.errors import FlmUsageError
 from flm_core.parameters import parse_value
+from flm_core.spillover import SPILLOVER_HORIZON
 from flm_core.table3 import (
     DEFAULT_HORIZON,
     Table3,
@@ -61,12 +66,25 @@ def add_arguments(parser) -> None:
                              'observer, controller, recorder in lockstep; 12 x 30 s: 20-40 min on 2 cores), '
                              'prints the table from the bags beside the offline one and writes bags, '
                              'figures and report.md too')
+    parser.add_argument('--spillover', action='store_true',
+                        help='issue 26 instead: every law with the true state and the Kalman observer on '
+                             'the lumped link and on the beam (N = 1, 3, 5 modes, modal damping 0, '
+                             '0.02, 0.05), without and with disturbance, bench preset: RMS error, tail '
+                             'deflection, chattering, peak voltage and a verdict per run (default '
+                             f'--duration {SPILLOVER_HORIZON:g}); --out writes figures, spillover.md and '
+                             '.json; --spillover --ros --out DIR runs the rows as node processes')
     parser.add_argument('--controllers', type=_names, default=None, metavar='LIST',
-                        help='(with --extended) only these laws, comma-separated: '
-                             'csmc,ismc,dcsmc,dismc (the goals need ismc)')
+                        help='(with --extended or --spillover) only these laws, comma-separated: '
+                             'csmc,ismc,dcsmc,dismc (the extended goals need ismc)')
     parser.add_argument('--feedbacks', type=_names, default=None, metavar='LIST',
-                        help='(with --extended) only these feedbacks, comma-separated: '
-                             'true_state,kalman,super_twisting')
+                        help='(with --extended or --spillover) only these feedbacks, comma-separated: '
+                             'true_state,kalman,super_twisting (--spillover: true_state,kalman)')
+    parser.add_argument('--plants', type=_plants, default=None, metavar='LIST',
+                        help="(with --spillover) only these plants, comma-separated: 'lumped', "
+                             "'beam N=3 z=0.02', ... (as the table labels them)")
+    parser.add_argument('--disturbance', choices=('both', 'on', 'off'), default='both',
+                        help='(with --spillover) the runs without disturbance, with it, or both '
+                             '(default)')
     parser.add_argument('--params', type=Path, default=None, metavar='FILE',
                         help='(with --ros, not --extended) parameter YAML for every node, as '
                              'flm run --params')
@@ -93,6 +111,11 @@ def add_arguments(parser) -> None:
 def _names(text: str) -> tuple[str, ...]:
     """``'a,b'`` -> ``('a', 'b')`` (blanks dropped)."""
     return tuple(name.strip() for name in text.split(',') if name.strip())
+
+
+def _plants(text: str) -> tuple[str, ...]:
+    """``'lumped,beam N=5 z=0'`` -> labels (a label holds blanks, so only commas split)."""
+    return tuple(' '.join(name.split()) for name in text.split(',') if name.strip())
 
 
 def _overrides(args) -> dict:
@@ -227,6 +250,80 @@ def _run_extended(args) -> int:
     return 0
 
 
+def _run_spillover(args) -> int:
+    import math
+    import sys
+
+    from flm_core.errors import FlmParameterError
+    from flm_core.spillover import (
+        SPILLOVER_CONDITIONS,
+        render_spillover_markdown,
+        spillover_cases,
+        spillover_study,
+    )
+    from flm_tools.plots import plot_spillover
+
+    if args.extended:
+        raise FlmUsageError('--spillover and --extended are two different tables: pick one')
+    if args.params is not None:
+        raise FlmUsageError('--params is for the paper\'s cases; every row of --spillover sets its '
+                            'own node parameters (change the conditions with --set NAME=VALUE)')
+    duration = SPILLOVER_HORIZON if args.duration is None else args.duration
+    if not (math.isfinite(duration) and duration > 0.0):
+        raise FlmUsageError(f'--duration must be a positive number of seconds, not {duration!r}')
+    overrides = _overrides(args)
+    fixed = sorted({'link_model', 'link_modes', 'modal_damping', 'feedback', 'observer.type'}
+                   & set(overrides))
+    if fixed:
+        raise FlmUsageError(f'--set {fixed[0]}=... is set per row of the spillover table')
+    disturbances = {'both': (False, True), 'on': (True,), 'off': (False,)}[args.disturbance]
+    try:
+        cases = spillover_cases(args.controllers, args.feedbacks, args.plants, disturbances)
+    except FlmParameterError as error:
+        raise FlmUsageError(str(error)) from None
+    if args.ros and args.out is None:
+        raise FlmUsageError('--spillover --ros needs --out DIR: the bags, figures and report.md go there')
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        raise FlmUsageError(f'--out {str(args.out)!r} exists and is not a directory')
+    conditions = {**SPILLOVER_CONDITIONS, **overrides}
+    if args.ros:
+        from flm_bringup.tables import ros_spillover_table
+
+        command = f'flm table --spillover --ros --out {args.out} --duration {duration:g}'
+        command += ''.join(f' --set {item}' for item in args.overrides)
+        for name in ('controllers', 'feedbacks', 'plants'):
+            if getattr(args, name) is not None:
+                command += f" --{name} '{','.join(getattr(args, name))}'"
+        if args.disturbance != 'both':
+            command += f' --disturbance {args.disturbance}'
+        print(f'flm table --spillover --ros: {len(cases)} runs of {duration:g} s through the ROS '
+              'graph, then the same offline', file=sys.stderr)
+        done = ros_spillover_table(args.out, duration, cases=cases, conditions=conditions,
+                                   command=command)
+        study, figures = done.study, done.figures
+        print(f"flm table: bags in {args.out}, figures in {args.out / 'figures'}, report "
+              f'{done.report}', file=sys.stderr)
+    else:
+        print(f'flm table --spillover: {len(cases)} offline runs of {duration:g} s', file=sys.stderr)
+        study = spillover_study(duration, cases, conditions)
+    if args.out is not None:
+        try:
+            if not args.ros:
+                figures = plot_spillover(study, args.out / 'figures')
+            (args.out / 'spillover.md').write_text(
+                render_spillover_markdown(study, figures, relative_to=args.out) + '\n')
+            (args.out / 'spillover.json').write_text(json.dumps(study.as_dict(), indent=2) + '\n')
+        except OSError as error:
+            raise FlmUsageError(f'--out {str(args.out)!r}: {error.strerror or error}') from None
+    if args.json:
+        print(json.dumps(study.as_dict()))
+    elif args.markdown:
+        print(render_spillover_markdown(study))
+    else:
+        print('\n'.join(study.text_rows()))
+    return 0
+
+
 def _run_fit(args) -> int:
     if not args.offline:
         raise FlmUsageError('--fit-horizon needs --offline')
@@ -240,8 +337,17 @@ def _run_fit(args) -> int:
 
 def run(args) -> int:
     """Run ``flm table``."""
-    if not (args.offline or args.ros or args.extended):
-        args._table_parser.error('one of the arguments --offline --ros --extended is required')
+    if not (args.offline or args.ros or args.extended or args.spillover):
+        args._table_parser.error('one of the arguments --offline --ros --extended --spillover is required')
+    if args.spillover:
+        if args.fit_horizon:
+            raise FlmUsageError('--fit-horizon is for the paper\'s Table 3, not --spillover')
+        return _run_spillover(args)
+    for name in ('plants',):
+        if getattr(args, name) is not None:
+            raise FlmUsageError(f'--{name} picks rows of --spillover')
+    if args.disturbance != 'both':
+        raise FlmUsageError('--disturbance picks rows of --spillover')
     if args.fit_horizon:
         if args.extended and args.offline:
             raise FlmUsageError('--fit-horizon is for the paper\'s Table 3, not --extended')
