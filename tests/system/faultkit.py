@@ -15,14 +15,17 @@ from collections.abc import Mapping
 
 import numpy as np
 import rosutil
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from probing import DATA_QOS, status_entry, status_values
 from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
+from flm_bringup import system
 from flm_core.laws import make_controller
 from flm_core.plant import FlexibleLinkPlant, PlantSettings
 from flm_ros_common.interface import CONTROLLER_STATE_NAMES, TOPICS, nanoseconds_from_stamp
+from flm_tools.recorder_status import RecorderStatus
 
 PERIOD_NS = 1_000_000  # the plant's default rate, 1 kHz
 
@@ -118,6 +121,7 @@ class Probe:
                     matched=lambda status, key=key: self.matches.__setitem__(key, status.total_count)))
             self.logs[key] = log
         self.status: dict[str, dict] = {}
+        self._recorder_status: list | None = None
         self.status_history: list[tuple[float, str, int, str, dict]] = []
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 100)
 
@@ -247,6 +251,35 @@ class Probe:
         """Identities of the publishers the probe's participant knows on *topic* (dead ones included)."""
         return {tuple(info.endpoint_gid) for info in
                 self.node.get_publishers_info_by_topic('/' + topic.lstrip('/'))}
+
+    def start_problems(self, rig) -> list[str]:
+        """:func:`flm_bringup.system.start_problems` from this probe's view of the graph now."""
+        if self._recorder_status is None:
+            # The recorder's latched status, as the launcher's monitor takes it.
+            self._recorder_status = []
+            latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            self.node.create_subscription(
+                DiagnosticStatus, system.STATUS_TOPIC, lambda msg: self._recorder_status.append(
+                    RecorderStatus.from_values((kv.key, kv.value) for kv in msg.values)), latched)
+        status = self._recorder_status[-1] if self._recorder_status else None
+        return system.start_problems(rig, self.node, status, self.status)
+
+    def start_rig(self, rig, processes, timeout: float = 120.0) -> None:
+        """Resume a paused rig (``start_paused``) once :meth:`start_problems` is empty: the
+        launcher's readiness rule, and this probe's subscriptions matched like any subscriber.
+
+        Fails at once, with its output, if one of ``processes`` (the rig's) has exited.
+        """
+        def ready() -> bool:
+            for process in processes:
+                assert process.running, f'{process.name} exited before the rig came up: ' + process.describe()
+            return not self.start_problems(rig)
+
+        self.wait(ready, timeout, lambda: 'the rig did not come up: still waiting for '
+                  + ', '.join(self.start_problems(rig)))
+        self.set_paused(False)
 
     def set_paused(self, paused: bool, timeout: float = 30.0) -> None:
         """Pause or resume the plant through ``flm/pause``."""

@@ -51,9 +51,12 @@ def test_two_controllers_on_one_plant_latch_zero_volts_and_are_reported(ros_cont
     probe = Probe(ros_context, topics=('joint_states', 'applied_voltage'))
     bag = tmp_path / 'two.mcap'
     recorder = processes.start('recorder', *ros_args(bag=str(bag)))
-    processes.start('plant_node', *ros_args(stop_time=60.0, diagnostics_period=0.2,
-                                            command_timeout=30.0))
-    processes.start('ismc_node')
+    plant = processes.start('plant_node', *ros_args(stop_time=60.0, diagnostics_period=0.2,
+                                                    command_timeout=30.0, start_paused=True))
+    ismc = processes.start('ismc_node')
+    # As flm run starts a rig: resumed only once the bag and every reader can take sample 0 (ci:
+    # an unpaused plant ran 1.1 s before the recorder had matched /clock, and the bag lacked them).
+    probe.start_rig(system.rig('ismc'), [recorder, plant, ismc])
     probe.wait_sim_time(0.2, timeout=120)
     status = probe.status.get('/plant_node: plant', {})
     assert not status.get('conflict_latched', False)
@@ -81,14 +84,20 @@ def test_two_controllers_on_one_plant_latch_zero_volts_and_are_reported(ros_cont
     # lost): paused, and caught up, before it stops, or the latched report may still be in its
     # queue when its drain ends (CI: the bag's last plant report said 0 conflicts).
     probe.set_paused(True)
-    states = len(probe['joint_states'].by_stamp)
-    probe.wait_status('recorder: bag', lambda s: s.get('messages /flm/joint_states', 0) >= states,
-                      timeout=180)
-    # ...and holds a plant report from after the latch: seen by the probe is not in the bag (ci-n:
-    # the reports after it were lost on the way, due back at the writer's next heartbeat after the
-    # recorder had stopped, and the bag's last plant report said 0 conflicts).
-    probe.wait_status('recorder: bag', lambda s: s.get('sim_time /plant_node: plant', -1.0)
-                      > first_latched['sim_time'], timeout=60)
+    paused_at = probe.fresh_status('/plant_node: plant', timeout=30)['sim_time']
+    # Every sample up to the pause, and a plant report from after the latch: seen by the probe is
+    # not in the bag (ci-n: the reports after it were lost on the way, due back at the writer's
+    # next heartbeat after the recorder had stopped, and the bag's last plant report said 0
+    # conflicts).
+    expected = system.run_samples(paused_at, 1000.0, lockstep=True)
+
+    def lacking(values):
+        return system.recorder_shortfall(RecorderStatus.from_values(values), expected,
+                                         {'/plant_node: plant': first_latched['sim_time'] + 1e-3})
+
+    probe.wait(lambda: any(not lacking(h[4]) for h in probe.status_history if h[1] == 'recorder: bag'),
+               timeout=120, message=lambda: 'the bag lacks ' + ', '.join(lacking(probe.status.get(
+                   'recorder: bag', {}))))
     recorder.send_signal(signal.SIGINT)
     assert recorder.wait(timeout=30) == 0, recorder.describe()
 

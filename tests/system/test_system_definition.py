@@ -144,6 +144,83 @@ def test_the_plant_waits_for_every_snapshot_and_per_sample_topic():
             {'/plant_node', '/ismc_node', '/observer_node'})))
 
 
+class _Graph:
+    """What a node on the rig's domain sees: endpoints by topic, services (graph queries only)."""
+
+    class _Info:
+        def __init__(self, node_name):
+            self.node_name = node_name
+
+    def __init__(self, publishers, subscriptions, services=()):
+        self.publishers, self.subscriptions, self.services = publishers, subscriptions, services
+
+    def get_publishers_info_by_topic(self, topic):
+        return [self._Info(name) for name in self.publishers.get(topic, ())]
+
+    def get_subscriptions_info_by_topic(self, topic):
+        return [self._Info(name) for name in self.subscriptions.get(topic, ())]
+
+    def count_subscribers(self, topic):
+        return len(self.subscriptions.get(topic, ()))
+
+    def get_service_names_and_types(self):
+        return [(name, ['std_srvs/srv/SetBool']) for name in self.services]
+
+
+def _full_graph(rig):
+    publishers, subscriptions = {}, {}
+    for node in rig:
+        for topic in node.publishes:
+            publishers.setdefault(topic, []).append(node.name)
+        for topic in node.subscribes:
+            subscriptions.setdefault(topic, []).append(node.name)
+    for topic in publishers:
+        subscriptions.setdefault(topic, []).append('recorder')
+    return _Graph(publishers, subscriptions, (system.PAUSE_SERVICE,))
+
+
+def _matched_reports(rig, graph):
+    reports = {}
+    for node in rig:
+        if node.role == 'recorder':
+            continue
+        values = {f'subscriptions {t}': str(graph.count_subscribers(t)) for t in node.publishes}
+        values.update({f'publishers {t}': str(len(graph.publishers.get(t, ()))) for t in node.subscribes})
+        reports[node.status_name] = values
+    return reports
+
+
+def test_the_start_rule_is_graph_then_recorder_then_matches():
+    rig = system.rig('ismc')
+    graph = _full_graph(rig)
+    reports = _matched_reports(rig, graph)
+    assert system.start_problems(rig, graph, _status(), reports) == []
+    # the controller is not on the graph yet: its endpoints, and what it does not report yet
+    gone = _Graph({t: [n for n in names if n != 'ismc_node'] for t, names in graph.publishers.items()},
+                  {t: [n for n in names if n != 'ismc_node'] for t, names in graph.subscriptions.items()},
+                  graph.services)
+    problems = system.start_problems(rig, gone, _status(), reports)
+    assert problems[:4] == ['ismc_node subscribing to /flm/joint_states',
+                            'ismc_node publishing /flm/voltage_command',
+                            'ismc_node publishing /flm/reference',
+                            'ismc_node publishing /flm/controller_state']
+    # no pause service: the plant cannot be resumed
+    assert system.start_problems(rig, _Graph(graph.publishers, graph.subscriptions), _status(),
+                                 reports) == ['plant_node serving /flm/pause']
+    # a client's own readiness decides where one is given
+    assert system.start_problems(rig, graph, _status(), reports, service_ready=lambda s: False) == [
+        'plant_node serving /flm/pause']
+    # the recorder's side, then the nodes' own
+    assert system.start_problems(rig, graph, None, reports) == ['no status from the recorder']
+    short = {**reports, '/plant_node: plant': {**reports['/plant_node: plant'],
+                                               'subscriptions /clock': '0'}}
+    assert system.start_problems(rig, graph, _status(), short) == [
+        'plant_node sending /clock to all 1 subscribers (0 matched)']
+    # without a recorder nothing is asked of one
+    bare = system.rig('ismc', record=False)
+    assert system.start_problems(bare, graph, None, reports) == []
+
+
 def test_settled_means_fewer_than_50_messages_over_a_second():
     now = time.monotonic()
     assert not orch._settled([])

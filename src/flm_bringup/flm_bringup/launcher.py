@@ -756,24 +756,16 @@ class _GraphMonitor:
         for status in msg.status:
             self.reports[status.name] = {kv.key: kv.value for kv in status.values}
 
-    def match_problems(self, rig: tuple[_system.RigNode, ...]) -> list[str]:
-        """:func:`flm_bringup.system.match_problems` from the reports and the graph now."""
-        topics = {topic for node in rig for topic in node.publishes}
-        return _system.match_problems(
-            rig, self.reports, {topic: self.node.count_subscribers(topic) for topic in topics})
-
-    def node_ready(self, node: _system.RigNode) -> bool:
-        """Whether the graph shows what the system definition says ``node`` subscribes,
-        publishes and serves.
+    def start_problems(self, rig: tuple[_system.RigNode, ...]) -> list[str]:
+        """:func:`flm_bringup.system.start_problems` from the graph, the recorder's status and the
+        nodes' reports now (the pause service: once this monitor's own client sees it).
         """
-        return (all(self.subscribed(node.name, topic) for topic in node.subscribes)
-                and all(self.publishes(node.name, topic) for topic in node.publishes)
-                and all(self.pause_ready() if service == _system.PAUSE_SERVICE
-                        else self.service_ready(service) for service in node.services))
+        def service_ready(service: str) -> bool:
+            if service == _system.PAUSE_SERVICE:
+                return self.pause_ready()
+            return any(name == service for name, _ in self.node.get_service_names_and_types())
 
-    def service_ready(self, service: str) -> bool:
-        """Whether the graph has a server of ``service``."""
-        return any(name == service for name, _ in self.node.get_service_names_and_types())
+        return _system.start_problems(rig, self.node, self.status, self.reports, service_ready)
 
     def spin(self, budget: float = 0.0) -> None:
         """Handle what is ready now, for at most ``budget`` seconds (a few callbacks)."""
@@ -786,10 +778,6 @@ class _GraphMonitor:
     def subscribed(self, node: str, topic: str) -> bool:
         """Whether ``node`` has a subscription on ``topic`` (absolute name)."""
         return any(info.node_name == node for info in self.node.get_subscriptions_info_by_topic(topic))
-
-    def publishes(self, node: str, topic: str) -> bool:
-        """Whether ``node`` has a publisher on ``topic`` (absolute name)."""
-        return any(info.node_name == node for info in self.node.get_publishers_info_by_topic(topic))
 
     def pause_ready(self) -> bool:
         """Whether the plant's ``flm/pause`` service is reachable."""
@@ -1204,22 +1192,13 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                         for node in others:
                             start_node(processes, node.executable, argvs[node.executable], env,
                                        logs, keep_fds=keep)
-                        for node in others:
-                            _wait_until(lambda node=node: monitor.node_ready(node),
-                                        f'{node.name} did not come up', start_timeout, monitor,
-                                        processes, logs)
                         # Seeing the nodes on the graph does not mean the recorder has matched
-                        # their publishers (on a loaded machine it can lag by seconds): its status
-                        # says so, and the plant's clock starts only then.
-                        _wait_until(lambda: not _system.recorder_problems(rig, monitor.status),
-                                    lambda: 'the recorder did not get '
-                                    + ', '.join(_system.recorder_problems(rig, monitor.status)),
-                                    start_timeout, monitor, processes, logs)
-                        # Nor does it mean the publishers send to the recorder yet: each side
-                        # matches the other on its own, and the nodes report their side.
-                        _wait_until(lambda: not monitor.match_problems(rig),
-                                    lambda: 'the nodes did not match each other: '
-                                    + ', '.join(monitor.match_problems(rig)),
+                        # their publishers (on a loaded machine it can lag by seconds), nor that
+                        # the publishers send to it yet (each side matches on its own): the
+                        # plant's clock starts only once nothing is missing.
+                        _wait_until(lambda: not monitor.start_problems(rig),
+                                    lambda: 'the rig did not come up: still waiting for '
+                                    + ', '.join(monitor.start_problems(rig)),
                                     start_timeout, monitor, processes, logs)
                         monitor.resume(timeout=start_timeout)
                         resumed = True

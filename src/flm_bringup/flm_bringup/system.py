@@ -56,6 +56,8 @@ __all__ = [
     'config_path',
     'recorder_problems',
     'match_problems',
+    'graph_problems',
+    'start_problems',
     'run_samples',
     'recorder_shortfall',
 ]
@@ -357,4 +359,78 @@ def match_problems(nodes: tuple[RigNode, ...], reports: dict[str, dict[str, str]
             if have < need:
                 problems.append(f'{node.name} hearing {topic} from all {need} publishers '
                                 f'({have} matched)')
+    return problems
+
+
+def graph_problems(nodes: tuple[RigNode, ...], graph, service_ready=None) -> list[str]:
+    """What the graph does not yet show of the rig's nodes (empty: every node is up).
+
+    Parameters
+    ----------
+    nodes : tuple of RigNode
+        The rig (:func:`rig`).
+    graph : rclpy.node.Node
+        Any node on the rig's domain: its ``get_publishers_info_by_topic``,
+        ``get_subscriptions_info_by_topic`` and ``get_service_names_and_types`` are asked.
+    service_ready : callable, optional
+        ``service -> bool`` where a client's own readiness should decide (the launcher's
+        pause client); default: the graph has a server of it.
+
+    Returns
+    -------
+    list of str
+        One phrase per missing endpoint: ``plant_node publishing /clock``.
+    """
+    def names(endpoints):
+        return {info.node_name for info in endpoints}
+
+    services = None
+    problems = []
+    for node in nodes:
+        if node.role == 'recorder':
+            continue
+        problems += [f'{node.name} subscribing to {topic}' for topic in node.subscribes
+                     if node.name not in names(graph.get_subscriptions_info_by_topic(topic))]
+        problems += [f'{node.name} publishing {topic}' for topic in node.publishes
+                     if node.name not in names(graph.get_publishers_info_by_topic(topic))]
+        for service in node.services:
+            if service_ready is not None:
+                ready = service_ready(service)
+            else:
+                if services is None:
+                    services = {name for name, _ in graph.get_service_names_and_types()}
+                ready = service in services
+            if not ready:
+                problems.append(f'{node.name} serving {service}')
+    return problems
+
+
+def start_problems(nodes: tuple[RigNode, ...], graph, status: RecorderStatus | None,
+                   reports: dict[str, dict], service_ready=None) -> list[str]:
+    """Everything the plant's resume waits for (empty: resume it): the one readiness rule.
+
+    ``flm run``, ``flm table --ros`` and the system tests start a rig paused and resume it only
+    once this is empty: the graph shows every node's endpoints (:func:`graph_problems`), the
+    recorder holds every snapshot and has matched every per-sample publisher
+    (:func:`recorder_problems`, only for a rig with a recorder), and every node reports its
+    per-sample endpoints matched on its own side (:func:`match_problems`).
+
+    Parameters
+    ----------
+    nodes : tuple of RigNode
+        The rig (:func:`rig`).
+    graph : rclpy.node.Node
+        A node on the rig's domain (graph queries only).
+    status : RecorderStatus or None
+        The recorder's newest status.
+    reports : dict
+        The newest /diagnostics values per status name.
+    service_ready : callable, optional
+        As :func:`graph_problems`.
+    """
+    problems = graph_problems(nodes, graph, service_ready)
+    if any(node.role == 'recorder' for node in nodes):
+        problems += recorder_problems(nodes, status)
+    topics = {topic for node in nodes for topic in node.publishes}
+    problems += match_problems(nodes, reports, {topic: graph.count_subscribers(topic) for topic in topics})
     return problems
