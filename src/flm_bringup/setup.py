@@ -26,6 +26,7 @@ console_scripts = [
     'replay = flm_tools.replay:main',
     'composed_loop = flm_bringup.composed:main',
     'live_view = flm_tools.live_view:main',
+    'rig_starter = flm_bringup.rig_starter:main',
 ]
 
 

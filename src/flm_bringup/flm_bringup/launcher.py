@@ -64,6 +64,8 @@ import numpy as np
 from flm_bringup import domains as _domains
 from flm_bringup import system as _system
 from flm_bringup.domains import DOMAIN_IDS, DOMAIN_LOCK_DIR, DomainLease
+from flm_bringup.errors import RunError
+from flm_bringup.monitor import GraphMonitor
 from flm_core.errors import FlmParameterError, FlmUsageError
 from flm_core.extended import ExtendedVariant, check_feedbacks, row_settings
 from flm_core.simulation import node_parameters as simulation_node_parameters
@@ -156,10 +158,6 @@ def acquire_domain(ids: Sequence[int] = DOMAIN_IDS, lock_dir: str | os.PathLike[
 # --------------------------------------------------------------------------------------------------
 # Executables, config files and parameter files
 # --------------------------------------------------------------------------------------------------
-
-class RunError(FlmUsageError):
-    """A run could not be started or did not finish (one line, exit code 2)."""
-
 
 #: executable -> (ament package, module whose ``main`` it runs), from :data:`flm_bringup.system.NODES`
 NODE_PACKAGES = {node.executable: (node.package, node.module) for node in _system.NODES.values()}
@@ -694,131 +692,6 @@ def stop_processes(processes: Sequence[NodeProcess], sigint_timeout: float = 10.
 # The graph monitor: an rclpy node of the run's domain inside this process
 # --------------------------------------------------------------------------------------------------
 
-class _GraphMonitor:
-    """Graph queries, the sim clock, the recorder's status and the plant's pause service.
-
-    On a private context. ``status`` is the recorder's latest :class:`RecorderStatus` (``None``
-    before the first), ``status_history`` its ``(monotonic time, messages)`` as received.
-    """
-
-    def __init__(self, domain_id: int) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
-        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-        from rclpy.signals import SignalHandlerOptions
-
-        self.context = Context()
-        # No rclpy signal handlers: Ctrl-C must raise KeyboardInterrupt here so the nodes are stopped.
-        rclpy.init(context=self.context, domain_id=int(domain_id),
-                   signal_handler_options=SignalHandlerOptions.NO)
-        self.node = None
-        self.executor = None
-        try:
-            self.node = Node('flm_run_monitor', context=self.context, start_parameter_services=False,
-                             enable_rosout=False)
-            self.executor = SingleThreadedExecutor(context=self.context)
-            self.executor.add_node(self.node)
-            from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-            from rclpy.qos import DurabilityPolicy
-            from rosgraph_msgs.msg import Clock
-
-            self.sim_ns: int | None = None
-            self.status: RecorderStatus | None = None
-            self.status_history: list[tuple[float, int]] = []
-            # Depth 1, best effort: only the newest clock is kept, however fast the plant runs.
-            latest = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                                reliability=ReliabilityPolicy.BEST_EFFORT)
-            self.node.create_subscription(Clock, '/clock', self._on_clock, latest)
-            # The recorder's status is latched: the newest one arrives however late we join.
-            latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                                 reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
-            self.node.create_subscription(DiagnosticStatus, _system.STATUS_TOPIC, self._on_status,
-                                          latched)
-            # The nodes' reports: among them, whom each per-sample publisher sends to.
-            self.reports: dict[str, dict[str, str]] = {}
-            self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 100)
-            self._pause_client = None
-        except BaseException:
-            self.close()
-            raise
-
-    def _on_clock(self, msg) -> None:
-        self.sim_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
-
-    def _on_status(self, msg) -> None:
-        self.status = RecorderStatus.from_values((kv.key, kv.value) for kv in msg.values)
-        self.status_history.append((time.monotonic(), self.status.messages))
-
-    def _on_diagnostics(self, msg) -> None:
-        for status in msg.status:
-            self.reports[status.name] = {kv.key: kv.value for kv in status.values}
-
-    def start_problems(self, rig: tuple[_system.RigNode, ...]) -> list[str]:
-        """:func:`flm_bringup.system.start_problems` from the graph, the recorder's status and the
-        nodes' reports now (the pause service: once this monitor's own client sees it).
-        """
-        def service_ready(service: str) -> bool:
-            if service == _system.PAUSE_SERVICE:
-                return self.pause_ready()
-            return any(name == service for name, _ in self.node.get_service_names_and_types())
-
-        return _system.start_problems(rig, self.node, self.status, self.reports, service_ready)
-
-    def spin(self, budget: float = 0.0) -> None:
-        """Handle what is ready now, for at most ``budget`` seconds (a few callbacks)."""
-        deadline = time.monotonic() + budget
-        for _ in range(20):
-            self.executor.spin_once(timeout_sec=0.0)
-            if time.monotonic() >= deadline:
-                break
-
-    def subscribed(self, node: str, topic: str) -> bool:
-        """Whether ``node`` has a subscription on ``topic`` (absolute name)."""
-        return any(info.node_name == node for info in self.node.get_subscriptions_info_by_topic(topic))
-
-    def pause_ready(self) -> bool:
-        """Whether the plant's ``flm/pause`` service is reachable."""
-        if self._pause_client is None:
-            from std_srvs.srv import SetBool
-
-            self._pause_client = self.node.create_client(SetBool, '/flm/pause')
-        return self._pause_client.service_is_ready()
-
-    def resume(self, timeout: float) -> None:
-        """Call ``flm/pause`` with ``false``.
-
-        Raises
-        ------
-        RunError
-            If the plant does not answer within ``timeout`` seconds.
-        """
-        from std_srvs.srv import SetBool
-
-        future = self._pause_client.call_async(SetBool.Request(data=False))
-        deadline = time.monotonic() + timeout
-        while not future.done():
-            if time.monotonic() > deadline:
-                raise RunError(f'plant_node did not answer flm/pause within {timeout:g} s')
-            self.executor.spin_once(timeout_sec=0.05)
-        if not future.result().success:
-            raise RunError(f'plant_node refused to resume: {future.result().message}')
-
-    def close(self) -> None:
-        """Destroy the node and shut the context down (idempotent)."""
-        if self.executor is not None:
-            with contextlib.suppress(Exception):
-                self.executor.shutdown(timeout_sec=1.0)
-            self.executor = None
-        if self.node is not None:
-            with contextlib.suppress(Exception):
-                self.node.destroy_node()
-            self.node = None
-        self.context.try_shutdown()
-
-
 # --------------------------------------------------------------------------------------------------
 # A run
 # --------------------------------------------------------------------------------------------------
@@ -923,28 +796,22 @@ def _ros_value(value) -> str:
 
 
 def _node_argv(spec: RunSpec, node: str) -> list[str]:
-    files = [config_file(_system.NODES[node].config)]
-    if spec.params_file is not None:
-        files.append(Path(spec.params_file))
-    overrides: dict = {}
-    if node == 'recorder':
-        overrides['bag'] = os.fspath(spec.bag)
-    elif node == 'plant_node':
-        overrides['stop_time'] = float(spec.duration)
-        overrides['start_paused'] = True
-        if spec.mode is not None:
-            overrides['mode'] = spec.mode
-        if spec.disturbance is not None:
-            overrides['disturbance.enabled'] = bool(spec.disturbance)
-        overrides.update(spec.plant_parameters)
-    elif node == spec.controller_node and spec.observer:
-        overrides['state_topic'] = TOPICS['observer_state']
-    overrides.update(spec.node_parameters.get(node, {}))
+    """The command line of ``node`` in ``spec``'s run: :func:`flm_bringup.system.rig_plan`'s
+    layers as ``--params-file`` and then ``-p`` arguments (rcl applies them in the order given).
+    """
+    node_parameters = {name: dict(values) for name, values in spec.node_parameters.items()}
+    node_parameters['plant_node'] = {**spec.plant_parameters, **node_parameters.get('plant_node', {})}
+    try:
+        plan = _system.rig_plan(spec.controller, observer=spec.observer, params_file=spec.params_file,
+                                bag=os.fspath(spec.bag), duration=spec.duration, mode=spec.mode,
+                                disturbance=spec.disturbance, node_parameters=node_parameters)
+    except FlmUsageError as error:
+        raise RunError(str(error)) from None
+    start = next(item for item in plan if item.node.executable == node)
     argv = [*find_executable(node), '--ros-args']
-    for path in files:
+    for path in start.files:
         argv += ['--params-file', os.fspath(path)]
-    # After the files: rcl applies -p and --params-file in the order given.
-    for name, value in overrides.items():
+    for name, value in start.overrides.items():
         argv += ['-p', f'{name}:={_ros_value(value)}']
     return argv
 
@@ -1058,7 +925,7 @@ def _patient_interrupts(label: str) -> Iterator[None]:
 
 
 def _wait_until(predicate: Callable[[], bool], what: str | Callable[[], str], timeout: float,
-                monitor: _GraphMonitor, processes: Sequence[NodeProcess], logs: Path,
+                monitor: GraphMonitor, processes: Sequence[NodeProcess], logs: Path,
                 period: float = 0.05) -> None:
     deadline = time.monotonic() + timeout
     while True:
@@ -1084,7 +951,7 @@ def _recorded_files(bag: Path, status: RecorderStatus | None) -> list[Path]:
     return [path for path in files if path.is_file()]
 
 
-def _start_live_view(live: tuple[str, int], env, logs: Path, monitor: _GraphMonitor,
+def _start_live_view(live: tuple[str, int], env, logs: Path, monitor: GraphMonitor,
                      processes: list[NodeProcess], timeout: float, label: str,
                      keep_fds: Sequence[int] = ()) -> None:
     """Start ``live_view`` on ``(host, port)`` and wait until it is on the graph (``--live``)."""
@@ -1175,7 +1042,7 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                 # The monitor is a peer of the nodes like any other (and dies with a killed run).
                 use_loopback_udp()
                 try:
-                    monitor = _GraphMonitor(lease.domain_id)
+                    monitor = GraphMonitor(lease.domain_id)
                     try:
                         recorder, others = rig[0], rig[1:]
                         # SIGTERM when the launcher dies: the recorder then finishes the bag.
@@ -1263,7 +1130,7 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                 shutil.rmtree(logs, ignore_errors=True)
 
 
-def _wait_for_recorder(monitor: _GraphMonitor, processes: Sequence[NodeProcess], logs: Path,
+def _wait_for_recorder(monitor: GraphMonitor, processes: Sequence[NodeProcess], logs: Path,
                        label: str, timeout: float = 15.0,
                        expected: dict[str, int] | None = None,
                        reports: dict[str, float] | None = None) -> None:

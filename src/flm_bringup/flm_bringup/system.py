@@ -49,10 +49,13 @@ __all__ = [
     'BRINGUP_PACKAGE',
     'CONTROLLERS',
     'PAUSE_SERVICE',
+    'LAUNCH_ARGUMENTS',
     'STATUS_TOPIC',
     'RigNode',
     'NODES',
     'rig',
+    'NodeStart',
+    'rig_plan',
     'config_path',
     'recorder_problems',
     'match_problems',
@@ -72,6 +75,32 @@ PAUSE_SERVICE = '/flm/pause'
 STATUS_TOPIC = '/' + RELATIVE_STATUS_TOPIC
 
 
+#: The launch file's arguments: name -> (default, description, choices or None). Each maps onto
+#: :func:`rig_plan` (and ``start_timeout`` onto ``rig_starter --timeout``), as ``flm run``'s options do.
+LAUNCH_ARGUMENTS = {
+    'controller': ('ismc', 'sliding-mode law: ' + ', '.join(CONTROLLERS) + ' (ismc: integral SMC, '
+                   'eq 26; csmc: conventional SMC, eq 23; dcsmc/dismc: with link damping)',
+                   list(CONTROLLERS)),
+    'observer': ('false', 'close the loop through observer_node (the controller feeds back its '
+                 'estimate from the encoder, the strain gauge and the applied voltage)',
+                 ['true', 'false']),
+    'disturbance': ('false', "add the paper's eq 27 disturbance, 0.02 sin(t), to every state "
+                    'derivative', ['true', 'false']),
+    'mode': ('lockstep', 'plant stepping: lockstep (steps once the command for the sample is in; '
+             'deterministic) or realtime (wall-clock timer at the plant rate)', ['lockstep', 'realtime']),
+    'duration': ('', "sim seconds the plant runs (its stop_time); empty: the config file's (0, "
+                 'until shut down)', None),
+    'record': ('true', 'start the MCAP recorder (flm_bringup recorder)', ['true', 'false']),
+    'bag': ('', 'path of the MCAP bag the recorder writes (an existing file is never overwritten); '
+            "empty: the recorder's default name", None),
+    'params_file': ('', 'extra parameter YAML applied after the per-node config files, with a '
+                    'node_name: ros__parameters: section per node (or /** for all); empty: none',
+                    None),
+    'start_timeout': ('60', 'seconds rig_starter waits for the rig to come up before it ends the '
+                      'launch, naming what is missing', None),
+}
+
+
 def _absolute(*roles: str) -> tuple[str, ...]:
     return tuple('/' + TOPICS[role] for role in roles)
 
@@ -88,7 +117,7 @@ class RigNode:
         Ament package that installs the executable (``ros2 run <package> <executable>``).
     module : str
         Python module whose ``main`` the executable runs.
-    role : {'recorder', 'plant', 'observer', 'controller', 'viewer'}
+    role : {'recorder', 'plant', 'observer', 'controller', 'viewer', 'starter'}
     publishes : tuple of str
         Per-sample topics (absolute) it publishes: the recorder must have matched each before
         the plant is resumed; the graph must show them for the node to be ready.
@@ -149,6 +178,9 @@ NODES: dict[str, RigNode] = {
     # not part of a rig: `flm run --live` starts it beside one (a Foxglove WebSocket server); it
     # takes command-line options (--host, --port), no parameters, so it has no config file
     'live_view': RigNode('live_view', BRINGUP_PACKAGE, 'flm_tools.live_view', 'viewer'),
+    # not part of a rig either: the launch file starts it beside one to resume the paused plant once
+    # start_problems is empty (flm run applies the same rule in-process); options, no parameters
+    'rig_starter': RigNode('rig_starter', BRINGUP_PACKAGE, 'flm_bringup.rig_starter', 'starter'),
 }
 
 
@@ -190,6 +222,89 @@ def rig(controller: str = 'ismc', *, observer: bool = False, record: bool = True
         nodes.append(NODES['observer_node'])
     nodes.append(law)
     return tuple(nodes)
+
+
+@dataclass(frozen=True)
+class NodeStart:
+    """How one node of a rig is started: its parameter layers, in the order they apply.
+
+    Attributes
+    ----------
+    node : RigNode
+        The node.
+    files : tuple of Path
+        Parameter files: its own of ``share/flm_bringup/config``, then the run's params file.
+    overrides : dict
+        ``{name: value}`` applied after the files (``-p name:=value``; a launch file's dict).
+    """
+
+    node: RigNode
+    files: tuple[Path, ...]
+    overrides: dict
+
+
+def rig_plan(controller: str = 'ismc', *, observer: bool = False, record: bool = True,
+             params_file: str | Path | None = None, bag: str | Path | None = None,
+             duration: float | None = None, mode: str | None = None,
+             disturbance: bool | None = None, node_parameters: dict | None = None,
+             ) -> tuple[NodeStart, ...]:
+    """Every node of a rig with its parameter layers: what ``flm run`` and the launch file start.
+
+    The layers, each over the one before: the node's config file (:func:`config_path`), the
+    ``params_file``, the options (the recorder's ``bag``; the plant's ``stop_time`` = ``duration``,
+    ``mode``, ``disturbance.enabled`` and always ``start_paused``, since a rig is resumed only once
+    :func:`start_problems` is empty; the controller's ``state_topic`` when it feeds back the
+    observer), then ``node_parameters`` per executable.
+
+    Parameters
+    ----------
+    controller, observer, record
+        As :func:`rig`.
+    params_file : path, optional
+        One YAML for every node (``node_name: ros__parameters:`` sections).
+    bag : path, optional
+        The recorder's bag; ``None`` leaves it to the config file.
+    duration : float, optional
+        The plant's ``stop_time``; ``None`` leaves it to the files (0: run until stopped).
+    mode : {'lockstep', 'realtime'}, optional
+        The plant's stepping; ``None`` leaves it to the files.
+    disturbance : bool, optional
+        The plant's ``disturbance.enabled``; ``None`` leaves it to the files.
+    node_parameters : dict, optional
+        ``{executable: {name: value}}``, last.
+
+    Returns
+    -------
+    tuple of NodeStart
+        In start order (:func:`rig`).
+
+    Raises
+    ------
+    FlmUsageError
+        For an unknown controller, or flm_bringup's config files not installed.
+    """
+    node_parameters = node_parameters or {}
+    plan = []
+    for node in rig(controller, observer=observer, record=record):
+        files = [config_path(node)]
+        if params_file is not None:
+            files.append(Path(params_file))
+        overrides: dict = {}
+        if node.role == 'recorder' and bag is not None:
+            overrides['bag'] = str(bag)
+        elif node.role == 'plant':
+            if duration is not None:
+                overrides['stop_time'] = float(duration)
+            overrides['start_paused'] = True
+            if mode is not None:
+                overrides['mode'] = mode
+            if disturbance is not None:
+                overrides['disturbance.enabled'] = bool(disturbance)
+        elif node.role == 'controller' and observer:
+            overrides['state_topic'] = TOPICS['observer_state']
+        overrides.update(node_parameters.get(node.executable, {}))
+        plan.append(NodeStart(node, tuple(files), overrides))
+    return tuple(plan)
 
 
 def config_path(node: RigNode | str) -> Path:

@@ -2,25 +2,24 @@
 
     ros2 launch flm_bringup flm.launch.py                       # I-SMC, no disturbance, lockstep
     ros2 launch flm_bringup flm.launch.py controller:=csmc disturbance:=true bag:=runs/csmc_d.mcap
+    ros2 launch flm_bringup flm.launch.py controller:=dismc observer:=true duration:=35
     ros2 launch flm_bringup flm.launch.py params_file:=my_gains.yaml record:=false
     ros2 launch flm_bringup flm.launch.py rviz:=true            # + robot_state_publisher and rviz2
     ros2 launch flm_bringup flm.launch.py --show-args
 
-The nodes, their packages and config files and their order come from the system definition,
-:mod:`flm_bringup.system` (``flm run`` starts its processes from the same definition). Each node
-reads its own file from ``share/flm_bringup/config`` (``plant_node.yaml``,
-``<controller>_node.yaml``, ``recorder.yaml``: the paper's settings), then ``params_file`` (one
-YAML with a ``node_name: ros__parameters:`` section per node to override, or ``/**`` for all), then
-the launch arguments.
+The rig is the one ``flm run`` starts, from the same definition (:mod:`flm_bringup.system`):
+:func:`~flm_bringup.system.rig_plan` gives the nodes, their packages, their start order and their
+parameter layers (each node's file of ``share/flm_bringup/config``, then ``params_file``, a YAML
+with a ``node_name: ros__parameters:`` section per node or ``/**`` for all, then the launch
+arguments), every law of :data:`~flm_bringup.system.CONTROLLERS`, and ``observer:=true`` puts
+observer_node between plant and controller. The plant starts paused; ``rig_starter`` resumes it
+once :func:`~flm_bringup.system.start_problems` is empty (every node up, the recorder holding every
+snapshot and matched to every per-sample publisher, every node's per-sample endpoints matched),
+the rule ``flm run`` applies, so the bag holds the run from sample 0.
 
-Every node is required: when one exits (a refused parameter, a bag that exists, a crash) the
-launch is shut down with the reason printed, so a rig never runs on without its recorder or with
-half its nodes.
-
-The nodes start together. In lockstep the plant holds t = 0, re-sending its first sample, until
-the controller answers, so the start-up order does not change the run; the recorder, though, may
-join after the first samples were sent. ``flm run`` starts the plant paused and resumes it only
-once the recorder's status says it is ready (the definition's "ready").
+Every node is required: when one exits (a refused parameter, a bag that exists, a crash), or
+``rig_starter`` gives up (it names what never came up), the launch is shut down with the reason
+printed, so a rig never runs on without its recorder or with half its nodes.
 """
 
 import os
@@ -34,7 +33,6 @@ from launch.actions import (
     OpaqueFunction,
     RegisterEventHandler,
 )
-from launch.conditions import IfCondition
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.launch_description_sources import PythonLaunchDescriptionSource
@@ -42,34 +40,15 @@ from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
-from flm_bringup.system import rig
-
-#: name -> (default, description, choices or None). A plain literal: tests read it from the AST.
-ARGUMENTS = {
-    'controller': ('ismc', 'sliding-mode law: ismc (integral SMC, eq 26) or csmc (conventional SMC, '
-                   'eq 23)', ['ismc', 'csmc']),
-    'disturbance': ('false', "add the paper's eq 27 disturbance, 0.02 sin(t), to every state "
-                    'derivative', ['true', 'false']),
-    'mode': ('lockstep', 'plant stepping: lockstep (steps once the command for the sample is in; '
-             'deterministic) or realtime (wall-clock timer at the plant rate)', ['lockstep', 'realtime']),
-    'record': ('true', 'start the MCAP recorder (flm_bringup recorder)', ['true', 'false']),
-    'bag': ('', 'path of the MCAP bag the recorder writes (an existing file is never overwritten); '
-            "empty: the recorder's default name", None),
-    'params_file': ('', 'extra parameter YAML applied after the per-node config files, with a '
-                    'node_name: ros__parameters: section per node (or /** for all); empty: none',
-                    None),
-}
+from flm_bringup.system import LAUNCH_ARGUMENTS, NODES, rig_plan
 
 
-def _config(name):
-    """A file of share/flm_bringup/config."""
-    return PathJoinSubstitution([FindPackageShare('flm_bringup'), 'config', name])
-
-
-def _required(action, name):
-    """End the launch, saying why, when the node of ``action`` exits (unless it is ending anyway)."""
+def _required(action, name, on_success=True):
+    """End the launch, saying why, when the node of ``action`` exits (unless it is ending anyway);
+    with ``on_success=False`` only when it exits non-zero (rig_starter's exit 0 means done).
+    """
     def on_exit(event, context):
-        if context.is_shutdown:
+        if context.is_shutdown or (event.returncode == 0 and not on_success):
             return None
         reason = f'{name} exited with status {event.returncode}: the rig needs every node'
         return [LogInfo(msg=f'flm.launch.py: {reason}; shutting down'),
@@ -79,33 +58,34 @@ def _required(action, name):
 
 
 def _nodes(context):
-    # An empty string is not a valid parameter value or file for launch_ros, so the optional
-    # params_file and bag are resolved here and left out when empty.
-    controller = LaunchConfiguration('controller').perform(context)
-    params_file = LaunchConfiguration('params_file').perform(context)
-    bag = LaunchConfiguration('bag').perform(context)
-    extra = []
+    def argument(name):
+        return LaunchConfiguration(name).perform(context)
+
+    controller = argument('controller')
+    observer = argument('observer') == 'true'
+    record = argument('record') == 'true'
+    params_file = argument('params_file')
     if params_file:
         params_file = os.path.abspath(os.path.expanduser(params_file))
         if not os.path.isfile(params_file):
             raise RuntimeError(f'params_file:={params_file} is not a file')
-        extra = [params_file]
-    # What the launch arguments set, by role, after the files.
-    overrides = {
-        'plant': [{'mode': LaunchConfiguration('mode'),
-                   'disturbance.enabled': LaunchConfiguration('disturbance')}],
-        'recorder': [{'bag': os.path.abspath(os.path.expanduser(bag))}] if bag else [],
-    }
+    bag, duration = argument('bag'), argument('duration')
+    plan = rig_plan(controller, observer=observer, record=record, params_file=params_file or None,
+                    bag=os.path.abspath(os.path.expanduser(bag)) if bag else None,
+                    duration=float(duration) if duration else None, mode=argument('mode'),
+                    disturbance=argument('disturbance') == 'true')
     actions = []
-    for node in rig(controller):
-        action = Node(
-            package=node.package, executable=node.executable, name=node.name, output='screen',
-            parameters=[_config(node.config), *extra, *overrides.get(node.role, [])],
-            condition=(IfCondition(LaunchConfiguration('record')) if node.role == 'recorder'
-                       else None),
-        )
-        actions += [action, _required(action, node.name)]
-    return actions
+    for start in plan:
+        action = Node(package=start.node.package, executable=start.node.executable,
+                      name=start.node.name, output='screen',
+                      parameters=[*map(str, start.files), start.overrides])
+        actions += [action, _required(action, start.node.name)]
+    starter = NODES['rig_starter']
+    options = ['--controller', controller, '--timeout', argument('start_timeout')]
+    options += (['--observer'] if observer else []) + ([] if record else ['--no-record'])
+    action = Node(package=starter.package, executable=starter.executable, name=starter.name,
+                  output='screen', arguments=options)
+    return actions + [action, _required(action, starter.name, on_success=False)]
 
 
 def _robot_view():
@@ -118,6 +98,6 @@ def generate_launch_description():
     arguments = [
         DeclareLaunchArgument(name, default_value=default, description=description,
                               **({'choices': choices} if choices else {}))
-        for name, (default, description, choices) in ARGUMENTS.items()
+        for name, (default, description, choices) in LAUNCH_ARGUMENTS.items()
     ]
     return LaunchDescription([*arguments, OpaqueFunction(function=_nodes), _robot_view()])

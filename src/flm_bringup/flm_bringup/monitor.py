@@ -1,0 +1,147 @@
+"""The rig seen from outside: graph queries, the sim clock, the recorder's status, the nodes' reports
+and the plant's pause service, on a private rclpy context.
+
+``flm run`` and ``flm table --ros`` (:mod:`flm_bringup.launcher`) watch their run through a
+:class:`GraphMonitor`, and ``rig_starter`` (:mod:`flm_bringup.rig_starter`, what the launch file
+starts) resumes a paused rig through one; both resume the plant only once
+:meth:`GraphMonitor.start_problems` (:func:`flm_bringup.system.start_problems`) is empty.
+
+rclpy is imported when a monitor is made, so the offline commands that import the launcher stay
+light.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+
+from flm_bringup import system as _system
+from flm_bringup.errors import RunError
+from flm_tools.recorder_status import RecorderStatus
+
+__all__ = ['GraphMonitor']
+
+
+class GraphMonitor:
+    """Graph queries, the sim clock, the recorder's status and the plant's pause service.
+
+    On a private context. ``status`` is the recorder's latest :class:`RecorderStatus` (``None``
+    before the first), ``status_history`` its ``(monotonic time, messages)`` as received.
+    """
+
+    def __init__(self, domain_id: int) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.signals import SignalHandlerOptions
+
+        self.context = Context()
+        # No rclpy signal handlers: Ctrl-C must raise KeyboardInterrupt here so the nodes are stopped.
+        rclpy.init(context=self.context, domain_id=int(domain_id),
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = None
+        self.executor = None
+        try:
+            self.node = Node('flm_run_monitor', context=self.context, start_parameter_services=False,
+                             enable_rosout=False)
+            self.executor = SingleThreadedExecutor(context=self.context)
+            self.executor.add_node(self.node)
+            from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+            from rclpy.qos import DurabilityPolicy
+            from rosgraph_msgs.msg import Clock
+
+            self.sim_ns: int | None = None
+            self.status: RecorderStatus | None = None
+            self.status_history: list[tuple[float, int]] = []
+            # Depth 1, best effort: only the newest clock is kept, however fast the plant runs.
+            latest = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                                reliability=ReliabilityPolicy.BEST_EFFORT)
+            self.node.create_subscription(Clock, '/clock', self._on_clock, latest)
+            # The recorder's status is latched: the newest one arrives however late we join.
+            latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            self.node.create_subscription(DiagnosticStatus, _system.STATUS_TOPIC, self._on_status,
+                                          latched)
+            # The nodes' reports: among them, whom each per-sample publisher sends to.
+            self.reports: dict[str, dict[str, str]] = {}
+            self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 100)
+            self._pause_client = None
+        except BaseException:
+            self.close()
+            raise
+
+    def _on_clock(self, msg) -> None:
+        self.sim_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+
+    def _on_status(self, msg) -> None:
+        self.status = RecorderStatus.from_values((kv.key, kv.value) for kv in msg.values)
+        self.status_history.append((time.monotonic(), self.status.messages))
+
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            self.reports[status.name] = {kv.key: kv.value for kv in status.values}
+
+    def start_problems(self, rig: tuple[_system.RigNode, ...]) -> list[str]:
+        """:func:`flm_bringup.system.start_problems` from the graph, the recorder's status and the
+        nodes' reports now (the pause service: once this monitor's own client sees it).
+        """
+        def service_ready(service: str) -> bool:
+            if service == _system.PAUSE_SERVICE:
+                return self.pause_ready()
+            return any(name == service for name, _ in self.node.get_service_names_and_types())
+
+        return _system.start_problems(rig, self.node, self.status, self.reports, service_ready)
+
+    def spin(self, budget: float = 0.0) -> None:
+        """Handle what is ready now, for at most ``budget`` seconds (a few callbacks)."""
+        deadline = time.monotonic() + budget
+        for _ in range(20):
+            self.executor.spin_once(timeout_sec=0.0)
+            if time.monotonic() >= deadline:
+                break
+
+    def subscribed(self, node: str, topic: str) -> bool:
+        """Whether ``node`` has a subscription on ``topic`` (absolute name)."""
+        return any(info.node_name == node for info in self.node.get_subscriptions_info_by_topic(topic))
+
+    def pause_ready(self) -> bool:
+        """Whether the plant's ``flm/pause`` service is reachable."""
+        if self._pause_client is None:
+            from std_srvs.srv import SetBool
+
+            self._pause_client = self.node.create_client(SetBool, '/flm/pause')
+        return self._pause_client.service_is_ready()
+
+    def resume(self, timeout: float) -> None:
+        """Call ``flm/pause`` with ``false``.
+
+        Raises
+        ------
+        RunError
+            If the plant does not answer within ``timeout`` seconds.
+        """
+        from std_srvs.srv import SetBool
+
+        future = self._pause_client.call_async(SetBool.Request(data=False))
+        deadline = time.monotonic() + timeout
+        while not future.done():
+            if time.monotonic() > deadline:
+                raise RunError(f'plant_node did not answer flm/pause within {timeout:g} s')
+            self.executor.spin_once(timeout_sec=0.05)
+        if not future.result().success:
+            raise RunError(f'plant_node refused to resume: {future.result().message}')
+
+    def close(self) -> None:
+        """Destroy the node and shut the context down (idempotent)."""
+        if self.executor is not None:
+            with contextlib.suppress(Exception):
+                self.executor.shutdown(timeout_sec=1.0)
+            self.executor = None
+        if self.node is not None:
+            with contextlib.suppress(Exception):
+                self.node.destroy_node()
+            self.node = None
+        self.context.try_shutdown()
