@@ -87,6 +87,7 @@ setup(
         'analyze = flm_tools.commands.analyze',
         'replay = flm_tools.commands.replay',
         'param = flm_tools.commands.param',
+        'modes = flm_tools.commands.modes',
         ],
     },
     cmdclass=_cmdclass(),

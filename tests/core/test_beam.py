@@ -324,13 +324,16 @@ def test_hub_input_gain_approaches_the_papers_c_from_below():
     (dict(n_modes=3, modal_damping=1.5),
      r"parameter 'modal_damping' = 1.5 is outside the allowed range \[0, 1\]"),
     (dict(n_modes=3, gauge_position=-0.01),
-     r"parameter 'gauge_position' = -0.01 is outside the allowed range \[0, 10\]"),
+     r"parameter 'gauge_position' = -0.01 is outside the allowed range \[0, 0.42\) \(below "),
     (dict(n_modes=3, gauge_position=0.42),
      r"parameter 'gauge_position' = 0.42 is outside the allowed range \[0, 0.42\) \(below "
      r"link_length"),
-    (dict(n_modes=3, gauge_position=math.inf), r"parameter 'gauge_position' = inf must be finite"),
+    (dict(n_modes=3, gauge_position=math.inf),
+     r"parameter 'gauge_position' = inf must be finite, allowed \[0, 0.42\)"),
+    (dict(n_modes=3, gauge_position='0.1'),
+     r"parameter 'gauge_position' = '0.1' must be a number"),
 ], ids=['zero', 'nine', 'float', 'bool', 'negative-zeta', 'nan-zeta', 'big-zeta', 'negative-gauge',
-        'tip-gauge', 'inf-gauge'])
+        'tip-gauge', 'inf-gauge', 'text-gauge'])
 def test_bad_arguments_are_refused_by_name(kwargs, message):
     with pytest.raises(FlmParameterError, match=message):
         beam_link_model(TABLE1, **kwargs)

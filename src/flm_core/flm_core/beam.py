@@ -70,6 +70,7 @@ __all__ = [
     'BEAM_SPECS',
     'MAX_MODES',
     'BeamProperties',
+    'ModeRow',
     'ShapeIntegrals',
     'beam_link_model',
     'beam_properties',
@@ -81,6 +82,7 @@ __all__ = [
     'hub_beam_boundary_matrix',
     'hub_beam_frequency_function',
     'hub_link_state_space',
+    'mode_table',
     'natural_frequencies',
     'shape_integrals',
     'static_tip_load_shape',
@@ -101,7 +103,7 @@ _TIP_GRID = 2.0 ** 40
 #: The beam's settings, with their ranges; ``gauge_position`` is further bounded by ``link_length``
 #: (checked by :func:`beam_link_model`, since the range depends on another parameter).
 BEAM_SPECS = SpecTable([
-    ParameterSpec('link_modes', 3, 'bending modes N of the beam link model', 1, MAX_MODES),
+    ParameterSpec('link_modes', 5, 'bending modes N of the beam link model', 1, MAX_MODES),
     ParameterSpec('modal_damping', 0.0, 'modal damping ratio zeta of every bending mode', 0.0,
                   MAX_MODAL_DAMPING),
     ParameterSpec('gauge_position', 0.0,
@@ -330,13 +332,16 @@ def _check_modes(n_modes) -> int:
 
 
 def _check_gauge_position(gauge_position, length: float) -> float:
-    if isinstance(gauge_position, np.floating):
-        gauge_position = float(gauge_position)
-    value = BEAM_SPECS['gauge_position'].validate(gauge_position)
-    if value >= length:
+    # Not BEAM_SPECS' own range check: the range ends at link_length, another parameter.
+    if isinstance(gauge_position, bool) or not isinstance(gauge_position, (int, float, np.floating)):
+        raise FlmParameterError(f"parameter 'gauge_position' = {gauge_position!r} must be a number")
+    value = float(gauge_position)
+    allowed = f'[0, {length:g}) (below link_length: the free tip has no curvature to read)'
+    if not math.isfinite(value):
+        raise FlmParameterError(f"parameter 'gauge_position' = {value!r} must be finite, allowed {allowed}")
+    if not 0.0 <= value < length:
         raise FlmParameterError(
-            f"parameter 'gauge_position' = {gauge_position!r} is outside the allowed range "
-            f"[0, {length:g}) (below link_length: the free tip has no curvature to read)")
+            f"parameter 'gauge_position' = {value!r} is outside the allowed range {allowed}")
     return value
 
 
@@ -519,3 +524,50 @@ def exact_hub_beam_frequencies(params: FlexibleLinkParameters, count: int) -> np
     if roots.size < count:
         raise RuntimeError(f'found {roots.size} of {count} hub-beam roots')  # pragma: no cover
     return _modal_frequencies(beam_properties(params), roots)
+
+
+class ModeRow(NamedTuple):
+    """One bending mode of :func:`mode_table` (frequencies in rad/s)."""
+
+    #: Mode number, from 1.
+    mode: int
+    #: The beam's frequency with the hub held (clamped-free).
+    hub_locked: float
+    #: The assumed-modes model's frequency with the hub a free inertia J_eq (undamped).
+    hub_free: float
+    #: The exact hub-free frequency (:func:`exact_hub_beam_frequencies`).
+    hub_free_exact: float
+    #: ``hub_free / hub_free_exact - 1`` (>= 0: Rayleigh-Ritz).
+    relative_error: float
+    #: ``|s|`` of the full model's i-th oscillatory pole pair (motor, friction, modal damping), NaN
+    #: where that many pairs do not exist (a mode damped past critical).
+    damped_frequency: float
+    #: ``-Re(s)/|s|`` of that pole.
+    damping_ratio: float
+    #: The gauge's reading per unit of ``q_i`` (each ``q_i`` moves alpha by 1).
+    gauge_weight: float
+
+
+def mode_table(params: FlexibleLinkParameters, n_modes: int, modal_damping: float = 0.0,
+               gauge_position: float = 0.0) -> list[ModeRow]:
+    """The beam's modes, one :class:`ModeRow` each: what ``flm modes`` prints.
+
+    Raises
+    ------
+    FlmParameterError
+        If an argument is outside its range (:func:`beam_link_model`).
+    """
+    model = beam_link_model(params, n_modes, modal_damping, gauge_position)
+    locked = natural_frequencies(params, n_modes, hub='locked')
+    free = natural_frequencies(params, n_modes, hub='free')
+    exact = exact_hub_beam_frequencies(params, n_modes)
+    poles = np.linalg.eigvals(model.amat)
+    poles = poles[poles.imag > 0.0]
+    poles = poles[np.argsort(np.abs(poles))]
+    rows = []
+    for i in range(n_modes):
+        pole = poles[i] if i < poles.size else complex(math.nan, math.nan)
+        rows.append(ModeRow(i + 1, float(locked[i]), float(free[i]), float(exact[i]),
+                            float(free[i] / exact[i] - 1.0), float(abs(pole)),
+                            float(-pole.real / abs(pole)), float(model.gauge_row[1 + i])))
+    return rows

@@ -23,7 +23,7 @@ __all__ = ['COMMAND_GROUP', 'build_parser', 'commands', 'main']
 COMMAND_GROUP = 'flm.commands'
 
 #: Order of the subcommands in ``flm --help`` (others follow, sorted).
-_ORDER = ('sim', 'table', 'sweep', 'tune', 'analyze', 'replay', 'run', 'param')
+_ORDER = ('sim', 'table', 'sweep', 'tune', 'modes', 'analyze', 'replay', 'run', 'param')
 
 
 def commands() -> dict:
