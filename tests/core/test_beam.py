@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +21,7 @@ from flm_core.beam import (
     hub_link_state_space,
     natural_frequencies,
     shape_integrals,
+    static_tip_load_errors,
 )
 from flm_core.errors import FlmParameterError
 from flm_core.model import FlexibleLinkParameters, coefficients, state_space
@@ -214,28 +216,15 @@ def test_gauge_gain_makes_the_exact_static_bend_read_alpha():
                                rtol=1e-14)
 
 
-def static_tip_load_reading(n_modes, gauge_position):
-    """(alpha error, gauge / alpha - 1) of the model's own static bend under a tip load."""
-    model = beam_link_model(TABLE1, n_modes, gauge_position=gauge_position)
-    integrals = beam_shape_integrals(TABLE1, n_modes)
-    # A tip load P does work P w(L) = P L sum q_i: generalised force P L on every mode.
-    load = 0.01
-    q = np.linalg.solve(integrals.k, np.full(n_modes, load * TABLE1.link_length))
-    state = np.concatenate([[0.3], q, np.zeros(n_modes + 1)])
-    alpha = (model.joint_map @ state)[1]
-    exact = load * TABLE1.link_length ** 2 / (3 * beam_properties(TABLE1).ei)
-    return alpha / exact - 1.0, model.gauge_row @ state / alpha - 1.0
-
-
 def test_model_static_bend_reads_alpha_to_the_truncation():
     """The N-mode bend's tip converges from below (Ritz is stiff), its curvature slower."""
-    tip_errors, root_errors = zip(*(static_tip_load_reading(n, 0.0) for n in MODES))
+    tip_errors, root_errors = zip(*(static_tip_load_errors(TABLE1, n, 0.0) for n in MODES))
     assert np.all(np.diff(tip_errors) > 0) and -1e-4 < tip_errors[-1] < 0
     assert np.all(np.diff(np.abs(root_errors)) < 0)
     assert abs(root_errors[0]) == pytest.approx(0.172, abs=1e-3)
     assert abs(root_errors[-1]) < 3.2e-3
     for x_g in (0.1, 0.3):
-        assert abs(static_tip_load_reading(8, x_g)[1]) < 0.02
+        assert abs(static_tip_load_errors(TABLE1, 8, x_g)[1]) < 0.02
 
 
 def test_root_gauge_weighs_mode_i_by_lambda_squared_over_three():
@@ -346,3 +335,23 @@ def test_frequency_functions_refuse_bad_arguments():
         natural_frequencies(TABLE1, 12)
     with pytest.raises(FlmParameterError, match=r'count = 0 must be an integer in \[1, 50\]'):
         exact_hub_beam_frequencies(TABLE1, 0)
+
+
+DOC = Path(__file__).resolve().parents[2] / 'docs' / 'beam.md'
+
+
+def static_table_markdown() -> list[str]:
+    """docs/beam.md's static tip-load table, from the code (this is what wrote it)."""
+    lines = ['| N | tip α / exact − 1 | root gauge / α − 1 | gauge at 0.1 m / α − 1 '
+             '| gauge at 0.3 m / α − 1 |', '|---:|---:|---:|---:|---:|']
+    for n_modes in MODES:
+        tip, root = static_tip_load_errors(TABLE1, n_modes, 0.0)
+        cells = [f'{tip:+.2e}', f'{root:+.2e}'] + [
+            f'{static_tip_load_errors(TABLE1, n_modes, x_g)[1]:+.2e}' for x_g in (0.1, 0.3)]
+        lines.append(f'| {n_modes} | ' + ' | '.join(cells) + ' |')
+    return lines
+
+
+def test_docs_static_table_is_the_codes():
+    text = DOC.read_text(encoding='utf-8')
+    assert '\n'.join(static_table_markdown()) + '\n' in text

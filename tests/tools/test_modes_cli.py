@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -74,3 +75,28 @@ def test_bad_input_is_one_line_and_exit_2(argv, message):
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1, done.stderr
     assert lines[0].startswith('flm modes: error: ') and message in lines[0]
+
+
+@pytest.mark.parametrize('argv', [['--modes', '8', '--markdown'], ['--convergence', '--markdown']],
+                         ids=['modes8', 'convergence'])
+def test_docs_frequency_tables_are_the_commands_output(argv):
+    done = flm_modes(*argv)
+    assert done.returncode == 0
+    table = ''.join(line + '\n' for line in done.stdout.splitlines() if line.startswith('|'))
+    assert table.count('\n') >= 10
+    assert table in (Path(__file__).resolve().parents[2] / 'docs' / 'beam.md').read_text(encoding='utf-8')
+
+
+def test_convergence_json_falls_from_above_to_the_exact_values():
+    done = flm_modes('--convergence', '--json')
+    assert done.returncode == 0
+    data = json.loads(done.stdout)
+    exact = np.array(data['exact'])
+    np.testing.assert_allclose(exact, exact_hub_beam_frequencies(FlexibleLinkParameters(), 4), rtol=1e-15)
+    previous = np.full(4, np.inf)
+    for n in range(1, 9):
+        values = np.array(data['hub_free'][str(n)])
+        assert values.size == min(n, 4)
+        assert np.all(values >= exact[:values.size]) and np.all(values <= previous[:values.size])
+        previous = np.concatenate([values, previous[values.size:]])
+    assert np.all(np.array(data['hub_free']['6']) / exact - 1 < 1e-4)

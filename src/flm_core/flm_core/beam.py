@@ -85,6 +85,7 @@ __all__ = [
     'mode_table',
     'natural_frequencies',
     'shape_integrals',
+    'static_tip_load_errors',
     'static_tip_load_shape',
 ]
 
@@ -571,3 +572,21 @@ def mode_table(params: FlexibleLinkParameters, n_modes: int, modal_damping: floa
                             float(free[i] / exact[i] - 1.0), float(abs(pole)),
                             float(-pole.real / abs(pole)), float(model.gauge_row[1 + i])))
     return rows
+
+
+def static_tip_load_errors(params: FlexibleLinkParameters, n_modes: int,
+                           gauge_position: float = 0.0) -> tuple[float, float]:
+    r"""How well the N-mode model reads a static tip load: (tip error, gauge error), relative.
+
+    The model's own static bend under a tip load P is the Ritz solution :math:`k q = P L (1..1)`
+    (a tip load does the work :math:`P w(L) = P L \sum q_i`). Returns
+    :math:`\alpha_N/\alpha - 1`, with the exact :math:`\alpha = P L^2/(3EI)`, and the gauge's reading
+    over :math:`\alpha_N`, less 1: zero for the exact beam (:func:`gauge_gain`), the truncation of
+    the curvature series for N modes.
+    """
+    model = beam_link_model(params, n_modes, gauge_position=gauge_position)
+    q = np.linalg.solve(beam_shape_integrals(params, n_modes).k, np.full(n_modes, params.link_length))
+    state = np.concatenate([[0.0], q, np.zeros(n_modes + 1)])
+    alpha = (model.joint_map @ state)[1]
+    exact = params.link_length ** 2 / (3.0 * beam_properties(params).ei)
+    return float(alpha / exact - 1.0), float(model.gauge_row @ state / alpha - 1.0)
