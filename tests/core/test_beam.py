@@ -19,6 +19,7 @@ from flm_core.beam import (
     hub_beam_boundary_matrix,
     hub_beam_frequency_function,
     hub_link_state_space,
+    mode_table,
     natural_frequencies,
     shape_integrals,
     static_tip_load_errors,
@@ -355,3 +356,35 @@ def static_table_markdown() -> list[str]:
 def test_docs_static_table_is_the_codes():
     text = DOC.read_text(encoding='utf-8')
     assert '\n'.join(static_table_markdown()) + '\n' in text
+
+
+@pytest.mark.parametrize('kwargs', [dict(), dict(j_eq=10.0, j_link=1e-6), dict(j_eq=1e-6, j_link=10.0),
+                                    dict(j_eq=1e-6, j_link=1e-6, link_length=10.0)],
+                         ids=['table1', 'heavy-hub', 'light-hub', 'tiny-long'])
+def test_fifty_exact_roots_interlace_clamped_free_and_pinned_free(kwargs):
+    """Each hub-free root lies between the clamped-free root (J_eq infinite) and the pinned-free one
+    (J_eq = 0, below (i + 1/4) pi): none is missed or found twice, over the parameters' ranges."""
+    params = FlexibleLinkParameters(**kwargs)
+    beam = beam_properties(params)
+    lam = np.sqrt(exact_hub_beam_frequencies(params, 50) / math.sqrt(beam.ei / (beam.rho * beam.length ** 4)))
+    assert lam.size == 50 and np.all(np.diff(lam) > 0)
+    assert np.all(lam >= clamped_free_roots(50) * (1 - 1e-12))
+    assert np.all(lam <= (np.arange(1, 51) + 0.25) * math.pi)
+
+
+def test_mode_table_rows_are_the_functions_and_overdamped_modes_have_no_pole():
+    rows = mode_table(TABLE1, 3, modal_damping=1.0, gauge_position=0.0)
+    assert [row.mode for row in rows] == [1, 2, 3]
+    np.testing.assert_array_equal([row.hub_free for row in rows], natural_frequencies(TABLE1, 3))
+    np.testing.assert_array_equal([row.hub_locked for row in rows],
+                                  natural_frequencies(TABLE1, 3, hub='locked'))
+    np.testing.assert_array_equal([row.hub_free_exact for row in rows],
+                                  exact_hub_beam_frequencies(TABLE1, 3))
+    np.testing.assert_array_equal([row.gauge_weight for row in rows],
+                                  beam_link_model(TABLE1, 3).gauge_row[1:4])
+    # critical modal damping on top of the coupling leaves two oscillatory pairs, not three
+    assert rows[1].damping_ratio == pytest.approx(0.9788, abs=1e-4)
+    assert math.isnan(rows[2].damped_frequency) and math.isnan(rows[2].damping_ratio)
+    undamped = mode_table(TABLE1, 3)
+    assert undamped[0].damping_ratio == pytest.approx(0.2406, abs=1e-4)     # the back-emf's
+    assert undamped[0].damped_frequency == pytest.approx(25.7035, abs=1e-4)
