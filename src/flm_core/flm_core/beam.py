@@ -93,9 +93,9 @@ __all__ = [
 MAX_MODES = 8
 #: Largest modal damping ratio accepted (critical damping of every mode).
 MAX_MODAL_DAMPING = 1.0
-#: Gauss-Legendre points on [0, L]: exact for polynomials of degree 255, and for the products of
-#: eight modes (oscillating at up to 2 beta_8 L = 47 rad over the beam) below 1e-15 relative
-#: (tests compare them with the closed forms).
+#: Gauss-Legendre points on [0, L]: exact for polynomials of degree 255. The products of eight modes
+#: (oscillating at up to 2 beta_8 L = 47 rad over the beam) are converged from 32 points on (32 to
+#: 256 agree to 2e-14 of the largest entry); m and k then match their closed forms to 1.4e-14.
 QUADRATURE_POINTS = 128
 
 #: The lift's shape is rounded to this grid so that its tip sums to 1 exactly (see beam_link_model).
