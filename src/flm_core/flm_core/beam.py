@@ -153,8 +153,8 @@ def clamped_free_mode(lam: float, xi) -> tuple[np.ndarray, np.ndarray]:
         \phi(\xi) = \cosh\xi - \cos\xi - \sigma(\sinh\xi - \sin\xi), \qquad
         \sigma = \frac{\cosh\lambda + \cos\lambda}{\sinh\lambda + \sin\lambda}
 
-    Written this way it cancels catastrophically for a high mode (:math:`\cosh\xi` and
-    :math:`\sigma\sinh\xi` agree to :math:`e^{-2\lambda}`). With :math:`E = e^{-\lambda}` and
+    Written this way it cancels catastrophically for a high mode (near the tip :math:`\cosh\xi` and
+    :math:`\sigma\sinh\xi` agree to about :math:`e^{-\lambda}` relative, 6e-11 for mode 8). With :math:`E = e^{-\lambda}` and
     :math:`\Delta = 1 - E^2 + 2E\sin\lambda`, the hyperbolic part is
 
     .. math::
