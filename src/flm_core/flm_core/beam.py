@@ -54,6 +54,7 @@ This module has no rclpy import.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -154,8 +155,8 @@ def clamped_free_mode(lam: float, xi) -> tuple[np.ndarray, np.ndarray]:
         \sigma = \frac{\cosh\lambda + \cos\lambda}{\sinh\lambda + \sin\lambda}
 
     Written this way it cancels catastrophically for a high mode (near the tip :math:`\cosh\xi` and
-    :math:`\sigma\sinh\xi` agree to about :math:`e^{-\lambda}` relative, 6e-11 for mode 8). With :math:`E = e^{-\lambda}` and
-    :math:`\Delta = 1 - E^2 + 2E\sin\lambda`, the hyperbolic part is
+    :math:`\sigma\sinh\xi` agree to about :math:`e^{-\lambda}` relative, 6e-11 for mode 8). With
+    :math:`E = e^{-\lambda}` and :math:`\Delta = 1 - E^2 + 2E\sin\lambda`, the hyperbolic part is
 
     .. math::
 
@@ -197,8 +198,17 @@ def beam_properties(params: FlexibleLinkParameters) -> BeamProperties:
     return BeamProperties(length, rho, ei)
 
 
+@functools.cache
+def _unit_rule(points: int) -> tuple[np.ndarray, np.ndarray]:
+    # leggauss solves a 128 x 128 eigenproblem (tens of ms); the rule on [-1, 1] is computed once.
+    nodes, weights = np.polynomial.legendre.leggauss(points)
+    nodes.setflags(write=False)
+    weights.setflags(write=False)
+    return nodes, weights
+
+
 def _quadrature(length: float) -> tuple[np.ndarray, np.ndarray]:
-    nodes, weights = np.polynomial.legendre.leggauss(QUADRATURE_POINTS)
+    nodes, weights = _unit_rule(QUADRATURE_POINTS)
     return (nodes + 1.0) * (0.5 * length), weights * (0.5 * length)
 
 
