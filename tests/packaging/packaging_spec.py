@@ -22,7 +22,7 @@ REQUIRED_EXECUTABLES = {
     'flm_tools': set(),
     'flm_plant': {'plant_node'},
     'flm_controller': {'csmc_node', 'ismc_node'},
-    'flm_bringup': {'flm', 'recorder', 'replay', 'composed_loop', 'live_view'},
+    'flm_bringup': {'flm', 'recorder', 'replay', 'composed_loop', 'live_view', 'rig_starter'},
 }
 
 #: The metric names fixed by the issue; `flm sim --json` prints them.

@@ -21,12 +21,15 @@ BRINGUP = Path(__file__).resolve().parents[2] / 'src' / 'flm_bringup'
 LAUNCH = BRINGUP / 'launch' / 'flm.launch.py'
 
 EXPECTED = {
-    'controller': ('ismc', ['ismc', 'csmc']),
+    'controller': ('ismc', ['ismc', 'csmc', 'dcsmc', 'dismc']),
+    'observer': ('false', ['true', 'false']),
     'disturbance': ('false', ['true', 'false']),
     'mode': ('lockstep', ['lockstep', 'realtime']),
+    'duration': ('', None),
     'record': ('true', ['true', 'false']),
     'bag': ('', None),
     'params_file': ('', None),
+    'start_timeout': ('60', None),
 }
 
 
@@ -35,89 +38,62 @@ def tree():
     return ast.parse(LAUNCH.read_text(), filename=str(LAUNCH))
 
 
-def _arguments(tree):
-    for node in tree.body:
-        if isinstance(node, ast.Assign) and any(getattr(t, 'id', '') == 'ARGUMENTS' for t in node.targets):
-            return ast.literal_eval(node.value)
-    pytest.fail('flm.launch.py has no ARGUMENTS literal')
-
-
 def _calls(tree, name):
     return [n for n in ast.walk(tree) if isinstance(n, ast.Call)
             and getattr(n.func, 'id', getattr(n.func, 'attr', None)) == name]
 
 
 def test_declared_arguments(tree):
-    arguments = _arguments(tree)
-    assert list(arguments) == list(EXPECTED)
+    """The launch file declares every argument of the system definition, with its description."""
+    from flm_bringup.system import CONTROLLERS, LAUNCH_ARGUMENTS
+
+    assert list(LAUNCH_ARGUMENTS) == list(EXPECTED)
+    assert LAUNCH_ARGUMENTS['controller'][2] == list(CONTROLLERS)
     for name, (default, choices) in EXPECTED.items():
-        got_default, description, got_choices = arguments[name]
+        got_default, description, got_choices = LAUNCH_ARGUMENTS[name]
         assert got_default == default, name
         assert got_choices == choices, name
         assert len(description) > 20, f'{name} needs a description a person can act on'
-    # ...and every one of them goes through DeclareLaunchArgument with its description.
     declare = _calls(tree, 'DeclareLaunchArgument')
-    assert declare, 'no DeclareLaunchArgument'
-    keywords = {k.arg for call in declare for k in call.keywords}
+    assert len(declare) == 1, 'one DeclareLaunchArgument, over the definition\'s LAUNCH_ARGUMENTS'
+    keywords = {k.arg for k in declare[0].keywords}
     assert {'default_value', 'description'} <= keywords
+    loops = [ast.unparse(c.iter) for c in ast.walk(tree) if isinstance(c, ast.comprehension)]
+    assert 'LAUNCH_ARGUMENTS.items()' in loops
 
 
-def test_nodes_packages_and_config_files(tree):
-    """The nodes, packages and config files come from the system definition, not from here."""
+def test_the_launch_starts_what_the_plan_says(tree):
+    """Its nodes and parameter layers are rig_plan's (what flm run starts), and rig_starter."""
     imports = [n for n in tree.body if isinstance(n, ast.ImportFrom) and n.module == 'flm_bringup.system']
-    assert [a.name for n in imports for a in n.names] == ['rig']
+    assert sorted(a.name for n in imports for a in n.names) == ['LAUNCH_ARGUMENTS', 'NODES', 'rig_plan']
     nodes = _calls(tree, 'Node')
-    assert len(nodes) == 1, 'one Node per node of the rig, built in a loop over rig(controller)'
-    keywords = {k.arg: ast.unparse(k.value) for k in nodes[0].keywords}
-    assert keywords['package'] == 'node.package' and keywords['executable'] == 'node.executable'
-    assert keywords['name'] == 'node.name'
-    assert keywords['parameters'].startswith('[_config(node.config)')
-    source = LAUNCH.read_text()
-    assert 'for node in rig(controller):' in source
-    for controller in EXPECTED['controller'][1]:
-        assert (BRINGUP / 'config' / f'{controller}_node.yaml').is_file()
-    assert _calls(tree, 'FindPackageShare') and _calls(tree, 'PathJoinSubstitution')
-    conditions = _calls(tree, 'IfCondition')
-    assert len(conditions) == 1
-    assert ast.unparse(conditions[0]) == "IfCondition(LaunchConfiguration('record'))"
-    # The launch arguments reach the plant's parameters under their declared names.
-    assert "'disturbance.enabled': LaunchConfiguration('disturbance')" in source
-    assert "'mode': LaunchConfiguration('mode')" in source
-
-
-def test_the_definition_gives_the_launch_its_nodes():
-    pytest.importorskip('rclpy')
-    from flm_bringup.system import rig
-
-    for controller in EXPECTED['controller'][1]:
-        nodes = rig(controller)
-        assert [(n.package, n.executable) for n in nodes] == [
-            ('flm_bringup', 'recorder'), ('flm_plant', 'plant_node'),
-            ('flm_controller', f'{controller}_node')]
-        for node in nodes:
-            assert (BRINGUP / 'config' / node.config).is_file()
+    assert len(nodes) == 2, 'one Node per entry of rig_plan, and rig_starter'
+    keywords = next(kw for kw in ({k.arg: ast.unparse(k.value) for k in n.keywords} for n in nodes)
+                    if kw['package'] != 'starter.package')
+    assert keywords['package'] == 'start.node.package'
+    assert keywords['executable'] == 'start.node.executable'
+    assert keywords['parameters'] == '[*map(str, start.files), start.overrides]'
+    plans = _calls(tree, 'rig_plan')
+    assert len(plans) == 1
+    passed = {k.arg for k in plans[0].keywords}
+    assert passed == {'observer', 'record', 'params_file', 'bag', 'duration', 'mode', 'disturbance'}
 
 
 def test_a_required_node_that_exits_ends_the_launch(tree):
-    """Issue 13 item 7: every node gets an OnProcessExit handler that emits Shutdown with a reason."""
+    """Issue 13 item 7: every node gets an OnProcessExit handler that emits Shutdown with a reason;
+    rig_starter's only when it fails."""
     handlers = _calls(tree, 'OnProcessExit')
     assert len(handlers) == 1
     keywords = {k.arg: ast.unparse(k.value) for k in handlers[0].keywords}
     assert keywords == {'target_action': 'action', 'on_exit': 'on_exit'}
     assert [ast.unparse(c) for c in _calls(tree, 'Shutdown')] == ['Shutdown(reason=reason)']
     assert _calls(tree, 'LogInfo') and _calls(tree, 'EmitEvent') and _calls(tree, 'RegisterEventHandler')
+    required = [ast.unparse(c) for c in _calls(tree, '_required')]
+    assert required == ['_required(action, start.node.name)',
+                        '_required(action, starter.name, on_success=False)']
     source = LAUNCH.read_text()
-    assert 'actions += [action, _required(action, node.name)]' in source
     # a shutdown already under way (Ctrl-C) is not reported once per node
-    assert 'if context.is_shutdown:' in source
-
-
-def test_recorder_bag_parameter_is_declared(tree):
-    pytest.importorskip('rclpy')
-    from flm_tools.recorder import PARAMETERS
-
-    assert "[{'bag':" in LAUNCH.read_text()
-    assert 'bag' in PARAMETERS
+    assert 'if context.is_shutdown or (event.returncode == 0 and not on_success):' in source
 
 
 @pytest.mark.skipif(importlib.util.find_spec('launch_ros') is None,

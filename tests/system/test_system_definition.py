@@ -46,7 +46,8 @@ def test_the_controller_feeds_back_what_the_rig_says():
                                     '/flm/applied_voltage'}
 
 
-@pytest.mark.parametrize('node', sorted(n for n, v in system.NODES.items() if v.role not in ('viewer', 'starter')))
+@pytest.mark.parametrize('node', sorted(n for n, v in system.NODES.items()
+                                        if v.role not in ('viewer', 'starter')))
 def test_every_node_has_its_config_file(node):
     rig_node = system.NODES[node]
     assert (CONFIG / rig_node.config).is_file()
