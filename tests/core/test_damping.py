@@ -10,7 +10,6 @@ from numpy.testing import assert_allclose
 
 from flm_core import laws
 from flm_core.damping import (
-    DAMPED_KINDS,
     DampingDesign,
     SurfaceGains,
     closed_loop_matrix,
@@ -21,7 +20,7 @@ from flm_core.damping import (
     sliding_matrix,
 )
 from flm_core.errors import FlmParameterError
-from flm_core.laws import DampedConventionalSmc, DampedIntegralSmc, SmcGains, make_controller
+from flm_core.laws import DAMPED_KINDS, DampedConventionalSmc, DampedIntegralSmc, SmcGains, make_controller
 from flm_core.model import FlexibleLinkParameters, coefficients
 from flm_core.observers import KalmanObserver
 from flm_core.references import PaperReference

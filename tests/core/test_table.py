@@ -101,14 +101,14 @@ def test_text_renderer():
                         'horizon 35 s at 1000 Hz')
     assert lines[2].split() == ['C-SMC', 'without', '0.0106', '0.0099', '1.071']
     assert lines[3].split() == ['I-SMC', 'with', '0.0092', '0.0098', '0.939']
-    assert lines[4].split() == ['dismc', 'damped', 'with', '0.0050', '-', '-']
+    assert lines[4].split() == ['D-ISMC', 'damped', 'with', '0.0050', '-', '-']
 
 
 def test_markdown_renderer():
     lines = render_markdown(SAMPLE).splitlines()
     assert lines[2] == '| controller | disturbance | ours (rad) | paper (rad) | ours / paper |'
     assert lines[4] == '| C-SMC | without | 0.0106 | 0.0099 | 1.071 |'
-    assert lines[6] == '| dismc damped | with | 0.0050 | - | - |'
+    assert lines[6] == '| D-ISMC damped | with | 0.0050 | - | - |'
 
 
 def test_json_round_trip():

@@ -21,7 +21,7 @@ BRINGUP = Path(__file__).resolve().parents[2] / 'src' / 'flm_bringup'
 LAUNCH = BRINGUP / 'launch' / 'flm.launch.py'
 
 EXPECTED = {
-    'controller': ('ismc', ['ismc', 'csmc', 'dcsmc', 'dismc']),
+    'controller': ('ismc', ['csmc', 'ismc', 'dcsmc', 'dismc']),
     'observer': ('false', ['true', 'false']),
     'disturbance': ('false', ['true', 'false']),
     'mode': ('lockstep', ['lockstep', 'realtime']),

@@ -128,11 +128,11 @@ def test_extended_report_names_the_observer_and_its_own_headings(tmp_path):
     comparison = extended_comparison(0.05, feedbacks=('true_state', 'kalman'),
                                      variants=select_variants(['dismc']), keep_results=True)
     results = [row.result for row in comparison.rows]
-    assert [run_label(r) for r in results] == ['I-SMC + damping with disturbance',
-                                               'I-SMC + damping with disturbance, kalman observer']
+    assert [run_label(r) for r in results] == ['D-ISMC with disturbance',
+                                               'D-ISMC with disturbance, kalman observer']
     figures = plot_extended(comparison, tmp_path / 'figures')
     (axes,) = plots.run_figures(results[1])['tracking'].axes
-    assert axes.get_title().startswith('I-SMC + damping with disturbance, kalman observer')
+    assert axes.get_title().startswith('D-ISMC with disturbance, kalman observer')
     headings = {'extended_dismc_true_state': 'D-ISMC, true_state', 'extended_dismc_kalman': 'D-ISMC, kalman'}
     text = write_report(tmp_path, title='t', source='s', table_markdown='| a |', results=results,
                         figures=figures, table_heading='Extended comparison',

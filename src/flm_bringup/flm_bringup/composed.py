@@ -19,22 +19,31 @@ controller's nominal model), so give per-node values in a params file keyed by n
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 
 from rclpy.utilities import remove_ros_args
 
-from flm_controller.csmc_node import CsmcNode
-from flm_controller.dcsmc_node import DcsmcNode
-from flm_controller.dismc_node import DismcNode
-from flm_controller.ismc_node import IsmcNode
+from flm_bringup.system import CONTROLLERS, NODES
 from flm_controller.observer_node import ObserverNode
+from flm_controller.smc_node import SmcNode
 from flm_plant.plant_node import PlantNode
 from flm_ros_common.executor import run_nodes
 
-__all__ = ['CONTROLLER_NODES', 'main']
+__all__ = ['CONTROLLER_NODES', 'controller_node_class', 'main']
 
-#: Controller node classes by the name ``--controller`` takes.
-CONTROLLER_NODES = {'csmc': CsmcNode, 'ismc': IsmcNode, 'dcsmc': DcsmcNode, 'dismc': DismcNode}
+
+def controller_node_class(kind: str) -> type[SmcNode]:
+    """The node class of law ``kind``: the :class:`SmcNode` of kind ``kind`` in the module the
+    system definition names for ``<kind>_node``.
+    """
+    module = importlib.import_module(NODES[f'{kind}_node'].module)
+    return next(value for value in vars(module).values()
+                if isinstance(value, type) and issubclass(value, SmcNode) and value.kind == kind)
+
+
+#: Controller node classes by the name ``--controller`` takes, one per law of the registry.
+CONTROLLER_NODES = {kind: controller_node_class(kind) for kind in CONTROLLERS}
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -258,7 +258,7 @@ def node_parameter_specs(node: str) -> dict:
     if node == 'plant_node':
         from flm_plant.plant_node import plant_node_specs
         specs = list(plant_node_specs())
-    elif node in ('ismc_node', 'csmc_node', 'dcsmc_node', 'dismc_node'):
+    elif node in _system.NODES and _system.NODES[node].role == 'controller':
         module = importlib.import_module(NODE_PACKAGES[node][1])
         node_class = next(value for value in vars(module).values()
                           if getattr(value, 'executable', None) == node)

@@ -41,6 +41,7 @@ from pathlib import Path
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 
 from flm_core.errors import FlmUsageError
+from flm_core.laws import CONTROLLER_KINDS, LAWS
 from flm_ros_common.interface import TOPICS, matched_key, matched_publishers_key
 from flm_tools.recorder_status import STATUS_TOPIC as RELATIVE_STATUS_TOPIC
 from flm_tools.recorder_status import RecorderStatus
@@ -68,7 +69,7 @@ __all__ = [
 #: The package whose share directory holds ``config/`` and ``launch/``.
 BRINGUP_PACKAGE = 'flm_bringup'
 #: The sliding-mode laws, each a ``<law>_node`` executable of flm_controller.
-CONTROLLERS = ('ismc', 'csmc', 'dcsmc', 'dismc')
+CONTROLLERS = CONTROLLER_KINDS
 #: The plant's pause service (``std_srvs/SetBool``): ``false`` resumes it.
 PAUSE_SERVICE = '/flm/pause'
 #: The recorder's latched status (``diagnostic_msgs/DiagnosticStatus``).
@@ -78,9 +79,8 @@ STATUS_TOPIC = '/' + RELATIVE_STATUS_TOPIC
 #: The launch file's arguments: name -> (default, description, choices or None). Each maps onto
 #: :func:`rig_plan` (and ``start_timeout`` onto ``rig_starter --timeout``), as ``flm run``'s options do.
 LAUNCH_ARGUMENTS = {
-    'controller': ('ismc', 'sliding-mode law: ' + ', '.join(CONTROLLERS) + ' (ismc: integral SMC, '
-                   'eq 26; csmc: conventional SMC, eq 23; dcsmc/dismc: with link damping)',
-                   list(CONTROLLERS)),
+    'controller': ('ismc', 'sliding-mode law: ' + '; '.join(f'{e.kind} ({e.description})'
+                                                           for e in LAWS.values()), list(CONTROLLERS)),
     'observer': ('false', 'close the loop through observer_node (the controller feeds back its '
                  'estimate from the encoder, the strain gauge and the applied voltage)',
                  ['true', 'false']),

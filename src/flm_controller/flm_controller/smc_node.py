@@ -21,8 +21,8 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from flm_core.damping import DAMPED_KINDS, DAMPING_SPECS
-from flm_core.laws import CONTROLLER_SPECS, SmcGains, make_controller
+from flm_core.damping import DAMPING_SPECS
+from flm_core.laws import CONTROLLER_SPECS, DAMPED_KINDS, SmcGains, make_controller
 from flm_core.model import FlexibleLinkParameters
 from flm_core.parameters import ParameterSpec, SpecTable
 from flm_core.references import REFERENCE_SPECS, make_reference

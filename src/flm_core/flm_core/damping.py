@@ -49,7 +49,6 @@ from flm_core.stepper import ZeroOrderHoldStepper
 
 __all__ = [
     'DAMPING_SPECS',
-    'DAMPED_KINDS',
     'DampingDesign',
     'SurfaceGains',
     'design_poles',
@@ -71,10 +70,6 @@ DAMPING_SPECS = SpecTable([
                   'dismc: set the error integral at the first sample so that s = 0 there '
                   '(no reaching phase)'),
 ])
-
-#: The link-damping controller kinds (:class:`flm_core.laws.DampedSmc`).
-DAMPED_KINDS = ('dcsmc', 'dismc')
-
 
 class DampingDesign(NamedTuple):
     """Pole specification of the sliding motion.

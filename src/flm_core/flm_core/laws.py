@@ -56,7 +56,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from flm_core.backend import ARRAY, SCALAR
-from flm_core.damping import DAMPED_KINDS, DAMPING_SPECS, DampingDesign, SurfaceGains, design_surface
+from flm_core.damping import DAMPING_SPECS, DampingDesign, SurfaceGains, design_surface
 from flm_core.errors import FlmParameterError
 from flm_core.model import PHYSICAL_SPECS, FlexibleLinkParameters, LinkCoefficients, coefficients
 from flm_core.parameters import ParameterSpec, SpecTable
@@ -66,6 +66,10 @@ __all__ = [
     'GAIN_SPECS',
     'CONTROLLER_SPECS',
     'CONTROLLER_KINDS',
+    'CONTROLLER_LABELS',
+    'LAWS',
+    'DAMPED_KINDS',
+    'LawEntry',
     'SWITCHING_TERMS',
     'PER_RUN_GAINS',
     'SmcGains',
@@ -637,10 +641,47 @@ def _design_surfaces(kind: str, gains, coeffs: LinkCoefficients, link_frequency,
     return SurfaceGains(*(np.array(values) for values in zip(*rows)))
 
 
-_CONTROLLERS = {'csmc': ConventionalSmc, 'ismc': IntegralSmc,
-                'dcsmc': DampedConventionalSmc, 'dismc': DampedIntegralSmc}
+@dataclass(frozen=True)
+class LawEntry:
+    """One sliding-mode law of the suite: the registry's row.
+
+    Attributes
+    ----------
+    kind : str
+        Its name everywhere (``flm sim --controller``, the ``<kind>_node`` executable, bags).
+    label : str
+        How tables and figures name it.
+    description : str
+        One line for help texts.
+    law : type
+        The class :func:`make_controller` builds.
+    damped : bool
+        Whether it adds the link-damping surface (``damping.*`` settings, :class:`DampedSmc`).
+    """
+
+    kind: str
+    label: str
+    description: str
+    law: type
+    damped: bool = False
+
+
+#: The laws, in the order every list shows them: the one registry of laws (node executables, CLI
+#: choices, table labels and the launch file's choices all derive from it).
+LAWS = {entry.kind: entry for entry in (
+    LawEntry('csmc', 'C-SMC', 'conventional SMC, eq 23', ConventionalSmc),
+    LawEntry('ismc', 'I-SMC', 'integral SMC with anti-windup, eq 26', IntegralSmc),
+    LawEntry('dcsmc', 'D-CSMC', 'C-SMC with the link-damping surface (docs/damping.md)',
+             DampedConventionalSmc, damped=True),
+    LawEntry('dismc', 'D-ISMC', 'I-SMC with the link-damping surface (docs/damping.md)',
+             DampedIntegralSmc, damped=True),
+)}
+#: The link-damping controller kinds (:class:`DampedSmc`).
+DAMPED_KINDS = tuple(kind for kind, entry in LAWS.items() if entry.damped)
 #: Every controller kind :func:`make_controller` builds.
-CONTROLLER_KINDS = tuple(_CONTROLLERS)
+CONTROLLER_KINDS = tuple(LAWS)
+#: How tables and figures name each law.
+CONTROLLER_LABELS = {kind: entry.label for kind, entry in LAWS.items()}
 
 
 def make_controller(kind: str, values: Mapping[str, object] | None = None, reference=None,
@@ -665,7 +706,7 @@ def make_controller(kind: str, values: Mapping[str, object] | None = None, refer
     FlmParameterError
         For an unknown controller, parameter name or an invalid value.
     """
-    if kind not in _CONTROLLERS:
+    if kind not in LAWS:
         raise FlmParameterError(f"controller {kind!r} is not one of {', '.join(CONTROLLER_KINDS)}")
     damped = kind in DAMPED_KINDS
     values = dict(values or {})
@@ -680,9 +721,9 @@ def make_controller(kind: str, values: Mapping[str, object] | None = None, refer
     nominal = FlexibleLinkParameters.from_mapping(resolved)
     reference = reference or make_reference(resolved)
     if damped:
-        return _CONTROLLERS[kind](
+        return LAWS[kind].law(
             smc_gains, nominal, reference,
             run_values.get('damping.link_frequency', resolved['damping.link_frequency']),
             run_values.get('damping.link_damping', resolved['damping.link_damping']),
             resolved['damping.start_on_surface'], runs=runs)
-    return _CONTROLLERS[kind](smc_gains, nominal, reference, runs=runs)
+    return LAWS[kind].law(smc_gains, nominal, reference, runs=runs)

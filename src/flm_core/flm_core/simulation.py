@@ -21,9 +21,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from flm_core.damping import DAMPED_KINDS, DAMPING_SPECS
+from flm_core.damping import DAMPING_SPECS
 from flm_core.errors import FlmParameterError
-from flm_core.laws import CONTROLLER_SPECS, make_controller
+from flm_core.laws import CONTROLLER_SPECS, DAMPED_KINDS, make_controller
 from flm_core.metrics import compute_metrics
 from flm_core.model import PHYSICAL_SPECS
 from flm_core.observers import OBSERVER_SPECS, make_observer

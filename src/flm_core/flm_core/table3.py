@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from flm_core.laws import CONTROLLER_LABELS
 from flm_core.simulation import PAPER_CASES, SIMULATION_SPECS, simulate
 
 __all__ = [
@@ -41,8 +42,6 @@ __all__ = [
 #: (fit minimum 35.4 s, rounded to a whole second; see :func:`fit_horizon` and docs/table3.md).
 DEFAULT_HORIZON = 35.0
 
-#: How the paper names the controllers.
-CONTROLLER_LABELS = {'csmc': 'C-SMC', 'ismc': 'I-SMC'}
 
 
 @dataclass(frozen=True)

@@ -38,9 +38,9 @@ from pymoo.optimize import minimize
 from pymoo.util.nds.non_dominated_sorting import NonDominatedSorting
 
 from flm_core import simulation
-from flm_core.damping import DAMPED_KINDS, DAMPING_SPECS
+from flm_core.damping import DAMPING_SPECS
 from flm_core.errors import FlmParameterError
-from flm_core.laws import CONTROLLER_SPECS
+from flm_core.laws import CONTROLLER_KINDS, CONTROLLER_SPECS, DAMPED_KINDS
 from flm_core.metrics import METRIC_NAMES
 from flm_core.model import PHYSICAL_SPECS
 from flm_core.simulation import all_specs, simulate
@@ -73,7 +73,7 @@ __all__ = [
 ]
 
 #: Controller kinds the batch sweep can tune.
-CONTROLLERS = ('ismc', 'csmc', 'dismc', 'dcsmc')
+CONTROLLERS = CONTROLLER_KINDS
 DEFAULT_VARIABLES = ('switching_gain', 'lambda', 'exponent')
 DEFAULT_OBJECTIVES = ('rms_error', 'chattering', 'peak_deflection')
 #: Reductions over the draws.

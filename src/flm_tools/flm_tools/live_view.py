@@ -70,6 +70,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from flm_core.errors import FlmError, FlmUsageError
+from flm_core.laws import CONTROLLER_KINDS
 from flm_ros_common.executor import hot_path_subscription, run_nodes
 from flm_ros_common.interface import TOPICS
 from flm_ros_common.live import live_topic
@@ -80,7 +81,7 @@ __all__ = ['LiveView', 'CONTROLLER_NODES', 'SCENE_TOPIC', 'TRANSFORMS_TOPIC', 's
            'main']
 
 #: Nodes whose parameters the Parameters panel shows (the controller executables' node names).
-CONTROLLER_NODES = ('ismc_node', 'csmc_node', 'dcsmc_node', 'dismc_node')
+CONTROLLER_NODES = tuple(f'{kind}_node' for kind in CONTROLLER_KINDS)
 SCENE_TOPIC = 'flm/live/scene'
 TRANSFORMS_TOPIC = 'flm/live/transforms'
 DEFAULT_PORT = 8765

@@ -18,14 +18,12 @@ from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
+from flm_core.laws import CONTROLLER_LABELS
 from flm_core.metrics import METRIC_NAMES
 
 __all__ = ['CONTROLLER_LABELS', 'RunEntry', 'SETTINGS_SHOWN', 'TABLE_HEADING', 'run_label', 'run_stem',
            'write_report', 'render_report']
 
-#: How the paper names the laws.
-CONTROLLER_LABELS = {'csmc': 'C-SMC', 'ismc': 'I-SMC', 'dcsmc': 'C-SMC + damping',
-                     'dismc': 'I-SMC + damping'}
 
 #: Heading of the table section of a report of the paper's cases.
 TABLE_HEADING = 'Table 3: RMS tracking error'
@@ -92,7 +90,7 @@ def run_label(result) -> str:
     """``'I-SMC with disturbance'`` and the like, for titles and headings.
 
     A run that fed back an observer's estimate (setting ``feedback`` = ``observer``) says which:
-    ``'I-SMC + damping with disturbance, kalman observer'``.
+    ``'D-ISMC with disturbance, kalman observer'``.
     """
     settings = result.settings or {}
     name = CONTROLLER_LABELS.get(result.controller, result.controller)

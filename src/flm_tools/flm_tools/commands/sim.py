@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 from flm_core.errors import FlmParameterError
+from flm_core.laws import CONTROLLER_KINDS
 from flm_core.metrics import METRIC_NAMES
 from flm_core.parameters import parse_value
 from flm_core.simulation import all_specs, simulate
@@ -18,7 +19,7 @@ SET_HELP = 'any plant, controller or reference parameter, e.g. switching_gain=8.
 
 def add_arguments(parser) -> None:
     """Add the ``flm sim`` options."""
-    parser.add_argument('--controller', choices=('csmc', 'ismc', 'dcsmc', 'dismc'), default='ismc',
+    parser.add_argument('--controller', choices=CONTROLLER_KINDS, default='ismc',
                         help='law: the paper\'s csmc/ismc, or the link-damping dcsmc/dismc '
                              '(docs/damping.md; they need law=model)')
     add_settings_arguments(parser)

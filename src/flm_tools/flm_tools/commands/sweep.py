@@ -6,6 +6,7 @@ import json
 import math
 
 from flm_core.errors import FlmUsageError
+from flm_core.laws import CONTROLLER_KINDS
 from flm_core.metrics import METRIC_NAMES
 from flm_core.sweep import MAX_UNCERTAINTY, MODEL_PARAMETERS, sweep
 from flm_tools.commands.sim import add_settings_arguments, settings_from_args
@@ -16,7 +17,7 @@ HELP = ('simulate N plants whose physical parameters are drawn within +/- uncert
 
 def add_arguments(parser) -> None:
     """Add the ``flm sweep`` options."""
-    parser.add_argument('--controller', choices=('csmc', 'ismc', 'dcsmc', 'dismc'), default='ismc')
+    parser.add_argument('--controller', choices=CONTROLLER_KINDS, default='ismc')
     parser.add_argument('--runs', type=int, default=100, help='number of plants (>= 1), default 100')
     parser.add_argument('--uncertainty', type=float, default=0.2,
                         help=f'relative half-width of the uniform draws, in [0, {MAX_UNCERTAINTY:g}], '
