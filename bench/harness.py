@@ -197,6 +197,44 @@ def _load_note(row: Row, meta: dict) -> str:
             'interleaved, are less affected.*')
 
 
+def merge_results(out_dir: Path, measured: dict[str, list[Row]], figures: list[dict],
+                  ) -> tuple[list[Row], list[dict], dict]:
+    """The rows, figures and meta of ``out_dir/results.json`` with the figures just measured
+    (``measured``: rows by figure name) in place of their old entries; a figure new to the file
+    goes where :data:`bench.figures.FIGURES` lists it.
+
+    The file's rows are in figure order; a row belongs to the figure whose title (up to a
+    parenthesis) it starts with, or else to the figure of the row before it (some figures name
+    their rows otherwise). The page's meta (date, machine, total time) stays the full run's;
+    each merged figure carries its own ``date``.
+    """
+    from bench.figures import FIGURES
+
+    payload = json.loads((out_dir / 'results.json').read_text())
+    old = {f['name']: f for f in payload['figures']}
+    old_rows: dict[str, list[Row]] = {name: [] for name in old}
+    owner = payload['figures'][0]['name']
+    for r in (Row(**r) for r in payload['rows']):
+        matches = [f for f in payload['figures'] if r.figure.startswith(_stem(f['title']))]
+        if matches:
+            owner = max(matches, key=lambda f: len(f['title']))['name']
+        old_rows[owner].append(r)
+    order = list(old)
+    new = {f['name']: f for f in figures}
+    for name in new:
+        if name not in order:
+            later = [n for n in FIGURES[FIGURES.index(name) + 1:] if n in order]
+            order.insert(order.index(later[0]) if later else len(order), name)
+    merged_figures = [new.get(name) or old[name] for name in order]
+    merged_rows = [r for name in order
+                   for r in (measured.get(name, []) if name in new else old_rows[name])]
+    return merged_rows, merged_figures, payload['meta']
+
+
+def _stem(title: str) -> str:
+    return title.split(' (')[0]
+
+
 def render(out_dir: Path) -> None:
     """Rewrite results.md from results.json (after a change to the page layout)."""
     payload = json.loads((out_dir / 'results.json').read_text())

@@ -149,11 +149,18 @@ class Processes:
         self.started: list[Managed] = []
 
     def start(self, name: str, command: list[str], stdin=subprocess.DEVNULL,
-              stdout_pipe: bool = False) -> Managed:
+              stdout_pipe: bool = False, cpus: str | None = None) -> Managed:
         """Start ``command``; its stderr (and stdout unless piped) go to ``<name>.log``.
 
-        Pipes (``stdin=subprocess.PIPE``, ``stdout_pipe``) are text, line-buffered.
+        Pipes (``stdin=subprocess.PIPE``, ``stdout_pipe``) are text, line-buffered. ``cpus`` (a
+        ``taskset -c`` list such as ``'0'``) pins the process and every thread it will start,
+        the middleware's included, to those cores: ``taskset`` (util-linux) sets the affinity
+        and execs the command, so the pid is the command's from its first instruction, which
+        the affinity calls of a running process (``os.sched_setaffinity`` pins one thread)
+        could not promise.
         """
+        if cpus is not None:
+            command = ['taskset', '-c', cpus, *command]
         log = self.log_dir / f'{name}.log'
         stream = open(log, 'ab')
         piped = stdout_pipe or stdin is subprocess.PIPE

@@ -3,6 +3,7 @@
     python bench/run.py                 # every figure, 5 repeats (what `make bench` runs)
     python bench/run.py --only batch_sweep --repeats 7
     python bench/run.py --quick         # shortened horizons, for checking the harness
+    python bench/run.py --only per_sample_budget --merge   # replace one figure's rows only
     FLM_BENCH_DOMAIN_IDS=160-179 make bench   # lease the ROS domains from this range only
 
 Each figure module (bench/figures/) measures ours and its baseline in the same run, interleaved,
@@ -36,7 +37,7 @@ for _package in ('flm_core', 'flm_ros_common', 'flm_plant', 'flm_controller', 'f
         sys.path.append(_src)   # after the installed packages: a venv install wins
 
 from bench.figures import FIGURES  # noqa: E402
-from bench.harness import Context, Row, machine, render, write_results  # noqa: E402
+from bench.harness import Context, Row, machine, merge_results, render, write_results  # noqa: E402
 
 
 def _domain_ids(text: str) -> tuple[int, ...]:
@@ -58,6 +59,9 @@ def main(argv=None) -> int:
                         help='ROS domains to lease from (default $FLM_BENCH_DOMAIN_IDS, else '
                              '110-232; shared lock files)')
     parser.add_argument('--list', action='store_true', help='list the figures and exit')
+    parser.add_argument('--merge', action='store_true',
+                        help='keep the other figures of results.json: replace only the rows of '
+                             'the figures run (each figure keeps its own date and load)')
     parser.add_argument('--render', action='store_true',
                         help='only rewrite results.md from results.json (no measuring)')
     args = parser.parse_args(argv)
@@ -76,6 +80,7 @@ def main(argv=None) -> int:
     if args.domain_ids:
         ctx.domain_ids = args.domain_ids
     rows: list[Row] = []
+    measured: dict[str, list[Row]] = {}
     figures = []
     started = time.perf_counter()
     meta = {'date': datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC'), 'machine': machine(),
@@ -94,13 +99,18 @@ def main(argv=None) -> int:
                 figure_rows = [Row(module.TITLE, None, None, '', None, getattr(module, 'GOAL', ''),
                                    False, f'the figure failed: {entry["error"]}')]
             entry['seconds'] = time.perf_counter() - t0
+            entry['date'] = datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')
+            entry['quick'] = args.quick
             figures.append(entry)
             rows.extend(figure_rows)
+            measured[name] = figure_rows
             for row in figure_rows:
                 print('   ' + ' | '.join(row.cells()), flush=True)
     finally:
         ctx.close()
     meta['total_seconds'] = time.perf_counter() - started
+    if args.merge:
+        rows, figures, meta = merge_results(args.out, measured, figures)
     write_results(args.out, rows, figures, meta)
     print(f"wrote {args.out / 'results.md'} and results.json in {meta['total_seconds']:.0f} s")
     return 0

@@ -9,10 +9,16 @@ C++ ``rclpy.experimental.EventsExecutor`` (``events``), both in a ``spin_once`` 
 measure both and take the faster as the middleware's limit. Nothing of flm_ros is used.
 
     python -m bench.baselines.rclpy_pingpong echo --executor events   # the second process
+    python -m bench.baselines.rclpy_pingpong tap --executor events    # a raw third reader
     python -m bench.baselines.rclpy_pingpong pacer --rate 1000 --seconds 10
 
 :func:`measure_round_trips` runs either variant and returns round trips per second per window;
-:class:`PingPongSession` keeps one open so a figure can interleave its windows with its own.
+:class:`PingPongSession` keeps one open so a figure can interleave its windows with its own, and
+counts the CPU seconds of its processes over each window (:attr:`PingPongSession.last_cpu`): the
+per-sample budget's baseline is the CPU of one round trip. With ``tap=True`` a third process
+subscribes to both topics with ``raw=True`` subscriptions (the serialized bytes handed to a
+callback that keeps their length, on the same executor): the bare cost of one more reader of
+every message, what a recorder adds at the least.
 
 The ``pacer`` is figure 4's baseline, the plain real-time loop a user would write: a 1 kHz
 wall-clock timer (steady clock) publishes ping ``k`` stamped ``k`` ms and, at the next tick,
@@ -25,23 +31,28 @@ from __future__ import annotations
 
 import argparse
 import os
+import select
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from bench.procs import cpu_seconds
+
 PING, PONG = 'bench/ping', 'bench/pong'
 ROOT = Path(__file__).resolve().parents[2]
 EXECUTORS = ('single', 'events')
 
 
-def topics(executor: str) -> tuple[str, str]:
-    """Ping and pong topics of a session on ``executor``: sessions on both executors run side by
-    side in one domain, and an echo must answer its own pinger only."""
-    if executor == 'single':
+def topics(executor: str, tag: str = '') -> tuple[str, str]:
+    """Ping and pong topics of a session on ``executor`` (and ``tag``): sessions on both
+    executors, tapped or not, run side by side in one domain, and an echo must answer its own
+    pinger only."""
+    if executor == 'single' and not tag:
         return PING, PONG
-    return f'{PING}_{executor}', f'{PONG}_{executor}'
+    suffix = '' if executor == 'single' else f'_{executor}'
+    return f'{PING}{suffix}{tag}', f'{PONG}{suffix}{tag}'
 
 
 def make_executor(kind: str, context=None):
@@ -61,14 +72,14 @@ def _qos():
                       depth=1000)
 
 
-def _make_echo(context, executor: str = 'single'):
+def _make_echo(context, executor: str = 'single', tag: str = ''):
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
     class Echo(Node):
         def __init__(self):
-            super().__init__(f'bench_echo_{executor}', context=context)
-            ping, pong = topics(executor)
+            super().__init__(f'bench_echo_{executor}{tag}', context=context)
+            ping, pong = topics(executor, tag)
             self.pub = self.create_publisher(JointState, pong, _qos())
             self.create_subscription(JointState, ping, self.on_ping, _qos())
 
@@ -82,14 +93,14 @@ def _make_echo(context, executor: str = 'single'):
     return Echo()
 
 
-def _make_pinger(context, executor: str = 'single'):
+def _make_pinger(context, executor: str = 'single', tag: str = ''):
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
     class Pinger(Node):
         def __init__(self):
-            super().__init__(f'bench_pinger_{executor}', context=context)
-            ping, pong = topics(executor)
+            super().__init__(f'bench_pinger_{executor}{tag}', context=context)
+            ping, pong = topics(executor, tag)
             self.pub = self.create_publisher(JointState, ping, _qos())
             self.sub = self.create_subscription(JointState, pong, self.on_pong, _qos())
             self.seq = 0
@@ -134,13 +145,22 @@ def _spin_rounds(executor, pinger, seconds: float) -> float:
     return (pinger.count - start_count) / (time.perf_counter() - start)
 
 
-def _wait_matched(executor, pinger, timeout: float = 30.0) -> None:
+def _wait_matched(executor, pinger, timeout: float = 30.0, readers: int = 1, tap=None) -> None:
+    """Until the pinger's publisher has ``readers`` readers, it sees the echo's publisher and the
+    ``tap`` process (if any) has said it reads both topics."""
     deadline = time.perf_counter() + timeout
+    tapped = tap is None
     while time.perf_counter() < deadline:
-        if pinger.pub.get_subscription_count() >= 1 and pinger.sub.get_publisher_count() >= 1:
+        if not tapped and select.select([tap.stdout], [], [], 0)[0]:
+            line = tap.stdout.readline()
+            if not line:
+                raise RuntimeError(f'the tap ended: {tap.stderr.read()[-2000:]}')
+            tapped = True
+        if (tapped and pinger.pub.get_subscription_count() >= readers
+                and pinger.sub.get_publisher_count() >= 1):
             return
         executor.spin_once(timeout_sec=0.05)
-    raise TimeoutError('the echo node did not appear within 30 s')
+    raise TimeoutError(f'the echo node (and tap) did not appear within {timeout:g} s')
 
 
 class PingPongSession:
@@ -157,42 +177,76 @@ class PingPongSession:
         The ROS environment (domain, discovery range, ROS_HOME); applied to this process too.
     warmup : float
         Seconds of ping-pong after matching, before the first window.
+    executor : {'single', 'events'}
+        The executor every process of the session spins.
+    tap : bool
+        Start a third process reading both topics raw (two-process sessions only).
     """
 
     def __init__(self, two_process: bool, env: dict, warmup: float = 1.0,
-                 executor: str = 'single') -> None:
+                 executor: str = 'single', tap: bool = False) -> None:
         os.environ.update(env)
         import rclpy
 
+        if tap and not two_process:
+            raise ValueError('a tapped ping-pong runs its echo in a second process (two_process)')
         self._rclpy = rclpy
-        self.echo_proc = None
+        tag = '_tapped' if tap else ''
+        self.echo_proc = self.tap_proc = None
+        #: CPU seconds of each process over the last window: pinger (this process), echo, tap.
+        self.last_cpu: dict[str, float] = {}
+        self.last_round_trips = 0
+        command = [sys.executable, '-m', 'bench.baselines.rclpy_pingpong']
+        options = ['--executor', executor, '--tag', tag]
         if two_process:
             self.echo_proc = subprocess.Popen(
-                [sys.executable, '-m', 'bench.baselines.rclpy_pingpong', 'echo', '--executor',
-                 executor], cwd=ROOT, env=env, start_new_session=True,
+                [*command, 'echo', *options], cwd=ROOT, env=env, start_new_session=True,
                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        if tap:
+            self.tap_proc = subprocess.Popen(
+                [*command, 'tap', *options], cwd=ROOT, env=env, start_new_session=True,
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.executor = make_executor(executor, self.context)
         self.nodes = []
         try:
-            self.pinger = _make_pinger(self.context, executor)
+            self.pinger = _make_pinger(self.context, executor, tag)
             self.nodes.append(self.pinger)
             if not two_process:
                 self.nodes.append(_make_echo(self.context, executor))
             for node in self.nodes:
                 self.executor.add_node(node)
-            _wait_matched(self.executor, self.pinger)
+            _wait_matched(self.executor, self.pinger, readers=2 if tap else 1, tap=self.tap_proc)
             self.pinger.send()
             _spin_rounds(self.executor, self.pinger, warmup)
         except BaseException:
             self.close()
             raise
 
+    def _cpu(self) -> dict[str, float | None]:
+        cpu = {'pinger': time.process_time()}
+        for name, proc in (('echo', self.echo_proc), ('tap', self.tap_proc)):
+            if proc is not None:
+                cpu[name] = cpu_seconds(proc.pid)
+        return cpu
+
     def window(self, seconds: float) -> float:
-        """Round trips per second over ``seconds``."""
+        """Round trips per second over ``seconds``; the CPU each process spent on them is left
+        in :attr:`last_cpu` (the pinger's is this whole process's, its other nodes idle)."""
         # A pong that arrived between windows waits in the queue and restarts the exchange.
-        return _spin_rounds(self.executor, self.pinger, seconds)
+        before, count = self._cpu(), self.pinger.count
+        rate = _spin_rounds(self.executor, self.pinger, seconds)
+        after = self._cpu()
+        self.last_round_trips = self.pinger.count - count
+        self.last_cpu = {k: after[k] - before[k] for k in before
+                         if before[k] is not None and after[k] is not None}
+        return rate
+
+    def cpu_us_per_round_trip(self) -> dict[str, float]:
+        """CPU microseconds per round trip of each process over the last window."""
+        trips = max(self.last_round_trips, 1)
+        return {k: 1e6 * v / trips for k, v in self.last_cpu.items()}
 
     def rtts(self) -> list[float]:
         """Round-trip times (s) of the last window."""
@@ -205,9 +259,10 @@ class PingPongSession:
         self.nodes = []
         self.executor.shutdown()
         self._rclpy.try_shutdown(context=self.context)
-        if self.echo_proc is not None:
-            _stop(self.echo_proc)
-            self.echo_proc = None
+        for proc in (self.echo_proc, self.tap_proc):
+            if proc is not None:
+                _stop(proc)
+        self.echo_proc = self.tap_proc = None
 
     def __enter__(self) -> PingPongSession:
         return self
@@ -242,8 +297,9 @@ def _stop(proc: subprocess.Popen) -> None:
             proc.wait(timeout=wait)
         except subprocess.TimeoutExpired:
             continue
-    if proc.stderr is not None:
-        proc.stderr.close()
+    for stream in (proc.stdout, proc.stderr):
+        if stream is not None:
+            stream.close()
 
 
 def _pacer_main(rate: float, seconds: float, warmup: float, subscribers: int) -> int:
@@ -322,7 +378,26 @@ def _pacer_main(rate: float, seconds: float, warmup: float, subscribers: int) ->
     return code
 
 
-def _echo_main(executor_kind: str) -> int:
+def _make_tap(context, executor: str, tag: str):
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    class Tap(Node):
+        def __init__(self):
+            super().__init__(f'bench_tap_{executor}{tag}', context=context)
+            self.bytes = 0
+            self.subs = [self.create_subscription(JointState, topic, self.on_message, _qos(),
+                                                  raw=True)
+                         for topic in topics(executor, tag)]
+
+        def on_message(self, data):
+            self.bytes += len(data)
+
+    return Tap()
+
+
+def _serve_main(role: str, executor_kind: str, tag: str) -> int:
+    """The echo, or the tap (which prints one line once it reads both topics)."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
@@ -331,12 +406,16 @@ def _echo_main(executor_kind: str) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: stop.append(signum))
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    node = _make_echo(None, executor_kind)
+    node = (_make_echo if role == 'echo' else _make_tap)(None, executor_kind, tag)
     executor = make_executor(executor_kind)
     executor.add_node(node)
+    waiting = role == 'tap'
     try:
         while not stop and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
+            if waiting and all(sub.get_publisher_count() >= 1 for sub in node.subs):
+                print('reading both topics', flush=True)
+                waiting = False
     finally:
         executor.shutdown(timeout_sec=0)
         node.destroy_node()
@@ -346,15 +425,16 @@ def _echo_main(executor_kind: str) -> int:
 
 if __name__ == '__main__':
     parser = argparse.ArgumentParser(description='bare rclpy ping-pong: the echo, or the 1 kHz pacer')
-    parser.add_argument('role', choices=('echo', 'pacer'))
+    parser.add_argument('role', choices=('echo', 'tap', 'pacer'))
     parser.add_argument('--rate', type=float, default=1000.0, help='pacer: timer rate (Hz)')
     parser.add_argument('--seconds', type=float, default=10.0, help='pacer: measured time (s)')
     parser.add_argument('--warmup', type=float, default=1.0, help='pacer: time before it (s)')
     parser.add_argument('--executor', choices=EXECUTORS, default='single',
-                        help='echo: the executor it spins')
+                        help='echo, tap: the executor it spins')
+    parser.add_argument('--tag', default='', help='echo, tap: the session\'s topic suffix')
     parser.add_argument('--subscribers', type=int, default=1,
                         help='pacer: wait for this many subscribers of the pings')
     options = parser.parse_args()
-    if options.role == 'echo':
-        sys.exit(_echo_main(options.executor))
+    if options.role in ('echo', 'tap'):
+        sys.exit(_serve_main(options.role, options.executor, options.tag))
     sys.exit(_pacer_main(options.rate, options.seconds, options.warmup, options.subscribers))

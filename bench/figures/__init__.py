@@ -12,6 +12,7 @@ FIGURES = [
     'closed_loop_lockstep',
     'closed_loop_realtime',
     'per_sample_candidates',
+    'per_sample_budget',
     'live_view',
     'recorder',
     'analysis',

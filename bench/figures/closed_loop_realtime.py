@@ -11,7 +11,7 @@ import time
 import numpy as np
 
 from bench.harness import Row, load_average
-from bench.procs import Processes, python_module
+from bench.procs import Processes, cpu_seconds, python_module
 from bench.rosmon import Monitor, counter_delta
 
 NAME = 'closed_loop_realtime'
@@ -19,9 +19,10 @@ TITLE = 'Closed loop, real time'
 #: (rate Hz, condition) measured, in this order.
 CONDITIONS = ((1000.0, 'idle'), (1000.0, 'recorded'), (1000.0, 'loaded'), (500.0, 'loaded'))
 #: The per-sample topics the recorder must read before a recorded window, and the readers the
-#: loop and the bench's probe have of each without it.
-_RECORDED = {'/flm/joint_states': 2, '/flm/measured_joint_states': 0, '/flm/applied_voltage': 0,
-             '/flm/voltage_command': 2, '/flm/reference': 0, '/flm/controller_state': 0}
+#: loop has of each without it (the bench's probe, where there is one, reads the first two too).
+_RECORDED = {'/flm/joint_states': 1, '/flm/voltage_command': 1, '/flm/measured_joint_states': 0,
+             '/flm/applied_voltage': 0, '/flm/reference': 0, '/flm/controller_state': 0}
+_PROBED = ('/flm/joint_states', '/flm/voltage_command')
 GOAL_LATE = '< 1 % late (idle)'
 GOAL_LATENCY = 'p99 < 1 ms (idle)'
 METHOD = ('`plant_node` (`mode:=realtime`, 1 kHz wall-clock timer, `diagnostics_period` 0.5 s) and '
@@ -70,27 +71,44 @@ def _percentiles(latencies: np.ndarray) -> dict:
 
 
 def _recorder_reads_all(monitor: Monitor) -> bool:
-    return all(monitor.node.count_subscribers(topic) > readers for topic, readers in _RECORDED.items())
+    probe = monitor.probe is not None
+    return all(monitor.node.count_subscribers(topic) > readers + (probe and topic in _PROBED)
+               for topic, readers in _RECORDED.items())
 
 
-def _ours(monitor: Monitor, seconds: float, rate: float) -> dict:
-    monitor.probe.clear()
+def _ours(monitor: Monitor, seconds: float, rate: float, rig=()) -> dict:
+    """One window of the running loop: resume, settle 1 s, count over ``seconds``, pause.
+
+    ``rig`` (the :class:`bench.procs.Managed` of the loop's processes) adds each one's CPU
+    microseconds per sample stepped, ``cpu_us_per_sample`` by process name. A monitor without a
+    probe gives no latencies (NaN).
+    """
+    if monitor.probe is not None:
+        monitor.probe.clear()
     start_sim = monitor.sim_time()
     monitor.set_paused(False)
     monitor.wait_sim_time(start_sim + 1e-3, 30.0)
     monitor.spin_for(1.0)
     w0, ns0, r0 = monitor.latest()
     cpu0 = time.process_time()
+    rig0 = {p.name: cpu_seconds(p.pid) for p in rig}
     monitor.spin_for(seconds)
     probe_cpu = time.process_time() - cpu0
     w1, ns1, r1 = monitor.latest()
+    rig1 = {p.name: cpu_seconds(p.pid) for p in rig}
     monitor.set_paused(True)
     monitor.spin_for(0.2)
     steps = round((float(r1['sim_time']) - float(r0['sim_time'])) * rate)
     late = counter_delta(r0, r1, 'late_commands')
     missing = counter_delta(r0, r1, 'missing_commands')
-    received, published, unanswered = monitor.probe.latencies(sent_ns=(ns0, ns1))
+    if monitor.probe is not None:
+        received, published, unanswered = monitor.probe.latencies(sent_ns=(ns0, ns1))
+    else:
+        received, published, unanswered = np.array([]), np.array([]), 0
+    cpu = {name: 1e6 * (rig1[name] - rig0[name]) / steps for name in rig0
+           if steps and rig0[name] is not None and rig1[name] is not None}
     return {'seconds': w1 - w0, 'samples': steps, 'rate_hz': steps / (w1 - w0),
+            'cpu_us_per_sample': cpu,
             'late': late, 'missing': missing,
             'late_fraction': (late + missing) / steps if steps else math.nan,
             'watchdog_trips': counter_delta(r0, r1, 'watchdog_trips'),
@@ -151,7 +169,7 @@ def measure(ctx) -> list[Row]:
             plant = procs.start(f'plant_node_{rate:g}', python_module(
                 'flm_plant.plant_node', '--ros-args', '-p', 'mode:=realtime',
                 '-p', f'rate:={rate:g}', '-p', 'start_paused:=true', '-p', 'diagnostics_period:=0.5'))
-            monitor = Monitor(env, probe=('/flm/joint_states', '/flm/voltage_command'),
+            monitor = Monitor(env, probe=_PROBED,
                               name=f'bench_monitor_{rate:g}')
             try:
                 monitor.wait_loop_ready(60.0)
