@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 
@@ -16,8 +17,14 @@ from bench.rosmon import Monitor, counter_delta
 
 NAME = 'closed_loop_realtime'
 TITLE = 'Closed loop, real time'
-#: (rate Hz, condition) measured, in this order.
-CONDITIONS = ((1000.0, 'idle'), (1000.0, 'recorded'), (1000.0, 'loaded'), (500.0, 'loaded'))
+#: (rate Hz, condition) measured, in this order. ``pinned`` is ``recorded`` with every process
+#: of the rig and of its baseline on one core (``taskset -c 0``): a machine half as fast.
+CONDITIONS = ((1000.0, 'idle'), (1000.0, 'recorded'), (1000.0, 'loaded'), (500.0, 'loaded'),
+              (1000.0, 'pinned'))
+#: The core list of the pinned condition.
+PINNED_CPUS = '0'
+#: Issue 24's goals for the recorded (``flm run``) conditions: late + missing share, overrun share.
+GOALS_ISSUE_24 = {'recorded': (0.01, 0.001), 'pinned': (0.02, None), 'loaded': (0.05, None)}
 #: The per-sample topics the recorder must read before a recorded window, and the readers the
 #: loop has of each without it (the bench's probe, where there is one, reads the first two too).
 _RECORDED = {'/flm/joint_states': 1, '/flm/voltage_command': 1, '/flm/measured_joint_states': 0,
@@ -32,7 +39,12 @@ METHOD = ('`plant_node` (`mode:=realtime`, 1 kHz wall-clock timer, `diagnostics_
           'topic into a bag; the window starts once it reads each of them and 2 s have passed), '
           'then with two busy-loop Python '
           'processes (one per core, bounded, killed after), and at 500 Hz with the same two '
-          'hogs. Late and missing commands are the '
+          'hogs; last, pinned: a new controller, plant and recorder, and the baseline\'s pacer '
+          'and echo, all started under `taskset -c 0` (every thread of each, the middleware\'s '
+          'included, on one core; the probe in the bench process is not pinned), recorded as '
+          'above: the rig on a machine half as fast. Each window also counts the CPU seconds of '
+          'the rig\'s processes (`/proc/<pid>/stat`) per sample stepped. Late and missing '
+          'commands are the '
           "growth of the plant's own `/diagnostics` counters over the window (late: the command "
           'held at a tick answers the previous sample; missing: none answers either), as a share '
           'of the samples stepped; the achieved rate is samples stepped per wall second; the '
@@ -120,12 +132,12 @@ def _ours(monitor: Monitor, seconds: float, rate: float, rig=()) -> dict:
             'probe_unanswered': unanswered, 'probe_cpu_share': probe_cpu / (w1 - w0)}
 
 
-def _baseline(procs, env, seconds: float, label: str, rate: float) -> dict:
+def _baseline(procs, env, seconds: float, label: str, rate: float, cpus: str | None = None) -> dict:
     monitor = Monitor(env, probe=('/bench/ping', '/bench/pong'), name=f'bench_pacer_probe_{label}')
     try:
         pacer = procs.start(f'pacer_{label}', python_module(
             'bench.baselines.rclpy_pingpong', 'pacer', '--rate', f'{rate:g}', '--seconds', f'{seconds:g}',
-            '--warmup', '1', '--subscribers', '2'), stdout_pipe=True)
+            '--warmup', '1', '--subscribers', '2'), stdout_pipe=True, cpus=cpus)
         monitor.spin_until(lambda: not pacer.running() or monitor.probe_matched(), 30.0,
                            'the pacer did not appear')
         monitor.spin_until(lambda: not pacer.running(), seconds + 40.0, 'the pacer did not finish')
@@ -151,36 +163,39 @@ def _line(name: str, r: dict) -> str:
     lat = r['latency']
     extra = (f", overruns {r['overruns']}, drift {r['drift_ms']:+.1f} ms" if 'overruns' in r
              else '')
+    cpu = r.get('cpu_us_per_sample')
+    if cpu:
+        extra += ', CPU per sample ' + ', '.join(f'{k} {v:.0f} us' for k, v in cpu.items())
     return (f"   {name}: {r['rate_hz']:.1f} Hz, late {r['late']}, missing {r['missing']} of "
             f"{r['samples']} ({100 * r['late_fraction']:.2f} %), latency p50 {lat['p50_ms']:.3f} "
             f"p99 {lat['p99_ms']:.3f} max {lat['max_ms']:.1f} ms" + extra)
 
 
-def measure(ctx) -> list[Row]:
-    seconds = 8.0 if ctx.quick else 60.0
-    base_seconds = 4.0 if ctx.quick else 10.0
-    env = ctx.ros_env()
-    results = {}
-    loads = {}
-    with Processes(env, ctx.scratch / 'closed_loop_realtime') as procs:
-        procs.start('ismc_node', python_module('flm_controller.ismc_node'))
-        procs.start('echo', python_module('bench.baselines.rclpy_pingpong', 'echo'))
-        for rate in dict.fromkeys(r for r, _ in CONDITIONS):
+def _rig_group(ctx, env, conditions, results: dict, loads: dict, seconds: float,
+               base_seconds: float, cpus: str | None = None) -> None:
+    """Measure ``conditions`` ((rate, condition) pairs) on one controller and echo, a plant per
+    rate; every process of the group, and the baseline's pacer, on ``cpus`` if given."""
+    log_dir = ctx.scratch / ('closed_loop_realtime' + ('_pinned' if cpus else ''))
+    with Processes(env, log_dir) as procs:
+        controller = procs.start('ismc_node', python_module('flm_controller.ismc_node'), cpus=cpus)
+        procs.start('echo', python_module('bench.baselines.rclpy_pingpong', 'echo'), cpus=cpus)
+        for rate in dict.fromkeys(r for r, _ in conditions):
             plant = procs.start(f'plant_node_{rate:g}', python_module(
                 'flm_plant.plant_node', '--ros-args', '-p', 'mode:=realtime',
-                '-p', f'rate:={rate:g}', '-p', 'start_paused:=true', '-p', 'diagnostics_period:=0.5'))
-            monitor = Monitor(env, probe=_PROBED,
-                              name=f'bench_monitor_{rate:g}')
+                '-p', f'rate:={rate:g}', '-p', 'start_paused:=true', '-p', 'diagnostics_period:=0.5'),
+                cpus=cpus)
+            monitor = Monitor(env, probe=_PROBED, name=f'bench_monitor_{rate:g}')
             try:
                 monitor.wait_loop_ready(60.0)
                 monitor.spin_until(monitor.probe_matched, 30.0, 'the probe did not match the loop')
-                for condition in [c for r, c in CONDITIONS if r == rate]:
+                for condition in [c for r, c in conditions if r == rate]:
                     key = (rate, condition)
                     busy, recorder = [], None
-                    if condition == 'recorded':
+                    if condition in ('recorded', 'pinned'):
                         recorder = procs.start(f'recorder_{rate:g}', python_module(
                             'flm_tools.recorder', '--ros-args', '-p',
-                            f"bag:={ctx.scratch / f'closed_loop_realtime_{rate:g}.mcap'}"))
+                            f"bag:={ctx.scratch / f'closed_loop_realtime_{condition}_{rate:g}.mcap'}"),
+                            cpus=cpus)
                         monitor.spin_until(lambda m=monitor: _recorder_reads_all(m), 60.0,
                                            'the recorder did not read every per-sample topic')
                         monitor.spin_for(2.0)
@@ -190,11 +205,14 @@ def measure(ctx) -> list[Row]:
                                                                    _BUSY.format(seconds=bound)])
                                 for i in range(2)]
                         monitor.spin_for(0.5)
+                    rig = [plant, controller] + ([recorder] if recorder is not None else [])
+                    if cpus is not None:
+                        _check_pinned(rig, cpus)
                     loads[key] = [load_average()]
-                    results[(key, 'ours')] = ours = _ours(monitor, seconds, rate)
+                    results[(key, 'ours')] = ours = _ours(monitor, seconds, rate, rig=rig)
                     print(_line(f'{rate:g} Hz {condition}, plant_node + ismc_node', ours), flush=True)
                     results[(key, 'baseline')] = base = _baseline(
-                        procs, env, base_seconds, f'{condition}_{rate:g}', rate)
+                        procs, env, base_seconds, f'{condition}_{rate:g}', rate, cpus=cpus)
                     print(_line(f'{rate:g} Hz {condition}, bare rclpy pacer + echo', base),
                           flush=True)
                     loads[key].append(load_average())
@@ -205,6 +223,27 @@ def measure(ctx) -> list[Row]:
             finally:
                 monitor.close()
             plant.stop()
+
+
+def _check_pinned(rig, cpus: str) -> None:
+    """Every thread of every process of ``rig`` runs on ``cpus`` only (a single core number)."""
+    allowed = {int(cpus)}
+    for proc in rig:
+        for task in os.listdir(f'/proc/{proc.pid}/task'):
+            if os.sched_getaffinity(int(task)) != allowed:
+                raise RuntimeError(f'{proc.name}: thread {task} is not pinned to core {cpus}')
+
+
+def measure(ctx) -> list[Row]:
+    seconds = 8.0 if ctx.quick else 60.0
+    base_seconds = 4.0 if ctx.quick else 10.0
+    env = ctx.ros_env()
+    results = {}
+    loads = {}
+    free = [c for c in CONDITIONS if c[1] != 'pinned']
+    _rig_group(ctx, env, free, results, loads, seconds, base_seconds)
+    _rig_group(ctx, env, [c for c in CONDITIONS if c not in free], results, loads, seconds,
+               base_seconds, cpus=PINNED_CPUS)
     rows = []
     idle_p99 = results[((1000.0, 'idle'), 'ours')]['latency']['p99_ms']
     for rate, condition in CONDITIONS:
@@ -215,12 +254,21 @@ def measure(ctx) -> list[Row]:
                    'domain_id': env['ROS_DOMAIN_ID']}
         idle = condition == 'idle'
         label = f'{TITLE} {rate:g} Hz, {condition} ({seconds:g} s)'
-        goal_late = (GOAL_LATE if idle else
-                     '< 1 % late (two hogs)' if rate == 500.0 else f'report ({condition})')
-        met_late = ours['late_fraction'] < 0.01 if idle or rate == 500.0 else None
-        goal_latency = GOAL_LATENCY if idle else 'p99 within 3x idle'
-        met_latency = (ours['latency']['p99_ms'] < 1.0 if idle
+        goal_late, met_late = GOAL_LATE, ours['late_fraction'] < 0.01
+        if rate == 500.0:
+            goal_late = '< 1 % late (two hogs)'
+        elif not idle:
+            share, overruns = GOALS_ISSUE_24[condition]
+            goal_late = f'< {100 * share:g} % late + missing'
+            met_late = ours['late_fraction'] < share
+            if overruns is not None:
+                goal_late += f', overruns < {100 * overruns:g} %'
+                met_late = met_late and ours['overruns'] < overruns * ours['samples']
+        strict = idle or condition == 'recorded'  # issue 24: p99 < 1 ms with the recorder too
+        goal_latency = GOAL_LATENCY.replace('idle', condition) if strict else 'p99 within 3x idle'
+        met_latency = (ours['latency']['p99_ms'] < 1.0 if strict
                        else ours['latency']['p99_ms'] <= 3.0 * idle_p99)
+        details['cpu_us_per_sample'] = ours.get('cpu_us_per_sample', {})
         lat, blat = ours['latency'], base['latency']
         late_ratio = (base['late_fraction'] / ours['late_fraction']
                       if ours['late_fraction'] > 0 else None)
@@ -233,9 +281,9 @@ def measure(ctx) -> list[Row]:
                       f"{ours['drift_ms']:+.1f} ms over the window; the bare timer loop: "
                       f"{base['rate_hz']:.1f} Hz, {base['late']} late, {base['missing']} missing "
                       f"({100 * base['late_fraction']:.2f} %). "
-                      + _late_note(ours, condition, loads[key])
+                      + _cpu_note(ours) + _late_note(ours, condition, loads[key])
                       + (_recorded_note(ours, results[((rate, 'idle'), 'ours')])
-                         if condition == 'recorded' else ''))
+                         if condition in ('recorded', 'pinned') else ''))
         bound_latency = (f"State published -> command delivered: p50 {lat['p50_ms']:.3f} ms, "
                          f"p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.1f} ms over "
                          f"{lat['n']} samples ({100 * lat.get('over_1ms', math.nan):.2f} % over "
@@ -253,8 +301,22 @@ def measure(ctx) -> list[Row]:
     return rows
 
 
+def _cpu_note(ours: dict) -> str:
+    cpu = ours.get('cpu_us_per_sample') or {}
+    if not cpu:
+        return ''
+    return ('CPU per sample over the window: ' + ', '.join(f'{k} {v:.0f} us' for k, v in cpu.items())
+            + f" (sum {sum(cpu.values()):.0f} us of CPU in a {1e6 / ours['rate_hz']:.0f} us sample "
+            'period, on two cores shared with the bench and other users). ')
+
+
 def _late_note(ours: dict, condition: str, loads: list) -> str:
     load = f'Load average {loads[0]:.1f} at the start of the condition, {loads[-1]:.1f} at its end.'
+    if condition == 'pinned':
+        return ('Every process of the rig (plant, controller, recorder) and of the bare loop '
+                '(pacer, echo) pinned to core 0 with `taskset`, their middleware threads '
+                'included: the recorded rig on half the machine, which stands in for a machine '
+                'half as fast (the bench\'s probe and other users keep the other core). ' + load)
     if condition == 'recorded':
         return ('With the recorder reading every per-sample topic, as in `flm run`: a third '
                 'Python process on the two cores, woken by every message, and each of the '
