@@ -1,0 +1,82 @@
+"""The benchmark's plumbing that the per-sample budget relies on: merging one figure's rows into
+bench/results.json (``bench/run.py --merge``) and pinning a figure's process to one core."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository root: bench.*
+
+from bench.harness import Row, merge_results, write_results  # noqa: E402
+from bench.procs import Processes  # noqa: E402
+
+
+def _figure(name: str, title: str) -> dict:
+    return {'name': name, 'title': title, 'method': '', 'seconds': 1.0}
+
+
+def _results(tmp_path: Path) -> Path:
+    """A results.json of three figures; the second names one of its rows otherwise."""
+    rows = [Row('Offline simulation, Table 3 (4 cases, 5 s)', 1.0, 2.0, 's', 2.0, '', True),
+            Row('Closed loop, real time 1000 Hz: late', 3.0, 4.0, '%', 1.3, '', False),
+            Row('Front point of the closed loop', 5.0, None, '', None, '', None),
+            Row('Memory, peak RSS: plant_node', 6.0, 7.0, 'MB', 1.1, '', True)]
+    figures = [_figure('offline_simulation', 'Offline simulation, Table 3 (4 cases)'),
+               _figure('closed_loop_realtime', 'Closed loop, real time'),
+               _figure('memory', 'Memory, peak RSS')]
+    meta = {'date': 'then', 'machine': {'cpus': 2, 'load_average_at_start': [1.0, 1.0, 1.0]},
+            'repeats': 5, 'quick': False, 'total_seconds': 10.0}
+    write_results(tmp_path, rows, figures, meta)
+    return tmp_path
+
+
+def test_merge_replaces_only_the_measured_figure(tmp_path):
+    out = _results(tmp_path)
+    new = [Row('Closed loop, real time 1000 Hz, pinned: late', 9.0, 8.0, '%', 0.9, '', False)]
+    rows, figures, meta = merge_results(out, {'closed_loop_realtime': new},
+                                        [_figure('closed_loop_realtime', 'Closed loop, real time')])
+    # The row named otherwise went with its figure; the others' rows and the meta stayed.
+    assert [r.figure for r in rows] == ['Offline simulation, Table 3 (4 cases, 5 s)',
+                                        'Closed loop, real time 1000 Hz, pinned: late',
+                                        'Memory, peak RSS: plant_node']
+    assert [f['name'] for f in figures] == ['offline_simulation', 'closed_loop_realtime', 'memory']
+    assert meta['date'] == 'then'
+
+
+def test_merge_puts_a_new_figure_where_the_registry_lists_it(tmp_path):
+    out = _results(tmp_path)
+    new = [Row('Per-sample budget, lockstep: sum', 2000.0, 800.0, 'us', 0.4, '', False)]
+    rows, figures, _ = merge_results(out, {'per_sample_budget': new},
+                                     [_figure('per_sample_budget', 'Per-sample budget')])
+    # FIGURES lists per_sample_budget after closed_loop_realtime and before memory.
+    assert [f['name'] for f in figures] == ['offline_simulation', 'closed_loop_realtime',
+                                            'per_sample_budget', 'memory']
+    assert [r.ours for r in rows] == [1.0, 3.0, 5.0, 2000.0, 6.0]
+    write_results(out, rows, figures, json.loads((out / 'results.json').read_text())['meta'])
+    assert 'Per-sample budget, lockstep: sum' in (out / 'results.md').read_text()
+
+
+@pytest.mark.skipif(not hasattr(os, 'sched_getaffinity'), reason='Linux affinity calls')
+def test_pinned_process_and_its_threads_run_on_one_core(tmp_path):
+    script = ('import os, sys, threading\n'
+              'threading.Thread(target=lambda: None).start()\n'
+              'sys.stdout.write(" ".join(map(str, sorted(os.sched_getaffinity(0)))) + "\\n")\n'
+              'sys.stdout.flush()\n'
+              'sys.stdin.readline()\n')
+    with Processes(dict(os.environ), tmp_path) as procs:
+        proc = procs.start('pinned', [sys.executable, '-c', script], stdin=subprocess.PIPE, stdout_pipe=True,
+                           cpus='0')
+        assert proc.popen.stdout.readline().split() == ['0']
+        # The pid is the command's own (taskset execs it), so the bench's /proc reads are its.
+        assert os.sched_getaffinity(proc.pid) == {0}
+        assert Path(f'/proc/{proc.pid}/cmdline').read_bytes().split(b'\0')[1] == b'-c'
+        proc.popen.stdin.write('\n')
+        proc.popen.stdin.flush()
+        assert proc.wait(10.0)
+    assert proc.returncode == 0
