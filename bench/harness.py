@@ -165,7 +165,7 @@ def write_results(out_dir: Path, rows: list[Row], figures: list[dict], meta: dic
              f"at start, {meta['repeats']} repeats per figure (medians; each ratio against a baseline "
              f"measured in the same run, interleaved), total {meta['total_seconds']:.0f} s"
              + (' **(quick mode: shortened horizons, not the official figures)**' if meta['quick'] else '')
-             + '.', '',
+             + '.' + _merged_note(figures, meta), '',
              '| figure | ours | baseline | ratio | goal | met? |',
              '| --- | --- | --- | --- | --- | --- |']
     lines += ['| ' + ' | '.join(r.cells()) + ' |' for r in rows]
@@ -176,10 +176,19 @@ def write_results(out_dir: Path, rows: list[Row], figures: list[dict], meta: dic
             lines += [f'**{r.figure}.** {r.bound}{_load_note(r, meta)}', '']
     lines += ['## How each figure is measured', '']
     for f in figures:
-        lines += [f"**{f['title']}** ({f['seconds']:.0f} s). {f.get('method', '')}", '']
+        when = f", measured {f['date']}" if f.get('date') and f.get('date') != meta['date'] else ''
+        lines += [f"**{f['title']}** ({f['seconds']:.0f} s{when}). {f.get('method', '')}", '']
         if f.get('error'):
             lines += [f"Failed: `{f['error']}`", '']
     (out_dir / 'results.md').write_text('\n'.join(lines).rstrip() + '\n')
+
+
+def _merged_note(figures: list[dict], meta: dict) -> str:
+    """Which figures were measured again later and merged in (``bench/run.py --merge``)."""
+    later = [f"{f['name']} ({f['date']})" for f in figures
+             if f.get('date') and f['date'] != meta['date']]
+    return (' Measured again later and merged in (`bench/run.py --merge`; each such figure\'s load '
+            'average is in its notes): ' + ', '.join(later) + '.') if later else ''
 
 
 def _load_note(row: Row, meta: dict) -> str:

@@ -108,11 +108,11 @@ def main(argv=None) -> int:
                 print('   ' + ' | '.join(row.cells()), flush=True)
     finally:
         ctx.close()
-    meta['total_seconds'] = time.perf_counter() - started
+    meta['total_seconds'] = seconds = time.perf_counter() - started
     if args.merge:
         rows, figures, meta = merge_results(args.out, measured, figures)
     write_results(args.out, rows, figures, meta)
-    print(f"wrote {args.out / 'results.md'} and results.json in {meta['total_seconds']:.0f} s")
+    print(f"wrote {args.out / 'results.md'} and results.json in {seconds:.0f} s")
     return 0
 
 
