@@ -1,5 +1,5 @@
-"""Figure 4: plant_node (realtime) + ismc_node for 60 s: 1 kHz idle and with two CPU hogs, 500 Hz with
-two CPU hogs."""
+"""Figure 4: plant_node (realtime) + ismc_node for 60 s: 1 kHz idle, recorded, with two CPU hogs and
+recorded with the whole rig pinned to one core; 500 Hz with two CPU hogs."""
 
 from __future__ import annotations
 
