@@ -67,6 +67,7 @@ from flm_bringup.domains import DOMAIN_IDS, DOMAIN_LOCK_DIR, DomainLease
 from flm_core.errors import FlmParameterError, FlmUsageError
 from flm_core.extended import ExtendedVariant, check_feedbacks, row_settings
 from flm_core.simulation import node_parameters as simulation_node_parameters
+from flm_ros_common.ament_prefix import ament_prefix_path, use_installed_prefix
 from flm_ros_common.interface import TOPICS
 from flm_ros_common.transport import use_loopback_udp
 from flm_tools.recorder_status import RecorderStatus, split_path
@@ -180,9 +181,10 @@ def find_executable(name: str) -> list[str]:
 
     Looked up, in order: the console script next to ``sys.executable`` (a venv's ``bin``, the
     path not resolved, so a symlinked interpreter still finds its venv); ``<prefix>/lib/<pkg>/name``
-    for each prefix of ``AMENT_PREFIX_PATH`` and ``sys.prefix`` (colcon installs, the pip
-    wrappers); else ``python -m <module>`` with this interpreter, when the module is importable
-    (a source checkout on ``PYTHONPATH``).
+    for each prefix of :func:`~flm_ros_common.ament_prefix.ament_prefix_path` (this install's
+    prefix, then ``AMENT_PREFIX_PATH``: colcon installs, the pip wrappers); else
+    ``python -m <module>`` with this interpreter, when the module is importable (a source
+    checkout on ``PYTHONPATH``).
 
     Parameters
     ----------
@@ -206,9 +208,7 @@ def find_executable(name: str) -> list[str]:
     candidate = Path(sys.executable).parent / name
     if candidate.is_file() and _is_our_script(candidate, module):
         return [os.fspath(candidate)]
-    prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
-    prefixes.append(sys.prefix)
-    for prefix in prefixes:
+    for prefix in filter(None, ament_prefix_path(os.environ).split(os.pathsep)):
         candidate = Path(prefix) / 'lib' / package / name
         if candidate.is_file() and os.access(candidate, os.X_OK):
             return [os.fspath(candidate)]
@@ -486,8 +486,11 @@ def claim_bag(bag: str | os.PathLike[str], lock_dir: str | os.PathLike[str] | No
 
 
 def run_environ(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
-    """Environment of the run's processes: our domain, discovery on this machine only."""
+    """Environment of the run's processes: our domain, discovery on this machine only, the
+    ament index of this install (:func:`~flm_ros_common.ament_prefix.ament_prefix_path`).
+    """
     env = dict(os.environ if base is None else base)
+    use_installed_prefix(env)
     env['ROS_DOMAIN_ID'] = str(int(domain_id))
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     # Deprecated in Jazzy (it warns) or widening discovery: not for a private run.

@@ -22,6 +22,7 @@ import rclpy
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 from flm_core.errors import FlmUsageError
+from flm_ros_common.ament_prefix import use_installed_prefix
 from flm_ros_common.transport import use_loopback_udp
 
 __all__ = ['MAX_DOMAIN_ID', 'check_domain_id', 'check_params_files', 'init_ros', 'stop_signals']
@@ -70,8 +71,10 @@ def check_params_files(args: Sequence[str] | None) -> None:
 
 def init_ros(args: Sequence[str] | None = None, **kwargs) -> None:
     """``rclpy.init(args=args, **kwargs)`` after :func:`check_domain_id`,
-    :func:`check_params_files` and :func:`~flm_ros_common.transport.use_loopback_udp` (UDP on
-    the loopback instead of Fast DDS shared memory); whatever rcl still refuses becomes one line.
+    :func:`check_params_files`, :func:`~flm_ros_common.ament_prefix.use_installed_prefix` (the
+    ament index of the prefix these packages are installed in, whether ``AMENT_PREFIX_PATH`` is
+    set or not) and :func:`~flm_ros_common.transport.use_loopback_udp` (UDP on the loopback
+    instead of Fast DDS shared memory); whatever rcl still refuses becomes one line.
 
     Raises
     ------
@@ -80,6 +83,7 @@ def init_ros(args: Sequence[str] | None = None, **kwargs) -> None:
         arguments rcl cannot parse.
     """
     check_domain_id()
+    use_installed_prefix()
     use_loopback_udp()
     ros_args = list(args) if args is not None else None
     if ros_args is None:

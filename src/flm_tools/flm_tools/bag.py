@@ -51,7 +51,6 @@ import os
 import re
 import stat
 import struct
-import sys
 import zlib
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -81,6 +80,7 @@ from mcap.writer import CompressionType, Writer
 from mcap_ros2.decoder import DecoderFactory
 
 from flm_core.errors import BagError
+from flm_ros_common.ament_prefix import MARKER_DIR, installed_prefixes
 
 __all__ = [
     'PROFILE',
@@ -145,15 +145,18 @@ def _split_type(type_name: str) -> tuple[str, str, str]:
 
 
 def _share_directory(package: str) -> Path | None:
-    """``share/<package>`` from the ament index (this interpreter's prefix if none is set)."""
+    """``share/<package>`` from the ament index (this install's too, if AMENT_PREFIX_PATH lacks it)."""
     try:
         return Path(get_package_share_directory(package))
     except PackageNotFoundError:
-        return None
+        pass
     except (OSError, ValueError):
-        # No AMENT_PREFIX_PATH: the ROS wheels install their share/ into this interpreter.
-        candidate = Path(sys.prefix) / 'share' / package
-        return candidate if candidate.is_dir() else None
+        pass  # no AMENT_PREFIX_PATH: a library call outside an flm executable
+    # The ROS wheels install their share/ into the prefix our packages are installed in.
+    for prefix in installed_prefixes():
+        if (Path(prefix) / MARKER_DIR / package).is_file():
+            return Path(prefix) / 'share' / package
+    return None
 
 
 def _interface_file(type_name: str, extension: str) -> Path | None:

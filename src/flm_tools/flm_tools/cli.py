@@ -16,6 +16,7 @@ import sys
 from importlib.metadata import entry_points
 
 from flm_core.errors import FlmError
+from flm_ros_common.ament_prefix import use_installed_prefix
 
 __all__ = ['COMMAND_GROUP', 'build_parser', 'commands', 'main']
 
@@ -55,6 +56,9 @@ def main(argv=None) -> int:
     # pool on a loaded 2-core machine, for bit-identical results (measured in bench/). This process
     # is the command line's own, and numpy is not loaded yet: the subcommand modules load it.
     os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+    # The ament index of this install, set or not by the caller: the subcommands and the nodes
+    # `flm run` starts (which inherit it) read config files and message definitions from it.
+    use_installed_prefix()
     argv = list(sys.argv[1:] if argv is None else argv)
     available = commands()
     only = argv[0] if argv and argv[0] in available else None
