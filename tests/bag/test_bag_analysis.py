@@ -10,6 +10,7 @@ import pytest
 pytest.importorskip('rclpy')
 
 import bagkit  # noqa: E402
+import rosutil  # noqa: E402
 
 from flm_core.errors import BagError  # noqa: E402
 from flm_core.metrics import METRIC_NAMES, compute_metrics  # noqa: E402
@@ -70,6 +71,14 @@ def test_resends_are_deduplicated_keeping_the_last(tmp_path, runs):
     # Per state stamp: 2 re-sends and 3 garbage copies; per answered stamp one garbage copy on
     # each of voltage_command, reference and applied_voltage.
     assert record.duplicate_samples == (n + 1) * 5 + n * 3
+    # A bag the recorder wrote before it left re-sends out is such a bag: `flm analyze` (the
+    # console script) still reads it as the one run, one row per stamp.
+    analyzed = rosutil.run_script('flm', 'analyze', path, '--json', timeout=120, check=True)
+    (printed,) = json.loads(analyzed.stdout)['runs']
+    assert printed['duplicate_samples'] == record.duplicate_samples
+    assert (printed['samples'], printed['runs_in_bag'], printed['complete']) == (n, 1, True)
+    for name in METRIC_NAMES:
+        assert printed[name] == record.metrics[name], name
 
 
 def test_stop_time_zero_uses_every_sample_with_an_applied_voltage(tmp_path, runs):

@@ -67,15 +67,20 @@ def test_records_published_messages_and_the_latched_configuration(ros_context, t
         reference.publish(msg)
         if msg.position[0] == 100.0:
             states.publish(duplicate)
+        if msg.position[0] == 200.0:
+            # a re-send, as a lockstep plant's and the answers to it: the same bytes again
+            states.publish(msg)
+            reference.publish(msg)
     # Counted per topic: the recorder also records /rosout, /diagnostics and /parameter_events
     # (its own log lines and reports among them, as many as discovery timing gives), so a total
     # could be reached before the last state arrived; that closed the bag early now and then.
-    expected = {'/flm/joint_states': len(published) + 1,  # + the duplicate
+    expected = {'/flm/joint_states': len(published) + 1,  # + the duplicate, not the re-send
                 '/flm/reference': len(published),
                 '/flm/node_parameters': 2}  # the source's configuration and the recorder's own
-    ros.spin_until(lambda: all(recorder.topics_recorded(t) >= n for t, n in expected.items()), 30,
+    ros.spin_until(lambda: all(recorder.topics_recorded(t) >= n for t, n in expected.items())
+                   and recorder.stats.resent == 2, 30,
                    lambda: f'recorded {({t: recorder.topics_recorded(t) for t in expected})} of '
-                           f'{expected}')
+                           f'{expected}, {recorder.stats.resent} of 2 re-sends')
     status = recorder.diagnostic_status()
     recorder.close()
 
@@ -107,13 +112,20 @@ def test_records_published_messages_and_the_latched_configuration(ros_context, t
         messages = [m for m in contents.messages if m.topic == topic]
         assert all(m.publish_time <= m.log_time for m in messages)
         assert [m.publish_time for m in messages] == sorted(m.publish_time for m in messages)
-        assert [m.sequence for m in messages] == list(range(1, len(messages) + 1))
-    assert (recorder.stats.stamp_gaps, recorder.stats.duplicate_stamps) == (3, 1)
+        # the DDS publication sequence numbers, all but the re-send's (the one after sample 200)
+        sequences = [m.sequence for m in messages]
+        (resent_after,) = [m.sequence for m in messages if joint_state_from_cdr(m.data)[2][0] == 200.0]
+        assert sequences == sorted(sequences)
+        assert set(range(1, sequences[-1] + 1)) - set(sequences) == {resent_after + 1}
+    assert (recorder.stats.stamp_gaps, recorder.stats.duplicate_stamps, recorder.stats.resent) == (3, 1, 2)
     values = {kv.key: kv.value for kv in status.values}
-    assert (values['stamp_gaps'], values['duplicate_stamps']) == ('3', '1')
-    # the duplicate is a message of its topic, not a sample (the missing three are neither)
+    assert (values['stamp_gaps'], values['duplicate_stamps'], values['resent']) == ('3', '1', '2')
+    # the duplicate is a message of its topic, not a sample (the missing three are neither); the
+    # re-sends are neither: counted, not written
     assert (values['messages /flm/joint_states'], values['samples /flm/joint_states']) == ('298', '297')
-    assert values['samples /flm/reference'] == '297'
+    assert (values['messages /flm/reference'], values['samples /flm/reference']) == ('297', '297')
+    assert values['resent /flm/joint_states'] == values['resent /flm/reference'] == '1'
+    assert numbers(contents, '/flm/reference').count(200.0) == 1
     assert status.level == status.WARN
     summary = dict(contents.metadata)['flm_recorder_summary']
     assert (summary['stamp_gaps'], summary['lost_events']) == ('3', '0')
@@ -187,14 +199,22 @@ def test_log_time_is_sim_time_under_use_sim_time(ros_context, tmp_path):
     states = source.create_publisher(JointState, 'flm/joint_states', DATA_QOS)
     wait_matched(ros, states)
     for seconds in (5, 6):
-        ros.spin_until(lambda: clock.get_subscription_count() > 0, 20)
+        # the recorder's sim-time clock and, once discovered, its recording of /clock
+        ros.spin_until(lambda: clock.get_subscription_count() >= 2, 20)
         clock.publish(Clock(clock=stamp_from_nanoseconds(seconds * 10 ** 9)))
         ros.spin_until(lambda s=seconds: recorder.get_clock().now().nanoseconds == s * 10 ** 9, 20)
         states.publish(bagkit.joint_states(1, start=seconds)[0])
         ros.spin_until(lambda s=seconds: recorder.topics_recorded('/flm/joint_states') >= s - 4, 20)
+    # /clock goes out again with a re-sent sample: the copy is not written either
+    ros.spin_until(lambda: recorder.topics_recorded('/clock') == 2, 20)
+    clock.publish(Clock(clock=stamp_from_nanoseconds(6 * 10 ** 9)))
+    ros.spin_until(lambda: recorder.stats.resent == 1, 20,
+                   lambda: f'{recorder.stats.resent} re-sends, {recorder.topics_recorded("/clock")} clocks')
     recorder.close()
-    log_times = [m.log_time for m in read_bag(path).messages if m.topic == '/flm/joint_states']
+    contents = read_bag(path)
+    log_times = [m.log_time for m in contents.messages if m.topic == '/flm/joint_states']
     assert log_times == [5 * 10 ** 9, 6 * 10 ** 9]
+    assert [stamp_from_cdr(m.data) for m in contents.messages if m.topic == '/clock'] == log_times
 
 
 def test_existing_bag_is_never_overwritten(ros_context, tmp_path):
@@ -283,17 +303,25 @@ def test_the_bag_draws_the_rig_for_the_3d_view(ros_context, tmp_path):
     for k, (theta, alpha) in positions.items():
         states.publish(state_message(stamp_from_nanoseconds(k * bagkit.PERIOD_NS),
                                             [theta, alpha, 0.0, 0.0]))
-        if k == 40:  # a lockstep re-send of a drawn sample: drawn once
+        if k == 40:  # a lockstep re-send of a drawn sample: neither written nor drawn again
             states.publish(state_message(stamp_from_nanoseconds(k * bagkit.PERIOD_NS),
                                                 [theta, alpha, 0.0, 0.0]))
-    ros.spin_until(lambda: recorder.topics_recorded('/flm/joint_states') >= 101, 30,
-                   lambda: f'recorded {recorder.topics_recorded("/flm/joint_states")} of 101 states')
+        if k == 60:  # the same stamp with other content (not a copy): written, drawn once
+            states.publish(state_message(stamp_from_nanoseconds(k * bagkit.PERIOD_NS),
+                                                [theta, -alpha, 0.0, 0.0]))
+    ros.spin_until(lambda: recorder.topics_recorded('/flm/joint_states') >= 101
+                   and recorder.stats.resent == 1, 30,
+                   lambda: f'recorded {recorder.topics_recorded("/flm/joint_states")} of 101 states, '
+                           f'{recorder.stats.resent} of 1 re-send')
     recorder.close()
 
-    log_times = {}  # of each stamp's first joint state (the re-send is not drawn again)
+    log_times = {}  # of each stamp's first joint state (a second one is not drawn again)
+    written = []
     for m in read_bag(path).messages:
         if m.topic == '/flm/joint_states':
-            log_times.setdefault(stamp_from_cdr(m.data), m.log_time)
+            written.append(stamp_from_cdr(m.data))
+            log_times.setdefault(written[-1], m.log_time)
+    assert written == sorted([k * bagkit.PERIOD_NS for k in positions] + [60 * bagkit.PERIOD_NS])
     with open(path, 'rb') as stream:
         drawings = [(message.log_time, decoded) for _, _, message, decoded in
                     make_reader(stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages(

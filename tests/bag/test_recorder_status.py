@@ -56,14 +56,15 @@ def test_the_status_says_what_the_recorder_holds(ros_context, tmp_path):
     for msg in sent:
         states.publish(msg)
     states.publish(sent[-1])  # re-sent, as a lockstep plant does while it waits for an answer
-    ros.spin_until(lambda: latest().topic_messages.get('/flm/joint_states') == 51, 30,
-                   lambda: f'status: {latest()}')
-    # the copy is a message, not a sample: flm run waits for samples
+    ros.spin_until(lambda: recorder.stats.resent == 1
+                   and latest().topic_messages.get('/flm/joint_states') == 50, 30,
+                   lambda: f'{recorder.stats.resent} re-sends, status: {latest()}')
+    # the copy is not written: the bag holds each sample once
     assert latest().topic_samples.get('/flm/joint_states') == 50
     # and the bag holds every sample up to the last stamp written (reliable, in order)
     assert latest().topic_stamps.get('/flm/joint_states') == sent[-1].header.stamp.sec * 10**9 \
         + sent[-1].header.stamp.nanosec
-    assert latest().messages >= 53  # + the two snapshots
+    assert latest().messages >= 52  # + the two snapshots
     # The newest sim time of each node's /diagnostics reports written (flm run stops the rig once
     # the plant's report from the end of the run is in); other reports and keys are not counted.
     reports = source.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -100,4 +101,4 @@ def test_the_status_says_what_the_recorder_holds(ros_context, tmp_path):
     ros.spin_until(lambda: latest().state == 'closed', 30, lambda: f'status: {latest()}')
     contents = read_bag(path)
     assert '/flm/recorder/status' not in {m.topic for m in contents.messages}
-    assert sum(m.topic == '/flm/joint_states' for m in contents.messages) == 51  # the copy too
+    assert sum(m.topic == '/flm/joint_states' for m in contents.messages) == 50  # not the copy

@@ -75,6 +75,53 @@ def test_flm_run_prints_the_rms_of_flm_sim(processes, tmp_path):
         assert 2 * np.arctan2(hub.z, hub.w) == pytest.approx(theta, abs=1e-12)
 
 
+def test_a_lockstep_bag_holds_each_sample_once_for_any_reader(processes, tmp_path):
+    """Read with the plain mcap reader (mcap_ros2's decoder, as a foreign tool would), not the
+    project's de-duplicating reader: one message per stamp on every per-sample topic and /clock."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    # A re-send every 2 ms while the plant waits on an answer: copies for the recorder to leave out
+    # on every sample the controller is slow to answer (and the answers to them), besides the
+    # re-send of sample 0 when flm run resumes the plant.
+    params = tmp_path / 'resend.yaml'
+    params.write_text('plant_node:\n  ros__parameters:\n    resend_period: 0.002\n')
+    bag = tmp_path / 'once.mcap'
+    run = processes.start('flm', 'run', '--duration', '1', '--bag', bag, '--params', params, '--json')
+    assert _finish(run, processes) == 0, run.describe()
+    stamps: dict[str, list[int]] = {}
+    with open(bag, 'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for schema, channel, _, decoded in reader.iter_decoded_messages():
+            if schema.name == 'sensor_msgs/msg/JointState':
+                stamp = decoded.header.stamp
+            elif schema.name == 'rosgraph_msgs/msg/Clock':
+                stamp = decoded.clock
+            else:
+                continue
+            stamps.setdefault(channel.topic, []).append(stamp.sec * 10**9 + stamp.nanosec)
+        summary = dict(next(m.metadata for m in reader.iter_metadata() if m.name == 'flm_recorder_summary'))
+    grid = [k * 1_000_000 for k in range(1001)]  # the samples of t = 0 .. 1 s
+    assert set(stamps) == {'/flm/joint_states', '/flm/measured_joint_states', '/flm/applied_voltage',
+                           '/flm/voltage_command', '/flm/reference', '/flm/controller_state', '/clock'}
+    assert stamps['/flm/joint_states'] == stamps['/flm/measured_joint_states'] == grid
+    assert stamps['/flm/applied_voltage'] == grid[:-1]  # one per step
+    # flm run waits for an answer to every step; the answer to the final state may come in too
+    for topic in ('/flm/voltage_command', '/flm/reference', '/flm/controller_state'):
+        assert stamps[topic] in (grid, grid[:-1]), topic
+    # /clock is recorded from its discovery on (not awaited as the data topics are): a stretch of
+    # the grid, each stamp once
+    clock = stamps['/clock']
+    assert clock and clock == grid[clock[0] // 1_000_000:clock[-1] // 1_000_000 + 1]
+    # The copies came, and were told apart: not one written.
+    assert int(summary['resent']) > 0 and int(summary['duplicate_stamps']) == 0, summary
+    # The run is the offline run all the same (a re-send carries the same reading).
+    offline = simulate('ismc', {'duration': 1.0})
+    printed = json.loads(run.stdout())
+    for name in METRICS:
+        assert abs(printed[name] - offline.metrics[name]) <= 1e-9, name
+
+
 def _one_error_line(process, command='flm run'):
     lines = [line for line in process.stderr().splitlines() if line.startswith(f'{command}:')]
     assert len(lines) == 1, process.describe()

@@ -163,13 +163,12 @@ def test_every_realtime_sample_from_k0_is_in_the_bag(processes, tmp_path):
     bag = tmp_path / 'realtime.mcap'
     run = processes.start('flm', 'run', '--mode', 'realtime', '--duration', '1', '--bag', bag)
     assert run.wait(timeout=BUDGET) == 0, run.describe()
-    # The plant's clock started only once the recorder had matched every per-sample topic
-    # (t = 0 may be there twice: published when the plant came up paused, re-sent on resume).
+    # The plant's clock started only once the recorder had matched every per-sample topic, and
+    # each sample is there once (t = 0 is published when the plant comes up paused and re-sent
+    # on resume: the recorder leaves the copy out).
     for topic, last in (('/flm/joint_states', 1000), ('/flm/measured_joint_states', 1000),
                         ('/flm/applied_voltage', 999)):
-        stamps = _stamps([bag], topic)
-        assert list(dict.fromkeys(stamps)) == list(range(last + 1)), topic
-        assert len(stamps) - (last + 1) <= 1, topic
+        assert _stamps([bag], topic) == list(range(last + 1)), topic
     # Commands: a realtime controller answers the newest state it holds, so one that wakes late
     # skips a state (the first after the resume too: cores that idled through the pause wake
     # slowly); the plant counted each sample it stepped without that sample's command.

@@ -16,6 +16,18 @@ How it writes
     timestamp, the DDS publication sequence number as the MCAP sequence. Each callback drains its
     subscription's queue, so the executor's per-callback cost is paid once per burst.
 
+Each sample once
+    A lockstep plant re-sends the sample it waits on (``resend_period``; also once when ``flm run``
+    resumes it, so every bag of a run had sample 0 twice on ``flm/joint_states`` and
+    ``flm/measured_joint_states``), with its ``/clock``, and a controller or observer answers each
+    copy alike. On a per-sample topic (``sensor_msgs/JointState``) and on ``/clock`` a message
+    with the stamp and the bytes of the message just written on it is such a copy: it is counted
+    (``resent``) and not written, so a foreign tool reads each sample once. A message with a
+    new stamp is always written, and so is one that repeats the stamp with other content (not a
+    copy: a second writer on the topic, say; counted in ``duplicate_stamps`` on
+    ``flm/joint_states``). Bags written before this hold the copies; ``flm analyze`` still takes
+    one row per stamp.
+
 What a kill can lose
     The open chunk is closed (compressed and handed to the operating system) once its oldest
     message is ``0.75 * chunk_interval`` old, checked on every write and by a timer every
@@ -28,7 +40,7 @@ Status
     A latched ``diagnostic_msgs/DiagnosticStatus`` on ``flm/recorder/status``
     (:mod:`flm_tools.recorder_status`): the bag's files, the nodes whose parameter snapshot it
     holds, per topic the publishers matched now and the messages written (and, per per-sample
-    topic, the distinct samples, a re-sent one once, and the stamp of the last). Published at
+    topic, the distinct samples and the stamp of the last). Published at
     once when a publisher is matched or lost or a snapshot arrives, every 0.2 s while the counts
     change, and when the bag is closed; ``flm run`` waits on it (never on the file) before it
     resumes the plant and before it stops the rig. It is not recorded.
@@ -96,6 +108,8 @@ CONTRACT_TYPES = {name: ('rcl_interfaces/msg/ParameterEvent' if name == TOPICS['
                          else 'sensor_msgs/msg/JointState') for name in TOPICS.values()}
 #: Absolute topics recorded whatever ``topics`` says.
 EXTRA_TOPICS = ('/parameter_events', '/rosout', '/diagnostics', '/clock')
+#: The type of /clock (one message per plant sample, as the per-sample topics).
+CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
 #: Stamp gaps are counted on this topic (relative name).
 GAP_TOPIC = TOPICS['joint_states']
 #: One callback takes at most this many queued messages of a topic before yielding...
@@ -155,7 +169,10 @@ class RecorderStats:
     messages: int = 0
     lost_events: int = 0
     stamp_gaps: int = 0
+    #: Messages on flm/joint_states written with the stamp of the one before and other content.
     duplicate_stamps: int = 0
+    #: Re-sent copies on the per-sample topics and /clock, received and not written.
+    resent: int = 0
     files: int = 0
     chunks: int = 0
 
@@ -168,7 +185,8 @@ class _Entry:
     """A recorded topic: its subscription, channel and per-topic counters."""
 
     __slots__ = ('topic', 'type_name', 'msg_type', 'subscription', 'channel', 'count', 'matches',
-                 'per_sample', 'samples', 'gaps', 'last_stamp', 'min_step')
+                 'per_sample', 'stamped', 'samples', 'resent', 'gaps', 'last_stamp', 'last_data',
+                 'min_step')
 
     def __init__(self, topic: str, type_name: str, msg_type, gaps: bool) -> None:
         self.topic = topic
@@ -181,12 +199,19 @@ class _Entry:
         # unlike the current count it rises when a restarted publisher is matched even while
         # its killed predecessor still counts (until its lease runs out).
         self.matches = 0
-        # A per-sample topic (a JointState per plant sample) counts its distinct samples: a message
-        # that repeats the stamp just before it is a re-send (in order: one writer per topic).
+        # A per-sample topic (a JointState per plant sample) counts its distinct samples. A message
+        # that repeats the stamp and the bytes of the one just written (in order: one writer per
+        # topic) is a re-send and is not written, only counted in `resent`; one with the same
+        # stamp and other content is not a copy (a second writer, say) and is written.
         self.per_sample = type_name == 'sensor_msgs/msg/JointState'
+        # /clock goes out with every sample too, re-sends included; its time is where a header's
+        # stamp is (the first field), so copies are told the same way (not counted as samples).
+        self.stamped = self.per_sample or type_name == CLOCK_TYPE
         self.samples = 0
+        self.resent = 0
         self.gaps = gaps
         self.last_stamp: int | None = None
+        self.last_data: bytes | None = None
         self.min_step: int | None = None
 
 
@@ -560,24 +585,34 @@ class Recorder(Node):
         writer = self._writer
         if writer is None or writer.closed:
             return
+        stamp = previous = None
+        if entry.stamped:
+            stamp = stamp_from_cdr(data)
+            previous = entry.last_stamp
+            if stamp is not None and stamp == previous and data == entry.last_data:
+                # A re-send (the lockstep plant's copy of the sample it waits on, or an answer to
+                # that copy): the bag holds each sample once, so a reader needs no de-duplication.
+                entry.resent += 1
+                self.stats.resent += 1
+                return
         channel = entry.channel if entry.channel is not None else self._channel_for(entry)
         log_time = info['received_timestamp'] if now is None else now
         writer.write(channel, log_time, info['source_timestamp'], data,
                      info.get('publication_sequence_number') or 0)
         entry.count += 1
         self.stats.messages += 1
-        if entry.per_sample:
-            stamp = stamp_from_cdr(data)
-            previous = entry.last_stamp
-            if stamp is None or stamp != previous:
-                entry.samples += 1
+        if entry.stamped:
+            entry.last_data = data
             if stamp is not None:
                 entry.last_stamp = stamp
-                if entry.gaps:
-                    # a re-sent sample (the stamp just written again) is drawn once
-                    if self._scene is not None and stamp != previous:
-                        self._draw_scene(stamp, data, log_time, info['source_timestamp'])
-                    self._count_gaps(entry, previous, stamp)
+        if entry.per_sample:
+            if stamp is None or stamp != previous:
+                entry.samples += 1
+            if stamp is not None and entry.gaps:
+                # a second message of the stamp just written is drawn once
+                if self._scene is not None and stamp != previous:
+                    self._draw_scene(stamp, data, log_time, info['source_timestamp'])
+                self._count_gaps(entry, previous, stamp)
         if entry.topic == self._node_parameters_topic:
             self._remember_parameters(data, info['source_timestamp'])
         elif entry.topic == '/diagnostics':
@@ -695,6 +730,7 @@ class Recorder(Node):
                   'bytes': self._writer.size if self._writer is not None else 0}
         values.update({f'messages {e.topic}': e.count for e in self._subscribed})
         values.update({f'samples {e.topic}': e.samples for e in self._subscribed if e.per_sample})
+        values.update({f'resent {e.topic}': e.resent for e in self._subscribed if e.resent})
         values.update({f'stamp {e.topic}': e.last_stamp for e in self._subscribed
                        if e.per_sample and e.last_stamp is not None})
         values.update({f'matches {e.topic}': e.matches for e in self._subscribed})

@@ -19,9 +19,10 @@ Keys
     ``messages <topic>``      messages of ``<topic>`` written
     ``samples <topic>``       samples of a per-sample topic (``sensor_msgs/JointState``) written:
                               its messages less those that repeat the stamp just before them
-                              (a lockstep plant re-sends a sample it waits on, a controller
-                              answers each copy), so a re-sent sample cannot stand in for one
-                              still on the way
+                              with other content (the recorder writes no re-sent copy: a
+                              lockstep plant re-sends a sample it waits on, a controller
+                              answers each copy), so nothing but a new stamp stands in for a
+                              sample still on the way
     ``stamp <topic>``         the header stamp (ns) of the last message written on a per-sample
                               topic: delivery is reliable and in order per writer, so with one
                               writer on the topic the bag holds every sample up to it
