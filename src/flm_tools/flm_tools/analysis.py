@@ -7,8 +7,9 @@ a recorded run and an offline simulation alike.
 
 Samples
     One sample per header stamp ``t_k`` of ``flm/joint_states`` (the true state): ``theta``,
-    ``alpha`` and their rates. Messages with the same stamp (lockstep re-sends) are deduplicated,
-    the last received kept, on every topic. The other topics are aligned by stamp:
+    ``alpha`` and their rates. Messages with the same stamp (lockstep re-sends, in bags recorded
+    before the recorder left them out; or copies written by other tools) are deduplicated, the
+    last received kept, on every topic. The other topics are aligned by stamp:
     ``flm/applied_voltage`` (the voltage held over ``[t_k, t_k+1)``, stamped ``t_k``),
     ``flm/reference`` (``y_d``, ``y_d_dot``, ``y_d_ddot``), ``flm/voltage_command`` and
     ``flm/controller_state`` (``sliding``). A sample needs the state, the applied voltage and
