@@ -23,11 +23,13 @@ counted; the voltage is clamped to ``amplifier.voltage_limit``; ``|alpha| > defl
 latches 0 V until reset; no valid command for ``command_timeout`` (wall) -> 0 V, logged once,
 counted, and the plant steps on at real-time pace until commands return. In lockstep the watchdog
 arms at the first valid command: before it, the plant waits at t = 0 for its controller.
+
+Those rules of time are :class:`flm_core.rig_schedule.PlantSchedule`'s (no rclpy, unit-tested
+alone); the node forwards its callbacks to it with the wall time and publishes what it decides.
 """
 
 from __future__ import annotations
 
-import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -41,6 +43,8 @@ from std_srvs.srv import SetBool, Trigger
 
 from flm_core.parameters import ParameterSpec, SpecTable
 from flm_core.plant import FlexibleLinkPlant, PlantSettings, plant_specs
+from flm_core.rig_accounting import LATENCY_EDGES_US
+from flm_core.rig_schedule import MODES, CommandDecision, PlantSchedule
 from flm_ros_common.executor import (
     EndpointMatches,
     HotPath,
@@ -62,7 +66,7 @@ from flm_ros_common.interface import (
 from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
 from flm_ros_common.ros_parameters import ParameterGuard, declare_specs, descriptor_for
 
-__all__ = ['PlantNode', 'NODE_SPECS', 'plant_node_specs', 'main']
+__all__ = ['PlantNode', 'NODE_SPECS', 'plant_node_specs', 'LATENCY_EDGES_US', 'main']
 
 DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DATA_QOS_DEPTH,
                       reliability=ReliabilityPolicy.RELIABLE)
@@ -71,7 +75,7 @@ DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DATA_QOS_DEPTH,
 NODE_SPECS = SpecTable([
     ParameterSpec('rate', 1000.0, 'plant sample rate (Hz)', 1.0, 10000.0, read_only=True),
     ParameterSpec('mode', 'lockstep', 'lockstep (deterministic) or realtime (wall-clock timer)',
-                  choices=('lockstep', 'realtime'), read_only=True),
+                  choices=MODES, read_only=True),
     ParameterSpec('command_timeout', 0.5,
                   'watchdog: no valid command for this long (wall s) -> 0 V', 0.001, 60.0),
     ParameterSpec('resend_period', 0.2,
@@ -84,17 +88,6 @@ NODE_SPECS = SpecTable([
     ParameterSpec('diagnostics_period', 1.0, 'period of /diagnostics (wall s)', 0.05, 60.0),
     LIVE_RATE_SPEC,
 ])
-
-#: Samples whose publications, answers and first publish time are kept (the two-controller check
-#: and the latency histogram).
-_ANSWERS_KEPT = 4096
-
-#: How late (s) a 10 ms watchdog tick may be before the delay counts as the plant's own deafness.
-_WATCHDOG_SLACK = 0.05
-
-#: Upper edges (us) of the state->command latency histogram on /diagnostics; one more bin holds
-#: the rest (``latency_over_5000us``).
-LATENCY_EDGES_US = (250, 500, 750, 1000, 1500, 2000, 3000, 5000)
 
 #: Names a running plant accepts; the rest are read-only (the model is built once).
 _LIVE = {'command_timeout', 'resend_period', 'stop_time', 'diagnostics_period',
@@ -147,43 +140,14 @@ class PlantNode(Node):
         self.create_service(Trigger, 'flm/reset', self._on_reset)
         self.create_service(SetBool, 'flm/pause', self._on_pause)
 
-        self.paused = bool(values['start_paused'])
-        self.late_commands = 0
-        self.missing_commands = 0
-        self.on_time_commands = 0
-        self.realtime_samples = 0
-        self.overruns = 0
-        self._overruns_before = 0  # overruns of the clock segments before the current one
-        self._drift_before_ns = 0
-        self._segment = None  # (wall ns, k) of the current segment's first tick, or None
-        self._segment_drift_ns = 0
-        self.latency_histogram = [0] * (len(LATENCY_EDGES_US) + 1)
-        self.latency_max_ns = 0
-        self.stale_commands = 0
-        self.rejected_commands = 0
+        # When to step, with which command, and every count of it: the node only acts on it.
+        self._schedule = PlantSchedule(
+            self._mode, self._period_ns, time.monotonic_ns(),
+            command_timeout=values['command_timeout'], resend_period=values['resend_period'],
+            stop_time=values['stop_time'], paused=values['start_paused'])
         self._counted_before_reset = dict.fromkeys(('rejected_samples', 'saturated_samples',
                                                     'interlock_trips'), 0)
-        self.watchdog_trips = 0
-        self.watchdog_samples = 0
-        # One plant, one controller: a controller answers each publication of a sample at most
-        # once, so more answers to a sample than its publications means a second answerer. The
-        # wall time of the first publish times the first answer (the latency histogram).
-        self._publications = {}  # stamp_ns -> [publications, answers, wall ns of first publish]
-        self.controller_conflicts = 0
-        self.conflict_latched = False
-        self.command_publishers: list[str] = []
-        self._next_publisher_check = 0.0
-        self.watchdog_active = False
-        self._watchdog_stamp = 0  # sample the last trip happened at: older answers prove nothing
-        # Lockstep waits for its first controller; the watchdog arms at the first valid command,
-        # so a controller that starts late does not find the run already advanced at 0 V.
-        self._armed = False
-        self._latest_command = None  # (stamp_ns, voltage) newest received
-        self._last_valid_wall = time.monotonic()
-        self._last_watchdog_tick = time.monotonic()
-        self._last_publish_wall = time.monotonic()
-        self._started_wall = time.monotonic()
-        self._steps_since_diagnostics = 0
+        self.command_publishers: list[str] = []  # named when two controllers latch
         self._values = values
 
         self._guard = ParameterGuard(self, specs, values, check=self._check, apply=self._apply)
@@ -224,6 +188,8 @@ class PlantNode(Node):
 
     def _apply(self, changed, values) -> None:
         self._values = values
+        self._schedule.configure(command_timeout=values['command_timeout'],
+                                 resend_period=values['resend_period'], stop_time=values['stop_time'])
         if {'amplifier.voltage_limit', 'deflection_limit'} & set(changed):
             # Only the amplifier and interlock change: keep the stepper, state and counters.
             self._plant.settings = self._settings(values)
@@ -242,13 +208,17 @@ class PlantNode(Node):
         return self._plant
 
     @property
+    def paused(self) -> bool:
+        """Paused (``flm/pause``, ``start_paused``)."""
+        return self._schedule.paused
+
+    @property
     def stamp_ns(self) -> int:
         """Sim time of the current sample (ns)."""
         return self._plant.k * self._period_ns
 
     def _stopped(self) -> bool:
-        stop = self._values['stop_time']
-        return stop > 0.0 and self.stamp_ns >= round(stop * 1e9)
+        return self._schedule.stopped(self._plant.k)
 
     def _publish_sample(self, applied: tuple | None = None) -> None:
         """Publish the current sample; ``applied`` = (stamp, voltage) of the step just taken.
@@ -279,21 +249,11 @@ class PlantNode(Node):
         self._measured_live.offer(self.stamp_ns, measured)
         if applied is not None:
             self._applied_live.offer(nanoseconds_from_stamp(applied[0]), applied_msg)
-        self._last_publish_wall = time.monotonic()
-        record = self._publications.get(self.stamp_ns)
-        if record is None:
-            self._publications[self.stamp_ns] = [1, 0, time.monotonic_ns()]
-            if len(self._publications) > _ANSWERS_KEPT:
-                del self._publications[next(iter(self._publications))]
-        else:
-            record[0] += 1
+        self._schedule.on_published(self._plant.k, time.monotonic_ns())
 
     def _advance(self, command: float) -> None:
-        if self.conflict_latched:
-            command = 0.0
         stamp = stamp_from_nanoseconds(self.stamp_ns)
-        applied = self._plant.step(command)
-        self._steps_since_diagnostics += 1
+        applied = self._plant.step(self._schedule.on_step(command))
         self._publish_sample((stamp, applied))
         if self._stopped():
             # At once: a recorder holding this report has the run's counters (flm run waits for it).
@@ -302,129 +262,27 @@ class PlantNode(Node):
     # -- commands ------------------------------------------------------------------------------
     def _on_command(self, msg: JointState) -> None:
         stamp_ns = nanoseconds_from_stamp(msg.header.stamp)
-        record = self._publications.get(stamp_ns)
-        if record is not None:
-            record[1] += 1
-            if record[1] == 1:
-                self._time_latency(time.monotonic_ns() - record[2])
-            elif record[1] > record[0] and not self.conflict_latched:
-                self._on_second_answer(stamp_ns)
-        voltage = voltage_from_message(msg)
-        valid = math.isfinite(voltage)
-        if not valid:
-            # Counted on receipt: a realtime tick applies only the newest command, and every bad
-            # one must show on /diagnostics, also those a tick never applied.
-            self.rejected_commands += 1
-        if self._mode == 'lockstep':
-            self._on_lockstep_command(stamp_ns, voltage, valid)
-        else:
-            self._on_realtime_command(stamp_ns, voltage, valid)
+        now_ns = time.monotonic_ns()
+        if self._schedule.on_answer(stamp_ns, now_ns):
+            self._check_controllers(stamp_ns)
+        self._act(self._schedule.on_command(stamp_ns, voltage_from_message(msg), self._plant.k,
+                                            now_ns))
 
-    def _on_lockstep_command(self, stamp_ns: int, voltage: float, valid: bool) -> None:
-        if self.paused or self._stopped():
-            return
-        if self.watchdog_active:
-            # Coasting at real-time pace, the plant is always ahead of a returning controller, so
-            # its answers never match the current stamp: any valid answer to a sample published
-            # since the trip means commands are back. Hold here and wait for the current one.
-            if valid and self._watchdog_stamp <= stamp_ns <= self.stamp_ns:
-                self._feed_watchdog()
-                self._leave_watchdog()
-                if stamp_ns == self.stamp_ns:
-                    self._advance(voltage)
-                    return
-                self._publish_sample()
-            self.stale_commands += 1
-            return
-        if stamp_ns != self.stamp_ns:
-            if valid and self._watchdog_stamp <= stamp_ns < self.stamp_ns:
-                # An answer to an earlier sample (a re-send's duplicate, or a controller working
-                # through the states it missed after a cut or the watchdog): late, but alive.
-                self._feed_watchdog()
-            self.stale_commands += 1
-            return
-        if valid:
-            self._feed_watchdog()
-        self._advance(voltage)
+    def _act(self, decision: CommandDecision) -> None:
+        if decision.cleared:
+            self.get_logger().info('voltage commands are back: watchdog cleared')
+        if decision.step is not None:
+            self._advance(decision.step)
+        elif decision.resend:
+            self._publish_sample()
 
-    def _on_realtime_command(self, stamp_ns: int, voltage: float, valid: bool) -> None:
-        latest = self._latest_command
-        if stamp_ns > self.stamp_ns or (latest is not None and stamp_ns < latest[0]):
-            # Answers no sample published yet, or older than the command held: never applied.
-            self.stale_commands += 1
-            return
-        self._latest_command = (stamp_ns, voltage)
-        if valid:
-            self._feed_watchdog()
-            if self.watchdog_active:
-                self._leave_watchdog()
-
-    def _time_latency(self, latency_ns: int) -> None:
-        """Count the first answer to a sample in the state->command latency histogram."""
-        latency_us = latency_ns / 1000.0
-        index = 0
-        for edge in LATENCY_EDGES_US:
-            if latency_us <= edge:
-                break
-            index += 1
-        self.latency_histogram[index] += 1
-        self.latency_max_ns = max(self.latency_max_ns, latency_ns)
-
-    def _end_segment(self) -> None:
-        """Close the clock's current run of ticks (pause, stop, reset): its overruns and drift are
-        kept, and the next tick starts a new one.
-        """
-        if self._segment is not None:
-            self._overruns_before = self.overruns
-            self._drift_before_ns += self._segment_drift_ns
-            self._segment_drift_ns = 0
-            self._segment = None
-
-    def _account_tick(self) -> None:
-        """Overruns and drift of the realtime clock at a tick, before it steps.
-
-        The segment starts at its first tick; by the n-th tick after it, ``n`` ticks are due at
-        ``period`` each. rcl's timer skips the periods it missed when its callback runs late, so
-        every tick due and not made is one the plant could not make: it shows as an overrun, and
-        sim time falls behind wall time by a period.
-        """
-        now = time.monotonic_ns()
-        if self._segment is None:
-            # Anchored on the timer's schedule, not on this tick's (possibly late) wall time: the
-            # executor has already called the timer, so its next call is one period after the
-            # time this tick was due.
-            until_next = self._step_timer.time_until_next_call()
-            due_at = now + until_next - self._period_ns if until_next is not None else now
-            self._segment = (min(now, due_at), self._plant.k)
-            return
-        wall0, k0 = self._segment
-        made = self._plant.k - k0
-        due = (now - wall0) // self._period_ns
-        self.overruns = max(self.overruns, self._overruns_before + due - made)
-        self._segment_drift_ns = made * self._period_ns - (now - wall0)
-
-    @property
-    def drift(self) -> float:
-        """Realtime: sim time minus wall time (s) over the clock's running time; negative when the
-        plant falls behind.
-        """
-        return (self._drift_before_ns + self._segment_drift_ns) * 1e-9
-
-    def _on_second_answer(self, stamp_ns: int) -> None:
+    def _check_controllers(self, stamp_ns: int) -> None:
         """A sample was answered more often than it was published: if the graph holds more than
         one command publisher, two controllers drive this plant. Latch 0 V until flm/reset.
         """
-        now = time.monotonic()
-        if now < self._next_publisher_check:
-            return
-        # A graph query per duplicate would slow a plant flooded by one publisher; twice a second
-        # is enough to catch a second controller, which answers every sample.
-        self._next_publisher_check = now + 0.5
         infos = self.get_publishers_info_by_topic(self._command_sub.topic_name)
-        if len(infos) < 2:
+        if not self._schedule.on_publishers(len(infos)):
             return  # one publisher sending twice (a test's hostile publisher): not a second rig
-        self.conflict_latched = True
-        self.controller_conflicts += 1
         names = self.command_publishers = self._command_publisher_names()
         self.get_logger().error(
             f'{len(infos)} publishers answer on {self._command_sub.topic_name} '
@@ -459,10 +317,6 @@ class PlantNode(Node):
         self._clocks_reported = others
         return others
 
-    def _feed_watchdog(self) -> None:
-        self._last_valid_wall = time.monotonic()
-        self._armed = True
-
     def _sync_step_timer(self) -> None:
         """Realtime: the tick runs only while the clock does (not paused, not past stop_time).
 
@@ -471,75 +325,30 @@ class PlantNode(Node):
         """
         if self._step_timer is None:
             return
-        if self.paused or self._stopped():
+        if not self._schedule.running(self._plant.k):
             self._step_timer.cancel()
         elif self._step_timer.is_canceled():
             self._step_timer.reset()
 
     def _on_realtime_tick(self) -> None:
-        if self.paused or self._stopped():
-            self._end_segment()
+        command = self._schedule.on_realtime_tick(self._plant.k, time.monotonic_ns(),
+                                                  self._step_timer.time_until_next_call)
+        if command is None:
             self._sync_step_timer()
-            return
-        self._account_tick()
-        command = 0.0
-        latest = self._latest_command
-        self.realtime_samples += 1
-        if self.watchdog_active:
-            command = 0.0
-            self.watchdog_samples += 1
-        elif latest is None or latest[0] < self.stamp_ns - self._period_ns:
-            self.missing_commands += 1
-            command = latest[1] if latest is not None else 0.0
         else:
-            if latest[0] != self.stamp_ns:
-                self.late_commands += 1
-            else:
-                self.on_time_commands += 1
-            command = latest[1]
-        self._advance(command)
+            self._advance(command)
 
     def _on_watchdog_tick(self) -> None:
-        now = time.monotonic()
-        # A late tick means this process could not listen (a long callback such as a big parameter
-        # request, or no CPU): commands may be waiting in its queue, so that time is not the
-        # controller's silence.
-        deaf = now - self._last_watchdog_tick - _WATCHDOG_SLACK
-        self._last_watchdog_tick = now
-        if deaf > 0.0:
-            self._last_valid_wall += deaf
-        if self.paused or self._stopped():
-            self._last_valid_wall = now
-            return
-        armed = self._armed or self._mode == 'realtime'
-        if (armed and not self.watchdog_active
-                and now - self._last_valid_wall > self._values['command_timeout']):
-            self.watchdog_active = True
-            self.watchdog_trips += 1
-            self._watchdog_stamp = self.stamp_ns
-            self._watchdog_started = now
-            self._watchdog_steps = 0
+        decision = self._schedule.on_watchdog_tick(self._plant.k, time.monotonic_ns())
+        if decision.tripped:
             self.get_logger().warning(
                 f"no valid voltage command for {self._values['command_timeout']:g} s: applying 0 V "
                 'and stepping at real-time pace until commands return')
-        if self.watchdog_active:
-            if self._mode == 'lockstep':
-                # Free-run at real-time pace with 0 V, as the motor would coast on the bench.
-                due = int((now - self._watchdog_started) / (self._period_ns * 1e-9))
-                for _ in range(max(0, due - self._watchdog_steps)):
-                    if self._stopped():
-                        break
-                    self._advance(0.0)
-                    self._watchdog_steps += 1
-                    self.watchdog_samples += 1
-            return
-        if (self._mode == 'lockstep'
-                and now - self._last_publish_wall > self._values['resend_period']):
+        for _ in range(decision.coast):
+            # Free-run at real-time pace with 0 V, as the motor would coast on the bench.
+            self._advance(0.0)
+        if decision.resend:
             self._publish_sample()
-
-    def _leave_watchdog(self) -> None:
-        self.watchdog_active = False
-        self.get_logger().info('voltage commands are back: watchdog cleared')
 
     # -- services --------------------------------------------------------------------------------
     def _on_reset(self, request, response):
@@ -548,13 +357,7 @@ class PlantNode(Node):
             self._counted_before_reset[name] += value
         self._plant.reset()
         self._reading = None
-        self._end_segment()
-        self._publications.clear()
-        self.conflict_latched = False
-        self.watchdog_active = False
-        self._watchdog_stamp = 0
-        self._last_valid_wall = time.monotonic()
-        self._latest_command = None
+        self._schedule.reset(time.monotonic_ns())
         self._sync_step_timer()
         self._publish_sample()
         response.success = True
@@ -563,17 +366,11 @@ class PlantNode(Node):
         return response
 
     def _on_pause(self, request, response):
-        self.paused = bool(request.data)
-        self._end_segment()
+        self._schedule.pause(bool(request.data), time.monotonic_ns())
         self._sync_step_timer()
-        self._last_valid_wall = time.monotonic()
         response.success = True
         response.message = 'paused' if self.paused else 'running'
         if not self.paused:
-            if self.watchdog_active:
-                # Coast on from here: the paused time is not owed as a burst of 0 V samples.
-                self._watchdog_started = time.monotonic()
-                self._watchdog_steps = 0
             self._publish_sample()
         self.get_logger().info(f'plant {response.message} at t = {self.stamp_ns * 1e-9:.6f} s')
         return response
@@ -594,50 +391,36 @@ class PlantNode(Node):
         """
         core = {name: value + self._counted_before_reset[name]
                 for name, value in self._core_counts().items()}
+        schedule = self._schedule
         return {
             'sim_time': self.stamp_ns * 1e-9,
-            'rejected_commands': self.rejected_commands,
+            'rejected_commands': schedule.rejected_commands,
             'rejected_samples': core['rejected_samples'],
             'saturated_samples': core['saturated_samples'],
             'saturation_time': core['saturated_samples'] * self._period_ns * 1e-9,
             'interlock_trips': core['interlock_trips'],
             'interlock_latched': self._plant.interlock_latched,
-            'watchdog_trips': self.watchdog_trips,
-            'watchdog_active': self.watchdog_active,
-            'watchdog_samples': self.watchdog_samples,
-            'late_commands': self.late_commands,
-            'missing_commands': self.missing_commands,
-            'stale_commands': self.stale_commands,
+            'watchdog_trips': schedule.watchdog.trips,
+            'watchdog_active': schedule.watchdog.active,
+            'watchdog_samples': schedule.watchdog_samples,
+            'late_commands': schedule.commands.late,
+            'missing_commands': schedule.commands.missing,
+            'stale_commands': schedule.stale_commands,
             'rejected_parameters': self._guard.rejected,
             **self.timing(),
-            'controller_conflicts': self.controller_conflicts,
-            'conflict_latched': self.conflict_latched,
+            'controller_conflicts': schedule.latch.conflicts,
+            'conflict_latched': schedule.latch.latched,
         }
 
     def timing(self) -> dict:
-        """Realtime accounting and the latency histogram, as reported on ``/diagnostics``.
-
-        ``realtime_samples`` = ``on_time_commands + late_commands + missing_commands`` + the
-        watchdog's realtime samples; ``overruns`` and ``drift`` are explained in the module
-        docstring; ``latency_le_<N>us`` counts first answers to a sample within N us of its
-        publication (not cumulative), ``latency_max_ms`` the slowest.
+        """Realtime accounting and the latency histogram, as reported on ``/diagnostics``
+        (:meth:`flm_core.rig_schedule.PlantSchedule.timing`).
         """
-        values = {'realtime_samples': self.realtime_samples,
-                  'on_time_commands': self.on_time_commands,
-                  'overruns': self.overruns, 'drift': self.drift}
-        for edge, count in zip(LATENCY_EDGES_US, self.latency_histogram):
-            values[f'latency_le_{edge}us'] = count
-        values[f'latency_over_{LATENCY_EDGES_US[-1]}us'] = self.latency_histogram[-1]
-        values['latency_max_ms'] = self.latency_max_ns * 1e-6
-        return values
+        return self._schedule.timing()
 
     def _publish_diagnostics(self) -> None:
-        now = time.monotonic()
-        elapsed = max(now - getattr(self, '_diagnostics_wall', self._started_wall), 1e-9)
-        self._diagnostics_wall = now
         counters = self.counters()
-        counters['loop_rate'] = self._steps_since_diagnostics / elapsed
-        self._steps_since_diagnostics = 0
+        counters['loop_rate'] = self._schedule.loop_rate(time.monotonic_ns())
         status = DiagnosticStatus()
         # The node's full name and a hardware_id per namespace: /diagnostics is global, and two
         # rigs on one graph (-r __ns:=/rig2) must be told apart by their reports.
