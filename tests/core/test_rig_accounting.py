@@ -14,6 +14,7 @@ from flm_core.rig_accounting import (
     LatencyHistogram,
     RealtimeClock,
     RealtimeCommands,
+    status_problems,
 )
 
 MS = 1_000_000
@@ -202,3 +203,26 @@ def test_on_time_late_missing_and_held_always_add_up_to_the_samples(events):
             k = 0
         assert (commands.on_time + commands.late + commands.missing + commands.held
                 == commands.samples)
+
+
+# -- status_problems -----------------------------------------------------------------------------
+QUIET = {'conflict_latched': False, 'interlock_latched': False, 'watchdog_active': False,
+         'late_commands': 3, 'missing_commands': 2, 'overruns': 1, 'rejected_commands': 0}
+
+
+def test_a_quiet_report_names_nothing_and_only_growth_is_named():
+    assert status_problems(QUIET, QUIET, []) == []
+    assert status_problems(QUIET, {}, []) == [
+        '3 late commands', '2 missing commands', '1 ticks the plant could not make (overruns)']
+    grown = {**QUIET, 'missing_commands': 7, 'rejected_commands': 4}
+    assert status_problems(grown, QUIET, []) == ['5 missing commands',
+                                                 '4 non-finite commands rejected']
+
+
+def test_latched_states_come_first_and_name_the_controllers():
+    latched = {**QUIET, 'conflict_latched': True, 'interlock_latched': True,
+               'watchdog_active': True}
+    assert status_problems(latched, QUIET, ['/csmc_node', '/ismc_node']) == [
+        '2 controllers on one plant (/csmc_node, /ismc_node): 0 V latched until reset',
+        'deflection interlock latched (0 V until reset)',
+        'watchdog: no valid commands, 0 V applied']

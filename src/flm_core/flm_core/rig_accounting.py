@@ -14,13 +14,16 @@ nanoseconds (the node passes ``time.monotonic_ns()``), so each is deterministic 
 :class:`RealtimeCommands`
     The command held (ZOH) between realtime ticks and the count of every stepped sample:
     ``on_time + late + missing + held == samples``.
+:func:`status_problems`
+    What a ``/diagnostics`` report of the plant says is wrong: the latched states, and the
+    counts that grew since the report before.
 
 This module has no rclpy import.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 
 __all__ = [
     'LATENCY_EDGES_US',
@@ -28,11 +31,17 @@ __all__ = [
     'AnswerLedger',
     'RealtimeClock',
     'RealtimeCommands',
+    'status_problems',
 ]
 
 #: Upper edges (us) of the state->command latency histogram on /diagnostics; one more bin holds
 #: the rest (``latency_over_5000us``).
 LATENCY_EDGES_US = (250, 500, 750, 1000, 1500, 2000, 3000, 5000)
+
+#: Counts whose growth since the last report the plant's status names, with the words it uses.
+_GROWTH_WORDS = (('late_commands', 'late commands'), ('missing_commands', 'missing commands'),
+                 ('overruns', 'ticks the plant could not make (overruns)'),
+                 ('rejected_commands', 'non-finite commands rejected'))
 
 #: Samples whose publications, answers and first publish time are kept (the two-controller check
 #: and the latency histogram).
@@ -256,3 +265,35 @@ class RealtimeCommands:
     def reset(self) -> None:
         """Sim time went back to 0: forget the command held (the counts stay)."""
         self.latest = None
+
+
+def status_problems(counters: Mapping, before: Mapping, command_publishers: Sequence[str]) -> list[str]:
+    """The problems a plant report names, in order (the ``/diagnostics`` status message).
+
+    Parameters
+    ----------
+    counters : mapping
+        The plant's counters now (``plant_node``'s ``counters()``).
+    before : mapping
+        The counters of the report before (empty for the first): counts that grew since are
+        named with their growth, so a monitor that shows only the level still sees them.
+    command_publishers : sequence of str
+        The command topic's publishers, named when two controllers latched.
+
+    Returns
+    -------
+    list of str
+        One phrase per problem; empty when all is well.
+    """
+    problems = []
+    if counters['conflict_latched']:
+        problems.append(f"{len(command_publishers)} controllers on one plant "
+                        f"({', '.join(command_publishers)}): 0 V latched until reset")
+    if counters['interlock_latched']:
+        problems.append('deflection interlock latched (0 V until reset)')
+    if counters['watchdog_active']:
+        problems.append('watchdog: no valid commands, 0 V applied')
+    for key, text in _GROWTH_WORDS:
+        if counters[key] > before.get(key, 0):
+            problems.append(f'{counters[key] - before.get(key, 0)} {text}')
+    return problems

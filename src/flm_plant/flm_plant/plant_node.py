@@ -43,7 +43,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from flm_core.parameters import ParameterSpec, SpecTable
 from flm_core.plant import FlexibleLinkPlant, PlantSettings, plant_specs
-from flm_core.rig_accounting import LATENCY_EDGES_US
+from flm_core.rig_accounting import status_problems
 from flm_core.rig_schedule import MODES, CommandDecision, PlantSchedule
 from flm_ros_common.executor import (
     EndpointMatches,
@@ -66,7 +66,7 @@ from flm_ros_common.interface import (
 from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
 from flm_ros_common.ros_parameters import ParameterGuard, declare_specs, descriptor_for
 
-__all__ = ['PlantNode', 'NODE_SPECS', 'plant_node_specs', 'LATENCY_EDGES_US', 'main']
+__all__ = ['PlantNode', 'NODE_SPECS', 'plant_node_specs', 'main']
 
 DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DATA_QOS_DEPTH,
                       reliability=ReliabilityPolicy.RELIABLE)
@@ -148,6 +148,7 @@ class PlantNode(Node):
         self._counted_before_reset = dict.fromkeys(('rejected_samples', 'saturated_samples',
                                                     'interlock_trips'), 0)
         self.command_publishers: list[str] = []  # named when two controllers latch
+        self._reported: dict = {}  # the counters of the last /diagnostics report
         self._values = values
 
         self._guard = ParameterGuard(self, specs, values, check=self._check, apply=self._apply)
@@ -433,20 +434,7 @@ class PlantNode(Node):
                             'two rigs share one sim time; remap /clock per rig')
         if counters['conflict_latched'] and '(not yet named)' in self.command_publishers:
             self.command_publishers = self._command_publisher_names()
-        if counters['conflict_latched']:
-            problems.append(f"{len(self.command_publishers)} controllers on one plant "
-                            f"({', '.join(self.command_publishers)}): 0 V latched until reset")
-        if counters['interlock_latched']:
-            problems.append('deflection interlock latched (0 V until reset)')
-        if counters['watchdog_active']:
-            problems.append('watchdog: no valid commands, 0 V applied')
-        # Counts that grew since the last report: a monitor that shows only the level sees them.
-        before = getattr(self, '_reported', {})
-        for key, text in (('late_commands', 'late commands'), ('missing_commands', 'missing commands'),
-                          ('overruns', 'ticks the plant could not make (overruns)'),
-                          ('rejected_commands', 'non-finite commands rejected')):
-            if counters[key] > before.get(key, 0):
-                problems.append(f'{counters[key] - before.get(key, 0)} {text}')
+        problems += status_problems(counters, self._reported, self.command_publishers)
         self._reported = counters
         status.level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
         if counters['conflict_latched'] or clocks:
