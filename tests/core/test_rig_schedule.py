@@ -381,6 +381,13 @@ def test_a_live_change_of_the_settings_applies_at_once():
     assert rig.k == 4 + 17  # 20 due since the trip, 3 made
 
 
+def test_any_stop_time_above_0_stops_even_below_a_nanosecond():
+    rig = Rig(stop_time=1e-10)
+    assert rig.schedule.stopped(0) and rig.command(0, 1.0) == CommandDecision()
+    rig.schedule.configure(stop_time=0.0)
+    assert not rig.schedule.stopped(10**9)
+
+
 # -- realtime --------------------------------------------------------------------------------------
 def test_a_realtime_plant_steps_on_its_tick_with_the_command_held():
     rig = Rig('realtime')

@@ -340,7 +340,7 @@ class PlantSchedule:
         self.clock = RealtimeClock(period_ns)
         self.commands = RealtimeCommands(period_ns)
         self._resend_ns = 0
-        self._stop_ns = 0
+        self._stop_ns: int | None = None  # None: no stop time
         self._last_publish_ns = now_ns
         self._steps = 0  # steps since the last loop_rate
         self._rate_since_ns = now_ns
@@ -363,12 +363,13 @@ class PlantSchedule:
             if not (isinstance(stop_time, (int, float)) and math.isfinite(stop_time)
                     and stop_time >= 0):
                 raise ValueError(f'stop_time = {stop_time!r} must be a finite number of seconds >= 0')
-            self._stop_ns = round(stop_time * 1e9) if stop_time > 0.0 else 0
+            # Any stop time > 0 stops, one below half a nanosecond at once (at sample 0).
+            self._stop_ns = round(stop_time * 1e9) if stop_time > 0.0 else None
 
     # -- the clock ---------------------------------------------------------------------------
     def stopped(self, k: int) -> bool:
         """Sample ``k`` is at or past the stop time."""
-        return self._stop_ns > 0 and k * self.period_ns >= self._stop_ns
+        return self._stop_ns is not None and k * self.period_ns >= self._stop_ns
 
     def running(self, k: int) -> bool:
         """The plant's clock runs at sample ``k``: not paused and not stopped."""
@@ -376,7 +377,7 @@ class PlantSchedule:
 
     def _steps_left(self, k: int) -> int | None:
         """Steps from sample ``k`` before the stop time (None: no stop time)."""
-        if self._stop_ns <= 0:
+        if self._stop_ns is None:
             return None
         return max(0, -(-(self._stop_ns - k * self.period_ns) // self.period_ns))
 
