@@ -19,6 +19,11 @@ expression evaluated in the same order gives the same bits. The exception is the
 ``**`` calls) in the last bit for a few per cent of inputs, so :func:`libm_power` reproduces
 ``pow`` elementwise.
 
+A matrix-vector product is the other exception: ``phi @ x`` goes to the BLAS, whose summation order
+depends on the kernel, the sizes and whether the matrices are stacked. :func:`ordered_matvec` sums
+the products in one written order (pairwise halving) from elementwise operations only, so a state of
+any size steps to the same bits alone or in a batch.
+
 This module has no rclpy import.
 """
 
@@ -30,7 +35,7 @@ from itertools import repeat
 
 import numpy as np
 
-__all__ = ['ScalarMath', 'ArrayMath', 'SCALAR', 'ARRAY', 'libm_power']
+__all__ = ['ScalarMath', 'ArrayMath', 'SCALAR', 'ARRAY', 'libm_power', 'ordered_matvec']
 
 
 def _sign(x: float) -> float:
@@ -187,3 +192,39 @@ def _libm_sqrt(base: np.ndarray) -> np.ndarray:
     if near.size:
         root[near] = [value ** 0.5 for value in base[near].tolist()]
     return root
+
+
+def ordered_matvec(matrix, x):
+    r"""``matrix @ x`` summed in a written order: pairwise halving over the columns.
+
+    The products ``matrix[:, j] * x[j]`` are padded with zero columns to a power-of-two width
+    ``m`` and folded: column ``j`` plus column ``j + m/2`` for ``j < m/2``, repeated until one
+    column is left. For four columns that is ``(c0 + c2) + (c1 + c3)``, the order of
+    :func:`flm_core.stepper.zoh_map` (numpy's own 4 x 4 product on this project's machines).
+    Padding adds exact zeros, so a caller may pass ``matrix`` and ``x`` padded already (zero
+    columns, zero entries) and gets the same bits.
+
+    Only elementwise ``*`` and ``+`` are used, which round like Python's float operations whatever
+    the array's shape or layout, so one run alone and run ``r`` of a batch give the same bits.
+
+    Parameters
+    ----------
+    matrix : ndarray, shape (rows, n), or (rows, n, R) for R runs
+        One matrix, or one per run with the runs last.
+    x : ndarray, shape (n,), or (n, R) for R runs (or (n, 1): the same vector for every run)
+        The vector(s).
+
+    Returns
+    -------
+    ndarray, shape (rows,), or (rows, R)
+    """
+    terms = matrix * x
+    width = terms.shape[1]
+    size = 1 << (width - 1).bit_length()
+    if size != width:
+        padding = np.zeros((terms.shape[0], size - width) + terms.shape[2:])
+        terms = np.concatenate((terms, padding), axis=1)
+    while size > 1:
+        size //= 2
+        terms = terms[:, :size] + terms[:, size:]
+    return terms[:, 0]

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flm_core.backend import ordered_matvec
 from flm_core.model import FlexibleLinkParameters, state_space
 
 __all__ = [
@@ -98,9 +99,27 @@ class LinkModel:
         """Number of states ``n``."""
         return self.amat.shape[0]
 
+    @property
+    def states_are_joints(self) -> bool:
+        """True when the state *is* the joint coordinates (``J`` and ``lift`` the identity), as in
+        the lumped model: then a plant reads its joints without a product.
+        """
+        eye = np.eye(4)
+        return (self.n_states == 4 and np.array_equal(self.joint_map, eye)
+                and np.array_equal(self.lift, eye))
+
+    @property
+    def gauge_reads_alpha(self) -> bool:
+        """True when the gauge's raw reading is the link angle itself (``c_g`` is row 1 of ``J``)."""
+        return bool(np.array_equal(self.gauge_row, self.joint_map[1]))
+
     def initial_state(self, joints) -> np.ndarray:
-        """The state whose joint coordinates are ``joints`` (4 values), shape (n,)."""
-        return self.lift @ np.asarray(joints, dtype=float)
+        """The state whose joint coordinates are ``joints`` (4 values), shape (n,).
+
+        ``lift @ joints`` in the order of :func:`~flm_core.backend.ordered_matvec`, which a batch of
+        plants reproduces run by run.
+        """
+        return ordered_matvec(self.lift, np.asarray(joints, dtype=float))
 
 
 def lumped_link_model(params: FlexibleLinkParameters) -> LinkModel:

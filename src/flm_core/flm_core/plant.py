@@ -1,14 +1,21 @@
 """The simulated rig: flexible-link model, amplifier, encoder, strain gauge and safety interlocks.
 
-:class:`FlexibleLinkPlant` is what the plant node and the offline simulator step. It keeps time as
-``k * dt`` on an integer-nanosecond grid (no accumulated rounding) and applies, in this order, the
-rules a real amplifier and interlock apply to a command: a non-finite command is rejected (0 V,
-counted), the voltage is clamped to ``amplifier.voltage_limit``, and once ``|alpha|`` passes
-``deflection_limit`` the output is held at 0 V until :meth:`FlexibleLinkPlant.reset`.
+:class:`FlexibleLinkPlant` (built by :func:`make_plant`) is what the plant node and the offline
+simulator step. It keeps time as ``k * dt`` on an integer-nanosecond grid (no accumulated rounding)
+and applies, in this order, the rules a real amplifier and interlock apply to a command: a
+non-finite command is rejected (0 V, counted), the voltage is clamped to
+``amplifier.voltage_limit``, and once ``|alpha|`` passes ``deflection_limit`` the output is held at
+0 V until :meth:`FlexibleLinkPlant.reset`.
 
-Those rules (:func:`amplifier_output`, :func:`interlock`) and the exact ZOH map
-(:func:`flm_core.stepper.zoh_map`) are written once over values that are floats or numpy arrays
-(:mod:`flm_core.backend`): :class:`FlexibleLinkPlant` steps one rig on floats, :class:`BatchPlant`
+The plant steps a :class:`~flm_core.link_model.LinkModel` of ``n`` states, whichever link it
+describes (:data:`LINK_MODELS`: today the paper's lumped link, ``n = 4``); what the rig reports
+(``joints``: hub angle, link angle and their rates) and what the strain gauge reads are the model's
+maps of that state. Nothing outside this module and :mod:`flm_core.stepper` knows ``n``.
+
+Those rules (:func:`amplifier_output`, :func:`interlock`), the exact ZOH map
+(:func:`flm_core.stepper.zoh_map`, :func:`~flm_core.stepper.zoh_map_n`) and the output maps
+(:func:`flm_core.backend.ordered_matvec`) are written once over values that are floats or numpy
+arrays (:mod:`flm_core.backend`): :class:`FlexibleLinkPlant` steps one rig, :class:`BatchPlant`
 steps ``R`` rigs with different physical parameters as arrays (``flm sweep``), the same
 expressions, so run ``i`` of a batch is the single rig bit for bit.
 
@@ -29,11 +36,13 @@ This module has no rclpy import.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
-from flm_core.backend import ARRAY, SCALAR
+from flm_core.backend import ARRAY, SCALAR, ordered_matvec
+from flm_core.link_model import LinkModel, lumped_link_model
 from flm_core.model import PHYSICAL_SPECS, UNCERTAINTY_SPECS, FlexibleLinkParameters
 from flm_core.parameters import ParameterSpec, SpecTable
 from flm_core.stepper import (
@@ -41,13 +50,16 @@ from flm_core.stepper import (
     SinusoidalDisturbance,
     ZeroOrderHoldStepper,
     zoh_map,
+    zoh_map_n,
     zoh_matrices,
 )
 
 __all__ = [
     'PRESETS',
+    'LINK_MODELS',
     'plant_specs',
     'PlantSettings',
+    'make_plant',
     'SensorReading',
     'amplifier_output',
     'sensor_readings',
@@ -69,6 +81,25 @@ PRESETS = {
         'amplifier.voltage_limit': 10.0,
         'deflection_limit': 0.5,
     },
+}
+
+
+#: A builder of the model of a link from its physical parameters (the simulated plant's, or a
+#: sweep run's).
+LinkModelBuilder = Callable[[FlexibleLinkParameters], LinkModel]
+
+
+def _lumped(values: Mapping) -> LinkModelBuilder:
+    return lumped_link_model
+
+
+#: The link models, by the name the ``link_model`` setting gives: each entry maps the resolved plant
+#: settings (the model's own, such as a number of modes, among them) to the builder of the model
+#: from physical parameters. A plant model is one entry here plus its settings in
+#: :func:`plant_specs`; until a second model exists there is no ``link_model`` setting and every
+#: plant is ``lumped``.
+LINK_MODELS: dict[str, Callable[[Mapping], LinkModelBuilder]] = {
+    'lumped': _lumped,
 }
 
 
@@ -125,6 +156,13 @@ class PlantSettings:
     voltage_limit: float
     deflection_limit: float
     preset: str = 'paper'
+    link_model: LinkModelBuilder = lumped_link_model
+    """Builds the plant's :class:`~flm_core.link_model.LinkModel` from physical parameters
+    (an entry of :data:`LINK_MODELS` applied to the settings)."""
+
+    def simulated_model(self) -> LinkModel:
+        """The model of the simulated plant (``simulated`` parameters)."""
+        return self.link_model(self.simulated)
 
     @classmethod
     def from_mapping(cls, overrides=None) -> PlantSettings:
@@ -152,7 +190,28 @@ class PlantSettings:
             voltage_limit=values['amplifier.voltage_limit'],
             deflection_limit=values['deflection_limit'],
             preset=values['preset'],
+            link_model=LINK_MODELS[values.get('link_model', 'lumped')](values),
         )
+
+
+def make_plant(settings, dt: float) -> FlexibleLinkPlant:
+    """The simulated rig of ``settings``, stepped every ``dt`` seconds, whatever its link model.
+
+    Parameters
+    ----------
+    settings : PlantSettings or mapping
+        Validated settings, or plant settings by name (:meth:`PlantSettings.from_mapping`).
+    dt : float
+        Sample time (s).
+
+    Raises
+    ------
+    FlmParameterError
+        For an unknown setting or an invalid value.
+    """
+    if not isinstance(settings, PlantSettings):
+        settings = PlantSettings.from_mapping(settings)
+    return FlexibleLinkPlant(settings, dt)
 
 
 @dataclass(frozen=True)
@@ -182,8 +241,9 @@ def amplifier_output(xp, command, limit, latched):
 def sensor_readings(xp, settings: PlantSettings, theta, alpha, rng: np.random.Generator):
     """``(encoder angle, gauge deflection)`` of the state: quantized angle, calibrated noisy gauge.
 
-    The gauge noise is one draw of ``rng`` per reading, shared by the runs of a batch (they all
-    have the seed ``noise_seed``, so each run gets the noise a single run would).
+    ``alpha`` is the gauge's raw reading (``gauge_row . x``, the link angle itself for the lumped
+    model). The gauge noise is one draw of ``rng`` per reading, shared by the runs of a batch (they
+    all have the seed ``noise_seed``, so each run gets the noise a single run would).
     """
     if settings.counts_per_rev > 0:
         quantum = 2.0 * math.pi / settings.counts_per_rev
@@ -199,6 +259,11 @@ def interlock(xp, alpha, limit, latched):
     return latched | (xp.abs(alpha) > limit)
 
 
+def _padded_width(n: int) -> int:
+    """The power-of-two width :func:`~flm_core.backend.ordered_matvec` pads ``n`` columns to."""
+    return 1 << (n - 1).bit_length()
+
+
 class FlexibleLinkPlant:
     """The simulated rig, stepped one sample at a time with the voltage held.
 
@@ -211,12 +276,17 @@ class FlexibleLinkPlant:
 
     Attributes
     ----------
+    model : LinkModel
+        The simulated plant's model (``settings.simulated_model()``), ``n`` states.
     k : int
         Sample index; time is ``k * dt``.
-    state : ndarray, shape (4,)
-        True state ``[theta, alpha, theta_dot, alpha_dot]``.
+    state : ndarray, shape (n,)
+        True state of the model (for the lumped link ``[theta, alpha, theta_dot, alpha_dot]``).
     values : tuple of float
-        The same state as four floats (what :meth:`step` advances).
+        The same state as ``n`` floats (what :meth:`step` advances).
+    joints : tuple of float
+        ``[theta, alpha, theta_dot, alpha_dot]`` of the state (``joint_map @ x``): what the rig
+        reports on ``flm/joint_states`` and the interlock watches. The lumped model's ``values``.
     rejected_commands : int
         Non-finite commands refused (0 V applied instead).
     saturated_samples : int
@@ -227,9 +297,21 @@ class FlexibleLinkPlant:
 
     def __init__(self, settings: PlantSettings, dt: float) -> None:
         self.settings = settings
-        self.stepper = ZeroOrderHoldStepper(settings.simulated, dt, settings.disturbance)
+        self.model = model = settings.simulated_model()
+        self.stepper = ZeroOrderHoldStepper(model, dt, settings.disturbance)
         self.dt = self.stepper.dt
         self._period_ns = round(self.dt * 1e9)
+        n = model.n_states
+        self._no_increment = (0.0,) * n
+        self._joints_are_states = model.states_are_joints
+        self._gauge_reads_alpha = model.gauge_reads_alpha
+        # the output maps, zero-padded once so that a reading pads only the state (a tuple)
+        width = _padded_width(n)
+        self._padding = (0.0,) * (width - n)
+        self._joint_matrix = np.zeros((4, width))
+        self._joint_matrix[:, :n] = model.joint_map
+        self._gauge_matrix = np.zeros((1, width))
+        self._gauge_matrix[0, :n] = model.gauge_row
         self.reset()
 
     @property
@@ -239,17 +321,28 @@ class FlexibleLinkPlant:
 
     @property
     def state(self) -> np.ndarray:
-        """True state ``[theta, alpha, theta_dot, alpha_dot]`` (a new array; assign to set it)."""
+        """True state of the model, shape (n,) (a new array; assign to set it)."""
         return np.array(self.values)
 
     @state.setter
     def state(self, value) -> None:
-        self.values = tuple(np.asarray(value, dtype=float).tolist())
+        self._set_values(tuple(np.asarray(value, dtype=float).tolist()))
+
+    def _set_values(self, values: tuple) -> None:
+        self.values = values
+        self.joints = values if self._joints_are_states else self._read_joints(values)
+
+    def _read_joints(self, values: tuple) -> tuple:
+        padded = np.array(values + self._padding)
+        return tuple(ordered_matvec(self._joint_matrix, padded).tolist())
 
     def reset(self) -> None:
         """Return to the initial state at t = 0; clear the interlock and counters; re-seed noise."""
         self.k = 0
-        self.values = tuple(float(v) for v in self.settings.initial_state)
+        if self._joints_are_states:
+            self._set_values(tuple(float(v) for v in self.settings.initial_state))
+        else:
+            self._set_values(tuple(self.model.initial_state(self.settings.initial_state).tolist()))
         self.applied_voltage = 0.0
         self.rejected_commands = 0
         self.saturated_samples = 0
@@ -281,28 +374,42 @@ class FlexibleLinkPlant:
 
         ``increment`` is the disturbance's effect over this sample when the caller has computed
         it for a whole run at once (:meth:`ZeroOrderHoldStepper.disturbance_increment`), as
-        4 floats or an array.
+        ``n`` floats or an array.
         """
         applied = self.condition(command)
         self.applied_voltage = applied
         if increment is None:
             increment = (self.stepper.disturbance_increment(self.t).tolist()
-                         if self.stepper.disturbance is not None else (0.0, 0.0, 0.0, 0.0))
+                         if self.stepper.disturbance is not None else self._no_increment)
         elif type(increment) is np.ndarray:
             increment = increment.tolist()
-        self.values = self.stepper.step_values(self.values, applied, increment)
+        self.values = values = self.stepper.step_values(self.values, applied, increment)
+        self.joints = joints = values if self._joints_are_states else self._read_joints(values)
         self.k += 1
-        latched = interlock(SCALAR, self.values[1], self.settings.deflection_limit,
+        latched = interlock(SCALAR, joints[1], self.settings.deflection_limit,
                             self.interlock_latched)
         if latched and not self.interlock_latched:
             self.interlock_latched = True
             self.interlock_trips += 1
         return applied
 
+    def gauge_raw(self) -> float:
+        """The strain gauge's reading of the current state before gain, quantisation and noise
+        (``gauge_row . x``).
+        """
+        if self._gauge_reads_alpha:
+            return self.joints[1]
+        return float(ordered_matvec(self._gauge_matrix, np.array(self.values + self._padding))[0])
+
     def measure(self) -> SensorReading:
         """Read the encoder and the strain gauge at the current state."""
-        return SensorReading(*sensor_readings(SCALAR, self.settings, self.values[0], self.values[1],
-                                              self._rng))
+        return SensorReading(*sensor_readings(SCALAR, self.settings, self.joints[0],
+                                              self.gauge_raw(), self._rng))
+
+
+def _stacked(matrices) -> np.ndarray:
+    """Per-run matrices (R, rows, cols) as ``(rows, cols, R)``, the runs last and contiguous."""
+    return np.ascontiguousarray(np.transpose(np.asarray(matrices, dtype=float), (1, 2, 0)))
 
 
 class BatchPlant:
@@ -311,28 +418,34 @@ class BatchPlant:
     Parameters
     ----------
     settings : PlantSettings
-        Initial state, disturbance, amplifier and interlock, shared by all runs (sensors are not
-        simulated: the batch feeds the controller the true state).
-    parameters : sequence of FlexibleLinkParameters
-        The simulated plant of each run.
+        Initial state, disturbance, amplifier, interlock and link model, shared by all runs
+        (sensors are not simulated unless :meth:`measure` is called).
+    parameters : sequence of FlexibleLinkParameters or LinkModel
+        The simulated plant of each run: physical parameters (their model is
+        ``settings.link_model`` of them) or models, all with the same number of states.
     dt : float
         Sample time (s).
 
     Attributes
     ----------
-    phi : ndarray, shape (R, 4, 4)
-    gamma : ndarray, shape (R, 4)
-    psi : ndarray, shape (R, 4, 9)
+    models : list of LinkModel
+    phi : ndarray, shape (R, n, n)
+    gamma : ndarray, shape (R, n)
+    psi : ndarray, shape (R, n, 9)
         Per-run ZOH maps (:func:`~flm_core.stepper.zoh_matrices`); slice ``i`` equals
-        ``ZeroOrderHoldStepper(parameters[i], dt, settings.disturbance)`` bit for bit.
-    state : ndarray, shape (4, R)
+        ``ZeroOrderHoldStepper(models[i], dt, settings.disturbance)`` bit for bit.
+    state : ndarray, shape (n, R)
         True states, one column per run (rows contiguous for the loop).
+    joints : ndarray, shape (4, R)
+        ``[theta, alpha, theta_dot, alpha_dot]`` of each run (``state`` itself for the lumped
+        model).
     latched : ndarray of bool, shape (R,)
         Interlock of each run.
     applied_voltage : ndarray, shape (R,)
         Voltage applied over the last sample.
     matvec : str
-        ``'pairs'``: the summation order of :func:`~flm_core.stepper.zoh_map`.
+        ``'pairs'``: the summation order of :func:`~flm_core.stepper.zoh_map` (four states), or
+        ``'halving'``: that of :func:`~flm_core.stepper.zoh_map_n`.
     """
 
     matvec = 'pairs'
@@ -344,30 +457,55 @@ class BatchPlant:
         self.settings = settings
         self.runs = runs
         self.dt = float(dt)
-        self.phi, self.gamma, self.psi = zoh_matrices(parameters, self.dt, settings.disturbance)
-        # p_j of zoh_map: column j of every run's phi, shape (4, R)
-        self._coefficients = tuple(np.ascontiguousarray(self.phi[:, :, j].T) for j in range(4))
+        self.models = [p if isinstance(p, LinkModel) else settings.link_model(p) for p in parameters]
+        self.phi, self.gamma, self.psi = zoh_matrices(self.models, self.dt, settings.disturbance)
+        n = self.phi.shape[1]
         self._gamma = np.ascontiguousarray(self.gamma.T)
+        if n == 4:
+            # p_j of zoh_map: column j of every run's phi, shape (4, R)
+            self._coefficients = tuple(np.ascontiguousarray(self.phi[:, :, j].T) for j in range(4))
+        else:
+            self.matvec = 'halving'
+            self._matrix = _stacked(self.phi)                       # (n, n, R)
+        self._joints_are_states = all(m.states_are_joints for m in self.models)
+        self._gauge_reads_alpha = all(m.gauge_reads_alpha for m in self.models)
+        self._joint_matrix = _stacked([m.joint_map for m in self.models])          # (4, n, R)
+        self._gauge_matrix = _stacked([m.gauge_row[None, :] for m in self.models])  # (1, n, R)
+        self._lift = _stacked([m.lift for m in self.models])                       # (n, 4, R)
         self.reset()
+
+    def _read_joints(self) -> None:
+        self.joints = (self.state if self._joints_are_states
+                       else ordered_matvec(self._joint_matrix, self.state))
 
     def reset(self) -> None:
         """Every run back to the initial state, interlocks cleared."""
-        self.state = np.repeat(np.asarray(self.settings.initial_state, dtype=float)[:, None],
-                               self.runs, axis=1)
+        initial = np.asarray(self.settings.initial_state, dtype=float)
+        if self._joints_are_states:
+            self.state = np.repeat(initial[:, None], self.runs, axis=1)
+        else:
+            self.state = np.ascontiguousarray(ordered_matvec(self._lift, initial[:, None]))
+        self._read_joints()
         self.latched = np.zeros(self.runs, dtype=bool)
         self.applied_voltage = np.zeros(self.runs)
         self._rng = np.random.default_rng(self.settings.noise_seed)
 
     def measure(self) -> tuple[np.ndarray, np.ndarray]:
         """Encoder angles and gauge deflections of every run, shapes (R,) (:func:`sensor_readings`)."""
-        return sensor_readings(ARRAY, self.settings, self.state[0], self.state[1], self._rng)
+        gauge = (self.joints[1] if self._gauge_reads_alpha
+                 else ordered_matvec(self._gauge_matrix, self.state)[0])
+        return sensor_readings(ARRAY, self.settings, self.joints[0], gauge, self._rng)
 
     def step(self, command: np.ndarray, increment: np.ndarray | None = None) -> np.ndarray:
         """Apply each run's command through its amplifier for one sample; return the volts."""
         s = self.settings
         applied, _, _ = amplifier_output(ARRAY, command, s.voltage_limit, self.latched)
-        self.state = zoh_map(self._coefficients, self._gamma, self.state, applied,
-                             0.0 if increment is None else increment)
-        self.latched = interlock(ARRAY, self.state[1], s.deflection_limit, self.latched)
+        increment = 0.0 if increment is None else increment
+        if self.matvec == 'pairs':
+            self.state = zoh_map(self._coefficients, self._gamma, self.state, applied, increment)
+        else:
+            self.state = zoh_map_n(self._matrix, self._gamma, self.state, applied, increment)
+        self._read_joints()
+        self.latched = interlock(ARRAY, self.joints[1], s.deflection_limit, self.latched)
         self.applied_voltage = applied
         return applied

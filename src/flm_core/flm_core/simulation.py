@@ -28,7 +28,7 @@ from flm_core.metrics import compute_metrics
 from flm_core.model import PHYSICAL_SPECS
 from flm_core.observers import OBSERVER_SPECS, make_observer
 from flm_core.parameters import ParameterSpec, SpecTable
-from flm_core.plant import FlexibleLinkPlant, PlantSettings, plant_specs
+from flm_core.plant import FlexibleLinkPlant, make_plant, plant_specs
 from flm_core.references import REFERENCE_SPECS
 from flm_core.stepper import disturbance_increments
 
@@ -99,7 +99,8 @@ class SimulationResult:
     time : ndarray, shape (N,)
         ``t_k`` (s).
     states : ndarray, shape (N, 4)
-        True plant state at ``t_k``.
+        True joint coordinates ``[theta, alpha, theta_dot, alpha_dot]`` at ``t_k``
+        (:attr:`~flm_core.plant.FlexibleLinkPlant.joints`).
     voltage : ndarray, shape (N,)
         Voltage applied over ``[t_k, t_k+1)`` (after the amplifier).
     command : ndarray, shape (N,)
@@ -111,13 +112,16 @@ class SimulationResult:
     sliding : ndarray, shape (N,)
         Sliding variable.
     final_state : ndarray, shape (4,)
-        State at ``t_N``.
+        Joint coordinates at ``t_N``.
     metrics : dict
         See :data:`flm_core.metrics.METRIC_NAMES`.
     settings : dict
         Every setting used.
     estimates : ndarray, shape (N, 4), or None
         The observer's estimate the controller saw at ``t_k`` (``feedback='observer'`` only).
+    model_states : ndarray, shape (N, n), or None
+        The plant model's own state at ``t_k``; ``states`` itself when the model's state is the
+        joint coordinates (the lumped link).
     """
 
     controller: str
@@ -132,6 +136,7 @@ class SimulationResult:
     settings: dict = field(default_factory=dict)
     metrics: dict = field(default_factory=dict)
     estimates: np.ndarray | None = None
+    model_states: np.ndarray | None = None
 
 
 class ResolvedRun(NamedTuple):
@@ -200,7 +205,7 @@ def simulate(controller: str = 'ismc', settings: Mapping[str, object] | None = N
     values, plant_values, controller_values, sim_values, time = resolve_run(settings)
     steps = time.shape[0]
     period_ns = round(1e9 / sim_values['rate'])
-    plant = FlexibleLinkPlant(PlantSettings.from_mapping(plant_values), period_ns * 1e-9)
+    plant = make_plant(plant_values, period_ns * 1e-9)
     law = make_controller(controller, controller_values)
     observer = None
     estimates = None
@@ -208,22 +213,30 @@ def simulate(controller: str = 'ismc', settings: Mapping[str, object] | None = N
         observer = make_observer(controller_values, law.nominal, plant.dt)
         estimates = np.empty((steps, 4))
 
-    # Disturbance increments for every sample at once: the loop then only does the 4x4 product.
+    # Disturbance increments for every sample at once: the loop then only does the state product.
     # Summed in a fixed order (flm sweep's batch must reproduce them; BLAS's order depends on N).
     disturbance = plant.settings.disturbance
-    increments = ([(0.0, 0.0, 0.0, 0.0)] * steps if disturbance is None else
+    increments = ([(0.0,) * plant.model.n_states] * steps if disturbance is None else
                   disturbance_increments(plant.stepper.psi, disturbance.exogenous(time)).tolist())
     rows = []
     append = rows.append
     step_law, step_plant = law.step, plant.step
+    model_rows = None
+    if not plant.model.states_are_joints:
+        # the model's own state is recorded by the step, so that the lumped loop carries no cost
+        model_rows = []
+
+        def step_plant(voltage, increment, _step=plant.step, _keep=model_rows.append):
+            _keep(plant.values)
+            return _step(voltage, increment)
     if observer is None:
         for t, increment in zip(time.tolist(), increments):
-            x = plant.values
+            x = plant.joints
             voltage, _, _, s, _, _, ref = step_law(t, *x)
             append((*x, voltage, step_plant(voltage, increment), *ref, s))
     else:
         for k, (t, increment) in enumerate(zip(time.tolist(), increments)):
-            x = plant.values
+            x = plant.joints
             reading = plant.measure()
             seen = observer.update((reading.encoder_angle, reading.gauge_deflection),
                                    plant.applied_voltage).state
@@ -232,25 +245,35 @@ def simulate(controller: str = 'ismc', settings: Mapping[str, object] | None = N
             append((*x, out.voltage, step_plant(out.voltage, increment), *out.reference, out.sliding))
     table = np.array(rows, dtype=float).reshape(steps, 10)
     states = np.ascontiguousarray(table[:, 0:4])
-    _check_finite(states, plant)
+    model_states = (states if model_rows is None
+                    else np.array(model_rows, dtype=float).reshape(steps, plant.model.n_states))
+    _check_finite(states, model_states, plant)
     command, voltage = table[:, 4].copy(), table[:, 5].copy()
     reference = np.ascontiguousarray(table[:, 6:9])
     sliding = table[:, 9].copy()
     error = states[:, 0] - reference[:, 0]
     result = SimulationResult(controller, time, states, voltage, command, reference, error,
-                              sliding, plant.state.copy(), settings=values, estimates=estimates)
+                              sliding, np.array(plant.joints), settings=values, estimates=estimates,
+                              model_states=model_states)
     result.metrics = compute_metrics(time, error, voltage, states[:, 1])
     return result
 
 
-def _check_finite(states: np.ndarray, plant: FlexibleLinkPlant) -> None:
-    """Raise as the law does (``ValueError``) if the simulated state became NaN or infinite."""
+def _check_finite(states: np.ndarray, model_states: np.ndarray, plant: FlexibleLinkPlant) -> None:
+    """Raise as the law does (``ValueError``) if the simulated state became NaN or infinite.
+
+    The law refuses a non-finite ``theta``, ``alpha`` or ``theta_dot`` (the joint coordinates it
+    reads first); a model state that became non-finite without reaching them is refused too.
+    """
     bad = ~np.isfinite(states[:, :3])
+    if model_states is not states:
+        bad = np.concatenate((bad, ~np.isfinite(model_states)), axis=1)
     if bad.any():
         first = states[int(np.argmax(bad.any(axis=1)))]
         raise ValueError(f'state {first.tolist()!r} has a non-finite entry')
-    if not all(np.isfinite(plant.values[:3])):
-        raise ValueError(f'state {list(plant.values)!r} has a non-finite entry')
+    if not all(np.isfinite(plant.joints[:3])) or (
+            model_states is not states and not all(np.isfinite(plant.values))):
+        raise ValueError(f'state {list(plant.joints)!r} has a non-finite entry')
 
 
 def node_parameters(controller: str, settings: Mapping[str, object] | None = None) -> dict[str, dict]:

@@ -159,13 +159,14 @@ class BatchResult:
     metrics : dict of str to ndarray, shape (R,)
         :data:`flm_core.metrics.METRIC_NAMES` per run.
     final_state : ndarray, shape (R, 4)
-        States at ``t_N``.
+        Joint coordinates ``[theta, alpha, theta_dot, alpha_dot]`` at ``t_N``.
     settings : dict
         The resolved settings shared by all runs.
     matvec : str
         The ``phi @ x`` grouping used (see :class:`BatchPlant`).
     time : ndarray, shape (N,) or None
     states : ndarray, shape (R, N, 4) or None
+        Joint coordinates of each run at ``t_k`` (as :attr:`SimulationResult.states`).
     voltage, command, error, sliding : ndarray, shape (R, N) or None
         Recorded only with ``record=True`` (memory grows with runs x samples).
     """
@@ -287,7 +288,7 @@ def simulate_batch(controller: str, factors, settings: Mapping[str, object] | No
     assert set(metrics) == set(METRIC_NAMES)
     values_array = np.array([[getattr(p, name) for name in names] for p in parameters])
     result = BatchResult(controller, names, factors, values_array, metrics,
-                         np.ascontiguousarray(plant.state.T), settings=values, matvec=plant.matvec,
+                         np.ascontiguousarray(plant.joints.T), settings=values, matvec=plant.matvec,
                          gains=run_gains)
     if recorded is not None:
         recorded.finish(result, time)
@@ -305,7 +306,7 @@ def _run_blocks(plant, law, observer, times, steps, block, exogenous, buffers, s
         increments = (disturbance_increments(plant.psi, exogenous[start:stop])
                       if disturbance else None)
         for j in range(stop - start):
-            x = plant.state
+            x = plant.joints
             alpha_buf[j] = x[1]
             if observer is None:
                 seen = x

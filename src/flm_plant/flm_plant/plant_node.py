@@ -263,7 +263,7 @@ class PlantNode(Node):
         if self._reading is None or self._reading[0] != self._plant.k:
             self._reading = (self._plant.k, self._plant.measure())
         reading = self._reading[1]
-        state = state_message(stamp, self._plant.state)
+        state = state_message(stamp, self._plant.joints)
         self._state_pub.publish(state)
         measured = JointState()
         measured.header.stamp = stamp
