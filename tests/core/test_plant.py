@@ -1,16 +1,20 @@
-"""The simulated rig: presets, encoder quantization, amplifier clamp, gauge noise, interlock, uncertainty."""
+"""The simulated rig: presets, encoder quantization, amplifier clamp, gauge noise, interlock, uncertainty,
+and the plant-model seam (make_plant, LINK_MODELS, a plant of more than four states)."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from modal_models import GAUGE_WEIGHT, oscillator_builder, oscillator_link_model
 from numpy.testing import assert_allclose
 
 from flm_core.errors import FlmParameterError
-from flm_core.plant import FlexibleLinkPlant, PlantSettings, plant_specs
+from flm_core.link_model import lumped_link_model
+from flm_core.plant import LINK_MODELS, FlexibleLinkPlant, PlantSettings, make_plant, plant_specs
 from flm_core.stepper import ZeroOrderHoldStepper
 
 SETTINGS = settings(deadline=None, database=None, max_examples=100)
@@ -153,3 +157,79 @@ def test_disturbance_settings_build_the_disturbance():
 def test_plant_settings_refuse_bad_values_naming_them(overrides, name):
     with pytest.raises(FlmParameterError, match=rf"'{name}'"):
         PlantSettings.from_mapping(overrides)
+
+
+# ------------------------------------------------------------------------------ the plant-model seam
+def test_make_plant_builds_the_lumped_rig_from_settings_or_names():
+    settings_ = PlantSettings.from_mapping({'preset': 'bench', 'disturbance.enabled': True})
+    by_settings = make_plant(settings_, DT)
+    by_names = make_plant({'preset': 'bench', 'disturbance.enabled': True}, DT)
+    assert settings_.link_model is lumped_link_model and LINK_MODELS['lumped']({}) is lumped_link_model
+    assert by_settings.model.name == 'lumped' and by_settings.model.n_states == 4
+    for k in range(300):
+        assert by_settings.step(3.0 * math.sin(0.02 * k)) == by_names.step(3.0 * math.sin(0.02 * k))
+    assert by_settings.values == by_names.values
+    assert by_settings.joints is by_settings.values     # the lumped state is the joint coordinates
+    assert by_settings.measure() == by_names.measure()
+
+
+def test_make_plant_refuses_bad_settings_by_name():
+    with pytest.raises(FlmParameterError, match="'deflection_limit'"):
+        make_plant({'deflection_limit': -1.0}, DT)
+
+
+def modal(extra=1, **overrides):
+    """A plant on the synthetic model of 4 + 2 extra states, built through the seam's field."""
+    settings_ = PlantSettings.from_mapping(overrides)
+    return FlexibleLinkPlant(replace(settings_, link_model=oscillator_builder(extra)({})), DT)
+
+
+@pytest.mark.parametrize('extra', [1, 2], ids=['6-state', '8-state'])
+def test_an_n_state_plant_reports_joint_coordinates(extra):
+    plant = modal(extra, initial_state=[0.1, 0.02, -0.3, 0.5], **{'disturbance.enabled': True})
+    n = 4 + 2 * extra
+    model = plant.model
+    assert model.n_states == n and len(plant.values) == n and plant.state.shape == (n,)
+    assert plant.joints == (0.1, 0.02, -0.3, 0.5)       # reset lifts initial_state exactly
+    for k in range(500):
+        plant.step(2.0 * math.sin(0.01 * k))
+    assert len(plant.joints) == 4
+    assert_allclose(plant.joints, model.joint_map @ plant.state, rtol=1e-14, atol=1e-16)
+    # the oscillators are moving, so alpha is more than the first mode's coordinate
+    assert abs(plant.joints[1] - plant.values[1]) > 1e-6
+    assert plant.k == 500 and plant.t == 500 * DT
+
+
+def test_an_n_state_gauge_reads_its_gauge_row_and_the_encoder_the_hub():
+    plant = modal(2, **{'strain_gauge.gain': 1.5, 'encoder.counts_per_rev': 4096})
+    plant.state = [0.3, 0.01, 0.0, 0.0, 0.002, 0.0, -0.001, 0.0]
+    assert plant.joints[1] == pytest.approx(0.011, rel=1e-15)
+    reading = plant.measure()
+    raw = 0.01 + GAUGE_WEIGHT * (0.002 - 0.001)
+    assert plant.gauge_raw() == pytest.approx(raw, rel=1e-15)
+    assert reading.gauge_deflection == pytest.approx(1.5 * raw, rel=1e-15)
+    quantum = 2 * math.pi / 4096
+    assert reading.encoder_angle == round(0.3 / quantum) * quantum
+
+
+def test_the_interlock_watches_alpha_of_the_joint_map():
+    """The first mode's coordinate alone stays inside the limit; alpha (with the oscillator) does not."""
+    plant = modal(1, preset='bench', initial_state=[0.0, 0.45, 0.0, 0.0])
+    plant.state = [0.0, 0.45, 0.0, 0.0, 0.2, 0.0]
+    plant.step(0.0)
+    assert abs(plant.values[1]) < 0.5 < abs(plant.joints[1])
+    assert plant.interlock_latched and plant.interlock_trips == 1
+    assert plant.step(5.0) == 0.0
+    plant.reset()
+    assert not plant.interlock_latched and plant.joints == (0.0, 0.45, 0.0, 0.0)
+
+
+def test_the_settings_table_chooses_the_link_model(monkeypatch):
+    """PlantSettings.from_mapping builds the plant of the LINK_MODELS entry (the lumped one here,
+    replaced by the synthetic model): what a second model will be, one entry of the table."""
+    monkeypatch.setitem(LINK_MODELS, 'lumped', oscillator_builder(1))
+    plant = make_plant({'uncertainty.k_stiff': 1.5}, DT)
+    assert plant.model.name == 'oscillators1'
+    expected = oscillator_link_model(plant.settings.simulated, 1)
+    np.testing.assert_array_equal(plant.model.amat, expected.amat)
+    np.testing.assert_array_equal(plant.stepper.phi, ZeroOrderHoldStepper(expected, DT).phi)

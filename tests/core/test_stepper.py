@@ -1,4 +1,5 @@
-"""Exact zero-order-hold stepping against a fine reference integration, and its linearity."""
+"""Exact zero-order-hold stepping against a fine reference integration, and its linearity, for the
+lumped model and models of any size (the fixed summation orders of zoh_map and zoh_map_n)."""
 from __future__ import annotations
 
 import math
@@ -7,12 +8,22 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from modal_models import oscillator_link_model
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
+from scipy.linalg import expm
 
+from flm_core.backend import halving_tree, ordered_matvec
 from flm_core.errors import FlmParameterError
+from flm_core.link_model import lumped_link_model
 from flm_core.model import FlexibleLinkParameters, dynamics
-from flm_core.stepper import PAPER_DISTURBANCE, SinusoidalDisturbance, ZeroOrderHoldStepper
+from flm_core.stepper import (
+    PAPER_DISTURBANCE,
+    SinusoidalDisturbance,
+    ZeroOrderHoldStepper,
+    zoh_map_n,
+    zoh_matrices,
+)
 
 SETTINGS = settings(deadline=None, database=None, max_examples=50)
 finite = st.floats(-5.0, 5.0, allow_nan=False)
@@ -131,3 +142,129 @@ def test_stepper_rejects_bad_sample_time(dt):
 def test_disturbance_rejects_bad_vectors_naming_them(field, value):
     with pytest.raises(FlmParameterError, match=rf"'disturbance\.{field}'"):
         SinusoidalDisturbance(**{field: value})
+
+
+# ------------------------------------------------------------------------------ models of any size
+MODELS = {'lumped': lambda p: lumped_link_model(p), '6-state': lambda p: oscillator_link_model(p, 1),
+          '8-state': lambda p: oscillator_link_model(p, 2)}
+
+
+def model_dynamics(t, x, u, model, disturbance):
+    """``A x + B u + G d(t)`` of a LinkModel, for solve_ivp."""
+    dx = model.amat @ x + model.bvec * u
+    if disturbance is not None:
+        dx = dx + model.disturbance_map @ disturbance.value(t)
+    return dx
+
+
+@pytest.mark.parametrize('disturbance', [None, MIXED], ids=['none', 'mixed'])
+@pytest.mark.parametrize('name', MODELS, ids=MODELS.keys())
+def test_n_state_zoh_matches_expm_and_fine_integration(name, disturbance):
+    """The augmented (n + 1 + 9) expm is the exact flow: phi, gamma from scipy's expm of
+    [[A, B], [0, 0]] alone, and 10 s of held voltages against solve_ivp (rtol 1e-12)."""
+    model = MODELS[name](FlexibleLinkParameters())
+    n = model.n_states
+    stepper = ZeroOrderHoldStepper(model, DT, disturbance)
+    small = np.zeros((n + 1, n + 1))
+    small[:n, :n], small[:n, n] = model.amat, model.bvec
+    transfer = expm(small * DT)
+    assert_allclose(stepper.phi, transfer[:n, :n], rtol=0, atol=1e-13 * np.abs(transfer).max())
+    assert_allclose(stepper.gamma, transfer[:n, n], rtol=1e-12, atol=1e-18)
+    x0 = model.initial_state([0.1, 0.01, -0.2, 0.3])
+    x0[n - 2:] += 0.001 * (n > 4)                   # start the extra oscillators moving
+    x = expected = x0.copy()
+    worst = 0.0
+    for k in range(int(round(HORIZON / DT))):
+        u = held_voltage(k)
+        expected = solve_ivp(model_dynamics, (k * DT, (k + 1) * DT), expected, method='DOP853',
+                             rtol=1e-12, atol=1e-13, args=(u, model, disturbance)).y[:, -1]
+        x = stepper.step(x, u, k * DT)
+        worst = max(worst, np.max(np.abs(x - expected)))
+    assert worst < 1e-9
+    assert x.shape == (n,)
+
+
+@pytest.mark.parametrize('extra', [1, 2], ids=['6-state', '8-state'])
+def test_n_state_disturbance_response_is_additive(extra):
+    model = oscillator_link_model(FlexibleLinkParameters(), extra)
+    free = ZeroOrderHoldStepper(model, 1e-3)
+    disturbed = ZeroOrderHoldStepper(model, 1e-3, MIXED)
+    x = np.linspace(-0.3, 0.4, model.n_states)
+    for t in (0.0, 1.234, 987.6):
+        assert_allclose(disturbed.step(x, 0.7, t),
+                        free.step(x, 0.7) + disturbed.step(np.zeros(model.n_states), 0.0, t),
+                        rtol=1e-10, atol=1e-12)
+        assert_allclose(disturbed.step(np.zeros(model.n_states), 0.0, t),
+                        disturbed.disturbance_increment(t), rtol=0, atol=1e-15)
+    assert disturbed.disturbance_increment(np.arange(5) * 1e-3).shape == (5, model.n_states)
+
+
+def test_lumped_model_and_parameters_give_the_same_stepper():
+    """Parameters stand for their lumped model: the same matrices to the last bit."""
+    params = FlexibleLinkParameters(k_stiff=1.7)
+    by_params = ZeroOrderHoldStepper(params, 1e-3, MIXED)
+    by_model = ZeroOrderHoldStepper(lumped_link_model(params), 1e-3, MIXED)
+    for name in ('phi', 'gamma', 'psi'):
+        np.testing.assert_array_equal(getattr(by_model, name), getattr(by_params, name))
+    assert by_params.params is params and by_model.params is None
+
+
+def test_zoh_map_n_is_zoh_map_for_four_states():
+    """The order of any size, on four states, is zoh_map's: the 4-state map is its unrolled form."""
+    assert halving_tree(4) == ((0, 2), (1, 3))
+    rng = np.random.default_rng(4)
+    stepper = ZeroOrderHoldStepper(FlexibleLinkParameters(), 1e-3)
+    for v in rng.standard_normal((200, 4)) * 10.0 ** rng.uniform(-6, 1, (200, 4)):
+        u, increment = float(rng.normal()), (rng.normal(size=4) * 1e-5).tolist()
+        floats = stepper.step_values(v.tolist(), u, increment)
+        rows = [zoh_map_n(row, g, v.tolist(), u, i)
+                for row, g, i in zip(stepper.phi.tolist(), stepper.gamma.tolist(), increment)]
+        assert rows == list(floats)
+        columns = [stepper.phi[:, j] for j in range(4)]
+        assert zoh_map_n(columns, stepper.gamma, v, u, np.array(increment)).tolist() == list(floats)
+
+
+@pytest.mark.parametrize('n', [1, 2, 3, 5, 6, 7, 8, 12, 13])
+def test_ordered_matvec_is_the_same_alone_and_in_a_batch(n):
+    """Run r of a batch (matrices (rows, n, R), vectors (n, R)) is the single product, bit for bit,
+    padded or not, and the product is ``matrix @ x`` to rounding."""
+    rng = np.random.default_rng(n)
+    runs = 7
+    matrices = rng.standard_normal((runs, 3, n)) * 10.0 ** rng.uniform(-3, 3, (runs, 3, n))
+    vectors = rng.standard_normal((runs, n))
+    batch = ordered_matvec(np.transpose(matrices, (1, 2, 0)), vectors.T)
+    width = 1 << (n - 1).bit_length()
+    for r in range(runs):
+        single = ordered_matvec(matrices[r], vectors[r])
+        np.testing.assert_array_equal(batch[:, r], single)
+        padded = np.zeros((3, width))
+        padded[:, :n] = matrices[r]
+        np.testing.assert_array_equal(
+            ordered_matvec(padded, np.concatenate((vectors[r], np.zeros(width - n)))), single)
+        assert_allclose(single, matrices[r] @ vectors[r], rtol=1e-12,
+                        atol=1e-14 * np.abs(matrices[r]).max())
+
+
+def test_step_values_of_n_states_is_the_batch_map():
+    """The single stepper's n-state floats are zoh_map_n on the (n, R) arrays of a batch."""
+    model = oscillator_link_model(FlexibleLinkParameters(), 2)
+    stepper = ZeroOrderHoldStepper(model, 1e-3, MIXED)
+    rng = np.random.default_rng(8)
+    states = rng.standard_normal((8, 5)) * 10.0 ** rng.uniform(-5, 1, (8, 5))
+    increments = stepper.disturbance_increment(np.arange(5) * 0.37)
+    columns = [np.repeat(stepper.phi[:, j, None], 5, axis=1) for j in range(8)]
+    batch = zoh_map_n(columns, np.repeat(stepper.gamma[:, None], 5, axis=1), states, 0.3,
+                      increments.T)
+    for r in range(5):
+        single = stepper.step_values(tuple(states[:, r].tolist()), 0.3, increments[r].tolist())
+        assert list(single) == batch[:, r].tolist()
+    assert_allclose(batch, stepper.phi @ states + stepper.gamma[:, None] * 0.3 + increments.T,
+                    rtol=1e-13, atol=1e-15)
+
+
+def test_a_batch_of_models_of_different_sizes_is_refused():
+    params = FlexibleLinkParameters()
+    with pytest.raises(ValueError, match=r'differ in size: \[4, 6\] states'):
+        zoh_matrices([params, oscillator_link_model(params, 1)], 1e-3)
+    with pytest.raises(TypeError, match='not dict'):
+        zoh_matrices([{}], 1e-3)

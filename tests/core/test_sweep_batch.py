@@ -4,13 +4,17 @@ The closed loop amplifies a one-ulp difference to ~1e-5 rad in the sliding regim
 Lipschitz at 0), so "equal to 1e-9" can only hold if the batch does the same arithmetic. The law and
 the plant are written once (flm_core.laws, flm_core.plant) and run on floats or arrays; these tests
 check that the array run is the float run, for every controller kind, switching term and per-run
-gain, and that simulate's loop (law.step) is the node path's (law.update + plant.step).
+gain, and that simulate's loop (law.step) is the node path's (law.update + plant.step); and the same
+for plant models of more than four states (tests/core/modal_models.py).
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
+from modal_models import oscillator_builder, oscillator_link_model
 
 from flm_core import sweep as sweep_module
 from flm_core.backend import libm_power
@@ -18,7 +22,7 @@ from flm_core.errors import FlmParameterError
 from flm_core.laws import make_controller
 from flm_core.metrics import compute_metrics
 from flm_core.model import PHYSICAL_SPECS, FlexibleLinkParameters
-from flm_core.plant import BatchPlant, FlexibleLinkPlant, PlantSettings
+from flm_core.plant import LINK_MODELS, BatchPlant, FlexibleLinkPlant, PlantSettings
 from flm_core.simulation import all_specs, simulate, split_settings
 from flm_core.stepper import (
     PAPER_DISTURBANCE,
@@ -370,3 +374,75 @@ def test_per_run_damping_designs_are_checked_per_run():
                                                 r"outside the allowed range \(0, 10\]"):
         simulate_batch('dcsmc', draw_factors(2, 0.1), {'duration': 0.01},
                        gains={'damping.link_damping': [0.0, 0.7]})
+
+
+# ------------------------------------------------------------------------------ models of any size
+N_STATE_CASES = {
+    'ismc-disturbance': ('ismc', {'disturbance.enabled': True}),
+    'csmc-interlock': ('csmc', {'deflection_limit': 0.03, 'initial_state': [0.6, 0.0, 0.0, 0.0]}),
+    'dismc-super-twisting-clamped': ('dismc', {'switching': 'super_twisting', 'voltage_limit': 0.3}),
+    'ismc-kalman-bench': ('ismc', {'preset': 'bench', 'feedback': 'observer',
+                                   'disturbance.enabled': True}),
+}
+
+
+@pytest.mark.parametrize('extra', [1, 2], ids=['6-state', '8-state'])
+@pytest.mark.parametrize('case', N_STATE_CASES.values(), ids=N_STATE_CASES.keys())
+def test_n_state_batch_run_equals_single_run(case, extra, factors, monkeypatch):
+    """Run i of a batch of n-state plants is simulate() on run i's plant, bit for bit: the
+    halving order of zoh_map_n and the joint and gauge maps are the same on (n,) and (n, R)."""
+    monkeypatch.setitem(LINK_MODELS, 'lumped', oscillator_builder(extra))
+    controller, settings = case
+    settings = {'duration': 1.5, **settings}
+    batch = simulate_batch(controller, factors, settings, record=True)
+    assert batch.matvec == 'halving'
+    for i, row in enumerate(factors):
+        single = _single(controller, settings, row)
+        assert single.model_states.shape == (single.time.size, 4 + 2 * extra)
+        for name in SIGNALS:
+            np.testing.assert_array_equal(getattr(batch, name)[i], getattr(single, name),
+                                          err_msg=f'run {i}, {name}')
+        np.testing.assert_array_equal(batch.final_state[i], single.final_state)
+        for name, value in single.metrics.items():
+            np.testing.assert_allclose(batch.metrics[name][i], value, rtol=1e-12, err_msg=name)
+
+
+def test_n_state_simulation_records_joints_and_model_states(monkeypatch):
+    """states are the joint coordinates of the model's states, sample by sample; the extra
+    oscillators move (alpha is not the first mode's coordinate); the lumped run's model states
+    are its states."""
+    lumped = simulate('ismc', {'duration': 0.5})
+    assert lumped.model_states is lumped.states
+    monkeypatch.setitem(LINK_MODELS, 'lumped', oscillator_builder(2))
+    run = simulate('ismc', {'duration': 2.0, 'disturbance.enabled': True})
+    model = oscillator_link_model(FlexibleLinkParameters(), 2)
+    np.testing.assert_allclose(run.states, run.model_states @ model.joint_map.T, rtol=0, atol=1e-15)
+    assert np.abs(run.states[:, 1] - run.model_states[:, 1]).max() > 1e-5
+    assert run.metrics['rms_error'] < 0.05         # the law on the joints still tracks
+
+
+def test_n_state_batch_plant_is_the_single_plant_step_by_step():
+    """BatchPlant of models (R different ones) against FlexibleLinkPlant per run: state, joints,
+    interlock and the gauge reading, bit for bit over 600 samples of a hostile command."""
+    nominal = FlexibleLinkParameters()
+    f = draw_factors(3, 0.3, seed=2)
+    models = [oscillator_link_model(nominal.scaled(dict(zip(
+        [f'uncertainty.{n}' for n in MODEL_PARAMETERS], row))), 2) for row in f]
+    settings = PlantSettings.from_mapping({'preset': 'bench', 'disturbance.enabled': True,
+                                           'deflection_limit': 0.2, 'noise_seed': 4})
+    batch = BatchPlant(settings, models, 1e-3)
+    singles = [FlexibleLinkPlant(replace(settings, link_model=lambda p, m=m: m), 1e-3) for m in models]
+    times = np.arange(600) * 1e-3
+    increments = disturbance_increments(batch.psi, settings.disturbance.exogenous(times))
+    for k in range(600):
+        command = np.array([8.0 * np.sin(0.05 * k + r) for r in range(3)])
+        encoder, gauge = batch.measure()
+        batch.step(command, increments[k])
+        for r, plant in enumerate(singles):
+            reading = plant.measure()
+            assert (reading.encoder_angle, reading.gauge_deflection) == (encoder[r], gauge[r])
+            plant.step(float(command[r]), increments[k][:, r])
+            assert plant.values == tuple(batch.state[:, r].tolist())
+            assert plant.joints == tuple(batch.joints[:, r].tolist())
+            assert plant.interlock_latched == batch.latched[r]
+    assert batch.latched.any()

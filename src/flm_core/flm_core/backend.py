@@ -20,22 +20,24 @@ expression evaluated in the same order gives the same bits. The exception is the
 ``pow`` elementwise.
 
 A matrix-vector product is the other exception: ``phi @ x`` goes to the BLAS, whose summation order
-depends on the kernel, the sizes and whether the matrices are stacked. :func:`ordered_matvec` sums
-the products in one written order (pairwise halving) from elementwise operations only, so a state of
-any size steps to the same bits alone or in a batch.
+depends on the kernel, the sizes and whether the matrices are stacked. :func:`ordered_dot` sums the
+products in one written order (pairwise halving) from ``*`` and ``+`` only, on floats or arrays
+alike, so a state of any size steps to the same bits alone or in a batch.
 
 This module has no rclpy import.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import operator
 from itertools import repeat
 
 import numpy as np
 
-__all__ = ['ScalarMath', 'ArrayMath', 'SCALAR', 'ARRAY', 'libm_power', 'ordered_matvec']
+__all__ = ['ScalarMath', 'ArrayMath', 'SCALAR', 'ARRAY', 'libm_power', 'halving_tree', 'ordered_dot',
+           'ordered_matvec']
 
 
 def _sign(x: float) -> float:
@@ -194,37 +196,71 @@ def _libm_sqrt(base: np.ndarray) -> np.ndarray:
     return root
 
 
-def ordered_matvec(matrix, x):
-    r"""``matrix @ x`` summed in a written order: pairwise halving over the columns.
+def halving_tree(n: int):
+    """The summation order of :func:`ordered_dot` over ``n`` terms, as nested pairs of term indices.
 
-    The products ``matrix[:, j] * x[j]`` are padded with zero columns to a power-of-two width
-    ``m`` and folded: column ``j`` plus column ``j + m/2`` for ``j < m/2``, repeated until one
-    column is left. For four columns that is ``(c0 + c2) + (c1 + c3)``, the order of
+    The terms are padded to a power-of-two count ``m`` and folded: term ``j`` plus term ``j + m/2``
+    for ``j < m/2``, repeated until one is left; a padding term is left out rather than added (it
+    would add an exact zero). Four terms give ``((0, 2), (1, 3))``.
+    """
+    if n < 1:
+        raise ValueError(f'a sum needs at least one term, not {n}')
+    nodes = list(range(n)) + [None] * ((1 << (n - 1).bit_length()) - n)
+    while len(nodes) > 1:
+        half = len(nodes) // 2
+        nodes = [a if b is None else (a, b) for a, b in zip(nodes[:half], nodes[half:])]
+    return nodes[0]
+
+
+def _expression(node) -> str:
+    if isinstance(node, int):
+        return f'p{node} * x{node}'
+    return f'({_expression(node[0])} + {_expression(node[1])})'
+
+
+@functools.cache
+def ordered_dot(n: int):
+    r"""``dot(p, x)``: :math:`\sum_j p_j x_j` over ``n`` terms in the order of :func:`halving_tree`.
+
+    ``p`` and ``x`` are ``n`` values each: floats (one row of a matrix and one state), or arrays
+    that broadcast (a column of every row, shape (rows,) or (rows, R), and a state entry of every
+    run, shape (R,)). For four terms the order is ``(p0 x0 + p2 x2) + (p1 x1 + p3 x3)``, that of
     :func:`flm_core.stepper.zoh_map` (numpy's own 4 x 4 product on this project's machines).
-    Padding adds exact zeros, so a caller may pass ``matrix`` and ``x`` padded already (zero
-    columns, zero entries) and gets the same bits.
 
-    Only elementwise ``*`` and ``+`` are used, which round like Python's float operations whatever
-    the array's shape or layout, so one run alone and run ``r`` of a batch give the same bits.
+    Why halving: it extends the four-state order, it is built of ``*`` and ``+`` only, which
+    round alike on floats and on numpy arrays whatever their shape or layout (so one run and run
+    ``r`` of a batch give the same bits), and its depth is ``log2 n``. Why generated: the sum is
+    written out as one expression for each ``n``, from :func:`halving_tree`, because on floats a
+    Python loop over the terms costs several times the expression and a numpy call on a short
+    vector costs more still (~1 us against ~15 ns for a float operation).
+    """
+    names = ', '.join(f'p{j}' for j in range(n))
+    states = ', '.join(f'x{j}' for j in range(n))
+    source = (f'def dot(p, x):\n'
+              f'    {names}, = p\n'
+              f'    {states}, = x\n'
+              f'    return {_expression(halving_tree(n))}\n')
+    namespace: dict = {}
+    exec(compile(source, f'<ordered_dot({n})>', 'exec'), namespace)  # noqa: S102  (source above)
+    dot = namespace['dot']
+    dot.__doc__ = f'sum of p[j] * x[j] over {n} terms in the halving order (flm_core.backend)'
+    return dot
+
+
+def ordered_matvec(matrix, x):
+    """``matrix @ x`` with every row summed by :func:`ordered_dot`.
 
     Parameters
     ----------
-    matrix : ndarray, shape (rows, n), or (rows, n, R) for R runs
-        One matrix, or one per run with the runs last.
-    x : ndarray, shape (n,), or (n, R) for R runs (or (n, 1): the same vector for every run)
+    matrix : ndarray, shape (rows, n), or (rows, n, R) for R runs (runs last)
+        One matrix, or one per run.
+    x : array_like, shape (n,), or (n, R) for R runs (or (n, 1): the same vector for every run)
         The vector(s).
 
     Returns
     -------
     ndarray, shape (rows,), or (rows, R)
     """
-    terms = matrix * x
-    width = terms.shape[1]
-    size = 1 << (width - 1).bit_length()
-    if size != width:
-        padding = np.zeros((terms.shape[0], size - width) + terms.shape[2:])
-        terms = np.concatenate((terms, padding), axis=1)
-    while size > 1:
-        size //= 2
-        terms = terms[:, :size] + terms[:, size:]
-    return terms[:, 0]
+    matrix = np.asarray(matrix, dtype=float)
+    columns = [matrix[:, j] for j in range(matrix.shape[1])]
+    return np.asarray(ordered_dot(len(columns))(columns, list(x)), dtype=float)

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flm_core.backend import ARRAY, SCALAR, ordered_matvec
+from flm_core.backend import ARRAY, SCALAR, ordered_dot, ordered_matvec
 from flm_core.link_model import LinkModel, lumped_link_model
 from flm_core.model import PHYSICAL_SPECS, UNCERTAINTY_SPECS, FlexibleLinkParameters
 from flm_core.parameters import ParameterSpec, SpecTable
@@ -259,11 +259,6 @@ def interlock(xp, alpha, limit, latched):
     return latched | (xp.abs(alpha) > limit)
 
 
-def _padded_width(n: int) -> int:
-    """The power-of-two width :func:`~flm_core.backend.ordered_matvec` pads ``n`` columns to."""
-    return 1 << (n - 1).bit_length()
-
-
 class FlexibleLinkPlant:
     """The simulated rig, stepped one sample at a time with the voltage held.
 
@@ -301,17 +296,13 @@ class FlexibleLinkPlant:
         self.stepper = ZeroOrderHoldStepper(model, dt, settings.disturbance)
         self.dt = self.stepper.dt
         self._period_ns = round(self.dt * 1e9)
-        n = model.n_states
-        self._no_increment = (0.0,) * n
+        self._no_increment = (0.0,) * model.n_states
         self._joints_are_states = model.states_are_joints
         self._gauge_reads_alpha = model.gauge_reads_alpha
-        # the output maps, zero-padded once so that a reading pads only the state (a tuple)
-        width = _padded_width(n)
-        self._padding = (0.0,) * (width - n)
-        self._joint_matrix = np.zeros((4, width))
-        self._joint_matrix[:, :n] = model.joint_map
-        self._gauge_matrix = np.zeros((1, width))
-        self._gauge_matrix[0, :n] = model.gauge_row
+        # the output maps on floats, summed as BatchPlant sums them on arrays (ordered_dot)
+        self._dot = ordered_dot(model.n_states)
+        self._joint_rows = tuple(tuple(row) for row in model.joint_map.tolist())
+        self._gauge_row = tuple(model.gauge_row.tolist())
         self.reset()
 
     @property
@@ -333,8 +324,8 @@ class FlexibleLinkPlant:
         self.joints = values if self._joints_are_states else self._read_joints(values)
 
     def _read_joints(self, values: tuple) -> tuple:
-        padded = np.array(values + self._padding)
-        return tuple(ordered_matvec(self._joint_matrix, padded).tolist())
+        dot = self._dot
+        return tuple([dot(row, values) for row in self._joint_rows])
 
     def reset(self) -> None:
         """Return to the initial state at t = 0; clear the interlock and counters; re-seed noise."""
@@ -399,7 +390,7 @@ class FlexibleLinkPlant:
         """
         if self._gauge_reads_alpha:
             return self.joints[1]
-        return float(ordered_matvec(self._gauge_matrix, np.array(self.values + self._padding))[0])
+        return self._dot(self._gauge_row, self.values)
 
     def measure(self) -> SensorReading:
         """Read the encoder and the strain gauge at the current state."""
@@ -461,12 +452,10 @@ class BatchPlant:
         self.phi, self.gamma, self.psi = zoh_matrices(self.models, self.dt, settings.disturbance)
         n = self.phi.shape[1]
         self._gamma = np.ascontiguousarray(self.gamma.T)
-        if n == 4:
-            # p_j of zoh_map: column j of every run's phi, shape (4, R)
-            self._coefficients = tuple(np.ascontiguousarray(self.phi[:, :, j].T) for j in range(4))
-        else:
+        # p_j of zoh_map / zoh_map_n: column j of every run's phi, shape (n, R)
+        self._coefficients = tuple(np.ascontiguousarray(self.phi[:, :, j].T) for j in range(n))
+        if n != 4:
             self.matvec = 'halving'
-            self._matrix = _stacked(self.phi)                       # (n, n, R)
         self._joints_are_states = all(m.states_are_joints for m in self.models)
         self._gauge_reads_alpha = all(m.gauge_reads_alpha for m in self.models)
         self._joint_matrix = _stacked([m.joint_map for m in self.models])          # (4, n, R)
@@ -501,10 +490,8 @@ class BatchPlant:
         s = self.settings
         applied, _, _ = amplifier_output(ARRAY, command, s.voltage_limit, self.latched)
         increment = 0.0 if increment is None else increment
-        if self.matvec == 'pairs':
-            self.state = zoh_map(self._coefficients, self._gamma, self.state, applied, increment)
-        else:
-            self.state = zoh_map_n(self._matrix, self._gamma, self.state, applied, increment)
+        step = zoh_map if self.matvec == 'pairs' else zoh_map_n
+        self.state = step(self._coefficients, self._gamma, self.state, applied, increment)
         self._read_joints()
         self.latched = interlock(ARRAY, self.joints[1], s.deflection_limit, self.latched)
         self.applied_voltage = applied

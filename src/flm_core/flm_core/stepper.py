@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
-from flm_core.backend import ordered_matvec
+from flm_core.backend import ordered_dot
 from flm_core.link_model import LinkModel, lumped_link_model
 from flm_core.model import FlexibleLinkParameters
 from flm_core.parameters import ParameterSpec, SpecTable
@@ -165,36 +165,38 @@ def zoh_map(coefficients, gamma, x, u, increment):
     return (p0 * x0 + p2 * x2) + (p1 * x1 + p3 * x3) + gamma * u + increment
 
 
-def zoh_map_n(matrix, gamma, x, u, increment):
+def zoh_map_n(coefficients, gamma, x, u, increment):
     r"""One sample of the exact map of any size, :math:`\Phi x + \Gamma u + \Psi w`, in a fixed order.
 
-    :func:`~flm_core.backend.ordered_matvec` of ``phi`` and ``x`` (the products ``phi[i, j] x_j``
-    summed by pairwise halving over ``j``, zero-padded to a power of two), then ``+ gamma u``, then
-    ``+ increment``: for ``n = 4`` exactly :func:`zoh_map`'s order. Why this order: it extends the
-    four-state definition (so a 4-state model of any kind may take either form), it is built of
-    elementwise operations only, so one run's ``(n,)`` arrays and a batch's ``(n, R)`` arrays give
-    the same bits whatever their layout (``phi @ x`` goes to the BLAS, whose order depends on the
-    kernel and on whether the matrices are stacked), and it costs ``log2 n`` array operations, not
-    ``n``.
+    ``dot(p, x) + gamma u + increment`` with ``dot`` the sum of ``p_j x_j`` in the pairwise-halving
+    order of :func:`~flm_core.backend.ordered_dot` (terms padded to a power-of-two count, term
+    ``j`` added to term ``j + m/2``, repeated; padding left out). Why this order: for ``n = 4`` it
+    *is* :func:`zoh_map`'s (so the definition of any size extends the recorded one), it is built
+    of ``*`` and ``+`` only, which round alike on floats and on numpy arrays of any shape (``phi @ x``
+    goes to the BLAS, whose order depends on the kernel and on whether the matrices are stacked),
+    and its depth is ``log2 n``. Like :func:`zoh_map` it computes one state from one row on floats,
+    or every state of every run from the columns as arrays.
 
     Parameters
     ----------
-    matrix : ndarray, shape (n, n), or (n, n, R) for R runs (runs last)
-        ``phi``, optionally padded with zero columns (then ``x`` with zero entries).
-    gamma : ndarray, shape (n,) or (n, R)
-        ``gamma``.
-    x : ndarray, shape (n,) or (n, R)
-        The state(s).
-    u : float or ndarray, shape (R,)
-        The held voltage(s).
-    increment : float or ndarray, shape (n,) or (n, R)
+    coefficients : n values
+        ``p_j``: one row's ``phi[i, j]`` (floats), or the columns ``phi[..., j]`` as arrays of shape
+        (n, R) for a batch.
+    gamma : float or ndarray
+        ``gamma[i]``, or shape (n, R).
+    x : n values
+        The state, floats or arrays of shape (R,) (a (n, R) array).
+    u : float or ndarray
+        The held voltage, float or shape (R,).
+    increment : float or ndarray
         The disturbance term :math:`\Psi w(t_k)` (0.0 without a disturbance).
 
     Returns
     -------
-    ndarray, shape (n,) or (n, R)
+    float or ndarray
+        State ``i`` one sample later, or every state of every run, shape (n, R).
     """
-    return ordered_matvec(matrix, x) + gamma * u + increment
+    return ordered_dot(len(coefficients))(coefficients, x) + gamma * u + increment
 
 
 def as_link_model(model) -> LinkModel:
@@ -328,18 +330,10 @@ class ZeroOrderHoldStepper:
         phi, gamma, psi = zoh_matrices([self.model], self.dt, disturbance)
         self.phi, self.gamma, self.psi = phi[0], gamma[0], psi[0]
         self._no_increment = (0.0,) * n
-        if n == 4:
-            self._rows = tuple((tuple(row), g) for row, g in zip(self.phi.tolist(),
-                                                                 self.gamma.tolist()))
-        else:
+        self._rows = tuple((tuple(row), g) for row, g in zip(self.phi.tolist(), self.gamma.tolist()))
+        if n != 4:
             # bound per instance, so that the four-state float path carries no test of the size
             self.step_values = self._step_values_n
-            # zoh_map_n on phi padded to a power-of-two width once, and x padded by a tuple
-            # concatenation per step (cheaper than padding the products in every call)
-            width = 1 << (n - 1).bit_length()
-            self._padding = (0.0,) * (width - n)
-            self._matrix = np.zeros((n, width))
-            self._matrix[:, :n] = self.phi
 
     def disturbance_increment(self, t: np.ndarray | float) -> np.ndarray:
         """State increment from the disturbance over the sample starting at ``t``.
@@ -362,11 +356,9 @@ class ZeroOrderHoldStepper:
         return (zoh_map(r0, g0, x, u, i0), zoh_map(r1, g1, x, u, i1),
                 zoh_map(r2, g2, x, u, i2), zoh_map(r3, g3, x, u, i3))
 
-    def _step_values_n(self, x, u: float, increment=0.0) -> tuple:
-        if type(increment) is not np.ndarray:
-            increment = np.asarray(increment, dtype=float)
-        padded = np.array(tuple(x) + self._padding)
-        return tuple(zoh_map_n(self._matrix, self.gamma, padded, u, increment).tolist())
+    def _step_values_n(self, x, u: float, increment=None) -> tuple:
+        return tuple([zoh_map_n(row, g, x, u, i) for (row, g), i in
+                      zip(self._rows, self._no_increment if increment is None else increment)])
 
     def step(self, x: np.ndarray, u: float, t: float = 0.0,
              increment: np.ndarray | None = None) -> np.ndarray:
