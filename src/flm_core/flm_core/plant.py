@@ -454,8 +454,9 @@ class BatchPlant:
         self._gamma = np.ascontiguousarray(self.gamma.T)
         # p_j of zoh_map / zoh_map_n: column j of every run's phi, shape (n, R)
         self._coefficients = tuple(np.ascontiguousarray(self.phi[:, :, j].T) for j in range(n))
+        self._map = zoh_map
         if n != 4:
-            self.matvec = 'halving'
+            self.matvec, self._map = 'halving', zoh_map_n
         self._joints_are_states = all(m.states_are_joints for m in self.models)
         self._gauge_reads_alpha = all(m.gauge_reads_alpha for m in self.models)
         self._joint_matrix = _stacked([m.joint_map for m in self.models])          # (4, n, R)
@@ -489,9 +490,8 @@ class BatchPlant:
         """Apply each run's command through its amplifier for one sample; return the volts."""
         s = self.settings
         applied, _, _ = amplifier_output(ARRAY, command, s.voltage_limit, self.latched)
-        increment = 0.0 if increment is None else increment
-        step = zoh_map if self.matvec == 'pairs' else zoh_map_n
-        self.state = step(self._coefficients, self._gamma, self.state, applied, increment)
+        self.state = self._map(self._coefficients, self._gamma, self.state, applied,
+                               0.0 if increment is None else increment)
         self._read_joints()
         self.latched = interlock(ARRAY, self.joints[1], s.deflection_limit, self.latched)
         self.applied_voltage = applied
