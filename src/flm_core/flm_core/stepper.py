@@ -76,7 +76,9 @@ class SinusoidalDisturbance:
     Parameters
     ----------
     amplitude, frequency, phase, bias : array_like, shape (4,)
-        Per state ``[theta, alpha, theta_dot, alpha_dot]``; frequency in rad/s, phase in rad.
+        Per channel of eq 27, the derivatives of ``[theta, alpha, theta_dot, alpha_dot]``;
+        frequency in rad/s, phase in rad. A plant model's ``disturbance_map`` says which of its
+        state derivatives each channel enters (the lumped model: one each).
     """
 
     amplitude: tuple = (0.0, 0.0, 0.0, 0.0)
@@ -99,7 +101,7 @@ class SinusoidalDisturbance:
                       for name in ('amplitude', 'frequency', 'phase', 'bias')})
 
     def value(self, t: float) -> np.ndarray:
-        """Disturbance on the four state derivatives at time ``t``."""
+        """Disturbance on the four channels at time ``t``."""
         return np.array([b + a * math.sin(w * t + p) for a, w, p, b in
                          zip(self.amplitude, self.frequency, self.phase, self.bias)])
 
@@ -138,8 +140,9 @@ def zoh_map(coefficients, gamma, x, u, increment):
     ``x_j``. This grouping is the one numpy's ``phi @ x`` uses for a 4 x 4 matrix on this
     project's machines (the numbers recorded before the map was written out came from
     ``phi @ x``); writing it out makes it the definition, whatever the BLAS. It is the
-    four-state case of :func:`zoh_map_n`'s order, unrolled on floats because the single plant
-    steps at ~1.6 us a sample and a numpy call costs ~0.5 us.
+    four-state case of :func:`zoh_map_n`'s order (``ordered_dot(4)`` generates the same
+    expression, tested); it stays written out here as the definition the recorded fingerprints
+    were taken with, and saves the lumped plant's ~1.6 us step a call per row.
 
     Parameters
     ----------
