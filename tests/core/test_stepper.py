@@ -13,7 +13,7 @@ from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from flm_core.backend import halving_tree, ordered_matvec
+from flm_core.backend import halving_tree, ordered_dot, ordered_matvec, ordered_rows
 from flm_core.errors import FlmParameterError
 from flm_core.link_model import lumped_link_model
 from flm_core.model import FlexibleLinkParameters, dynamics
@@ -243,6 +243,19 @@ def test_ordered_matvec_is_the_same_alone_and_in_a_batch(n):
             ordered_matvec(padded, np.concatenate((vectors[r], np.zeros(width - n)))), single)
         assert_allclose(single, matrices[r] @ vectors[r], rtol=1e-12,
                         atol=1e-14 * np.abs(matrices[r]).max())
+
+
+@pytest.mark.parametrize('n', [1, 3, 6, 8, 12])
+def test_ordered_rows_is_ordered_dot_row_by_row(n):
+    """The whole-matrix float expression is the one-row one for every row, bit for bit."""
+    rng = np.random.default_rng(20 + n)
+    matrix = rng.standard_normal((5, n)) * 10.0 ** rng.uniform(-4, 4, (5, n))
+    x, g, inc = rng.standard_normal(n).tolist(), rng.standard_normal(5).tolist(), rng.normal(size=5).tolist()
+    flat = tuple(matrix.ravel().tolist())
+    dot = ordered_dot(n)
+    assert ordered_rows(5, n)(flat, x) == tuple(dot(row, x) for row in matrix.tolist())
+    assert ordered_rows(5, n, affine=True)(flat, g, x, 0.7, inc) == tuple(
+        zoh_map_n(row, gi, x, 0.7, ii) for row, gi, ii in zip(matrix.tolist(), g, inc))
 
 
 def test_step_values_of_n_states_is_the_batch_map():

@@ -37,7 +37,7 @@ from itertools import repeat
 import numpy as np
 
 __all__ = ['ScalarMath', 'ArrayMath', 'SCALAR', 'ARRAY', 'libm_power', 'halving_tree', 'ordered_dot',
-           'ordered_matvec']
+           'ordered_rows', 'ordered_matvec']
 
 
 def _sign(x: float) -> float:
@@ -212,10 +212,16 @@ def halving_tree(n: int):
     return nodes[0]
 
 
-def _expression(node) -> str:
+def _expression(node, row: str = '') -> str:
     if isinstance(node, int):
-        return f'p{node} * x{node}'
-    return f'({_expression(node[0])} + {_expression(node[1])})'
+        return f'p{row}{node} * x{node}'
+    return f'({_expression(node[0], row)} + {_expression(node[1], row)})'
+
+
+def _compiled(name: str, source: str):
+    namespace: dict = {}
+    exec(compile(source, f'<{name}>', 'exec'), namespace)  # noqa: S102  (source generated here)
+    return namespace['f']
 
 
 @functools.cache
@@ -234,17 +240,40 @@ def ordered_dot(n: int):
     Python loop over the terms costs several times the expression and a numpy call on a short
     vector costs more still (~1 us against ~15 ns for a float operation).
     """
-    names = ', '.join(f'p{j}' for j in range(n))
-    states = ', '.join(f'x{j}' for j in range(n))
-    source = (f'def dot(p, x):\n'
-              f'    {names}, = p\n'
-              f'    {states}, = x\n'
+    source = (f'def f(p, x):\n'
+              f'    {", ".join(f"p{j}" for j in range(n))}, = p\n'
+              f'    {", ".join(f"x{j}" for j in range(n))}, = x\n'
               f'    return {_expression(halving_tree(n))}\n')
-    namespace: dict = {}
-    exec(compile(source, f'<ordered_dot({n})>', 'exec'), namespace)  # noqa: S102  (source above)
-    dot = namespace['dot']
+    dot = _compiled(f'ordered_dot({n})', source)
     dot.__doc__ = f'sum of p[j] * x[j] over {n} terms in the halving order (flm_core.backend)'
     return dot
+
+
+@functools.cache
+def ordered_rows(rows: int, n: int, affine: bool = False):
+    """Every row of a matrix times a vector on floats, each row summed as :func:`ordered_dot` sums it.
+
+    ``f(p, x)`` returns the tuple of ``dot(p[i n : (i + 1) n], x)`` for ``i < rows`` (``p`` the
+    matrix's ``rows * n`` entries, row-major); with ``affine``, ``f(p, g, x, u, inc)`` returns
+    ``dot(row_i, x) + g[i] * u + inc[i]``, :func:`flm_core.stepper.zoh_map_n` of every row. The
+    same expressions as one row at a time, bit for bit, in one generated function: a call per row
+    (and its unpacking of ``x``) costs about as much as the row's arithmetic.
+    """
+    tree = halving_tree(n)
+    terms = [_expression(tree, f'{i}_') for i in range(rows)]
+    if affine:
+        terms = [f'{term} + g{i} * u + i{i}' for i, term in enumerate(terms)]
+    lines = [f'    {", ".join(f"p{i}_{j}" for i in range(rows) for j in range(n))}, = p',
+             f'    {", ".join(f"x{j}" for j in range(n))}, = x']
+    if affine:
+        lines += [f'    {", ".join(f"g{i}" for i in range(rows))}, = g',
+                  f'    {", ".join(f"i{i}" for i in range(rows))}, = inc']
+    arguments = 'p, g, x, u, inc' if affine else 'p, x'
+    source = f'def f({arguments}):\n' + '\n'.join(lines) + f'\n    return ({", ".join(terms)},)\n'
+    function = _compiled(f'ordered_rows({rows}, {n})', source)
+    function.__doc__ = (f'{rows} rows of {n} terms, each summed in the halving order'
+                        f'{" plus g u + inc" if affine else ""} (flm_core.backend)')
+    return function
 
 
 def ordered_matvec(matrix, x):

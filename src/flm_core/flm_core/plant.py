@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flm_core.backend import ARRAY, SCALAR, ordered_dot, ordered_matvec
+from flm_core.backend import ARRAY, SCALAR, ordered_dot, ordered_matvec, ordered_rows
 from flm_core.link_model import LinkModel, lumped_link_model
 from flm_core.model import PHYSICAL_SPECS, UNCERTAINTY_SPECS, FlexibleLinkParameters
 from flm_core.parameters import ParameterSpec, SpecTable
@@ -301,7 +301,8 @@ class FlexibleLinkPlant:
         self._gauge_reads_alpha = model.gauge_reads_alpha
         # the output maps on floats, summed as BatchPlant sums them on arrays (ordered_dot)
         self._dot = ordered_dot(model.n_states)
-        self._joint_rows = tuple(tuple(row) for row in model.joint_map.tolist())
+        self._joints_of = ordered_rows(4, model.n_states)
+        self._joint_entries = tuple(model.joint_map.ravel().tolist())
         self._gauge_row = tuple(model.gauge_row.tolist())
         self.reset()
 
@@ -324,8 +325,7 @@ class FlexibleLinkPlant:
         self.joints = values if self._joints_are_states else self._read_joints(values)
 
     def _read_joints(self, values: tuple) -> tuple:
-        dot = self._dot
-        return tuple([dot(row, values) for row in self._joint_rows])
+        return self._joints_of(self._joint_entries, values)
 
     def reset(self) -> None:
         """Return to the initial state at t = 0; clear the interlock and counters; re-seed noise."""

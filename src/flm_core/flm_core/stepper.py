@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
-from flm_core.backend import ordered_dot
+from flm_core.backend import ordered_dot, ordered_rows
 from flm_core.link_model import LinkModel, lumped_link_model
 from flm_core.model import FlexibleLinkParameters
 from flm_core.parameters import ParameterSpec, SpecTable
@@ -333,10 +333,15 @@ class ZeroOrderHoldStepper:
         phi, gamma, psi = zoh_matrices([self.model], self.dt, disturbance)
         self.phi, self.gamma, self.psi = phi[0], gamma[0], psi[0]
         self._no_increment = (0.0,) * n
-        self._rows = tuple((tuple(row), g) for row, g in zip(self.phi.tolist(), self.gamma.tolist()))
-        if n != 4:
+        if n == 4:
+            self._rows = tuple((tuple(row), g) for row, g in zip(self.phi.tolist(),
+                                                                 self.gamma.tolist()))
+        else:
             # bound per instance, so that the four-state float path carries no test of the size
             self.step_values = self._step_values_n
+            self._map_rows = ordered_rows(n, n, affine=True)
+            self._flat = tuple(self.phi.ravel().tolist())
+            self._gammas = tuple(self.gamma.tolist())
 
     def disturbance_increment(self, t: np.ndarray | float) -> np.ndarray:
         """State increment from the disturbance over the sample starting at ``t``.
@@ -360,8 +365,9 @@ class ZeroOrderHoldStepper:
                 zoh_map(r2, g2, x, u, i2), zoh_map(r3, g3, x, u, i3))
 
     def _step_values_n(self, x, u: float, increment=None) -> tuple:
-        return tuple([zoh_map_n(row, g, x, u, i) for (row, g), i in
-                      zip(self._rows, self._no_increment if increment is None else increment)])
+        # zoh_map_n of every row, in one generated expression (ordered_rows)
+        return self._map_rows(self._flat, self._gammas, x, u,
+                              self._no_increment if increment is None else increment)
 
     def step(self, x: np.ndarray, u: float, t: float = 0.0,
              increment: np.ndarray | None = None) -> np.ndarray:
