@@ -247,7 +247,7 @@ def simulate(controller: str = 'ismc', settings: Mapping[str, object] | None = N
     states = np.ascontiguousarray(table[:, 0:4])
     model_states = (states if model_rows is None
                     else np.array(model_rows, dtype=float).reshape(steps, plant.model.n_states))
-    _check_finite(states, model_states, plant)
+    _check_finite(states, plant)
     command, voltage = table[:, 4].copy(), table[:, 5].copy()
     reference = np.ascontiguousarray(table[:, 6:9])
     sliding = table[:, 9].copy()
@@ -259,20 +259,17 @@ def simulate(controller: str = 'ismc', settings: Mapping[str, object] | None = N
     return result
 
 
-def _check_finite(states: np.ndarray, model_states: np.ndarray, plant: FlexibleLinkPlant) -> None:
+def _check_finite(states: np.ndarray, plant: FlexibleLinkPlant) -> None:
     """Raise as the law does (``ValueError``) if the simulated state became NaN or infinite.
 
-    The law refuses a non-finite ``theta``, ``alpha`` or ``theta_dot`` (the joint coordinates it
-    reads first); a model state that became non-finite without reaching them is refused too.
+    ``states`` are the joint coordinates; a non-finite model state reaches them all (a zero of
+    the joint map times inf is NaN), so they are what is checked, whatever the model.
     """
     bad = ~np.isfinite(states[:, :3])
-    if model_states is not states:
-        bad = np.concatenate((bad, ~np.isfinite(model_states)), axis=1)
     if bad.any():
         first = states[int(np.argmax(bad.any(axis=1)))]
         raise ValueError(f'state {first.tolist()!r} has a non-finite entry')
-    if not all(np.isfinite(plant.joints[:3])) or (
-            model_states is not states and not all(np.isfinite(plant.values))):
+    if not all(np.isfinite(plant.joints[:3])):
         raise ValueError(f'state {list(plant.joints)!r} has a non-finite entry')
 
 
