@@ -19,18 +19,25 @@ expression evaluated in the same order gives the same bits. The exception is the
 ``**`` calls) in the last bit for a few per cent of inputs, so :func:`libm_power` reproduces
 ``pow`` elementwise.
 
+A matrix-vector product is the other exception: ``phi @ x`` goes to the BLAS, whose summation order
+depends on the kernel, the sizes and whether the matrices are stacked. :func:`ordered_dot` sums the
+products in one written order (pairwise halving) from ``*`` and ``+`` only, on floats or arrays
+alike, so a state of any size steps to the same bits alone or in a batch.
+
 This module has no rclpy import.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import operator
 from itertools import repeat
 
 import numpy as np
 
-__all__ = ['ScalarMath', 'ArrayMath', 'SCALAR', 'ARRAY', 'libm_power']
+__all__ = ['ScalarMath', 'ArrayMath', 'SCALAR', 'ARRAY', 'libm_power', 'halving_tree', 'ordered_dot',
+           'ordered_rows', 'ordered_matvec']
 
 
 def _sign(x: float) -> float:
@@ -187,3 +194,102 @@ def _libm_sqrt(base: np.ndarray) -> np.ndarray:
     if near.size:
         root[near] = [value ** 0.5 for value in base[near].tolist()]
     return root
+
+
+def halving_tree(n: int):
+    """The summation order of :func:`ordered_dot` over ``n`` terms, as nested pairs of term indices.
+
+    The terms are padded to a power-of-two count ``m`` and folded: term ``j`` plus term ``j + m/2``
+    for ``j < m/2``, repeated until one is left; a padding term is left out rather than added (it
+    would add an exact zero). Four terms give ``((0, 2), (1, 3))``.
+    """
+    if n < 1:
+        raise ValueError(f'a sum needs at least one term, not {n}')
+    nodes = list(range(n)) + [None] * ((1 << (n - 1).bit_length()) - n)
+    while len(nodes) > 1:
+        half = len(nodes) // 2
+        nodes = [a if b is None else (a, b) for a, b in zip(nodes[:half], nodes[half:])]
+    return nodes[0]
+
+
+def _expression(node, row: str = '') -> str:
+    if isinstance(node, int):
+        return f'p{row}{node} * x{node}'
+    return f'({_expression(node[0], row)} + {_expression(node[1], row)})'
+
+
+def _compiled(name: str, source: str):
+    namespace: dict = {}
+    exec(compile(source, f'<{name}>', 'exec'), namespace)  # noqa: S102  (source generated here)
+    return namespace['f']
+
+
+@functools.cache
+def ordered_dot(n: int):
+    r"""``dot(p, x)``: :math:`\sum_j p_j x_j` over ``n`` terms in the order of :func:`halving_tree`.
+
+    ``p`` and ``x`` are ``n`` values each: floats (one row of a matrix and one state), or arrays
+    that broadcast (a column of every row, shape (rows,) or (rows, R), and a state entry of every
+    run, shape (R,)). For four terms the order is ``(p0 x0 + p2 x2) + (p1 x1 + p3 x3)``, that of
+    :func:`flm_core.stepper.zoh_map` (numpy's own 4 x 4 product on this project's machines).
+
+    Why halving: it extends the four-state order, it is built of ``*`` and ``+`` only, which
+    round alike on floats and on numpy arrays whatever their shape or layout (so one run and run
+    ``r`` of a batch give the same bits), and its depth is ``log2 n``. Why generated: the sum is
+    written out as one expression for each ``n``, from :func:`halving_tree`, because on floats a
+    Python loop over the terms costs several times the expression and a numpy call on a short
+    vector costs more still (~1 us against ~15 ns for a float operation).
+    """
+    source = (f'def f(p, x):\n'
+              f'    {", ".join(f"p{j}" for j in range(n))}, = p\n'
+              f'    {", ".join(f"x{j}" for j in range(n))}, = x\n'
+              f'    return {_expression(halving_tree(n))}\n')
+    dot = _compiled(f'ordered_dot({n})', source)
+    dot.__doc__ = f'sum of p[j] * x[j] over {n} terms in the halving order (flm_core.backend)'
+    return dot
+
+
+@functools.cache
+def ordered_rows(rows: int, n: int, affine: bool = False):
+    """Every row of a matrix times a vector on floats, each row summed as :func:`ordered_dot` sums it.
+
+    ``f(p, x)`` returns the tuple of ``dot(p[i n : (i + 1) n], x)`` for ``i < rows`` (``p`` the
+    matrix's ``rows * n`` entries, row-major); with ``affine``, ``f(p, g, x, u, inc)`` returns
+    ``dot(row_i, x) + g[i] * u + inc[i]``, :func:`flm_core.stepper.zoh_map_n` of every row. The
+    same expressions as one row at a time, bit for bit, in one generated function: a call per row
+    (and its unpacking of ``x``) costs about as much as the row's arithmetic.
+    """
+    tree = halving_tree(n)
+    terms = [_expression(tree, f'{i}_') for i in range(rows)]
+    if affine:
+        terms = [f'{term} + g{i} * u + i{i}' for i, term in enumerate(terms)]
+    lines = [f'    {", ".join(f"p{i}_{j}" for i in range(rows) for j in range(n))}, = p',
+             f'    {", ".join(f"x{j}" for j in range(n))}, = x']
+    if affine:
+        lines += [f'    {", ".join(f"g{i}" for i in range(rows))}, = g',
+                  f'    {", ".join(f"i{i}" for i in range(rows))}, = inc']
+    arguments = 'p, g, x, u, inc' if affine else 'p, x'
+    source = f'def f({arguments}):\n' + '\n'.join(lines) + f'\n    return ({", ".join(terms)},)\n'
+    function = _compiled(f'ordered_rows({rows}, {n})', source)
+    function.__doc__ = (f'{rows} rows of {n} terms, each summed in the halving order'
+                        f'{" plus g u + inc" if affine else ""} (flm_core.backend)')
+    return function
+
+
+def ordered_matvec(matrix, x):
+    """``matrix @ x`` with every row summed by :func:`ordered_dot`.
+
+    Parameters
+    ----------
+    matrix : ndarray, shape (rows, n), or (rows, n, R) for R runs (runs last)
+        One matrix, or one per run.
+    x : array_like, shape (n,), or (n, R) for R runs (or (n, 1): the same vector for every run)
+        The vector(s).
+
+    Returns
+    -------
+    ndarray, shape (rows,), or (rows, R)
+    """
+    matrix = np.asarray(matrix, dtype=float)
+    columns = [matrix[:, j] for j in range(matrix.shape[1])]
+    return np.asarray(ordered_dot(len(columns))(columns, list(x)), dtype=float)
