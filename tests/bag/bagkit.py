@@ -78,8 +78,8 @@ def diagnostics(stamp_ns: int, **counters) -> DiagnosticArray:
 class RunBag:
     """Writes the messages of runs into one :class:`BagWriter` with increasing log times."""
 
-    def __init__(self, path: Path, namespace: str = '', **writer) -> None:
-        self.writer = BagWriter(path, **writer)
+    def __init__(self, path: Path | None, namespace: str = '', writer=None, **options) -> None:
+        self.writer = writer if writer is not None else BagWriter(path, **options)
         self.prefix = namespace.rstrip('/') + '/flm/'
         self.log_time = WALL0
         self.counts: dict[str, int] = {}
@@ -149,6 +149,47 @@ def write_run_bag(path: Path, result, **options) -> Path:
     writer = {k: options.pop(k) for k in ('chunk_size', 'compression') if k in options}
     bag = RunBag(path, namespace, **writer)
     bag.run(result, **options)
+    bag.close()
+    return Path(path)
+
+
+class _Messages:
+    """Stands in for a :class:`BagWriter`: keeps what is written as ``(topic, message)``, in order."""
+
+    def __init__(self) -> None:
+        self.messages: list[tuple[str, object]] = []
+
+    def write_message(self, topic: str, message, log_time: int, publish_time: int | None = None) -> None:
+        self.messages.append((topic, message))
+
+    def close(self) -> None:
+        pass
+
+
+def run_messages(result, **options) -> list[tuple[str, object]]:
+    """The ``(topic, message)`` pairs :meth:`RunBag.run` writes for ``result``, in order."""
+    collected = _Messages()
+    RunBag(None, writer=collected).run(result, **options)
+    return collected.messages
+
+
+def write_interleaved_bag(path: Path, first, second, lead: int = 800, burst: int = 40) -> Path:
+    """Two plants on one graph without namespaces, as the recorder takes them in: ``first``'s
+    messages alone for ``lead`` messages, then ``burst`` messages of ``second`` and of ``first``
+    in turn until both runs are written (a recorder takes each writer's queue a burst at a time).
+    Each run's messages are those of :meth:`RunBag.run`.
+    """
+    queues = [run_messages(first), run_messages(second)]
+    bag = RunBag(path)
+    order = [(0, 0, lead)]
+    taken = [lead, 0]
+    while taken[0] < len(queues[0]) or taken[1] < len(queues[1]):
+        for which in (1, 0):
+            order.append((which, taken[which], taken[which] + burst))
+            taken[which] += burst
+    for which, start, end in order:
+        for topic, message in queues[which][start:end]:
+            bag.write(topic, message)
     bag.close()
     return Path(path)
 

@@ -135,6 +135,73 @@ def test_plant_reset_starts_a_new_run_and_the_last_is_analysed(tmp_path, runs):
     assert record.disturbance is False
 
 
+def _states_stamp_ms(topic: str, message) -> int | None:
+    return (message.header.stamp.nanosec // 1_000_000 if topic == '/flm/joint_states' else None)
+
+
+@pytest.mark.parametrize(('first_duration', 'lost'), [(DURATION, range(290, 300)), (0.003, (3,))],
+                         ids=['lost-burst-where-it-passes-the-old-end', 'reset-after-3-samples'])
+def test_a_reset_that_passes_the_old_end_with_lost_states_is_still_a_reset(tmp_path, first_duration,
+                                                                          lost):
+    """Growth after a reset reaches the old run's end a sample at a time; states lost just there
+    (a 10-sample burst after a 300-sample run, one after a 3-sample run) make a forward jump that
+    must not be taken for a second plant's timeline.
+    """
+    first = simulate('ismc', {'duration': first_duration})
+    second = simulate('ismc', {'duration': 0.5})
+    bag = bagkit.RunBag(tmp_path / 'lossy_reset.mcap')
+    bag.run(first)
+    for topic, message in bagkit.run_messages(second):
+        if _states_stamp_ms(topic, message) not in lost:
+            bag.write(topic, message)
+    bag.close()
+    record = analyze_bag(tmp_path / 'lossy_reset.mcap')
+    assert record.runs_in_bag == 2
+    assert record.missing_samples == len(lost)
+    kept = [k for k in range(len(second.time)) if k not in lost]
+    np.testing.assert_array_equal(record.states, second.states[kept])
+
+
+def test_two_plants_interleaved_on_one_topic_are_refused_not_taken_for_resets(tmp_path, runs):
+    """Two plant_nodes without namespaces on one graph: the second's samples (from t = 0) come in
+    bursts between the first's (100 samples ahead); the stamps go back and forth, which no
+    sequence of plant resets does. Refused in one line, exit 2, through the flm executable.
+    """
+    import rosutil
+
+    path = bagkit.write_interleaved_bag(tmp_path / 'two_plants.mcap', runs[('ismc', False)],
+                                        runs[('csmc', False)], lead=800, burst=40)
+    with pytest.raises(BagError) as caught:
+        analyze_bag(path)
+    text = str(caught.value)
+    assert '/flm/joint_states interleaves two timelines' in text, text
+    assert 'two plants published on one graph, not plant resets; not analysed' in text
+    # Each burst of ~5 states of the second plant sends time back, the first's next burst
+    # returns it: one return per pair of bursts while both run (0.2 s of 5-sample bursts).
+    returns = int(text.split('came forward again ')[1].split(' times')[0])
+    assert 30 <= returns <= 45, text
+    result = rosutil.run_script('flm', 'analyze', str(path), timeout=120)
+    assert result.returncode == 2, result.stdout + result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith('flm analyze: error: '), result.stderr
+    assert 'interleaves two timelines' in lines[0] and result.stdout == ''
+
+
+def test_another_clock_publisher_in_the_plants_report_is_a_warning(tmp_path, runs, capsys):
+    result = runs[('ismc', False)]
+    path = bagkit.write_run_bag(tmp_path / 'clocks.mcap', result,
+                                counters={'controller_conflicts': 0, 'clock_publishers': 2})
+    record = analyze_bag(path)
+    assert record.warning == ('the plant reported 2 /clock publishers on its graph (another plant '
+                              'or a replay): the run did not own its sim time')
+    assert_same_run(record, result)
+    assert cli.main(['analyze', str(path)]) == 0
+    assert f'flm analyze: warning: {record.warning}\n' == capsys.readouterr().err
+    path = bagkit.write_run_bag(tmp_path / 'one_clock.mcap', result,
+                                counters={'controller_conflicts': 0, 'clock_publishers': 1})
+    assert analyze_bag(path).warning is None
+
+
 def test_counters_come_from_the_plant_and_the_recorder(tmp_path, runs):
     result = runs[('csmc', True)]
     bag = bagkit.RunBag(tmp_path / 'counters.mcap')

@@ -9,6 +9,10 @@
   are its own rig's (rig 2 trips its deflection interlock, rig 1 does not).
 * Two rigs in namespaces that share the global /clock: each plant reports the other /clock
   publisher by its full name (ERROR on /diagnostics).
+* Two plant_nodes without a namespace (one name, one graph, one controller): each plant counts
+  the other's /clock publisher although it has its own name (ERROR on /diagnostics, logged), and
+  ``flm analyze`` refuses the bag, whose stamps go back and forth between the two timelines, in
+  one line with exit 2 instead of analysing the last of many "plant resets".
 """
 
 from __future__ import annotations
@@ -184,3 +188,47 @@ def test_a_second_clock_publisher_on_the_graph_is_reported_by_name(ros_context, 
         assert status['level'] == 2, status
         assert f'another /clock publisher on this graph ({other}/plant_node)' in status['message']
         assert status['hardware_id'] == f'flm_sim{rig}'
+
+
+def test_a_second_plant_of_the_same_name_is_reported_by_both_and_its_bag_refused(
+        ros_context, processes, tmp_path):
+    probe = Probe(ros_context, topics=('joint_states',))
+    bag = tmp_path / 'two_plants.mcap'
+    recorder = processes.start('recorder', *ros_args(bag=str(bag)))
+    params = {'stop_time': 60.0, 'diagnostics_period': 0.2, 'command_timeout': 30.0}
+    first = processes.start('plant_node', *ros_args(**params), name='plant1')
+    processes.start('ismc_node')
+    probe.wait_sim_time(0.2, timeout=120)
+    second = processes.start('plant_node', *ros_args(**params), name='plant2')
+    # Each process logs it when its report finds the other: both reports are ERROR.
+    for plant in (first, second):
+        plant.wait_for_output(r'another /clock publisher on this graph: /plant_node \(another node '
+                              r'of this name\)', timeout=120, stream='stderr')
+    status = probe.wait_status('/plant_node: plant', lambda s: s['clock_publishers'] == 2,
+                               timeout=60)
+    assert status['level'] == 2, status
+    assert ('another /clock publisher on this graph (/plant_node (another node of this name))'
+            in status['message']), status
+
+    # The one controller answers both plants, which go on side by side: their stamps, a few
+    # tenths of a second apart, interleave on flm/joint_states.
+    def backsteps() -> int:
+        stamps = [stamp for stamp, _ in probe['joint_states'].arrivals]
+        return sum(1 for a, b in zip(stamps, stamps[1:]) if b < a - 50 * PERIOD_NS)
+
+    probe.wait(lambda: backsteps() >= 6, timeout=120,
+               message=lambda: f'the probe saw time go back {backsteps()} times')
+    states = len(probe['joint_states'].arrivals)
+    probe.wait_status('recorder: bag', lambda s: s.get('messages /flm/joint_states', 0) >= states,
+                      timeout=120)
+    recorder.send_signal(signal.SIGINT)
+    assert recorder.wait(timeout=30) == 0, recorder.describe()
+
+    result = rosutil.run_script('flm', 'analyze', bag, timeout=120)
+    assert result.returncode == 2, result.stdout + result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith(f'flm analyze: error: {bag}: /flm/joint_states interleaves two '
+                               'timelines'), result.stderr
+    assert 'two plants published on one graph, not plant resets; not analysed' in lines[0]
+    assert result.stdout == ''

@@ -442,7 +442,14 @@ class PlantNode(Node):
                        for info in self.get_publishers_info_by_topic(self._command_sub.topic_name)})
 
     def _other_clock_publishers(self) -> list[str]:
-        """Full names of the nodes other than this one that publish on our /clock topic.
+        """Full names of the other publishers on our /clock topic, one entry per publisher.
+
+        The endpoints are counted, not the names: a second plant_node started without a namespace
+        has this node's full name, and leaving out every publisher so named hid it (both plants
+        said ``clock_publishers: 1`` while their samples interleaved on one topic). This node owns
+        one /clock publisher, so each further one under its name is another node's, listed as
+        ``<name> (another node of this name)``. (rclpy in Jazzy does not give a publisher its own
+        GID to compare with the endpoints' GIDs.)
 
         A node that died without leaving the graph stays listed until the middleware's lease
         runs out (Fast DDS: 20 s after a SIGKILL). A publisher whose node discovery has not named
@@ -450,10 +457,12 @@ class PlantNode(Node):
         is left out until it is named, so a report always names the node it is about.
         """
         me = self.get_fully_qualified_name()
-        names = {f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+        names = [f"{info.node_namespace.rstrip('/')}/{info.node_name}"
                  for info in self.get_publishers_info_by_topic(self._clock_pub.topic_name)
-                 if info.node_name != UNNAMED_NODE}
-        others = sorted(names - {me})
+                 if info.node_name != UNNAMED_NODE]
+        namesakes = max(0, names.count(me) - 1)
+        others = sorted([name for name in names if name != me]
+                        + [f'{me} (another node of this name)'] * namesakes)
         if others and others != getattr(self, '_clocks_reported', None):
             self.get_logger().error(f"another /clock publisher on this graph: {', '.join(others)}")
         self._clocks_reported = others

@@ -15,7 +15,8 @@ Samples
     ``y_d`` (or the controller's ``error``); stamps missing one are counted, not guessed. When
     the plant's ``stop_time`` is positive only ``t_k < stop_time`` are samples and the state at
     ``stop_time`` is :attr:`final_state`, exactly the horizon of ``flm sim``. A stamp that goes back
-    (the plant was reset) starts a new run; the last run in the bag is analysed.
+    (the plant was reset) starts a new run; the last run in the bag is analysed. Time that goes
+    back and then returns to where it was (two plants publishing on one topic) is refused.
 
 Configuration
     The parameters of every node come from ``flm/node_parameters`` (each node's full set,
@@ -164,15 +165,29 @@ def parameter_value(value) -> object:
     return result
 
 
+#: A forward step longer than this many sample periods that takes a run back to where the run
+#: before it ended is another timeline going on (two plants on one topic), not growth after a
+#: reset, which comes a sample at a time (a burst of lost messages spans a few).
+_RETURN_STEPS = 4
+
+
 class _Run:
     """``flm/joint_states`` of the current run (since the last plant reset), in stamp order.
 
     Within a run the stamps never go back (one that does starts a new run), so a re-send has
     the stamp of the message before it: it overwrites that one (the last received is kept).
+
+    A reset sends time back once, and the new run grows from there a sample at a time. Two
+    plants on one topic send it back and forth: after going back from ``P`` to the other plant's
+    time, it jumps forward again to ``P`` or past it, the first plant going on. Such a return
+    (a forward step that reaches the end ``P`` of the run before and is longer than half the
+    way back and than :data:`_RETURN_STEPS` sample steps) is counted in :attr:`returns`; the
+    first is kept as ``(P, the stamp gone back to, the stamp returned to)`` in :attr:`first_return`.
     """
 
     __slots__ = ('decode', 'runs', 'start_log_time', 'messages', 'bad', 'last', 'stamps',
-                 'values', 'duplicates', 'names', 'foreign')
+                 'values', 'duplicates', 'names', 'foreign', 'first', 'went_back_from',
+                 'min_step', 'returns', 'first_return')
 
     def __init__(self, decode: Callable) -> None:
         self.decode = decode
@@ -186,6 +201,11 @@ class _Run:
         self.duplicates = 0
         self.names = None
         self.foreign: tuple | None = None
+        self.first = 0  # the current run's first stamp
+        self.went_back_from: int | None = None  # end of the run before, until this one passes it
+        self.min_step = 1 << 62  # the smallest forward step seen: the sample period
+        self.returns = 0
+        self.first_return: tuple | None = None
 
     def add(self, message: BagMessage) -> None:
         self.messages += 1
@@ -210,12 +230,25 @@ class _Run:
             self.stamps = array('q')
             self.values = array('d')
             self.duplicates = 0
+            self.first = stamp
+            self.went_back_from = last
         elif stamp == last:
             values = self.values
             values[-4], values[-3], values[-2], values[-1] = (position[0], position[1],
                                                               velocity[0], velocity[1])
             self.duplicates += 1
             return
+        else:
+            step = stamp - last
+            if step < self.min_step:
+                self.min_step = step
+            before = self.went_back_from
+            if before is not None and stamp >= before:
+                self.went_back_from = None
+                if 2 * step > before - self.first and step > _RETURN_STEPS * self.min_step:
+                    self.returns += 1
+                    if self.first_return is None:
+                        self.first_return = (before, self.first, stamp)
         self.last = stamp
         self.stamps.append(stamp)
         self.values.extend((position[0], position[1], velocity[0], velocity[1]))
@@ -470,6 +503,14 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
         raise BagError(f"{reader.path}: {topic} carries the joints {', '.join(run.foreign) or '(none)'}"
                        f", not {', '.join(JOINT_NAMES)} as the flm plant names them: not a run of "
                        'this rig, not analysed')
+    if run.returns:
+        topic = next(c.topic for c in reader.channels.values()
+                     if role_of(c.topic) == 'joint_states')
+        end, back, ahead = (stamp * 1e-9 for stamp in run.first_return)
+        raise BagError(f'{reader.path}: {topic} interleaves two timelines (time went back and '
+                       f'came forward again {run.returns} times, first {end:.3f} s -> {back:.3f} s '
+                       f'-> {ahead:.3f} s): two plants published on one graph, not plant resets; '
+                       'not analysed')
     bad_states = run.bad
     if not run.runs:
         what = 'no messages' if not run.messages else f'{bad_states} malformed messages'
@@ -713,17 +754,25 @@ def rig_integrity(parameters: Mapping[str, dict], counters: Mapping[str, object]
     """What in a bag says its rig was not one plant driven by one controller ('' if nothing).
 
     Two controllers show as two controller configurations on the rig's ``flm/node_parameters``,
-    or as the plant's ``controller_conflicts`` count (it latched 0 V).
+    or as the plant's ``controller_conflicts`` count (it latched 0 V). Another /clock publisher
+    (a second plant, a replay) shows as the plant's ``clock_publishers`` above 1 in its last
+    report.
     """
     controllers = sorted(node for node, values in parameters.items()
                          if all(name in values for name in _CONTROLLER_MARKERS))
     conflicts = counters.get('controller_conflicts', 0)
     publishers = str(counters.get('command_publishers', '') or '')
-    if len(controllers) < 2 and not (isinstance(conflicts, int) and conflicts > 0):
-        return ''
-    names = sorted(set(controllers) | {n for n in publishers.split(',') if n})
-    return (f"{max(len(names), 2)} controllers drove one plant ({', '.join(names)}); "
-            f'controller_conflicts={conflicts}: the samples are not one controller\'s run')
+    clocks = counters.get('clock_publishers', 1)
+    problems = []
+    if isinstance(clocks, int) and clocks > 1:
+        problems.append(f'the plant reported {clocks} /clock publishers on its graph '
+                        '(another plant or a replay): the run did not own its sim time')
+    if len(controllers) >= 2 or (isinstance(conflicts, int) and conflicts > 0):
+        names = sorted(set(controllers) | {n for n in publishers.split(',') if n})
+        problems.append(f"{max(len(names), 2)} controllers drove one plant ({', '.join(names)}); "
+                        f'controller_conflicts={conflicts}: the samples are not one controller\'s '
+                        'run')
+    return '; '.join(problems)
 
 
 def _counters(diagnostics: list[BagMessage], metadata, start: int, bad_states: int,
