@@ -30,7 +30,15 @@ from flm_ros_common.interface import (  # noqa: E402
     voltage_message,
 )
 from flm_tools.analysis import analyze_bag  # noqa: E402
-from flm_tools.bag import BagWriter, bag_files, decode, read_bag, split_groups  # noqa: E402
+from flm_tools.bag import (  # noqa: E402
+    RECORDER_METADATA,
+    BagWriter,
+    bag_files,
+    decode,
+    read_bag,
+    recorded_order,
+    split_groups,
+)
 
 DURATION = 0.3
 
@@ -43,8 +51,10 @@ def whole(tmp_path_factory):
     return path, analyze_bag(path)
 
 
-def split_like_the_recorder(source, directory, cuts, name='run'):
-    """``source``'s messages cut into ``name_<k>.mcap`` before each message index in ``cuts``."""
+def split_like_the_recorder(source, directory, cuts, name='run', file_index=False):
+    """``source``'s messages cut into ``name_<k>.mcap`` before each message index in ``cuts``;
+    with ``file_index`` each file starts with the recorder's metadata record saying its place.
+    """
     contents = read_bag(source)
     directory.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -56,6 +66,8 @@ def split_like_the_recorder(source, directory, cuts, name='run'):
             writer.close()
         paths.append(directory / f'{name}_{k}.mcap')
         writer = BagWriter(paths[-1], chunk_size=2000)
+        if file_index:
+            writer.add_metadata(RECORDER_METADATA, {'node': '/recorder', 'file_index': k})
         # Each file of a split bag carries the latest configuration of every node.
         for message in snapshots.values():
             channel = writer.add_topic(message.topic, message.channel.schema_name)
@@ -129,6 +141,45 @@ def test_split_groups_joins_only_consecutive_pieces(tmp_path):
     other = tmp_path / 'b_1.mcap'
     assert split_groups([*a, other, tmp_path / 'c.mcap']) == [a, [other], [tmp_path / 'c.mcap']]
     assert split_groups([a[0], a[2]]) == [[a[0]], [a[2]]]
+
+
+@pytest.mark.parametrize('file_index', [True, False], ids=['recorder-file-index', 'first-message-time'])
+def test_split_files_in_the_shells_order_are_one_run_in_their_recorded_order(whole, tmp_path,
+                                                                            file_index):
+    """``flm analyze dir/run_*.mcap`` of 12 files: the shell lists run_0, run_1, run_10, run_11,
+    run_2, ...; the files are one run, read in the order the bags say (the recorder's file index,
+    or each file's first message time), whatever order they are given in. Through ``flm``.
+    """
+    path, reference = whole
+    count = len(read_bag(path).messages)
+    cuts = [count * k // 12 + k for k in range(1, 12)]
+    split = split_like_the_recorder(path, tmp_path / 'twelve', cuts, file_index=file_index)
+    shell = sorted(split, key=str)
+    assert [p.name for p in shell[:4]] == ['run_0.mcap', 'run_1.mcap', 'run_10.mcap', 'run_11.mcap']
+    shuffled = [split[k] for k in (7, 2, 11, 0, 5, 9, 1, 10, 3, 8, 6, 4)]
+    for order in (shell, shuffled):
+        assert split_groups(order) == [split]
+        assert recorded_order(order) == split
+    result = rosutil.run_script('flm', 'analyze', '--json', *map(str, shell), timeout=120)
+    assert result.returncode == 0, result.stderr
+    (run,) = json.loads(result.stdout)['runs']
+    assert run['samples'] == len(reference.time) and run['runs_in_bag'] == 1
+    assert run['rms_error'] == reference.metrics['rms_error'] and run['missing_samples'] == 0
+    # A folder without metadata.yaml: the same order.
+    assert bag_files(tmp_path / 'twelve') == split
+
+
+def test_separate_recordings_named_like_pieces_stay_separate(whole, tmp_path):
+    """Two whole recordings that happen to be called x_1.mcap and x_2.mcap: the recorder gave
+    each file index 0, so they are not the pieces of one recording.
+    """
+    path, _ = whole
+    first = split_like_the_recorder(path, tmp_path / 'a', [], file_index=True)[0]
+    second = split_like_the_recorder(path, tmp_path / 'b', [], file_index=True)[0]
+    named = [tmp_path / 'x_1.mcap', tmp_path / 'x_2.mcap']
+    first.rename(named[0])
+    second.rename(named[1])
+    assert split_groups(named) == [[named[0]], [named[1]]]
 
 
 def test_flm_analyze_reads_split_files_and_folders_as_one_run(whole, split, tmp_path):

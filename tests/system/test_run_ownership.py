@@ -202,3 +202,12 @@ def test_a_split_recording_is_one_run(processes, tmp_path):
     assert run.returncode == 0, run.describe()
     assert sample_problems(record, 2.0) == ''
     _assert_offline(json.loads(run.stdout()), 2.0, 2000)
+    # `flm analyze split_*.mcap`: the shell lists split_10 before split_2; the recorder's file
+    # index in each file puts them back in order (issue 25: refused, or analysed in pieces).
+    shell = sorted(files, key=str)
+    assert len(files) > 10 and shell != files
+    result = rosutil.run_script('flm', 'analyze', '--json', *shell, timeout=120)
+    assert result.returncode == 0, result.stderr
+    (analysed,) = json.loads(result.stdout)['runs']
+    assert (analysed['samples'], analysed['runs_in_bag'], analysed['missing_samples']) == (2000, 1, 0)
+    assert analysed['rms_error'] == record.metrics['rms_error']

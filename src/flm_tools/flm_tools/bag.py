@@ -84,6 +84,7 @@ from flm_core.errors import BagError
 
 __all__ = [
     'PROFILE',
+    'RECORDER_METADATA',
     'SCHEMA_ENCODING',
     'MESSAGE_ENCODING',
     'METADATA_VERSION',
@@ -95,6 +96,7 @@ __all__ = [
     'BagReader',
     'BagSetReader',
     'bag_files',
+    'recorded_order',
     'split_groups',
     'open_bag',
     'read_bag',
@@ -113,6 +115,9 @@ __all__ = [
 PROFILE = 'ros2'
 SCHEMA_ENCODING = 'ros2msg'
 MESSAGE_ENCODING = 'cdr'
+#: Name of the metadata record the recorder writes when it opens a file: ``node``, ``started``,
+#: ``file_index`` (the file's place in a split recording, 0 for the first), ``topics``, ...
+RECORDER_METADATA = 'flm_recorder'
 #: rosbag2's metadata.yaml version in Jazzy (offered_qos_profiles as a YAML list, string policies).
 METADATA_VERSION = 9
 
@@ -1331,9 +1336,9 @@ def bag_files(path) -> list[Path]:
     """The MCAP files of one recording, in order.
 
     ``path`` may be one file; a rosbag2-style folder (its ``metadata.yaml`` lists the files in
-    ``relative_file_paths``; without one, the folder's ``*.mcap`` files in name order, a split
-    index ``_<k>`` ordered by number); or the name a split recording was asked for
-    (``run.mcap`` recorded as ``run_0.mcap``, ``run_1.mcap``, ...) when that file does not exist.
+    ``relative_file_paths``; without one, the folder's ``*.mcap`` files in their recorded order,
+    :func:`recorded_order`); or the name a split recording was asked for (``run.mcap`` recorded
+    as ``run_0.mcap``, ``run_1.mcap``, ...) when that file does not exist.
 
     Raises
     ------
@@ -1355,7 +1360,7 @@ def bag_files(path) -> list[Path]:
             if missing:
                 raise BagError(f"{listing} lists {', '.join(missing)}, which do not exist")
         else:
-            files = sorted(path.glob('*.mcap'), key=_split_order)
+            files = recorded_order(sorted(path.glob('*.mcap'), key=_split_order))
         if not files:
             raise BagError(f'{path} is a directory without .mcap files (nor a rosbag2 metadata.yaml '
                            'listing them)')
@@ -1365,7 +1370,7 @@ def bag_files(path) -> list[Path]:
         while (piece := path.with_name(f'{path.stem}_{len(pieces)}{path.suffix}')).exists():
             pieces.append(piece)
         if pieces:
-            return pieces
+            return recorded_order(pieces)
     return [path]
 
 
@@ -1374,21 +1379,90 @@ def _split_order(path: Path):
     return (stem, int(index), '') if stem and index.isdigit() else (path.stem, -1, path.name)
 
 
-def split_groups(paths: Iterable) -> list[list[Path]]:
-    """Group command-line bags: consecutive files ``X_0.mcap, X_1.mcap, ...`` are one recording.
+#: Records read from a file's start for its place in a recording: the recorder's metadata is the
+#: second record; a bag of another writer shows its first chunk or message within a few dozen.
+_PLACE_RECORDS = 1000
 
-    Every other path is a recording of its own (see :func:`bag_files` for folders).
+
+def _recorded_place(path: Path) -> tuple[int | None, int | None]:
+    """``(file index, first log time)`` of one file of a recording, from its first records.
+
+    The file index is the ``file_index`` of the recorder's :data:`RECORDER_METADATA` record
+    (written when it opens the file); the first log time that of the first chunk or message
+    (ns). Either is None where the file does not say, or cannot be read (the reader reports
+    that when the file is read).
     """
-    groups: list[list[Path]] = []
-    for path in map(Path, paths):
+    index = None
+    try:
+        with open(path, 'rb') as stream:
+            for count, record in enumerate(StreamReader(stream, emit_chunks=True).records):
+                if isinstance(record, Metadata) and record.name == RECORDER_METADATA:
+                    text = str(record.metadata.get('file_index', ''))
+                    index = int(text) if text.isdigit() else None
+                elif isinstance(record, Chunk):
+                    return index, record.message_start_time
+                elif isinstance(record, Message):
+                    return index, record.log_time
+                if count >= _PLACE_RECORDS:
+                    break
+    except (OSError, EndOfFile, *_EXCEPTIONS):
+        pass
+    return index, None
+
+
+def recorded_order(files: Sequence) -> list[Path]:
+    """The files of one recording in the order they were recorded, whatever order they come in.
+
+    By the recorder's file index (its :data:`RECORDER_METADATA` record) when every file has one, else by
+    the log time of each file's first message when every file has one, else as given. The name
+    (``run_10.mcap`` after ``run_9.mcap``) is not what decides: the shell lists ``run_10`` before
+    ``run_2``.
+    """
+    files = [Path(f) for f in files]
+    return _by_place(files, [_recorded_place(f) for f in files])
+
+
+def _by_place(files: list[Path], places: list[tuple]) -> list[Path]:
+    for which in (0, 1):
+        if all(place[which] is not None for place in places):
+            ranked = sorted(range(len(files)), key=lambda k: places[k][which])
+            return [files[k] for k in ranked]
+    return files
+
+
+def split_groups(paths: Iterable) -> list[list[Path]]:
+    """Group command-line bags: the files ``X_<k>.mcap`` of one folder whose indices ``k`` run
+    without a gap (``X_0 .. X_11`` in whatever order, the shell's ``X_0 X_1 X_10 X_11 X_2 ...``
+    included) are one recording, in its recorded order (:func:`recorded_order`), at the place of
+    its first file; every other path is a recording of its own (see :func:`bag_files` for
+    folders). Files the recorder numbered alike (each ``file_index`` 0: separate recordings that
+    happen to be named ``X_1``, ``X_2``) are not one recording.
+    """
+    paths = [Path(p) for p in paths]
+    pieces: dict[tuple, list[Path]] = {}
+    for path in paths:
         stem, _, index = path.stem.rpartition('_')
-        if groups and stem and index.isdigit() and int(index) > 0:
-            previous = groups[-1][-1]
-            if previous.name == f'{stem}_{int(index) - 1}{path.suffix}' and \
-                    previous.parent == path.parent:
-                groups[-1].append(path)
-                continue
-        groups.append([path])
+        if stem and index.isdigit():
+            pieces.setdefault((path.parent, stem, path.suffix), []).append(path)
+    joined: dict[Path, list[Path]] = {}
+    for files in pieces.values():
+        indices = sorted(int(f.stem.rpartition('_')[2]) for f in files)
+        if len(files) < 2 or indices != list(range(indices[0], indices[0] + len(files))):
+            continue
+        places = [_recorded_place(f) for f in files]
+        indexed = [place[0] for place in places]
+        if None not in indexed and len(set(indexed)) < len(indexed):
+            continue
+        ordered = _by_place(files, places)
+        for path in files:
+            joined[path] = ordered
+    groups: list[list[Path]] = []
+    placed: set[int] = set()
+    for path in paths:
+        group = joined.get(path, [path])
+        if id(group) not in placed:
+            placed.add(id(group))
+            groups.append(group)
     return groups
 
 

@@ -83,7 +83,7 @@ from flm_ros_common.interface import DIAGNOSTICS_QOS_DEPTH, NAMESPACE, TOPICS
 from flm_ros_common.live import DisplayGrid
 from flm_ros_common.ros_parameters import NODE_PARAMETERS_QOS, node_options
 from flm_ros_common.startup import init_ros, stop_signals
-from flm_tools.bag import BagWriter, qos_profile_dict, stamp_from_cdr
+from flm_tools.bag import RECORDER_METADATA, BagWriter, qos_profile_dict, stamp_from_cdr
 from flm_tools.live_scene import RobotDescription, description_path
 from flm_tools.recorder_status import STATUS_TOPIC, RecorderStatus, split_path
 from flm_tools.scene_markers import SCENE_TOPIC, SCENE_TYPE, rig_markers
@@ -354,7 +354,7 @@ class Recorder(Node):
         self.bag_paths.append(path)
         self.stats.files += 1
         self._unflushed_since = None
-        self._writer.add_metadata('flm_recorder', {
+        self._writer.add_metadata(RECORDER_METADATA, {
             'node': self.get_fully_qualified_name(),
             'started': datetime.now().astimezone().isoformat(timespec='seconds'),
             'file_index': self._file_index,

@@ -16,7 +16,8 @@ def add_arguments(parser) -> None:
     """Add the ``flm analyze`` options."""
     parser.add_argument('bags', nargs='+', type=Path, metavar='BAG',
                         help='MCAP bags of runs; a rosbag2-style folder, or the files X_0.mcap '
-                             'X_1.mcap ... of a split recording given in a row, is one run')
+                             'X_1.mcap ... of a split recording (in any order: read in the order '
+                             'they were recorded), is one run')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     parser.add_argument('--plots', type=Path, default=None, metavar='DIR',
                         help='write PNG figures (tracking, error, voltage, deflection) to DIR')
