@@ -202,6 +202,40 @@ def test_another_clock_publisher_in_the_plants_report_is_a_warning(tmp_path, run
     assert analyze_bag(path).warning is None
 
 
+@pytest.mark.parametrize('late_topics', [('/flm/joint_states',), None],
+                         ids=['states-only', 'every-topic'])
+def test_states_that_start_after_sample_0_are_one_warning_and_the_analysis_goes_on(
+        tmp_path, runs, late_topics):
+    """States from k = 50 on while the commands are there from k = 0 (a recorder that matched the
+    plant's writer late), or every topic from k = 50 (a recorder started late): one warning line
+    says how many leading samples are missing; the samples from k = 50 on are analysed. Through
+    the flm executable.
+    """
+    import rosutil
+
+    result = runs[('ismc', False)]
+    bag = bagkit.RunBag(tmp_path / 'late.mcap')
+    for topic, message in bagkit.run_messages(result):
+        stamp = getattr(getattr(message, 'header', None), 'stamp', None)
+        late = late_topics is None or topic in late_topics
+        if late and stamp is not None and stamp.sec == 0 and stamp.nanosec < 50_000_000:
+            continue
+        bag.write(topic, message)
+    bag.close()
+    record = analyze_bag(tmp_path / 'late.mcap')
+    assert record.leading_missing_samples == 50 and record.missing_samples == 0
+    np.testing.assert_array_equal(record.states, result.states[50:])
+    expected = "the run's states start at sample 50 (0.05 s), not 0: 50 leading samples are missing"
+    if late_topics is not None:
+        expected += ' (/flm/applied_voltage has samples from 0 on)'
+    assert record.warning == expected
+    run = rosutil.run_script('flm', 'analyze', '--json', str(tmp_path / 'late.mcap'), timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert run.stderr.splitlines() == [f'flm analyze: warning: {expected}']
+    (analysed,) = json.loads(run.stdout)['runs']
+    assert analysed['leading_missing_samples'] == 50 and analysed['samples'] == len(result.time) - 50
+
+
 def test_counters_come_from_the_plant_and_the_recorder(tmp_path, runs):
     result = runs[('csmc', True)]
     bag = bagkit.RunBag(tmp_path / 'counters.mcap')

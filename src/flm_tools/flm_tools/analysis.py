@@ -126,6 +126,9 @@ class RunRecord(SimulationResult):
         State stamps without an applied voltage or a reference (not samples).
     missing_samples : int
         Stamps missing from the run's grid ``t_0 + k / rate``: lost messages.
+    leading_missing_samples : int
+        Samples ``k = 0, 1, ...`` before the run's first state (sample 0 is at t = 0, also after
+        a reset): the bag starts late (see :attr:`warning`).
     runs_in_bag : int
         Runs (separated by plant resets) in the bag; the last one is this record.
     complete : bool
@@ -146,6 +149,7 @@ class RunRecord(SimulationResult):
     duplicate_samples: int = 0
     incomplete_samples: int = 0
     missing_samples: int = 0
+    leading_missing_samples: int = 0
     runs_in_bag: int = 1
     complete: bool = True
     warning: str | None = None
@@ -322,6 +326,10 @@ class _Samples:
     incomplete: int
     duplicates: int
     """Re-sends dropped on the aligned topics."""
+    states_from: int
+    """The run's first state stamp (ns)."""
+    topics_from: dict
+    """The first stamp (ns) of each aligned topic that has one in the run, by role."""
 
 
 def _rows(keys: np.ndarray, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -367,7 +375,9 @@ def _align(run: _Run, aligned: dict, stop_ns: int | None, since: int | None) -> 
     topics = {role: buffer.keep_last(since) for role, buffer in aligned.items()}
     aligned.clear()
     duplicates = sum(found[3] for found in topics.values())
+    topics_from = {role: int(found[0][0]) for role, found in topics.items() if found[0].size}
     state_stamps = np.frombuffer(run.stamps, dtype=np.int64)
+    states_from = int(state_stamps[0]) if state_stamps.size else 0
     state_values = np.frombuffer(run.values, dtype=np.float64).reshape(-1, 4)
     end = state_stamps.size
     final_state = None
@@ -416,7 +426,7 @@ def _align(run: _Run, aligned: dict, stop_ns: int | None, since: int | None) -> 
     error[unreferenced] = internals[unreferenced, 0]
     sliding = internals[:, 1].copy()
     return _Samples((time, states, voltage, commanded, references, error, sliding), final_state,
-                    first, last, seen, incomplete, duplicates)
+                    first, last, seen, incomplete, duplicates, states_from, topics_from)
 
 
 def analyze_bag(path, t0: float = 0.0) -> RunRecord:
@@ -548,10 +558,11 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
         settings['duration'] = n / rate if rate else float(time[-1] - time[0])
     disturbance = bool(plant.get('disturbance.enabled', False))
     settings['disturbance.enabled'] = disturbance
-    missing = 0
+    missing = leading = 0
     if rate:
         grid = round((samples.last - samples.first) * 1e-9 * rate) + 1
         missing = max(0, grid - samples.seen)
+        leading = max(0, round(samples.states_from * 1e-9 * rate))
     label = f"{kind}, {'disturbance' if disturbance else 'no disturbance'}"
     record = RunRecord(
         controller=kind, time=time, states=states, voltage=voltage, command=commanded,
@@ -563,11 +574,32 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
         counters=_counters(diagnostics, reader.metadata, start, bad_states, plant_node),
         duplicate_samples=run.duplicates + samples.duplicates,
         incomplete_samples=samples.incomplete, missing_samples=missing,
-        runs_in_bag=run.runs, complete=reader.complete, warning=reader.warning, t0=t0)
+        leading_missing_samples=leading, runs_in_bag=run.runs, complete=reader.complete,
+        warning=reader.warning, t0=t0)
+    late_start = _late_start(leading, samples.states_from, samples.topics_from, rate, base[0])
     trouble = rig_integrity(latest, record.counters)
-    if trouble:
-        record.warning = '; '.join(filter(None, (record.warning, trouble)))
+    record.warning = '; '.join(filter(None, (record.warning, late_start, trouble))) or None
     return record
+
+
+def _late_start(leading: int, states_from: int, topics_from: Mapping[str, int], rate: float,
+                prefix: str) -> str:
+    """What to say of a run whose states start after sample 0 ('' if they do not).
+
+    The other topics' first samples tell a recorder that started late (all of them late alike)
+    from states lost at the start (commands from sample 0 on, e.g. a recorder that had not yet
+    matched the plant's writer).
+    """
+    if not leading:
+        return ''
+    text = (f'the run\'s states start at sample {leading} ({states_from * 1e-9:g} s), not 0: '
+            f'{leading} leading samples are missing')
+    earlier = {role: stamp for role, stamp in topics_from.items() if stamp < states_from}
+    if earlier:
+        role = min(earlier, key=lambda r: (earlier[r], r))
+        text += (f' ({prefix}/{NAMESPACE}/{_ROLES[role]} has samples from '
+                 f'{round(earlier[role] * 1e-9 * rate)} on)')
+    return text
 
 
 def analyze_bags(paths: Iterable, t0: float = 0.0) -> list[RunRecord]:

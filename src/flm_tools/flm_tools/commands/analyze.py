@@ -82,6 +82,7 @@ def _record_dict(record) -> dict:
         **{name: record.metrics[name] for name in METRIC_NAMES},
         'counters': dict(record.counters),
         'missing_samples': record.missing_samples,
+        'leading_missing_samples': record.leading_missing_samples,
         'incomplete_samples': record.incomplete_samples,
         'duplicate_samples': record.duplicate_samples,
         'runs_in_bag': record.runs_in_bag,
