@@ -135,8 +135,13 @@ def test_plant_reset_starts_a_new_run_and_the_last_is_analysed(tmp_path, runs):
     assert record.disturbance is False
 
 
+def _stamp_ms(message) -> int | None:
+    header = getattr(message, 'header', None)
+    return None if header is None else (header.stamp.sec * 10**9 + header.stamp.nanosec) // 10**6
+
+
 def _states_stamp_ms(topic: str, message) -> int | None:
-    return (message.header.stamp.nanosec // 1_000_000 if topic == '/flm/joint_states' else None)
+    return _stamp_ms(message) if topic == '/flm/joint_states' else None
 
 
 @pytest.mark.parametrize(('first_duration', 'lost'), [(DURATION, range(290, 300)), (0.003, (3,))],
@@ -234,6 +239,32 @@ def test_states_that_start_after_sample_0_are_one_warning_and_the_analysis_goes_
     assert run.stderr.splitlines() == [f'flm analyze: warning: {expected}']
     (analysed,) = json.loads(run.stdout)['runs']
     assert analysed['leading_missing_samples'] == 50 and analysed['samples'] == len(result.time) - 50
+
+
+def test_a_bag_with_every_state_and_skipped_answers_says_so(tmp_path):
+    """A realtime controller that falls behind answers the newest state and skips the others: the
+    bag holds every state and applied voltage but no reference or controller state for the
+    skipped ones. flm run's line says every state is there and how many were not answered (it
+    said "holds 629 of the 1000 samples ... (0 missing in between)").
+    """
+    from flm_bringup.launcher import sample_problems
+
+    result = simulate('ismc', {'duration': 1.0})
+    skipped = set(range(629, 1000)) | {100, 101, 102}
+    answers = {'/flm/reference', '/flm/controller_state', '/flm/voltage_command'}
+    bag = bagkit.RunBag(tmp_path / 'skipped.mcap')
+    for topic, message in bagkit.run_messages(result):
+        if topic in answers and _stamp_ms(message) in skipped:
+            continue
+        bag.write(topic, message)
+    bag.close()
+    record = analyze_bag(tmp_path / 'skipped.mcap')
+    assert len(record.time) == 1000 - len(skipped)
+    assert (record.incomplete_samples, record.unanswered_samples) == (len(skipped), len(skipped))
+    assert (record.missing_samples, record.leading_missing_samples) == (0, 0)  # states: all there
+    assert sample_problems(record, 1.0) == (
+        'holds 626 of the 1000 samples of [0, 1) s (first at 0 s): every state is in it; 374 '
+        'states the controller did not answer are not samples')
 
 
 def test_counters_come_from_the_plant_and_the_recorder(tmp_path, runs):

@@ -249,12 +249,25 @@ def test_prepare_out_dir_moves_old_results_aside(tmp_path):
 
 
 def test_sample_problems():
-    def record(time):
-        return SimpleNamespace(time=np.asarray(time), settings={'rate': 1000.0}, missing_samples=0)
+    def record(time, leading=0, missing=0, incomplete=0, unanswered=0):
+        return SimpleNamespace(time=np.asarray(time), settings={'rate': 1000.0},
+                               missing_samples=missing, leading_missing_samples=leading,
+                               incomplete_samples=incomplete, unanswered_samples=unanswered)
 
     assert orch.sample_problems(record(np.arange(2000) * 1e-3), 2.0) == ''
-    assert orch.sample_problems(record(np.arange(83, 2000) * 1e-3), 2.0) == (
-        'holds 1917 of the 2000 samples of [0, 2) s (first at 0.083 s, 0 missing in between)')
+    assert orch.sample_problems(record(np.arange(83, 2000) * 1e-3, leading=83), 2.0) == (
+        'holds 1917 of the 2000 samples of [0, 2) s (first at 0.083 s): 83 states are missing '
+        '(the first 83, 0 in between)')
+    kept = np.setdiff1d(np.arange(1990), [500, 501]) * 1e-3
+    assert orch.sample_problems(record(kept, missing=2), 2.0) == (
+        'holds 1988 of the 2000 samples of [0, 2) s (first at 0 s): 12 states are missing '
+        '(2 in between, 10 after the last)')
+    # Every state in the bag, 700 not answered by a realtime controller, 5 without a voltage.
+    assert orch.sample_problems(record(np.arange(1295) * 1e-3, incomplete=705, unanswered=700),
+                                2.0) == (
+        'holds 1295 of the 2000 samples of [0, 2) s (first at 0 s): every state is in it; 700 '
+        'states the controller did not answer are not samples; 5 states without their applied '
+        'voltage are not samples')
     assert 'holds 0 of the 2000' in orch.sample_problems(record([]), 2.0)
 
 

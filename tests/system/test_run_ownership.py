@@ -175,8 +175,23 @@ def test_every_realtime_sample_from_k0_is_in_the_bag(processes, tmp_path):
     # slowly); the plant counted each sample it stepped without that sample's command.
     commands = set(_stamps([bag], '/flm/voltage_command'))
     assert commands and commands <= set(range(1001))
-    counters = analyze_bag(bag).counters
+    record = analyze_bag(bag)
+    counters = record.counters
     assert 1000 - len(commands & set(range(1000))) <= counters['late_commands'] + counters['missing_commands']
+    # flm run's line about the bag says what is true: every state is there, the skipped ones are
+    # states the controller did not answer (it said "holds 6289 of the 10000 samples ... (0
+    # missing in between)" of such a bag).
+    unanswered = 1000 - len(commands & set(range(1000)))
+    assert record.unanswered_samples == unanswered
+    warnings = [line for line in run.stderr().splitlines() if 'flm run: warning' in line]
+    if unanswered:
+        first = min(commands & set(range(1000))) * 1e-3
+        assert warnings == [f'flm run: warning: the bag holds {1000 - unanswered} of the 1000 '
+                            f'samples of [0, 1) s (first at {first:g} s): every state is in it; '
+                            f'{unanswered} states the controller did not answer are not samples'], \
+            run.stderr()
+    else:
+        assert warnings == [], run.stderr()
 
 
 def test_a_split_recording_is_one_run(processes, tmp_path):

@@ -1376,6 +1376,13 @@ _SETTLED_MESSAGES = 50
 def sample_problems(record, duration: float) -> str:
     """What is wrong with a recorded run's samples, or ``''``: all ``t_k = k / rate < duration``.
 
+    A sample is a state with its applied voltage and the controller's answer (``y_d``). The line
+    tells states the bag lacks (lost, or recorded late) from states it holds that are not
+    samples: those the controller did not answer (a realtime controller that falls behind
+    answers the newest state it holds and skips the others; the plant counts them as late or
+    missing commands) and those without their applied voltage. (It once said "holds 6289 of the
+    10000 samples ... (0 missing in between)" of a realtime bag that held every state.)
+
     Parameters
     ----------
     record : flm_tools.analysis.RunRecord
@@ -1391,8 +1398,23 @@ def sample_problems(record, duration: float) -> str:
     if stamps.shape == grid.shape and np.array_equal(stamps, grid):
         return ''
     first = f'{stamps[0] * 1e-9:g} s' if stamps.size else 'nothing'
+    absent = max(0, expected - stamps.size - record.incomplete_samples)
+    if not absent:
+        parts = ['every state is in it']
+    else:
+        leading, between = record.leading_missing_samples, record.missing_samples
+        where = [f'the first {leading}' if leading else '', f'{between} in between',
+                 f'{absent - leading - between} after the last'
+                 if absent > leading + between else '']
+        parts = [f"{absent} states are missing ({', '.join(filter(None, where))})"]
+    unanswered = record.unanswered_samples
+    if unanswered:
+        parts.append(f'{unanswered} states the controller did not answer are not samples')
+    if record.incomplete_samples > unanswered:
+        parts.append(f'{record.incomplete_samples - unanswered} states without their applied '
+                     'voltage are not samples')
     return (f'holds {stamps.size} of the {expected} samples of [0, {duration:g}) s '
-            f'(first at {first}, {record.missing_samples} missing in between)')
+            f"(first at {first}): {'; '.join(parts)}")
 
 
 #: The plant's watchdog (wall s) in ``flm table --ros``: a batch run must not depend on the

@@ -124,6 +124,10 @@ class RunRecord(SimulationResult):
         Messages dropped as re-sends of a stamp already seen (all aligned topics).
     incomplete_samples : int
         State stamps without an applied voltage or a reference (not samples).
+    unanswered_samples : int
+        Of those, the states the controller did not answer (no reference, no controller state):
+        a realtime controller that falls behind answers the newest state it holds and skips the
+        others; the plant counts them as late or missing commands.
     missing_samples : int
         Stamps missing from the run's grid ``t_0 + k / rate``: lost messages.
     leading_missing_samples : int
@@ -148,6 +152,7 @@ class RunRecord(SimulationResult):
     counters: dict = field(default_factory=dict)
     duplicate_samples: int = 0
     incomplete_samples: int = 0
+    unanswered_samples: int = 0
     missing_samples: int = 0
     leading_missing_samples: int = 0
     runs_in_bag: int = 1
@@ -330,6 +335,8 @@ class _Samples:
     """The run's first state stamp (ns)."""
     topics_from: dict
     """The first stamp (ns) of each aligned topic that has one in the run, by role."""
+    unanswered: int
+    """Of the incomplete: states without ``y_d`` or the controller's ``error`` (its answer)."""
 
 
 def _rows(keys: np.ndarray, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -390,6 +397,7 @@ def _align(run: _Run, aligned: dict, stop_ns: int | None, since: int | None) -> 
     complete = _member(topics['reference'][0], stamps)
     complete |= _member(internal_stamps if has_error.all() else internal_stamps[has_error],
                         stamps)
+    unanswered = int(stamps.size - np.count_nonzero(complete))
     complete &= _member(topics['applied_voltage'][0], stamps)
     chosen = np.flatnonzero(complete)
     del complete
@@ -426,7 +434,8 @@ def _align(run: _Run, aligned: dict, stop_ns: int | None, since: int | None) -> 
     error[unreferenced] = internals[unreferenced, 0]
     sliding = internals[:, 1].copy()
     return _Samples((time, states, voltage, commanded, references, error, sliding), final_state,
-                    first, last, seen, incomplete, duplicates, states_from, topics_from)
+                    first, last, seen, incomplete, duplicates, states_from, topics_from,
+                    unanswered)
 
 
 def analyze_bag(path, t0: float = 0.0) -> RunRecord:
@@ -573,7 +582,8 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
         parameter_changes=[c for c in changes if c.log_time >= start],
         counters=_counters(diagnostics, reader.metadata, start, bad_states, plant_node),
         duplicate_samples=run.duplicates + samples.duplicates,
-        incomplete_samples=samples.incomplete, missing_samples=missing,
+        incomplete_samples=samples.incomplete, unanswered_samples=samples.unanswered,
+        missing_samples=missing,
         leading_missing_samples=leading, runs_in_bag=run.runs, complete=reader.complete,
         warning=reader.warning, t0=t0)
     late_start = _late_start(leading, samples.states_from, samples.topics_from, rate, base[0])

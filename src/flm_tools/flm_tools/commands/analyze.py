@@ -84,6 +84,7 @@ def _record_dict(record) -> dict:
         'missing_samples': record.missing_samples,
         'leading_missing_samples': record.leading_missing_samples,
         'incomplete_samples': record.incomplete_samples,
+        'unanswered_samples': record.unanswered_samples,
         'duplicate_samples': record.duplicate_samples,
         'runs_in_bag': record.runs_in_bag,
         'complete': record.complete,
@@ -118,9 +119,11 @@ def _print_record(record, stream) -> None:
     lost = {k: v for k, v in record.counters.items() if k.startswith('recorder_')}
     gaps = record.missing_samples + record.incomplete_samples
     if gaps or any(lost.values()):
+        unanswered = (f' ({record.unanswered_samples} states the controller did not answer)'
+                      if record.unanswered_samples else '')
         print(f'  data: {record.missing_samples} samples missing, {record.incomplete_samples} '
-              f'incomplete; recorder ' + ', '.join(f'{k[9:]}={v}' for k, v in lost.items()),
-              file=stream)
+              f'incomplete{unanswered}; recorder '
+              + ', '.join(f'{k[9:]}={v}' for k, v in lost.items()), file=stream)
     if record.runs_in_bag > 1:
         print(f'  the bag holds {record.runs_in_bag} runs (plant resets): the last is analysed',
               file=stream)
