@@ -174,9 +174,10 @@ def parameter_value(value) -> object:
     return result
 
 
-#: A forward step longer than this many sample periods that takes a run back to where the run
-#: before it ended is another timeline going on (two plants on one topic), not growth after a
-#: reset, which comes a sample at a time (a burst of lost messages spans a few).
+#: A forward step that takes a run back to where the run before it ended is another timeline
+#: going on (two plants on one topic) if it is longer than half the way back and than this many
+#: sample periods; growth after a reset gets there a sample at a time, or in a step over states
+#: lost on the way, which is shorter than half the way unless the reset came a few samples in.
 _RETURN_STEPS = 4
 
 
