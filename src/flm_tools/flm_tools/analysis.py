@@ -16,7 +16,8 @@ Samples
     ``y_d`` (or the controller's ``error``); stamps missing one are counted, not guessed. When
     the plant's ``stop_time`` is positive only ``t_k < stop_time`` are samples and the state at
     ``stop_time`` is :attr:`final_state`, exactly the horizon of ``flm sim``. A stamp that goes back
-    (the plant was reset) starts a new run; the last run in the bag is analysed.
+    (the plant was reset) starts a new run; the last run in the bag is analysed. Time that goes
+    back and then returns to where it was (two plants publishing on one topic) is refused.
 
 Configuration
     The parameters of every node come from ``flm/node_parameters`` (each node's full set,
@@ -124,8 +125,15 @@ class RunRecord(SimulationResult):
         Messages dropped as re-sends of a stamp already seen (all aligned topics).
     incomplete_samples : int
         State stamps without an applied voltage or a reference (not samples).
+    unanswered_samples : int
+        Of those, the states the controller did not answer (no reference, no controller state):
+        a realtime controller that falls behind answers the newest state it holds and skips the
+        others; the plant counts them as late or missing commands.
     missing_samples : int
         Stamps missing from the run's grid ``t_0 + k / rate``: lost messages.
+    leading_missing_samples : int
+        Samples ``k = 0, 1, ...`` before the run's first state (sample 0 is at t = 0, also after
+        a reset): the bag starts late (see :attr:`warning`).
     runs_in_bag : int
         Runs (separated by plant resets) in the bag; the last one is this record.
     complete : bool
@@ -145,7 +153,9 @@ class RunRecord(SimulationResult):
     counters: dict = field(default_factory=dict)
     duplicate_samples: int = 0
     incomplete_samples: int = 0
+    unanswered_samples: int = 0
     missing_samples: int = 0
+    leading_missing_samples: int = 0
     runs_in_bag: int = 1
     complete: bool = True
     warning: str | None = None
@@ -165,15 +175,30 @@ def parameter_value(value) -> object:
     return result
 
 
+#: A forward step that takes a run back to where the run before it ended is another timeline
+#: going on (two plants on one topic) if it is longer than half the way back and than this many
+#: sample periods; growth after a reset gets there a sample at a time, or in a step over states
+#: lost on the way, which is shorter than half the way unless the reset came a few samples in.
+_RETURN_STEPS = 4
+
+
 class _Run:
     """``flm/joint_states`` of the current run (since the last plant reset), in stamp order.
 
     Within a run the stamps never go back (one that does starts a new run), so a re-send has
     the stamp of the message before it: it overwrites that one (the last received is kept).
+
+    A reset sends time back once, and the new run grows from there a sample at a time. Two
+    plants on one topic send it back and forth: after going back from ``P`` to the other plant's
+    time, it jumps forward again to ``P`` or past it, the first plant going on. Such a return
+    (a forward step that reaches the end ``P`` of the run before and is longer than half the
+    way back and than :data:`_RETURN_STEPS` sample steps) is counted in :attr:`returns`; the
+    first is kept as ``(P, the stamp gone back to, the stamp returned to)`` in :attr:`first_return`.
     """
 
     __slots__ = ('decode', 'runs', 'start_log_time', 'messages', 'bad', 'last', 'stamps',
-                 'values', 'duplicates', 'names', 'foreign')
+                 'values', 'duplicates', 'names', 'foreign', 'first', 'went_back_from',
+                 'min_step', 'returns', 'first_return')
 
     def __init__(self, decode: Callable) -> None:
         self.decode = decode
@@ -187,6 +212,11 @@ class _Run:
         self.duplicates = 0
         self.names = None
         self.foreign: tuple | None = None
+        self.first = 0  # the current run's first stamp
+        self.went_back_from: int | None = None  # end of the run before, until this one passes it
+        self.min_step = 1 << 62  # the smallest forward step seen: the sample period
+        self.returns = 0
+        self.first_return: tuple | None = None
 
     def add(self, message: BagMessage) -> None:
         self.messages += 1
@@ -211,12 +241,25 @@ class _Run:
             self.stamps = array('q')
             self.values = array('d')
             self.duplicates = 0
+            self.first = stamp
+            self.went_back_from = last
         elif stamp == last:
             values = self.values
             values[-4], values[-3], values[-2], values[-1] = (position[0], position[1],
                                                               velocity[0], velocity[1])
             self.duplicates += 1
             return
+        else:
+            step = stamp - last
+            if step < self.min_step:
+                self.min_step = step
+            before = self.went_back_from
+            if before is not None and stamp >= before:
+                self.went_back_from = None
+                if 2 * step > before - self.first and step > _RETURN_STEPS * self.min_step:
+                    self.returns += 1
+                    if self.first_return is None:
+                        self.first_return = (before, self.first, stamp)
         self.last = stamp
         self.stamps.append(stamp)
         self.values.extend((position[0], position[1], velocity[0], velocity[1]))
@@ -290,6 +333,12 @@ class _Samples:
     incomplete: int
     duplicates: int
     """Re-sends dropped on the aligned topics."""
+    states_from: int
+    """The run's first state stamp (ns)."""
+    topics_from: dict
+    """The first stamp (ns) of each aligned topic that has one in the run, by role."""
+    unanswered: int
+    """Of the incomplete: states without ``y_d`` or the controller's ``error`` (its answer)."""
 
 
 def _rows(keys: np.ndarray, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -335,7 +384,9 @@ def _align(run: _Run, aligned: dict, stop_ns: int | None, since: int | None) -> 
     topics = {role: buffer.keep_last(since) for role, buffer in aligned.items()}
     aligned.clear()
     duplicates = sum(found[3] for found in topics.values())
+    topics_from = {role: int(found[0][0]) for role, found in topics.items() if found[0].size}
     state_stamps = np.frombuffer(run.stamps, dtype=np.int64)
+    states_from = int(state_stamps[0]) if state_stamps.size else 0
     state_values = np.frombuffer(run.values, dtype=np.float64).reshape(-1, 4)
     end = state_stamps.size
     final_state = None
@@ -348,6 +399,7 @@ def _align(run: _Run, aligned: dict, stop_ns: int | None, since: int | None) -> 
     complete = _member(topics['reference'][0], stamps)
     complete |= _member(internal_stamps if has_error.all() else internal_stamps[has_error],
                         stamps)
+    unanswered = int(stamps.size - np.count_nonzero(complete))
     complete &= _member(topics['applied_voltage'][0], stamps)
     chosen = np.flatnonzero(complete)
     del complete
@@ -384,7 +436,8 @@ def _align(run: _Run, aligned: dict, stop_ns: int | None, since: int | None) -> 
     error[unreferenced] = internals[unreferenced, 0]
     sliding = internals[:, 1].copy()
     return _Samples((time, states, voltage, commanded, references, error, sliding), final_state,
-                    first, last, seen, incomplete, duplicates)
+                    first, last, seen, incomplete, duplicates, states_from, topics_from,
+                    unanswered)
 
 
 def analyze_bag(path, t0: float = 0.0) -> RunRecord:
@@ -471,6 +524,14 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
         raise BagError(f"{reader.path}: {topic} carries the joints {', '.join(run.foreign) or '(none)'}"
                        f", not {', '.join(JOINT_NAMES)} as the flm plant names them: not a run of "
                        'this rig, not analysed')
+    if run.returns:
+        topic = next(c.topic for c in reader.channels.values()
+                     if role_of(c.topic) == 'joint_states')
+        end, back, ahead = (stamp * 1e-9 for stamp in run.first_return)
+        raise BagError(f'{reader.path}: {topic} interleaves two timelines (time went back and '
+                       f'came forward again {run.returns} times, first {end:.3f} s -> {back:.3f} s '
+                       f'-> {ahead:.3f} s): two plants published on one graph, not plant resets; '
+                       'not analysed')
     bad_states = run.bad
     if not run.runs:
         what = 'no messages' if not run.messages else f'{bad_states} malformed messages'
@@ -508,10 +569,11 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
         settings['duration'] = n / rate if rate else float(time[-1] - time[0])
     disturbance = bool(plant.get('disturbance.enabled', False))
     settings['disturbance.enabled'] = disturbance
-    missing = 0
+    missing = leading = 0
     if rate:
         grid = round((samples.last - samples.first) * 1e-9 * rate) + 1
         missing = max(0, grid - samples.seen)
+        leading = max(0, round(samples.states_from * 1e-9 * rate))
     label = f"{kind}, {'disturbance' if disturbance else 'no disturbance'}"
     record = RunRecord(
         controller=kind, time=time, states=states, voltage=voltage, command=commanded,
@@ -522,12 +584,34 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
         parameter_changes=[c for c in changes if c.log_time >= start],
         counters=_counters(diagnostics, reader.metadata, start, bad_states, plant_node),
         duplicate_samples=run.duplicates + samples.duplicates,
-        incomplete_samples=samples.incomplete, missing_samples=missing,
-        runs_in_bag=run.runs, complete=reader.complete, warning=reader.warning, t0=t0)
+        incomplete_samples=samples.incomplete, unanswered_samples=samples.unanswered,
+        missing_samples=missing,
+        leading_missing_samples=leading, runs_in_bag=run.runs, complete=reader.complete,
+        warning=reader.warning, t0=t0)
+    late_start = _late_start(leading, samples.states_from, samples.topics_from, rate, base[0])
     trouble = rig_integrity(latest, record.counters)
-    if trouble:
-        record.warning = '; '.join(filter(None, (record.warning, trouble)))
+    record.warning = '; '.join(filter(None, (record.warning, late_start, trouble))) or None
     return record
+
+
+def _late_start(leading: int, states_from: int, topics_from: Mapping[str, int], rate: float,
+                prefix: str) -> str:
+    """What to say of a run whose states start after sample 0 ('' if they do not).
+
+    The other topics' first samples tell a recorder that started late (all of them late alike)
+    from states lost at the start (commands from sample 0 on, e.g. a recorder that had not yet
+    matched the plant's writer).
+    """
+    if not leading:
+        return ''
+    text = (f'the run\'s states start at sample {leading} ({states_from * 1e-9:g} s), not 0: '
+            f'{leading} leading samples are missing')
+    earlier = {role: stamp for role, stamp in topics_from.items() if stamp < states_from}
+    if earlier:
+        role = min(earlier, key=lambda r: (earlier[r], r))
+        text += (f' ({prefix}/{NAMESPACE}/{_ROLES[role]} has samples from '
+                 f'{round(earlier[role] * 1e-9 * rate)} on)')
+    return text
 
 
 def analyze_bags(paths: Iterable, t0: float = 0.0) -> list[RunRecord]:
@@ -714,17 +798,25 @@ def rig_integrity(parameters: Mapping[str, dict], counters: Mapping[str, object]
     """What in a bag says its rig was not one plant driven by one controller ('' if nothing).
 
     Two controllers show as two controller configurations on the rig's ``flm/node_parameters``,
-    or as the plant's ``controller_conflicts`` count (it latched 0 V).
+    or as the plant's ``controller_conflicts`` count (it latched 0 V). Another /clock publisher
+    (a second plant, a replay) shows as the plant's ``clock_publishers`` above 1 in its last
+    report.
     """
     controllers = sorted(node for node, values in parameters.items()
                          if all(name in values for name in _CONTROLLER_MARKERS))
     conflicts = counters.get('controller_conflicts', 0)
     publishers = str(counters.get('command_publishers', '') or '')
-    if len(controllers) < 2 and not (isinstance(conflicts, int) and conflicts > 0):
-        return ''
-    names = sorted(set(controllers) | {n for n in publishers.split(',') if n})
-    return (f"{max(len(names), 2)} controllers drove one plant ({', '.join(names)}); "
-            f'controller_conflicts={conflicts}: the samples are not one controller\'s run')
+    clocks = counters.get('clock_publishers', 1)
+    problems = []
+    if isinstance(clocks, int) and clocks > 1:
+        problems.append(f'the plant reported {clocks} /clock publishers on its graph '
+                        '(another plant or a replay): the run did not own its sim time')
+    if len(controllers) >= 2 or (isinstance(conflicts, int) and conflicts > 0):
+        names = sorted(set(controllers) | {n for n in publishers.split(',') if n})
+        problems.append(f"{max(len(names), 2)} controllers drove one plant ({', '.join(names)}); "
+                        f'controller_conflicts={conflicts}: the samples are not one controller\'s '
+                        'run')
+    return '; '.join(problems)
 
 
 def _counters(diagnostics: list[BagMessage], metadata, start: int, bad_states: int,

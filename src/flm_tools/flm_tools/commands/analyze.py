@@ -16,7 +16,8 @@ def add_arguments(parser) -> None:
     """Add the ``flm analyze`` options."""
     parser.add_argument('bags', nargs='+', type=Path, metavar='BAG',
                         help='MCAP bags of runs; a rosbag2-style folder, or the files X_0.mcap '
-                             'X_1.mcap ... of a split recording given in a row, is one run')
+                             'X_1.mcap ... of a split recording (in any order: read in the order '
+                             'they were recorded), is one run')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     parser.add_argument('--plots', type=Path, default=None, metavar='DIR',
                         help='write PNG figures (tracking, error, voltage, deflection) to DIR')
@@ -81,7 +82,9 @@ def _record_dict(record) -> dict:
         **{name: record.metrics[name] for name in METRIC_NAMES},
         'counters': dict(record.counters),
         'missing_samples': record.missing_samples,
+        'leading_missing_samples': record.leading_missing_samples,
         'incomplete_samples': record.incomplete_samples,
+        'unanswered_samples': record.unanswered_samples,
         'duplicate_samples': record.duplicate_samples,
         'runs_in_bag': record.runs_in_bag,
         'complete': record.complete,
@@ -116,9 +119,11 @@ def _print_record(record, stream) -> None:
     lost = {k: v for k, v in record.counters.items() if k.startswith('recorder_')}
     gaps = record.missing_samples + record.incomplete_samples
     if gaps or any(lost.values()):
+        unanswered = (f' ({record.unanswered_samples} states the controller did not answer)'
+                      if record.unanswered_samples else '')
         print(f'  data: {record.missing_samples} samples missing, {record.incomplete_samples} '
-              f'incomplete; recorder ' + ', '.join(f'{k[9:]}={v}' for k, v in lost.items()),
-              file=stream)
+              f'incomplete{unanswered}; recorder '
+              + ', '.join(f'{k[9:]}={v}' for k, v in lost.items()), file=stream)
     if record.runs_in_bag > 1:
         print(f'  the bag holds {record.runs_in_bag} runs (plant resets): the last is analysed',
               file=stream)
