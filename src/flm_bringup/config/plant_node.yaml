@@ -31,6 +31,13 @@ plant_node:
       noise_std: 0.0
     amplifier:
       voltage_limit: 1000.0
+    # the simulated link: lumped (the paper's eqs 7-15) or beam (Euler-Bernoulli, assumed modes,
+    # docs/beam.md); the beam's settings do nothing for the lumped link. Controllers and observers
+    # design on the lumped model whatever the plant simulates, as on a real bench.
+    link_model: lumped
+    link_modes: 5               # beam: bending modes N (1-8)
+    modal_damping: 0.0          # beam: damping ratio zeta of every mode
+    gauge_position: 0.0         # beam: strain gauge at x_g from the hub (m), [0, link_length)
     # Table 1: SRV02 with the rotary flexible link, high gear
     j_eq: 0.0026                # kg m^2
     j_link: 0.0038              # kg m^2

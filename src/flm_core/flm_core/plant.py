@@ -35,6 +35,7 @@ This module has no rclpy import.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -42,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flm_core.backend import ARRAY, SCALAR, ordered_dot, ordered_matvec, ordered_rows
+from flm_core.beam import BEAM_SPECS, beam_link_model
 from flm_core.link_model import LinkModel, lumped_link_model
 from flm_core.model import PHYSICAL_SPECS, UNCERTAINTY_SPECS, FlexibleLinkParameters
 from flm_core.parameters import ParameterSpec, SpecTable
@@ -57,6 +59,7 @@ from flm_core.stepper import (
 __all__ = [
     'PRESETS',
     'LINK_MODELS',
+    'LINK_SPECS',
     'plant_specs',
     'PlantSettings',
     'make_plant',
@@ -93,14 +96,34 @@ def _lumped(values: Mapping) -> LinkModelBuilder:
     return lumped_link_model
 
 
+def _beam(values: Mapping) -> LinkModelBuilder:
+    return functools.partial(_beam_of, n_modes=values['link_modes'], modal_damping=values['modal_damping'],
+                             gauge_position=values['gauge_position'])
+
+
+def _beam_of(params: FlexibleLinkParameters, *, n_modes: int, modal_damping: float,
+             gauge_position: float) -> LinkModel:
+    return beam_link_model(params, n_modes, modal_damping, gauge_position)
+
+
 #: The link models, by the name the ``link_model`` setting gives: each entry maps the resolved plant
 #: settings (the model's own, such as a number of modes, among them) to the builder of the model
 #: from physical parameters. A plant model is one entry here plus its settings in
-#: :func:`plant_specs`; until a second model exists there is no ``link_model`` setting and every
-#: plant is ``lumped``.
+#: :data:`LINK_SPECS`.
 LINK_MODELS: dict[str, Callable[[Mapping], LinkModelBuilder]] = {
     'lumped': _lumped,
+    'beam': _beam,
 }
+
+#: Which link the plant simulates, and the beam's own settings (:data:`flm_core.beam.BEAM_SPECS`;
+#: they do nothing for the lumped link). Controllers and observers keep designing on the lumped
+#: nominal model whatever the plant's link, as on a real bench.
+LINK_SPECS = SpecTable([
+    ParameterSpec('link_model', 'lumped',
+                  "the simulated link: lumped (the paper's eqs 7-15, 4 states) or beam (an "
+                  'Euler-Bernoulli beam with link_modes bending modes, 2 N + 2 states, docs/beam.md)',
+                  choices=tuple(LINK_MODELS)),
+]) + BEAM_SPECS
 
 
 def plant_specs(preset: str = 'paper') -> SpecTable:
@@ -123,7 +146,8 @@ def plant_specs(preset: str = 'paper') -> SpecTable:
         ParameterSpec('encoder.counts_per_rev', p['encoder.counts_per_rev'],
                       'encoder resolution (counts per hub revolution); 0 = ideal', 0, 10_000_000),
         ParameterSpec('strain_gauge.gain', 1.0,
-                      'strain-gauge calibration: reading = gain * alpha + noise (1 = calibrated)',
+                      'strain-gauge calibration: reading = gain * (alpha, or for a beam its curvature at '
+                      'gauge_position calibrated to alpha on a static tip load) + noise (1 = calibrated)',
                       0.01, 100.0),
         ParameterSpec('strain_gauge.noise_std', p['strain_gauge.noise_std'],
                       'strain-gauge white noise standard deviation (rad)', 0.0, 1.0),
@@ -135,7 +159,7 @@ def plant_specs(preset: str = 'paper') -> SpecTable:
         ParameterSpec('deflection_limit', p['deflection_limit'],
                       'interlock: |alpha| above this latches 0 V until reset (rad)', 0.01, 3.2),
     ])
-    return rig + PHYSICAL_SPECS + UNCERTAINTY_SPECS + DISTURBANCE_SPECS
+    return rig + LINK_SPECS + PHYSICAL_SPECS + UNCERTAINTY_SPECS + DISTURBANCE_SPECS
 
 
 @dataclass(frozen=True)
@@ -178,7 +202,7 @@ class PlantSettings:
         nominal = FlexibleLinkParameters.from_mapping(values)
         factors = {name: values[name] for name in UNCERTAINTY_SPECS.defaults()
                    if values[name] != 1.0}
-        return cls(
+        settings = cls(
             nominal=nominal,
             simulated=nominal.scaled(factors),
             disturbance=SinusoidalDisturbance.from_mapping(values),
@@ -190,8 +214,13 @@ class PlantSettings:
             voltage_limit=values['amplifier.voltage_limit'],
             deflection_limit=values['deflection_limit'],
             preset=values['preset'],
-            link_model=LINK_MODELS[values.get('link_model', 'lumped')](values),
+            link_model=LINK_MODELS[values['link_model']](values),
         )
+        if values['link_model'] != 'lumped':
+            # A setting whose range depends on another one (gauge_position < link_length) is
+            # refused here, not when the plant is first stepped.
+            settings.simulated_model()
+        return settings
 
 
 def make_plant(settings, dt: float) -> FlexibleLinkPlant:

@@ -55,7 +55,8 @@ __all__ = [
 
 DISTURBANCE_SPECS = SpecTable([
     ParameterSpec('disturbance.enabled', False,
-                  'add the disturbance to each state derivative (default values: eq 27)'),
+                  'add the disturbance to each state derivative (default values: eq 27; on a '
+                  'beam link only the two hub channels act, docs/beam.md)'),
     ParameterSpec('disturbance.amplitude', [0.02, 0.02, 0.02, 0.02],
                   'sine amplitude on [theta, alpha, theta_dot, alpha_dot] derivatives '
                   '(rad/s, rad/s, rad/s^2, rad/s^2)', -100.0, 100.0, length=4),
