@@ -5,9 +5,9 @@ values outside a parameter's range (rclpy's own ``InvalidParameterValueException
 a missing ``--params-file``, ``ROS_DOMAIN_ID=abc`` for every executable, an unknown
 ``FLM_FASTDDS_TRANSPORT``, ``flm replay --rate``
 below the replay node's range, ``flm param --timeout nan``, ``flm run --bag`` under a read-only
-folder, and the recorder on a full disk. Promise: stderr holds exactly one error line (the
-recorder's may follow its INFO log lines) naming the parameter or file and the allowed range, the
-exit code is 2, and nothing was written where it was refused.
+folder or naming an existing file or directory, and the recorder on a full disk. Promise: stderr
+holds exactly one error line (the recorder's may follow its INFO log lines) naming the parameter or
+file and the allowed range, the exit code is 2, and nothing was written where it was refused.
 """
 
 from __future__ import annotations
@@ -128,6 +128,29 @@ def test_flm_run_bag_under_a_read_only_folder_is_one_line(ros_domain, tmp_path):
         assert not (folder / 'missing').exists()
         if not mounted:
             folder.chmod(0o755)  # so that pytest can remove tmp_path
+
+
+@pytest.mark.parametrize('kind', ['directory', 'file'])
+def test_flm_run_bag_that_exists_is_one_line_and_nothing_is_written(ros_domain, tmp_path, kind):
+    # A directory used to be taken as the stem of DIR.mcap, written beside it with exit 0.
+    existing = tmp_path / ('runs' if kind == 'directory' else 'run.mcap')
+    if kind == 'directory':
+        existing.mkdir()
+        (existing / 'old.mcap').write_bytes(b'old')
+    else:
+        existing.write_bytes(b'old')
+    before = sorted(tmp_path.rglob('*'))
+    result = rosutil.run_script('flm', 'run', '--duration', '0.1', '--bag', existing, env=ros_domain,
+                                timeout=120)
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert 'Traceback' not in result.stderr, result.stderr
+    assert result.returncode == 2, result.stderr
+    assert len(lines) == 1 and lines[0].startswith('flm run: error: bag '), result.stderr
+    assert (f'{existing} is a directory: give the path of a new file' if kind == 'directory'
+            else 'already exists (a bag is never overwritten)') in lines[0], lines[0]
+    assert result.stdout == ''
+    assert sorted(tmp_path.rglob('*')) == before  # no DIR.mcap, nothing else either
+    assert (existing / 'old.mcap' if kind == 'directory' else existing).read_bytes() == b'old'
 
 
 def test_recorder_on_a_full_disk_says_so_in_one_line_and_keeps_what_it_wrote(ros_context, processes,

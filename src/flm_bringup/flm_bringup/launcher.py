@@ -80,6 +80,7 @@ __all__ = [
     'domain_ids_from_environ',
     'RunError',
     'BagClaim',
+    'bag_file',
     'claim_bag',
     'NODE_PACKAGES',
     'find_executable',
@@ -426,6 +427,22 @@ class BagClaim:
 
     def __exit__(self, *exc: object) -> None:
         self.release()
+
+
+def bag_file(bag: str | os.PathLike[str]) -> Path:
+    """The file the recorder writes for ``--bag bag``: ``bag`` with ``.mcap`` added if it lacks it.
+
+    Raises
+    ------
+    RunError
+        If ``bag`` is a directory: the run would write ``DIR.mcap`` beside it, which is not what
+        was asked for (a bag is a file path; an existing file is refused by :func:`claim_bag`).
+    """
+    bag = Path(bag).expanduser()
+    if bag.is_dir():
+        raise RunError(f'bag {bag} is a directory: give the path of a new file, e.g. '
+                       f'{bag / "run.mcap"}')
+    return bag if bag.suffix == '.mcap' else bag.with_name(bag.name + '.mcap')
 
 
 def claim_bag(bag: str | os.PathLike[str], lock_dir: str | os.PathLike[str] | None = None) -> BagClaim:
@@ -1153,9 +1170,7 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
     """
     if not (math.isfinite(spec.duration) and spec.duration > 0.0):
         raise RunError(f'duration must be a positive number of seconds, not {spec.duration!r}')
-    bag = Path(spec.bag).expanduser()
-    if bag.suffix != '.mcap':  # as the recorder names it
-        bag = bag.with_name(bag.name + '.mcap')
+    bag = bag_file(spec.bag)
     spec = dataclasses.replace(spec, bag=bag)
     if spec.params_file is not None:
         check_params_file(spec.params_file, spec.nodes)

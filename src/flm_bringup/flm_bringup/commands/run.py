@@ -97,15 +97,13 @@ def print_result(result, outcome, as_json: bool, stream=None) -> None:
 
 def run(args) -> int:
     """Run ``flm run``."""
-    from flm_bringup.launcher import ProgressBar, RunSpec, run_system, sample_problems
+    from flm_bringup.launcher import ProgressBar, RunSpec, bag_file, run_system, sample_problems
 
     if args.params is not None and not args.params.is_file():
         raise FlmUsageError(f'--params {args.params}: no such file')
     if not 0 < args.live_port <= 65535:
         raise FlmUsageError(f'--live-port must be within 1-65535, not {args.live_port}')
-    bag = args.bag if args.bag is not None else default_bag(args.controller, args.disturbance)
-    if bag.suffix != '.mcap':  # the recorder adds it
-        bag = bag.with_name(bag.name + '.mcap')
+    bag = bag_file(args.bag if args.bag is not None else default_bag(args.controller, args.disturbance))
     spec = RunSpec(controller=args.controller, duration=args.duration, bag=bag,
                    disturbance=True if args.disturbance else None, mode=args.mode,
                    params_file=args.params, observer=args.observer,
