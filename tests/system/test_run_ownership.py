@@ -154,7 +154,9 @@ def test_a_background_run_stops_on_sigint(processes, tmp_path):
     run.wait_for_output(r'ismc \[', timeout=BUDGET, stream='stderr')
     os.kill(run.pid, signal.SIGINT)
     assert run.wait(timeout=120) == 130, run.describe()
-    assert f'flm run: interrupted; every node stopped, partial bag kept: {bag}' in run.stderr()
+    # Said once: the command's own line, not the command line's generic one after it.
+    said = [line for line in run.stderr().splitlines() if 'interrupted' in line]
+    assert said == [f'flm run: interrupted; every node stopped, partial bag kept: {bag}'], run.describe()
     assert not _ours(processes)
     assert analyze_bag(bag).complete
 

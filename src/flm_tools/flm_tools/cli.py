@@ -17,10 +17,13 @@ from importlib.metadata import entry_points
 
 from flm_core.errors import FlmError
 
-__all__ = ['COMMAND_GROUP', 'build_parser', 'commands', 'main']
+__all__ = ['COMMAND_GROUP', 'INTERRUPTED', 'build_parser', 'commands', 'main']
 
 #: Entry-point group the packages register their subcommands under.
 COMMAND_GROUP = 'flm.commands'
+
+#: Exit status of an interrupted command (SIGINT or SIGTERM), as a shell reports 128 + SIGINT.
+INTERRUPTED = 130
 
 #: Order of the subcommands in ``flm --help`` (others follow, sorted).
 _ORDER = ('sim', 'table', 'sweep', 'tune', 'analyze', 'replay', 'run', 'param')
@@ -66,7 +69,7 @@ def main(argv=None) -> int:
         return 2
     except KeyboardInterrupt:
         print(f'flm {args.command}: interrupted', file=sys.stderr)
-        return 130
+        return INTERRUPTED
     except BrokenPipeError:
         # `flm table | head`: the reader left; say nothing more and exit as a pipe writer should.
         sys.stderr.close()

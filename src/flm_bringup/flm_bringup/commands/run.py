@@ -15,6 +15,7 @@ from pathlib import Path
 
 from flm_bringup.system import CONTROLLERS
 from flm_core.errors import FlmUsageError
+from flm_tools.cli import INTERRUPTED
 
 HELP = ('run plant, controller and recorder as separate ROS processes on a private domain, then '
         'print the analysis of the bag')
@@ -117,7 +118,7 @@ def run(args) -> int:
     except KeyboardInterrupt:
         bar.done('flm run: interrupted; every node stopped'
                  + (f', partial bag kept: {bag}' if bag.exists() else ''))
-        raise
+        return INTERRUPTED  # said: the command line's own "interrupted" would say it twice
     bar.done(f'flm run: {spec.duration:g} s of sim in {outcome.wall_time:.1f} s wall; bag {bag}')
     result = analyze(outcome)
     problems = sample_problems(result, spec.duration)
