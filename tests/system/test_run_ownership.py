@@ -8,8 +8,10 @@ descendant inherits, so the run's node processes are found in /proc by that toke
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import re
 import signal
 import subprocess
 import textwrap
@@ -159,6 +161,41 @@ def test_a_background_run_stops_on_sigint(processes, tmp_path):
     assert said == [f'flm run: interrupted; every node stopped, partial bag kept: {bag}'], run.describe()
     assert not _ours(processes)
     assert analyze_bag(bag).complete
+
+
+def test_a_background_run_stops_on_sigint_during_its_analysis(processes, tmp_path):
+    bag = tmp_path / 'analysed.mcap'
+    # stdout is a FIFO already full that nobody reads: the run can end only by the signal, after
+    # its analysis has started (the result is printed once the analysis is done, and that write
+    # blocks), so the signal always lands in the analysis or in the result's print after it.
+    fifo = tmp_path / 'stdout.fifo'
+    os.mkfifo(fifo)
+    reader = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)
+    writer = os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)
+    try:
+        with contextlib.suppress(BlockingIOError):
+            os.write(writer, b'x' * 65536)
+            while True:
+                os.write(writer, b'x')
+        # As a shell starts `flm run ... > FILE &` from a script: SIGINT ignored, kept across exec.
+        run = processes.start('/bin/sh', '-c', 'trap "" INT; exec "$0" "$@" > "$FLM_TEST_FIFO"',
+                              rosutil.venv_executable('flm'), 'run', '--duration', '1', '--bag', bag,
+                              extra_env={'FLM_TEST_FIFO': os.fspath(fifo)}, name='analysed')
+        run.wait_for_output(rf'flm run: 1 s of sim in .* s wall; bag {re.escape(str(bag))}',
+                            timeout=BUDGET, stream='stderr')
+        os.kill(run.pid, signal.SIGINT)
+        assert run.wait(timeout=120) == 130, run.describe()
+    finally:
+        os.close(writer)
+        os.close(reader)
+    said = [line for line in run.stderr().splitlines() if 'interrupted' in line]
+    assert said == [f'flm run: interrupted during the analysis; the bag is complete: {bag}'], run.describe()
+    assert 'Traceback' not in run.stderr()
+    assert not _ours(processes)
+    # The bag is the whole run, untouched by the interrupt: every sample, the offline loop's.
+    record = analyze_bag(bag)
+    assert record.complete and sample_problems(record, 1.0) == ''
+    np.testing.assert_array_equal(record.states, simulate('ismc', {'duration': 1.0}).states)
 
 
 def test_every_realtime_sample_from_k0_is_in_the_bag(processes, tmp_path):

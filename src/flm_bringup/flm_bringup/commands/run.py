@@ -98,7 +98,14 @@ def print_result(result, outcome, as_json: bool, stream=None) -> None:
 
 def run(args) -> int:
     """Run ``flm run``."""
-    from flm_bringup.launcher import ProgressBar, RunSpec, bag_file, run_system, sample_problems
+    from flm_bringup.launcher import (
+        ProgressBar,
+        RunSpec,
+        bag_file,
+        run_system,
+        sample_problems,
+        terminate_as_interrupt,
+    )
 
     if args.params is not None and not args.params.is_file():
         raise FlmUsageError(f'--params {args.params}: no such file')
@@ -112,17 +119,28 @@ def run(args) -> int:
     bar = ProgressBar()
     label = (f"{args.controller}{' +observer' if args.observer else ''}"
              f"{' +disturbance' if args.disturbance else ''}")
-    try:
-        outcome = run_system(spec, progress=lambda sim, wall: bar.update(label, sim, spec.duration, wall),
-                             label='flm run')
-    except KeyboardInterrupt:
-        bar.done('flm run: interrupted; every node stopped'
-                 + (f', partial bag kept: {bag}' if bag.exists() else ''))
-        return INTERRUPTED  # said: the command line's own "interrupted" would say it twice
-    bar.done(f'flm run: {spec.duration:g} s of sim in {outcome.wall_time:.1f} s wall; bag {bag}')
-    result = analyze(outcome)
-    problems = sample_problems(result, spec.duration)
-    if problems:
-        print(f'flm run: warning: the bag {problems}', file=sys.stderr)
-    print_result(result, outcome, args.json)
+    # SIGINT and SIGTERM stop the command at any moment, the analysis after the run included: a
+    # run started with `&` from a script inherits SIGINT ignored, and run_system's own handler
+    # gives the ignored one back when it returns, so `kill -INT` during a long analysis did nothing.
+    with terminate_as_interrupt():
+        try:
+            outcome = run_system(spec, progress=lambda sim, wall: bar.update(label, sim, spec.duration,
+                                                                             wall),
+                                 label='flm run')
+        except KeyboardInterrupt:
+            bar.done('flm run: interrupted; every node stopped'
+                     + (f', partial bag kept: {bag}' if bag.exists() else ''))
+            return INTERRUPTED  # said: the command line's own "interrupted" would say it twice
+        bar.done(f'flm run: {spec.duration:g} s of sim in {outcome.wall_time:.1f} s wall; bag {bag}')
+        try:
+            result = analyze(outcome)
+            problems = sample_problems(result, spec.duration)
+            if problems:
+                print(f'flm run: warning: the bag {problems}', file=sys.stderr)
+            print_result(result, outcome, args.json)
+        except KeyboardInterrupt:
+            # The nodes are gone and the recorder closed the bag before run_system returned.
+            print(f'flm run: interrupted during the analysis; the bag is complete: {outcome.bag}',
+                  file=sys.stderr)
+            return INTERRUPTED
     return 0
