@@ -173,9 +173,10 @@ _CLEAN_STOP_LINES = (r'flm replay: 10 messages on /flm/chatter \(10000000\.000 s
 def test_replay_exits_130_without_traceback_whenever_the_signal_comes(tmp_path, processes, executable):
     """SIGINT at staggered moments from start-up to playback (and SIGTERM once): exit 130, no traceback.
 
-    ``flm replay`` prints its plan before it starts ROS, so the delays count from that line and the
-    first ones land in ``rclpy.init``, the node's construction and discovery; the ``replay``
-    executable (``ros2 run flm_bringup replay``) is ready once it logs its plan. With rclpy's own
+    Both executables say their plan once the node is built and the graph checked (a refusal onto a
+    live graph is said before anything else), so the delays count from that line and land in
+    discovery and playback (``tests/nodes/test_node_signals.py`` signals nodes while they are
+    built). With rclpy's own
     signal handlers one such stop in five printed a traceback (the context shut down under the
     node being built, or under the executor's wait set).
     """

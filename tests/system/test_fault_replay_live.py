@@ -2,7 +2,8 @@
 
 A plant and controller run on the test's domain; replaying a bag there would feed old commands,
 states and /clock into the running loop. Promise: refused with one error line and exit 2 before
-anything is published (the live loop stays sample for sample the offline run), unless ``--force``;
+anything is published or said (the live loop stays sample for sample the offline run; the error is
+the only line, no summary of the bag before it), unless ``--force``;
 a forced replay's /diagnostics reports are marked as replayed (key ``replayed: true``, hardware_id
 suffix ``/replayed``), the live plant's are not.
 """
@@ -50,7 +51,8 @@ def test_replay_onto_a_live_rig_is_refused_unless_forced(ros_context, processes,
         assert result.returncode == 2, result.stderr
         assert 'Traceback' not in result.stderr, result.stderr
         errors = _error_lines(result.stderr)
-        assert len(errors) == 1, result.stderr
+        # The refusal is all it says: no summary of the bag before it.
+        assert result.stderr.splitlines() == errors and len(errors) == 1, result.stderr
         # (whichever discovery shows first: the plant's /clock publisher or the plant node itself)
         assert re.search(r'the graph on this ROS_DOMAIN_ID is live \(/plant_node (publishes /clock|runs)\)',
                          errors[0]), errors[0]
@@ -99,6 +101,6 @@ def test_replay_refuses_a_graph_with_another_clock(ros_context, processes, ros_d
     result = rosutil.run_script('flm', 'replay', recorded_bag, env=ros_domain, timeout=120)
     assert result.returncode == 2, result.stderr
     assert 'Traceback' not in result.stderr
-    (error,) = _error_lines(result.stderr)
+    (error,) = result.stderr.splitlines()
     assert 'is live (/replay publishes /clock)' in error
     assert other.running

@@ -23,6 +23,7 @@ import dataclasses
 import importlib
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import rclpy
@@ -278,6 +279,9 @@ class Replay(Node):
         What to publish (by default planned from the parameters).
     autostart : bool
         Start playing at once; with False, :meth:`start` does (e.g. once subscribers matched).
+    announce : callable, optional
+        ``announce(plan)`` once the replay is accepted (the graph checked), before anything is
+        published: what ``flm replay`` says about the bag; by default the plan's warning is logged.
     **settings
         Values for :data:`PARAMETERS` (``bag=..., rate=2.0``); other keyword arguments go to
         :class:`rclpy.node.Node`.
@@ -289,7 +293,8 @@ class Replay(Node):
     """
 
     def __init__(self, node_name: str = 'replay', plan: ReplayPlan | None = None,
-                 autostart: bool = True, **settings) -> None:
+                 autostart: bool = True, announce: Callable[[ReplayPlan], None] | None = None,
+                 **settings) -> None:
         super().__init__(node_name, **node_options(settings, PARAMETERS))
         values = {name: _declare(self, name, default, descriptor)
                   for name, (default, descriptor) in PARAMETERS.items()}
@@ -298,8 +303,6 @@ class Replay(Node):
                 raise ReplayConfigError("parameter 'bag' is required (the MCAP file to replay)")
             plan = plan_replay(values['bag'], values['topics'] or None, values['start'],
                                values['clock'])
-        if plan.warning:
-            self.get_logger().warning(plan.warning)
         if not values['force']:
             live = live_rig(self)
             if live:
@@ -307,6 +310,11 @@ class Replay(Node):
                     f'the graph on this ROS_DOMAIN_ID is live ({live}): a replay would feed old '
                     'commands and time into the running rig; stop it, replay on another '
                     'ROS_DOMAIN_ID, or pass --force')
+        # Only now: a refused replay says its one line and nothing before it.
+        if announce is not None:
+            announce(plan)
+        elif plan.warning:
+            self.get_logger().warning(plan.warning)
         self.plan = _mark_replayed(plan)
         self.rate = float(values['rate'])
         self.loop = bool(values['loop'])

@@ -43,10 +43,15 @@ def run(args) -> int:
     # Read and check the bag before touching ROS: a bad bag is a one-line error, nothing started.
     plan = plan_replay(args.bag, args.topics, args.start)
     schedule(plan.offsets, args.rate)
-    if plan.warning:
-        print(f'flm replay: warning: {plan.warning}', file=sys.stderr)
-    print(f'flm replay: {len(plan.messages)} messages on {", ".join(plan.topics)} '
-          f'({plan.duration:.3f} s at rate {args.rate:g}{", looping" if args.loop else ""})',
-          file=sys.stderr)
-    return run_replay(plan=plan, bag=str(args.bag), rate=float(args.rate), loop=bool(args.loop),
-                      start=float(args.start), delay=float(args.delay), force=bool(args.force))
+
+    def announce(plan) -> None:
+        # Called once the graph is checked: a refusal onto a live graph is the only line.
+        if plan.warning:
+            print(f'flm replay: warning: {plan.warning}', file=sys.stderr)
+        print(f'flm replay: {len(plan.messages)} messages on {", ".join(plan.topics)} '
+              f'({plan.duration:.3f} s at rate {args.rate:g}{", looping" if args.loop else ""})',
+              file=sys.stderr)
+
+    return run_replay(plan=plan, announce=announce, bag=str(args.bag), rate=float(args.rate),
+                      loop=bool(args.loop), start=float(args.start), delay=float(args.delay),
+                      force=bool(args.force))
