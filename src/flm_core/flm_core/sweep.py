@@ -26,7 +26,7 @@ This module has no rclpy import.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -189,7 +189,8 @@ class BatchResult:
 
 def simulate_batch(controller: str, factors, settings: Mapping[str, object] | None = None,
                    names: Sequence[str] = MODEL_PARAMETERS, record: bool = False,
-                   gains: Mapping[str, object] | None = None) -> BatchResult:
+                   gains: Mapping[str, object] | None = None,
+                   progress: Callable[[str, int, int], None] | None = None) -> BatchResult:
     """Simulate one closed loop per row of ``factors``, all runs at once.
 
     Run ``i`` is ``simulate(controller, {**settings, 'uncertainty.<name>': factors[i, j], ...})``
@@ -214,6 +215,12 @@ def simulate_batch(controller: str, factors, settings: Mapping[str, object] | No
         damping.link_frequency, damping.link_damping for dcsmc/dismc, whose surface is then
         designed per run), overriding ``settings``: run ``i`` is ``simulate`` with
         ``settings[name] = gains[name][i]``.
+    progress : callable, optional
+        ``progress(stage, done, total)`` for the two stages whose cost grows with the runs:
+        ``'plants'`` (each run's parameters checked and its plant discretised; ``done`` of
+        ``total`` runs, at 0, every 1 % and once the batch plant is built) and ``'samples'`` (all
+        runs advance together: at 0, then after each block of samples). What it does has no
+        effect on the result.
 
     Returns
     -------
@@ -242,7 +249,12 @@ def simulate_batch(controller: str, factors, settings: Mapping[str, object] | No
     base_factors = {name: plant_values[name] for name in UNCERTAINTY_SPECS.defaults()
                     if plant_values[name] != 1.0}
     parameters = []
-    for row in factors.tolist():
+    every = max(1, factors.shape[0] // 100)
+    if progress is not None:
+        progress('plants', 0, factors.shape[0])
+    for index, row in enumerate(factors.tolist()):
+        if progress is not None and index and index % every == 0:
+            progress('plants', index, factors.shape[0])
         run_factors = dict(base_factors)
         for name, factor in zip(names, row):
             key = f'uncertainty.{name}'
@@ -255,6 +267,8 @@ def simulate_batch(controller: str, factors, settings: Mapping[str, object] | No
         parameters.append(base.nominal.scaled(run_factors))
     runs = len(parameters)
     plant = BatchPlant(base, parameters, dt)
+    if progress is not None:
+        progress('plants', runs, runs)
     run_gains = per_run_gains(gains, runs, controller)
     law = make_controller(controller, controller_values, runs=runs, gains=run_gains)
     observer = (make_observer(controller_values, law.nominal, dt, runs=runs)
@@ -273,7 +287,7 @@ def simulate_batch(controller: str, factors, settings: Mapping[str, object] | No
     # A run that diverges to inf/NaN is reported once, at the end of its block, not warned per sample.
     with np.errstate(invalid='ignore', over='ignore'):
         _run_blocks(plant, law, observer, times, steps, block, exogenous,
-                    (err_buf, volt_buf, alpha_buf), sums, peaks, recorded)
+                    (err_buf, volt_buf, alpha_buf), sums, peaks, recorded, progress)
 
     horizon = (time[-1] - time[0]) + (time[1] - time[0] if steps > 1 else 0.0)
     metrics = {
@@ -295,11 +309,13 @@ def simulate_batch(controller: str, factors, settings: Mapping[str, object] | No
 
 
 def _run_blocks(plant, law, observer, times, steps, block, exogenous, buffers, sums, peaks,
-                recorded) -> None:
+                recorded, progress=None) -> None:
     """The sample loop of :func:`simulate_batch`, block by block, accumulating the metrics."""
     err_buf, volt_buf, alpha_buf = buffers
     disturbance = exogenous is not None
     last_voltage = None
+    if progress is not None:
+        progress('samples', 0, steps)
     for start in range(0, steps, block):
         stop = min(steps, start + block)
         increments = (disturbance_increments(plant.psi, exogenous[start:stop])
@@ -337,6 +353,8 @@ def _run_blocks(plant, law, observer, times, steps, block, exogenous, buffers, s
         if not np.all(finite):
             bad = np.flatnonzero(~finite)
             raise ValueError(f'the state of run(s) {bad[:10].tolist()} became non-finite')
+        if progress is not None:
+            progress('samples', stop, steps)
 
 
 class _Recorder:
@@ -405,7 +423,8 @@ class SweepResult:
 
 def sweep(controller: str = 'ismc', runs: int = 100, uncertainty: float = 0.2, seed: int = 0,
           settings: Mapping[str, object] | None = None,
-          names: Sequence[str] = MODEL_PARAMETERS) -> SweepResult:
+          names: Sequence[str] = MODEL_PARAMETERS,
+          progress: Callable[[str, int, int], None] | None = None) -> SweepResult:
     """Draw ``runs`` plants within ``+/- uncertainty`` of nominal and simulate them at once.
 
     Parameters
@@ -423,6 +442,9 @@ def sweep(controller: str = 'ismc', runs: int = 100, uncertainty: float = 0.2, s
         cannot be given.
     names : sequence of str
         Parameters to perturb, :data:`MODEL_PARAMETERS` by default.
+    progress : callable, optional
+        ``progress(stage, done, total)`` as for :func:`simulate_batch` (``flm sweep``'s estimates
+        and bar).
 
     Returns
     -------
@@ -438,7 +460,7 @@ def sweep(controller: str = 'ismc', runs: int = 100, uncertainty: float = 0.2, s
     if drawn:
         raise FlmParameterError(f'{drawn[0]} is drawn by the sweep; set the spread with uncertainty')
     factors = draw_factors(runs, uncertainty, seed, names)
-    batch = simulate_batch(controller, factors, settings, names)
+    batch = simulate_batch(controller, factors, settings, names, progress=progress)
     summary = {name: distribution(values) for name, values in batch.metrics.items()}
     worst = int(np.argmax(batch.metrics['rms_error']))
     return SweepResult(batch, float(uncertainty), int(seed), summary, worst)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import sys
+import time
 
 from flm_core.errors import FlmUsageError
 from flm_core.metrics import METRIC_NAMES
@@ -41,11 +43,82 @@ def _check(args) -> None:
             raise FlmUsageError('--set feedback: the sweep feeds every controller the true state')
 
 
+#: A stage's estimate is said once it has run this long (wall s), or done this fraction of its work.
+_ESTIMATE_AFTER = (1.0, 0.05)
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 90.0:
+        return f'{seconds:.1f} s'
+    if seconds < 5400.0:
+        return f'{seconds / 60.0:.1f} min'
+    return f'{seconds / 3600.0:.1f} h'
+
+
+class _Progress:
+    """The sweep's estimates (one line on stderr per stage) and, on a terminal, a tqdm bar.
+
+    Both stages of the batch (:func:`flm_core.sweep.simulate_batch`) cost the same for each unit
+    of work: each plant is built alike, and every run advances one sample per step. So a stage's
+    first second (or first 5 %), scaled to all of it, is its estimate: measured on the batch
+    itself, no separate calibration. stdout is left alone, so ``--json`` and the text table stay
+    parseable.
+    """
+
+    _WHAT = {'plants': ('building {runs} plants', 'plants'),
+             'samples': ('{runs} runs x {total} samples', 'samples')}
+
+    def __init__(self, runs: int, stream=None) -> None:
+        self.runs = runs
+        self.stream = stream or sys.stderr
+        self.tty = bool(getattr(self.stream, 'isatty', lambda: False)())
+        self.bar = None
+        self.stage = None
+        self.started = 0.0
+        self.said = False
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        now = time.monotonic()
+        what, unit = self._WHAT[stage]
+        if stage != self.stage:  # done == 0: a stage starts
+            self.close()
+            self.stage, self.started, self.said = stage, now, False
+            if self.tty:
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=total, unit=unit, file=self.stream, dynamic_ncols=True,
+                                desc=f'flm sweep: {stage}', leave=False)
+            return
+        elapsed = now - self.started
+        if self.bar is not None:
+            self.bar.update(done - self.bar.n)
+        if not self.said and done and (elapsed >= _ESTIMATE_AFTER[0] or done >= _ESTIMATE_AFTER[1] * total):
+            self.said = True
+            line = (f'flm sweep: {what.format(runs=self.runs, total=total)}, about '
+                    f'{_duration(elapsed * total / done)} (measured: the first {done} {unit} in '
+                    f'{elapsed:.2f} s)')
+            if self.bar is not None:
+                self.bar.write(line, file=self.stream)
+            else:
+                print(line, file=self.stream, flush=True)
+
+    def close(self) -> None:
+        """End the bar of the current stage (a terminal only)."""
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
 def run(args) -> int:
     """Run ``flm sweep``."""
     _check(args)
     settings = settings_from_args(args)
-    result = sweep(args.controller, args.runs, args.uncertainty, args.seed, settings)
+    progress = _Progress(args.runs)
+    try:
+        result = sweep(args.controller, args.runs, args.uncertainty, args.seed, settings,
+                       progress=progress)
+    finally:
+        progress.close()
     batch = result.batch
     values = batch.settings
     worst = result.worst
