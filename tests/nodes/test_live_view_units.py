@@ -1,4 +1,5 @@
-"""live_view's pieces without a server: topics served, parameter type mapping, the scene messages."""
+"""live_view's pieces without a server: topics served, parameter type mapping, the scene messages,
+which hosts are this machine only."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from flm_tools.live_view import (  # noqa: E402
     _to_foxglove,
     _to_ros,
     frame_transforms,
+    is_loopback,
     scene_entities,
     served_topics,
 )
@@ -87,3 +89,12 @@ def test_scene_has_every_visual_and_a_transform_per_joint():
     assert 2 * math.atan2(chord.rotation.z, chord.rotation.w) == pytest.approx(-0.02, abs=1e-15)
     bend = next(t for t in transforms if t.child_frame_id == 'link_segment_2')
     assert 2 * math.atan2(bend.rotation.z, bend.rotation.w) == pytest.approx(-0.02 * 0.5625, abs=1e-15)
+
+
+@pytest.mark.parametrize(('host', 'loopback'), [
+    ('127.0.0.1', True), ('127.0.0.2', True), ('::1', True), ('localhost', True),
+    ('0.0.0.0', False), ('::', False), ('192.168.1.10', False), ('no-such-host.invalid', False),
+], ids=['v4', 'v4-other', 'v6', 'name', 'any-v4', 'any-v6', 'lan', 'unresolvable'])
+def test_only_loopback_addresses_count_as_this_machine(host, loopback):
+    assert is_loopback(host) is loopback
+

@@ -13,7 +13,8 @@ One lockstep run (recorder, plant_node, ismc_node) with ``live_view`` beside it 
   (the one ``ros2 param set`` gets), and the value stays.
 
 Faults through the real executable: a port already in use and a bad ``--port`` end it with one line
-and exit code 2.
+and exit code 2; served on every address it warns once that anyone can set parameters, unless
+``--read-only``, which refuses a client's set with a reason while a writable view applies it.
 """
 
 from __future__ import annotations
@@ -57,9 +58,9 @@ LIVE_PERIOD_NS = 50_000_000
 _NODE_IDS = itertools.count()
 
 
-def _start_live_view(processes, *args):
-    live = processes.start('live_view', '--port', '0', *args)
-    match = live.wait_for_output(r'Foxglove server on ws://127\.0\.0\.1:(\d+)', timeout=60)
+def _start_live_view(processes, *args, host: str = '127.0.0.1'):
+    live = processes.start('live_view', '--port', '0', '--host', host, *args)
+    match = live.wait_for_output(rf'Foxglove server on ws://{re.escape(host)}:(\d+)', timeout=60)
     return live, int(match.group(1))
 
 
@@ -363,3 +364,65 @@ def test_flm_run_live_on_a_taken_port_fails_before_the_run(processes, tmp_path):
     last = run.stderr_path.read_text().strip().splitlines()[-1]
     assert 'live_view exited with status 2' in last and f'cannot serve on 127.0.0.1:{port}' in last, last
     assert not (tmp_path / 'x.mcap').exists()
+
+
+def _exposed(client: Client, name: str, timeout: float = 30.0) -> list[dict]:
+    """The view's answer for ``name`` once it has found the node (its discovery runs every 1 s)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        client.send(op='getParameters', parameterNames=[name], id='get')
+        exposed = client.next_op('parameterValues', id='get')['parameters']
+        if exposed:
+            return exposed
+        assert time.monotonic() < deadline, f'live_view never exposed {name}'
+        client.pump_for(0.2)
+
+
+def test_a_read_only_view_refuses_sets_and_a_writable_one_applies_them(processes, ros_context):
+    start_controller(processes, 'ismc')
+    read_only, read_only_port = _start_live_view(processes, '--read-only')
+    writable, writable_port = _start_live_view(processes)
+    clients = {'read-only': Client(read_only_port), 'writable': Client(writable_port)}
+    name = '/ismc_node.switching_gain'
+    try:
+        before = _get_directly(ros_context, 'ismc_node')
+        assert before != 7.25
+        for client in clients.values():
+            assert _exposed(client, name) == [{'name': name, 'type': 'float64', 'value': before}]
+        # Refused with the reason, nothing set: the node keeps its value.
+        clients['read-only'].send(op='setParameters', id='ro',
+                                  parameters=[{'name': name, 'value': 7.25, 'type': 'float64'}])
+        status = clients['read-only'].next_op('status', id='ro')
+        assert status['level'] == 2, status
+        assert status['message'] == ('live_view is read-only (read_only: true): parameter sets are '
+                                     'refused; set them with flm param set')
+        reply = clients['read-only'].next_op('parameterValues', id='ro')
+        assert reply['parameters'] == [{'name': name, 'type': 'float64', 'value': before}]
+        assert _get_directly(ros_context, 'ismc_node') == before
+        # The same set through a writable view is the node's set.
+        clients['writable'].send(op='setParameters', id='rw',
+                                 parameters=[{'name': name, 'value': 7.25, 'type': 'float64'}])
+        reply = clients['writable'].next_op('parameterValues', id='rw')
+        assert reply['parameters'] == [{'name': name, 'type': 'float64', 'value': 7.25}], \
+            (reply, clients['writable'].ops[-5:])  # (a status there says why not)
+        assert _get_directly(ros_context, 'ismc_node') == 7.25
+    finally:
+        for client in clients.values():
+            client.close()
+    assert (read_only.stop(), writable.stop()) == (0, 0), processes.describe()
+    # On the loopback neither warns.
+    assert 'anyone who reaches it' not in read_only.stderr() + writable.stderr()
+
+
+def test_a_view_on_every_address_warns_once_unless_read_only(processes):
+    open_view, _ = _start_live_view(processes, host='0.0.0.0')
+    closed_view, _ = _start_live_view(processes, '--read-only', host='0.0.0.0')
+    # (the warning is logged before the server's own line, which both have printed by now)
+    warnings = [line for line in open_view.stderr().splitlines() if 'anyone who reaches it' in line]
+    assert len(warnings) == 1, open_view.stderr()
+    assert re.fullmatch(r"\[WARN\] \[[0-9.]+\] \[live_view\]: serving on 0\.0\.0\.0, not only this "
+                        r"machine: anyone who reaches it can change the controllers' parameters; "
+                        r'--read-only \(-p read_only:=true\) refuses their sets', warnings[0]), warnings[0]
+    assert 'anyone who reaches it' not in closed_view.stderr()
+    assert open_view.stop() == 0 and closed_view.stop() == 0
+

@@ -25,7 +25,9 @@ Built on the official Foxglove SDK (``foxglove-sdk``); a Foxglove app opens ``ws
   ``/ismc_node.switching_gain``). A set goes through rclpy's parameter service client, as
   ``ros2 param set`` does: the node validates it, a refusal is sent back as an error status with the
   node's reason and the value stays; values changed elsewhere reach the clients through
-  ``/parameter_events``.
+  ``/parameter_events``. With ``--read-only`` (``-p read_only:=true``) every client's set is
+  refused with that reason and the panel only shows the values; served on an address other than
+  the loopback without it, live_view warns once that anyone who reaches it can change the gains.
 
 Bad options and a port already taken end the executable with one line on stderr and exit code 2.
 """
@@ -34,7 +36,9 @@ from __future__ import annotations
 
 import argparse
 import collections
+import ipaddress
 import os
+import socket
 import sys
 import threading
 import time
@@ -57,7 +61,8 @@ from foxglove.messages import (
     Vector3,
 )
 from foxglove.websocket import Capability, Parameter, ParameterType, StatusLevel
-from rcl_interfaces.msg import ParameterEvent
+from rcl_interfaces.msg import ParameterDescriptor, ParameterEvent
+from rcl_interfaces.msg import ParameterType as RosParameterType
 from rclpy.callback_groups import CallbackGroup
 from rclpy.node import Node
 from rclpy.parameter import Parameter as RosParameter
@@ -76,8 +81,8 @@ from flm_ros_common.live import live_topic
 from flm_tools.bag import message_definition
 from flm_tools.live_scene import RobotDescription, description_path, quaternion_from_rpy
 
-__all__ = ['LiveView', 'CONTROLLER_NODES', 'SCENE_TOPIC', 'TRANSFORMS_TOPIC', 'served_topics', 'source_topic',
-           'main']
+__all__ = ['LiveView', 'CONTROLLER_NODES', 'PARAMETERS', 'SCENE_TOPIC',
+           'TRANSFORMS_TOPIC', 'is_loopback', 'served_topics', 'source_topic', 'main']
 
 #: Nodes whose parameters the Parameters panel shows (the controller executables' node names).
 CONTROLLER_NODES = ('ismc_node', 'csmc_node', 'dcsmc_node', 'dismc_node')
@@ -91,6 +96,29 @@ _ABSOLUTE_TOPICS = {'/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
 _SCENE_RESEND = 1.0  # s (wall) between two copies of the visuals
 _SET_TIMEOUT = 5.0  # s a parameter set may take before it is reported as failed
 _DEPTH = 1000  # messages a forwarding subscription holds between two batches (1 s at 1 kHz)
+
+#: live_view's own parameters: ``{name: (default, descriptor)}`` (the reference tables read it).
+PARAMETERS = {
+    'read_only': (False, ParameterDescriptor(
+        type=RosParameterType.PARAMETER_BOOL, read_only=True,
+        description="refuse the clients' parameter sets (the Parameters panel shows the values "
+                    'only); --read-only sets it')),
+}
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (an address or a name) is this machine only: every address it resolves to
+    is a loopback one. An unresolvable name counts as not (the warning errs on the safe side).
+    """
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        pass
+    try:
+        addresses = {info[4][0] for info in socket.getaddrinfo(host, None)}
+    except OSError:
+        return False
+    return bool(addresses) and all(ipaddress.ip_address(a.split('%')[0]).is_loopback for a in addresses)
 
 
 def source_topic(topic: str, type_name: str) -> str:
@@ -217,14 +245,19 @@ class LiveView(Node):
         Node names whose parameters are exposed.
     scene_rate : float
         Most transforms per wall second.
+    read_only : bool
+        Default of the parameter ``read_only`` (:data:`PARAMETERS`): refuse the clients' sets.
     node_name : str
     """
 
     def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
                  description: RobotDescription | None = None,
                  parameter_nodes=CONTROLLER_NODES, scene_rate: float = 30.0, batch: float = 0.02,
-                 node_name: str = 'live_view') -> None:
+                 read_only: bool = False, node_name: str = 'live_view') -> None:
         super().__init__(node_name)
+        _, descriptor = PARAMETERS['read_only']
+        self.read_only = bool(self.declare_parameter('read_only', bool(read_only),
+                                                     descriptor).value)
         if not scene_rate > 0.0:
             raise FlmUsageError(f'--scene-rate must be > 0, not {scene_rate!r}')
         if not 0.0 < batch <= 1.0:
@@ -274,6 +307,10 @@ class LiveView(Node):
                 server_listener=self, context=self._foxglove)
         except Exception as error:  # the SDK raises a bare RuntimeError for a port in use
             raise FlmUsageError(f'cannot serve on {host}:{port}: {error}') from None
+        if not self.read_only and not is_loopback(host):
+            self.get_logger().warning(
+                f'serving on {host}, not only this machine: anyone who reaches it can change the '
+                "controllers' parameters; --read-only (-p read_only:=true) refuses their sets")
         self.get_logger().info(f'Foxglove server on ws://{host}:{self._server.port} '
                                f'({len(self._channels)} ROS topics, scene {SCENE_TOPIC})')
 
@@ -408,7 +445,15 @@ class LiveView(Node):
         return [_to_foxglove(name, values[name]) for name in names if name in values]
 
     def on_set_parameters(self, client, parameters, request_id=None) -> list[Parameter]:
-        """Set through each node's parameter service; refusals go back as error statuses."""
+        """Set through each node's parameter service; refusals go back as error statuses.
+
+        Read-only (:data:`PARAMETERS`): nothing is set, the refusal says why, the values stay.
+        """
+        if self.read_only:
+            self._server.publish_status('live_view is read-only (read_only: true): parameter sets '
+                                        'are refused; set them with flm param set',
+                                        StatusLevel.Error, id=request_id)
+            return self.on_get_parameters(client, [p.name for p in parameters])
         by_node = collections.defaultdict(list)
         for parameter in parameters:
             node, name = self._split(parameter.name)
@@ -457,6 +502,9 @@ def _parser() -> argparse.ArgumentParser:
                         help='scheduling niceness added to this process (default 19, the lowest '
                              'priority: on a loaded machine the run gets the cores first, the view '
                              'drops samples); 0 keeps it')
+    parser.add_argument('--read-only', action='store_true',
+                        help="refuse the clients' parameter sets (the values are still shown); "
+                             'the parameter read_only')
     parser.add_argument('--parameter-node', action='append', default=None, metavar='NAME',
                         help='node whose parameters are exposed (repeatable; default the controllers: '
                              + ', '.join(CONTROLLER_NODES) + ')')
@@ -476,7 +524,7 @@ def main(args=None) -> int:
     os.nice(options.nice)
     try:
         factory = partial(LiveView, host=options.host, port=options.port, scene_rate=options.scene_rate,
-                          batch=options.batch,
+                          batch=options.batch, read_only=options.read_only,
                           parameter_nodes=tuple(options.parameter_node or CONTROLLER_NODES))
         run_nodes([factory], argv, 'live_view')
     except FlmError as error:

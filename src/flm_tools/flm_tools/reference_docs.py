@@ -18,7 +18,7 @@ from flm_core.plant import plant_specs
 from flm_core.references import REFERENCE_SPECS
 from flm_plant.plant_node import plant_node_specs
 from flm_ros_common.interface import DATA_QOS_DEPTH, TOPICS
-from flm_tools import recorder, replay
+from flm_tools import live_view, recorder, replay
 from flm_tools.scene_markers import SCENE_TOPIC, SCENE_TYPE
 
 __all__ = ['TOPIC_ROWS', 'topic_table', 'parameter_table', 'node_spec_tables', 'render',
@@ -120,7 +120,9 @@ def node_spec_tables() -> list[tuple[str, SpecTable]]:
 
 
 def descriptor_table(parameters) -> str:
-    """Markdown table of a ``{name: (default, ParameterDescriptor)}`` mapping (recorder, replay)."""
+    """Markdown table of a ``{name: (default, ParameterDescriptor)}`` mapping (recorder, replay,
+    live_view).
+    """
     lines = ['| parameter | default | meaning | live |', '|---|---|---|---|']
     for name, (default, descriptor) in parameters.items():
         if hasattr(default, 'name') and not isinstance(default, str):  # declared by type only
@@ -141,7 +143,8 @@ def render() -> str:
              '(controllers default to true).', '', '## Topics', '', topic_table(), '']
     for title, specs in node_spec_tables():
         parts += [f'## Parameters: {title}', '', parameter_table(specs), '']
-    for node, parameters in (('recorder', recorder.PARAMETERS), ('replay', replay.PARAMETERS)):
+    for node, parameters in (('recorder', recorder.PARAMETERS), ('replay', replay.PARAMETERS),
+                             ('live_view', live_view.PARAMETERS)):
         parts += [f'## Parameters: {node}', '', descriptor_table(parameters), '']
     return '\n'.join(parts)
 
