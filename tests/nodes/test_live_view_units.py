@@ -1,8 +1,9 @@
 """live_view's pieces without a server: topics served, parameter type mapping, the scene messages,
-which hosts are this machine only."""
+which hosts are this machine only, the malformed-frame filter."""
 
 from __future__ import annotations
 
+import logging
 import math
 
 import pytest
@@ -18,6 +19,7 @@ from rclpy.parameter import Parameter as RosParameter  # noqa: E402
 from flm_tools.live_scene import RobotDescription, description_path  # noqa: E402
 from flm_tools.live_view import (  # noqa: E402
     _MESSAGE_CLASSES,
+    _MalformedFrames,
     _to_foxglove,
     _to_ros,
     frame_transforms,
@@ -98,3 +100,20 @@ def test_scene_has_every_visual_and_a_transform_per_joint():
 def test_only_loopback_addresses_count_as_this_machine(host, loopback):
     assert is_loopback(host) is loopback
 
+
+def test_malformed_frames_pass_once_then_are_counted_until_a_quiet_period():
+    frames = _MalformedFrames()
+
+    def record(message):
+        return logging.LogRecord('foxglove.websocket.connected_client', logging.ERROR, __file__, 1,
+                                 message, None, None)
+
+    bad = 'Invalid message from 127.0.0.1:5000: expected value at line 1 column 1'
+    assert frames.filter(record('Registered client 127.0.0.1:5000'))  # others are not touched
+    assert [frames.filter(record(bad)) for _ in range(5)] == [True, False, False, False, False]
+    assert frames.take() == 4
+    assert not frames.filter(record(bad))   # still going on: counted, not shown
+    assert frames.take() == 1
+    assert frames.take() == 0               # a quiet period ...
+    assert frames.filter(record(bad))       # ... and the next one is shown again
+    assert frames.filter(record('Registered client 127.0.0.1:5001'))

@@ -14,7 +14,8 @@ One lockstep run (recorder, plant_node, ismc_node) with ``live_view`` beside it 
 
 Faults through the real executable: a port already in use and a bad ``--port`` end it with one line
 and exit code 2; served on every address it warns once that anyone can set parameters, unless
-``--read-only``, which refuses a client's set with a reason while a writable view applies it.
+``--read-only``, which refuses a client's set with a reason while a writable view applies it; a
+burst of malformed client frames is logged as one line and then a count.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from websockets.sync.client import connect
 
 from flm_bringup import system
 from flm_ros_common.live import live_topic
+from flm_tools import live_view
 from flm_tools.bag import BagReader, message_definition
 from flm_tools.live_picture import render
 from flm_tools.live_view import SCENE_TOPIC, TRANSFORMS_TOPIC, served_topics
@@ -125,6 +127,9 @@ class Client:
 
     def send(self, **op) -> None:
         self.ws.send(json.dumps(op))
+
+    def send_raw(self, text: str) -> None:
+        self.ws.send(text)
 
 
 def _protobuf_class(channel: dict):
@@ -426,3 +431,35 @@ def test_a_view_on_every_address_warns_once_unless_read_only(processes):
     assert 'anyone who reaches it' not in closed_view.stderr()
     assert open_view.stop() == 0 and closed_view.stop() == 0
 
+
+def test_a_burst_of_malformed_frames_is_one_line_then_a_count(processes):
+    live, port = _start_live_view(processes)
+    client = Client(port)
+    frames = ['not json {', json.dumps({'op': 'nope'}),
+              json.dumps({'op': 'setParameters', 'parameters': 'x'})]
+    burst = 300
+    try:
+        for index in range(burst):
+            client.send_raw(frames[index % len(frames)])
+        # Each frame is still answered to its sender (the SDK's error status), so all have been
+        # read once the last status is in.
+        client.pump(lambda: sum(op['op'] == 'status' for op in client.ops) >= burst, timeout=60)
+    finally:
+        client.close()
+    period = live_view.MALFORMED_REPORT_PERIOD
+
+    def counted() -> int:
+        return sum(int(m.group(1)) for m in re.finditer(
+            rf'(\d+) more malformed client frame\(s\) in the last {period:g} s', live.stderr()))
+
+    # The count comes with the view's next report (every `period` s; a timer that fired inside
+    # the burst splits it over two lines).
+    deadline = time.monotonic() + 6 * period
+    while counted() < burst - 1:
+        assert time.monotonic() < deadline, live.stderr()
+        time.sleep(0.1)
+    assert counted() == burst - 1
+    lines = [line for line in live.stderr().splitlines() if 'Invalid message from' in line]
+    assert len(lines) == 1, lines[:5]
+    assert lines[0].startswith('Invalid message from 127.0.0.1:')
+    assert live.stop() == 0

@@ -28,6 +28,8 @@ Built on the official Foxglove SDK (``foxglove-sdk``); a Foxglove app opens ``ws
   ``/parameter_events``. With ``--read-only`` (``-p read_only:=true``) every client's set is
   refused with that reason and the panel only shows the values; served on an address other than
   the loopback without it, live_view warns once that anyone who reaches it can change the gains.
+* A client's malformed frames are answered by the SDK with an error status each, and logged
+  once: the first, then a count per :data:`MALFORMED_REPORT_PERIOD` while they go on.
 
 Bad options and a port already taken end the executable with one line on stderr and exit code 2.
 """
@@ -37,6 +39,7 @@ from __future__ import annotations
 import argparse
 import collections
 import ipaddress
+import logging
 import os
 import socket
 import sys
@@ -81,7 +84,7 @@ from flm_ros_common.live import live_topic
 from flm_tools.bag import message_definition
 from flm_tools.live_scene import RobotDescription, description_path, quaternion_from_rpy
 
-__all__ = ['LiveView', 'CONTROLLER_NODES', 'PARAMETERS', 'SCENE_TOPIC',
+__all__ = ['LiveView', 'CONTROLLER_NODES', 'MALFORMED_REPORT_PERIOD', 'PARAMETERS', 'SCENE_TOPIC',
            'TRANSFORMS_TOPIC', 'is_loopback', 'served_topics', 'source_topic', 'main']
 
 #: Nodes whose parameters the Parameters panel shows (the controller executables' node names).
@@ -105,6 +108,12 @@ PARAMETERS = {
                     'only); --read-only sets it')),
 }
 
+#: Seconds (wall) between two counts of a client's malformed frames while they go on.
+MALFORMED_REPORT_PERIOD = 10.0
+#: The SDK's logger and message for a frame it could not parse (one record per frame).
+_MALFORMED_LOGGER = 'foxglove.websocket.connected_client'
+_MALFORMED_PREFIX = 'Invalid message from '
+
 
 def is_loopback(host: str) -> bool:
     """Whether ``host`` (an address or a name) is this machine only: every address it resolves to
@@ -119,6 +128,40 @@ def is_loopback(host: str) -> bool:
     except OSError:
         return False
     return bool(addresses) and all(ipaddress.ip_address(a.split('%')[0]).is_loopback for a in addresses)
+
+
+class _MalformedFrames(logging.Filter):
+    """Lets the SDK's line for the first malformed client frame through and counts the rest.
+
+    The SDK logs one ERROR record per frame it cannot parse, from its own threads: a client
+    sending garbage in a loop filled the log. :meth:`take` (the node's timer) hands over the
+    count since the last call; the filter lets a frame through again once a period passed
+    without any.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._lock = threading.Lock()
+        self._quiet = False  # a line was let through and the frames since are counted
+        self._count = 0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if not record.getMessage().startswith(_MALFORMED_PREFIX):
+            return True
+        with self._lock:
+            if not self._quiet:
+                self._quiet = True
+                return True
+            self._count += 1
+            return False
+
+    def take(self) -> int:
+        """Frames counted since the last call; a period without any lets the next one through."""
+        with self._lock:
+            count, self._count = self._count, 0
+            if count == 0:
+                self._quiet = False
+            return count
 
 
 def source_topic(topic: str, type_name: str) -> str:
@@ -301,6 +344,9 @@ class LiveView(Node):
         self.create_subscription(ParameterEvent, '/parameter_events', self._on_parameter_event,
                                  QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         self.create_timer(1.0, self._discover_nodes)
+        self._malformed = _MalformedFrames()
+        logging.getLogger(_MALFORMED_LOGGER).addFilter(self._malformed)
+        self.create_timer(MALFORMED_REPORT_PERIOD, self._report_malformed)
         try:
             self._server = foxglove.start_server(
                 name='flm live_view', host=host, port=port, capabilities=[Capability.Parameters],
@@ -322,7 +368,16 @@ class LiveView(Node):
     def destroy_node(self) -> None:
         """Stop the server, then the node."""
         self._server.stop()
+        logging.getLogger(_MALFORMED_LOGGER).removeFilter(self._malformed)
+        self._report_malformed()
         super().destroy_node()
+
+    def _report_malformed(self) -> None:
+        count = self._malformed.take()
+        if count:
+            self.get_logger().warning(f'{count} more malformed client frame(s) in the last '
+                                      f'{MALFORMED_REPORT_PERIOD:g} s (each answered with an error '
+                                      'status; not logged one by one)')
 
     # -- subscriptions follow the clients (server threads -> executor thread)
 
