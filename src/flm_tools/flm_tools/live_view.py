@@ -98,6 +98,7 @@ _ABSOLUTE_TOPICS = {'/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
                     '/clock': 'rosgraph_msgs/msg/Clock'}
 _SCENE_RESEND = 1.0  # s (wall) between two copies of the visuals
 _SET_TIMEOUT = 5.0  # s a parameter set may take before it is reported as failed
+_ASK_AGAIN = 5.0  # s without an answer before a node's parameters are asked for again
 _DEPTH = 1000  # messages a forwarding subscription holds between two batches (1 s at 1 kHz)
 
 #: live_view's own parameters: ``{name: (default, descriptor)}`` (the reference tables read it).
@@ -340,6 +341,7 @@ class LiveView(Node):
         # Parameters: one client per exposed node, values cached from its snapshot and its events.
         self._parameter_clients: dict[str, AsyncParameterClient] = {}
         self._present: set[str] = set()
+        self._asked: dict[str, float] = {}  # node -> when its parameters were last asked for
         self._values: dict[str, dict[str, object]] = {}
         self.create_subscription(ParameterEvent, '/parameter_events', self._on_parameter_event,
                                  QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
@@ -447,11 +449,22 @@ class LiveView(Node):
         for name, namespace in self.get_node_names_and_namespaces():
             if name in self._parameter_nodes:
                 present.add(namespace.rstrip('/') + '/' + name)
-        for node in present - self._present:
+        now = time.monotonic()
+        for node in present:
             if node not in self._parameter_clients:
                 self._parameter_clients[node] = AsyncParameterClient(self, node)
-            self._parameter_clients[node].list_parameters(callback=partial(self._on_list, node))
+            client = self._parameter_clients[node]
+            with self._lock:
+                known = node in self._values
+            # A node is on the graph before its parameter services are matched, and a request
+            # sent then is lost (under load the view never showed a node that came up after it):
+            # ask once they are, and again while no answer has come.
+            if (not known and client.services_are_ready()
+                    and now - self._asked.get(node, -float('inf')) >= _ASK_AGAIN):
+                self._asked[node] = now
+                client.list_parameters(callback=partial(self._on_list, node))
         for node in self._present - present:
+            self._asked.pop(node, None)
             with self._lock:  # a node that comes back is read again (its client is kept)
                 self._values.pop(node, None)
         self._present = present
