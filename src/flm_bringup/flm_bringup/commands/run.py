@@ -32,7 +32,8 @@ def add_arguments(parser) -> None:
     parser.add_argument('--duration', type=float, default=30.0, metavar='S',
                         help='sim seconds to run (the plant stops at t = S), default 30')
     parser.add_argument('--bag', type=Path, default=None, metavar='PATH',
-                        help='MCAP bag to write (must not exist); default '
+                        help='MCAP bag to write: a new file (an existing file or a directory is '
+                             'refused); default '
                              'runs/run_<controller>[_disturbance]_<time>.mcap')
     parser.add_argument('--params', type=Path, default=None, metavar='FILE',
                         help='parameter YAML (node_name: ros__parameters: ...) applied after the '
