@@ -1,7 +1,9 @@
-"""live_view's pieces without a server: topics served, parameter type mapping, the scene messages."""
+"""live_view's pieces without a server: topics served, parameter type mapping, the scene messages,
+which hosts are this machine only, the malformed-frame filter."""
 
 from __future__ import annotations
 
+import logging
 import math
 
 import pytest
@@ -17,9 +19,11 @@ from rclpy.parameter import Parameter as RosParameter  # noqa: E402
 from flm_tools.live_scene import RobotDescription, description_path  # noqa: E402
 from flm_tools.live_view import (  # noqa: E402
     _MESSAGE_CLASSES,
+    _MalformedFrames,
     _to_foxglove,
     _to_ros,
     frame_transforms,
+    is_loopback,
     scene_entities,
     served_topics,
 )
@@ -87,3 +91,29 @@ def test_scene_has_every_visual_and_a_transform_per_joint():
     assert 2 * math.atan2(chord.rotation.z, chord.rotation.w) == pytest.approx(-0.02, abs=1e-15)
     bend = next(t for t in transforms if t.child_frame_id == 'link_segment_2')
     assert 2 * math.atan2(bend.rotation.z, bend.rotation.w) == pytest.approx(-0.02 * 0.5625, abs=1e-15)
+
+
+@pytest.mark.parametrize(('host', 'loopback'), [
+    ('127.0.0.1', True), ('127.0.0.2', True), ('::1', True), ('localhost', True),
+    ('0.0.0.0', False), ('::', False), ('192.168.1.10', False), ('no-such-host.invalid', False),
+], ids=['v4', 'v4-other', 'v6', 'name', 'any-v4', 'any-v6', 'lan', 'unresolvable'])
+def test_only_loopback_addresses_count_as_this_machine(host, loopback):
+    assert is_loopback(host) is loopback
+
+
+def test_malformed_frames_pass_once_then_are_counted_until_a_quiet_period():
+    frames = _MalformedFrames()
+
+    def record(message):
+        return logging.LogRecord('foxglove.websocket.connected_client', logging.ERROR, __file__, 1,
+                                 message, None, None)
+
+    bad = 'Invalid message from 127.0.0.1:5000: expected value at line 1 column 1'
+    assert frames.filter(record('Registered client 127.0.0.1:5000'))  # others are not touched
+    assert [frames.filter(record(bad)) for _ in range(5)] == [True, False, False, False, False]
+    assert frames.take() == 4
+    assert not frames.filter(record(bad))   # still going on: counted, not shown
+    assert frames.take() == 1
+    assert frames.take() == 0               # a quiet period ...
+    assert frames.filter(record(bad))       # ... and the next one is shown again
+    assert frames.filter(record('Registered client 127.0.0.1:5001'))

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from flm_bringup.system import CONTROLLERS
 from flm_core.errors import FlmUsageError
+from flm_tools.cli import INTERRUPTED
 
 HELP = ('run plant, controller and recorder as separate ROS processes on a private domain, then '
         'print the analysis of the bag')
@@ -31,7 +32,8 @@ def add_arguments(parser) -> None:
     parser.add_argument('--duration', type=float, default=30.0, metavar='S',
                         help='sim seconds to run (the plant stops at t = S), default 30')
     parser.add_argument('--bag', type=Path, default=None, metavar='PATH',
-                        help='MCAP bag to write (must not exist); default '
+                        help='MCAP bag to write: a new file (an existing file or a directory is '
+                             'refused); default '
                              'runs/run_<controller>[_disturbance]_<time>.mcap')
     parser.add_argument('--params', type=Path, default=None, metavar='FILE',
                         help='parameter YAML (node_name: ros__parameters: ...) applied after the '
@@ -97,15 +99,20 @@ def print_result(result, outcome, as_json: bool, stream=None) -> None:
 
 def run(args) -> int:
     """Run ``flm run``."""
-    from flm_bringup.launcher import ProgressBar, RunSpec, run_system, sample_problems
+    from flm_bringup.launcher import (
+        ProgressBar,
+        RunSpec,
+        bag_file,
+        run_system,
+        sample_problems,
+        terminate_as_interrupt,
+    )
 
     if args.params is not None and not args.params.is_file():
         raise FlmUsageError(f'--params {args.params}: no such file')
     if not 0 < args.live_port <= 65535:
         raise FlmUsageError(f'--live-port must be within 1-65535, not {args.live_port}')
-    bag = args.bag if args.bag is not None else default_bag(args.controller, args.disturbance)
-    if bag.suffix != '.mcap':  # the recorder adds it
-        bag = bag.with_name(bag.name + '.mcap')
+    bag = bag_file(args.bag if args.bag is not None else default_bag(args.controller, args.disturbance))
     spec = RunSpec(controller=args.controller, duration=args.duration, bag=bag,
                    disturbance=True if args.disturbance else None, mode=args.mode,
                    params_file=args.params, observer=args.observer,
@@ -113,17 +120,28 @@ def run(args) -> int:
     bar = ProgressBar()
     label = (f"{args.controller}{' +observer' if args.observer else ''}"
              f"{' +disturbance' if args.disturbance else ''}")
-    try:
-        outcome = run_system(spec, progress=lambda sim, wall: bar.update(label, sim, spec.duration, wall),
-                             label='flm run')
-    except KeyboardInterrupt:
-        bar.done('flm run: interrupted; every node stopped'
-                 + (f', partial bag kept: {bag}' if bag.exists() else ''))
-        raise
-    bar.done(f'flm run: {spec.duration:g} s of sim in {outcome.wall_time:.1f} s wall; bag {bag}')
-    result = analyze(outcome)
-    problems = sample_problems(result, spec.duration)
-    if problems:
-        print(f'flm run: warning: the bag {problems}', file=sys.stderr)
-    print_result(result, outcome, args.json)
+    # SIGINT and SIGTERM stop the command at any moment, the analysis after the run included: a
+    # run started with `&` from a script inherits SIGINT ignored, and run_system's own handler
+    # gives the ignored one back when it returns, so `kill -INT` during a long analysis did nothing.
+    with terminate_as_interrupt():
+        try:
+            outcome = run_system(spec, progress=lambda sim, wall: bar.update(label, sim, spec.duration,
+                                                                             wall),
+                                 label='flm run')
+        except KeyboardInterrupt:
+            bar.done('flm run: interrupted; every node stopped'
+                     + (f', partial bag kept: {bag}' if bag.exists() else ''))
+            return INTERRUPTED  # said: the command line's own "interrupted" would say it twice
+        bar.done(f'flm run: {spec.duration:g} s of sim in {outcome.wall_time:.1f} s wall; bag {bag}')
+        try:
+            result = analyze(outcome)
+            problems = sample_problems(result, spec.duration)
+            if problems:
+                print(f'flm run: warning: the bag {problems}', file=sys.stderr)
+            print_result(result, outcome, args.json)
+        except KeyboardInterrupt:
+            # The nodes are gone and the recorder closed the bag before run_system returned.
+            print(f'flm run: interrupted during the analysis; the bag is complete: {outcome.bag}',
+                  file=sys.stderr)
+            return INTERRUPTED
     return 0
