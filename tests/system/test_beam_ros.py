@@ -42,3 +42,16 @@ def test_beam_rows_through_the_graph_equal_the_offline_rows(ros_domain, tmp_path
         np.testing.assert_array_equal(record.states, offline.states)
         np.testing.assert_array_equal(record.voltage, offline.voltage)
     assert (out / 'report.md').is_file() and (out / 'figures').is_dir()
+
+
+@pytest.mark.parametrize('args, message', [
+    (['--link-modes', '9'], "parameter 'link_modes' = 9 is outside the allowed range [1, 8]"),
+    (['--modal-damping', '-0.1'], "parameter 'modal_damping' = -0.1 is outside the allowed range"),
+    (['--link-model', 'rigid'], "argument --link-model: invalid choice: 'rigid'"),
+], ids=['modes', 'damping', 'model'])
+def test_flm_run_refuses_a_bad_link_setting_before_anything_starts(args, message, tmp_path):
+    bag = tmp_path / 'never.mcap'
+    result = rosutil.run_script('flm', 'run', *args, '--duration', '0.1', '--bag', bag, timeout=60)
+    assert result.returncode == 2, result
+    assert message in result.stderr.strip().splitlines()[-1], result.stderr
+    assert not bag.exists()

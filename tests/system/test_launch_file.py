@@ -26,6 +26,9 @@ EXPECTED = {
     'disturbance': ('false', ['true', 'false']),
     'mode': ('lockstep', ['lockstep', 'realtime']),
     'duration': ('', None),
+    'link_model': ('', None),
+    'link_modes': ('', None),
+    'modal_damping': ('', None),
     'record': ('true', ['true', 'false']),
     'bag': ('', None),
     'params_file': ('', None),
@@ -76,7 +79,8 @@ def test_the_launch_starts_what_the_plan_says(tree):
     plans = _calls(tree, 'rig_plan')
     assert len(plans) == 1
     passed = {k.arg for k in plans[0].keywords}
-    assert passed == {'observer', 'record', 'params_file', 'bag', 'duration', 'mode', 'disturbance'}
+    assert passed == {'observer', 'record', 'params_file', 'bag', 'duration', 'mode', 'disturbance',
+                      'node_parameters'}
 
 
 def test_a_required_node_that_exits_ends_the_launch(tree):

@@ -90,6 +90,10 @@ LAUNCH_ARGUMENTS = {
              'deterministic) or realtime (wall-clock timer at the plant rate)', ['lockstep', 'realtime']),
     'duration': ('', "sim seconds the plant runs (its stop_time); empty: the config file's (0, "
                  'until shut down)', None),
+    'link_model': ('', "the simulated link: lumped (the paper's model) or beam (N bending modes, "
+                   "docs/beam.md); empty: the config file's (lumped)", None),
+    'link_modes': ('', "beam: bending modes N (1-8); empty: the config file's (5)", None),
+    'modal_damping': ('', "beam: modal damping ratio zeta (0-1); empty: the config file's (0)", None),
     'record': ('true', 'start the MCAP recorder (flm_bringup recorder)', ['true', 'false']),
     'bag': ('', 'path of the MCAP bag the recorder writes (an existing file is never overwritten); '
             "empty: the recorder's default name", None),

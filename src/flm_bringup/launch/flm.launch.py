@@ -70,10 +70,13 @@ def _nodes(context):
         if not os.path.isfile(params_file):
             raise RuntimeError(f'params_file:={params_file} is not a file')
     bag, duration = argument('bag'), argument('duration')
+    # The link's settings go to the plant as typed values (its parameters refuse a bad one).
+    link = {name: kind(argument(name)) for name, kind in
+            (('link_model', str), ('link_modes', int), ('modal_damping', float)) if argument(name)}
     plan = rig_plan(controller, observer=observer, record=record, params_file=params_file or None,
                     bag=os.path.abspath(os.path.expanduser(bag)) if bag else None,
                     duration=float(duration) if duration else None, mode=argument('mode'),
-                    disturbance=argument('disturbance') == 'true')
+                    disturbance=argument('disturbance') == 'true', node_parameters={'plant_node': link})
     actions = []
     for start in plan:
         action = Node(package=start.node.package, executable=start.node.executable,

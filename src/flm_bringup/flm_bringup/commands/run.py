@@ -14,7 +14,8 @@ from datetime import datetime
 from pathlib import Path
 
 from flm_bringup.system import CONTROLLERS
-from flm_core.errors import FlmUsageError
+from flm_core.errors import FlmParameterError, FlmUsageError
+from flm_core.plant import LINK_SPECS
 from flm_tools.cli import INTERRUPTED
 
 HELP = ('run plant, controller and recorder as separate ROS processes on a private domain, then '
@@ -40,6 +41,14 @@ def add_arguments(parser) -> None:
                              "config files, as the launch file's params_file")
     parser.add_argument('--mode', choices=('lockstep', 'realtime'), default=None,
                         help='plant stepping (default from the parameter files: lockstep)')
+    parser.add_argument('--link-model', choices=LINK_SPECS['link_model'].choices, default=None,
+                        help="the simulated link: lumped (the paper's model) or beam (N bending modes, "
+                             'docs/beam.md); default from the parameter files: lumped')
+    for name, metavar in (('link_modes', 'N'), ('modal_damping', 'ZETA'), ('gauge_position', 'M')):
+        spec = LINK_SPECS[name]
+        parser.add_argument('--' + name.replace('_', '-'), type=type(spec.default), default=None,
+                            metavar=metavar, help=f'(beam) {spec.description}; default from the '
+                                                  f'parameter files: {spec.default}')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     parser.add_argument('--live', action='store_true',
                         help='also run live_view: the run on a Foxglove WebSocket server '
@@ -113,9 +122,15 @@ def run(args) -> int:
     if not 0 < args.live_port <= 65535:
         raise FlmUsageError(f'--live-port must be within 1-65535, not {args.live_port}')
     bag = bag_file(args.bag if args.bag is not None else default_bag(args.controller, args.disturbance))
+    link = {name: getattr(args, name) for name in LINK_SPECS.defaults()
+            if getattr(args, name) is not None}
+    try:
+        link = {name: LINK_SPECS[name].validate(value) for name, value in link.items()}
+    except FlmParameterError as error:
+        raise FlmUsageError(str(error)) from None
     spec = RunSpec(controller=args.controller, duration=args.duration, bag=bag,
                    disturbance=True if args.disturbance else None, mode=args.mode,
-                   params_file=args.params, observer=args.observer,
+                   params_file=args.params, observer=args.observer, plant_parameters=link,
                    live=(args.live_host, args.live_port) if args.live else None)
     bar = ProgressBar()
     label = (f"{args.controller}{' +observer' if args.observer else ''}"
