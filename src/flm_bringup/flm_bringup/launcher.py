@@ -1072,8 +1072,8 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                         if spec.live is not None:
                             _start_live_view(spec.live, env, logs, monitor, processes,
                                              start_timeout, label, keep_fds=keep)
-                        # The plant starts paused and re-sends its first sample when resumed, so
-                        # the others can come up together once the recorder is listening.
+                        # The plant starts paused and publishes its first sample only when
+                        # resumed, so the others can come up together once the recorder listens.
                         for node in others:
                             start_node(processes, node.executable, argvs[node.executable], env,
                                        logs, keep_fds=keep)

@@ -84,7 +84,8 @@ NODE_SPECS = SpecTable([
     ParameterSpec('stop_time', 0.0,
                   'stop stepping once sim time reaches this (s); 0 = run until shut down',
                   0.0, 1.0e6),
-    ParameterSpec('start_paused', False, 'start paused (resume with the flm/pause service)'),
+    ParameterSpec('start_paused', False, 'start paused, publishing nothing until resumed with the '
+                  'flm/pause service (then sample 0 goes out at once)'),
     ParameterSpec('diagnostics_period', 1.0, 'period of /diagnostics (wall s)', 0.05, 60.0),
     LIVE_RATE_SPEC,
 ])
@@ -164,7 +165,11 @@ class PlantNode(Node):
             self._step_timer = self.create_timer(self._period_ns * 1e-9, self._on_realtime_tick,
                                                  clock=self._steady)
             self._sync_step_timer()
-        self._publish_sample()
+        # A paused plant says nothing until it is resumed (and then publishes its sample at once):
+        # an answer to a sample sent before every reader had matched would be lost to some of
+        # them and repeated to the others at the resume.
+        if not self.paused:
+            self._publish_sample()
         self.get_logger().info(
             f"plant ready: mode={self._mode} rate={values['rate']:g} Hz preset={preset} "
             f"disturbance={values['disturbance.enabled']} paused={self.paused}")
