@@ -40,11 +40,14 @@ from flm_bringup.domains import (
 __all__ = [
     'DOMAIN_IDS',
     'DOMAIN_LOCK_DIR',
+    'DiagnosticsWatch',
     'DomainLease',
     'ManagedProcess',
+    'ProcessExitedError',
     'ProcessLauncher',
     'RESERVED_DOMAIN_IDS',
     'RosEnv',
+    'RigReadiness',
     'RosTestContext',
     'SpinTimeoutError',
     'acquire_domain',
@@ -244,6 +247,10 @@ def private_context(domain_id: int, args: Sequence[str] | None = None) -> Iterat
         context.try_shutdown()
 
 
+class ProcessExitedError(AssertionError):
+    """A process the test depends on (:meth:`RosTestContext.depend_on`) exited during a wait."""
+
+
 class SpinTimeoutError(AssertionError):
     """:func:`spin_until` reached its deadline before the predicate became true."""
 
@@ -339,6 +346,7 @@ class RosTestContext:
         self.domain_id = env.domain_id
         self.executor = SingleThreadedExecutor(context=context)
         self._nodes: list[Any] = []
+        self._depends: list[ManagedProcess] = []
 
     def node(self, name: str, **kwargs: Any) -> Any:
         """Create an ``rclpy.node.Node`` in this context, added to :attr:`executor`."""
@@ -354,14 +362,34 @@ class RosTestContext:
         self.executor.add_node(node)
         return node
 
+    def depend_on(self, processes: Sequence[ManagedProcess]) -> None:
+        """Make every later wait of this context stop at once, with its output, when one of
+        *processes* exits without the test having signalled it (:meth:`check_processes`): a wait
+        on a rig whose node has died cannot succeed, and would only wait out its timeout.
+        """
+        self._depends += [process for process in processes if process not in self._depends]
+
+    def check_processes(self) -> None:
+        """Raise :class:`ProcessExitedError` if a process of :meth:`depend_on` exited unbidden."""
+        for process in self._depends:
+            if not process.signalled and not process.running:
+                raise ProcessExitedError(f'{process.name} exited (status {process.returncode}) while '
+                                         f'the test waited on it:\n{process.describe()}')
+
     def spin_until(self, predicate: Callable[[], Any], timeout: float,
                    message: str | Callable[[], str] = '') -> Any:
-        """:func:`spin_until` on :attr:`executor`."""
-        return spin_until(self.executor, predicate, timeout, message)
+        """:func:`spin_until` on :attr:`executor`, stopped by :meth:`check_processes`."""
+        def guarded():
+            self.check_processes()
+            return predicate()
+
+        guarded.__name__ = getattr(predicate, '__name__', 'predicate')
+        return spin_until(self.executor, guarded, timeout, message)
 
     def spin_for(self, duration: float) -> None:
-        """:func:`spin_for` on :attr:`executor`."""
+        """:func:`spin_for` on :attr:`executor`, then :meth:`check_processes`."""
         spin_for(self.executor, duration)
+        self.check_processes()
 
     def close(self) -> None:
         """Destroy the tracked nodes (newest first) and the executor."""
@@ -384,10 +412,9 @@ def matched_all(node: Any, values: Mapping[str, Any]) -> bool:
     matched, on its own side, every subscription ``node``'s graph shows on that topic, and each
     per-sample subscription it counts every publisher the graph shows on that topic.
 
-    A subscriber on the graph, or one matched from its own side, may still miss what is published
-    next, and a subscription drops what a publisher it has not matched sends
-    (flm_ros_common.executor.EndpointMatches): tests that start a rig by hand wait on this
-    instead of a fixed settle time.
+    For a node that (re)joins a running rig (a restarted plant, a new controller), which the rig
+    start (:class:`RigReadiness`) does not cover: a subscription drops what a publisher it has
+    not matched sends (flm_ros_common.executor.EndpointMatches).
     """
     from flm_ros_common.interface import matched_key, matched_publishers_key
 
@@ -402,36 +429,162 @@ def matched_all(node: Any, values: Mapping[str, Any]) -> bool:
             and all(count >= node.count_publishers(topic) for topic, count in hearing.items()))
 
 
-class DiagnosticsWatch:
-    """The newest /diagnostics values per status name, on a node of the test's context."""
+class RigReadiness:
+    """The launcher's readiness rule seen from a node of the test's context, and the resume of a
+    rig started paused (``start_paused:=true``) once it holds: how every system test starts a rig.
 
-    def __init__(self, ros: RosTestContext, name: str = 'diagnostics_watch') -> None:
+    :func:`flm_bringup.system.start_problems` (the rule ``flm run`` and ``rig_starter`` resume
+    on) on this node's graph, the recorder's latched status and the nodes' /diagnostics reports;
+    the test's own subscriptions on the rig's topics count among the subscribers each node must
+    have matched, and they must themselves have matched every publisher (a reader drops what a
+    writer it has not matched yet sends).
+
+    Parameters
+    ----------
+    ros : RosTestContext
+        The test's context (its waits stop when a rig process dies: :meth:`RosTestContext.depend_on`).
+    node : rclpy.node.Node
+        A node of that context (graph queries, the recorder's status, the pause client).
+    reports : mapping
+        The newest /diagnostics values per status name, kept up to date by the caller.
+    listeners : mapping, optional
+        ``{label: subscription}`` of the test's own readers on the rig's topics.
+    """
+
+    def __init__(self, ros: RosTestContext, node: Any, reports: Mapping[str, Mapping[str, Any]],
+                 listeners: Mapping[str, Any] | None = None) -> None:
+        self.ros = ros
+        self.node = node
+        self.reports = reports
+        self.listeners = dict(listeners or {})
+        self.recorder_status = None
+        self._status_subscription = None
+        self._pause = None
+
+    def _follow_recorder(self) -> None:
+        """Subscribe to the recorder's latched status as the launcher's monitor does (first use:
+        a test without a recorder adds no reader to its graph)."""
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        from flm_bringup import system
+        from flm_tools.recorder_status import RecorderStatus
+
+        def on_status(msg):
+            self.recorder_status = RecorderStatus.from_values((kv.key, kv.value) for kv in msg.values)
+
+        latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self._status_subscription = self.node.create_subscription(
+            DiagnosticStatus, system.STATUS_TOPIC, on_status, latched)
+
+    def problems(self, rig: Sequence[Any]) -> list[str]:
+        """What the rig's resume still waits for (empty: resume it).
+
+        Parameters
+        ----------
+        rig : tuple of flm_bringup.system.RigNode
+            :func:`flm_bringup.system.rig`.
+        """
+        from flm_bringup import system
+
+        if self._status_subscription is None and any(node.role == 'recorder' for node in rig):
+            self._follow_recorder()
+        problems = system.start_problems(tuple(rig), self.node, self.recorder_status, self.reports)
+        for label, subscription in self.listeners.items():
+            publishers = self.node.count_publishers(subscription.topic_name)
+            if subscription.get_publisher_count() < max(publishers, 1):
+                problems.append(f'the test hearing {subscription.topic_name} ({label}) from all '
+                                f'{max(publishers, 1)} publishers ({subscription.get_publisher_count()} '
+                                'matched)')
+        return problems
+
+    def start(self, rig: Sequence[Any], processes: Sequence[ManagedProcess], timeout: float = 120.0,
+              resume: bool = True) -> None:
+        """Wait until :meth:`problems` is empty, then resume the plant (``flm/pause``).
+
+        From here on every wait of the context fails at once, with its output, if one of
+        *processes* (the rig's) exits unbidden.
+
+        Parameters
+        ----------
+        rig : tuple of flm_bringup.system.RigNode
+            The rig, its plant started with ``start_paused:=true``.
+        processes : sequence of ManagedProcess
+            The rig's processes.
+        timeout : float
+            Seconds of wall time for the rig to come up.
+        resume : bool
+            Resume the plant (False: leave it paused, ready).
+
+        Raises
+        ------
+        ProcessExitedError
+            One of *processes* exited first.
+        SpinTimeoutError
+            The rig did not come up in time; the message names what is missing.
+        """
+        self.ros.depend_on(processes)
+        self.ros.spin_until(lambda: not self.problems(rig), timeout,
+                            lambda: 'the rig did not come up: still waiting for '
+                                    + ', '.join(self.problems(rig)))
+        if resume:
+            self.set_paused(False)
+
+    def set_paused(self, paused: bool, timeout: float = 30.0) -> None:
+        """Pause or resume the plant through ``flm/pause`` (asserts it accepted)."""
+        from std_srvs.srv import SetBool
+
+        if self._pause is None:
+            self._pause = self.node.create_client(SetBool, 'flm/pause')
+        assert self._pause.wait_for_service(timeout_sec=timeout), 'no flm/pause service'
+        future = self._pause.call_async(SetBool.Request(data=paused))
+        self.ros.spin_until(future.done, timeout, 'flm/pause did not answer')
+        response = future.result()
+        assert response.success, response.message
+
+
+class DiagnosticsWatch:
+    """The newest /diagnostics values per status name, on a node of the test's context, and the
+    rig start on them (:class:`RigReadiness`).
+
+    Parameters
+    ----------
+    ros : RosTestContext
+        The test's context.
+    name : str
+        The watch node's name.
+    listeners : mapping, optional
+        As :class:`RigReadiness`.
+    """
+
+    def __init__(self, ros: RosTestContext, name: str = 'diagnostics_watch',
+                 listeners: Mapping[str, Any] | None = None) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
 
         self.ros = ros
         self.node = ros.node(name)
         self.reports: dict[str, dict[str, str]] = {}
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 100)
+        self.readiness = RigReadiness(ros, self.node, self.reports, listeners)
 
     def _on_diagnostics(self, msg: Any) -> None:
         for status in msg.status:
             self.reports[status.name] = {kv.key: kv.value for kv in status.values}
 
+    def start_rig(self, rig: Sequence[Any], processes: Sequence[ManagedProcess],
+                  timeout: float = 120.0) -> None:
+        """:meth:`RigReadiness.start`."""
+        self.readiness.start(rig, processes, timeout)
+
     def wait_matched_all(self, names: Sequence[str], timeout: float) -> None:
-        """Spin until every status of ``names`` reports its publishers matched to all subscribers
-        and its subscriptions to all publishers (:func:`matched_all`); reports from before a call
-        to :meth:`forget` do not count.
-        """
+        """Spin until every status of ``names`` reports its endpoints matched (:func:`matched_all`)."""
         self.ros.spin_until(
             lambda: all(name in self.reports and matched_all(self.node, self.reports[name])
                         for name in names), timeout,
             lambda: f'endpoints short of their matches: '
                     f'{ {name: self.reports.get(name) for name in names} }')
-
-    def forget(self, *names: str) -> None:
-        """Drop the reports of ``names`` (a restarted node's predecessor had the same name)."""
-        for name in names:
-            self.reports.pop(name, None)
 
 
 def find_processes_with_env(name: str, value: str) -> list[int]:
@@ -511,6 +664,9 @@ class ManagedProcess:
     stderr_path: Path
     stop_log: list[str] = field(default_factory=list)
     orphans: list[str] = field(default_factory=list)
+    #: Whether the test has signalled it (:meth:`send_signal`, :meth:`stop`): its exit is then
+    #: the test's doing, not a failure a wait on the rig should stop at.
+    signalled: bool = False
 
     @property
     def pid(self) -> int:
@@ -529,6 +685,7 @@ class ManagedProcess:
 
     def send_signal(self, sig: int) -> None:
         """Send *sig* to the process group (no-op once the process has exited)."""
+        self.signalled = True
         if self.popen.poll() is None:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(self.popen.pid, sig)

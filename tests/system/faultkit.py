@@ -15,17 +15,14 @@ from collections.abc import Mapping
 
 import numpy as np
 import rosutil
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray
 from probing import DATA_QOS, status_entry, status_values
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from flm_bringup import system
 from flm_core.laws import make_controller
 from flm_core.plant import FlexibleLinkPlant, PlantSettings
 from flm_ros_common.interface import CONTROLLER_STATE_NAMES, TOPICS, nanoseconds_from_stamp
-from flm_tools.recorder_status import RecorderStatus
 
 PERIOD_NS = 1_000_000  # the plant's default rate, 1 kHz
 
@@ -121,7 +118,7 @@ class Probe:
                     matched=lambda status, key=key: self.matches.__setitem__(key, status.total_count)))
             self.logs[key] = log
         self.status: dict[str, dict] = {}
-        self._recorder_status: list | None = None
+        self.readiness = rosutil.RigReadiness(ros, self.node, self.status, self.subscriptions)
         self.status_history: list[tuple[float, str, int, str, dict]] = []
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 100)
 
@@ -146,6 +143,10 @@ class Probe:
         the graph shows and its per-sample subscriptions every publisher
         (:func:`rosutil.matched_all`): a subscriber on the graph may still miss what is published
         next.
+
+        For a node that (re)joins a running rig (a restarted plant, a new controller, a second
+        rig); a rig is started with :meth:`start_rig`. ``since`` leaves out the reports of a
+        killed predecessor of the same name (they said it had matched everything).
         """
         def ready(name):
             return any(entry[1] == name and rosutil.matched_all(self.node, entry[4])
@@ -207,19 +208,6 @@ class Probe:
         self.wait(lambda: self.node.count_publishers(name) >= count, timeout,
                   lambda: f'{name} has {self.node.count_publishers(name)} publishers, expected {count}')
 
-    def wait_connected(self, timeout: float, nodes=(PLANT_STATUS, ISMC_STATUS)) -> None:
-        """Spin until every recorded topic has a publisher matched to the probe, and the statuses
-        ``nodes`` say their endpoints have matched everything the graph shows
-        (:meth:`wait_matched_all`).
-
-        Start the plant paused, wait for this, then resume it: no sample is sent before the probe
-        and the nodes can take it.
-        """
-        self.wait(lambda: all(s.get_publisher_count() > 0 for s in self.subscriptions.values()), timeout,
-                  lambda: 'no publisher yet on ' + ', '.join(
-                      k for k, s in self.subscriptions.items() if s.get_publisher_count() == 0))
-        self.wait_matched_all(nodes, timeout)
-
     def wait_rig_gone(self, timeout: float) -> None:
         """Spin until the graph shows no publisher on the probe's topics and ``/diagnostics``: the
         rig's nodes have left this participant's view (at once when they stop cleanly, when their
@@ -228,7 +216,7 @@ class Probe:
         Before a second rig is started for a fresh :class:`Probe` in the same context: a
         subscription made while a stopped writer is still known matches it, and a stopped node's
         last reports (same status name as its successor's) say it matched everything, so
-        :meth:`wait_connected` could pass before the new probe hears the new plant (ci-v: the
+        :meth:`start_rig` could pass before the new probe hears the new plant (ci-v: the
         probe of a second run missed its sample 0).
         """
         names = ['/diagnostics'] + ['/' + TOPICS[key] for key in self.logs]
@@ -253,42 +241,19 @@ class Probe:
                 self.node.get_publishers_info_by_topic('/' + topic.lstrip('/'))}
 
     def start_problems(self, rig) -> list[str]:
-        """:func:`flm_bringup.system.start_problems` from this probe's view of the graph now."""
-        if self._recorder_status is None:
-            # The recorder's latched status, as the launcher's monitor takes it.
-            self._recorder_status = []
-            latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                                 reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
-            self.node.create_subscription(
-                DiagnosticStatus, system.STATUS_TOPIC, lambda msg: self._recorder_status.append(
-                    RecorderStatus.from_values((kv.key, kv.value) for kv in msg.values)), latched)
-        status = self._recorder_status[-1] if self._recorder_status else None
-        return system.start_problems(rig, self.node, status, self.status)
+        """:meth:`rosutil.RigReadiness.problems` from this probe's view of the graph now."""
+        return self.readiness.problems(rig)
 
-    def start_rig(self, rig, processes, timeout: float = 120.0) -> None:
-        """Resume a paused rig (``start_paused``) once :meth:`start_problems` is empty: the
-        launcher's readiness rule, and this probe's subscriptions matched like any subscriber.
-
-        Fails at once, with its output, if one of ``processes`` (the rig's) has exited.
+    def start_rig(self, rig, processes, timeout: float = 120.0, resume: bool = True) -> None:
+        """:meth:`rosutil.RigReadiness.start`: resume a paused rig once the launcher's readiness
+        rule holds and this probe's subscriptions are matched like any subscriber; fails at once,
+        with its output, if one of ``processes`` (the rig's) exits (then and in every later wait).
         """
-        def ready() -> bool:
-            for process in processes:
-                assert process.running, f'{process.name} exited before the rig came up: ' + process.describe()
-            return not self.start_problems(rig)
-
-        self.wait(ready, timeout, lambda: 'the rig did not come up: still waiting for '
-                  + ', '.join(self.start_problems(rig)))
-        self.set_paused(False)
+        self.readiness.start(rig, processes, timeout, resume)
 
     def set_paused(self, paused: bool, timeout: float = 30.0) -> None:
         """Pause or resume the plant through ``flm/pause``."""
-        from std_srvs.srv import SetBool
-
-        if not hasattr(self, '_pause_client'):
-            self._pause_client = self.node.create_client(SetBool, 'flm/pause')
-        response = self.call(self._pause_client, SetBool.Request(data=paused), timeout)
-        assert response.success, response.message
+        self.readiness.set_paused(paused, timeout)
 
     def call(self, client, request, timeout: float = 10.0):
         """Call a service from the probe node and return the response."""

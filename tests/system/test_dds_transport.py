@@ -20,6 +20,8 @@ from pathlib import Path
 import pytest
 from faultkit import PLANT_STATUS, Probe, start_controller, start_plant
 
+from flm_bringup import system
+
 pytestmark = pytest.mark.slow
 
 
@@ -53,8 +55,7 @@ def test_the_rig_uses_udp_on_the_loopback_and_no_shared_memory(ros_context, proc
     probe = Probe(ros_context)
     plant = start_plant(processes, stop_time=0.2, diagnostics_period=0.2, start_paused=True)
     controller = start_controller(processes, 'ismc', diagnostics_period=0.2)
-    probe.wait_connected(timeout=120)
-    probe.set_paused(False)
+    probe.start_rig(system.rig('ismc', record=False), [plant, controller])
     probe.wait_sim_time(0.2, timeout=120, key='controller_state')  # commands flowed both ways
     for node in (plant, controller):
         assert _shared_memory_ports(node.pid) == set(), node.name

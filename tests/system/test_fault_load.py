@@ -28,6 +28,8 @@ from faultkit import (
 )
 from std_srvs.srv import SetBool
 
+from flm_bringup import system
+
 pytestmark = pytest.mark.slow
 
 BUSY_SECONDS = 120.0  # upper bound only: the processes are stopped when the test ends
@@ -48,8 +50,7 @@ def _lockstep_run(ros_context, processes, duration, label):
     # the watchdog trips, counted and reported: a stalled controller is a failed controller).
     plant = start_plant(processes, stop_time=duration, command_timeout=5.0, start_paused=True)
     controller = start_controller(processes, 'ismc')
-    probe.wait_connected(timeout=120)
-    probe.set_paused(False)
+    probe.start_rig(system.rig('ismc', record=False), [plant, controller])
     stop_ns = round(duration * 1e9)
     probe.wait_sim_time(duration, timeout=180)
     probe.wait(lambda: probe['applied_voltage'].newest >= stop_ns - 1_000_000, timeout=30)
@@ -86,12 +87,13 @@ def test_realtime_under_cpu_load_counts_every_sample_without_its_command(ros_con
     duration = 0.4
     samples = round(duration * rate)
     probe = Probe(ros_context)
-    start_plant(processes, mode='realtime', rate=rate, stop_time=duration, start_paused=True,
-                diagnostics_period=0.2)
-    start_controller(processes, 'ismc', diagnostics_period=0.2)
+    plant = start_plant(processes, mode='realtime', rate=rate, stop_time=duration, start_paused=True,
+                        diagnostics_period=0.2)
+    controller = start_controller(processes, 'ismc', diagnostics_period=0.2)
     # Connected both ways before the clock starts, each side matched on its own: the controller
-    # hears the states, the plant hears the controller (and the probe hears both).
-    probe.wait_connected(timeout=60)
+    # hears the states, the plant hears the controller (and the probe hears both). Resumed only
+    # once both cores are loaded.
+    probe.start_rig(system.rig('ismc', record=False), [plant, controller], timeout=60, resume=False)
     workers = _load_both_cores(processes)
     response = probe.call(probe.node.create_client(SetBool, 'flm/pause'), SetBool.Request(data=False))
     assert response.success

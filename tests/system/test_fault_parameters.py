@@ -32,6 +32,7 @@ from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
+from flm_bringup import system
 from flm_core.laws import make_controller
 from flm_ros_common.interface import TOPICS
 
@@ -128,11 +129,10 @@ def test_parameter_fuzzing_is_refused_counted_and_leaves_the_loop_alone(ros_cont
                    durability=DurabilityPolicy.TRANSIENT_LOCAL))
     # While the controller works through its few hundred refusals it answers no state; a long
     # watchdog timeout keeps the plant waiting instead of coasting (that fault is tested elsewhere).
-    start_plant(processes, stop_time=DURATION, diagnostics_period=0.2, command_timeout=30.0,
-                start_paused=True)
-    start_controller(processes, 'ismc', diagnostics_period=0.2)
-    probe.wait_connected(timeout=120)
-    probe.set_paused(False)
+    plant = start_plant(processes, stop_time=DURATION, diagnostics_period=0.2, command_timeout=30.0,
+                        start_paused=True)
+    controller = start_controller(processes, 'ismc', diagnostics_period=0.2)
+    probe.start_rig(system.rig('ismc', record=False), [plant, controller])
     clients = {'/plant_node': AsyncParameterClient(probe.node, '/plant_node'),
                '/ismc_node': AsyncParameterClient(probe.node, '/ismc_node')}
     for client in clients.values():
@@ -221,11 +221,10 @@ def test_a_huge_refused_request_does_not_trip_the_plant_watchdog(ros_context, pr
     """The plant cannot listen to commands while it works through a request: not the controller's fault."""
     command_timeout = 0.3
     probe = Probe(ros_context, topics=('joint_states', 'voltage_command'))
-    start_plant(processes, stop_time=DURATION, diagnostics_period=0.2, command_timeout=command_timeout,
-                start_paused=True)
-    start_controller(processes, 'ismc')
-    probe.wait_connected(timeout=120)
-    probe.set_paused(False)
+    plant = start_plant(processes, stop_time=DURATION, diagnostics_period=0.2,
+                        command_timeout=command_timeout, start_paused=True)
+    controller = start_controller(processes, 'ismc')
+    probe.start_rig(system.rig('ismc', record=False), [plant, controller])
     client = AsyncParameterClient(probe.node, '/plant_node')
     assert client.wait_for_services(timeout_sec=60.0)
     probe.wait_sim_time(0.02, timeout=120)

@@ -19,6 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from faultkit import PLANT_STATUS, Probe, offline_loop, ros_args, start_controller, start_plant
 from rclpy.serialization import deserialize_message
 
+from flm_bringup import system
 from flm_tools.bag import read_bag
 
 pytestmark = pytest.mark.slow
@@ -39,10 +40,9 @@ def _error_lines(stderr: str) -> list[str]:
 def test_replay_onto_a_live_rig_is_refused_unless_forced(ros_context, processes, ros_domain,
                                                           recorded_bag):
     probe = Probe(ros_context, topics=('joint_states', 'applied_voltage'))
-    start_plant(processes, stop_time=60.0, diagnostics_period=0.2, start_paused=True)
-    start_controller(processes, 'ismc')
-    probe.wait_connected(timeout=120)
-    probe.set_paused(False)
+    plant = start_plant(processes, stop_time=60.0, diagnostics_period=0.2, start_paused=True)
+    controller = start_controller(processes, 'ismc')
+    probe.start_rig(system.rig('ismc', record=False), [plant, controller])
     probe.wait_sim_time(0.05, timeout=120)
 
     for argv in (['flm', 'replay', recorded_bag], ['replay', '--ros-args', '-p', f'bag:={recorded_bag}']):

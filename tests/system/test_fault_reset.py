@@ -24,6 +24,8 @@ from faultkit import (
 )
 from std_srvs.srv import Trigger
 
+from flm_bringup import system
+
 pytestmark = pytest.mark.slow
 
 DURATION = 0.3  # s of sim time per run
@@ -42,9 +44,8 @@ def _second_run(log: StampLog, mark: int) -> StampLog | None:
 def test_plant_reset_restarts_the_controller_integral(ros_context, processes, how):
     probe = Probe(ros_context)
     plant = start_plant(processes, stop_time=DURATION, diagnostics_period=0.2, start_paused=True)
-    start_controller(processes, 'ismc', diagnostics_period=0.2)
-    probe.wait_connected(timeout=120)
-    probe.set_paused(False)
+    controller = start_controller(processes, 'ismc', diagnostics_period=0.2)
+    probe.start_rig(system.rig('ismc', record=False), [plant, controller])
     probe.wait_sim_time(DURATION / 2, timeout=120, key='controller_state')
     _, integral = probe['controller_state'].named('error_integral')
     assert abs(integral[-1]) > 1e-3, 'the integral must be well away from 0 before the reset'

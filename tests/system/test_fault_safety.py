@@ -30,6 +30,7 @@ from faultkit import (
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from flm_bringup import system
 from flm_ros_common.interface import TOPICS, stamp_from_nanoseconds, state_message, voltage_message
 
 pytestmark = pytest.mark.slow
@@ -55,11 +56,10 @@ def _run(probe, stop_ns):
 
 def test_voltage_limit_and_deflection_interlock_hold_and_are_reported(ros_context, processes):
     probe = Probe(ros_context)
-    start_plant(processes, stop_time=DURATION, diagnostics_period=0.1, start_paused=True,
-                amplifier__voltage_limit=VOLTAGE_LIMIT, deflection_limit=DEFLECTION_LIMIT)
-    start_controller(processes, 'ismc', diagnostics_period=0.1)
-    probe.wait_connected(timeout=60)
-    probe.set_paused(False)
+    plant = start_plant(processes, stop_time=DURATION, diagnostics_period=0.1, start_paused=True,
+                        amplifier__voltage_limit=VOLTAGE_LIMIT, deflection_limit=DEFLECTION_LIMIT)
+    controller = start_controller(processes, 'ismc', diagnostics_period=0.1)
+    probe.start_rig(system.rig('ismc', record=False), [plant, controller], timeout=60)
     stop_ns = round(DURATION * 1e9)
     stamps, applied, states = _run(probe, stop_ns)
     expected = offline_loop('ismc', SAMPLES, plant={'amplifier.voltage_limit': VOLTAGE_LIMIT,
