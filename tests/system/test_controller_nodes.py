@@ -12,8 +12,8 @@ from numpy.testing import assert_allclose, assert_array_equal  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
-from std_srvs.srv import SetBool  # noqa: E402
 
+from flm_bringup import system  # noqa: E402
 from flm_bringup.launcher import node_parameters  # noqa: E402
 from flm_controller.csmc_node import CsmcNode  # noqa: E402
 from flm_controller.dcsmc_node import DcsmcNode  # noqa: E402
@@ -62,31 +62,22 @@ def test_executables_in_lockstep_through_the_observer_equal_the_offline_run(
     states = TopicProbe(ros, TOPICS['joint_states'])
     estimates = TopicProbe(ros, TOPICS['observer_state'])
     commands = TopicProbe(ros, TOPICS['voltage_command'])
-    watch = rosutil.DiagnosticsWatch(ros)
+    # The probes' readers count among the subscribers each node must have matched, and must
+    # have matched every writer themselves.
+    watch = rosutil.DiagnosticsWatch(ros, listeners={
+        'states': states.subscription, 'estimates': estimates.subscription,
+        'commands': commands.subscription})
     # Every parameter of the extended table's row, as flm table --extended --ros starts the nodes.
     parameters = node_parameters(variant, feedback)
     assert set(parameters) == {'plant_node', 'observer_node', f'{kind}_node'}
     assert parameters[f'{kind}_node']['state_topic'] == TOPICS['observer_state']
     # The applied voltage is published once per step (not re-sent): the plant starts paused and
-    # is resumed once every node is on the graph, so the observer cannot miss the first one.
+    # is resumed once the rig is ready (the launcher's rule), so the observer cannot miss the first one.
     plant = processes.start('plant_node', *rosutil.ros_param_args(
         {**parameters['plant_node'], 'stop_time': duration, 'start_paused': True}))
     observer = processes.start('observer_node', *rosutil.ros_param_args(parameters['observer_node']))
     controller = processes.start(f'{kind}_node', *rosutil.ros_param_args(parameters[f'{kind}_node']))
-    graph = ros.node('graph')
-    pause = graph.create_client(SetBool, 'flm/pause')
-    ros.spin_until(lambda: (all(p.subscription.get_publisher_count() > 0
-                                for p in (states, estimates, commands))
-                            and graph.count_subscribers('/' + TOPICS['applied_voltage']) > 0
-                            and graph.count_subscribers('/' + TOPICS['measured']) > 0
-                            and graph.count_subscribers('/' + TOPICS['observer_state']) > 1
-                            and pause.service_is_ready()), timeout=60)
-    # Seen on the graph is not yet sent to: each node says whom its publishers send to.
-    watch.wait_matched_all(['/plant_node: plant', '/observer_node: observer',
-                               f'/{kind}_node: controller'], timeout=60)
-    resumed = pause.call_async(SetBool.Request(data=False))
-    ros.spin_until(resumed.done, timeout=30)
-    assert resumed.result().success
+    watch.start_rig(system.rig(kind, observer=True, record=False), [plant, observer, controller])
     end_ns = round(duration * 1e9)
     ros.spin_until(lambda: end_ns in states.by_stamp, timeout=300,
                    message=lambda: f'sim reached {max(states.by_stamp, default=0) * 1e-9:.3f} s')
