@@ -578,14 +578,6 @@ class DiagnosticsWatch:
         """:meth:`RigReadiness.start`."""
         self.readiness.start(rig, processes, timeout)
 
-    def wait_matched_all(self, names: Sequence[str], timeout: float) -> None:
-        """Spin until every status of ``names`` reports its endpoints matched (:func:`matched_all`)."""
-        self.ros.spin_until(
-            lambda: all(name in self.reports and matched_all(self.node, self.reports[name])
-                        for name in names), timeout,
-            lambda: f'endpoints short of their matches: '
-                    f'{ {name: self.reports.get(name) for name in names} }')
-
 
 def find_processes_with_env(name: str, value: str) -> list[int]:
     """Pids of live (non-zombie) processes whose initial environment has ``name=value``."""

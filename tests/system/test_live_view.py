@@ -35,7 +35,6 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
-from std_srvs.srv import SetBool
 from websockets.sync.client import connect
 
 from flm_bringup import system
@@ -161,7 +160,6 @@ def _get_directly(ros_context, node_name: str) -> float:
 
 def test_live_view_serves_a_lockstep_run(processes, ros_context, tmp_path):
     probe = ros_context.node('live_probe')
-    watch = rosutil.DiagnosticsWatch(ros_context)
     live, port = _start_live_view(processes)
     client = Client(port)
     try:
@@ -180,28 +178,24 @@ def test_live_view_serves_a_lockstep_run(processes, ros_context, tmp_path):
 
         bag = tmp_path / 'run.mcap'
         recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={bag}')
-        start_plant(processes, start_paused=True, stop_time=STOP_TIME)
-        start_controller(processes, 'ismc')
+        plant = start_plant(processes, start_paused=True, stop_time=STOP_TIME)
+        controller = start_controller(processes, 'ismc')
         subscriptions = {1: STATES, 2: '/' + TRANSFORMS_TOPIC, 3: '/' + SCENE_TOPIC}
         client.send(op='subscribe', subscriptions=[{'id': sid, 'channelId': client.channels[t]['id']}
                                                    for sid, t in subscriptions.items()])
         seen = []
-        probe.create_subscription(JointState, STATES, lambda m: seen.append(
+        reader = probe.create_subscription(JointState, STATES, lambda m: seen.append(
             m.header.stamp.sec * 10**9 + m.header.stamp.nanosec), 100)
-        pause = probe.create_client(SetBool, 'flm/pause')
+        # The live view is no node of the rig's definition: its reader of the live copy is
+        # waited for here, the rig (recorder, plant, controller, the probe's reader) by the
+        # launcher's rule below.
         ros_context.spin_until(
-            lambda: ({'recorder', 'ismc_node'} <= _subscribers(probe, STATES)
-                     and 'live_view' in _subscribers(probe, LIVE_STATES)
-                     and pause.service_is_ready()),
-            60, lambda: f'subscribers of {STATES}: {_subscribers(probe, STATES)}, of {LIVE_STATES}: '
-                        f'{_subscribers(probe, LIVE_STATES)}')
+            lambda: 'live_view' in _subscribers(probe, LIVE_STATES), 60,
+            lambda: f'subscribers of {LIVE_STATES}: {_subscribers(probe, LIVE_STATES)}')
         # The 1 kHz topic itself keeps the loop's and the recorder's readers only.
         assert 'live_view' not in _subscribers(probe, STATES)
-        # Seen on the graph is not yet sent to: the nodes say whom their publishers send to (the
-        # recorder, the live view, the probe).
-        watch.wait_matched_all(['/plant_node: plant', '/ismc_node: controller'], timeout=60)
-        resumed = pause.call_async(SetBool.Request(data=False))
-        ros_context.spin_until(resumed.done, 30, 'flm/pause did not answer')
+        watch = rosutil.DiagnosticsWatch(ros_context, listeners={'probe': reader})
+        watch.start_rig(system.rig('ismc'), [recorder, plant, controller, live])
         # Until the plant's last sample is out (seen on a reliable probe: the live view's own
         # subscription is best effort and may drop one), then what is still in flight.
         final_ns = round(STOP_TIME * 1e9)
