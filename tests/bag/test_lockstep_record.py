@@ -1,8 +1,9 @@
 """Layer 3: a lockstep run of the real nodes, recorded and analysed, is the offline simulation.
 
-recorder, plant_node (paused at t = 0) and a controller run as processes; once the recorder reports
-(flm/recorder/status) every publisher matched and every parameter snapshot held, the plant is
-resumed through its ``flm/pause`` service, stops stepping at ``stop_time``, and the bag's analysis
+recorder, plant_node (paused at t = 0) and a controller run as processes; once the launcher's
+readiness rule holds (:class:`rosutil.RigReadiness`: the recorder reports every publisher matched
+and every parameter snapshot held, each node every reader matched), the plant is resumed through
+its ``flm/pause`` service, stops stepping at ``stop_time``, and the bag's analysis
 must give the offline simulator's samples and metrics.
 """
 
@@ -12,18 +13,15 @@ import signal
 
 import numpy as np
 import pytest
+import rosutil
 
 pytest.importorskip('rclpy')
 pytest.importorskip('flm_plant.plant_node', reason="the lead's plant_node is not importable yet")
 
-from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
-from std_srvs.srv import SetBool  # noqa: E402
 
 from flm_bringup.system import (  # noqa: E402
-    STATUS_TOPIC,
-    recorder_problems,
     recorder_shortfall,
     rig,
     run_samples,
@@ -32,54 +30,27 @@ from flm_core.metrics import METRIC_NAMES  # noqa: E402
 from flm_core.simulation import simulate  # noqa: E402
 from flm_tools import cli  # noqa: E402
 from flm_tools.analysis import analyze_bag  # noqa: E402
-from flm_tools.recorder_status import RecorderStatus  # noqa: E402
 
 STOP_TIME = 1.0
 
 
 class Graph:
-    """The test's view of the run: sim time from /clock, the recorder's latched status."""
+    """The test's view of the run: sim time from /clock, the nodes' reports and the recorder's
+    latched status, and the rig start on them (:class:`rosutil.RigReadiness`)."""
 
     def __init__(self, ros):
-        self.ros = ros
-        self.node = ros.node('lockstep_driver')
+        self.watch = rosutil.DiagnosticsWatch(ros, 'lockstep_driver')
         self.sim_ns = 0
         latest = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
-        self.node.create_subscription(Clock, '/clock', self._on_clock, latest)
-        self.pause = self.node.create_client(SetBool, '/flm/pause')
-        self.status = None
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.node.create_subscription(DiagnosticStatus, STATUS_TOPIC, self._on_status, latched)
+        self.watch.node.create_subscription(Clock, '/clock', self._on_clock, latest)
 
-    def _on_status(self, msg):
-        self.status = RecorderStatus.from_values((kv.key, kv.value) for kv in msg.values)
-
-    def recorder_ready(self, controller):
-        """The recorder's own word that it matched every per-sample publisher and holds each snapshot."""
-        return not recorder_problems(rig(controller), self.status)
+    @property
+    def status(self):
+        """The recorder's newest status (None before the first)."""
+        return self.watch.readiness.recorder_status
 
     def _on_clock(self, msg):
         self.sim_ns = max(self.sim_ns, msg.clock.sec * 10 ** 9 + msg.clock.nanosec)
-
-    def subscribed(self, node, topic):
-        return any(i.node_name == node for i in self.node.get_subscriptions_info_by_topic(topic))
-
-    def publishes(self, node, topic):
-        return any(i.node_name == node for i in self.node.get_publishers_info_by_topic(topic))
-
-    def resume(self):
-        assert self.pause.wait_for_service(timeout_sec=60), 'no flm/pause service'
-        future = self.pause.call_async(SetBool.Request(data=False))
-        self.ros.spin_until(future.done, 60, 'flm/pause did not answer')
-        assert future.result().success
-
-
-def alive(*processes):
-    """True; fails the test at once, with the process's output, if one of them has exited."""
-    for process in processes:
-        assert process.running, process.describe()
-    return True
 
 
 @pytest.mark.slow
@@ -90,28 +61,15 @@ def test_recorded_lockstep_run_is_the_offline_simulation(processes, ros_context,
     graph = Graph(ros_context)
     path = tmp_path / 'lockstep.mcap'
     recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={path}')
-    ros_context.spin_until(lambda: alive(recorder)
-                           and graph.subscribed('recorder', '/flm/joint_states')
-                           and graph.subscribed('recorder', '/flm/voltage_command'), 60,
-                           'the recorder did not subscribe')
     plant = processes.start('plant_node', '--ros-args', '-p', f'stop_time:={STOP_TIME}',
                             '-p', 'start_paused:=true',
                             '-p', f"disturbance.enabled:={'true' if disturbance else 'false'}")
-    node = f'{controller}_node'
-    control = processes.start(node)
-    ros_context.spin_until(
-        lambda: alive(recorder, plant, control)
-        and graph.publishes('plant_node', '/flm/joint_states')
-        and graph.subscribed(node, '/flm/joint_states')
-        and graph.publishes(node, '/flm/voltage_command')
-        and graph.publishes(node, '/flm/reference'), 60, 'the nodes did not come up')
-    # Our graph view shows the plant's publishers before the recorder's readers have matched them
-    # (its first ~80 ms of samples were lost so): the recorder's latched status says when it has.
-    ros_context.spin_until(lambda: alive(recorder, plant, control) and graph.recorder_ready(controller),
-                           60, lambda: f'not ready: {recorder_problems(rig(controller), graph.status)}')
-    graph.resume()
-    ros_context.spin_until(lambda: alive(recorder, plant, control)
-                           and graph.sim_ns >= round(STOP_TIME * 1e9), 600,
+    control = processes.start(f'{controller}_node')
+    # Resumed once the recorder holds every snapshot and every node has matched every reader
+    # (the launcher's rule): the graph alone showed the plant's publishers before the
+    # recorder's readers had matched them (its first ~80 ms of samples were lost so).
+    graph.watch.start_rig(rig(controller), [recorder, plant, control])
+    ros_context.spin_until(lambda: graph.sim_ns >= round(STOP_TIME * 1e9), 600,
                            lambda: f'sim time {graph.sim_ns * 1e-9:.3f} s')
     # Every message of the run in the bag before the nodes stop (their history goes with them):
     # its silence alone is not enough, a recorder starved of CPU sends no report either (under
