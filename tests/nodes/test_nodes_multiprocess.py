@@ -11,8 +11,8 @@ import rosutil
 pytest.importorskip('rclpy')
 
 from sensor_msgs.msg import JointState  # noqa: E402
-from std_srvs.srv import SetBool, Trigger  # noqa: E402
 
+from flm_bringup import system  # noqa: E402
 from flm_core.laws import make_controller  # noqa: E402
 from flm_core.plant import FlexibleLinkPlant, PlantSettings  # noqa: E402
 from flm_ros_common.interface import TOPICS, nanoseconds_from_stamp  # noqa: E402
@@ -38,12 +38,13 @@ class TopicProbe:
 
 
 def _lockstep_run(ros, processes, duration, controller='ismc', extra=None):
-    params = {'stop_time': duration, **(extra or {})}
-    probe = TopicProbe(ros, TOPICS['joint_states'], f'probe_{len(processes.processes)}')
+    params = {'stop_time': duration, 'start_paused': True, **(extra or {})}
+    run = len(processes.processes)
+    probe = TopicProbe(ros, TOPICS['joint_states'], f'probe_{run}')
+    watch = rosutil.DiagnosticsWatch(ros, f'watch_{run}', listeners={'states': probe.subscription})
     plant = processes.start('plant_node', *rosutil.ros_param_args(params))
-    # The plant waits for its first command, so once the probe is matched nothing is missed.
-    ros.spin_until(lambda: probe.subscription.get_publisher_count() > 0, timeout=30)
     ctrl = processes.start(f'{controller}_node')
+    watch.start_rig(system.rig(controller, record=False), [plant, ctrl])
     end_ns = round(duration * 1e9)
     ros.spin_until(lambda: end_ns in probe.by_stamp, timeout=240,
                    message=lambda: f'sim reached {max(probe.by_stamp, default=0) * 1e-9:.3f} s')
@@ -77,29 +78,12 @@ def test_composed_loop_is_the_two_process_loop_bit_for_bit(ros_context, processe
     probe = TopicProbe(ros_context, TOPICS['joint_states'], 'composed_probe')
     composed = processes.start('composed_loop', '--controller', 'csmc', *rosutil.ros_param_args(
         {'stop_time': duration, 'disturbance.enabled': True, 'start_paused': True}))
-    # Both nodes of one process find each other at once: hold the loop until the probe is matched.
-    # Matched on the probe's side (its reader knows the plant's writer) is not enough: a volatile
-    # writer sends only to the readers *it* has matched, which under load can come later, and the
-    # first samples were lost (the test reran once in CI). Proof of the writer's side: a sample
-    # that arrives. While paused, flm/reset publishes sample 0 again (the controller's answer to
-    # the repeat is ignored while paused, and it answers a re-sent sample as it does any resend).
-    ros_context.spin_until(lambda: probe.subscription.get_publisher_count() > 0, timeout=60)
-    control = ros_context.node('resume')
-    reset = control.create_client(Trigger, 'flm/reset')
-    assert reset.wait_for_service(timeout_sec=30)
-
-    for _ in range(120):
-        done = reset.call_async(Trigger.Request())
-        ros_context.spin_until(done.done, timeout=30)
-        ros_context.spin_for(0.5)
-        if 0 in probe.by_stamp:
-            break
-    assert 0 in probe.by_stamp, "the plant's samples never reached the probe"
-    resume = control.create_client(SetBool, 'flm/pause')
-    assert resume.wait_for_service(timeout_sec=30)
-    future = resume.call_async(SetBool.Request(data=False))
-    ros_context.spin_until(future.done, timeout=30)
-    assert future.result().success
+    # Both nodes of one process find each other at once: the loop is held until the probe's
+    # reader is matched on both sides (the plant reports whom its writers send to: a volatile
+    # writer sends only to the readers *it* has matched, which under load came later than the
+    # probe's match once, and the first samples were lost).
+    watch = rosutil.DiagnosticsWatch(ros_context, listeners={'states': probe.subscription})
+    watch.start_rig(system.rig('csmc', record=False), [composed])
     end_ns = round(duration * 1e9)
     ros_context.spin_until(lambda: end_ns in probe.by_stamp, timeout=240,
                            message=lambda: f'sim reached {max(probe.by_stamp, default=0) * 1e-9:.3f} s')
@@ -120,9 +104,10 @@ def test_composed_loop_refuses_an_unknown_controller(ros_domain):
 def test_flm_param_set_changes_the_running_loop(ros_context, processes, ros_domain):
     ros = ros_context
     commands = TopicProbe(ros, TOPICS['voltage_command'], 'command_probe')
-    processes.start('ismc_node')
-    ros.spin_until(lambda: commands.subscription.get_publisher_count() > 0, timeout=30)
-    processes.start('plant_node', *rosutil.ros_param_args({'stop_time': 1.0}))
+    watch = rosutil.DiagnosticsWatch(ros, listeners={'commands': commands.subscription})
+    controller = processes.start('ismc_node')
+    plant = processes.start('plant_node', *rosutil.ros_param_args({'stop_time': 1.0, 'start_paused': True}))
+    watch.start_rig(system.rig('ismc', record=False), [plant, controller])
     ros.spin_until(lambda: 1_000_000_000 in commands.by_stamp, timeout=120)
 
     def flm_param(*args):
