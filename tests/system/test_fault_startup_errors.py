@@ -22,6 +22,7 @@ import pytest
 import rosutil
 from faultkit import Probe, ros_args, start_controller, start_plant
 
+from flm_bringup import system
 from flm_tools.bag import read_bag
 
 pytestmark = pytest.mark.slow
@@ -139,8 +140,9 @@ def test_recorder_on_a_full_disk_says_so_in_one_line_and_keeps_what_it_wrote(ros
         bag = disk / 'run.mcap'
         probe = Probe(ros_context, topics=('joint_states',))
         recorder = processes.start('recorder', *ros_args(bag=str(bag), chunk_interval=0.2))
-        start_plant(processes, stop_time=120.0)
-        start_controller(processes, 'ismc')
+        plant = start_plant(processes, stop_time=120.0, start_paused=True)
+        controller = start_controller(processes, 'ismc')
+        probe.start_rig(system.rig('ismc'), [recorder, plant, controller])
         probe.wait_sim_time(0.05, timeout=120)
         # 512 KiB holds a few seconds of the rig's topics: the recorder must stop on its own.
         code = recorder.wait(timeout=240)
