@@ -127,6 +127,8 @@ def test_two_namespaced_rigs_run_at_once_each_bag_its_own(ros_context, processes
     # As flm run does it: the plants stay paused until each node says its per-sample publishers
     # send to every subscriber (its rig's recorder among them). Seen on the graph, or a settle
     # time, is not enough: a rig's bag once missed its controller's topics for the whole run.
+    # (By hand, not Probe.start_rig: system.rig describes one rig in the root namespace, and two
+    # rigs' nodes share their names, so its graph rule could not tell one rig's from the other's.)
     probe.wait_matched_all([f'{rig}/{node}' for rig in bags
                                for node in ('plant_node: plant', 'ismc_node: controller')],
                               timeout=120)
