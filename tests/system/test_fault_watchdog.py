@@ -25,6 +25,7 @@ from faultkit import (
     start_plant,
 )
 
+from flm_bringup import system
 from flm_ros_common.interface import TOPICS
 from flm_tools.bag import read_bag, stamp_from_cdr
 
@@ -48,21 +49,13 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     probe = Probe(ros_context)
     bag = tmp_path / 'run.mcap'
     recorder = processes.start('recorder', *ros_args(bag=str(bag)))
-    # Without a controller the lockstep plant waits at t = 0, re-sending its first sample: once the
-    # recorder reports having it, the recorder is matched (being on the graph is not enough).
-    start_plant(processes, rate=RATE, command_timeout=COMMAND_TIMEOUT, diagnostics_period=0.1,
-                stop_time=120.0)
-    probe.wait(lambda: 0 in probe['joint_states'].by_stamp, timeout=60)
-    probe.wait_status(RECORDER_STATUS, lambda s: s.get('messages /flm/joint_states', 0) > 0, timeout=60)
-    # Paused while the controller joins, so the probe hears its very first command.
-    probe.set_paused(True)
-    since = len(probe.status_history)
+    plant = start_plant(processes, rate=RATE, command_timeout=COMMAND_TIMEOUT, diagnostics_period=0.1,
+                        stop_time=120.0, start_paused=True)
     first = start_controller(processes, 'ismc')
-    probe.wait_publishers('flm/voltage_command', 1, timeout=60)
-    # The plant, the recorder and the probe must each get its first command (a fixed 2 s wait
-    # lost the restarted controller's first 2.7 s of commands in the bag once).
-    probe.wait_matched_all([ISMC_STATUS], timeout=60, since=since)
-    probe.set_paused(False)
+    # The plant, the recorder and the probe must each get the controller's first command (a fixed
+    # 2 s wait lost the restarted controller's first 2.7 s of commands in the bag once): resumed
+    # on the launcher's rule.
+    probe.start_rig(system.rig('ismc'), [recorder, plant, first], timeout=60)
     probe.wait_sim_time(0.4, timeout=60)
     before_kill = probe.fresh_status(PLANT_STATUS, timeout=10)
     assert before_kill['watchdog_trips'] == 0, f'the watchdog tripped before the kill: {before_kill}'
@@ -83,7 +76,10 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     # answer the plant never got; the plant then tripped at that very sample.)
     assert killed_at <= coasting_at
 
-    # Paused while the new controller joins, so the probe hears its very first command.
+    # Paused while the new controller joins, so the probe hears its very first command. Not
+    # Probe.start_rig: the killed controller's endpoints and last reports (same status name) stay
+    # on the graph until its lease runs out, so the rule would pass on them; the waits below
+    # count what was matched since the restart.
     probe.set_paused(True)
     known = probe.publisher_gids('flm/voltage_command')
     matched = probe.fresh_status(RECORDER_STATUS, timeout=10)[RECORDER_MATCHES]
