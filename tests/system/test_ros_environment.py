@@ -20,6 +20,7 @@ import pytest
 
 pytest.importorskip('rclpy')
 
+from flm_bringup import system  # noqa: E402
 from flm_bringup.launcher import run_environ, sample_problems  # noqa: E402
 from flm_ros_common.ament_prefix import ENV_VAR, MARKER_DIR  # noqa: E402
 from flm_tools.analysis import analyze_bag  # noqa: E402
@@ -99,8 +100,9 @@ def test_plant_and_controller_nodes_run_their_loop_without_the_index_variable(pr
                                                                               ros_context):
     probe = faultkit.Probe(ros_context, topics=('joint_states', 'voltage_command'))
     env = _without_ament(ros_domain)
-    plant = processes.start('plant_node', env=env)
+    plant = processes.start('plant_node', *faultkit.ros_args(start_paused=True), env=env)
     controller = processes.start('ismc_node', env=env)
+    probe.start_rig(system.rig('ismc', record=False), [plant, controller])
     probe.wait(lambda: len(probe['voltage_command'].by_stamp) >= 50, timeout=180,
                message=lambda: f'{len(probe["voltage_command"].by_stamp)} of 50 commands\n'
                                + plant.describe() + controller.describe())
