@@ -60,7 +60,9 @@ def test_plant_reset_restarts_the_controller_integral(ros_context, processes, ho
         # Paused until the probe hears the new plant, so it sees its first sample (t = 0) too.
         known = probe.publisher_gids('flm/joint_states')
         matched = dict(probe.matches)
-        start_plant(processes, stop_time=DURATION, diagnostics_period=0.2, start_paused=True)
+        # Joins the rig by hand (see below), but its death stops every wait as the others' does.
+        ros_context.depend_on([start_plant(processes, stop_time=DURATION, diagnostics_period=0.2,
+                                           start_paused=True)])
         probe.wait(lambda: probe.publisher_gids('flm/joint_states') - known, timeout=60,
                    message='the new plant does not show up on the graph')
         # Reports from here on are the new plant's: the killed one's last, still queued at the

@@ -60,7 +60,8 @@ def test_two_controllers_on_one_plant_latch_zero_volts_and_are_reported(ros_cont
     probe.wait_sim_time(0.2, timeout=120)
     status = probe.status.get('/plant_node: plant', {})
     assert not status.get('conflict_latched', False)
-    processes.start('csmc_node')
+    # The fault: a second controller joins the running rig (its death stops every wait too).
+    ros_context.depend_on([processes.start('csmc_node')])
     # Named in the report once discovery has named the second node (the first report after the
     # latch said "(not yet named)" for it once, under load).
     status = probe.wait_status('/plant_node: plant', lambda s: s['conflict_latched'] and '(not yet'
@@ -129,6 +130,7 @@ def test_two_namespaced_rigs_run_at_once_each_bag_its_own(ros_context, processes
     # time, is not enough: a rig's bag once missed its controller's topics for the whole run.
     # (By hand, not Probe.start_rig: system.rig describes one rig in the root namespace, and two
     # rigs' nodes share their names, so its graph rule could not tell one rig's from the other's.)
+    ros_context.depend_on(processes.processes)  # a wait stops when a node of either rig dies
     probe.wait_matched_all([f'{rig}/{node}' for rig in bags
                                for node in ('plant_node: plant', 'ismc_node: controller')],
                               timeout=120)

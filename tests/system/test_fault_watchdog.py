@@ -85,7 +85,7 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     matched = probe.fresh_status(RECORDER_STATUS, timeout=10)[RECORDER_MATCHES]
     probe_matched = dict(probe.matches)
     since = len(probe.status_history)
-    start_controller(processes, 'ismc')
+    ros_context.depend_on([start_controller(processes, 'ismc')])  # its death stops every wait
     probe.wait(lambda: probe.publisher_gids('flm/voltage_command') - known, timeout=60,
                message='the restarted controller does not show up on the graph')
     # The plant, the recorder and the probe must each get its first command: its writer must
