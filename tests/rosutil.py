@@ -525,10 +525,12 @@ class RigReadiness:
         SpinTimeoutError
             The rig did not come up in time; the message names what is missing.
         """
+        def rig_ready():
+            return not self.problems(rig)
+
         self.ros.depend_on(processes)
-        self.ros.spin_until(lambda: not self.problems(rig), timeout,
-                            lambda: 'the rig did not come up: still waiting for '
-                                    + ', '.join(self.problems(rig)))
+        self.ros.spin_until(rig_ready, timeout, lambda: 'the rig did not come up: still waiting for '
+                                                        + ', '.join(self.problems(rig)))
         if resume:
             self.set_paused(False)
 

@@ -6,7 +6,8 @@ params file of its own, after the others) and ``rig_starter``, which resumes the
 :func:`flm_bringup.system.start_problems` is empty. launch_ros is not installable here, so this
 starts exactly those processes by hand, as launch_ros would, and checks the bag against
 ``flm run``'s for the same case, sample for sample; and that rig_starter fails fast, naming what
-is missing, when a node never comes up.
+is missing, when a node never comes up. The tests' own rig start (:class:`rosutil.RigReadiness`)
+fails as fast: at once when a node of the rig exits, naming what is missing on a timeout.
 """
 
 from __future__ import annotations
@@ -97,3 +98,37 @@ def test_rig_starter_refuses_bad_options(args, message):
     assert result.returncode == 2, result
     last = result.stderr.strip().splitlines()[-1]
     assert last.startswith('rig_starter: error: ') and message in last, result.stderr
+
+
+def test_the_tests_rig_start_stops_at_once_when_a_node_of_the_rig_exits(ros_context, processes):
+    # The suite's rig start (rosutil.RigReadiness, the launcher's rule): a controller refused at
+    # start-up ends the wait with its own error, not a 120 s timeout; so does every later wait.
+    probe = Probe(ros_context, topics=('joint_states',))
+    plant = processes.start('plant_node', '--ros-args', '-p', 'start_paused:=true')
+    controller = processes.start('ismc_node', '--ros-args', '-p', 'switching_gain:=-1.0')
+    with pytest.raises(rosutil.ProcessExitedError) as raised:
+        probe.start_rig(system.rig('ismc', record=False), [plant, controller], timeout=120)
+    assert controller.returncode == 2 and plant.running
+    message = str(raised.value)
+    assert message.startswith('ismc_node exited (status 2) while the test waited on it:'), message
+    assert "'switching_gain'" in message and '[0, 10000]' in message, message
+    with pytest.raises(rosutil.ProcessExitedError, match='ismc_node exited'):
+        probe.wait_sim_time(1.0, timeout=120)
+
+
+def test_the_tests_rig_start_names_what_never_came_up(ros_context, processes):
+    probe = Probe(ros_context, topics=('joint_states',))
+    plant = processes.start('plant_node', '--ros-args', '-p', 'start_paused:=true')
+    rig = system.rig('ismc', record=False)
+    # The plant is up (every endpoint on the graph), the controller never.
+    probe.wait(lambda: not system.graph_problems(rig[:1], probe.node), timeout=60)
+    with pytest.raises(rosutil.SpinTimeoutError) as raised:
+        probe.start_rig(rig, [plant], timeout=3)
+    message = str(raised.value)
+    assert message.startswith('rig_ready still false after 3 s: the rig did not come up: still '
+                              'waiting for '), message
+    assert 'ismc_node subscribing to /flm/joint_states' in message, message
+    assert 'plant_node publishing' not in message, message
+    # A node the test stops itself is no failure of a later wait.
+    assert plant.stop() == 0, plant.describe()
+    ros_context.spin_for(0.2)
