@@ -12,8 +12,10 @@ Fixtures (function scope):
                      for the test and restored afterwards.
     ``ros_context``  a :class:`rosutil.RosTestContext` on that domain: a private, initialised
                      ``rclpy.context.Context`` (``.context``), an executor, ``.node(name)``,
-                     ``.add(node)``, ``.spin_until(pred, timeout)``, ``.spin_for(s)``; everything is
-                     destroyed and the context shut down after the test.
+                     ``.add(node)``, ``.spin_until(pred, timeout)``, ``.spin_for(s)``,
+                     ``.depend_on(processes)`` (later waits stop at once when one of them exits
+                     unbidden); everything is destroyed and the context shut down after the test.
+                     A rig is started through :class:`rosutil.RigReadiness` (the launcher's rule).
     ``processes``    a :class:`rosutil.ProcessLauncher` on that domain: ``processes.start('plant_node',
                      *args)`` runs a console script of the venv in its own process group with its
                      output in files under tmp_path; at the end every process is stopped (SIGINT,
