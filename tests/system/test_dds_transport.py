@@ -79,5 +79,6 @@ def test_a_node_keeps_the_middleware_setup_when_asked(ros_context, processes, tm
         extra = {'FASTRTPS_DEFAULT_PROFILES_FILE': str(profile)}
     probe = Probe(ros_context)
     plant = start_plant(processes, extra_env=extra, diagnostics_period=0.2, start_paused=True)
+    ros_context.depend_on([plant])  # a plant alone, no rig: its death stops every wait
     probe.wait_matched_all([PLANT_STATUS], timeout=120)  # it talks to the probe
     assert _shared_memory_ports(plant.pid), 'rmw_fastrtps gives LOCALHOST a shared-memory port'

@@ -66,8 +66,9 @@ def test_command_burst_is_refused_counted_and_never_exceeds_the_limit(ros_contex
     probe = Probe(ros_context, topics=('joint_states', 'applied_voltage'))
     # No controller: the lockstep plant waits at t = 0 and steps only on our commands. A long
     # watchdog timeout keeps it from coasting while we pause between chunks.
-    start_plant(processes, command_timeout=60.0, diagnostics_period=0.1,
-                amplifier__voltage_limit=VOLTAGE_LIMIT)
+    # No rig (the test is the controller): the plant's death stops every wait.
+    ros_context.depend_on([start_plant(processes, command_timeout=60.0, diagnostics_period=0.1,
+                                       amplifier__voltage_limit=VOLTAGE_LIMIT)])
     publisher = probe.node.create_publisher(JointState, TOPICS['voltage_command'], DATA_QOS)
     probe.wait(lambda: publisher.get_subscription_count() > 0, timeout=60)
     probe.wait(lambda: 0 in probe['joint_states'].by_stamp, timeout=60)

@@ -107,7 +107,8 @@ def test_voltage_limit_and_deflection_interlock_hold_and_are_reported(ros_contex
 
 def test_controller_refuses_and_counts_states_it_cannot_use(ros_context, processes):
     probe = Probe(ros_context, topics=('voltage_command',))
-    start_controller(processes, 'ismc', diagnostics_period=0.1)
+    # No rig (the test is the plant): the controller's death stops every wait.
+    ros_context.depend_on([start_controller(processes, 'ismc', diagnostics_period=0.1)])
     rogue = probe.node.create_publisher(JointState, TOPICS['joint_states'], DATA_QOS)
     probe.wait(lambda: rogue.get_subscription_count() > 0, timeout=60)
     probe.wait_publishers('flm/voltage_command', 1, timeout=60)
@@ -153,8 +154,9 @@ def test_plant_with_use_sim_time_on_still_steps_and_guards(ros_context, processe
     counting missing commands, then trips the watchdog; lockstep waits, and trips once armed.
     """
     probe = Probe(ros_context, topics=('joint_states', 'applied_voltage'))
-    start_plant(processes, mode=mode, use_sim_time=True, stop_time=5.0, command_timeout=0.2,
-                diagnostics_period=0.1)
+    # No rig (no controller): its death stops every wait.
+    ros_context.depend_on([start_plant(processes, mode=mode, use_sim_time=True, stop_time=5.0,
+                                       command_timeout=0.2, diagnostics_period=0.1)])
     if mode == 'lockstep':  # arm the watchdog with one valid answer, then fall silent
         publisher = probe.node.create_publisher(JointState, TOPICS['voltage_command'], DATA_QOS)
         probe.wait(lambda: publisher.get_subscription_count() > 0 and 0 in probe['joint_states'].by_stamp,
