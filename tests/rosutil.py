@@ -441,8 +441,9 @@ class RigReadiness:
 
     Parameters
     ----------
-    ros : RosTestContext
-        The test's context (its waits stop when a rig process dies: :meth:`RosTestContext.depend_on`).
+    ros : RosTestContext or None
+        The test's context (its waits stop when a rig process dies: :meth:`RosTestContext.depend_on`);
+        None where only :meth:`problems` is asked (a probe script with its own loop).
     node : rclpy.node.Node
         A node of that context (graph queries, the recorder's status, the pause client).
     reports : mapping

@@ -8,7 +8,9 @@ for, and on SIGINT (or ``--duration`` s of wall time) writes everything to ``--o
 stdout lines: ``sample <stamp_ns>`` every ``--every`` joint-state samples, ``newest <state_ns>
 <command_ns>`` (the newest stamps heard) five times a second, ``diag <json>`` per
 plant diagnostics message, and with ``--unpause`` ``resumed`` once it has resumed the plant (started
-paused) after plant, controller and this observer all found each other, so no sample is missed.
+paused) once the launcher's readiness rule holds (:class:`rosutil.RigReadiness`: plant,
+controller and this observer's readers matched each way), so no sample is missed; until then
+``waiting <what is missing>`` five times a second. ``tests/`` must be on PYTHONPATH (for rosutil).
 
 Usage: ``ip netns exec NS python netns_observer.py --out FILE [--every N] [--duration S] [--unpause]``
 """
@@ -22,12 +24,14 @@ import time
 
 import numpy as np
 import rclpy
+import rosutil
 from diagnostic_msgs.msg import DiagnosticArray
 from probing import DATA_QOS, status_entry
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
 
+from flm_bringup import system
 from flm_ros_common.interface import nanoseconds_from_stamp
 
 
@@ -56,36 +60,42 @@ def main() -> None:
                 print(f'sample {stamp}', flush=True)
         return on_message
 
-    subscriptions = [node.create_subscription(JointState, f'flm/{key}', keep(key), DATA_QOS) for key in data]
+    subscriptions = {key: node.create_subscription(JointState, f'flm/{key}', keep(key), DATA_QOS)
+                     for key in data}
+    reports = {}
+    # No context of the test's here: only the rule is asked, the resume is this loop's own.
+    readiness = rosutil.RigReadiness(None, node, reports, subscriptions)
+    rig = system.rig('ismc', record=False)
 
     def on_diagnostics(msg):
         for status in msg.status:
+            reports[status.name] = entry = status_entry(status)
             if status.name.endswith(': plant'):
-                print('diag ' + json.dumps(status_entry(status)), flush=True)
+                print('diag ' + json.dumps(entry), flush=True)
 
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 100)
     print('ready', flush=True)
     end = time.monotonic() + args.duration
     pending = None
-    connected_at = None
     next_report = 0.0
     try:
         while not stop and time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.05)
-            if time.monotonic() > next_report:
+            report = time.monotonic() > next_report
+            if report:
                 next_report = time.monotonic() + 0.2
                 print(f"newest {max(data['joint_states'], default=-1)} "
                       f"{max(data['voltage_command'], default=-1)}", flush=True)
             if not args.unpause:
                 continue
-            if connected_at is None and all(s.get_publisher_count() for s in subscriptions) and \
-                    node.count_subscribers('/flm/joint_states') >= 2 and \
-                    node.count_subscribers('/flm/voltage_command') >= 2:
-                connected_at = time.monotonic()
-            if connected_at is not None and pending is None and time.monotonic() - connected_at > 1.0:
-                client = node.create_client(SetBool, 'flm/pause')
-                if client.wait_for_service(timeout_sec=0.0):
-                    pending = client.call_async(SetBool.Request(data=False))
+            if pending is None:
+                problems = readiness.problems(rig)
+                if problems and report:
+                    print('waiting ' + ', '.join(problems), flush=True)
+                if not problems:
+                    client = node.create_client(SetBool, 'flm/pause')
+                    if client.wait_for_service(timeout_sec=0.0):
+                        pending = client.call_async(SetBool.Request(data=False))
             if pending is not None and pending.done():
                 print('resumed', flush=True)
                 args.unpause = False

@@ -129,11 +129,16 @@ def two_hosts():
 class Observer:
     """``netns_observer.py`` in the plant's namespace, read through its stdout."""
 
-    def __init__(self, hosts: TwoHosts, processes, base_env, out: Path, unpause: bool = True) -> None:
+    def __init__(self, hosts: TwoHosts, processes, base_env, out: Path, unpause: bool = True,
+                 rig=()) -> None:
         self.out = out
         args = [os.fspath(OBSERVER), '--out', os.fspath(out), '--every', '10']
         args += ['--unpause'] if unpause else []
-        self.process = hosts.start(processes, 'plant', base_env, sys.executable, *args, name='observer')
+        # rosutil (tests/) for the readiness rule, beside the script's own folder.
+        env = {**base_env, 'PYTHONPATH': os.pathsep.join(
+            filter(None, [os.fspath(Path(rosutil.__file__).parent), base_env.get('PYTHONPATH')]))}
+        self.process = hosts.start(processes, 'plant', env, sys.executable, *args, name='observer')
+        self.rig = list(rig)  # the loop's processes: a wait stops when one of them exits
 
     def diagnostics(self) -> list[dict]:
         lines = self.process.stdout().splitlines()
@@ -156,6 +161,9 @@ class Observer:
             if value:
                 return value
             assert self.process.running, f'the observer exited\n{self.process.describe()}'
+            for process in self.rig:
+                assert process.signalled or process.running, \
+                    f'{process.name} exited (status {process.returncode})\n{process.describe()}'
             time.sleep(0.1)
         raise AssertionError(f'{what} not within {timeout:g} s\n{self.process.describe()}')
 
@@ -173,13 +181,14 @@ class Observer:
 def _start_loop(hosts, processes, env, tmp_path, **plant_params):
     assert hosts.interfaces('plant') == {'lo', hosts.dev['plant']}
     assert hosts.interfaces('controller') == {'lo', hosts.dev['controller']}
-    hosts.start(processes, 'plant', env, 'plant_node',
-                *ros_args(rate=RATE, start_paused=True, diagnostics_period=0.2, **plant_params),
-                name='plant_node')
-    hosts.start(processes, 'controller', env, 'ismc_node', name='ismc_node')
-    observer = Observer(hosts, processes, env, tmp_path / 'observed.npz')
+    plant = hosts.start(processes, 'plant', env, 'plant_node',
+                        *ros_args(rate=RATE, start_paused=True, diagnostics_period=0.2, **plant_params),
+                        name='plant_node')
+    controller = hosts.start(processes, 'controller', env, 'ismc_node', name='ismc_node')
+    observer = Observer(hosts, processes, env, tmp_path / 'observed.npz', rig=(plant, controller))
     observer.wait(lambda: 'resumed' in observer.process.stdout(), 120,
-                  'plant, controller and observer connected')
+                  "the rig's resume on the launcher's rule (the observer's last 'waiting' line "
+                  'says what was missing)')
     return observer
 
 
