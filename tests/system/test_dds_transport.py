@@ -20,6 +20,8 @@ from pathlib import Path
 import pytest
 from faultkit import PLANT_STATUS, Probe, start_controller, start_plant
 
+from flm_bringup import system
+
 pytestmark = pytest.mark.slow
 
 
@@ -53,8 +55,7 @@ def test_the_rig_uses_udp_on_the_loopback_and_no_shared_memory(ros_context, proc
     probe = Probe(ros_context)
     plant = start_plant(processes, stop_time=0.2, diagnostics_period=0.2, start_paused=True)
     controller = start_controller(processes, 'ismc', diagnostics_period=0.2)
-    probe.wait_connected(timeout=120)
-    probe.set_paused(False)
+    probe.start_rig(system.rig('ismc', record=False), [plant, controller])
     probe.wait_sim_time(0.2, timeout=120, key='controller_state')  # commands flowed both ways
     for node in (plant, controller):
         assert _shared_memory_ports(node.pid) == set(), node.name
@@ -78,5 +79,6 @@ def test_a_node_keeps_the_middleware_setup_when_asked(ros_context, processes, tm
         extra = {'FASTRTPS_DEFAULT_PROFILES_FILE': str(profile)}
     probe = Probe(ros_context)
     plant = start_plant(processes, extra_env=extra, diagnostics_period=0.2, start_paused=True)
+    ros_context.depend_on([plant])  # a plant alone, no rig: its death stops every wait
     probe.wait_matched_all([PLANT_STATUS], timeout=120)  # it talks to the probe
     assert _shared_memory_ports(plant.pid), 'rmw_fastrtps gives LOCALHOST a shared-memory port'

@@ -24,6 +24,8 @@ from faultkit import (
 )
 from std_srvs.srv import Trigger
 
+from flm_bringup import system
+
 pytestmark = pytest.mark.slow
 
 DURATION = 0.3  # s of sim time per run
@@ -42,9 +44,8 @@ def _second_run(log: StampLog, mark: int) -> StampLog | None:
 def test_plant_reset_restarts_the_controller_integral(ros_context, processes, how):
     probe = Probe(ros_context)
     plant = start_plant(processes, stop_time=DURATION, diagnostics_period=0.2, start_paused=True)
-    start_controller(processes, 'ismc', diagnostics_period=0.2)
-    probe.wait_connected(timeout=120)
-    probe.set_paused(False)
+    controller = start_controller(processes, 'ismc', diagnostics_period=0.2)
+    probe.start_rig(system.rig('ismc', record=False), [plant, controller])
     probe.wait_sim_time(DURATION / 2, timeout=120, key='controller_state')
     _, integral = probe['controller_state'].named('error_integral')
     assert abs(integral[-1]) > 1e-3, 'the integral must be well away from 0 before the reset'
@@ -59,7 +60,9 @@ def test_plant_reset_restarts_the_controller_integral(ros_context, processes, ho
         # Paused until the probe hears the new plant, so it sees its first sample (t = 0) too.
         known = probe.publisher_gids('flm/joint_states')
         matched = dict(probe.matches)
-        start_plant(processes, stop_time=DURATION, diagnostics_period=0.2, start_paused=True)
+        # Joins the rig by hand (see below), but its death stops every wait as the others' does.
+        ros_context.depend_on([start_plant(processes, stop_time=DURATION, diagnostics_period=0.2,
+                                           start_paused=True)])
         probe.wait(lambda: probe.publisher_gids('flm/joint_states') - known, timeout=60,
                    message='the new plant does not show up on the graph')
         # Reports from here on are the new plant's: the killed one's last, still queued at the
