@@ -438,6 +438,28 @@ class _PaperSurfaceSmc(SlidingModeController):
         damping = b * theta_dot if self.gains.law == 'model' else -b * theta_dot
         return -a * alpha + damping + ddy_d + self._feedback(error, error_rate)
 
+    def linear_feedback(self, slope: float | None = None) -> np.ndarray:
+        r"""Gain row ``F`` of the law with its switching term replaced by ``-slope * s``.
+
+        For regulation (:math:`y_d = 0`), :math:`u = F [\theta, \alpha, \dot\theta, \dot\alpha,
+        \int e]^T`; the rows are read off :meth:`_surface` and :meth:`_equivalent` by evaluating them
+        on the unit vectors (both are linear in the state), so they cannot drift from the law.
+
+        Parameters
+        ----------
+        slope : float, optional
+            Slope of the linearised switching term (1/s). Default: ``switching_gain /
+            boundary_layer`` for ``switching='boundary_layer'`` (the law inside the layer); the
+            paper's power term has no slope at 0, so then it must be given (0: the equivalent
+            control alone).
+
+        Raises
+        ------
+        ValueError
+            If ``slope`` is not given and ``switching`` is not ``'boundary_layer'``.
+        """
+        return _linear_row(self, slope)
+
 
 class ConventionalSmc(_PaperSurfaceSmc):
     """C-SMC, eq 23: ``s = e_dot + lambda e``."""
@@ -576,23 +598,30 @@ class DampedSmc(SlidingModeController):
         return (-(a - g.k_v * d) * alpha + g.beta * b * theta_dot + ddy_d - g.c1 * error_rate
                 - g.c0 * error - g.k_p * alpha_dot)
 
-    def linear_feedback(self) -> np.ndarray:
+    def linear_feedback(self, slope: float | None = None) -> np.ndarray:
         r"""Gain row ``F`` of the law inside the boundary layer, for regulation (:math:`y_d = 0`).
 
         With ``switching='boundary_layer'`` and :math:`|s| < \phi` the law is linear,
         :math:`u = F [\theta, \alpha, \dot\theta, \dot\alpha, \int e]^T`.
 
+        Parameters
+        ----------
+        slope : float, optional
+            Slope of the linearised switching term (1/s); default ``switching_gain /
+            boundary_layer``.
+
         Raises
         ------
         ValueError
-            If ``switching`` is not ``'boundary_layer'`` (the others have no linearization at 0).
+            If ``slope`` is not given and ``switching`` is not ``'boundary_layer'`` (the others
+            have no linearization at 0).
         """
-        if self.gains.switching != 'boundary_layer':
+        if slope is None and self.gains.switching != 'boundary_layer':
             raise ValueError(f"linear_feedback needs switching 'boundary_layer', "
                              f'not {self.gains.switching!r}')
         a, b, c, d = self.coefficients
         g = self.surface
-        k = self.gains.switching_gain / self.gains.boundary_layer
+        k = self.gains.switching_gain / self.gains.boundary_layer if slope is None else float(slope)
         surface_row = np.array([g.c1, g.k_p, 1.0, g.k_v, g.c0])
         equivalent_row = np.array([-g.c0, -(a - g.k_v * d), g.beta * b - g.c1, -g.k_p, 0.0])
         return (equivalent_row - k * surface_row) / (g.beta * c)
@@ -610,6 +639,26 @@ class DampedIntegralSmc(DampedSmc):
 
     name = 'dismc'
     integral = True
+
+
+def _linear_row(law: _PaperSurfaceSmc, slope: float | None) -> np.ndarray:
+    """:meth:`_PaperSurfaceSmc.linear_feedback`: the surface and equivalent rows on unit vectors."""
+    if slope is None:
+        if law.gains.switching != 'boundary_layer':
+            raise ValueError(f"linear_feedback needs a slope for switching {law.gains.switching!r}")
+        slope = law.gains.switching_gain / law.gains.boundary_layer
+    saved = law._integral
+    surface_row, equivalent_row = np.zeros(5), np.zeros(5)
+    try:
+        for j, unit in enumerate(np.eye(5)):
+            theta, alpha, theta_dot, alpha_dot, integral = (float(v) for v in unit)
+            law._integral = integral
+            # y_d = 0: the error is theta and its rate theta_dot
+            surface_row[j] = law._surface(theta, theta_dot, alpha, alpha_dot)
+            equivalent_row[j] = law._equivalent(theta, theta_dot, alpha, theta_dot, alpha_dot, 0.0)
+    finally:
+        law._integral = saved
+    return (equivalent_row - float(slope) * surface_row) / law.scale
 
 
 def _validate_damping(name: str, value):

@@ -37,10 +37,12 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import expm
 from scipy.signal import butter, sosfiltfilt
 
 from flm_core.errors import FlmParameterError
 from flm_core.extended import FEEDBACKS, RINGING_CUTOFF, TAIL_SECONDS, VARIANTS, ExtendedVariant
+from flm_core.link_model import LinkModel
 from flm_core.simulation import PAPER_CASES, SimulationResult, all_specs, simulate
 
 __all__ = [
@@ -66,6 +68,8 @@ __all__ = [
     'study_from_rows',
     'spillover_study',
     'render_spillover_markdown',
+    'closed_loop_poles',
+    'TUNED_DISMC',
 ]
 
 #: Settings shared by every run of the study.
@@ -137,6 +141,16 @@ SPILLOVER_GOALS = {
                    'rms_deflection_tail': 5e-4, 'chattering': 1.0},
     'kalman': {'rms_error': 0.012},
 }
+
+
+#: D-ISMC retuned for the beam (docs/spillover.md): the study's D-ISMC (lambda 10, boundary layer
+#: 1) with switching gain 10 instead of 5 and the surface's link poles at 20 rad/s instead of the
+#: lumped model's sqrt(D - A) = 18.9 rad/s. Its loop linearised inside the layer is stable on the
+#: beam with N = 5 and zeta = 0 (slowest pole -0.02 1/s, mode 4); the study's D-ISMC is not.
+#: ``flm table --spillover --controllers dismc --set switching_gain=10
+#: --set damping.link_frequency=20`` runs it.
+TUNED_DISMC = {**dict(next(v for v in VARIANTS if v.controller == 'dismc').settings),
+               'switching_gain': 10.0, 'damping.link_frequency': 20.0}
 
 
 @dataclass(frozen=True)
@@ -500,3 +514,61 @@ def render_spillover_markdown(study: SpilloverStudy, figures: Mapping[str, objec
                 lines.append(f'| {row.case.key} | ' + ' '.join(links) + ' |')
     lines += ['', 'Metrics: ' + '; '.join(f'`{k}` {v}' for k, v in SPILLOVER_METRICS.items()) + '.']
     return '\n'.join(lines)
+
+
+def closed_loop_poles(model: LinkModel, row, dt: float | None = None) -> np.ndarray:
+    r"""Poles of a plant under a linear law on the joint state: the spillover loop of docs/spillover.md.
+
+    The law sees only :math:`[\theta, \alpha, \dot\theta, \dot\alpha] = J x` (on the beam
+    :math:`\alpha = \sum q_i`: every mode is fed back, control spillover) and the integral
+    :math:`z = \int\theta` (regulation, :math:`y_d = 0`):
+
+    .. math::
+
+        \dot x = A x + B u,\quad \dot z = \theta,\quad u = F_{1:4} J x + F_5 z.
+
+    The integral state is left out when :math:`F_5 = 0` (a conventional law, or an integral law's
+    equivalent control alone), where it would add a pole at 0 that moves nothing.
+
+    Parameters
+    ----------
+    model : LinkModel
+        The plant (lumped or beam).
+    row : array_like, shape (5,)
+        ``F`` over :math:`[\theta, \alpha, \dot\theta, \dot\alpha, \int e]`: the
+        ``linear_feedback`` of a law (:mod:`flm_core.laws`).
+    dt : float, optional
+        Sample period (s): the loop sampled with a zero-order hold (the voltage computed from the
+        state at sample k is held to k + 1), its poles returned as :math:`\log(z)/dt`.
+        Default: the continuous-time loop.
+
+    Returns
+    -------
+    ndarray of complex
+        Poles (1/s), largest real part first.
+    """
+    row = np.asarray(row, dtype=float)
+    if row.shape != (5,):
+        raise ValueError(f'row has shape {row.shape}, expected (5,)')
+    n = model.amat.shape[0]
+    size = n + 1 if row[4] != 0.0 else n
+    gain = np.zeros(size)
+    gain[:n] = row[:4] @ model.joint_map
+    if size > n:
+        gain[n] = row[4]
+    amat = np.zeros((size, size))
+    amat[:n, :n] = model.amat
+    bvec = np.zeros(size)
+    bvec[:n] = model.bvec
+    if size > n:
+        amat[n, :n] = model.joint_map[0]
+    if dt is None:
+        poles = np.linalg.eigvals(amat + np.outer(bvec, gain))
+    else:
+        block = np.zeros((size + 1, size + 1))
+        block[:size, :size] = amat
+        block[:size, size] = bvec
+        held = expm(block * float(dt))
+        poles = np.log(np.linalg.eigvals(held[:size, :size] + np.outer(held[:size, size], gain))
+                       .astype(complex)) / float(dt)
+    return poles[np.argsort(-poles.real, kind='stable')]
