@@ -82,7 +82,8 @@ def add_arguments(parser) -> None:
     parser.add_argument('--plants', type=_plants, default=None, metavar='LIST',
                         help="(with --spillover) only these plants, comma-separated: 'lumped', "
                              "'beam N=3 z=0.02', ... (as the table labels them)")
-    parser.add_argument('--disturbance', choices=('both', 'on', 'off'), default='both',
+    # No argparse `choices`: its refusal is a usage block, not the one line every flm error is.
+    parser.add_argument('--disturbance', default='both', metavar='both|on|off',
                         help='(with --spillover) the runs without disturbance, with it, or both '
                              '(default)')
     parser.add_argument('--params', type=Path, default=None, metavar='FILE',
@@ -276,7 +277,10 @@ def _run_spillover(args) -> int:
                    & set(overrides))
     if fixed:
         raise FlmUsageError(f'--set {fixed[0]}=... is set per row of the spillover table')
-    disturbances = {'both': (False, True), 'on': (True,), 'off': (False,)}[args.disturbance]
+    choices = {'both': (False, True), 'on': (True,), 'off': (False,)}
+    if args.disturbance not in choices:
+        raise FlmUsageError(f'--disturbance {args.disturbance!r} is not one of both, on, off')
+    disturbances = choices[args.disturbance]
     try:
         cases = spillover_cases(args.controllers, args.feedbacks, args.plants, disturbances)
     except FlmParameterError as error:
