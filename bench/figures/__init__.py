@@ -8,6 +8,7 @@ not ship yet returns rows with ``ours=None`` and says so in ``bound``.
 #: Module names under bench.figures, in the order bench/run.py runs them.
 FIGURES = [
     'offline_simulation',
+    'beam_simulation',
     'batch_sweep',
     'closed_loop_lockstep',
     'closed_loop_realtime',
