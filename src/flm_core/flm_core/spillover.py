@@ -20,7 +20,8 @@ Each row gets :data:`SPILLOVER_METRICS` and a verdict (:func:`classify`, :data:`
 ``limit cycle``
     a sustained oscillation: the link's ringing (``alpha`` high-passed above 5 rad/s) over the
     last 5 s is at least :data:`LIMIT_CYCLE_FLOOR` and has not decayed to less than
-    :data:`LIMIT_CYCLE_DECAY` of its RMS over the 5 s before;
+    :data:`LIMIT_CYCLE_DECAY` of its RMS over the 5 s before (so a ringing still growing towards
+    the interlock counts too: :func:`closed_loop_poles` tells the two apart);
 ``tracks``
     none of these.
 
