@@ -58,9 +58,12 @@ def measure(ctx) -> list[Row]:
     print(f'   {duration:g} s: lumped {lumped_s:.3f} s, beam N=5 {beam_s:.3f} s, ratio {ratio:.2f}x; '
           f'flm sim {console_lumped:.2f} s vs {console_beam:.2f} s ({console_ratio:.2f}x); '
           f'load {load[0]:.1f}')
-    bound = (f'The beam steps a 12-state exact ZOH map (a 12 x 12 multiply-add per sample) where the '
-             f'lumped link steps 4 x 4; the law, reference, sensors and Python calls per sample are '
-             f'the same, so the ratio stays near 1. `flm sim` through the console script: '
+    bound = (f'The beam steps a 12-state exact ZOH map where the lumped link steps 4 x 4: one '
+             f'generated Python expression of 144 float multiply-adds per sample instead of 16 '
+             f'(`flm_core.stepper.ordered_rows`, written out in a fixed order so that a single run, a '
+             f'batch and the node give the same bits), which is what the extra time is; the law, '
+             f'reference and sensors are the same. Simulation time: lumped {lumped_s:.3f} s, beam '
+             f'{beam_s:.3f} s ({ratio:.2f}x). `flm sim` through the console script: '
              f'{console_lumped:.2f} s lumped, {console_beam:.2f} s beam ({console_ratio:.2f}x). '
              f'Load average {load[0]:.1f} during the run.')
     # Row.ratio is oriented larger-is-better: lumped / beam; the goal is beam <= 2 x lumped.
