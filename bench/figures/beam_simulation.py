@@ -60,7 +60,7 @@ def measure(ctx) -> list[Row]:
           f'load {load[0]:.1f}')
     bound = (f'The beam steps a 12-state exact ZOH map where the lumped link steps 4 x 4: one '
              f'generated Python expression of 144 float multiply-adds per sample instead of 16 '
-             f'(`flm_core.stepper.ordered_rows`, written out in a fixed order so that a single run, a '
+             f'(`flm_core.backend.ordered_rows`, written out in a fixed order so that a single run, a '
              f'batch and the node give the same bits), which is what the extra time is; the law, '
              f'reference and sensors are the same. Simulation time: lumped {lumped_s:.3f} s, beam '
              f'{beam_s:.3f} s ({ratio:.2f}x). `flm sim` through the console script: '
