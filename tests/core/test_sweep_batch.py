@@ -450,8 +450,9 @@ def test_n_state_batch_plant_is_the_single_plant_step_by_step():
 
 def test_non_finite_model_state_stops_simulate(monkeypatch):
     """An n-state plant whose own state (an oscillator's rate, outside theta, alpha, theta_dot)
-    is infinite from the start is refused, as the lumped one is (its joints are NaN but alpha_dot:
-    the joint map's zero coefficients times inf, as any product would give)."""
+    is infinite from the start is refused, as the lumped one is (one step spreads it to every
+    joint; the single plant's joint map leaves its zero coefficients out, so they read inf, not
+    the NaN of 0 * inf)."""
     monkeypatch.setitem(LINK_MODELS, 'lumped', oscillator_builder(1))
     original = FlexibleLinkPlant.reset
 
@@ -459,5 +460,5 @@ def test_non_finite_model_state_stops_simulate(monkeypatch):
         original(self)
         self.state = [0.1, 0.0, 0.0, 0.0, 0.0, np.inf]
     monkeypatch.setattr(FlexibleLinkPlant, 'reset', broken_reset)
-    with pytest.raises(ValueError, match=r"state \[nan, nan, nan, inf\] has a non-finite entry"):
+    with pytest.raises(ValueError, match=r"state \[inf, inf, inf, inf\] has a non-finite entry"):
         simulate('ismc', {'duration': 0.01})

@@ -330,7 +330,8 @@ class FlexibleLinkPlant:
         self._gauge_reads_alpha = model.gauge_reads_alpha
         # the output maps on floats, summed as BatchPlant sums them on arrays (ordered_dot)
         self._dot = ordered_dot(model.n_states)
-        self._joints_of = ordered_rows(4, model.n_states)
+        self._joints_of = ordered_rows(4, model.n_states, nonzero=tuple(
+            tuple(int(j) for j in np.flatnonzero(row)) for row in model.joint_map))
         self._joint_entries = tuple(model.joint_map.ravel().tolist())
         self._gauge_row = tuple(model.gauge_row.tolist())
         self.reset()
