@@ -256,7 +256,7 @@ def test_a_bag_with_every_state_and_skipped_answers_says_so(tmp_path):
     skipped ones. flm run's line says every state is there and how many were not answered (it
     said "holds 629 of the 1000 samples ... (0 missing in between)").
     """
-    from flm_bringup.launcher import sample_problems
+    from flm_bringup.runner import sample_problems
 
     result = simulate('ismc', {'duration': 1.0})
     skipped = set(range(629, 1000)) | {100, 101, 102}

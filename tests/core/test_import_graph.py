@@ -102,7 +102,7 @@ GRAPH = _graph()
 
 def test_the_sources_were_found():
     assert {'flm_core.laws', 'flm_ros_common.executor', 'flm_plant.plant_node', 'flm_tools.cli',
-            'flm_bringup.launcher'} <= set(MODULES)
+            'flm_bringup.runner'} <= set(MODULES)
 
 
 def test_dependencies_point_one_way():

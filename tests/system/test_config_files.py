@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from flm_bringup.launcher import flatten_parameters
+from flm_bringup.params import flatten_parameters
 from flm_core.errors import FlmParameterError
 
 CONFIG = Path(__file__).resolve().parents[2] / 'src' / 'flm_bringup' / 'config'
@@ -45,7 +45,7 @@ def _node_specs(node):
         from flm_controller.csmc_node import CsmcNode
         return {s.name: s for s in CsmcNode.parameter_specs()}
     if node in ('dcsmc_node', 'dismc_node', 'observer_node'):
-        from flm_bringup.launcher import node_parameter_specs
+        from flm_bringup.params import node_parameter_specs
         return node_parameter_specs(node)
     from flm_tools.recorder import PARAMETERS
     return dict(PARAMETERS)

@@ -14,7 +14,7 @@ from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_srvs.srv import SetBool  # noqa: E402
 
-from flm_bringup.launcher import node_parameters  # noqa: E402
+from flm_bringup.tables import node_parameters  # noqa: E402
 from flm_controller.csmc_node import CsmcNode  # noqa: E402
 from flm_controller.dcsmc_node import DcsmcNode  # noqa: E402
 from flm_controller.dismc_node import DismcNode  # noqa: E402

@@ -17,7 +17,8 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 pytest.importorskip('rclpy')
 
-from flm_bringup.launcher import observer_problems, sample_problems  # noqa: E402
+from flm_bringup.runner import sample_problems  # noqa: E402
+from flm_bringup.tables import observer_problems  # noqa: E402
 from flm_core.extended import (  # noqa: E402
     EXTENDED_CONDITIONS,
     EXTENDED_METRICS,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from flm_bringup.launcher import node_parameters
+from flm_bringup.tables import node_parameters
 from flm_core.errors import FlmParameterError
 from flm_core.extended import (
     EXTENDED_CONDITIONS,
@@ -66,7 +66,7 @@ def test_node_parameters_are_the_offline_row(variant, feedback):
 @pytest.mark.parametrize('variant, feedback', ROWS, ids=ROW_IDS)
 def test_every_node_parameter_is_declared_by_its_node(variant, feedback):
     pytest.importorskip('rclpy')
-    from flm_bringup.launcher import node_parameter_names
+    from flm_bringup.params import node_parameter_names
 
     for node, values in node_parameters(variant, feedback).items():
         undeclared = set(values) - node_parameter_names(node)

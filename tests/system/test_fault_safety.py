@@ -135,7 +135,7 @@ def test_controller_refuses_and_counts_states_it_cannot_use(ros_context, process
 
 
 def test_flm_run_keeps_discovery_on_this_machine():
-    from flm_bringup.launcher import run_environ
+    from flm_bringup.processes import run_environ
 
     env = run_environ(42, {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'ROS_STATIC_PEERS': '192.0.2.7',
                            'ROS_LOCALHOST_ONLY': '0', 'PATH': '/usr/bin'})

@@ -1,4 +1,4 @@
-"""launcher.py without a ROS graph: parameter files, domains, executables, argv, stopping."""
+"""The launcher's modules without a ROS graph: parameter files, domains, executables, argv, stopping."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from flm_bringup import launcher as orch
+from flm_bringup import domains, errors, executables, params, processes, runner, tables
 
 
 def _write(path: Path, text: str) -> Path:
@@ -44,7 +44,7 @@ def test_params_file_names_are_checked_per_node(tmp_path):
           ros__parameters:
             reference: {type: step}
         """)
-    sections = orch.check_params_file(good, ('recorder', 'plant_node', 'ismc_node'))
+    sections = params.check_params_file(good, ('recorder', 'plant_node', 'ismc_node'))
     assert sections['plant_node'] == {'disturbance.enabled': True, 'amplifier.voltage_limit': 10.0}
     assert sections['ismc_node'] == {'reference.type': 'step'}
 
@@ -64,39 +64,39 @@ def test_params_file_names_are_checked_per_node(tmp_path):
 def test_bad_params_files_are_refused_with_one_line(tmp_path, text, message):
     pytest.importorskip('rclpy')
     path = _write(tmp_path / 'bad.yaml', text)
-    with pytest.raises(orch.RunError) as error:
-        orch.check_params_file(path, ('recorder', 'plant_node', 'ismc_node'))
+    with pytest.raises(errors.RunError) as error:
+        params.check_params_file(path, ('recorder', 'plant_node', 'ismc_node'))
     assert message in str(error.value)
     assert '\n' not in str(error.value)
 
 
 def test_missing_params_file(tmp_path):
-    with pytest.raises(orch.RunError, match=r'cannot read parameter file .*nothere.yaml'):
-        orch.load_params_file(tmp_path / 'nothere.yaml')
+    with pytest.raises(errors.RunError, match=r'cannot read parameter file .*nothere.yaml'):
+        params.load_params_file(tmp_path / 'nothere.yaml')
 
 
 # -- domains -----------------------------------------------------------------------------------
 
-@pytest.mark.parametrize('text, ids', [('', orch.DOMAIN_IDS), ('180-182', (180, 181, 182)),
+@pytest.mark.parametrize('text, ids', [('', domains.DOMAIN_IDS), ('180-182', (180, 181, 182)),
                                        ('5,7, 9-10', (5, 7, 9, 10))])
 def test_domain_ids_from_environ(text, ids):
-    assert orch.domain_ids_from_environ({'FLM_DOMAIN_IDS': text}) == ids
+    assert processes.domain_ids_from_environ({'FLM_DOMAIN_IDS': text}) == ids
 
 
 @pytest.mark.parametrize('text', ['abc', '0-3', '230-240', '5-'])
 def test_domain_ids_from_environ_refuses_bad_text(text):
-    with pytest.raises(orch.RunError, match='FLM_DOMAIN_IDS'):
-        orch.domain_ids_from_environ({'FLM_DOMAIN_IDS': text})
+    with pytest.raises(errors.RunError, match='FLM_DOMAIN_IDS'):
+        processes.domain_ids_from_environ({'FLM_DOMAIN_IDS': text})
 
 
 def test_domain_leases_are_exclusive(tmp_path):
-    with orch.acquire_domain((40, 41), tmp_path) as first:
-        with orch.acquire_domain((40, 41), tmp_path) as second:
+    with processes.acquire_domain((40, 41), tmp_path) as first:
+        with processes.acquire_domain((40, 41), tmp_path) as second:
             assert {first.domain_id, second.domain_id} == {40, 41}
-            with pytest.raises(orch.RunError, match='no free ROS_DOMAIN_ID'):
-                orch.acquire_domain((40, 41), tmp_path)
+            with pytest.raises(errors.RunError, match='no free ROS_DOMAIN_ID'):
+                processes.acquire_domain((40, 41), tmp_path)
     assert not first.held and not second.held
-    with orch.acquire_domain((40,), tmp_path) as again:
+    with processes.acquire_domain((40,), tmp_path) as again:
         assert again.domain_id == 40
 
 
@@ -114,9 +114,9 @@ def test_find_executable_prefers_our_console_script(tmp_path, monkeypatch):
     monkeypatch.setenv('AMENT_PREFIX_PATH', str(tmp_path / 'none'))
     monkeypatch.setattr(sys, 'prefix', str(tmp_path / 'none'))
     # A namesake that is not ours is skipped: the module is run with this interpreter instead.
-    assert orch.find_executable('recorder') == [str(python), '-m', 'flm_tools.recorder']
+    assert executables.find_executable('recorder') == [str(python), '-m', 'flm_tools.recorder']
     _write(namesake, '#!/x/python\nimport sys\nfrom flm_tools.recorder import main\n')
-    assert orch.find_executable('recorder') == [str(namesake)]
+    assert executables.find_executable('recorder') == [str(namesake)]
     # colcon layout: <prefix>/lib/<package>/<exe>
     namesake.unlink()
     lib = tmp_path / 'install' / 'lib' / 'flm_plant'
@@ -124,35 +124,35 @@ def test_find_executable_prefers_our_console_script(tmp_path, monkeypatch):
     (lib / 'plant_node').write_text('#!/bin/sh\n')
     (lib / 'plant_node').chmod(0o755)
     monkeypatch.setenv('AMENT_PREFIX_PATH', str(tmp_path / 'install'))
-    assert orch.find_executable('plant_node') == [str(lib / 'plant_node')]
-    with pytest.raises(orch.RunError, match='unknown node executable'):
-        orch.find_executable('talker')
+    assert executables.find_executable('plant_node') == [str(lib / 'plant_node')]
+    with pytest.raises(errors.RunError, match='unknown node executable'):
+        executables.find_executable('talker')
 
 
 def test_node_argv_applies_the_options_after_the_files(tmp_path, monkeypatch):
-    monkeypatch.setattr(orch, 'find_executable', lambda name: [f'/bin/{name}'])
+    monkeypatch.setattr(runner, 'find_executable', lambda name: [f'/bin/{name}'])
     extra = _write(tmp_path / 'extra.yaml', 'plant_node:\n  ros__parameters:\n    stop_time: 9.0\n')
-    spec = orch.RunSpec('csmc', 2.5, tmp_path / 'a.mcap', disturbance=True, mode='realtime',
+    spec = runner.RunSpec('csmc', 2.5, tmp_path / 'a.mcap', disturbance=True, mode='realtime',
                         params_file=extra)
-    plant = orch._node_argv(spec, 'plant_node')
+    plant = runner._node_argv(spec, 'plant_node')
     assert plant[:2] == ['/bin/plant_node', '--ros-args']
     files = [plant[i + 1] for i, a in enumerate(plant) if a == '--params-file']
-    assert files == [str(orch.config_file('plant_node.yaml')), str(extra)]
+    assert files == [str(params.config_file('plant_node.yaml')), str(extra)]
     overrides = [plant[i + 1] for i, a in enumerate(plant) if a == '-p']
     assert overrides == ['stop_time:=2.5', 'start_paused:=true', 'mode:=realtime',
                          'disturbance.enabled:=true']
     # rcl applies them in order: every -p comes after every file.
     assert max(i for i, a in enumerate(plant) if a == '--params-file') < plant.index('-p')
-    recorder = orch._node_argv(spec, 'recorder')
+    recorder = runner._node_argv(spec, 'recorder')
     assert recorder[-2:] == ['-p', f'bag:={tmp_path / "a.mcap"}']
-    controller = orch._node_argv(spec, 'csmc_node')
+    controller = runner._node_argv(spec, 'csmc_node')
     assert '-p' not in controller
-    assert str(orch.config_file('csmc_node.yaml')) in controller
-    timed = orch._node_argv(orch.RunSpec('ismc', 1.0, tmp_path / 'c.mcap',
+    assert str(params.config_file('csmc_node.yaml')) in controller
+    timed = runner._node_argv(runner.RunSpec('ismc', 1.0, tmp_path / 'c.mcap',
                                          plant_parameters={'command_timeout': 10.0}), 'plant_node')
     assert timed[-2:] == ['-p', 'command_timeout:=10.0']
     # Unset options are left to the files.
-    quiet = orch._node_argv(orch.RunSpec('ismc', 1.0, tmp_path / 'b.mcap'), 'plant_node')
+    quiet = runner._node_argv(runner.RunSpec('ismc', 1.0, tmp_path / 'b.mcap'), 'plant_node')
     assert [quiet[i + 1] for i, a in enumerate(quiet) if a == '-p'] == ['stop_time:=1.0',
                                                                          'start_paused:=true']
 
@@ -175,7 +175,7 @@ def _stubborn(tmp_path, name, ignore):
     tmp_path.mkdir(parents=True, exist_ok=True)
     script = tmp_path / 'stubborn.py'
     script.write_text(STUBBORN)
-    process = orch.NodeProcess(name, [sys.executable, str(script), ignore], dict(os.environ),
+    process = processes.NodeProcess(name, [sys.executable, str(script), ignore], dict(os.environ),
                                tmp_path / 'logs')
     deadline = time.monotonic() + 30
     while 'ready' not in process.output():
@@ -206,14 +206,14 @@ def test_stop_processes_stops_them_together(tmp_path):
     first = _stubborn(tmp_path / 'a', 'a', 'SIGINT')
     second = _stubborn(tmp_path / 'b', 'b', 'SIGINT')
     started = time.monotonic()
-    orch.stop_processes([first, second], sigint_timeout=2.0, sigterm_timeout=2.0, label='t')
+    processes.stop_processes([first, second], sigint_timeout=2.0, sigterm_timeout=2.0, label='t')
     # Both got SIGINT at once and waited out the same 2 s, not 2 s each.
     assert time.monotonic() - started < 3.9
     assert first.stop_signals == second.stop_signals == ['SIGINT', 'SIGTERM']
 
 
 def test_failure_line_prefers_the_error_line(tmp_path):
-    process = orch.NodeProcess('n', [sys.executable, '-c', (
+    process = processes.NodeProcess('n', [sys.executable, '-c', (
         "import sys; print('[INFO] [1] [n]: hello', file=sys.stderr); "
         "print('n: error: parameter x = 1 is outside [2, 3]'); sys.exit(2)")], dict(os.environ), tmp_path)
     assert process.popen.wait(timeout=30) == 2
@@ -224,7 +224,7 @@ def test_failure_line_prefers_the_error_line(tmp_path):
 
 def test_progress_bar_without_a_terminal_prints_a_line_per_tenth():
     stream = io.StringIO()
-    bar = orch.ProgressBar(stream, width=10)
+    bar = runner.ProgressBar(stream, width=10)
     for k in range(101):
         bar.update('[1/4] C-SMC', k * 0.3, 30.0, k * 0.1)
     bar.done('finished')
@@ -237,15 +237,15 @@ def test_progress_bar_without_a_terminal_prints_a_line_per_tenth():
 
 def test_prepare_out_dir_moves_old_results_aside(tmp_path):
     out = tmp_path / 'runs' / 'latest'
-    assert orch.prepare_out_dir(out) is None and out.is_dir()
+    assert tables.prepare_out_dir(out) is None and out.is_dir()
     (out / 'report.md').write_text('old')
-    moved = orch.prepare_out_dir(out)
+    moved = tables.prepare_out_dir(out)
     assert moved.parent == out.parent and moved.name.startswith('latest-')
     assert (moved / 'report.md').read_text() == 'old'
     assert out.is_dir() and not any(out.iterdir())
     (tmp_path / 'file').write_text('x')
-    with pytest.raises(orch.RunError, match='is not a directory'):
-        orch.prepare_out_dir(tmp_path / 'file')
+    with pytest.raises(errors.RunError, match='is not a directory'):
+        tables.prepare_out_dir(tmp_path / 'file')
 
 
 def test_sample_problems():
@@ -254,37 +254,37 @@ def test_sample_problems():
                                missing_samples=missing, leading_missing_samples=leading,
                                incomplete_samples=incomplete, unanswered_samples=unanswered)
 
-    assert orch.sample_problems(record(np.arange(2000) * 1e-3), 2.0) == ''
-    assert orch.sample_problems(record(np.arange(83, 2000) * 1e-3, leading=83), 2.0) == (
+    assert runner.sample_problems(record(np.arange(2000) * 1e-3), 2.0) == ''
+    assert runner.sample_problems(record(np.arange(83, 2000) * 1e-3, leading=83), 2.0) == (
         'holds 1917 of the 2000 samples of [0, 2) s (first at 0.083 s): 83 states are missing '
         '(the first 83, 0 in between)')
     kept = np.setdiff1d(np.arange(1990), [500, 501]) * 1e-3
-    assert orch.sample_problems(record(kept, missing=2), 2.0) == (
+    assert runner.sample_problems(record(kept, missing=2), 2.0) == (
         'holds 1988 of the 2000 samples of [0, 2) s (first at 0 s): 12 states are missing '
         '(2 in between, 10 after the last)')
     # Every state in the bag, 700 not answered by a realtime controller, 5 without a voltage.
-    assert orch.sample_problems(record(np.arange(1295) * 1e-3, incomplete=705, unanswered=700),
+    assert runner.sample_problems(record(np.arange(1295) * 1e-3, incomplete=705, unanswered=700),
                                 2.0) == (
         'holds 1295 of the 2000 samples of [0, 2) s (first at 0 s): every state is in it; 700 '
         'states the controller did not answer are not samples; 5 states without their applied '
         'voltage are not samples')
-    assert 'holds 0 of the 2000' in orch.sample_problems(record([]), 2.0)
+    assert 'holds 0 of the 2000' in runner.sample_problems(record([]), 2.0)
 
 
 def test_run_refuses_an_existing_bag_before_starting_anything(tmp_path):
     bag = tmp_path / 'old.mcap'
     bag.write_bytes(b'precious')
-    with pytest.raises(orch.RunError, match='already exists'):
-        orch.run_system(orch.RunSpec('ismc', 1.0, bag))
+    with pytest.raises(errors.RunError, match='already exists'):
+        runner.run_system(runner.RunSpec('ismc', 1.0, bag))
     assert bag.read_bytes() == b'precious'
-    with pytest.raises(orch.RunError, match='positive number'):
-        orch.run_system(orch.RunSpec('ismc', float('nan'), tmp_path / 'new.mcap'))
+    with pytest.raises(errors.RunError, match='positive number'):
+        runner.run_system(runner.RunSpec('ismc', float('nan'), tmp_path / 'new.mcap'))
 
 
 def test_sigterm_becomes_keyboard_interrupt_inside_the_block():
     previous = signal.getsignal(signal.SIGTERM)
     with pytest.raises(KeyboardInterrupt, match='SIGTERM'):
-        with orch.terminate_as_interrupt():
+        with processes.terminate_as_interrupt():
             os.kill(os.getpid(), signal.SIGTERM)
             time.sleep(5)
     assert signal.getsignal(signal.SIGTERM) is previous
@@ -295,10 +295,10 @@ def test_sigterm_becomes_keyboard_interrupt_inside_the_block():
 def test_observer_run_argv(tmp_path, monkeypatch):
     from flm_core.extended import VARIANTS
 
-    monkeypatch.setattr(orch, 'find_executable', lambda name: [f'/bin/{name}'])
+    monkeypatch.setattr(runner, 'find_executable', lambda name: [f'/bin/{name}'])
     variant = next(v for v in VARIANTS if v.controller == 'dismc')
-    parameters = orch.node_parameters(variant, 'kalman')
-    spec = orch.RunSpec('dismc', 2.0, tmp_path / 'a.mcap', mode='lockstep', observer=True,
+    parameters = tables.node_parameters(variant, 'kalman')
+    spec = runner.RunSpec('dismc', 2.0, tmp_path / 'a.mcap', mode='lockstep', observer=True,
                         node_parameters=parameters, plant_parameters={'command_timeout': 10.0})
     assert spec.nodes == ('recorder', 'plant_node', 'observer_node', 'dismc_node')
     assert spec.state_topic == '/flm/observer/joint_states'
@@ -309,8 +309,8 @@ def test_observer_run_argv(tmp_path, monkeypatch):
     def files(argv):
         return [argv[i + 1] for i, a in enumerate(argv) if a == '--params-file']
 
-    plant = orch._node_argv(spec, 'plant_node')
-    assert files(plant) == [str(orch.config_file('plant_node.yaml'))]
+    plant = runner._node_argv(spec, 'plant_node')
+    assert files(plant) == [str(params.config_file('plant_node.yaml'))]
     given = overrides(plant)
     assert given[:4] == ['stop_time:=2.0', 'start_paused:=true', 'mode:=lockstep',
                          'command_timeout:=10.0']
@@ -321,29 +321,29 @@ def test_observer_run_argv(tmp_path, monkeypatch):
         assert expected in given
     assert len(given) == 4 + len(parameters['plant_node'])
     # Every node reads its config file, then the row's values.
-    observer = orch._node_argv(spec, 'observer_node')
-    assert files(observer) == [str(orch.config_file('observer_node.yaml'))]
+    observer = runner._node_argv(spec, 'observer_node')
+    assert files(observer) == [str(params.config_file('observer_node.yaml'))]
     assert 'observer.type:=kalman' in overrides(observer)
     assert 'observer.process_noise:=[0.001, 0.001]' in overrides(observer)
-    controller = orch._node_argv(spec, 'dismc_node')
-    assert files(controller) == [str(orch.config_file('dismc_node.yaml'))]
+    controller = runner._node_argv(spec, 'dismc_node')
+    assert files(controller) == [str(params.config_file('dismc_node.yaml'))]
     assert overrides(controller)[0] == 'state_topic:=flm/observer/joint_states'
     assert 'lambda:=10.0' in overrides(controller) and 'switching:=boundary_layer' in overrides(controller)
     # Without an observer the controller reads the true state; csmc still gets its config file.
-    plain = orch.RunSpec('csmc', 1.0, tmp_path / 'b.mcap')
+    plain = runner.RunSpec('csmc', 1.0, tmp_path / 'b.mcap')
     assert plain.nodes == ('recorder', 'plant_node', 'csmc_node')
     assert plain.state_topic == '/flm/joint_states'
-    assert orch._plant_rate(plain) == 1000.0
-    assert orch._plant_rate(spec) == 1000.0
+    assert runner._plant_rate(plain) == 1000.0
+    assert runner._plant_rate(spec) == 1000.0
 
 
 def test_the_link_damping_and_observer_nodes_are_known():
     pytest.importorskip('rclpy')
     for node in ('dcsmc_node', 'dismc_node'):
-        names = orch.node_parameter_names(node)
+        names = params.node_parameter_names(node)
         assert {'damping.link_damping', 'state_topic', 'switching_gain'} <= names
-    assert {'observer.type', 'rate', 'j_eq'} <= orch.node_parameter_names('observer_node')
-    assert 'damping.link_damping' not in orch.node_parameter_names('ismc_node')
+    assert {'observer.type', 'rate', 'j_eq'} <= params.node_parameter_names('observer_node')
+    assert 'damping.link_damping' not in params.node_parameter_names('ismc_node')
 
 
 def _diagnostics_bag(path, reports):
@@ -368,17 +368,17 @@ def test_observer_problems_come_from_its_last_report(tmp_path):
         ('observer_node: observer', {**CLEAN, 'missing_voltages': 0}),
         ('plant_node: plant', {'watchdog_trips': 0}),
         ('observer_node: observer', CLEAN)])
-    assert orch.observer_problems(fine) == ''  # re-sent samples (duplicates) are normal
+    assert tables.observer_problems(fine) == ''  # re-sent samples (duplicates) are normal
     missed = _diagnostics_bag(tmp_path / 'missed.mcap', [
         ('observer_node: observer', CLEAN),
         ('observer_node: observer', {**CLEAN, 'missing_voltages': 1, 'irregular_samples': 2})])
-    assert orch.observer_problems(missed) == ('shows observer_node missing_voltages = 1, '
+    assert tables.observer_problems(missed) == ('shows observer_node missing_voltages = 1, '
                                               'irregular_samples = 2')
     silent = _diagnostics_bag(tmp_path / 'silent.mcap', [('plant_node: plant', {'watchdog_trips': 0})])
-    assert orch.observer_problems(silent) == 'holds no /diagnostics report of observer_node'
+    assert tables.observer_problems(silent) == 'holds no /diagnostics report of observer_node'
     (tmp_path / 'junk.mcap').write_bytes(b'not a bag')
-    with pytest.raises(orch.RunError, match='cannot read'):
-        orch.observer_problems(tmp_path / 'junk.mcap')
+    with pytest.raises(errors.RunError, match='cannot read'):
+        tables.observer_problems(tmp_path / 'junk.mcap')
 
 
 class _FakeMonitor:
@@ -409,17 +409,17 @@ def test_recorder_wait_goes_on_until_every_expected_sample_is_in(tmp_path, capsy
     # settles first, the last states arrive later.
     expected = {STATES: 1001, APPLIED: 1000}
     monitor = _FakeMonitor([{STATES: 880, APPLIED: 1000}] * 4 + [{STATES: 1001, APPLIED: 1000}])
-    orch._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=10.0, expected=expected)
+    runner._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=10.0, expected=expected)
     assert monitor.spins == 5
     assert capsys.readouterr().err == ''
     # Every state in but not every applied voltage (a recorder starved of CPU sends no report
     # for a second, which looked settled): still waiting.
     monitor = _FakeMonitor([{STATES: 1001, APPLIED: 750}] * 3 + [{STATES: 1001, APPLIED: 1000}])
-    orch._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=10.0, expected=expected)
+    runner._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=10.0, expected=expected)
     assert monitor.spins == 4
     # Never there: give up after the timeout and say what is missing (the bag check then reruns).
     monitor = _FakeMonitor([{STATES: 880, APPLIED: 1000}])
-    orch._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=0.5, expected=expected)
+    runner._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=0.5, expected=expected)
     assert capsys.readouterr().err.strip() == (
         'flm table: 0.5 s after the run ended the recorder holds 880 of the 1001 samples on '
         '/flm/joint_states; stopping it')
@@ -435,19 +435,19 @@ def test_a_row_whose_bag_fails_its_check_runs_again(tmp_path, monkeypatch, capsy
         Path(log_dir).mkdir(parents=True)  # as the node processes' logs do
         spec.bag.parent.mkdir(parents=True, exist_ok=True)
         spec.bag.write_bytes(b'bag %d' % len(calls))
-        return orch.RunOutcome(spec, spec.bag, 102, 1.0, spec.duration)
+        return runner.RunOutcome(spec, spec.bag, 102, 1.0, spec.duration)
 
     def fake_analyze(path):
         return SimpleNamespace(time=np.arange(1000) * 1e-3, settings={'rate': 1000.0},
                                missing_samples=0, counters={'watchdog_trips': 0})
 
     checks = iter(['shows observer_node missing_voltages = 1', ''])
-    monkeypatch.setattr(orch, 'run_system', fake_run)
+    monkeypatch.setattr(tables, 'run_system', fake_run)
     monkeypatch.setattr(analysis, 'analyze_bag', fake_analyze)
-    case = orch._Case('dismc_kalman', '[1/1] D-ISMC kalman',
-                      lambda bag: orch.RunSpec('dismc', 1.0, bag, observer=True),
+    case = tables._Case('dismc_kalman', '[1/1] D-ISMC kalman',
+                      lambda bag: runner.RunSpec('dismc', 1.0, bag, observer=True),
                       lambda bag: next(checks))
-    outcomes, records = orch._run_cases([case], tmp_path, 1.0, orch.ProgressBar(io.StringIO()))
+    outcomes, records = tables._run_cases([case], tmp_path, 1.0, runner.ProgressBar(io.StringIO()))
     assert [name for _, name in calls] == ['dismc_kalman', 'dismc_kalman-2']
     rejected = tmp_path / 'logs' / 'dismc_kalman' / 'dismc_kalman.rejected.mcap'
     assert rejected.read_bytes() == b'bag 1'
@@ -455,9 +455,9 @@ def test_a_row_whose_bag_fails_its_check_runs_again(tmp_path, monkeypatch, capsy
     assert len(outcomes) == len(records) == 1
     # Twice wrong: an error naming the problem and the kept bag.
     checks = iter(['shows observer_node resets = 1'] * 2)
-    with pytest.raises(orch.RunError, match=r'\[1/1\] D-ISMC kalman: the bag shows observer_node '
+    with pytest.raises(errors.RunError, match=r'\[1/1\] D-ISMC kalman: the bag shows observer_node '
                                             r'resets = 1 twice \(kept as .*rejected.mcap\)'):
-        orch._run_cases([case], tmp_path / 'again', 1.0, orch.ProgressBar(io.StringIO()))
+        tables._run_cases([case], tmp_path / 'again', 1.0, runner.ProgressBar(io.StringIO()))
 
 
 @pytest.mark.parametrize('other_thread', [False, True], ids=['main-thread-only', 'with-another-thread'])
@@ -471,7 +471,7 @@ def test_a_ctrl_c_while_a_node_starts_finds_it_in_the_list(tmp_path, monkeypatch
     if other_thread:
         threading.Thread(target=stop.wait, daemon=True).start()
     started = []
-    real_init = orch.NodeProcess.__init__
+    real_init = processes.NodeProcess.__init__
 
     def init_then_interrupted(self, *args, **kwargs):
         real_init(self, *args, **kwargs)
@@ -479,16 +479,16 @@ def test_a_ctrl_c_while_a_node_starts_finds_it_in_the_list(tmp_path, monkeypatch
         os.kill(os.getpid(), signal.SIGINT)
         time.sleep(0.1)  # time for another thread to take it: Python's handler is then due at once
 
-    monkeypatch.setattr(orch.NodeProcess, '__init__', init_then_interrupted)
-    processes = []
+    monkeypatch.setattr(processes.NodeProcess, '__init__', init_then_interrupted)
+    listed = []
     with pytest.raises(KeyboardInterrupt):
-        orch.start_node(processes, 'sleeper', [sys.executable, '-c', 'import time; time.sleep(30)'],
-                        os.environ, tmp_path)
+        processes.start_node(listed, 'sleeper', [sys.executable, '-c', 'import time; time.sleep(30)'],
+                             os.environ, tmp_path)
     try:
-        assert processes == started and len(processes) == 1
+        assert listed == started and len(listed) == 1
         # and the child does not inherit the held-back signals: SIGINT stops it
-        processes[0].popen.send_signal(signal.SIGINT)
-        assert processes[0].popen.wait(timeout=30) != 0
+        listed[0].popen.send_signal(signal.SIGINT)
+        assert listed[0].popen.wait(timeout=30) != 0
     finally:
         stop.set()
         for process in started:
@@ -504,12 +504,12 @@ def test_recorder_wait_goes_on_until_the_plant_report_from_the_end_is_in(tmp_pat
     plant = '/plant_node: plant'
     held = [{STATES: 1001}] * 5
     monitor = _FakeMonitor(held, [{plant: 0.041}] * 3 + [{plant: 1.0}])
-    orch._wait_for_recorder(monitor, [], tmp_path, 'flm run', timeout=10.0, expected=expected,
+    runner._wait_for_recorder(monitor, [], tmp_path, 'flm run', timeout=10.0, expected=expected,
                             reports={plant: 0.9995})
     assert monitor.spins == 4
     assert capsys.readouterr().err == ''
     monitor = _FakeMonitor(held, [{plant: 0.041}])
-    orch._wait_for_recorder(monitor, [], tmp_path, 'flm run', timeout=0.5, expected=expected,
+    runner._wait_for_recorder(monitor, [], tmp_path, 'flm run', timeout=0.5, expected=expected,
                             reports={plant: 0.9995})
     assert capsys.readouterr().err.strip() == (
         'flm run: 0.5 s after the run ended the recorder holds no report of /plant_node: plant '

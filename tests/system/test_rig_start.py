@@ -19,7 +19,7 @@ import rosutil
 import yaml
 from faultkit import Probe
 
-from flm_bringup import launcher, system
+from flm_bringup import executables, system
 from flm_tools.analysis import analyze_bag
 from flm_tools.recorder_status import RecorderStatus
 
@@ -30,7 +30,7 @@ def _launch_argv(start: system.NodeStart, tmp_path) -> list[str]:
     """The command line launch_ros gives a Node(parameters=[*files, overrides]) of the plan."""
     overrides = tmp_path / f'{start.node.name}_launch_params.yaml'
     overrides.write_text(yaml.safe_dump({'/**': {'ros__parameters': start.overrides}}))
-    argv = [*launcher.find_executable(start.node.executable), '--ros-args', '-r',
+    argv = [*executables.find_executable(start.node.executable), '--ros-args', '-r',
             f'__node:={start.node.name}']
     for path in (*start.files, overrides):
         argv += ['--params-file', str(path)]

@@ -20,7 +20,8 @@ import pytest
 
 pytest.importorskip('rclpy')
 
-from flm_bringup.launcher import run_environ, sample_problems  # noqa: E402
+from flm_bringup.processes import run_environ  # noqa: E402
+from flm_bringup.runner import sample_problems  # noqa: E402
 from flm_ros_common.ament_prefix import ENV_VAR, MARKER_DIR  # noqa: E402
 from flm_tools.analysis import analyze_bag  # noqa: E402
 from flm_tools.bag import read_bag  # noqa: E402

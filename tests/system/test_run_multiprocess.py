@@ -21,7 +21,7 @@ from rclpy.serialization import deserialize_message  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
-from flm_bringup.launcher import sample_problems  # noqa: E402
+from flm_bringup.runner import sample_problems  # noqa: E402
 from flm_core.simulation import simulate  # noqa: E402
 from flm_core.table3 import offline_table  # noqa: E402
 from flm_tools.analysis import analyze_bag  # noqa: E402

@@ -24,7 +24,7 @@ import rosutil
 
 pytest.importorskip('rclpy')
 
-from flm_bringup.launcher import sample_problems  # noqa: E402
+from flm_bringup.runner import sample_problems  # noqa: E402
 from flm_core.simulation import simulate  # noqa: E402
 from flm_tools.analysis import analyze_bag  # noqa: E402
 from flm_tools.bag import BagReader, decode  # noqa: E402

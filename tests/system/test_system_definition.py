@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from flm_bringup import domains, system
-from flm_bringup import launcher as orch
+from flm_bringup import claims, domains, errors, executables, params, processes, runner, system, tables
+from flm_core.errors import FlmUsageError
 from flm_tools.recorder_status import RecorderStatus, split_path
 
 CONFIG = Path(__file__).resolve().parents[2] / 'src' / 'flm_bringup' / 'config'
@@ -33,7 +33,7 @@ def test_a_rig_in_start_order():
     packages = {n.executable: n.package for n in system.rig('dcsmc', observer=True)}
     assert packages == {'recorder': 'flm_bringup', 'plant_node': 'flm_plant',
                         'observer_node': 'flm_controller', 'dcsmc_node': 'flm_controller'}
-    with pytest.raises(orch.FlmUsageError, match="unknown controller 'pid'"):
+    with pytest.raises(FlmUsageError, match="unknown controller 'pid'"):
         system.rig('pid')
 
 
@@ -58,11 +58,12 @@ def test_every_node_has_its_config_file(node):
 
 
 def test_the_launcher_has_no_second_copy_of_the_rig():
-    assert orch.NODE_PACKAGES == {n.executable: (n.package, n.module) for n in system.NODES.values()}
-    spec = orch.RunSpec('dismc', 1.0, Path('x.mcap'), observer=True)
+    assert executables.NODE_PACKAGES == {n.executable: (n.package, n.module) for n in system.NODES.values()}
+    spec = runner.RunSpec('dismc', 1.0, Path('x.mcap'), observer=True)
     assert spec.nodes == tuple(n.executable for n in system.rig('dismc', observer=True))
-    source = Path(orch.__file__).read_text()
-    assert 'CONFIGURED_NODES' not in source and "'flm_plant.plant_node')" not in source
+    for module in (executables, params, processes, runner, tables):
+        source = Path(module.__file__).read_text()
+        assert 'CONFIGURED_NODES' not in source and "'flm_plant.plant_node')" not in source, module
 
 
 # -- readiness from the recorder's status ------------------------------------------------------------
@@ -224,23 +225,23 @@ def test_the_start_rule_is_graph_then_recorder_then_matches():
 
 def test_settled_means_fewer_than_50_messages_over_a_second():
     now = time.monotonic()
-    assert not orch._settled([])
-    assert orch._settled([(now - 1.5, 100)])  # no report for a second: nothing written
-    assert orch._settled([(now - 1.2, 100), (now - 0.1, 140)])
-    assert not orch._settled([(now - 1.2, 100), (now - 0.1, 150)])
-    assert not orch._settled([(now - 0.5, 100), (now - 0.1, 101)])  # not a second of reports yet
+    assert not runner._settled([])
+    assert runner._settled([(now - 1.5, 100)])  # no report for a second: nothing written
+    assert runner._settled([(now - 1.2, 100), (now - 0.1, 140)])
+    assert not runner._settled([(now - 1.2, 100), (now - 0.1, 150)])
+    assert not runner._settled([(now - 0.5, 100), (now - 0.1, 101)])  # not a second of reports yet
 
 
 def test_the_files_of_a_split_bag_in_order(tmp_path):
     bag = tmp_path / 'run.mcap'
-    assert orch._recorded_files(bag, None) == []
+    assert runner._recorded_files(bag, None) == []
     for index in range(3):
         split_path(bag, index).write_bytes(b'x')
     # the last status named two files; the third was opened after it
     status = _status(files=[split_path(bag, 0), split_path(bag, 1)])
-    assert orch._recorded_files(bag, status) == [split_path(bag, i) for i in range(3)]
+    assert runner._recorded_files(bag, status) == [split_path(bag, i) for i in range(3)]
     bag.write_bytes(b'x')
-    assert orch._recorded_files(bag, _status(files=[bag])) == [bag]
+    assert runner._recorded_files(bag, _status(files=[bag])) == [bag]
 
 
 # -- the bag claim -----------------------------------------------------------------------------------
@@ -248,28 +249,28 @@ def test_the_files_of_a_split_bag_in_order(tmp_path):
 def test_a_bag_path_is_claimed_by_one_run(tmp_path):
     bag = tmp_path / 'run.mcap'
     locks = tmp_path / 'locks'
-    with orch.claim_bag(bag, locks) as claim:
-        with pytest.raises(orch.RunError, match=rf'bag {bag} is being written by another run '
+    with claims.claim_bag(bag, locks) as claim:
+        with pytest.raises(errors.RunError, match=rf'bag {bag} is being written by another run '
                                                 rf'\(pid {os.getpid()}\): choose another path'):
-            orch.claim_bag(bag, locks)
+            claims.claim_bag(bag, locks)
         # another spelling of the same path is the same claim
-        with pytest.raises(orch.RunError, match='being written by another run'):
-            orch.claim_bag(tmp_path / '.' / 'run.mcap', locks)
+        with pytest.raises(errors.RunError, match='being written by another run'):
+            claims.claim_bag(tmp_path / '.' / 'run.mcap', locks)
         assert claim.path.is_file()
     assert not claim.path.exists(), 'the claim is removed with the run'
-    orch.claim_bag(bag, locks).release()
+    claims.claim_bag(bag, locks).release()
     split_path(bag, 0).write_bytes(b'x')
-    with pytest.raises(orch.RunError, match='already exists'):
-        orch.claim_bag(bag, locks)
+    with pytest.raises(errors.RunError, match='already exists'):
+        claims.claim_bag(bag, locks)
     assert split_path(bag, 0).read_bytes() == b'x'
 
 
 def test_run_refuses_a_bag_another_run_holds_and_touches_nothing(tmp_path, monkeypatch):
-    monkeypatch.setattr(orch, 'BAG_LOCK_DIR', tmp_path / 'locks')
+    monkeypatch.setattr(claims, 'BAG_LOCK_DIR', tmp_path / 'locks')
     bag = tmp_path / 'run.mcap'
-    with orch.claim_bag(bag):
-        with pytest.raises(orch.RunError, match='being written by another run'):
-            orch.run_system(orch.RunSpec('ismc', 1.0, bag))
+    with claims.claim_bag(bag):
+        with pytest.raises(errors.RunError, match='being written by another run'):
+            runner.run_system(runner.RunSpec('ismc', 1.0, bag))
 
 
 # -- what every node process inherits --------------------------------------------------------------
@@ -292,7 +293,7 @@ def _wait_gone(pid, timeout):
 
 def test_the_domain_stays_leased_while_a_node_of_the_run_lives(tmp_path):
     lease = domains.acquire_domain((50,), tmp_path)
-    child = orch.NodeProcess('sleeper', SLEEPER, os.environ, tmp_path / 'logs', keep_fds=(lease.fd,))
+    child = processes.NodeProcess('sleeper', SLEEPER, os.environ, tmp_path / 'logs', keep_fds=(lease.fd,))
     try:
         lease.release()  # the launcher is gone, its node is not
         with pytest.raises(domains.NoFreeDomainError):
@@ -306,7 +307,7 @@ def test_the_domain_stays_leased_while_a_node_of_the_run_lives(tmp_path):
 LAUNCHER = r'''
 import os, sys, time
 from pathlib import Path
-from flm_bringup.launcher import NodeProcess
+from flm_bringup.processes import NodeProcess
 import signal
 child = NodeProcess('sleeper', {argv!r}, os.environ, Path({logs!r}), death_signal=signal.{sig})
 print(child.pid, flush=True)
@@ -332,7 +333,7 @@ def test_a_node_dies_with_its_launcher_whatever_kills_it(tmp_path, sig):
 def test_a_node_takes_sigint_even_when_the_launcher_ignores_it(tmp_path):
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as a shell starts `&` jobs
     try:
-        child = orch.NodeProcess('sleeper', SLEEPER, os.environ, tmp_path / 'logs')
+        child = processes.NodeProcess('sleeper', SLEEPER, os.environ, tmp_path / 'logs')
     finally:
         signal.signal(signal.SIGINT, previous)
     try:
@@ -348,7 +349,7 @@ def test_sigint_raises_keyboard_interrupt_inside_the_block_even_if_ignored():
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         with pytest.raises(KeyboardInterrupt, match='SIGINT'):
-            with orch.terminate_as_interrupt():
+            with processes.terminate_as_interrupt():
                 os.kill(os.getpid(), signal.SIGINT)
                 time.sleep(5)
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN

@@ -71,7 +71,7 @@ def test_outputs_front_json_plot_and_loadable_params(tmp_path):
 
 def test_yaml_passes_the_launchers_params_check(tmp_path):
     pytest.importorskip('rclpy')
-    from flm_bringup.launcher import check_params_file
+    from flm_bringup.params import check_params_file
 
     out = tmp_path / 'front'
     assert _flm(*SMALL, '--out', out).returncode == 0

@@ -1,12 +1,12 @@
 """The rig seen from outside: graph queries, the sim clock, the recorder's status, the nodes' reports
 and the plant's pause service, on a private rclpy context.
 
-``flm run`` and ``flm table --ros`` (:mod:`flm_bringup.launcher`) watch their run through a
+``flm run`` and ``flm table --ros`` (:mod:`flm_bringup.runner`) watch their run through a
 :class:`GraphMonitor`, and ``rig_starter`` (:mod:`flm_bringup.rig_starter`, what the launch file
 starts) resumes a paused rig through one; both resume the plant only once
 :meth:`GraphMonitor.start_problems` (:func:`flm_bringup.system.start_problems`) is empty.
 
-rclpy is imported when a monitor is made, so the offline commands that import the launcher stay
+rclpy is imported when a monitor is made, so the offline commands that import the runner stay
 light.
 """
 

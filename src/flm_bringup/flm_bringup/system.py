@@ -2,7 +2,7 @@
 order and what "ready" means.
 
 ``launch/flm.launch.py`` builds its ``LaunchDescription`` from :func:`rig`, and ``flm run`` /
-``flm table --ros`` / ``flm table --extended --ros`` (:mod:`flm_bringup.launcher`) build their
+``flm table --ros`` / ``flm table --extended --ros`` (:mod:`flm_bringup.runner`) build their
 processes from it; neither repeats what is written here.
 
 A rig, in start order

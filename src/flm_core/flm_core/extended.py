@@ -12,7 +12,7 @@ Each law in :data:`VARIANTS` runs with the true state and with each observer in
 same observer. ``flm table --extended`` prints :func:`extended_table`.
 
 ``flm table --extended --ros`` runs the same rows as node processes
-(:func:`flm_bringup.launcher.ros_extended_table`): :func:`node_parameters` gives every
+(:func:`flm_bringup.tables.ros_extended_table`): :func:`node_parameters` gives every
 parameter of plant_node, observer_node and the controller node of a row, resolved from the row's
 settings exactly as :func:`~flm_core.simulation.simulate` resolves them, and
 :func:`comparison_from_rows` builds the table from the runs read back from their bags, with the

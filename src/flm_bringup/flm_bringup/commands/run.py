@@ -3,7 +3,7 @@
 ``--live`` adds ``live_view`` (:mod:`flm_tools.live_view`), to watch the run in Foxglove.
 
 The system of ``ros2 launch flm_bringup flm.launch.py``, for machines without ``ros2 launch``: see
-:mod:`flm_bringup.launcher` for how the processes are started, watched and stopped.
+:mod:`flm_bringup.runner` for how the processes are started, watched and stopped.
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ def analyze(outcome):
     """The run's bag (every file of a split one, in order) as a result object
     (:mod:`flm_tools.analysis`).
     """
-    from flm_bringup.launcher import analyze_outcome
+    from flm_bringup.runner import analyze_outcome
 
     return analyze_outcome(outcome)
 
@@ -99,14 +99,9 @@ def print_result(result, outcome, as_json: bool, stream=None) -> None:
 
 def run(args) -> int:
     """Run ``flm run``."""
-    from flm_bringup.launcher import (
-        ProgressBar,
-        RunSpec,
-        bag_file,
-        run_system,
-        sample_problems,
-        terminate_as_interrupt,
-    )
+    from flm_bringup.claims import bag_file
+    from flm_bringup.processes import terminate_as_interrupt
+    from flm_bringup.runner import ProgressBar, RunSpec, run_system, sample_problems
 
     if args.params is not None and not args.params.is_file():
         raise FlmUsageError(f'--params {args.params}: no such file')

@@ -9,13 +9,13 @@ D-CSMC and D-ISMC, each with the true state and with each observer, on the bench
 against what was reached; ``--out`` writes extended.md, extended.json and the figures of theta, alpha
 and u of every run into DIR/figures. ``--controllers`` and ``--feedbacks`` pick rows.
 ``flm table --ros --out DIR [--duration S] [--params FILE]`` runs them through the ROS graph instead
-(:func:`flm_bringup.launcher.ros_table`): four MCAP bags, figures and ``report.md`` in DIR.
+(:func:`flm_bringup.tables.ros_table`): four MCAP bags, figures and ``report.md`` in DIR.
 ``flm table --spillover [--ros] [--out DIR]`` runs issue 26's study instead (:mod:`flm_core.spillover`):
 every law with the true state and the Kalman observer on the lumped link and on the beam, with a
 verdict per run; ``--plants`` and ``--disturbance`` pick rows as ``--controllers`` and ``--feedbacks``
 do; ``--ros`` runs them through the graph (:func:`flm_bringup.tables.ros_spillover_table`).
 ``flm table --extended --ros --out DIR`` runs the extended rows through the ROS graph
-(:func:`flm_bringup.launcher.ros_extended_table`): a bag per row, the table from the bags with
+(:func:`flm_bringup.tables.ros_extended_table`): a bag per row, the table from the bags with
 the offline numbers and their difference, figures, ``report.md``, extended.md and extended.json.
 
 The source is a choice of mutually exclusive flags (``--offline``, ``--ros``) so that other sources
@@ -144,7 +144,7 @@ def _ros(args) -> Table3:
     """The four cases through the ROS graph: bags, figures and report.md in ``--out``."""
     import sys
 
-    from flm_bringup.launcher import ros_table
+    from flm_bringup.tables import ros_table
 
     if args.out is None:
         raise FlmUsageError('--ros needs --out DIR: the bags, figures and report.md go there')
@@ -213,7 +213,7 @@ def _run_extended(args) -> int:
     conditions = {**EXTENDED_CONDITIONS, **overrides}
     runs = len(variants) * len(feedbacks)
     if args.ros:
-        from flm_bringup.launcher import ros_extended_table
+        from flm_bringup.tables import ros_extended_table
 
         command = f'flm table --extended --ros --out {args.out} --duration {duration:g}'
         command += ''.join(f' --set {item}' for item in args.overrides)
