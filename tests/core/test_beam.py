@@ -13,12 +13,14 @@ from flm_core.beam import (
     beam_properties,
     beam_shape_integrals,
     clamped_free_mode,
+    clamped_free_mode_slope,
     clamped_free_roots,
     exact_hub_beam_frequencies,
     gauge_gain,
     hub_beam_boundary_matrix,
     hub_beam_frequency_function,
     hub_link_state_space,
+    link_deflection,
     mode_table,
     natural_frequencies,
     shape_integrals,
@@ -388,3 +390,56 @@ def test_mode_table_rows_are_the_functions_and_overdamped_modes_have_no_pole():
     undamped = mode_table(TABLE1, 3)
     assert undamped[0].damping_ratio == pytest.approx(0.2406, abs=1e-4)     # the back-emf's
     assert undamped[0].damped_frequency == pytest.approx(25.7035, abs=1e-4)
+
+
+@pytest.mark.parametrize('lam', clamped_free_roots(8), ids=[f'mode{i}' for i in MODES])
+def test_mode_slope_is_the_derivative_of_the_mode(lam):
+    xi = np.linspace(0.0, lam, 41)
+    step = 1e-6
+    central = (clamped_free_mode(lam, xi + step)[0] - clamped_free_mode(lam, xi - step)[0]) / (2 * step)
+    np.testing.assert_allclose(clamped_free_mode_slope(lam, xi), central, atol=1e-8)
+    assert clamped_free_mode_slope(lam, 0.0) == pytest.approx(0.0, abs=1e-14)
+
+
+@pytest.mark.parametrize('n_modes', [1, 3, 5, 8])
+def test_link_deflection_is_the_models_shapes_clamped_at_the_hub_with_tip_l_alpha(n_modes):
+    length = TABLE1.link_length
+    rng = np.random.default_rng(n_modes)
+    q = rng.normal(scale=0.01, size=n_modes)
+    x = np.linspace(0.0, length, 23)
+    w, slope = link_deflection(x, q, length)
+    # The very shapes the model's integrals and gauge use (beam_link_model's phi_i, phi_i(L) = L).
+    model = beam_link_model(TABLE1, n_modes)
+    state = np.concatenate([[0.0], q, np.zeros(n_modes + 1)])
+    assert w[-1] == pytest.approx(length * q.sum(), rel=1e-12)
+    assert w[-1] == pytest.approx(length * (model.joint_map @ state)[1], rel=1e-12)
+    assert w[0] == pytest.approx(0.0, abs=1e-15)
+    assert slope[0] == pytest.approx(0.0, abs=1e-15)
+    # the slope is w's derivative, and the curvature (by differences of it) is the gauge's
+    step = 1e-6
+    ahead, behind = link_deflection(x[1:-1] + step, q, length), link_deflection(x[1:-1] - step, q, length)
+    np.testing.assert_allclose(slope[1:-1], (ahead[0] - behind[0]) / (2 * step), atol=1e-7)
+    curvature = (link_deflection([step], q, length)[1] - link_deflection([-step], q, length)[1]) / (2 * step)
+    root_gauge = model.gauge_row @ state / gauge_gain(length, 0.0)
+    assert curvature[0] == pytest.approx(root_gauge, rel=1e-6)
+
+
+def test_link_deflection_of_one_mode_is_that_mode_scaled_to_tip_l():
+    length = 0.8
+    lam = clamped_free_roots(2)[1]
+    x = np.linspace(0.0, length, 9)
+    w, _ = link_deflection(x, [0.0, 0.02], length)
+    phi = clamped_free_mode(lam, lam * x / length)[0]
+    np.testing.assert_allclose(w, 0.02 * length * phi / phi[-1], atol=1e-15)
+    assert np.any(w < 0.0) and w[-1] > 0.0                   # mode 2 crosses the chord once
+
+
+@pytest.mark.parametrize('q, length, message', [
+    ([], 0.42, 'must be 1 to 8 finite modal coordinates'),
+    (np.zeros(9), 0.42, 'must be 1 to 8'),
+    ([0.0, math.nan], 0.42, 'finite'),
+    ([0.01], 0.0, 'length = 0.0 must be a positive number'),
+], ids=['none', 'nine', 'nan', 'length'])
+def test_link_deflection_refuses_bad_input_with_a_reason(q, length, message):
+    with pytest.raises(FlmParameterError, match=message):
+        link_deflection([0.1], q, length)

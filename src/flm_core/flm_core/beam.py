@@ -77,12 +77,14 @@ __all__ = [
     'beam_properties',
     'beam_shape_integrals',
     'clamped_free_mode',
+    'clamped_free_mode_slope',
     'clamped_free_roots',
     'exact_hub_beam_frequencies',
     'gauge_gain',
     'hub_beam_boundary_matrix',
     'hub_beam_frequency_function',
     'hub_link_state_space',
+    'link_deflection',
     'mode_table',
     'natural_frequencies',
     'shape_integrals',
@@ -178,15 +180,28 @@ def clamped_free_mode(lam: float, xi) -> tuple[np.ndarray, np.ndarray]:
         :math:`\phi` and :math:`d^2\phi/d\xi^2`; :math:`\phi(\lambda) = \pm 2`.
     """
     xi = np.asarray(xi, dtype=float)
-    e = math.exp(-lam)
-    s, c = math.sin(lam), math.cos(lam)
-    delta = 1.0 - e * e + 2.0 * e * s
-    sigma = (1.0 + e * e + 2.0 * e * c) / delta
-    a = (s - c - e) / delta
-    b = (1.0 + e * (s + c)) / delta
+    a, b, sigma = _mode_coefficients(lam)
     hyperbolic = a * np.exp(xi - lam) + b * np.exp(-xi)
     trig = np.cos(xi) - sigma * np.sin(xi)
     return hyperbolic - trig, hyperbolic + trig
+
+
+def clamped_free_mode_slope(lam: float, xi) -> np.ndarray:
+    r""":math:`d\phi/d\xi` of :func:`clamped_free_mode`, in the same stable form; 0 at the root.
+
+    .. math:: \phi'(\xi) = a\,e^{\xi-\lambda} - b\,e^{-\xi} + \sin\xi + \sigma\cos\xi
+    """
+    xi = np.asarray(xi, dtype=float)
+    a, b, sigma = _mode_coefficients(lam)
+    return a * np.exp(xi - lam) - b * np.exp(-xi) + np.sin(xi) + sigma * np.cos(xi)
+
+
+def _mode_coefficients(lam: float) -> tuple[float, float, float]:
+    # (a, b, sigma) of clamped_free_mode's stable form.
+    e = math.exp(-lam)
+    s, c = math.sin(lam), math.cos(lam)
+    delta = 1.0 - e * e + 2.0 * e * s
+    return (s - c - e) / delta, (1.0 + e * (s + c)) / delta, (1.0 + e * e + 2.0 * e * c) / delta
 
 
 def beam_properties(params: FlexibleLinkParameters) -> BeamProperties:
@@ -234,10 +249,17 @@ def shape_integrals(shapes, curvatures, beam: BeamProperties) -> ShapeIntegrals:
     return ShapeIntegrals(h, 0.5 * (m + m.T), 0.5 * (k + k.T))
 
 
+@functools.cache
+def _normalised_roots(n_modes: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    # (lambda_i, 1 / phi_i(lambda_i)): the roots and the factors that make phi_i(L) = L (times L).
+    roots = clamped_free_roots(n_modes)
+    return tuple(roots.tolist()), tuple(1.0 / clamped_free_mode(lam, lam)[0] for lam in roots)
+
+
 def _clamped_free_shapes(length: float, n_modes: int):
     """``(shapes, curvatures, roots)``: the first N clamped-free modes normalised to phi(L) = L."""
-    roots = clamped_free_roots(n_modes)
-    scales = np.array([length / clamped_free_mode(lam, lam)[0] for lam in roots])
+    roots, tips = _normalised_roots(n_modes)
+    scales = [length * tip for tip in tips]
 
     def shapes(x):
         return np.array([scale * clamped_free_mode(lam, lam * x / length)[0]
@@ -247,7 +269,55 @@ def _clamped_free_shapes(length: float, n_modes: int):
         return np.array([scale * (lam / length) ** 2 * clamped_free_mode(lam, lam * x / length)[1]
                          for lam, scale in zip(roots, scales)])
 
-    return shapes, curvatures, roots
+    return shapes, curvatures, np.array(roots)
+
+
+def link_deflection(x, q, length: float) -> tuple[np.ndarray, np.ndarray]:
+    r"""The beam link's deflection and slope at ``x`` for the modal coordinates ``q``.
+
+    .. math::
+
+        w(x) = \sum_{i=1}^N \phi_i(x)\, q_i, \qquad w'(x) = \sum_{i=1}^N \phi_i'(x)\, q_i
+
+    with the model's shapes (:func:`beam_link_model`: clamped-free, :math:`\phi_i(L) = L`), so
+    :math:`w(0) = w'(0) = 0` and :math:`w(L) = L\sum q_i = L\alpha`. In the hub's frame: ``x``
+    along the undeflected link, ``w`` across it.
+
+    Parameters
+    ----------
+    x : array_like
+        Positions along the link (m), in [0, ``length``].
+    q : array_like, shape (N,)
+        Modal coordinates :math:`q_1..q_N` (the plant state's entries after :math:`\theta`), N in 1..8.
+    length : float
+        The link's length :math:`L` (m), > 0.
+
+    Returns
+    -------
+    w : ndarray
+        Deflection (m), the shape of ``x``.
+    slope : ndarray
+        :math:`dw/dx` (dimensionless), the shape of ``x``.
+
+    Raises
+    ------
+    FlmParameterError
+        If ``q`` does not hold 1 to 8 finite values or ``length`` is not a positive number.
+    """
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 1 or not 1 <= q.size <= MAX_MODES or not np.all(np.isfinite(q)):
+        raise FlmParameterError(f'q = {q.tolist()!r} must be 1 to {MAX_MODES} finite modal coordinates')
+    if not (isinstance(length, (int, float, np.floating)) and math.isfinite(length) and length > 0.0):
+        raise FlmParameterError(f'length = {length!r} must be a positive number (m)')
+    x = np.asarray(x, dtype=float)
+    roots, tips = _normalised_roots(q.size)
+    w = np.zeros_like(x)
+    slope = np.zeros_like(x)
+    for lam, tip, qi in zip(roots, tips, q):
+        xi = lam * x / length
+        w += (qi * length * tip) * clamped_free_mode(lam, xi)[0]
+        slope += (qi * lam * tip) * clamped_free_mode_slope(lam, xi)
+    return w, slope
 
 
 def beam_shape_integrals(params: FlexibleLinkParameters, n_modes: int) -> ShapeIntegrals:
