@@ -18,9 +18,10 @@ import pytest
 import yaml
 import yourdfpy
 
-from flm_core.model import PHYSICAL_SPECS
+from flm_core.beam import beam_link_model, link_deflection
+from flm_core.model import PHYSICAL_SPECS, FlexibleLinkParameters
 from flm_tools.live_picture import _link_outline
-from flm_tools.live_scene import RobotDescription, quaternion_from_matrix
+from flm_tools.live_scene import RobotDescription, beam_bend_angles, quaternion_from_matrix
 
 DESCRIPTION = Path(__file__).resolve().parents[2] / 'src' / 'flm_description'
 URDF = DESCRIPTION / 'urdf' / 'flm.urdf'
@@ -125,6 +126,89 @@ def test_live_scene_kinematics_match_yourdfpy(robot, ours):
             composed[joint.child] = composed[joint.parent] @ local
         for link, pose in composed.items():
             np.testing.assert_allclose(pose, poses[link], atol=1e-14)
+
+
+def _segment_ends(ours, positions, link_shape):
+    """The segments' far ends in the hub's frame (x, y), root to tip."""
+    poses = ours.link_poses(positions, link_shape)
+    to_hub = np.linalg.inv(poses['hub_link'])
+    length = TABLE_1['link_length']
+    return np.array([(to_hub @ poses[name] @ np.array([length / 4, 0.0, 0.0, 1.0]))[:2]
+                     for name in SEGMENTS])
+
+
+def test_bend_chain_is_the_four_segments_along_the_link(ours):
+    names, x = ours.bend_chain()
+    assert names == [f'link_bend_{k}' for k in range(1, 5)]
+    np.testing.assert_allclose(x, np.linspace(0.0, TABLE_1['link_length'], 5), atol=1e-15)
+
+
+@pytest.mark.parametrize('theta', [0.0, 0.7, -2.5])
+def test_beam_with_mode_2_draws_a_curve_with_an_inflection_ending_l_alpha_off_the_chord(ours, theta):
+    length = TABLE_1['link_length']
+    q = [0.0, 0.01]
+    alpha = sum(q)
+    turns = beam_bend_angles(ours, q)
+    # mode 2 bends the link one way near the hub and the other way further out: an inflection
+    signs = np.sign([turns[f'link_bend_{k}'] for k in range(1, 5)])
+    assert signs[0] == -1.0 and signs[-1] == 1.0
+    ends = _segment_ends(ours, {'hub': theta, 'link': alpha}, q)
+    # every segment end is the beam's deflection across the link; the tip is L alpha off the hub's
+    # undeflected line, where the gauge's chord ends
+    w, _ = link_deflection(np.linspace(0.0, length, 5)[1:], q, length)
+    np.testing.assert_allclose(ends[:, 1], w, atol=1e-15)
+    assert ends[-1, 1] == pytest.approx(length * alpha, abs=1e-15)
+    assert ends[-1, 0] == pytest.approx(length, abs=length * 0.03 ** 2)
+    assert np.any(ends[:, 1] < 0.0)                      # the curve crosses the undeflected line
+    # in the base frame the drawing turned with the hub by theta
+    poses = ours.link_poses({'hub': theta, 'link': alpha}, q)
+    tip = poses['link_segment_4'] @ np.array([length / 4, 0.0, 0.0, 1.0])
+    chord_tip = poses['link_tip'][:3, 3]
+    assert np.hypot(*(tip[:2] - chord_tip[:2])) <= length * 0.03 ** 2
+    assert math.atan2(tip[1], tip[0]) == pytest.approx(theta + alpha, abs=1e-3)
+
+
+def test_beam_in_its_static_shape_draws_as_the_lumped_link(ours):
+    # The lift's modal coordinates are the static tip-load shape, the curve the URDF's mimic
+    # multipliers place the segments on: the two drawings agree to the truncation and O(alpha^2).
+    alpha = 0.05
+    lift = beam_link_model(FlexibleLinkParameters(), 5).lift
+    q = alpha * lift[1:6, 1]
+    beam = _segment_ends(ours, {'hub': 0.3, 'link': alpha}, q)
+    lumped = _segment_ends(ours, {'hub': 0.3, 'link': alpha}, None)
+    np.testing.assert_allclose(beam, lumped, atol=2 * TABLE_1['link_length'] * alpha ** 2)
+    assert beam[-1, 1] == pytest.approx(TABLE_1['link_length'] * alpha, abs=1e-15)
+
+
+def test_beam_scene_transforms_compose_to_the_beam_poses(ours):
+    q = [0.004, -0.006, 0.003]
+    positions = {'hub': -0.9, 'link': sum(q)}
+    poses = ours.link_poses(positions, q)
+    composed = {ours.root: np.eye(4)}
+    for joint, xyz, xyzw in ours.joint_transforms(positions, q):
+        local = np.eye(4)
+        local[:3, :3] = _rotation(xyzw)
+        local[:3, 3] = xyz
+        composed[joint.child] = composed[joint.parent] @ local
+    for link, pose in composed.items():
+        np.testing.assert_allclose(pose, poses[link], atol=1e-14)
+    # the lumped drawing is untouched by the beam's code path
+    for link, pose in ours.link_poses(positions).items():
+        np.testing.assert_array_equal(pose, ours.link_poses(positions, None)[link])
+
+
+def _rotation(xyzw):
+    x, y, z, w = xyzw
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def test_a_description_without_bend_joints_cannot_draw_a_beam():
+    text = ('<robot name="r"><link name="a"/><link name="b"/><joint name="j" type="revolute">'
+            '<parent link="a"/><child link="b"/><axis xyz="0 0 1"/></joint></robot>')
+    with pytest.raises(ValueError, match='no mimic joints'):
+        beam_bend_angles(RobotDescription.from_string(text), [0.01])
 
 
 def test_picture_outline_ends_at_the_chord_tip(ours):

@@ -3,7 +3,10 @@
 Reads the subset of URDF that ``share/flm_description/urdf/flm.urdf`` uses (links with box and
 cylinder visuals and named materials; fixed, revolute and continuous joints with ``origin``,
 ``axis`` and ``mimic``) and gives each joint's transform for a JointState, and each link's pose in
-the root frame. :mod:`flm_tools.live_view` builds its Foxglove scene from it; the picture in
+the root frame. For a beam link (``link_model`` beam) :func:`beam_bend_angles` sets the visual
+link's bend joints from the modal coordinates instead of their mimic rule, so the segments follow
+the beam's deflected shape :func:`flm_core.beam.link_deflection`. :mod:`flm_tools.live_view`
+builds its Foxglove scene from it and :mod:`flm_tools.scene_markers` a bag's markers; the picture in
 ``docs/`` draws the rig with it. The URDF is validated by a maintained parser in the tests
 (``yourdfpy``), which also checks these poses against its own.
 
@@ -20,8 +23,10 @@ from pathlib import Path
 import numpy as np
 from ament_index_python.packages import get_package_share_directory
 
-__all__ = ['Visual', 'Joint', 'RobotDescription', 'quaternion_about_axis', 'quaternion_from_matrix',
-           'quaternion_from_rpy', 'quaternion_multiply', 'rotation_from_rpy',
+from flm_core.beam import link_deflection
+
+__all__ = ['Visual', 'Joint', 'RobotDescription', 'beam_bend_angles', 'quaternion_about_axis',
+           'quaternion_from_matrix', 'quaternion_from_rpy', 'quaternion_multiply', 'rotation_from_rpy',
            'description_path']
 
 _MOVING = ('revolute', 'continuous', 'prismatic')
@@ -156,6 +161,7 @@ class RobotDescription:
     joints: list[Joint]
     visuals: list[Visual]
     _by_child: dict = field(default_factory=dict, repr=False)
+    _bends: tuple | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self._by_child = {j.child: j for j in self.joints}
@@ -246,8 +252,12 @@ class RobotDescription:
         """Names of the moving joints that mimic none (what a JointState must give)."""
         return [j.name for j in self.joints if j.type in _MOVING and j.mimic is None]
 
-    def joint_positions(self, positions: dict[str, float]) -> dict[str, float]:
-        """Every moving joint's position, mimic joints included (missing ones at 0)."""
+    def joint_positions(self, positions: dict[str, float], link_shape=None) -> dict[str, float]:
+        """Every moving joint's position, mimic joints included (missing ones at 0).
+
+        With ``link_shape`` (a beam's modal coordinates :math:`q_1..q_N`) the link's bend joints
+        are :func:`beam_bend_angles`, not their mimic rule.
+        """
         out = {}
         for joint in self.joints:
             if joint.type not in _MOVING:
@@ -257,14 +267,53 @@ class RobotDescription:
             else:
                 source, multiplier, offset = joint.mimic
                 out[joint.name] = multiplier * float(positions.get(source, 0.0)) + offset
+        if link_shape is not None:
+            out.update(beam_bend_angles(self, link_shape))
         return out
 
-    def joint_transforms(self, positions: dict[str, float]):
+    def bend_chain(self) -> tuple[list[str], np.ndarray]:
+        """The visual link's bend joints, root to tip, and where each segment starts and the last ends.
+
+        The bend joints are the mimic joints, chained parent to child; the positions (m, along the
+        undeflected link) are the joints' offsets from the first one at rest, the end the farthest
+        frame hanging off the chain's parent (the tip). Cached: the description does not change.
+
+        Raises
+        ------
+        ValueError
+            If the description has no mimic joints, or they do not form one chain along x bending
+            about z.
+        """
+        if self._bends is None:
+            bends = [j for j in self.joints if j.mimic is not None]
+            if not bends:
+                raise ValueError(f'{self.name}: no mimic joints: the link cannot be drawn bent')
+            for before, after in zip(bends, bends[1:]):
+                if after.parent != before.child:
+                    raise ValueError(f'{self.name}: the mimic joints {before.name}, {after.name} '
+                                     'are not one chain')
+            if any(tuple(j.axis) != (0.0, 0.0, 1.0) for j in bends):
+                raise ValueError(f'{self.name}: the bend joints must turn about z')
+            rest = self.link_poses({})
+            frame = np.linalg.inv(rest[bends[0].parent])
+            starts = [(frame @ rest[j.child])[:3, 3] for j in bends]
+            origin = starts[0]
+            along = [p - origin for p in starts]
+            if any(abs(p[1]) > 1e-12 or abs(p[2]) > 1e-12 for p in along):
+                raise ValueError(f'{self.name}: the bend joints must lie along x')
+            end = max((frame @ pose)[0, 3] - origin[0] for pose in rest.values())
+            self._bends = ([j.name for j in bends],
+                           np.array([p[0] for p in along] + [end]))
+        return self._bends
+
+    def joint_transforms(self, positions: dict[str, float], link_shape=None):
         r"""``(joint, translation xyz, quaternion xyzw)`` of each joint: child frame in parent frame.
 
         .. math:: T = T_{origin}(xyz, rpy) \; R_{axis}(q)
+
+        ``link_shape``: as in :meth:`joint_positions`.
         """
-        values = self.joint_positions(positions)
+        values = self.joint_positions(positions, link_shape)
         out = []
         for joint in self.joints:
             # Composed as quaternions, not through a matrix: the angle comes back to the last bit.
@@ -275,9 +324,9 @@ class RobotDescription:
             out.append((joint, joint.xyz, rotation))
         return out
 
-    def link_poses(self, positions: dict[str, float]) -> dict[str, np.ndarray]:
-        """4 x 4 pose of every link in the root frame."""
-        values = self.joint_positions(positions)
+    def link_poses(self, positions: dict[str, float], link_shape=None) -> dict[str, np.ndarray]:
+        """4 x 4 pose of every link in the root frame (``link_shape``: see :meth:`joint_positions`)."""
+        values = self.joint_positions(positions, link_shape)
         local = {}
         for joint in self.joints:
             rotation = rotation_from_rpy(joint.rpy)
@@ -295,6 +344,42 @@ class RobotDescription:
         for link in local:
             pose(link)
         return poses
+
+
+def beam_bend_angles(description: RobotDescription, q) -> dict[str, float]:
+    r"""The bend joints' angles that lay the visual link's segments on a beam's deflected shape.
+
+    The shape is :func:`flm_core.beam.link_deflection` of the modal coordinates ``q`` over the
+    drawn link's length :math:`L` (the model's shapes scale with the link, so the picture's
+    length serves for any ``link_length``). Segment k, from :math:`x_k` to :math:`x_{k+1}`
+    (:meth:`RobotDescription.bend_chain`), of length :math:`l_k`, turns to the absolute angle
+
+    .. math:: a_k = \arcsin\frac{w(x_{k+1}) - w(x_k)}{l_k}
+
+    so that its end rises by exactly the beam's rise over it: every segment end lies at the beam's
+    deflection :math:`w(x_{k+1})` across the link (the tip at :math:`w(L) = L\alpha`, on the
+    gauge's chord), and short of :math:`x_{k+1}` along it by :math:`O(l_k a_k^2/2)`. The joint
+    angles are the turns between segments, :math:`a_k - a_{k-1}` (:math:`a_0` after the hub: the
+    root is clamped). Mode 2 or above bends the segments both ways: the curve's inflections.
+
+    Parameters
+    ----------
+    description : RobotDescription
+        The rig, with a bend chain (:meth:`RobotDescription.bend_chain`).
+    q : array_like, shape (N,)
+        The modal coordinates (``flm/live/link_shape``'s positions).
+
+    Returns
+    -------
+    dict
+        ``{bend joint: angle (rad)}``.
+    """
+    names, x = description.bend_chain()
+    w, _ = link_deflection(x, q, float(x[-1]))
+    rise = np.clip(np.diff(w) / np.diff(x), -1.0, 1.0)
+    absolute = np.arcsin(rise)
+    turns = np.diff(absolute, prepend=0.0)
+    return {name: float(turn) for name, turn in zip(names, turns)}
 
 
 def description_path() -> Path:

@@ -248,12 +248,16 @@ def scene_entities(description: RobotDescription, stamp: Timestamp) -> SceneUpda
 
 
 def frame_transforms(description: RobotDescription, positions: dict[str, float],
-                     stamp: Timestamp) -> FrameTransforms:
-    """One transform per URDF joint (child frame in parent frame) for the joint positions."""
+                     stamp: Timestamp, link_shape=None) -> FrameTransforms:
+    """One transform per URDF joint (child frame in parent frame) for the joint positions.
+
+    ``link_shape``: a beam link's modal coordinates, which bend the link's segments on its
+    deflected shape (:meth:`RobotDescription.joint_transforms`); ``None`` bends them by alpha.
+    """
     return FrameTransforms(transforms=[
         FrameTransform(timestamp=stamp, parent_frame_id=joint.parent, child_frame_id=joint.child,
                        translation=_vector(xyz), rotation=_quaternion(xyzw))
-        for joint, xyz, xyzw in description.joint_transforms(positions)])
+        for joint, xyz, xyzw in description.joint_transforms(positions, link_shape)])
 
 
 def _to_foxglove(name: str, value) -> Parameter:

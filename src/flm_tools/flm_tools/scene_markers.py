@@ -8,7 +8,9 @@ ROS install, and ``tf2_msgs`` has no wheel. So the recorder writes, beside ``flm
 grid of the live copies, :class:`flm_ros_common.live.DisplayGrid`), one ``MarkerArray`` with
 every visual of ``share/flm_description/urdf/flm.urdf`` as a CUBE or CYLINDER marker, posed in
 the root link's frame from that sample's joint positions (:meth:`RobotDescription.link_poses`:
-the link bent by alpha through its mimic joints, as live). Foxglove's 3D panel and RViz's
+the link bent by alpha through its mimic joints, as live; for a beam run the link's segments on
+the deflected shape of the newest ``flm/live/link_shape`` modal coordinates instead,
+:func:`flm_tools.live_scene.beam_bend_angles`). Foxglove's 3D panel and RViz's
 MarkerArray display draw it with no transforms at all; ``flm replay`` publishes it like any
 recorded topic.
 
@@ -42,7 +44,8 @@ def _visual_pose(visual) -> np.ndarray:
     return pose
 
 
-def rig_markers(description: RobotDescription, positions: dict[str, float], stamp: Time) -> MarkerArray:
+def rig_markers(description: RobotDescription, positions: dict[str, float], stamp: Time,
+                link_shape=None) -> MarkerArray:
     """Every visual of the description as a marker, posed in the root frame for ``positions``.
 
     Parameters
@@ -53,6 +56,9 @@ def rig_markers(description: RobotDescription, positions: dict[str, float], stam
         ``{joint: position}`` of the actuated joints (a JointState's names and positions).
     stamp : builtin_interfaces.msg.Time
         The sample's stamp; every marker carries it.
+    link_shape : array_like, optional
+        A beam link's modal coordinates :math:`q_1..q_N`: the link's segments follow its deflected
+        shape (:meth:`RobotDescription.link_poses`); ``None`` (a lumped link) bends them by alpha.
 
     Returns
     -------
@@ -60,7 +66,7 @@ def rig_markers(description: RobotDescription, positions: dict[str, float], stam
         One marker per visual, namespace the link's name, ids in the URDF's order (the same ids
         every time, so each array replaces the previous drawing).
     """
-    poses = description.link_poses(positions)
+    poses = description.link_poses(positions, link_shape)
     markers = []
     for index, visual in enumerate(description.visuals):
         pose = poses[visual.link] @ _visual_pose(visual)
