@@ -6,8 +6,13 @@ import pytest
 
 pytest.importorskip('rclpy')
 
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
+from flm_controller.ismc_node import IsmcNode  # noqa: E402
+from flm_plant.plant_node import PlantNode  # noqa: E402
+from flm_ros_common.interface import TOPICS, nanoseconds_from_stamp  # noqa: E402
 from flm_ros_common.live import LiveCopy, live_topic  # noqa: E402
 
 
@@ -58,3 +63,55 @@ def test_two_copies_offered_the_same_stamps_pick_the_same_samples(ros_context):
 def test_live_rate_must_be_positive(ros_context):
     with pytest.raises(ValueError, match='live_rate must be > 0'):
         _copy(ros_context, 0.0)
+
+
+class _Probe:
+    """Every message of one JointState topic, by stamp, read as a viewer reads (best effort)."""
+
+    def __init__(self, ros, topic, qos):
+        self.by_stamp = {}
+        ros.node(f"probe_{topic.replace('/', '_')}").create_subscription(JointState, topic, self._take, qos)
+
+    def _take(self, msg):
+        self.by_stamp.setdefault(nanoseconds_from_stamp(msg.header.stamp), msg)
+
+
+def _beam_run(ros, link_model, duration=1.0):
+    overrides = {'stop_time': duration, 'link_model': link_model, 'link_modes': 5, 'live_rate': 20.0}
+    plant = ros.add(PlantNode(context=ros.context, parameter_overrides=[
+        Parameter(name, value=value) for name, value in overrides.items()]))
+    ros.add(IsmcNode(context=ros.context))
+    viewer_qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
+    shape = _Probe(ros, TOPICS['link_shape'], viewer_qos)
+    states = _Probe(ros, TOPICS['joint_states'], 1000)
+    ros.spin_until(plant._stopped, 60, lambda: f'plant at t = {plant.stamp_ns * 1e-9:.3f} s')
+    ros.spin_for(0.2)
+    return plant, shape, states
+
+
+def test_a_beam_plant_publishes_its_modal_coordinates_at_the_live_rate_only(ros_context):
+    plant, shape, states = _beam_run(ros_context, 'beam')
+    assert len(states.by_stamp) == 1001                       # the per-sample topic: every sample
+    grid = set(range(0, 1_000_000_001, 50_000_000))          # live_rate 20: the first of each 50 ms
+    stamps = set(shape.by_stamp)
+    # best effort: a viewer may lose one, but never gets one off the grid or one per sample
+    assert stamps <= grid and len(stamps) >= 15, sorted(stamps)
+    for stamp, msg in shape.by_stamp.items():
+        assert list(msg.name) == ['q_1', 'q_2', 'q_3', 'q_4', 'q_5']
+        assert len(msg.position) == len(msg.velocity) == 5
+        state = states.by_stamp[stamp]
+        # phi_i(L) = L: the tip deflection alpha is the modal coordinates' sum, as the plant reports
+        assert sum(msg.position) == pytest.approx(state.position[1], rel=1e-12, abs=1e-15)
+        assert sum(msg.velocity) == pytest.approx(state.velocity[1], rel=1e-12, abs=1e-15)
+    assert max(abs(v) for msg in shape.by_stamp.values() for v in msg.position) > 1e-4  # it moved
+    n = 5
+    last = shape.by_stamp[max(stamps)]
+    if max(stamps) == plant.stamp_ns:                          # the final sample is on the grid
+        assert list(last.position) == list(plant.plant.values[1:n + 1])
+
+
+def test_a_lumped_plant_has_no_link_shape_topic(ros_context):
+    plant, shape, states = _beam_run(ros_context, 'lumped', duration=0.3)
+    assert len(states.by_stamp) == 301
+    assert shape.by_stamp == {}
+    assert plant.count_publishers(TOPICS['link_shape']) == 0

@@ -56,6 +56,8 @@ from flm_ros_common.interface import (
     DIAGNOSTICS_QOS_DEPTH,
     TOPICS,
     UNNAMED_NODE,
+    link_shape_names,
+    named_values_message,
     nanoseconds_from_stamp,
     rig_hardware_id,
     stamp_from_nanoseconds,
@@ -134,6 +136,14 @@ class PlantNode(Node):
         self._state_live, self._measured_live, self._applied_live = (
             LiveCopy(self, JointState, TOPICS[role], values['live_rate'])
             for role in ('joint_states', 'measured', 'applied_voltage'))
+        # A beam's deflected shape for the drawings (live_view, the recorder's flm/rig_markers):
+        # at the display rate only, since nothing in the loop reads it.
+        self._shape_live = None
+        if self._plant.model.name == 'beam':
+            self._n_modes = self._plant.model.n_states // 2 - 1
+            self._shape_names = link_shape_names(self._n_modes)
+            self._shape_live = LiveCopy(self, JointState, TOPICS['link_shape'], values['live_rate'],
+                                        live_only=True)
         self._command_sub = self._matches.watch(self.create_subscription(
             JointState, TOPICS['voltage_command'], self._on_command, DATA_QOS,
             **self._matches.subscription_options()))
@@ -250,6 +260,12 @@ class PlantNode(Node):
         self._measured_live.offer(self.stamp_ns, measured)
         if applied is not None:
             self._applied_live.offer(nanoseconds_from_stamp(applied[0]), applied_msg)
+        if self._shape_live is not None and self._shape_live.due(self.stamp_ns):
+            values = self._plant.values
+            n = self._n_modes
+            shape = named_values_message(stamp, self._shape_names, values[1:n + 1])
+            shape.velocity = list(values[n + 2:])
+            self._shape_live.publisher.publish(shape)
         self._schedule.on_published(self._plant.k, time.monotonic_ns())
 
     def _advance(self, command: float) -> None:

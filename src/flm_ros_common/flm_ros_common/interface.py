@@ -21,6 +21,9 @@ topic                             type                         content
 ``flm/observer/joint_states``     sensor_msgs/JointState       observer_node's estimate, as joint_states
 ``flm/observer/internals``        sensor_msgs/JointState       named values: disturbance estimate and
                                                                innovations (observer_node)
+``flm/live/link_shape``           sensor_msgs/JointState       a beam link's modal coordinates: name
+                                                               [q_1..q_N], position q, velocity q_dot;
+                                                               at live_rate, best effort (beam only)
 ``flm/node_parameters``           rcl_interfaces/ParameterEvent  every parameter of a node, transient local
 ``/diagnostics``                  diagnostic_msgs/DiagnosticArray  node health, counters
 ================================  ===========================  ==========================================
@@ -43,6 +46,8 @@ from sensor_msgs.msg import JointState
 __all__ = [
     'NAMESPACE',
     'TOPICS',
+    'LIVE_ONLY_TOPICS',
+    'link_shape_names',
     'JOINT_NAMES',
     'MOTOR_NAMES',
     'REFERENCE_NAMES',
@@ -79,7 +84,11 @@ TOPICS = {
     'node_parameters': f'{NAMESPACE}/node_parameters',
     'observer_state': f'{NAMESPACE}/observer/joint_states',
     'observer_internals': f'{NAMESPACE}/observer/internals',
+    'link_shape': f'{NAMESPACE}/live/link_shape',
 }
+
+#: The topics published at the display rate only (best effort, flm_ros_common.live), not per sample.
+LIVE_ONLY_TOPICS = (TOPICS['link_shape'],)
 
 JOINT_NAMES = ['hub', 'link']
 MOTOR_NAMES = ['hub_motor']
@@ -168,6 +177,11 @@ def named_values_message(stamp: Time, names, values) -> JointState:
     msg.name = list(names)
     msg.position = [float(v) for v in values]
     return msg
+
+
+def link_shape_names(n_modes: int) -> list[str]:
+    """The names of ``flm/live/link_shape``'s values: ``q_1`` .. ``q_N``."""
+    return [f'q_{i}' for i in range(1, n_modes + 1)]
 
 
 def named_values_from_message(msg: JointState) -> dict[str, float]:

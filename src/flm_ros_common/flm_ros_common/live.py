@@ -95,6 +95,9 @@ class LiveCopy:
         :func:`live_topic` of it.
     live_rate : float
         Copies per second of sim time (:data:`LIVE_RATE_SPEC`).
+    live_only : bool
+        ``topic`` is itself a live topic, with no per-sample original (``flm/live/link_shape``):
+        published on as named, at the same display grid.
 
     Examples
     --------
@@ -103,10 +106,11 @@ class LiveCopy:
     msg)``.
     """
 
-    def __init__(self, node, msg_type, topic: str, live_rate: float) -> None:
+    def __init__(self, node, msg_type, topic: str, live_rate: float, live_only: bool = False) -> None:
         if not live_rate > 0.0:
             raise ValueError(f'live_rate must be > 0, got {live_rate!r}')
-        self.publisher = node.create_publisher(msg_type, live_topic(topic), LIVE_QOS, **hot_path())
+        self.publisher = node.create_publisher(msg_type, topic if live_only else live_topic(topic),
+                                               LIVE_QOS, **hot_path())
         self._grid = DisplayGrid(live_rate)
 
     def due(self, stamp_ns: int) -> bool:
