@@ -358,6 +358,72 @@ def _rotation(x, y, z, w):
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
+def test_a_beam_run_is_drawn_from_the_newest_modal_coordinates(ros_context, tmp_path):
+    """flm/rig_markers of a beam run: the link's segments on the deflected shape of the newest
+    flm/live/link_shape at or before each drawing (recorded too), even when it comes after the
+    joint state it belongs to; the chord and hub from the joint state as for the lumped link."""
+    from flm_ros_common.interface import TOPICS, named_values_message
+    from flm_ros_common.live import LIVE_QOS
+    from flm_tools.live_scene import RobotDescription, description_path
+
+    ros = ros_context
+    path = tmp_path / 'beam.mcap'
+    recorder, states = _recording_states(ros, path, scene_rate=50.0)
+    shapes = ros.node('plant').create_publisher(JointState, TOPICS['link_shape'], LIVE_QOS)
+    wait_matched(ros, shapes)
+    # mode 2 growing (an S-shaped link), the shape at 25 a second, after its sample's state
+    q_of = {k: [0.0, 0.0002 * k] for k in range(0, 100, 40)}
+    for k in range(100):
+        theta = 0.01 * k
+        alpha = 0.0002 * (k - k % 40)
+        states.publish(state_message(stamp_from_nanoseconds(k * bagkit.PERIOD_NS), [theta, alpha, 0.0, 0.0]))
+        if k in q_of:
+            ros.spin_for(0.05)  # the state first: the drawing waits for the shape of its stamp
+            msg = named_values_message(stamp_from_nanoseconds(k * bagkit.PERIOD_NS), ['q_1', 'q_2'], q_of[k])
+            msg.velocity = [0.0, 0.2]
+            shapes.publish(msg)
+            ros.spin_for(0.05)
+    ros.spin_until(lambda: recorder.topics_recorded('/flm/joint_states') >= 100
+                   and recorder.topics_recorded('/flm/live/link_shape') >= 3, 30,
+                   lambda: f'recorded {recorder.topics_recorded("/flm/joint_states")} of 100 states, '
+                           f'{recorder.topics_recorded("/flm/live/link_shape")} of 3 shapes')
+    recorder.close()
+
+    contents = read_bag(path)
+    recorded = [decode(m) for m in contents.messages if m.topic == '/flm/live/link_shape']
+    assert [list(m.position) for m in recorded] == list(q_of.values())
+    assert [list(m.velocity) for m in recorded] == [[0.0, 0.2]] * 3
+    drawings = [decode(m) for m in contents.messages if m.topic == '/flm/rig_markers']
+    stamps = [d.markers[0].header.stamp.sec * 10**9 + d.markers[0].header.stamp.nanosec for d in drawings]
+    assert stamps == [0, 20_000_000, 40_000_000, 60_000_000, 80_000_000]
+    ours = RobotDescription.from_file(description_path())
+    for stamp, drawing in zip(stamps, drawings):
+        k = stamp // bagkit.PERIOD_NS
+        shape = q_of[k - k % 40]           # 20 ms is drawn with the shape of 0, 60 ms with 40 ms'
+        poses = ours.link_poses({'hub': 0.01 * k, 'link': sum(shape)}, shape)
+        segments = {m.ns: m for m in drawing.markers if m.ns.startswith('link_segment')}
+        assert len(segments) == 4
+        for name, marker in segments.items():
+            centre = poses[name] @ np.array([0.0525, 0.0, 0.0, 1.0])
+            position = [marker.pose.position.x, marker.pose.position.y, marker.pose.position.z]
+            np.testing.assert_allclose(position, centre[:3], atol=1e-12)
+            o = marker.pose.orientation
+            np.testing.assert_allclose(_rotation(o.x, o.y, o.z, o.w), poses[name][:3, :3], atol=1e-12)
+    # The last drawing is S-shaped: the segments turn one way near the hub and back further out,
+    # unlike the lumped link's one-way bend; the tip is L alpha across the hub's line.
+    last = {m.ns: m for m in drawings[-1].markers}
+    orientations = [last[f'link_segment_{i}'].pose.orientation for i in range(1, 5)]
+    yaw = [2 * np.arctan2(o.z, o.w) for o in orientations]
+    turns = np.diff(yaw, prepend=0.8)
+    assert turns[0] < 0.0 < turns[-1]
+    end = last['link_segment_4']
+    tip = np.array([end.pose.position.x, end.pose.position.y]) + 0.0525 * np.array([np.cos(yaw[-1]),
+                                                                                    np.sin(yaw[-1])])
+    hub = np.array([np.cos(0.8), np.sin(0.8)])
+    across = hub[0] * tip[1] - hub[1] * tip[0]
+    assert across == pytest.approx(0.42 * sum(q_of[80]), abs=1e-12)
+
+
 def test_scene_rate_zero_writes_no_drawing(ros_context, tmp_path):
     ros = ros_context
     path = tmp_path / 'plain.mcap'

@@ -50,7 +50,12 @@ The rig's 3D view
     :mod:`flm_tools.scene_markers`): the rig drawn from the URDF at the samples that open each
     ``1 / scene_rate`` of sim time, with their stamps and log times, so that Foxglove's 3D panel
     (the shipped layout) and RViz show a bag as ``live_view`` shows the live rig. Not a topic of
-    the graph: derived from the recorded joint states; ``scene_rate`` 0 leaves it out.
+    the graph: derived from the recorded joint states; ``scene_rate`` 0 leaves it out. For a
+    beam link the plant's ``flm/live/link_shape`` (its modal coordinates at the live rate, the
+    one live topic recorded: it has no per-sample original) bends the drawn link on the beam's
+    deflected shape: each drawing takes the newest modal coordinates stamped at or before it,
+    waiting for those of its own stamp (another topic, drained in turn) until they, a later
+    drawing or the bag's end come.
 
 Drops
     Lost-message events of the middleware and gaps in the header stamps of ``flm/joint_states``
@@ -91,7 +96,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from flm_core.errors import BagError, FlmError, FlmUsageError
-from flm_ros_common.interface import DIAGNOSTICS_QOS_DEPTH, NAMESPACE, TOPICS
+from flm_ros_common.interface import DIAGNOSTICS_QOS_DEPTH, NAMESPACE, TOPICS, nanoseconds_from_stamp
 from flm_ros_common.live import DisplayGrid
 from flm_ros_common.ros_parameters import NODE_PARAMETERS_QOS, node_options
 from flm_ros_common.startup import init_ros, stop_signals
@@ -188,7 +193,7 @@ class _Entry:
                  'per_sample', 'stamped', 'samples', 'resent', 'gaps', 'last_stamp', 'last_data',
                  'min_step')
 
-    def __init__(self, topic: str, type_name: str, msg_type, gaps: bool) -> None:
+    def __init__(self, topic: str, type_name: str, msg_type, gaps: bool, live_only: bool = False) -> None:
         self.topic = topic
         self.type_name = type_name
         self.msg_type = msg_type
@@ -203,10 +208,12 @@ class _Entry:
         # that repeats the stamp and the bytes of the one just written (in order: one writer per
         # topic) is a re-send and is not written, only counted in `resent`; one with the same
         # stamp and other content is not a copy (a second writer, say) and is written.
-        self.per_sample = type_name == 'sensor_msgs/msg/JointState'
+        # A live-only topic (flm/live/link_shape) has a sample per display interval, not per plant
+        # sample: its re-sends are told the same way, but it is not counted as a per-sample topic.
+        self.per_sample = type_name == 'sensor_msgs/msg/JointState' and not live_only
         # /clock goes out with every sample too, re-sends included; its time is where a header's
         # stamp is (the first field), so copies are told the same way (not counted as samples).
-        self.stamped = self.per_sample or type_name == CLOCK_TYPE
+        self.stamped = self.per_sample or live_only or type_name == CLOCK_TYPE
         self.samples = 0
         self.resent = 0
         self.gaps = gaps
@@ -305,7 +312,13 @@ class Recorder(Node):
         self._scene = self._scene_description()
         self._scene_grid = DisplayGrid(self._config['scene_rate']) if self._scene is not None else None
         self._scene_channel: int | None = None
+        # A beam run's newest modal coordinates (stamp ns, q) and the one before, and a drawing
+        # (stamp, joint state bytes, log time, publish time) waiting for those of its stamp.
+        self._shape: tuple[int, list[float]] | None = None
+        self._previous_shape: tuple[int, list[float]] | None = None
+        self._held_scene: tuple | None = None
         prefix = self.get_namespace().rstrip('/') + '/'
+        self._shape_topic = prefix + TOPICS['link_shape']
         self._scene_topic = prefix + SCENE_TOPIC
         self._flm_prefix = f'{prefix}{NAMESPACE}/'
         self._gap_topic = prefix + GAP_TOPIC
@@ -423,6 +436,7 @@ class Recorder(Node):
         writer = self._writer
         if writer is None or writer.closed:
             return
+        self._draw_held_scene(self._shape)
         self.stats.chunks = (self._chunks_closed_files + writer.chunks_flushed
                              + (1 if writer.unflushed_messages else 0))
         writer.add_metadata('flm_recorder_summary', {
@@ -466,6 +480,8 @@ class Recorder(Node):
             return False  # drawn here from the joint states (a replay publishes a bag's drawing)
         if self._config['topics']:
             return topic in self._config['topics']
+        if topic == self._shape_topic:
+            return True  # a live topic with no per-sample original: the beam's drawing needs it
         # not the viewers' copies (flm/live/*) of samples the bag has (flm_ros_common.live)
         return topic.startswith(self._flm_prefix) and not topic.startswith(self._flm_prefix + 'live/')
 
@@ -480,8 +496,11 @@ class Recorder(Node):
         depth = self._config['qos_depth']
         durability = (DurabilityPolicy.TRANSIENT_LOCAL if topic == self._node_parameters_topic
                       else DurabilityPolicy.VOLATILE)
-        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                          reliability=ReliabilityPolicy.RELIABLE, durability=durability)
+        # The live topics are best effort (a reliable reader would match no live writer).
+        reliability = (ReliabilityPolicy.BEST_EFFORT if topic == self._shape_topic
+                       else ReliabilityPolicy.RELIABLE)
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability,
+                          durability=durability)
 
     def _adapted_qos(self, offers) -> QoSProfile:
         """rosbag2's ``adapt_request_to_offers``: the strongest QoS every publisher offers."""
@@ -500,7 +519,7 @@ class Recorder(Node):
             self._entries[topic] = _Entry(topic, type_name, None, False)
             return
         qos = self._contract_qos(topic) if offers is None else self._adapted_qos(offers)
-        entry = _Entry(topic, type_name, msg_type, topic == self._gap_topic)
+        entry = _Entry(topic, type_name, msg_type, topic == self._gap_topic, topic == self._shape_topic)
         self._entries[topic] = entry
 
         def on_message(data, info, entry=entry):
@@ -613,6 +632,8 @@ class Recorder(Node):
                 if self._scene is not None and stamp != previous:
                     self._draw_scene(stamp, data, log_time, info['source_timestamp'])
                 self._count_gaps(entry, previous, stamp)
+        if entry.topic == self._shape_topic and self._scene is not None:
+            self._remember_shape(data)
         if entry.topic == self._node_parameters_topic:
             self._remember_parameters(data, info['source_timestamp'])
         elif entry.topic == '/diagnostics':
@@ -642,9 +663,41 @@ class Recorder(Node):
         """
         if not self._scene_grid.due(stamp):
             return
+        self._draw_held_scene(self._shape)
+        if self._shape is not None and self._shape[0] < stamp:
+            # A beam run: this instant's modal coordinates may still be queued on their topic.
+            self._held_scene = (stamp, data, log_time, publish_time)
+            return
+        self._write_scene(stamp, data, log_time, publish_time, self._shape)
+
+    def _remember_shape(self, data: bytes) -> None:
+        try:
+            msg = deserialize_message(data, JointState)
+        except Exception as error:  # the shape is written; only the drawing goes without it
+            self.get_logger().warning(f'unreadable {self._shape_topic}: {error}', throttle_duration_sec=10.0)
+            return
+        shape = (nanoseconds_from_stamp(msg.header.stamp), list(msg.position))
+        if self._shape is not None and shape[0] < self._shape[0]:
+            # The plant was reset (sim time starts over): what waits is drawn with the old run's.
+            self._draw_held_scene(self._shape)
+            self._previous_shape = None
+        else:
+            self._previous_shape = self._shape
+        self._shape = shape
+        if self._held_scene is not None and shape[0] >= self._held_scene[0]:
+            self._draw_held_scene(shape if shape[0] == self._held_scene[0] else self._previous_shape)
+
+    def _draw_held_scene(self, shape) -> None:
+        """Write the drawing that waited for its modal coordinates, with ``shape``'s."""
+        if self._held_scene is not None:
+            held, self._held_scene = self._held_scene, None
+            self._write_scene(*held, shape)
+
+    def _write_scene(self, stamp: int, data: bytes, log_time: int, publish_time: int, shape) -> None:
         try:
             state = deserialize_message(data, JointState)
-            markers = rig_markers(self._scene, dict(zip(state.name, state.position)), state.header.stamp)
+            markers = rig_markers(self._scene, dict(zip(state.name, state.position)), state.header.stamp,
+                                  None if shape is None else shape[1])
         except Exception as error:  # a drawing never costs the recording: the state is written
             self.get_logger().warning(f'no drawing of the rig at stamp {stamp} ns: {error}',
                                       throttle_duration_sec=10.0)
