@@ -29,6 +29,7 @@ import socket
 import struct
 import time
 
+import numpy as np
 import pytest
 import rosutil
 from faultkit import start_controller, start_plant
@@ -38,6 +39,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
+from visualization_msgs.msg import MarkerArray
 from websockets.sync.client import connect
 
 from flm_bringup import system
@@ -307,6 +309,128 @@ def test_live_view_serves_a_lockstep_run(processes, ros_context, tmp_path):
         assert 2.0 * math.atan2(hub[0].rotation.z, hub[0].rotation.w) == pytest.approx(theta, abs=1e-12)
         checked += 1
     assert checked >= 10, f'only {checked} scene transforms matched a recorded stamp'
+
+
+def _bend_turns(transforms) -> dict[str, float]:
+    """``{bend joint child: turn (rad)}`` of one FrameTransforms message (turns about z)."""
+    return {t.child_frame_id: 2.0 * math.atan2(t.rotation.z, t.rotation.w) for t in transforms
+            if t.child_frame_id.startswith('link_segment_')}
+
+
+def test_a_beam_run_is_drawn_on_its_deflected_shape_live_and_in_the_bag(processes, ros_context, tmp_path):
+    """link_model beam: flm/live/link_shape at the live rate, and both drawings (the live view's
+    transforms, the bag's flm/rig_markers) bend the link's segments on it, not by alpha's ratios."""
+    from flm_tools.live_scene import RobotDescription, beam_bend_angles, description_path
+
+    probe = ros_context.node('beam_probe')
+    watch = rosutil.DiagnosticsWatch(ros_context)
+    live, port = _start_live_view(processes)
+    client = Client(port)
+    duration = 1.0
+    try:
+        transforms_class = _protobuf_class(client.channels['/' + TRANSFORMS_TOPIC])
+        bag = tmp_path / 'beam.mcap'
+        recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={bag}')
+        start_plant(processes, start_paused=True, stop_time=duration, link_model='beam', link_modes=5)
+        start_controller(processes, 'ismc')
+        client.send(op='subscribe', subscriptions=[
+            {'id': 2, 'channelId': client.channels['/' + TRANSFORMS_TOPIC]['id']}])
+        seen = []
+        probe.create_subscription(JointState, STATES, lambda m: seen.append(
+            m.header.stamp.sec * 10**9 + m.header.stamp.nanosec), 100)
+        pause = probe.create_client(SetBool, 'flm/pause')
+        ros_context.spin_until(
+            lambda: ({'recorder', 'ismc_node'} <= _subscribers(probe, STATES)
+                     and {'recorder', 'live_view'} <= _subscribers(probe, '/flm/live/link_shape')
+                     and pause.service_is_ready()),
+            60, lambda: f'subscribers of /flm/live/link_shape: {_subscribers(probe, "/flm/live/link_shape")}')
+        watch.wait_matched_all(['/plant_node: plant', '/ismc_node: controller'], timeout=60)
+        resumed = pause.call_async(SetBool.Request(data=False))
+        ros_context.spin_until(resumed.done, 30, 'flm/pause did not answer')
+        final_ns = round(duration * 1e9)
+        deadline = time.monotonic() + 120
+        while not (seen and max(seen) >= final_ns):
+            assert time.monotonic() < deadline, f'the run did not reach {duration} s: {seen[-1:]}'
+            ros_context.spin_for(0.05)
+            client.pump_for(0.05)
+        client.pump_for(1.0)
+    finally:
+        client.close()
+    expected = system.run_samples(duration, 1000.0, lockstep=True)
+
+    def lacking():
+        return system.recorder_shortfall(RecorderStatus.from_values(watch.reports.get('recorder: bag', {})),
+                                         expected)
+
+    ros_context.spin_until(lambda: not lacking(), 60, lambda: 'the recorder holds ' + ', '.join(lacking()))
+    assert recorder.stop() == 0
+    assert live.stop() == 0
+
+    reader = BagReader(bag)
+    shapes = {}
+    for message in reader.messages(['/flm/live/link_shape']):
+        msg = deserialize_message(message.data, JointState)
+        shapes[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = list(msg.position)
+    states = {}
+    for message in reader.messages([STATES]):
+        msg = deserialize_message(message.data, JointState)
+        states[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = list(msg.position)
+    # The live rate (20 a sim second), not one per sample: the first of each 50 ms, alpha = sum q.
+    assert len(states) == 1001
+    assert set(shapes) <= set(range(0, final_ns + 1, LIVE_PERIOD_NS)) and len(shapes) >= 15, sorted(shapes)
+    for stamp, q in shapes.items():
+        assert len(q) == 5 and sum(q) == pytest.approx(states[stamp][1], rel=1e-12, abs=1e-15)
+    assert max(abs(v) for q in shapes.values() for v in q) > 1e-4, 'the link never deflected'
+
+    ours = RobotDescription.from_file(description_path())
+    expected_turns = {stamp: beam_bend_angles(ours, q) for stamp, q in shapes.items()}
+
+    def drawn_from_a_shape(stamp, turns):
+        # the newest shape at or before the drawing (a live one may still be in flight: an older one)
+        return any(all(turns[f'link_segment_{k}'] == pytest.approx(angles[f'link_bend_{k}'], abs=1e-12)
+                       for k in range(1, 5))
+                   for shape_stamp, angles in expected_turns.items() if shape_stamp <= stamp)
+
+    # The bag's drawings: segments posed by the shape of their own stamp (the recorder waits for it).
+    drawings = 0
+    for message in reader.messages(['/flm/rig_markers']):
+        markers = deserialize_message(message.data, MarkerArray).markers
+        stamp = markers[0].header.stamp.sec * 10**9 + markers[0].header.stamp.nanosec
+        if stamp not in shapes:
+            continue
+        yaw = {m.ns: 2.0 * math.atan2(m.pose.orientation.z, m.pose.orientation.w) for m in markers}
+        theta = states[stamp][0]
+        absolute = [(yaw[f'link_segment_{k}'] - theta + math.pi) % (2 * math.pi) - math.pi
+                    for k in range(1, 5)]
+        turns = np.diff(absolute, prepend=0.0)
+        angles = expected_turns[stamp]
+        np.testing.assert_allclose(turns, [angles[f'link_bend_{k}'] for k in range(1, 5)], atol=1e-9)
+        drawings += 1
+    assert drawings >= 15
+    # The live view's transforms: the bend joints turn by a shape's angles, not alpha's ratios;
+    # before its first shape arrives (best effort: it may be lost) the view draws the lumped bend.
+    kinds = []
+    for _, data in client.data.get(2, []):
+        transforms = transforms_class.FromString(data).transforms
+        chord = [t for t in transforms if t.child_frame_id == 'link_chord'][0]
+        stamp = chord.timestamp.seconds * 10**9 + chord.timestamp.nanos
+        if stamp not in states:
+            continue
+        turns = _bend_turns(transforms)
+        alpha = states[stamp][1]
+        if drawn_from_a_shape(stamp, turns):
+            kinds.append('beam')
+            if abs(alpha) > 1e-4:
+                ratios = [turns[f'link_segment_{k}'] / alpha for k in range(1, 5)]
+                assert not np.allclose(ratios, [0.34375, 0.5625, 0.375, 0.1875], atol=1e-3), ratios
+        else:
+            lumped = [0.34375 * alpha, 0.5625 * alpha, 0.375 * alpha, 0.1875 * alpha]
+            np.testing.assert_allclose([turns[f'link_segment_{k}'] for k in range(1, 5)], lumped,
+                                       atol=1e-12)
+            kinds.append('lumped')
+    assert 'lumped' not in kinds[kinds.index('beam'):] if 'beam' in kinds else False, kinds
+    checked = kinds.count('beam')
+    assert checked >= 5, f'only {checked} scene transforms of the beam run checked'
 
 
 def test_port_in_use_is_one_line_and_exit_2(processes):

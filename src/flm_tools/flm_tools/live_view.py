@@ -18,8 +18,10 @@ Built on the official Foxglove SDK (``foxglove-sdk``); a Foxglove app opens ``ws
   up for these subscriptions: a timer takes what has queued every ``--batch`` seconds (20 ms).
 * ``flm/live/transforms`` (``foxglove.FrameTransforms``) and ``flm/live/scene``
   (``foxglove.SceneUpdate``) draw the rig from ``share/flm_description/urdf/flm.urdf``: one transform
-  per URDF joint from the live ``flm/joint_states`` (the link bent through its mimic joints), at most
-  ``--scene-rate`` times a second; the visuals are re-sent each second so a late client gets them.
+  per URDF joint from the live ``flm/joint_states`` (the link bent through its mimic joints; for a
+  beam link, ``link_model`` beam, on the deflected shape of the newest ``flm/live/link_shape``
+  modal coordinates, :func:`flm_tools.live_scene.beam_bend_angles`), at most ``--scene-rate``
+  times a second; the visuals are re-sent each second so a late client gets them.
   Only these messages are decoded, and only while a client subscribes to one of the two.
 * The parameters capability exposes the parameters of the controller nodes on the graph (names
   ``/ismc_node.switching_gain``). A set goes through rclpy's parameter service client, as
@@ -80,7 +82,7 @@ from sensor_msgs.msg import JointState
 from flm_core.errors import FlmError, FlmUsageError
 from flm_core.laws import CONTROLLER_KINDS
 from flm_ros_common.executor import hot_path_subscription, run_nodes
-from flm_ros_common.interface import TOPICS
+from flm_ros_common.interface import LIVE_ONLY_TOPICS, TOPICS
 from flm_ros_common.live import live_topic
 from flm_tools.bag import message_definition
 from flm_tools.live_scene import RobotDescription, description_path, quaternion_from_rpy
@@ -168,9 +170,13 @@ class _MalformedFrames(logging.Filter):
 
 def source_topic(topic: str, type_name: str) -> str:
     """The ROS topic a served channel is fed from: the live copy (:mod:`flm_ros_common.live`)
-    for a per-sample JointState topic, the topic itself for the others.
+    for a per-sample JointState topic, the topic itself for the others (``flm/live/link_shape``,
+    a live topic with no per-sample original, among them).
     """
-    return live_topic(topic) if type_name == 'sensor_msgs/msg/JointState' else topic
+    if type_name != 'sensor_msgs/msg/JointState' or any(topic.endswith('/' + t) or topic == t
+                                                         for t in LIVE_ONLY_TOPICS):
+        return topic
+    return live_topic(topic)
 
 
 def served_topics(namespace: str = '/') -> dict[str, str]:
@@ -327,6 +333,8 @@ class LiveView(Node):
                                                            data=message_definition(type_name).encode()))
             for topic, type_name in self._topics.items()}
         self._state_topic = self.resolve_topic_name(TOPICS['joint_states'])
+        self._shape_topic = self.resolve_topic_name(TOPICS['link_shape'])
+        self._link_shape = None  # a beam run's newest modal coordinates (flm/live/link_shape)
         self._scene_channel = SceneUpdateChannel(self.resolve_topic_name(SCENE_TOPIC), context=self._foxglove)
         self._transforms_channel = FrameTransformsChannel(self.resolve_topic_name(TRANSFORMS_TOPIC),
                                                           context=self._foxglove)
@@ -406,7 +414,7 @@ class LiveView(Node):
         self._scene_wanted = bool(watched & self._scene_ids)
         wanted = {self._topic_of_channel[cid] for cid in watched if cid in self._topic_of_channel}
         if self._scene_wanted:
-            wanted.add(self._state_topic)
+            wanted.update((self._state_topic, self._shape_topic))
             self._last_visuals = -float('inf')
         for topic in set(self._forwarding) - wanted:
             self.destroy_subscription(self._forwarding.pop(topic))
@@ -423,6 +431,7 @@ class LiveView(Node):
         return {subscription.topic_name for subscription in self._forwarding.values()}
 
     def _take_batch(self) -> None:
+        state = None
         for topic, subscription in self._forwarding.items():
             log = self._channels[topic].log
             newest = None
@@ -433,11 +442,16 @@ class LiveView(Node):
                     newest = taken[0]
                     count += 1
             self.forwarded[topic] += count
-            if newest is not None and topic == self._state_topic and self._scene_wanted:
-                now = time.monotonic()
-                if now - self._last_scene >= self._scene_period:
-                    self._last_scene = now
-                    self._publish_scene(deserialize_message(newest, JointState), now)
+            if newest is not None and topic == self._state_topic:
+                state = newest
+            elif newest is not None and topic == self._shape_topic:
+                self._link_shape = list(deserialize_message(newest, JointState).position)
+        # after every topic of the batch: the shape taken with the state is drawn with it
+        if state is not None and self._scene_wanted:
+            now = time.monotonic()
+            if now - self._last_scene >= self._scene_period:
+                self._last_scene = now
+                self._publish_scene(deserialize_message(state, JointState), now)
 
     def _publish_scene(self, msg: JointState, now: float) -> None:
         stamp = Timestamp(sec=msg.header.stamp.sec, nsec=msg.header.stamp.nanosec)
@@ -445,7 +459,7 @@ class LiveView(Node):
             self._last_visuals = now
             self._scene_channel.log(scene_entities(self.description, stamp))
         self._transforms_channel.log(frame_transforms(self.description, dict(zip(msg.name, msg.position)),
-                                                      stamp))
+                                                      stamp, self._link_shape))
 
     # -- parameters
 
