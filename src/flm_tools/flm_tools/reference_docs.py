@@ -61,9 +61,15 @@ TOPIC_ROWS = [
      'live_view, RViz', 'copy of flm/<name> (each per-sample topic above): the samples opening each '
      '1/live_rate of sim time, same bytes; not recorded', 'live_rate (20 per sim s)',
      'best effort, volatile, keep last 1'),
+    (TOPICS['link_shape'], 'sensor_msgs/msg/JointState', 'plant_node -> live_view, recorder',
+     'a beam link\'s modal coordinates (link_model beam only): named values q_1..q_N in position[], '
+     'q_dot in velocity[]; stamp = sim time of the sample; tip deflection alpha = sum q; the '
+     'drawings bend the link on this shape', 'live_rate (20 per sim s); none for the lumped link',
+     'best effort, volatile, keep last 1'),
     (SCENE_TOPIC, SCENE_TYPE, 'recorder -> the bag (not the graph; replay publishes it)',
      'the rig drawn from the URDF at a state: each visual a CUBE/CYLINDER marker in base_link, '
-     'the link bent by alpha; for the 3D view of a bag (Foxglove, RViz)',
+     'the link bent by alpha (a beam: on the deflected shape of flm/live/link_shape); for the 3D '
+     'view of a bag (Foxglove, RViz)',
      'scene_rate (20 per sim s) of flm/joint_states', 'written, not published'),
     ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'every flm node -> recorder',
      'loop rate and fault counters as key/values; `subscriptions <topic>`: the subscriptions each '
