@@ -9,12 +9,15 @@ times with a slack for a machine too busy to run the recorder's timers on time.
 from __future__ import annotations
 
 import io
+import math
 import os
+import re
 import signal
 import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip('rclpy')
@@ -22,6 +25,7 @@ pytest.importorskip('rclpy')
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from mcap.stream_reader import StreamReader  # noqa: E402
 from mcap_ros2.decoder import DecoderFactory  # noqa: E402
+from rclpy.serialization import deserialize_message  # noqa: E402
 
 from flm_tools import cli  # noqa: E402
 from flm_tools.bag import joint_state_from_cdr, read_bag, stamp_from_cdr  # noqa: E402
@@ -232,3 +236,58 @@ def test_existing_bag_makes_the_recorder_exit_2(processes, tmp_path):
     assert recorder.wait(60) == 2
     assert 'already exists' in recorder.stderr() and 'Traceback' not in recorder.stderr()
     assert path.read_bytes() == b'keep'
+
+
+@pytest.mark.slow
+def test_a_foreign_link_shape_is_recorded_not_drawn_and_said_once(processes, ros_context, tmp_path):
+    """A writer on flm/live/link_shape that is no beam (nine values, or NaN): the recorder keeps
+    them in the bag, warns (throttled to one line), and draws the link without them: the lumped
+    bend until a beam's shape comes, then that shape."""
+    from sensor_msgs.msg import JointState
+    from visualization_msgs.msg import MarkerArray
+
+    from flm_ros_common.interface import named_values_message, stamp_from_nanoseconds, state_message
+    from flm_ros_common.live import LIVE_QOS
+    from flm_tools.bag import decode
+    from flm_tools.live_scene import RobotDescription, beam_bend_angles, description_path
+
+    path = tmp_path / 'foreign.mcap'
+    recorder = start_recorder(processes, path, '-p', 'scene_rate:=50.0')
+    node = ros_context.node('foreign')
+    states = node.create_publisher(JointState, 'flm/joint_states', 1000)
+    shapes = node.create_publisher(JointState, 'flm/live/link_shape', LIVE_QOS)
+    ros_context.spin_until(lambda: states.get_subscription_count() and shapes.get_subscription_count(), 60,
+                           'the recorder did not subscribe')
+    bad = {0: [0.001] * 9, 20: [0.0, math.nan]}
+    good = {40: [0.0, 0.01]}
+    for k in range(60):
+        alpha = sum(good[40]) if k >= 40 else 0.004
+        states.publish(state_message(stamp_from_nanoseconds(k * 1_000_000), [0.1, alpha, 0.0, 0.0]))
+        if k in bad or k in good:
+            ros_context.spin_for(0.05)
+            shapes.publish(named_values_message(stamp_from_nanoseconds(k * 1_000_000),
+                                                [f'q_{i}' for i in range(1, len((bad | good)[k]) + 1)],
+                                                (bad | good)[k]))
+            ros_context.spin_for(0.05)
+    recorder.wait_for_output(r'flm/live/link_shape at stamp 0 ns not drawn: q = .* must be 1 to 8', 60)
+    ros_context.spin_for(1.0)
+    assert recorder.stop() == 0, recorder.describe()
+    assert len(re.findall('not drawn', recorder.output())) == 1    # throttled: one line for both
+    contents = read_bag(path)
+    recorded = [list(decode(m).position) for m in contents.messages if m.topic == '/flm/live/link_shape']
+    assert len(recorded) == 3 and recorded[0] == bad[0] and recorded[2] == good[40]
+    ours = RobotDescription.from_file(description_path())
+    turns = {}
+    for message in contents.messages:
+        if message.topic == '/flm/rig_markers':
+            markers = deserialize_message(message.data, MarkerArray).markers
+            stamp = markers[0].header.stamp.nanosec
+            yaw = [2 * math.atan2(m.pose.orientation.z, m.pose.orientation.w) - 0.1 for m in markers
+                   if m.ns.startswith('link_segment')]
+            turns[stamp] = np.diff(yaw, prepend=0.0)
+    assert sorted(turns) == [0, 20_000_000, 40_000_000]
+    for stamp in (0, 20_000_000):          # the lumped bend: alpha in the URDF's mimic ratios
+        np.testing.assert_allclose(turns[stamp], 0.004 * np.array([0.34375, 0.5625, 0.375, 0.1875]),
+                                   atol=1e-12)
+    angles = beam_bend_angles(ours, good[40])
+    np.testing.assert_allclose(turns[40_000_000], [angles[f'link_bend_{i}'] for i in range(1, 5)], atol=1e-12)

@@ -85,7 +85,7 @@ from flm_ros_common.executor import hot_path_subscription, run_nodes
 from flm_ros_common.interface import LIVE_ONLY_TOPICS, TOPICS
 from flm_ros_common.live import live_topic
 from flm_tools.bag import message_definition
-from flm_tools.live_scene import RobotDescription, description_path, quaternion_from_rpy
+from flm_tools.live_scene import RobotDescription, beam_bend_angles, description_path, quaternion_from_rpy
 
 __all__ = ['LiveView', 'CONTROLLER_NODES', 'MALFORMED_REPORT_PERIOD', 'PARAMETERS', 'SCENE_TOPIC',
            'TRANSFORMS_TOPIC', 'is_loopback', 'served_topics', 'source_topic', 'main']
@@ -445,13 +445,22 @@ class LiveView(Node):
             if newest is not None and topic == self._state_topic:
                 state = newest
             elif newest is not None and topic == self._shape_topic:
-                self._link_shape = list(deserialize_message(newest, JointState).position)
+                self._take_shape(deserialize_message(newest, JointState))
         # after every topic of the batch: the shape taken with the state is drawn with it
         if state is not None and self._scene_wanted:
             now = time.monotonic()
             if now - self._last_scene >= self._scene_period:
                 self._last_scene = now
                 self._publish_scene(deserialize_message(state, JointState), now)
+
+    def _take_shape(self, msg: JointState) -> None:
+        q = list(msg.position)
+        try:
+            beam_bend_angles(self.description, q)
+        except ValueError as error:  # not a beam's shape (a foreign writer): the scene goes without
+            self.get_logger().warning(f'{self._shape_topic} not drawn: {error}', throttle_duration_sec=10.0)
+            return
+        self._link_shape = q
 
     def _publish_scene(self, msg: JointState, now: float) -> None:
         stamp = Timestamp(sec=msg.header.stamp.sec, nsec=msg.header.stamp.nanosec)

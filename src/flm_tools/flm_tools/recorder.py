@@ -53,9 +53,10 @@ The rig's 3D view
     the graph: derived from the recorded joint states; ``scene_rate`` 0 leaves it out. For a
     beam link the plant's ``flm/live/link_shape`` (its modal coordinates at the live rate, the
     one live topic recorded: it has no per-sample original) bends the drawn link on the beam's
-    deflected shape: each drawing takes the newest modal coordinates stamped at or before it,
-    waiting for those of its own stamp (another topic, drained in turn) until they, a later
-    drawing or the bag's end come.
+    deflected shape: while that topic has a writer, each drawing takes the newest modal
+    coordinates stamped at or before it, waiting for those of its own stamp (another topic,
+    drained in turn) until they, a later drawing or the bag's end come. A shape that is no beam's
+    (more than 8 values, not finite) is recorded, not drawn, and said in a throttled warning.
 
 Drops
     Lost-message events of the middleware and gaps in the header stamps of ``flm/joint_states``
@@ -101,7 +102,7 @@ from flm_ros_common.live import DisplayGrid
 from flm_ros_common.ros_parameters import NODE_PARAMETERS_QOS, node_options
 from flm_ros_common.startup import init_ros, stop_signals
 from flm_tools.bag import RECORDER_METADATA, BagWriter, qos_profile_dict, stamp_from_cdr
-from flm_tools.live_scene import RobotDescription, description_path
+from flm_tools.live_scene import RobotDescription, beam_bend_angles, description_path
 from flm_tools.recorder_status import STATUS_TOPIC, RecorderStatus, split_path
 from flm_tools.scene_markers import SCENE_TOPIC, SCENE_TYPE, rig_markers
 
@@ -664,7 +665,9 @@ class Recorder(Node):
         if not self._scene_grid.due(stamp):
             return
         self._draw_held_scene(self._shape)
-        if self._shape is not None and self._shape[0] < stamp:
+        shapes = self._entries.get(self._shape_topic)
+        beam = self._shape is not None or (shapes is not None and shapes.matches > 0)
+        if beam and (self._shape is None or self._shape[0] < stamp):
             # A beam run: this instant's modal coordinates may still be queued on their topic.
             self._held_scene = (stamp, data, log_time, publish_time)
             return
@@ -677,6 +680,12 @@ class Recorder(Node):
             self.get_logger().warning(f'unreadable {self._shape_topic}: {error}', throttle_duration_sec=10.0)
             return
         shape = (nanoseconds_from_stamp(msg.header.stamp), list(msg.position))
+        try:
+            beam_bend_angles(self._scene, shape[1])
+        except ValueError as error:  # not a beam's shape (a foreign writer): drawn without it
+            self.get_logger().warning(f'{self._shape_topic} at stamp {shape[0]} ns not drawn: {error}',
+                                      throttle_duration_sec=10.0)
+            return
         if self._shape is not None and shape[0] < self._shape[0]:
             # The plant was reset (sim time starts over): what waits is drawn with the old run's.
             self._draw_held_scene(self._shape)
