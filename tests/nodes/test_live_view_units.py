@@ -26,7 +26,16 @@ from flm_tools.live_view import (  # noqa: E402
     is_loopback,
     scene_entities,
     served_topics,
+    source_topic,
 )
+
+
+def test_a_live_only_topic_is_read_as_itself_and_the_others_from_their_copies():
+    state = 'sensor_msgs/msg/JointState'
+    assert source_topic('/rig2/flm/live/link_shape', state) == '/rig2/flm/live/link_shape'
+    assert source_topic('/flm/live/link_shape', state) == '/flm/live/link_shape'
+    assert source_topic('/rig2/flm/joint_states', state) == '/rig2/flm/live/joint_states'
+    assert source_topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray') == '/diagnostics'
 
 
 def test_served_topics_follow_the_namespace():
@@ -35,7 +44,8 @@ def test_served_topics_follow_the_namespace():
     assert topics['/rig2/flm/node_parameters'] == 'rcl_interfaces/msg/ParameterEvent'
     assert topics['/diagnostics'] == 'diagnostic_msgs/msg/DiagnosticArray'
     assert topics['/clock'] == 'rosgraph_msgs/msg/Clock'
-    assert len(topics) == 11
+    assert topics['/rig2/flm/live/link_shape'] == 'sensor_msgs/msg/JointState'
+    assert len(topics) == 12
     for type_name in set(topics.values()):
         cls = _MESSAGE_CLASSES[type_name]
         assert f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}' == type_name
