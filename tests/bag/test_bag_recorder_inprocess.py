@@ -371,6 +371,8 @@ def test_a_beam_run_is_drawn_from_the_newest_modal_coordinates(ros_context, tmp_
     recorder, states = _recording_states(ros, path, scene_rate=50.0)
     shapes = ros.node('plant').create_publisher(JointState, TOPICS['link_shape'], LIVE_QOS)
     wait_matched(ros, shapes)
+    # and on the recorder's side: a best-effort sample sent before it matched the writer is lost
+    ros.spin_until(lambda: recorder._entries['/flm/live/link_shape'].matches >= 1, 20, 'no match')
     # mode 2 growing (an S-shaped link), the shape at 25 a second, after its sample's state
     q_of = {k: [0.0, 0.0002 * k] for k in range(0, 100, 40)}
     for k in range(100):

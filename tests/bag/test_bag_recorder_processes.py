@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rosutil
 
 pytest.importorskip('rclpy')
 
@@ -250,14 +251,21 @@ def test_a_foreign_link_shape_is_recorded_not_drawn_and_said_once(processes, ros
     from flm_ros_common.live import LIVE_QOS
     from flm_tools.bag import decode
     from flm_tools.live_scene import RobotDescription, beam_bend_angles, description_path
+    from flm_tools.recorder_status import RecorderStatus
 
     path = tmp_path / 'foreign.mcap'
     recorder = start_recorder(processes, path, '-p', 'scene_rate:=50.0')
     node = ros_context.node('foreign')
     states = node.create_publisher(JointState, 'flm/joint_states', 1000)
     shapes = node.create_publisher(JointState, 'flm/live/link_shape', LIVE_QOS)
-    ros_context.spin_until(lambda: states.get_subscription_count() and shapes.get_subscription_count(), 60,
-                           'the recorder did not subscribe')
+    watch = rosutil.DiagnosticsWatch(ros_context)
+
+    def matched():  # on the recorder's side too: a best-effort sample sent before that is lost
+        status = RecorderStatus.from_values(watch.reports.get('recorder: bag', {}))
+        return (states.get_subscription_count() and status.matches.get('/flm/live/link_shape', 0) >= 1
+                and status.matches.get('/flm/joint_states', 0) >= 1)
+
+    ros_context.spin_until(matched, 60, lambda: f'the recorder reports {watch.reports.get("recorder: bag")}')
     bad = {0: [0.001] * 9, 20: [0.0, math.nan]}
     good = {40: [0.0, 0.01]}
     for k in range(60):
