@@ -433,6 +433,58 @@ def test_a_beam_run_is_drawn_on_its_deflected_shape_live_and_in_the_bag(processe
     assert checked >= 5, f'only {checked} scene transforms of the beam run checked'
 
 
+def test_a_foreign_link_shape_is_not_drawn_live_and_said_once(processes, ros_context):
+    """A writer on flm/live/link_shape that is no beam (nine values, NaN): live_view draws the
+    lumped bend and warns once (throttled); a beam's shape then bends the link on it."""
+    from flm_ros_common.interface import named_values_message, stamp_from_nanoseconds, state_message
+    from flm_ros_common.live import LIVE_QOS
+    from flm_tools.live_scene import RobotDescription, beam_bend_angles, description_path
+
+    live, port = _start_live_view(processes, '--scene-rate', '1000')
+    client = Client(port)
+    node = ros_context.node('foreign_writer')
+    states = node.create_publisher(JointState, LIVE_STATES, LIVE_QOS)
+    shapes = node.create_publisher(JointState, '/flm/live/link_shape', LIVE_QOS)
+    try:
+        transforms_class = _protobuf_class(client.channels['/' + TRANSFORMS_TOPIC])
+        client.send(op='subscribe', subscriptions=[
+            {'id': 2, 'channelId': client.channels['/' + TRANSFORMS_TOPIC]['id']}])
+        ros_context.spin_until(lambda: 'live_view' in _subscribers(node, '/flm/live/link_shape')
+                               and 'live_view' in _subscribers(node, LIVE_STATES), 60,
+                               'live_view did not subscribe the state and the shape')
+        good = [0.0, 0.01]
+        # each shape, then states until a drawing of them arrives (best effort: sent again)
+        for k, q in enumerate(([0.001] * 9, [0.0, math.nan], good)):
+            alpha = 0.004 if k < 2 else sum(good)
+            shape = named_values_message(stamp_from_nanoseconds(k * 50_000_000),
+                                         [f'q_{i}' for i in range(1, len(q) + 1)], q)
+            deadline = time.monotonic() + 60
+            while True:
+                shapes.publish(shape)
+                ros_context.spin_for(0.05)
+                states.publish(state_message(stamp_from_nanoseconds(k * 50_000_000), [0.1, alpha, 0.0, 0.0]))
+                client.pump_for(0.2)
+                drawn = [transforms_class.FromString(d).transforms for _, d in client.data.get(2, [])]
+                last = [t for t in drawn if [f for f in t if f.child_frame_id == 'link_chord'][0]
+                        .timestamp.nanos == k * 50_000_000]
+                if last and (k < 2 or _bend_turns(last[-1])['link_segment_1'] < 0.0):
+                    break
+                assert time.monotonic() < deadline, f'no drawing of shape {k}'
+            turns = _bend_turns(last[-1])
+            if k < 2:                      # the lumped bend: alpha in the URDF's mimic ratios
+                np.testing.assert_allclose([turns[f'link_segment_{i}'] for i in range(1, 5)],
+                                           0.004 * np.array([0.34375, 0.5625, 0.375, 0.1875]), atol=1e-12)
+            else:
+                angles = beam_bend_angles(RobotDescription.from_file(description_path()), good)
+                np.testing.assert_allclose([turns[f'link_segment_{i}'] for i in range(1, 5)],
+                                           [angles[f'link_bend_{i}'] for i in range(1, 5)], atol=1e-12)
+    finally:
+        client.close()
+    assert live.stop() == 0
+    assert len(re.findall('link_shape not drawn', live.output())) == 1, live.output()
+    assert 'must be 1 to 8 finite modal coordinates' in live.output()
+
+
 def test_port_in_use_is_one_line_and_exit_2(processes):
     with socket.socket() as taken:
         taken.bind(('127.0.0.1', 0))
