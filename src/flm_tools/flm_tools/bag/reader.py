@@ -9,6 +9,33 @@ chunk whatever the bag's length. Any other file is read front to back by
 without summary and footer (a recorder killed mid-run) yields every message of its whole chunks
 plus a one-line account of what was recovered. Every other problem (not MCAP, empty, not a
 regular file, a chunk or record that fails its check) raises :class:`BagError`.
+
+What is the library's (mcap 1.6.0) and what is kept by hand, and why:
+
+* the library's: the footer and the data end record are parsed by its record readers
+  (:class:`~mcap.stream_reader.StreamReader` over their bytes, :class:`mcap.opcode.Opcode`);
+  chunk decompression and the chunk CRC are :func:`mcap.stream_reader.get_chunk_data_stream`;
+  the sequential path's chunk and data-section CRCs are ``StreamReader(validate_crcs=True)``.
+* kept, the summary CRC (zlib over the summary section and the footer's head, as the file holds
+  them): the library reads the footer's ``summary_crc`` and checks it nowhere.
+* kept, the data-section CRC of a finished file, checked before its chunks are read through the
+  index: zlib over the file in 1 MB blocks. The library checks that CRC only in a
+  ``StreamReader(validate_crcs=True)`` pass that parses every record. On a 60 s bag of
+  ``bench/synthetic_bag.py`` (19.1 MB, 81 zstd chunks, 420 125 messages; CPU time, median of 3,
+  both in the same run, this shared 2-core machine at load ~7) the blocks took 0.008 s, the
+  library's pass 0.44 s (55x): about 4 s more before the first message of a 10-minute bag.
+* kept, the records of a decompressed chunk parsed with ``StreamReader`` over its bytes, not the
+  library's :func:`~mcap.stream_reader.breakup_chunk`: that one (1.59 s for the 81 chunks
+  against 2.0 s, same run) skips records a chunk may not hold and does not notice a record that
+  runs past the chunk's end, both refused here. Giving ``StreamReader`` the library's
+  ``ReadDataStream`` instead of the bytes costs 1.25x (2.5 s): two Python read layers a field.
+* kept, the recovery around ``StreamReader`` on a file without footer (:class:`_WholeReads`,
+  :meth:`BagReader._ended`): the library parses a short read at a truncated end as part of a
+  record and has no notion of the whole chunks before it.
+
+End to end, :meth:`BagReader.messages` of that bag took 2.32 s of CPU with the hand-written
+footer parsing, decompression and chunk CRC and 2.33 s with the library's (ratio 1.007, medians
+of 5 interleaved runs).
 """
 
 from __future__ import annotations
@@ -22,8 +49,10 @@ import zlib
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
+import zstandard
 from mcap.exceptions import EndOfFile, InvalidMagic, McapError, RecordLengthLimitExceeded
-from mcap.reader import SeekingReader
+from mcap.opcode import Opcode
+from mcap.reader import FOOTER_SIZE, SeekingReader
 from mcap.records import (
     AttachmentIndex,
     Chunk,
@@ -39,17 +68,23 @@ from mcap.records import (
     SummaryOffset,
 )
 from mcap.records import Channel as McapChannel
-from mcap.stream_reader import CRCValidationError, StreamReader
+from mcap.stream_reader import MAGIC_SIZE, CRCValidationError, StreamReader, get_chunk_data_stream
+from mcap.writer import MCAP0_MAGIC
 
 from flm_core.errors import BagError
 from flm_tools.bag.records import BagMessage, Channel
 
 __all__ = ['BagReader', 'READ_ERRORS']
 
-_MAGIC = b'\x89MCAP0\r\n'
-_FOOTER_OPCODE, _DATA_END_OPCODE = 0x02, 0x0F
+_MAGIC = MCAP0_MAGIC
 #: Footer record (opcode, length, 20-byte body) plus the closing magic.
-_FOOTER_TAIL = 9 + 20 + 8
+_FOOTER_TAIL = FOOTER_SIZE + MAGIC_SIZE
+#: What the summary CRC covers of the footer record: all of it but the CRC field (4 bytes).
+_FOOTER_CRC_COVERS = FOOTER_SIZE - 4
+#: Data end record: opcode, length and its 4-byte data-section CRC.
+_DATA_END_SIZE = 9 + 4
+#: The chunk compressions of the MCAP spec (``''`` is none).
+_COMPRESSIONS = frozenset({'', 'zstd', 'lz4'})
 #: A chunk that claims more than this uncompressed is treated as corrupt, not allocated.
 _MAX_CHUNK_BYTES = 1 << 31
 _CRC_BLOCK = 1 << 20
@@ -129,10 +164,8 @@ class BagReader:
                 raise BagError(f'{self.path} is truncated inside the MCAP magic ({self.size} bytes)')
             raise BagError(f'{self.path} is not an MCAP file (no MCAP magic at the start)')
         # A file that ends in a footer and the magic was finished: nothing in it may run short.
-        self._finished = (len(tail) == _FOOTER_TAIL and tail.endswith(_MAGIC)
-                          and tail[0] == _FOOTER_OPCODE
-                          and struct.unpack_from('<Q', tail, 1)[0] == 20
-                          and self.size >= 8 + _FOOTER_TAIL)
+        self._footer = (_footer_of(tail) if self.size >= MAGIC_SIZE + _FOOTER_TAIL else None)
+        self._finished = self._footer is not None
         self._tail = tail
         self.profile = ''
         self.library = ''
@@ -232,24 +265,22 @@ class BagReader:
         """
         footer_offset = self.size - _FOOTER_TAIL
         self._offset = footer_offset
-        summary_start, _, summary_crc = struct.unpack_from('<QQI', self._tail, 9)
+        summary_start = self._footer.summary_start
         if summary_start > footer_offset or (summary_start and summary_start < 8 + 13):
             raise _CorruptError('the footer points outside the file')
-        if summary_crc:
-            stream.seek(summary_start)
-            covered = stream.read(footer_offset - summary_start) if summary_start else b''
-            if zlib.crc32(self._tail[:9 + 16], zlib.crc32(covered)) != summary_crc:
-                raise _CorruptError('the summary section fails its CRC check')
+        _check_summary_crc(stream, self._footer, footer_offset)
         data_end = summary_start or footer_offset
-        stream.seek(data_end - 13)
-        record = stream.read(13)
-        if record[0] != _DATA_END_OPCODE or struct.unpack_from('<Q', record, 1)[0] != 4:
+        stream.seek(data_end - _DATA_END_SIZE)
+        record = _record_of(stream.read(_DATA_END_SIZE), Opcode.DATA_END)
+        if record is None:
             return None
-        (data_crc,) = struct.unpack_from('<I', record, 9)
+        data_crc = record.data_section_crc
         if data_crc:
-            self._offset = data_end - 13
+            # zlib over the bytes, not the library's checking StreamReader pass: see the module
+            # docstring for the figure.
+            self._offset = data_end - _DATA_END_SIZE
             stream.seek(0)
-            crc, left = 0, data_end - 13
+            crc, left = 0, data_end - _DATA_END_SIZE
             while left:
                 block = stream.read(min(left, _CRC_BLOCK))
                 if not block:
@@ -326,14 +357,19 @@ class BagReader:
                 elif kind is Metadata:
                     self.metadata.append((record.name, dict(record.metadata)))
                 elif kind is DataEnd:
-                    data_end = self._offset + 13
+                    data_end = self._offset + _DATA_END_SIZE
                     self.complete = True
                 elif kind in _SUMMARY_RECORDS or kind is Footer or kind is Header:
                     raise _CorruptError(f'a {kind.__name__} record is not allowed in the data '
                                         'section')
             elif kind is Footer:
                 footer = True
-                self._check_summary_crc(stream, record, data_end)
+                start = record.summary_start
+                if record.summary_crc and start and not data_end <= start <= self._offset:
+                    raise _CorruptError('the footer points outside the summary')
+                position = stream.tell()
+                _check_summary_crc(stream, record, self._offset)
+                stream.seek(position)
             elif kind in _SUMMARY_RECORDS:
                 if kind is Schema or kind is McapChannel:
                     self._definition(record)
@@ -341,21 +377,6 @@ class BagReader:
                 raise _CorruptError(f'a {kind.__name__} record is not allowed in the summary')
         if stream.tell() != self.size:
             raise _CorruptError('bytes follow the closing magic')
-
-    def _check_summary_crc(self, stream, footer, data_end: int) -> None:
-        footer_offset = self._offset
-        if footer.summary_crc:
-            position = stream.tell()
-            start = footer.summary_start
-            if start and not data_end <= start <= footer_offset:
-                raise _CorruptError('the footer points outside the summary')
-            stream.seek(start if start else footer_offset)
-            covered = stream.read(footer_offset - start) if start else b''
-            head = struct.pack('<BQQQ', _FOOTER_OPCODE, 20, footer.summary_start,
-                               footer.summary_offset_start)
-            stream.seek(position)
-            if zlib.crc32(head, zlib.crc32(covered)) != footer.summary_crc:
-                raise _CorruptError('the summary section fails its CRC check')
 
     def _ended(self, before_header: bool, data_end: int | None, footer: bool) -> None:
         """The file ends inside a record (or its length runs past the end)."""
@@ -425,12 +446,19 @@ class BagReader:
         """The messages of one chunk, once all of it has checked out."""
         if chunk.uncompressed_size > _MAX_CHUNK_BYTES:
             raise _CorruptError(f'chunk claims {chunk.uncompressed_size} bytes uncompressed')
-        data = _decompress(chunk.compression, chunk.data, chunk.uncompressed_size)
-        if len(data) != chunk.uncompressed_size:
-            raise _CorruptError(f'chunk decompresses to {len(data)} bytes, not '
+        if chunk.compression not in _COMPRESSIONS:
+            # The library would take the bytes of an unknown compression as uncompressed.
+            raise _CorruptError(f'unknown chunk compression {chunk.compression!r}')
+        try:
+            # Decompression and the chunk's CRC (a CRCValidationError) are the library's; the
+            # records are then parsed from the bytes (one read layer, see the module docstring).
+            chunk_stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+        except (zstandard.ZstdError, RuntimeError) as error:  # lz4.frame raises RuntimeError
+            raise _CorruptError(f'{chunk.compression} chunk does not decompress ({error})') from None
+        if size != chunk.uncompressed_size:
+            raise _CorruptError(f'chunk decompresses to {size} bytes, not '
                                 f'{chunk.uncompressed_size}')
-        if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
-            raise _CorruptError('chunk fails its CRC check')
+        data = chunk_stream.read(size)
         out = []
         channels = self.channels
         first, last = self._first_log, self._last_log
@@ -474,19 +502,35 @@ class BagReader:
         return out
 
 
-def _decompress(compression: str, data, size: int) -> bytes:
-    if compression == '':
-        return bytes(data)
-    if compression == 'zstd':
-        import zstandard
-        try:
-            return zstandard.ZstdDecompressor().decompress(bytes(data), max_output_size=size)
-        except zstandard.ZstdError as error:
-            raise _CorruptError(f'zstd chunk does not decompress ({error})') from None
-    if compression == 'lz4':
-        import lz4.frame
-        try:
-            return lz4.frame.decompress(bytes(data))
-        except RuntimeError as error:
-            raise _CorruptError(f'lz4 chunk does not decompress ({error})') from None
-    raise _CorruptError(f'unknown chunk compression {compression!r}')
+def _record_of(data: bytes, opcode: Opcode):
+    """The one record ``data`` holds, parsed by the mcap library.
+
+    None unless it is an ``opcode`` record whose length field says exactly ``data``'s length.
+    """
+    if len(data) < 9 or data[0] != opcode or int.from_bytes(data[1:9], 'little') != len(data) - 9:
+        return None
+    return next(StreamReader(io.BytesIO(data), skip_magic=True, record_size_limit=len(data)).records)
+
+
+def _footer_of(tail: bytes) -> Footer | None:
+    """The footer of a file whose last bytes are ``tail``, if they are a footer and the magic."""
+    if len(tail) != _FOOTER_TAIL or not tail.endswith(_MAGIC):
+        return None
+    return _record_of(tail[:FOOTER_SIZE], Opcode.FOOTER)
+
+
+def _check_summary_crc(stream, footer: Footer, footer_offset: int) -> None:
+    """Refuse a summary section (with the footer's head) that fails the footer's CRC.
+
+    The CRC covers the bytes from the summary start (the footer when there is no summary)
+    through the footer's ``summary_offset_start``, read here as the file holds them (a footer
+    re-serialized from its parsed fields would hide a flipped length byte). The mcap library
+    reads this CRC but checks it nowhere.
+    """
+    if not footer.summary_crc:
+        return
+    start = footer.summary_start or footer_offset
+    stream.seek(start)
+    covered = stream.read(footer_offset + _FOOTER_CRC_COVERS - start)
+    if zlib.crc32(covered) != footer.summary_crc:
+        raise _CorruptError('the summary section fails its CRC check')
