@@ -146,6 +146,33 @@ def test_every_flipped_byte_is_reported_as_corruption(run_bag, tmp_path):
                 pytest.fail(f'byte {position} ^ {mask:#x} went unnoticed')
 
 
+def test_every_bit_of_the_footer_is_checked(run_bag, tmp_path, capsys):
+    """Each single-bit flip of the footer and the closing magic is refused.
+
+    The summary CRC covers the footer's opcode and length as the file holds them: a length of 20
+    flipped to 16 or 4 (a footer the library still parses) was once read as a whole bag.
+    """
+    path, data, full = run_bag
+    footer = len(data) - 37  # footer record (9 + 20 bytes) and the magic
+    assert data[footer] == 0x02 and data[footer + 1:footer + 9] == (20).to_bytes(8, 'little')
+    target = tmp_path / 'footer.mcap'
+    for position in range(footer, len(data)):
+        for bit in range(8):
+            flipped = bytearray(data)
+            flipped[position] ^= 1 << bit
+            target.write_bytes(flipped)
+            with pytest.raises(bag.BagError, match='corrupt at byte'):
+                bag.read_bag(target)
+                pytest.fail(f'byte {position} bit {bit} of the footer went unnoticed')
+    flipped = bytearray(data)
+    flipped[footer + 1] = 16
+    target.write_bytes(flipped)
+    for command in ('analyze', 'replay'):
+        code, out, err = _cli([command, str(target)], capsys)
+        _assert_one_line_error(code, err, command)
+        assert 'the summary section fails its CRC check' in err
+
+
 def test_flipped_bytes_through_the_commands(run_bag, tmp_path, capsys):
     path, data, full = run_bag
     rng = random.Random(11)
