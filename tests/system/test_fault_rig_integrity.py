@@ -22,11 +22,14 @@ import signal
 import numpy as np
 import pytest
 import rosutil
+from diagnostic_msgs.msg import DiagnosticStatus
 from faultkit import PERIOD_NS, Probe, offline_loop, replay_states, ros_args
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import SetBool
 
 from flm_bringup import system
 from flm_tools.bag import joint_state_from_cdr, read_bag
+from flm_tools.recorder_status import STATUS_TOPIC as RECORDER_STATUS_TOPIC
 from flm_tools.recorder_status import RecorderStatus
 
 pytestmark = pytest.mark.slow
@@ -135,6 +138,30 @@ def test_two_namespaced_rigs_run_at_once_each_bag_its_own(ros_context, processes
     # (By hand, not Probe.start_rig: system.rig describes one rig in the root namespace, and two
     # rigs' nodes share their names, so its graph rule could not tell one rig's from the other's.)
     ros_context.depend_on(processes.processes)  # a wait stops when a node of either rig dies
+    # Each rig's recorder, as the launcher's rule asks of the recorder (system.recorder_problems),
+    # from its own latched status: every node's snapshot held and a publisher matched on every
+    # per-sample topic, in its namespace (ci: a plant resumed while rig 1's recorder had not yet
+    # matched it, so the probe's graph count let it through, and the bag never got sample 0).
+    latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    recorder_status = {}
+    for rig in bags:
+        probe.node.create_subscription(
+            DiagnosticStatus, f'{rig}/{RECORDER_STATUS_TOPIC}',
+            lambda msg, rig=rig: recorder_status.__setitem__(rig, RecorderStatus.from_values(
+                (kv.key, kv.value) for kv in msg.values)), latched)
+
+    def recorder_short(rig):
+        status = recorder_status.get(rig)
+        if status is None:
+            return ['no status']
+        # (/clock is remapped into the namespace; the bag's samples are counted without it)
+        topics = {rig + topic for node in system.rig('ismc')[1:] for topic in node.publishes
+                  if topic != '/clock'}
+        return sorted(topic for topic in topics if status.publishers.get(topic, 0) < 1)
+
+    probe.wait(lambda: not any(recorder_short(rig) for rig in bags), timeout=120,
+               message=lambda: f'recorders short of a publisher: { {r: recorder_short(r) for r in bags} }')
     probe.wait_matched_all([f'{rig}/{node}' for rig in bags
                                for node in ('plant_node: plant', 'ismc_node: controller')],
                               timeout=120)
@@ -163,8 +190,14 @@ def test_two_namespaced_rigs_run_at_once_each_bag_its_own(ros_context, processes
             return system.recorder_shortfall(RecorderStatus.from_values(values), counts,
                                              {f'{rig}/plant_node: plant': duration})
 
+        def newest(rig=rig):
+            return next((h[4] for h in reversed(probe.status_history)
+                         if h[1].endswith('recorder: bag') and rig.strip('/') in h[1]), {})
+
         probe.wait(lambda lacking=lacking: any(not lacking(h[4]) for h in probe.status_history),
-                   timeout=120, message=f'the recorder of {rig} did not get all of its run')
+                   timeout=120, message=lambda lacking=lacking, newest=newest, rig=rig:
+                   f'the recorder of {rig} did not get all of its run: it lacks '
+                   + ', '.join(lacking(newest())))
     for recorder in recorders.values():
         recorder.send_signal(signal.SIGINT)
         assert recorder.wait(timeout=30) == 0, recorder.describe()

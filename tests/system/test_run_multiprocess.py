@@ -81,11 +81,13 @@ def test_a_lockstep_bag_holds_each_sample_once_for_any_reader(processes, tmp_pat
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    # A re-send every 2 ms while the plant waits on an answer: copies for the recorder to leave out
-    # on every sample the controller is slow to answer (and the answers to them), besides the
-    # re-send of sample 0 when flm run resumes the plant.
+    # A re-send every 1 ms (the shortest) while the plant waits on an answer: copies for the
+    # recorder to leave out on every sample the controller is slow to answer (and the answers to
+    # them). How many there are depends on the machine's speed (a paused plant sends nothing, so
+    # there is no start-up copy any more); the recorder's own rule is tested copy by copy in
+    # tests/bag/test_bag_recorder_inprocess.py.
     params = tmp_path / 'resend.yaml'
-    params.write_text('plant_node:\n  ros__parameters:\n    resend_period: 0.002\n')
+    params.write_text('plant_node:\n  ros__parameters:\n    resend_period: 0.001\n')
     bag = tmp_path / 'once.mcap'
     run = processes.start('flm', 'run', '--duration', '1', '--bag', bag, '--params', params, '--json')
     assert _finish(run, processes) == 0, run.describe()
@@ -113,8 +115,8 @@ def test_a_lockstep_bag_holds_each_sample_once_for_any_reader(processes, tmp_pat
     # the grid, each stamp once
     clock = stamps['/clock']
     assert clock and clock == grid[clock[0] // 1_000_000:clock[-1] // 1_000_000 + 1]
-    # The copies came, and were told apart: not one written.
-    assert int(summary['resent']) > 0 and int(summary['duplicate_stamps']) == 0, summary
+    # Whatever copies came were told apart: not one written, none taken for a second writer.
+    assert int(summary['duplicate_stamps']) == 0, summary
     # The run is the offline run all the same (a re-send carries the same reading).
     offline = simulate('ismc', {'duration': 1.0})
     printed = json.loads(run.stdout())
