@@ -411,8 +411,15 @@ def node_parameters(variant: ExtendedVariant, feedback: str,
         For an unknown feedback or an invalid setting.
     """
     check_feedbacks([feedback])
-    nodes = simulation_node_parameters(variant.controller, row_settings(variant, feedback, 1.0, conditions))
-    nodes[f'{variant.controller}_node']['state_topic'] = (
+    return _row_node_parameters(variant.controller, row_settings(variant, feedback, 1.0, conditions))
+
+
+def _row_node_parameters(controller: str, settings) -> dict[str, dict]:
+    """:func:`flm_core.simulation.node_parameters` of one row's settings, and the controller's
+    ``state_topic``: the observer's estimate when the row has an observer, else the true state.
+    """
+    nodes = simulation_node_parameters(controller, settings)
+    nodes[f'{controller}_node']['state_topic'] = (
         TOPICS['observer_state'] if 'observer_node' in nodes else TOPICS['joint_states'])
     return nodes
 
@@ -596,10 +603,7 @@ def spillover_node_parameters(case: SpilloverCase, conditions=None) -> dict[str,
     FlmParameterError
         For an invalid setting.
     """
-    nodes = simulation_node_parameters(case.variant.controller, case.settings(1.0, conditions))
-    nodes[f'{case.variant.controller}_node']['state_topic'] = (
-        TOPICS['observer_state'] if 'observer_node' in nodes else TOPICS['joint_states'])
-    return nodes
+    return _row_node_parameters(case.variant.controller, case.settings(1.0, conditions))
 
 
 def ros_spillover_table(out: str | os.PathLike[str], duration: float, *,
