@@ -340,7 +340,10 @@ class ZeroOrderHoldStepper:
         else:
             # bound per instance, so that the four-state float path carries no test of the size
             self.step_values = self._step_values_n
-            self._map_rows = ordered_rows(n, n, affine=True)
+            # Phi's exact zeros (a hub angle that drives nothing: its column is e_0) left out of
+            # the same tree: the same sums (ordered_rows, nonzero=)
+            self._map_rows = ordered_rows(n, n, affine=True, nonzero=tuple(
+                tuple(int(j) for j in np.flatnonzero(row)) for row in self.phi))
             self._flat = tuple(self.phi.ravel().tolist())
             self._gammas = tuple(self.gamma.tolist())
 
