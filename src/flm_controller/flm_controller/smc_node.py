@@ -22,10 +22,9 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from flm_core.damping import DAMPING_SPECS
-from flm_core.laws import CONTROLLER_SPECS, DAMPED_KINDS, SmcGains, make_controller
-from flm_core.model import FlexibleLinkParameters
+from flm_core.laws import CONTROLLER_SPECS, DAMPED_KINDS, make_controller, retune_from_values
 from flm_core.parameters import ParameterSpec, SpecTable
-from flm_core.references import REFERENCE_SPECS, make_reference
+from flm_core.references import REFERENCE_SPECS
 from flm_ros_common.executor import EndpointMatches, HotPath, HotSubscription
 from flm_ros_common.interface import (
     CONTROLLER_STATE_NAMES,
@@ -127,18 +126,7 @@ class SmcNode(Node):
         return HotPath(subscriptions=[self._state_sub])
 
     def _apply(self, changed, values) -> None:
-        reference = None
-        nominal = None
-        if any(name in REFERENCE_SPECS for name in changed):
-            reference = make_reference(values)
-        if any(name in FlexibleLinkParameters.__dataclass_fields__ for name in changed):
-            nominal = FlexibleLinkParameters.from_mapping(values)
-        damping = {}
-        if self.kind in DAMPED_KINDS:
-            damping = {'link_frequency': values['damping.link_frequency'],
-                       'link_damping': values['damping.link_damping'],
-                       'start_on_surface': values['damping.start_on_surface']}
-        self.controller.retune(SmcGains.from_mapping(values), nominal, reference, **damping)
+        retune_from_values(self.controller, self.kind, changed, values)
 
     def _on_reset(self, request, response):
         self.controller.reset()

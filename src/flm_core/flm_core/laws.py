@@ -49,7 +49,7 @@ This module has no rclpy import.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from types import SimpleNamespace
 
@@ -87,6 +87,7 @@ __all__ = [
     'DampedIntegralSmc',
     'per_run_gains',
     'make_controller',
+    'retune_from_values',
 ]
 
 
@@ -776,3 +777,34 @@ def make_controller(kind: str, values: Mapping[str, object] | None = None, refer
             run_values.get('damping.link_damping', resolved['damping.link_damping']),
             resolved['damping.start_on_surface'], runs=runs)
     return LAWS[kind].law(smc_gains, nominal, reference, runs=runs)
+
+
+def retune_from_values(controller: SlidingModeController, kind: str, changed: Iterable[str],
+                       values: Mapping[str, object]) -> None:
+    """Apply a live parameter change to a running law, as the controller node does.
+
+    The node calls it after each accepted ``ros2 param set``; :func:`flm_core.law_replay` calls it
+    at the same sample when it recomputes a recorded run (planned), so both keep the law's state (integral,
+    switching memory) and change only what ``changed`` names.
+
+    Parameters
+    ----------
+    controller : SlidingModeController
+        The law built by :func:`make_controller` for ``kind``.
+    kind : str
+        One of :data:`CONTROLLER_KINDS`.
+    changed : iterable of str
+        The parameter names whose values changed.
+    values : mapping
+        Every parameter in force after the change (validated).
+    """
+    changed = set(changed)
+    reference = make_reference(values) if any(name in REFERENCE_SPECS for name in changed) else None
+    nominal = (FlexibleLinkParameters.from_mapping(values)
+               if changed & set(FlexibleLinkParameters.__dataclass_fields__) else None)
+    damping = {}
+    if kind in DAMPED_KINDS:
+        damping = {'link_frequency': values['damping.link_frequency'],
+                   'link_damping': values['damping.link_damping'],
+                   'start_on_surface': values['damping.start_on_surface']}
+    controller.retune(SmcGains.from_mapping(values), nominal, reference, **damping)
