@@ -76,7 +76,6 @@ def test_lockstep_on_the_hot_path_is_the_offline_simulation(hot, disturbance):
         stop_time=duration, **{'disturbance.enabled': disturbance})))
     hot.add(IsmcNode(context=hot.context))
     states = StampProbe(hot, TOPICS['joint_states'], 'probe_states')
-    applied = StampProbe(hot, TOPICS['applied_voltage'], 'probe_applied')
     hot.spin_until(plant._stopped, 60, lambda: f'plant at t = {plant.stamp_ns * 1e-9:.3f} s')
     hot.spin_for(0.2)
 
@@ -86,8 +85,9 @@ def test_lockstep_on_the_hot_path_is_the_offline_simulation(hot, disturbance):
     np.testing.assert_array_equal(stamps, np.arange(len(offline.time)) * 1_000_000)
     np.testing.assert_array_equal([list(by_stamp[k].position) + list(by_stamp[k].velocity)
                                    for k in stamps], offline.states)
-    volts = {nanoseconds_from_stamp(m.header.stamp): m.effort[0] for m in applied.messages}
-    np.testing.assert_array_equal([volts[k] for k in sorted(volts)], offline.voltage)
+    # Each state's effort: the voltage held over the step that ended at it.
+    np.testing.assert_array_equal([by_stamp[(k + 1) * 1_000_000].effort[0] for k in range(len(stamps))],
+                                  offline.voltage)
     assert plant.counters()['watchdog_trips'] == 0
     assert plant.counters()['stale_commands'] == 0
 

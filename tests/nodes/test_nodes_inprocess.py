@@ -63,7 +63,7 @@ def test_lockstep_in_process_matches_offline_simulation(ros_context, disturbance
         stop_time=duration, **{'disturbance.enabled': disturbance})))
     ros.add(IsmcNode(context=ros.context))
     states = Recorder(ros, TOPICS['joint_states'])
-    applied = Recorder(ros, TOPICS['applied_voltage'])
+    measured = Recorder(ros, TOPICS['measured'])
     _run_until_stopped(ros, plant, timeout=60)
 
     offline = simulate('ismc', {'duration': duration, 'disturbance.enabled': disturbance})
@@ -72,8 +72,13 @@ def test_lockstep_in_process_matches_offline_simulation(ros_context, disturbance
     np.testing.assert_array_equal(stamps, np.arange(len(offline.time)) * 1_000_000)
     np.testing.assert_array_equal(theta, offline.states[:, 0])
     np.testing.assert_array_equal(alpha_dot, offline.states[:, 3])
-    _, volts = applied.series('effort', 0)
-    np.testing.assert_array_equal(volts, offline.voltage)
+    # Each state's effort is the voltage held over the step that ended at it (0 V before the first).
+    all_stamps, volts = states.series('effort', 0)
+    assert len(all_stamps) == len(offline.time) + 1  # the final state at stop_time too
+    assert volts[0] == 0.0
+    np.testing.assert_array_equal(volts[1:], offline.voltage)
+    np.testing.assert_array_equal(states.series('effort', 1)[1], 0.0)
+    np.testing.assert_array_equal(measured.series('effort', 0)[1], volts)
     assert plant.counters()['watchdog_trips'] == 0
 
 
@@ -169,14 +174,15 @@ def test_hostile_commands_are_never_integrated(ros_context):
     ros = ros_context
     plant = ros.add(PlantNode(context=ros.context, parameter_overrides=_params(preset='bench')))
     pub = ros.node('hostile').create_publisher(JointState, TOPICS['voltage_command'], 1000)
-    applied = Recorder(ros, TOPICS['applied_voltage'])
+    states = Recorder(ros, TOPICS['joint_states'])
     ros.spin_until(lambda: pub.get_subscription_count() > 0, 10.0)
     sent = [math.nan, math.inf, -math.inf, 1e6, -1e6, 5.0]
     for k, volts in enumerate(sent):
         pub.publish(voltage_message(stamp_from_nanoseconds(k * 1_000_000), volts))
         ros.spin_until(lambda k=k: plant.plant.k == k + 1, 10.0)
-    ros.spin_until(lambda: len(applied.by_stamp) == len(sent), 10.0)
-    _, volts = applied.series('effort', 0)
+    # State k + 1 carries the voltage the amplifier applied for command k.
+    ros.spin_until(lambda: all(k * 1_000_000 in states.by_stamp for k in range(1, len(sent) + 1)), 10.0)
+    volts = [states.by_stamp[k * 1_000_000].effort[0] for k in range(1, len(sent) + 1)]
     np.testing.assert_array_equal(volts, [0.0, 0.0, 0.0, 10.0, -10.0, 5.0])
     assert np.all(np.isfinite(plant.plant.state))
     assert plant.counters()['rejected_commands'] == 3
@@ -186,7 +192,7 @@ def test_hostile_commands_are_never_integrated(ros_context):
 def test_reset_and_pause_services(ros_context):
     ros = ros_context
     plant = ros.add(PlantNode(context=ros.context, parameter_overrides=_params(stop_time=0.3)))
-    ros.add(IsmcNode(context=ros.context))
+    ros.add(IsmcNode(context=ros.context, parameter_overrides=_params(publish_internals=True)))
     internals = Recorder(ros, TOPICS['controller_state'])
     _run_until_stopped(ros, plant, timeout=60)
     last = internals.by_stamp[max(internals.by_stamp)]
@@ -217,13 +223,13 @@ def test_realtime_mode_counts_missing_commands_and_applies_zero(ros_context):
     ros = ros_context
     plant = ros.add(PlantNode(context=ros.context, parameter_overrides=_params(
         mode='realtime', rate=200.0, command_timeout=0.5)))
-    applied = Recorder(ros, TOPICS['applied_voltage'])
+    states = Recorder(ros, TOPICS['joint_states'])
     ros.spin_until(lambda: plant.counters()['watchdog_trips'] == 1, 20.0)
     counters = plant.counters()
     assert counters['missing_commands'] >= 1
     assert counters['watchdog_trips'] == 1
-    _, volts = applied.series('effort', 0)
-    assert np.all(volts == 0.0)
+    _, volts = states.series('effort', 0)
+    assert len(volts) > 1 and np.all(volts == 0.0)
 
 
 def _reporting_controller(ros):
@@ -255,7 +261,8 @@ def test_a_controller_reports_whom_its_publishers_send_to_when_it_changes(ros_co
     key = matched_key('/flm/voltage_command')
     listener = probe.create_subscription(JointState, TOPICS['voltage_command'], lambda msg: None, 10)
     ros.spin_until(lambda: reports and reports[-1].get(key) == '1', 30, lambda: f'reports: {reports[-3:]}')
-    assert reports[-1][matched_key('/flm/reference')] == '0'
+    # publish_internals is off: the controller has no per-sample reference publisher at all.
+    assert matched_key('/flm/reference') not in reports[-1]
     probe.destroy_subscription(listener)
     ros.spin_until(lambda: reports[-1].get(key) == '0', 30, lambda: f'reports: {reports[-3:]}')
 
@@ -295,3 +302,35 @@ def test_the_plant_reports_at_once_when_the_run_reaches_its_stop_time(ros_contex
                    lambda: f'reports: {[r["sim_time"] for r in reports]}')
     final = next(r for r in reports if float(r['sim_time']) == 0.2)
     assert int(final['missing_commands']) == 0 and int(final['watchdog_trips']) == 0
+
+
+def test_clock_goes_out_every_clock_decimation_samples_and_at_the_stop(ros_context):
+    from rosgraph_msgs.msg import Clock
+
+    ros = ros_context
+    plant = ros.add(PlantNode(context=ros.context, parameter_overrides=_params(
+        stop_time=0.105, clock_decimation=10)))
+    ros.add(IsmcNode(context=ros.context))
+    clocks = []
+    ros.node('clock_probe').create_subscription(
+        Clock, '/clock', lambda msg: clocks.append(nanoseconds_from_stamp(msg.clock)), 1000)
+    _run_until_stopped(ros, plant, timeout=60)
+    # Samples 0, 10, ..., 100 and the last one (105): sim time reaches the stop.
+    assert sorted(set(clocks)) == [k * 1_000_000 for k in range(0, 101, 10)] + [105_000_000]
+
+
+def test_controller_internals_on_request_equal_the_live_copies(ros_context):
+    ros = ros_context
+    plant = ros.add(PlantNode(context=ros.context, parameter_overrides=_params(stop_time=0.2)))
+    ros.add(IsmcNode(context=ros.context, parameter_overrides=_params(publish_internals=True)))
+    reference = Recorder(ros, TOPICS['reference'])
+    internals = Recorder(ros, TOPICS['controller_state'])
+    commands = Recorder(ros, TOPICS['voltage_command'])
+    _run_until_stopped(ros, plant, timeout=60)
+    offline = simulate('ismc', {'duration': 0.2})
+    stamps, y_d = reference.series('position', 0, before_ns=200_000_000)
+    np.testing.assert_array_equal(stamps, np.arange(200) * 1_000_000)
+    np.testing.assert_array_equal(y_d, offline.reference[:, 0])
+    _, voltage = internals.series('position', 6, before_ns=200_000_000)
+    np.testing.assert_array_equal(voltage, commands.series('effort', 0, before_ns=200_000_000)[1])
+    np.testing.assert_array_equal(voltage, offline.command)

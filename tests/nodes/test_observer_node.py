@@ -27,7 +27,6 @@ from flm_ros_common.interface import (  # noqa: E402
     TOPICS,
     nanoseconds_from_stamp,
     stamp_from_nanoseconds,
-    voltage_message,
 )
 
 #: Bench conditions of the extended comparison, gauge noise included: a re-sent lockstep sample
@@ -77,7 +76,7 @@ def test_lockstep_through_the_observer_matches_the_offline_run(ros_context, case
     plant = ros.add(PlantNode(context=ros.context, parameter_overrides=_params(
         stop_time=duration, **BENCH)))
     observer = ros.add(ObserverNode(context=ros.context, parameter_overrides=_params(
-        **{'observer.type': observer_type})))
+        publish_internals=True, **{'observer.type': observer_type})))
     ros.add(NODE_CLASSES[kind](context=ros.context, parameter_overrides=_params(
         state_topic=TOPICS['observer_state'], voltage_limit=10.0, **gains)))
     states = Recorder(ros, TOPICS['joint_states'])
@@ -104,79 +103,69 @@ def test_lockstep_through_the_observer_matches_the_offline_run(ros_context, case
     assert observer.counters()['missing_voltages'] == 0
 
 
-def _measured(stamp_ns, theta, alpha):
+def _measured(stamp_ns, theta, alpha, volts=None):
+    """A sensors message as the plant sends it: ``volts`` held over the step before (no effort: None)."""
     msg = JointState()
     msg.header.stamp = stamp_from_nanoseconds(stamp_ns)
     msg.name = ['hub', 'link']
     msg.position = [float(theta), float(alpha)]
+    if volts is not None:
+        msg.effort = [float(volts), 0.0]
     return msg
 
 
 class Driver:
-    """Publishes sensor readings and applied voltages to an observer node and waits for answers."""
+    """Publishes sensor readings (with the applied voltage) to an observer node and waits for answers."""
 
     def __init__(self, ros, observer):
         self.ros = ros
         node = ros.node('sensors')
         self.measured = node.create_publisher(JointState, TOPICS['measured'], 1000)
-        self.voltage = node.create_publisher(JointState, TOPICS['applied_voltage'], 1000)
         self.by_stamp = {}
         self.received = 0
         node.create_subscription(JointState, TOPICS['observer_state'], self._on_estimate, 1000)
         ros.spin_until(lambda: self.measured.get_subscription_count() > 0
-                       and self.voltage.get_subscription_count() > 0
                        and observer._estimate_pub.get_subscription_count() > 0, 10.0)
 
     def _on_estimate(self, msg):
         self.by_stamp[nanoseconds_from_stamp(msg.header.stamp)] = msg
         self.received += 1
 
-    def send_measured(self, stamp_ns, theta, alpha, answered=True):
+    def send_measured(self, stamp_ns, theta, alpha, volts=0.0, answered=True):
         before = self.received
-        self.measured.publish(_measured(stamp_ns, theta, alpha))
+        self.measured.publish(_measured(stamp_ns, theta, alpha, volts))
         if answered:
             self.ros.spin_until(lambda: self.received > before, 10.0)
         else:
             self.ros.spin_for(0.3)
             assert self.received == before
 
-    def send_voltage(self, stamp_ns, volts, answered=False):
-        before = self.received
-        self.voltage.publish(voltage_message(stamp_from_nanoseconds(stamp_ns), volts))
-        if answered:
-            self.ros.spin_until(lambda: self.received > before, 10.0)
-        else:
-            self.ros.spin_for(0.2)
-
     def estimate(self, stamp_ns):
         msg = self.by_stamp[stamp_ns]
         return np.array([*msg.position, *msg.velocity])
 
 
-def test_resends_reordering_resets_and_bad_readings(ros_context):
+def test_resends_resets_and_bad_readings(ros_context):
     ros = ros_context
     node = ros.add(ObserverNode(context=ros.context))
     drive = Driver(ros, node)
     core = make_observer({}, FlexibleLinkParameters(), 1e-3)
     ms = 1_000_000
 
-    drive.send_measured(0, 0.10, 0.001)
+    # The first sample of a run uses 0 V whatever its effort says (nothing was applied before it).
+    drive.send_measured(0, 0.10, 0.001, volts=3.0)
     expected0 = core.update((0.10, 0.001), 0.0).state
     assert_allclose(drive.estimate(0), expected0, rtol=0, atol=0)
-    # Sample 1 arrives before the voltage of sample 0: it waits for it.
-    drive.send_measured(1 * ms, 0.11, 0.002, answered=False)
-    drive.send_voltage(0, 0.5, answered=True)
     before1 = core.snapshot()
-    expected1 = core.update((0.11, 0.002), 0.5).state
-    assert_array_equal(drive.estimate(1 * ms), expected1)
+    drive.send_measured(1 * ms, 0.11, 0.002, volts=0.5)
+    assert_array_equal(drive.estimate(1 * ms), core.update((0.11, 0.002), 0.5).state)
     # A resend of sample 1 with another reading replaces it (keep the last), not a second step.
-    drive.send_measured(1 * ms, 0.12, 0.0)
+    drive.send_measured(1 * ms, 0.12, 0.0, volts=0.5)
     core.resume(before1)
     expected1 = core.update((0.12, 0.0), 0.5).state
     assert_array_equal(drive.estimate(1 * ms), expected1)
     assert node.duplicates == 1
-    drive.send_voltage(1 * ms, -0.25)
-    drive.send_measured(2 * ms, 0.13, 0.001)
+    drive.send_measured(2 * ms, 0.13, 0.001, volts=-0.25)
     assert_array_equal(drive.estimate(2 * ms), core.update((0.13, 0.001), -0.25).state)
     # A reading that is not two finite numbers is counted and not answered.
     drive.send_measured(3 * ms, math.nan, 0.0, answered=False)
@@ -186,9 +175,10 @@ def test_resends_reordering_resets_and_bad_readings(ros_context):
     assert_allclose(drive.estimate(0), [0.1, 0.0, 0.0, 0.0], atol=1e-15)
     assert node.resets == 1
     assert node.samples == 5
+    assert node.missing_voltages == 0
 
 
-def test_resend_of_a_sample_waiting_for_its_voltage_waits_on(ros_context):
+def test_a_measurement_without_a_voltage_holds_the_last_one_and_is_counted(ros_context):
     ros = ros_context
     node = ros.add(ObserverNode(context=ros.context))
     drive = Driver(ros, node)
@@ -196,13 +186,13 @@ def test_resend_of_a_sample_waiting_for_its_voltage_waits_on(ros_context):
     ms = 1_000_000
     drive.send_measured(0, 0.10, 0.001)
     core.update((0.10, 0.001), 0.0)
-    # Sample 1 waits for the voltage of sample 0; the plant re-sends it (its voltage was late).
-    drive.send_measured(1 * ms, 0.11, 0.002, answered=False)
-    drive.send_measured(1 * ms, 0.11, 0.002, answered=False)
-    drive.send_voltage(0, 0.5, answered=True)
-    assert_array_equal(drive.estimate(1 * ms), core.update((0.11, 0.002), 0.5).state)
-    assert node.missing_voltages == 0 and node.duplicates == 1
-    assert node.samples == 2
+    drive.send_measured(1 * ms, 0.11, 0.002, volts=0.5)
+    core.update((0.11, 0.002), 0.5)
+    for k, volts in ((2, None), (3, math.nan)):
+        drive.send_measured(k * ms, 0.12, 0.002, volts=volts)
+        assert_array_equal(drive.estimate(k * ms), core.update((0.12, 0.002), 0.5).state)
+    assert node.missing_voltages == 2
+    assert node.samples == 4
 
 
 def test_live_retune_keeps_the_estimate_and_bad_values_are_refused(ros_context):
@@ -211,8 +201,7 @@ def test_live_retune_keeps_the_estimate_and_bad_values_are_refused(ros_context):
     drive = Driver(ros, node)
     ms = 1_000_000
     drive.send_measured(0, 0.1, 0.0)
-    drive.send_voltage(0, 0.2)
-    drive.send_measured(1 * ms, 0.1001, 0.0)
+    drive.send_measured(1 * ms, 0.1001, 0.0, volts=0.2)
     snapshot = node.observer.snapshot()
     client = AsyncParameterClient(ros.node('param_client'), '/observer_node')
     assert client.wait_for_services(timeout_sec=10.0)

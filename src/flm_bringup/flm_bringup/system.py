@@ -42,7 +42,7 @@ from ament_index_python.packages import PackageNotFoundError, get_package_share_
 
 from flm_core.errors import FlmUsageError
 from flm_core.laws import CONTROLLER_KINDS, LAWS
-from flm_ros_common.interface import TOPICS, matched_key, matched_publishers_key
+from flm_ros_common.interface import TOPIC_SPECS, TOPICS, matched_key, matched_publishers_key
 from flm_tools.recorder_status import STATUS_TOPIC as RELATIVE_STATUS_TOPIC
 from flm_tools.recorder_status import RecorderStatus
 
@@ -106,7 +106,15 @@ LAUNCH_ARGUMENTS = {
 
 
 def _absolute(*roles: str) -> tuple[str, ...]:
-    return tuple('/' + TOPICS[role] for role in roles)
+    return tuple('/' + TOPIC_SPECS[role].name.lstrip('/') for role in roles)
+
+
+def _per_sample(node_role: str) -> tuple[str, ...]:
+    """The topics (absolute) a node of ``node_role`` publishes every sample or every
+    ``clock_decimation`` samples whatever its settings (:data:`TOPIC_SPECS`).
+    """
+    return _absolute(*(role for role, spec in TOPIC_SPECS.items()
+                       if spec.rate in ('sample', 'clock') and node_role in spec.publishers))
 
 
 @dataclass(frozen=True)
@@ -162,22 +170,20 @@ class RigNode:
 
 def _controller(law: str) -> RigNode:
     return RigNode(f'{law}_node', 'flm_controller', f'flm_controller.{law}_node', 'controller',
-                   publishes=_absolute('voltage_command', 'reference', 'controller_state'))
+                   publishes=_per_sample('controller'))
 
 
 #: Every node a rig can have, by executable.
 NODES: dict[str, RigNode] = {
     'recorder': RigNode('recorder', BRINGUP_PACKAGE, 'flm_tools.recorder', 'recorder'),
     'plant_node': RigNode('plant_node', 'flm_plant', 'flm_plant.plant_node', 'plant',
-                          publishes=('/clock', *_absolute('joint_states', 'measured',
-                                                          'applied_voltage')),
+                          publishes=_per_sample('plant'),
                           subscribes=_absolute('voltage_command'),
                           services=(PAUSE_SERVICE,)),
     'observer_node': RigNode('observer_node', 'flm_controller', 'flm_controller.observer_node',
                              'observer',
-                             publishes=_absolute('observer_state', 'observer_internals'),
-                             # the applied voltage is published once per step, never re-sent
-                             subscribes=_absolute('measured', 'applied_voltage')),
+                             publishes=_per_sample('observer'),
+                             subscribes=_absolute('measured')),
     **{f'{law}_node': _controller(law) for law in CONTROLLERS},
     # not part of a rig: `flm run --live` starts it beside one (a Foxglove WebSocket server); it
     # takes command-line options (--host, --port), no parameters, so it has no config file
@@ -367,8 +373,8 @@ def run_samples(duration: float, rate: float, lockstep: bool) -> dict[str, int]:
     """The distinct samples per topic a recorder holds once a run has ended.
 
     Every sample ``t_0 .. t_N`` of ``flm/joint_states`` (the final state at ``duration``
-    included), every step's ``flm/applied_voltage`` and, in lockstep, every step's answer on each
-    controller topic. Counted as the recorder's ``samples <topic>`` counts them: a re-sent sample
+    included; its effort is the voltage of the step before it) and, in lockstep, every step's
+    command. Counted as the recorder's ``samples <topic>`` counts them: a re-sent sample
     (and each answer to it) once, so that a copy cannot stand in for a sample still on the way.
     A recorder's own silence does not say it is done (starved of CPU it sends no report either):
     waiting until it holds these does.
@@ -388,10 +394,11 @@ def run_samples(duration: float, rate: float, lockstep: bool) -> dict[str, int]:
         ``{absolute topic: samples}``.
     """
     samples = round(duration * rate) + 1
-    expected = {'/' + TOPICS['joint_states']: samples, '/' + TOPICS['applied_voltage']: samples - 1}
+    # The state's effort carries the voltage of the step before it, so the bag holds the run's
+    # last applied voltage once it holds the last state.
+    expected = {'/' + TOPICS['joint_states']: samples}
     if lockstep:
-        expected.update({'/' + TOPICS[role]: samples - 1
-                         for role in ('voltage_command', 'reference', 'controller_state')})
+        expected['/' + TOPICS['voltage_command']] = samples - 1
     return expected
 
 

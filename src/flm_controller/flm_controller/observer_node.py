@@ -1,18 +1,21 @@
 """``observer_node``: the state observer of :mod:`flm_core.observers` on the ROS graph.
 
 It subscribes to the sensors (``flm/measured_joint_states``: encoder angle and strain-gauge
-deflection) and to the voltage the amplifier applied (``flm/applied_voltage``, stamped with the
-start of the sample it was held over), and publishes the estimate of ``[theta, alpha, theta_dot,
-alpha_dot]`` on ``flm/observer/joint_states`` stamped like the measurement, plus the lumped
-disturbance estimate and the innovations as named values on ``flm/observer/internals``. A
-controller started with ``state_topic:=flm/observer/joint_states`` then closes the loop through it.
+deflection in ``position``, and in ``effort[0]`` the voltage the amplifier held over the step that
+ended at the measurement) and publishes the estimate of ``[theta, alpha, theta_dot, alpha_dot]``
+on ``flm/observer/joint_states`` stamped like the measurement. A controller started with
+``state_topic:=flm/observer/joint_states`` then closes the loop through it. With
+``publish_internals`` on it also publishes the lumped disturbance estimate and the innovations as
+named values on ``flm/observer/internals`` every sample (their live copy goes out at
+``live_rate`` either way).
 
-The estimate at ``t_k`` needs the measurement at ``t_k`` and the voltage applied from ``t_(k-1)``;
-the two arrive on different topics in either order, so a measurement waits until its voltage is
-there. A measurement re-sent with the stamp already processed (the plant resends while it waits)
-replaces the first one: the update is redone from the estimate before it (keep the last). A stamp
-earlier than the last one means the plant was reset: the observer restarts. The observer's
-parameters take effect on the next sample without losing the estimate.
+The estimate at ``t_k`` needs the measurement at ``t_k`` and the voltage applied from ``t_(k-1)``:
+one message carries both. A measurement re-sent with the stamp already processed (the plant
+resends while it waits) replaces the first one: the update is redone from the estimate before it
+(keep the last). A stamp earlier than the last one means the plant was reset: the observer
+restarts. A measurement without a finite voltage uses the last one received (counted as
+``missing_voltages``). The observer's parameters take effect on the next sample without losing
+the estimate.
 """
 
 from __future__ import annotations
@@ -23,7 +26,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -37,26 +39,21 @@ from flm_ros_common.executor import (
     run_node,
 )
 from flm_ros_common.interface import (
-    DATA_QOS_DEPTH,
-    DIAGNOSTICS_QOS_DEPTH,
-    NAMESPACE,
+    TOPIC_SPECS,
     TOPICS,
     LoopReport,
     named_values_message,
     nanoseconds_from_stamp,
     state_message,
-    voltage_from_message,
 )
 from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
+from flm_ros_common.qos import topic_qos
 from flm_ros_common.ros_parameters import ParameterGuard, declare_specs
 
 __all__ = ['ObserverNode', 'OBSERVER_NODE_SPECS', 'INTERNALS_TOPIC', 'INTERNALS_NAMES', 'main']
 
-DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DATA_QOS_DEPTH,
-                      reliability=ReliabilityPolicy.RELIABLE)
-
-#: Named values the node publishes beside the estimate.
-INTERNALS_TOPIC = f'{NAMESPACE}/observer/internals'
+#: Named values the node publishes beside the estimate (with ``publish_internals``).
+INTERNALS_TOPIC = TOPICS['observer_internals']
 INTERNALS_NAMES = ['disturbance', 'innovation_theta', 'innovation_alpha']
 
 OBSERVER_NODE_SPECS = SpecTable([
@@ -64,11 +61,11 @@ OBSERVER_NODE_SPECS = SpecTable([
                   '(Hz)', 1.0, 10000.0, read_only=True),
     ParameterSpec('diagnostics_period', 1.0, 'period of /diagnostics (wall s)', 0.05, 60.0,
                   read_only=True),
+    ParameterSpec('publish_internals', False,
+                  f'publish {INTERNALS_TOPIC} every sample (one more message per sample)',
+                  read_only=True),
     LIVE_RATE_SPEC,
 ])
-
-#: Voltages kept for measurements still to come (a few samples of reordering are plenty).
-_VOLTAGE_HISTORY = 64
 
 
 class ObserverNode(Node):
@@ -78,7 +75,7 @@ class ObserverNode(Node):
     ----------
     node_name : str, optional
         Defaults to ``observer_node``.
-    measured_topic, voltage_topic, estimate_topic : str, optional
+    measured_topic, estimate_topic : str, optional
         Topic names (defaults from :data:`flm_ros_common.interface.TOPICS`).
     **kwargs
         Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``, ...).
@@ -87,7 +84,6 @@ class ObserverNode(Node):
     executable = 'observer_node'
 
     def __init__(self, node_name: str = 'observer_node', measured_topic: str = TOPICS['measured'],
-                 voltage_topic: str = TOPICS['applied_voltage'],
                  estimate_topic: str = TOPICS['observer_state'], **kwargs) -> None:
         super().__init__(node_name, **kwargs)
         if 'use_sim_time' not in self._parameter_overrides:
@@ -102,8 +98,7 @@ class ObserverNode(Node):
         self.missing_voltages = 0
         self.irregular_samples = 0
         self.bad_measurements = 0
-        self._voltages: dict[int, float] = {}
-        self._pending = None  # (stamp_ns, measurement, header stamp) waiting for its voltage
+        self._voltage = 0.0  # the last finite voltage received
         self._last_stamp_ns = None
         self._previous_stamp = None  # the stamp processed before the last one
         self._before_last = None  # observer snapshot before the last processed stamp
@@ -112,34 +107,31 @@ class ObserverNode(Node):
         self._matches = EndpointMatches(on_change=self._publish_diagnostics)
         per_sample = self._matches.publisher_options()
         self._estimate_pub = self._matches.watch(self.create_publisher(
-            JointState, estimate_topic, DATA_QOS, **per_sample))
-        self._internals_pub = self._matches.watch(self.create_publisher(
-            JointState, INTERNALS_TOPIC, DATA_QOS, **per_sample))
+            JointState, estimate_topic, topic_qos('observer_state'), **per_sample))
+        self._internals_pub = None
+        if values['publish_internals']:
+            self._internals_pub = self._matches.watch(self.create_publisher(
+                JointState, INTERNALS_TOPIC, topic_qos('observer_internals'), **per_sample))
         self._report = LoopReport(self, 'observer', self.create_publisher(
-            DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS_DEPTH))
+            DiagnosticArray, TOPIC_SPECS['diagnostics'].name, topic_qos('diagnostics')))
         # What viewers read (flm/live/*): a viewer on the per-sample topics would slow the loop.
         self._estimate_live, self._internals_live = (
             LiveCopy(self, JointState, topic, values['live_rate'])
             for topic in (estimate_topic, INTERNALS_TOPIC))
-        # Voltages first: a lean wait that finds both ready then has the voltage of the sample
-        # before the measurement, as the plant published them.
         self._hot = HotPath(subscriptions=[
             HotSubscription(self._matches.watch(self.create_subscription(
-                JointState, voltage_topic, self._on_voltage, DATA_QOS,
-                **self._matches.subscription_options()))),
-            HotSubscription(self._matches.watch(self.create_subscription(
-                JointState, measured_topic, self._on_measured, DATA_QOS,
+                JointState, measured_topic, self._on_measured, topic_qos('measured'),
                 **self._matches.subscription_options())))])
         self.create_service(Trigger, '~/reset', self._on_reset)
         # Wall time: on the node's sim-time clock, diagnostics would stop whenever the plant does.
         self.create_timer(values['diagnostics_period'], self._publish_diagnostics,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
-            f"{values['observer.type']} observer ready: {measured_topic} + {voltage_topic} -> "
+            f"{values['observer.type']} observer ready: {measured_topic} -> "
             f"{estimate_topic} at {values['rate']:g} Hz")
 
     def hot_path(self) -> HotPath:
-        """The per-sample path (:class:`flm_ros_common.executor.HotPathExecutor`): every voltage and
+        """The per-sample path (:class:`flm_ros_common.executor.HotPathExecutor`): every
         measurement, in order.
         """
         return self._hot
@@ -158,8 +150,7 @@ class ObserverNode(Node):
     def _restart(self) -> None:
         self.observer.reset()
         self.resets += 1
-        self._voltages.clear()
-        self._pending = None
+        self._voltage = 0.0
         self._last_stamp_ns = None
         self._previous_stamp = None
         self._before_last = None
@@ -171,22 +162,17 @@ class ObserverNode(Node):
         self.get_logger().info(response.message)
         return response
 
-    def _on_voltage(self, msg: JointState) -> None:
-        stamp_ns = nanoseconds_from_stamp(msg.header.stamp)
-        self._voltages[stamp_ns] = voltage_from_message(msg)
-        if len(self._voltages) > _VOLTAGE_HISTORY:
-            for old in sorted(self._voltages)[:-_VOLTAGE_HISTORY]:
-                del self._voltages[old]
-        if self._pending is not None and self._last_stamp_ns == stamp_ns:
-            pending, self._pending = self._pending, None
-            self._process(*pending)
-
     def _on_measured(self, msg: JointState) -> None:
         stamp_ns = nanoseconds_from_stamp(msg.header.stamp)
         measurement = list(msg.position[:2])
         if len(measurement) < 2 or not all(math.isfinite(v) for v in measurement):
             self._count_bad(f'measurement {list(msg.position)!r} is not [encoder, gauge] finite')
             return
+        if len(msg.effort) >= 1 and math.isfinite(msg.effort[0]):
+            voltage = self._voltage = float(msg.effort[0])
+        else:
+            self.missing_voltages += 1
+            voltage = self._voltage
         last = self._last_stamp_ns
         if last is not None and stamp_ns < last:
             self.get_logger().info('measurement time went back (plant reset): observer restarts')
@@ -197,40 +183,18 @@ class ObserverNode(Node):
             self.duplicates += 1
             self.observer.resume(self._before_last)
             self._last_stamp_ns = self._previous_stamp
-            self._process(stamp_ns, measurement, msg.header.stamp)
-            return
-        if self._pending is not None and self._pending[0] == stamp_ns:
-            # A resend of the sample still waiting for its voltage: keep the last reading, wait on.
-            self.duplicates += 1
-            self._pending = (stamp_ns, measurement, msg.header.stamp)
-            return
-        if self._pending is not None:
-            # A newer sample came before the voltage of the pending one: use the newest voltage.
-            self.missing_voltages += 1
-            pending, self._pending = self._pending, None
-            self._process(*pending, force=True)
-            last = self._last_stamp_ns
-        if last is None or last in self._voltages:
-            self._process(stamp_ns, measurement, msg.header.stamp)
-        else:
-            self._pending = (stamp_ns, measurement, msg.header.stamp)
+        self._process(stamp_ns, measurement, voltage, msg.header.stamp)
 
-    def _process(self, stamp_ns: int, measurement, stamp, force: bool = False) -> None:
+    def _process(self, stamp_ns: int, measurement, voltage: float, stamp) -> None:
         last = self._last_stamp_ns
-        voltage = 0.0
-        if last is not None:
-            if last in self._voltages:
-                voltage = self._voltages[last]
-            elif force and self._voltages:
-                voltage = self._voltages[max(self._voltages)]
-            if stamp_ns - last != self._period_ns:
-                self.irregular_samples += 1
-                if self.irregular_samples == 1:
-                    self.get_logger().warning(
-                        f'samples {(stamp_ns - last) * 1e-9:.6f} s apart, the observer assumes '
-                        f'{self._period_ns * 1e-9:.6f} s (parameter rate)')
-        if not math.isfinite(voltage):
-            voltage = 0.0  # the plant applied 0 V for a non-finite command
+        if last is None:
+            voltage = 0.0  # the first sample of a run: nothing was applied before it
+        elif stamp_ns - last != self._period_ns:
+            self.irregular_samples += 1
+            if self.irregular_samples == 1:
+                self.get_logger().warning(
+                    f'samples {(stamp_ns - last) * 1e-9:.6f} s apart, the observer assumes '
+                    f'{self._period_ns * 1e-9:.6f} s (parameter rate)')
         before = self.observer.snapshot()
         try:
             estimate = self.observer.update(measurement, voltage)
@@ -244,11 +208,17 @@ class ObserverNode(Node):
         self.samples += 1
         estimate_msg = state_message(stamp, estimate.state)
         self._estimate_pub.publish(estimate_msg)
+        due = self._estimate_live.due(stamp_ns)
+        if due:
+            self._estimate_live.publisher.publish(estimate_msg)
+        if self._internals_pub is None and not due:
+            return
         internals = named_values_message(stamp, INTERNALS_NAMES,
                                          (estimate.disturbance, *estimate.innovation))
-        self._internals_pub.publish(internals)
-        self._estimate_live.offer(stamp_ns, estimate_msg)
-        self._internals_live.offer(stamp_ns, internals)
+        if self._internals_pub is not None:
+            self._internals_pub.publish(internals)
+        if due:
+            self._internals_live.publisher.publish(internals)
 
     def _count_bad(self, why: str) -> None:
         self.bad_measurements += 1

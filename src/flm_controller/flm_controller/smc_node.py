@@ -3,7 +3,12 @@ link-damping ``dcsmc_node``, ``dismc_node``).
 
 The node subscribes to a state topic (``state_topic``, default the plant's true state), computes the
 law from :mod:`flm_core.laws` and publishes the voltage stamped with the time of the state it
-answers, plus the reference and the controller's internals, so bags hold them. Gains, reference,
+answers (``flm/voltage_command``). The reference and the controller's internals
+(``flm/reference``, ``flm/controller_state``) go out per sample only with ``publish_internals``
+on: they are deterministic functions of the parameters and the states answered, and ``flm
+analyze`` recomputes them from a bag (:mod:`flm_core.law_replay`); each parameter snapshot on
+``flm/node_parameters`` is stamped with the first sample time it applies to, for that replay.
+Their live copies (``flm/live/...``, for viewers) go out at ``live_rate`` either way. Gains, reference,
 nominal model and, for the link-damping laws, the ``damping.*`` surface design of
 :mod:`flm_core.damping` are parameters that take effect on the next sample; a jump back in the
 state's time (the plant was reset) or the ``~/reset`` service clears the integral state.
@@ -17,7 +22,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -28,23 +32,21 @@ from flm_core.references import REFERENCE_SPECS
 from flm_ros_common.executor import EndpointMatches, HotPath, HotSubscription
 from flm_ros_common.interface import (
     CONTROLLER_STATE_NAMES,
-    DATA_QOS_DEPTH,
-    DIAGNOSTICS_QOS_DEPTH,
     REFERENCE_NAMES,
+    TOPIC_SPECS,
     TOPICS,
     LoopReport,
     named_values_message,
     nanoseconds_from_stamp,
+    stamp_from_nanoseconds,
     state_from_message,
     voltage_message,
 )
 from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
+from flm_ros_common.qos import topic_qos
 from flm_ros_common.ros_parameters import ParameterGuard, declare_specs
 
 __all__ = ['SmcNode', 'CONTROLLER_NODE_SPECS']
-
-DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DATA_QOS_DEPTH,
-                      reliability=ReliabilityPolicy.RELIABLE)
 
 CONTROLLER_NODE_SPECS = SpecTable([
     ParameterSpec('state_topic', TOPICS['joint_states'],
@@ -53,6 +55,10 @@ CONTROLLER_NODE_SPECS = SpecTable([
                   read_only=True),
     ParameterSpec('diagnostics_period', 1.0, 'period of /diagnostics (wall s)', 0.05, 60.0,
                   read_only=True),
+    ParameterSpec('publish_internals', False,
+                  f"publish {TOPICS['reference']} and {TOPICS['controller_state']} every sample "
+                  '(two more messages per sample; flm analyze recomputes both from a bag without '
+                  'them)', read_only=True),
     LIVE_RATE_SPEC,
 ])
 
@@ -92,22 +98,25 @@ class SmcNode(Node):
         self._last_stamp_ns = None
         self._guard = ParameterGuard(self, specs, values,
                                      check=lambda v: make_controller(self.kind, v),
-                                     apply=self._apply)
+                                     apply=self._apply, stamp=self._applies_from)
         # Reported on /diagnostics at once when one changes: flm run resumes the plant only then.
         self._matches = EndpointMatches(on_change=self._publish_diagnostics)
         per_sample = self._matches.publisher_options()
-        self._command_pub, self._reference_pub, self._internals_pub = (
-            self._matches.watch(self.create_publisher(JointState, TOPICS[role], DATA_QOS, **per_sample))
-            for role in ('voltage_command', 'reference', 'controller_state'))
+        internals = ('reference', 'controller_state') if values['publish_internals'] else ()
+        self._command_pub, *optional = (
+            self._matches.watch(self.create_publisher(JointState, TOPICS[role], topic_qos(role),
+                                                      **per_sample))
+            for role in ('voltage_command', *internals))
+        self._reference_pub, self._internals_pub = optional or (None, None)
         self._report = LoopReport(self, 'controller', self.create_publisher(
-            DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS_DEPTH))
+            DiagnosticArray, TOPIC_SPECS['diagnostics'].name, topic_qos('diagnostics')))
         # What viewers read (flm/live/*): a viewer on the per-sample topics would slow the loop.
         self._command_live, self._reference_live, self._internals_live = (
             LiveCopy(self, JointState, TOPICS[role], values['live_rate'])
             for role in ('voltage_command', 'reference', 'controller_state'))
         self._state_sub = HotSubscription(
             self._matches.watch(self.create_subscription(
-                JointState, values['state_topic'], self._on_state, DATA_QOS,
+                JointState, values['state_topic'], self._on_state, topic_qos('joint_states'),
                 **self._matches.subscription_options())),
             newest_only=True)
         self.create_service(Trigger, '~/reset', self._on_reset)
@@ -124,6 +133,13 @@ class SmcNode(Node):
         skipped are counted (``skipped_states`` on /diagnostics).
         """
         return HotPath(subscriptions=[self._state_sub])
+
+    def _applies_from(self):
+        """Stamp of a parameter snapshot: the first sample time it applies to (0 before the first
+        state; 1 ns after the last state answered, since a change takes effect at the next one).
+        """
+        last = self._last_stamp_ns
+        return stamp_from_nanoseconds(0 if last is None else last + 1)
 
     def _apply(self, changed, values) -> None:
         retune_from_values(self.controller, self.kind, changed, values)
@@ -155,16 +171,22 @@ class SmcNode(Node):
         stamp = msg.header.stamp
         command = voltage_message(stamp, output.voltage)
         self._command_pub.publish(command)
+        due = self._command_live.due(stamp_ns)
+        if due:
+            self._command_live.publisher.publish(command)
+        if self._reference_pub is None and not due:
+            return
         reference = named_values_message(stamp, REFERENCE_NAMES, output.reference)
-        self._reference_pub.publish(reference)
         internals = named_values_message(
             stamp, CONTROLLER_STATE_NAMES,
             (output.error, output.error_rate, output.error_integral, output.sliding,
              output.equivalent, output.switching, output.voltage))
-        self._internals_pub.publish(internals)
-        self._command_live.offer(stamp_ns, command)
-        self._reference_live.offer(stamp_ns, reference)
-        self._internals_live.offer(stamp_ns, internals)
+        if self._reference_pub is not None:
+            self._reference_pub.publish(reference)
+            self._internals_pub.publish(internals)
+        if due:
+            self._reference_live.publisher.publish(reference)
+            self._internals_live.publisher.publish(internals)
 
     def _publish_diagnostics(self) -> None:
         counters = {'samples': self.samples, 'resets': self.resets,

@@ -1,9 +1,12 @@
 """``plant_node``: the simulated rig on the ROS graph; it owns simulated time.
 
-Each sample it publishes the true state (``flm/joint_states``), the sensor readings
-(``flm/measured_joint_states``), the voltage the amplifier applied over the step just taken
-(``flm/applied_voltage``, stamped with the step's start) and ``/clock``, in that order. It listens
-to ``flm/voltage_command``.
+Each sample it publishes the true state (``flm/joint_states``) and the sensor readings
+(``flm/measured_joint_states``), both with the voltage the amplifier held over the step that
+ended at the sample in ``effort[0]`` (0 V at a run's first sample), and every
+``clock_decimation`` samples ``/clock``, in that order. It listens to ``flm/voltage_command``.
+The applied voltage rides in the state because each message per sample costs the rig about a
+sixth of a sample's CPU (docs/realtime_budget.md); /clock is decimated for the same reason, and
+because nothing in the loop runs on it: the controller answers each state by its stamp.
 
 ``mode: lockstep`` (default)
     The plant steps from ``t_k`` only once it holds a command stamped ``t_k``, i.e. computed from
@@ -36,7 +39,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock as RclpyClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
@@ -52,8 +54,7 @@ from flm_ros_common.executor import (
     run_node,
 )
 from flm_ros_common.interface import (
-    DATA_QOS_DEPTH,
-    DIAGNOSTICS_QOS_DEPTH,
+    TOPIC_SPECS,
     TOPICS,
     UNNAMED_NODE,
     link_shape_names,
@@ -63,15 +64,12 @@ from flm_ros_common.interface import (
     stamp_from_nanoseconds,
     state_message,
     voltage_from_message,
-    voltage_message,
 )
 from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
+from flm_ros_common.qos import topic_qos
 from flm_ros_common.ros_parameters import ParameterGuard, declare_specs, descriptor_for
 
 __all__ = ['PlantNode', 'NODE_SPECS', 'plant_node_specs', 'main']
-
-DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DATA_QOS_DEPTH,
-                      reliability=ReliabilityPolicy.RELIABLE)
 
 #: Settings of the node itself (the model and rig settings come from :func:`plant_specs`).
 NODE_SPECS = SpecTable([
@@ -89,6 +87,8 @@ NODE_SPECS = SpecTable([
     ParameterSpec('start_paused', False, 'start paused, publishing nothing until resumed with the '
                   'flm/pause service (then sample 0 goes out at once)'),
     ParameterSpec('diagnostics_period', 1.0, 'period of /diagnostics (wall s)', 0.05, 60.0),
+    ParameterSpec('clock_decimation', 10, 'publish /clock at every N-th sample (and at a stop '
+                  'or reset); 1 = every sample', 1, 1000, read_only=True),
     LIVE_RATE_SPEC,
 ])
 
@@ -121,22 +121,23 @@ class PlantNode(Node):
         self._plant = FlexibleLinkPlant(self._settings(values), self._period_ns * 1e-9)
         self._mode = values['mode']
         self._reading = None  # (sample index, SensorReading) of the sample last published
+        self._clock_decimation = values['clock_decimation']
 
         # Reported on /diagnostics at once when one changes: flm run resumes only then.
         self._matches = EndpointMatches(on_change=self._publish_diagnostics)
         per_sample = self._matches.publisher_options()
-        self._clock_pub = self._matches.watch(self.create_publisher(Clock, '/clock', 10, **per_sample))
-        self._state_pub = self._matches.watch(self.create_publisher(
-            JointState, TOPICS['joint_states'], DATA_QOS, **per_sample))
-        self._measured_pub = self._matches.watch(self.create_publisher(
-            JointState, TOPICS['measured'], DATA_QOS, **per_sample))
-        self._applied_pub = self._matches.watch(self.create_publisher(
-            JointState, TOPICS['applied_voltage'], DATA_QOS, **per_sample))
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS_DEPTH)
+        self._clock_pub = self._matches.watch(self.create_publisher(
+            Clock, TOPIC_SPECS['clock'].name, topic_qos('clock'), **per_sample))
+        self._state_pub, self._measured_pub = (
+            self._matches.watch(self.create_publisher(JointState, TOPICS[role], topic_qos(role),
+                                                      **per_sample))
+            for role in ('joint_states', 'measured'))
+        self._diagnostics_pub = self.create_publisher(
+            DiagnosticArray, TOPIC_SPECS['diagnostics'].name, topic_qos('diagnostics'))
         # What viewers read (flm/live/*): a viewer on the per-sample topics would slow the loop.
-        self._state_live, self._measured_live, self._applied_live = (
+        self._state_live, self._measured_live = (
             LiveCopy(self, JointState, TOPICS[role], values['live_rate'])
-            for role in ('joint_states', 'measured', 'applied_voltage'))
+            for role in ('joint_states', 'measured'))
         # A beam's deflected shape for the drawings (live_view, the recorder's flm/rig_markers):
         # at the display rate only, since nothing in the loop reads it.
         self._shape_live = None
@@ -146,7 +147,7 @@ class PlantNode(Node):
             self._shape_live = LiveCopy(self, JointState, TOPICS['link_shape'], values['live_rate'],
                                         live_only=True)
         self._command_sub = self._matches.watch(self.create_subscription(
-            JointState, TOPICS['voltage_command'], self._on_command, DATA_QOS,
+            JointState, TOPICS['voltage_command'], self._on_command, topic_qos('voltage_command'),
             **self._matches.subscription_options()))
         self.create_service(Trigger, 'flm/reset', self._on_reset)
         self.create_service(SetBool, 'flm/pause', self._on_pause)
@@ -236,47 +237,44 @@ class PlantNode(Node):
     def _stopped(self) -> bool:
         return self._schedule.stopped(self._plant.k)
 
-    def _publish_sample(self, applied: tuple | None = None) -> None:
-        """Publish the current sample; ``applied`` = (stamp, voltage) of the step just taken.
-
-        The state goes first, the sensor reading and the applied voltage next (what the
-        controller and an observer wait for), ``/clock`` last: each publish costs the
+    def _publish_sample(self) -> None:
+        """Publish the current sample: the state first, the sensor reading next (what the
+        controller and an observer wait for), ``/clock`` last when due: each publish costs the
         middleware ~0.1 ms here, and the controller computes its answer while the rest go out.
         """
+        k = self._plant.k
         stamp = stamp_from_nanoseconds(self.stamp_ns)
         # A re-sent sample carries the same reading: drawing new gauge noise on a resend would make
         # a lockstep run depend on how often the plant had to wait.
-        if self._reading is None or self._reading[0] != self._plant.k:
-            self._reading = (self._plant.k, self._plant.measure())
+        if self._reading is None or self._reading[0] != k:
+            self._reading = (k, self._plant.measure())
         reading = self._reading[1]
+        effort = [self._plant.applied_voltage, 0.0]  # held over the step that ended here
         state = state_message(stamp, self._plant.joints)
+        state.effort = effort
         self._state_pub.publish(state)
         measured = JointState()
         measured.header.stamp = stamp
-        measured.name = ['hub', 'link']
+        measured.name = state.name
         measured.position = [reading.encoder_angle, reading.gauge_deflection]
+        measured.effort = effort
         self._measured_pub.publish(measured)
-        if applied is not None:
-            applied_msg = voltage_message(*applied)
-            self._applied_pub.publish(applied_msg)
-        self._clock_pub.publish(Clock(clock=stamp))
+        if k % self._clock_decimation == 0 or self._stopped():
+            self._clock_pub.publish(Clock(clock=stamp))
         # After the loop's own publishes: the controller is computing while these go out.
         self._state_live.offer(self.stamp_ns, state)
         self._measured_live.offer(self.stamp_ns, measured)
-        if applied is not None:
-            self._applied_live.offer(nanoseconds_from_stamp(applied[0]), applied_msg)
         if self._shape_live is not None and self._shape_live.due(self.stamp_ns):
             values = self._plant.values
             n = self._n_modes
             shape = named_values_message(stamp, self._shape_names, values[1:n + 1])
             shape.velocity = list(values[n + 2:])
             self._shape_live.publisher.publish(shape)
-        self._schedule.on_published(self._plant.k, time.monotonic_ns())
+        self._schedule.on_published(k, time.monotonic_ns())
 
     def _advance(self, command: float) -> None:
-        stamp = stamp_from_nanoseconds(self.stamp_ns)
-        applied = self._plant.step(self._schedule.on_step(command))
-        self._publish_sample((stamp, applied))
+        self._plant.step(self._schedule.on_step(command))
+        self._publish_sample()
         if self._stopped():
             # At once: a recorder holding this report has the run's counters (flm run waits for it).
             self._publish_diagnostics()

@@ -4,29 +4,16 @@ Only common_interfaces messages are used (custom .msg packages cannot be built f
 are relative, so ``--ros-args -r __ns:=/rig2`` moves a whole rig; the default namespace prefix is
 ``flm``.
 
-================================  ===========================  ==========================================
-topic                             type                         content
-================================  ===========================  ==========================================
-``/clock``                        rosgraph_msgs/Clock          sim time, one per plant sample
-``flm/joint_states``              sensor_msgs/JointState       true state: name [hub, link], position
-                                                               [theta, alpha] (rad), velocity (rad/s)
-``flm/measured_joint_states``     sensor_msgs/JointState       sensors: position [encoder angle,
-                                                               strain-gauge deflection] (rad)
-``flm/applied_voltage``           sensor_msgs/JointState       name [hub_motor], effort [V] after the
-                                                               amplifier, stamped with the sample start
-``flm/voltage_command``           sensor_msgs/JointState       name [hub_motor], effort [V]; stamp = stamp
-                                                               of the state it answers
-``flm/reference``                 sensor_msgs/JointState       named values: y_d, y_d_dot, y_d_ddot
-``flm/controller_state``          sensor_msgs/JointState       named values: see CONTROLLER_STATE_NAMES
-``flm/observer/joint_states``     sensor_msgs/JointState       observer_node's estimate, as joint_states
-``flm/observer/internals``        sensor_msgs/JointState       named values: disturbance estimate and
-                                                               innovations (observer_node)
-``flm/live/link_shape``           sensor_msgs/JointState       a beam link's modal coordinates: name
-                                                               [q_1..q_N], position q, velocity q_dot;
-                                                               at live_rate, best effort (beam only)
-``flm/node_parameters``           rcl_interfaces/ParameterEvent  every parameter of a node, transient local
-``/diagnostics``                  diagnostic_msgs/DiagnosticArray  node health, counters
-================================  ===========================  ==========================================
+:data:`TOPIC_SPECS` is the contract: each topic's name, type, QoS, rate, publishers and readers
+(docs/reference.md prints it). Per sample, a rig carries three messages: the true state
+(``flm/joint_states``), the sensors (``flm/measured_joint_states``), both with the voltage the
+amplifier held over the step that ended at the sample in ``effort[0]`` (volts on the hub; 0 at a
+run's first sample), and the command (``flm/voltage_command``), plus the observer's estimate in an
+observer rig. ``/clock`` goes out every ``clock_decimation`` samples. The reference and the
+controller's internals (``flm/reference``, ``flm/controller_state``) are deterministic functions of
+the controller's parameters and the states it answered: ``flm analyze`` recomputes them from the
+bag, and a controller publishes them per sample only with ``publish_internals`` on (their live
+copies, for viewers, always). The cost of each message per sample is in docs/realtime_budget.md.
 
 "Named values" messages carry ``position[i]`` = the value called ``name[i]``: the idiom that lets
 PlotJuggler, Foxglove and ``ros2 topic echo`` show a stamped vector without a custom message.
@@ -38,6 +25,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -45,7 +33,13 @@ from sensor_msgs.msg import JointState
 
 __all__ = [
     'NAMESPACE',
+    'QosSpec',
+    'QOS',
+    'TopicSpec',
+    'TOPIC_SPECS',
     'TOPICS',
+    'PER_SAMPLE_ROLES',
+    'topic_type',
     'LIVE_ONLY_TOPICS',
     'link_shape_names',
     'JOINT_NAMES',
@@ -73,28 +67,25 @@ __all__ = [
 
 NAMESPACE = 'flm'
 
-#: Relative topic names by role; types are listed in the module docstring.
-TOPICS = {
-    'joint_states': f'{NAMESPACE}/joint_states',
-    'measured': f'{NAMESPACE}/measured_joint_states',
-    'applied_voltage': f'{NAMESPACE}/applied_voltage',
-    'voltage_command': f'{NAMESPACE}/voltage_command',
-    'reference': f'{NAMESPACE}/reference',
-    'controller_state': f'{NAMESPACE}/controller_state',
-    'node_parameters': f'{NAMESPACE}/node_parameters',
-    'observer_state': f'{NAMESPACE}/observer/joint_states',
-    'observer_internals': f'{NAMESPACE}/observer/internals',
-    'link_shape': f'{NAMESPACE}/live/link_shape',
-}
 
-#: The topics published at the display rate only (best effort, flm_ros_common.live), not per sample.
-LIVE_ONLY_TOPICS = (TOPICS['link_shape'],)
+@dataclass(frozen=True)
+class QosSpec:
+    """A topic's QoS as plain data (:func:`flm_ros_common.qos.qos_profile` builds the rclpy one).
 
-JOINT_NAMES = ['hub', 'link']
-MOTOR_NAMES = ['hub_motor']
-REFERENCE_NAMES = ['y_d', 'y_d_dot', 'y_d_ddot']
-CONTROLLER_STATE_NAMES = ['error', 'error_rate', 'error_integral', 'sliding', 'u_equivalent',
-                          'u_switching', 'voltage']
+    Attributes
+    ----------
+    depth : int
+        History depth (keep last).
+    reliable : bool
+        Reliable (else best effort).
+    transient_local : bool
+        Latched: a late subscriber gets the newest ``depth`` messages.
+    """
+
+    depth: int
+    reliable: bool = True
+    transient_local: bool = False
+
 
 #: History depth of the data topics (reliable): 10 s at 1 kHz of room for a subscriber (a recorder, a
 #: test probe) that falls behind on a loaded machine; at 1000, Fast DDS lost ~100-sample bursts there.
@@ -103,6 +94,138 @@ DATA_QOS_DEPTH = 10_000
 #: that lags a fast lockstep run by seconds must still get each one (at depth 10 a loaded
 #: recorder lost the plant's latched conflict report; flm analyze then printed 0 conflicts).
 DIAGNOSTICS_QOS_DEPTH = 100
+
+#: The QoS profiles of the contract, by name.
+QOS = {
+    'data': QosSpec(DATA_QOS_DEPTH),
+    'clock': QosSpec(10),
+    'live': QosSpec(1, reliable=False),
+    'latched': QosSpec(1, transient_local=True),
+    'diagnostics': QosSpec(DIAGNOSTICS_QOS_DEPTH),
+}
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """One topic of the rig's contract.
+
+    Attributes
+    ----------
+    role : str
+        Key in :data:`TOPIC_SPECS` and :data:`TOPICS`.
+    name : str
+        Relative name (``flm/joint_states``) or absolute (``/clock``, ``/diagnostics``).
+    type : str
+        Message type, ``package/msg/Name``.
+    qos : str
+        Key in :data:`QOS`.
+    rate : {'sample', 'optional', 'clock', 'live', 'event'}
+        ``sample``: one message per plant sample, always (the loop and the bag need each);
+        ``optional``: one per sample only when the publisher's ``publish_internals`` is on (the
+        bag can recompute it); ``clock``: one per ``clock_decimation`` samples; ``live``: at the
+        display rate (``live_rate``), best effort; ``event``: on change or by period.
+    publishers : tuple of str
+        Node roles that publish it (:data:`flm_bringup.system` roles: plant, controller, observer,
+        recorder, all).
+    readers : tuple of str
+        Node roles that read it in a rig.
+    content : str
+        What a message holds, for the reference docs.
+    """
+
+    role: str
+    name: str
+    type: str
+    qos: str
+    rate: str
+    publishers: tuple
+    readers: tuple
+    content: str
+
+    @property
+    def recorded(self) -> bool:
+        """Whether the recorder writes it (every topic but the display-rate ones)."""
+        return self.rate != 'live'
+
+
+_JOINT_STATE = 'sensor_msgs/msg/JointState'
+
+#: The rig's topics: the one list nodes, recorder, launcher, viewers, docs and tests read.
+TOPIC_SPECS = {spec.role: spec for spec in (
+    TopicSpec('joint_states', f'{NAMESPACE}/joint_states', _JOINT_STATE, 'data', 'sample',
+              ('plant',), ('controller', 'recorder'),
+              'true state: name [hub, link]; position [theta, alpha] (rad); velocity [theta_dot, '
+              'alpha_dot] (rad/s); effort [the voltage the amplifier held over the step that ended '
+              "at this sample (V; 0 at a run's first sample), 0]; stamp = sim time of the sample"),
+    TopicSpec('measured', f'{NAMESPACE}/measured_joint_states', _JOINT_STATE, 'data', 'sample',
+              ('plant',), ('observer', 'recorder'),
+              'sensors: name [hub, link]; position [encoder angle after quantization, strain-gauge '
+              'deflection] (rad); effort as flm/joint_states'),
+    TopicSpec('voltage_command', f'{NAMESPACE}/voltage_command', _JOINT_STATE, 'data', 'sample',
+              ('controller',), ('plant', 'recorder'),
+              'name [hub_motor]; effort [V] commanded; stamp = stamp of the state it answers'),
+    TopicSpec('observer_state', f'{NAMESPACE}/observer/joint_states', _JOINT_STATE, 'data',
+              'sample', ('observer',), ('controller', 'recorder'),
+              'estimated state, the layout of flm/joint_states without effort (observer rig)'),
+    TopicSpec('clock', '/clock', 'rosgraph_msgs/msg/Clock', 'clock', 'clock', ('plant',),
+              ('controller', 'observer', 'recorder'),
+              'sim time at samples 0, N, 2N, ... (N = the plant\'s clock_decimation) and at the '
+              'stop; nothing in the loop runs on it (every message carries its sample\'s stamp)'),
+    TopicSpec('reference', f'{NAMESPACE}/reference', _JOINT_STATE, 'data', 'optional',
+              ('controller',), ('recorder',),
+              'named values y_d (rad), y_d_dot (rad/s), y_d_ddot (rad/s^2) in position[]; '
+              'flm analyze recomputes them from the parameters when a bag lacks them'),
+    TopicSpec('controller_state', f'{NAMESPACE}/controller_state', _JOINT_STATE, 'data',
+              'optional', ('controller',), ('recorder',),
+              'named values error (rad), error_rate (rad/s), error_integral (rad s), sliding, '
+              'u_equivalent (V), u_switching (V), voltage (V) in position[]; flm analyze replays '
+              'the law over the states answered when a bag lacks them'),
+    TopicSpec('observer_internals', f'{NAMESPACE}/observer/internals', _JOINT_STATE, 'data',
+              'optional', ('observer',), ('recorder',),
+              'named values disturbance (lumped input disturbance estimate, V; NaN where the '
+              'design has none), innovation_theta, innovation_alpha (rad) in position[]'),
+    TopicSpec('link_shape', f'{NAMESPACE}/live/link_shape', _JOINT_STATE, 'live', 'live',
+              ('plant',), ('viewer', 'recorder'),
+              "a beam link's modal coordinates (link_model beam only): named values q_1..q_N in "
+              'position[], q_dot in velocity[]; tip deflection alpha = sum q; the drawings bend '
+              'the link on this shape'),
+    TopicSpec('node_parameters', f'{NAMESPACE}/node_parameters', 'rcl_interfaces/msg/ParameterEvent',
+              'latched', 'event', ('plant', 'controller', 'observer'), ('recorder',),
+              'all parameters of the node in new_parameters (node = its full name), at start and '
+              'after each accepted change; a controller stamps it with the first sample time it '
+              'applies to'),
+    TopicSpec('diagnostics', '/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'diagnostics',
+              'event', ('plant', 'controller', 'observer', 'recorder'), ('recorder',),
+              'loop rate and fault counters as key/values; `subscriptions <topic>`: the '
+              'subscriptions each per-sample publisher has matched, `publishers <topic>`: the '
+              'publishers each per-sample subscription has matched (flm run resumes the plant '
+              'when all are)'),
+)}
+
+#: Names by role (relative for the flm topics, so ``__ns:=/rig2`` moves a rig).
+TOPICS = {role: spec.name for role, spec in TOPIC_SPECS.items()
+          if spec.name.startswith(f'{NAMESPACE}/')}
+
+#: The topics published at the display rate only (best effort, flm_ros_common.live), not per sample.
+LIVE_ONLY_TOPICS = tuple(spec.name for spec in TOPIC_SPECS.values() if spec.rate == 'live')
+#: The topics a rig publishes once per sample whatever its settings: the loop and the bag need each.
+PER_SAMPLE_ROLES = tuple(role for role, spec in TOPIC_SPECS.items() if spec.rate == 'sample')
+
+
+def topic_type(name: str) -> str | None:
+    """The contract's type of a topic (relative or absolute, any namespace), or None."""
+    for spec in TOPIC_SPECS.values():
+        if name == spec.name or name.endswith('/' + spec.name.lstrip('/')):
+            return spec.type
+    return None
+
+
+JOINT_NAMES = ['hub', 'link']
+MOTOR_NAMES = ['hub_motor']
+REFERENCE_NAMES = ['y_d', 'y_d_dot', 'y_d_ddot']
+CONTROLLER_STATE_NAMES = ['error', 'error_rate', 'error_integral', 'sliding', 'u_equivalent',
+                          'u_switching', 'voltage']
+
 #: The node name rmw gives an endpoint whose node discovery has not named yet (for a few
 #: milliseconds after the endpoint appears; seconds under load).
 UNNAMED_NODE = '_NODE_NAME_UNKNOWN_'

@@ -25,11 +25,11 @@ from rcl_interfaces.msg import (
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from flm_core.errors import FlmParameterError
 from flm_core.parameters import ParameterSpec, SpecTable
 from flm_ros_common.interface import TOPICS
+from flm_ros_common.qos import topic_qos
 
 __all__ = [
     'node_options',
@@ -40,9 +40,7 @@ __all__ = [
 ]
 
 #: Latched: a subscriber that joins later gets the newest snapshot of each node.
-NODE_PARAMETERS_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL)
+NODE_PARAMETERS_QOS = topic_qos('node_parameters')
 
 _TYPES = {
     'bool': ParameterType.PARAMETER_BOOL,
@@ -144,6 +142,10 @@ class ParameterGuard:
         ``apply(changed, values)`` after an accepted change, with only the changed names.
     publish_snapshots : bool
         Publish the full parameter set on ``flm/node_parameters`` now and after each change.
+    stamp : callable, optional
+        ``stamp() -> builtin_interfaces/Time`` of a snapshot; the node clock's now by default. A
+        controller gives the first sample time the parameters apply to, so a recorded run can
+        be replayed with each change at its sample (:mod:`flm_core.law_replay`).
 
     Attributes
     ----------
@@ -155,8 +157,9 @@ class ParameterGuard:
 
     def __init__(self, node: Node, specs: SpecTable, values: Mapping[str, object],
                  check: Callable | None = None, apply: Callable | None = None,
-                 publish_snapshots: bool = True) -> None:
+                 publish_snapshots: bool = True, stamp: Callable | None = None) -> None:
         self._node = node
+        self._stamp = stamp or (lambda: node.get_clock().now().to_msg())
         self._specs = specs
         self.values = dict(values)
         self._check = check
@@ -235,7 +238,7 @@ class ParameterGuard:
         if self._publisher is None:
             return
         event = ParameterEvent()
-        event.stamp = self._node.get_clock().now().to_msg()
+        event.stamp = self._stamp()
         event.node = self._node.get_fully_qualified_name()
         names = sorted(self._node.list_parameters([], 0).names)
         event.new_parameters = [self._node.get_parameter(name).to_parameter_msg() for name in names]

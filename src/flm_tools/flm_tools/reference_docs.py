@@ -17,65 +17,47 @@ from flm_core.parameters import ParameterSpec, SpecTable
 from flm_core.plant import plant_specs
 from flm_core.references import REFERENCE_SPECS
 from flm_plant.plant_node import plant_node_specs
-from flm_ros_common.interface import DATA_QOS_DEPTH, TOPICS
+from flm_ros_common.interface import QOS, TOPIC_SPECS, QosSpec, TopicSpec
 from flm_tools import live_view, recorder, replay
 from flm_tools.scene_markers import SCENE_TOPIC, SCENE_TYPE
 
 __all__ = ['TOPIC_ROWS', 'topic_table', 'parameter_table', 'node_spec_tables', 'render',
            'readme_section', 'with_readme_section']
 
-_DATA_QOS = f'reliable, volatile, keep last {DATA_QOS_DEPTH}'
+#: How often each rate of :class:`~flm_ros_common.interface.TopicSpec` publishes.
+_RATE_TEXT = {
+    'sample': 'one per sample (1 kHz)',
+    'optional': 'one per sample with publish_internals on (off by default)',
+    'clock': 'one per clock_decimation samples (10: 100 Hz at 1 kHz)',
+    'live': 'live_rate (20 per sim s)',
+    'event': 'at start, on change, and by period',
+}
 
-#: (topic, type, publisher -> subscribers, content and units, rate)
+
+def _qos_text(spec: QosSpec) -> str:
+    reliability = 'reliable' if spec.reliable else 'best effort'
+    durability = 'transient local' if spec.transient_local else 'volatile'
+    return f'{reliability}, {durability}, keep last {spec.depth}'
+
+
+def _route(spec: TopicSpec) -> str:
+    return f"{', '.join(spec.publishers)} -> {', '.join(spec.readers)}"
+
+
+#: (topic, type, publisher -> subscribers, content and units, rate, QoS): the contract's topics
+#: (:data:`~flm_ros_common.interface.TOPIC_SPECS`), then what the rig adds beside them.
 TOPIC_ROWS = [
-    ('/clock', 'rosgraph_msgs/msg/Clock', 'plant_node -> every node with use_sim_time',
-     'simulated time', 'one per sample (1 kHz)', 'reliable, volatile, keep last 10'),
-    (TOPICS['joint_states'], 'sensor_msgs/msg/JointState', 'plant_node -> controllers, recorder',
-     'true state: name [hub, link]; position [theta, alpha] (rad); velocity [theta_dot, '
-     'alpha_dot] (rad/s); stamp = sim time of the sample', 'one per sample', _DATA_QOS),
-    (TOPICS['measured'], 'sensor_msgs/msg/JointState', 'plant_node -> observer_node, recorder',
-     'sensors: position [encoder angle after quantization, strain-gauge deflection] (rad)',
-     'one per sample', _DATA_QOS),
-    (TOPICS['applied_voltage'], 'sensor_msgs/msg/JointState', 'plant_node -> observer_node, recorder',
-     'name [hub_motor]; effort [V] the amplifier applied over the sample starting at the stamp',
-     'one per sample', _DATA_QOS),
-    (TOPICS['voltage_command'], 'sensor_msgs/msg/JointState', 'controller -> plant_node, recorder',
-     'name [hub_motor]; effort [V] commanded; stamp = stamp of the state it answers',
-     'one per state received', _DATA_QOS),
-    (TOPICS['reference'], 'sensor_msgs/msg/JointState', 'controller -> recorder',
-     'named values y_d (rad), y_d_dot (rad/s), y_d_ddot (rad/s^2) in position[]',
-     'one per state received', _DATA_QOS),
-    (TOPICS['controller_state'], 'sensor_msgs/msg/JointState', 'controller -> recorder',
-     'named values error (rad), error_rate (rad/s), error_integral (rad s), sliding, '
-     'u_equivalent (V), u_switching (V), voltage (V) in position[]',
-     'one per state received', _DATA_QOS),
-    (TOPICS['observer_state'], 'sensor_msgs/msg/JointState', 'observer_node -> controllers, recorder',
-     'estimated state, same layout as flm/joint_states', 'one per measurement', _DATA_QOS),
-    (TOPICS['observer_internals'], 'sensor_msgs/msg/JointState', 'observer_node -> recorder',
-     'named values disturbance (lumped input disturbance estimate, V; NaN where the design has none), '
-     'innovation_theta, innovation_alpha (rad) in position[]', 'one per measurement', _DATA_QOS),
-    (TOPICS['node_parameters'], 'rcl_interfaces/msg/ParameterEvent', 'every flm node -> recorder',
-     'all parameters of the node in new_parameters (node = its full name)',
-     'at start and after each accepted change', 'reliable, transient local, keep last 1'),
-    ('flm/live/<name>', 'sensor_msgs/msg/JointState', 'plant_node, controller, observer_node -> '
-     'live_view, RViz', 'copy of flm/<name> (each per-sample topic above): the samples opening each '
-     '1/live_rate of sim time, same bytes; not recorded', 'live_rate (20 per sim s)',
-     'best effort, volatile, keep last 1'),
-    (TOPICS['link_shape'], 'sensor_msgs/msg/JointState', 'plant_node -> live_view, recorder',
-     'a beam link\'s modal coordinates (link_model beam only): named values q_1..q_N in position[], '
-     'q_dot in velocity[]; stamp = sim time of the sample; tip deflection alpha = sum q; the '
-     'drawings bend the link on this shape', 'live_rate (20 per sim s); none for the lumped link',
-     'best effort, volatile, keep last 1'),
+    *((spec.name, spec.type, _route(spec), spec.content, _RATE_TEXT[spec.rate], _qos_text(QOS[spec.qos]))
+      for spec in TOPIC_SPECS.values()),
+    ('flm/live/<name>', 'sensor_msgs/msg/JointState', 'plant, controller, observer -> '
+     'live_view, RViz', 'copy of flm/<name> (each per-sample or optional topic above): the samples '
+     'opening each 1/live_rate of sim time, same bytes; not recorded', _RATE_TEXT['live'],
+     _qos_text(QOS['live'])),
     (SCENE_TOPIC, SCENE_TYPE, 'recorder -> the bag (not the graph; replay publishes it)',
      'the rig drawn from the URDF at a state: each visual a CUBE/CYLINDER marker in base_link, '
      'the link bent by alpha (a beam: on the deflected shape of flm/live/link_shape); for the 3D '
      'view of a bag (Foxglove, RViz)',
      'scene_rate (20 per sim s) of flm/joint_states', 'written, not published'),
-    ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'every flm node -> recorder',
-     'loop rate and fault counters as key/values; `subscriptions <topic>`: the subscriptions each '
-     'per-sample publisher has matched, `publishers <topic>`: the publishers each per-sample '
-     'subscription has matched (flm run resumes the plant when all are)',
-     'diagnostics_period (1 s), and at once when a match changes', 'reliable, volatile, keep last 100'),
     ('/parameter_events', 'rcl_interfaces/msg/ParameterEvent', 'rclpy -> recorder',
      'every parameter change on the graph', 'on change', 'ROS default for parameter events'),
 ]
