@@ -14,6 +14,7 @@ import numpy as np
 from bench.harness import Row, load_average
 from bench.procs import Processes, cpu_seconds, python_module
 from bench.rosmon import Monitor, counter_delta
+from flm_ros_common.interface import TOPIC_SPECS
 
 NAME = 'closed_loop_realtime'
 TITLE = 'Closed loop, real time'
@@ -27,8 +28,9 @@ PINNED_CPUS = '0'
 GOALS_ISSUE_24 = {'recorded': (0.01, 0.001), 'pinned': (0.02, None), 'loaded': (0.05, None)}
 #: The per-sample topics the recorder must read before a recorded window, and the readers the
 #: loop has of each without it (the bench's probe, where there is one, reads the first two too).
-_RECORDED = {'/flm/joint_states': 1, '/flm/voltage_command': 1, '/flm/measured_joint_states': 0,
-             '/flm/applied_voltage': 0, '/flm/reference': 0, '/flm/controller_state': 0}
+_RECORDED = {'/' + spec.name: sum(reader in ('plant', 'controller') for reader in spec.readers)
+             for spec in TOPIC_SPECS.values()
+             if spec.rate == 'sample' and {'plant', 'controller'} & set(spec.publishers)}
 _PROBED = ('/flm/joint_states', '/flm/voltage_command')
 GOAL_LATE = '< 1 % late (idle)'
 GOAL_LATENCY = 'p99 < 1 ms (idle)'

@@ -45,7 +45,11 @@ def test_served_topics_follow_the_namespace():
     assert topics['/diagnostics'] == 'diagnostic_msgs/msg/DiagnosticArray'
     assert topics['/clock'] == 'rosgraph_msgs/msg/Clock'
     assert topics['/rig2/flm/live/link_shape'] == 'sensor_msgs/msg/JointState'
-    assert len(topics) == 12
+    # Every relative topic of the contract, plus /diagnostics and /clock.
+    from flm_ros_common.interface import TOPICS
+
+    assert len(topics) == len(TOPICS) + 2
+    assert '/rig2/flm/reference' in topics  # the controller's live copy, for the plots
     for type_name in set(topics.values()):
         cls = _MESSAGE_CLASSES[type_name]
         assert f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}' == type_name

@@ -275,7 +275,7 @@ def test_foxglove_layout_has_the_issue_panels_on_served_topics():
     assert plotted == {'/flm/joint_states.position[0]', '/flm/reference.position[0]',
                        '/flm/controller_state.position[0]', '/flm/joint_states.position[1]',
                        '/flm/measured_joint_states.position[1]', '/flm/voltage_command.effort[0]',
-                       '/flm/applied_voltage.effort[0]'}
+                       '/flm/joint_states.effort[0]'}
     assert {path.split('.')[0] for path in plotted} <= topics
     assert panels['DiagnosticSummary!diag']['topicToRender'] in topics
     from flm_ros_common.interface import CONTROLLER_STATE_NAMES, JOINT_NAMES, REFERENCE_NAMES

@@ -43,6 +43,7 @@ from ament_index_python.packages import PackageNotFoundError, get_package_share_
 from flm_core.errors import FlmUsageError
 from flm_core.laws import CONTROLLER_KINDS, LAWS
 from flm_ros_common.interface import TOPIC_SPECS, TOPICS, matched_key, matched_publishers_key
+from flm_ros_common.scheduling import RIG_REALTIME_PRIORITY
 from flm_tools.recorder_status import STATUS_TOPIC as RELATIVE_STATUS_TOPIC
 from flm_tools.recorder_status import RecorderStatus
 
@@ -264,7 +265,9 @@ def rig_plan(controller: str = 'ismc', *, observer: bool = False, record: bool =
     ``params_file``, the options (the recorder's ``bag``; the plant's ``stop_time`` = ``duration``,
     ``mode``, ``disturbance.enabled`` and always ``start_paused``, since a rig is resumed only once
     :func:`start_problems` is empty; the controller's ``state_topic`` when it feeds back the
-    observer), then ``node_parameters`` per executable.
+    observer; with ``mode='realtime'`` the loop nodes' ``realtime_priority``,
+    :data:`~flm_ros_common.scheduling.RIG_REALTIME_PRIORITY`), then ``node_parameters`` per
+    executable.
 
     Parameters
     ----------
@@ -312,6 +315,9 @@ def rig_plan(controller: str = 'ismc', *, observer: bool = False, record: bool =
                 overrides['disturbance.enabled'] = bool(disturbance)
         elif node.role == 'controller' and observer:
             overrides['state_topic'] = TOPICS['observer_state']
+        if mode == 'realtime' and node.role in ('plant', 'observer', 'controller'):
+            # A loop with deadlines runs as a real-time controller does (flm_ros_common.scheduling).
+            overrides['realtime_priority'] = RIG_REALTIME_PRIORITY
         overrides.update(node_parameters.get(node.executable, {}))
         plan.append(NodeStart(node, tuple(files), overrides))
     return tuple(plan)

@@ -49,6 +49,7 @@ from flm_ros_common.interface import (
 from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
 from flm_ros_common.qos import topic_qos
 from flm_ros_common.ros_parameters import ParameterGuard, declare_specs
+from flm_ros_common.scheduling import REALTIME_PRIORITY_SPEC, apply_realtime_priority
 
 __all__ = ['ObserverNode', 'OBSERVER_NODE_SPECS', 'INTERNALS_TOPIC', 'INTERNALS_NAMES', 'main']
 
@@ -65,6 +66,7 @@ OBSERVER_NODE_SPECS = SpecTable([
                   f'publish {INTERNALS_TOPIC} every sample (one more message per sample)',
                   read_only=True),
     LIVE_RATE_SPEC,
+    REALTIME_PRIORITY_SPEC,
 ])
 
 
@@ -104,6 +106,7 @@ class ObserverNode(Node):
         self._before_last = None  # observer snapshot before the last processed stamp
         self._guard = ParameterGuard(self, specs, values, check=self._build, apply=self._apply)
         # Reported on /diagnostics at once when one changes: flm run resumes the plant only then.
+        self._scheduling = 'time-sharing'  # until the process's threads exist (end of __init__)
         self._matches = EndpointMatches(on_change=self._publish_diagnostics)
         per_sample = self._matches.publisher_options()
         self._estimate_pub = self._matches.watch(self.create_publisher(
@@ -126,6 +129,7 @@ class ObserverNode(Node):
         # Wall time: on the node's sim-time clock, diagnostics would stop whenever the plant does.
         self.create_timer(values['diagnostics_period'], self._publish_diagnostics,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._scheduling = apply_realtime_priority(self, values['realtime_priority'])
         self.get_logger().info(
             f"{values['observer.type']} observer ready: {measured_topic} -> "
             f"{estimate_topic} at {values['rate']:g} Hz")
@@ -238,7 +242,8 @@ class ObserverNode(Node):
         trouble = counters['bad_measurements'] + counters['missing_voltages']
         problems = (f"{counters['bad_measurements']} bad measurements, "
                     f"{counters['missing_voltages']} missing voltages") if trouble else ''
-        self._report.publish(self.samples, problems, {**counters, **self._matches.counts()})
+        self._report.publish(self.samples, problems, {**counters, 'scheduling': self._scheduling,
+                                                      **self._matches.counts()})
 
 
 def main(args=None) -> None:

@@ -45,6 +45,7 @@ from flm_ros_common.interface import (
 from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
 from flm_ros_common.qos import topic_qos
 from flm_ros_common.ros_parameters import ParameterGuard, declare_specs
+from flm_ros_common.scheduling import REALTIME_PRIORITY_SPEC, apply_realtime_priority
 
 __all__ = ['SmcNode', 'CONTROLLER_NODE_SPECS']
 
@@ -60,6 +61,7 @@ CONTROLLER_NODE_SPECS = SpecTable([
                   '(two more messages per sample; flm analyze recomputes both from a bag without '
                   'them)', read_only=True),
     LIVE_RATE_SPEC,
+    REALTIME_PRIORITY_SPEC,
 ])
 
 
@@ -100,6 +102,7 @@ class SmcNode(Node):
                                      check=lambda v: make_controller(self.kind, v),
                                      apply=self._apply, stamp=self._applies_from)
         # Reported on /diagnostics at once when one changes: flm run resumes the plant only then.
+        self._scheduling = 'time-sharing'  # until the process's threads exist (end of __init__)
         self._matches = EndpointMatches(on_change=self._publish_diagnostics)
         per_sample = self._matches.publisher_options()
         internals = ('reference', 'controller_state') if values['publish_internals'] else ()
@@ -123,6 +126,7 @@ class SmcNode(Node):
         # Wall time: on the node's sim-time clock, diagnostics would stop whenever the plant does.
         self.create_timer(values['diagnostics_period'], self._publish_diagnostics,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._scheduling = apply_realtime_priority(self, values['realtime_priority'])
         self.get_logger().info(
             f"{self.kind} ready: state from {values['state_topic']}, K={values['switching_gain']:g} "
             f"lambda={values['lambda']:g} exponent={values['exponent']:g} law={values['law']}")
@@ -191,6 +195,7 @@ class SmcNode(Node):
     def _publish_diagnostics(self) -> None:
         counters = {'samples': self.samples, 'resets': self.resets,
                     'bad_states': self.bad_states, 'skipped_states': self._state_sub.skipped,
-                    'rejected_parameters': self._guard.rejected, **self._matches.counts()}
+                    'rejected_parameters': self._guard.rejected, 'scheduling': self._scheduling,
+                    **self._matches.counts()}
         problems = f'{self.bad_states} states without a command' if self.bad_states else ''
         self._report.publish(self.samples, problems, counters)

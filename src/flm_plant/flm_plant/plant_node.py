@@ -68,6 +68,7 @@ from flm_ros_common.interface import (
 from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
 from flm_ros_common.qos import topic_qos
 from flm_ros_common.ros_parameters import ParameterGuard, declare_specs, descriptor_for
+from flm_ros_common.scheduling import REALTIME_PRIORITY_SPEC, apply_realtime_priority
 
 __all__ = ['PlantNode', 'NODE_SPECS', 'plant_node_specs', 'main']
 
@@ -90,6 +91,7 @@ NODE_SPECS = SpecTable([
     ParameterSpec('clock_decimation', 10, 'publish /clock at every N-th sample (and at a stop '
                   'or reset); 1 = every sample', 1, 1000, read_only=True),
     LIVE_RATE_SPEC,
+    REALTIME_PRIORITY_SPEC,
 ])
 
 #: Names a running plant accepts; the rest are read-only (the model is built once).
@@ -124,6 +126,7 @@ class PlantNode(Node):
         self._clock_decimation = values['clock_decimation']
 
         # Reported on /diagnostics at once when one changes: flm run resumes only then.
+        self._scheduling = 'time-sharing'  # until the process's threads exist (end of __init__)
         self._matches = EndpointMatches(on_change=self._publish_diagnostics)
         per_sample = self._matches.publisher_options()
         self._clock_pub = self._matches.watch(self.create_publisher(
@@ -179,6 +182,8 @@ class PlantNode(Node):
         # A paused plant says nothing until it is resumed (and then publishes its sample at once):
         # an answer to a sample sent before every reader had matched would be lost to some of
         # them and repeated to the others at the resume.
+        # Last: every thread of the process, the middleware's included, exists now.
+        self._scheduling = apply_realtime_priority(self, values['realtime_priority'])
         if not self.paused:
             self._publish_sample()
         self.get_logger().info(
@@ -470,6 +475,7 @@ class PlantNode(Node):
         status.message = '; '.join(problems) or ('paused' if self.paused else 'running')
         status.values = [KeyValue(key=k, value=str(v)) for k, v in counters.items()]
         status.values.append(KeyValue(key='clock_publishers', value=str(1 + len(clocks))))
+        status.values.append(KeyValue(key='scheduling', value=self._scheduling))
         status.values += [KeyValue(key=k, value=str(v)) for k, v in self._matches.counts().items()]
         if self.command_publishers:
             status.values.append(KeyValue(key='command_publishers',

@@ -82,7 +82,7 @@ from sensor_msgs.msg import JointState
 from flm_core.errors import FlmError, FlmUsageError
 from flm_core.laws import CONTROLLER_KINDS
 from flm_ros_common.executor import hot_path_subscription, run_nodes
-from flm_ros_common.interface import LIVE_ONLY_TOPICS, TOPICS
+from flm_ros_common.interface import LIVE_ONLY_TOPICS, TOPIC_SPECS, TOPICS
 from flm_ros_common.live import live_topic
 from flm_tools.bag import message_definition
 from flm_tools.live_scene import RobotDescription, beam_bend_angles, description_path, quaternion_from_rpy
@@ -182,9 +182,8 @@ def source_topic(topic: str, type_name: str) -> str:
 def served_topics(namespace: str = '/') -> dict[str, str]:
     """``{absolute topic: type}`` of every channel the live view serves under a ROS topic's name."""
     prefix = namespace.rstrip('/') + '/'
-    topics = {prefix + relative: ('rcl_interfaces/msg/ParameterEvent' if key == 'node_parameters'
-                                  else 'sensor_msgs/msg/JointState')
-              for key, relative in TOPICS.items()}
+    topics = {prefix + TOPICS[role]: spec.type for role, spec in TOPIC_SPECS.items()
+              if role in TOPICS}
     topics.update(_ABSOLUTE_TOPICS)
     return topics
 
