@@ -43,7 +43,7 @@ from bench.harness import Context, load_average  # noqa: E402
 from bench.procs import Processes, python_module  # noqa: E402
 from bench.rosmon import Monitor  # noqa: E402
 from flm_ros_common import executor as hot_executor  # noqa: E402
-from flm_tools import recorder  # noqa: E402
+from flm_tools.recorder import node as recorder  # noqa: E402
 
 __all__ = ['CATEGORIES', 'category', 'main']
 
