@@ -27,13 +27,21 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from flm_core.errors import BagError, FlmError
-from flm_ros_common.interface import DIAGNOSTICS_QOS_DEPTH, TOPICS
-from flm_ros_common.ros_parameters import NODE_PARAMETERS_QOS, node_options
+from flm_ros_common.ros_parameters import node_options
 from flm_ros_common.startup import init_ros, stop_signals
 from flm_tools.recorder.accounting import RecorderLedger, TopicEntry
 from flm_tools.recorder.parameters import PARAMETERS, RecorderConfigError, recorder_config
 from flm_tools.recorder.scene import RecorderScene, scene_description
-from flm_tools.recorder.topics import STATUS_QOS, RecordedTopics, adapted_qos, message_class
+from flm_tools.recorder.topics import (
+    DIAGNOSTICS_DEPTH,
+    DIAGNOSTICS_TOPIC,
+    NODE_PARAMETERS_QOS,
+    NODE_PARAMETERS_TOPIC,
+    STATUS_QOS,
+    RecordedTopics,
+    adapted_qos,
+    message_class,
+)
 from flm_tools.recorder.writer import RecordingWriter
 from flm_tools.recorder_status import RecorderStatus
 
@@ -97,7 +105,7 @@ class Recorder(Node):
         self._discovery_timer = self.create_timer(self._config['discovery_period'], self._discover)
         self._flush_timer = self.create_timer(self._config['chunk_interval'] / 4.0,
                                               self._writer.flush_if_due)
-        self._diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS_DEPTH)
+        self._diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_DEPTH)
         self._diagnostics_timer = self.create_timer(1.0, self._publish_diagnostics)
         self._status_timer = self.create_timer(_STATUS_PERIOD, self._publish_status_if_changed)
         # Like every flm node, its configuration goes out latched (and so into its own bag).
@@ -309,8 +317,7 @@ class Recorder(Node):
 
 def publish_configuration(node: Node) -> None:
     """Publish every parameter of ``node`` on ``flm/node_parameters`` (latched), as flm nodes do."""
-    publisher = node.create_publisher(ParameterEvent, TOPICS['node_parameters'],
-                                      NODE_PARAMETERS_QOS)
+    publisher = node.create_publisher(ParameterEvent, NODE_PARAMETERS_TOPIC, NODE_PARAMETERS_QOS)
     event = ParameterEvent(node=node.get_fully_qualified_name())
     event.stamp = node.get_clock().now().to_msg()
     for name in sorted(node.list_parameters([], 0).names):

@@ -14,6 +14,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.parameter import Parameter
 
 from flm_core.errors import FlmUsageError
+from flm_tools.recorder.topics import EXTRA_TOPICS, NODE_PARAMETERS_TOPIC
 from flm_tools.recorder_status import split_path
 
 __all__ = ['PARAMETERS', 'RecorderConfigError', 'default_bag_path', 'recorder_config']
@@ -47,8 +48,8 @@ PARAMETERS = {
     'topics': (Parameter.Type.STRING_ARRAY, ParameterDescriptor(
         type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
         description='record only these topics (relative names resolve in the node namespace) '
-                    'instead of every flm/ topic; flm/node_parameters, /parameter_events, '
-                    '/rosout, /diagnostics and /clock are always recorded')),
+                    f"instead of every flm/ topic; {', '.join((NODE_PARAMETERS_TOPIC, *EXTRA_TOPICS[:-1]))} "
+                    f'and {EXTRA_TOPICS[-1]} are always recorded')),
     'max_duration': _double_param(0.0, 0.0, 1.0e7, 'start a new file after this much log time '
                                                     '(s); 0 = never'),
     'max_size': _int_param(0, 0, 2 ** 62, 'start a new file after this many bytes; 0 = never'),

@@ -27,18 +27,28 @@ from rcl_interfaces.msg import ParameterEvent
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from flm_ros_common.interface import LIVE_ONLY_TOPICS, NAMESPACE, TOPICS
+from flm_ros_common.interface import DIAGNOSTICS_QOS_DEPTH, LIVE_ONLY_TOPICS, NAMESPACE, TOPICS
+from flm_ros_common.ros_parameters import NODE_PARAMETERS_QOS
 from flm_tools.recorder_status import STATUS_TOPIC
 from flm_tools.scene_markers import SCENE_TOPIC
 
-__all__ = ['ContractTopic', 'CONTRACT', 'CONTRACT_TYPES', 'EXTRA_TOPICS', 'CLOCK_TYPE', 'GAP_TOPIC',
-           'STATUS_QOS', 'RecordedTopics', 'topic_kind', 'contract_qos', 'adapted_qos',
+__all__ = ['ContractTopic', 'CONTRACT', 'CONTRACT_TYPES', 'EXTRA_TOPICS', 'CLOCK_TOPIC', 'CLOCK_TYPE',
+           'DIAGNOSTICS_TOPIC', 'DIAGNOSTICS_DEPTH', 'NODE_PARAMETERS_TOPIC', 'NODE_PARAMETERS_QOS',
+           'GAP_TOPIC', 'STATUS_QOS', 'RecordedTopics', 'topic_kind', 'contract_qos', 'adapted_qos',
            'message_class', 'graph_type_hash']
 
 _JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
 _PARAMETER_EVENT_TYPE = 'rcl_interfaces/msg/ParameterEvent'
-#: The type of /clock: sim time, recorded as often as the plant sends it.
+#: Sim time, recorded as often as the plant sends it (never taken for one message per sample).
+CLOCK_TOPIC = '/clock'
 CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
+#: The nodes' reports; the recorder records them (the newest ``sim_time`` of each is kept) and
+#: publishes its own counters there at 1 Hz with this history depth.
+DIAGNOSTICS_TOPIC = '/diagnostics'
+DIAGNOSTICS_DEPTH = DIAGNOSTICS_QOS_DEPTH
+#: Where every flm node's configuration goes out latched (relative name), the recorder's too
+#: (with ``NODE_PARAMETERS_QOS``).
+NODE_PARAMETERS_TOPIC = TOPICS['node_parameters']
 
 
 @dataclass(frozen=True)
@@ -64,7 +74,9 @@ class ContractTopic:
 
 
 def _contract_topic(name: str) -> ContractTopic:
-    parameters = name == TOPICS['node_parameters']
+    # With a typed registry of the contract: its type, its QoS's reliability and durability, and
+    # whether its rate is the display rate.
+    parameters = name == NODE_PARAMETERS_TOPIC
     live = name in LIVE_ONLY_TOPICS
     return ContractTopic(type=_PARAMETER_EVENT_TYPE if parameters else _JOINT_STATE_TYPE,
                          reliable=not live, transient_local=parameters, live=live)
@@ -76,7 +88,7 @@ CONTRACT = {name: _contract_topic(name) for name in TOPICS.values()}
 #: Their types by relative name.
 CONTRACT_TYPES = {name: topic.type for name, topic in CONTRACT.items()}
 #: Absolute topics recorded whatever ``topics`` says (with the QoS their publishers offer).
-EXTRA_TOPICS = ('/parameter_events', '/rosout', '/diagnostics', '/clock')
+EXTRA_TOPICS = ('/parameter_events', '/rosout', DIAGNOSTICS_TOPIC, CLOCK_TOPIC)
 #: Stamp gaps are counted on this topic (relative name).
 GAP_TOPIC = TOPICS['joint_states']
 #: The status is latched: reliable, transient local, the newest only.
@@ -182,7 +194,7 @@ class RecordedTopics:
         self.drawing = drawing
         self.flm_prefix = f'{self.prefix}{NAMESPACE}/'
         self.gap = self.prefix + GAP_TOPIC
-        self.node_parameters = self.prefix + TOPICS['node_parameters']
+        self.node_parameters = self.prefix + NODE_PARAMETERS_TOPIC
         self.shape = self.prefix + TOPICS['link_shape']
         self.scene = self.prefix + SCENE_TOPIC
         self.status = self.prefix + STATUS_TOPIC

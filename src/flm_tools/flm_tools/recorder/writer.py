@@ -32,7 +32,7 @@ from rclpy.serialization import deserialize_message
 from flm_tools.bag import RECORDER_METADATA, BagWriter, qos_profile_dict
 from flm_tools.recorder.accounting import RecorderLedger, TopicEntry
 from flm_tools.recorder.scene import RecorderScene
-from flm_tools.recorder.topics import RecordedTopics, graph_type_hash
+from flm_tools.recorder.topics import DIAGNOSTICS_TOPIC, RecordedTopics, graph_type_hash
 from flm_tools.recorder_status import split_path
 from flm_tools.scene_markers import SCENE_TYPE
 
@@ -247,7 +247,7 @@ class RecordingWriter:
         if topic == self._topics.node_parameters:
             if ledger.remember_parameters(data, info['source_timestamp']):
                 self._on_new_node()
-        elif topic == '/diagnostics':
+        elif topic == DIAGNOSTICS_TOPIC:
             # A few reports a second: decoding them costs nothing beside the per-sample topics.
             ledger.remember_report(deserialize_message(data, DiagnosticArray).status)
         if self._unflushed_since is None:
