@@ -85,7 +85,8 @@ def test_the_status_says_what_the_recorder_holds(ros_context, tmp_path):
     # only per-sample topics (JointState) count samples: reports of two nodes may share a stamp
     samples = latest().topic_samples
     assert '/diagnostics' not in samples and '/flm/node_parameters' not in samples
-    assert samples['/flm/applied_voltage'] == 0 and samples['/flm/joint_states'] == 50
+    # a contract topic is subscribed (and counted) before anyone publishes it
+    assert samples['/flm/measured_joint_states'] == 0 and samples['/flm/joint_states'] == 50
     assert set(latest().topic_stamps) == {'/flm/joint_states'}  # none written on the others yet
     # A publisher that goes away is seen too.
     source.destroy_publisher(states)
