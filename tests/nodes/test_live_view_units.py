@@ -45,10 +45,11 @@ def test_served_topics_follow_the_namespace():
     assert topics['/diagnostics'] == 'diagnostic_msgs/msg/DiagnosticArray'
     assert topics['/clock'] == 'rosgraph_msgs/msg/Clock'
     assert topics['/rig2/flm/live/link_shape'] == 'sensor_msgs/msg/JointState'
-    # Every relative topic of the contract, plus /diagnostics and /clock.
-    from flm_ros_common.interface import TOPICS
+    # Every topic of the contract a viewer reads (the recorder's status is not one).
+    from flm_ros_common.interface import TOPIC_SPECS
 
-    assert len(topics) == len(TOPICS) + 2
+    assert len(topics) == sum('viewer' in spec.readers for spec in TOPIC_SPECS.values()) == 11
+    assert '/rig2/flm/recorder/status' not in topics
     assert '/rig2/flm/reference' in topics  # the controller's live copy, for the plots
     for type_name in set(topics.values()):
         cls = _MESSAGE_CLASSES[type_name]

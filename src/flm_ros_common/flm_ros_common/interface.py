@@ -128,7 +128,8 @@ class TopicSpec:
         Node roles that publish it (:data:`flm_bringup.system` roles: plant, controller, observer,
         recorder, all).
     readers : tuple of str
-        Node roles that read it in a rig.
+        Node roles that read it in a rig (``viewer``: live_view serves it, from the live copy
+        for a per-sample topic).
     content : str
         What a message holds, for the reference docs.
     """
@@ -144,8 +145,8 @@ class TopicSpec:
 
     @property
     def recorded(self) -> bool:
-        """Whether the recorder writes it (every topic but the display-rate ones)."""
-        return self.rate != 'live'
+        """Whether the recorder writes it: every topic the recorder reads."""
+        return 'recorder' in self.readers
 
 
 _JOINT_STATE = 'sensor_msgs/msg/JointState'
@@ -153,35 +154,35 @@ _JOINT_STATE = 'sensor_msgs/msg/JointState'
 #: The rig's topics: the one list nodes, recorder, launcher, viewers, docs and tests read.
 TOPIC_SPECS = {spec.role: spec for spec in (
     TopicSpec('joint_states', f'{NAMESPACE}/joint_states', _JOINT_STATE, 'data', 'sample',
-              ('plant',), ('controller', 'recorder'),
+              ('plant',), ('controller', 'recorder', 'viewer'),
               'true state: name [hub, link]; position [theta, alpha] (rad); velocity [theta_dot, '
               'alpha_dot] (rad/s); effort [the voltage the amplifier held over the step that ended '
               "at this sample (V; 0 at a run's first sample), 0]; stamp = sim time of the sample"),
     TopicSpec('measured', f'{NAMESPACE}/measured_joint_states', _JOINT_STATE, 'data', 'sample',
-              ('plant',), ('observer', 'recorder'),
+              ('plant',), ('observer', 'recorder', 'viewer'),
               'sensors: name [hub, link]; position [encoder angle after quantization, strain-gauge '
               'deflection] (rad); effort as flm/joint_states'),
     TopicSpec('voltage_command', f'{NAMESPACE}/voltage_command', _JOINT_STATE, 'data', 'sample',
-              ('controller',), ('plant', 'recorder'),
+              ('controller',), ('plant', 'recorder', 'viewer'),
               'name [hub_motor]; effort [V] commanded; stamp = stamp of the state it answers'),
     TopicSpec('observer_state', f'{NAMESPACE}/observer/joint_states', _JOINT_STATE, 'data',
-              'sample', ('observer',), ('controller', 'recorder'),
+              'sample', ('observer',), ('controller', 'recorder', 'viewer'),
               'estimated state, the layout of flm/joint_states without effort (observer rig)'),
     TopicSpec('clock', '/clock', 'rosgraph_msgs/msg/Clock', 'clock', 'clock', ('plant',),
-              ('controller', 'observer', 'recorder'),
+              ('controller', 'observer', 'recorder', 'viewer'),
               'sim time at samples 0, N, 2N, ... (N = the plant\'s clock_decimation) and at the '
               'stop; nothing in the loop runs on it (every message carries its sample\'s stamp)'),
     TopicSpec('reference', f'{NAMESPACE}/reference', _JOINT_STATE, 'data', 'optional',
-              ('controller',), ('recorder',),
+              ('controller',), ('recorder', 'viewer'),
               'named values y_d (rad), y_d_dot (rad/s), y_d_ddot (rad/s^2) in position[]; '
               'flm analyze recomputes them from the parameters when a bag lacks them'),
     TopicSpec('controller_state', f'{NAMESPACE}/controller_state', _JOINT_STATE, 'data',
-              'optional', ('controller',), ('recorder',),
+              'optional', ('controller',), ('recorder', 'viewer'),
               'named values error (rad), error_rate (rad/s), error_integral (rad s), sliding, '
               'u_equivalent (V), u_switching (V), voltage (V) in position[]; flm analyze replays '
               'the law over the states answered when a bag lacks them'),
     TopicSpec('observer_internals', f'{NAMESPACE}/observer/internals', _JOINT_STATE, 'data',
-              'optional', ('observer',), ('recorder',),
+              'optional', ('observer',), ('recorder', 'viewer'),
               'named values disturbance (lumped input disturbance estimate, V; NaN where the '
               'design has none), innovation_theta, innovation_alpha (rad) in position[]'),
     TopicSpec('link_shape', f'{NAMESPACE}/live/link_shape', _JOINT_STATE, 'live', 'live',
@@ -190,12 +191,16 @@ TOPIC_SPECS = {spec.role: spec for spec in (
               'position[], q_dot in velocity[]; tip deflection alpha = sum q; the drawings bend '
               'the link on this shape'),
     TopicSpec('node_parameters', f'{NAMESPACE}/node_parameters', 'rcl_interfaces/msg/ParameterEvent',
-              'latched', 'event', ('plant', 'controller', 'observer'), ('recorder',),
+              'latched', 'event', ('plant', 'controller', 'observer'), ('recorder', 'viewer'),
               'all parameters of the node in new_parameters (node = its full name), at start and '
               'after each accepted change; a controller stamps it with the first sample time it '
               'applies to'),
+    TopicSpec('recorder_status', f'{NAMESPACE}/recorder/status', 'diagnostic_msgs/msg/DiagnosticStatus',
+              'latched', 'event', ('recorder',), ('launcher',),
+              "the recorder's counts: samples and publishers matched per topic, the bag's path; "
+              'flm run and rig_starter resume the plant on it'),
     TopicSpec('diagnostics', '/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'diagnostics',
-              'event', ('plant', 'controller', 'observer', 'recorder'), ('recorder',),
+              'event', ('plant', 'controller', 'observer', 'recorder'), ('recorder', 'viewer'),
               'loop rate and fault counters as key/values; `subscriptions <topic>`: the '
               'subscriptions each per-sample publisher has matched, `publishers <topic>`: the '
               'publishers each per-sample subscription has matched (flm run resumes the plant '

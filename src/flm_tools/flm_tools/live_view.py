@@ -97,8 +97,8 @@ TRANSFORMS_TOPIC = 'flm/live/transforms'
 DEFAULT_PORT = 8765
 DEFAULT_HOST = '127.0.0.1'
 
-_ABSOLUTE_TOPICS = {'/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
-                    '/clock': 'rosgraph_msgs/msg/Clock'}
+_ABSOLUTE_TOPICS = {spec.name: spec.type for spec in TOPIC_SPECS.values()
+                    if spec.name.startswith('/') and 'viewer' in spec.readers}
 _SCENE_RESEND = 1.0  # s (wall) between two copies of the visuals
 _SET_TIMEOUT = 5.0  # s a parameter set may take before it is reported as failed
 _ASK_AGAIN = 5.0  # s without an answer before a node's parameters are asked for again
@@ -183,7 +183,7 @@ def served_topics(namespace: str = '/') -> dict[str, str]:
     """``{absolute topic: type}`` of every channel the live view serves under a ROS topic's name."""
     prefix = namespace.rstrip('/') + '/'
     topics = {prefix + TOPICS[role]: spec.type for role, spec in TOPIC_SPECS.items()
-              if role in TOPICS}
+              if role in TOPICS and 'viewer' in spec.readers}
     topics.update(_ABSOLUTE_TOPICS)
     return topics
 

@@ -41,10 +41,12 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from flm_ros_common.interface import TOPIC_SPECS
+
 __all__ = ['STATUS_TOPIC', 'RecorderStatus', 'split_path']
 
 #: Relative topic name of the status (in the recorder's namespace).
-STATUS_TOPIC = 'flm/recorder/status'
+STATUS_TOPIC = TOPIC_SPECS['recorder_status'].name
 
 
 @dataclass

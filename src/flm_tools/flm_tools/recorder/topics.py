@@ -12,22 +12,21 @@ Nothing here assumes how often a topic is published: ``/clock`` is recorded as i
 sample or one per ``N`` samples alike) and never counted as samples; only the per-sample topics
 (:func:`topic_kind`) count samples and only :data:`GAP_TOPIC` counts gaps.
 
-The contract is read from :data:`flm_ros_common.interface.TOPICS` (names) and
-:data:`~flm_ros_common.interface.LIVE_ONLY_TOPICS` (the best-effort display-rate topics); the
-type and durability rules of :func:`_contract_topic` stand in for a typed registry until one
-exists, and are the only lines to change when it does.
+The contract is :data:`flm_ros_common.interface.TOPIC_SPECS`: each topic's name, type, QoS and
+rate come from there.
 """
 
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from rcl_interfaces.msg import ParameterEvent
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from flm_ros_common.interface import DIAGNOSTICS_QOS_DEPTH, LIVE_ONLY_TOPICS, NAMESPACE, TOPICS
+from flm_ros_common.interface import NAMESPACE, QOS, TOPIC_SPECS, TOPICS, QosSpec, TopicSpec
+from flm_ros_common.qos import qos_profile
 from flm_ros_common.ros_parameters import NODE_PARAMETERS_QOS
 from flm_tools.recorder_status import STATUS_TOPIC
 from flm_tools.scene_markers import SCENE_TOPIC
@@ -40,12 +39,12 @@ __all__ = ['ContractTopic', 'CONTRACT', 'CONTRACT_TYPES', 'EXTRA_TOPICS', 'CLOCK
 _JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
 _PARAMETER_EVENT_TYPE = 'rcl_interfaces/msg/ParameterEvent'
 #: Sim time, recorded as often as the plant sends it (never taken for one message per sample).
-CLOCK_TOPIC = '/clock'
-CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
+CLOCK_TOPIC = TOPIC_SPECS['clock'].name
+CLOCK_TYPE = TOPIC_SPECS['clock'].type
 #: The nodes' reports; the recorder records them (the newest ``sim_time`` of each is kept) and
 #: publishes its own counters there at 1 Hz with this history depth.
-DIAGNOSTICS_TOPIC = '/diagnostics'
-DIAGNOSTICS_DEPTH = DIAGNOSTICS_QOS_DEPTH
+DIAGNOSTICS_TOPIC = TOPIC_SPECS['diagnostics'].name
+DIAGNOSTICS_DEPTH = QOS[TOPIC_SPECS['diagnostics'].qos].depth
 #: Where every flm node's configuration goes out latched (relative name), the recorder's too
 #: (with ``NODE_PARAMETERS_QOS``).
 NODE_PARAMETERS_TOPIC = TOPICS['node_parameters']
@@ -73,18 +72,16 @@ class ContractTopic:
     live: bool
 
 
-def _contract_topic(name: str) -> ContractTopic:
-    # With a typed registry of the contract: its type, its QoS's reliability and durability, and
-    # whether its rate is the display rate.
-    parameters = name == NODE_PARAMETERS_TOPIC
-    live = name in LIVE_ONLY_TOPICS
-    return ContractTopic(type=_PARAMETER_EVENT_TYPE if parameters else _JOINT_STATE_TYPE,
-                         reliable=not live, transient_local=parameters, live=live)
+def _contract_topic(spec: TopicSpec) -> ContractTopic:
+    qos = QOS[spec.qos]
+    return ContractTopic(type=spec.type, reliable=qos.reliable, transient_local=qos.transient_local,
+                         live=spec.rate == 'live')
 
 
 #: The interface contract's topics (relative names), subscribed at start-up, before discovery,
 #: so a plant started after the recorder loses nothing.
-CONTRACT = {name: _contract_topic(name) for name in TOPICS.values()}
+CONTRACT = {spec.name: _contract_topic(spec) for role, spec in TOPIC_SPECS.items()
+            if role in TOPICS and spec.recorded}
 #: Their types by relative name.
 CONTRACT_TYPES = {name: topic.type for name, topic in CONTRACT.items()}
 #: Absolute topics recorded whatever ``topics`` says (with the QoS their publishers offer).
@@ -92,9 +89,7 @@ EXTRA_TOPICS = ('/parameter_events', '/rosout', DIAGNOSTICS_TOPIC, CLOCK_TOPIC)
 #: Stamp gaps are counted on this topic (relative name).
 GAP_TOPIC = TOPICS['joint_states']
 #: The status is latched: reliable, transient local, the newest only.
-STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STATUS_QOS = qos_profile('latched')
 
 _MESSAGE_CLASSES = {_JOINT_STATE_TYPE: JointState, _PARAMETER_EVENT_TYPE: ParameterEvent}
 
@@ -129,20 +124,15 @@ def contract_qos(name: str, depth: int) -> QoSProfile:
     contract's reliability and durability.
     """
     topic = CONTRACT.get(name, ContractTopic(_JOINT_STATE_TYPE, True, False, False))
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=depth,
-        reliability=ReliabilityPolicy.RELIABLE if topic.reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if topic.transient_local else DurabilityPolicy.VOLATILE)
+    return qos_profile(replace(QOS['data'], depth=depth, reliable=topic.reliable,
+                               transient_local=topic.transient_local))
 
 
 def adapted_qos(offers, depth: int) -> QoSProfile:
     """rosbag2's ``adapt_request_to_offers``: the strongest QoS every publisher offers."""
     reliable = all(o.qos_profile.reliability == ReliabilityPolicy.RELIABLE for o in offers)
     latched = all(o.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for o in offers)
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=depth,
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+    return qos_profile(QosSpec(depth, reliable=reliable, transient_local=latched))
 
 
 def message_class(type_name: str):
