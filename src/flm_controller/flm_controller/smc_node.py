@@ -32,16 +32,16 @@ from flm_core.references import REFERENCE_SPECS
 from flm_ros_common.executor import EndpointMatches, HotPath, HotSubscription
 from flm_ros_common.interface import (
     CONTROLLER_STATE_NAMES,
+    MOTOR_NAMES,
     REFERENCE_NAMES,
     TOPIC_SPECS,
     TOPICS,
     LoopReport,
     named_values_message,
-    nanoseconds_from_stamp,
     stamp_from_nanoseconds,
-    state_from_message,
-    voltage_message,
+    state_from_arrays,
 )
+from flm_ros_common.joint_state_cdr import JointStateDecoder, JointStateEncoder
 from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
 from flm_ros_common.qos import topic_qos
 from flm_ros_common.ros_parameters import ParameterGuard, declare_specs
@@ -117,10 +117,13 @@ class SmcNode(Node):
         self._command_live, self._reference_live, self._internals_live = (
             LiveCopy(self, JointState, TOPICS[role], values['live_rate'])
             for role in ('voltage_command', 'reference', 'controller_state'))
+        # The loop's messages come in and go out as CDR bytes (flm_ros_common.joint_state_cdr).
+        self._decode_state = JointStateDecoder()
+        self._encode_command = JointStateEncoder(MOTOR_NAMES, 0, 0, 1)
         self._state_sub = HotSubscription(
             self._matches.watch(self.create_subscription(
                 JointState, values['state_topic'], self._on_state, topic_qos('joint_states'),
-                **self._matches.subscription_options())),
+                raw=True, **self._matches.subscription_options())),
             newest_only=True)
         self.create_service(Trigger, '~/reset', self._on_reset)
         # Wall time: on the node's sim-time clock, diagnostics would stop whenever the plant does.
@@ -156,30 +159,31 @@ class SmcNode(Node):
         self.get_logger().info(response.message)
         return response
 
-    def _on_state(self, msg: JointState) -> None:
-        stamp_ns = nanoseconds_from_stamp(msg.header.stamp)
+    def _on_state(self, data: bytes) -> None:
+        try:
+            stamp_ns, _, position, velocity, _ = self._decode_state(data)
+        except (TypeError, ValueError) as error:
+            self._count_bad(f'the state does not decode as a JointState ({error})')
+            return
         if self._last_stamp_ns is not None and stamp_ns < self._last_stamp_ns:
             self.controller.reset()
             self.resets += 1
             self.get_logger().info('state time went back (plant reset): integral state cleared')
         try:
-            state = state_from_message(msg)
-            output = self.controller.update(stamp_ns * 1e-9, state)
+            output = self.controller.update(stamp_ns * 1e-9, state_from_arrays(position, velocity))
         except ValueError as error:
-            self.bad_states += 1
-            if self.bad_states == 1 or math.log10(self.bad_states).is_integer():
-                self.get_logger().error(f'cannot compute a command ({self.bad_states} so far): {error}')
+            self._count_bad(str(error))
             return
         self._last_stamp_ns = stamp_ns
         self.samples += 1
-        stamp = msg.header.stamp
-        command = voltage_message(stamp, output.voltage)
+        command = self._encode_command(stamp_ns, (), (), (output.voltage,))
         self._command_pub.publish(command)
         due = self._command_live.due(stamp_ns)
         if due:
             self._command_live.publisher.publish(command)
         if self._reference_pub is None and not due:
             return
+        stamp = stamp_from_nanoseconds(stamp_ns)
         reference = named_values_message(stamp, REFERENCE_NAMES, output.reference)
         internals = named_values_message(
             stamp, CONTROLLER_STATE_NAMES,
@@ -191,6 +195,11 @@ class SmcNode(Node):
         if due:
             self._reference_live.publisher.publish(reference)
             self._internals_live.publisher.publish(internals)
+
+    def _count_bad(self, why: str) -> None:
+        self.bad_states += 1
+        if self.bad_states == 1 or math.log10(self.bad_states).is_integer():
+            self.get_logger().error(f'cannot compute a command ({self.bad_states} so far): {why}')
 
     def _publish_diagnostics(self) -> None:
         counters = {'samples': self.samples, 'resets': self.resets,

@@ -54,17 +54,16 @@ from flm_ros_common.executor import (
     run_node,
 )
 from flm_ros_common.interface import (
+    JOINT_NAMES,
     TOPIC_SPECS,
     TOPICS,
     UNNAMED_NODE,
     link_shape_names,
     named_values_message,
-    nanoseconds_from_stamp,
     rig_hardware_id,
     stamp_from_nanoseconds,
-    state_message,
-    voltage_from_message,
 )
+from flm_ros_common.joint_state_cdr import JointStateDecoder, JointStateEncoder
 from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
 from flm_ros_common.qos import topic_qos
 from flm_ros_common.ros_parameters import ParameterGuard, declare_specs, descriptor_for
@@ -149,9 +148,13 @@ class PlantNode(Node):
             self._shape_names = link_shape_names(self._n_modes)
             self._shape_live = LiveCopy(self, JointState, TOPICS['link_shape'], values['live_rate'],
                                         live_only=True)
+        # The loop's messages go out and come in as CDR bytes (flm_ros_common.joint_state_cdr).
+        self._encode_state = JointStateEncoder(JOINT_NAMES, 2, 2, 2)
+        self._encode_measured = JointStateEncoder(JOINT_NAMES, 2, 0, 2)
+        self._decode_command = JointStateDecoder()
         self._command_sub = self._matches.watch(self.create_subscription(
             JointState, TOPICS['voltage_command'], self._on_command, topic_qos('voltage_command'),
-            **self._matches.subscription_options()))
+            raw=True, **self._matches.subscription_options()))
         self.create_service(Trigger, 'flm/reset', self._on_reset)
         self.create_service(SetBool, 'flm/pause', self._on_pause)
 
@@ -248,28 +251,28 @@ class PlantNode(Node):
         middleware ~0.1 ms here, and the controller computes its answer while the rest go out.
         """
         k = self._plant.k
-        stamp = stamp_from_nanoseconds(self.stamp_ns)
+        stamp_ns = self.stamp_ns
         # A re-sent sample carries the same reading: drawing new gauge noise on a resend would make
         # a lockstep run depend on how often the plant had to wait.
         if self._reading is None or self._reading[0] != k:
             self._reading = (k, self._plant.measure())
         reading = self._reading[1]
-        effort = [self._plant.applied_voltage, 0.0]  # held over the step that ended here
-        state = state_message(stamp, self._plant.joints)
-        state.effort = effort
+        effort = (self._plant.applied_voltage, 0.0)  # held over the step that ended here
+        theta, alpha, theta_dot, alpha_dot = self._plant.joints
+        state = self._encode_state(stamp_ns, (theta, alpha), (theta_dot, alpha_dot), effort)
         self._state_pub.publish(state)
-        measured = JointState()
-        measured.header.stamp = stamp
-        measured.name = state.name
-        measured.position = [reading.encoder_angle, reading.gauge_deflection]
-        measured.effort = effort
+        measured = self._encode_measured(
+            stamp_ns, (reading.encoder_angle, reading.gauge_deflection), (), effort)
         self._measured_pub.publish(measured)
+        stamp = None
         if k % self._clock_decimation == 0 or self._stopped():
+            stamp = stamp_from_nanoseconds(stamp_ns)
             self._clock_pub.publish(Clock(clock=stamp))
         # After the loop's own publishes: the controller is computing while these go out.
-        self._state_live.offer(self.stamp_ns, state)
-        self._measured_live.offer(self.stamp_ns, measured)
-        if self._shape_live is not None and self._shape_live.due(self.stamp_ns):
+        self._state_live.offer(stamp_ns, state)
+        self._measured_live.offer(stamp_ns, measured)
+        if self._shape_live is not None and self._shape_live.due(stamp_ns):
+            stamp = stamp or stamp_from_nanoseconds(stamp_ns)
             values = self._plant.values
             n = self._n_modes
             shape = named_values_message(stamp, self._shape_names, values[1:n + 1])
@@ -285,13 +288,17 @@ class PlantNode(Node):
             self._publish_diagnostics()
 
     # -- commands ------------------------------------------------------------------------------
-    def _on_command(self, msg: JointState) -> None:
-        stamp_ns = nanoseconds_from_stamp(msg.header.stamp)
+    def _on_command(self, data: bytes) -> None:
+        try:
+            stamp_ns, _, _, _, effort = self._decode_command(data)
+        except (TypeError, ValueError):
+            return  # not little-endian CDR or cut short: nothing to take a stamp from
+        # No effort is no valid command: refused by the amplifier like a NaN (0 V, counted).
+        voltage = effort[0] if effort else float('nan')
         now_ns = time.monotonic_ns()
         if self._schedule.on_answer(stamp_ns, now_ns):
             self._check_controllers(stamp_ns)
-        self._act(self._schedule.on_command(stamp_ns, voltage_from_message(msg), self._plant.k,
-                                            now_ns))
+        self._act(self._schedule.on_command(stamp_ns, voltage, self._plant.k, now_ns))
 
     def _act(self, decision: CommandDecision) -> None:
         if decision.cleared:

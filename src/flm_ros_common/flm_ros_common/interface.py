@@ -23,6 +23,7 @@ This module imports message packages but not rclpy.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -56,6 +57,7 @@ __all__ = [
     'nanoseconds_from_stamp',
     'state_message',
     'state_from_message',
+    'state_from_arrays',
     'voltage_message',
     'voltage_from_message',
     'named_values_message',
@@ -278,10 +280,23 @@ def state_from_message(msg: JointState) -> list[float]:
     ValueError
         If the message does not carry the hub and link positions.
     """
-    if len(msg.position) < 2:
-        raise ValueError(f'joint state has {len(msg.position)} positions, expected 2 (hub, link)')
-    velocity = list(msg.velocity) if len(msg.velocity) >= 2 else [float('nan')] * 2
-    return [msg.position[0], msg.position[1], velocity[0], velocity[1]]
+    return state_from_arrays(msg.position, msg.velocity)
+
+
+def state_from_arrays(position, velocity) -> list[float]:
+    """``[theta, alpha, theta_dot, alpha_dot]`` from a JointState's position and velocity
+    arrays (:func:`state_from_message`; the nodes decode raw bytes into these arrays).
+
+    Raises
+    ------
+    ValueError
+        If there are fewer than two positions.
+    """
+    if len(position) < 2:
+        raise ValueError(f'joint state has {len(position)} positions, expected 2 (hub, link)')
+    if len(velocity) < 2:
+        velocity = (math.nan, math.nan)
+    return [position[0], position[1], velocity[0], velocity[1]]
 
 
 def voltage_message(stamp: Time, voltage: float) -> JointState:
