@@ -34,8 +34,10 @@ class GraphMonitor:
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
-        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.signals import SignalHandlerOptions
+
+        from flm_ros_common.interface import QosSpec
+        from flm_ros_common.qos import qos_profile
 
         self.context = Context()
         # No rclpy signal handlers: Ctrl-C must raise KeyboardInterrupt here so the nodes are stopped.
@@ -49,20 +51,16 @@ class GraphMonitor:
             self.executor = SingleThreadedExecutor(context=self.context)
             self.executor.add_node(self.node)
             from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-            from rclpy.qos import DurabilityPolicy
             from rosgraph_msgs.msg import Clock
 
             self.sim_ns: int | None = None
             self.status: RecorderStatus | None = None
             self.status_history: list[tuple[float, int]] = []
             # Depth 1, best effort: only the newest clock is kept, however fast the plant runs.
-            latest = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                                reliability=ReliabilityPolicy.BEST_EFFORT)
+            latest = qos_profile(QosSpec(1, reliable=False))
             self.node.create_subscription(Clock, '/clock', self._on_clock, latest)
             # The recorder's status is latched: the newest one arrives however late we join.
-            latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                                 reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            latched = qos_profile('latched')
             self.node.create_subscription(DiagnosticStatus, _system.STATUS_TOPIC, self._on_status,
                                           latched)
             # The nodes' reports: among them, whom each per-sample publisher sends to.

@@ -15,16 +15,14 @@ viewer of a lockstep run at 50 slowed it to 0.90x, at 20 to 0.955x, later 0.99x 
 
 from __future__ import annotations
 
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
 from flm_core.parameters import ParameterSpec
 from flm_ros_common.executor import hot_path
+from flm_ros_common.qos import qos_profile
 
 __all__ = ['LIVE_QOS', 'LIVE_RATE_SPEC', 'DisplayGrid', 'LiveCopy', 'live_topic']
 
 #: The live copies' QoS: a viewer that falls behind drops samples, it never holds a writer back.
-LIVE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
-                      durability=DurabilityPolicy.VOLATILE)
+LIVE_QOS = qos_profile('live')
 
 #: The parameter every node with per-sample topics declares.
 LIVE_RATE_SPEC = ParameterSpec(

@@ -73,7 +73,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter as RosParameter
 from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
@@ -82,8 +82,9 @@ from sensor_msgs.msg import JointState
 from flm_core.errors import FlmError, FlmUsageError
 from flm_core.laws import CONTROLLER_KINDS
 from flm_ros_common.executor import hot_path_subscription, run_nodes
-from flm_ros_common.interface import LIVE_ONLY_TOPICS, TOPIC_SPECS, TOPICS
+from flm_ros_common.interface import LIVE_ONLY_TOPICS, TOPIC_SPECS, TOPICS, QosSpec
 from flm_ros_common.live import live_topic
+from flm_ros_common.qos import qos_profile
 from flm_tools.bag import message_definition
 from flm_tools.live_scene import RobotDescription, beam_bend_angles, description_path, quaternion_from_rpy
 
@@ -192,10 +193,8 @@ def _subscription_qos(type_name: str) -> QoSProfile:
     # Best effort: the live view must never hold a reliable writer back; a client that falls
     # behind loses samples (the SDK drops the oldest), the run does not slow down.
     if type_name == 'rcl_interfaces/msg/ParameterEvent':  # the latched snapshot of each node
-        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=_DEPTH,
-                      reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+        return qos_profile(QosSpec(10, transient_local=True))
+    return qos_profile(QosSpec(_DEPTH, reliable=False))
 
 
 class _TakenByTimer(CallbackGroup):
@@ -356,7 +355,7 @@ class LiveView(Node):
         self._asked: dict[str, float] = {}  # node -> when its parameters were last asked for
         self._values: dict[str, dict[str, object]] = {}
         self.create_subscription(ParameterEvent, '/parameter_events', self._on_parameter_event,
-                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+                                 qos_profile(QosSpec(100)))
         self.create_timer(1.0, self._discover_nodes)
         self._malformed = _MalformedFrames()
         logging.getLogger(_MALFORMED_LOGGER).addFilter(self._malformed)

@@ -34,14 +34,15 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from flm_core.errors import BagError, FlmError, FlmUsageError
-from flm_ros_common.interface import UNNAMED_NODE
+from flm_ros_common.interface import UNNAMED_NODE, QosSpec
 from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
+from flm_ros_common.qos import qos_profile
 from flm_ros_common.ros_parameters import descriptor_for, node_options
 from flm_ros_common.startup import init_ros, stop_signals
 from flm_tools.bag import BagMessage, read_bag, stamp_from_cdr
@@ -147,10 +148,7 @@ def _qos(channel) -> QoSProfile:
     reliable = all(o.get('reliability') != 'best_effort' for o in offers)
     latched = bool(offers) and all(o.get('durability') == 'transient_local' for o in offers)
     depth = max([1000] + [int(o.get('depth') or 0) for o in offers])
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=depth,
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+    return qos_profile(QosSpec(depth, reliable=reliable, transient_local=latched))
 
 
 #: name -> (default, descriptor).
