@@ -86,6 +86,7 @@ __all__ = [
     'DampedConventionalSmc',
     'DampedIntegralSmc',
     'per_run_gains',
+    'law_specs',
     'make_controller',
     'retune_from_values',
 ]
@@ -734,6 +735,14 @@ CONTROLLER_KINDS = tuple(LAWS)
 CONTROLLER_LABELS = {kind: entry.label for kind, entry in LAWS.items()}
 
 
+def law_specs(kind: str) -> SpecTable:
+    """Every parameter the law ``kind`` is built from: gains, nominal model, ``reference.*`` and,
+    for the link-damping laws, ``damping.*`` (what :func:`make_controller` reads).
+    """
+    law = CONTROLLER_SPECS + DAMPING_SPECS if kind in DAMPED_KINDS else CONTROLLER_SPECS
+    return law + REFERENCE_SPECS
+
+
 def make_controller(kind: str, values: Mapping[str, object] | None = None, reference=None,
                     runs: int | None = None, gains: Mapping[str, object] | None = None):
     """Build ``'csmc'``, ``'ismc'``, ``'dcsmc'`` or ``'dismc'`` from parameter values.
@@ -760,8 +769,7 @@ def make_controller(kind: str, values: Mapping[str, object] | None = None, refer
         raise FlmParameterError(f"controller {kind!r} is not one of {', '.join(CONTROLLER_KINDS)}")
     damped = kind in DAMPED_KINDS
     values = dict(values or {})
-    table = CONTROLLER_SPECS + DAMPING_SPECS + REFERENCE_SPECS if damped else \
-        CONTROLLER_SPECS + REFERENCE_SPECS
+    table = law_specs(kind)
     resolved = table.resolve({k: v for k, v in values.items() if k in table})
     if gains and runs is None:
         raise FlmParameterError('per-run gains need a batch (runs=R)')
@@ -783,8 +791,8 @@ def retune_from_values(controller: SlidingModeController, kind: str, changed: It
                        values: Mapping[str, object]) -> None:
     """Apply a live parameter change to a running law, as the controller node does.
 
-    The node calls it after each accepted ``ros2 param set``; :func:`flm_core.law_replay` calls it
-    at the same sample when it recomputes a recorded run (planned), so both keep the law's state (integral,
+    The node calls it after each accepted ``ros2 param set``; :func:`flm_core.law_replay.replay_law`
+    calls it at the same sample when it recomputes a recorded run, so both keep the law's state (integral,
     switching memory) and change only what ``changed`` names.
 
     Parameters
