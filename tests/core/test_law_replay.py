@@ -159,7 +159,7 @@ def test_a_state_missing_from_the_bag_stops_the_internals_there():
     states[50] = math.nan
     report = replay_law('ismc', _stamps(result), states, result.command,
                         [(0, result.settings)]).report
-    assert report.first_unmatched == 50 and 'missing or not finite' in report.reason
+    assert report.first_unmatched == 50 and 'answered there is not in the bag' in report.reason
 
 
 def test_bad_input_is_refused():

@@ -297,6 +297,8 @@ def replay_law(kind: str, stamps, states, commands,
 
 def _mismatch(kind: str, state, command: float, output) -> str:
     if output is None:
-        return f'the fed-back state {state!r} is missing or not finite'
+        if all(math.isnan(value) for value in state):
+            return 'the state the controller answered there is not in the bag'
+        return f'the fed-back state {state!r} is not finite'
     return (f'the replayed {kind} voltage {output.voltage!r} V is not the recorded command '
             f'{command!r} V, nor after a reset (a parameter or a reset not in the bag?)')

@@ -89,6 +89,9 @@ def _record_dict(record) -> dict:
         'runs_in_bag': record.runs_in_bag,
         'complete': record.complete,
         'warning': record.warning,
+        'internals_source': record.internals_source,
+        'applied_voltage_source': record.applied_source,
+        'internals_replay': None if record.replay is None else record.replay.describe(),
         'parameter_changes': [
             {'log_time': c.log_time, 'stamp': c.stamp, 'node': c.node, 'name': c.name,
              'old': c.old, 'new': c.new} for c in record.parameter_changes],
@@ -124,6 +127,10 @@ def _print_record(record, stream) -> None:
         print(f'  data: {record.missing_samples} samples missing, {record.incomplete_samples} '
               f'incomplete{unanswered}; recorder '
               + ', '.join(f'{k[9:]}={v}' for k, v in lost.items()), file=stream)
+    if record.replay is not None and record.replay.exact:
+        # (an inexact replay is said once, in the warning)
+        print(f'  {record.replay.describe()} (the bag has no {record.controller_node}'
+              ' reference or internals: publish_internals off)', file=stream)
     if record.runs_in_bag > 1:
         print(f'  the bag holds {record.runs_in_bag} runs (plant resets): the last is analysed',
               file=stream)
