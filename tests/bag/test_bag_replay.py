@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
@@ -181,3 +182,47 @@ def test_a_replay_publishes_the_live_copies_a_viewer_reads(ros_context, tmp_path
     assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in live] == [
         k * bagkit.PERIOD_NS for k in range(0, 200, every)]
     assert '/clock' not in replay._live_copies
+
+
+def test_a_replay_publishes_the_recomputed_reference_and_internals(ros_context, tmp_path):
+    """A bag of a controller without publish_internals: the replay sends flm/reference and
+    flm/controller_state recomputed, right after each command and with its stamp, equal to what
+    the controller published into a bag of the earlier contract.
+    """
+    from flm_core.simulation import simulate
+    from flm_ros_common.interface import CONTROLLER_STATE_NAMES, REFERENCE_NAMES
+    from flm_tools.analysis import analyze_bag
+
+    ros = ros_context
+    result = simulate('ismc', {'duration': 0.05, 'disturbance.enabled': True})
+    old_path = bagkit.write_run_bag(tmp_path / 'old.mcap', result)
+    old = analyze_bag(old_path)
+    path = bagkit.write_run_bag(tmp_path / 'new.mcap', result, contract='new')
+    plan = plan_replay(path, topics=['flm/voltage_command'], clock=False)
+    assert set(plan.topics) == {'/flm/voltage_command', '/flm/reference', '/flm/controller_state'}
+    assert [m.topic for m in plan.messages[:6]] == [
+        '/flm/voltage_command', '/flm/reference', '/flm/controller_state'] * 2
+    assert plan.warning is None
+    # A bag that has them replays its own, nothing added.
+    assert set(plan_replay(old_path, topics=['flm/voltage_command'], clock=False).topics) == {
+        '/flm/voltage_command'}
+    received = {'/flm/reference': [], '/flm/controller_state': [], '/flm/voltage_command': []}
+    listener = ros.node('internals_listener')
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    for topic, messages in received.items():
+        listener.create_subscription(JointState, topic, messages.append, qos)
+    replay = ros.add(Replay(plan=plan, autostart=False, context=ros.context))
+    ros.spin_until(replay.matched, 20)
+    replay.start()
+    n = len(result.time)
+    ros.spin_until(lambda: replay.done and all(len(m) == n for m in received.values()), 30,
+                   lambda: {t: len(m) for t, m in received.items()})
+    for topic, names, expected in (('/flm/reference', REFERENCE_NAMES, old.reference),
+                                   ('/flm/controller_state', CONTROLLER_STATE_NAMES,
+                                    old.internals)):
+        messages = received[topic]
+        assert [m.header.stamp.nanosec for m in messages] == [k * bagkit.PERIOD_NS
+                                                              for k in range(n)]
+        assert all(list(m.name) == names for m in messages)
+        np.testing.assert_array_equal([list(m.position) for m in messages], expected)
+    assert replay.published == 3 * n

@@ -14,6 +14,13 @@ first seconds of log time), ``clock`` (replay ``/clock`` even when ``topics`` le
 ``delay`` (seconds to wait before the first message, so that subscribers can match: DDS
 discovery takes a moment and what is published before it is lost to them).
 
+A bag of a controller without ``publish_internals`` has no ``flm/reference`` and no
+``flm/controller_state``; the replay publishes them recomputed (:func:`recomputed_internals`,
+the law replayed by :func:`flm_tools.analysis.analyze_bag`), each right after the recorded
+``flm/voltage_command`` with the same stamp, so a Foxglove layout or ``ros2 topic echo`` sees them
+as in a bag that has them. Only the analysed (last) run's samples whose values are known are
+published.
+
 ``flm replay BAG`` runs the same node (:mod:`flm_tools.commands.replay`).
 """
 
@@ -26,6 +33,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
@@ -40,14 +48,23 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from flm_core.errors import BagError, FlmError, FlmUsageError
-from flm_ros_common.interface import UNNAMED_NODE
+from flm_ros_common.interface import (
+    CONTROLLER_STATE_NAMES,
+    REFERENCE_NAMES,
+    TOPICS,
+    UNNAMED_NODE,
+    named_values_message,
+    stamp_from_nanoseconds,
+)
 from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
 from flm_ros_common.ros_parameters import descriptor_for, node_options
 from flm_ros_common.startup import init_ros, stop_signals
+from flm_tools.analysis import analyze_bag
 from flm_tools.bag import BagMessage, read_bag, stamp_from_cdr
 from flm_tools.recorder import publish_configuration
 
-__all__ = ['Replay', 'ReplayPlan', 'plan_replay', 'schedule', 'live_rig', 'parameter_range', 'main']
+__all__ = ['Replay', 'ReplayPlan', 'plan_replay', 'recomputed_internals', 'schedule', 'live_rig',
+           'parameter_range', 'main']
 
 #: Left out of a replay unless asked for by name (see the module docstring).
 _HIDDEN_BY_DEFAULT = ('/rosout', '/parameter_events')
@@ -124,6 +141,11 @@ def plan_replay(path, topics=None, start: float = 0.0, clock: bool = True) -> Re
     messages = [m for m in bag.messages if m.channel.topic in chosen and m.channel.is_ros2]
     if not messages:
         raise BagError(f'{bag.path} has no messages on {", ".join(sorted(chosen))}')
+    added, note = recomputed_internals(path, messages, set(ros_topics))
+    if added:
+        messages = sorted(messages + added, key=lambda m: m.log_time)  # stable: after the command
+        chosen |= {m.channel.topic for m in added}
+        ros_topics.update({m.channel.topic: m.channel.schema_name for m in added})
     first = messages[0].log_time
     begin = first + round(start * 1e9)
     messages = [m for m in messages if m.log_time >= begin]
@@ -131,7 +153,53 @@ def plan_replay(path, topics=None, start: float = 0.0, clock: bool = True) -> Re
         span = (bag.messages[-1].log_time - first) * 1e-9 if bag.messages else 0.0
         raise BagError(f'start {start:g} s is past the end of {bag.path} ({span:.3f} s of log time)')
     offsets = [m.log_time - begin for m in messages]
-    return ReplayPlan(messages, offsets, {t: ros_topics[t] for t in sorted(chosen)}, bag.warning)
+    warning = '; '.join(filter(None, (bag.warning, note))) or None
+    return ReplayPlan(messages, offsets, {t: ros_topics[t] for t in sorted(chosen)}, warning)
+
+
+def recomputed_internals(path, messages: list[BagMessage], recorded: set[str]):
+    """``(messages, note)``: the recomputed ``flm/reference`` and ``flm/controller_state`` of a bag
+    that lacks both, stamped and logged as the ``flm/voltage_command`` they belong to.
+
+    Nothing (``([], '')``) when the replay does not carry one rig's commands or the bag has either
+    topic; ``note`` says why not when the bag cannot be analysed or the replay was not exact.
+    """
+    ending = f"/{TOPICS['voltage_command']}"
+    commands = sorted({m.channel.topic for m in messages if m.channel.topic.endswith(ending)})
+    if len(commands) != 1:
+        return [], ''
+    prefix = commands[0][:-len(ending)]
+    topics = {role: f'{prefix}/{TOPICS[role]}' for role in ('reference', 'controller_state')}
+    if recorded & set(topics.values()):
+        return [], ''
+    try:
+        record = analyze_bag(path)
+    except BagError as error:
+        return [], f'no recomputed reference or internals: {error}'
+    note = '' if record.replay is None or record.replay.exact else record.replay.describe()
+    logged = {}
+    channel = None
+    for message in messages:
+        if message.channel.topic == commands[0]:
+            channel = message.channel
+            logged.setdefault(stamp_from_cdr(message.data), message)
+    channels = {role: dataclasses.replace(channel, id=-1 - i, topic=topic)
+                for i, (role, topic) in enumerate(topics.items())}
+    added = []
+    stamps = np.rint(record.time * 1e9).astype(np.int64).tolist()
+    for stamp, reference, internals in zip(stamps, record.reference.tolist(),
+                                           record.internals.tolist()):
+        command = logged.get(stamp)
+        if command is None:
+            continue
+        header = stamp_from_nanoseconds(stamp)
+        for role, names, values in (('reference', REFERENCE_NAMES, reference),
+                                    ('controller_state', CONTROLLER_STATE_NAMES, internals)):
+            if all(np.isfinite(values)):
+                data = serialize_message(named_values_message(header, names, values))
+                added.append(BagMessage(channels[role], command.log_time, command.publish_time,
+                                        command.sequence, data))
+    return added, note
 
 
 def schedule(offsets, rate: float) -> list[float]:
