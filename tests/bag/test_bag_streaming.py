@@ -340,20 +340,24 @@ def _traced_peak(path) -> tuple[int, int]:
     return peak, len(record.time)
 
 
-def test_memory_grows_with_the_samples_not_the_messages(tmp_path):
+@pytest.mark.parametrize('contract', ['old', 'new'])
+def test_memory_grows_with_the_samples_not_the_messages(tmp_path, contract):
     """Each further sample costs at most a few times the bytes the analysis returns for it.
 
     A sample here is 7 messages (with a re-send of each state, 9): an analysis that kept every
-    message until the end (about 4 kB a sample) fails this by an order of magnitude.
+    message until the end (about 4 kB a sample) fails this by an order of magnitude. In a bag of
+    the three-message contract the reference and internals are recomputed (law_replay): that
+    must not cost more per sample either.
     """
-    returned = 8 * (5 + 4 + 3)  # time, voltage, command, error, sliding; states; reference
+    # time, voltage, command, error, sliding; states; reference; the seven internals
+    returned = 8 * (5 + 4 + 3 + 7)
     peaks = {}
     for seconds in (1.0, 4.0):
         result = simulate('ismc', {'duration': seconds, 'disturbance.enabled': True})
         # Small chunks: the reader holds one chunk's messages at a time (the recorder closes
         # a chunk every second), so that is a constant, not a per-sample cost.
         path = bagkit.write_run_bag(tmp_path / f'{seconds:g}.mcap', result, resend=2,
-                                    chunk_size=1 << 16)
+                                    chunk_size=1 << 16, contract=contract)
         analyze_bag(path)  # decoders and caches built once: not per sample
         peaks[seconds] = _traced_peak(path)
     (small, n_small), (large, n_large) = peaks[1.0], peaks[4.0]
