@@ -1,11 +1,16 @@
 """A stand-in for the rig in the recorder process tests: numbered samples on flm topics at a rate.
 
     python publisher.py --rate 1000 --count 2000 [--topics N] [--clock] [--forever] [--go FILE]
+                        [--contract old|new]
 
 Sample ``k`` is stamped ``k / rate`` (sim time) and carries ``k`` in ``position[0]`` (state),
 ``effort[0]`` (applied voltage) and ``y_d`` (reference), so a bag of it can be checked for holes and
-analysed. It waits until every publisher has a subscriber (the recorder); with ``--go FILE`` it then
-sends warm-up samples (number -1, stamp 0) on every topic every 50 ms until FILE exists: a reliable
+analysed. With ``--contract new`` (issue 24) there is no ``flm/applied_voltage``: the state carries
+the voltage held over the step that ended at it in ``effort`` (``[k - 1, 0]``, ``[0, 0]`` at sample
+0), and ``/clock`` goes out every 10th sample only, as the plant's ``clock_decimation`` default.
+
+It waits until every publisher has a subscriber (the recorder); with ``--go FILE`` it then sends
+warm-up samples (number -1, stamp 0) on every topic every 50 ms until FILE exists: a reliable
 volatile reader gets only what is published after *it* has matched the writer, which the writer
 cannot see, so the test creates FILE once the recorder reports a warm-up sample on each topic. Then
 it prints ``ready``, publishes (pacing itself to the rate; on a busy machine it falls behind, it
@@ -47,7 +52,10 @@ def main() -> int:
     parser.add_argument('--clock', action='store_true', help='also /clock, as the plant does')
     parser.add_argument('--forever', action='store_true', help='ignore --count, run until killed')
     parser.add_argument('--go', default=None, help='warm up until this file exists')
+    parser.add_argument('--contract', choices=('old', 'new'), default='old',
+                        help='new: the applied voltage in the state, /clock every 10 samples')
     args = parser.parse_args()
+    new = args.contract == 'new'
     rclpy.init()
     node = Node('test_publisher')
     # Ten times the rig's history: on a machine loaded by other jobs the middleware drops
@@ -55,11 +63,11 @@ def main() -> int:
     # still holds them. The tests are about the recorder keeping up, not about that margin.
     qos = QoSProfile(depth=10 * DATA_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
     state = node.create_publisher(JointState, 'flm/joint_states', qos)
-    applied = node.create_publisher(JointState, 'flm/applied_voltage', qos)
+    applied = None if new else node.create_publisher(JointState, 'flm/applied_voltage', qos)
     reference = node.create_publisher(JointState, 'flm/reference', qos)
     extras = [node.create_publisher(JointState, t, qos) for t in EXTRA_TOPICS[:args.topics - 3]]
     clock = node.create_publisher(Clock, '/clock', qos) if args.clock else None
-    publishers = [state, applied, reference, *extras] + ([clock] if clock else [])
+    publishers = [p for p in (state, applied, reference, *extras, clock) if p is not None]
     deadline = time.monotonic() + 60
     while any(p.get_subscription_count() == 0 for p in publishers):
         if time.monotonic() > deadline:
@@ -87,12 +95,15 @@ def main() -> int:
         while args.forever or k < args.count:
             stamp = stamp_from_nanoseconds(k * period_ns)
             msg = state_message(stamp, [float(k), 0.0, 0.0, 0.0])
+            if new:
+                msg.effort = [float(k - 1) if k else 0.0, 0.0]
             state.publish(msg)
-            applied.publish(voltage_message(stamp, float(k)))
+            if applied is not None:
+                applied.publish(voltage_message(stamp, float(k)))
             reference.publish(named_values_message(stamp, REFERENCE_NAMES, [float(k), 0.0, 0.0]))
             for extra in extras:
                 extra.publish(msg)
-            if clock is not None:
+            if clock is not None and (not new or k % 10 == 0):
                 clock.publish(Clock(clock=stamp))
             k += 1
             ahead = start + k / args.rate - time.monotonic()

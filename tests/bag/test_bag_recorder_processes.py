@@ -86,7 +86,9 @@ def start_publisher(processes, watch, tmp_path, *args):
     publisher = processes.start(sys.executable, str(PUBLISHER), *args, '--go', str(go),
                                 name='publisher')
     count = int(args[args.index('--topics') + 1]) if '--topics' in args else 3
-    topics = [*BASIC_TOPICS, *EXTRA_TOPICS[:count - 3]] + (['/clock'] if '--clock' in args else [])
+    new = '--contract' in args and args[args.index('--contract') + 1] == 'new'
+    basic = [t for t in BASIC_TOPICS if not (new and t == '/flm/applied_voltage')]
+    topics = [*basic, *EXTRA_TOPICS[:count - 3]] + (['/clock'] if '--clock' in args else [])
     watch.ros.spin_until(lambda: all(watch.per_topic.get(t, 0) > 0 for t in topics), 90,
                          lambda: f'warm-up seen on {sorted(watch.per_topic)}; '
                                  f'publisher: {publisher.describe()}')
@@ -299,3 +301,34 @@ def test_a_foreign_link_shape_is_recorded_not_drawn_and_said_once(processes, ros
                                    atol=1e-12)
     angles = beam_bend_angles(ours, good[40])
     np.testing.assert_allclose(turns[40_000_000], [angles[f'link_bend_{i}'] for i in range(1, 5)], atol=1e-12)
+
+
+@pytest.mark.slow
+def test_a_recorded_new_contract_run_analyses_its_applied_voltage_from_the_states(
+        processes, ros_context, tmp_path):
+    """The three-message contract through the recorder executable: no flm/applied_voltage, the
+    state's effort carries the step's voltage and /clock goes out every 10th sample; flm analyze
+    reads sample k's applied voltage (k here) from state k+1 and needs no /clock.
+    """
+    from flm_tools.analysis import analyze_bag
+
+    count = 500
+    path = tmp_path / 'new.mcap'
+    watch = RecorderWatch(ros_context)
+    recorder = start_recorder(processes, path)
+    publisher = start_publisher(processes, watch, tmp_path, '--rate', '1000', '--count',
+                                str(count), '--clock', '--contract', 'new')
+    assert publisher.wait(120) == 0, publisher.describe()
+    watch.wait_for_samples(['/flm/joint_states', '/flm/reference'], count, 60)
+    recorder.send_signal(signal.SIGINT)
+    assert recorder.wait(30) == 0, recorder.describe()
+    contents = read_bag(path)
+    assert '/flm/applied_voltage' not in contents.topics
+    clock = [stamp_from_cdr(m.data) for m in samples(contents, '/clock')]
+    assert sorted(set(clock) - {0}) == [k * 1_000_000 for k in range(10, count, 10)]
+    record = analyze_bag(path)
+    assert record.applied_source == 'effort' and record.internals_source == 'recorded'
+    # The last state carries the voltage of no recorded sample's step: count - 1 samples.
+    np.testing.assert_array_equal(record.voltage, np.arange(count - 1, dtype=float))
+    np.testing.assert_array_equal(record.states[:, 0], np.arange(count - 1, dtype=float))
+    assert record.incomplete_samples == 1 and record.missing_samples == 0
