@@ -97,7 +97,91 @@ def test_recorded_lockstep_run_is_the_offline_simulation(processes, ros_context,
     for name in METRIC_NAMES:
         np.testing.assert_allclose(record.metrics[name], result.metrics[name], rtol=1e-9,
                                    err_msg=name)
+    # Exactly: the plant's and the controller's arithmetic is the offline loop's; the reference
+    # and sliding variable come from the controller's topics or, without them (publish_internals
+    # off), from the law replayed over the bag, which must then match every command.
+    for name in ('states', 'voltage', 'command', 'reference', 'error', 'sliding'):
+        np.testing.assert_array_equal(getattr(record, name), getattr(result, name), err_msg=name)
+    assert record.replay is None or record.replay.exact, record.replay.describe()
     assert cli.main(['analyze', str(path), '--plots', str(tmp_path / 'figures')]) == 0
     out = capsys.readouterr().out
     assert f"{result.metrics['rms_error']:>12.6g}" in out
     assert len(list((tmp_path / 'figures').glob('*.png'))) == 4
+
+
+def _call(ros, client, request, timeout=30.0):
+    """Call a service of the rig from the test's node; the response."""
+    assert client.wait_for_service(timeout_sec=timeout), client.srv_name
+    future = client.call_async(request)
+    ros.spin_until(future.done, timeout, lambda: f'{client.srv_name} did not answer')
+    return future.result()
+
+
+@pytest.mark.slow
+def test_a_live_retune_and_reset_of_the_controller_are_replayed_from_the_bag(
+        processes, ros_context, tmp_path):
+    """A controller without publish_internals, retuned (``ros2 param set``) and reset
+    (``~/reset``) while the lockstep run goes on: the bag has neither its reference nor its
+    internals, and ``flm analyze`` replays its law over the answered states with the snapshot
+    stamped at the change's first sample, infers the reset, and matches every command bit for bit.
+    """
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    from std_srvs.srv import Trigger
+
+    stop_time = 3.0
+    graph = Graph(ros_context)
+    path = tmp_path / 'retuned.mcap'
+    recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={path}')
+    plant = processes.start('plant_node', '--ros-args', '-p', f'stop_time:={stop_time}',
+                            '-p', 'start_paused:=true', '-p', 'disturbance.enabled:=true')
+    control = processes.start('ismc_node')
+    graph.watch.start_rig(rig('ismc'), [recorder, plant, control])
+    node = graph.watch.node
+    ros_context.spin_until(lambda: graph.sim_ns >= 200_000_000, 120)
+    request = SetParameters.Request(parameters=[ParameterMsg(
+        name='switching_gain', value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                    double_value=8.0))])
+    answer = _call(ros_context, node.create_client(SetParameters, '/ismc_node/set_parameters'),
+                   request)
+    assert answer.results[0].successful, answer.results[0].reason
+    changed_at = graph.sim_ns
+    ros_context.spin_until(lambda: graph.sim_ns >= changed_at + 300_000_000, 120)
+    assert _call(ros_context, node.create_client(Trigger, '/ismc_node/reset'),
+                 Trigger.Request()).success
+    reset_at = graph.sim_ns
+    ros_context.spin_until(lambda: graph.sim_ns >= round(stop_time * 1e9), 600,
+                           lambda: f'sim time {graph.sim_ns * 1e-9:.3f} s')
+    expected = run_samples(stop_time, 1000.0, lockstep=True)
+    ros_context.spin_until(
+        lambda: not recorder_shortfall(graph.status, expected), 120,
+        lambda: 'the recorder holds ' + ', '.join(recorder_shortfall(graph.status, expected)))
+    for process in (control, plant, recorder):
+        process.send_signal(signal.SIGINT)
+        assert process.wait(30) == 0, process.describe()
+
+    record = analyze_bag(path)
+    if record.internals_source == 'recorded':
+        pytest.skip('this controller publishes its internals (the contract before issue 24): '
+                    'nothing to recompute')
+    assert (record.missing_samples, record.incomplete_samples) == (0, 0)
+    report = record.replay
+    assert report.exact, report.describe()
+    assert (report.retunes, report.resets) == (1, 1), report.describe()
+    (change,) = [c for c in record.parameter_changes if c.name == 'switching_gain']
+    assert (change.old, change.new) == (5.0, 8.0) and change.stamp < reset_at
+    assert record.settings['switching_gain'] == 5.0
+    # The change applies from the sample its snapshot names (t_k + 1 ns: the next one), the reset
+    # restarts the integral from 0 at the sample it was served before.
+    first = int(np.searchsorted(np.rint(record.time * 1e9), change.stamp))
+    assert change.stamp % 1_000_000 == 1 and first * 1_000_000 == change.stamp - 1 + 1_000_000
+    integral = record.internals[:, 2]
+    restarted = np.flatnonzero(integral[first + 1:] == 0.0) + first + 1
+    assert restarted.size == 1 and record.time[restarted[0]] * 1e9 <= reset_at + 1e7
+    # Until the retune the run is the offline one, bit for bit; K changes the command at once
+    # (the sliding variable only from the next state on).
+    result = simulate('ismc', {'duration': stop_time, 'disturbance.enabled': True})
+    np.testing.assert_array_equal(record.sliding[:first + 1], result.sliding[:first + 1])
+    np.testing.assert_array_equal(record.command[:first], result.command[:first])
+    assert record.command[first] != result.command[first]
