@@ -104,7 +104,7 @@ def test_a_lost_state_costs_its_sample_and_stops_the_internals_never_guessed(tmp
     assert record.incomplete_samples == 1 and record.missing_samples == 1
     assert record.replay.first_unmatched == 100 and record.replay.replayed == 100
     assert not np.isnan(record.internals[:99]).any() and np.isnan(record.internals[99:]).all()
-    assert 'internals not recomputed from sample 100 (0.1 s) on' in record.warning
+    assert 'internals not recomputed from 0.1 s on (answered state 100)' in record.warning
     assert 'the state the controller answered there is not in the bag' in record.warning
 
 
@@ -117,8 +117,9 @@ def test_a_renamed_controller_gives_nan_internals_and_says_so(tmp_path, runs):
     np.testing.assert_array_equal(record.reference, result.reference)
     np.testing.assert_array_equal(record.error, result.error)
     assert record.metrics['rms_error'] == result.metrics['rms_error']
-    assert ("/my_controller: my_controller internals not recomputed from sample 0 (0 s) on: the "
-            "controller 'my_controller' is not one of csmc, ismc, dcsmc, dismc") in record.warning
+    assert ('/my_controller: my_controller internals not recomputed from 0 s on (answered state '
+            "0): the controller 'my_controller' is not one of csmc, ismc, dcsmc, dismc"
+            ) in record.warning
 
 
 def test_a_retune_stamped_by_the_controller_is_replayed_at_its_sample(tmp_path, runs):
@@ -160,7 +161,7 @@ def test_flm_analyze_prints_the_same_table3_for_new_contract_bags(tmp_path, runs
     for (c, d), line in zip(CASES, (line for line in old if line.split()[:1] in (['C-SMC'],
                                                                               ['I-SMC']))):
         assert f"{runs[(c, d)].metrics['rms_error']:.4f}" in line, line
-    assert printed['new'].stdout.count('internals recomputed: 300 samples replayed') == 4
+    assert printed['new'].stdout.count('internals recomputed: 300 answered states replayed') == 4
     assert printed['new'].stderr == ''
     as_json = rosutil.run_script('flm', 'analyze', *bags['new'], '--json', timeout=180,
                                  check=True)

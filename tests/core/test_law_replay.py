@@ -130,7 +130,7 @@ def test_a_command_off_by_one_ulp_is_refused_from_that_sample_on():
     # The reference is the parameters' and the time's alone: still known after the mismatch.
     np.testing.assert_array_equal(replay.reference, result.reference)
     line = report.describe()
-    assert 'from sample 123 (0.123 s) on' in line and 'not the recorded command' in line
+    assert 'from 0.123 s on (answered state 123)' in line and 'not the recorded command' in line
     assert '\n' not in line
 
 

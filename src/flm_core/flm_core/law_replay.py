@@ -55,22 +55,23 @@ class ReplayReport:
     kind : str
         The law replayed.
     samples : int
-        Samples given.
+        Answered states given (one per recorded command).
     replayed : int
-        Samples whose replayed voltage equals the recorded command bit for bit (their internals
+        Those whose replayed voltage equals the recorded command bit for bit (their internals
         are set); all of them when :attr:`first_unmatched` is None.
     resets : int
-        Controller resets inferred (a sample matched only after ``reset()``).
+        Controller resets inferred (a state matched only after ``reset()``).
     retunes : int
         Parameter snapshots applied during the run (those that changed a law parameter).
     first_unmatched : int or None
-        Index of the first sample that could not be matched; internals are NaN from it on.
+        Index of the first answered state that could not be matched; internals are NaN from it
+        on.
     first_unmatched_stamp : int or None
         Its stamp (ns).
     reason : str
         Why (``''`` when every sample matched).
     references : int
-        Samples with a reference (the parameters were known).
+        Answered states with a reference (the parameters were known).
     """
 
     kind: str
@@ -94,14 +95,15 @@ class ReplayReport:
                   ((self.resets, 'reset'), (self.retunes, 'retune')) if count]
         extra = f" ({', '.join(extras)})" if extras else ''
         if self.exact:
-            return (f'{self.kind} internals recomputed: {self.samples} samples replayed, every '
-                    f'voltage equal to the recorded command{extra}')
+            return (f'{self.kind} internals recomputed: {self.samples} answered states replayed, '
+                    f'every voltage equal to the recorded command{extra}')
         at = ('' if self.first_unmatched_stamp is None else
-              f' from sample {self.first_unmatched} ({self.first_unmatched_stamp * 1e-9:.6g} s) on')
+              f' from {self.first_unmatched_stamp * 1e-9:.6g} s on (answered state '
+              f'{self.first_unmatched})')
         reference = ('' if self.references == self.samples else
                      f'; reference unknown for {self.samples - self.references} samples')
         return (f'{self.kind} internals not recomputed{at}: {self.reason}; they are NaN there'
-                f' ({self.replayed} of {self.samples} samples replayed{extra}){reference}')
+                f' ({self.replayed} of {self.samples} answered states replayed{extra}){reference}')
 
 
 @dataclass
