@@ -206,6 +206,17 @@ def test_a_replay_publishes_the_recomputed_reference_and_internals(ros_context, 
     # A bag that has them replays its own, nothing added.
     assert set(plan_replay(old_path, topics=['flm/voltage_command'], clock=False).topics) == {
         '/flm/voltage_command'}
+    # Asked for by name, alone.
+    alone = plan_replay(path, topics=['flm/reference'], clock=False)
+    assert set(alone.topics) == {'/flm/reference'}
+    assert len(alone.messages) == len(result.time) and alone.offsets[0] == 0
+    # Where the law cannot be replayed (a renamed node) the internals are not sent, and the plan
+    # says why; the reference (the parameters' and the time's) is.
+    renamed = plan_replay(bagkit.write_run_bag(tmp_path / 'renamed.mcap', result, contract='new',
+                                               controller_node='/my_controller'), clock=False)
+    assert '/flm/controller_state' not in {m.topic for m in renamed.messages} | set(renamed.topics)
+    assert sum(m.topic == '/flm/reference' for m in renamed.messages) == len(result.time)
+    assert "my_controller internals not recomputed" in renamed.warning
     received = {'/flm/reference': [], '/flm/controller_state': [], '/flm/voltage_command': []}
     listener = ros.node('internals_listener')
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)

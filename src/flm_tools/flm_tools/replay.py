@@ -128,9 +128,10 @@ def plan_replay(path, topics=None, start: float = 0.0, clock: bool = True) -> Re
     if not ros_topics:
         raise BagError(f'{bag.path} has no ROS 2 (CDR) channels to replay'
                        + (f" (found {', '.join(sorted(bag.topics))})" if bag.topics else ''))
+    command, recomputable = _recomputable(ros_topics)
     if topics:
         chosen = {_absolute(t) for t in topics}
-        unknown = sorted(chosen - set(ros_topics))
+        unknown = sorted(chosen - set(ros_topics) - set(recomputable))
         if unknown:
             raise BagError(f"{bag.path} has no topic {', '.join(unknown)}; it has "
                            f"{', '.join(sorted(ros_topics))}")
@@ -138,14 +139,18 @@ def plan_replay(path, topics=None, start: float = 0.0, clock: bool = True) -> Re
             chosen.add('/clock')
     else:
         chosen = {t for t in ros_topics if t not in _HIDDEN_BY_DEFAULT}
+    # Recomputed: when asked for by name, or beside the commands they belong to.
+    wanted = {t for t in recomputable if t in chosen or command in chosen}
     messages = [m for m in bag.messages if m.channel.topic in chosen and m.channel.is_ros2]
+    note = ''
+    if wanted:
+        added, note = recomputed_internals(path, bag.messages, command, wanted)
+        # stable: each after the command it belongs to
+        messages = sorted(messages + added, key=lambda m: m.log_time)
+        chosen = (chosen - wanted) | {m.channel.topic for m in added}
+        ros_topics.update(recomputable)
     if not messages:
         raise BagError(f'{bag.path} has no messages on {", ".join(sorted(chosen))}')
-    added, note = recomputed_internals(path, messages, set(ros_topics))
-    if added:
-        messages = sorted(messages + added, key=lambda m: m.log_time)  # stable: after the command
-        chosen |= {m.channel.topic for m in added}
-        ros_topics.update({m.channel.topic: m.channel.schema_name for m in added})
     first = messages[0].log_time
     begin = first + round(start * 1e9)
     messages = [m for m in messages if m.log_time >= begin]
@@ -157,48 +162,61 @@ def plan_replay(path, topics=None, start: float = 0.0, clock: bool = True) -> Re
     return ReplayPlan(messages, offsets, {t: ros_topics[t] for t in sorted(chosen)}, warning)
 
 
-def recomputed_internals(path, messages: list[BagMessage], recorded: set[str]):
-    """``(messages, note)``: the recomputed ``flm/reference`` and ``flm/controller_state`` of a bag
-    that lacks both, stamped and logged as the ``flm/voltage_command`` they belong to.
-
-    Nothing (``([], '')``) when the replay does not carry one rig's commands or the bag has either
-    topic; ``note`` says why not when the bag cannot be analysed or the replay was not exact.
+def _recomputable(recorded) -> tuple[str | None, dict]:
+    """The one rig's ``flm/voltage_command`` topic of a bag without its ``flm/reference`` and
+    ``flm/controller_state``, and those two topics' ``{name: type}`` (``(None, {})`` otherwise).
     """
     ending = f"/{TOPICS['voltage_command']}"
-    commands = sorted({m.channel.topic for m in messages if m.channel.topic.endswith(ending)})
+    commands = [topic for topic in recorded if topic.endswith(ending)]
     if len(commands) != 1:
-        return [], ''
+        return None, {}
     prefix = commands[0][:-len(ending)]
-    topics = {role: f'{prefix}/{TOPICS[role]}' for role in ('reference', 'controller_state')}
-    if recorded & set(topics.values()):
-        return [], ''
+    topics = {f'{prefix}/{TOPICS[role]}': 'sensor_msgs/msg/JointState'
+              for role in ('reference', 'controller_state')}
+    if set(topics) & set(recorded):
+        return None, {}
+    return commands[0], topics
+
+
+def recomputed_internals(path, messages: list[BagMessage], command: str, topics):
+    """``(messages, note)``: the recomputed ``flm/reference`` and ``flm/controller_state`` (those
+    of ``topics``) of a bag that lacks both, stamped and logged as the command they belong to.
+
+    ``messages`` are the bag's; ``command`` its ``flm/voltage_command`` topic. The values are
+    :func:`~flm_tools.analysis.analyze_bag`'s (its last run); ``note`` says why there are none
+    or fewer (a bag that cannot be analysed, a replay that did not match every command).
+    """
     try:
         record = analyze_bag(path)
     except BagError as error:
         return [], f'no recomputed reference or internals: {error}'
     note = '' if record.replay is None or record.replay.exact else record.replay.describe()
     logged = {}
-    channel = None
     for message in messages:
-        if message.channel.topic == commands[0]:
-            channel = message.channel
-            logged.setdefault(stamp_from_cdr(message.data), message)
-    channels = {role: dataclasses.replace(channel, id=-1 - i, topic=topic)
-                for i, (role, topic) in enumerate(topics.items())}
+        if message.channel.topic == command:
+            logged[stamp_from_cdr(message.data)] = message  # the last run's, as analysed
+    if not logged:
+        return [], note
+    channel = next(iter(logged.values())).channel
+    prefix = command[:-len(TOPICS['voltage_command'])]
+    outputs = [(dataclasses.replace(channel, id=-1 - i, topic=prefix + TOPICS[role]), names, values)
+               for i, (role, names, values) in enumerate((
+                   ('reference', REFERENCE_NAMES, record.reference),
+                   ('controller_state', CONTROLLER_STATE_NAMES, record.internals)))
+               if prefix + TOPICS[role] in topics]
     added = []
     stamps = np.rint(record.time * 1e9).astype(np.int64).tolist()
-    for stamp, reference, internals in zip(stamps, record.reference.tolist(),
-                                           record.internals.tolist()):
-        command = logged.get(stamp)
-        if command is None:
+    for k, stamp in enumerate(stamps):
+        sent = logged.get(stamp)
+        if sent is None:
             continue
         header = stamp_from_nanoseconds(stamp)
-        for role, names, values in (('reference', REFERENCE_NAMES, reference),
-                                    ('controller_state', CONTROLLER_STATE_NAMES, internals)):
-            if all(np.isfinite(values)):
-                data = serialize_message(named_values_message(header, names, values))
-                added.append(BagMessage(channels[role], command.log_time, command.publish_time,
-                                        command.sequence, data))
+        for out_channel, names, values in outputs:
+            row = values[k].tolist()
+            if all(np.isfinite(row)):
+                data = serialize_message(named_values_message(header, names, row))
+                added.append(BagMessage(out_channel, sent.log_time, sent.publish_time,
+                                        sent.sequence, data))
     return added, note
 
 
