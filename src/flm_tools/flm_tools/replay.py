@@ -14,6 +14,13 @@ first seconds of log time), ``clock`` (replay ``/clock`` even when ``topics`` le
 ``delay`` (seconds to wait before the first message, so that subscribers can match: DDS
 discovery takes a moment and what is published before it is lost to them).
 
+A bag of a controller without ``publish_internals`` has no ``flm/reference`` and no
+``flm/controller_state``; the replay publishes them recomputed (:func:`recomputed_internals`,
+the law replayed by :func:`flm_tools.analysis.analyze_bag`), each right after the recorded
+``flm/voltage_command`` with the same stamp, so a Foxglove layout or ``ros2 topic echo`` sees them
+as in a bag that has them. Only the analysed (last) run's samples whose values are known are
+published.
+
 ``flm replay BAG`` runs the same node (:mod:`flm_tools.commands.replay`).
 """
 
@@ -26,6 +33,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
@@ -40,15 +48,25 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from flm_core.errors import BagError, FlmError, FlmUsageError
-from flm_ros_common.interface import UNNAMED_NODE, QosSpec
+from flm_ros_common.interface import (
+    CONTROLLER_STATE_NAMES,
+    REFERENCE_NAMES,
+    TOPICS,
+    UNNAMED_NODE,
+    QosSpec,
+    named_values_message,
+    stamp_from_nanoseconds,
+)
 from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
 from flm_ros_common.qos import qos_profile
 from flm_ros_common.ros_parameters import descriptor_for, node_options
 from flm_ros_common.startup import init_ros, stop_signals
+from flm_tools.analysis import analyze_bag
 from flm_tools.bag import BagMessage, read_bag, stamp_from_cdr
 from flm_tools.recorder import publish_configuration
 
-__all__ = ['Replay', 'ReplayPlan', 'plan_replay', 'schedule', 'live_rig', 'parameter_range', 'main']
+__all__ = ['Replay', 'ReplayPlan', 'plan_replay', 'recomputed_internals', 'schedule', 'live_rig',
+           'parameter_range', 'main']
 
 #: Left out of a replay unless asked for by name (see the module docstring).
 _HIDDEN_BY_DEFAULT = ('/rosout', '/parameter_events')
@@ -112,9 +130,10 @@ def plan_replay(path, topics=None, start: float = 0.0, clock: bool = True) -> Re
     if not ros_topics:
         raise BagError(f'{bag.path} has no ROS 2 (CDR) channels to replay'
                        + (f" (found {', '.join(sorted(bag.topics))})" if bag.topics else ''))
+    command, recomputable = _recomputable(ros_topics)
     if topics:
         chosen = {_absolute(t) for t in topics}
-        unknown = sorted(chosen - set(ros_topics))
+        unknown = sorted(chosen - set(ros_topics) - set(recomputable))
         if unknown:
             raise BagError(f"{bag.path} has no topic {', '.join(unknown)}; it has "
                            f"{', '.join(sorted(ros_topics))}")
@@ -122,7 +141,16 @@ def plan_replay(path, topics=None, start: float = 0.0, clock: bool = True) -> Re
             chosen.add('/clock')
     else:
         chosen = {t for t in ros_topics if t not in _HIDDEN_BY_DEFAULT}
+    # Recomputed: when asked for by name, or beside the commands they belong to.
+    wanted = {t for t in recomputable if t in chosen or command in chosen}
     messages = [m for m in bag.messages if m.channel.topic in chosen and m.channel.is_ros2]
+    note = ''
+    if wanted:
+        added, note = recomputed_internals(path, bag.messages, command, wanted)
+        # stable: each after the command it belongs to
+        messages = sorted(messages + added, key=lambda m: m.log_time)
+        chosen = (chosen - wanted) | {m.channel.topic for m in added}
+        ros_topics.update(recomputable)
     if not messages:
         raise BagError(f'{bag.path} has no messages on {", ".join(sorted(chosen))}')
     first = messages[0].log_time
@@ -132,7 +160,66 @@ def plan_replay(path, topics=None, start: float = 0.0, clock: bool = True) -> Re
         span = (bag.messages[-1].log_time - first) * 1e-9 if bag.messages else 0.0
         raise BagError(f'start {start:g} s is past the end of {bag.path} ({span:.3f} s of log time)')
     offsets = [m.log_time - begin for m in messages]
-    return ReplayPlan(messages, offsets, {t: ros_topics[t] for t in sorted(chosen)}, bag.warning)
+    warning = '; '.join(filter(None, (bag.warning, note))) or None
+    return ReplayPlan(messages, offsets, {t: ros_topics[t] for t in sorted(chosen)}, warning)
+
+
+def _recomputable(recorded) -> tuple[str | None, dict]:
+    """The one rig's ``flm/voltage_command`` topic of a bag without its ``flm/reference`` and
+    ``flm/controller_state``, and those two topics' ``{name: type}`` (``(None, {})`` otherwise).
+    """
+    ending = f"/{TOPICS['voltage_command']}"
+    commands = [topic for topic in recorded if topic.endswith(ending)]
+    if len(commands) != 1:
+        return None, {}
+    prefix = commands[0][:-len(ending)]
+    topics = {f'{prefix}/{TOPICS[role]}': 'sensor_msgs/msg/JointState'
+              for role in ('reference', 'controller_state')}
+    if set(topics) & set(recorded):
+        return None, {}
+    return commands[0], topics
+
+
+def recomputed_internals(path, messages: list[BagMessage], command: str, topics):
+    """``(messages, note)``: the recomputed ``flm/reference`` and ``flm/controller_state`` (those
+    of ``topics``) of a bag that lacks both, stamped and logged as the command they belong to.
+
+    ``messages`` are the bag's; ``command`` its ``flm/voltage_command`` topic. The values are
+    :func:`~flm_tools.analysis.analyze_bag`'s (its last run); ``note`` says why there are none
+    or fewer (a bag that cannot be analysed, a replay that did not match every command).
+    """
+    try:
+        record = analyze_bag(path)
+    except BagError as error:
+        return [], f'no recomputed reference or internals: {error}'
+    note = '' if record.replay is None or record.replay.exact else record.replay.describe()
+    logged = {}
+    for message in messages:
+        if message.channel.topic == command:
+            logged[stamp_from_cdr(message.data)] = message  # the last run's, as analysed
+    if not logged:
+        return [], note
+    channel = next(iter(logged.values())).channel
+    prefix = command[:-len(TOPICS['voltage_command'])]
+    outputs = [(dataclasses.replace(channel, id=-1 - i, topic=prefix + TOPICS[role]), names, values)
+               for i, (role, names, values) in enumerate((
+                   ('reference', REFERENCE_NAMES, record.reference),
+                   ('controller_state', CONTROLLER_STATE_NAMES, record.internals)))
+               if prefix + TOPICS[role] in topics]
+    added = []
+    stamps = np.rint(record.time * 1e9).astype(np.int64).tolist()
+    for k, stamp in enumerate(stamps):
+        sent = logged.get(stamp)
+        if sent is None:
+            continue
+        header = stamp_from_nanoseconds(stamp)
+        for out_channel, names, values in outputs:
+            row = values[k].tolist()
+            if all(np.isfinite(row)):
+                data = serialize_message(named_values_message(header, names, row))
+                added.append(BagMessage(out_channel, sent.log_time, sent.publish_time,
+                                        sent.sequence, data))
+    return added, note
 
 
 def schedule(offsets, rate: float) -> list[float]:
