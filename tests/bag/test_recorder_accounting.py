@@ -76,9 +76,9 @@ def test_a_missing_stretch_of_states_is_counted_as_gaps():
 
 
 def test_the_contract_topics_and_their_qos_come_from_the_interface():
-    # every contract topic once, each a JointState but the latched configuration; only the
-    # display-rate one is best effort
-    assert set(CONTRACT) == set(TOPICS.values())
+    # every contract topic the recorder reads, each a JointState but the latched configuration;
+    # only the display-rate one is best effort; not the recorder's own status
+    assert set(CONTRACT) == set(TOPICS.values()) - {TOPICS['recorder_status']}
     assert {n for n, t in CONTRACT.items() if t.type != _JOINT_STATE} == {TOPICS['node_parameters']}
     assert {n for n, t in CONTRACT.items() if t.transient_local} == {TOPICS['node_parameters']}
     assert {n for n, t in CONTRACT.items() if not t.reliable} == {TOPICS['link_shape']}
