@@ -216,6 +216,7 @@ def test_ctrl_c_keeps_the_completed_bags(processes, tmp_path):
     assert _finish(table, processes, timeout=120) == 130, table.describe()
     err = table.stderr()
     assert 'flm table: interrupted; every node stopped; 1 complete bag(s) kept: ' in err
+    assert err.count('flm table: interrupted') == 1, err  # said once, not again by the command line
     assert str(out / 'csmc_nominal.mcap') in err
     assert sample_problems(analyze_bag(out / 'csmc_nominal.mcap'), 0.5) == ''
     assert not (out / 'report.md').exists()

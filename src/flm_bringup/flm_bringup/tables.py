@@ -34,6 +34,7 @@ from flm_bringup.runner import (
     run_system,
     sample_problems,
 )
+from flm_core.errors import ReportedInterrupt
 from flm_core.extended import ExtendedVariant, check_feedbacks, row_settings
 from flm_core.simulation import all_specs
 from flm_core.simulation import node_parameters as simulation_node_parameters
@@ -195,7 +196,7 @@ def _run_cases(cases: Sequence[_Case], out: Path, duration: float, bar: Progress
             current.rename(partial)
             text += f'; the interrupted case is in {partial}'
         bar.done(text)
-        raise
+        raise ReportedInterrupt from None
     return outcomes, records
 
 

@@ -16,7 +16,7 @@ exception                   raised when
 
 from __future__ import annotations
 
-__all__ = ['BagError', 'FlmError', 'FlmParameterError', 'FlmUsageError']
+__all__ = ['BagError', 'FlmError', 'FlmParameterError', 'FlmUsageError', 'ReportedInterrupt']
 
 
 class FlmError(Exception):
@@ -33,3 +33,11 @@ class FlmUsageError(FlmError):
 
 class BagError(FlmUsageError):
     """A bag cannot be read: missing, unreadable, not MCAP, empty or corrupt (exit code 2)."""
+
+
+class ReportedInterrupt(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM whose command has already said what it stopped and what it kept.
+
+    The command line (:func:`flm_tools.cli.main`) then exits as interrupted without its own
+    ``interrupted`` line, which would say it a second time.
+    """

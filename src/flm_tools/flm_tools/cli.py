@@ -15,7 +15,7 @@ import os
 import sys
 from importlib.metadata import entry_points
 
-from flm_core.errors import FlmError
+from flm_core.errors import FlmError, ReportedInterrupt
 from flm_ros_common.ament_prefix import use_installed_prefix
 
 __all__ = ['COMMAND_GROUP', 'INTERRUPTED', 'build_parser', 'commands', 'main']
@@ -71,8 +71,9 @@ def main(argv=None) -> int:
     except FlmError as error:
         print(f'flm {args.command}: error: {error}', file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f'flm {args.command}: interrupted', file=sys.stderr)
+    except KeyboardInterrupt as interrupt:
+        if not isinstance(interrupt, ReportedInterrupt):
+            print(f'flm {args.command}: interrupted', file=sys.stderr)
         return INTERRUPTED
     except BrokenPipeError:
         # `flm table | head`: the reader left; say nothing more and exit as a pipe writer should.
