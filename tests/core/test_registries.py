@@ -1,10 +1,13 @@
-"""One registry per fact: no module of src/ writes the list of laws a second time.
+"""One registry per fact: no module of src/ writes the list of laws, or a topic's name, a second time.
 
 The laws are :data:`flm_core.laws.LAWS`; the node executables (``flm_bringup.system``), the CLI
 choices, the launch file's choices, the live view's parameter nodes, the composed loop and the table
 labels derive from it. This parses every module of src/ (standard library ``ast``) and fails on a
 literal tuple, list, set or dict that names two or more laws (as ``'ismc'`` or ``'ismc_node'``):
-adding a law must be one entry in the registry plus its code.
+adding a law must be one entry in the registry plus its code. The topics are
+:data:`flm_ros_common.interface.TOPIC_SPECS` (and the plant's services ``SERVICES``): a string
+constant outside the docstrings that spells a registered name, relative or absolute, is a second
+definition.
 """
 from __future__ import annotations
 
@@ -68,3 +71,31 @@ def test_labels_come_from_the_registry():
     assert table3.CONTROLLER_LABELS is laws.CONTROLLER_LABELS
     assert laws.CONTROLLER_LABELS == {'csmc': 'C-SMC', 'ismc': 'I-SMC', 'dcsmc': 'D-CSMC', 'dismc': 'D-ISMC'}
     assert all(composed.CONTROLLER_NODES[kind].kind == kind for kind in laws.CONTROLLER_KINDS)
+
+
+def _topic_literals(path: Path, names: set[str], source: str | None = None) -> list[str]:
+    tree = ast.parse(path.read_text() if source is None else source, filename=str(path))
+    docstrings = {id(node.body[0].value) for node in ast.walk(tree)
+                  if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef))
+                  and node.body and isinstance(node.body[0], ast.Expr)
+                  and isinstance(node.body[0].value, ast.Constant)}
+    return [f'{path.relative_to(SRC)}:{node.lineno}: {node.value!r}' for node in ast.walk(tree)
+            if isinstance(node, ast.Constant) and isinstance(node.value, str)
+            and id(node) not in docstrings and node.value in names]
+
+
+def test_no_module_spells_a_registered_topic_or_service_name():
+    from flm_ros_common import interface
+
+    names = {spec.name for spec in interface.TOPIC_SPECS.values()} | set(interface.SERVICES.values())
+    names |= {'/' + name.lstrip('/') for name in names}
+    home = SRC / 'flm_ros_common' / 'flm_ros_common' / 'interface.py'
+    # Launch files are loaded by launch, not imported: tests/system/test_launch_*.py compare what
+    # they spell with the registry.
+    found = [hit for path in sorted(SRC.rglob('*.py')) if path != home and path.parent.name != 'launch'
+             for hit in _topic_literals(path, names)]
+    assert not found, 'topic names written outside flm_ros_common.interface:\n' + '\n'.join(found)
+    # The check sees what it looks for: a module that spells one, relative or absolute, and not
+    # in a docstring.
+    probe = '"""flm/joint_states in a docstring."""\nA = \'flm/joint_states\'\nB = \'/flm/pause\'\n'
+    assert len(_topic_literals(home, names, source=probe)) == 2

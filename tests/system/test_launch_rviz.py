@@ -59,7 +59,9 @@ def test_viewer_nodes_are_conditional_on_rviz_and_on_their_packages():
                                  and n.targets[0].id == 'VIEWERS')) == ('robot_state_publisher', 'rviz2')
     # The description, the remap onto our joint states and the shipped RViz config.
     rsp = next(n for n in nodes if ast.literal_eval(_keyword(n, 'package')) == 'robot_state_publisher')
-    assert ast.literal_eval(_keyword(rsp, 'remappings')) == [('joint_states', 'flm/joint_states')]
+    from flm_ros_common.interface import TOPICS  # the registry's name, spelled in the launch file
+
+    assert ast.literal_eval(_keyword(rsp, 'remappings')) == [('joint_states', TOPICS['joint_states'])]
     assert "'robot_description'" in ast.unparse(_keyword(rsp, 'parameters'))
     source = VIEW.read_text()
     assert "/urdf/flm.urdf'" in source and (SRC / 'flm_description' / 'urdf' / 'flm.urdf').is_file()

@@ -36,7 +36,7 @@ class GraphMonitor:
         from rclpy.node import Node
         from rclpy.signals import SignalHandlerOptions
 
-        from flm_ros_common.interface import QosSpec
+        from flm_ros_common.interface import TOPIC_SPECS, QosSpec
         from flm_ros_common.qos import qos_profile
 
         self.context = Context()
@@ -58,14 +58,15 @@ class GraphMonitor:
             self.status_history: list[tuple[float, int]] = []
             # Depth 1, best effort: only the newest clock is kept, however fast the plant runs.
             latest = qos_profile(QosSpec(1, reliable=False))
-            self.node.create_subscription(Clock, '/clock', self._on_clock, latest)
+            self.node.create_subscription(Clock, TOPIC_SPECS['clock'].name, self._on_clock, latest)
             # The recorder's status is latched: the newest one arrives however late we join.
             latched = qos_profile('latched')
             self.node.create_subscription(DiagnosticStatus, _system.STATUS_TOPIC, self._on_status,
                                           latched)
             # The nodes' reports: among them, whom each per-sample publisher sends to.
             self.reports: dict[str, dict[str, str]] = {}
-            self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 100)
+            self.node.create_subscription(DiagnosticArray, TOPIC_SPECS['diagnostics'].name,
+                                          self._on_diagnostics, 100)
             self._pause_client = None
         except BaseException:
             self.close()
@@ -110,7 +111,7 @@ class GraphMonitor:
         if self._pause_client is None:
             from std_srvs.srv import SetBool
 
-            self._pause_client = self.node.create_client(SetBool, '/flm/pause')
+            self._pause_client = self.node.create_client(SetBool, _system.PAUSE_SERVICE)
         return self._pause_client.service_is_ready()
 
     def resume(self, timeout: float) -> None:

@@ -42,7 +42,7 @@ from ament_index_python.packages import PackageNotFoundError, get_package_share_
 
 from flm_core.errors import FlmUsageError
 from flm_core.laws import CONTROLLER_KINDS, LAWS
-from flm_ros_common.interface import TOPIC_SPECS, TOPICS, matched_key, matched_publishers_key
+from flm_ros_common.interface import SERVICES, TOPIC_SPECS, TOPICS, matched_key, matched_publishers_key
 from flm_ros_common.scheduling import RIG_REALTIME_PRIORITY
 from flm_tools.recorder_status import STATUS_TOPIC as RELATIVE_STATUS_TOPIC
 from flm_tools.recorder_status import RecorderStatus
@@ -72,7 +72,7 @@ BRINGUP_PACKAGE = 'flm_bringup'
 #: The sliding-mode laws, each a ``<law>_node`` executable of flm_controller.
 CONTROLLERS = CONTROLLER_KINDS
 #: The plant's pause service (``std_srvs/SetBool``): ``false`` resumes it.
-PAUSE_SERVICE = '/flm/pause'
+PAUSE_SERVICE = '/' + SERVICES['pause']
 #: The recorder's latched status (``diagnostic_msgs/DiagnosticStatus``).
 STATUS_TOPIC = '/' + RELATIVE_STATUS_TOPIC
 

@@ -50,7 +50,7 @@ from flm_core.spillover import (
     spillover_study,
     study_from_rows,
 )
-from flm_ros_common.interface import TOPICS
+from flm_ros_common.interface import TOPIC_SPECS, TOPICS
 from flm_tools import plots
 from flm_tools.report import RunEntry, write_report
 
@@ -221,7 +221,7 @@ def observer_problems(bag: str | os.PathLike[str]) -> str:
 
     last: dict[str, str] | None = None
     try:
-        for message in BagReader(bag).messages(lambda topic: topic == '/diagnostics'):
+        for message in BagReader(bag).messages(lambda topic: topic == TOPIC_SPECS['diagnostics'].name):
             for status in decode(message).status:
                 if str(status.name).endswith('observer_node: observer'):
                     last = {str(kv.key): str(kv.value) for kv in status.values}

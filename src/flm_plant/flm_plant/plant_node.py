@@ -55,6 +55,7 @@ from flm_ros_common.executor import (
 )
 from flm_ros_common.interface import (
     JOINT_NAMES,
+    SERVICES,
     TOPIC_SPECS,
     TOPICS,
     UNNAMED_NODE,
@@ -155,8 +156,8 @@ class PlantNode(Node):
         self._command_sub = self._matches.watch(self.create_subscription(
             JointState, TOPICS['voltage_command'], self._on_command, topic_qos('voltage_command'),
             raw=True, **self._matches.subscription_options()))
-        self.create_service(Trigger, 'flm/reset', self._on_reset)
-        self.create_service(SetBool, 'flm/pause', self._on_pause)
+        self.create_service(Trigger, SERVICES['reset'], self._on_reset)
+        self.create_service(SetBool, SERVICES['pause'], self._on_pause)
 
         # When to step, with which command, and every count of it: the node only acts on it.
         self._schedule = PlantSchedule(

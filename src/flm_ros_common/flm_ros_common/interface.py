@@ -40,6 +40,7 @@ __all__ = [
     'TOPIC_SPECS',
     'TOPICS',
     'PER_SAMPLE_ROLES',
+    'SERVICES',
     'topic_type',
     'LIVE_ONLY_TOPICS',
     'link_shape_names',
@@ -208,6 +209,9 @@ TOPIC_SPECS = {spec.role: spec for spec in (
               'publishers each per-sample subscription has matched (flm run resumes the plant '
               'when all are)'),
 )}
+
+#: The plant's services (relative names): ``std_srvs/Trigger`` and ``std_srvs/SetBool``.
+SERVICES = {'reset': f'{NAMESPACE}/reset', 'pause': f'{NAMESPACE}/pause'}
 
 #: Names by role (relative for the flm topics, so ``__ns:=/rig2`` moves a rig).
 TOPICS = {role: spec.name for role, spec in TOPIC_SPECS.items()

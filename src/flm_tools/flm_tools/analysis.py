@@ -57,7 +57,7 @@ from flm_core.errors import BagError
 from flm_core.law_replay import INTERNAL_NAMES, ReplayReport, replay_law
 from flm_core.metrics import compute_metrics
 from flm_core.simulation import SimulationResult
-from flm_ros_common.interface import JOINT_NAMES, NAMESPACE, REFERENCE_NAMES
+from flm_ros_common.interface import JOINT_NAMES, NAMESPACE, REFERENCE_NAMES, TOPIC_SPECS
 from flm_tools.alignment import (
     AlignedTopic,
     ControllerState,
@@ -248,7 +248,7 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
         role = roles_of.get(topic, '')
         if role != '':
             return role
-        role = 'diagnostics' if topic == '/diagnostics' else None
+        role = 'diagnostics' if topic == TOPIC_SPECS['diagnostics'].name else None
         for name, suffix in _ROLES.items():
             ending = f'/{NAMESPACE}/{suffix}'
             if topic.endswith(ending):

@@ -51,6 +51,7 @@ from flm_core.errors import BagError, FlmError, FlmUsageError
 from flm_ros_common.interface import (
     CONTROLLER_STATE_NAMES,
     REFERENCE_NAMES,
+    TOPIC_SPECS,
     TOPICS,
     UNNAMED_NODE,
     QosSpec,
@@ -67,6 +68,9 @@ from flm_tools.recorder import publish_configuration
 
 __all__ = ['Replay', 'ReplayPlan', 'plan_replay', 'recomputed_internals', 'schedule', 'live_rig',
            'parameter_range', 'main']
+
+#: The sim clock's topic (absolute).
+CLOCK_TOPIC = TOPIC_SPECS['clock'].name
 
 #: Left out of a replay unless asked for by name (see the module docstring).
 _HIDDEN_BY_DEFAULT = ('/rosout', '/parameter_events')
@@ -137,8 +141,8 @@ def plan_replay(path, topics=None, start: float = 0.0, clock: bool = True) -> Re
         if unknown:
             raise BagError(f"{bag.path} has no topic {', '.join(unknown)}; it has "
                            f"{', '.join(sorted(ros_topics))}")
-        if clock and '/clock' in ros_topics:
-            chosen.add('/clock')
+        if clock and CLOCK_TOPIC in ros_topics:
+            chosen.add(CLOCK_TOPIC)
     else:
         chosen = {t for t in ros_topics if t not in _HIDDEN_BY_DEFAULT}
     # Recomputed: when asked for by name, or beside the commands they belong to.
@@ -282,7 +286,7 @@ def live_rig(node: Node, wait: float = LIVE_GRAPH_WAIT) -> str:
     Looks for another node publishing ``/clock`` (as remapped for ``node``) and for a node named
     ``plant_node``, for up to ``wait`` seconds of discovery; ``''`` if none shows up.
     """
-    clock = node.resolve_topic_name('/clock')
+    clock = node.resolve_topic_name(CLOCK_TOPIC)
     deadline = time.monotonic() + wait
     named_by = None  # when an unnamed /clock publisher must have its name
     while True:
@@ -320,7 +324,7 @@ def _mark_replayed(plan: ReplayPlan) -> ReplayPlan:
     """
     messages = []
     for message in plan.messages:
-        if (message.channel.topic == '/diagnostics'
+        if (message.channel.topic == TOPIC_SPECS['diagnostics'].name
                 and message.channel.schema_name == 'diagnostic_msgs/msg/DiagnosticArray'):
             array = deserialize_message(message.data, DiagnosticArray)
             for status in array.status:
