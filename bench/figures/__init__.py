@@ -14,6 +14,7 @@ FIGURES = [
     'closed_loop_realtime',
     'per_sample_candidates',
     'per_sample_budget',
+    'make_run',
     'live_view',
     'recorder',
     'analysis',
