@@ -144,6 +144,22 @@ def test_a_retune_stamped_by_the_controller_is_replayed_at_its_sample(tmp_path, 
                                                                    ('switching_gain', 9.0)]
 
 
+def test_a_new_contract_bag_with_states_only_is_refused_in_one_line(tmp_path, runs):
+    """States but no command (a bag cut before the controller's first answer was written)."""
+    from flm_core.errors import BagError
+
+    bag = bagkit.RunBag(tmp_path / 'states.mcap')
+    for topic, message in bagkit.run_messages(runs[('ismc', False)], contract='new'):
+        if not topic.endswith(('/voltage_command', '/node_parameters')):
+            bag.write(topic, message)
+    bag.close()
+    with pytest.raises(BagError, match='has no complete sample'):
+        analyze_bag(tmp_path / 'states.mcap')
+    result = rosutil.run_script('flm', 'analyze', tmp_path / 'states.mcap', timeout=120)
+    assert result.returncode == 2 and 'Traceback' not in result.stderr, result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+
+
 def _table_lines(stdout: str) -> list[str]:
     lines = stdout.splitlines()
     return lines[next(i for i, line in enumerate(lines) if line.startswith('Table 3')):]

@@ -73,6 +73,10 @@ class StateRun:
     (a forward step that reaches the end ``P`` of the run before and is longer than half the
     way back and than :data:`_RETURN_STEPS` sample steps) is counted in :attr:`returns`; the
     first is kept as ``(P, the stamp gone back to, the stamp returned to)`` in :attr:`first_return`.
+
+    Per stamp it keeps ``theta, alpha, theta_dot, alpha_dot`` (:attr:`values`) and ``effort[0]``
+    (:attr:`efforts`, NaN for a state without effort: the applied voltage of the step that ended
+    there in the three-message contract).
     """
 
     __slots__ = ('decode', 'runs', 'start_log_time', 'messages', 'bad', 'last', 'stamps',
@@ -250,7 +254,7 @@ def _gather(keys: np.ndarray, values: np.ndarray, stamps: np.ndarray):
     When ``stamps`` are a run of consecutive keys (a topic with every sample, the usual case)
     the rows are a slice of ``values``, returned without a copy.
     """
-    if keys.size == 0:
+    if keys.size == 0 or stamps.size == 0:
         return (np.full((stamps.size, *values.shape[1:]), math.nan),
                 np.zeros(stamps.size, dtype=bool))
     first = int(np.searchsorted(keys, stamps[0]))
