@@ -34,6 +34,25 @@ from flm_tools.analysis import analyze_bag  # noqa: E402
 STOP_TIME = 1.0
 
 
+def _finish(ros_context, graph, stop_time: float, processes) -> None:
+    """Wait for the run's end and for every sample of it in the bag, then stop ``processes`` in
+    order (the recorder last).
+
+    Every message of the run is in the bag before the nodes stop (their history goes with them):
+    its silence alone is not enough, a recorder starved of CPU sends no report either (under
+    load a sample went missing that way).
+    """
+    ros_context.spin_until(lambda: graph.sim_ns >= round(stop_time * 1e9), 600,
+                           lambda: f'sim time {graph.sim_ns * 1e-9:.3f} s')
+    expected = run_samples(stop_time, 1000.0, lockstep=True)
+    ros_context.spin_until(
+        lambda: not recorder_shortfall(graph.status, expected), 120,
+        lambda: 'the recorder holds ' + ', '.join(recorder_shortfall(graph.status, expected)))
+    for process in processes:
+        process.send_signal(signal.SIGINT)
+        assert process.wait(30) == 0, process.describe()
+
+
 class Graph:
     """The test's view of the run: sim time from /clock, the nodes' reports and the recorder's
     latched status, and the rig start on them (:class:`rosutil.RigReadiness`)."""
@@ -69,20 +88,7 @@ def test_recorded_lockstep_run_is_the_offline_simulation(processes, ros_context,
     # (the launcher's rule): the graph alone showed the plant's publishers before the
     # recorder's readers had matched them (its first ~80 ms of samples were lost so).
     graph.watch.start_rig(rig(controller), [recorder, plant, control])
-    ros_context.spin_until(lambda: graph.sim_ns >= round(STOP_TIME * 1e9), 600,
-                           lambda: f'sim time {graph.sim_ns * 1e-9:.3f} s')
-    # Every message of the run in the bag before the nodes stop (their history goes with them):
-    # its silence alone is not enough, a recorder starved of CPU sends no report either (under
-    # load a sample went missing that way).
-    expected = run_samples(STOP_TIME, 1000.0, lockstep=True)
-    ros_context.spin_until(
-        lambda: not recorder_shortfall(graph.status, expected), 120,
-        lambda: 'the recorder holds ' + ', '.join(recorder_shortfall(graph.status, expected)))
-    for process in (control, plant):
-        process.send_signal(signal.SIGINT)
-        assert process.wait(30) == 0, process.describe()
-    recorder.send_signal(signal.SIGINT)
-    assert recorder.wait(30) == 0, recorder.describe()
+    _finish(ros_context, graph, STOP_TIME, [control, plant, recorder])
 
     record = analyze_bag(path)
     result = simulate(controller, {'duration': STOP_TIME, 'disturbance.enabled': disturbance})
@@ -151,15 +157,7 @@ def test_a_live_retune_and_reset_of_the_controller_are_replayed_from_the_bag(
     assert _call(ros_context, node.create_client(Trigger, '/ismc_node/reset'),
                  Trigger.Request()).success
     reset_at = graph.sim_ns
-    ros_context.spin_until(lambda: graph.sim_ns >= round(stop_time * 1e9), 600,
-                           lambda: f'sim time {graph.sim_ns * 1e-9:.3f} s')
-    expected = run_samples(stop_time, 1000.0, lockstep=True)
-    ros_context.spin_until(
-        lambda: not recorder_shortfall(graph.status, expected), 120,
-        lambda: 'the recorder holds ' + ', '.join(recorder_shortfall(graph.status, expected)))
-    for process in (control, plant, recorder):
-        process.send_signal(signal.SIGINT)
-        assert process.wait(30) == 0, process.describe()
+    _finish(ros_context, graph, stop_time, [control, plant, recorder])
 
     record = analyze_bag(path)
     if record.internals_source == 'recorded':
