@@ -39,9 +39,7 @@ __all__ = [
     'TopicSpec',
     'TOPIC_SPECS',
     'TOPICS',
-    'PER_SAMPLE_ROLES',
     'SERVICES',
-    'topic_type',
     'LIVE_ONLY_TOPICS',
     'link_shape_names',
     'JOINT_NAMES',
@@ -219,17 +217,6 @@ TOPICS = {role: spec.name for role, spec in TOPIC_SPECS.items()
 
 #: The topics published at the display rate only (best effort, flm_ros_common.live), not per sample.
 LIVE_ONLY_TOPICS = tuple(spec.name for spec in TOPIC_SPECS.values() if spec.rate == 'live')
-#: The topics a rig publishes once per sample whatever its settings: the loop and the bag need each.
-PER_SAMPLE_ROLES = tuple(role for role, spec in TOPIC_SPECS.items() if spec.rate == 'sample')
-
-
-def topic_type(name: str) -> str | None:
-    """The contract's type of a topic (relative or absolute, any namespace), or None."""
-    for spec in TOPIC_SPECS.values():
-        if name == spec.name or name.endswith('/' + spec.name.lstrip('/')):
-            return spec.type
-    return None
-
 
 JOINT_NAMES = ['hub', 'link']
 MOTOR_NAMES = ['hub_motor']
