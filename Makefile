@@ -111,9 +111,10 @@ test: $(STAMP)
 	# (scipy's expm, the observer's gain) differ in the last bit. Every test process and node
 	# inherits the same choice, so within the suite offline and ROS runs still compare exactly.
 	if grep -qw avx2 /proc/cpuinfo 2>/dev/null; then export OPENBLAS_CORETYPE=Haswell; fi
-	echo '$$ pytest --timeout=$(TEST_TIMEOUT) tests $(PYTEST_ARGS)'
+	# --durations: the slowest tests close every log, so the suite's time has names attached.
+	echo '$$ pytest --timeout=$(TEST_TIMEOUT) --durations=30 tests $(PYTEST_ARGS)'
 	status=0
-	'$(VENV_DIR)/bin/pytest' --timeout=$(TEST_TIMEOUT) tests $(PYTEST_ARGS) || status=$$?
+	'$(VENV_DIR)/bin/pytest' --timeout=$(TEST_TIMEOUT) --durations=30 tests $(PYTEST_ARGS) || status=$$?
 	if [ $$status -eq 5 ]; then echo "error: pytest collected no tests" >&2; fi
 	exit $$status
 
