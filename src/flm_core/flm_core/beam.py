@@ -60,7 +60,6 @@ from typing import NamedTuple
 
 import numpy as np
 from scipy.linalg import eigh
-from scipy.optimize import brentq
 
 from flm_core.errors import FlmParameterError
 from flm_core.link_model import LinkModel
@@ -135,12 +134,27 @@ class ShapeIntegrals(NamedTuple):
     k: np.ndarray
 
 
+
+def _brentq():
+    """The ``brentq`` of scipy.optimize, imported when a root is first solved for, not with the module.
+
+    Every plant_node and recorder imports this module (the plant's link models, the recorder's
+    drawing of a bent link), and only a beam needs a root: ``scipy.optimize`` was 0.43 s of
+    plant_node's 1.2 s of imports (``python -X importtime``, 2026-12-23), paid by each of the
+    rig's processes at every start.
+    """
+    from scipy.optimize import brentq
+
+    return brentq
+
 def clamped_free_roots(count: int) -> np.ndarray:
     r"""The first ``count`` roots :math:`\lambda_i = \beta_i L` of :math:`1 + \cos\lambda\cosh\lambda = 0`.
 
     Solved as :math:`\cos\lambda + 1/\cosh\lambda = 0`, which has one root in each
     :math:`((i-1)\pi, i\pi)` and does not overflow: 1.87510, 4.69409, 7.85476, 10.9955, ...
     """
+    brentq = _brentq()
+
     def equation(lam):
         return math.cos(lam) + 1.0 / math.cosh(lam)
 
@@ -600,6 +614,7 @@ def exact_hub_beam_frequencies(params: FlexibleLinkParameters, count: int) -> np
     grid = np.arange(1.0, (count + 2) * math.pi, math.pi / 64)
     values = hub_beam_frequency_function(grid, mu)
     changes = np.flatnonzero(np.signbit(values[:-1]) != np.signbit(values[1:]))[:count]
+    brentq = _brentq()
     roots = np.array([brentq(hub_beam_frequency_function, grid[i], grid[i + 1], args=(mu,),
                              xtol=1e-15, rtol=1e-15) for i in changes])
     if roots.size < count:
