@@ -59,7 +59,6 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg import eigh
 
 from flm_core.errors import FlmParameterError
 from flm_core.link_model import LinkModel
@@ -139,9 +138,9 @@ def _brentq():
     """The ``brentq`` of scipy.optimize, imported when a root is first solved for, not with the module.
 
     Every plant_node and recorder imports this module (the plant's link models, the recorder's
-    drawing of a bent link), and only a beam needs a root: ``scipy.optimize`` was 0.43 s of
+    drawing of a bent link), and only a beam needs scipy here: ``scipy.optimize`` was 0.43 s of
     plant_node's 1.2 s of imports (``python -X importtime``, 2026-12-23), paid by each of the
-    rig's processes at every start.
+    rig's processes at every start; ``eigh`` below is imported the same way.
     """
     from scipy.optimize import brentq
 
@@ -553,6 +552,8 @@ def natural_frequencies(params: FlexibleLinkParameters, n_modes: int, hub: str =
     mass = integrals.m
     if hub == 'free':
         mass = mass - np.outer(integrals.h, integrals.h) / (params.j_eq + params.j_link)
+    from scipy.linalg import eigh  # with brentq's reason (_brentq): only a beam needs it
+
     return np.sqrt(eigh(integrals.k, mass, eigvals_only=True))
 
 

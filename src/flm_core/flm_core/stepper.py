@@ -34,7 +34,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
 
 from flm_core.backend import ordered_dot, ordered_rows
 from flm_core.link_model import LinkModel, lumped_link_model
@@ -133,6 +132,18 @@ class SinusoidalDisturbance:
 #: The paper's eq 27: 0.02 sin(t) on every state derivative.
 PAPER_DISTURBANCE = SinusoidalDisturbance(amplitude=(0.02,) * 4, frequency=(1.0,) * 4)
 
+
+
+def _expm():
+    """The ``expm`` of scipy.linalg, imported when a map is first computed, not with the module.
+
+    ``scipy.linalg`` was 0.48 s of ismc_node's 0.92 s of imports (``python -X importtime``,
+    2026-12-23; the controllers import this module through :mod:`flm_core.damping` but never
+    discretise), paid by each process of a rig at every start.
+    """
+    from scipy.linalg import expm
+
+    return expm
 
 def zoh_map(coefficients, gamma, x, u, increment):
     r"""One sample of the exact map, :math:`\Phi x + \Gamma u + \Psi w`, in a fixed order.
@@ -254,7 +265,7 @@ def zoh_matrices(models, dt: float, disturbance: SinusoidalDisturbance | None = 
         for i, model in enumerate(models):
             big[i, :n, n + 1:] = model.disturbance_map @ emat
         big[:, n + 1:, n + 1:] = smat
-    transfer = expm(big * float(dt))
+    transfer = _expm()(big * float(dt))
     return (transfer[:, :n, :n].copy(), transfer[:, :n, n].copy(), transfer[:, :n, n + 1:].copy())
 
 
