@@ -1,25 +1,27 @@
 """Processes of the ROS figures: started in their own session, stopped for sure, peak RSS kept.
 
+A thin layer over :class:`flm_bringup.processes.GroupProcess`, the project's one process manager.
 :class:`Processes` starts commands (``python -m ...`` of the venv's interpreter, in the repository
-root) with their output in log files, and stops each with SIGINT, then SIGTERM, then SIGKILL of its
-whole process group. It reaps with ``os.wait4``, which returns the child's own resource usage, so
-every stopped process reports ``ru_maxrss``; but a forked child's ``ru_maxrss`` starts from its
-parent's resident size at the fork (Linux carries the pre-exec high-water mark over ``exec``), so
-the peak we use is ``VmHWM`` from ``/proc/<pid>/status``, the high-water mark of the process's own
-address space, read just before the stop (:attr:`Managed.peak_kib`). :meth:`Processes.close`
-stops whatever is still running: a figure that fails leaves nothing behind.
+root) with their output in one log file each, and stops each with SIGINT, then SIGTERM, then
+SIGKILL of its whole process group. It reaps with ``os.wait4``, which returns the child's own
+resource usage, so every stopped process reports ``ru_maxrss``; but a forked child's ``ru_maxrss``
+starts from its parent's resident size at the fork (Linux carries the pre-exec high-water mark
+over ``exec``), so the peak we use is ``VmHWM`` from ``/proc/<pid>/status``, the high-water mark of
+the process's own address space, read just before the stop (:attr:`Managed.peak_kib`).
+:meth:`Processes.close` stops whatever is still running: a figure that fails leaves nothing behind.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
-import signal
 import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from flm_bringup.processes import GroupProcess, cpu_seconds, status_kib
 
 __all__ = ['ROOT', 'Managed', 'Processes', 'cpu_seconds', 'python_module', 'run_json', 'status_kib']
 
@@ -31,44 +33,47 @@ def python_module(module: str, *args: str) -> list[str]:
     return [sys.executable, '-m', module, *args]
 
 
-def status_kib(pid: int, key: str) -> int | None:
-    """A ``kB`` value (``VmRSS``, ``VmHWM``) from ``/proc/<pid>/status``, None if unavailable."""
-    try:
-        with open(f'/proc/{pid}/status') as stream:
-            for line in stream:
-                if line.startswith(key + ':'):
-                    return int(line.split()[1])
-    except (OSError, ValueError, IndexError):
-        return None
-    return None
-
-
 @dataclass
 class Managed:
-    """One started process."""
+    """One started process: a :class:`flm_bringup.processes.GroupProcess` with the figures' view
+    (its one log, its RSS samples, a stop with the bench's grace)."""
 
     name: str
-    popen: subprocess.Popen
-    log: Path
-    returncode: int | None = None
-    maxrss_kib: int | None = None
-    vmhwm_kib: int | None = None
+    process: GroupProcess
     rss_samples: list = field(default_factory=list)
 
     @property
+    def popen(self) -> subprocess.Popen:
+        return self.process.popen
+
+    @property
+    def log(self) -> Path:
+        return self.process.stdout_path
+
+    @property
     def pid(self) -> int:
-        return self.popen.pid
+        return self.process.pid
+
+    @property
+    def returncode(self) -> int | None:
+        return self.process.returncode
+
+    @property
+    def maxrss_kib(self) -> int | None:
+        """``ru_maxrss`` from ``wait4`` (includes the parent's size at the fork; see the module)."""
+        return self.process.maxrss_kib
+
+    @property
+    def vmhwm_kib(self) -> int | None:
+        return self.process.vmhwm_kib
 
     @property
     def peak_kib(self) -> int | None:
         """Peak RSS of the process's own image (``VmHWM`` before the stop; see the module)."""
-        return self.vmhwm_kib
+        return self.process.vmhwm_kib
 
     def running(self) -> bool:
-        if self.returncode is not None:
-            return False
-        self._reap(os.WNOHANG)
-        return self.returncode is None
+        return self.process.running
 
     def sample_rss(self) -> int | None:
         """Record and return the current ``VmRSS`` (kB)."""
@@ -77,53 +82,22 @@ class Managed:
             self.rss_samples.append((time.monotonic(), value))
         return value
 
-    def _reap(self, options: int) -> bool:
-        try:
-            pid, status, usage = os.wait4(self.pid, options)
-        except ChildProcessError:
-            self.returncode = self.popen.returncode if self.popen.returncode is not None else -1
-            return True
-        if pid == 0:
-            return False
-        self.returncode = os.waitstatus_to_exitcode(status)
-        self.popen.returncode = self.returncode
-        self.maxrss_kib = usage.ru_maxrss  # Linux: kilobytes
-        return True
-
     def wait(self, timeout: float) -> bool:
         """Wait up to ``timeout`` s for the process to end by itself; True if it did."""
-        deadline = time.monotonic() + timeout
-        while self.returncode is None:
-            if self._reap(os.WNOHANG):
-                return True
-            if time.monotonic() >= deadline:
-                return False
-            time.sleep(0.02)
+        try:
+            self.process.wait(timeout)
+        except subprocess.TimeoutExpired:
+            return False
         return True
 
     def stop(self, grace: float = 5.0) -> int | None:
-        """SIGINT, SIGTERM, then SIGKILL to the process group; return the exit code."""
-        if self.returncode is None:
-            hwm = status_kib(self.pid, 'VmHWM')
-            if hwm is not None:
-                self.vmhwm_kib = hwm
-        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
-            if self.returncode is not None:
-                break
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(self.pid, sig)
-            self.wait(wait)
-        # Descendants that outlived their parent in its group (none expected).
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.killpg(self.pid, signal.SIGKILL)
+        """SIGINT (``grace`` s), SIGTERM, then SIGKILL to the process group; return the exit code."""
+        self.process.stop(grace, 3.0)
         return self.returncode
 
     def output(self, limit: int = 2000) -> str:
         """The tail of the process's log."""
-        try:
-            return self.log.read_text(errors='replace')[-limit:]
-        except OSError:
-            return ''
+        return self.process.stdout()[-limit:]
 
 
 class Processes:
@@ -153,25 +127,12 @@ class Processes:
         """Start ``command``; its stderr (and stdout unless piped) go to ``<name>.log``.
 
         Pipes (``stdin=subprocess.PIPE``, ``stdout_pipe``) are text, line-buffered. ``cpus`` (a
-        ``taskset -c`` list such as ``'0'``) pins the process and every thread it will start,
-        the middleware's included, to those cores: ``taskset`` (util-linux) sets the affinity
-        and execs the command, so the pid is the command's from its first instruction, which
-        the affinity calls of a running process (``os.sched_setaffinity`` pins one thread)
-        could not promise.
+        ``taskset -c`` list such as ``'0'``) pins the process and every thread it will start
+        (:class:`flm_bringup.processes.GroupProcess`).
         """
-        if cpus is not None:
-            command = ['taskset', '-c', cpus, *command]
-        log = self.log_dir / f'{name}.log'
-        stream = open(log, 'ab')
-        piped = stdout_pipe or stdin is subprocess.PIPE
-        try:
-            popen = subprocess.Popen(command, cwd=ROOT, env=self.env, stdin=stdin,
-                                     stdout=subprocess.PIPE if stdout_pipe else stream,
-                                     stderr=stream, start_new_session=True, text=piped,
-                                     bufsize=1 if piped else -1)
-        finally:
-            stream.close()
-        managed = Managed(name, popen, log)
+        process = GroupProcess(name, command, self.env, self.log_dir / f'{name}.log', cwd=ROOT,
+                               stdin=stdin, stdout_pipe=stdout_pipe, append=True, cpus=cpus)
+        managed = Managed(name, process)
         self.started.append(managed)
         return managed
 
@@ -189,16 +150,6 @@ class Processes:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def cpu_seconds(pid: int) -> float | None:
-    """User + system CPU seconds of a running process (``/proc/<pid>/stat``), None if gone."""
-    try:
-        with open(f'/proc/{pid}/stat') as stream:
-            fields = stream.read().rsplit(')', 1)[1].split()
-    except (OSError, IndexError):
-        return None
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def run_json(procs: Processes, name: str, command: list[str], timeout: float = 60.0) -> dict:

@@ -92,6 +92,8 @@ class Monitor:
         self.executor.add_node(self.node)
         #: (perf_counter, time_ns, values) of each plant report, as it arrived.
         self.reports: list[tuple[float, int, dict]] = []
+        #: The newest values per status name, every node's (the rig start reads them).
+        self.latest_reports: dict[str, dict[str, str]] = {}
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 50)
         self._pause = self.node.create_client(SetBool, 'flm/pause')
         self.probe = None
@@ -144,8 +146,10 @@ class Monitor:
     def _on_diagnostics(self, msg) -> None:
         now, now_ns = time.perf_counter(), time.time_ns()
         for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            self.latest_reports[status.name] = values
             if status.name.endswith(PLANT_STATUS_SUFFIX):
-                self.reports.append((now, now_ns, {kv.key: kv.value for kv in status.values}))
+                self.reports.append((now, now_ns, values))
 
     # -- spinning
 
@@ -171,14 +175,26 @@ class Monitor:
 
     # -- the plant
 
-    def wait_loop_ready(self, timeout: float = 60.0) -> None:
-        """Wait until the plant's pause service, the controller's subscription and a report exist."""
-        node = self.node
-        self.spin_until(lambda: (self._pause.service_is_ready()
-                                 and node.count_subscribers('/flm/joint_states') >= 1
-                                 and node.count_publishers('/flm/voltage_command') >= 1
-                                 and self.reports),
-                        timeout, 'the plant and its controller did not appear')
+    def start_problems(self, rig: tuple | None = None) -> list[str]:
+        """What the launcher would still wait for before it resumed ``rig`` (default: the plant
+        and ``ismc_node``, no recorder): :func:`flm_bringup.monitor.rig_start_problems` on this
+        node's graph, its pause client and the nodes' reports (a recorder a figure starts counts
+        among the subscribers the plant must have matched, not with its own status)."""
+        from flm_bringup import system
+        from flm_bringup.monitor import rig_start_problems
+
+        rig = system.rig('ismc', record=False) if rig is None else rig
+        return rig_start_problems(rig, self.node, None, self.latest_reports, self._pause)
+
+    def wait_loop_ready(self, timeout: float = 60.0, rig: tuple | None = None) -> None:
+        """Wait until the loop is ready as ``flm run`` decides it (:meth:`start_problems` is
+        empty) and a plant report has arrived (the figures read its sim time)."""
+        try:
+            self.spin_until(lambda: self.reports and not self.start_problems(rig), timeout,
+                            'the plant and its controller did not come up')
+        except TimeoutError as error:
+            missing = ', '.join(self.start_problems(rig)) or 'a plant report'
+            raise TimeoutError(f'{error}: still waiting for {missing}') from None
 
     def set_paused(self, paused: bool, timeout: float = 10.0) -> None:
         from std_srvs.srv import SetBool

@@ -25,7 +25,6 @@ import sys
 import time
 import uuid
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +34,14 @@ from flm_bringup.domains import (
     RESERVED_DOMAIN_IDS,
     DomainLease,
     acquire_domain,
+)
+from flm_bringup.processes import (
+    GroupProcess,
+    OutputWaitError,
+    command_line,
+    find_processes_with_env,
+    process_argv,
+    stop_processes,
 )
 
 __all__ = [
@@ -433,8 +440,10 @@ class RigReadiness:
     """The launcher's readiness rule seen from a node of the test's context, and the resume of a
     rig started paused (``start_paused:=true``) once it holds: how every system test starts a rig.
 
-    :func:`flm_bringup.system.start_problems` (the rule ``flm run`` and ``rig_starter`` resume
-    on) on this node's graph, the recorder's latched status and the nodes' /diagnostics reports;
+    :func:`flm_bringup.monitor.rig_start_problems` (the rule ``flm run`` and ``rig_starter``
+    resume on, asked as their :class:`~flm_bringup.monitor.GraphMonitor` asks it: the pause
+    service once this node's own client sees it) on this node's graph, the recorder's latched
+    status and the nodes' /diagnostics reports;
     the test's own subscriptions on the rig's topics count among the subscribers each node must
     have matched, and they must themselves have matched every publisher (a reader drops what a
     writer it has not matched yet sends).
@@ -466,19 +475,24 @@ class RigReadiness:
         """Subscribe to the recorder's latched status as the launcher's monitor does (first use:
         a test without a recorder adds no reader to its graph)."""
         from diagnostic_msgs.msg import DiagnosticStatus
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
         from flm_bringup import system
+        from flm_ros_common.qos import qos_profile
         from flm_tools.recorder_status import RecorderStatus
 
         def on_status(msg):
             self.recorder_status = RecorderStatus.from_values((kv.key, kv.value) for kv in msg.values)
 
-        latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self._status_subscription = self.node.create_subscription(
-            DiagnosticStatus, system.STATUS_TOPIC, on_status, latched)
+            DiagnosticStatus, system.STATUS_TOPIC, on_status, qos_profile('latched'))
+
+    def _pause_client(self) -> Any:
+        """The node's client of ``flm/pause`` (made on first use)."""
+        from std_srvs.srv import SetBool
+
+        if self._pause is None:
+            self._pause = self.node.create_client(SetBool, 'flm/pause')
+        return self._pause
 
     def problems(self, rig: Sequence[Any]) -> list[str]:
         """What the rig's resume still waits for (empty: resume it).
@@ -488,11 +502,12 @@ class RigReadiness:
         rig : tuple of flm_bringup.system.RigNode
             :func:`flm_bringup.system.rig`.
         """
-        from flm_bringup import system
+        from flm_bringup.monitor import rig_start_problems
 
         if self._status_subscription is None and any(node.role == 'recorder' for node in rig):
             self._follow_recorder()
-        problems = system.start_problems(tuple(rig), self.node, self.recorder_status, self.reports)
+        problems = rig_start_problems(tuple(rig), self.node, self.recorder_status, self.reports,
+                                      self._pause_client())
         for label, subscription in self.listeners.items():
             publishers = self.node.count_publishers(subscription.topic_name)
             if subscription.get_publisher_count() < max(publishers, 1):
@@ -539,10 +554,9 @@ class RigReadiness:
         """Pause or resume the plant through ``flm/pause`` (asserts it accepted)."""
         from std_srvs.srv import SetBool
 
-        if self._pause is None:
-            self._pause = self.node.create_client(SetBool, 'flm/pause')
-        assert self._pause.wait_for_service(timeout_sec=timeout), 'no flm/pause service'
-        future = self._pause.call_async(SetBool.Request(data=paused))
+        pause = self._pause_client()
+        assert pause.wait_for_service(timeout_sec=timeout), 'no flm/pause service'
+        future = pause.call_async(SetBool.Request(data=paused))
         self.ros.spin_until(future.done, timeout, 'flm/pause did not answer')
         response = future.result()
         assert response.success, response.message
@@ -582,60 +596,6 @@ class DiagnosticsWatch:
         self.readiness.start(rig, processes, timeout)
 
 
-def find_processes_with_env(name: str, value: str) -> list[int]:
-    """Pids of live (non-zombie) processes whose initial environment has ``name=value``."""
-    needle = f'{name}={value}'.encode()
-    me = os.getpid()
-    found = []
-    for entry in os.listdir('/proc'):
-        if not entry.isdigit() or int(entry) == me:
-            continue
-        try:
-            with open(f'/proc/{entry}/environ', 'rb') as stream:
-                environ = stream.read().split(b'\0')
-            state = _proc_stat(entry)[0]
-        except (OSError, IndexError):
-            continue
-        if needle in environ and state not in (b'Z', b'X'):
-            found.append(int(entry))
-    return found
-
-
-def _proc_stat(pid: str) -> list[bytes]:
-    """Fields of /proc/<pid>/stat after the command name: [state, ppid, pgrp, ...]."""
-    with open(f'/proc/{pid}/stat', 'rb') as stream:
-        return stream.read().rsplit(b')', 1)[1].split()
-
-
-def _group_members(pgid: int) -> list[int]:
-    """Live (non-zombie) processes in process group *pgid*."""
-    members = []
-    for entry in os.listdir('/proc'):
-        if not entry.isdigit():
-            continue
-        try:
-            fields = _proc_stat(entry)
-        except (OSError, IndexError):
-            continue
-        if int(fields[2]) == pgid and fields[0] not in (b'Z', b'X'):
-            members.append(int(entry))
-    return members
-
-
-def process_argv(pid: int) -> list[bytes] | None:
-    """The arguments of process *pid* from ``/proc/<pid>/cmdline``; None once it is gone."""
-    try:
-        with open(f'/proc/{pid}/cmdline', 'rb') as stream:
-            return stream.read().rstrip(b'\0').split(b'\0')
-    except OSError:
-        return None
-
-
-def _cmdline(pid: int) -> str:
-    argv = process_argv(pid)
-    return '?' if argv is None else b' '.join(argv).decode(errors='replace').strip()
-
-
 def _tail(path: Path, limit: int) -> str:
     try:
         data = path.read_bytes()
@@ -645,138 +605,64 @@ def _tail(path: Path, limit: int) -> str:
     return ('...' + text) if len(data) > limit else text
 
 
-@dataclass
-class ManagedProcess:
-    """One started console script: its Popen, log files and an escalating :meth:`stop`.
+class ManagedProcess(GroupProcess):
+    """One started console script: :class:`flm_bringup.processes.GroupProcess` (its Popen, log
+    files, stop of its group) with the test's view: whether the test signalled it, which signals
+    its stop needed (:attr:`stop_log`), the leftovers of its group (:attr:`orphans`), and reports
+    for a failing test.
 
     Built by :meth:`ProcessLauncher.start`; not meant to be constructed directly.
     """
 
-    name: str
-    argv: list[str]
-    popen: subprocess.Popen
-    stdout_path: Path
-    stderr_path: Path
-    stop_log: list[str] = field(default_factory=list)
-    orphans: list[str] = field(default_factory=list)
-    #: Whether the test has signalled it (:meth:`send_signal`, :meth:`stop`): its exit is then
-    #: the test's doing, not a failure a wait on the rig should stop at.
-    signalled: bool = False
+    #: Seconds the leftovers of a group get after their leader exited before they count as orphans.
+    ORPHAN_GRACE = 2.0
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        #: Whether the test has signalled it (:meth:`send_signal`, :meth:`stop`): its exit is then
+        #: the test's doing, not a failure a wait on the rig should stop at.
+        self.signalled = False
 
     @property
-    def pid(self) -> int:
-        """Process id (also its process group id)."""
-        return self.popen.pid
-
-    @property
-    def returncode(self) -> int | None:
-        """Exit status, negative for a signal, ``None`` while running."""
-        return self.popen.poll()
-
-    @property
-    def running(self) -> bool:
-        """Whether the process has not exited yet."""
-        return self.popen.poll() is None
+    def stop_log(self) -> list[str]:
+        """The signals :meth:`stop` needed (``['SIGINT']``: it stopped on the first)."""
+        return self.stop_signals
 
     def send_signal(self, sig: int) -> None:
         """Send *sig* to the process group (no-op once the process has exited)."""
         self.signalled = True
-        if self.popen.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(self.popen.pid, sig)
-
-    def wait(self, timeout: float) -> int:
-        """Wait for exit and return the exit status.
-
-        Raises
-        ------
-        subprocess.TimeoutExpired
-            If it is still running after *timeout* seconds.
-        """
-        return self.popen.wait(timeout=timeout)
+        super().send_signal(sig)
 
     def stop(self, sigint_timeout: float = 10.0, sigterm_timeout: float = 5.0) -> int:
-        """Stop like a person at a terminal would: SIGINT, then SIGTERM, then SIGKILL.
-
-        Each signal goes to the whole process group. Which signals were needed is kept in
-        :attr:`stop_log` (and shown by :meth:`describe`).
+        """Stop like a person at a terminal would: SIGINT, then SIGTERM, then SIGKILL, each to
+        the whole process group (:func:`flm_bringup.processes.stop_processes`); members of the
+        group still alive :attr:`ORPHAN_GRACE` s after it are listed in :attr:`orphans` and killed.
 
         Returns
         -------
         int
             The exit status (negative: killed by that signal).
         """
-        for sig, timeout in ((signal.SIGINT, sigint_timeout), (signal.SIGTERM, sigterm_timeout),
-                             (signal.SIGKILL, 5.0)):
-            if self.popen.poll() is not None:
-                break
-            self.stop_log.append(sig.name)
-            self.send_signal(sig)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                self.popen.wait(timeout=timeout)
-        status = self.popen.wait()
-        # The leader is gone; members of its group (children it did not stop) must not outlive it.
-        deadline = time.monotonic() + 2.0
-        while (members := _group_members(self.popen.pid)) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        if members:
-            self.orphans += [f'{pid}: {_cmdline(pid)}' for pid in members]
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(self.popen.pid, signal.SIGKILL)
-            deadline = time.monotonic() + 5.0
-            while _group_members(self.popen.pid) and time.monotonic() < deadline:
-                time.sleep(0.05)
-        return status
-
-    def stdout(self) -> str:
-        """Everything written to stdout so far."""
-        return self.stdout_path.read_text(errors='replace') if self.stdout_path.exists() else ''
-
-    def stderr(self) -> str:
-        """Everything written to stderr so far."""
-        return self.stderr_path.read_text(errors='replace') if self.stderr_path.exists() else ''
+        stop_processes([self], sigint_timeout, sigterm_timeout, None,
+                       orphan_grace=self.ORPHAN_GRACE)
+        return self.wait()
 
     def output(self) -> str:
         """stdout then stderr, for assertion messages."""
         return f'--- stdout\n{self.stdout()}--- stderr\n{self.stderr()}'
 
     def wait_for_output(self, pattern: str, timeout: float, stream: str = 'both') -> re.Match:
-        """Wait until *pattern* (a regex) appears in the output.
-
-        Parameters
-        ----------
-        pattern : str
-            Regular expression searched in the whole text so far.
-        timeout : float
-            Seconds of wall time.
-        stream : {'both', 'stdout', 'stderr'}
-            Where to look.
-
-        Returns
-        -------
-        re.Match
-            The first match.
+        """:meth:`GroupProcess.wait_for_output`, failing the test with :meth:`describe`.
 
         Raises
         ------
         AssertionError
             On timeout or if the process exits without printing it.
         """
-        regex = re.compile(pattern)
-        deadline = time.monotonic() + timeout
-        while True:
-            texts = {'stdout': [self.stdout()], 'stderr': [self.stderr()],
-                     'both': [self.stdout(), self.stderr()]}[stream]
-            for text in texts:
-                if match := regex.search(text):
-                    return match
-            if not self.running:
-                raise AssertionError(f'{self.name} exited ({self.returncode}) without printing '
-                                     f'{pattern!r}\n{self.describe()}')
-            if time.monotonic() > deadline:
-                raise AssertionError(f'{self.name} did not print {pattern!r} within {timeout:g} s\n'
-                                     f'{self.describe()}')
-            time.sleep(0.05)
+        try:
+            return super().wait_for_output(pattern, timeout, stream)
+        except OutputWaitError as error:
+            raise AssertionError(f'{error}\n{self.describe()}') from None
 
     def describe(self, limit: int = 4000) -> str:
         """A report for a failing test: command, state, stop signals and the tail of each stream."""
@@ -836,18 +722,12 @@ class ProcessLauncher:
         label = name or exe.name
         index = sum(1 for p in self.processes if p.name == label)
         stem = f'{label}-{index}' if index else label
-        self.log_dir.mkdir(parents=True, exist_ok=True)
         child_env = dict(self.env if env is None else env)
         child_env.update(extra_env or {})
         child_env[PROCESS_TOKEN_VAR] = self.token
         child_env.setdefault('PYTHONUNBUFFERED', '1')
-        argv = [os.fspath(path), *(os.fspath(a) for a in args)]
-        stdout_path = self.log_dir / f'{stem}.out'
-        stderr_path = self.log_dir / f'{stem}.err'
-        with open(stdout_path, 'wb') as out, open(stderr_path, 'wb') as err:
-            popen = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=err, env=child_env,
-                                     cwd=os.fspath(cwd or self.log_dir), start_new_session=True)
-        process = ManagedProcess(label, argv, popen, stdout_path, stderr_path)
+        process = ManagedProcess(label, [path, *args], child_env, self.log_dir / f'{stem}.out',
+                                 self.log_dir / f'{stem}.err', cwd=cwd or self.log_dir)
         self.processes.append(process)
         return process
 
@@ -874,7 +754,7 @@ class ProcessLauncher:
         pids = find_processes_with_env(PROCESS_TOKEN_VAR, self.token)
         if not pids:
             return []
-        found = [f'{pid}: {_cmdline(pid)}' for pid in pids]
+        found = [f'{pid}: {command_line(pid)}' for pid in pids]
         for sig in (signal.SIGTERM, signal.SIGKILL):
             for pid in pids:
                 with contextlib.suppress(ProcessLookupError):

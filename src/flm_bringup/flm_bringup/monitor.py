@@ -19,7 +19,34 @@ from flm_bringup import system as _system
 from flm_bringup.errors import RunError
 from flm_tools.recorder_status import RecorderStatus
 
-__all__ = ['GraphMonitor']
+__all__ = ['GraphMonitor', 'rig_start_problems']
+
+
+def rig_start_problems(rig: tuple[_system.RigNode, ...], node, status: RecorderStatus | None,
+                       reports: dict[str, dict[str, str]], pause_client) -> list[str]:
+    """:func:`flm_bringup.system.start_problems` as the launcher asks it, from any node on the
+    rig's domain: the pause service counts once the caller's own client sees it (the call that
+    resumes the plant goes through that client), the other services once the graph shows them.
+
+    Parameters
+    ----------
+    rig : tuple of RigNode
+        The rig (:func:`flm_bringup.system.rig`).
+    node : rclpy.node.Node
+        A node on the rig's domain (graph queries).
+    status : RecorderStatus or None
+        The recorder's newest status.
+    reports : dict
+        The newest /diagnostics values per status name.
+    pause_client : rclpy.client.Client
+        The caller's ``std_srvs/SetBool`` client of ``flm/pause``.
+    """
+    def service_ready(service: str) -> bool:
+        if service == _system.PAUSE_SERVICE:
+            return pause_client.service_is_ready()
+        return any(name == service for name, _ in node.get_service_names_and_types())
+
+    return _system.start_problems(tuple(rig), node, status, reports, service_ready)
 
 
 class GraphMonitor:
@@ -86,12 +113,8 @@ class GraphMonitor:
         """:func:`flm_bringup.system.start_problems` from the graph, the recorder's status and the
         nodes' reports now (the pause service: once this monitor's own client sees it).
         """
-        def service_ready(service: str) -> bool:
-            if service == _system.PAUSE_SERVICE:
-                return self.pause_ready()
-            return any(name == service for name, _ in self.node.get_service_names_and_types())
-
-        return _system.start_problems(rig, self.node, self.status, self.reports, service_ready)
+        self.pause_ready()  # makes the client
+        return rig_start_problems(rig, self.node, self.status, self.reports, self._pause_client)
 
     def spin(self, budget: float = 0.0) -> None:
         """Handle what is ready now, for at most ``budget`` seconds (a few callbacks)."""
