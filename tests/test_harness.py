@@ -12,6 +12,8 @@ import textwrap
 import pytest
 import rosutil
 
+from flm_bringup import processes
+
 # --------------------------------------------------------------------------------------------------
 # Domain leases
 # --------------------------------------------------------------------------------------------------
@@ -196,6 +198,31 @@ def test_stop_escalates(tmp_path, ignored, timeouts, expected_log, expected_stat
     # an uncaught KeyboardInterrupt makes Python exit through SIGINT (status -2)
     assert proc.stop(sigint_timeout=timeouts[0], sigterm_timeout=timeouts[1]) == expected_status
     assert proc.stop_log == expected_log
+    assert launcher.close() == []
+
+
+_HOG = textwrap.dedent("""
+    import time
+    block = b'x' * (96 * 2**20)  # written, so resident (a calloc'ed buffer would not be)
+    end = time.process_time() + 0.5
+    while time.process_time() < end:
+        pass
+    print('ready', flush=True)
+    time.sleep(120)
+""")
+
+
+def test_cpu_time_and_peak_memory_are_the_process_own(tmp_path):
+    # The bench's CPU shares and memory figures read these (flm_bringup.processes).
+    launcher = rosutil.ProcessLauncher(tmp_path)
+    proc = launcher.start(sys.executable, '-c', _HOG, name='hog')
+    proc.wait_for_output('ready', timeout=60)
+    assert processes.cpu_seconds(proc.pid) >= 0.5
+    assert processes.status_kib(proc.pid, 'VmRSS') >= 96 * 1024
+    assert proc.stop(sigint_timeout=60.0) == -signal.SIGINT
+    assert proc.vmhwm_kib >= 96 * 1024  # read before the SIGINT
+    assert proc.maxrss_kib >= 96 * 1024  # wait4's own figure of the reaped child
+    assert processes.cpu_seconds(proc.pid) is None  # reaped: nothing left in /proc
     assert launcher.close() == []
 
 
