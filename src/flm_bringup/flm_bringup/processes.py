@@ -309,6 +309,7 @@ class GroupProcess:
         self.maxrss_kib: int | None = None
         self.vmhwm_kib: int | None = None
         self._returncode: int | None = None
+        self._reaping = threading.Lock()
         command = ['taskset', '-c', cpus, *self.argv] if cpus is not None else self.argv
         preexec = None
         if death_signal is not None:
@@ -339,20 +340,33 @@ class GroupProcess:
         return self.popen.pid
 
     def _reap(self, options: int) -> bool:
-        """``os.wait4`` the process; True once it has ended (its status is then kept)."""
+        """``os.wait4`` the process; True once it has ended (its status is then kept).
+
+        One reaper at a time (as :class:`subprocess.Popen` does): a thread polling while another
+        waits must not take the status, or the other would see no child at all. A poll that finds
+        a wait under way answers "still running".
+        """
         if self._returncode is not None:
             return True
-        try:
-            pid, status, usage = os.wait4(self.popen.pid, options)
-        except ChildProcessError:  # reaped elsewhere (``popen.wait()``): no resource usage then
-            self._returncode = self.popen.returncode if self.popen.returncode is not None else -1
-            return True
-        if pid == 0:
+        if not self._reaping.acquire(blocking=not options & os.WNOHANG):
             return False
-        self._returncode = os.waitstatus_to_exitcode(status)
-        self.popen.returncode = self._returncode  # so popen.poll()/wait() know it too
-        self.maxrss_kib = usage.ru_maxrss  # Linux: kilobytes
-        return True
+        try:
+            if self._returncode is not None:
+                return True
+            try:
+                pid, status, usage = os.wait4(self.popen.pid, options)
+            except ChildProcessError:  # reaped elsewhere (``popen.wait()``): no resource usage
+                self._returncode = (self.popen.returncode if self.popen.returncode is not None
+                                    else -1)
+                return True
+            if pid == 0:
+                return False
+            self.popen.returncode = os.waitstatus_to_exitcode(status)  # popen.poll() knows it too
+            self.maxrss_kib = usage.ru_maxrss  # Linux: kilobytes
+            self._returncode = self.popen.returncode
+            return True
+        finally:
+            self._reaping.release()
 
     @property
     def returncode(self) -> int | None:
