@@ -18,6 +18,7 @@ import pytest
 
 from flm_bringup import claims, domains, errors, executables, params, processes, runner, system, tables
 from flm_core.errors import FlmUsageError
+from flm_ros_common.interface import TOPIC_SPECS
 from flm_tools.recorder_status import RecorderStatus, split_path
 
 CONFIG = Path(__file__).resolve().parents[2] / 'src' / 'flm_bringup' / 'config'
@@ -42,8 +43,12 @@ def test_the_controller_feeds_back_what_the_rig_says():
     assert system.rig('ismc', observer=True)[-1].subscribes == ('/flm/observer/joint_states',)
     plant = system.NODES['plant_node']
     assert plant.services == (system.PAUSE_SERVICE,)
-    assert set(plant.publishes) == {'/clock', '/flm/joint_states', '/flm/measured_joint_states',
-                                    '/flm/applied_voltage'}
+    assert set(plant.publishes) == {'/clock', '/flm/joint_states', '/flm/measured_joint_states'}
+    # what a controller publishes per sample only on request is owed to no one
+    assert system.rig('ismc')[-1].publishes == ('/flm/voltage_command',)
+    optional = {'/' + spec.name for spec in TOPIC_SPECS.values() if spec.rate == 'optional'}
+    assert optional == {'/flm/reference', '/flm/controller_state', '/flm/observer/internals'}
+    assert not optional & {t for n in system.rig('ismc', observer=True) for t in n.publishes}
 
 
 @pytest.mark.parametrize('node', sorted(n for n, v in system.NODES.items()
@@ -82,12 +87,10 @@ def _status(**changes):
 
 def test_the_plant_waits_until_every_publisher_sends_to_every_subscriber():
     rig = system.rig('ismc')
-    plant = {f'subscriptions {t}': '1' for t in ('/clock', '/flm/measured_joint_states',
-                                                 '/flm/applied_voltage')}
+    plant = {f'subscriptions {t}': '1' for t in ('/clock', '/flm/measured_joint_states')}
     plant['subscriptions /flm/joint_states'] = '2'  # the recorder and the controller
     plant['publishers /flm/voltage_command'] = '1'  # the controller
-    controller = {f'subscriptions {t}': '1' for t in ('/flm/reference', '/flm/controller_state')}
-    controller['subscriptions /flm/voltage_command'] = '2'  # the recorder and the plant
+    controller = {'subscriptions /flm/voltage_command': '2'}  # the recorder and the plant
     controller['publishers /flm/joint_states'] = '1'  # the plant
     reports = {'/plant_node: plant': plant, '/ismc_node: controller': controller}
     assert system.match_problems(rig, reports, {}) == []
@@ -104,8 +107,10 @@ def test_the_plant_waits_until_every_publisher_sends_to_every_subscriber():
     # a third subscriber the graph shows (a probe, a live view) must be matched too
     assert system.match_problems(rig, reports, {'/flm/joint_states': 3}) == [
         'plant_node sending /flm/joint_states to all 3 subscribers (2 matched)']
-    # no report yet: every topic of that node is short, the ones it publishes and the one it hears
-    assert len(system.match_problems(rig, {'/plant_node: plant': plant}, {})) == 4
+    # no report yet: every topic of that node is short, the one it publishes and the one it hears
+    assert system.match_problems(rig, {'/plant_node: plant': plant}, {}) == [
+        'ismc_node sending /flm/voltage_command to all 2 subscribers (0 matched)',
+        'ismc_node hearing /flm/joint_states from all 1 publishers (0 matched)']
     # without a recorder a topic nobody in the rig subscribes to needs nobody
     bare = system.rig('ismc', record=False)
     assert system.match_problems(bare, {}, {}) == [
@@ -136,10 +141,10 @@ def test_the_plant_waits_for_every_snapshot_and_per_sample_topic():
     missing = _status(parameters=frozenset({'/recorder', '/plant_node'}))
     assert system.recorder_problems(rig, missing) == ['the parameters of ismc_node']
     unmatched = _status()
-    unmatched.publishers['/flm/applied_voltage'] = 0
+    unmatched.publishers['/flm/measured_joint_states'] = 0
     del unmatched.publishers['/clock']
-    assert system.recorder_problems(rig, unmatched) == ['a publisher on /clock',
-                                                        'a publisher on /flm/applied_voltage']
+    assert system.recorder_problems(rig, unmatched) == ['a publisher on /flm/measured_joint_states',
+                                                        'a publisher on /clock']
     # the observer's topics only count when it is part of the rig
     assert 'a publisher on /flm/observer/joint_states' in system.recorder_problems(
         system.rig('ismc', observer=True), _status(parameters=frozenset(
@@ -202,10 +207,9 @@ def test_the_start_rule_is_graph_then_recorder_then_matches():
                   {t: [n for n in names if n != 'ismc_node'] for t, names in graph.subscriptions.items()},
                   graph.services)
     problems = system.start_problems(rig, gone, _status(), reports)
-    assert problems[:4] == ['ismc_node subscribing to /flm/joint_states',
-                            'ismc_node publishing /flm/voltage_command',
-                            'ismc_node publishing /flm/reference',
-                            'ismc_node publishing /flm/controller_state']
+    assert problems[:2] == ['ismc_node subscribing to /flm/joint_states',
+                            'ismc_node publishing /flm/voltage_command']
+    assert not any('/flm/reference' in p or '/flm/controller_state' in p for p in problems)
     # no pause service: the plant cannot be resumed
     assert system.start_problems(rig, _Graph(graph.publishers, graph.subscriptions), _status(),
                                  reports) == ['plant_node serving /flm/pause']
@@ -359,28 +363,26 @@ def test_sigint_raises_keyboard_interrupt_inside_the_block_even_if_ignored():
 
 def test_a_run_ends_when_the_recorder_holds_every_sample_of_it():
     lockstep = system.run_samples(2.0, 1000.0, lockstep=True)
-    assert lockstep == {'/flm/joint_states': 2001, '/flm/applied_voltage': 2000,
-                        '/flm/voltage_command': 2000, '/flm/reference': 2000,
-                        '/flm/controller_state': 2000}
-    # in real time a late answer may be dropped: only the plant's own topics are owed
-    assert system.run_samples(0.5, 500.0, lockstep=False) == {'/flm/joint_states': 251,
-                                                              '/flm/applied_voltage': 250}
+    # the states (the last one's effort is the last step's applied voltage) and every answer
+    assert lockstep == {'/flm/joint_states': 2001, '/flm/voltage_command': 2000}
+    # in real time a late answer may be dropped: only the plant's states are owed
+    assert system.run_samples(0.5, 500.0, lockstep=False) == {'/flm/joint_states': 251}
 
 
 def test_recorder_shortfall_names_every_topic_and_report_the_bag_still_lacks():
-    expected = system.run_samples(1.0, 1000.0, lockstep=False)
+    expected = system.run_samples(1.0, 1000.0, lockstep=True)
     assert system.recorder_shortfall(None, expected, {'/plant_node: plant': 1.0}) == [
-        '0 of the 1001 samples on /flm/joint_states', '0 of the 1000 samples on /flm/applied_voltage',
+        '0 of the 1001 samples on /flm/joint_states', '0 of the 1000 samples on /flm/voltage_command',
         'no report of /plant_node: plant from the end of the run']
-    status = _status(topic_samples={'/flm/joint_states': 1001, '/flm/applied_voltage': 999},
+    status = _status(topic_samples={'/flm/joint_states': 1001, '/flm/voltage_command': 999},
                      reported_sim_time={'/plant_node: plant': 1.0})
     assert system.recorder_shortfall(status, expected, {'/plant_node: plant': 1.0}) == [
-        '999 of the 1000 samples on /flm/applied_voltage']
+        '999 of the 1000 samples on /flm/voltage_command']
     # re-sent copies raise the messages, not the samples: a copy never stands in for one due
-    status.topic_messages = {'/flm/joint_states': 1003, '/flm/applied_voltage': 1000}
+    status.topic_messages = {'/flm/joint_states': 1003, '/flm/voltage_command': 1000}
     assert system.recorder_shortfall(status, expected, {'/plant_node: plant': 1.0}) == [
-        '999 of the 1000 samples on /flm/applied_voltage']
-    status.topic_samples['/flm/applied_voltage'] = 1000
+        '999 of the 1000 samples on /flm/voltage_command']
+    status.topic_samples['/flm/voltage_command'] = 1000
     assert system.recorder_shortfall(status, expected, {'/plant_node: plant': 1.0}) == []
     assert system.recorder_shortfall(status, expected, {'/plant_node: plant': 1.5}) == [
         'no report of /plant_node: plant from the end of the run']
