@@ -23,6 +23,7 @@ from sensor_msgs.msg import JointState
 from flm_core.laws import make_controller
 from flm_core.plant import FlexibleLinkPlant, PlantSettings
 from flm_ros_common.interface import CONTROLLER_STATE_NAMES, TOPICS, nanoseconds_from_stamp
+from flm_tools.alignment import _applied_from_efforts
 
 PERIOD_NS = 1_000_000  # the plant's default rate, 1 kHz
 
@@ -82,6 +83,21 @@ class StampLog:
         rows = [list(self.by_stamp[k].position[:2]) + list(self.by_stamp[k].velocity[:2]) for k in stamps]
         return stamps, np.array(rows, dtype=float).reshape(-1, 4)
 
+    def applied(self, lo: int | None = None, hi: int | None = None,
+                period_ns: int = PERIOD_NS) -> tuple[np.ndarray, np.ndarray]:
+        """``(stamps, volts)`` of the voltage the amplifier held over each step ``[t_k, t_k+1)``
+        whose start ``t_k`` is in ``[lo, hi)``, read from a state log's ``effort[0]``.
+
+        State ``k+1`` carries the voltage of the step that ended at it; a step is known when both of
+        its states arrived one period apart (the analysis' rule, ``flm_tools.alignment``).
+        """
+        stamps = self.stamps()
+        efforts = np.array([self.by_stamp[k].effort[0] for k in stamps], dtype=float)
+        steps, volts = _applied_from_efforts(stamps, efforts, period_ns)
+        keep = (steps >= (lo if lo is not None else steps.min(initial=0))) & \
+            (steps < (hi if hi is not None else np.iinfo(np.int64).max))
+        return steps[keep], volts[keep, 0]
+
     def named(self, name: str, lo: int | None = None, hi: int | None = None):
         """``(stamps, values)`` of one named value (``flm/controller_state``, ``flm/reference``)."""
         return self.series('position', CONTROLLER_STATE_NAMES.index(name), lo, hi)
@@ -99,7 +115,7 @@ class Probe:
     """
 
     def __init__(self, ros: rosutil.RosTestContext,
-                 topics=('joint_states', 'applied_voltage', 'voltage_command', 'controller_state'),
+                 topics=('joint_states', 'voltage_command'),
                  name: str = 'fault_probe') -> None:
         self.ros = ros
         self.node = ros.node(name)
