@@ -48,9 +48,9 @@ CONTROLLER_KEYS = {'loop_rate', 'samples', 'resets', 'bad_states', 'rejected_par
 
 
 def _run(probe, stop_ns):
-    probe.wait(lambda: probe['applied_voltage'].newest >= stop_ns - PERIOD_NS, timeout=120,
-               message=lambda: f"applied voltage reached {probe['applied_voltage'].newest} ns")
-    stamps, applied = probe['applied_voltage'].series('effort', hi=stop_ns)
+    probe.wait(lambda: probe['joint_states'].newest >= stop_ns, timeout=120,
+               message=lambda: f"states reached {probe['joint_states'].newest} ns")
+    stamps, applied = probe['joint_states'].applied(hi=stop_ns)
     return stamps, applied, probe['joint_states'].states(hi=stop_ns)[1]
 
 
@@ -153,7 +153,7 @@ def test_plant_with_use_sim_time_on_still_steps_and_guards(ros_context, processe
     must start and when the lockstep watchdog must fire. No controller here: realtime steps at 0 V
     counting missing commands, then trips the watchdog; lockstep waits, and trips once armed.
     """
-    probe = Probe(ros_context, topics=('joint_states', 'applied_voltage'))
+    probe = Probe(ros_context, topics=('joint_states',))
     # No rig (no controller): its death stops every wait.
     ros_context.depend_on([start_plant(processes, mode=mode, use_sim_time=True, stop_time=5.0,
                                        command_timeout=0.2, diagnostics_period=0.1)])
@@ -165,5 +165,5 @@ def test_plant_with_use_sim_time_on_still_steps_and_guards(ros_context, processe
     status = probe.wait_status(PLANT_STATUS, lambda s: s['watchdog_trips'] == 1, timeout=60)
     assert status['watchdog_active']
     probe.wait_sim_time(0.1, timeout=60)  # and it coasts on at 0 V, real-time paced
-    _, applied = probe['applied_voltage'].series('effort')
+    _, applied = probe['joint_states'].applied()
     assert np.count_nonzero(applied) == (1 if mode == 'lockstep' else 0)
