@@ -42,9 +42,10 @@ def _second_run(log: StampLog, mark: int) -> StampLog | None:
 
 @pytest.mark.parametrize('how', ['reset_service', 'plant_sigkill_and_restart'])
 def test_plant_reset_restarts_the_controller_integral(ros_context, processes, how):
-    probe = Probe(ros_context)
+    # The integral is read from the controller's internals: published per sample on request.
+    probe = Probe(ros_context, topics=('joint_states', 'voltage_command', 'controller_state'))
     plant = start_plant(processes, stop_time=DURATION, diagnostics_period=0.2, start_paused=True)
-    controller = start_controller(processes, 'ismc', diagnostics_period=0.2)
+    controller = start_controller(processes, 'ismc', diagnostics_period=0.2, publish_internals=True)
     probe.start_rig(system.rig('ismc', record=False), [plant, controller])
     probe.wait_sim_time(DURATION / 2, timeout=120, key='controller_state')
     _, integral = probe['controller_state'].named('error_integral')
@@ -72,7 +73,7 @@ def test_plant_reset_restarts_the_controller_integral(ros_context, processes, ho
         # still holds the killed plant until its lease runs out).
         since = len(probe.status_history)
         probe.wait_matched_all([PLANT_STATUS], timeout=60, since=since)
-        probe.wait_matched_since(matched, ('joint_states', 'applied_voltage'), timeout=60)
+        probe.wait_matched_since(matched, ('joint_states',), timeout=60)
         probe.set_paused(False)
 
     def finished():
