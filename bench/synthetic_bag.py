@@ -3,9 +3,12 @@
 Figures 6 and 7 need a 10-minute, 1 kHz bag (600 000 samples per per-sample topic). Recording one
 through the nodes would take ten minutes (and a lockstep run several times that), so
 :func:`write_synthetic_bag` writes the same messages directly: an offline I-SMC run with the
-eq 27 disturbance (:func:`flm_core.simulation.simulate`) becomes, per sample ``t_k``, the
-plant's ``/clock``, ``flm/joint_states``, ``flm/measured_joint_states``, ``flm/applied_voltage``
-and the controller's ``flm/voltage_command``, ``flm/reference``, ``flm/controller_state``; plus
+eq 27 disturbance (:func:`flm_core.simulation.simulate`) becomes, per sample ``t_k``, what the
+contract (:data:`flm_ros_common.interface.TOPIC_SPECS`) has the rig publish with the nodes'
+defaults: the plant's ``flm/joint_states`` and ``flm/measured_joint_states`` (the voltage applied
+over the step that ended at ``t_k`` in ``effort[0]``), its ``/clock`` every ``clock_decimation``
+samples (and at the stop), and the controller's ``flm/voltage_command`` (no ``flm/reference`` or
+``flm/controller_state``: ``publish_internals`` is off, so ``flm analyze`` recomputes them); plus
 the latched ``flm/node_parameters`` snapshots of ``plant_node`` and ``ismc_node``, and 1 Hz
 ``/diagnostics`` of the plant and the recorder. Log times follow a realtime run (sample ``k`` at
 ``k`` ms after the start, the topics 20 us apart); chunks are closed every 750 samples, as the
@@ -28,10 +31,13 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ['VERSION', 'WORK_DIR', 'write_synthetic_bag', 'cached_bag', 'returned_array_bytes']
+from flm_ros_common.interface import QOS, TOPIC_SPECS
+
+__all__ = ['VERSION', 'WORK_DIR', 'PER_SAMPLE_TOPICS', 'default_clock_decimation', 'per_sample_messages',
+           'write_synthetic_bag', 'cached_bag', 'returned_array_bytes']
 
 #: Bump when the bag's content changes: the cache key carries it.
-VERSION = 2
+VERSION = 3
 WORK_DIR = Path(__file__).resolve().parent / '_work'
 WALL0 = 1_760_000_000_000_000_000  # log-time epoch (ns)
 #: Samples per chunk (the recorder closes a chunk ~0.75-1 s after its first message).
@@ -122,16 +128,20 @@ def _node_parameters(seconds: float, rate: float) -> tuple[dict, dict]:
     return plant, controller
 
 
-#: The per-sample topics in the order the graph sends them, with their types.
-PER_SAMPLE_TOPICS = (
-    ('/clock', 'rosgraph_msgs/msg/Clock'),
-    ('/flm/joint_states', 'sensor_msgs/msg/JointState'),
-    ('/flm/measured_joint_states', 'sensor_msgs/msg/JointState'),
-    ('/flm/voltage_command', 'sensor_msgs/msg/JointState'),
-    ('/flm/reference', 'sensor_msgs/msg/JointState'),
-    ('/flm/controller_state', 'sensor_msgs/msg/JointState'),
-    ('/flm/applied_voltage', 'sensor_msgs/msg/JointState'),
-)
+#: Contract roles of the per-sample topics in the order the graph sends them: the plant's state,
+#: sensors and (every clock_decimation samples) /clock, then the controller's answer.
+_ROLES = ('joint_states', 'measured', 'clock', 'voltage_command')
+#: ``(absolute topic, type)`` of each, from the contract.
+PER_SAMPLE_TOPICS = tuple(('/' + TOPIC_SPECS[role].name.lstrip('/'), TOPIC_SPECS[role].type)
+                          for role in _ROLES)
+_STATE, _MEASURED, _CLOCK, _COMMAND = range(len(_ROLES))
+
+
+def default_clock_decimation() -> int:
+    """The plant's default ``clock_decimation`` (samples per ``/clock``)."""
+    from flm_plant.plant_node import NODE_SPECS
+
+    return int(NODE_SPECS['clock_decimation'].default)
 
 
 def run_result(seconds: float, rate: float = 1000.0):
@@ -141,34 +151,28 @@ def run_result(seconds: float, rate: float = 1000.0):
     return simulate('ismc', {'duration': seconds, 'rate': rate, 'disturbance.enabled': True})
 
 
-def per_sample_messages(result):
+def per_sample_messages(result, clock_decimation: int | None = None):
     """Yield ``(topic_index, log_time_ns, data, sequence)`` of every per-sample message of a run.
 
-    ``topic_index`` indexes :data:`PER_SAMPLE_TOPICS`. Sample ``k`` of ``N`` gives 7 messages;
-    the final state at ``t_N`` gives /clock, the state and the measurement.
+    ``topic_index`` indexes :data:`PER_SAMPLE_TOPICS`. Sample ``k`` of ``N`` gives the state and
+    the measurement (``effort[0]``: the voltage applied over ``[t_k-1, t_k)``, 0 at ``k = 0``),
+    ``/clock`` when ``k`` is a multiple of ``clock_decimation`` (default: the plant's), and the
+    command; the final state at ``t_N`` gives the state, the measurement and ``/clock``.
     """
-    from flm_ros_common.interface import CONTROLLER_STATE_NAMES, JOINT_NAMES, MOTOR_NAMES, REFERENCE_NAMES
+    from flm_ros_common.interface import JOINT_NAMES, MOTOR_NAMES
 
+    decimation = default_clock_decimation() if clock_decimation is None else int(clock_decimation)
     rate = float(result.settings['rate'])
     n = len(result.time)
     period = round(1e9 / rate)
-    state_t = _Template(JOINT_NAMES, position=2, velocity=2)
-    measured_t = _Template(JOINT_NAMES, position=2)
+    state_t = _Template(JOINT_NAMES, position=2, velocity=2, effort=2)
+    measured_t = _Template(JOINT_NAMES, position=2, effort=2)
     voltage_t = _Template(MOTOR_NAMES, effort=1)
-    reference_t = _Template(REFERENCE_NAMES, position=3)
-    internals_t = _Template(CONTROLLER_STATE_NAMES, position=len(CONTROLLER_STATE_NAMES))
     clock = struct.Struct('<4siI')
     clock_head = b'\x00\x01\x00\x00'
     states = np.vstack([result.states, result.final_state[None, :]]).tolist()
     command = result.command.tolist()
-    voltage = result.voltage.tolist()
-    reference = result.reference.tolist()
-    error = result.error.tolist()
-    sliding = result.sliding.tolist()
-    # The controller's internals (the offline result carries error and sliding only): e_dot from
-    # the state and reference, and the I-SMC integral by the rectangle rule.
-    error_rate = (result.states[:, 2] - result.reference[:, 1]).tolist()
-    integral = np.concatenate([[0.0], np.cumsum(result.error[:-1]) / rate]).tolist()
+    applied = [0.0] + result.voltage.tolist()  # applied[k]: held over the step ending at t_k
     # A small deterministic "gauge noise": the measured topic is not a copy of the true state.
     noise = [1e-4 * math.sin(0.37 * k) for k in range(64)]
     step = _TOPIC_STEP_NS
@@ -176,19 +180,17 @@ def per_sample_messages(result):
         stamp = k * period
         log = WALL0 + stamp
         x = states[k]
+        volts = applied[k]
         seq = k + 1
-        sec, nanosec = divmod(stamp, 1_000_000_000)
-        yield 0, log, clock.pack(clock_head, sec, nanosec), seq
-        yield 1, log + step, state_t.render(stamp, x), seq
-        yield 2, log + 2 * step, measured_t.render(stamp, (x[0], x[1] + noise[k & 63])), seq
+        yield _STATE, log, state_t.render(stamp, (*x, volts, 0.0)), seq
+        yield _MEASURED, log + step, measured_t.render(
+            stamp, (x[0], x[1] + noise[k & 63], volts, 0.0)), seq
+        if k % decimation == 0 or k == n:
+            sec, nanosec = divmod(stamp, 1_000_000_000)
+            yield _CLOCK, log + 2 * step, clock.pack(clock_head, sec, nanosec), seq
         if k == n:
             return
-        yield 3, log + 3 * step, voltage_t.render(stamp, (command[k],)), seq
-        yield 4, log + 4 * step, reference_t.render(stamp, reference[k]), seq
-        yield 5, log + 5 * step, internals_t.render(
-            stamp, (error[k], error_rate[k], integral[k], sliding[k], command[k], 0.0,
-                    command[k])), seq
-        yield 6, log + 6 * step, voltage_t.render(stamp, (voltage[k],)), seq
+        yield _COMMAND, log + 3 * step, voltage_t.render(stamp, (command[k],)), seq
 
 
 def write_synthetic_bag(path, seconds: float = 600.0, rate: float = 1000.0) -> dict:
@@ -213,7 +215,7 @@ def write_synthetic_bag(path, seconds: float = 600.0, rate: float = 1000.0) -> d
     n = len(result.time)
     period = round(1e9 / rate)
     plant_values, controller_values = _node_parameters(seconds, rate)
-    qos = [{'history': 'keep_last', 'depth': 1000, 'reliability': 'reliable',
+    qos = [{'history': 'keep_last', 'depth': QOS['data'].depth, 'reliability': 'reliable',
             'durability': 'volatile'}]
     path = Path(path)
     writer = BagWriter(path, chunk_size=1 << 30, compression='zstd')
@@ -227,11 +229,10 @@ def write_synthetic_bag(path, seconds: float = 600.0, rate: float = 1000.0) -> d
     write(params, log, log, serialize(_parameter_snapshot('/plant_node', plant_values)))
     log += 1_000_000_000
     write(params, log, log, serialize(_parameter_snapshot('/ismc_node', controller_values)))
-    per_chunk = CHUNK_SAMPLES * len(PER_SAMPLE_TOPICS)
     for i, (index, log, data, seq) in enumerate(per_sample_messages(result)):
         write(channels[index], log, log - 30_000, data, seq)
         counts[index] += 1
-        if index == 6 and seq % 1000 == 0:
+        if index == _COMMAND and seq % 1000 == 0:
             # 1 Hz health reports of the plant and the recorder, as the bag of a run holds them.
             stamp = seq * period
             write(diagnostics, log + 20_000, log, serialize(_diagnostics(
@@ -241,16 +242,16 @@ def write_synthetic_bag(path, seconds: float = 600.0, rate: float = 1000.0) -> d
                     'interlock_trips': 0, 'loop_rate': rate})))
             write(diagnostics, log + 40_000, log, serialize(_diagnostics(
                 stamp, 'recorder: bag', {'messages': i + 1, 'lost_events': 0, 'stamp_gaps': 0,
-                                         'files': 1, 'chunks': (i + 1) // per_chunk})))
+                                         'files': 1, 'chunks': seq // CHUNK_SAMPLES})))
             extra['/diagnostics'] += 2
-        if i % per_chunk == per_chunk - 1:
+        if index == _COMMAND and seq % CHUNK_SAMPLES == 0:
             writer.flush()
     writer.close()
     topics = {topic: c for (topic, _), c in zip(PER_SAMPLE_TOPICS, counts)}
     topics.update(extra)
     return {'samples': n, 'messages': sum(topics.values()), 'topics': topics,
             'bytes': os.path.getsize(path), 'metrics': dict(result.metrics),
-            'log_time_span_ns': [WALL0, WALL0 + n * period + 6 * _TOPIC_STEP_NS]}
+            'log_time_span_ns': [WALL0, WALL0 + n * period + 2 * _TOPIC_STEP_NS]}
 
 
 def returned_array_bytes(samples: int) -> int:
