@@ -45,7 +45,7 @@ def _lockstep_run(ros_context, processes, duration, label):
     # A probe of its own per run: one reused across two rigs took the stopped plant's reports
     # ("matched everything") and its own match of the stopped writer for the new rig's, and the
     # plant resumed before the probe heard it (ci-v: sample 0 missing from the second run).
-    probe = Probe(ros_context, topics=('joint_states', 'applied_voltage'), name=f'fault_probe_{label}')
+    probe = Probe(ros_context, topics=('joint_states',), name=f'fault_probe_{label}')
     # Identical whatever the load as long as no answer takes longer than command_timeout (then
     # the watchdog trips, counted and reported: a stalled controller is a failed controller).
     plant = start_plant(processes, stop_time=duration, command_timeout=5.0, start_paused=True)
@@ -53,9 +53,9 @@ def _lockstep_run(ros_context, processes, duration, label):
     probe.start_rig(system.rig('ismc', record=False), [plant, controller])
     stop_ns = round(duration * 1e9)
     probe.wait_sim_time(duration, timeout=180)
-    probe.wait(lambda: probe['applied_voltage'].newest >= stop_ns - 1_000_000, timeout=30)
+    probe.wait(lambda: probe['joint_states'].newest >= stop_ns, timeout=30)
     states = probe['joint_states'].states(hi=stop_ns + 1)
-    applied = probe['applied_voltage'].series('effort', hi=stop_ns)
+    applied = probe['joint_states'].applied(hi=stop_ns)
     controller.stop()
     plant.stop()
     probe.wait_rig_gone(timeout=60)
@@ -99,12 +99,12 @@ def test_realtime_under_cpu_load_counts_every_sample_without_its_command(ros_con
     assert response.success
     stop_ns = round(duration * 1e9)
     probe.wait_sim_time(duration, timeout=120)
-    probe.wait(lambda: probe['applied_voltage'].newest >= stop_ns - period, timeout=30)
+    probe.wait(lambda: probe['joint_states'].newest >= stop_ns, timeout=30)
     status = probe.fresh_status(PLANT_STATUS, timeout=20)
     probe.wait_commands_taken(timeout=30)
     assert all(w.running for w in workers)
 
-    applied_stamps, applied = probe['applied_voltage'].series('effort', hi=stop_ns)
+    applied_stamps, applied = probe['joint_states'].applied(hi=stop_ns, period_ns=period)
     np.testing.assert_array_equal(applied_stamps, np.arange(samples, dtype=np.int64) * period)
     command_at = {k: m.effort[0] for k, m in probe['voltage_command'].by_stamp.items()}
     counts = classify_realtime(applied_stamps, applied, command_at, period)
