@@ -63,7 +63,7 @@ def _random_command(rng, current_ns: int) -> JointState:
 
 
 def test_command_burst_is_refused_counted_and_never_exceeds_the_limit(ros_context, processes):
-    probe = Probe(ros_context, topics=('joint_states', 'applied_voltage'))
+    probe = Probe(ros_context, topics=('joint_states',))
     # No controller: the lockstep plant waits at t = 0 and steps only on our commands. A long
     # watchdog timeout keeps it from coasting while we pause between chunks.
     # No rig (the test is the controller): the plant's death stops every wait.
@@ -106,14 +106,14 @@ def test_command_burst_is_refused_counted_and_never_exceeds_the_limit(ros_contex
                                                  f'expected {target} ns')
 
     final = expected_plant.k * PERIOD_NS
-    probe.wait(lambda: probe['applied_voltage'].newest >= final - PERIOD_NS, timeout=30)
+    probe.wait(lambda: probe['joint_states'].newest >= final, timeout=30)
     status = probe.fresh_status(PLANT_STATUS, timeout=10)
 
     stamps, states = probe['joint_states'].states()
     assert_grid(stamps)
     assert stamps[-1] == final, 'the plant stepped other than on the commands for its sample'
     assert finite(states)
-    applied_stamps, applied = probe['applied_voltage'].series('effort')
+    applied_stamps, applied = probe['joint_states'].applied()
     assert_grid(applied_stamps)
     assert np.max(np.abs(applied)) <= VOLTAGE_LIMIT
     np.testing.assert_array_equal(applied, expected_applied)
