@@ -56,7 +56,7 @@ def test_the_rig_uses_udp_on_the_loopback_and_no_shared_memory(ros_context, proc
     plant = start_plant(processes, stop_time=0.2, diagnostics_period=0.2, start_paused=True)
     controller = start_controller(processes, 'ismc', diagnostics_period=0.2)
     probe.start_rig(system.rig('ismc', record=False), [plant, controller])
-    probe.wait_sim_time(0.2, timeout=120, key='controller_state')  # commands flowed both ways
+    probe.wait_sim_time(0.2, timeout=120, key='voltage_command')  # commands flowed both ways
     for node in (plant, controller):
         assert _shared_memory_ports(node.pid) == set(), node.name
         addresses = _udp_addresses(node.pid)
