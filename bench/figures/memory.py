@@ -8,6 +8,7 @@ from bench.harness import Row, load_average
 from bench.procs import Processes, python_module, run_json
 from bench.rosmon import Monitor
 from bench.synthetic_bag import cached_bag, returned_array_bytes
+from flm_ros_common.interface import TOPICS
 
 NAME = 'memory'
 TITLE = 'Memory, peak RSS'
@@ -63,7 +64,8 @@ def _lockstep(ctx, monitor: Monitor, procs, stop_time: float):
         '-p', f'stop_time:={float(stop_time)!r}', '-p', 'diagnostics_period:=0.5'))
     nodes = (plant, ismc, recorder)
     monitor.wait_loop_ready(60.0)
-    monitor.spin_until(lambda: monitor.node.count_subscribers('/flm/applied_voltage') >= 1,
+    # (the sensors: in a rig without an observer only the recorder reads them)
+    monitor.spin_until(lambda: monitor.node.count_subscribers('/' + TOPICS['measured']) >= 1,
                        30.0, 'the recorder did not subscribe')
     for proc in nodes:
         proc.sample_rss()
