@@ -28,6 +28,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_srvs.srv import SetBool
 
 from flm_bringup import system
+from flm_tools.alignment import _applied_from_efforts
 from flm_tools.bag import joint_state_from_cdr, read_bag
 from flm_tools.recorder_status import STATUS_TOPIC as RECORDER_STATUS_TOPIC
 from flm_tools.recorder_status import RecorderStatus
@@ -55,7 +56,7 @@ def _states(bag, topic='/flm/joint_states') -> tuple[np.ndarray, np.ndarray]:
 
 def test_two_controllers_on_one_plant_latch_zero_volts_and_are_reported(ros_context, processes,
                                                                         tmp_path):
-    probe = Probe(ros_context, topics=('joint_states', 'applied_voltage'))
+    probe = Probe(ros_context, topics=('joint_states',))
     bag = tmp_path / 'two.mcap'
     recorder = processes.start('recorder', *ros_args(bag=str(bag)))
     plant = processes.start('plant_node', *ros_args(stop_time=60.0, diagnostics_period=0.2,
@@ -81,10 +82,10 @@ def test_two_controllers_on_one_plant_latch_zero_volts_and_are_reported(ros_cont
     first_latched = next(values for _, name, _, _, values in probe.status_history
                          if name == '/plant_node: plant' and values.get('conflict_latched'))
     latched_at = round(first_latched['sim_time'] * 1e9)
-    probe.wait(lambda: probe['applied_voltage'].newest >= latched_at + 200 * PERIOD_NS, timeout=120)
+    probe.wait(lambda: probe['joint_states'].newest >= latched_at + 201 * PERIOD_NS, timeout=120)
     # From the latch on every sample is stepped at 0 V, whatever the two send; the plant
     # integrated exactly what it reports as applied.
-    stamps, applied = probe['applied_voltage'].series('effort', lo=latched_at)
+    stamps, applied = probe['joint_states'].applied(lo=latched_at)
     np.testing.assert_array_equal(applied, 0.0)
     assert len(stamps) >= 200
     assert probe.fresh_status('/plant_node: plant', timeout=10)['controller_conflicts'] == 1
@@ -208,9 +209,15 @@ def test_two_namespaced_rigs_run_at_once_each_bag_its_own(ros_context, processes
     np.testing.assert_array_equal(states[:samples], offline['states'])
     # Rig 2: the plant core with rig 2's interlock, driven by what its plant applied.
     stamps2, states2 = _states(bags['/rig2'], '/rig2/flm/joint_states')
-    applied = [joint_state_from_cdr(m.data) for m in read_bag(bags['/rig2']).messages
-               if m.topic == '/rig2/flm/applied_voltage']
-    volts = np.array([a[4][0] for a in sorted(applied)][:samples])
+    # (each state's effort[0] is the voltage applied over the step that ended at it)
+    efforts = {stamp: effort[0] for stamp, _, _, _, effort in
+               (joint_state_from_cdr(m.data) for m in read_bag(bags['/rig2']).messages
+                if m.topic == '/rig2/flm/joint_states')}
+    effort_stamps = np.array(sorted(efforts), dtype=np.int64)
+    steps, volts = _applied_from_efforts(
+        effort_stamps, np.array([efforts[k] for k in effort_stamps.tolist()]), PERIOD_NS)
+    np.testing.assert_array_equal(steps[:samples], offline['stamps'])
+    volts = volts[:samples, 0]
     np.testing.assert_array_equal(stamps2[:samples], offline['stamps'])
     np.testing.assert_array_equal(states2[:samples + 1], replay_states(volts, deflection_limit=limit))
     assert np.any(volts == 0.0) and not np.array_equal(states2[:samples], offline['states'])
