@@ -40,7 +40,7 @@ def _error_lines(stderr: str) -> list[str]:
 
 def test_replay_onto_a_live_rig_is_refused_unless_forced(ros_context, processes, ros_domain,
                                                           recorded_bag):
-    probe = Probe(ros_context, topics=('joint_states', 'applied_voltage'))
+    probe = Probe(ros_context, topics=('joint_states',))
     plant = start_plant(processes, stop_time=60.0, diagnostics_period=0.2, start_paused=True)
     controller = start_controller(processes, 'ismc')
     probe.start_rig(system.rig('ismc', record=False), [plant, controller])
