@@ -10,12 +10,15 @@ is the shipped node with that one difference:
     the controller's state subscription is KEEP_LAST 1 and handed each message as it comes (the
     middleware keeps only the newest, instead of our newest-only take of the whole queue).
 ``fewer_publishes``
-    per sample the controller publishes only ``flm/voltage_command`` and the plant only
-    ``flm/joint_states`` and ``/clock``: reference, controller_state, measured_joint_states and
-    applied_voltage (and their live copies) are not published. The upper bound of what moving
-    them off the per-sample path could give (the bag would then lack them).
+    per sample the plant publishes only ``flm/joint_states`` and ``/clock`` (every
+    ``clock_decimation`` samples), the controller only ``flm/voltage_command`` (as it does with
+    ``publish_internals`` off): ``flm/measured_joint_states`` and the live copies of the
+    sensors, the reference and the controller's internals are not published. The upper bound of
+    what moving the sensors off the per-sample path could give (the bag, and an observer, would
+    then lack them).
 ``best_effort``
-    every per-sample topic of the plant and the controller best effort (as sensor streams are).
+    every per-sample topic of the plant and the controller (:data:`TOPIC_SPECS` rate ``sample``,
+    ``optional`` or ``clock``) best effort (as sensor streams are).
 
 Nothing here is used by the nodes: the candidates that lose stay out of ``src/``.
 """
@@ -30,8 +33,8 @@ from sensor_msgs.msg import JointState
 
 from flm_controller import smc_node
 from flm_plant import plant_node
-from flm_ros_common import executor
-from flm_ros_common.interface import DATA_QOS_DEPTH
+from flm_ros_common import executor, qos
+from flm_ros_common.interface import QOS, TOPIC_SPECS
 
 VARIANTS = ('shipped', 'depth1', 'fewer_publishes', 'best_effort')
 
@@ -49,11 +52,8 @@ def _depth1() -> None:
     smc_node.HotSubscription = lambda subscription, newest_only=False: executor.HotSubscription(subscription)
 
 
-def _silence(node, *names: str) -> None:
-    for name in names:
-        getattr(node, name).publish = lambda *args: None
-        live = getattr(node, name.replace('_pub', '_live'))
-        live.offer = lambda *args: None
+def _mute(publisher) -> None:
+    publisher.publish = lambda *args: None
 
 
 def _fewer_publishes() -> None:
@@ -61,23 +61,36 @@ def _fewer_publishes() -> None:
 
     def controller(self, *args, **kwargs):
         controller_init(self, *args, **kwargs)
-        _silence(self, '_reference_pub', '_internals_pub')
+        for live in (self._reference_live, self._internals_live):
+            _mute(live.publisher)
+        for publisher in (self._reference_pub, self._internals_pub):  # with publish_internals
+            if publisher is not None:
+                _mute(publisher)
 
     plant_init = plant_node.PlantNode.__init__
 
     def plant(self, *args, **kwargs):
         plant_init(self, *args, **kwargs)
-        _silence(self, '_measured_pub', '_applied_pub')
+        _mute(self._measured_pub)
+        _mute(self._measured_live.publisher)
 
     smc_node.SmcNode.__init__ = controller
     plant_node.PlantNode.__init__ = plant
 
 
 def _best_effort() -> None:
-    profile = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DATA_QOS_DEPTH,
-                         reliability=ReliabilityPolicy.BEST_EFFORT)
-    smc_node.DATA_QOS = profile
-    plant_node.DATA_QOS = profile
+    per_sample = {role for role, spec in TOPIC_SPECS.items()
+                  if spec.rate in ('sample', 'optional', 'clock')}
+
+    def topic_qos(role: str) -> QoSProfile:
+        if role not in per_sample:
+            return qos.topic_qos(role)
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=QOS[TOPIC_SPECS[role].qos].depth,
+                          reliability=ReliabilityPolicy.BEST_EFFORT)
+
+    # The nodes build every profile through their module's topic_qos.
+    smc_node.topic_qos = topic_qos
+    plant_node.topic_qos = topic_qos
 
 
 def main() -> int:
