@@ -19,7 +19,8 @@ METHOD = ('One rig per variant (recorder, plant_node, ismc_node: every per-sampl
           'of `bench/candidate_node.py` (the shipped node with one change: `depth1`, the '
           "controller's state subscription KEEP_LAST 1 handed each message instead of our "
           'newest-only take of the queue; `fewer_publishes`, per sample only the command, the state '
-          'and /clock published; `best_effort`, every per-sample topic best effort). Lockstep: all '
+          'and (every 10th sample) /clock published, the sensors and the live copies muted; '
+          '`best_effort`, every per-sample topic best effort). Lockstep: all '
           'pairs running, paused but the one measured; after one untimed window each, per repeat '
           'one window of W = 2 s per '
           'variant (0.3 s settle after the resume; the order rotates by one each repeat); the rate '
@@ -38,10 +39,11 @@ VERDICTS = {
     'depth1': 'Not kept: its paired ratios straddle 1 (the noise of this shared machine, not a '
               'gain), and our newest-only take counts what it skips (skipped_states on '
               '/diagnostics), where with depth 1 the middleware drops those unseen.',
-    'fewer_publishes': 'Not kept: the bag would lack flm/reference, flm/controller_state, '
-                       'flm/measured_joint_states and flm/applied_voltage, which flm analyze, the '
-                       'observer and Table 3 from a bag need; this is the upper bound of moving '
-                       'them off the per-sample path.',
+    'fewer_publishes': 'Not kept: the bag would lack flm/measured_joint_states, which the '
+                       'observer reads and flm analyze and Table 3\'s observer rows need from a '
+                       'bag (the reference and the controller\'s internals are off the '
+                       'per-sample path already, publish_internals being off); this is the upper '
+                       'bound of moving the sensors off it too.',
     'best_effort': 'Not kept: a best-effort sample lost on the way is lost to the bag (issue 15 '
                    'item 3: every realtime sample in the bag) and, in lockstep, stalls the plant '
                    'until its re-send 0.2 s later; reliable delivery is what makes a lockstep run '
