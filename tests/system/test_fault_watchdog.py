@@ -46,12 +46,13 @@ RECORDER_MATCHES = 'matches /flm/voltage_command'
 
 def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_over(ros_context, processes,
                                                                                   tmp_path):
-    probe = Probe(ros_context)
+    # The controllers publish their internals: the probe reads the error the restarted one tracks.
+    probe = Probe(ros_context, topics=('joint_states', 'voltage_command', 'controller_state'))
     bag = tmp_path / 'run.mcap'
     recorder = processes.start('recorder', *ros_args(bag=str(bag)))
     plant = start_plant(processes, rate=RATE, command_timeout=COMMAND_TIMEOUT, diagnostics_period=0.1,
                         stop_time=120.0, start_paused=True)
-    first = start_controller(processes, 'ismc')
+    first = start_controller(processes, 'ismc', publish_internals=True)
     # The plant, the recorder and the probe must each get the controller's first command (a fixed
     # 2 s wait lost the restarted controller's first 2.7 s of commands in the bag once): resumed
     # on the launcher's rule.
@@ -85,7 +86,8 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     matched = probe.fresh_status(RECORDER_STATUS, timeout=10)[RECORDER_MATCHES]
     probe_matched = dict(probe.matches)
     since = len(probe.status_history)
-    ros_context.depend_on([start_controller(processes, 'ismc')])  # its death stops every wait
+    # its death stops every wait
+    ros_context.depend_on([start_controller(processes, 'ismc', publish_internals=True)])
     probe.wait(lambda: probe.publisher_gids('flm/voltage_command') - known, timeout=60,
                message='the restarted controller does not show up on the graph')
     # The plant, the recorder and the probe must each get its first command: its writer must
@@ -117,7 +119,7 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     probe.wait_status(RECORDER_STATUS, lambda s: s.get('sim_time /plant_node: plant', -1.0)
                       >= final['sim_time']
                       and all(s.get(f'stamp /{TOPICS[key]}', -1) >= end
-                              for key in ('joint_states', 'applied_voltage', 'voltage_command')),
+                              for key in ('joint_states', 'voltage_command')),
                       timeout=60)
     recorder.send_signal(signal.SIGINT)
     assert recorder.wait(timeout=30) == 0, recorder.describe()
@@ -125,7 +127,7 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     # Every sample was published and stepped: the plant never skipped time, only the input changed.
     stamps, states = probe['joint_states'].states(hi=end + PERIOD_NS)
     assert_grid(stamps, period_ns=PERIOD_NS)
-    applied_stamps, applied = probe['applied_voltage'].series('effort', hi=end)
+    applied_stamps, applied = probe['joint_states'].applied(hi=end, period_ns=PERIOD_NS)
     assert_grid(applied_stamps, period_ns=PERIOD_NS)
     np.testing.assert_array_equal(states, replay_states(applied, PERIOD_NS), err_msg='the plant integrated '
                                   'something other than the voltage it reports as applied')
