@@ -6,6 +6,7 @@ import json
 import socket
 import threading
 import time
+from pathlib import Path
 
 from websockets.sync.client import connect
 
@@ -24,8 +25,10 @@ METHOD = ('Three processes: `plant_node` (lockstep, 1 kHz, `diagnostics_period` 
           '(from its /diagnostics reports). For a watched window the bench connects a WebSocket '
           'client speaking the Foxglove protocol (subprotocol foxglove.sdk.v1, the `websockets` '
           'package, draining in a thread) that subscribes to every channel the shipped layout '
-          'shows (joint_states, measured_joint_states, reference, controller_state, '
-          'voltage_command, applied_voltage, /diagnostics, the scene and its transforms), lets it '
+          'shows, read from the layout file (joint_states, whose effort is the applied voltage, '
+          'measured_joint_states, reference, controller_state, voltage_command, /diagnostics, '
+          'the scene and its transforms; live_view serves the per-sample ones from their live '
+          'copies), lets it '
           'settle 1 s, measures, disconnects and lets the graph settle 1 s again (connecting and '
           'disconnecting make and remove live_view\'s subscriptions, which every participant '
           'discovers: that is not watching, and with 0.5 s it fell in the windows). Ours is the '
@@ -34,10 +37,20 @@ METHOD = ('Three processes: `plant_node` (lockstep, 1 kHz, `diagnostics_period` 
           'unwatched medians (the load other work puts on the machine moves both alike).')
 
 _SETTLE = 1.0
-#: The channels of share/flm_description/foxglove/flm_layout.json.
-_LAYOUT_TOPICS = ('/flm/joint_states', '/flm/measured_joint_states', '/flm/reference',
-                  '/flm/controller_state', '/flm/voltage_command', '/flm/applied_voltage',
-                  '/diagnostics', '/flm/live/scene', '/flm/live/transforms')
+_LAYOUT = Path(__file__).resolve().parents[2] / 'src' / 'flm_description' / 'foxglove' / 'flm_layout.json'
+
+
+def _layout_topics() -> tuple[str, ...]:
+    """The channels the shipped Foxglove layout shows live: its plots' topics, the diagnostics
+    summary's and the 3D panel's (but the recorder's drawing of the rig, which only a bag has)."""
+    from flm_tools.scene_markers import SCENE_TOPIC as BAG_SCENE_TOPIC
+
+    panels = json.loads(_LAYOUT.read_text())['configById']
+    topics = {path['value'].split('.')[0] for key, panel in panels.items() if key.startswith('Plot!')
+              for path in panel['paths']}
+    topics.add(panels['DiagnosticSummary!diag']['topicToRender'])
+    topics |= set(panels['3D!rig']['topics']) - {'/' + BAG_SCENE_TOPIC}
+    return tuple(sorted(topics))
 
 
 class _Client:
@@ -52,8 +65,12 @@ class _Client:
             op = json.loads(self.ws.recv(timeout=30))
             if op['op'] == 'advertise':
                 channels = {c['topic']: c['id'] for c in op['channels']}
+        topics = _layout_topics()
+        unserved = [t for t in topics if t not in channels]
+        if unserved:
+            raise RuntimeError(f'live_view does not serve the layout\'s {", ".join(unserved)}')
         self.ws.send(json.dumps({'op': 'subscribe', 'subscriptions': [
-            {'id': k, 'channelId': channels[t]} for k, t in enumerate(_LAYOUT_TOPICS)]}))
+            {'id': k, 'channelId': channels[t]} for k, t in enumerate(topics)]}))
         self.messages = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._drain, daemon=True)
