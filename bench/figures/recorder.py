@@ -12,11 +12,14 @@ from bench.procs import Processes, python_module
 NAME = 'recorder'
 TITLE = 'Recorder'
 GOAL_WRITE = '>= 0.8x bare mcap Writer'
-GOAL_RATE = 'no drops at 7 k msg/s (the graph at 1 kHz)'
+GOAL_RATE = 'no drops at 7 k msg/s (over twice the graph at 1 kHz)'
 METHOD = ('Drops: the `recorder` executable (defaults: zstd, 4 MB chunks, subscriptions of depth '
-          '10000) records `bench/loadgen.py`, a separate process publishing the 7 per-sample '
-          'topics of the graph (/clock and the six flm JointState topics, the nodes\' shapes and '
-          'QoS) in steps of increasing sample rate, 3 s each (1.5 s under --quick), 1 s apart; '
+          '10000) records `bench/loadgen.py`, a separate process publishing the per-sample '
+          'topics of the graph with the nodes\' defaults (TOPIC_SPECS: flm/joint_states and '
+          'flm/measured_joint_states with the applied voltage in their effort, '
+          'flm/voltage_command, and /clock every 10th sample: 3.1 messages a sample; the '
+          'nodes\' shapes and QoS) in steps of increasing sample rate, 3 s each (1.5 s under '
+          '--quick), 1 s apart; '
           'the bag is then read back and every published message of every step looked for by '
           'topic and stamp. Ramp run once (each step is thousands of samples; its verdict is a '
           'count, not a timing). Write throughput: the per-sample messages of a 20 s run (5 s '
@@ -141,36 +144,37 @@ def _writers(ctx):
             'ratios': [b.wall / a.wall for a, b in zip(mine, theirs)]}
 
 
-def _rate_met(table: list[dict], topics: int) -> bool | None:
+def _rate_met(table: list[dict]) -> bool | None:
     """Met if a step asked for >= 7 k msg/s, got 95 % of it offered and lost nothing (nor did any
     step before it); not met if a loss came at or below 7 k msg/s; else unknown (the generator
     never offered 7 k msg/s)."""
     for step in table:
         if step['missing']:
             return False if step['offered'] <= 7350.0 else None
-        asked = step['rate'] * topics
+        asked = step['rate'] * step['per_sample']
         if asked >= 7000.0 and step['offered'] >= 0.95 * asked:
             return True
     return None
 
 
 def measure(ctx) -> list[Row]:
-    from bench.loadgen import TOPICS
+    from flm_ros_common.interface import DATA_QOS_DEPTH
 
-    rates = [500.0, 2000.0] if ctx.quick else [500.0, 1000.0, 2000.0, 4000.0, 8000.0]
+    # (--quick: a step past 7 k msg/s too, 3.1 messages a sample)
+    rates = [500.0, 2500.0] if ctx.quick else [500.0, 1000.0, 2000.0, 4000.0, 8000.0]
     seconds = 1.5 if ctx.quick else 3.0
     env = ctx.ros_env()
     load0 = load_average()
     steps, (counts, distinct, summary), recorder = _ramp(ctx, env, rates, seconds)
     ctx.cache['recorder_ramp_peak_kib'] = recorder.peak_kib
-    topics = ['/' + t.lstrip('/') for t, _ in TOPICS]
     table = []
     sustained = 0.0
     all_clean = True
     for step in steps:
         i = step['step']
-        missing = sum(max(0, step['samples'] - distinct.get((i, t), 0)) for t in topics)
-        duplicates = sum(counts.get((i, t), 0) - distinct.get((i, t), 0) for t in topics)
+        # each topic's messages of the step, /clock's every clock_decimation samples
+        missing = sum(max(0, sent - distinct.get((i, t), 0)) for t, sent in step['published'].items())
+        duplicates = sum(counts.get((i, t), 0) - distinct.get((i, t), 0) for t in step['published'])
         table.append({**step, 'missing': missing, 'duplicates': duplicates})
         print(f"   step {i}: offered {step['offered']:.0f} msg/s, {missing} missing in the bag",
               flush=True)
@@ -182,7 +186,7 @@ def measure(ctx) -> list[Row]:
     load1 = load_average()
     top = max(s['offered'] for s in steps)
     first_loss = next((s for s in table if s['missing']), None)
-    asked_top = steps[-1]['rate'] * len(TOPICS)
+    asked_top = steps[-1]['rate'] * steps[-1]['per_sample']
     if first_loss is None:
         ramp_bound = (f'No message lost at any step, up to {top:.0f} msg/s offered (asked '
                       f'{asked_top:.0f}): the load generator, one Python process publishing '
@@ -194,8 +198,8 @@ def measure(ctx) -> list[Row]:
                       f"messages at {first_loss['offered']:.0f} msg/s offered. The recorder takes "
                       'each topic\'s queue in bulk after a 2 ms pause (one wake-up per burst) and '
                       'writes with BagWriter (a few us per message); beyond its rate the '
-                      'publishers\' keep-last history (depth 1000) overwrites what it has not '
-                      'taken yet.')
+                      f'publishers\' keep-last history (depth {DATA_QOS_DEPTH}) overwrites what '
+                      'it has not taken yet.')
     ramp_bound += (f" The recorder's own count of messages the middleware reported lost: "
                    f"{summary.get('lost_events', '?')}; its peak RSS "
                    f"{(recorder.peak_kib or 0) / 1024:.0f} MB. Load average {load0:.1f} -> "
@@ -218,7 +222,7 @@ def measure(ctx) -> list[Row]:
                    'adds the rosbag2 metadata record and QoS channel metadata).')
     rows = [
         Row(f'{TITLE}: sustained rate with zero drops', sustained, top, 'msg/s',
-            sustained / top if top else None, GOAL_RATE, _rate_met(table, len(TOPICS)),
+            sustained / top if top else None, GOAL_RATE, _rate_met(table),
             ramp_bound, {'steps': table, 'recorder_summary': summary,
                          'load_average': [load0, load1], 'domain_id': env['ROS_DOMAIN_ID']}),
         Row(f'{TITLE}: bag write throughput', ours_rate, bare_rate, 'msg/s', ratio, GOAL_WRITE,
