@@ -178,8 +178,9 @@ def _rows(runs: dict, loads: dict, window: float, rt_window: float, pp_window: f
             overruns = median(r['overruns'] for r in rig)
             rig_note += (f' ({100 * late:.2f} % late + missing, {overruns:.0f} overruns per '
                          f'{rt_window:g} s window, medians)')
-        bound = (rig_note + '. ' + pp_note + ' Per sample the plant publishes 4 messages and takes '
-                 '1, the controller takes 1 and publishes 3, the recorder takes 7 and writes them; '
+        bound = (rig_note + '. ' + pp_note + ' Per sample the plant publishes 2 messages (and /clock '
+                 'every 10th sample) and takes 1, the controller takes 1 and publishes 1, the '
+                 'recorder takes 3 (and the decimated /clock) and writes them; '
                  'per round trip the ping-pong publishes 2 and its tap takes 2. ' + load)
         details = {'rig': rig, 'pingpong': pp, 'window_s': rt_window if mode == 'realtime' else window,
                    'pingpong_window_s': pp_window, 'load_average': loads[mode],
