@@ -330,8 +330,9 @@ def _late_note(ours: dict, condition: str, loads: list) -> str:
                 'priority, no real-time scheduling in this container): a command arriving after '
                 'the next tick is late, one after two ticks missing. ' + load)
     return ('A command counts late when the plant has not taken it by its next 1 ms tick. Each '
-            'tick the plant steps and publishes 4 messages and the controller takes the state and '
-            'publishes 3: about 0.4 ms of CPU per sample in each process (figure 3), with the '
+            'tick the plant steps and publishes 2 messages (and /clock every 10th tick) and the '
+            'controller takes the state and publishes 1 (figure 3 and per_sample_budget give '
+            'the CPU per sample of each process), with the '
             'state->command path at about half a millisecond at the median, so a command is on '
             'time only when neither process, nor the middleware\'s listener threads, are kept off '
             'a core for a few hundred microseconds; the late ones are that tail (two cores shared '
@@ -363,7 +364,8 @@ def _latency_note(ours: dict, base: dict, condition: str) -> str:
                  'wakes and answers only the newest (`HotPathExecutor`, newest-only; the others '
                  'count as `skipped_states` on its /diagnostics), so no backlog builds up in '
                  'it; what is left is the per-sample work of both processes (figure 3: the '
-                 'plant\'s 4 publishes per tick, the controller\'s 3) exceeding the 1 ms tick on '
+                 'plant\'s 2 publishes per tick and the decimated /clock, the controller\'s 1) '
+                 'exceeding the 1 ms tick on '
                  'a machine shared with other processes, and the middleware\'s own queues. '
                  + ('The bare pacer/echo pair, with one publish per side, falls behind the same '
                     'way here.' if base['latency']['p50_ms'] > 2.0 else
