@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from flm_bringup import domains, errors, executables, params, processes, runner, tables
+from flm_ros_common.scheduling import RIG_REALTIME_PRIORITY
 
 
 def _write(path: Path, text: str) -> Path:
@@ -139,15 +140,20 @@ def test_node_argv_applies_the_options_after_the_files(tmp_path, monkeypatch):
     files = [plant[i + 1] for i, a in enumerate(plant) if a == '--params-file']
     assert files == [str(params.config_file('plant_node.yaml')), str(extra)]
     overrides = [plant[i + 1] for i, a in enumerate(plant) if a == '-p']
+    # in real time the loop nodes run under SCHED_FIFO (flm_ros_common.scheduling)
+    assert RIG_REALTIME_PRIORITY == 50
     assert overrides == ['stop_time:=2.5', 'start_paused:=true', 'mode:=realtime',
-                         'disturbance.enabled:=true']
+                         'disturbance.enabled:=true', 'realtime_priority:=50']
     # rcl applies them in order: every -p comes after every file.
     assert max(i for i, a in enumerate(plant) if a == '--params-file') < plant.index('-p')
     recorder = runner._node_argv(spec, 'recorder')
     assert recorder[-2:] == ['-p', f'bag:={tmp_path / "a.mcap"}']
     controller = runner._node_argv(spec, 'csmc_node')
-    assert '-p' not in controller
+    assert [controller[i + 1] for i, a in enumerate(controller) if a == '-p'] == ['realtime_priority:=50']
     assert str(params.config_file('csmc_node.yaml')) in controller
+    # in lockstep the controller's parameters are its files' alone
+    lockstep = runner._node_argv(runner.RunSpec('csmc', 2.5, tmp_path / 'd.mcap'), 'csmc_node')
+    assert '-p' not in lockstep and str(params.config_file('csmc_node.yaml')) in lockstep
     timed = runner._node_argv(runner.RunSpec('ismc', 1.0, tmp_path / 'c.mcap',
                                          plant_parameters={'command_timeout': 10.0}), 'plant_node')
     assert timed[-2:] == ['-p', 'command_timeout:=10.0']
@@ -401,24 +407,24 @@ class _FakeMonitor:
             self.status.reported_sim_time = self._reported.pop(0)
 
 
-STATES, APPLIED = '/flm/joint_states', '/flm/applied_voltage'
+STATES, COMMANDS = '/flm/joint_states', '/flm/voltage_command'
 
 
 def test_recorder_wait_goes_on_until_every_expected_sample_is_in(tmp_path, capsys):
     # A reliable sample lost on the way comes back with the writer's next heartbeat: the count
     # settles first, the last states arrive later.
-    expected = {STATES: 1001, APPLIED: 1000}
-    monitor = _FakeMonitor([{STATES: 880, APPLIED: 1000}] * 4 + [{STATES: 1001, APPLIED: 1000}])
+    expected = {STATES: 1001, COMMANDS: 1000}
+    monitor = _FakeMonitor([{STATES: 880, COMMANDS: 1000}] * 4 + [{STATES: 1001, COMMANDS: 1000}])
     runner._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=10.0, expected=expected)
     assert monitor.spins == 5
     assert capsys.readouterr().err == ''
-    # Every state in but not every applied voltage (a recorder starved of CPU sends no report
-    # for a second, which looked settled): still waiting.
-    monitor = _FakeMonitor([{STATES: 1001, APPLIED: 750}] * 3 + [{STATES: 1001, APPLIED: 1000}])
+    # Every state in but not every command (a recorder starved of CPU sends no report for a
+    # second, which looked settled): still waiting.
+    monitor = _FakeMonitor([{STATES: 1001, COMMANDS: 750}] * 3 + [{STATES: 1001, COMMANDS: 1000}])
     runner._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=10.0, expected=expected)
     assert monitor.spins == 4
     # Never there: give up after the timeout and say what is missing (the bag check then reruns).
-    monitor = _FakeMonitor([{STATES: 880, APPLIED: 1000}])
+    monitor = _FakeMonitor([{STATES: 880, COMMANDS: 1000}])
     runner._wait_for_recorder(monitor, [], tmp_path, 'flm table', timeout=0.5, expected=expected)
     assert capsys.readouterr().err.strip() == (
         'flm table: 0.5 s after the run ended the recorder holds 880 of the 1001 samples on '
