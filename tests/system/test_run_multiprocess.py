@@ -21,6 +21,7 @@ from rclpy.serialization import deserialize_message  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
+from flm_bringup import system  # noqa: E402
 from flm_bringup.runner import sample_problems  # noqa: E402
 from flm_core.simulation import simulate  # noqa: E402
 from flm_core.table3 import offline_table  # noqa: E402
@@ -92,11 +93,14 @@ def test_a_lockstep_bag_holds_each_sample_once_for_any_reader(processes, tmp_pat
     run = processes.start('flm', 'run', '--duration', '1', '--bag', bag, '--params', params, '--json')
     assert _finish(run, processes) == 0, run.describe()
     stamps: dict[str, list[int]] = {}
+    efforts: list[float] = []  # effort[0] of each flm/joint_states, in the bag's order
     with open(bag, 'rb') as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         for schema, channel, _, decoded in reader.iter_decoded_messages():
             if schema.name == 'sensor_msgs/msg/JointState':
                 stamp = decoded.header.stamp
+                if channel.topic == '/flm/joint_states':
+                    efforts.append(decoded.effort[0])
             elif schema.name == 'rosgraph_msgs/msg/Clock':
                 stamp = decoded.clock
             else:
@@ -104,21 +108,26 @@ def test_a_lockstep_bag_holds_each_sample_once_for_any_reader(processes, tmp_pat
             stamps.setdefault(channel.topic, []).append(stamp.sec * 10**9 + stamp.nanosec)
         summary = dict(next(m.metadata for m in reader.iter_metadata() if m.name == 'flm_recorder_summary'))
     grid = [k * 1_000_000 for k in range(1001)]  # the samples of t = 0 .. 1 s
-    assert set(stamps) == {'/flm/joint_states', '/flm/measured_joint_states', '/flm/applied_voltage',
-                           '/flm/voltage_command', '/flm/reference', '/flm/controller_state', '/clock'}
+    # every topic the rig publishes per sample (or every clock_decimation samples), nothing else
+    # of these types: the controller's internals are not published without publish_internals
+    assert set(stamps) == {topic for node in system.rig('ismc') for topic in node.publishes}
+    assert set(stamps) == {'/flm/joint_states', '/flm/measured_joint_states', '/flm/voltage_command',
+                           '/clock'}
     assert stamps['/flm/joint_states'] == stamps['/flm/measured_joint_states'] == grid
-    assert stamps['/flm/applied_voltage'] == grid[:-1]  # one per step
     # flm run waits for an answer to every step; the answer to the final state may come in too
-    for topic in ('/flm/voltage_command', '/flm/reference', '/flm/controller_state'):
-        assert stamps[topic] in (grid, grid[:-1]), topic
+    assert stamps['/flm/voltage_command'] in (grid, grid[:-1])
     # /clock is recorded from its discovery on (not awaited as the data topics are): a stretch of
-    # the grid, each stamp once
+    # every 10th sample of the grid (clock_decimation's default) up to the stop at 1 s, each
+    # stamp once
     clock = stamps['/clock']
-    assert clock and clock == grid[clock[0] // 1_000_000:clock[-1] // 1_000_000 + 1]
+    assert clock and clock[-1] == grid[-1] and clock[0] % 10_000_000 == 0
+    assert clock == grid[clock[0] // 1_000_000::10]
+    # The run is the offline run all the same (a re-send carries the same reading): each state
+    # carries the voltage applied over the step that ended at it, 0 at the first.
+    offline = simulate('ismc', {'duration': 1.0})
+    assert efforts == [0.0] + offline.voltage.tolist()
     # Whatever copies came were told apart: not one written, none taken for a second writer.
     assert int(summary['duplicate_stamps']) == 0, summary
-    # The run is the offline run all the same (a re-send carries the same reading).
-    offline = simulate('ismc', {'duration': 1.0})
     printed = json.loads(run.stdout())
     for name in METRICS:
         assert abs(printed[name] - offline.metrics[name]) <= 1e-9, name
