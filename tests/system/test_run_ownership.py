@@ -205,9 +205,13 @@ def test_every_realtime_sample_from_k0_is_in_the_bag(processes, tmp_path):
     # The plant's clock started only once the recorder had matched every per-sample topic, and
     # each sample is there once (t = 0 is published when the plant comes up paused and re-sent
     # on resume: the recorder leaves the copy out).
-    for topic, last in (('/flm/joint_states', 1000), ('/flm/measured_joint_states', 1000),
-                        ('/flm/applied_voltage', 999)):
-        assert _stamps([bag], topic) == list(range(last + 1)), topic
+    for topic in ('/flm/joint_states', '/flm/measured_joint_states'):
+        assert _stamps([bag], topic) == list(range(1001)), topic
+    # ...and so is every step's applied voltage: state k+1's effort[0] holds step k's (0 V at
+    # the run's first state, which ended no step).
+    efforts = [decode(m).effort[0] for m in BagReader(bag).messages(lambda name: name == '/flm/joint_states')]
+    assert len(efforts) == 1001 and efforts[0] == 0.0
+    assert np.all(np.isfinite(efforts)) and np.count_nonzero(efforts[1:]) > 0
     # Commands: a realtime controller answers the newest state it holds, so one that wakes late
     # skips a state (the first after the resume too: cores that idled through the pause wake
     # slowly); the plant counted each sample it stepped without that sample's command.
