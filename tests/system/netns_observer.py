@@ -1,9 +1,10 @@
 """A probe for the two-host tests, run as its own process inside the plant's network namespace.
 
 The test process lives in the machine's namespace and cannot join the namespaces' DDS traffic, so
-this script does the watching: it records ``flm/joint_states``, ``flm/applied_voltage``,
-``flm/voltage_command`` and the plant's ``/diagnostics``, prints one line per event the test waits
-for, and on SIGINT (or ``--duration`` s of wall time) writes everything to ``--out`` (.npz) and exits.
+this script does the watching: it records ``flm/joint_states`` (the applied voltage is in their
+``effort[0]``), ``flm/voltage_command`` and the plant's ``/diagnostics``, prints one line per event
+the test waits for, and on SIGINT (or ``--duration`` s of wall time) writes everything to ``--out``
+(.npz: ``applied_voltage`` per step start, read from the states a ``--period-ns`` apart) and exits.
 
 stdout lines: ``sample <stamp_ns>`` every ``--every`` joint-state samples, ``newest <state_ns>
 <command_ns>`` (the newest stamps heard) five times a second, ``diag <json>`` per
@@ -12,7 +13,8 @@ paused) once the launcher's readiness rule holds (:class:`rosutil.RigReadiness`:
 controller and this observer's readers matched each way), so no sample is missed; until then
 ``waiting <what is missing>`` five times a second. ``tests/`` must be on PYTHONPATH (for rosutil).
 
-Usage: ``ip netns exec NS python netns_observer.py --out FILE [--every N] [--duration S] [--unpause]``
+Usage: ``ip netns exec NS python netns_observer.py --out FILE [--every N] [--duration S] [--unpause]
+[--period-ns P]``
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from std_srvs.srv import SetBool
 
 from flm_bringup import system
 from flm_ros_common.interface import nanoseconds_from_stamp
+from flm_tools.alignment import _applied_from_efforts
 
 
 def main() -> None:
@@ -41,6 +44,7 @@ def main() -> None:
     parser.add_argument('--every', type=int, default=50)
     parser.add_argument('--duration', type=float, default=600.0)
     parser.add_argument('--unpause', action='store_true')
+    parser.add_argument('--period-ns', type=int, default=1_000_000)
     args = parser.parse_args()
 
     stop = []
@@ -48,7 +52,8 @@ def main() -> None:
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node('netns_observer')
-    data = {'joint_states': {}, 'applied_voltage': {}, 'voltage_command': {}}
+    data = {'joint_states': {}, 'voltage_command': {}}
+    efforts = {}  # state stamp -> effort[0]: the voltage applied over the step that ended there
 
     def keep(key):
         def on_message(msg):
@@ -56,6 +61,8 @@ def main() -> None:
             new = stamp not in data[key]
             data[key][stamp] = (list(msg.position) + list(msg.velocity) if key == 'joint_states'
                                 else [msg.effort[0] if msg.effort else float('nan')])
+            if key == 'joint_states':
+                efforts[stamp] = msg.effort[0] if msg.effort else float('nan')
             if key == 'joint_states' and new and len(data[key]) % args.every == 0:
                 print(f'sample {stamp}', flush=True)
         return on_message
@@ -105,6 +112,11 @@ def main() -> None:
             stamps = sorted(rows)
             arrays[f'{key}_stamps'] = np.array(stamps, dtype=np.int64)
             arrays[key] = np.array([rows[s] for s in stamps], dtype=float)
+        state_stamps = arrays['joint_states_stamps']
+        steps, applied = _applied_from_efforts(
+            state_stamps, np.array([efforts[s] for s in state_stamps.tolist()], dtype=float),
+            args.period_ns)
+        arrays['applied_voltage_stamps'], arrays['applied_voltage'] = steps, applied
         np.savez(args.out, **arrays)
         node.destroy_node()
         rclpy.try_shutdown()

@@ -132,7 +132,8 @@ class Observer:
     def __init__(self, hosts: TwoHosts, processes, base_env, out: Path, unpause: bool = True,
                  rig=()) -> None:
         self.out = out
-        args = [os.fspath(OBSERVER), '--out', os.fspath(out), '--every', '10']
+        args = [os.fspath(OBSERVER), '--out', os.fspath(out), '--every', '10',
+                '--period-ns', str(PERIOD_NS)]
         args += ['--unpause'] if unpause else []
         # rosutil (tests/) for the readiness rule, beside the script's own folder.
         env = {**base_env, 'PYTHONPATH': os.pathsep.join(
