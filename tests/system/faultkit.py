@@ -23,7 +23,7 @@ from sensor_msgs.msg import JointState
 from flm_core.laws import make_controller
 from flm_core.plant import FlexibleLinkPlant, PlantSettings
 from flm_ros_common.interface import CONTROLLER_STATE_NAMES, TOPICS, nanoseconds_from_stamp
-from flm_tools.alignment import _applied_from_efforts
+from flm_tools.alignment import applied_from_efforts
 
 PERIOD_NS = 1_000_000  # the plant's default rate, 1 kHz
 
@@ -93,7 +93,7 @@ class StampLog:
         """
         stamps = self.stamps()
         efforts = np.array([self.by_stamp[k].effort[0] for k in stamps], dtype=float)
-        steps, volts = _applied_from_efforts(stamps, efforts, period_ns)
+        steps, volts = applied_from_efforts(stamps, efforts, period_ns)
         keep = (steps >= (lo if lo is not None else steps.min(initial=0))) & \
             (steps < (hi if hi is not None else np.iinfo(np.int64).max))
         return steps[keep], volts[keep, 0]

@@ -35,7 +35,7 @@ from std_srvs.srv import SetBool
 
 from flm_bringup import system
 from flm_ros_common.interface import nanoseconds_from_stamp
-from flm_tools.alignment import _applied_from_efforts
+from flm_tools.alignment import applied_from_efforts
 
 
 def main() -> None:
@@ -113,7 +113,7 @@ def main() -> None:
             arrays[f'{key}_stamps'] = np.array(stamps, dtype=np.int64)
             arrays[key] = np.array([rows[s] for s in stamps], dtype=float)
         state_stamps = arrays['joint_states_stamps']
-        steps, applied = _applied_from_efforts(
+        steps, applied = applied_from_efforts(
             state_stamps, np.array([efforts[s] for s in state_stamps.tolist()], dtype=float),
             args.period_ns)
         arrays['applied_voltage_stamps'], arrays['applied_voltage'] = steps, applied

@@ -28,7 +28,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_srvs.srv import SetBool
 
 from flm_bringup import system
-from flm_tools.alignment import _applied_from_efforts
+from flm_tools.alignment import applied_from_efforts
 from flm_tools.bag import joint_state_from_cdr, read_bag
 from flm_tools.recorder_status import STATUS_TOPIC as RECORDER_STATUS_TOPIC
 from flm_tools.recorder_status import RecorderStatus
@@ -214,7 +214,7 @@ def test_two_namespaced_rigs_run_at_once_each_bag_its_own(ros_context, processes
                (joint_state_from_cdr(m.data) for m in read_bag(bags['/rig2']).messages
                 if m.topic == '/rig2/flm/joint_states')}
     effort_stamps = np.array(sorted(efforts), dtype=np.int64)
-    steps, volts = _applied_from_efforts(
+    steps, volts = applied_from_efforts(
         effort_stamps, np.array([efforts[k] for k in effort_stamps.tolist()]), PERIOD_NS)
     np.testing.assert_array_equal(steps[:samples], offline['stamps'])
     volts = volts[:samples, 0]

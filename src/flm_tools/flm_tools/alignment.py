@@ -44,6 +44,7 @@ __all__ = [
     'AlignedTopic',
     'Samples',
     'align',
+    'applied_from_efforts',
     'joint_state_decoder',
     'first_effort',
     'joint_values',
@@ -267,7 +268,7 @@ def _gather(keys: np.ndarray, values: np.ndarray, stamps: np.ndarray):
     return out, present
 
 
-def _applied_from_efforts(state_stamps: np.ndarray, efforts: np.ndarray, period_ns: int):
+def applied_from_efforts(state_stamps: np.ndarray, efforts: np.ndarray, period_ns: int):
     """``(stamps, values)`` of the applied voltage carried by the states' ``effort[0]``.
 
     State ``k+1`` carries the voltage held over ``[t_k, t_k+1)``: it is sample ``k``'s when it is
@@ -321,7 +322,7 @@ def align(run: StateRun, aligned: dict, stop_ns: int | None, since: int | None,
     applied_from = 'topic'
     if not topics['applied_voltage'][0].size:
         applied_from = 'effort'
-        keys, values = _applied_from_efforts(state_stamps, np.frombuffer(run.efforts), period_ns)
+        keys, values = applied_from_efforts(state_stamps, np.frombuffer(run.efforts), period_ns)
         topics['applied_voltage'] = (keys, values, None, 0)
     recomputed = None
     if recompute is not None and not (topics['reference'][0].size
