@@ -15,6 +15,7 @@ from bench.harness import Row, load_average
 from bench.procs import Processes, cpu_seconds, python_module
 from bench.rosmon import Monitor, counter_delta
 from flm_ros_common.interface import TOPIC_SPECS
+from flm_ros_common.scheduling import RIG_REALTIME_PRIORITY
 
 NAME = 'closed_loop_realtime'
 TITLE = 'Closed loop, real time'
@@ -32,10 +33,14 @@ _RECORDED = {'/' + spec.name: sum(reader in ('plant', 'controller') for reader i
              for spec in TOPIC_SPECS.values()
              if spec.rate == 'sample' and {'plant', 'controller'} & set(spec.publishers)}
 _PROBED = ('/flm/joint_states', '/flm/voltage_command')
+#: What rig_plan gives a realtime rig's loop nodes (flm_ros_common.scheduling).
+REALTIME_PRIORITY = ('-p', f'realtime_priority:={RIG_REALTIME_PRIORITY}')
 GOAL_LATE = '< 1 % late (idle)'
 GOAL_LATENCY = 'p99 < 1 ms (idle)'
 METHOD = ('`plant_node` (`mode:=realtime`, 1 kHz wall-clock timer, `diagnostics_period` 0.5 s) and '
-          '`ismc_node` as shipped, for 60 s (8 s under --quick) after a 1 s warm-up, first on the '
+          '`ismc_node` as shipped and as `flm run --mode realtime` starts them (`realtime_priority` '
+          '50: every thread of both under SCHED_FIFO; the recorder, the hogs and the baseline on '
+          'the time-sharing policy), for 60 s (8 s under --quick) after a 1 s warm-up, first on the '
           'idle machine (other users of the machine aside), then on the idle machine with the '
           "recorder `flm run` starts (`flm_tools.recorder`, as shipped, reading every per-sample "
           'topic into a bag; the window starts once it reads each of them and 2 s have passed), '
@@ -179,12 +184,15 @@ def _rig_group(ctx, env, conditions, results: dict, loads: dict, seconds: float,
     rate; every process of the group, and the baseline's pacer, on ``cpus`` if given."""
     log_dir = ctx.scratch / ('closed_loop_realtime' + ('_pinned' if cpus else ''))
     with Processes(env, log_dir) as procs:
-        controller = procs.start('ismc_node', python_module('flm_controller.ismc_node'), cpus=cpus)
+        # As flm run starts a realtime rig: plant and controller under SCHED_FIFO (rig_plan).
+        controller = procs.start('ismc_node', python_module(
+            'flm_controller.ismc_node', '--ros-args', *REALTIME_PRIORITY), cpus=cpus)
         procs.start('echo', python_module('bench.baselines.rclpy_pingpong', 'echo'), cpus=cpus)
         for rate in dict.fromkeys(r for r, _ in conditions):
             plant = procs.start(f'plant_node_{rate:g}', python_module(
                 'flm_plant.plant_node', '--ros-args', '-p', 'mode:=realtime',
-                '-p', f'rate:={rate:g}', '-p', 'start_paused:=true', '-p', 'diagnostics_period:=0.5'),
+                '-p', f'rate:={rate:g}', '-p', 'start_paused:=true', '-p', 'diagnostics_period:=0.5',
+                *REALTIME_PRIORITY),
                 cpus=cpus)
             monitor = Monitor(env, probe=_PROBED, name=f'bench_monitor_{rate:g}')
             try:

@@ -10,6 +10,7 @@ from bench.figures.per_sample_candidates import _lockstep_window
 from bench.harness import Row, load_average, median
 from bench.procs import Processes, python_module
 from bench.rosmon import Monitor
+from flm_ros_common.scheduling import RIG_REALTIME_PRIORITY
 
 NAME = 'per_sample_budget'
 TITLE = 'Per-sample budget'
@@ -26,10 +27,11 @@ METHOD = ('The rig `flm run` starts (recorder `flm_tools.recorder` reading every
           'recorder can cost). Lockstep first: per repeat one rig window of W = 4 s (2 s under '
           '--quick; 0.3 s settle after the resume, the rate is the plant\'s sim time over the '
           'window, as figure closed_loop_lockstep), then a 2 s window of each ping-pong (1 s '
-          'under --quick). Then the lockstep plant and its recorder are stopped and a realtime '
-          'plant (1 kHz) and a new recorder started: per repeat one rig window of R = 10 s (3 s '
-          'under --quick; 1 s settle; no latency probe, which would be a fourth reader), then '
-          'the two ping-pong windows again. CPU: user + system seconds of each process '
+          'under --quick). Then the lockstep rig is stopped and a realtime plant (1 kHz), its '
+          'controller and a new recorder started, plant and controller as `flm run --mode '
+          'realtime` starts them (`realtime_priority` 50, SCHED_FIFO): per repeat one rig window '
+          'of R = 10 s (3 s under --quick; 1 s settle; no latency probe, which would be a fourth '
+          'reader), then the two ping-pong windows again. CPU: user + system seconds of each process '
           '(`/proc/<pid>/stat`, every thread) over its window, per sample stepped for the rig, '
           'per round trip for the ping-pongs (the pinger runs in the bench process, whose other '
           'nodes are idle then). Ratios: the median over repeats of the paired ratio (the rig\'s '
@@ -43,14 +45,22 @@ METHOD = ('The rig `flm run` starts (recorder `flm_tools.recorder` reading every
 _PINGPONG = ('bare', 'tapped')
 
 
+#: What rig_plan gives a realtime rig's loop nodes (flm_ros_common.scheduling).
+REALTIME_PRIORITY = ('-p', f'realtime_priority:={RIG_REALTIME_PRIORITY}')
+
+
 def _start_rig(procs: Processes, mode: str, bag) -> dict:
-    """Recorder, controller and plant (paused), by :data:`ROLES` key; the controller only once."""
+    """Recorder, plant (paused) and controller of one mode, by :data:`ROLES` key."""
     rig = {'recorder': procs.start(f'recorder_{mode}', python_module(
         'flm_tools.recorder', '--ros-args', '-p', f'bag:={bag}'))}
-    extra = (['-p', 'mode:=realtime', '-p', 'rate:=1000', '-p', 'diagnostics_period:=0.5']
-             if mode == 'realtime' else ['-p', 'command_timeout:=5.0', '-p', 'diagnostics_period:=0.1'])
+    extra = (['-p', 'mode:=realtime', '-p', 'rate:=1000', '-p', 'diagnostics_period:=0.5',
+              *REALTIME_PRIORITY] if mode == 'realtime'
+             else ['-p', 'command_timeout:=5.0', '-p', 'diagnostics_period:=0.1'])
     rig['plant'] = procs.start(f'plant_{mode}', python_module(
         'flm_plant.plant_node', '--ros-args', '-p', 'start_paused:=true', *extra))
+    # As flm run starts it: the loop nodes of a realtime rig under SCHED_FIFO (rig_plan).
+    rig['ismc'] = procs.start(f'ismc_{mode}', python_module(
+        'flm_controller.ismc_node', *(['--ros-args', *REALTIME_PRIORITY] if mode == 'realtime' else [])))
     return rig
 
 
@@ -90,10 +100,8 @@ def measure(ctx) -> list[Row]:
         try:
             sessions['bare'] = PingPongSession(True, env, executor='events')
             sessions['tapped'] = PingPongSession(True, env, executor='events', tap=True)
-            controller = procs.start('ismc', python_module('flm_controller.ismc_node'))
             for mode in ('lockstep', 'realtime'):
                 rig = _start_rig(procs, mode, ctx.scratch / f'per_sample_budget_{mode}.mcap')
-                rig['ismc'] = controller
                 monitor = Monitor(env, name=f'bench_budget_{mode}')
                 monitor.wait_loop_ready(90.0)
                 monitor.spin_until(lambda m=monitor: _recorder_reads_all(m), 60.0,
@@ -130,7 +138,7 @@ def measure(ctx) -> list[Row]:
                 loads[mode].append(load_average())
                 monitor.close()
                 monitor = None
-                for role in ('plant', 'recorder'):
+                for role in ('plant', 'recorder', 'ismc'):
                     rig[role].stop()
         finally:
             if monitor is not None:
