@@ -7,9 +7,15 @@ so "no process left" is checked by looking for that token in /proc the moment ``
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import platform
+import re
 import signal
 import textwrap
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -220,4 +226,64 @@ def test_ctrl_c_keeps_the_completed_bags(processes, tmp_path):
     assert str(out / 'csmc_nominal.mcap') in err
     assert sample_problems(analyze_bag(out / 'csmc_nominal.mcap'), 0.5) == ''
     assert not (out / 'report.md').exists()
+    assert 'Traceback' not in err
+
+
+def _read_fifo(reader, until, deadline):
+    """Bytes read from the non-blocking ``reader`` until ``until`` matches them (or EOF)."""
+    data = b''
+    while (until is None or not re.search(until, data)) and time.monotonic() < deadline:
+        try:
+            chunk = os.read(reader, 65536)
+        except BlockingIOError:
+            time.sleep(0.05)
+            continue
+        if not chunk:
+            return data
+        data += chunk.replace(b'\0', b'')
+    return data
+
+
+def test_a_background_table_stops_on_sigint_between_cases(processes, tmp_path):
+    # As a shell starts `flm table ... 2> FIFO &` from a script: SIGINT ignored, kept across exec.
+    # Between two cases (and while a case's bag is analysed) run_system had given back that
+    # ignored handler, so a SIGINT there was lost and the table ran on to exit 0.
+    out = tmp_path / 'background'
+    fifo = tmp_path / 'stderr.fifo'
+    os.mkfifo(fifo)
+    reader = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)
+    filler = os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)
+    deadline = time.monotonic() + BUDGET
+    try:
+        table = processes.start('/bin/sh', '-c', 'trap "" INT; exec "$0" "$@" 2> "$FLM_TEST_FIFO"',
+                                rosutil.venv_executable('flm'), 'table', '--ros', '--out', out,
+                                '--duration', '0.5', extra_env={'FLM_TEST_FIFO': os.fspath(fifo)},
+                                name='background_table')
+        err = _read_fifo(reader, rb'\[1/4\] C-SMC without disturbance \[#{30}\]', deadline)
+        # Case 1 has run its horizon: flm's next write on stderr is the line saying the case is
+        # done, once its nodes are stopped and its bag analysed, outside run_system. A full pipe
+        # holds flm in that write; the signal then lands after case 1, before case 2 starts.
+        with contextlib.suppress(BlockingIOError):
+            while True:
+                os.write(filler, b'\0' * 4096)
+        os.close(filler)
+        filler = None
+        write = {'x86_64': 1, 'aarch64': 64}[platform.machine()]
+        syscall = Path(f'/proc/{table.pid}/syscall')
+        while not syscall.read_text().startswith(f'{write} 0x2 '):
+            assert table.returncode is None and time.monotonic() < deadline, err.decode()
+            time.sleep(0.05)
+        os.kill(table.pid, signal.SIGINT)
+        err = (err + _read_fifo(reader, None, deadline)).decode(errors='replace')
+        status = _finish(table, processes, timeout=120)
+    finally:
+        os.close(reader)
+        if filler is not None:
+            os.close(filler)
+    assert status == 130, err
+    said = [line for line in err.splitlines() if 'interrupted' in line]
+    assert said == ['flm table: interrupted; every node stopped; 1 complete bag(s) kept: '
+                    f"{out / 'csmc_nominal.mcap'}"], err
+    assert sorted(path.name for path in out.glob('*.mcap')) == ['csmc_nominal.mcap']
+    assert sample_problems(analyze_bag(out / 'csmc_nominal.mcap'), 0.5) == ''
     assert 'Traceback' not in err

@@ -340,7 +340,24 @@ def _run_fit(args) -> int:
 
 
 def run(args) -> int:
-    """Run ``flm table``."""
+    """Run ``flm table``.
+
+    With ``--ros`` the whole command runs under
+    :func:`~flm_bringup.processes.terminate_as_interrupt`, as ``flm run`` does: each case's
+    :func:`~flm_bringup.runner.run_system` gives back the handler it found when it returns, and
+    for a table started with ``&`` from a script that is SIGINT ignored, so a SIGINT between two
+    cases, during a bag's analysis or while the report was written was lost and the table ran
+    on to exit 0.
+    """
+    if args.ros:
+        from flm_bringup.processes import terminate_as_interrupt
+
+        with terminate_as_interrupt():
+            return _run(args)
+    return _run(args)
+
+
+def _run(args) -> int:
     if not (args.offline or args.ros or args.extended or args.spillover):
         args._table_parser.error('one of the arguments --offline --ros --extended --spillover is required')
     if args.spillover:
