@@ -6,7 +6,10 @@ open each ``1 / scene_rate`` of sim time (:class:`flm_ros_common.live.DisplayGri
 copies choose), with their stamps and log times. For a beam link the plant's ``flm/live/link_shape``
 (its modal coordinates at the live rate) bends the drawn link: while that topic has a writer,
 each drawing takes the newest modal coordinates stamped at or before it, waiting for those of
-its own stamp (another topic, drained in turn) until they, a later drawing or the bag's end come.
+its own stamp (another topic) until they, a later shape or the bag's end come. The recorder drains
+its topics in turn, in batches, so either topic can run ahead of the other by more than one
+display interval: the last :data:`_SHAPES_KEPT` shapes are kept by stamp, and up to as many
+drawings wait for theirs (the oldest is drawn with the newest shape before it when more wait).
 A shape that is no beam's (more than 8 values, not finite) is recorded, not drawn, and said in a
 throttled warning.
 
@@ -30,6 +33,9 @@ __all__ = ['RecorderScene', 'scene_description']
 
 #: A drawing to write: (log time ns, publish time ns, serialized MarkerArray).
 Drawing = tuple[int, int, bytes]
+#: Shapes kept by stamp, and drawings that may wait for theirs: at the live rate (20 a sim second)
+#: 32 cover 1.6 s of sim time between the two topics.
+_SHAPES_KEPT = 32
 
 
 def scene_description(scene_rate: float, logger) -> RobotDescription | None:
@@ -71,27 +77,33 @@ class RecorderScene:
         self._shape_topic = shape_topic
         self._shape_matched = shape_matched
         self._logger = logger
-        # A beam run's newest modal coordinates (stamp ns, q) and the one before, and a drawing
-        # (stamp, joint state bytes, log time, publish time) waiting for those of its stamp.
-        self._shape: tuple[int, list[float]] | None = None
-        self._previous_shape: tuple[int, list[float]] | None = None
-        self._held: tuple | None = None
+        # A beam run's recent modal coordinates {stamp ns: q} in arrival order, and the drawings
+        # (stamp, joint state bytes, log time, publish time) waiting for those of their stamps.
+        self._shapes: dict[int, list[float]] = {}
+        self._held: list[tuple] = []
 
     def on_state(self, stamp: int, data: bytes, log_time: int, publish_time: int) -> list[Drawing]:
         """A new sample of ``flm/joint_states`` (stamped ``stamp`` ns) was written.
 
-        Returns the drawings now due: the one held for its modal coordinates, and this state's
-        if it opens a ``1 / scene_rate`` interval and needs no shape still on the way.
+        Returns the drawings now due: this state's if it opens a ``1 / scene_rate`` interval and
+        needs no shape still on the way, and the oldest waiting one if too many wait.
         """
         if not self._grid.due(stamp):
             return []
-        drawings = self.finish()
-        beam = self._shape is not None or self._shape_matched()
-        if beam and (self._shape is None or self._shape[0] < stamp):
+        if self._held and stamp < self._held[-1][0]:
+            self._held, waiting = [], self._held  # the plant was reset: draw what waits, as it is
+            drawings = [d for held in waiting for d in self._draw(*held, self._shape_for(held[0]))]
+        else:
+            drawings = []
+        beam = bool(self._shapes) or self._shape_matched()
+        if beam and (not self._shapes or max(self._shapes) < stamp):
             # A beam run: this instant's modal coordinates may still be queued on their topic.
-            self._held = (stamp, data, log_time, publish_time)
+            self._held.append((stamp, data, log_time, publish_time))
+            if len(self._held) > _SHAPES_KEPT:
+                oldest = self._held.pop(0)
+                drawings += self._draw(*oldest, self._shape_for(oldest[0]))
             return drawings
-        return drawings + self._draw(stamp, data, log_time, publish_time, self._shape)
+        return drawings + self._draw(stamp, data, log_time, publish_time, self._shape_for(stamp))
 
     def on_shape(self, data: bytes) -> list[Drawing]:
         """A message of the beam's modal coordinates was written: the drawings it completes."""
@@ -108,29 +120,34 @@ class RecorderScene:
                                  throttle_duration_sec=10.0)
             return []
         drawings = []
-        if self._shape is not None and shape[0] < self._shape[0]:
+        if self._shapes and shape[0] < max(self._shapes):
             # The plant was reset (sim time starts over): what waits is drawn with the old run's.
             drawings = self.finish()
-            self._previous_shape = None
-        else:
-            self._previous_shape = self._shape
-        self._shape = shape
-        if self._held is not None and shape[0] >= self._held[0]:
-            drawings += self._draw_held(shape if shape[0] == self._held[0] else self._previous_shape)
+            self._shapes.clear()
+        self._shapes[shape[0]] = shape[1]
+        while len(self._shapes) > _SHAPES_KEPT:
+            del self._shapes[next(iter(self._shapes))]
+        ready = [held for held in self._held if held[0] <= shape[0]]
+        self._held = [held for held in self._held if held[0] > shape[0]]
+        for held in ready:
+            drawings += self._draw(*held, self._shape_for(held[0]))
         return drawings
 
+    def _shape_for(self, stamp: int) -> tuple[int, list[float]] | None:
+        """The newest kept shape stamped at or before ``stamp`` (None: none yet)."""
+        stamps = [kept for kept in self._shapes if kept <= stamp]
+        if not stamps:
+            return None
+        best = max(stamps)
+        return best, self._shapes[best]
+
     def finish(self) -> list[Drawing]:
-        """The drawing that waited for its modal coordinates, with the newest ones.
+        """The drawings that waited for their modal coordinates, each with the newest before it.
 
-        Called at a later drawing, a reset of the plant and the end of a file.
+        Called at a reset of the plant and the end of a file.
         """
-        return self._draw_held(self._shape)
-
-    def _draw_held(self, shape) -> list[Drawing]:
-        if self._held is None:
-            return []
-        held, self._held = self._held, None
-        return self._draw(*held, shape)
+        waiting, self._held = self._held, []
+        return [d for held in waiting for d in self._draw(*held, self._shape_for(held[0]))]
 
     def _draw(self, stamp: int, data: bytes, log_time: int, publish_time: int, shape) -> list[Drawing]:
         try:

@@ -1,0 +1,92 @@
+"""The recorder's drawing of a beam: each drawing on the shape of its own stamp, whichever topic the
+recorder drained first (no graph: the scene object with serialized messages)."""
+
+from __future__ import annotations
+
+import logging
+
+import pytest
+
+pytest.importorskip('rclpy')
+
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+from visualization_msgs.msg import MarkerArray  # noqa: E402
+
+from flm_ros_common.interface import named_values_message, stamp_from_nanoseconds, state_message  # noqa: E402
+from flm_tools.live_scene import RobotDescription, description_path  # noqa: E402
+from flm_tools.recorder.scene import RecorderScene  # noqa: E402
+from flm_tools.scene_markers import rig_markers  # noqa: E402
+
+MS = 1_000_000
+STAMPS = [k * 50 * MS for k in range(12)]  # the display grid at 20 a sim second
+
+
+class _Logger:
+    def __init__(self):
+        self.warnings = []
+
+    def warning(self, text, **_):
+        self.warnings.append(text)
+
+
+def _shape(k: int) -> list[float]:
+    return [0.01 * (k + 1) / i for i in range(1, 6)]
+
+
+def _state(stamp: int) -> bytes:
+    alpha = sum(_shape(stamp // (50 * MS)))
+    return serialize_message(state_message(stamp_from_nanoseconds(stamp), [0.1, alpha, 0, 0]))
+
+
+def _shape_msg(stamp: int) -> bytes:
+    k = stamp // (50 * MS)
+    names = [f'q_{i}' for i in range(1, 6)]
+    return serialize_message(named_values_message(stamp_from_nanoseconds(stamp), names, _shape(k)))
+
+
+def _expected(description, stamp: int) -> MarkerArray:
+    k = stamp // (50 * MS)
+    positions = {'hub': 0.1, 'link': sum(_shape(k))}
+    return rig_markers(description, positions, stamp_from_nanoseconds(stamp), _shape(k))
+
+
+@pytest.mark.parametrize('order', ['states_first', 'shapes_first', 'interleaved'])
+def test_every_drawing_takes_the_shape_of_its_own_stamp(order):
+    description = RobotDescription.from_file(description_path())
+    logger = _Logger()
+    scene = RecorderScene(description, 20.0, '/flm/live/link_shape', lambda: True, logger)
+    drawings = []
+    if order == 'states_first':  # the state topic drained ten intervals ahead of the shapes
+        for stamp in STAMPS:
+            drawings += scene.on_state(stamp, _state(stamp), stamp, stamp)
+        for stamp in STAMPS:
+            drawings += scene.on_shape(_shape_msg(stamp))
+    elif order == 'shapes_first':
+        for stamp in STAMPS:
+            drawings += scene.on_shape(_shape_msg(stamp))
+        for stamp in STAMPS:
+            drawings += scene.on_state(stamp, _state(stamp), stamp, stamp)
+    else:
+        for stamp in STAMPS:
+            drawings += scene.on_state(stamp, _state(stamp), stamp, stamp)
+            drawings += scene.on_shape(_shape_msg(stamp))
+    drawings += scene.finish()
+    assert not logger.warnings
+    drawn = {log_time: deserialize_message(data, MarkerArray) for log_time, _, data in drawings}
+    assert sorted(drawn) == STAMPS
+    for stamp, markers in drawn.items():
+        expected = _expected(description, stamp)
+        assert [(m.ns, m.pose.orientation.z, m.pose.orientation.w) for m in markers.markers] == \
+            [(m.ns, m.pose.orientation.z, m.pose.orientation.w) for m in expected.markers], stamp
+
+
+def test_drawings_whose_shapes_never_come_are_drawn_with_the_newest_before_them():
+    description = RobotDescription.from_file(description_path())
+    scene = RecorderScene(description, 20.0, '/flm/live/link_shape', lambda: True, logging.getLogger('t'))
+    drawings = scene.on_shape(_shape_msg(0))
+    for stamp in STAMPS:
+        drawings += scene.on_state(stamp, _state(stamp), stamp, stamp)
+    assert len(drawings) == 1  # sample 0, on its own shape; the rest wait
+    drawings += scene.finish()
+    assert [log_time for log_time, _, _ in drawings] == STAMPS
+    assert scene.finish() == []
