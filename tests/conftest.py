@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import tempfile
 
 import pytest
@@ -70,6 +71,11 @@ def _restore_environ(saved: dict[str, str | None]) -> None:
 
 
 def pytest_configure(config: pytest.Config) -> None:
+    # A suite started in the background (a CI script's `make test &`, nohup) inherits SIGINT
+    # ignored, and Python then installs no handler of its own: the tests that interrupt this
+    # process or its children would see nothing happen. Run as from a terminal.
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     lease = rosutil.acquire_domain()
     ros_home = tempfile.mkdtemp(prefix='flm-ros-home-')
     saved = _apply_environ(rosutil.isolation_environ(os.environ, lease.domain_id, ros_home))

@@ -141,14 +141,23 @@ _STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 KILL_TIMEOUT = 5.0
 
 
-def _child_setup(parent: int, death_signal: int) -> None:
-    """In the child, before exec: die with the launcher, and take the default SIGINT/SIGTERM."""
-    # A shell starts `&` jobs with SIGINT ignored, and exec keeps an ignored disposition.
+def _child_defaults() -> None:
+    """In the child, before exec: the default SIGINT/SIGTERM, whatever the launcher had.
+
+    A shell starts ``&`` jobs with SIGINT ignored and exec keeps an ignored disposition, so a
+    child of a background launcher (a CI script's ``make test &``, a background ``flm run``)
+    would ignore the SIGINT that stops it and be stopped only by the SIGTERM after the timeout.
+    """
     with contextlib.suppress(ValueError):  # Popen from another thread than the main one
         signal.signal(signal.SIGINT, signal.SIG_DFL)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
     # exec keeps the signal mask too: the launcher holds these back while it starts a child.
     signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
+
+
+def _child_setup(parent: int, death_signal: int) -> None:
+    """In the child, before exec: the default stop signals, and die with the launcher."""
+    _child_defaults()
     if _LIBC is not None:
         _LIBC.prctl(_PR_SET_PDEATHSIG, int(death_signal), 0, 0, 0)
     if os.getppid() != parent:
@@ -311,7 +320,7 @@ class GroupProcess:
         self._returncode: int | None = None
         self._reaping = threading.Lock()
         command = ['taskset', '-c', cpus, *self.argv] if cpus is not None else self.argv
-        preexec = None
+        preexec = _child_defaults
         if death_signal is not None:
             parent = os.getpid()
 
