@@ -319,7 +319,10 @@ def test_a_beam_run_is_drawn_on_its_deflected_shape_live_and_in_the_bag(processe
     probe = ros_context.node('beam_probe')
     live, port = _start_live_view(processes)
     client = Client(port)
-    duration = 1.0
+    # Long enough that most of the live view's drawings come after its best-effort shape
+    # subscription has been matched by the plant's writer: a 1 s run took 0.5 s of wall time once
+    # the loop got faster, and the view drew only 2 shapes of it.
+    duration = 3.0
     try:
         transforms_class = _protobuf_class(client.channels['/' + TRANSFORMS_TOPIC])
         bag = tmp_path / 'beam.mcap'
@@ -368,7 +371,7 @@ def test_a_beam_run_is_drawn_on_its_deflected_shape_live_and_in_the_bag(processe
         msg = deserialize_message(message.data, JointState)
         states[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = list(msg.position)
     # The live rate (20 a sim second), not one per sample: the first of each 50 ms, alpha = sum q.
-    assert len(states) == 1001
+    assert len(states) == round(duration * 1000) + 1
     assert set(shapes) <= set(range(0, final_ns + 1, LIVE_PERIOD_NS)) and len(shapes) >= 15, sorted(shapes)
     for stamp, q in shapes.items():
         assert len(q) == 5 and sum(q) == pytest.approx(states[stamp][1], rel=1e-12, abs=1e-15)
