@@ -24,6 +24,7 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 
 from flm_core.errors import BagError, FlmError
@@ -147,8 +148,14 @@ class Recorder(Node):
             return []
 
     def _shape_matched(self) -> bool:
+        """Whether the run draws a beam: the shapes' writer is matched, or a node's parameter
+        snapshot (the plant's, recorded before it is resumed) says ``link_model: beam``: the
+        writer's match can come after the first states are taken, the queues being drained in turn.
+        """
         shapes = self._entries.get(self._topics.shape)
-        return shapes is not None and shapes.matches > 0
+        if shapes is not None and shapes.matches > 0:
+            return True
+        return any(_says_beam(data) for data, _ in self._ledger.parameters.values())
 
     # -- closing
 
@@ -419,3 +426,11 @@ def main(args=None) -> int:
             rclpy.try_shutdown()
     return code
 
+
+def _says_beam(data: bytes) -> bool:
+    """Whether a ``flm/node_parameters`` snapshot sets ``link_model`` to ``beam``."""
+    try:
+        event = deserialize_message(data, ParameterEvent)
+    except Exception:  # a foreign writer's bytes: no answer from them
+        return False
+    return any(p.name == 'link_model' and p.value.string_value == 'beam' for p in event.new_parameters)
