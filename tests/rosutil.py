@@ -43,6 +43,7 @@ from flm_bringup.processes import (
     process_argv,
     stop_processes,
 )
+from flm_ros_common.transport import use_loopback_udp
 
 __all__ = [
     'DOMAIN_IDS',
@@ -227,7 +228,9 @@ def _format_param(value: Any) -> str:
 def private_context(domain_id: int, args: Sequence[str] | None = None) -> Iterator[Any]:
     """Initialise a private ``rclpy.context.Context`` on *domain_id*; shut it down on exit.
 
-    No signal handlers are installed, so Ctrl-C still reaches pytest.
+    No signal handlers are installed, so Ctrl-C still reaches pytest. The context gets the
+    transport and discovery profile the nodes give themselves
+    (:func:`flm_ros_common.transport.use_loopback_udp`), so a probe is discovered as fast as a node.
 
     Parameters
     ----------
@@ -246,8 +249,18 @@ def private_context(domain_id: int, args: Sequence[str] | None = None) -> Iterat
     from rclpy.signals import SignalHandlerOptions
 
     context = Context()
-    rclpy.init(args=list(args) if args is not None else None, context=context, domain_id=int(domain_id),
-               signal_handler_options=SignalHandlerOptions.NO)
+    saved = {name: os.environ.get(name) for name in ('FASTRTPS_DEFAULT_PROFILES_FILE',
+                                                     'ROS_AUTOMATIC_DISCOVERY_RANGE')}
+    use_loopback_udp()
+    try:
+        rclpy.init(args=list(args) if args is not None else None, context=context,
+                   domain_id=int(domain_id), signal_handler_options=SignalHandlerOptions.NO)
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
     try:
         yield context
     finally:

@@ -22,6 +22,17 @@
         </userTransports>
         <useBuiltinTransports>false</useBuiltinTransports>
         <builtin>
+          <!-- Fast DDS's default announcements left a newcomer unknown to a running participant
+               until a later periodic announcement (3 s apart) in 5 of 8 starts of a 1-topic probe
+               and in most rig starts (2026-12-23): 20 initial ones, 100 ms apart, then one a
+               second. See flm_ros_common.transport. -->
+          <discovery_config>
+            <initialAnnouncements>
+              <count>20</count>
+              <period><sec>0</sec><nanosec>100000000</nanosec></period>
+            </initialAnnouncements>
+            <leaseAnnouncement><sec>1</sec><nanosec>0</nanosec></leaseAnnouncement>
+          </discovery_config>
           <!-- a unicast entry keeps Fast DDS from adding its default multicast locator -->
           <metatrafficUnicastLocatorList>
             <locator/>

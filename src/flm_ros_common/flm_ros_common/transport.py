@@ -28,6 +28,15 @@ shared memory interleaved, two 8 s runs each) UDP was no worse idle (0.64 and 0.
 late or missing against 1.05 and 0.93 %) and worse with the recorder reading every topic (5.8 and
 9.4 % against 3.9 and 5.7 %): each reader of a topic costs the writer one more UDP send.
 
+The profile also shortens discovery. With Fast DDS's default announcements a participant that
+joins a running graph was often unknown to it until a later periodic announcement, 3 s on: a
+latched message from a new process reached a waiting one after 2.8-3.0 s in 5 of 8 starts
+(a one-topic probe, 2026-12-23), and ``flm run --duration 1`` spent 3.6 s waiting for the
+recorder's first status and 3.7-4.4 s for the rest of the rig. Twenty initial announcements
+100 ms apart and one a second after that (``discovery_config``): 0 of 14 probes slow, the recorder's
+status after 0.56 s, the whole rig matched 2.1-2.7 s after the launcher started (24 starts), and
+a 1 s run took 5.5-6.2 s of wall time instead of 11.2-12.2 s.
+
 It changes nothing when the middleware is not Fast DDS, the range is not LOCALHOST, static peers
 are set, the user names a Fast DDS profile of their own (``FASTRTPS_DEFAULT_PROFILES_FILE``,
 ``FASTDDS_DEFAULT_PROFILES_FILE`` or a ``DEFAULT_FASTRTPS_PROFILES.xml`` in the working folder),
