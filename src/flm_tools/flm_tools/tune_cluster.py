@@ -17,9 +17,11 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import socket
 from collections.abc import Callable, Iterator, Sequence
 
 from dask.distributed import Client, LocalCluster
+from distributed.comm.addressing import parse_address, parse_host_port
 
 from flm_core.errors import FlmUsageError
 from flm_core.tune import InProcessEvaluator
@@ -66,6 +68,29 @@ def _check_workers(client: Client, where: str) -> None:
         raise FlmUsageError(f'{where}: the cluster has no workers')
 
 
+def _refusal(scheduler: str, timeout: float) -> str | None:
+    """Why nothing can answer at a ``tcp://`` scheduler address at once, or None.
+
+    ``Client(address, timeout=...)`` retries a refused connection until its timeout (20 s): an
+    address where nothing listens (a wrong port, a stopped scheduler) is said as soon as the
+    system refuses the connection. Other schemes and other errors are left to the client.
+    """
+    try:
+        scheme, location = parse_address(scheduler)
+        if scheme != 'tcp':
+            return None
+        host, port = parse_host_port(location)
+    except ValueError:
+        return None
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            return None
+    except ConnectionRefusedError as error:
+        return f'{type(error).__name__}: {error.strerror or error}'
+    except OSError:
+        return None
+
+
 @contextlib.contextmanager
 def open_evaluator(workers: int | None = None, scheduler: str | None = None,
                    timeout: float = 20.0) -> Iterator[object]:
@@ -95,6 +120,8 @@ def open_evaluator(workers: int | None = None, scheduler: str | None = None,
         yield InProcessEvaluator()
         return
     if scheduler is not None:
+        if (refusal := _refusal(scheduler, timeout)) is not None:
+            raise FlmUsageError(f'--scheduler {scheduler}: cannot reach the Dask scheduler ({refusal})')
         try:
             client = Client(scheduler, timeout=timeout)
         except (OSError, TimeoutError, ValueError) as error:
