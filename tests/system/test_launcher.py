@@ -296,6 +296,29 @@ def test_sigterm_becomes_keyboard_interrupt_inside_the_block():
     assert signal.getsignal(signal.SIGTERM) is previous
 
 
+def test_a_ctrl_c_while_the_nodes_stop_waits_for_them_and_is_not_lost(capsys):
+    # A finished run's nodes being stopped: the Ctrl-C says to wait, the stop goes on, and the
+    # interrupt comes once they are stopped (a swallowed one let `flm table` run its next case).
+    previous = signal.getsignal(signal.SIGINT)
+    stopped = []
+    with pytest.raises(KeyboardInterrupt):
+        with processes.patient_interrupts('flm run'):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.2)
+            stopped.append(True)
+    assert stopped == [True]
+    assert capsys.readouterr().err == 'flm run: stopping the nodes, please wait\n'
+    assert signal.getsignal(signal.SIGINT) is previous
+    # Without a Ctrl-C nothing is raised; an error on its way out stays that error.
+    with processes.patient_interrupts('flm run'):
+        pass
+    with pytest.raises(RuntimeError, match='the stop failed'):
+        with processes.patient_interrupts('flm run'):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.2)
+            raise RuntimeError('the stop failed')
+
+
 # -- flm table --extended --ros: observer runs, the recorder wait, reruns ---------------------------
 
 def test_observer_run_argv(tmp_path, monkeypatch):

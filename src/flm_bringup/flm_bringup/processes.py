@@ -686,8 +686,16 @@ def native_output_to_stderr() -> Iterator[None]:
 
 @contextlib.contextmanager
 def patient_interrupts(label: str) -> Iterator[None]:
-    """While nodes are being stopped, a further Ctrl-C only says to wait (the stops are bounded)."""
+    """While nodes are being stopped, a Ctrl-C only says to wait (the stops are bounded).
+
+    One that comes while a finished run's nodes are stopped (no interrupt is on its way out
+    already) is not lost: ``KeyboardInterrupt`` is raised once they are stopped.
+    """
+    interrupted = False
+
     def handler(signum, frame):
+        nonlocal interrupted
+        interrupted = True
         say(f'{label}: stopping the nodes, please wait')
 
     try:
@@ -699,3 +707,5 @@ def patient_interrupts(label: str) -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
+    if interrupted:
+        raise KeyboardInterrupt
