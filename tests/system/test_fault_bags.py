@@ -181,10 +181,13 @@ def test_replay_exits_130_without_traceback_whenever_the_signal_comes(tmp_path, 
     node being built, or under the executor's wait set).
     """
     path = _foreign_ros2(tmp_path / 'months.mcap', '/flm/chatter', span_s=1.0e7)
+    # --force: the plan line then comes without the 3 s watch for a live rig before it
+    # (replay.LIVE_GRAPH_WAIT); the moments after it are the same either way.
     if executable == 'flm':
-        argv, ready, delays = ('flm', 'replay', path), _CLEAN_STOP_LINES[0], SIGNAL_DELAYS
+        argv, ready, delays = ('flm', 'replay', '--force', path), _CLEAN_STOP_LINES[0], SIGNAL_DELAYS
     else:
-        argv, ready = ('replay', '--ros-args', '-p', f'bag:={path}'), _CLEAN_STOP_LINES[1]
+        argv = ('replay', '--ros-args', '-p', f'bag:={path}', '-p', 'force:=true')
+        ready = _CLEAN_STOP_LINES[1]
         delays = SIGNAL_DELAYS[::2]
     signals = [signal.SIGINT] * (len(delays) - 1) + [signal.SIGTERM]
     for delay, sig in zip(delays, signals):

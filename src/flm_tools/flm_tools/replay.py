@@ -273,11 +273,14 @@ PARAMETERS = {
 }
 
 
-#: How long (s) :func:`live_rig` watches the graph when it finds nothing. A new participant here
-#: saw a running plant after 0 to 0.9 s (idle machine; its name arrives after its endpoints), and
-#: after more than 3 s with two test suites on the 2 cores; so an empty graph costs a replay this
-#: long; a rig it does not see within it is not refused.
-LIVE_GRAPH_WAIT = 5.0
+#: How long (s) :func:`live_rig` watches the graph when it finds nothing. Since the loopback
+#: profile announces a participant 20 times in its first 2 s and every 1 s after
+#: (:mod:`flm_ros_common.transport`), a new participant here saw a running plant's /clock
+#: publisher, named, after 0 to 0.9 s (12 tries with a test suite running beside them,
+#: 2026-12-23); before, a running plant announced itself every 3 s and was seen after more than
+#: 3 s under load. So an empty graph costs a replay this long; a rig it does not see within it is
+#: not refused.
+LIVE_GRAPH_WAIT = 3.0
 
 
 def live_rig(node: Node, wait: float = LIVE_GRAPH_WAIT) -> str:
