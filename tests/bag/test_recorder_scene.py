@@ -50,30 +50,49 @@ def _expected(description, stamp: int) -> MarkerArray:
     return rig_markers(description, positions, stamp_from_nanoseconds(stamp), _shape(k))
 
 
-@pytest.mark.parametrize('order', ['states_first', 'shapes_first', 'interleaved'])
-def test_every_drawing_takes_the_shape_of_its_own_stamp(order):
+#: 5 s of sim: one topic 100 drawings ahead of the other (the shapes ran more than 32 ahead of a
+#: lagging state queue in a fresh clone's run, and the 32 kept then were all newer than the state).
+LONG_STAMPS = [k * 50 * MS for k in range(100)]
+
+
+@pytest.mark.parametrize('order, stamps', [
+    ('states_first', STAMPS), ('shapes_first', STAMPS), ('interleaved', STAMPS),
+    ('states_first', LONG_STAMPS), ('shapes_first', LONG_STAMPS),
+    ('shapes_a_second_ahead', LONG_STAMPS)], ids=[
+    'states_first', 'shapes_first', 'interleaved', 'states_5s_ahead', 'shapes_5s_ahead',
+    'shapes_1s_ahead'])
+def test_every_drawing_takes_the_shape_of_its_own_stamp(order, stamps):
     description = RobotDescription.from_file(description_path())
     logger = _Logger()
     scene = RecorderScene(description, 20.0, '/flm/live/link_shape', lambda: True, logger)
     drawings = []
-    if order == 'states_first':  # the state topic drained ten intervals ahead of the shapes
-        for stamp in STAMPS:
+    if order == 'states_first':  # the state topic drained all its intervals ahead of the shapes
+        for stamp in stamps:
             drawings += scene.on_state(stamp, _state(stamp), stamp, stamp)
-        for stamp in STAMPS:
+        for stamp in stamps:
             drawings += scene.on_shape(_shape_msg(stamp))
     elif order == 'shapes_first':
-        for stamp in STAMPS:
+        for stamp in stamps:
             drawings += scene.on_shape(_shape_msg(stamp))
-        for stamp in STAMPS:
+        for stamp in stamps:
+            drawings += scene.on_state(stamp, _state(stamp), stamp, stamp)
+    elif order == 'shapes_a_second_ahead':  # 20 shapes ahead all along: the scene keeps few
+        for k, stamp in enumerate(stamps):
+            drawings += scene.on_shape(_shape_msg(stamp))
+            if k >= 20:
+                drawings += scene.on_state(stamps[k - 20], _state(stamps[k - 20]), stamps[k - 20],
+                                           stamps[k - 20])
+                assert len(scene._shapes) <= 21
+        for stamp in stamps[-20:]:
             drawings += scene.on_state(stamp, _state(stamp), stamp, stamp)
     else:
-        for stamp in STAMPS:
+        for stamp in stamps:
             drawings += scene.on_state(stamp, _state(stamp), stamp, stamp)
             drawings += scene.on_shape(_shape_msg(stamp))
     drawings += scene.finish()
     assert not logger.warnings
     drawn = {log_time: deserialize_message(data, MarkerArray) for log_time, _, data in drawings}
-    assert sorted(drawn) == STAMPS
+    assert sorted(drawn) == stamps
     for stamp, markers in drawn.items():
         expected = _expected(description, stamp)
         assert [(m.ns, m.pose.orientation.z, m.pose.orientation.w) for m in markers.markers] == \

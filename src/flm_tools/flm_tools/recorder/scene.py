@@ -7,9 +7,11 @@ copies choose), with their stamps and log times. For a beam link the plant's ``f
 (its modal coordinates at the live rate) bends the drawn link: while that topic has a writer,
 each drawing takes the newest modal coordinates stamped at or before it, waiting for those of
 its own stamp (another topic) until they, a later shape or the bag's end come. The recorder drains
-its topics in turn, in batches, so either topic can run ahead of the other by more than one
-display interval: the last :data:`_SHAPES_KEPT` shapes are kept by stamp, and up to as many
-drawings wait for theirs (the oldest is drawn with the newest shape before it when more wait).
+its topics in turn, in batches, so either topic can run ahead of the other by many display
+intervals (the shapes, 20 a sim second, ran more than 1.6 s of sim ahead of a lagging state queue
+in a fresh clone's test run, 2026-12-23): a shape is kept until no drawing still to come can
+need it (a newer one at or before every state yet to be drawn), and drawings wait for theirs,
+each up to :data:`_WAIT_LIMIT` (past it, the oldest is drawn with the newest shape before it).
 A shape that is no beam's (more than 8 values, not finite) is recorded, not drawn, and said in a
 throttled warning.
 
@@ -33,9 +35,10 @@ __all__ = ['RecorderScene', 'scene_description']
 
 #: A drawing to write: (log time ns, publish time ns, serialized MarkerArray).
 Drawing = tuple[int, int, bytes]
-#: Shapes kept by stamp, and drawings that may wait for theirs: at the live rate (20 a sim second)
-#: 32 cover 1.6 s of sim time between the two topics.
-_SHAPES_KEPT = 32
+#: Shapes kept by stamp, and drawings that may wait for theirs, at most: at the live rate (20 a sim
+#: second) 1200 cover a minute of sim time between the two topics (a held drawing is one joint
+#: state, some 150 bytes).
+_WAIT_LIMIT = 1200
 
 
 def scene_description(scene_rate: float, logger) -> RobotDescription | None:
@@ -81,6 +84,9 @@ class RecorderScene:
         # (stamp, joint state bytes, log time, publish time) waiting for those of their stamps.
         self._shapes: dict[int, list[float]] = {}
         self._held: list[tuple] = []
+        # The newest stamp drawn or held: later drawings need no shape older than the newest
+        # shape at or before it (nor than one the oldest held drawing needs).
+        self._passed: int | None = None
 
     def on_state(self, stamp: int, data: bytes, log_time: int, publish_time: int) -> list[Drawing]:
         """A new sample of ``flm/joint_states`` (stamped ``stamp`` ns) was written.
@@ -95,15 +101,19 @@ class RecorderScene:
             drawings = [d for held in waiting for d in self._draw(*held, self._shape_for(held[0]))]
         else:
             drawings = []
+        self._passed = stamp
         beam = bool(self._shapes) or self._shape_matched()
         if beam and (not self._shapes or max(self._shapes) < stamp):
             # A beam run: this instant's modal coordinates may still be queued on their topic.
             self._held.append((stamp, data, log_time, publish_time))
-            if len(self._held) > _SHAPES_KEPT:
+            if len(self._held) > _WAIT_LIMIT:
                 oldest = self._held.pop(0)
                 drawings += self._draw(*oldest, self._shape_for(oldest[0]))
+            self._forget_passed_shapes()
             return drawings
-        return drawings + self._draw(stamp, data, log_time, publish_time, self._shape_for(stamp))
+        drawings += self._draw(stamp, data, log_time, publish_time, self._shape_for(stamp))
+        self._forget_passed_shapes()
+        return drawings
 
     def on_shape(self, data: bytes) -> list[Drawing]:
         """A message of the beam's modal coordinates was written: the drawings it completes."""
@@ -124,14 +134,25 @@ class RecorderScene:
             # The plant was reset (sim time starts over): what waits is drawn with the old run's.
             drawings = self.finish()
             self._shapes.clear()
+            self._passed = None
         self._shapes[shape[0]] = shape[1]
-        while len(self._shapes) > _SHAPES_KEPT:
-            del self._shapes[next(iter(self._shapes))]
         ready = [held for held in self._held if held[0] <= shape[0]]
         self._held = [held for held in self._held if held[0] > shape[0]]
         for held in ready:
             drawings += self._draw(*held, self._shape_for(held[0]))
+        self._forget_passed_shapes()
         return drawings
+
+    def _forget_passed_shapes(self) -> None:
+        """Drop the shapes no drawing still to come can take, and the oldest past the limit."""
+        if self._passed is not None:
+            horizon = min(self._passed, self._held[0][0]) if self._held else self._passed
+            needed = self._shape_for(horizon)
+            if needed is not None:
+                for stamp in [kept for kept in self._shapes if kept < needed[0]]:
+                    del self._shapes[stamp]
+        while len(self._shapes) > _WAIT_LIMIT:
+            del self._shapes[next(iter(self._shapes))]
 
     def _shape_for(self, stamp: int) -> tuple[int, list[float]] | None:
         """The newest kept shape stamped at or before ``stamp`` (None: none yet)."""
