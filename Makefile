@@ -24,6 +24,10 @@ PYTHON ?= python3
 VENV ?= .venv
 # Per-test limit (pytest-timeout): a hung DDS wait must fail its test, not the whole CI budget.
 TEST_TIMEOUT ?= 600
+# pytest-xdist workers: the process tests wait on discovery and on each other's processes more
+# than they compute, so two workers on 2 cores took the suite from 17 min 27 s to 9 min 19 s
+# (fresh clones, 2026-12-23); each test leases its own ROS_DOMAIN_ID, so workers never meet.
+TEST_WORKERS ?= 2
 PYTEST_ARGS ?=
 RUN_ARGS ?= --out runs/latest
 PIP_VERSION ?= 26.3
@@ -112,9 +116,9 @@ test: $(STAMP)
 	# inherits the same choice, so within the suite offline and ROS runs still compare exactly.
 	if grep -qw avx2 /proc/cpuinfo 2>/dev/null; then export OPENBLAS_CORETYPE=Haswell; fi
 	# --durations: the slowest tests close every log, so the suite's time has names attached.
-	echo '$$ pytest --timeout=$(TEST_TIMEOUT) --durations=30 tests $(PYTEST_ARGS)'
+	echo '$$ pytest -n $(TEST_WORKERS) --timeout=$(TEST_TIMEOUT) --durations=30 tests $(PYTEST_ARGS)'
 	status=0
-	'$(VENV_DIR)/bin/pytest' --timeout=$(TEST_TIMEOUT) --durations=30 tests $(PYTEST_ARGS) || status=$$?
+	'$(VENV_DIR)/bin/pytest' -n $(TEST_WORKERS) --timeout=$(TEST_TIMEOUT) --durations=30 tests $(PYTEST_ARGS) || status=$$?
 	if [ $$status -eq 5 ]; then echo "error: pytest collected no tests" >&2; fi
 	exit $$status
 

@@ -43,7 +43,7 @@ from flm_bringup.processes import (
     process_argv,
     stop_processes,
 )
-from flm_ros_common.transport import use_loopback_udp
+from flm_ros_common.transport import loopback_udp_scope
 
 __all__ = [
     'DOMAIN_IDS',
@@ -249,18 +249,9 @@ def private_context(domain_id: int, args: Sequence[str] | None = None) -> Iterat
     from rclpy.signals import SignalHandlerOptions
 
     context = Context()
-    saved = {name: os.environ.get(name) for name in ('FASTRTPS_DEFAULT_PROFILES_FILE',
-                                                     'ROS_AUTOMATIC_DISCOVERY_RANGE')}
-    use_loopback_udp()
-    try:
+    with loopback_udp_scope():
         rclpy.init(args=list(args) if args is not None else None, context=context,
                    domain_id=int(domain_id), signal_handler_options=SignalHandlerOptions.NO)
-    finally:
-        for name, value in saved.items():
-            if value is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = value
     try:
         yield context
     finally:

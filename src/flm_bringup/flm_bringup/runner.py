@@ -79,7 +79,7 @@ from flm_bringup.processes import (
     terminate_as_interrupt,
 )
 from flm_core.errors import FlmUsageError
-from flm_ros_common.transport import use_loopback_udp
+from flm_ros_common.transport import loopback_udp_scope
 from flm_tools.recorder_status import RecorderStatus, split_path
 
 __all__ = [
@@ -363,80 +363,69 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
         logs = Path(tempfile.mkdtemp(prefix='flm-run-')) if own_logs else Path(log_dir)
         try:
             with (acquire_domain(domain_ids_from_environ()) as lease, terminate_as_interrupt(),
-                  native_output_to_stderr()):
+                  native_output_to_stderr(), loopback_udp_scope('LOCALHOST')):
                 env = run_environ(lease.domain_id)
                 # Every node holds the domain lease and the bag claim until it is gone.
                 keep = (lease.fd, claim.fd)
-                saved = {k: os.environ.get(k) for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE',
-                                                        'FASTRTPS_DEFAULT_PROFILES_FILE')}
-                os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
                 # The monitor is a peer of the nodes like any other (and dies with a killed run).
-                use_loopback_udp()
+                monitor = GraphMonitor(lease.domain_id)
                 try:
-                    monitor = GraphMonitor(lease.domain_id)
-                    try:
-                        recorder, others = rig[0], rig[1:]
-                        # SIGTERM when the launcher dies: the recorder then finishes the bag.
-                        start_node(processes, recorder.executable, argvs[recorder.executable], env,
-                                   logs, keep_fds=keep, death_signal=signal.SIGTERM)
-                        _wait_until(lambda: monitor.status is not None,
-                                    f'the recorder did not report on {_system.STATUS_TOPIC}',
-                                    start_timeout, monitor, processes, logs)
-                        if spec.live is not None:
-                            _start_live_view(spec.live, env, logs, monitor, processes,
-                                             start_timeout, label, keep_fds=keep)
-                        # The plant starts paused and publishes its first sample only when
-                        # resumed, so the others can come up together once the recorder listens.
-                        for node in others:
-                            start_node(processes, node.executable, argvs[node.executable], env,
-                                       logs, keep_fds=keep)
-                        # Seeing the nodes on the graph does not mean the recorder has matched
-                        # their publishers (on a loaded machine it can lag by seconds), nor that
-                        # the publishers send to it yet (each side matches on its own): the
-                        # plant's clock starts only once nothing is missing.
-                        _wait_until(lambda: not monitor.start_problems(rig),
-                                    lambda: 'the rig did not come up: still waiting for '
-                                    + ', '.join(monitor.start_problems(rig)),
-                                    start_timeout, monitor, processes, logs)
-                        monitor.resume(timeout=start_timeout)
-                        resumed = True
-                        running = time.monotonic()
-                        last_ns, last_change = -1, running
-                        while True:
-                            time.sleep(0.2)
-                            monitor.spin()
-                            now = time.monotonic()
-                            sim_ns = monitor.sim_ns if monitor.sim_ns is not None else 0
-                            if progress is not None:
-                                progress(sim_ns * 1e-9, now - running)
-                            if sim_ns >= stop_ns:
-                                break
-                            _check_alive(processes, logs, during='during the run')
-                            if sim_ns != last_ns:
-                                last_ns, last_change = sim_ns, now
-                            elif now - last_change > stall_timeout:
-                                raise RunError(f'sim time stuck at {sim_ns * 1e-9:g} s for '
-                                               f'{stall_timeout:g} s (logs: {logs})')
-                        # The plant's report from the end of the run carries the run's counters
-                        # (late commands, trips) that flm analyze prints: the bag must hold it.
-                        plant = next(node for node in rig if node.role == 'plant')
-                        _wait_for_recorder(monitor, processes, logs, label, expected=_system.run_samples(
-                            spec.duration, _plant_rate(spec), _lockstep(spec)),
-                            reports={plant.status_name: spec.duration - 0.5 / _plant_rate(spec)})
-                        wall = time.monotonic() - started
-                    finally:
-                        with patient_interrupts(label):
-                            # Recorder last: it keeps receiving until the others are gone.
-                            stop_processes(processes[1:], label=label)
-                            stop_processes(processes[:1], label=label)
-                            status = monitor.status
-                            monitor.close()
+                    recorder, others = rig[0], rig[1:]
+                    # SIGTERM when the launcher dies: the recorder then finishes the bag.
+                    start_node(processes, recorder.executable, argvs[recorder.executable], env,
+                               logs, keep_fds=keep, death_signal=signal.SIGTERM)
+                    _wait_until(lambda: monitor.status is not None,
+                                f'the recorder did not report on {_system.STATUS_TOPIC}',
+                                start_timeout, monitor, processes, logs)
+                    if spec.live is not None:
+                        _start_live_view(spec.live, env, logs, monitor, processes,
+                                         start_timeout, label, keep_fds=keep)
+                    # The plant starts paused and publishes its first sample only when
+                    # resumed, so the others can come up together once the recorder listens.
+                    for node in others:
+                        start_node(processes, node.executable, argvs[node.executable], env,
+                                   logs, keep_fds=keep)
+                    # Seeing the nodes on the graph does not mean the recorder has matched
+                    # their publishers (on a loaded machine it can lag by seconds), nor that
+                    # the publishers send to it yet (each side matches on its own): the
+                    # plant's clock starts only once nothing is missing.
+                    _wait_until(lambda: not monitor.start_problems(rig),
+                                lambda: 'the rig did not come up: still waiting for '
+                                + ', '.join(monitor.start_problems(rig)),
+                                start_timeout, monitor, processes, logs)
+                    monitor.resume(timeout=start_timeout)
+                    resumed = True
+                    running = time.monotonic()
+                    last_ns, last_change = -1, running
+                    while True:
+                        time.sleep(0.2)
+                        monitor.spin()
+                        now = time.monotonic()
+                        sim_ns = monitor.sim_ns if monitor.sim_ns is not None else 0
+                        if progress is not None:
+                            progress(sim_ns * 1e-9, now - running)
+                        if sim_ns >= stop_ns:
+                            break
+                        _check_alive(processes, logs, during='during the run')
+                        if sim_ns != last_ns:
+                            last_ns, last_change = sim_ns, now
+                        elif now - last_change > stall_timeout:
+                            raise RunError(f'sim time stuck at {sim_ns * 1e-9:g} s for '
+                                           f'{stall_timeout:g} s (logs: {logs})')
+                    # The plant's report from the end of the run carries the run's counters
+                    # (late commands, trips) that flm analyze prints: the bag must hold it.
+                    plant = next(node for node in rig if node.role == 'plant')
+                    _wait_for_recorder(monitor, processes, logs, label, expected=_system.run_samples(
+                        spec.duration, _plant_rate(spec), _lockstep(spec)),
+                        reports={plant.status_name: spec.duration - 0.5 / _plant_rate(spec)})
+                    wall = time.monotonic() - started
                 finally:
-                    for name, value in saved.items():
-                        if value is None:
-                            os.environ.pop(name, None)
-                        else:
-                            os.environ[name] = value
+                    with patient_interrupts(label):
+                        # Recorder last: it keeps receiving until the others are gone.
+                        stop_processes(processes[1:], label=label)
+                        stop_processes(processes[:1], label=label)
+                        status = monitor.status
+                        monitor.close()
                 files = _recorded_files(bag, status)
                 recorder = processes[0]
                 if recorder.returncode != 0:

@@ -45,13 +45,15 @@ or ``FLM_FASTDDS_TRANSPORT=middleware`` asks for the middleware's own setup.
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Mapping, MutableMapping
+from collections.abc import Iterator, Mapping, MutableMapping
 from pathlib import Path
 
 from flm_core.errors import FlmUsageError
 
-__all__ = ['CHOICES', 'PROFILE', 'TRANSPORT_VAR', 'loopback_udp_changes', 'use_loopback_udp']
+__all__ = ['CHOICES', 'PROFILE', 'TRANSPORT_VAR', 'loopback_udp_changes', 'loopback_udp_scope',
+           'use_loopback_udp']
 
 #: The environment variable that chooses: ``udp_loopback`` (the default) or ``middleware``.
 TRANSPORT_VAR = 'FLM_FASTDDS_TRANSPORT'
@@ -122,3 +124,32 @@ def use_loopback_udp(environ: MutableMapping[str, str] | None = None) -> dict[st
     changes = loopback_udp_changes(target)
     target.update(changes)
     return changes
+
+
+@contextlib.contextmanager
+def loopback_udp_scope(discovery_range: str | None = None) -> Iterator[dict[str, str]]:
+    """:func:`use_loopback_udp` on ``os.environ`` for the block (a participant made in it gets the
+    nodes' setup); the variables it may change are as before afterwards.
+
+    Parameters
+    ----------
+    discovery_range : str, optional
+        ``ROS_AUTOMATIC_DISCOVERY_RANGE`` to set first (the launcher's monitor: ``LOCALHOST``).
+
+    Yields
+    ------
+    dict
+        What :func:`use_loopback_udp` set.
+    """
+    names = ('ROS_AUTOMATIC_DISCOVERY_RANGE', *_PROFILE_VARS)
+    saved = {name: os.environ.get(name) for name in names}
+    try:
+        if discovery_range is not None:
+            os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery_range
+        yield use_loopback_udp()
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value

@@ -18,10 +18,10 @@ from __future__ import annotations
 import contextlib
 import logging
 import socket
+import urllib.parse
 from collections.abc import Callable, Iterator, Sequence
 
 from dask.distributed import Client, LocalCluster
-from distributed.comm.addressing import parse_address, parse_host_port
 
 from flm_core.errors import FlmUsageError
 from flm_core.tune import InProcessEvaluator
@@ -75,12 +75,13 @@ def _refusal(scheduler: str, timeout: float) -> str | None:
     address where nothing listens (a wrong port, a stopped scheduler) is said as soon as the
     system refuses the connection. Other schemes and other errors are left to the client.
     """
+    # Dask's own reading of an address: no scheme is tcp, no port is the scheduler's 8786.
+    parts = urllib.parse.urlsplit(scheduler if '://' in scheduler else f'tcp://{scheduler}')
     try:
-        scheme, location = parse_address(scheduler)
-        if scheme != 'tcp':
-            return None
-        host, port = parse_host_port(location)
-    except ValueError:
+        host, port = parts.hostname, parts.port or 8786
+    except ValueError:  # a port that is no number: the client says so
+        return None
+    if parts.scheme != 'tcp' or not host:
         return None
     try:
         with socket.create_connection((host, port), timeout=timeout):
