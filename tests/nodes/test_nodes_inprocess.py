@@ -28,6 +28,7 @@ from flm_ros_common.interface import (  # noqa: E402
     stamp_from_nanoseconds,
     voltage_message,
 )
+from flm_ros_common.qos import qos_profile  # noqa: E402
 
 
 class Recorder:
@@ -36,7 +37,7 @@ class Recorder:
     def __init__(self, ros, topic):
         self.by_stamp = {}
         node = ros.node(f"probe_{topic.replace('/', '_')}")
-        node.create_subscription(JointState, topic, self._on_message, 1000)
+        node.create_subscription(JointState, topic, self._on_message, qos_profile('data'))
 
     def _on_message(self, msg):
         self.by_stamp[nanoseconds_from_stamp(msg.header.stamp)] = msg

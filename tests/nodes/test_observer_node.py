@@ -28,6 +28,7 @@ from flm_ros_common.interface import (  # noqa: E402
     nanoseconds_from_stamp,
     stamp_from_nanoseconds,
 )
+from flm_ros_common.qos import qos_profile  # noqa: E402
 
 #: Bench conditions of the extended comparison, gauge noise included: a re-sent lockstep sample
 #: carries the reading of its first publication, so the run repeats the offline one bit for bit.
@@ -41,7 +42,7 @@ class Recorder:
     def __init__(self, ros, topic):
         self.by_stamp = {}
         node = ros.node(f"probe_{topic.replace('/', '_')}")
-        node.create_subscription(JointState, topic, self._on_message, 1000)
+        node.create_subscription(JointState, topic, self._on_message, qos_profile('data'))
 
     def _on_message(self, msg):
         self.by_stamp[nanoseconds_from_stamp(msg.header.stamp)] = msg
@@ -123,7 +124,7 @@ class Driver:
         self.measured = node.create_publisher(JointState, TOPICS['measured'], 1000)
         self.by_stamp = {}
         self.received = 0
-        node.create_subscription(JointState, TOPICS['observer_state'], self._on_estimate, 1000)
+        node.create_subscription(JointState, TOPICS['observer_state'], self._on_estimate, qos_profile('data'))
         ros.spin_until(lambda: self.measured.get_subscription_count() > 0
                        and observer._estimate_pub.get_subscription_count() > 0, 10.0)
 

@@ -7,15 +7,12 @@ module depends on neither, so both import it.
 
 from __future__ import annotations
 
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-from flm_ros_common.interface import DATA_QOS_DEPTH
+from flm_ros_common.qos import qos_profile
 
 __all__ = ['DATA_QOS', 'parse_value', 'status_values', 'status_entry']
 
 #: The data topics' QoS (the interface contract's depth), for the probes' subscriptions.
-DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DATA_QOS_DEPTH,
-                      reliability=ReliabilityPolicy.RELIABLE)
+DATA_QOS = qos_profile('data')
 
 
 def parse_value(text: str):

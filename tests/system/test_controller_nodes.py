@@ -25,6 +25,7 @@ from flm_core.extended import VARIANTS, row_settings  # noqa: E402
 from flm_core.model import FlexibleLinkParameters, coefficients  # noqa: E402
 from flm_core.simulation import simulate  # noqa: E402
 from flm_ros_common.interface import TOPICS, nanoseconds_from_stamp  # noqa: E402
+from flm_ros_common.qos import qos_profile  # noqa: E402
 
 #: case -> (row of flm_core.extended.VARIANTS, feedback of its FEEDBACKS)
 CASES = {
@@ -40,7 +41,7 @@ class TopicProbe:
     def __init__(self, ros, topic):
         self.by_stamp = {}
         self.subscription = ros.node(f"probe_{topic.replace('/', '_')}").create_subscription(
-            JointState, topic, self._on_message, 1000)
+            JointState, topic, self._on_message, qos_profile('data'))
 
     def _on_message(self, msg):
         self.by_stamp[nanoseconds_from_stamp(msg.header.stamp)] = msg
