@@ -28,6 +28,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_srvs.srv import SetBool
 
 from flm_bringup import system
+from flm_ros_common.interface import TOPICS
 from flm_tools.alignment import applied_from_efforts
 from flm_tools.bag import joint_state_from_cdr, read_bag
 from flm_tools.recorder_status import STATUS_TOPIC as RECORDER_STATUS_TOPIC
@@ -99,6 +100,10 @@ def test_two_controllers_on_one_plant_latch_zero_volts_and_are_reported(ros_cont
     # next heartbeat after the recorder had stopped, and the bag's last plant report said 0
     # conflicts).
     expected = system.run_samples(paused_at, 1000.0, lockstep=True)
+    # Past the latch the plant steps at 0 V without waiting for an answer, so a controller that
+    # falls behind skips states there (ci, two xdist workers: 50 unanswered): only the commands
+    # of the lockstep steps before it are owed.
+    expected['/' + TOPICS['voltage_command']] = latched_at // PERIOD_NS
 
     def lacking(values):
         return system.recorder_shortfall(RecorderStatus.from_values(values), expected,
