@@ -145,6 +145,27 @@ def test_disturbance_settings_build_the_disturbance():
     assert PlantSettings.from_mapping({'disturbance.bias': [0, 0, 0.5, 0]}).disturbance is None
 
 
+def test_the_plant_own_disturbance_increments_are_the_whole_run_ones():
+    # The plant computes them a block of samples at a time; stepped across block boundaries and
+    # a reset, it must be the run driven by the increments of the whole run's times at once.
+    settings = PlantSettings.from_mapping({'disturbance.enabled': True})
+    own, given = FlexibleLinkPlant(settings, 1e-3), FlexibleLinkPlant(settings, 1e-3)
+    samples = 2600
+    times = (np.arange(samples, dtype=np.int64) * 1_000_000) * 1e-9
+    increments = given.stepper.disturbance_increment(times)
+    commands = np.sin(np.arange(samples) * 0.01)
+    for _ in range(2):
+        states = []
+        for k in range(samples):
+            own.step(float(commands[k]))
+            given.step(float(commands[k]), increments[k])
+            states.append((own.values, given.values))
+        assert all(a == b for a, b in states)
+        assert np.ptp([a[0] for a, _ in states]) > 0.0
+        own.reset()
+        given.reset()
+
+
 @pytest.mark.parametrize('overrides,name', [
     ({'encoder.counts_per_rev': -1}, 'encoder.counts_per_rev'),
     ({'encoder.counts_per_rev': 4096.0}, 'encoder.counts_per_rev'),

@@ -162,6 +162,11 @@ def plant_specs(preset: str = 'paper') -> SpecTable:
     return rig + LINK_SPECS + PHYSICAL_SPECS + UNCERTAINTY_SPECS + DISTURBANCE_SPECS
 
 
+#: Samples of disturbance increments a plant computes at once
+#: (:meth:`FlexibleLinkPlant._own_increment`).
+_INCREMENT_BLOCK = 1024
+
+
 @dataclass(frozen=True)
 class PlantSettings:
     """Everything needed to build a :class:`FlexibleLinkPlant`, validated.
@@ -326,6 +331,8 @@ class FlexibleLinkPlant:
         self.dt = self.stepper.dt
         self._period_ns = round(self.dt * 1e9)
         self._no_increment = (0.0,) * model.n_states
+        self._block: list = []
+        self._block_start = 0
         self._joints_are_states = model.states_are_joints
         self._gauge_reads_alpha = model.gauge_reads_alpha
         # the output maps on floats, summed as BatchPlant sums them on arrays (ordered_dot)
@@ -400,8 +407,7 @@ class FlexibleLinkPlant:
         applied = self.condition(command)
         self.applied_voltage = applied
         if increment is None:
-            increment = (self.stepper.disturbance_increment(self.t).tolist()
-                         if self.stepper.disturbance is not None else self._no_increment)
+            increment = self._own_increment()
         elif type(increment) is np.ndarray:
             increment = increment.tolist()
         self.values = values = self.stepper.step_values(self.values, applied, increment)
@@ -413,6 +419,25 @@ class FlexibleLinkPlant:
             self.interlock_latched = True
             self.interlock_trips += 1
         return applied
+
+    def _own_increment(self) -> tuple:
+        """The disturbance's increment over sample ``k``, from increments computed a block at a time.
+
+        One sample's :meth:`ZeroOrderHoldStepper.disturbance_increment` took 84 us, against 1.1 us
+        for the step itself (2026-12-23; the disturbance cases of ``make run`` looped 25 % slower);
+        a block of :data:`_INCREMENT_BLOCK` takes 0.39 ms, 0.4 us a sample. The rows are the same
+        numbers as one sample's (the times are the same products ``k * period_ns * 1e-9``, and a
+        row of :func:`~flm_core.stepper.disturbance_increments` does not depend on the others).
+        """
+        if self.stepper.disturbance is None:
+            return self._no_increment
+        k = self.k
+        offset = k - self._block_start
+        if not 0 <= offset < len(self._block):
+            samples = np.arange(k, k + _INCREMENT_BLOCK, dtype=np.int64)
+            self._block = self.stepper.disturbance_increment((samples * self._period_ns) * 1e-9).tolist()
+            self._block_start, offset = k, 0
+        return self._block[offset]
 
     def gauge_raw(self) -> float:
         """The strain gauge's reading of the current state before gain, quantisation and noise
