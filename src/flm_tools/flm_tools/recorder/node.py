@@ -10,6 +10,7 @@ from :mod:`flm_tools.recorder.topics`, each message taken goes to
 
 from __future__ import annotations
 
+import functools
 import os
 import select
 import signal
@@ -427,8 +428,14 @@ def main(args=None) -> int:
     return code
 
 
+@functools.lru_cache(maxsize=64)
 def _says_beam(data: bytes) -> bool:
-    """Whether a ``flm/node_parameters`` snapshot sets ``link_model`` to ``beam``."""
+    """Whether a ``flm/node_parameters`` snapshot sets ``link_model`` to ``beam``.
+
+    Asked at every drawing of a lumped run (no shape ever comes), of the same few snapshots:
+    decoding a 60-parameter snapshot took 1.3 ms (2026-12-23), so four snapshots at 40 drawings
+    a wall second would cost some 0.2 s of CPU a second; each is decoded once.
+    """
     try:
         event = deserialize_message(data, ParameterEvent)
     except Exception:  # a foreign writer's bytes: no answer from them
