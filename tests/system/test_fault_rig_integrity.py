@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 import rosutil
 from diagnostic_msgs.msg import DiagnosticStatus
-from faultkit import PERIOD_NS, Probe, offline_loop, replay_states, ros_args
+from faultkit import ISMC_STATUS, PERIOD_NS, Probe, offline_loop, replay_states, ros_args
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import SetBool
 
@@ -269,15 +269,16 @@ def test_a_second_plant_of_the_same_name_is_reported_by_both_and_its_bag_refused
             in status['message']), status
 
     # The one controller answers both plants, which go on side by side: their stamps, a few
-    # tenths of a second apart, interleave on flm/joint_states.
-    def backsteps() -> int:
-        stamps = [stamp for stamp, _ in probe['joint_states'].arrivals]
-        return sum(1 for a, b in zip(stamps, stamps[1:]) if b < a - 50 * PERIOD_NS)
-
-    probe.wait(lambda: backsteps() >= 6, timeout=120,
-               message=lambda: f'the probe saw time go back {backsteps()} times')
-    states = len(probe['joint_states'].arrivals)
-    probe.wait_status('recorder: bag', lambda s: s.get('messages /flm/joint_states', 0) >= states,
+    # tenths of a second apart, interleave on flm/joint_states, and the controller's state time
+    # goes back at each turn. Its own count is the witness, not the probe's: this test is about
+    # what the rig's processes see (a fresh clone once ran it with the probe, in a long-lived
+    # pytest worker, given none of the second plant's states while the controller and the bag had
+    # them).
+    probe.wait_status(ISMC_STATUS, lambda s: s['resets'] >= 6, timeout=120)
+    # The recorder read both writers from before the second plant started: once it has taken
+    # two more seconds of traffic, the bag holds the interleaving.
+    taken = probe.fresh_status('recorder: bag', timeout=30)['messages /flm/joint_states']
+    probe.wait_status('recorder: bag', lambda s: s['messages /flm/joint_states'] >= taken + 2000,
                       timeout=120)
     recorder.send_signal(signal.SIGINT)
     assert recorder.wait(timeout=30) == 0, recorder.describe()
