@@ -241,6 +241,17 @@ def test_progress_bar_without_a_terminal_prints_a_line_per_tenth():
     assert lines[-1] == 'finished'
 
 
+def test_the_bar_is_full_only_at_the_end_of_the_horizon():
+    # flm table's tests (and a user) read a full bar as 'the case has run': 29.9 of 30 s is not.
+    stream = io.StringIO()
+    bar = runner.ProgressBar(stream, width=30)
+    bar.update('[1/4] C-SMC', 29.9, 30.0, 5.0)
+    bar.update('[1/4] C-SMC', 30.0, 30.0, 5.1)
+    first, last = stream.getvalue().splitlines()
+    assert first.startswith('[1/4] C-SMC [' + '#' * 29 + '.]  29.90/30 s sim'), first
+    assert last.startswith('[1/4] C-SMC [' + '#' * 30 + ']  30.00/30 s sim'), last
+
+
 def test_prepare_out_dir_moves_old_results_aside(tmp_path):
     out = tmp_path / 'runs' / 'latest'
     assert tables.prepare_out_dir(out) is None and out.is_dir()

@@ -21,6 +21,9 @@ from flm_tools.recorder_status import RecorderStatus
 
 __all__ = ['GraphMonitor', 'rig_start_problems']
 
+#: Callbacks one :meth:`GraphMonitor.spin` runs at most (what a poll finds ready is a few).
+_SPIN_CALLBACKS = 20
+
 
 def rig_start_problems(rig: tuple[_system.RigNode, ...], node, status: RecorderStatus | None,
                        reports: dict[str, dict[str, str]], pause_client) -> list[str]:
@@ -117,10 +120,16 @@ class GraphMonitor:
         self.pause_ready()  # makes the client
         return rig_start_problems(rig, self.node, self.status, self.reports, self._pause_client)
 
-    def spin(self, budget: float = 0.0) -> None:
-        """Handle what is ready now, for at most ``budget`` seconds (a few callbacks)."""
+    def spin(self, budget: float = 0.02) -> None:
+        """Handle what is ready now: up to :data:`_SPIN_CALLBACKS` callbacks, for at most
+        ``budget`` seconds.
+
+        ``spin_once`` runs one callback. With a budget of 0 a poll used to run just one, and the
+        diagnostics of three nodes left the /clock callback one turn in four: ``flm run`` saw
+        its plant's last sample 0.4-0.8 s late (2026-12-24).
+        """
         deadline = time.monotonic() + budget
-        for _ in range(20):
+        for _ in range(_SPIN_CALLBACKS):
             self.executor.spin_once(timeout_sec=0.0)
             if time.monotonic() >= deadline:
                 break

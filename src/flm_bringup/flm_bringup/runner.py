@@ -233,7 +233,8 @@ class ProgressBar:
         """Show ``sim_time`` of ``duration`` for the case ``label``."""
         fraction = min(max(sim_time / duration, 0.0), 1.0) if duration > 0 else 1.0
         rate = sim_time / wall_time if wall_time > 0 else 0.0
-        filled = int(round(fraction * self.width))
+        # Rounded down: a full bar means the case has run its horizon (0.99 drew it full).
+        filled = int(fraction * self.width)
         text = (f'{label} [{"#" * filled}{"." * (self.width - filled)}] '
                 f'{sim_time:6.2f}/{duration:g} s sim  {wall_time:5.1f} s wall  ({rate:4.2f}x)')
         if self.tty:
@@ -374,14 +375,15 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                     # SIGTERM when the launcher dies: the recorder then finishes the bag.
                     start_node(processes, recorder.executable, argvs[recorder.executable], env,
                                logs, keep_fds=keep, death_signal=signal.SIGTERM)
-                    _wait_until(lambda: monitor.status is not None,
-                                f'the recorder did not report on {_system.STATUS_TOPIC}',
-                                start_timeout, monitor, processes, logs)
                     if spec.live is not None:
+                        _wait_until(lambda: monitor.status is not None,
+                                    f'the recorder did not report on {_system.STATUS_TOPIC}',
+                                    start_timeout, monitor, processes, logs)
                         _start_live_view(spec.live, env, logs, monitor, processes,
                                          start_timeout, label, keep_fds=keep)
                     # The plant starts paused and publishes its first sample only when
-                    # resumed, so the others can come up together once the recorder listens.
+                    # resumed, so the others come up beside the recorder: the resume waits for
+                    # its status and its matches (0.5 s sooner than after its first status).
                     for node in others:
                         start_node(processes, node.executable, argvs[node.executable], env,
                                    logs, keep_fds=keep)
@@ -398,7 +400,7 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                     running = time.monotonic()
                     last_ns, last_change = -1, running
                     while True:
-                        time.sleep(0.2)
+                        time.sleep(_RUN_POLL)
                         monitor.spin()
                         now = time.monotonic()
                         sim_ns = monitor.sim_ns if monitor.sim_ns is not None else 0
@@ -450,6 +452,16 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                 shutil.rmtree(logs, ignore_errors=True)
 
 
+#: Seconds between the run loop's looks at the sim time: the end of a run is seen within it.
+_RUN_POLL = 0.1
+#: Fewer new messages than this over :data:`_SETTLE_WINDOW`: the recorder's queues are empty.
+_SETTLED_MESSAGES = 50
+#: Seconds over which the count must have settled: two of the recorder's 0.2 s status periods.
+#: What the per-topic counts and the final reports do not cover (the last /rosout lines) is also
+#: taken while the recorder, stopped last, drains; a second here cost every run 0.5 s more.
+_SETTLE_WINDOW = 0.5
+
+
 def _wait_for_recorder(monitor: GraphMonitor, processes: Sequence[NodeProcess], logs: Path,
                        label: str, timeout: float = 15.0,
                        expected: dict[str, int] | None = None,
@@ -460,11 +472,11 @@ def _wait_for_recorder(monitor: GraphMonitor, processes: Sequence[NodeProcess], 
 
     After the plant's last sample only ``/diagnostics`` and ``/rosout`` (a few messages a second)
     are still published, so a count that grew by fewer than :data:`_SETTLED_MESSAGES` over the
-    last second means its queues are empty. That alone is not enough: a recorder that gets no CPU
-    for a second sends no report either (seen under load: a bag 250 answers short), and a
-    reliable sample lost on the way is re-sent only at the writer's next heartbeat (seconds
-    later); so the wait goes on while a topic is short, as long as ``timeout`` allows, before the
-    nodes are stopped and their history lost.
+    last :data:`_SETTLE_WINDOW` seconds means its queues are empty. That alone is not enough: a
+    recorder that gets no CPU for a while sends no report either (seen under load: a bag 250
+    answers short), and a reliable sample lost on the way is re-sent only at the writer's next
+    heartbeat (seconds later); so the wait goes on while a topic is short, as long as ``timeout``
+    allows, before the nodes are stopped and their history lost.
     """
     def lacking() -> list[str]:
         return _system.recorder_shortfall(monitor.status, expected or {}, reports)
@@ -484,7 +496,7 @@ def _wait_for_recorder(monitor: GraphMonitor, processes: Sequence[NodeProcess], 
              'stopping it')
 
 
-def _settled(history: Sequence[tuple[float, int]], window: float = 1.0) -> bool:
+def _settled(history: Sequence[tuple[float, int]], window: float = _SETTLE_WINDOW) -> bool:
     """Whether the recorder's message count grew by fewer than :data:`_SETTLED_MESSAGES` over the
     last ``window`` seconds (reports come every 0.2 s while it changes, none when it does not).
     """
@@ -493,7 +505,7 @@ def _settled(history: Sequence[tuple[float, int]], window: float = 1.0) -> bool:
     now = time.monotonic()
     last_time, last_count = history[-1]
     if now - last_time >= window:
-        return True  # no report for a second: nothing written
+        return True  # no report for a window: nothing written
     before = [count for when, count in history if when <= now - window]
     return bool(before) and last_count - before[-1] < _SETTLED_MESSAGES
 
@@ -530,9 +542,6 @@ def _plant_rate(spec: RunSpec) -> float:
 def _lockstep(spec: RunSpec) -> bool:
     """Whether the plant of ``spec`` steps in lockstep (the default)."""
     return (spec.mode or _plant_setting(spec, 'mode') or 'lockstep') == 'lockstep'
-
-
-_SETTLED_MESSAGES = 50
 
 
 # --------------------------------------------------------------------------------------------------
