@@ -18,6 +18,9 @@ from __future__ import annotations
 import os
 import time
 
+from flm_bringup import system
+from flm_bringup.monitor import PlantPause, rig_start_problems
+
 __all__ = ['Monitor', 'Probe', 'counter_delta']
 
 PLANT_STATUS_SUFFIX = ': plant'
@@ -82,7 +85,6 @@ class Monitor:
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-        from std_srvs.srv import SetBool
 
         self._rclpy = rclpy
         self.context = rclpy.Context()
@@ -95,7 +97,7 @@ class Monitor:
         #: The newest values per status name, every node's (the rig start reads them).
         self.latest_reports: dict[str, dict[str, str]] = {}
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 50)
-        self._pause = self.node.create_client(SetBool, 'flm/pause')
+        self._pause = PlantPause(self.node)
         self.probe = None
         self._probe_node = None
         self._probe_subs = []
@@ -180,9 +182,6 @@ class Monitor:
         and ``ismc_node``, no recorder): :func:`flm_bringup.monitor.rig_start_problems` on this
         node's graph, its pause client and the nodes' reports (a recorder a figure starts counts
         among the subscribers the plant must have matched, not with its own status)."""
-        from flm_bringup import system
-        from flm_bringup.monitor import rig_start_problems
-
         rig = system.rig('ismc', record=False) if rig is None else rig
         return rig_start_problems(rig, self.node, None, self.latest_reports, self._pause)
 
@@ -197,10 +196,9 @@ class Monitor:
             raise TimeoutError(f'{error}: still waiting for {missing}') from None
 
     def set_paused(self, paused: bool, timeout: float = 10.0) -> None:
-        from std_srvs.srv import SetBool
-
-        future = self._pause.call_async(SetBool.Request(data=paused))
+        future = self._pause.request(paused)
         self.spin_until(future.done, timeout, 'flm/pause did not answer')
+        self._pause.check(future, paused)
 
     def sim_time(self) -> float | None:
         return float(self.reports[-1][2]['sim_time']) if self.reports else None

@@ -491,11 +491,11 @@ class RigReadiness:
             DiagnosticStatus, system.STATUS_TOPIC, on_status, qos_profile('latched'))
 
     def _pause_client(self) -> Any:
-        """The node's client of ``flm/pause`` (made on first use)."""
-        from std_srvs.srv import SetBool
+        """The node's :class:`flm_bringup.monitor.PlantPause` (made on first use)."""
+        from flm_bringup.monitor import PlantPause
 
         if self._pause is None:
-            self._pause = self.node.create_client(SetBool, 'flm/pause')
+            self._pause = PlantPause(self.node)
         return self._pause
 
     def problems(self, rig: Sequence[Any]) -> list[str]:
@@ -556,14 +556,11 @@ class RigReadiness:
 
     def set_paused(self, paused: bool, timeout: float = 30.0) -> None:
         """Pause or resume the plant through ``flm/pause`` (asserts it accepted)."""
-        from std_srvs.srv import SetBool
-
         pause = self._pause_client()
-        assert pause.wait_for_service(timeout_sec=timeout), 'no flm/pause service'
-        future = pause.call_async(SetBool.Request(data=paused))
+        assert pause.client.wait_for_service(timeout_sec=timeout), 'no flm/pause service'
+        future = pause.request(paused)
         self.ros.spin_until(future.done, timeout, 'flm/pause did not answer')
-        response = future.result()
-        assert response.success, response.message
+        pause.check(future, paused)
 
 
 class DiagnosticsWatch:

@@ -19,14 +19,57 @@ from flm_bringup import system as _system
 from flm_bringup.errors import RunError
 from flm_tools.recorder_status import RecorderStatus
 
-__all__ = ['GraphMonitor', 'rig_start_problems']
+__all__ = ['GraphMonitor', 'PlantPause', 'rig_start_problems']
 
 #: Callbacks one :meth:`GraphMonitor.spin` runs at most (what a poll finds ready is a few).
 _SPIN_CALLBACKS = 20
 
 
+class PlantPause:
+    """A node's client of the plant's ``flm/pause`` service (``std_srvs/SetBool``): the one
+    definition of the call that pauses and resumes a rig, for the launcher's monitor, the test
+    rigs (``tests/rosutil.py``) and the bench's monitor (``bench/rosmon.py``).
+
+    Each caller spins its own executor while the call is out (:meth:`request`, then
+    :meth:`check` of the finished future).
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        A node on the rig's domain.
+    """
+
+    def __init__(self, node) -> None:
+        from std_srvs.srv import SetBool
+
+        self._request = SetBool.Request
+        self.client = node.create_client(SetBool, _system.PAUSE_SERVICE)
+
+    def ready(self) -> bool:
+        """Whether this client sees the service (a call made now reaches the plant)."""
+        return self.client.service_is_ready()
+
+    def request(self, paused: bool):
+        """Send the call (``paused``: pause, else resume); returns its future."""
+        return self.client.call_async(self._request(data=bool(paused)))
+
+    @staticmethod
+    def check(future, paused: bool) -> None:
+        """The plant's answer to :meth:`request`.
+
+        Raises
+        ------
+        RunError
+            The plant refused (its message says why).
+        """
+        response = future.result()
+        if not response.success:
+            raise RunError(f'plant_node refused to {"pause" if paused else "resume"}: '
+                           f'{response.message}')
+
+
 def rig_start_problems(rig: tuple[_system.RigNode, ...], node, status: RecorderStatus | None,
-                       reports: dict[str, dict[str, str]], pause_client) -> list[str]:
+                       reports: dict[str, dict[str, str]], pause: PlantPause) -> list[str]:
     """:func:`flm_bringup.system.start_problems` as the launcher asks it, from any node on the
     rig's domain: the pause service counts once the caller's own client sees it (the call that
     resumes the plant goes through that client), the other services once the graph shows them.
@@ -41,12 +84,12 @@ def rig_start_problems(rig: tuple[_system.RigNode, ...], node, status: RecorderS
         The recorder's newest status.
     reports : dict
         The newest /diagnostics values per status name.
-    pause_client : rclpy.client.Client
-        The caller's ``std_srvs/SetBool`` client of ``flm/pause``.
+    pause : PlantPause
+        The caller's client of ``flm/pause``.
     """
     def service_ready(service: str) -> bool:
         if service == _system.PAUSE_SERVICE:
-            return pause_client.service_is_ready()
+            return pause.ready()
         return any(name == service for name, _ in node.get_service_names_and_types())
 
     return _system.start_problems(tuple(rig), node, status, reports, service_ready)
@@ -97,7 +140,7 @@ class GraphMonitor:
             self.reports: dict[str, dict[str, str]] = {}
             self.node.create_subscription(DiagnosticArray, TOPIC_SPECS['diagnostics'].name,
                                           self._on_diagnostics, 100)
-            self._pause_client = None
+            self.pause = PlantPause(self.node)
         except BaseException:
             self.close()
             raise
@@ -117,8 +160,7 @@ class GraphMonitor:
         """:func:`flm_bringup.system.start_problems` from the graph, the recorder's status and the
         nodes' reports now (the pause service: once this monitor's own client sees it).
         """
-        self.pause_ready()  # makes the client
-        return rig_start_problems(rig, self.node, self.status, self.reports, self._pause_client)
+        return rig_start_problems(rig, self.node, self.status, self.reports, self.pause)
 
     def spin(self, budget: float = 0.02) -> None:
         """Handle what is ready now: up to :data:`_SPIN_CALLBACKS` callbacks, for at most
@@ -138,32 +180,21 @@ class GraphMonitor:
         """Whether ``node`` has a subscription on ``topic`` (absolute name)."""
         return any(info.node_name == node for info in self.node.get_subscriptions_info_by_topic(topic))
 
-    def pause_ready(self) -> bool:
-        """Whether the plant's ``flm/pause`` service is reachable."""
-        if self._pause_client is None:
-            from std_srvs.srv import SetBool
-
-            self._pause_client = self.node.create_client(SetBool, _system.PAUSE_SERVICE)
-        return self._pause_client.service_is_ready()
-
     def resume(self, timeout: float) -> None:
         """Call ``flm/pause`` with ``false``.
 
         Raises
         ------
         RunError
-            If the plant does not answer within ``timeout`` seconds.
+            If the plant does not answer within ``timeout`` seconds, or refuses.
         """
-        from std_srvs.srv import SetBool
-
-        future = self._pause_client.call_async(SetBool.Request(data=False))
+        future = self.pause.request(False)
         deadline = time.monotonic() + timeout
         while not future.done():
             if time.monotonic() > deadline:
-                raise RunError(f'plant_node did not answer flm/pause within {timeout:g} s')
+                raise RunError(f'plant_node did not answer {_system.PAUSE_SERVICE} within {timeout:g} s')
             self.executor.spin_once(timeout_sec=0.05)
-        if not future.result().success:
-            raise RunError(f'plant_node refused to resume: {future.result().message}')
+        self.pause.check(future, paused=False)
 
     def close(self) -> None:
         """Destroy the node and shut the context down (idempotent)."""
