@@ -213,9 +213,10 @@ def merge_results(out_dir: Path, measured: dict[str, list[Row]], figures: list[d
     goes where :data:`bench.figures.FIGURES` lists it.
 
     The file's rows are in figure order; a row belongs to the figure whose title (up to a
-    parenthesis) it starts with, or else to the figure of the row before it (some figures name
-    their rows otherwise). The page's meta (date, machine, total time) stays the full run's;
-    each merged figure carries its own ``date``.
+    parenthesis) it starts with or whose title's words before a colon are its own (make run's),
+    or else to the figure of the row before it (some figures name their rows otherwise). The
+    page's meta (date, machine, total time) stays the full run's; each merged figure carries its
+    own ``date``.
     """
     from bench.figures import FIGURES
 
@@ -224,7 +225,7 @@ def merge_results(out_dir: Path, measured: dict[str, list[Row]], figures: list[d
     old_rows: dict[str, list[Row]] = {name: [] for name in old}
     owner = payload['figures'][0]['name']
     for r in (Row(**r) for r in payload['rows']):
-        matches = [f for f in payload['figures'] if r.figure.startswith(_stem(f['title']))]
+        matches = [f for f in payload['figures'] if _belongs(r.figure, f['title'])]
         if matches:
             owner = max(matches, key=lambda f: len(f['title']))['name']
         old_rows[owner].append(r)
@@ -242,6 +243,11 @@ def merge_results(out_dir: Path, measured: dict[str, list[Row]], figures: list[d
 
 def _stem(title: str) -> str:
     return title.split(' (')[0]
+
+
+def _belongs(row: str, title: str) -> bool:
+    """Whether a row labelled ``row`` is one of the figure titled ``title`` (see :func:`merge_results`)."""
+    return row.startswith(_stem(title)) or (':' in title and row.split(':')[0] == title.split(':')[0])
 
 
 def render(out_dir: Path) -> None:

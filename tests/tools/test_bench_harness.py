@@ -62,6 +62,24 @@ def test_merge_puts_a_new_figure_where_the_registry_lists_it(tmp_path):
     assert 'Per-sample budget, lockstep: sum' in (out / 'results.md').read_text()
 
 
+def test_merge_replaces_the_rows_of_a_figure_titled_with_a_colon(tmp_path):
+    # make run's rows ('make run: C-SMC ...') start with the words before its title's colon only;
+    # they were taken for the figure before them, and each --merge of make_run added four more.
+    rows = [Row('Per-sample budget, lockstep: sum', 2000.0, 800.0, 'us', 0.4, '', False),
+            Row('make run: C-SMC without disturbance (35 s, per case)', 1.4, 1.0, 'x', 1.4, '', False),
+            Row('make run: I-SMC with disturbance (35 s, per case)', 1.1, 1.0, 'x', 1.1, '', False)]
+    title = "make run: the four cases' speed against real time"
+    figures = [_figure('per_sample_budget', 'Per-sample budget'), _figure('make_run', title)]
+    meta = {'date': 'then', 'machine': {'cpus': 2, 'load_average_at_start': [1.0, 1.0, 1.0]},
+            'repeats': 5, 'quick': False, 'total_seconds': 10.0}
+    write_results(tmp_path, rows, figures, meta)
+    new = [Row('make run: C-SMC without disturbance (35 s, per case)', 2.2, 1.0, 'x', 2.2, '', True)]
+    merged, _, _ = merge_results(tmp_path, {'make_run': new}, [_figure('make_run', title)])
+    assert [(r.figure, r.ours) for r in merged] == [
+        ('Per-sample budget, lockstep: sum', 2000.0),
+        ('make run: C-SMC without disturbance (35 s, per case)', 2.2)]
+
+
 @pytest.mark.skipif(not hasattr(os, 'sched_getaffinity'), reason='Linux affinity calls')
 def test_pinned_process_and_its_threads_run_on_one_core(tmp_path):
     script = ('import os, sys, threading\n'
