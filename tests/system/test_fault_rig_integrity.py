@@ -254,8 +254,10 @@ def test_a_second_plant_of_the_same_name_is_reported_by_both_and_its_bag_refused
     bag = tmp_path / 'two_plants.mcap'
     recorder = processes.start('recorder', *ros_args(bag=str(bag)))
     params = {'stop_time': 60.0, 'diagnostics_period': 0.2, 'command_timeout': 30.0}
-    first = processes.start('plant_node', *ros_args(**params), name='plant1')
-    processes.start('ismc_node')
+    first = processes.start('plant_node', *ros_args(**params, start_paused=True), name='plant1')
+    ismc = processes.start('ismc_node')
+    # The rig comes up as flm run starts it; the fault is the second plant, unpaused, joining it.
+    probe.start_rig(system.rig('ismc'), [recorder, first, ismc])
     probe.wait_sim_time(0.2, timeout=120)
     second = processes.start('plant_node', *ros_args(**params), name='plant2')
     # Each process logs it when its report finds the other: both reports are ERROR.
