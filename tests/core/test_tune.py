@@ -13,7 +13,6 @@ from flm_core.tune import (
     SEARCH_BOXES,
     InProcessEvaluator,
     TunePoint,
-    _tasks,
     compare_to_paper,
     evaluate,
     grid_search,
@@ -23,6 +22,7 @@ from flm_core.tune import (
     non_dominated,
     tune,
 )
+from flm_core.tune_problem import _tasks
 
 #: Short horizon: every test here simulates a few hundred plants.
 SHORT = {'duration': 1.0, 'disturbance.enabled': True}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -23,6 +24,20 @@ SMALL = ['--draws', '4', '--population', '6', '--generations', '2', '--duration'
 def _flm(*argv, timeout=300):
     return subprocess.run([str(FLM), 'tune', *map(str, argv)], capture_output=True, text=True,
                           timeout=timeout, check=False)
+
+
+@pytest.fixture(scope='module')
+def small_front(tmp_path_factory):
+    """One ``flm tune`` front of the SMALL budget, written once for the tests that only read it."""
+    out = tmp_path_factory.mktemp('small') / 'front'
+    done = _flm(*SMALL, '--out', out)
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+def _copy(front: Path, tmp_path: Path) -> Path:
+    """A test's own copy of a front, to change or to verify into."""
+    return Path(shutil.copytree(front, tmp_path / 'front'))
 
 
 def _flatten(tree, prefix=''):
@@ -69,12 +84,11 @@ def test_outputs_front_json_plot_and_loadable_params(tmp_path):
             point['nominal'], rel=1e-12)
 
 
-def test_yaml_passes_the_launchers_params_check(tmp_path):
+def test_yaml_passes_the_launchers_params_check(small_front):
     pytest.importorskip('rclpy')
     from flm_bringup.params import check_params_file
 
-    out = tmp_path / 'front'
-    assert _flm(*SMALL, '--out', out).returncode == 0
+    out = small_front
     document = json.loads((out / 'front.json').read_text())
     for point in document['front']:
         if point['yaml']:
@@ -137,9 +151,8 @@ def test_a_used_out_directory_is_refused_and_kept(tmp_path):
     ('99', '--verify 99: no such point in the front'),
     ('middle', '--verify middle: no such point in the front'),
 ], ids=['index', 'label'])
-def test_verify_of_an_unknown_point_exits_2(point, message, tmp_path):
-    out = tmp_path / 'front'
-    assert _flm(*SMALL, '--out', out).returncode == 0
+def test_verify_of_an_unknown_point_exits_2(point, message, small_front, tmp_path):
+    out = _copy(small_front, tmp_path)
     done = _flm('--verify', point, '--out', out)
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
@@ -166,9 +179,8 @@ def test_same_seed_same_front_bit_for_bit_with_workers_2(tmp_path):
     assert np.isfinite([p['robust']['rms_error'] for p in a['front']]).all()
 
 
-def test_verify_of_a_point_without_yaml_exits_2(tmp_path):
-    out = tmp_path / 'front'
-    assert _flm(*SMALL, '--out', out).returncode == 0
+def test_verify_of_a_point_without_yaml_exits_2(small_front, tmp_path):
+    out = _copy(small_front, tmp_path)
     path = out / 'front.json'
     document = json.loads(path.read_text())
     document['front'][0].update(labels=[], yaml=None)

@@ -1,13 +1,14 @@
 """Where ``flm tune`` runs its batches: in this process, on a local Dask cluster, or on a remote one.
 
 :func:`flm_core.tune.tune` hands each generation's fixed list of
-:class:`~flm_core.tune.BatchTask` to an *evaluator* (``map(function, tasks) -> list``, results in
+:class:`~flm_core.tune_problem.BatchTask` to an *evaluator* (``map(function, tasks) -> list``, results in
 task order). :class:`DaskEvaluator` sends them to a ``dask.distributed.Client``, one task per
 future; the tasks and their cut are those of the in-process run, so the front is the same bit for
 bit whatever the number of workers. :func:`open_evaluator` picks the evaluator from the
 ``flm tune`` options: ``--scheduler ADDRESS`` (a running cluster), ``--workers N`` (a
-``LocalCluster`` of N single-threaded worker processes, stopped at the end), neither (in-process:
-this module is then not even imported, so Dask is not needed).
+``LocalCluster`` of N single-threaded worker processes, stopped at the end), neither (in-process).
+Dask is imported only when a cluster is opened, after the options are checked: it costs 0.8-1.5 s
+of start-up here, which ``flm tune`` without a cluster, and any refused option, do not pay.
 
 Every worker must import the same ``flm_core`` (and numpy, scipy, pymoo) as this process: start
 them from the same environment (``dask worker ADDRESS`` from the project's venv).
@@ -20,11 +21,13 @@ import logging
 import socket
 import urllib.parse
 from collections.abc import Callable, Iterator, Sequence
-
-from dask.distributed import Client, LocalCluster
+from typing import TYPE_CHECKING
 
 from flm_core.errors import FlmUsageError
-from flm_core.tune import InProcessEvaluator
+from flm_core.tune_problem import InProcessEvaluator
+
+if TYPE_CHECKING:
+    from dask.distributed import Client
 
 __all__ = ['DaskEvaluator', 'open_evaluator']
 
@@ -56,13 +59,13 @@ class DaskEvaluator:
 def _check_workers(client: Client, where: str) -> None:
     """Fail in one line if a worker cannot import the core (a different environment)."""
     def probe() -> str:
-        import flm_core.tune  # noqa: F401 -- runs on the worker: is the core there?
+        import flm_core.tune_problem  # noqa: F401 -- runs on the worker: are its tasks' code there?
         return 'ok'
 
     try:
         answers = client.run(probe)
     except Exception as error:  # noqa: BLE001 -- the worker's own ImportError, reported in one line
-        raise FlmUsageError(f'{where}: a worker cannot import flm_core.tune ({error}); start the '
+        raise FlmUsageError(f'{where}: a worker cannot import flm_core.tune_problem ({error}); start the '
                             "workers from this project's environment") from None
     if not answers:
         raise FlmUsageError(f'{where}: the cluster has no workers')
@@ -123,6 +126,8 @@ def open_evaluator(workers: int | None = None, scheduler: str | None = None,
     if scheduler is not None:
         if (refusal := _refusal(scheduler, timeout)) is not None:
             raise FlmUsageError(f'--scheduler {scheduler}: cannot reach the Dask scheduler ({refusal})')
+        from dask.distributed import Client
+
         try:
             client = Client(scheduler, timeout=timeout)
         except (OSError, TimeoutError, ValueError) as error:
@@ -134,6 +139,8 @@ def open_evaluator(workers: int | None = None, scheduler: str | None = None,
         return
     if workers < 1:
         raise FlmUsageError(f'--workers must be at least 1, got {workers}')
+    from dask.distributed import Client, LocalCluster
+
     # dashboard on any free port: None still binds :8787, which another cluster here may hold
     cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
                            dashboard_address=':0', silence_logs=logging.ERROR)

@@ -23,18 +23,16 @@ from flm_core.errors import FlmUsageError
 from flm_core.metrics import METRIC_NAMES
 from flm_core.simulation import simulate
 from flm_core.sweep import MAX_UNCERTAINTY
-from flm_core.tune import (
+from flm_core.tune_problem import (
     CONTROLLERS,
     DEFAULT_OBJECTIVES,
     DEFAULT_VARIABLES,
     STATISTICS,
-    InProcessEvaluator,
     make_problem,
     node_parameters,
-    tune,
 )
 from flm_tools.commands.sim import add_settings_arguments, settings_from_args
-from flm_tools.tune_plot import save_front_figure
+from flm_tools.tune_cluster import open_evaluator
 
 HELP = ('find the robust Pareto front of a controller\'s gains over plants drawn within '
         '+/- uncertainty (NSGA-II), write front.json, a plot and params YAMLs; --verify POINT runs '
@@ -120,11 +118,10 @@ def _problem(args):
                         args.uncertainty, args.seed, settings, batch_runs=args.batch_runs)
 
 
-def _prepare_out(out: Path) -> None:
+def _check_out(out: Path) -> None:
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise FlmUsageError(f'--out {out} exists and is not an empty directory (a front is never '
                             'overwritten): choose another')
-    out.mkdir(parents=True, exist_ok=True)
 
 
 class _Bar:
@@ -217,19 +214,19 @@ def _print_summary(result, out: Path, written: dict) -> None:
 
 def _run_tune(args) -> int:
     problem = _problem(args)
-    _prepare_out(args.out)
-    enabled = args.progress or sys.stderr.isatty()
-    bar = _Bar(args.generations, enabled)
-    try:
-        if args.workers is None and args.scheduler is None:
-            result = tune(problem, args.population, args.generations, InProcessEvaluator(), bar)
-        else:
-            # Dask only when asked for: the embedded default needs none
-            from flm_tools.tune_cluster import open_evaluator
-            with open_evaluator(args.workers, args.scheduler) as evaluator:
-                result = tune(problem, args.population, args.generations, evaluator, bar)
-    finally:
-        bar.close()
+    _check_out(args.out)
+    with open_evaluator(args.workers, args.scheduler) as evaluator:
+        # The optimiser and the plotting library only once every option is accepted: a refusal
+        # is said in about half a second, not two (see flm_core.tune_problem).
+        from flm_core.tune import tune
+        from flm_tools.tune_plot import save_front_figure
+
+        args.out.mkdir(parents=True, exist_ok=True)
+        bar = _Bar(args.generations, args.progress or sys.stderr.isatty())
+        try:
+            result = tune(problem, args.population, args.generations, evaluator, bar)
+        finally:
+            bar.close()
     written = _write_points(problem, result, args.out)
     document = result.as_dict()
     for point in document['front']:
