@@ -29,7 +29,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.signal import butter, sosfiltfilt
 
 from flm_core.damping import exact_tracking_deflection
 from flm_core.errors import FlmParameterError
@@ -42,6 +41,7 @@ __all__ = [
     'EXTENDED_CONDITIONS',
     'TAIL_SECONDS',
     'RINGING_CUTOFF',
+    'ringing',
     'ExtendedVariant',
     'VARIANTS',
     'FEEDBACKS',
@@ -301,6 +301,27 @@ class ExtendedComparison:
         return lines
 
 
+def ringing(alpha: np.ndarray, rate: float) -> np.ndarray:
+    """The link's ringing: ``alpha`` high-passed above :data:`RINGING_CUTOFF` rad/s.
+
+    A 2nd-order Butterworth run forwards and back (``sosfiltfilt``: no phase lag, so a tail window
+    of it is the tail of the run). Needs more than 12 samples.
+
+    Parameters
+    ----------
+    alpha : numpy.ndarray
+        The deflection of a run, one value a sample (rad).
+    rate : float
+        Its sample rate (Hz).
+    """
+    # scipy.signal is loaded here, not with the module: it is 0.6-1.2 s of every `flm table`'s
+    # start-up (2026-12-24), which a refused option or a Table 3 run never needs.
+    from scipy.signal import butter, sosfiltfilt
+
+    sos = butter(2, RINGING_CUTOFF / (math.pi * rate), 'highpass', output='sos')
+    return sosfiltfilt(sos, alpha)
+
+
 def tail_metrics(result: SimulationResult, tail: float = TAIL_SECONDS) -> dict[str, float]:
     """The :data:`EXTENDED_METRICS` of one run.
 
@@ -313,9 +334,8 @@ def tail_metrics(result: SimulationResult, tail: float = TAIL_SECONDS) -> dict[s
                for name in ('rms_error', 'peak_deflection', 'chattering', 'rms_voltage')}
     metrics['rms_deflection_tail'] = float(np.sqrt(np.mean(alpha[window] ** 2)))
     if alpha.shape[0] > 12:
-        sos = butter(2, RINGING_CUTOFF / (math.pi * rate), 'highpass', output='sos')
-        ringing = sosfiltfilt(sos, alpha)[window]
-        metrics['ringing_tail'] = float(np.sqrt(np.mean(ringing ** 2)))
+        tail_ringing = ringing(alpha, rate)[window]
+        metrics['ringing_tail'] = float(np.sqrt(np.mean(tail_ringing ** 2)))
     else:
         metrics['ringing_tail'] = math.nan
     return {name: metrics[name] for name in EXTENDED_METRICS}

@@ -39,10 +39,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg import expm
-from scipy.signal import butter, sosfiltfilt
 
 from flm_core.errors import FlmParameterError
-from flm_core.extended import FEEDBACKS, RINGING_CUTOFF, TAIL_SECONDS, VARIANTS, ExtendedVariant
+from flm_core.extended import FEEDBACKS, TAIL_SECONDS, VARIANTS, ExtendedVariant, ringing
 from flm_core.link_model import LinkModel
 from flm_core.simulation import PAPER_CASES, SimulationResult, all_specs, simulate
 
@@ -392,9 +391,8 @@ def classify(result: SimulationResult, deflection_limit: float) -> str:
         return 'diverged'
     if alpha.shape[0] > 12 and before.any():
         rate = 1.0 / float(result.time[1] - result.time[0])
-        sos = butter(2, RINGING_CUTOFF / (math.pi * rate), 'highpass', output='sos')
-        ringing = sosfiltfilt(sos, alpha)
-        late, early = _rms(ringing[last]), _rms(ringing[before])
+        link_ringing = ringing(alpha, rate)
+        late, early = _rms(link_ringing[last]), _rms(link_ringing[before])
         if late >= LIMIT_CYCLE_FLOOR and late >= LIMIT_CYCLE_DECAY * early:
             return 'limit cycle'
     return 'tracks'

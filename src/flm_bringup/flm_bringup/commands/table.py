@@ -190,7 +190,6 @@ def _run_extended(args) -> int:
         render_extended_markdown,
         select_variants,
     )
-    from flm_tools.plots import plot_extended
 
     if args.params is not None:
         raise FlmUsageError('--params is for the paper\'s cases; every row of --extended sets its '
@@ -236,6 +235,9 @@ def _run_extended(args) -> int:
     if args.out is not None:
         try:
             if not args.ros:
+                # matplotlib only for the figures: a refused option is said before it loads
+                from flm_tools.plots import plot_extended
+
                 figures = plot_extended(comparison, args.out / 'figures')
             (args.out / 'extended.md').write_text(
                 render_extended_markdown(comparison, figures, relative_to=args.out) + '\n')
@@ -262,7 +264,6 @@ def _run_spillover(args) -> int:
         spillover_cases,
         spillover_study,
     )
-    from flm_tools.plots import plot_spillover
 
     if args.extended:
         raise FlmUsageError('--spillover and --extended are two different tables: pick one')
@@ -313,6 +314,8 @@ def _run_spillover(args) -> int:
     if args.out is not None:
         try:
             if not args.ros:
+                from flm_tools.plots import plot_spillover
+
                 figures = plot_spillover(study, args.out / 'figures')
             (args.out / 'spillover.md').write_text(
                 render_spillover_markdown(study, figures, relative_to=args.out) + '\n')
