@@ -116,9 +116,11 @@ test: $(STAMP)
 	# inherits the same choice, so within the suite offline and ROS runs still compare exactly.
 	if grep -qw avx2 /proc/cpuinfo 2>/dev/null; then export OPENBLAS_CORETYPE=Haswell; fi
 	# --durations: the slowest tests close every log, so the suite's time has names attached.
-	echo '$$ pytest -n $(TEST_WORKERS) --timeout=$(TEST_TIMEOUT) --durations=30 tests $(PYTEST_ARGS)'
+	# --dist loadgroup: the tests of a file that share a module fixture run on one worker
+	# (tests/conftest.py groups them), every other test goes to whichever worker is free.
+	echo '$$ pytest -n $(TEST_WORKERS) --dist loadgroup --timeout=$(TEST_TIMEOUT) --durations=30 tests $(PYTEST_ARGS)'
 	status=0
-	'$(VENV_DIR)/bin/pytest' -n $(TEST_WORKERS) --timeout=$(TEST_TIMEOUT) --durations=30 tests $(PYTEST_ARGS) || status=$$?
+	'$(VENV_DIR)/bin/pytest' -n $(TEST_WORKERS) --dist loadgroup --timeout=$(TEST_TIMEOUT) --durations=30 tests $(PYTEST_ARGS) || status=$$?
 	if [ $$status -eq 5 ]; then echo "error: pytest collected no tests" >&2; fi
 	exit $$status
 

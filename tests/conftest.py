@@ -101,6 +101,16 @@ def pytest_report_header(config: pytest.Config) -> str:
             f"ROS_HOME={session['ros_home']}")
 
 
+#: Fixture scopes shared by the tests of one file: those tests run on one xdist worker.
+_FILE_SCOPES = frozenset({'module', 'package', 'class'})
+
+
+def _shares_a_file_fixture(item: pytest.Item) -> bool:
+    info = getattr(item, '_fixtureinfo', None)
+    defs = info.name2fixturedefs.values() if info is not None else ()
+    return any(fixture.scope in _FILE_SCOPES for chain in defs for fixture in chain)
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
@@ -109,6 +119,11 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             item.add_marker(pytest.mark.ros)
         if 'processes' in names:
             item.add_marker(pytest.mark.multiprocess)
+        # Under `make test`'s `--dist loadgroup` the tests that share a module fixture (a built
+        # wheel set, a colcon install, a rig, a tuned front) go to one worker, which builds it
+        # once; spread over both, each worker built its own (the wheels took 17 s twice).
+        if _shares_a_file_fixture(item):
+            item.add_marker(pytest.mark.xdist_group(item.path.relative_to(item.config.rootpath).as_posix()))
 
 
 @pytest.hookimpl(wrapper=True)

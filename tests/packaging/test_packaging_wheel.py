@@ -40,12 +40,15 @@ def _site_packages(venv):
 def wheels(tmp_path_factory):
     """One wheel per package, built from a copy of its source without build isolation."""
     out = tmp_path_factory.mktemp('wheels')
+    copies = []
     for package in spec.PACKAGES:
         copy = tmp_path_factory.mktemp('src') / package
         shutil.copytree(spec.SRC / package, copy, ignore=shutil.ignore_patterns('build', '*.egg-info',
                                                                                 '__pycache__'))
-        _run([sys.executable, '-m', 'pip', 'wheel', '--quiet', '--no-deps', '--no-build-isolation',
-              '--wheel-dir', out, copy])
+        copies.append(copy)
+    # one pip for the seven: each pip start-up costs about a second
+    _run([sys.executable, '-m', 'pip', 'wheel', '--quiet', '--no-deps', '--no-build-isolation',
+          '--wheel-dir', out, *copies])
     return {package: next(out.glob(f'{package}-*.whl')) for package in spec.PACKAGES}
 
 
