@@ -17,14 +17,13 @@ from flm_core.extended import (
 )
 from flm_core.simulation import simulate
 
-PAPER_ISMC = [v for v in VARIANTS if v.label == 'I-SMC']
 NEW = [v for v in VARIANTS if v.new]
 
 
 @pytest.fixture(scope='module')
-def kalman_comparison():
-    """The 30 s runs the goals are stated for: paper I-SMC and the new laws, Kalman observer."""
-    return extended_comparison(30.0, feedbacks=('kalman',), variants=PAPER_ISMC + NEW)
+def comparison():
+    """The whole comparison at the 30 s the goals are stated for (every law, every feedback)."""
+    return extended_comparison()
 
 
 def test_conditions_are_the_documented_draw():
@@ -36,40 +35,40 @@ def test_conditions_are_the_documented_draw():
 
 
 @pytest.mark.parametrize('label', [v.label for v in NEW])
-def test_new_laws_with_the_observer_reach_the_goals(kalman_comparison, label):
-    goals = [g for g in kalman_comparison.goals if g.label == label]
+def test_new_laws_with_the_observer_reach_the_goals(comparison, label):
+    goals = [g for g in comparison.goals if g.label == label and g.feedback == 'kalman']
     assert {g.metric for g in goals} == set(GOALS)
     for goal in goals:
         assert goal.met, goal
-    paper = kalman_comparison.row('I-SMC', 'kalman').metrics
-    row = kalman_comparison.row(label, 'kalman').metrics
+    paper = comparison.row('I-SMC', 'kalman').metrics
+    row = comparison.row(label, 'kalman').metrics
     assert row['rms_error'] <= 0.0098
     assert row['rms_deflection_tail'] <= 0.1 * paper['rms_deflection_tail']
     assert row['chattering'] <= 0.2 * paper['chattering']
 
 
-def test_reached_numbers(kalman_comparison):
+def test_reached_numbers(comparison):
     expected = {
         'I-SMC': (0.009538, 0.00237, 0.9828),
         'D-CSMC': (0.008859, 0.0002, 0.05552),
         'D-ISMC': (0.008672, 0.0001985, 0.06075),
     }
     for label, numbers in expected.items():
-        m = kalman_comparison.row(label, 'kalman').metrics
+        m = comparison.row(label, 'kalman').metrics
         assert_allclose([m['rms_error'], m['rms_deflection_tail'], m['chattering']], numbers,
                         rtol=2e-3)
 
 
-def test_new_laws_sit_on_the_deflection_floor(kalman_comparison):
+def test_new_laws_sit_on_the_deflection_floor(comparison):
     # Exact hub tracking forces alpha = (d3 + d4 + d1' + d2' - y_d'')/(D - A): the new laws leave
     # only that, the paper's I-SMC with the same observer still rings after 20 s.
-    floor = kalman_comparison.deflection_floor
+    floor = comparison.deflection_floor
     assert_allclose(floor, 1.967e-4, rtol=2e-3)
     for variant in NEW:
-        m = kalman_comparison.row(variant.label, 'kalman').metrics
+        m = comparison.row(variant.label, 'kalman').metrics
         assert_allclose(m['rms_deflection_tail'], floor, rtol=0.03)
         assert m['ringing_tail'] < 0.1 * floor
-    assert kalman_comparison.row('I-SMC', 'kalman').metrics['ringing_tail'] > 10 * floor
+    assert comparison.row('I-SMC', 'kalman').metrics['ringing_tail'] > 10 * floor
 
 
 def test_tail_metrics_match_their_definitions():
@@ -105,8 +104,7 @@ def test_bad_requests_are_refused():
 
 
 @pytest.mark.slow
-def test_full_comparison_numbers():
-    comparison = extended_comparison()
+def test_full_comparison_numbers(comparison):
     assert len(comparison.rows) == 12
     expected = {
         ('C-SMC', 'true_state'): (0.01279, 0.0002009, 0.1282),
