@@ -28,9 +28,10 @@ def _flm(*argv, timeout=300):
 
 @pytest.fixture(scope='module')
 def small_front(tmp_path_factory):
-    """One ``flm tune`` front of the SMALL budget, written once for the tests that only read it."""
+    """One ``flm tune`` front of the SMALL budget in batches of 8 runs (3 batches of 2 candidates
+    a generation), written once for the tests that only read it."""
     out = tmp_path_factory.mktemp('small') / 'front'
-    done = _flm(*SMALL, '--out', out)
+    done = _flm(*SMALL, '--batch-runs', '8', '--out', out)
     assert done.returncode == 0, done.stderr
     return out
 
@@ -167,15 +168,13 @@ def test_verify_without_a_front_exits_2(tmp_path):
                                    f'(run flm tune --out {missing} first)')
 
 
-def test_same_seed_same_front_bit_for_bit_with_workers_2(tmp_path):
+def test_same_seed_same_front_bit_for_bit_with_workers_2(small_front, tmp_path):
     """The real executable on a local Dask cluster of 2 worker processes gives the embedded front."""
-    argv = [*SMALL, '--batch-runs', '8']       # 3 batches of 2 candidates per generation
-    embedded, cluster = tmp_path / 'embedded', tmp_path / 'cluster'
-    assert _flm(*argv, '--out', embedded).returncode == 0
-    done = _flm(*argv, '--out', cluster, '--workers', '2')
+    cluster = tmp_path / 'cluster'
+    done = _flm(*SMALL, '--batch-runs', '8', '--out', cluster, '--workers', '2')
     assert done.returncode == 0, done.stderr
-    assert (cluster / 'front.json').read_bytes() == (embedded / 'front.json').read_bytes()
-    a = json.loads((embedded / 'front.json').read_text())
+    assert (cluster / 'front.json').read_bytes() == (small_front / 'front.json').read_bytes()
+    a = json.loads((small_front / 'front.json').read_text())
     assert np.isfinite([p['robust']['rms_error'] for p in a['front']]).all()
 
 
