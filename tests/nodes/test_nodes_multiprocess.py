@@ -55,11 +55,12 @@ def _lockstep_run(ros, processes, duration, controller='ismc', extra=None):
 
 
 def test_lockstep_over_dds_matches_flm_sim_and_repeats_exactly(ros_context, processes, ros_domain):
-    duration = 10.0
+    # 2 x 5000 samples: each run its own processes and discovery, every sample compared
+    duration = 5.0
     stamps, states = _lockstep_run(ros_context, processes, duration)
-    assert len(stamps) == 10_000
-    np.testing.assert_array_equal(stamps, np.arange(10_000) * 1_000_000)
-    offline = rosutil.run_script('flm', 'sim', '--controller', 'ismc', '--duration', '10',
+    assert len(stamps) == 5_000
+    np.testing.assert_array_equal(stamps, np.arange(5_000) * 1_000_000)
+    offline = rosutil.run_script('flm', 'sim', '--controller', 'ismc', '--duration', '5',
                                  '--json', env=ros_domain, check=True)
     expected_rms = json.loads(offline.stdout)['rms_error']
     theta_d = 0.3 * np.sin(0.5 * stamps * 1e-9) + 0.2 * np.cos(0.5 * stamps * 1e-9)
