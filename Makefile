@@ -108,6 +108,10 @@ test: $(STAMP)
 	fi
 	echo '$$ ruff check .'
 	'$(VENV_DIR)/bin/ruff' check .
+	# Byte-compile our sources (only what changed): under PYTHONDONTWRITEBYTECODE, which this
+	# machine's shells set, no process writes them, and every node and command process the suite
+	# starts compiled the modules it imports anew (0.1-0.15 s of CPU for a node's, measured here).
+	'$(VPY)' -m compileall -q src
 	# Inside `make test` a missing rclpy or package install fails the tests that would skip.
 	export FLM_TEST_REQUIRE_ROS=1
 	# tests/core/test_recorded.py holds trajectories bit for bit as OpenBLAS's AVX2 (Haswell)
