@@ -8,6 +8,8 @@ parameter requests must still be answered while the loop runs flat out.
 
 from __future__ import annotations
 
+import time
+
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
@@ -22,7 +24,12 @@ from std_srvs.srv import SetBool  # noqa: E402
 from flm_controller.ismc_node import IsmcNode  # noqa: E402
 from flm_core.simulation import simulate  # noqa: E402
 from flm_plant.plant_node import PlantNode  # noqa: E402
-from flm_ros_common.executor import HotPath, HotPathExecutor, HotSubscription  # noqa: E402
+from flm_ros_common.executor import (  # noqa: E402
+    HotPath,
+    HotPathExecutor,
+    HotSubscription,
+    take_queued,
+)
 from flm_ros_common.interface import (  # noqa: E402
     TOPICS,
     nanoseconds_from_stamp,
@@ -299,3 +306,57 @@ def test_a_paused_or_stopped_realtime_plant_does_not_tick(hot):
                    lambda: f"{plant.counters()['realtime_samples']} samples")
     hot.spin_for(0.1)
     assert plant._step_timer.is_canceled() and plant.counters()['realtime_samples'] == 300
+
+
+class PolledProbe(Node):
+    """A subscription on the hot path's ``polled`` list: the node takes its messages itself."""
+
+    def __init__(self, ros, topic, name):
+        super().__init__(name, context=ros.context)
+        self.delivered = []
+        self.subscription = self.create_subscription(JointState, topic, self.delivered.append, 10)
+        ros.add(self)
+
+    def hot_path(self):
+        return HotPath(polled=[self.subscription])
+
+
+def test_a_polled_subscription_is_never_delivered_and_take_queued_takes_it_in_order(hot):
+    probe = PolledProbe(hot, 'flm_test/polled', 'polled_probe')
+    publisher = _feeder(hot, 'flm_test/polled')
+    hot.spin_until(lambda: publisher.get_subscription_count() >= 1, 30)
+    for k in range(3):
+        publisher.publish(state_message(stamp_from_nanoseconds(k * 1_000_000), [0.1, 0.0, 0.0, 0.0]))
+    # Several housekeeping periods: neither wait set delivers it.
+    hot.spin_for(0.2)
+    assert probe.delivered == []
+    taken = take_queued(probe.subscription)
+    assert [nanoseconds_from_stamp(msg.header.stamp) for msg, _ in taken] == [0, 1_000_000, 2_000_000]
+    assert all(info['received_timestamp'] >= info['source_timestamp'] > 0 for _, info in taken)
+    assert take_queued(probe.subscription) == []
+
+
+def test_realtime_plant_takes_its_commands_at_the_tick_timed_by_their_reception(hot):
+    # The plant's command subscription is not on its wait set: a command waiting in the queue
+    # while the plant cannot run is taken at the next tick, on time, and its latency is the
+    # middleware's reception time, not the 0.3 s the plant was deaf.
+    plant = hot.add(PlantNode(context=hot.context, parameter_overrides=_params(
+        mode='realtime', command_timeout=5.0)))
+    assert plant.hot_path().subscriptions == []
+    publisher = hot.node('commander').create_publisher(JointState, TOPICS['voltage_command'], 10)
+    # Ticking (sample 0 went out at construction, long before the commander matched).
+    hot.spin_until(lambda: publisher.get_subscription_count() >= 1
+                   and plant._command_sub.get_publisher_count() >= 1 and plant.stamp_ns > 0, 30)
+    stamp_ns = plant.stamp_ns  # published in the spin that just returned
+    command = JointState()
+    command.header.stamp = stamp_from_nanoseconds(stamp_ns)
+    command.effort = [1.5]
+    publisher.publish(command)
+    time.sleep(0.3)  # the plant deaf: nothing spins
+    hot.spin_until(lambda: plant.stamp_ns > stamp_ns, 10)
+    c = plant.counters()
+    assert c['on_time_commands'] == 1 and c['stale_commands'] == 0
+    assert plant.plant.applied_voltage == 1.5
+    histogram = [v for k, v in c.items() if k.startswith(('latency_le_', 'latency_over_'))]
+    assert sum(histogram) == 1
+    assert 0.0 < c['latency_max_ms'] < 150.0

@@ -14,12 +14,15 @@ because nothing in the loop runs on it: the controller answers each state by its
     current sample every ``resend_period`` while waiting (a controller that starts late still
     gets it).
 ``mode: realtime``
-    A wall-clock timer steps at ``rate``; the newest command is held (ZOH). Every stepped sample is
-    counted once: its own command on time, the previous sample's (late), an older one or none
+    A wall-clock timer steps at ``rate``; the newest command is held (ZOH). The commands are
+    taken at each tick (and each watchdog tick), not as they arrive: the plant wakes once a
+    sample, not twice, and each is timed by the middleware's reception timestamp. Every stepped
+    sample is counted once: its own command on time, the previous sample's (late), an older one or none
     (missing), or 0 V held by the watchdog, so ``on_time + late + missing + held == samples``.
     Ticks the plant itself could not make (its timer fired more than a period late, e.g. no CPU)
     are ``overruns``; ``drift`` is sim time minus wall time since the clock started (paused time
-    left out). Both modes time every command's state->command latency into a histogram.
+    left out). Both modes time every command's state->command latency into a histogram: from
+    just before the state's publish to the command's reception.
 
 Safety as on a real amplifier, whatever the controller sends: non-finite commands give 0 V and are
 counted; the voltage is clamped to ``amplifier.voltage_limit``; ``|alpha| > deflection_limit``
@@ -52,6 +55,7 @@ from flm_ros_common.executor import (
     HotPath,
     HotSubscription,
     run_node,
+    take_queued,
 )
 from flm_ros_common.interface import (
     JOINT_NAMES,
@@ -195,13 +199,16 @@ class PlantNode(Node):
             f"disturbance={values['disturbance.enabled']} paused={self.paused}")
 
     def hot_path(self) -> HotPath:
-        """The per-sample path (:class:`flm_ros_common.executor.HotPathExecutor`): every command in
-        order, the realtime tick, and the 10 ms watchdog tick (served with the rest every 20 ms
-        it could fire 20 ms late, and a lockstep resend or a coast wait that long).
+        """The per-sample path (:class:`flm_ros_common.executor.HotPathExecutor`): lockstep wakes
+        for every command in order (each is what it waits for); realtime wakes for its tick only
+        and takes the commands queued since then itself (:meth:`_take_commands`); both wake for
+        the 10 ms watchdog tick (served with the rest every 20 ms it could fire 20 ms late, and a
+        lockstep resend or a coast wait that long).
         """
-        timers = [self._step_timer] if self._step_timer is not None else []
-        return HotPath(subscriptions=[HotSubscription(self._command_sub)],
-                       timers=[*timers, self._watchdog_timer])
+        if self._step_timer is None:
+            return HotPath(subscriptions=[HotSubscription(self._command_sub)],
+                           timers=[self._watchdog_timer])
+        return HotPath(timers=[self._step_timer, self._watchdog_timer], polled=[self._command_sub])
 
     # -- configuration ---------------------------------------------------------------------
     @staticmethod
@@ -253,6 +260,9 @@ class PlantNode(Node):
         """
         k = self._plant.k
         stamp_ns = self.stamp_ns
+        # A command answering this state can be received while the rest goes out, and its
+        # reception timestamp (realtime) is then earlier than the end of this call.
+        published_ns = time.monotonic_ns()
         # A re-sent sample carries the same reading: drawing new gauge noise on a resend would make
         # a lockstep run depend on how often the plant had to wait.
         if self._reading is None or self._reading[0] != k:
@@ -279,7 +289,7 @@ class PlantNode(Node):
             shape = named_values_message(stamp, self._shape_names, values[1:n + 1])
             shape.velocity = list(values[n + 2:])
             self._shape_live.publisher.publish(shape)
-        self._schedule.on_published(k, time.monotonic_ns())
+        self._schedule.on_published(k, published_ns)
 
     def _advance(self, command: float) -> None:
         self._plant.step(self._schedule.on_step(command))
@@ -290,13 +300,37 @@ class PlantNode(Node):
 
     # -- commands ------------------------------------------------------------------------------
     def _on_command(self, data: bytes) -> None:
+        """A command delivered by the executor (lockstep; realtime under an executor that ignores
+        :meth:`hot_path`), received now.
+        """
+        self._receive(data, time.monotonic_ns())
+
+    def _take_commands(self) -> None:
+        """Realtime: take every command queued since the last take, oldest first, each at the
+        wall time the middleware received it (the plant's wake-up and the wait for this tick
+        are not the controller's latency).
+        """
+        if self._step_timer is None:
+            return
+        taken = take_queued(self._command_sub)
+        if not taken:
+            return
+        now_ns = time.monotonic_ns()
+        # The reception timestamps are on the system clock; the schedule times on the steady one.
+        system_offset_ns = time.time_ns() - now_ns
+        for data, info in taken:
+            received_ns = info['received_timestamp']
+            self._receive(data, min(now_ns, received_ns - system_offset_ns) if received_ns > 0
+                          else now_ns)
+
+    def _receive(self, data: bytes, now_ns: int) -> None:
+        """A command (CDR bytes) received at wall time ``now_ns`` (steady clock)."""
         try:
             stamp_ns, _, _, _, effort = self._decode_command(data)
         except (TypeError, ValueError):
             return  # not little-endian CDR or cut short: nothing to take a stamp from
         # No effort is no valid command: refused by the amplifier like a NaN (0 V, counted).
         voltage = effort[0] if effort else float('nan')
-        now_ns = time.monotonic_ns()
         if self._schedule.on_answer(stamp_ns, now_ns):
             self._check_controllers(stamp_ns)
         self._act(self._schedule.on_command(stamp_ns, voltage, self._plant.k, now_ns))
@@ -373,6 +407,7 @@ class PlantNode(Node):
             self._step_timer.reset()
 
     def _on_realtime_tick(self) -> None:
+        self._take_commands()
         command = self._schedule.on_realtime_tick(self._plant.k, time.monotonic_ns(),
                                                   self._step_timer.time_until_next_call)
         if command is None:
@@ -381,6 +416,7 @@ class PlantNode(Node):
             self._advance(command)
 
     def _on_watchdog_tick(self) -> None:
+        self._take_commands()  # realtime, paused or stopped too: every command counted within 10 ms
         decision = self._schedule.on_watchdog_tick(self._plant.k, time.monotonic_ns())
         if decision.tripped:
             self.get_logger().warning(
@@ -394,6 +430,7 @@ class PlantNode(Node):
 
     # -- services --------------------------------------------------------------------------------
     def _on_reset(self, request, response):
+        self._take_commands()  # those received before the reset answer the old run
         # The core's counters restart with the run; /diagnostics keeps counting since start-up.
         for name, value in self._core_counts().items():
             self._counted_before_reset[name] += value
@@ -408,6 +445,7 @@ class PlantNode(Node):
         return response
 
     def _on_pause(self, request, response):
+        self._take_commands()
         self._schedule.pause(bool(request.data), time.monotonic_ns())
         self._sync_step_timer()
         response.success = True

@@ -45,7 +45,7 @@ from flm_ros_common.interface import matched_key, matched_publishers_key
 from flm_ros_common.startup import init_ros, stop_signals
 
 __all__ = ['run_node', 'run_nodes', 'hot_path', 'hot_path_subscription', 'HotPath', 'HotSubscription',
-           'HotPathExecutor', 'EndpointMatches']
+           'HotPathExecutor', 'EndpointMatches', 'take_queued']
 
 RCLError = _rclpy.RCLError
 InvalidHandle = _rclpy.InvalidHandle
@@ -160,10 +160,23 @@ class HotSubscription:
 
 @dataclass
 class HotPath:
-    """What a node puts on its per-sample path: subscriptions and timers (e.g. a realtime tick)."""
+    """What a node puts on its per-sample path: subscriptions and timers (e.g. a realtime tick).
+
+    Attributes
+    ----------
+    subscriptions : list of HotSubscription
+        Waited on: each message wakes the executor and is delivered to its callback.
+    timers : list of rclpy.timer.Timer
+        Waited on and called as they fall due.
+    polled : list of rclpy.subscription.Subscription
+        Never waited on by either wait set, and never delivered to their callbacks: the node takes
+        their messages itself (:func:`take_queued`) in one of its callbacks. A realtime plant
+        drains its commands at each tick this way and wakes once a sample, not twice.
+    """
 
     subscriptions: list = field(default_factory=list)
     timers: list = field(default_factory=list)
+    polled: list = field(default_factory=list)
 
 
 class _Lean(NamedTuple):
@@ -229,9 +242,10 @@ class HotPathExecutor(SingleThreadedExecutor):
     def _rebuild(self) -> None:
         subscriptions = tuple(h for path in self._hot.values() for h in path.subscriptions)
         timers = tuple(t for path in self._hot.values() for t in path.timers)
+        polled = [s for path in self._hot.values() for s in path.polled]
         # The entities themselves, not their id(): an id is reused once its entity is collected,
         # and a new entity that got it would never be served.
-        entities = frozenset([h.subscription for h in subscriptions] + list(timers))
+        entities = frozenset([h.subscription for h in subscriptions] + list(timers) + polled)
         wait_set = None
         if entities:
             wait_set = _rclpy.WaitSet(len(subscriptions), 1, len(timers), 0, 0, 0,
@@ -354,6 +368,35 @@ class HotPathExecutor(SingleThreadedExecutor):
         """Execute callbacks until shutdown."""
         while self._context.ok() and not self._is_shutdown:
             self.spin_once()
+
+
+def take_queued(subscription) -> list[tuple]:
+    """Take every message queued on ``subscription``, oldest first, without calling its callback.
+
+    For a subscription its node drains itself (:attr:`HotPath.polled`).
+
+    Parameters
+    ----------
+    subscription : rclpy.subscription.Subscription
+        One no executor delivers (a :attr:`HotPath.polled` one, or of a node on no executor).
+
+    Returns
+    -------
+    list of tuple
+        ``(message, info)`` per message: the message as the subscription takes it (bytes when
+        created with ``raw=True``) and rclpy's message info (``received_timestamp``: when the
+        middleware received it, system clock ns, 0 where the middleware does not say;
+        ``source_timestamp``). Empty when none is queued or the subscription is destroyed.
+    """
+    taken = []
+    try:
+        with subscription.handle:
+            while (message := subscription.handle.take_message(subscription.msg_type,
+                                                                subscription.raw)) is not None:
+                taken.append(message)
+    except InvalidHandle:
+        pass
+    return taken
 
 
 def _deliver(sub, taken: tuple, with_info: bool) -> None:
