@@ -27,7 +27,7 @@ METHOD = ('`flm_core.tune.tune` on the default problem of `flm tune --disturbanc
 
 
 def _problem(ctx):
-    from flm_core.tune import make_problem
+    from flm_core.tune_problem import make_problem
 
     if ctx.quick:
         return make_problem('ismc', draws=8, settings={'disturbance.enabled': True, 'duration': 2.0}), 12, 4
@@ -47,7 +47,8 @@ def _scaled_hypervolumes(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
 def measure(ctx) -> list[Row]:
     from distributed import Client, LocalCluster
 
-    from flm_core.tune import InProcessEvaluator, grid_search, tune
+    from flm_core.tune import grid_search, tune
+    from flm_core.tune_problem import InProcessEvaluator
     from flm_tools.tune_cluster import DaskEvaluator
 
     problem, population, generations = _problem(ctx)

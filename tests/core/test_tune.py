@@ -1,4 +1,5 @@
-"""Layer 1: :mod:`flm_core.tune`, the robust multi-objective gain tuning (no rclpy, no Dask)."""
+"""Layer 1: the robust multi-objective gain tuning, :mod:`flm_core.tune_problem` (the problem) and
+:mod:`flm_core.tune` (its search): no rclpy, no Dask."""
 
 from __future__ import annotations
 
@@ -9,20 +10,16 @@ from flm_core.errors import FlmParameterError
 from flm_core.metrics import METRIC_NAMES
 from flm_core.simulation import all_specs, simulate
 from flm_core.sweep import MODEL_PARAMETERS, draw_factors, simulate_batch
-from flm_core.tune import (
+from flm_core.tune import compare_to_paper, grid_search, hypervolume, non_dominated, tune
+from flm_core.tune_problem import (
     SEARCH_BOXES,
     InProcessEvaluator,
     TunePoint,
-    compare_to_paper,
+    _tasks,
     evaluate,
-    grid_search,
-    hypervolume,
     make_problem,
     node_parameters,
-    non_dominated,
-    tune,
 )
-from flm_core.tune_problem import _tasks
 
 #: Short horizon: every test here simulates a few hundred plants.
 SHORT = {'duration': 1.0, 'disturbance.enabled': True}

@@ -13,7 +13,8 @@ import pytest
 import yaml
 
 from flm_core.simulation import all_specs, simulate
-from flm_core.tune import make_problem, tune
+from flm_core.tune import tune
+from flm_core.tune_problem import make_problem
 
 FLM = Path(sys.executable).parent / 'flm'
 #: A small budget on a short horizon: the outputs, not the optimum, are under test.

@@ -9,7 +9,8 @@ import pytest
 
 distributed = pytest.importorskip('distributed')
 
-from flm_core.tune import InProcessEvaluator, evaluate, make_problem, tune  # noqa: E402
+from flm_core.tune import tune  # noqa: E402
+from flm_core.tune_problem import InProcessEvaluator, evaluate, make_problem  # noqa: E402
 from flm_tools.tune_cluster import DaskEvaluator, open_evaluator  # noqa: E402
 
 

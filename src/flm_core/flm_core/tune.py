@@ -1,7 +1,7 @@
 r"""Robust multi-objective gain tuning: a Pareto front of sliding-mode gains over uncertain plants.
 
 The problem (decision variables, draws, statistic, objectives, constraints, the batch tasks and
-their evaluation) is :mod:`flm_core.tune_problem`; its names are re-exported here. This module
+their evaluation) is :mod:`flm_core.tune_problem`, which loads no optimiser. This module
 searches it: pymoo's NSGA-II (:func:`tune`) or a regular grid (:func:`grid_search`, the baseline),
 and reads the result: the non-dominated front, its labelled points (``best_<objective>``, ``knee``,
 ``beats_paper``) and the paper's gains scored the same way. An evaluator (``map(function, tasks)``)
@@ -28,50 +28,20 @@ from pymoo.util.nds.non_dominated_sorting import NonDominatedSorting
 from flm_core.errors import FlmParameterError
 from flm_core.metrics import METRIC_NAMES
 from flm_core.tune_problem import (
-    CONTROLLERS,
-    DEFAULT_OBJECTIVES,
-    DEFAULT_VARIABLES,
-    SEARCH_BOXES,
-    STATISTICS,
-    BatchTask,
-    Constraint,
     Evaluation,
     InProcessEvaluator,
     TunePoint,
     TuneProblem,
     TuneResult,
-    Variable,
     evaluate,
-    evaluate_task,
-    make_problem,
-    node_parameters,
-    nominal_metrics,
 )
 
 __all__ = [
-    'CONTROLLERS',
-    'DEFAULT_VARIABLES',
-    'DEFAULT_OBJECTIVES',
-    'STATISTICS',
-    'SEARCH_BOXES',
-    'Variable',
-    'Constraint',
-    'TuneProblem',
-    'make_problem',
-    'BatchTask',
-    'evaluate_task',
-    'InProcessEvaluator',
-    'Evaluation',
-    'evaluate',
-    'TunePoint',
-    'TuneResult',
     'tune',
     'grid_search',
     'non_dominated',
     'hypervolume',
     'compare_to_paper',
-    'node_parameters',
-    'nominal_metrics',
 ]
 
 
@@ -98,7 +68,7 @@ def _nominal(problem: TuneProblem, x: np.ndarray, evaluator) -> dict:
     """Every metric of each candidate on the nominal plant, all candidates in one batch sweep.
 
     The batch's runs are ``simulate``'s bit for bit; its metric sums agree to ~1e-15
-    (:func:`nominal_metrics` is the single run).
+    (:func:`~flm_core.tune_problem.nominal_metrics` is the single run).
     """
     nominal = dataclasses.replace(problem, draws=1, factors=np.ones((1, problem.factors.shape[1])))
     return evaluate(nominal, x, evaluator).worst
@@ -226,14 +196,15 @@ def tune(problem: TuneProblem, population: int = 40, generations: int = 20, eval
     Parameters
     ----------
     problem : TuneProblem
-        What to optimise (:func:`make_problem`); its seed seeds NSGA-II too.
+        What to optimise (:func:`~flm_core.tune_problem.make_problem`); its seed seeds NSGA-II too.
     population : int
         NSGA-II population size (>= 4).
     generations : int
         Generations (>= 1); ``population * generations`` candidates are evaluated.
     evaluator : object with ``map(function, tasks)``, optional
-        Where the batches run (:class:`InProcessEvaluator` by default; a Dask client through
-        :class:`flm_tools.tune_cluster.DaskEvaluator`). The result does not depend on it.
+        Where the batches run (:class:`~flm_core.tune_problem.InProcessEvaluator` by default;
+        a Dask client through :class:`flm_tools.tune_cluster.DaskEvaluator`). The result does
+        not depend on it.
     progress : callable, optional
         ``progress(row, generations)`` after each generation, ``row`` as in
         :attr:`TuneResult.history`.

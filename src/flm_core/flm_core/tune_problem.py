@@ -20,7 +20,7 @@ the tasks: anything with ``map(function, tasks) -> list`` in task order; :class:
 by default, the Dask one lives in :mod:`flm_tools.tune_cluster`.
 
 The search over this problem (pymoo's NSGA-II, the grid baseline, the front and its labels) is
-:mod:`flm_core.tune`, which re-exports every name here. The two are apart so that what only
+:mod:`flm_core.tune`. The two are apart so that what only
 describes or checks a problem (``flm tune``'s options, a Dask worker's tasks) loads no optimiser:
 ``flm tune`` refused a bad option in 1.1-2.0 s with pymoo, matplotlib (and Dask for the cluster
 options) loaded first, and refuses it in 0.48-0.72 s without (2026-12-24, load average 2.6).

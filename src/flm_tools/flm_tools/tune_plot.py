@@ -1,6 +1,6 @@
 """The Pareto plot of ``flm tune``: the front's objectives pairwise, the paper's gains marked.
 
-Works on the ``front.json`` document (:meth:`flm_core.tune.TuneResult.as_dict`), so a front can be
+Works on the ``front.json`` document (:meth:`flm_core.tune_problem.TuneResult.as_dict`), so a front can be
 re-plotted from its file. Built on the Agg canvas without ``pyplot``, like :mod:`flm_tools.plots`.
 """
 
