@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from flm_bringup import composed, system
-from flm_core import laws, table3, tune
+from flm_core import laws, table3, tune_problem
 from flm_tools import live_view, report
 
 SRC = Path(__file__).resolve().parents[2] / 'src'
@@ -57,7 +57,7 @@ def test_the_scan_finds_a_literal_list(tmp_path):
 
 
 @pytest.mark.parametrize('derived', [
-    system.CONTROLLERS, tune.CONTROLLERS, tuple(composed.CONTROLLER_NODES),
+    system.CONTROLLERS, tune_problem.CONTROLLERS, tuple(composed.CONTROLLER_NODES),
     tuple(name.removesuffix('_node') for name in live_view.CONTROLLER_NODES),
     tuple(system.LAUNCH_ARGUMENTS['controller'][2]),
     tuple(name.removesuffix('_node') for name, node in system.NODES.items() if node.role == 'controller'),
