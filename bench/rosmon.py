@@ -20,6 +20,7 @@ import time
 
 from flm_bringup import system
 from flm_bringup.monitor import PlantPause, rig_start_problems
+from flm_ros_common.executor import take_queued
 
 __all__ = ['Monitor', 'Probe', 'counter_delta']
 
@@ -131,13 +132,8 @@ class Monitor:
         """Take every queued probe message; return how many."""
         total = 0
         for sub, handler in self._probe_subs:
-            handle, msg_type = sub.handle, sub.msg_type
-            while True:
-                with handle:
-                    taken = handle.take_message(msg_type, True)
-                if taken is None:
-                    break
-                handler(taken[0], taken[1])
+            for data, info in take_queued(sub):
+                handler(data, info)
                 total += 1
         return total
 

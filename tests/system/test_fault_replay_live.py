@@ -67,7 +67,7 @@ def test_replay_onto_a_live_rig_is_refused_unless_forced(ros_context, processes,
     assert all(not name.endswith('/replayed') for _, name, *_ in probe.status_history)
     # The rest needs the live plant's reports, not its loop (which would step to its 60 s on a
     # core for the rest of the test).
-    probe.readiness.set_paused(True)
+    probe.set_paused(True)
 
     # Forced: it plays, and its reports say they are replayed.
     reports = []
