@@ -20,6 +20,8 @@ import math
 import os
 import re
 import signal
+import socket
+import struct
 import subprocess
 import sys
 import time
@@ -58,6 +60,8 @@ __all__ = [
     'RigReadiness',
     'RosTestContext',
     'SpinTimeoutError',
+    'shared_memory_ports',
+    'udp_addresses',
     'acquire_domain',
     'ament_prefix_path',
     'find_processes_with_env',
@@ -112,6 +116,32 @@ def skip_or_fail(reason: str) -> None:
         pytest.fail(f'{reason} (FLM_TEST_REQUIRE_ROS=1: the venv is incomplete; re-run `make test`)',
                     pytrace=False)
     pytest.skip(reason)
+
+
+def shared_memory_ports(pid: int) -> set[str]:
+    """The Fast DDS shared-memory port segments process *pid* has mapped."""
+    maps = Path(f'/proc/{pid}/maps').read_text()
+    return {line.split()[-1] for line in maps.splitlines()
+            if '/dev/shm/fastrtps_port' in line}
+
+
+def udp_addresses(pid: int) -> set[str]:
+    """The local IPv4 addresses of the UDP sockets process *pid* holds."""
+    inodes = set()
+    for fd in Path(f'/proc/{pid}/fd').iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith('socket:['):
+            inodes.add(target[len('socket:['):-1])
+    addresses = set()
+    for line in Path(f'/proc/{pid}/net/udp').read_text().splitlines()[1:]:
+        fields = line.split()
+        if fields[9] in inodes:
+            address = fields[1].split(':')[0]
+            addresses.add(socket.inet_ntoa(struct.pack('<I', int(address, 16))))
+    return addresses
 
 
 def venv_bin() -> Path:

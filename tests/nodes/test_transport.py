@@ -27,6 +27,15 @@ def test_localhost_on_fast_dds_gets_the_profile_and_a_range_rmw_adds_nothing_to(
     assert loopback_udp_changes({**_LOCAL, 'FLM_FASTDDS_TRANSPORT': 'udp_loopback'}, tmp_path)
 
 
+def test_our_own_profile_inherited_with_localhost_still_gets_the_range(tmp_path):
+    # A node started by flm run inherits the launcher's profile and LOCALHOST: without the range,
+    # rmw_fastrtps would add shared memory to the profile's UDP.
+    inherited = {**_LOCAL, 'FASTRTPS_DEFAULT_PROFILES_FILE': str(PROFILE)}
+    assert loopback_udp_changes(inherited, tmp_path) == {
+        'FASTRTPS_DEFAULT_PROFILES_FILE': str(PROFILE),
+        'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT'}
+
+
 @pytest.mark.parametrize('change', [
     {'FLM_FASTDDS_TRANSPORT': 'middleware'},
     {'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'},

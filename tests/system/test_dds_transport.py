@@ -13,42 +13,14 @@ the user's), a node keeps it.
 from __future__ import annotations
 
 import os
-import socket
-import struct
-from pathlib import Path
 
 import pytest
+from rosutil import shared_memory_ports, udp_addresses
 from faultkit import PLANT_STATUS, Probe, start_controller, start_plant
 
 from flm_bringup import system
 
 pytestmark = pytest.mark.slow
-
-
-def _shared_memory_ports(pid: int) -> set[str]:
-    """The Fast DDS shared-memory port segments process *pid* has mapped."""
-    maps = Path(f'/proc/{pid}/maps').read_text()
-    return {line.split()[-1] for line in maps.splitlines()
-            if '/dev/shm/fastrtps_port' in line}
-
-
-def _udp_addresses(pid: int) -> set[str]:
-    """The local IPv4 addresses of the UDP sockets process *pid* holds."""
-    inodes = set()
-    for fd in Path(f'/proc/{pid}/fd').iterdir():
-        try:
-            target = os.readlink(fd)
-        except OSError:
-            continue
-        if target.startswith('socket:['):
-            inodes.add(target[len('socket:['):-1])
-    addresses = set()
-    for line in Path(f'/proc/{pid}/net/udp').read_text().splitlines()[1:]:
-        fields = line.split()
-        if fields[9] in inodes:
-            address = fields[1].split(':')[0]
-            addresses.add(socket.inet_ntoa(struct.pack('<I', int(address, 16))))
-    return addresses
 
 
 def test_the_rig_uses_udp_on_the_loopback_and_no_shared_memory(ros_context, processes):
@@ -58,11 +30,11 @@ def test_the_rig_uses_udp_on_the_loopback_and_no_shared_memory(ros_context, proc
     probe.start_rig(system.rig('ismc', record=False), [plant, controller])
     probe.wait_sim_time(0.2, timeout=120, key='voltage_command')  # commands flowed both ways
     for node in (plant, controller):
-        assert _shared_memory_ports(node.pid) == set(), node.name
-        addresses = _udp_addresses(node.pid)
+        assert shared_memory_ports(node.pid) == set(), node.name
+        addresses = udp_addresses(node.pid)
         assert addresses == {'127.0.0.1'}, (node.name, addresses)
     # the probe is the middleware's own setup: it has shared memory, and heard the rig over UDP
-    assert _shared_memory_ports(os.getpid())
+    assert shared_memory_ports(os.getpid())
 
 
 @pytest.mark.parametrize('how', ['middleware', 'user_profile'])
@@ -81,4 +53,4 @@ def test_a_node_keeps_the_middleware_setup_when_asked(ros_context, processes, tm
     plant = start_plant(processes, extra_env=extra, diagnostics_period=0.2, start_paused=True)
     ros_context.depend_on([plant])  # a plant alone, no rig: its death stops every wait
     probe.wait_matched_all([PLANT_STATUS], timeout=120)  # it talks to the probe
-    assert _shared_memory_ports(plant.pid), 'rmw_fastrtps gives LOCALHOST a shared-memory port'
+    assert shared_memory_ports(plant.pid), 'rmw_fastrtps gives LOCALHOST a shared-memory port'

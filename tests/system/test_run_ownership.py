@@ -1,6 +1,6 @@
 """Layer 3: a run owns its processes, its domain and its bag, through the real ``flm run``.
 
-Issue 13 items 1 (SIGKILL of the launcher), 2 (two runs on one bag), 9 (split recordings) and 11
+Issue 13 items 1 (SIGKILL of the launcher; its nodes on UDP over the loopback, no shared memory), 2 (two runs on one bag), 9 (split recordings) and 11
 (started in the background with SIGINT ignored); issue 15 item 3 (every realtime sample from k = 0
 in the bag). Each test starts ``flm`` through the ``processes`` fixture, whose token every
 descendant inherits, so the run's node processes are found in /proc by that token.
@@ -100,6 +100,11 @@ def test_sigkill_takes_the_nodes_and_the_domain_is_free_only_then(processes, tmp
     nodes = _ours(processes, but=[first.pid])
     assert len(nodes) == 3, first.describe()  # recorder, plant_node, ismc_node
     recorder, = (pid for pid in nodes if rosutil.process_argv(pid)[1].endswith(b'/recorder'))
+    # flm run's nodes talk as every flm node does (flm_ros_common.transport), though they inherit
+    # the launcher's profile with LOCALHOST: shared memory would be added to it (found 2026-12-24).
+    for pid in nodes:
+        assert rosutil.shared_memory_ports(pid) == set(), _described([pid])
+        assert rosutil.udp_addresses(pid) == {'127.0.0.1'}, _described([pid])
     recorder_log = Path(os.readlink(f'/proc/{recorder}/fd/2'))  # flm run's log of its stderr
     os.kill(first.pid, signal.SIGKILL)
     assert first.wait(timeout=30) == -signal.SIGKILL

@@ -37,6 +37,12 @@ recorder's first status and 3.7-4.4 s for the rest of the rig. Twenty initial an
 status after 0.56 s, the whole rig matched 2.1-2.7 s after the launcher started (24 starts), and
 a 1 s run took 5.5-6.2 s of wall time instead of 11.2-12.2 s.
 
+A process that inherits this very profile with LOCALHOST (the nodes ``flm run`` starts: the
+launcher's environment carries its own choice) gets the range too. Until 2026-12-24 it did not,
+and rmw gave ``flm run``'s nodes shared memory beside UDP on every interface; with the range, a
+lockstep ``flm run --duration 20`` took 10.6-12.5 s of wall time against 13.0-14.8 s (three
+interleaved pairs) and the pinned realtime rig was no worse (0.8-2.2 % late + missing either way).
+
 It changes nothing when the middleware is not Fast DDS, the range is not LOCALHOST, static peers
 are set, the user names a Fast DDS profile of their own (``FASTRTPS_DEFAULT_PROFILES_FILE``,
 ``FASTDDS_DEFAULT_PROFILES_FILE`` or a ``DEFAULT_FASTRTPS_PROFILES.xml`` in the working folder),
@@ -99,7 +105,9 @@ def loopback_udp_changes(environ: Mapping[str, str], cwd: str | os.PathLike = '.
         return {}
     if environ.get('ROS_STATIC_PEERS', '').strip():
         return {}
-    if any(environ.get(name, '').strip() for name in _PROFILE_VARS):
+    # Our own profile inherited with LOCALHOST (a child of the launcher, whose environment carries
+    # the launcher's choice) still needs the range rmw adds nothing to: else rmw adds shared memory.
+    if any(environ.get(name, '').strip() not in ('', str(PROFILE)) for name in _PROFILE_VARS):
         return {}
     if any((Path(cwd) / name).is_file() for name in _CWD_PROFILES):
         return {}
