@@ -15,8 +15,8 @@ from __future__ import annotations
 import os
 
 import pytest
-from rosutil import shared_memory_ports, udp_addresses
 from faultkit import PLANT_STATUS, Probe, start_controller, start_plant
+from rosutil import shared_memory_ports, udp_addresses
 
 from flm_bringup import system
 

@@ -1,6 +1,7 @@
 """Layer 3: a run owns its processes, its domain and its bag, through the real ``flm run``.
 
-Issue 13 items 1 (SIGKILL of the launcher; its nodes on UDP over the loopback, no shared memory), 2 (two runs on one bag), 9 (split recordings) and 11
+Issue 13 items 1 (SIGKILL of the launcher; its nodes on UDP over the loopback, no shared
+memory), 2 (two runs on one bag), 9 (split recordings) and 11
 (started in the background with SIGINT ignored); issue 15 item 3 (every realtime sample from k = 0
 in the bag). Each test starts ``flm`` through the ``processes`` fixture, whose token every
 descendant inherits, so the run's node processes are found in /proc by that token.
