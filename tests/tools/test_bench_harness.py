@@ -1,9 +1,11 @@
 """The benchmark's plumbing that the per-sample budget relies on: merging one figure's rows into
-bench/results.json (``bench/run.py --merge``) and pinning a figure's process to one core."""
+bench/results.json (``bench/run.py --merge``), pinning a figure's process to one core, and the
+realtime figure's latency from the plant's own histogram."""
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -13,8 +15,10 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository root: bench.*
 
+from bench.figures.closed_loop_realtime import _plant_latency  # noqa: E402
 from bench.harness import Row, merge_results, write_results  # noqa: E402
 from bench.procs import Processes  # noqa: E402
+from flm_core.rig_accounting import LatencyHistogram  # noqa: E402
 
 
 def _figure(name: str, title: str) -> dict:
@@ -98,3 +102,21 @@ def test_pinned_process_and_its_threads_run_on_one_core(tmp_path):
         proc.popen.stdin.flush()
         assert proc.wait(10.0)
     assert proc.returncode == 0
+
+
+def test_the_plant_latency_of_a_window_is_the_growth_of_its_histogram():
+    before, after = LatencyHistogram(), LatencyHistogram()
+    for latency_us in [100] * 10:
+        before.record(latency_us * 1000)
+        after.record(latency_us * 1000)
+    # the window: 980 answers in (250, 500] us, 15 in (750, 1000], 5 in (1000, 1500]
+    for latency_us, n in ((400, 980), (900, 15), (1200, 5)):
+        for _ in range(n):
+            after.record(latency_us * 1000)
+    window = _plant_latency(before.as_dict(), after.as_dict())
+    assert window['n'] == 1000
+    assert window['over_1ms'] == 0.005
+    # the 99th percentile falls in (750, 1000]: 980 below it, 10 of its 15 answers needed
+    assert window['p99_ms'] == pytest.approx(0.75 + 0.25 * 10 / 15)
+    assert window['p50_ms'] == pytest.approx(0.25 + 0.25 * 500 / 980)
+    assert math.isnan(_plant_latency(before.as_dict(), before.as_dict())['p99_ms'])
