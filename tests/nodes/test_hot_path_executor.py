@@ -8,6 +8,7 @@ parameter requests must still be answered while the loop runs flat out.
 
 from __future__ import annotations
 
+import threading
 import time
 
 import pytest
@@ -18,6 +19,7 @@ import numpy as np  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_srvs.srv import SetBool  # noqa: E402
 
@@ -360,3 +362,105 @@ def test_realtime_plant_takes_its_commands_at_the_tick_timed_by_their_reception(
     histogram = [v for k, v in c.items() if k.startswith(('latency_le_', 'latency_over_'))]
     assert sum(histogram) == 1
     assert 0.0 < c['latency_max_ms'] < 150.0
+
+
+class PacedProbe(Node):
+    """A hot subscription that paces the housekeeping, a timer of the general wait set and a
+    slack callback, each logging its turn."""
+
+    def __init__(self, ros, topic, name):
+        super().__init__(name, context=ros.context)
+        self.events = []
+        self.subscription = HotSubscription(self.create_subscription(
+            JointState, topic, lambda msg: self.events.append('hot'), 100))
+        self.create_timer(0.001, lambda: self.events.append('general'))
+        ros.add(self)
+
+    def hot_path(self):
+        return HotPath(subscriptions=[self.subscription], housekeeping_after=self.subscription,
+                       housekeeping_delay=0.0, slack=lambda: self.events.append('slack'))
+
+
+def test_a_paced_housekeeping_runs_right_after_its_entity_and_alone_once_it_stops(hot):
+    executor = hot.executor = HotPathExecutor(context=hot.context, housekeeping_period=0.01)
+    probe = PacedProbe(hot, 'flm_test/paced', 'paced_probe')
+    spin_once = executor.spin_once
+
+    def logged_spin_once(timeout_sec=None):
+        probe.events.append('spin')
+        spin_once(timeout_sec)
+
+    executor.spin_once = logged_spin_once
+    publisher = _feeder(hot, 'flm_test/paced')
+    hot.spin_until(lambda: publisher.get_subscription_count() >= 1, 30)
+    stop = threading.Event()
+
+    def feed():
+        while not stop.is_set():
+            publisher.publish(state_message(stamp_from_nanoseconds(0), [0.1, 0.0, 0.0, 0.0]))
+            time.sleep(0.002)
+
+    feeder = threading.Thread(target=feed)
+    feeder.start()
+    try:
+        hot.spin_for(0.5)
+    finally:
+        stop.set()
+        feeder.join()
+    events = probe.events
+    running = [e for i, e in enumerate(events) if e != 'general' or events[i - 1] != 'general']
+    del probe.events[:]
+    hot.spin_for(0.3)
+    idle = [e for e in probe.events if e in ('general', 'slack')]
+    # While messages come, the general wait set (the housekeeping, due every 10 ms, serving the
+    # 1 ms timer) is served only in the spin that served a message, after the message's slack;
+    # every slack follows a served message.
+    assert running.count('hot') > 50 and running.count('general') >= 10
+    turns = [running[i - 3:i] for i, event in enumerate(running) if event == 'general']
+    assert all(turn == ['spin', 'hot', 'slack'] for turn in turns[1:]), turns
+    assert all(running[i - 1] == 'hot' for i, event in enumerate(running) if event == 'slack')
+    # Once they stop it keeps its own period (0.3 s: about 30 turns, 15 at least), no slack.
+    assert idle.count('general') >= 15 and idle.count('slack') <= 1
+
+
+class SendProbe(Node):
+    """The source timestamps of a plant's states and ``/clock``, on the hot path (a 1 kHz topic
+    served only with the housekeeping would lose messages)."""
+
+    def __init__(self, ros):
+        super().__init__('send_probe', context=ros.context)
+        self.sent = []
+        self.subscriptions_ = [self.create_subscription(
+            msg_type, topic, lambda msg, info, kind=msg_type: self.sent.append(
+                (info['source_timestamp'], kind.__name__,
+                 nanoseconds_from_stamp(msg.header.stamp if kind is JointState else msg.clock))),
+            1000) for msg_type, topic in ((JointState, TOPICS['joint_states']), (Clock, '/clock'))]
+        ros.add(self)
+
+    def hot_path(self):
+        return HotPath(subscriptions=[HotSubscription(s) for s in self.subscriptions_])
+
+
+def test_a_realtime_plant_sends_its_clock_after_the_state_and_before_the_next(hot):
+    # Realtime, a due /clock goes out in the tick's slack (HotPath.slack), after the sample's
+    # state, so that the controller need not wait for it on a shared core; each once, in order.
+    plant = hot.add(PlantNode(context=hot.context, parameter_overrides=_params(
+        mode='realtime', stop_time=0.1, start_paused=True)))
+    probe = SendProbe(hot)
+    pause = probe.create_client(SetBool, 'flm/pause')
+    hot.spin_until(lambda: plant._clock_pub.get_subscription_count() >= 1
+                   and plant._state_pub.get_subscription_count() >= 1
+                   and pause.service_is_ready(), 30)
+    future = pause.call_async(SetBool.Request(data=False))
+    hot.spin_until(lambda: future.done() and plant._stopped(), 30)
+    hot.spin_for(0.2)
+    clocks = [stamp for _, kind, stamp in probe.sent if kind == 'Clock']
+    assert clocks == [k * 1_000_000 for k in range(0, 101, 10)]
+    order = [(kind, stamp) for _, kind, stamp in sorted(probe.sent)]
+    assert [stamp for kind, stamp in order if kind == 'JointState'][-101:] == [
+        k * 1_000_000 for k in range(101)]
+    for stamp in clocks[:-1]:
+        at = order.index(('Clock', stamp))
+        # after its sample's state, before the next sample's
+        assert order[at - 1] == ('JointState', stamp), order[at - 3:at + 2]
+    assert order[-1] == ('Clock', 100_000_000)  # the stop's goes with its state at once

@@ -121,10 +121,11 @@ class ObserverNode(Node):
         self._estimate_live, self._internals_live = (
             LiveCopy(self, JointState, topic, values['live_rate'])
             for topic in (estimate_topic, INTERNALS_TOPIC))
-        self._hot = HotPath(subscriptions=[
-            HotSubscription(self._matches.watch(self.create_subscription(
-                JointState, measured_topic, self._on_measured, topic_qos('measured'),
-                **self._matches.subscription_options())))])
+        measured = HotSubscription(self._matches.watch(self.create_subscription(
+            JointState, measured_topic, self._on_measured, topic_qos('measured'),
+            **self._matches.subscription_options())))
+        # Its services and timers are served right after an estimate went out.
+        self._hot = HotPath(subscriptions=[measured], housekeeping_after=measured)
         self.create_service(Trigger, '~/reset', self._on_reset)
         # Wall time: on the node's sim-time clock, diagnostics would stop whenever the plant does.
         self.create_timer(values['diagnostics_period'], self._publish_diagnostics,

@@ -137,9 +137,10 @@ class SmcNode(Node):
     def hot_path(self) -> HotPath:
         """The per-sample path (:class:`flm_ros_common.executor.HotPathExecutor`): the newest state
         only. A controller that fell behind answers the sample the plant is at; the states it
-        skipped are counted (``skipped_states`` on /diagnostics).
+        skipped are counted (``skipped_states`` on /diagnostics). Its services, parameters and
+        timers are served right after an answer went out, where they hold up no state.
         """
-        return HotPath(subscriptions=[self._state_sub])
+        return HotPath(subscriptions=[self._state_sub], housekeeping_after=self._state_sub)
 
     def _applies_from(self):
         """Stamp of a parameter snapshot: the first sample time it applies to (0 before the first

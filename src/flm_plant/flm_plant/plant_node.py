@@ -128,6 +128,7 @@ class PlantNode(Node):
         self._mode = values['mode']
         self._reading = None  # (sample index, SensorReading) of the sample last published
         self._clock_decimation = values['clock_decimation']
+        self._clock_due = None  # realtime: the /clock stamp sent in the tick's slack
 
         # Reported on /diagnostics at once when one changes: flm run resumes only then.
         self._scheduling = 'time-sharing'  # until the process's threads exist (end of __init__)
@@ -203,12 +204,16 @@ class PlantNode(Node):
         for every command in order (each is what it waits for); realtime wakes for its tick only
         and takes the commands queued since then itself (:meth:`_take_commands`); both wake for
         the 10 ms watchdog tick (served with the rest every 20 ms it could fire 20 ms late, and a
-        lockstep resend or a coast wait that long).
+        lockstep resend or a coast wait that long). Realtime serves its services and other timers,
+        and sends a due ``/clock``, half a period after a tick: not while the controller answers,
+        nor at the next tick.
         """
         if self._step_timer is None:
             return HotPath(subscriptions=[HotSubscription(self._command_sub)],
                            timers=[self._watchdog_timer])
-        return HotPath(timers=[self._step_timer, self._watchdog_timer], polled=[self._command_sub])
+        return HotPath(timers=[self._step_timer, self._watchdog_timer], polled=[self._command_sub],
+                       housekeeping_after=self._step_timer,
+                       housekeeping_delay=0.5e-9 * self._period_ns, slack=self._flush_clock)
 
     # -- configuration ---------------------------------------------------------------------
     @staticmethod
@@ -278,7 +283,11 @@ class PlantNode(Node):
         stamp = None
         if k % self._clock_decimation == 0 or self._stopped():
             stamp = stamp_from_nanoseconds(stamp_ns)
-            self._clock_pub.publish(Clock(clock=stamp))
+            if self._step_timer is not None and not self._stopped():
+                # Realtime: in the tick's slack (hot_path), not before the controller's answer.
+                self._clock_due = stamp
+            else:
+                self._clock_pub.publish(Clock(clock=stamp))
         # After the loop's own publishes: the controller is computing while these go out.
         self._state_live.offer(stamp_ns, state)
         self._measured_live.offer(stamp_ns, measured)
@@ -290,6 +299,12 @@ class PlantNode(Node):
             shape.velocity = list(values[n + 2:])
             self._shape_live.publisher.publish(shape)
         self._schedule.on_published(k, published_ns)
+
+    def _flush_clock(self) -> None:
+        """Publish the realtime ``/clock`` still pending (:meth:`_publish_sample`), if any."""
+        stamp, self._clock_due = self._clock_due, None
+        if stamp is not None:
+            self._clock_pub.publish(Clock(clock=stamp))
 
     def _advance(self, command: float) -> None:
         self._plant.step(self._schedule.on_step(command))
@@ -407,6 +422,7 @@ class PlantNode(Node):
             self._step_timer.reset()
 
     def _on_realtime_tick(self) -> None:
+        self._flush_clock()  # an overrun tick came before the slack
         self._take_commands()
         command = self._schedule.on_realtime_tick(self._plant.k, time.monotonic_ns(),
                                                   self._step_timer.time_until_next_call)
@@ -427,6 +443,7 @@ class PlantNode(Node):
             self._advance(0.0)
         if decision.resend:
             self._publish_sample()
+        self._flush_clock()  # a coast's
 
     # -- services --------------------------------------------------------------------------------
     def _on_reset(self, request, response):

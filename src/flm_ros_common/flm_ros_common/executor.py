@@ -9,6 +9,18 @@ every wake-up, which bounds a lockstep loop at a third of what the middleware ca
 least every ``housekeeping_period`` (tasks, added nodes, a shutdown from another thread wait for
 it; under rclpy's own signal handlers SIGINT wakes the hot wait at once).
 
+A hot path may name the entity that paces the housekeeping (:attr:`HotPath.housekeeping_after`):
+the housekeeping's empty poll of the general wait set costs 200-350 us here, and landing at any
+point of a 1 kHz sample it held the controller's answer past the plant's next tick, in bursts 20 ms
+(its period) apart, when the rig shared one core. ``flm run --mode realtime`` with every process
+on one core (``taskset -c 0``, 15 s runs, 2026-12-24): unpaced 1.12-4.49 % late + missing (4
+runs); paced (the controller right after it answered, the realtime plant half a period after its
+tick) 0.30-1.24 % in 11 of 12 runs, interleaved with those; with a ``sched_yield`` before the
+housekeeping and the plant's ``/clock`` moved into the slack too (the remaining lates had
+gathered at the samples that sent it), 0.21-0.37 % in 6 of 6. One paced run fell to 40 % from its
+6th second on, the plant overrunning and the recorder losing messages; not seen again in the 17
+runs after it, and not explained.
+
 rclpy 7.1's experimental C++ ``EventsExecutor`` (driven by a ``spin_once`` loop under our own signal
 handlers, which stops it cleanly) was measured against this one, interleaved in one run
 (2026-12-16, load 2.8, ``bench/figures/closed_loop_lockstep.py``): it is the faster executor for a
@@ -20,6 +32,7 @@ one, while this executor waits on the two or three per-sample entities only.
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
@@ -172,11 +185,27 @@ class HotPath:
         Never waited on by either wait set, and never delivered to their callbacks: the node takes
         their messages itself (:func:`take_queued`) in one of its callbacks. A realtime plant
         drains its commands at each tick this way and wakes once a sample, not twice.
+    housekeeping_after : HotSubscription or rclpy.timer.Timer, optional
+        One of ``subscriptions`` or ``timers`` that paces the housekeeping: once it is due, the
+        housekeeping runs ``housekeeping_delay`` after this entity is next served, where it
+        cannot hold up the loop's next message (a controller: right after it answered; a
+        realtime plant: half a period after its tick). While the entity is not served (a
+        paused plant) the housekeeping keeps its own period; at most one period late.
+    housekeeping_delay : float
+        Seconds after ``housekeeping_after`` is served (>= 0).
+    slack : callable, optional
+        Called once ``housekeeping_delay`` after each serving of ``housekeeping_after`` (before
+        a housekeeping due then): the node's per-sample work that the loop does not wait for
+        (a realtime plant's ``/clock``). A serving that comes first moves it on: the node sends
+        what is still pending itself.
     """
 
     subscriptions: list = field(default_factory=list)
     timers: list = field(default_factory=list)
     polled: list = field(default_factory=list)
+    housekeeping_after: object = None
+    housekeeping_delay: float = 0.0
+    slack: object = None
 
 
 class _Lean(NamedTuple):
@@ -191,6 +220,7 @@ class _Lean(NamedTuple):
     timers: tuple
     entities: frozenset
     wait_set: object
+    pacing: dict  # id(entity) -> (delay (ns) of the housekeeping after it is served, slack)
 
 
 class HotPathExecutor(SingleThreadedExecutor):
@@ -219,7 +249,10 @@ class HotPathExecutor(SingleThreadedExecutor):
         self._next_housekeeping = 0
         self._hot = {}  # node -> HotPath
         self._hot_lock = threading.RLock()  # add_node re-enters through node.executor = self
-        self._lean = _Lean((), (), frozenset(), None)
+        self._lean = _Lean((), (), frozenset(), None, {})
+        self._paced_ns = None  # when the pacing entity's last serving puts the housekeeping
+        self._slack_ns = None  # when the pending slack callback runs
+        self._slack = None
 
     # -- registration -------------------------------------------------------------------------------
     def add_node(self, node) -> bool:
@@ -246,11 +279,14 @@ class HotPathExecutor(SingleThreadedExecutor):
         # The entities themselves, not their id(): an id is reused once its entity is collected,
         # and a new entity that got it would never be served.
         entities = frozenset([h.subscription for h in subscriptions] + list(timers) + polled)
+        pacing = {id(path.housekeeping_after): (int(path.housekeeping_delay * 1e9), path.slack)
+                  for path in self._hot.values() if path.housekeeping_after is not None}
         wait_set = None
         if entities:
             wait_set = _rclpy.WaitSet(len(subscriptions), 1, len(timers), 0, 0, 0,
                                       self._context.handle)
-        self._lean = _Lean(subscriptions, timers, entities, wait_set)
+        self._lean = _Lean(subscriptions, timers, entities, wait_set, pacing)
+        self._paced_ns = self._slack_ns = self._slack = None
         self._next_housekeeping = 0
 
     def can_execute(self, entity) -> bool:
@@ -264,12 +300,43 @@ class HotPathExecutor(SingleThreadedExecutor):
             super().spin_once(timeout_sec)
             return
         now = time.monotonic_ns()
-        wait_ns = max(0, self._next_housekeeping - now)
+        at = self._housekeeping_at(now)
+        if self._slack_ns is not None:
+            at = min(at, self._slack_ns)
+        wait_ns = max(0, at - now)
         if timeout_sec is not None and timeout_sec >= 0:
             wait_ns = min(wait_ns, int(timeout_sec * 1e9))
         woken = self._wait_hot(wait_ns)
-        if woken or time.monotonic_ns() >= self._next_housekeeping:
+        now = time.monotonic_ns()
+        if self._slack_ns is not None and now >= self._slack_ns:
+            slack, self._slack_ns, self._slack = self._slack, None, None
+            slack()
+        if woken or now >= self._housekeeping_at(now):
+            if self._paced_ns is not None:
+                # On a shared core under SCHED_FIFO the readers just woken by this node's publish
+                # (the plant's command reader) run before the housekeeping, not after it.
+                os.sched_yield()
             self._housekeeping()
+
+    def _housekeeping_at(self, now: int) -> int:
+        """When the next housekeeping runs (monotonic ns): every ``housekeeping_period``, or,
+        on a paced hot path (:attr:`HotPath.housekeeping_after`), in the first slot after it
+        falls due; a pace that stopped for a period no longer holds it back.
+
+        The housekeeping's empty poll of the general wait set (rclpy's ``wait_for_ready_callbacks``)
+        took 200-350 us here (2026-12-24). Unpaced, it lands at any point of a 1 kHz sample; with
+        the rig on one core it held the controller's answer past the plant's next tick in bursts
+        every 20 ms (the period), as its phase drifted against the tick's.
+        """
+        due = self._next_housekeeping
+        paced = self._paced_ns
+        if paced is None:
+            return due
+        if paced >= due:
+            return paced
+        if now - paced > self._housekeeping_ns:
+            return due
+        return due + self._housekeeping_ns
 
     def spin_once_until_future_complete(self, future, timeout_sec=None) -> None:
         """As :meth:`spin_once` (so ``spin_until_future_complete`` serves the hot path too); the
@@ -280,7 +347,7 @@ class HotPathExecutor(SingleThreadedExecutor):
 
     def _wait_hot(self, timeout_ns: int) -> bool:
         """Wait up to ``timeout_ns`` on the hot path and serve it; ``True`` if SIGINT woke it."""
-        subs, timers, _, lean = self._lean  # one snapshot: another thread may swap in a new one
+        subs, timers, _, lean, pacing = self._lean  # one snapshot: another thread may swap it
         sigint = self._sigint_gc
         if sigint is None:  # shut down
             return True
@@ -303,11 +370,23 @@ class HotPathExecutor(SingleThreadedExecutor):
         # command, not a late one.
         for index, hot in enumerate(subs):
             if lean.is_ready('subscription', index):
+                if pacing:
+                    self._pace(pacing, hot)
                 self._take(hot)
         for index, timer in enumerate(timers):
             if lean.is_ready('timer', index):
+                if pacing:
+                    self._pace(pacing, timer)
                 self._call_timer(timer)
         return lean.is_ready('guard_condition', 0)
+
+    def _pace(self, pacing: dict, entity) -> None:
+        paced = pacing.get(id(entity))
+        if paced is not None:
+            delay, slack = paced
+            self._paced_ns = time.monotonic_ns() + delay
+            if slack is not None:
+                self._slack_ns, self._slack = self._paced_ns, slack
 
     @staticmethod
     def _call_timer(timer) -> None:

@@ -172,7 +172,8 @@ TOPIC_SPECS = {spec.role: spec for spec in (
     TopicSpec('clock', '/clock', 'rosgraph_msgs/msg/Clock', 'clock', 'clock', ('plant',),
               ('controller', 'observer', 'recorder', 'viewer'),
               'sim time at samples 0, N, 2N, ... (N = the plant\'s clock_decimation) and at the '
-              'stop; nothing in the loop runs on it (every message carries its sample\'s stamp)'),
+              'stop (real time: half a period after the sample\'s state, in the tick\'s slack); '
+              'nothing in the loop runs on it (every message carries its sample\'s stamp)'),
     TopicSpec('reference', f'{NAMESPACE}/reference', _JOINT_STATE, 'data', 'optional',
               ('controller',), ('recorder', 'viewer'),
               'named values y_d (rad), y_d_dot (rad/s), y_d_ddot (rad/s^2) in position[]; '
