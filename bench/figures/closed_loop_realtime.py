@@ -388,21 +388,21 @@ def _late_note(ours: dict, condition: str, loads: list) -> str:
                 'loop\'s publishes goes to one more reader (about 55 us more CPU per sample in '
                 'each loop process, figure per_sample_candidates). ' + load)
     if condition == 'loaded':
-        return ('With both cores busy, the plant\'s timer, the controller and the middleware\'s '
-                'threads wait for the scheduler behind two processes that never sleep (same '
-                'priority, no real-time scheduling in this container): a command arriving after '
-                'the next tick is late, one after two ticks missing. ' + load)
+        return ('With both cores busy: two processes that never sleep on the time-sharing policy, '
+                'which the loop\'s SCHED_FIFO threads (plant, controller and their middleware '
+                'threads) preempt; the bare pacer/echo, on the time-sharing policy, waits behind '
+                'them. A command arriving after the next tick is late, one after two ticks '
+                'missing. ' + load)
     return ('A command counts late when the plant has not taken it by its next 1 ms tick. Each '
-            'tick the plant steps and publishes 2 messages (and /clock every 10th tick) and the '
-            'controller takes the state and publishes 1 (figure 3 and per_sample_budget give '
-            'the CPU per sample of each process), with the '
-            'state->command path at about half a millisecond at the median, so a command is on '
-            'time only when neither process, nor the middleware\'s listener threads, are kept off '
-            'a core for a few hundred microseconds; the late ones are that tail (two cores shared '
-            'by both nodes, their Fast DDS threads, the probe and other users; no real-time '
-            'scheduling in this container). The bare executor pacer/echo loses more. Getting '
-            'under 1 % would need the per-tick publishes off the Python path (a C++ plant) or '
-            'real-time priorities. ' + load)
+            'tick the plant steps and publishes 2 messages (and /clock every 10th tick, in the '
+            'slack half a period after the tick) and the controller takes the state and '
+            'publishes 1 (figure 3 and per_sample_budget give the CPU per sample of each '
+            'process); both run every thread under SCHED_FIFO (`realtime_priority` 50, as `flm '
+            'run --mode realtime` starts them) and serve their services and timers where they '
+            'hold up no answer (the controller right after answering, the plant half a period '
+            'after its tick). The late ones are the tail of the middleware\'s wake-ups and of '
+            'the kernel\'s work on two cores shared with the bench, its probe and other users. '
+            'The bare executor pacer/echo, on the time-sharing policy, loses more. ' + load)
 
 
 def _recorded_note(ours: dict, idle: dict) -> str:
