@@ -464,3 +464,38 @@ def test_a_realtime_plant_sends_its_clock_after_the_state_and_before_the_next(ho
         # after its sample's state, before the next sample's
         assert order[at - 1] == ('JointState', stamp), order[at - 3:at + 2]
     assert order[-1] == ('Clock', 100_000_000)  # the stop's goes with its state at once
+
+
+class OverrunProbe(Node):
+    """A hot timer due again before the slot it paces the housekeeping to (a pace that never
+    leaves room), and a timer of the general wait set."""
+
+    def __init__(self, ros):
+        super().__init__('overrun_probe', context=ros.context)
+        self.general = 0
+        self.ticks = 0
+        self.tick = self.create_timer(0.0004, self._busy_tick)
+        self.create_timer(0.001, self._on_general)
+        ros.add(self)
+
+    def _busy_tick(self):
+        self.ticks += 1
+        end = time.monotonic() + 0.0001
+        while time.monotonic() < end:
+            pass
+
+    def _on_general(self):
+        self.general += 1
+
+    def hot_path(self):
+        return HotPath(timers=[self.tick], housekeeping_after=self.tick, housekeeping_delay=0.0005)
+
+
+def test_a_paced_housekeeping_is_at_most_one_period_late_when_its_pace_never_leaves_room(hot):
+    hot.executor = HotPathExecutor(context=hot.context, housekeeping_period=0.01)
+    probe = OverrunProbe(hot)
+    hot.spin_for(0.5)
+    # The tick (0.4 ms) is due again before its slot (0.5 ms after it): the housekeeping (due
+    # every 10 ms) waits for a slot one period at most: about 25 turns in 0.5 s.
+    assert probe.ticks > 100
+    assert probe.general >= 12, probe.general  # none without the cap

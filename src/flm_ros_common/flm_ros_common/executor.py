@@ -321,7 +321,8 @@ class HotPathExecutor(SingleThreadedExecutor):
     def _housekeeping_at(self, now: int) -> int:
         """When the next housekeeping runs (monotonic ns): every ``housekeeping_period``, or,
         on a paced hot path (:attr:`HotPath.housekeeping_after`), in the first slot after it
-        falls due; a pace that stopped for a period no longer holds it back.
+        falls due; a pace that stopped for a period no longer holds it back, and none holds it
+        more than one period past due.
 
         The housekeeping's empty poll of the general wait set (rclpy's ``wait_for_ready_callbacks``)
         took 200-350 us here (2026-12-24). Unpaced, it lands at any point of a 1 kHz sample; with
@@ -332,11 +333,12 @@ class HotPathExecutor(SingleThreadedExecutor):
         paced = self._paced_ns
         if paced is None:
             return due
+        latest = due + self._housekeeping_ns  # a pace that never leaves room holds it no longer
         if paced >= due:
-            return paced
+            return min(paced, latest)
         if now - paced > self._housekeeping_ns:
             return due
-        return due + self._housekeeping_ns
+        return latest
 
     def spin_once_until_future_complete(self, future, timeout_sec=None) -> None:
         """As :meth:`spin_once` (so ``spin_until_future_complete`` serves the hot path too); the
