@@ -18,7 +18,7 @@ runs); paced (the controller right after it answered, the realtime plant half a 
 tick) 0.30-1.24 % in 11 of 12 runs, interleaved with those; with a ``sched_yield`` before the
 housekeeping and the plant's ``/clock`` moved into the slack too (the remaining lates had
 gathered at the samples that sent it), 0.21-0.37 % in 6 of 6. One paced run fell to 40 % from its
-6th second on, the plant overrunning and the recorder losing messages; not seen again in the 17
+6th second on, the plant overrunning and the recorder losing messages; not seen again in the 19
 runs after it, and not explained.
 
 rclpy 7.1's experimental C++ ``EventsExecutor`` (driven by a ``spin_once`` loop under our own signal
