@@ -17,6 +17,6 @@ recorder:
     chunk_size: 4194304         # bytes (uncompressed) per chunk at most
     max_duration: 0.0           # s of log time per file; 0 = one file
     max_size: 0                 # bytes per file; 0 = one file
-    discovery_period: 0.5       # s: how often the graph is searched for new flm/ topics
+    discovery_period: 0.1       # s: how often the graph is searched for new topics (the rig is resumed once /clock is recorded too)
     qos_depth: 10000            # messages the middleware holds while the recorder is busy
     scene_rate: 20.0            # rig drawings (flm/rig_markers) per sim s for the bag's 3D view; 0 = none

@@ -55,7 +55,7 @@ from rclpy.subscription import Subscription
 
 from flm_core.errors import FlmError
 from flm_ros_common.interface import matched_key, matched_publishers_key
-from flm_ros_common.startup import init_ros, stop_signals
+from flm_ros_common.startup import init_ros, leave_process, stop_signals
 
 __all__ = ['run_node', 'run_nodes', 'hot_path', 'hot_path_subscription', 'HotPath', 'HotSubscription',
            'HotPathExecutor', 'EndpointMatches', 'take_queued']
@@ -505,7 +505,9 @@ def run_nodes(node_factories, args=None, executable: str = 'flm') -> None:
     node_factories : sequence of callables
         Each returns a node of the default context (node classes, or ``functools.partial``).
     args : list of str, optional
-        Command line with ROS arguments, for ``rclpy.init``.
+        Command line with ROS arguments, for ``rclpy.init``. None: the process's own (a node's
+        console script), and then the process ends at once after the clean-up
+        (:func:`~flm_ros_common.startup.leave_process`).
     executable : str
         Name for error messages.
     """
@@ -544,3 +546,5 @@ def run_nodes(node_factories, args=None, executable: str = 'flm') -> None:
             if executor is not None:
                 executor.shutdown(timeout_sec=0)
             rclpy.try_shutdown()
+    if args is None:
+        leave_process(0)  # a console script: its context is shut down, nothing is left to do

@@ -6,17 +6,20 @@ A wrong ``ROS_DOMAIN_ID`` or a ``--params-file`` that does not exist surfaces in
 :class:`~flm_core.errors.FlmUsageError` line, which every ``main`` prints with exit code 2.
 
 :func:`stop_signals` is how every executable stops: SIGINT and SIGTERM only ask the spin loop to
-end, instead of rclpy's handlers shutting the context down wherever the interpreter is.
+end, instead of rclpy's handlers shutting the context down wherever the interpreter is;
+:func:`leave_process` how a node's process ends once its context is shut down.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
 import signal
 import sys
 import threading
 from collections.abc import Iterator, Mapping, Sequence
+from typing import NoReturn
 
 import rclpy
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -25,7 +28,8 @@ from flm_core.errors import FlmUsageError
 from flm_ros_common.ament_prefix import use_installed_prefix
 from flm_ros_common.transport import use_loopback_udp
 
-__all__ = ['MAX_DOMAIN_ID', 'check_domain_id', 'check_params_files', 'init_ros', 'stop_signals']
+__all__ = ['MAX_DOMAIN_ID', 'check_domain_id', 'check_params_files', 'init_ros', 'leave_process',
+           'stop_signals']
 
 #: Largest ROS_DOMAIN_ID the DDS port mapping allows (Fast DDS: 232 with the default ports).
 MAX_DOMAIN_ID = 232
@@ -139,3 +143,22 @@ def stop_signals() -> Iterator[list[int]]:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, signal.SIG_IGN if stop else handler)
+
+
+def leave_process(code: int = 0) -> NoReturn:
+    """End this process now, its ROS context shut down (``rclpy.try_shutdown``) and its files closed.
+
+    What is left of a node's exit after that costs about 0.2 s here (2026-12-24) and serves
+    nobody: Python's finalization, then Fast DDS's ``DomainParticipantFactory`` destructor, which
+    sleeps 100 ms (``strace -k``). The participant has left by then: a peer saw the node's
+    publisher gone from the graph at once either way. A rig stops in two rounds (the recorder
+    last), so every ``flm run`` and each case of ``flm table --ros`` waited 0.4 s for it. Python's
+    streams and C's stdio are flushed first. Only for a node's console script (its ``main`` with
+    ``args`` None), never for code called in-process.
+    """
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    with contextlib.suppress(Exception):
+        ctypes.CDLL(None).fflush(None)
+    os._exit(code)

@@ -30,7 +30,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from flm_core.errors import BagError, FlmError
 from flm_ros_common.ros_parameters import node_options
-from flm_ros_common.startup import init_ros, stop_signals
+from flm_ros_common.startup import init_ros, leave_process, stop_signals
 from flm_tools.recorder.accounting import RecorderLedger, TopicEntry
 from flm_tools.recorder.parameters import PARAMETERS, RecorderConfigError, recorder_config
 from flm_tools.recorder.scene import RecorderScene, scene_description
@@ -425,6 +425,8 @@ def main(args=None) -> int:
                 os._exit(code)
             executor.shutdown(timeout_sec=1.0)
             rclpy.try_shutdown()
+    if args is None:
+        leave_process(code)  # the bag is closed and the context shut down: nothing is left to do
     return code
 
 

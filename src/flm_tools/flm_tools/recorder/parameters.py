@@ -59,7 +59,7 @@ PARAMETERS = {
     'chunk_size': _int_param(4 << 20, 1024, 1 << 30, 'a chunk is written once it holds this many '
                                                       'bytes (uncompressed)'),
     'compression': _string_param('zstd', 'chunk compression: zstd, lz4 or none'),
-    'discovery_period': _double_param(0.5, 0.01, 60.0, 'how often the graph is searched for new '
+    'discovery_period': _double_param(0.1, 0.01, 60.0, 'how often the graph is searched for new '
                                                         'topics (s)'),
     'scene_rate': _double_param(20.0, 0.0, 10000.0, 'drawings of the rig per second of sim time '
                                 'written to flm/rig_markers (visualization_msgs/MarkerArray, from '
