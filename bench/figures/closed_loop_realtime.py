@@ -14,7 +14,7 @@ import numpy as np
 from bench.harness import Row, load_average
 from bench.procs import Processes, cpu_seconds, python_module
 from bench.rosmon import Monitor, counter_delta
-from flm_core.rig_accounting import LATENCY_EDGES_US
+from flm_core.rig_accounting import LATENCY_EDGES_US, LATENCY_KEYS
 from flm_ros_common.interface import TOPIC_SPECS
 from flm_ros_common.scheduling import RIG_REALTIME_PRIORITY
 
@@ -103,9 +103,7 @@ def _plant_latency(before: dict, after: dict) -> dict:
     reception by the plant's middleware). p50 and p99 are interpolated within their bin (the bin
     over the last edge is open: a percentile there is given as that edge); ``over_1ms`` is exact.
     """
-    keys = [f'latency_le_{edge}us' for edge in LATENCY_EDGES_US]
-    keys.append(f'latency_over_{LATENCY_EDGES_US[-1]}us')
-    counts = np.array([counter_delta(before, after, key) for key in keys], dtype=float)
+    counts = np.array([counter_delta(before, after, key) for key in LATENCY_KEYS], dtype=float)
     n = counts.sum()
     if n <= 0:
         return {'p50_ms': math.nan, 'p99_ms': math.nan, 'over_1ms': math.nan, 'n': 0}

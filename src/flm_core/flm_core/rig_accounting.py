@@ -27,6 +27,7 @@ from collections.abc import Callable, Mapping, Sequence
 
 __all__ = [
     'LATENCY_EDGES_US',
+    'LATENCY_KEYS',
     'LatencyHistogram',
     'AnswerLedger',
     'RealtimeClock',
@@ -37,6 +38,10 @@ __all__ = [
 #: Upper edges (us) of the state->command latency histogram on /diagnostics; one more bin holds
 #: the rest (``latency_over_5000us``).
 LATENCY_EDGES_US = (250, 500, 750, 1000, 1500, 2000, 3000, 5000)
+#: The ``/diagnostics`` key of each bin, in bin order: ``latency_le_<N>us`` per edge, then
+#: ``latency_over_<last>us``.
+LATENCY_KEYS = tuple(f'latency_le_{edge}us' for edge in LATENCY_EDGES_US) + (
+    f'latency_over_{LATENCY_EDGES_US[-1]}us',)
 
 #: Counts whose growth since the last report the plant's status names, with the words it uses.
 _GROWTH_WORDS = (('late_commands', 'late commands'), ('missing_commands', 'missing commands'),
@@ -79,8 +84,7 @@ class LatencyHistogram:
         """The ``/diagnostics`` keys: ``latency_le_<N>us`` per edge, ``latency_over_<last>us`` and
         ``latency_max_ms``.
         """
-        values = {f'latency_le_{edge}us': count for edge, count in zip(LATENCY_EDGES_US, self.counts)}
-        values[f'latency_over_{LATENCY_EDGES_US[-1]}us'] = self.counts[-1]
+        values = dict(zip(LATENCY_KEYS, self.counts))
         values['latency_max_ms'] = self.max_ns * 1e-6
         return values
 

@@ -322,12 +322,7 @@ class HotPathExecutor(SingleThreadedExecutor):
         """When the next housekeeping runs (monotonic ns): every ``housekeeping_period``, or,
         on a paced hot path (:attr:`HotPath.housekeeping_after`), in the first slot after it
         falls due; a pace that stopped for a period no longer holds it back, and none holds it
-        more than one period past due.
-
-        The housekeeping's empty poll of the general wait set (rclpy's ``wait_for_ready_callbacks``)
-        took 200-350 us here (2026-12-24). Unpaced, it lands at any point of a 1 kHz sample; with
-        the rig on one core it held the controller's answer past the plant's next tick in bursts
-        every 20 ms (the period), as its phase drifted against the tick's.
+        more than one period past due. Why it is paced: the module docstring.
         """
         due = self._next_housekeeping
         paced = self._paced_ns
