@@ -227,14 +227,16 @@ def test_the_start_rule_is_graph_then_recorder_then_matches():
     assert system.start_problems(bare, graph, None, reports) == []
 
 
-def test_settled_means_fewer_than_50_messages_over_half_a_second():
+def test_settled_means_fewer_than_50_messages_over_two_status_periods():
     now = time.monotonic()
-    assert runner._SETTLE_WINDOW == 0.5
+    window = runner._SETTLE_WINDOW
+    assert window == 0.2
     assert not runner._settled([])
-    assert runner._settled([(now - 0.7, 100)])  # no report for half a second: nothing written
-    assert runner._settled([(now - 0.6, 100), (now - 0.1, 140)])
-    assert not runner._settled([(now - 0.6, 100), (now - 0.1, 150)])
-    assert not runner._settled([(now - 0.3, 100), (now - 0.1, 101)])  # not half a second of reports yet
+    assert runner._settled([(now - 1.4 * window, 100)])  # no report for a window: nothing written
+    assert runner._settled([(now - 1.2 * window, 100), (now - 0.2 * window, 149)])
+    assert not runner._settled([(now - 1.2 * window, 100), (now - 0.2 * window, 150)])
+    # not a window of reports yet
+    assert not runner._settled([(now - 0.6 * window, 100), (now - 0.2 * window, 101)])
 
 
 def test_the_files_of_a_split_bag_in_order(tmp_path):

@@ -456,10 +456,12 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
 _RUN_POLL = 0.1
 #: Fewer new messages than this over :data:`_SETTLE_WINDOW`: the recorder's queues are empty.
 _SETTLED_MESSAGES = 50
-#: Seconds over which the count must have settled: two of the recorder's 0.2 s status periods.
-#: What the per-topic counts and the final reports do not cover (the last /rosout lines) is also
-#: taken while the recorder, stopped last, drains; a second here cost every run 0.5 s more.
-_SETTLE_WINDOW = 0.5
+#: Seconds over which the count must have settled: two of the recorder's 0.1 s status periods.
+#: Every per-sample topic and the plant's final report are waited for by count first
+#: (:func:`flm_bringup.system.recorder_shortfall`); what they do not cover (the last /rosout
+#: lines) is also taken while the recorder, stopped last, drains. A second here cost every run
+#: 0.5 s more, and 0.5 s (with 0.2 s status periods) 0.45 s more than this (2026-12-24).
+_SETTLE_WINDOW = 0.2
 
 
 def _wait_for_recorder(monitor: GraphMonitor, processes: Sequence[NodeProcess], logs: Path,
@@ -498,7 +500,7 @@ def _wait_for_recorder(monitor: GraphMonitor, processes: Sequence[NodeProcess], 
 
 def _settled(history: Sequence[tuple[float, int]], window: float = _SETTLE_WINDOW) -> bool:
     """Whether the recorder's message count grew by fewer than :data:`_SETTLED_MESSAGES` over the
-    last ``window`` seconds (reports come every 0.2 s while it changes, none when it does not).
+    last ``window`` seconds (reports come every 0.1 s while it changes, none when it does not).
     """
     if not history:
         return False

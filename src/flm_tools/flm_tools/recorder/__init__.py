@@ -41,7 +41,7 @@ Status
     (:mod:`flm_tools.recorder_status`): the bag's files, the nodes whose parameter snapshot it
     holds, per topic the publishers matched now and the messages written (and, per per-sample
     topic, the distinct samples and the stamp of the last). Published at
-    once when a publisher is matched or lost or a snapshot arrives, every 0.2 s while the counts
+    once when a publisher is matched or lost or a snapshot arrives, every 0.1 s while the counts
     change, and when the bag is closed; ``flm run`` waits on it (never on the file) before it
     resumes the plant and before it stops the rig. It is not recorded.
 

@@ -53,8 +53,10 @@ __all__ = ['Recorder', 'publish_configuration', 'main']
 _DRAIN_LIMIT = 5000
 #: ... this many from each topic in turn.
 _DRAIN_BATCH = 100
-#: Period (s, wall) of the status while its counts change.
-_STATUS_PERIOD = 0.2
+#: Period (s, wall) of the status while its counts change: ``flm run`` sees the end of a run's
+#: recording within it, and waits two of them for the count to settle (0.2 s took 0.75 s of every
+#: run's end, 0.1 s 0.3 s; the status is one small message).
+_STATUS_PERIOD = 0.1
 #: Pause of the spin loop of ``main`` between wake-ups (s): batches ~2 ms of traffic per wake-up.
 _BATCH_PERIOD = 0.002
 
