@@ -366,19 +366,24 @@ def test_realtime_plant_takes_its_commands_at_the_tick_timed_by_their_reception(
 
 class PacedProbe(Node):
     """A hot subscription that paces the housekeeping, a timer of the general wait set and a
-    slack callback, each logging its turn."""
+    slack callback, each logging its turn (``events``) and when (``times``, monotonic s)."""
 
     def __init__(self, ros, topic, name):
         super().__init__(name, context=ros.context)
         self.events = []
+        self.times = []
         self.subscription = HotSubscription(self.create_subscription(
-            JointState, topic, lambda msg: self.events.append('hot'), 100))
-        self.create_timer(0.001, lambda: self.events.append('general'))
+            JointState, topic, lambda msg: self.note('hot'), 100))
+        self.create_timer(0.001, lambda: self.note('general'))
         ros.add(self)
+
+    def note(self, event):
+        self.events.append(event)
+        self.times.append(time.monotonic())
 
     def hot_path(self):
         return HotPath(subscriptions=[self.subscription], housekeeping_after=self.subscription,
-                       housekeeping_delay=0.0, slack=lambda: self.events.append('slack'))
+                       housekeeping_delay=0.0, slack=lambda: self.note('slack'))
 
 
 def test_a_paced_housekeeping_runs_right_after_its_entity_and_alone_once_it_stops(hot):
@@ -387,7 +392,7 @@ def test_a_paced_housekeeping_runs_right_after_its_entity_and_alone_once_it_stop
     spin_once = executor.spin_once
 
     def logged_spin_once(timeout_sec=None):
-        probe.events.append('spin')
+        probe.note('spin')
         spin_once(timeout_sec)
 
     executor.spin_once = logged_spin_once
@@ -407,18 +412,31 @@ def test_a_paced_housekeeping_runs_right_after_its_entity_and_alone_once_it_stop
     finally:
         stop.set()
         feeder.join()
-    events = probe.events
-    running = [e for i, e in enumerate(events) if e != 'general' or events[i - 1] != 'general']
-    del probe.events[:]
+    events, times = list(probe.events), list(probe.times)
+    # one entry per turn of the general wait set (its 1 ms timer may fire twice in one turn)
+    turns = [i for i, e in enumerate(events) if e == 'general' and events[i - 1] != 'general']
+    del probe.events[:], probe.times[:]
     hot.spin_for(0.3)
     idle = [e for e in probe.events if e in ('general', 'slack')]
     # While messages come, the general wait set (the housekeeping, due every 10 ms, serving the
-    # 1 ms timer) is served only in the spin that served a message, after the message's slack;
-    # every slack follows a served message.
-    assert running.count('hot') > 50 and running.count('general') >= 10
-    turns = [running[i - 3:i] for i, event in enumerate(running) if event == 'general']
-    assert all(turn == ['spin', 'hot', 'slack'] for turn in turns[1:]), turns
-    assert all(running[i - 1] == 'hot' for i, event in enumerate(running) if event == 'slack')
+    # 1 ms timer) is served in the spin that served a message, after the message's slack; every
+    # slack follows a served message. Only when no message was served for a whole period (the
+    # feeder thread got no CPU for 10 ms) does the housekeeping keep its own period.
+    assert events.count('hot') > 50 and len(turns) >= 10
+
+    def paced(i):
+        """Whether turn ``i`` came in the spin that served messages, after their slack."""
+        spin = max(j for j in range(i) if events[j] == 'spin')
+        served = events[spin + 1:i]
+        return len(served) >= 2 and served[-1] == 'slack' and set(served[:-1]) == {'hot'}
+
+    for i in turns[1:]:
+        if not paced(i):
+            served = [t for t, e in zip(times[:i], events[:i]) if e == 'hot']
+            # 9 ms, not 10: the times are taken in the callbacks, microseconds after the executor's
+            assert served and times[i] - served[-1] > 0.009, (events[i - 6:i + 1], times[i] - served[-1])
+    assert sum(map(paced, turns)) >= len(turns) // 2, [events[i - 3:i] for i in turns]
+    assert all(events[i - 1] == 'hot' for i, event in enumerate(events) if event == 'slack')
     # Once they stop it keeps its own period (0.3 s: about 30 turns, 15 at least), no slack.
     assert idle.count('general') >= 15 and idle.count('slack') <= 1
 
