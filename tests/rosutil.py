@@ -6,6 +6,7 @@ module on a machine without the ROS wheels.
 * :func:`acquire_domain` leases a ROS_DOMAIN_ID that no other pytest session or ``flm run`` on this
   machine holds (an exclusive ``fcntl.flock`` on ``/tmp/flm-ros-domains/<id>.lock``; ids 100-109 are
   kept free for manual experiments): the scheme of :mod:`flm_bringup.domains`, re-exported here.
+* :func:`leased_environs` gives several processes a domain each, for a test that runs them at once.
 * :func:`private_context` initialises a private ``rclpy.context.Context`` on a domain and always shuts
   it down; :class:`RosTestContext` adds node and executor bookkeeping on top.
 * :func:`spin_until` / :func:`spin_for` spin an executor or node against a deadline.
@@ -66,6 +67,7 @@ __all__ = [
     'ament_prefix_path',
     'find_processes_with_env',
     'isolation_environ',
+    'leased_environs',
     'private_context',
     'process_argv',
     'ros_param_args',
@@ -197,6 +199,15 @@ def isolation_environ(base: Mapping[str, str], domain_id: int | None = None,
     if ros_home is not None:
         env['ROS_HOME'] = os.fspath(ros_home)
     return env
+
+
+def leased_environs(stack: contextlib.ExitStack, count: int) -> list[RosEnv]:
+    """``count`` subprocess environments (:func:`isolation_environ` of ``os.environ``), each on a
+    ROS domain of its own, leased until ``stack`` closes: for processes a test runs at once that
+    must not hear each other.
+    """
+    return [RosEnv(isolation_environ(os.environ, stack.enter_context(acquire_domain()).domain_id))
+            for _ in range(count)]
 
 
 def ros_param_args(params: Mapping[str, Any] | None = None, *, node_name: str | None = None,

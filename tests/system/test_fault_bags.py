@@ -12,6 +12,7 @@ never a traceback, never a hang.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -190,8 +191,9 @@ def test_replay_exits_130_without_traceback_whenever_the_signal_comes(tmp_path, 
         ready = _CLEAN_STOP_LINES[1]
         delays = SIGNAL_DELAYS[::2]
     signals = [signal.SIGINT] * (len(delays) - 1) + [signal.SIGTERM]
-    for delay, sig in zip(delays, signals):
-        replay = processes.start(*argv, name=f'{executable}-{sig.name}-{delay:g}s')
+
+    def stop_at(delay, sig, env):
+        replay = processes.start(*argv, name=f'{executable}-{sig.name}-{delay:g}s', env=env)
         replay.wait_for_output(ready, timeout=60)
         time.sleep(delay)
         assert replay.running, replay.describe()
@@ -204,3 +206,10 @@ def test_replay_exits_130_without_traceback_whenever_the_signal_comes(tmp_path, 
                  if line.strip() and not any(re.fullmatch(p, line) for p in _CLEAN_STOP_LINES)]
         assert not other, f'{label}: unexpected output {other}\n{replay.describe()}'
         assert not replay.stdout().strip(), f'{label}: wrote on stdout\n{replay.describe()}'
+
+    # Four at a time, each replay on a ROS domain of its own (one after the other they took 16 s,
+    # mostly waiting out the delays); each delay counts from its own replay's plan line.
+    with contextlib.ExitStack() as leases:
+        envs = rosutil.leased_environs(leases, len(delays))
+        with ThreadPoolExecutor(4) as pool:
+            list(pool.map(stop_at, delays, signals, envs))
