@@ -124,13 +124,6 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
         # once; spread over both, each worker built its own (the wheels took 17 s twice).
         if _shares_a_file_fixture(item):
             item.add_marker(pytest.mark.xdist_group(item.path.relative_to(item.config.rootpath).as_posix()))
-    # The files that use ROS or processes or are marked slow first, each file's tests together,
-    # in collection order otherwise: xdist hands the tests out in this order, and the suite's end
-    # is then short unit tests that both workers share, not one worker's 20 s rig test with the
-    # other one idle.
-    heavy = {item.path for item in items
-             if any(item.get_closest_marker(name) for name in ('ros', 'multiprocess', 'slow'))}
-    items.sort(key=lambda item: item.path not in heavy)
 
 
 @pytest.hookimpl(wrapper=True)
