@@ -4,18 +4,21 @@ recorder drained first (no graph: the scene object with serialized messages)."""
 from __future__ import annotations
 
 import logging
+import random
+import struct
 
 import pytest
 
 pytest.importorskip('rclpy')
 
+from builtin_interfaces.msg import Time  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
-from flm_ros_common.interface import named_values_message, stamp_from_nanoseconds, state_message  # noqa: E402
+from flm_ros_common.interface import JOINT_NAMES, named_values_message, stamp_from_nanoseconds, state_message  # noqa: E402
 from flm_tools.live_scene import RobotDescription, description_path  # noqa: E402
 from flm_tools.recorder.scene import RecorderScene  # noqa: E402
-from flm_tools.scene_markers import rig_markers  # noqa: E402
+from flm_tools.scene_markers import RigMarkerEncoder, rig_markers  # noqa: E402
 
 MS = 1_000_000
 STAMPS = [k * 50 * MS for k in range(12)]  # the display grid at 20 a sim second
@@ -109,3 +112,45 @@ def test_drawings_whose_shapes_never_come_are_drawn_with_the_newest_before_them(
     drawings += scene.finish()
     assert [log_time for log_time, _, _ in drawings] == STAMPS
     assert scene.finish() == []
+
+
+def _round_trip(markers: MarkerArray) -> MarkerArray:
+    """What a bag holds of a MarkerArray: its float32 fields at float32 precision."""
+    return deserialize_message(serialize_message(markers), MarkerArray)
+
+
+def _pose_bits(markers: MarkerArray) -> list[bytes]:
+    return [struct.pack('<7d', m.pose.position.x, m.pose.position.y, m.pose.position.z,
+                        m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+                        m.pose.orientation.w) for m in markers.markers]
+
+
+def test_the_encoders_bytes_are_rig_markers_to_the_bit():
+    description = RobotDescription.from_file(description_path())
+    encode = RigMarkerEncoder(description)
+    rest = _pose_bits(deserialize_message(encode(dict.fromkeys(JOINT_NAMES, 0.0), 0, 0), MarkerArray))
+    rng = random.Random(7)
+    for k in range(60):
+        positions = dict(zip(JOINT_NAMES, (rng.uniform(-4.0, 4.0), rng.uniform(-0.2, 0.2))))
+        sec, nanosec = rng.randrange(2 ** 31), rng.randrange(10 ** 9)
+        shape = None if k % 3 == 0 else [rng.uniform(-0.02, 0.02) for _ in range(rng.randint(1, 8))]
+        expected = _round_trip(rig_markers(description, positions, Time(sec=sec, nanosec=nanosec), shape))
+        got = deserialize_message(encode(positions, sec, nanosec, shape), MarkerArray)
+        assert got == expected
+        # == takes -0.0 for 0.0: the poses to the bit as well
+        assert _pose_bits(got) == _pose_bits(expected)
+        assert sum(a != b for a, b in zip(_pose_bits(got), rest)) >= len(rest) - 1  # all but the base moved
+        assert [m.header.stamp for m in got.markers] == [Time(sec=sec, nanosec=nanosec)] * len(got.markers)
+
+
+def test_the_recorders_drawing_is_the_states_rig_markers():
+    description = RobotDescription.from_file(description_path())
+    scene = RecorderScene(description, 20.0, '/flm/live/link_shape', lambda: False, _Logger())
+    stamp = 150 * MS
+    state = state_message(stamp_from_nanoseconds(stamp), [0.7, -0.03, 0.0, 0.0])
+    (drawing,) = scene.on_state(stamp, serialize_message(state), 11, 12)
+    assert drawing[:2] == (11, 12)
+    positions = dict(zip(state.name, state.position))
+    expected = _round_trip(rig_markers(description, positions, state.header.stamp))
+    got = deserialize_message(drawing[2], MarkerArray)
+    assert got == expected and _pose_bits(got) == _pose_bits(expected)

@@ -1,7 +1,8 @@
 """The recorder's drawing of the rig: which joint states it draws and with which beam shape.
 
 The drawing itself is :func:`flm_tools.scene_markers.rig_markers` (from the URDF,
-:mod:`flm_tools.live_scene`); this module decides when: at the samples of ``flm/joint_states`` that
+:mod:`flm_tools.live_scene`; its bytes from :class:`~flm_tools.scene_markers.RigMarkerEncoder`'s
+template); this module decides when: at the samples of ``flm/joint_states`` that
 open each ``1 / scene_rate`` of sim time (:class:`flm_ros_common.live.DisplayGrid`, as the live
 copies choose), with their stamps and log times. For a beam link the plant's ``flm/live/link_shape``
 (its modal coordinates at the live rate) bends the drawn link: while that topic has a writer,
@@ -21,18 +22,22 @@ and returns the drawings due, serialized, for the writer to put in the bag.
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable
 
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 from flm_ros_common.interface import nanoseconds_from_stamp
+from flm_ros_common.joint_state_cdr import JointStateDecoder
 from flm_ros_common.live import DisplayGrid
 from flm_tools.live_scene import RobotDescription, beam_bend_angles, description_path
-from flm_tools.scene_markers import SCENE_TOPIC, rig_markers
+from flm_tools.scene_markers import SCENE_TOPIC, RigMarkerEncoder
 
 __all__ = ['RecorderScene', 'scene_description']
 
+#: The stamp at the head of a little-endian JointState's CDR: sec (int32), nanosec (uint32).
+_STAMP = struct.Struct('<iI')
 #: A drawing to write: (log time ns, publish time ns, serialized MarkerArray).
 Drawing = tuple[int, int, bytes]
 #: Shapes kept by stamp, and drawings that may wait for theirs, at most: at the live rate (20 a sim
@@ -76,6 +81,10 @@ class RecorderScene:
     def __init__(self, description: RobotDescription, scene_rate: float, shape_topic: str,
                  shape_matched: Callable[[], bool], logger) -> None:
         self._description = description
+        # The drawings' bytes from a template, the states' values without building messages
+        # (flm_tools.scene_markers has the figures).
+        self._encode = RigMarkerEncoder(description)
+        self._decode_state = JointStateDecoder()
         self._grid = DisplayGrid(scene_rate)
         self._shape_topic = shape_topic
         self._shape_matched = shape_matched
@@ -172,11 +181,18 @@ class RecorderScene:
 
     def _draw(self, stamp: int, data: bytes, log_time: int, publish_time: int, shape) -> list[Drawing]:
         try:
-            state = deserialize_message(data, JointState)
-            markers = rig_markers(self._description, dict(zip(state.name, state.position)),
-                                  state.header.stamp, None if shape is None else shape[1])
+            decoded = self._decode_state(data)
+            if decoded is not None:
+                _, names, position, _, _ = decoded
+                sec, nanosec = _STAMP.unpack_from(data, 4)  # the header's stamp, after the encapsulation
+            else:  # big-endian CDR: rclpy reads it
+                state = deserialize_message(data, JointState)
+                names, position = state.name, state.position
+                sec, nanosec = state.header.stamp.sec, state.header.stamp.nanosec
+            markers = self._encode(dict(zip(names, position)), sec, nanosec,
+                                   None if shape is None else shape[1])
         except Exception as error:  # a drawing never costs the recording: the state is written
             self._logger.warning(f'no drawing of the rig at stamp {stamp} ns: {error}',
                                  throttle_duration_sec=10.0)
             return []
-        return [(log_time, publish_time, serialize_message(markers))]
+        return [(log_time, publish_time, markers)]
