@@ -16,6 +16,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository root: bench.*
 
 from bench.figures.closed_loop_realtime import _plant_latency  # noqa: E402
+from bench.figures.make_run import floor_factor  # noqa: E402
 from bench.harness import Row, merge_results, write_results  # noqa: E402
 from bench.procs import Processes  # noqa: E402
 from flm_core.rig_accounting import LatencyHistogram  # noqa: E402
@@ -82,6 +83,15 @@ def test_merge_replaces_the_rows_of_a_figure_titled_with_a_colon(tmp_path):
     assert [(r.figure, r.ours) for r in merged] == [
         ('Per-sample budget, lockstep: sum', 2000.0),
         ('make run: C-SMC without disturbance (35 s, per case)', 2.2)]
+
+
+def test_make_runs_floor_is_the_case_with_its_loop_at_the_ping_pongs_rate():
+    # 35 s of sim in 16.3 s of wall, 14.58 s of it the loop (2.4x): 1.72 s beside the loop.
+    beside, floor = floor_factor(35.0, 16.3, 2.4, 2670.0)
+    assert beside == pytest.approx(16.3 - 35.0 / 2.4)
+    assert floor == pytest.approx(35.0 / (35000.0 / 2670.0 + beside))
+    # a loop already at the ping-pong's rate is at its floor
+    assert floor_factor(35.0, 16.3, 2.4, 2400.0)[1] == pytest.approx(35.0 / 16.3)
 
 
 @pytest.mark.skipif(not hasattr(os, 'sched_getaffinity'), reason='Linux affinity calls')
