@@ -6,6 +6,14 @@ from :mod:`flm_tools.recorder.topics`, each message taken goes to
 :class:`~flm_tools.recorder.writer.RecordingWriter`, and the counters of
 :class:`~flm_tools.recorder.accounting.RecorderLedger` go out as the latched status on
 ``flm/recorder/status`` and at 1 Hz on ``/diagnostics``.
+
+While messages keep coming, ``main`` takes them itself every 2 ms (:meth:`Recorder.drain`) and
+lets the executor serve the rest (timers, services, match events, a message's callback) every
+20 ms: rclpy's ``SingleThreadedExecutor`` rebuilds a wait set of every entity at each wake-up
+(some 30 subscriptions, event handlers, timers and services), which was 20 % of the recorder's
+time on a py-spy profile of a recorded lockstep run. Four interleaved pairs of 10 s `flm run`
+(2026-12-24, a slow machine): the recorder 217-255 us a sample against 235-295, the loop
+1572-1712 against 1495-1751 samples/s (3 of 4 pairs faster).
 """
 
 from __future__ import annotations
@@ -23,7 +31,13 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterEvent
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterUninitializedException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import (
+    ConditionReachedException,
+    ExternalShutdownException,
+    ShutdownException,
+    SingleThreadedExecutor,
+    TimeoutException,
+)
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
@@ -59,6 +73,9 @@ _DRAIN_BATCH = 100
 _STATUS_PERIOD = 0.1
 #: Pause of the spin loop of ``main`` between wake-ups (s): batches ~2 ms of traffic per wake-up.
 _BATCH_PERIOD = 0.002
+#: While messages keep coming, ``main`` takes them itself (:meth:`Recorder.drain`) and serves the
+#: executor's other work (timers, services, match events) only this often (s).
+_HOUSEKEEPING_PERIOD = 0.02
 
 
 class Recorder(Node):
@@ -338,6 +355,20 @@ def publish_configuration(node: Node) -> None:
     publisher.publish(event)
 
 
+def _serve_ready(executor, budget: float = 0.002) -> None:
+    """Run the executor's callbacks that are ready now, for at most ``budget`` seconds."""
+    end = time.monotonic() + budget
+    while time.monotonic() < end:
+        try:
+            handler, _, _ = executor.wait_for_ready_callbacks(timeout_sec=0.0)
+        except (ShutdownException, ExternalShutdownException, TimeoutException,
+                ConditionReachedException):
+            return
+        handler()
+        if handler.exception() is not None:
+            raise handler.exception()
+
+
 def main(args=None) -> int:
     """Entry point of ``ros2 run flm_bringup recorder``.
 
@@ -376,8 +407,19 @@ def main(args=None) -> int:
         try:
             recorder = Recorder()
             executor.add_node(recorder)
+            housekeeping = 0.0
             while not stop and rclpy.ok():
-                executor.spin_once(timeout_sec=0.1)
+                # While messages come they are taken here, and the executor, whose wait set of
+                # every entity is rebuilt at each wake-up, serves the rest every 20 ms; once none
+                # comes, its wait (up to 0.1 s) is the recorder's. Module docstring: the figures.
+                if recorder.drain():
+                    now = time.monotonic()
+                    if now >= housekeeping:
+                        _serve_ready(executor)
+                        housekeeping = now + _HOUSEKEEPING_PERIOD
+                else:
+                    executor.spin_once(timeout_sec=0.1)
+                    housekeeping = time.monotonic() + _HOUSEKEEPING_PERIOD
                 # Let messages pile up for a moment: the next wake-up drains them all at once.
                 time.sleep(_BATCH_PERIOD)
         except ExternalShutdownException:
