@@ -58,7 +58,7 @@ from flm_ros_common.interface import matched_key, matched_publishers_key
 from flm_ros_common.startup import init_ros, leave_process, stop_signals
 
 __all__ = ['run_node', 'run_nodes', 'hot_path', 'hot_path_subscription', 'HotPath', 'HotSubscription',
-           'HotPathExecutor', 'EndpointMatches', 'take_queued']
+           'HotPathExecutor', 'EndpointMatches', 'serve_ready', 'take_queued']
 
 RCLError = _rclpy.RCLError
 InvalidHandle = _rclpy.InvalidHandle
@@ -424,26 +424,35 @@ class HotPathExecutor(SingleThreadedExecutor):
         """Run the callbacks of the general wait set that are ready, for at most a tenth of the
         housekeeping period (a backlog there must not starve the hot path).
         """
-        now = time.monotonic_ns()
-        self._next_housekeeping = now + self._housekeeping_ns
-        budget_end = now + self._housekeeping_ns // 10
-        while True:
-            try:
-                handler, _, _ = self.wait_for_ready_callbacks(timeout_sec=0.0)
-            except (ShutdownException, ExternalShutdownException, TimeoutException,
-                    ConditionReachedException):
-                return
-            handler()
-            if handler.exception() is not None:
-                raise handler.exception()
-            handler.result()
-            if time.monotonic_ns() >= budget_end:
-                return
+        self._next_housekeeping = time.monotonic_ns() + self._housekeeping_ns
+        serve_ready(self, self._housekeeping_ns * 1e-10)
 
     def spin(self) -> None:
         """Execute callbacks until shutdown."""
         while self._context.ok() and not self._is_shutdown:
             self.spin_once()
+
+
+def serve_ready(executor, budget: float) -> None:
+    """Run the callbacks of ``executor``'s wait set that are ready now, one after the other, until
+    none is or ``budget`` seconds have passed (at least one callback if any is ready).
+
+    What :class:`HotPathExecutor` runs at each housekeeping, and the recorder between the batches
+    it takes itself. An exception of a callback is raised here.
+    """
+    end = time.monotonic_ns() + int(budget * 1e9)
+    while True:
+        try:
+            handler, _, _ = executor.wait_for_ready_callbacks(timeout_sec=0.0)
+        except (ShutdownException, ExternalShutdownException, TimeoutException,
+                ConditionReachedException):
+            return
+        handler()
+        if handler.exception() is not None:
+            raise handler.exception()
+        handler.result()
+        if time.monotonic_ns() >= end:
+            return
 
 
 def take_queued(subscription) -> list[tuple]:

@@ -31,18 +31,13 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterEvent
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterUninitializedException
-from rclpy.executors import (
-    ConditionReachedException,
-    ExternalShutdownException,
-    ShutdownException,
-    SingleThreadedExecutor,
-    TimeoutException,
-)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 
 from flm_core.errors import BagError, FlmError
+from flm_ros_common.executor import serve_ready
 from flm_ros_common.ros_parameters import node_options
 from flm_ros_common.startup import init_ros, leave_process, stop_signals
 from flm_tools.recorder.accounting import RecorderLedger, TopicEntry
@@ -355,20 +350,6 @@ def publish_configuration(node: Node) -> None:
     publisher.publish(event)
 
 
-def _serve_ready(executor, budget: float = 0.002) -> None:
-    """Run the executor's callbacks that are ready now, for at most ``budget`` seconds."""
-    end = time.monotonic() + budget
-    while time.monotonic() < end:
-        try:
-            handler, _, _ = executor.wait_for_ready_callbacks(timeout_sec=0.0)
-        except (ShutdownException, ExternalShutdownException, TimeoutException,
-                ConditionReachedException):
-            return
-        handler()
-        if handler.exception() is not None:
-            raise handler.exception()
-
-
 def main(args=None) -> int:
     """Entry point of ``ros2 run flm_bringup recorder``.
 
@@ -415,7 +396,7 @@ def main(args=None) -> int:
                 if recorder.drain():
                     now = time.monotonic()
                     if now >= housekeeping:
-                        _serve_ready(executor)
+                        serve_ready(executor, 0.002)
                         housekeeping = now + _HOUSEKEEPING_PERIOD
                 else:
                     executor.spin_once(timeout_sec=0.1)
