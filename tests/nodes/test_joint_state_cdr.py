@@ -15,7 +15,9 @@ from flm_ros_common.interface import stamp_from_nanoseconds  # noqa: E402
 from flm_ros_common.joint_state_cdr import (  # noqa: E402
     JointStateDecoder,
     JointStateEncoder,
+    header_stamp_from_cdr,
     joint_state_from_cdr,
+    stamp_from_cdr,
 )
 
 CASES = [
@@ -55,3 +57,14 @@ def test_one_encoder_packs_many_samples_and_the_decoder_reads_each():
         data = encode(k * 1_000_000, values, values, (float(k), 0.0))
         stamp, names, position, velocity, effort = decode(data)
         assert (stamp, names, position, effort) == (k * 1_000_000, ('hub', 'link'), values, (float(k), 0.0))
+
+
+def test_the_header_stamp_is_read_as_the_message_holds_it():
+    msg = JointState()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 3, 999_999_999
+    data = serialize_message(msg)
+    assert header_stamp_from_cdr(data) == (3, 999_999_999)
+    assert stamp_from_cdr(data) == 3_999_999_999
+    assert header_stamp_from_cdr(data[:11]) is None and stamp_from_cdr(data[:11]) is None
+    big_endian = b'\x00\x00' + data[2:]
+    assert header_stamp_from_cdr(big_endian) is None and stamp_from_cdr(big_endian) is None

@@ -19,11 +19,23 @@ from __future__ import annotations
 import operator
 import struct
 
-__all__ = ['stamp_from_cdr', 'joint_state_from_cdr', 'JointStateDecoder', 'JointStateEncoder']
+__all__ = ['header_stamp_from_cdr', 'stamp_from_cdr', 'joint_state_from_cdr', 'JointStateDecoder',
+           'JointStateEncoder']
 
 _CDR_LE = (b'\x00\x01',)  # plain CDR, little endian (what rmw_fastrtps sends)
 _U32 = struct.Struct('<I')
 _STAMP = struct.Struct('<iI')
+
+
+def header_stamp_from_cdr(data: bytes) -> tuple[int, int] | None:
+    """``(sec, nanosec)`` of the header stamp of a CDR message whose first field is a
+    ``std_msgs/Header``, as the message holds them.
+
+    Returns None if the bytes are not little-endian CDR or too short.
+    """
+    if len(data) < 12 or data[:2] not in _CDR_LE:
+        return None
+    return _STAMP.unpack_from(data, 4)
 
 
 def stamp_from_cdr(data: bytes) -> int | None:
@@ -31,10 +43,8 @@ def stamp_from_cdr(data: bytes) -> int | None:
 
     Returns None if the bytes are not little-endian CDR or too short.
     """
-    if len(data) < 12 or data[:2] not in _CDR_LE:
-        return None
-    sec, nanosec = _STAMP.unpack_from(data, 4)
-    return sec * 1_000_000_000 + nanosec
+    stamp = header_stamp_from_cdr(data)
+    return None if stamp is None else stamp[0] * 1_000_000_000 + stamp[1]
 
 
 def joint_state_from_cdr(data: bytes):

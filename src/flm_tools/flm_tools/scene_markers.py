@@ -18,12 +18,12 @@ No node of its own: the markers are derived from the recorded joint states alone
 written by the process that holds them (the recorder), at the stamps and log times of the samples
 they draw.
 
-The recorder writes them with :class:`RigMarkerEncoder`, the bytes of
-``serialize_message(rig_markers(...))`` from a serialized template whose stamps and poses it
-overwrites. Building the message took 0.81 ms and serializing it 0.57 ms a drawing (7 markers,
-2026-12-24); at 20 drawings a sim second, with the loop's messages and the bag's writes sharing 2
-cores, the drawings cost a recorded lockstep run about 9 % of its speed (scene_rate 20 against 0,
-four interleaved pairs of 10 s `flm run`: 2033-2273 against 2315-2445 samples/s).
+The recorder writes them with :class:`RigMarkerEncoder`: ``rig_markers(...)`` serialized once as
+a template, whose stamps and poses each drawing overwrites. Building the message took 0.81 ms
+and serializing it 0.57 ms a drawing (7 markers, 2026-12-24); at 20 drawings a sim second, with
+the loop's messages and the bag's writes sharing 2 cores, the drawings cost a recorded lockstep
+run about 9 % of its speed (scene_rate 20 against 0, four interleaved pairs of 10 s `flm run`:
+2033-2273 against 2315-2445 samples/s).
 """
 
 from __future__ import annotations

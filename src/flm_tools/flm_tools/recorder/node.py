@@ -396,7 +396,7 @@ def main(args=None) -> int:
                 if recorder.drain():
                     now = time.monotonic()
                     if now >= housekeeping:
-                        serve_ready(executor, 0.002)
+                        serve_ready(executor, _HOUSEKEEPING_PERIOD / 10)
                         housekeeping = now + _HOUSEKEEPING_PERIOD
                 else:
                     executor.spin_once(timeout_sec=0.1)

@@ -22,22 +22,19 @@ and returns the drawings due, serialized, for the writer to put in the bag.
 
 from __future__ import annotations
 
-import struct
 from collections.abc import Callable
 
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 from flm_ros_common.interface import nanoseconds_from_stamp
-from flm_ros_common.joint_state_cdr import JointStateDecoder
+from flm_ros_common.joint_state_cdr import JointStateDecoder, header_stamp_from_cdr
 from flm_ros_common.live import DisplayGrid
 from flm_tools.live_scene import RobotDescription, beam_bend_angles, description_path
 from flm_tools.scene_markers import SCENE_TOPIC, RigMarkerEncoder
 
 __all__ = ['RecorderScene', 'scene_description']
 
-#: The stamp at the head of a little-endian JointState's CDR: sec (int32), nanosec (uint32).
-_STAMP = struct.Struct('<iI')
 #: A drawing to write: (log time ns, publish time ns, serialized MarkerArray).
 Drawing = tuple[int, int, bytes]
 #: Shapes kept by stamp, and drawings that may wait for theirs, at most: at the live rate (20 a sim
@@ -184,7 +181,7 @@ class RecorderScene:
             decoded = self._decode_state(data)
             if decoded is not None:
                 _, names, position, _, _ = decoded
-                sec, nanosec = _STAMP.unpack_from(data, 4)  # the header's stamp, after the encapsulation
+                sec, nanosec = header_stamp_from_cdr(data)
             else:  # big-endian CDR: rclpy reads it
                 state = deserialize_message(data, JointState)
                 names, position = state.name, state.position
