@@ -19,7 +19,6 @@ from rclpy.parameter import Parameter as RosParameter  # noqa: E402
 from flm_tools.live_scene import RobotDescription, description_path  # noqa: E402
 from flm_tools.live_view import (  # noqa: E402
     _MESSAGE_CLASSES,
-    ShapeHistory,
     _MalformedFrames,
     _to_foxglove,
     _to_ros,
@@ -133,17 +132,3 @@ def test_malformed_frames_pass_once_then_are_counted_until_a_quiet_period():
     assert frames.take() == 0               # a quiet period ...
     assert frames.filter(record(bad))       # ... and the next one is shown again
     assert frames.filter(record('Registered client 127.0.0.1:5001'))
-
-
-def test_a_state_is_drawn_with_the_newest_shape_at_or_before_it_never_a_later_one():
-    shapes = ShapeHistory(kept=3)
-    assert shapes.at_or_before(10) is None
-    shapes.add(0, [0.0])
-    shapes.add(50, [0.5])
-    shapes.add(100, [1.0])  # reached the view before the state of 60
-    assert shapes.at_or_before(60) == [0.5]
-    assert shapes.at_or_before(100) == [1.0] and shapes.at_or_before(49) == [0.0]
-    shapes.add(150, [1.5])  # the oldest goes
-    assert shapes.at_or_before(49) is None and shapes.at_or_before(1000) == [1.5]
-    shapes.add(20, [0.2])  # a reset: sim time starts over, the old run's shapes are forgotten
-    assert shapes.at_or_before(10) is None and shapes.at_or_before(120) == [0.2]

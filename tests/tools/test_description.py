@@ -21,7 +21,7 @@ import yourdfpy
 from flm_core.beam import beam_link_model, link_deflection
 from flm_core.model import PHYSICAL_SPECS, FlexibleLinkParameters
 from flm_tools.live_picture import _link_outline
-from flm_tools.live_scene import RobotDescription, beam_bend_angles, quaternion_from_matrix
+from flm_tools.live_scene import RobotDescription, ShapeHistory, beam_bend_angles, quaternion_from_matrix
 
 DESCRIPTION = Path(__file__).resolve().parents[2] / 'src' / 'flm_description'
 URDF = DESCRIPTION / 'urdf' / 'flm.urdf'
@@ -304,3 +304,23 @@ def test_check_urdf_parses_the_tree():
     assert 'root Link: base_link has 1 child(ren)' in result.stdout
     for link in ('hub_link', 'link_chord', 'link_tip', 'strain_gauge', *SEGMENTS):
         assert f':  {link}' in result.stdout, link
+
+
+def test_a_state_is_drawn_with_the_newest_shape_at_or_before_it_never_a_later_one():
+    shapes = ShapeHistory(kept=3)
+    assert shapes.at_or_before(10) is None and shapes.newest is None
+    shapes.add(0, [0.0])
+    shapes.add(50, [0.5])
+    shapes.add(100, [1.0])  # reached the reader before the state of 60
+    assert shapes.at_or_before(60) == (50, [0.5]) and shapes.newest == 100
+    assert shapes.at_or_before(100) == (100, [1.0]) and shapes.at_or_before(49) == (0, [0.0])
+    shapes.add(150, [1.5])  # past `kept` the oldest goes
+    assert len(shapes) == 3
+    assert shapes.at_or_before(49) is None and shapes.at_or_before(1000) == (150, [1.5])
+    shapes.forget_before(100)  # no drawing to come is older than 100
+    assert len(shapes) == 2 and shapes.at_or_before(99) is None and shapes.at_or_before(120) == (100, [1.0])
+    shapes.add(20, [0.2])  # a reset: sim time starts over, the old run's shapes are forgotten
+    assert shapes.at_or_before(10) is None and shapes.at_or_before(120) == (20, [0.2])
+    assert len(shapes) == 1
+    shapes.clear()
+    assert len(shapes) == 0 and shapes.newest is None

@@ -5,7 +5,8 @@ cylinder visuals and named materials; fixed, revolute and continuous joints with
 ``axis`` and ``mimic``) and gives each joint's transform for a JointState, and each link's pose in
 the root frame. For a beam link (``link_model`` beam) :func:`beam_bend_angles` sets the visual
 link's bend joints from the modal coordinates instead of their mimic rule, so the segments follow
-the beam's deflected shape :func:`flm_core.beam.link_deflection`. :mod:`flm_tools.live_view`
+the beam's deflected shape :func:`flm_core.beam.link_deflection`, and :class:`ShapeHistory` picks
+the shape that bends the link drawn at a stamp. :mod:`flm_tools.live_view`
 builds its Foxglove scene from it and :mod:`flm_tools.scene_markers` a bag's markers; the picture in
 ``docs/`` draws the rig with it. The URDF is validated by a maintained parser in the tests
 (``yourdfpy``), which also checks these poses against its own.
@@ -15,6 +16,7 @@ No rclpy here; :func:`description_path` finds the installed file through ``ament
 
 from __future__ import annotations
 
+import collections
 import math
 import xml.etree.ElementTree as ElementTree
 from dataclasses import dataclass, field
@@ -25,7 +27,7 @@ from ament_index_python.packages import get_package_share_directory
 
 from flm_core.beam import link_deflection
 
-__all__ = ['Visual', 'Joint', 'RobotDescription', 'beam_bend_angles', 'quaternion_about_axis',
+__all__ = ['Visual', 'Joint', 'RobotDescription', 'beam_bend_angles', 'ShapeHistory', 'quaternion_about_axis',
            'quaternion_from_matrix', 'quaternion_from_rpy', 'quaternion_multiply', 'rotation_from_rpy',
            'description_path']
 
@@ -344,6 +346,60 @@ class RobotDescription:
         for link in local:
             pose(link)
         return poses
+
+
+class ShapeHistory:
+    """A beam run's modal coordinates by stamp, newest last: which shape bends a state's drawing.
+
+    The plant's shapes (``flm/live/link_shape``, its modal coordinates at the live rate) and the
+    joint states they bend travel on separate topics, so either can reach a reader first: a state
+    stamped ``t`` is drawn with the newest shape stamped at or before ``t``, never a later one
+    (the bend would be the future's). The live view (:mod:`flm_tools.live_view`) and the
+    recorder's drawing (:mod:`flm_tools.recorder.scene`) both draw with it.
+
+    Parameters
+    ----------
+    kept : int
+        Shapes kept at most; past it the oldest goes.
+    """
+
+    def __init__(self, kept: int) -> None:
+        self._shapes: collections.OrderedDict[int, list[float]] = collections.OrderedDict()
+        self._kept = kept
+
+    def __len__(self) -> int:
+        return len(self._shapes)
+
+    @property
+    def newest(self) -> int | None:
+        """The newest shape's stamp (ns); None if none is kept."""
+        return next(reversed(self._shapes)) if self._shapes else None
+
+    def add(self, stamp: int, q: list[float]) -> None:
+        """Keep the shape stamped ``stamp`` (ns); an older stamp than the newest (the plant was
+        reset, sim time starts over) forgets the others first.
+        """
+        if self._shapes and stamp < next(reversed(self._shapes)):
+            self._shapes.clear()
+        self._shapes[stamp] = q
+        while len(self._shapes) > self._kept:
+            self._shapes.popitem(last=False)
+
+    def at_or_before(self, stamp: int) -> tuple[int, list[float]] | None:
+        """``(stamp, q)`` of the newest shape stamped at or before ``stamp`` (ns); None if none is."""
+        for kept in reversed(self._shapes):
+            if kept <= stamp:
+                return kept, self._shapes[kept]
+        return None
+
+    def forget_before(self, stamp: int) -> None:
+        """Drop the shapes stamped before ``stamp`` (ns): no drawing still to come needs them."""
+        while self._shapes and next(iter(self._shapes)) < stamp:
+            self._shapes.popitem(last=False)
+
+    def clear(self) -> None:
+        """Forget every shape."""
+        self._shapes.clear()
 
 
 def beam_bend_angles(description: RobotDescription, q) -> dict[str, float]:

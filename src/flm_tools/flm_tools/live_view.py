@@ -86,10 +86,16 @@ from flm_ros_common.interface import LIVE_ONLY_TOPICS, TOPIC_SPECS, TOPICS, QosS
 from flm_ros_common.live import live_topic
 from flm_ros_common.qos import qos_profile
 from flm_tools.bag import message_definition
-from flm_tools.live_scene import RobotDescription, beam_bend_angles, description_path, quaternion_from_rpy
+from flm_tools.live_scene import (
+    RobotDescription,
+    ShapeHistory,
+    beam_bend_angles,
+    description_path,
+    quaternion_from_rpy,
+)
 
 __all__ = ['LiveView', 'CONTROLLER_NODES', 'MALFORMED_REPORT_PERIOD', 'PARAMETERS', 'SCENE_TOPIC',
-           'ShapeHistory', 'TRANSFORMS_TOPIC', 'is_loopback', 'served_topics', 'source_topic', 'main']
+           'TRANSFORMS_TOPIC', 'is_loopback', 'served_topics', 'source_topic', 'main']
 
 #: Nodes whose parameters the Parameters panel shows (the controller executables' node names).
 CONTROLLER_NODES = tuple(f'{kind}_node' for kind in CONTROLLER_KINDS)
@@ -285,42 +291,6 @@ def _to_ros(name: str, parameter: Parameter) -> RosParameter:
     return RosParameter(name, value=value)
 
 
-class ShapeHistory:
-    """A beam run's recent modal coordinates by stamp, for drawing each state with its own.
-
-    The view takes ``flm/live/link_shape`` and the state's live copy on separate topics, so a
-    later shape can reach it before the state it goes with: a state is drawn with the newest
-    shape stamped at or before it, never a later one (the bend would be the future's).
-
-    Parameters
-    ----------
-    kept : int
-        Shapes kept, newest last: at the live rate (20 a sim second) 64 cover 3 sim s of one
-        topic running ahead of the other.
-    """
-
-    def __init__(self, kept: int = 64) -> None:
-        self._shapes: collections.OrderedDict[int, list[float]] = collections.OrderedDict()
-        self._kept = kept
-
-    def add(self, stamp: int, q: list[float]) -> None:
-        """Keep the shape stamped ``stamp`` (ns); an older stamp than the newest (the plant was
-        reset, sim time starts over) forgets the others first.
-        """
-        if self._shapes and stamp < next(reversed(self._shapes)):
-            self._shapes.clear()
-        self._shapes[stamp] = q
-        while len(self._shapes) > self._kept:
-            self._shapes.popitem(last=False)
-
-    def at_or_before(self, stamp: int) -> list[float] | None:
-        """The newest kept shape stamped at or before ``stamp`` (ns); None if there is none."""
-        for kept in reversed(self._shapes):
-            if kept <= stamp:
-                return self._shapes[kept]
-        return None
-
-
 class LiveView(Node):
     """The Foxglove server, the forwarding subscriptions, the scene and the parameter bridge.
 
@@ -368,7 +338,9 @@ class LiveView(Node):
             for topic, type_name in self._topics.items()}
         self._state_topic = self.resolve_topic_name(TOPICS['joint_states'])
         self._shape_topic = self.resolve_topic_name(TOPICS['link_shape'])
-        self._link_shapes = ShapeHistory()  # a beam run's recent flm/live/link_shape
+        # A beam run's recent flm/live/link_shape: at the live rate (20 a sim second) 64 cover 3 sim
+        # s of one topic running ahead of the other.
+        self._link_shapes = ShapeHistory(kept=64)
         self._scene_channel = SceneUpdateChannel(self.resolve_topic_name(SCENE_TOPIC), context=self._foxglove)
         self._transforms_channel = FrameTransformsChannel(self.resolve_topic_name(TRANSFORMS_TOPIC),
                                                           context=self._foxglove)
@@ -503,7 +475,7 @@ class LiveView(Node):
             self._scene_channel.log(scene_entities(self.description, stamp))
         shape = self._link_shapes.at_or_before(nanoseconds_from_stamp(msg.header.stamp))
         self._transforms_channel.log(frame_transforms(self.description, dict(zip(msg.name, msg.position)),
-                                                      stamp, shape))
+                                                      stamp, None if shape is None else shape[1]))
 
     # -- parameters
 

@@ -6,7 +6,8 @@ template); this module decides when: at the samples of ``flm/joint_states`` that
 open each ``1 / scene_rate`` of sim time (:class:`flm_ros_common.live.DisplayGrid`, as the live
 copies choose), with their stamps and log times. For a beam link the plant's ``flm/live/link_shape``
 (its modal coordinates at the live rate) bends the drawn link: while that topic has a writer,
-each drawing takes the newest modal coordinates stamped at or before it, waiting for those of
+each drawing takes the newest modal coordinates stamped at or before it
+(:class:`~flm_tools.live_scene.ShapeHistory`, as the live view's), waiting for those of
 its own stamp (another topic) until they, a later shape or the bag's end come. The recorder drains
 its topics in turn, in batches, so either topic can run ahead of the other by many display
 intervals (the shapes, 20 a sim second, ran more than 1.6 s of sim ahead of a lagging state queue
@@ -30,7 +31,7 @@ from sensor_msgs.msg import JointState
 from flm_ros_common.interface import nanoseconds_from_stamp
 from flm_ros_common.joint_state_cdr import JointStateDecoder, header_stamp_from_cdr
 from flm_ros_common.live import DisplayGrid
-from flm_tools.live_scene import RobotDescription, beam_bend_angles, description_path
+from flm_tools.live_scene import RobotDescription, ShapeHistory, beam_bend_angles, description_path
 from flm_tools.scene_markers import SCENE_TOPIC, RigMarkerEncoder
 
 __all__ = ['RecorderScene', 'scene_description']
@@ -86,9 +87,9 @@ class RecorderScene:
         self._shape_topic = shape_topic
         self._shape_matched = shape_matched
         self._logger = logger
-        # A beam run's recent modal coordinates {stamp ns: q} in arrival order, and the drawings
-        # (stamp, joint state bytes, log time, publish time) waiting for those of their stamps.
-        self._shapes: dict[int, list[float]] = {}
+        # A beam run's recent modal coordinates, and the drawings (stamp, joint state bytes, log
+        # time, publish time) waiting for those of their stamps.
+        self._shapes = ShapeHistory(kept=_WAIT_LIMIT)
         self._held: list[tuple] = []
         # The newest stamp drawn or held: later drawings need no shape older than the newest
         # shape at or before it (nor than one the oldest held drawing needs).
@@ -104,20 +105,21 @@ class RecorderScene:
             return []
         if self._held and stamp < self._held[-1][0]:
             self._held, waiting = [], self._held  # the plant was reset: draw what waits, as it is
-            drawings = [d for held in waiting for d in self._draw(*held, self._shape_for(held[0]))]
+            drawings = [d for held in waiting for d in self._draw(*held, self._shapes.at_or_before(held[0]))]
         else:
             drawings = []
         self._passed = stamp
-        beam = bool(self._shapes) or self._shape_matched()
-        if beam and (not self._shapes or max(self._shapes) < stamp):
+        newest = self._shapes.newest
+        beam = newest is not None or self._shape_matched()
+        if beam and (newest is None or newest < stamp):
             # A beam run: this instant's modal coordinates may still be queued on their topic.
             self._held.append((stamp, data, log_time, publish_time))
             if len(self._held) > _WAIT_LIMIT:
                 oldest = self._held.pop(0)
-                drawings += self._draw(*oldest, self._shape_for(oldest[0]))
+                drawings += self._draw(*oldest, self._shapes.at_or_before(oldest[0]))
             self._forget_passed_shapes()
             return drawings
-        drawings += self._draw(stamp, data, log_time, publish_time, self._shape_for(stamp))
+        drawings += self._draw(stamp, data, log_time, publish_time, self._shapes.at_or_before(stamp))
         self._forget_passed_shapes()
         return drawings
 
@@ -136,37 +138,29 @@ class RecorderScene:
                                  throttle_duration_sec=10.0)
             return []
         drawings = []
-        if self._shapes and shape[0] < max(self._shapes):
+        newest = self._shapes.newest
+        if newest is not None and shape[0] < newest:
             # The plant was reset (sim time starts over): what waits is drawn with the old run's.
             drawings = self.finish()
             self._shapes.clear()
             self._passed = None
-        self._shapes[shape[0]] = shape[1]
+        self._shapes.add(*shape)
         ready = [held for held in self._held if held[0] <= shape[0]]
         self._held = [held for held in self._held if held[0] > shape[0]]
         for held in ready:
-            drawings += self._draw(*held, self._shape_for(held[0]))
+            drawings += self._draw(*held, self._shapes.at_or_before(held[0]))
         self._forget_passed_shapes()
         return drawings
 
     def _forget_passed_shapes(self) -> None:
-        """Drop the shapes no drawing still to come can take, and the oldest past the limit."""
+        """Drop the shapes no drawing still to come can take (past :data:`_WAIT_LIMIT` the
+        history drops its oldest itself).
+        """
         if self._passed is not None:
             horizon = min(self._passed, self._held[0][0]) if self._held else self._passed
-            needed = self._shape_for(horizon)
+            needed = self._shapes.at_or_before(horizon)
             if needed is not None:
-                for stamp in [kept for kept in self._shapes if kept < needed[0]]:
-                    del self._shapes[stamp]
-        while len(self._shapes) > _WAIT_LIMIT:
-            del self._shapes[next(iter(self._shapes))]
-
-    def _shape_for(self, stamp: int) -> tuple[int, list[float]] | None:
-        """The newest kept shape stamped at or before ``stamp`` (None: none yet)."""
-        stamps = [kept for kept in self._shapes if kept <= stamp]
-        if not stamps:
-            return None
-        best = max(stamps)
-        return best, self._shapes[best]
+                self._shapes.forget_before(needed[0])
 
     def finish(self) -> list[Drawing]:
         """The drawings that waited for their modal coordinates, each with the newest before it.
@@ -174,7 +168,7 @@ class RecorderScene:
         Called at a reset of the plant and the end of a file.
         """
         waiting, self._held = self._held, []
-        return [d for held in waiting for d in self._draw(*held, self._shape_for(held[0]))]
+        return [d for held in waiting for d in self._draw(*held, self._shapes.at_or_before(held[0]))]
 
     def _draw(self, stamp: int, data: bytes, log_time: int, publish_time: int, shape) -> list[Drawing]:
         try:
