@@ -139,9 +139,56 @@ def test_plant_reset_starts_a_new_run_and_the_last_is_analysed(tmp_path, runs):
     bag.run(second)
     bag.close()
     record = analyze_bag(tmp_path / 'reset.mcap')
-    assert record.runs_in_bag == 2
+    assert record.runs_in_bag == 2 and record.run_index == 1
     assert_same_run(record, second)
     assert record.disturbance is False
+
+
+def test_each_run_of_a_bag_with_resets_can_be_analysed(tmp_path, runs):
+    """``run=k`` analyses the k-th run alone: its states, the messages logged until the next run
+    starts, the parameters in force then (the first run here had the disturbance on)."""
+    first, second = runs[('ismc', True)], runs[('ismc', False)]
+    bag = bagkit.RunBag(tmp_path / 'reset.mcap')
+    bag.run(first)
+    bag.run(second)
+    bag.close()
+    path = tmp_path / 'reset.mcap'
+    last = analyze_bag(path)
+    one, two = analyze_bag(path, run=0), analyze_bag(path, run=1)
+    assert (one.runs_in_bag, one.run_index, two.run_index) == (2, 0, 1)
+    assert_same_run(one, first)
+    assert one.disturbance is True and one.settings['disturbance.enabled'] is True
+    assert_same_run(two, second)
+    np.testing.assert_array_equal(two.states, last.states)
+    assert one.run_window[1] == two.run_window[0] == last.run_window[0]
+    assert one.run_window[0] < one.run_window[1] and two.run_window[1] is None
+    with pytest.raises(BagError, match=r'holds 2 runs \(plant resets\), no run 2'):
+        analyze_bag(path, run=2)
+    for bad in (-1, 1.0, True):
+        with pytest.raises(ValueError, match='run must be a run index'):
+            analyze_bag(path, run=bad)
+
+
+def test_flm_analyze_run_picks_a_run_and_refuses_one_the_bag_does_not_hold(tmp_path, runs, capsys):
+    first, second = runs[('ismc', True)], runs[('ismc', False)]
+    bag = bagkit.RunBag(tmp_path / 'reset.mcap')
+    bag.run(first)
+    bag.run(second)
+    bag.close()
+    path = str(tmp_path / 'reset.mcap')
+    assert cli.main(['analyze', path, '--run', '0', '--json']) == 0
+    (printed,) = json.loads(capsys.readouterr().out)['runs']
+    assert (printed['run_index'], printed['runs_in_bag'], printed['samples']) == (0, 2, len(first.time))
+    assert printed['disturbance'] is True
+    assert cli.main(['analyze', path]) == 0
+    assert 'the bag holds 2 runs (plant resets): the last is analysed' in capsys.readouterr().out
+    for bad, said in (('2', 'holds 2 runs (plant resets), no run 2 (0 is the first)'),
+                      ('-1', '--run -1 must be a run index >= 0 (0 for the first)')):
+        result = rosutil.run_script('flm', 'analyze', path, '--run', bad, timeout=120)
+        assert result.returncode == 2, result.stdout + result.stderr
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith('flm analyze: error: ') and said in lines[0], \
+            result.stderr
 
 
 def _stamp_ms(message) -> int | None:

@@ -87,6 +87,22 @@ def test_lockstep_resends_and_a_plant_reset_in_a_new_contract_bag(tmp_path, runs
     assert new.duplicate_samples == old.duplicate_samples == len(second.time) + 1
     assert_same_analysis(new, old)
     assert new.replay.exact, new.replay.describe()
+    # The first run, asked for: its own states, parameters and recomputed internals.
+    earlier = {contract: analyze_bag(tmp_path / f'{contract}.mcap', run=0) for contract in records}
+    assert earlier['new'].run_index == 0 and earlier['new'].disturbance
+    np.testing.assert_array_equal(earlier['new'].states, first.states)
+    np.testing.assert_array_equal(earlier['old'].states, first.states)
+    for name in ('voltage', 'command', 'reference', 'error', 'sliding'):
+        np.testing.assert_array_equal(getattr(earlier['new'], name), getattr(earlier['old'], name),
+                                      err_msg=name)
+    assert earlier['new'].metrics == earlier['old'].metrics
+    np.testing.assert_array_equal(earlier['new'].voltage, first.voltage)
+    np.testing.assert_array_equal(earlier['new'].sliding, first.sliding)
+    assert earlier['new'].internals_source == 'recomputed'
+    assert earlier['new'].replay.exact and earlier['new'].replay.samples == len(first.time), \
+        earlier['new'].replay.describe()
+    np.testing.assert_array_equal(dict(zip(INTERNAL_NAMES, earlier['new'].internals.T))['voltage'],
+                                  first.command)
 
 
 def test_a_lost_state_costs_its_sample_and_stops_the_internals_never_guessed(tmp_path, runs):

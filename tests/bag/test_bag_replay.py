@@ -237,3 +237,39 @@ def test_a_replay_publishes_the_recomputed_reference_and_internals(ros_context, 
         assert all(list(m.name) == names for m in messages)
         np.testing.assert_array_equal([list(m.position) for m in messages], expected)
     assert replay.published == 3 * n
+
+
+def test_a_replay_of_a_bag_with_a_plant_reset_recomputes_every_run(tmp_path):
+    """Each run of a bag with a reset gets its recomputed reference and internals, each run's
+    from its own parameters (the first with the disturbance on), right after its own commands,
+    equal to what the controller published into a bag of the earlier contract.
+    """
+    from rclpy.serialization import deserialize_message
+
+    from flm_core.simulation import simulate
+    from flm_tools.analysis import analyze_bag
+
+    first = simulate('ismc', {'duration': 0.05, 'disturbance.enabled': True})
+    second = simulate('ismc', {'duration': 0.03})
+    paths = {}
+    for contract in ('old', 'new'):
+        bag = bagkit.RunBag(tmp_path / f'{contract}.mcap')
+        bag.run(first, contract=contract)
+        bag.run(second, contract=contract)
+        bag.close()
+        paths[contract] = tmp_path / f'{contract}.mcap'
+    runs = [analyze_bag(paths['old'], run=k) for k in (0, 1)]
+    plan = plan_replay(paths['new'], topics=['flm/voltage_command'], clock=False)
+    assert plan.warning is None
+    for topic, column in (('/flm/reference', 'reference'), ('/flm/controller_state', 'internals')):
+        sent = [deserialize_message(m.data, JointState) for m in plan.messages if m.topic == topic]
+        assert len(sent) == len(first.time) + len(second.time), topic
+        expected = np.vstack([getattr(run, column) for run in runs])
+        np.testing.assert_array_equal([list(m.position) for m in sent], expected, err_msg=topic)
+        stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in sent]
+        assert stamps == [k * bagkit.PERIOD_NS for k in range(len(first.time))] + \
+            [k * bagkit.PERIOD_NS for k in range(len(second.time))]
+    # Each right after the command of its stamp, in its own run.
+    topics = [m.topic for m in plan.messages]
+    assert topics == ['/flm/voltage_command', '/flm/reference', '/flm/controller_state'] * (
+        len(first.time) + len(second.time))

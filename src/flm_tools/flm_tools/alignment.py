@@ -6,7 +6,7 @@ Samples
     ``alpha`` and their rates. Messages with the same stamp (lockstep re-sends, in bags recorded
     before the recorder left them out; or copies written by other tools) are deduplicated, the
     last received kept, on every topic. A stamp that goes back (the plant was reset) starts a new
-    run (:class:`StateRun`); the last run in the bag is analysed.
+    run (:class:`StateRun`); the last run in the bag is analysed, or the one asked for.
 
 Applied voltage
     The voltage held over ``[t_k, t_k+1)``. A plant of the three-message contract sends it in the
@@ -63,7 +63,8 @@ _RETURN_STEPS = 4
 
 
 class StateRun:
-    """``flm/joint_states`` of the current run (since the last plant reset), in stamp order.
+    """``flm/joint_states`` of one run (by default the current one, since the last plant reset),
+    in stamp order.
 
     Within a run the stamps never go back (one that does starts a new run), so a re-send has
     the stamp of the message before it: it overwrites that one (the last received is kept).
@@ -78,16 +79,26 @@ class StateRun:
     Per stamp it keeps ``theta, alpha, theta_dot, alpha_dot`` (:attr:`values`) and ``effort[0]``
     (:attr:`efforts`, NaN for a state without effort: the applied voltage of the step that ended
     there in the three-message contract).
+
+    With ``keep`` (a run's index, 0 for the first) only that run's states are kept, and
+    :attr:`end_log_time` is the log time of the next run's first state (None while none came);
+    the runs are counted, and the timelines checked for returns, over the whole topic either way.
+    :attr:`last_log_time` is the log time of the kept run's last state so far.
     """
 
-    __slots__ = ('decode', 'runs', 'start_log_time', 'messages', 'bad', 'last', 'stamps',
-                 'values', 'efforts', 'duplicates', 'names', 'foreign', 'first', 'went_back_from',
-                 'min_step', 'returns', 'first_return')
+    __slots__ = ('decode', 'keep', 'storing', 'runs', 'start_log_time', 'last_log_time',
+                 'end_log_time', 'messages',
+                 'bad', 'last', 'stamps', 'values', 'efforts', 'duplicates', 'names', 'foreign',
+                 'first', 'went_back_from', 'min_step', 'returns', 'first_return')
 
-    def __init__(self, decode: Callable) -> None:
+    def __init__(self, decode: Callable, keep: int | None = None) -> None:
         self.decode = decode
+        self.keep = keep
+        self.storing = False
         self.runs = 0
         self.start_log_time = 0
+        self.last_log_time = 0
+        self.end_log_time: int | None = None
         self.messages = 0
         self.bad = 0
         self.last = None
@@ -123,17 +134,25 @@ class StateRun:
         last = self.last
         if last is None or stamp < last:
             self.runs += 1
-            self.start_log_time = message.log_time
-            self.stamps = array('q')
-            self.values = array('d')
-            self.efforts = array('d')
-            self.duplicates = 0
+            index = self.runs - 1
+            self.storing = self.keep is None or index == self.keep
+            if self.storing:
+                self.start_log_time = message.log_time
+                self.stamps = array('q')
+                self.values = array('d')
+                self.efforts = array('d')
+                self.duplicates = 0
+            elif index == self.keep + 1:  # (keep is not None: it stores every run otherwise)
+                self.end_log_time = message.log_time
             self.first = stamp
             self.went_back_from = last
         elif stamp == last:
+            if not self.storing:
+                return
             values = self.values
             values[-4], values[-3], values[-2], values[-1] = (position[0], position[1],
                                                               velocity[0], velocity[1])
+            self.last_log_time = message.log_time
             self.efforts[-1] = effort[0] if effort else math.nan
             self.duplicates += 1
             return
@@ -149,6 +168,9 @@ class StateRun:
                     if self.first_return is None:
                         self.first_return = (before, self.first, stamp)
         self.last = stamp
+        if not self.storing:
+            return
+        self.last_log_time = message.log_time
         self.stamps.append(stamp)
         self.values.extend((position[0], position[1], velocity[0], velocity[1]))
         self.efforts.append(effort[0] if effort else math.nan)
@@ -187,17 +209,22 @@ class AlignedTopic:
             self.values.extend(values)
             self.flags.append(flag)
 
-    def keep_last(self, since: int | None):
+    def keep_last(self, since: int | None, until: int | None = None):
         """``(stamps, values, flags, duplicates)``: one row per stamp (the last received), sorted.
 
-        Only messages logged at or after ``since`` (ns) count, if given.
+        Only messages logged at or after ``since`` and before ``until`` (ns) count, where given.
         """
         stamps = np.frombuffer(self.stamps, dtype=np.int64)
         values = np.frombuffer(self.values, dtype=np.float64).reshape(-1, self.width)
         flags = (np.frombuffer(self.flags, dtype=np.bool_) if self.flags is not None
                  else np.zeros(stamps.size, dtype=bool))
-        if since is not None:
-            keep = np.frombuffer(self.log_times, dtype=np.int64) >= since
+        if since is not None or until is not None:
+            log_times = np.frombuffer(self.log_times, dtype=np.int64)
+            keep = np.ones(stamps.size, dtype=bool)
+            if since is not None:
+                keep &= log_times >= since
+            if until is not None:
+                keep &= log_times < until
             stamps, values, flags = stamps[keep], values[keep], flags[keep]
         count = stamps.size
         if count > 1 and not np.all(stamps[1:] > stamps[:-1]):
@@ -285,8 +312,9 @@ def applied_from_efforts(state_stamps: np.ndarray, efforts: np.ndarray, period_n
 
 def align(run: StateRun, aligned: dict, stop_ns: int | None, since: int | None,
           period_ns: int = 0, feedback: str = 'joint_states',
-          recompute: Callable | None = None) -> Samples | None:
-    """Samples of the last run: state stamps with an applied voltage and ``y_d`` (or ``error``).
+          recompute: Callable | None = None, until: int | None = None) -> Samples | None:
+    """Samples of the run ``run`` kept: state stamps with an applied voltage and ``y_d`` (or
+    ``error``).
 
     Parameters
     ----------
@@ -307,12 +335,15 @@ def align(run: StateRun, aligned: dict, stop_ns: int | None, since: int | None,
         ``recompute(stamps, states, commands) -> (reference, internals, report)`` over the
         controller's answered stamps, their fed-back states and commands; called when the bag has
         neither ``flm/reference`` nor ``flm/controller_state`` in the run.
+    until : int, optional
+        Log time (ns) the next run starts, for a run before the bag's last (only earlier messages
+        of the other topics count).
 
     Each topic's buffer is released as soon as its column is built, or becomes the column (see
     :func:`_gather`), so the memory needed stays that of the scan's buffers. None if no stamp is
     a complete sample.
     """
-    topics = {role: buffer.keep_last(since) for role, buffer in aligned.items()}
+    topics = {role: buffer.keep_last(since, until) for role, buffer in aligned.items()}
     aligned.clear()
     duplicates = sum(found[3] for found in topics.values())
     topics_from = {role: int(found[0][0]) for role, found in topics.items() if found[0].size}

@@ -14,9 +14,11 @@ Samples
     not guessed. When the plant's ``stop_time`` is positive only ``t_k < stop_time`` are samples
     and the state at ``stop_time`` is :attr:`final_state`, exactly the horizon of ``flm sim``. A
     stamp that goes back (the plant was reset) starts a new run; the last run in the bag is
-    analysed. Time that goes back and then returns to where it was (two plants publishing on one
-    topic) is refused. Nothing here needs ``/clock`` (the plant sends it every
-    ``clock_decimation`` samples only).
+    analysed, or the one asked for (``run``): the messages logged from its first state to the
+    next run's, the reports logged before the next run, the parameters logged up to its last
+    state (those sent between two runs are the next run's). Time that goes
+    back and then returns to where it was (two plants publishing on one topic) is refused.
+    Nothing here needs ``/clock`` (the plant sends it every ``clock_decimation`` samples only).
 
 Reference and internals
     As recorded on ``flm/reference`` and ``flm/controller_state`` when the bag has them. A
@@ -158,7 +160,11 @@ class RunRecord(SimulationResult):
         Samples ``k = 0, 1, ...`` before the run's first state (sample 0 is at t = 0, also after
         a reset): the bag starts late (see :attr:`warning`).
     runs_in_bag : int
-        Runs (separated by plant resets) in the bag; the last one is this record.
+        Runs (separated by plant resets) in the bag.
+    run_index : int
+        Which of them this record is (0 for the first).
+    run_window : tuple of (int, int or None)
+        Log times (ns) of the run's first state and of the next run's (None: the bag's last run).
     complete : bool
         False if the bag was truncated (see :attr:`warning`).
     warning : str or None
@@ -190,6 +196,8 @@ class RunRecord(SimulationResult):
     missing_samples: int = 0
     leading_missing_samples: int = 0
     runs_in_bag: int = 1
+    run_index: int = 0
+    run_window: tuple = (0, None)
     complete: bool = True
     warning: str | None = None
     t0: float = 0.0
@@ -212,8 +220,8 @@ def parameter_value(value) -> object:
     return result
 
 
-def analyze_bag(path, t0: float = 0.0) -> RunRecord:
-    """Analyse one recorded run.
+def analyze_bag(path, t0: float = 0.0, run: int | None = None) -> RunRecord:
+    """Analyse one recorded run: the bag's last, or its run ``run``.
 
     The bag is read once, each message decoded to its few numbers as it comes, so the memory
     needed is that of the samples (a few times the arrays returned), not of the bag.
@@ -228,6 +236,9 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
         :func:`flm_tools.bag.bag_files`).
     t0 : float
         Compute the metrics over samples with ``time >= t0`` (s), e.g. to skip the transient.
+    run : int, optional
+        Which run of a bag with plant resets (0 for the first, :attr:`RunRecord.runs_in_bag`
+        of them); by default the last.
 
     Returns
     -------
@@ -237,9 +248,14 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
     ------
     BagError
         If the bag cannot be read, holds none of the flm topics, names its joints otherwise
-        than the flm plant (a foreign bag on our topic names), holds no complete sample, or
-        ``t0`` leaves no sample.
+        than the flm plant (a foreign bag on our topic names), holds no complete sample, has no
+        run ``run``, or ``t0`` leaves no sample.
+    ValueError
+        If ``run`` is negative.
     """
+    if run is not None and (isinstance(run, bool) or not isinstance(run, (int, np.integer))
+                            or run < 0):
+        raise ValueError(f'run must be a run index >= 0 (0 for the first), not {run!r}')
     reader = open_bag(path)
     base: list[str] = []
     roles_of: dict[str, str | None] = {}
@@ -260,7 +276,8 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
         roles_of[topic] = role
         return role
 
-    run = StateRun(joint_state_decoder())
+    wanted = run
+    run = StateRun(joint_state_decoder(), keep=wanted)
     aligned = {
         'applied_voltage': AlignedTopic(joint_state_decoder(), first_effort, 1),
         'voltage_command': AlignedTopic(joint_state_decoder(), first_effort, 1),
@@ -311,7 +328,15 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
         what = 'no messages' if not run.messages else f'{bad_states} malformed messages'
         raise BagError(f'{reader.path} has {what} on its {NAMESPACE}/joint_states topic: '
                        'nothing to analyse')
-    start = run.start_log_time
+    if wanted is not None and wanted >= run.runs:
+        raise BagError(f'{reader.path} holds {run.runs} run{"s" if run.runs != 1 else ""} '
+                       f'(plant resets), no run {wanted} (0 is the first)')
+    start, end = run.start_log_time, run.end_log_time
+    if end is not None:
+        # A run before the last: what was logged once the next run had started is not its own,
+        # nor the parameters set for the next run after this one's last state.
+        snapshots = [m for m in snapshots if m.log_time <= run.last_log_time]
+        diagnostics = [m for m in diagnostics if m.log_time < end]
 
     latest, changes, start_snapshot, published = _parameters(snapshots, start)
     plant_node, plant = _find_plant(start_snapshot)
@@ -325,7 +350,7 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
     feedback, recompute = _recompute(kind, controller_node, controller, timeline, base[0])
     samples = align(run, aligned, round(stop_time * 1e9) if stop_time > 0.0 else None,
                     start if run.runs > 1 else None, round(1e9 / rate) if rate else 0,
-                    feedback, recompute)
+                    feedback, recompute, until=end)
     del aligned
     if samples is None:
         raise BagError(f'{reader.path} has no complete sample (state, applied voltage and '
@@ -365,7 +390,9 @@ def analyze_bag(path, t0: float = 0.0) -> RunRecord:
         duplicate_samples=run.duplicates + samples.duplicates,
         incomplete_samples=samples.incomplete, unanswered_samples=samples.unanswered,
         missing_samples=missing,
-        leading_missing_samples=leading, runs_in_bag=run.runs, complete=reader.complete,
+        leading_missing_samples=leading, runs_in_bag=run.runs,
+        run_index=run.runs - 1 if wanted is None else wanted, run_window=(start, end),
+        complete=reader.complete,
         warning=reader.warning, t0=t0, internals=internals,
         internals_source='recorded' if samples.recomputed is None else 'recomputed',
         replay=samples.recomputed, applied_source=samples.applied_from)

@@ -18,8 +18,8 @@ A bag of a controller without ``publish_internals`` has no ``flm/reference`` and
 ``flm/controller_state``; the replay publishes them recomputed (:func:`recomputed_internals`,
 the law replayed by :func:`flm_tools.analysis.analyze_bag`), each right after the recorded
 ``flm/voltage_command`` with the same stamp, so a Foxglove layout or ``ros2 topic echo`` sees them
-as in a bag that has them. Only the analysed (last) run's samples whose values are known are
-published.
+as in a bag that has them, for every run of a bag with plant resets (each analysed on its own,
+``analyze_bag(..., run=k)``); only samples whose values are known are published.
 
 ``flm replay BAG`` runs the same node (:mod:`flm_tools.commands.replay`).
 """
@@ -189,41 +189,44 @@ def recomputed_internals(path, messages: list[BagMessage], command: str, topics)
     of ``topics``) of a bag that lacks both, stamped and logged as the command they belong to.
 
     ``messages`` are the bag's; ``command`` its ``flm/voltage_command`` topic. The values are
-    :func:`~flm_tools.analysis.analyze_bag`'s (its last run); ``note`` says why there are none
-    or fewer (a bag that cannot be analysed, a replay that did not match every command).
+    :func:`~flm_tools.analysis.analyze_bag`'s, run by run in a bag with plant resets (a command
+    belongs to the run logged last before it); ``note`` says why there are none or fewer (a bag
+    that cannot be analysed, a replay that did not match every command).
     """
     try:
-        record = analyze_bag(path)
+        last = analyze_bag(path)
+        records = [analyze_bag(path, run=k) for k in range(last.runs_in_bag - 1)] + [last]
     except BagError as error:
         return [], f'no recomputed reference or internals: {error}'
-    note = '' if record.replay is None or record.replay.exact else record.replay.describe()
-    logged = {}
-    for message in messages:
-        if message.channel.topic == command:
-            logged[stamp_from_cdr(message.data)] = message  # the last run's, as analysed
-    if not logged:
-        return [], note
-    channel = next(iter(logged.values())).channel
+    notes = [f'run {record.run_index}: ' * (len(records) > 1) + record.replay.describe()
+             for record in records if record.replay is not None and not record.replay.exact]
+    sent = [m for m in messages if m.channel.topic == command]
+    if not sent:
+        return [], '; '.join(notes)
+    channel = sent[0].channel
     prefix = command[:-len(TOPICS['voltage_command'])]
-    outputs = [(dataclasses.replace(channel, id=-1 - i, topic=prefix + TOPICS[role]), names, values)
-               for i, (role, names, values) in enumerate((
-                   ('reference', REFERENCE_NAMES, record.reference),
-                   ('controller_state', CONTROLLER_STATE_NAMES, record.internals)))
+    outputs = [(dataclasses.replace(channel, id=-1 - i, topic=prefix + TOPICS[role]), names, role)
+               for i, (role, names) in enumerate((('reference', REFERENCE_NAMES),
+                                                  ('controller_state', CONTROLLER_STATE_NAMES)))
                if prefix + TOPICS[role] in topics]
     added = []
-    stamps = np.rint(record.time * 1e9).astype(np.int64).tolist()
-    for k, stamp in enumerate(stamps):
-        sent = logged.get(stamp)
-        if sent is None:
-            continue
-        header = stamp_from_nanoseconds(stamp)
-        for out_channel, names, values in outputs:
-            row = values[k].tolist()
-            if all(np.isfinite(row)):
-                data = serialize_message(named_values_message(header, names, row))
-                added.append(BagMessage(out_channel, sent.log_time, sent.publish_time,
-                                        sent.sequence, data))
-    return added, note
+    for record in records:
+        start, end = record.run_window
+        logged = {stamp_from_cdr(m.data): m for m in sent
+                  if m.log_time >= start and (end is None or m.log_time < end)}
+        columns = {'reference': record.reference, 'controller_state': record.internals}
+        for k, stamp in enumerate(np.rint(record.time * 1e9).astype(np.int64).tolist()):
+            answer = logged.get(stamp)
+            if answer is None:
+                continue
+            header = stamp_from_nanoseconds(stamp)
+            for out_channel, names, role in outputs:
+                row = columns[role][k].tolist()
+                if all(np.isfinite(row)):
+                    data = serialize_message(named_values_message(header, names, row))
+                    added.append(BagMessage(out_channel, answer.log_time, answer.publish_time,
+                                            answer.sequence, data))
+    return added, '; '.join(notes)
 
 
 def schedule(offsets, rate: float) -> list[float]:

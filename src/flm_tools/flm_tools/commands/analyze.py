@@ -23,6 +23,9 @@ def add_arguments(parser) -> None:
                         help='write PNG figures (tracking, error, voltage, deflection) to DIR')
     parser.add_argument('--t0', type=float, default=0.0, metavar='S',
                         help='compute the metrics over t >= S only (default 0: the whole run)')
+    parser.add_argument('--run', type=int, default=None, metavar='K',
+                        help='of a bag with plant resets, analyse run K (0 for the first; '
+                             'default: the last)')
 
 
 def _paper_table(records):
@@ -87,6 +90,7 @@ def _record_dict(record) -> dict:
         'unanswered_samples': record.unanswered_samples,
         'duplicate_samples': record.duplicate_samples,
         'runs_in_bag': record.runs_in_bag,
+        'run_index': record.run_index,
         'complete': record.complete,
         'warning': record.warning,
         'internals_source': record.internals_source,
@@ -132,8 +136,10 @@ def _print_record(record, stream) -> None:
         print(f'  {record.replay.describe()} (the bag has no {record.controller_node}'
               ' reference or internals: publish_internals off)', file=stream)
     if record.runs_in_bag > 1:
-        print(f'  the bag holds {record.runs_in_bag} runs (plant resets): the last is analysed',
-              file=stream)
+        which = ('the last' if record.run_index == record.runs_in_bag - 1
+                 else f'run {record.run_index}')
+        print(f'  the bag holds {record.runs_in_bag} runs (plant resets): {which} is analysed '
+              f'(--run K for another, 0 the first)', file=stream)
     for change in record.parameter_changes:
         print(f'  at {change.stamp * 1e-9:.3f} s {change.node}: {change.name} '
               f'{change.old!r} -> {change.new!r}', file=stream)
@@ -146,9 +152,11 @@ def run(args) -> int:
 
     if args.t0 < 0 or args.t0 != args.t0:
         raise FlmUsageError(f'--t0 {args.t0!r} must be a time >= 0 s')
+    if args.run is not None and args.run < 0:
+        raise FlmUsageError(f'--run {args.run} must be a run index >= 0 (0 for the first)')
     records = []
     for group in split_groups(args.bags):
-        record = analyze_bag(group[0] if len(group) == 1 else group, t0=args.t0)
+        record = analyze_bag(group[0] if len(group) == 1 else group, t0=args.t0, run=args.run)
         if record.warning:
             print(f'flm analyze: warning: {record.warning}', file=sys.stderr)
         records.append(record)
