@@ -201,3 +201,39 @@ def test_flm_analyze_prints_the_same_table3_for_new_contract_bags(tmp_path, runs
     assert [row['internals_source'] for row in rows] == ['recomputed'] * 4
     assert all(math.isclose(row['rms_error'], runs[(c, d)].metrics['rms_error'], rel_tol=0,
                             abs_tol=0) for row, (c, d) in zip(rows, CASES))
+
+
+@pytest.mark.parametrize('crossing', ['late_answer', 'early_answer'])
+def test_the_runs_of_each_topic_are_split_by_its_stamps_not_by_the_states_log_times(tmp_path, runs,
+                                                                                   crossing):
+    """At a reset the recorder, which logs each topic in its own order, can log the old run's last
+    command after the new run's first state, or the new run's first command before it. Each run
+    still gets its own commands: both runs analysed are their offline runs, every sample
+    complete, the law replayed exactly, and the replay recomputes every sample of both.
+    """
+    from flm_tools.replay import plan_replay
+
+    first, second = runs[('ismc', True)], runs[('ismc', False)]
+    old, new = (bagkit.run_messages(result, contract='new') for result in (first, second))
+    command, states = '/flm/voltage_command', '/flm/joint_states'
+    first_state = next(i for i, (topic, _) in enumerate(new) if topic == states)
+    if crossing == 'late_answer':
+        late = old.pop(max(i for i, (topic, _) in enumerate(old) if topic == command))
+        new.insert(first_state + 1, late)
+    else:
+        early = new.pop(next(i for i, (topic, _) in enumerate(new) if topic == command))
+        new.insert(first_state, early)
+    bag = bagkit.RunBag(tmp_path / 'crossed.mcap')
+    for topic, message in old + new:
+        bag.write(topic, message)
+    bag.close()
+    path = tmp_path / 'crossed.mcap'
+    for index, result in ((0, first), (None, second)):
+        record = analyze_bag(path, run=index)
+        assert (record.incomplete_samples, record.missing_samples) == (0, 0), index
+        for name in ('states', 'voltage', 'command', 'reference', 'sliding'):
+            np.testing.assert_array_equal(getattr(record, name), getattr(result, name),
+                                          err_msg=f'{name} of run {index}')
+        assert record.replay.exact, record.replay.describe()
+    plan = plan_replay(path, topics=['flm/voltage_command'], clock=False)
+    assert sum(m.topic == '/flm/reference' for m in plan.messages) == len(first.time) + len(second.time)

@@ -183,3 +183,66 @@ def test_a_live_retune_and_reset_of_the_controller_are_replayed_from_the_bag(
     np.testing.assert_array_equal(record.sliding[:first + 1], result.sliding[:first + 1])
     np.testing.assert_array_equal(record.command[:first], result.command[:first])
     assert record.command[first] != result.command[first]
+
+
+@pytest.mark.slow
+def test_each_run_of_a_recorded_plant_reset_is_analysed_and_replayed_on_its_own(
+        processes, ros_context, tmp_path):
+    """The plant reset (``flm/reset``) in the middle of a recorded lockstep run: the bag holds two
+    runs. ``analyze_bag(run=0)`` is the offline run up to the reset (its answered samples, law
+    replayed exactly), run 1 (the default, the last) the whole offline run of a fresh plant and
+    controller, and ``flm replay`` recomputes the reference of both, every sample once.
+    """
+    from std_srvs.srv import Trigger
+
+    from flm_tools.replay import plan_replay
+
+    stop_time = 1.0
+    graph = Graph(ros_context)
+    path = tmp_path / 'reset.mcap'
+    recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={path}')
+    plant = processes.start('plant_node', '--ros-args', '-p', f'stop_time:={stop_time}',
+                            '-p', 'start_paused:=true')
+    control = processes.start('ismc_node')
+    graph.watch.start_rig(rig('ismc'), [recorder, plant, control])
+    ros_context.spin_until(lambda: graph.sim_ns >= 300_000_000, 120)
+    assert _call(ros_context, graph.watch.node.create_client(Trigger, '/flm/reset'),
+                 Trigger.Request()).success
+    graph.sim_ns = 0  # /clock starts over with the plant
+    stop_ns = round(stop_time * 1e9)
+    ros_context.spin_until(lambda: graph.sim_ns >= stop_ns, 600,
+                           lambda: f'sim time {graph.sim_ns * 1e-9:.3f} s')
+    # The counts hold both runs: the bag holds the second run once every per-sample topic's
+    # newest stamp written is its last sample's (each topic is written in order).
+    topics = run_samples(stop_time, 1000.0, lockstep=True)
+    ros_context.spin_until(
+        lambda: graph.status is not None and all(
+            graph.status.topic_stamps.get(topic, -1) >= stop_ns - 1_000_000 for topic in topics),
+        120, lambda: f'newest stamps written: {graph.status and graph.status.topic_stamps}')
+    for process in (control, plant, recorder):
+        process.send_signal(signal.SIGINT)
+        assert process.wait(30) == 0, process.describe()
+
+    result = simulate('ismc', {'duration': stop_time})
+    last, first, second = analyze_bag(path), analyze_bag(path, run=0), analyze_bag(path, run=1)
+    assert (last.runs_in_bag, first.run_index, second.run_index) == (2, 0, 1)
+    np.testing.assert_allclose(second.time, result.time, rtol=0, atol=1e-12)
+    for name in ('time', 'states', 'voltage', 'command', 'reference', 'sliding'):
+        if name != 'time':
+            np.testing.assert_array_equal(getattr(second, name), getattr(result, name), err_msg=name)
+        np.testing.assert_array_equal(getattr(last, name), getattr(second, name), err_msg=name)
+    assert second.replay is None or second.replay.exact, second.replay.describe()
+    # The first run: every sample it holds is the offline run's, up to where the reset came; the
+    # state the plant was waiting on when it reset may be left unanswered (its command came after
+    # the new run's first state), nothing else.
+    n = len(first.time)
+    assert 300 <= n < len(result.time) and first.incomplete_samples <= 1
+    assert first.missing_samples == 0
+    np.testing.assert_allclose(first.time, result.time[:n], rtol=0, atol=1e-12)
+    for name in ('states', 'voltage', 'command', 'reference', 'sliding'):
+        np.testing.assert_array_equal(getattr(first, name), getattr(result, name)[:n], err_msg=name)
+    assert first.replay is None or first.replay.exact, first.replay.describe()
+    plan = plan_replay(path, topics=['flm/voltage_command'], clock=False)
+    if last.internals_source == 'recomputed':
+        references = [m for m in plan.messages if m.topic == '/flm/reference']
+        assert len(references) == n + len(result.time), plan.warning

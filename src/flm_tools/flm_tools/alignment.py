@@ -181,9 +181,16 @@ class AlignedTopic:
 
     ``extract(state)`` turns a decoded JointState into its ``width`` values; with ``flagged`` it
     returns ``(values, flag)`` and the flag is kept too. Messages that do not decode are skipped.
+
+    As for :class:`StateRun`, a stamp that goes back starts the topic's next run (:attr:`runs`
+    counts them, :meth:`keep_last` takes one). A topic's own stamps, not log times, split it: the
+    recorder logs each topic in the order it receives it, but across topics a command can be
+    logged before the state it answers, and the command that answered a run's last state after
+    the next run's first state.
     """
 
-    __slots__ = ('decode', 'extract', 'width', 'stamps', 'log_times', 'values', 'flags')
+    __slots__ = ('decode', 'extract', 'width', 'stamps', 'log_times', 'values', 'flags', 'starts',
+                 'last')
 
     def __init__(self, decode: Callable, extract: Callable, width: int,
                  flagged: bool = False) -> None:
@@ -194,13 +201,24 @@ class AlignedTopic:
         self.log_times = array('q')
         self.values = array('d')
         self.flags = bytearray() if flagged else None
+        self.starts: list[int] = []  # index of each run's first message
+        self.last = None
+
+    @property
+    def runs(self) -> int:
+        """Runs of stamps (each starts where a stamp goes back) so far."""
+        return len(self.starts)
 
     def add(self, message: BagMessage) -> None:
         """Take one message of the topic (skipped if it does not decode)."""
         state = self.decode(message)
         if state is None:
             return
-        self.stamps.append(state[0])
+        stamp = state[0]
+        if self.last is None or stamp < self.last:
+            self.starts.append(len(self.stamps))
+        self.last = stamp
+        self.stamps.append(stamp)
         self.log_times.append(message.log_time)
         if self.flags is None:
             self.values.extend(self.extract(state))
@@ -209,22 +227,22 @@ class AlignedTopic:
             self.values.extend(values)
             self.flags.append(flag)
 
-    def keep_last(self, since: int | None, until: int | None = None):
+    def keep_last(self, since: int | None, run: int | None = None):
         """``(stamps, values, flags, duplicates)``: one row per stamp (the last received), sorted.
 
-        Only messages logged at or after ``since`` and before ``until`` (ns) count, where given.
+        Only the messages of run ``run`` (an index of :attr:`runs`), or else those logged at or
+        after ``since`` (ns), count, if given.
         """
         stamps = np.frombuffer(self.stamps, dtype=np.int64)
         values = np.frombuffer(self.values, dtype=np.float64).reshape(-1, self.width)
         flags = (np.frombuffer(self.flags, dtype=np.bool_) if self.flags is not None
                  else np.zeros(stamps.size, dtype=bool))
-        if since is not None or until is not None:
-            log_times = np.frombuffer(self.log_times, dtype=np.int64)
-            keep = np.ones(stamps.size, dtype=bool)
-            if since is not None:
-                keep &= log_times >= since
-            if until is not None:
-                keep &= log_times < until
+        if run is not None:
+            part = slice(self.starts[run], self.starts[run + 1] if run + 1 < len(self.starts)
+                         else stamps.size)
+            stamps, values, flags = stamps[part], values[part], flags[part]
+        elif since is not None:
+            keep = np.frombuffer(self.log_times, dtype=np.int64) >= since
             stamps, values, flags = stamps[keep], values[keep], flags[keep]
         count = stamps.size
         if count > 1 and not np.all(stamps[1:] > stamps[:-1]):
@@ -312,7 +330,7 @@ def applied_from_efforts(state_stamps: np.ndarray, efforts: np.ndarray, period_n
 
 def align(run: StateRun, aligned: dict, stop_ns: int | None, since: int | None,
           period_ns: int = 0, feedback: str = 'joint_states',
-          recompute: Callable | None = None, until: int | None = None) -> Samples | None:
+          recompute: Callable | None = None, index: int | None = None) -> Samples | None:
     """Samples of the run ``run`` kept: state stamps with an applied voltage and ``y_d`` (or
     ``error``).
 
@@ -326,7 +344,8 @@ def align(run: StateRun, aligned: dict, stop_ns: int | None, since: int | None,
     stop_ns : int or None
         The plant's ``stop_time``: only earlier stamps are samples, the state at it is final.
     since : int or None
-        Log time (ns) the run starts (only later messages of the other topics count).
+        Log time (ns) the run starts: only later messages count of a topic whose stamps do not
+        start over as often as the states' (a topic missing from a run).
     period_ns : int
         The sample period (the applied voltage from the states' effort needs it).
     feedback : str
@@ -335,15 +354,17 @@ def align(run: StateRun, aligned: dict, stop_ns: int | None, since: int | None,
         ``recompute(stamps, states, commands) -> (reference, internals, report)`` over the
         controller's answered stamps, their fed-back states and commands; called when the bag has
         neither ``flm/reference`` nor ``flm/controller_state`` in the run.
-    until : int, optional
-        Log time (ns) the next run starts, for a run before the bag's last (only earlier messages
-        of the other topics count).
+    index : int, optional
+        Which run ``run`` is (by default the last): of a topic whose stamps start over as often
+        as the states', that run is taken.
 
     Each topic's buffer is released as soon as its column is built, or becomes the column (see
     :func:`_gather`), so the memory needed stays that of the scan's buffers. None if no stamp is
     a complete sample.
     """
-    topics = {role: buffer.keep_last(since, until) for role, buffer in aligned.items()}
+    index = run.runs - 1 if index is None else index
+    topics = {role: buffer.keep_last(since, index if buffer.runs == run.runs else None)
+              for role, buffer in aligned.items()}
     aligned.clear()
     duplicates = sum(found[3] for found in topics.values())
     topics_from = {role: int(found[0][0]) for role, found in topics.items() if found[0].size}

@@ -14,9 +14,10 @@ Samples
     not guessed. When the plant's ``stop_time`` is positive only ``t_k < stop_time`` are samples
     and the state at ``stop_time`` is :attr:`final_state`, exactly the horizon of ``flm sim``. A
     stamp that goes back (the plant was reset) starts a new run; the last run in the bag is
-    analysed, or the one asked for (``run``): the messages logged from its first state to the
-    next run's, the reports logged before the next run, the parameters logged up to its last
-    state (those sent between two runs are the next run's). Time that goes
+    analysed, or the one asked for (``run``): on every topic its own run of stamps (the k-th
+    time they start over, as the states'), the reports logged before the next run's first state,
+    the parameters logged up to its last state (those sent between two runs are the next run's).
+    Time that goes
     back and then returns to where it was (two plants publishing on one topic) is refused.
     Nothing here needs ``/clock`` (the plant sends it every ``clock_decimation`` samples only).
 
@@ -331,6 +332,14 @@ def analyze_bag(path, t0: float = 0.0, run: int | None = None) -> RunRecord:
     if wanted is not None and wanted >= run.runs:
         raise BagError(f'{reader.path} holds {run.runs} run{"s" if run.runs != 1 else ""} '
                        f'(plant resets), no run {wanted} (0 is the first)')
+    if wanted is not None:
+        apart = {role: buffer.runs for role, buffer in aligned.items()
+                 if buffer.runs not in (0, run.runs)}
+        if apart:
+            role, runs = min(apart.items())
+            raise BagError(f'{reader.path}: the stamps of its {NAMESPACE}/{_ROLES[role]} make '
+                           f'{runs} runs where its states make {run.runs} (a run without it?): '
+                           f'run {wanted} not analysed')
     start, end = run.start_log_time, run.end_log_time
     if end is not None:
         # A run before the last: what was logged once the next run had started is not its own,
@@ -350,7 +359,7 @@ def analyze_bag(path, t0: float = 0.0, run: int | None = None) -> RunRecord:
     feedback, recompute = _recompute(kind, controller_node, controller, timeline, base[0])
     samples = align(run, aligned, round(stop_time * 1e9) if stop_time > 0.0 else None,
                     start if run.runs > 1 else None, round(1e9 / rate) if rate else 0,
-                    feedback, recompute, until=end)
+                    feedback, recompute, index=wanted)
     del aligned
     if samples is None:
         raise BagError(f'{reader.path} has no complete sample (state, applied voltage and '

@@ -209,11 +209,24 @@ def recomputed_internals(path, messages: list[BagMessage], command: str, topics)
                for i, (role, names) in enumerate((('reference', REFERENCE_NAMES),
                                                   ('controller_state', CONTROLLER_STATE_NAMES)))
                if prefix + TOPICS[role] in topics]
+    # The commands of each run: where their stamps start over, as the analysis splits them (a
+    # command can be logged before the state it answers); by log time if they do not line up.
+    runs: list[list[BagMessage]] = []
+    last_stamp = None
+    for message in sent:
+        stamp = stamp_from_cdr(message.data)
+        if last_stamp is None or stamp < last_stamp:
+            runs.append([])
+        runs[-1].append(message)
+        last_stamp = stamp
     added = []
     for record in records:
         start, end = record.run_window
-        logged = {stamp_from_cdr(m.data): m for m in sent
-                  if m.log_time >= start and (end is None or m.log_time < end)}
+        if len(runs) == len(records):
+            logged = {stamp_from_cdr(m.data): m for m in runs[record.run_index]}
+        else:
+            logged = {stamp_from_cdr(m.data): m for m in sent
+                      if m.log_time >= start and (end is None or m.log_time < end)}
         columns = {'reference': record.reference, 'controller_state': record.internals}
         for k, stamp in enumerate(np.rint(record.time * 1e9).astype(np.int64).tolist()):
             answer = logged.get(stamp)
