@@ -132,27 +132,28 @@ def test_gain_change_is_reported(tmp_path, runs):
     assert record.settings['switching_gain'] == 5.0  # the value the run started with
 
 
-def test_plant_reset_starts_a_new_run_and_the_last_is_analysed(tmp_path, runs):
+def _two_run_bag(tmp_path, runs):
+    """A bag of two runs, a plant reset between: I-SMC with the disturbance, then without."""
     first, second = runs[('ismc', True)], runs[('ismc', False)]
     bag = bagkit.RunBag(tmp_path / 'reset.mcap')
     bag.run(first)
     bag.run(second)
     bag.close()
-    record = analyze_bag(tmp_path / 'reset.mcap')
+    return tmp_path / 'reset.mcap', first, second
+
+
+def test_plant_reset_starts_a_new_run_and_the_last_is_analysed(tmp_path, runs):
+    path, _, second = _two_run_bag(tmp_path, runs)
+    record = analyze_bag(path)
     assert record.runs_in_bag == 2 and record.run_index == 1
     assert_same_run(record, second)
     assert record.disturbance is False
 
 
 def test_each_run_of_a_bag_with_resets_can_be_analysed(tmp_path, runs):
-    """``run=k`` analyses the k-th run alone: its states, the messages logged until the next run
-    starts, the parameters in force then (the first run here had the disturbance on)."""
-    first, second = runs[('ismc', True)], runs[('ismc', False)]
-    bag = bagkit.RunBag(tmp_path / 'reset.mcap')
-    bag.run(first)
-    bag.run(second)
-    bag.close()
-    path = tmp_path / 'reset.mcap'
+    """``run=k`` analyses the k-th run alone: its states, each topic's k-th run of stamps, the
+    parameters in force then (the first run here had the disturbance on)."""
+    path, first, second = _two_run_bag(tmp_path, runs)
     last = analyze_bag(path)
     one, two = analyze_bag(path, run=0), analyze_bag(path, run=1)
     assert (one.runs_in_bag, one.run_index, two.run_index) == (2, 0, 1)
@@ -170,12 +171,8 @@ def test_each_run_of_a_bag_with_resets_can_be_analysed(tmp_path, runs):
 
 
 def test_flm_analyze_run_picks_a_run_and_refuses_one_the_bag_does_not_hold(tmp_path, runs, capsys):
-    first, second = runs[('ismc', True)], runs[('ismc', False)]
-    bag = bagkit.RunBag(tmp_path / 'reset.mcap')
-    bag.run(first)
-    bag.run(second)
-    bag.close()
-    path = str(tmp_path / 'reset.mcap')
+    path, first, _ = _two_run_bag(tmp_path, runs)
+    path = str(path)
     assert cli.main(['analyze', path, '--run', '0', '--json']) == 0
     (printed,) = json.loads(capsys.readouterr().out)['runs']
     assert (printed['run_index'], printed['runs_in_bag'], printed['samples']) == (0, 2, len(first.time))
