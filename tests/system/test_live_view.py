@@ -404,6 +404,14 @@ def test_a_beam_run_is_drawn_on_its_deflected_shape_live_and_in_the_bag(processe
     assert drawings >= 15
     # The live view's transforms: the bend joints turn by a shape's angles, not alpha's ratios;
     # before its first shape arrives (best effort: it may be lost) the view draws the lumped bend.
+    # The shapes are best effort for the recorder too: on a loaded machine it lost 6 of 61 (a
+    # fresh clone's make test, 2026-12-24), which the view may hold and draw with.
+    lost = [s for s in range(0, final_ns + 1, LIVE_PERIOD_NS) if s not in shapes]
+
+    def maybe_a_shape_the_bag_lost(stamp):
+        newest = max((s for s in shapes if s <= stamp), default=-1)
+        return any(newest < s <= stamp for s in lost)
+
     kinds = []
     for _, data in client.data.get(2, []):
         transforms = transforms_class.FromString(data).transforms
@@ -418,6 +426,8 @@ def test_a_beam_run_is_drawn_on_its_deflected_shape_live_and_in_the_bag(processe
             if abs(alpha) > 1e-4:
                 ratios = [turns[f'link_segment_{k}'] / alpha for k in range(1, 5)]
                 assert not np.allclose(ratios, [0.34375, 0.5625, 0.375, 0.1875], atol=1e-3), ratios
+        elif maybe_a_shape_the_bag_lost(stamp):
+            kinds.append('unknown')  # which shape bent it, the bag cannot say
         else:
             lumped = [0.34375 * alpha, 0.5625 * alpha, 0.375 * alpha, 0.1875 * alpha]
             np.testing.assert_allclose([turns[f'link_segment_{k}'] for k in range(1, 5)], lumped,
