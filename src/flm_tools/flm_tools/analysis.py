@@ -17,9 +17,9 @@ Samples
     analysed, or the one asked for (``run``): on every topic its own run of stamps (the k-th
     time they start over, as the states'), the reports logged before the next run's first state,
     the parameters logged up to its last state (those sent between two runs are the next run's).
-    Time that goes
-    back and then returns to where it was (two plants publishing on one topic) is refused.
-    Nothing here needs ``/clock`` (the plant sends it every ``clock_decimation`` samples only).
+    Time that goes back and then returns to where it was (two plants publishing on one topic) is
+    refused. Nothing here needs ``/clock`` (the plant sends it every ``clock_decimation`` samples
+    only).
 
 Reference and internals
     As recorded on ``flm/reference`` and ``flm/controller_state`` when the bag has them. A
