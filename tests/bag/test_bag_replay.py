@@ -273,3 +273,22 @@ def test_a_replay_of_a_bag_with_a_plant_reset_recomputes_every_run(tmp_path):
     topics = [m.topic for m in plan.messages]
     assert topics == ['/flm/voltage_command', '/flm/reference', '/flm/controller_state'] * (
         len(first.time) + len(second.time))
+
+
+def test_a_run_that_cannot_be_analysed_costs_only_its_own_recomputed_internals(tmp_path):
+    """A first run without commands (a controller started after the reset): its analysis is
+    refused, said in the plan's warning; the second run still gets its recomputed reference."""
+    from flm_core.simulation import simulate
+
+    first = simulate('ismc', {'duration': 0.02})
+    second = simulate('ismc', {'duration': 0.03})
+    bag = bagkit.RunBag(tmp_path / 'half.mcap')
+    for topic, message in bagkit.run_messages(first, contract='new'):
+        if topic != '/flm/voltage_command':
+            bag.write(topic, message)
+    bag.run(second, contract='new')
+    bag.close()
+    plan = plan_replay(tmp_path / 'half.mcap', topics=['flm/voltage_command'], clock=False)
+    assert sum(m.topic == '/flm/reference' for m in plan.messages) == len(second.time)
+    assert plan.warning.startswith('run 0: no recomputed reference or internals: '), plan.warning
+    assert 'make 1 runs where its states make 2' in plan.warning, plan.warning

@@ -189,17 +189,24 @@ def recomputed_internals(path, messages: list[BagMessage], command: str, topics)
     of ``topics``) of a bag that lacks both, stamped and logged as the command they belong to.
 
     ``messages`` are the bag's; ``command`` its ``flm/voltage_command`` topic. The values are
-    :func:`~flm_tools.analysis.analyze_bag`'s, run by run in a bag with plant resets (a command
-    belongs to the run logged last before it); ``note`` says why there are none or fewer (a bag
-    that cannot be analysed, a replay that did not match every command).
+    :func:`~flm_tools.analysis.analyze_bag`'s, run by run in a bag with plant resets (the
+    commands split into runs where their stamps start over, as the analysis splits them);
+    ``note`` says why there are none or fewer (a bag or a run that cannot be analysed, a replay
+    that did not match every command).
     """
     try:
         last = analyze_bag(path)
-        records = [analyze_bag(path, run=k) for k in range(last.runs_in_bag - 1)] + [last]
     except BagError as error:
         return [], f'no recomputed reference or internals: {error}'
-    notes = [f'run {record.run_index}: ' * (len(records) > 1) + record.replay.describe()
-             for record in records if record.replay is not None and not record.replay.exact]
+    records, notes = [], []
+    for index in range(last.runs_in_bag - 1):
+        try:
+            records.append(analyze_bag(path, run=index))
+        except BagError as error:  # that run goes without; the others still get theirs
+            notes.append(f'run {index}: no recomputed reference or internals: {error}')
+    records.append(last)
+    notes += [f'run {record.run_index}: ' * (last.runs_in_bag > 1) + record.replay.describe()
+              for record in records if record.replay is not None and not record.replay.exact]
     sent = [m for m in messages if m.channel.topic == command]
     if not sent:
         return [], '; '.join(notes)
@@ -222,7 +229,7 @@ def recomputed_internals(path, messages: list[BagMessage], command: str, topics)
     added = []
     for record in records:
         start, end = record.run_window
-        if len(runs) == len(records):
+        if len(runs) == last.runs_in_bag:
             logged = {stamp_from_cdr(m.data): m for m in runs[record.run_index]}
         else:
             logged = {stamp_from_cdr(m.data): m for m in sent
