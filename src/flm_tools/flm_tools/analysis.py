@@ -330,8 +330,8 @@ def analyze_bag(path, t0: float = 0.0, run: int | None = None) -> RunRecord:
         raise BagError(f'{reader.path} has {what} on its {NAMESPACE}/joint_states topic: '
                        'nothing to analyse')
     if wanted is not None and wanted >= run.runs:
-        raise BagError(f'{reader.path} holds {run.runs} run{"s" if run.runs != 1 else ""} '
-                       f'(plant resets), no run {wanted} (0 is the first)')
+        runs = f'{run.runs} runs (plant resets)' if run.runs > 1 else '1 run'
+        raise BagError(f'{reader.path} holds {runs}, no run {wanted} (0 is the first)')
     if wanted is not None:
         apart = {role: buffer.runs for role, buffer in aligned.items()
                  if buffer.runs not in (0, run.runs)}
