@@ -8,7 +8,7 @@
 #   make clean   remove .venv and build debris
 #
 # The first target that needs it creates .venv with `python3 -m venv`, installs requirements*.txt and
-# our three packages (editable: edits to the Python sources apply at once; setup.py also installs
+# our packages under src/ (editable: edits to the Python sources apply at once; setup.py also installs
 # lib/<pkg>/<exe> wrappers, the ament index marker, package.xml, launch and config files, which are
 # copies). It reinstalls only when an install input changes: the stamp's name carries a hash of
 # requirements*.txt and the packages' setup.py, setup.cfg, package.xml, resource marker and the
