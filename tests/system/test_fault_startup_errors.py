@@ -60,7 +60,7 @@ _CASES = [
         ('dismc_node', []), ('observer_node', []), ('composed_loop', []),
         ('recorder', ['--ros-args', '-p', 'bag:=/tmp/never-written.mcap']),
         ('replay', ['--ros-args', '-p', 'bag:=/nonexistent.mcap']),
-        ('flm', ['param', 'list', '/plant_node']),
+        ('flm', ['param', 'list', '/plant_node']), ('live_view', []), ('rig_starter', []),
     ]
 ] + [
     ('flm-replay-domain-300', 'flm', ['replay', '/nonexistent.mcap'], {'ROS_DOMAIN_ID': '300'},
