@@ -16,7 +16,7 @@ from flm_core.errors import BagError  # noqa: E402
 from flm_core.metrics import METRIC_NAMES, compute_metrics  # noqa: E402
 from flm_core.simulation import PAPER_CASES, SimulationResult, simulate  # noqa: E402
 from flm_tools import cli  # noqa: E402
-from flm_tools.analysis import ParameterChange, RunRecord, analyze_bag  # noqa: E402
+from flm_tools.analysis import ParameterChange, RunRecord, analyze_bag, analyze_runs  # noqa: E402
 
 DURATION = 0.3
 
@@ -163,6 +163,14 @@ def test_each_run_of_a_bag_with_resets_can_be_analysed(tmp_path, runs):
     np.testing.assert_array_equal(two.states, last.states)
     assert one.run_window[1] == two.run_window[0] == last.run_window[0]
     assert one.run_window[0] < one.run_window[1] and two.run_window[1] is None
+    # All runs from one read: the same records.
+    every = analyze_runs(path)
+    assert [r.run_index for r in every] == [0, 1]
+    for got, expected in zip(every, (one, two)):
+        for name in ('time', 'states', 'voltage', 'command', 'reference', 'sliding', 'internals'):
+            np.testing.assert_array_equal(getattr(got, name), getattr(expected, name), err_msg=name)
+        assert (got.metrics, got.run_window, got.settings) == (expected.metrics, expected.run_window,
+                                                               expected.settings)
     with pytest.raises(BagError, match=r'holds 2 runs \(plant resets\), no run 2'):
         analyze_bag(path, run=2)
     for bad in (-1, 1.0, True):

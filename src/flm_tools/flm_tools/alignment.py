@@ -28,6 +28,7 @@ This module has no rclpy import.
 
 from __future__ import annotations
 
+import copy
 import math
 from array import array
 from collections.abc import Callable
@@ -83,17 +84,21 @@ class StateRun:
     With ``keep`` (a run's index, 0 for the first) only that run's states are kept, and
     :attr:`end_log_time` is the log time of the next run's first state (None while none came);
     the runs are counted, and the timelines checked for returns, over the whole topic either way.
-    :attr:`last_log_time` is the log time of the kept run's last state so far.
+    :attr:`last_log_time` is the log time of the kept run's last state so far. With ``every``,
+    every run is kept: :meth:`only` gives each of them as a ``StateRun`` of its own, so one read
+    of a bag serves the analysis of all its runs.
     """
 
-    __slots__ = ('decode', 'keep', 'storing', 'runs', 'start_log_time', 'last_log_time',
-                 'end_log_time', 'messages',
+    __slots__ = ('decode', 'keep', 'every', 'finished', 'storing', 'runs', 'start_log_time',
+                 'last_log_time', 'end_log_time', 'messages',
                  'bad', 'last', 'stamps', 'values', 'efforts', 'duplicates', 'names', 'foreign',
                  'first', 'went_back_from', 'min_step', 'returns', 'first_return')
 
-    def __init__(self, decode: Callable, keep: int | None = None) -> None:
+    def __init__(self, decode: Callable, keep: int | None = None, every: bool = False) -> None:
         self.decode = decode
-        self.keep = keep
+        self.keep = None if every else keep
+        self.every = every
+        self.finished: list[tuple] = []  # with every: the runs before the current one
         self.storing = False
         self.runs = 0
         self.start_log_time = 0
@@ -135,6 +140,8 @@ class StateRun:
         if last is None or stamp < last:
             self.runs += 1
             index = self.runs - 1
+            if self.every and index:
+                self.finished.append(self._current())
             self.storing = self.keep is None or index == self.keep
             if self.storing:
                 self.start_log_time = message.log_time
@@ -174,6 +181,23 @@ class StateRun:
         self.stamps.append(stamp)
         self.values.extend((position[0], position[1], velocity[0], velocity[1]))
         self.efforts.append(effort[0] if effort else math.nan)
+
+
+    def _current(self) -> tuple:
+        return (self.start_log_time, self.last_log_time, self.stamps, self.values, self.efforts,
+                self.duplicates)
+
+    def only(self, index: int) -> StateRun:
+        """Run ``index`` (0 for the first) of a ``StateRun`` made with ``every``, as the
+        ``StateRun`` made with ``keep=index`` would hold it.
+        """
+        parts = [*self.finished, self._current()]
+        view = copy.copy(self)
+        (view.start_log_time, view.last_log_time, view.stamps, view.values, view.efforts,
+         view.duplicates) = parts[index]
+        view.end_log_time = parts[index + 1][0] if index + 1 < len(parts) else None
+        view.keep, view.every, view.finished = index, False, []
+        return view
 
 
 class AlignedTopic:

@@ -89,6 +89,7 @@ __all__ = [
     'RealtimeAccounting',
     'RunRecord',
     'analyze_bag',
+    'analyze_runs',
     'analyze_bags',
     'own_plant_status',
     'parameter_value',
@@ -257,6 +258,53 @@ def analyze_bag(path, t0: float = 0.0, run: int | None = None) -> RunRecord:
     if run is not None and (isinstance(run, bool) or not isinstance(run, (int, np.integer))
                             or run < 0):
         raise ValueError(f'run must be a run index >= 0 (0 for the first), not {run!r}')
+    scan = _scan(path, StateRun(joint_state_decoder(), keep=run))
+    states = scan.states
+    if run is not None and run >= states.runs:
+        runs = f'{states.runs} runs (plant resets)' if states.runs > 1 else '1 run'
+        raise BagError(f'{scan.reader.path} holds {runs}, no run {run} (0 is the first)')
+    return _record(scan, states, t0, run, release=True)
+
+
+def analyze_runs(path, t0: float = 0.0) -> list[RunRecord | BagError]:
+    """Analyse every run of a bag with plant resets, from one read of it.
+
+    Each item is what :func:`analyze_bag` with ``run=k`` gives (the last: with the default), or
+    the :class:`~flm_core.errors.BagError` it raises for that run alone.
+
+    Raises
+    ------
+    BagError
+        For what refuses the whole bag (as :func:`analyze_bag`).
+    """
+    scan = _scan(path, StateRun(joint_state_decoder(), every=True))
+    last = scan.states.runs - 1
+    results: list[RunRecord | BagError] = []
+    for index in range(last + 1):
+        try:
+            results.append(_record(scan, scan.states.only(index), t0,
+                                   None if index == last else index, release=index == last))
+        except BagError as error:
+            results.append(error)
+    return results
+
+
+@dataclass
+class _Scan:
+    """What one read of a bag collected for :func:`_record`."""
+
+    reader: object
+    states: StateRun
+    aligned: dict
+    snapshots: list
+    diagnostics: list
+    prefix: str
+
+
+def _scan(path, states: StateRun) -> _Scan:
+    """Read the bag once into ``states`` and the aligned topics' buffers, refusing what is no
+    run of this rig (see :func:`analyze_bag`).
+    """
     reader = open_bag(path)
     base: list[str] = []
     roles_of: dict[str, str | None] = {}
@@ -277,8 +325,6 @@ def analyze_bag(path, t0: float = 0.0, run: int | None = None) -> RunRecord:
         roles_of[topic] = role
         return role
 
-    wanted = run
-    run = StateRun(joint_state_decoder(), keep=wanted)
     aligned = {
         'applied_voltage': AlignedTopic(joint_state_decoder(), first_effort, 1),
         'voltage_command': AlignedTopic(joint_state_decoder(), first_effort, 1),
@@ -289,7 +335,7 @@ def analyze_bag(path, t0: float = 0.0, run: int | None = None) -> RunRecord:
     }
     snapshots: list[BagMessage] = []
     diagnostics: list[BagMessage] = []
-    handlers = {'joint_states': run.add, 'node_parameters': snapshots.append,
+    handlers = {'joint_states': states.add, 'node_parameters': snapshots.append,
                 'diagnostics': diagnostics.append,
                 **{role: buffer.add for role, buffer in aligned.items()}}
     by_channel: dict[int, tuple] = {}
@@ -310,28 +356,40 @@ def analyze_bag(path, t0: float = 0.0, run: int | None = None) -> RunRecord:
         what = 'no messages at all' if reader.message_count == 0 else f'only {found}'
         raise BagError(f'{reader.path} holds none of the flm topics (no .../{NAMESPACE}/'
                        f'joint_states): {what}')
-    if run.foreign is not None:
+    if states.foreign is not None:
         topic = next(c.topic for c in reader.channels.values()
                      if role_of(c.topic) == 'joint_states')
-        raise BagError(f"{reader.path}: {topic} carries the joints {', '.join(run.foreign) or '(none)'}"
+        raise BagError(f"{reader.path}: {topic} carries the joints {', '.join(states.foreign) or '(none)'}"
                        f", not {', '.join(JOINT_NAMES)} as the flm plant names them: not a run of "
                        'this rig, not analysed')
-    if run.returns:
+    if states.returns:
         topic = next(c.topic for c in reader.channels.values()
                      if role_of(c.topic) == 'joint_states')
-        end, back, ahead = (stamp * 1e-9 for stamp in run.first_return)
+        end, back, ahead = (stamp * 1e-9 for stamp in states.first_return)
         raise BagError(f'{reader.path}: {topic} interleaves two timelines (time went back and '
-                       f'came forward again {run.returns} times, first {end:.3f} s -> {back:.3f} s '
+                       f'came forward again {states.returns} times, first {end:.3f} s -> {back:.3f} s '
                        f'-> {ahead:.3f} s): two plants published on one graph, not plant resets; '
                        'not analysed')
-    bad_states = run.bad
-    if not run.runs:
-        what = 'no messages' if not run.messages else f'{bad_states} malformed messages'
+    if not states.runs:
+        what = 'no messages' if not states.messages else f'{states.bad} malformed messages'
         raise BagError(f'{reader.path} has {what} on its {NAMESPACE}/joint_states topic: '
                        'nothing to analyse')
-    if wanted is not None and wanted >= run.runs:
-        runs = f'{run.runs} runs (plant resets)' if run.runs > 1 else '1 run'
-        raise BagError(f'{reader.path} holds {runs}, no run {wanted} (0 is the first)')
+    return _Scan(reader, states, aligned, snapshots, diagnostics, base[0])
+
+
+def _record(scan: _Scan, run: StateRun, t0: float, wanted: int | None,
+            release: bool = False) -> RunRecord:
+    """The record of the run ``run`` holds (``wanted``: its index, None for the bag's last run
+    analysed by default); with ``release`` the scan's topic buffers go as they are used (its
+    last record).
+    """
+    reader = scan.reader
+    if release:
+        aligned, scan.aligned = scan.aligned, {}
+    else:
+        aligned = dict(scan.aligned)
+    snapshots, diagnostics = scan.snapshots, scan.diagnostics
+    bad_states = run.bad
     if wanted is not None:
         apart = {role: buffer.runs for role, buffer in aligned.items()
                  if buffer.runs not in (0, run.runs)}
@@ -356,7 +414,7 @@ def analyze_bag(path, t0: float = 0.0, run: int | None = None) -> RunRecord:
                                                                            dtype=np.int64))
     timeline = [(0, controller)] + [(stamp, values) for log_time, stamp, values
                                     in published.get(controller_node, ()) if log_time > start]
-    feedback, recompute = _recompute(kind, controller_node, controller, timeline, base[0])
+    feedback, recompute = _recompute(kind, controller_node, controller, timeline, scan.prefix)
     samples = align(run, aligned, round(stop_time * 1e9) if stop_time > 0.0 else None,
                     start if run.runs > 1 else None, round(1e9 / rate) if rate else 0,
                     feedback, recompute, index=wanted)
@@ -405,7 +463,7 @@ def analyze_bag(path, t0: float = 0.0, run: int | None = None) -> RunRecord:
         warning=reader.warning, t0=t0, internals=internals,
         internals_source='recorded' if samples.recomputed is None else 'recomputed',
         replay=samples.recomputed, applied_source=samples.applied_from)
-    late_start = _late_start(leading, samples.states_from, samples.topics_from, rate, base[0])
+    late_start = _late_start(leading, samples.states_from, samples.topics_from, rate, scan.prefix)
     trouble = rig_integrity(latest, record.counters)
     inexact = ('' if record.replay is None or record.replay.exact else
                f'{controller_node or "the controller"}: {record.replay.describe()}')

@@ -16,10 +16,10 @@ discovery takes a moment and what is published before it is lost to them).
 
 A bag of a controller without ``publish_internals`` has no ``flm/reference`` and no
 ``flm/controller_state``; the replay publishes them recomputed (:func:`recomputed_internals`,
-the law replayed by :func:`flm_tools.analysis.analyze_bag`), each right after the recorded
+the law replayed by :func:`flm_tools.analysis.analyze_runs`), each right after the recorded
 ``flm/voltage_command`` with the same stamp, so a Foxglove layout or ``ros2 topic echo`` sees them
-as in a bag that has them, for every run of a bag with plant resets (each analysed on its own,
-``analyze_bag(..., run=k)``); only samples whose values are known are published.
+as in a bag that has them, for every run of a bag with plant resets (each analysed on its own);
+only samples whose values are known are published.
 
 ``flm replay BAG`` runs the same node (:mod:`flm_tools.commands.replay`).
 """
@@ -62,7 +62,7 @@ from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
 from flm_ros_common.qos import qos_profile
 from flm_ros_common.ros_parameters import descriptor_for, node_options
 from flm_ros_common.startup import init_ros, stop_signals
-from flm_tools.analysis import analyze_bag
+from flm_tools.analysis import analyze_runs
 from flm_tools.bag import BagMessage, read_bag, stamp_from_cdr
 from flm_tools.recorder import publish_configuration
 
@@ -189,28 +189,29 @@ def recomputed_internals(path, messages: list[BagMessage], command: str, topics)
     of ``topics``) of a bag that lacks both, stamped and logged as the command they belong to.
 
     ``messages`` are the bag's; ``command`` its ``flm/voltage_command`` topic. The values are
-    :func:`~flm_tools.analysis.analyze_bag`'s, run by run in a bag with plant resets (the
+    :func:`~flm_tools.analysis.analyze_runs`', run by run in a bag with plant resets (the
     commands split into runs where their stamps start over, as the analysis splits them);
     ``note`` says why there are none or fewer (a bag or a run that cannot be analysed, a replay
     that did not match every command).
     """
     try:
-        last = analyze_bag(path)
+        results = analyze_runs(path)
     except BagError as error:
         return [], f'no recomputed reference or internals: {error}'
-    records, notes = [], []
-    for index in range(last.runs_in_bag - 1):
-        try:
-            records.append(analyze_bag(path, run=index))
-        except BagError as error:  # that run goes without; the others still get theirs
-            notes.append(f'run {index}: no recomputed reference or internals: {error}')
-    records.append(last)
-    notes += [f'run {record.run_index}: ' * (last.runs_in_bag > 1) + record.replay.describe()
+    if isinstance(results[-1], BagError):
+        return [], f'no recomputed reference or internals: {results[-1]}'
+    # A run that cannot be analysed goes without; the others still get theirs.
+    several = len(results) > 1
+    records = [r for r in results if not isinstance(r, BagError)]
+    notes = [f'run {index}: no recomputed reference or internals: {result}'
+             for index, result in enumerate(results) if isinstance(result, BagError)]
+    notes += [f'run {record.run_index}: ' * several + record.replay.describe()
               for record in records if record.replay is not None and not record.replay.exact]
-    sent = [m for m in messages if m.channel.topic == command]
+    sent = [(stamp, m) for m in messages if m.channel.topic == command
+            and (stamp := stamp_from_cdr(m.data)) is not None]  # a command that is no CDR: none
     if not sent:
         return [], '; '.join(notes)
-    channel = sent[0].channel
+    channel = sent[0][1].channel
     prefix = command[:-len(TOPICS['voltage_command'])]
     outputs = [(dataclasses.replace(channel, id=-1 - i, topic=prefix + TOPICS[role]), names, role)
                for i, (role, names) in enumerate((('reference', REFERENCE_NAMES),
@@ -218,21 +219,18 @@ def recomputed_internals(path, messages: list[BagMessage], command: str, topics)
                if prefix + TOPICS[role] in topics]
     # The commands of each run: where their stamps start over, as the analysis splits them (a
     # command can be logged before the state it answers); by log time if they do not line up.
-    runs: list[list[BagMessage]] = []
-    last_stamp = None
-    for message in sent:
-        stamp = stamp_from_cdr(message.data)
-        if last_stamp is None or stamp < last_stamp:
+    runs: list[list[tuple]] = []
+    for stamp, message in sent:
+        if not runs or stamp < runs[-1][-1][0]:
             runs.append([])
-        runs[-1].append(message)
-        last_stamp = stamp
+        runs[-1].append((stamp, message))
     added = []
     for record in records:
         start, end = record.run_window
-        if len(runs) == last.runs_in_bag:
-            logged = {stamp_from_cdr(m.data): m for m in runs[record.run_index]}
+        if len(runs) == len(results):
+            logged = dict(runs[record.run_index])
         else:
-            logged = {stamp_from_cdr(m.data): m for m in sent
+            logged = {stamp: m for stamp, m in sent
                       if m.log_time >= start and (end is None or m.log_time < end)}
         columns = {'reference': record.reference, 'controller_state': record.internals}
         for k, stamp in enumerate(np.rint(record.time * 1e9).astype(np.int64).tolist()):
