@@ -203,7 +203,7 @@ def main(argv=None) -> int:
             try:
                 monitor.wait_loop_ready(90.0)
                 monitor.spin_until(lambda: _recorder_reads_all(monitor), 60.0,
-                                   'the recorder did not read every per-sample topic')
+                                   "the recorder did not read the plant's tap")
                 monitor.set_paused(False)
                 monitor.spin_for(1.5)
                 load0 = load_average()

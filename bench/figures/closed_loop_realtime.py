@@ -28,11 +28,12 @@ CONDITIONS = ((1000.0, 'idle'), (1000.0, 'recorded'), (1000.0, 'loaded'), (500.0
 PINNED_CPUS = '0'
 #: Issue 24's goals for the recorded (``flm run``) conditions: late + missing share, overrun share.
 GOALS_ISSUE_24 = {'recorded': (0.01, 0.001), 'pinned': (0.02, None), 'loaded': (0.05, None)}
-#: The per-sample topics the recorder must read before a recorded window, and the readers the
-#: loop has of each without it (the bench's probe, where there is one, reads the first two too).
-_RECORDED = {'/' + spec.name: sum(reader in ('plant', 'controller') for reader in spec.readers)
-             for spec in TOPIC_SPECS.values()
-             if spec.rate == 'sample' and {'plant', 'controller'} & set(spec.publishers)}
+#: What the recorder must read before a recorded window, and the readers the loop has of each
+#: without it: the plant's tap, since a recorded rig's recorder reads none of the per-sample
+#: topics (flm_ros_common.sample_tap; the bench's probe reads _PROBED).
+_RECORDED = {'/' + TOPIC_SPECS['sample_tap'].name: 0}
+#: What rig_plan gives a recorded rig's plant and recorder.
+SAMPLE_TAP = ('-p', 'sample_tap:=true')
 _PROBED = ('/flm/joint_states', '/flm/voltage_command')
 #: What rig_plan gives a realtime rig's loop nodes (flm_ros_common.scheduling).
 REALTIME_PRIORITY = ('-p', f'realtime_priority:={RIG_REALTIME_PRIORITY}')
@@ -43,8 +44,10 @@ METHOD = ('`plant_node` (`mode:=realtime`, 1 kHz wall-clock timer, `diagnostics_
           '50: every thread of both under SCHED_FIFO; the recorder, the hogs and the baseline on '
           'the time-sharing policy), for 60 s (8 s under --quick) after a 1 s warm-up, first on the '
           'idle machine (other users of the machine aside), then on the idle machine with the '
-          "recorder `flm run` starts (`flm_tools.recorder`, as shipped, reading every per-sample "
-          'topic into a bag; the window starts once it reads each of them and 2 s have passed), '
+          "recorder `flm run` starts (`flm_tools.recorder`, as shipped, `sample_tap` on: it writes "
+          "every per-sample message into a bag from the plant's batches on flm/_sample_tap and "
+          'reads none of the per-sample topics; the plant batches in every condition; the window '
+          'starts once the recorder reads the tap and 2 s have passed), '
           'then with two busy-loop Python '
           'processes (one per core, bounded, killed after), and at 500 Hz with the same two '
           'hogs; last, pinned: a new controller, plant and recorder, and the baseline\'s pacer '
@@ -227,7 +230,7 @@ def _rig_group(ctx, env, conditions, results: dict, loads: dict, seconds: float,
         procs.start('echo', python_module('bench.baselines.rclpy_pingpong', 'echo'), cpus=cpus)
         for rate in dict.fromkeys(r for r, _ in conditions):
             plant = procs.start(f'plant_node_{rate:g}', python_module(
-                'flm_plant.plant_node', '--ros-args', '-p', 'mode:=realtime',
+                'flm_plant.plant_node', '--ros-args', *SAMPLE_TAP, '-p', 'mode:=realtime',
                 '-p', f'rate:={rate:g}', '-p', 'start_paused:=true', '-p', 'diagnostics_period:=0.5',
                 *REALTIME_PRIORITY),
                 cpus=cpus)
@@ -240,11 +243,11 @@ def _rig_group(ctx, env, conditions, results: dict, loads: dict, seconds: float,
                     busy, recorder = [], None
                     if condition in ('recorded', 'pinned'):
                         recorder = procs.start(f'recorder_{rate:g}', python_module(
-                            'flm_tools.recorder', '--ros-args', '-p',
+                            'flm_tools.recorder', '--ros-args', *SAMPLE_TAP, '-p',
                             f"bag:={ctx.scratch / f'closed_loop_realtime_{condition}_{rate:g}.mcap'}"),
                             cpus=cpus)
                         monitor.spin_until(lambda m=monitor: _recorder_reads_all(m), 60.0,
-                                           'the recorder did not read every per-sample topic')
+                                           "the recorder did not read the plant's tap")
                         monitor.spin_for(2.0)
                     if condition == 'loaded':
                         bound = seconds + base_seconds + 60.0
@@ -381,10 +384,9 @@ def _late_note(ours: dict, condition: str, loads: list) -> str:
                 'included: the recorded rig on half the machine, which stands in for a machine '
                 'half as fast (the bench\'s probe and other users keep the other core). ' + load)
     if condition == 'recorded':
-        return ('With the recorder reading every per-sample topic, as in `flm run`: a third '
-                'Python process on the two cores, woken by every message, and each of the '
-                'loop\'s publishes goes to one more reader (about 55 us more CPU per sample in '
-                'each loop process, figure per_sample_candidates). ' + load)
+        return ('With the recorder as in `flm run`: a third Python process on the two cores, '
+                "woken by each of the plant's batches (one per 20 samples, "
+                'flm_ros_common.sample_tap); no per-sample publish of the loop goes to it. ' + load)
     if condition == 'loaded':
         return ('With both cores busy: two processes that never sleep on the time-sharing policy, '
                 'which the loop\'s SCHED_FIFO threads (plant, controller and their middleware '

@@ -17,8 +17,9 @@ TITLE = "make run: the four cases' speed against real time"
 GOAL = 'each case >= 2x real time (issue 24)'
 METHOD = ('What `make run` runs, `flm table --ros --out DIR --duration 35` (5 s under --quick): for '
           'each of the four cases a recorder, `plant_node` (lockstep, 1 kHz) and the controller as '
-          'separate processes, started paused and resumed once the recorder has matched every '
-          'per-sample topic, then the bag analysed. Per case, from `flm table`\'s own lines on '
+          'separate processes, started paused and resumed once the recorder has matched the '
+          "plant's tap (it reads no per-sample topic), then the bag analysed. Per case, from "
+          "`flm table`'s own lines on "
           'stderr: sim seconds over the wall seconds it reports for the case (start, run, drain and '
           'stop of the processes), and sim seconds over the wall seconds of its progress bar at the '
           'end of the run (the loop alone, from the resume). One run of the command; an absolute '

@@ -4,8 +4,8 @@
 from __future__ import annotations
 
 from bench.baselines.rclpy_pingpong import PingPongSession
+from bench.figures.closed_loop_realtime import SAMPLE_TAP, _recorder_reads_all
 from bench.figures.closed_loop_realtime import _ours as realtime_window
-from bench.figures.closed_loop_realtime import _recorder_reads_all
 from bench.figures.per_sample_candidates import _lockstep_window
 from bench.harness import Row, load_average, median
 from bench.procs import Processes, python_module
@@ -18,8 +18,9 @@ GOAL_CPU = 'sum <= 3x the tapped ping-pong'
 GOAL_RATE = '>= 0.8x the tapped ping-pong'
 #: The rig's processes as the bench names them, and the role each plays.
 ROLES = {'plant': 'plant_node', 'ismc': 'controller (ismc_node)', 'recorder': 'recorder'}
-METHOD = ('The rig `flm run` starts (recorder `flm_tools.recorder` reading every per-sample topic '
-          'into a bag, `plant_node`, `ismc_node`; no observer: the default I-SMC feeds back the '
+METHOD = ('The rig `flm run` starts (recorder `flm_tools.recorder` writing every per-sample '
+          "message into a bag from the plant's batches, `sample_tap` on both as `flm run` sets "
+          'it, `plant_node`, `ismc_node`; no observer: the default I-SMC feeds back the '
           'state), started as shipped but paused, beside two ping-pongs in the same domain, all '
           'on rclpy\'s `EventsExecutor` in a spin_once loop (`bench/baselines/rclpy_pingpong.py`): '
           'the bare one (two processes, JointState ping and pong) and the tapped one (the same '
@@ -52,12 +53,12 @@ REALTIME_PRIORITY = ('-p', f'realtime_priority:={RIG_REALTIME_PRIORITY}')
 def _start_rig(procs: Processes, mode: str, bag) -> dict:
     """Recorder, plant (paused) and controller of one mode, by :data:`ROLES` key."""
     rig = {'recorder': procs.start(f'recorder_{mode}', python_module(
-        'flm_tools.recorder', '--ros-args', '-p', f'bag:={bag}'))}
+        'flm_tools.recorder', '--ros-args', *SAMPLE_TAP, '-p', f'bag:={bag}'))}
     extra = (['-p', 'mode:=realtime', '-p', 'rate:=1000', '-p', 'diagnostics_period:=0.5',
               *REALTIME_PRIORITY] if mode == 'realtime'
              else ['-p', 'command_timeout:=5.0', '-p', 'diagnostics_period:=0.1'])
     rig['plant'] = procs.start(f'plant_{mode}', python_module(
-        'flm_plant.plant_node', '--ros-args', '-p', 'start_paused:=true', *extra))
+        'flm_plant.plant_node', '--ros-args', *SAMPLE_TAP, '-p', 'start_paused:=true', *extra))
     # As flm run starts it: the loop nodes of a realtime rig under SCHED_FIFO (rig_plan).
     rig['ismc'] = procs.start(f'ismc_{mode}', python_module(
         'flm_controller.ismc_node', *(['--ros-args', *REALTIME_PRIORITY] if mode == 'realtime' else [])))
@@ -105,7 +106,7 @@ def measure(ctx) -> list[Row]:
                 monitor = Monitor(env, name=f'bench_budget_{mode}')
                 monitor.wait_loop_ready(90.0)
                 monitor.spin_until(lambda m=monitor: _recorder_reads_all(m), 60.0,
-                                   'the recorder did not read every per-sample topic')
+                                   "the recorder did not read the plant's tap")
                 loads[mode] = [load_average()]
                 # One untimed window first: the first after the start runs slower (discovery,
                 # first calls), which the first repeat would carry.

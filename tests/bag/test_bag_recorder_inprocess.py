@@ -13,12 +13,15 @@ import bagkit  # noqa: E402
 from rcl_interfaces.msg import ParameterEvent  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-from rclpy.serialization import deserialize_message  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import UInt8MultiArray  # noqa: E402
 
 from flm_core.errors import BagError  # noqa: E402
 from flm_ros_common.interface import DATA_QOS_DEPTH, stamp_from_nanoseconds, state_message  # noqa: E402
+from flm_ros_common.qos import topic_qos  # noqa: E402
+from flm_ros_common.sample_tap import TapBatch  # noqa: E402
 from flm_tools.bag import decode, joint_state_from_cdr, read_bag, stamp_from_cdr  # noqa: E402
 from flm_tools.recorder import (  # noqa: E402
     Recorder,
@@ -436,3 +439,69 @@ def test_scene_rate_zero_writes_no_drawing(ros_context, tmp_path):
     recorder.close()
     topics = {m.topic for m in read_bag(path).messages}
     assert '/flm/joint_states' in topics and '/flm/rig_markers' not in topics
+
+
+def test_with_the_sample_tap_the_recorder_writes_the_plants_batches_and_reads_none_of_the_topics(
+        ros_context, tmp_path):
+    """A recorded rig's recorder (``sample_tap: true``) writes flm/joint_states,
+    flm/measured_joint_states and flm/voltage_command from the plant's batches on
+    flm/_sample_tap, each message at the time the plant published or took it, a re-send once,
+    and subscribes to none of the three; a damaged batch is counted lost, the batches after it
+    are written.
+    """
+    ros = ros_context
+    source = ros.node('source')
+    path = tmp_path / 'tap.mcap'
+    recorder = make_recorder(ros, path, sample_tap=True)
+    tap = source.create_publisher(UInt8MultiArray, 'flm/_sample_tap', topic_qos('sample_tap'))
+    # the loop's own publishers: the recorder must not read them
+    loop = [source.create_publisher(JointState, name, DATA_QOS)
+            for name in ('flm/joint_states', 'flm/measured_joint_states', 'flm/voltage_command')]
+    observer = source.create_publisher(JointState, 'flm/observer/joint_states', DATA_QOS)
+    wait_matched(ros, tap, observer)
+    published = bagkit.joint_states(100)
+    batch = TapBatch()
+    sent = []
+    for k, msg in enumerate(published):
+        data = serialize_message(msg)
+        sent.append(data)
+        batch.add(0, 10_000 + k, data)
+        batch.add(1, 10_000 + k, data[:-8])
+        if k == 50:
+            batch.add(0, 10_000 + k, data)  # a re-send: the same bytes again
+        if k < 99:
+            batch.add(2, 20_000 + k, data)
+        observer.publish(msg)
+        if k % 20 == 19:
+            tap.publish(batch.take())
+        if k == 39:
+            tap.publish(b'\x00\x01\x00\x00' + bytes(8) + b'\xff\x00\x00\x00')  # cut short
+    expected = {'/flm/joint_states': 100, '/flm/measured_joint_states': 100,
+                '/flm/voltage_command': 99, '/flm/observer/joint_states': 100}
+    ros.spin_until(lambda: all(recorder.topics_recorded(t) >= n for t, n in expected.items()), 30,
+                   lambda: f'recorded {({t: recorder.topics_recorded(t) for t in expected})} of {expected}')
+    status = recorder.status()
+    assert [p.get_subscription_count() for p in loop] == [0, 0, 0]
+    assert status.publishers['/flm/_sample_tap'] == 1
+    # the tapped topics' publisher is the tap's
+    assert {t: status.publishers[t] for t in expected} == dict.fromkeys(expected, 1)
+    assert status.topic_samples['/flm/joint_states'] == 100
+    assert recorder.stats.resent == 1 and recorder.stats.lost_events == 1
+    recorder.close()
+
+    contents = read_bag(path)
+    assert contents.complete
+    assert not any(m.topic == '/flm/_sample_tap' for m in contents.messages)
+    for topic, start, count in (('/flm/joint_states', 10_000, 100),
+                                ('/flm/measured_joint_states', 10_000, 100),
+                                ('/flm/voltage_command', 20_000, 99)):
+        messages = [m for m in contents.messages if m.topic == topic]
+        assert [m.log_time for m in messages] == list(range(start, start + count)), topic
+        assert all(m.publish_time == m.log_time for m in messages)
+    states = [m for m in contents.messages if m.topic == '/flm/joint_states']
+    assert [m.data for m in states] == sent  # the same bytes
+    # numbered as the plant sent them, the re-send (the 52nd) included
+    assert [m.sequence for m in states] == list(range(1, 52)) + list(range(53, 102))
+    assert numbers(contents, '/flm/voltage_command') == [float(k) for k in range(99)]
+    channels = {c.topic: c for c in contents.channels.values()}
+    assert channels['/flm/measured_joint_states'].metadata['topic_type_hash'].startswith('RIHS01_')

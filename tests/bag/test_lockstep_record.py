@@ -79,8 +79,9 @@ def test_recorded_lockstep_run_is_the_offline_simulation(processes, ros_context,
                                                          controller, disturbance):
     graph = Graph(ros_context)
     path = tmp_path / 'lockstep.mcap'
-    recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={path}')
-    plant = processes.start('plant_node', '--ros-args', '-p', f'stop_time:={STOP_TIME}',
+    recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={path}', '-p', 'sample_tap:=true')
+    plant = processes.start('plant_node', '--ros-args', '-p', 'sample_tap:=true',
+                            '-p', f'stop_time:={STOP_TIME}',
                             '-p', 'start_paused:=true',
                             '-p', f"disturbance.enabled:={'true' if disturbance else 'false'}")
     control = processes.start(f'{controller}_node')
@@ -139,8 +140,9 @@ def test_a_live_retune_and_reset_of_the_controller_are_replayed_from_the_bag(
     stop_time = 3.0
     graph = Graph(ros_context)
     path = tmp_path / 'retuned.mcap'
-    recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={path}')
-    plant = processes.start('plant_node', '--ros-args', '-p', f'stop_time:={stop_time}',
+    recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={path}', '-p', 'sample_tap:=true')
+    plant = processes.start('plant_node', '--ros-args', '-p', 'sample_tap:=true',
+                            '-p', f'stop_time:={stop_time}',
                             '-p', 'start_paused:=true', '-p', 'disturbance.enabled:=true')
     control = processes.start('ismc_node')
     graph.watch.start_rig(rig('ismc'), [recorder, plant, control])
@@ -200,8 +202,9 @@ def test_each_run_of_a_recorded_plant_reset_is_analysed_and_replayed_on_its_own(
     stop_time = 1.0
     graph = Graph(ros_context)
     path = tmp_path / 'reset.mcap'
-    recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={path}')
-    plant = processes.start('plant_node', '--ros-args', '-p', f'stop_time:={stop_time}',
+    recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={path}', '-p', 'sample_tap:=true')
+    plant = processes.start('plant_node', '--ros-args', '-p', 'sample_tap:=true',
+                            '-p', f'stop_time:={stop_time}',
                             '-p', 'start_paused:=true')
     control = processes.start('ismc_node')
     graph.watch.start_rig(rig('ismc'), [recorder, plant, control])

@@ -78,7 +78,7 @@ def test_a_missing_stretch_of_states_is_counted_as_gaps():
 def test_the_contract_topics_and_their_qos_come_from_the_interface():
     # every contract topic the recorder reads, each a JointState but the latched configuration;
     # only the display-rate one is best effort; not the recorder's own status
-    assert set(CONTRACT) == set(TOPICS.values()) - {TOPICS['recorder_status']}
+    assert set(CONTRACT) == set(TOPICS.values()) - {TOPICS['recorder_status'], TOPICS['sample_tap']}
     assert {n for n, t in CONTRACT.items() if t.type != _JOINT_STATE} == {TOPICS['node_parameters']}
     assert {n for n, t in CONTRACT.items() if t.transient_local} == {TOPICS['node_parameters']}
     assert {n for n, t in CONTRACT.items() if not t.reliable} == {TOPICS['link_shape']}
@@ -88,3 +88,14 @@ def test_the_contract_topics_and_their_qos_come_from_the_interface():
     assert set(subscribed) == {'/rig2/flm/joint_states', '/rig2/flm/node_parameters'}
     assert {qos.depth for qos in subscribed.values()} == {123}
     assert topics.wanted('/clock') and not topics.wanted('/rig2/flm/recorder/status')
+    # with the plant's tap its three topics are written from the batches, not subscribed, and
+    # the tap is never recorded as itself (flm_ros_common.sample_tap)
+    tapped = RecordedTopics('/rig2', tap=True)
+    assert tapped.tapped == {'/rig2/flm/joint_states': 0, '/rig2/flm/measured_joint_states': 1,
+                             '/rig2/flm/voltage_command': 2}
+    subscribed = {topic for topic, _, _ in tapped.contract(10)}
+    assert not subscribed & set(tapped.tapped) and '/rig2/flm/reference' in subscribed
+    assert not tapped.wanted('/rig2/flm/_sample_tap') and not topics.wanted('/rig2/flm/_sample_tap')
+    assert RecordedTopics('/', tap=False).tapped == {}
+    # a selection without the measured topic taps the other two only
+    assert set(RecordedTopics('/', selected=['/flm/joint_states'], tap=True).tapped) == {'/flm/joint_states'}

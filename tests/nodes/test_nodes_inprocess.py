@@ -335,3 +335,53 @@ def test_controller_internals_on_request_equal_the_live_copies(ros_context):
     _, voltage = internals.series('position', 6, before_ns=200_000_000)
     np.testing.assert_array_equal(voltage, commands.series('effort', 0, before_ns=200_000_000)[1])
     np.testing.assert_array_equal(voltage, offline.command)
+
+
+@pytest.mark.parametrize('mode', ['lockstep', 'realtime'])
+def test_the_plant_s_tap_carries_every_state_reading_and_command_in_batches(ros_context, mode):
+    """``sample_tap: true``: the bytes the plant publishes on flm/joint_states and
+    flm/measured_joint_states and every command it receives go out on flm/_sample_tap in batches
+    of TAP_BATCH samples, in order, the last batch with the report from the end of the run.
+    """
+    from std_msgs.msg import UInt8MultiArray
+
+    from flm_ros_common.qos import topic_qos
+    from flm_ros_common.sample_tap import TAP_BATCH, tap_records
+
+    ros = ros_context
+    batches = []
+    probe = ros.node('tap_probe')
+    probe.create_subscription(UInt8MultiArray, TOPICS['sample_tap'], batches.append,
+                              topic_qos('sample_tap'), raw=True)
+    raw = {}
+    for role in ('joint_states', 'measured', 'voltage_command'):
+        raw[role] = []
+        probe.create_subscription(JointState, TOPICS[role], raw[role].append, qos_profile('data'),
+                                  raw=True)
+    plant = ros.add(PlantNode(context=ros.context, parameter_overrides=_params(
+        stop_time=0.25, sample_tap=True, mode=mode, start_paused=True)))
+    ros.add(IsmcNode(context=ros.context))
+    ros.spin_until(lambda: plant._tap_pub.get_subscription_count() == 1
+                   and plant._command_sub.get_publisher_count() == 1, 20, 'the tap is not matched')
+    ros.spin_for(0.3)  # the controller and the probes match the plant's publishers
+    plant._on_pause(SetBool.Request(data=False), SetBool.Response())
+    _run_until_stopped(ros, plant, timeout=60)
+    ros.spin_until(lambda: len(raw['voltage_command']) >= 250, 10, 'commands')
+    ros.spin_for(0.3)
+    records = [record for batch in batches for record in tap_records(batch)]
+    by_role = {role: [data for index, _, data in records if index == i]
+               for i, role in enumerate(('joint_states', 'measured', 'voltage_command'))}
+    # every state and reading published (251 samples), the same bytes, in order
+    assert len(by_role['joint_states']) == 251
+    assert by_role['joint_states'] == raw['joint_states']
+    assert by_role['measured'] == raw['measured']
+    # every command the plant took; the probe heard the same ones
+    assert by_role['voltage_command'] == raw['voltage_command'][:len(by_role['voltage_command'])]
+    assert len(by_role['voltage_command']) >= 250
+    # batches of TAP_BATCH samples, the rest with the report from the end of the run (and the
+    # answer to the final state with a report after it)
+    sizes = [sum(1 for index, _, _ in tap_records(batch) if index == 0) for batch in batches]
+    sizes = [size for size in sizes if size]
+    assert sizes == [1] + [TAP_BATCH] * 12 + [10]
+    times = [log_time for _, log_time, _ in records]
+    assert times == sorted(times)

@@ -59,8 +59,8 @@ def test_two_controllers_on_one_plant_latch_zero_volts_and_are_reported(ros_cont
                                                                         tmp_path):
     probe = Probe(ros_context, topics=('joint_states',))
     bag = tmp_path / 'two.mcap'
-    recorder = processes.start('recorder', *ros_args(bag=str(bag)))
-    plant = processes.start('plant_node', *ros_args(stop_time=60.0, diagnostics_period=0.2,
+    recorder = processes.start('recorder', *ros_args(bag=str(bag), sample_tap=True))
+    plant = processes.start('plant_node', *ros_args(sample_tap=True, stop_time=60.0, diagnostics_period=0.2,
                                                     command_timeout=30.0, start_paused=True))
     ismc = processes.start('ismc_node')
     # As flm run starts a rig: resumed only once the bag and every reader can take sample 0 (ci:
@@ -130,11 +130,13 @@ def test_two_namespaced_rigs_run_at_once_each_bag_its_own(ros_context, processes
     bags = {rig: tmp_path / f'{rig.strip("/")}.mcap' for rig in ('/rig1', '/rig2')}
     recorders = {}
     for rig, bag in bags.items():
-        recorders[rig] = processes.start('recorder', *_rig_args(rig, bag=str(bag), discovery_period=0.1),
+        recorders[rig] = processes.start('recorder', *_rig_args(rig, bag=str(bag), discovery_period=0.1,
+                                                                sample_tap=True),
                                          name=f'recorder{rig[-1]}')
     extra = {'/rig1': {}, '/rig2': {'deflection_limit': limit}}
     for rig in bags:
-        processes.start('plant_node', *_rig_args(rig, stop_time=duration, diagnostics_period=0.2,
+        processes.start('plant_node', *_rig_args(rig, sample_tap=True, stop_time=duration,
+                                                 diagnostics_period=0.2,
                                                  start_paused=True, **extra[rig]),
                         name=f'plant{rig[-1]}')
         processes.start('ismc_node', *_rig_args(rig, diagnostics_period=0.2), name=f'ismc{rig[-1]}')
@@ -252,14 +254,15 @@ def test_a_second_plant_of_the_same_name_is_reported_by_both_and_its_bag_refused
         ros_context, processes, tmp_path):
     probe = Probe(ros_context, topics=('joint_states',))
     bag = tmp_path / 'two_plants.mcap'
-    recorder = processes.start('recorder', *ros_args(bag=str(bag)))
+    recorder = processes.start('recorder', *ros_args(bag=str(bag), sample_tap=True))
     params = {'stop_time': 60.0, 'diagnostics_period': 0.2, 'command_timeout': 30.0}
-    first = processes.start('plant_node', *ros_args(**params, start_paused=True), name='plant1')
+    first = processes.start('plant_node', *ros_args(**params, start_paused=True, sample_tap=True),
+                            name='plant1')
     ismc = processes.start('ismc_node')
     # The rig comes up as flm run starts it; the fault is the second plant, unpaused, joining it.
     probe.start_rig(system.rig('ismc'), [recorder, first, ismc])
     probe.wait_sim_time(0.2, timeout=120)
-    second = processes.start('plant_node', *ros_args(**params), name='plant2')
+    second = processes.start('plant_node', *ros_args(**params, sample_tap=True), name='plant2')
     # Each process logs it when its report finds the other: both reports are ERROR.
     for plant in (first, second):
         plant.wait_for_output(r'another /clock publisher on this graph: /plant_node \(another node '

@@ -162,8 +162,8 @@ def test_recorder_on_a_full_disk_says_so_in_one_line_and_keeps_what_it_wrote(ros
             pytest.skip('needs root to mount a small tmpfs (a full disk is made as a 512 KiB tmpfs)')
         bag = disk / 'run.mcap'
         probe = Probe(ros_context, topics=('joint_states',))
-        recorder = processes.start('recorder', *ros_args(bag=str(bag), chunk_interval=0.2))
-        plant = start_plant(processes, stop_time=120.0, start_paused=True)
+        recorder = processes.start('recorder', *ros_args(bag=str(bag), chunk_interval=0.2, sample_tap=True))
+        plant = start_plant(processes, stop_time=120.0, start_paused=True, sample_tap=True)
         controller = start_controller(processes, 'ismc')
         probe.start_rig(system.rig('ismc'), [recorder, plant, controller])
         probe.wait_sim_time(0.05, timeout=120)

@@ -41,7 +41,6 @@ COMMAND_TIMEOUT = 2.0
 RATE = 200.0
 PERIOD_NS = round(1e9 / RATE)
 RECORDER_STATUS = 'recorder: bag'
-RECORDER_MATCHES = 'matches /flm/voltage_command'
 
 
 def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_over(ros_context, processes,
@@ -49,8 +48,9 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     # The controllers publish their internals: the probe reads the error the restarted one tracks.
     probe = Probe(ros_context, topics=('joint_states', 'voltage_command', 'controller_state'))
     bag = tmp_path / 'run.mcap'
-    recorder = processes.start('recorder', *ros_args(bag=str(bag)))
-    plant = start_plant(processes, rate=RATE, command_timeout=COMMAND_TIMEOUT, diagnostics_period=0.1,
+    recorder = processes.start('recorder', *ros_args(bag=str(bag), sample_tap=True))
+    plant = start_plant(processes, sample_tap=True, rate=RATE, command_timeout=COMMAND_TIMEOUT,
+                        diagnostics_period=0.1,
                         stop_time=120.0, start_paused=True)
     first = start_controller(processes, 'ismc', publish_internals=True)
     # The plant, the recorder and the probe must each get the controller's first command (a fixed
@@ -83,21 +83,17 @@ def test_controller_sigkill_gives_zero_volts_and_a_restarted_controller_takes_ov
     # count what was matched since the restart.
     probe.set_paused(True)
     known = probe.publisher_gids('flm/voltage_command')
-    matched = probe.fresh_status(RECORDER_STATUS, timeout=10)[RECORDER_MATCHES]
     probe_matched = dict(probe.matches)
     since = len(probe.status_history)
     # its death stops every wait
     ros_context.depend_on([start_controller(processes, 'ismc', publish_internals=True)])
     probe.wait(lambda: probe.publisher_gids('flm/voltage_command') - known, timeout=60,
                message='the restarted controller does not show up on the graph')
-    # The plant, the recorder and the probe must each get its first command: its writer must
-    # have matched each of them (a fixed 2 s wait lost its first 2.7 s of commands in the bag
-    # once), and the recorder's reader must have matched it too. The reader may still count
-    # the killed writer (its lease has not run out), so its current count cannot say; its
-    # matches since it subscribed can (without this wait the bag lacked 1.2 s of its answers
-    # once, and 1.9 s mid-stream another time).
+    # The plant and the probe must each get its first command: its writer must have matched
+    # each of them (a fixed 2 s wait lost its first 2.7 s of commands in the bag once). The
+    # recorder writes the commands the plant takes, from the plant's tap (sample_tap): it has
+    # no reader of the command to wait for.
     probe.wait_matched_all([ISMC_STATUS], timeout=60, since=since)
-    probe.wait_status(RECORDER_STATUS, lambda s: s[RECORDER_MATCHES] > matched, timeout=60)
     # ...and the probe's own subscriptions have matched its writers (matches since made: the
     # current count still holds the killed controller).
     probe.wait_matched_since(probe_matched, ('voltage_command', 'controller_state'), timeout=60)

@@ -142,12 +142,13 @@ def test_node_argv_applies_the_options_after_the_files(tmp_path, monkeypatch):
     overrides = [plant[i + 1] for i, a in enumerate(plant) if a == '-p']
     # in real time the loop nodes run under SCHED_FIFO (flm_ros_common.scheduling)
     assert RIG_REALTIME_PRIORITY == 50
+    # and a recorded rig's plant hands its samples to the recorder (flm_ros_common.sample_tap)
     assert overrides == ['stop_time:=2.5', 'start_paused:=true', 'mode:=realtime',
-                         'disturbance.enabled:=true', 'realtime_priority:=50']
+                         'disturbance.enabled:=true', 'realtime_priority:=50', 'sample_tap:=true']
     # rcl applies them in order: every -p comes after every file.
     assert max(i for i, a in enumerate(plant) if a == '--params-file') < plant.index('-p')
     recorder = runner._node_argv(spec, 'recorder')
-    assert recorder[-2:] == ['-p', f'bag:={tmp_path / "a.mcap"}']
+    assert recorder[-4:] == ['-p', f'bag:={tmp_path / "a.mcap"}', '-p', 'sample_tap:=true']
     controller = runner._node_argv(spec, 'csmc_node')
     assert [controller[i + 1] for i, a in enumerate(controller) if a == '-p'] == ['realtime_priority:=50']
     assert str(params.config_file('csmc_node.yaml')) in controller
@@ -156,11 +157,12 @@ def test_node_argv_applies_the_options_after_the_files(tmp_path, monkeypatch):
     assert '-p' not in lockstep and str(params.config_file('csmc_node.yaml')) in lockstep
     timed = runner._node_argv(runner.RunSpec('ismc', 1.0, tmp_path / 'c.mcap',
                                          plant_parameters={'command_timeout': 10.0}), 'plant_node')
-    assert timed[-2:] == ['-p', 'command_timeout:=10.0']
+    assert timed[-4:] == ['-p', 'command_timeout:=10.0', '-p', 'sample_tap:=true']
     # Unset options are left to the files.
     quiet = runner._node_argv(runner.RunSpec('ismc', 1.0, tmp_path / 'b.mcap'), 'plant_node')
     assert [quiet[i + 1] for i, a in enumerate(quiet) if a == '-p'] == ['stop_time:=1.0',
-                                                                         'start_paused:=true']
+                                                                         'start_paused:=true',
+                                                                         'sample_tap:=true']
 
 
 # -- stopping ------------------------------------------------------------------------------------
@@ -359,7 +361,8 @@ def test_observer_run_argv(tmp_path, monkeypatch):
                      'initial_state:=[0.1, 0.0, 0.0, 0.0]', 'uncertainty.k_stiff:=1.2',
                      'disturbance.enabled:=true', 'amplifier.voltage_limit:=10.0'):
         assert expected in given
-    assert len(given) == 4 + len(parameters['plant_node'])
+    assert given[-1] == 'sample_tap:=true'  # last: a recorded rig's readiness needs the tap
+    assert len(given) == 5 + len(parameters['plant_node'])
     # Every node reads its config file, then the row's values.
     observer = runner._node_argv(spec, 'observer_node')
     assert files(observer) == [str(params.config_file('observer_node.yaml'))]

@@ -185,8 +185,8 @@ def test_live_view_serves_a_lockstep_run(processes, ros_context, tmp_path):
         assert 'live_view' not in _subscribers(probe, LIVE_STATES)
 
         bag = tmp_path / 'run.mcap'
-        recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={bag}')
-        plant = start_plant(processes, start_paused=True, stop_time=STOP_TIME)
+        recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={bag}', '-p', 'sample_tap:=true')
+        plant = start_plant(processes, sample_tap=True, start_paused=True, stop_time=STOP_TIME)
         controller = start_controller(processes, 'ismc')
         subscriptions = {1: STATES, 2: '/' + TRANSFORMS_TOPIC, 3: '/' + SCENE_TOPIC}
         client.send(op='subscribe', subscriptions=[{'id': sid, 'channelId': client.channels[t]['id']}
@@ -326,8 +326,9 @@ def test_a_beam_run_is_drawn_on_its_deflected_shape_live_and_in_the_bag(processe
     try:
         transforms_class = _protobuf_class(client.channels['/' + TRANSFORMS_TOPIC])
         bag = tmp_path / 'beam.mcap'
-        recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={bag}')
-        plant = start_plant(processes, start_paused=True, stop_time=duration, link_model='beam',
+        recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={bag}', '-p', 'sample_tap:=true')
+        plant = start_plant(processes, sample_tap=True, start_paused=True, stop_time=duration,
+                            link_model='beam',
                             link_modes=5)
         controller = start_controller(processes, 'ismc')
         client.send(op='subscribe', subscriptions=[

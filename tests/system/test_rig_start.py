@@ -43,7 +43,9 @@ def test_the_launch_plan_and_flm_run_record_the_same_run(ros_context, processes,
     bag = tmp_path / 'launched.mcap'
     plan = system.rig_plan('csmc', bag=bag, duration=duration, disturbance=True)
     assert [start.node.executable for start in plan] == ['recorder', 'plant_node', 'csmc_node']
-    assert plan[1].overrides == {'stop_time': 1.0, 'start_paused': True, 'disturbance.enabled': True}
+    assert plan[1].overrides == {'stop_time': 1.0, 'start_paused': True, 'disturbance.enabled': True,
+                                 'sample_tap': True}
+    assert plan[0].overrides == {'bag': str(bag), 'sample_tap': True}
     probe = Probe(ros_context, topics=())
     started = {start.node.name: processes.start(*_launch_argv(start, tmp_path), name=start.node.name)
                for start in plan}

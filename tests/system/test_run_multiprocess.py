@@ -100,9 +100,11 @@ def test_a_lockstep_bag_holds_each_sample_once_for_any_reader(processes, tmp_pat
     assert _finish(run, processes) == 0, run.describe()
     stamps: dict[str, list[int]] = {}
     efforts: list[float] = []  # effort[0] of each flm/joint_states, in the bag's order
+    topics: set[str] = set()
     with open(bag, 'rb') as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         for schema, channel, _, decoded in reader.iter_decoded_messages():
+            topics.add(channel.topic)
             if schema.name == 'sensor_msgs/msg/JointState':
                 stamp = decoded.header.stamp
                 if channel.topic == '/flm/joint_states':
@@ -114,9 +116,12 @@ def test_a_lockstep_bag_holds_each_sample_once_for_any_reader(processes, tmp_pat
             stamps.setdefault(channel.topic, []).append(stamp.sec * 10**9 + stamp.nanosec)
         summary = dict(next(m.metadata for m in reader.iter_metadata() if m.name == 'flm_recorder_summary'))
     grid = [k * 1_000_000 for k in range(1001)]  # the samples of t = 0 .. 1 s
+    assert system.TAP_TOPIC not in topics
     # every topic the rig publishes per sample (or every clock_decimation samples), nothing else
     # of these types: the controller's internals are not published without publish_internals
-    assert set(stamps) == {topic for node in system.rig('ismc') for topic in node.publishes}
+    # (the recorder wrote the first three from the plant's tap, which is not a topic of the bag)
+    assert set(stamps) == {topic for node in system.rig('ismc') for topic in node.publishes
+                           if topic != system.TAP_TOPIC}
     assert set(stamps) == {'/flm/joint_states', '/flm/measured_joint_states', '/flm/voltage_command',
                            '/clock'}
     assert stamps['/flm/joint_states'] == stamps['/flm/measured_joint_states'] == grid

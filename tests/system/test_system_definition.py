@@ -7,6 +7,7 @@ the locks and death signal every node process inherits from the launcher.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -87,29 +88,39 @@ def _status(**changes):
 
 def test_the_plant_waits_until_every_publisher_sends_to_every_subscriber():
     rig = system.rig('ismc')
-    plant = {f'subscriptions {t}': '1' for t in ('/clock', '/flm/measured_joint_states')}
-    plant['subscriptions /flm/joint_states'] = '2'  # the recorder and the controller
+    # A recorded rig: the recorder reads the plant's tap, not the loop's topics
+    # (flm_ros_common.sample_tap), so they need the loop's own readers only.
+    plant = {f'subscriptions {t}': '1' for t in ('/clock', '/flm/_sample_tap', '/flm/joint_states')}
     plant['publishers /flm/voltage_command'] = '1'  # the controller
-    controller = {'subscriptions /flm/voltage_command': '2'}  # the recorder and the plant
+    controller = {'subscriptions /flm/voltage_command': '1'}  # the plant
     controller['publishers /flm/joint_states'] = '1'  # the plant
     reports = {'/plant_node: plant': plant, '/ismc_node: controller': controller}
     assert system.match_problems(rig, reports, {}) == []
-    # the controller has matched the recorder only, not yet the plant
+    # the plant's tap has not matched the recorder yet: the first batch would be lost
+    untapped = {**reports, '/plant_node: plant': {**plant, 'subscriptions /flm/_sample_tap': '0'}}
+    assert system.match_problems(rig, untapped, {}) == [
+        'plant_node sending /flm/_sample_tap to all 1 subscribers (0 matched)']
+    # a plant started without the tap says so in its report: named, not waited on as a match
+    plain = {**reports, '/plant_node: plant': {k: v for k, v in plant.items() if '_sample_tap' not in k}}
+    assert system.match_problems(rig, plain, {}) == [
+        'plant_node tapping its samples for the recorder (it runs with sample_tap false; a '
+        'recorded rig needs sample_tap:=true on it and the recorder, as rig_plan sets)']
+    # the controller has not yet matched the plant
     short = {**reports, '/ismc_node: controller': {**controller,
-                                                   'subscriptions /flm/voltage_command': '1'}}
+                                                   'subscriptions /flm/voltage_command': '0'}}
     assert system.match_problems(rig, short, {}) == [
-        'ismc_node sending /flm/voltage_command to all 2 subscribers (1 matched)']
+        'ismc_node sending /flm/voltage_command to all 1 subscribers (0 matched)']
     # the plant sends to the controller, but the controller has not matched the plant: it would
     # drop the first state
     deaf = {**reports, '/ismc_node: controller': {**controller, 'publishers /flm/joint_states': '0'}}
     assert system.match_problems(rig, deaf, {}) == [
         'ismc_node hearing /flm/joint_states from all 1 publishers (0 matched)']
     # a third subscriber the graph shows (a probe, a live view) must be matched too
-    assert system.match_problems(rig, reports, {'/flm/joint_states': 3}) == [
-        'plant_node sending /flm/joint_states to all 3 subscribers (2 matched)']
+    assert system.match_problems(rig, reports, {'/flm/joint_states': 2}) == [
+        'plant_node sending /flm/joint_states to all 2 subscribers (1 matched)']
     # no report yet: every topic of that node is short, the one it publishes and the one it hears
     assert system.match_problems(rig, {'/plant_node: plant': plant}, {}) == [
-        'ismc_node sending /flm/voltage_command to all 2 subscribers (0 matched)',
+        'ismc_node sending /flm/voltage_command to all 1 subscribers (0 matched)',
         'ismc_node hearing /flm/joint_states from all 1 publishers (0 matched)']
     # without a recorder a topic nobody in the rig subscribes to needs nobody
     bare = system.rig('ismc', record=False)
@@ -141,10 +152,23 @@ def test_the_plant_waits_for_every_snapshot_and_per_sample_topic():
     missing = _status(parameters=frozenset({'/recorder', '/plant_node'}))
     assert system.recorder_problems(rig, missing) == ['the parameters of ismc_node']
     unmatched = _status()
-    unmatched.publishers['/flm/measured_joint_states'] = 0
+    unmatched.publishers['/flm/_sample_tap'] = 0
     del unmatched.publishers['/clock']
-    assert system.recorder_problems(rig, unmatched) == ['a publisher on /flm/measured_joint_states',
-                                                        'a publisher on /clock']
+    assert system.recorder_problems(rig, unmatched) == ['a publisher on /clock',
+                                                        'a publisher on /flm/_sample_tap']
+    # the tapped topics come through the tap: no publisher of their own is asked for
+    assert system.TAPPED_TOPICS == ('/flm/joint_states', '/flm/measured_joint_states',
+                                    '/flm/voltage_command')
+    tapped = _status()
+    for topic in system.TAPPED_TOPICS:
+        tapped.publishers[topic] = 0
+    assert system.recorder_problems(rig, tapped) == []
+    # without the tap (a rig the recorder reads directly) they are
+    direct = tuple(dataclasses.replace(n, publishes=tuple(t for t in n.publishes if t != system.TAP_TOPIC))
+                   for n in rig)
+    assert system.recorder_problems(direct, tapped) == [
+        'a publisher on /flm/joint_states', 'a publisher on /flm/measured_joint_states',
+        'a publisher on /flm/voltage_command']
     # the observer's topics only count when it is part of the rig
     assert 'a publisher on /flm/observer/joint_states' in system.recorder_problems(
         system.rig('ismc', observer=True), _status(parameters=frozenset(

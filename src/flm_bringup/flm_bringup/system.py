@@ -26,6 +26,12 @@ Ready
     of its per-sample subscriptions every publisher of the rig (:func:`match_problems`): so no
     sample is sent before the bag and the nodes it is for can take it, in lockstep as in realtime.
 
+Recorded
+    In a recorded rig the recorder reads none of :data:`TAPPED_TOPICS`: the plant hands it their
+    messages in batches on :data:`TAP_TOPIC` (``sample_tap: true`` on both, set by
+    :func:`rig_plan`; :mod:`flm_ros_common.sample_tap`), so the plant publishes the tap too and
+    the tapped topics need the recorder neither as a subscriber nor as a reader.
+
 Required
     Every node of a rig is required: one that exits ends the run (the launch file's
     ``OnProcessExit`` handlers emit ``Shutdown``; ``flm run`` stops the others and fails).
@@ -35,7 +41,7 @@ No rclpy here: the launch file and the offline commands import this module.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
@@ -43,6 +49,7 @@ from ament_index_python.packages import PackageNotFoundError, get_package_share_
 from flm_core.errors import FlmUsageError
 from flm_core.laws import CONTROLLER_KINDS, LAWS
 from flm_ros_common.interface import SERVICES, TOPIC_SPECS, TOPICS, matched_key, matched_publishers_key
+from flm_ros_common.sample_tap import TAP_ROLES
 from flm_ros_common.scheduling import RIG_REALTIME_PRIORITY
 from flm_tools.recorder_status import STATUS_TOPIC as RELATIVE_STATUS_TOPIC
 from flm_tools.recorder_status import RecorderStatus
@@ -56,6 +63,8 @@ __all__ = [
     'RigNode',
     'NODES',
     'rig',
+    'TAPPED_TOPICS',
+    'TAP_TOPIC',
     'NodeStart',
     'rig_plan',
     'config_path',
@@ -108,6 +117,16 @@ LAUNCH_ARGUMENTS = {
 
 def _absolute(*roles: str) -> tuple[str, ...]:
     return tuple('/' + TOPIC_SPECS[role].name.lstrip('/') for role in roles)
+
+
+#: The topics a recorded rig's recorder writes from the plant's tap, not from a subscription
+#: (:mod:`flm_ros_common.sample_tap`), and the tap.
+TAPPED_TOPICS = _absolute(*TAP_ROLES)
+TAP_TOPIC = _absolute('sample_tap')[0]
+
+
+def _tapping(nodes) -> bool:
+    return any(TAP_TOPIC in node.publishes for node in nodes)
 
 
 def _per_sample(node_role: str) -> tuple[str, ...]:
@@ -228,7 +247,11 @@ def rig(controller: str = 'ismc', *, observer: bool = False, record: bool = True
     law = RigNode(law.executable, law.package, law.module, law.role, law.publishes,
                   subscribes=(feedback,))
     nodes = [NODES['recorder']] if record else []
-    nodes.append(NODES['plant_node'])
+    plant = NODES['plant_node']
+    if record:
+        # the recorder reads the plant's tap (rig_plan sets sample_tap on both)
+        plant = replace(plant, publishes=plant.publishes + (TAP_TOPIC,))
+    nodes.append(plant)
     if observer:
         nodes.append(NODES['observer_node'])
     nodes.append(law)
@@ -319,6 +342,9 @@ def rig_plan(controller: str = 'ismc', *, observer: bool = False, record: bool =
             # A loop with deadlines runs as a real-time controller does (flm_ros_common.scheduling).
             overrides['realtime_priority'] = RIG_REALTIME_PRIORITY
         overrides.update(node_parameters.get(node.executable, {}))
+        if record and node.role in ('recorder', 'plant'):
+            # Last: the readiness of a recorded rig waits for the tap (rig), whatever the files say.
+            overrides['sample_tap'] = True
         plan.append(NodeStart(node, tuple(files), overrides))
     return tuple(plan)
 
@@ -368,10 +394,11 @@ def recorder_problems(nodes: tuple[RigNode, ...], status: RecorderStatus | None)
     if status is None:
         return ['no status from the recorder']
     others = [node for node in nodes if node.role != 'recorder']
+    tapped = TAPPED_TOPICS if _tapping(nodes) else ()
     problems = [f'the parameters of {node.name}' for node in others
                 if node.full_name not in status.parameters]
     problems += [f'a publisher on {topic}' for node in others for topic in node.publishes
-                 if status.publishers.get(topic, 0) < 1]
+                 if topic not in tapped and status.publishers.get(topic, 0) < 1]
     return problems
 
 
@@ -467,6 +494,7 @@ def match_problems(nodes: tuple[RigNode, ...], reports: dict[str, dict[str, str]
         recorder's own side is :func:`recorder_problems`).
     """
     recording = any(node.role == 'recorder' for node in nodes)
+    tapped = TAPPED_TOPICS if _tapping(nodes) else ()
     members = [node for node in nodes if node.role not in ('recorder', 'viewer')]
     problems = []
 
@@ -479,7 +507,14 @@ def match_problems(nodes: tuple[RigNode, ...], reports: dict[str, dict[str, str]
     for node in members:
         values = reports.get(node.status_name, {})
         for topic in node.publishes:
-            need = max(int(recording) + sum(topic in other.subscribes for other in nodes),
+            if topic == TAP_TOPIC and values and matched_key(topic) not in values:
+                # its report lists every per-sample publisher it has: this one never will come
+                problems.append(f'{node.name} tapping its samples for the recorder (it runs with '
+                                'sample_tap false; a recorded rig needs sample_tap:=true on it '
+                                'and the recorder, as rig_plan sets)')
+                continue
+            need = max(int(recording and topic not in tapped)
+                       + sum(topic in other.subscribes for other in nodes),
                        graph_subscribers.get(topic, 0))
             have = count(values, matched_key(topic))
             if have < need:

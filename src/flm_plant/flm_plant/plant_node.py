@@ -44,6 +44,7 @@ from rclpy.clock import ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import UInt8MultiArray
 from std_srvs.srv import SetBool, Trigger
 
 from flm_core.parameters import ParameterSpec, SpecTable
@@ -72,6 +73,7 @@ from flm_ros_common.joint_state_cdr import JointStateDecoder, JointStateEncoder
 from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
 from flm_ros_common.qos import topic_qos
 from flm_ros_common.ros_parameters import ParameterGuard, declare_specs, descriptor_for
+from flm_ros_common.sample_tap import SAMPLE_TAP_SPEC, TAP_BATCH, TAP_ROLES, TapBatch
 from flm_ros_common.scheduling import REALTIME_PRIORITY_SPEC, apply_realtime_priority
 
 __all__ = ['PlantNode', 'NODE_SPECS', 'plant_node_specs', 'main']
@@ -96,7 +98,11 @@ NODE_SPECS = SpecTable([
                   'or reset); 1 = every sample', 1, 1000, read_only=True),
     LIVE_RATE_SPEC,
     REALTIME_PRIORITY_SPEC,
+    SAMPLE_TAP_SPEC,
 ])
+
+_STATE_TAP, _MEASURED_TAP, _COMMAND_TAP = (TAP_ROLES.index(role) for role in
+                                           ('joint_states', 'measured', 'voltage_command'))
 
 #: Names a running plant accepts; the rest are read-only (the model is built once).
 _LIVE = {'command_timeout', 'resend_period', 'stop_time', 'diagnostics_period',
@@ -142,6 +148,14 @@ class PlantNode(Node):
             for role in ('joint_states', 'measured'))
         self._diagnostics_pub = self.create_publisher(
             DiagnosticArray, TOPIC_SPECS['diagnostics'].name, topic_qos('diagnostics'))
+        # A recorded rig's recorder reads the loop's messages from here, not from their topics
+        # (flm_ros_common.sample_tap): one reader less for every per-sample publish.
+        self._tap = self._tap_pub = None
+        self._tap_due = False  # realtime: a full batch, sent in the tick's slack
+        if values['sample_tap']:
+            self._tap = TapBatch()
+            self._tap_pub = self._matches.watch(self.create_publisher(
+                UInt8MultiArray, TOPICS['sample_tap'], topic_qos('sample_tap'), **per_sample))
         # What viewers read (flm/live/*): a viewer on the per-sample topics would slow the loop.
         self._state_live, self._measured_live = (
             LiveCopy(self, JointState, TOPICS[role], values['live_rate'])
@@ -213,7 +227,7 @@ class PlantNode(Node):
                            timers=[self._watchdog_timer])
         return HotPath(timers=[self._step_timer, self._watchdog_timer], polled=[self._command_sub],
                        housekeeping_after=self._step_timer,
-                       housekeeping_delay=0.5e-9 * self._period_ns, slack=self._flush_clock)
+                       housekeeping_delay=0.5e-9 * self._period_ns, slack=self._flush_slack)
 
     # -- configuration ---------------------------------------------------------------------
     @staticmethod
@@ -280,6 +294,14 @@ class PlantNode(Node):
         measured = self._encode_measured(
             stamp_ns, (reading.encoder_angle, reading.gauge_deflection), (), effort)
         self._measured_pub.publish(measured)
+        tap = self._tap
+        if tap is not None:
+            now_ns = time.time_ns()
+            tap.add(_STATE_TAP, now_ns, state)
+            tap.add(_MEASURED_TAP, now_ns, measured)
+            if k % TAP_BATCH == 0:
+                # realtime: in the tick's slack, as /clock
+                self._tap_due = self._step_timer is not None and not self._stopped()
         stamp = None
         if k % self._clock_decimation == 0 or self._stopped():
             stamp = stamp_from_nanoseconds(stamp_ns)
@@ -298,6 +320,8 @@ class PlantNode(Node):
             shape = named_values_message(stamp, self._shape_names, values[1:n + 1])
             shape.velocity = list(values[n + 2:])
             self._shape_live.publisher.publish(shape)
+        if tap is not None and k % TAP_BATCH == 0 and not self._tap_due:
+            self._flush_tap()
         self._schedule.on_published(k, published_ns)
 
     def _flush_clock(self) -> None:
@@ -305,6 +329,20 @@ class PlantNode(Node):
         stamp, self._clock_due = self._clock_due, None
         if stamp is not None:
             self._clock_pub.publish(Clock(clock=stamp))
+
+    def _flush_tap(self) -> None:
+        """Publish the tap's batch so far, if any (:mod:`flm_ros_common.sample_tap`)."""
+        self._tap_due = False
+        if self._tap is not None:
+            batch = self._tap.take()
+            if batch is not None:
+                self._tap_pub.publish(batch)
+
+    def _flush_slack(self) -> None:
+        """Realtime, in the tick's slack: the pending ``/clock`` and a full tap batch."""
+        self._flush_clock()
+        if self._tap_due:
+            self._flush_tap()
 
     def _advance(self, command: float) -> None:
         self._plant.step(self._schedule.on_step(command))
@@ -318,6 +356,8 @@ class PlantNode(Node):
         """A command delivered by the executor (lockstep; realtime under an executor that ignores
         :meth:`hot_path`), received now.
         """
+        if self._tap is not None:
+            self._tap.add(_COMMAND_TAP, time.time_ns(), data)
         self._receive(data, time.monotonic_ns())
 
     def _take_commands(self) -> None:
@@ -335,6 +375,8 @@ class PlantNode(Node):
         system_offset_ns = time.time_ns() - now_ns
         for data, info in taken:
             received_ns = info['received_timestamp']
+            if self._tap is not None:
+                self._tap.add(_COMMAND_TAP, received_ns if received_ns > 0 else time.time_ns(), data)
             self._receive(data, min(now_ns, received_ns - system_offset_ns) if received_ns > 0
                           else now_ns)
 
@@ -422,7 +464,7 @@ class PlantNode(Node):
             self._step_timer.reset()
 
     def _on_realtime_tick(self) -> None:
-        self._flush_clock()  # an overrun tick came before the slack
+        self._flush_slack()  # an overrun tick came before the slack
         self._take_commands()
         command = self._schedule.on_realtime_tick(self._plant.k, time.monotonic_ns(),
                                                   self._step_timer.time_until_next_call)
@@ -469,6 +511,8 @@ class PlantNode(Node):
         response.message = 'paused' if self.paused else 'running'
         if not self.paused:
             self._publish_sample()
+        else:
+            self._flush_tap()  # a paused run's samples are in the bag at once
         self.get_logger().info(f'plant {response.message} at t = {self.stamp_ns * 1e-9:.6f} s')
         return response
 
@@ -516,6 +560,9 @@ class PlantNode(Node):
         return self._schedule.timing()
 
     def _publish_diagnostics(self) -> None:
+        # The samples before a report are in the bag before it: flm run waits for the plant's
+        # report from the end of a run, and the recorder then holds every sample too.
+        self._flush_tap()
         counters = self.counters()
         counters['loop_rate'] = self._schedule.loop_rate(time.monotonic_ns())
         status = DiagnosticStatus()
@@ -547,6 +594,14 @@ class PlantNode(Node):
         array.header.stamp = stamp_from_nanoseconds(self.stamp_ns)
         array.status = [status]
         self._diagnostics_pub.publish(array)
+
+    def destroy_node(self) -> None:
+        """Send the tap's last batch, then destroy the node."""
+        try:
+            self._flush_tap()
+        except Exception:  # the context is already shut down: nobody to send it to
+            pass
+        super().destroy_node()
 
 
 def plant_node_specs(preset: str = 'paper') -> SpecTable:

@@ -103,6 +103,8 @@ QOS = {
     'live': QosSpec(1, reliable=False),
     'latched': QosSpec(1, transient_local=True),
     'diagnostics': QosSpec(DIAGNOSTICS_QOS_DEPTH),
+    # the room of 'data' in batches of flm_ros_common.sample_tap.TAP_BATCH samples
+    'tap': QosSpec(DATA_QOS_DEPTH // 20),
 }
 
 
@@ -120,11 +122,12 @@ class TopicSpec:
         Message type, ``package/msg/Name``.
     qos : str
         Key in :data:`QOS`.
-    rate : {'sample', 'optional', 'clock', 'live', 'event'}
+    rate : {'sample', 'optional', 'clock', 'live', 'event', 'tap'}
         ``sample``: one message per plant sample, always (the loop and the bag need each);
         ``optional``: one per sample only when the publisher's ``publish_internals`` is on (the
         bag can recompute it); ``clock``: one per ``clock_decimation`` samples; ``live``: at the
-        display rate (``live_rate``), best effort; ``event``: on change or by period.
+        display rate (``live_rate``), best effort; ``event``: on change or by period; ``tap``: a
+        batch of per-sample messages per ``TAP_BATCH`` samples (:mod:`flm_ros_common.sample_tap`).
     publishers : tuple of str
         Node roles that publish it (:data:`flm_bringup.system` roles: plant, controller, observer,
         recorder, all).
@@ -146,8 +149,10 @@ class TopicSpec:
 
     @property
     def recorded(self) -> bool:
-        """Whether the recorder writes it: every topic the recorder reads."""
-        return 'recorder' in self.readers
+        """Whether the recorder writes it: every topic the recorder reads but the tap, whose
+        messages it writes on their own topics.
+        """
+        return 'recorder' in self.readers and self.rate != 'tap'
 
 
 _JOINT_STATE = 'sensor_msgs/msg/JointState'
@@ -201,6 +206,12 @@ TOPIC_SPECS = {spec.role: spec for spec in (
               'latched', 'event', ('recorder',), ('launcher',),
               "the recorder's counts: samples and publishers matched per topic, the bag's path; "
               'flm run and rig_starter resume the plant on it'),
+    TopicSpec('sample_tap', f'{NAMESPACE}/_sample_tap', 'std_msgs/msg/UInt8MultiArray', 'tap', 'tap',
+              ('plant',), ('recorder',),
+              'hidden; a recorded rig only (sample_tap: true): the plant\'s messages on '
+              'flm/joint_states and flm/measured_joint_states and the commands it received, in '
+              'batches for the recorder, which writes each on its own topic and reads none of the '
+              'three (flm_ros_common.sample_tap)'),
     TopicSpec('diagnostics', '/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'diagnostics',
               'event', ('plant', 'controller', 'observer', 'recorder'), ('recorder', 'viewer'),
               'loop rate and fault counters as key/values; `subscriptions <topic>`: the '

@@ -31,6 +31,7 @@ _RATE_TEXT = {
     'clock': 'one per clock_decimation samples (10: 100 Hz at 1 kHz)',
     'live': 'live_rate (20 per sim s)',
     'event': 'at start, on change, and by period',
+    'tap': 'one per TAP_BATCH samples (20: 50 Hz at 1 kHz), and before each plant report',
 }
 
 

@@ -35,10 +35,14 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import UInt8MultiArray
 
 from flm_core.errors import BagError, FlmError
 from flm_ros_common.executor import serve_ready
+from flm_ros_common.interface import TOPIC_SPECS
+from flm_ros_common.qos import topic_qos
 from flm_ros_common.ros_parameters import node_options
+from flm_ros_common.sample_tap import TAP_ROLES, tap_records
 from flm_ros_common.startup import init_ros, leave_process, stop_signals
 from flm_tools.recorder.accounting import RecorderLedger, TopicEntry
 from flm_tools.recorder.parameters import PARAMETERS, RecorderConfigError, recorder_config
@@ -107,7 +111,8 @@ class Recorder(Node):
         self._closing = False
         description = scene_description(self._config['scene_rate'], self.get_logger())
         self._topics = RecordedTopics(self.get_namespace(), self._config['topics'],
-                                      drawing=description is not None)
+                                      drawing=description is not None,
+                                      tap=self._config['sample_tap'])
         scene = None
         if description is not None:
             scene = RecorderScene(description, self._config['scene_rate'], self._topics.shape,
@@ -118,6 +123,12 @@ class Recorder(Node):
             self._config, self._ledger, self._topics, scene, self._file_metadata,
             self._publishers_of, self._now_ns, self.publish_status)
         self._subscribe_known()
+        self._tap_subscription = None
+        self._tap_entries: list[TopicEntry | None] = [None] * len(TAP_ROLES)
+        # Each tapped message's number on its topic as the plant sent or took it (a message
+        # read from its topic carries its DDS publication sequence number there).
+        self._tap_sequences = [0] * len(TAP_ROLES)
+        self._subscribe_tap()
         self._discovery_timer = self.create_timer(self._config['discovery_period'], self._discover)
         self._flush_timer = self.create_timer(self._config['chunk_interval'] / 4.0,
                                               self._writer.flush_if_due)
@@ -230,6 +241,36 @@ class Recorder(Node):
         self._ledger.subscribed.append(entry)
         self.get_logger().info(f'recording {topic} [{type_name}]')
 
+    def _subscribe_tap(self) -> None:
+        """Record the topics the plant's tap carries from its batches
+        (:mod:`flm_ros_common.sample_tap`), with no subscription of their own.
+        """
+        tapped = self._topics.tapped
+        if not tapped:
+            return
+        for topic, index in tapped.items():
+            type_name = TOPIC_SPECS[TAP_ROLES[index]].type
+            entry = TopicEntry(topic, type_name, message_class(type_name), topic == self._topics.gap)
+            self._entries[topic] = entry
+            self._ledger.subscribed.append(entry)
+            self._tap_entries[index] = entry
+
+        def on_lost(status):
+            self.stats.lost_events += status.total_count_change
+            self.get_logger().warning(f'{status.total_count_change} batches lost on '
+                                      f'{self._topics.tap} (middleware report)')
+
+        def on_matched(status):
+            for entry in self._tap_entries:
+                if entry is not None:
+                    entry.matches = status.total_count
+            self.publish_status()
+
+        self._tap_subscription = self.create_subscription(
+            UInt8MultiArray, self._topics.tap, self._on_tap, topic_qos('sample_tap'), raw=True,
+            event_callbacks=SubscriptionEventCallbacks(message_lost=on_lost, matched=on_matched))
+        self.get_logger().info(f"recording {', '.join(tapped)} from {self._topics.tap}")
+
     def _discover(self) -> None:
         try:
             graph = self.get_topic_names_and_types()
@@ -261,6 +302,44 @@ class Recorder(Node):
         if self._writer.write(entry, data, info, now):
             self.get_logger().info(f'split: now recording to {self.bag_path}')
 
+    def _on_tap(self, data: bytes, info: dict) -> None:
+        now = self._now_ns() if self.get_clock().ros_time_is_active else None
+        self._write_tap(data, now)
+        self.drain(now)
+
+    def _write_tap(self, data: bytes, now: int | None) -> int:
+        """Write each message of a tap batch on its topic, at the time the plant published or
+        received it; return how many.
+        """
+        written = 0
+        try:
+            for index, log_time, message in tap_records(data):
+                entry = self._tap_entries[index]
+                self._tap_sequences[index] += 1
+                if entry is not None:
+                    self._write(entry, message, {
+                        'received_timestamp': log_time, 'source_timestamp': log_time,
+                        'publication_sequence_number': self._tap_sequences[index]}, now)
+                    written += 1
+        except ValueError as error:
+            self.stats.lost_events += 1
+            self.get_logger().warning(f'{self._topics.tap}: {error}; the rest of the batch is lost')
+        return written
+
+    def _drain_tap(self, now: int | None) -> tuple[int, bool]:
+        """Take and write up to a drain batch of the tap's batches: (messages, more queued)."""
+        if self._tap_subscription is None:
+            return 0, False
+        handle = self._tap_subscription.handle
+        written = 0
+        for _ in range(_DRAIN_BATCH):
+            with handle:
+                taken = handle.take_message(UInt8MultiArray, True)
+            if taken is None:
+                return written, False
+            written += self._write_tap(taken[0], now)
+        return written, True
+
     def drain(self, now: int | None = None) -> int:
         """Take and write every message queued on any subscription; return how many.
 
@@ -272,10 +351,14 @@ class Recorder(Node):
         if now is None and self.get_clock().ros_time_is_active:
             now = self._now_ns()
         total = 0
-        pending = list(self._ledger.subscribed)
+        pending = [entry for entry in self._ledger.subscribed if entry.subscription is not None]
+        tap = True
         # Round robin in small batches: after a stall no topic waits behind another's backlog
         # (each topic's queue is bounded by the publisher's history, not only ours).
         for _ in range(_DRAIN_LIMIT // _DRAIN_BATCH):
+            if tap:
+                written, tap = self._drain_tap(now)
+                total += written
             still = []
             for entry in pending:
                 handle = entry.subscription.handle
@@ -289,7 +372,7 @@ class Recorder(Node):
                     total += 1
                 else:
                     still.append(entry)
-            if not still:
+            if not still and not tap:
                 break
             pending = still
         return total
@@ -306,10 +389,17 @@ class Recorder(Node):
         """What the recorder holds now (:mod:`flm_tools.recorder_status`)."""
         publishers = {}
         for entry in self._ledger.subscribed:
+            subscription = entry.subscription or self._tap_subscription
             try:
-                publishers[entry.topic] = entry.subscription.get_publisher_count()
+                publishers[entry.topic] = subscription.get_publisher_count()
             except Exception:  # the context is going away
                 publishers[entry.topic] = 0
+        if self._tap_subscription is not None:
+            # the tapped topics' publisher (the plant), under the tap's name too
+            try:
+                publishers[self._topics.tap] = self._tap_subscription.get_publisher_count()
+            except Exception:
+                publishers[self._topics.tap] = 0
         return self._ledger.status('closed' if self._writer.closed else 'recording',
                                    str(self.bag_path), self.bag_paths, publishers)
 

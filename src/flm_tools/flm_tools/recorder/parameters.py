@@ -14,6 +14,8 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.parameter import Parameter
 
 from flm_core.errors import FlmUsageError
+from flm_ros_common.ros_parameters import descriptor_for
+from flm_ros_common.sample_tap import SAMPLE_TAP_SPEC
 from flm_tools.recorder.topics import EXTRA_TOPICS, NODE_PARAMETERS_TOPIC
 from flm_tools.recorder_status import split_path
 
@@ -65,6 +67,7 @@ PARAMETERS = {
                                 'written to flm/rig_markers (visualization_msgs/MarkerArray, from '
                                 'the URDF and flm/joint_states) for the 3D view of the bag; 0 = '
                                 'none'),
+    'sample_tap': (SAMPLE_TAP_SPEC.default, descriptor_for(SAMPLE_TAP_SPEC)),
     'qos_depth': _int_param(10000, 1, 1_000_000, 'history depth of the subscriptions: messages '
                                                  'the middleware holds while the node is busy'),
 }

@@ -28,6 +28,7 @@ from sensor_msgs.msg import JointState
 from flm_ros_common.interface import NAMESPACE, QOS, TOPIC_SPECS, TOPICS, QosSpec, TopicSpec
 from flm_ros_common.qos import qos_profile
 from flm_ros_common.ros_parameters import NODE_PARAMETERS_QOS
+from flm_ros_common.sample_tap import TAP_ROLES
 from flm_tools.recorder_status import STATUS_TOPIC
 from flm_tools.scene_markers import SCENE_TOPIC
 
@@ -176,18 +177,27 @@ class RecordedTopics:
     drawing : bool
         Whether the recorder draws the rig itself (then a foreign ``flm/rig_markers`` is not
         recorded: a replay publishes a bag's drawing).
+    tap : bool
+        Whether the plant's per-sample messages come from its tap
+        (:mod:`flm_ros_common.sample_tap`): the recorder then subscribes to none of
+        :attr:`tapped` and writes them from the tap's batches.
     """
 
-    def __init__(self, namespace: str, selected=(), drawing: bool = False) -> None:
+    def __init__(self, namespace: str, selected=(), drawing: bool = False, tap: bool = False) -> None:
         self.prefix = namespace.rstrip('/') + '/'
         self.selected = tuple(selected)
         self.drawing = drawing
+        self.tap = self.prefix + TOPICS['sample_tap']
         self.flm_prefix = f'{self.prefix}{NAMESPACE}/'
         self.gap = self.prefix + GAP_TOPIC
         self.node_parameters = self.prefix + NODE_PARAMETERS_TOPIC
         self.shape = self.prefix + TOPICS['link_shape']
         self.scene = self.prefix + SCENE_TOPIC
         self.status = self.prefix + STATUS_TOPIC
+        #: ``{absolute topic: its index in a tap record}`` of the topics the tap carries, and
+        #: recorded (empty without a tap).
+        self.tapped = {self.prefix + TOPICS[role]: index for index, role in enumerate(TAP_ROLES)
+                       if tap and self.wanted(self.prefix + TOPICS[role])}
 
     def wanted(self, topic: str) -> bool:
         """Whether ``topic`` (absolute) is recorded."""
@@ -195,6 +205,8 @@ class RecordedTopics:
             return True
         if topic == self.status:
             return False  # our own report, not part of the run
+        if topic == self.tap:
+            return False  # its batches are written as the messages they carry
         if topic == self.scene and self.drawing:
             return False  # drawn here from the joint states (a replay publishes a bag's drawing)
         if self.selected:
@@ -207,7 +219,8 @@ class RecordedTopics:
     def contract(self, depth: int) -> list[tuple[str, str, QoSProfile]]:
         """``(topic, type, QoS)`` of each contract topic recorded, to subscribe at start-up."""
         return [(self.prefix + name, topic.type, contract_qos(name, depth))
-                for name, topic in CONTRACT.items() if self.wanted(self.prefix + name)]
+                for name, topic in CONTRACT.items()
+                if self.wanted(self.prefix + name) and self.prefix + name not in self.tapped]
 
     def live_only(self, topic: str) -> bool:
         """Whether ``topic`` (absolute) is the display-rate topic the recorder records."""
