@@ -14,6 +14,13 @@ lets the executor serve the rest (timers, services, match events, a message's ca
 time on a py-spy profile of a recorded lockstep run. Four interleaved pairs of 10 s `flm run`
 (2026-12-24, a slow machine): the recorder 217-255 us a sample against 235-295, the loop
 1572-1712 against 1495-1751 samples/s (3 of 4 pairs faster).
+
+Reading the plant's tap (``sample_tap``, :mod:`flm_ros_common.sample_tap`) a batch comes every 20
+samples and most wake-ups found nothing else to drain, so each paid for that wait set; the tap is
+the recorder's hot path on :class:`flm_ros_common.executor.HotPathExecutor` instead (py-spy, 8 s
+of a recorded lockstep run each: 395 busy samples against 463; six interleaved 20 s `flm run`:
+17.1 against 17.8 s of CPU per run, loop 2.09x against 2.00x real time, medians, within the
+noise). Without a tap the executor is rclpy's single-threaded one, as before.
 """
 
 from __future__ import annotations
@@ -31,14 +38,14 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterEvent
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterUninitializedException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import UInt8MultiArray
 
 from flm_core.errors import BagError, FlmError
-from flm_ros_common.executor import serve_ready
+from flm_ros_common.executor import HotPath, HotPathExecutor, HotSubscription, serve_ready
 from flm_ros_common.interface import TOPIC_SPECS
 from flm_ros_common.qos import topic_qos
 from flm_ros_common.ros_parameters import node_options
@@ -271,6 +278,14 @@ class Recorder(Node):
             event_callbacks=SubscriptionEventCallbacks(message_lost=on_lost, matched=on_matched))
         self.get_logger().info(f"recording {', '.join(tapped)} from {self._topics.tap}")
 
+    def hot_path(self) -> HotPath:
+        """The plant's tap, when it is read (:class:`flm_ros_common.executor.HotPathExecutor`):
+        a batch wakes the recorder from a wait set of its own, not from one of every entity.
+        """
+        if self._tap_subscription is None:
+            return HotPath()
+        return HotPath(subscriptions=[HotSubscription(self._tap_subscription)])
+
     def _discover(self) -> None:
         try:
             graph = self.get_topic_names_and_types()
@@ -472,7 +487,7 @@ def main(args=None) -> int:
         return 2
     with stop_signals() as stop:
         recorder = None
-        executor = SingleThreadedExecutor()
+        executor = HotPathExecutor(housekeeping_period=_HOUSEKEEPING_PERIOD)
         code = 0
         write_error = None
         try:
