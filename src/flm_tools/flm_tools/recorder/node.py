@@ -18,7 +18,7 @@ time on a py-spy profile of a recorded lockstep run. Four interleaved pairs of 1
 Reading the plant's tap (``sample_tap``, :mod:`flm_ros_common.sample_tap`) a batch comes every 20
 samples and most wake-ups found nothing else to drain, so each paid for that wait set; the tap is
 the recorder's hot path on :class:`flm_ros_common.executor.HotPathExecutor` instead (py-spy, 8 s
-of a recorded lockstep run each: 395 busy samples against 463; six interleaved 20 s `flm run`:
+of a recorded lockstep run each: 395 busy samples against 463; four interleaved pairs of 20 s `flm run`:
 17.1 against 17.8 s of CPU per run, loop 2.09x against 2.00x real time, medians, within the
 noise). Without a tap the executor is rclpy's single-threaded one, as before.
 """
