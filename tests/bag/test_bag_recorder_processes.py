@@ -332,3 +332,58 @@ def test_a_recorded_new_contract_run_analyses_its_applied_voltage_from_the_state
     np.testing.assert_array_equal(record.voltage, np.arange(count - 1, dtype=float))
     np.testing.assert_array_equal(record.states[:, 0], np.arange(count - 1, dtype=float))
     assert record.incomplete_samples == 1 and record.missing_samples == 0
+
+
+def test_a_damaged_tap_batch_is_counted_lost_and_the_batches_around_it_are_written(
+        processes, ros_context, tmp_path):
+    """The recorder executable with ``sample_tap:=true`` fed batches on flm/_sample_tap: a good
+    batch, a cut one and a flood of foreign bytes, then a good one; it writes every message of
+    the good ones on its own topic, reports the others as lost (WARN), says so in one line and
+    finishes a complete bag."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import UInt8MultiArray
+
+    from flm_ros_common.interface import stamp_from_nanoseconds, state_message
+    from flm_ros_common.qos import topic_qos
+    from flm_ros_common.sample_tap import TapBatch
+    from flm_tools.recorder_status import RecorderStatus
+
+    path = tmp_path / 'tapped.mcap'
+    recorder = start_recorder(processes, path, '-p', 'sample_tap:=true')
+    node = ros_context.node('plant_stand_in')
+    tap = node.create_publisher(UInt8MultiArray, 'flm/_sample_tap', topic_qos('sample_tap'))
+    watch = rosutil.DiagnosticsWatch(ros_context)
+
+    def status():
+        return RecorderStatus.from_values(watch.reports.get('recorder: bag', {}))
+
+    ros_context.spin_until(lambda: tap.get_subscription_count()
+                           and status().matches.get('/flm/joint_states', 0) >= 1, 60,
+                           lambda: f'the recorder reports {watch.reports.get("recorder: bag")}')
+
+    def batch(first, count):
+        out = TapBatch()
+        for k in range(first, first + count):
+            out.add(0, 1_000 + k, serialize_message(state_message(stamp_from_nanoseconds(k * 1_000_000),
+                                                                  [float(k), 0.0, 0.0, 0.0])))
+        return out.take()
+
+    tap.publish(batch(0, 20))
+    tap.publish(batch(20, 20)[:-7])             # cut short
+    for _ in range(50):
+        tap.publish(b'\x00\x01\x00\x00' + os.urandom(40))  # not a batch (no empty layout)
+    tap.publish(batch(40, 20))
+    ros_context.spin_until(lambda: status().topic_samples.get('/flm/joint_states', 0) >= 40
+                           and 'lost_events' in watch.reports.get('recorder: bag', {})
+                           and int(watch.reports['recorder: bag']['lost_events']) >= 51, 60,
+                           lambda: f'the recorder reports {watch.reports.get("recorder: bag")}')
+    assert recorder.stop() == 0, recorder.describe()
+    assert len(re.findall(r'flm/_sample_tap: .*the rest of the batch is lost', recorder.output())) == 1
+    contents = read_bag(path)
+    assert contents.complete
+    assert numbered(contents) == [float(k) for k in range(20)] + [float(k) for k in range(40, 60)]
+    assert [m.log_time for m in contents.messages if m.topic == '/flm/joint_states'] == (
+        list(range(1_000, 1_020)) + list(range(1_040, 1_060)))
+    assert not any(m.topic == '/flm/_sample_tap' for m in contents.messages)
+    summary = dict(contents.metadata)['flm_recorder_summary']
+    assert int(summary['lost_events']) == 51

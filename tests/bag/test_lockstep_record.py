@@ -249,3 +249,39 @@ def test_each_run_of_a_recorded_plant_reset_is_analysed_and_replayed_on_its_own(
     if last.internals_source == 'recomputed':
         references = [m for m in plan.messages if m.topic == '/flm/reference']
         assert len(references) == n + len(result.time), plan.warning
+
+
+def test_a_killed_plant_leaves_a_bag_of_every_batch_it_sent(processes, ros_context, tmp_path):
+    """SIGKILL of a recorded rig's plant mid-run: the recorder wrote the plant's messages from
+    its batches (sample_tap), so the bag ends at the last batch sent: an unbroken run of states
+    from sample 0, each once, that the offline run gives bit for bit, short of the kill by at
+    most one batch (TAP_BATCH samples)."""
+    from flm_ros_common.sample_tap import TAP_BATCH
+    from flm_tools.bag import joint_state_from_cdr, read_bag, stamp_from_cdr
+
+    graph = Graph(ros_context)
+    path = tmp_path / 'killed_plant.mcap'
+    recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={path}', '-p', 'sample_tap:=true')
+    plant = processes.start('plant_node', '--ros-args', '-p', 'sample_tap:=true',
+                            '-p', 'stop_time:=60.0', '-p', 'start_paused:=true')
+    control = processes.start('ismc_node')
+    graph.watch.start_rig(rig('ismc'), [recorder, plant, control])
+    ros_context.spin_until(lambda: graph.sim_ns >= 500_000_000, 120,
+                           lambda: f'sim time {graph.sim_ns * 1e-9:.3f} s')
+    plant.send_signal(signal.SIGKILL)
+    plant.wait(10)
+    ros_context.spin_for(1.0)  # what was sent before the kill reaches the recorder
+    killed_at = graph.sim_ns
+    for process in (control, recorder):
+        process.send_signal(signal.SIGINT)
+        assert process.wait(30) == 0, process.describe()
+    contents = read_bag(path)
+    assert contents.complete
+    stamps = [stamp_from_cdr(m.data) for m in contents.messages if m.topic == '/flm/joint_states']
+    assert stamps == [k * 1_000_000 for k in range(len(stamps))]
+    # sample 0 went out alone, then a batch every TAP_BATCH samples
+    assert (len(stamps) - 1) % TAP_BATCH == 0 and len(stamps) >= 500
+    assert killed_at - stamps[-1] <= (TAP_BATCH + 10) * 1_000_000  # /clock: every 10th sample
+    offline = simulate('ismc', {'duration': len(stamps) * 1e-3})
+    theta = [joint_state_from_cdr(m.data)[2][0] for m in contents.messages if m.topic == '/flm/joint_states']
+    np.testing.assert_array_equal(theta, offline.states[:len(theta), 0])

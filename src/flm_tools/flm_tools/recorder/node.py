@@ -338,7 +338,9 @@ class Recorder(Node):
                     written += 1
         except ValueError as error:
             self.stats.lost_events += 1
-            self.get_logger().warning(f'{self._topics.tap}: {error}; the rest of the batch is lost')
+            # counted each time (lost_events), said at most every 5 s: a flood stays one line
+            self.get_logger().warning(f'{self._topics.tap}: {error}; the rest of the batch is lost',
+                                      throttle_duration_sec=5.0)
         return written
 
     def _drain_tap(self, now: int | None) -> tuple[int, bool]:
