@@ -189,7 +189,8 @@ def _rows(runs: dict, loads: dict, window: float, rt_window: float, pp_window: f
                          f'{rt_window:g} s window, medians)')
         bound = (rig_note + '. ' + pp_note + ' Per sample the plant publishes 2 messages (and /clock '
                  'every 10th sample) and takes 1, the controller takes 1 and publishes 1, the '
-                 'recorder takes 3 (and the decimated /clock) and writes them; '
+                 "recorder takes the plant's batch, one per 20 samples (flm_ros_common.sample_tap), "
+                 'and the decimated /clock, and writes 3 messages and the /clock; '
                  'per round trip the ping-pong publishes 2 and its tap takes 2. ' + load)
         details = {'rig': rig, 'pingpong': pp, 'window_s': rt_window if mode == 'realtime' else window,
                    'pingpong_window_s': pp_window, 'load_average': loads[mode],
