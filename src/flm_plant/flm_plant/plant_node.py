@@ -560,8 +560,8 @@ class PlantNode(Node):
         return self._schedule.timing()
 
     def _publish_diagnostics(self) -> None:
-        # The samples before a report are in the bag before it: flm run waits for the plant's
-        # report from the end of a run, and the recorder then holds every sample too.
+        # The samples before a report go out before it: the report from the end of a run comes
+        # with the run's last batch (flm run waits for both in the recorder's counts).
         self._flush_tap()
         counters = self.counters()
         counters['loop_rate'] = self._schedule.loop_rate(time.monotonic_ns())
