@@ -25,8 +25,9 @@ METHOD = ('What `make run` runs, `flm table --ros --out DIR --duration 35` (5 s 
           'end of the run (the loop alone, from the resume). One run of the command; an absolute '
           'figure (the issue states it so), with the load average beside it. Beside it, in the '
           'same run, the floor that absolute figure has on this machine at this moment: the '
-          'tapped ping-pong of figure `per_sample_budget` (two processes answering a JointState '
-          'each way on rclpy\'s `EventsExecutor`, a third reading both; no work of ours), '
+          'bare ping-pong of figure `per_sample_budget` (two processes answering a JointState '
+          'each way on rclpy\'s `EventsExecutor`; no work of ours, and no third reader: the '
+          "loop's shape, since the recorder reads the plant's tap, not the loop's topics), "
           '3 windows of 2 s (1 s under --quick) right before the command and 3 right after it, '
           'asleep while it runs; the floor of a case is its sim seconds over what its wall time '
           'would be with the loop at the median ping-pong rate (a round trip a sample, 1 kHz) and '
@@ -40,7 +41,7 @@ _BAR = re.compile(r'\[(\d)/4\] [^\[]*\[[#.]+\]\s+([\d.]+)/([\d.]+) s sim\s+([\d.
 def floor_factor(sim: float, wall: float, loop_factor: float, pingpong_rate: float,
                  rate: float = 1000.0) -> tuple[float, float]:
     """A case's time beside its loop (s) and its factor against real time had its loop run at the
-    tapped ping-pong's rate (one round trip a sample at ``rate`` Hz), that time beside unchanged.
+    bare ping-pong's rate (one round trip a sample at ``rate`` Hz), that time beside unchanged.
 
     ``sim`` and ``wall`` are the case's sim and wall seconds, ``loop_factor`` its loop's sim over
     wall seconds.
@@ -58,7 +59,7 @@ def measure(ctx) -> list[Row]:
     pp_window = 1.0 if ctx.quick else 2.0
     out = ctx.scratch / 'make_run'
     flm = Path(sys.executable).with_name('flm')
-    session = PingPongSession(True, ctx.ros_env(), executor='events', tap=True)
+    session = PingPongSession(True, ctx.ros_env(), executor='events', tap=False)
     try:
         rates = _pingpong_windows(session, pp_window, 3)
         load = load_average()
@@ -77,7 +78,7 @@ def measure(ctx) -> list[Row]:
     for m in _BAR.finditer(done.stderr):
         if float(m[2]) >= float(m[3]):
             loop[int(m[1])] = float(m[2]) / float(m[4])
-    print(f'   tapped ping-pong: {pp_rate:.0f} round trips/s (median of '
+    print(f'   bare ping-pong: {pp_rate:.0f} round trips/s (median of '
           + ', '.join(f'{r:.0f}' for r in rates) + ')')
     rows = []
     floors = []
@@ -101,7 +102,7 @@ def measure(ctx) -> list[Row]:
                         GOAL, factor >= 2.0, details=details))
     if floors:
         floor = min(floors)
-        rows.append(Row(f'make run: the floor, a case at the tapped ping-pong\'s rate ({duration:g} s, '
+        rows.append(Row(f'make run: the floor, a case at the bare ping-pong\'s rate ({duration:g} s, '
                         'same run)', floor, 1.0, 'x real time', floor, 'report', None,
                         details={'pingpong_rt_per_s': pp_rate, 'pingpong_windows': rates,
                                  'floor_factors': floors}))
