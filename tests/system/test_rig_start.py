@@ -134,3 +134,20 @@ def test_the_tests_rig_start_names_what_never_came_up(ros_context, processes):
     # A node the test stops itself is no failure of a later wait.
     assert plant.stop() == 0, plant.describe()
     ros_context.spin_for(0.2)
+
+
+def test_rig_starter_stops_at_once_on_a_plant_that_will_never_tap(processes, tmp_path):
+    """A recorded rig started by hand with the recorder on the plant's tap but the plant without
+    it (``sample_tap`` false, its default): the plant's own report says it has no tap, so the
+    recorder would never get a sample; rig_starter says so in one line and exits 2 at once, not
+    after its --timeout, and leaves the nodes running."""
+    recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={tmp_path / "never.mcap"}',
+                               '-p', 'sample_tap:=true')
+    plant = processes.start('plant_node', '--ros-args', '-p', 'start_paused:=true')
+    controller = processes.start('ismc_node')
+    starter = processes.start('rig_starter', '--timeout', '300')
+    assert starter.wait(timeout=120) == 2, starter.describe()
+    lines = [line for line in starter.stderr().splitlines() if line.startswith('rig_starter: error:')]
+    assert len(lines) == 1 and 'Traceback' not in starter.stderr(), starter.describe()
+    assert 'plant_node runs with sample_tap false' in lines[0]
+    assert all(p.running for p in (recorder, plant, controller))

@@ -103,8 +103,17 @@ def test_the_plant_waits_until_every_publisher_sends_to_every_subscriber():
     # a plant started without the tap says so in its report: named, not waited on as a match
     plain = {**reports, '/plant_node: plant': {k: v for k, v in plant.items() if '_sample_tap' not in k}}
     assert system.match_problems(rig, plain, {}) == [
-        'plant_node tapping its samples for the recorder (it runs with sample_tap false; a '
-        'recorded rig needs sample_tap:=true on it and the recorder, as rig_plan sets)']
+        'plant_node tapping its samples for the recorder (it runs with sample_tap false)']
+    # ...and the readiness stops at once on it: no timeout can bring it
+    assert system.blocked_problems(rig, plain) == [
+        'plant_node runs with sample_tap false, so the recorder would never get a sample (a '
+        'recorded rig needs sample_tap:=true on the plant and the recorder, as rig_plan sets)']
+    assert system.blocked_problems(rig, reports) == []
+    assert system.blocked_problems(rig, {}) == []  # no report yet: nothing is known
+    assert system.blocked_problems(system.rig('ismc', record=False), plain) == []
+    with pytest.raises(system.RigBlockedError, match='cannot come up as started: plant_node runs '
+                                                     'with sample_tap false'):
+        system.start_problems(rig, None, None, plain)
     # the controller has not yet matched the plant
     short = {**reports, '/ismc_node: controller': {**controller,
                                                    'subscriptions /flm/voltage_command': '0'}}

@@ -72,6 +72,8 @@ __all__ = [
     'match_problems',
     'graph_problems',
     'start_problems',
+    'blocked_problems',
+    'RigBlockedError',
     'run_samples',
     'recorder_shortfall',
 ]
@@ -127,6 +129,27 @@ TAP_TOPIC = _absolute('sample_tap')[0]
 
 def _tapping(nodes) -> bool:
     return any(TAP_TOPIC in node.publishes for node in nodes)
+
+
+class RigBlockedError(FlmUsageError):
+    """A rig that cannot come up as it was started, by its own nodes' reports: waiting is no use."""
+
+
+def blocked_problems(nodes: tuple[RigNode, ...], reports: dict[str, dict[str, str]]) -> list[str]:
+    """What the rig's nodes report they will never do as started (empty: nothing).
+
+    A node's /diagnostics report lists every per-sample publisher it has (``subscriptions
+    <topic>``): a recorded rig's plant whose report has no tap runs with ``sample_tap`` false
+    and never sends the recorder a sample.
+    """
+    return [f'{node.name} runs with sample_tap false, so the recorder would never get a sample '
+            '(a recorded rig needs sample_tap:=true on the plant and the recorder, as rig_plan '
+            'sets)' for node in nodes if _untapped(node, reports.get(node.status_name))]
+
+
+def _untapped(node: RigNode, values: dict[str, str] | None) -> bool:
+    """Whether ``node`` should publish the tap and its report (``values``) says it has none."""
+    return bool(TAP_TOPIC in node.publishes and values and matched_key(TAP_TOPIC) not in values)
 
 
 def _per_sample(node_role: str) -> tuple[str, ...]:
@@ -507,11 +530,9 @@ def match_problems(nodes: tuple[RigNode, ...], reports: dict[str, dict[str, str]
     for node in members:
         values = reports.get(node.status_name, {})
         for topic in node.publishes:
-            if topic == TAP_TOPIC and values and matched_key(topic) not in values:
-                # its report lists every per-sample publisher it has: this one never will come
+            if topic == TAP_TOPIC and _untapped(node, values):
                 problems.append(f'{node.name} tapping its samples for the recorder (it runs with '
-                                'sample_tap false; a recorded rig needs sample_tap:=true on it '
-                                'and the recorder, as rig_plan sets)')
+                                'sample_tap false)')  # never to come: blocked_problems
                 continue
             need = max(int(recording and topic not in tapped)
                        + sum(topic in other.subscribes for other in nodes),
@@ -594,7 +615,16 @@ def start_problems(nodes: tuple[RigNode, ...], graph, status: RecorderStatus | N
         The newest /diagnostics values per status name.
     service_ready : callable, optional
         As :func:`graph_problems`.
+
+    Raises
+    ------
+    RigBlockedError
+        When a node's own report says the rig never comes up as started
+        (:func:`blocked_problems`): the waiters stop at once, naming it.
     """
+    blocked = blocked_problems(nodes, reports)
+    if blocked:
+        raise RigBlockedError('the rig cannot come up as started: ' + '; '.join(blocked))
     problems = graph_problems(nodes, graph, service_ready)
     if any(node.role == 'recorder' for node in nodes):
         problems += recorder_problems(nodes, status)
