@@ -53,6 +53,18 @@ def _finish(ros_context, graph, stop_time: float, processes) -> None:
         assert process.wait(30) == 0, process.describe()
 
 
+def _start_recorded_rig(processes, path, stop_time: float, controller: str = 'ismc',
+                        disturbance: bool | None = None):
+    """recorder, plant_node (paused, ``stop_time``) and ``<controller>_node`` as processes,
+    the recorder on the plant's tap as a recorded rig runs them (``rig_plan``)."""
+    recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={path}', '-p', 'sample_tap:=true')
+    plant_args = ['-p', 'sample_tap:=true', '-p', f'stop_time:={stop_time}', '-p', 'start_paused:=true']
+    if disturbance is not None:
+        plant_args += ['-p', f"disturbance.enabled:={'true' if disturbance else 'false'}"]
+    plant = processes.start('plant_node', '--ros-args', *plant_args)
+    return recorder, plant, processes.start(f'{controller}_node')
+
+
 class Graph:
     """The test's view of the run: sim time from /clock, the nodes' reports and the recorder's
     latched status, and the rig start on them (:class:`rosutil.RigReadiness`)."""
@@ -79,12 +91,8 @@ def test_recorded_lockstep_run_is_the_offline_simulation(processes, ros_context,
                                                          controller, disturbance):
     graph = Graph(ros_context)
     path = tmp_path / 'lockstep.mcap'
-    recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={path}', '-p', 'sample_tap:=true')
-    plant = processes.start('plant_node', '--ros-args', '-p', 'sample_tap:=true',
-                            '-p', f'stop_time:={STOP_TIME}',
-                            '-p', 'start_paused:=true',
-                            '-p', f"disturbance.enabled:={'true' if disturbance else 'false'}")
-    control = processes.start(f'{controller}_node')
+    recorder, plant, control = _start_recorded_rig(processes, path, STOP_TIME, controller,
+                                                   disturbance)
     # Resumed once the recorder holds every snapshot and every node has matched every reader
     # (the launcher's rule): the graph alone showed the plant's publishers before the
     # recorder's readers had matched them (its first ~80 ms of samples were lost so).
@@ -140,11 +148,7 @@ def test_a_live_retune_and_reset_of_the_controller_are_replayed_from_the_bag(
     stop_time = 3.0
     graph = Graph(ros_context)
     path = tmp_path / 'retuned.mcap'
-    recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={path}', '-p', 'sample_tap:=true')
-    plant = processes.start('plant_node', '--ros-args', '-p', 'sample_tap:=true',
-                            '-p', f'stop_time:={stop_time}',
-                            '-p', 'start_paused:=true', '-p', 'disturbance.enabled:=true')
-    control = processes.start('ismc_node')
+    recorder, plant, control = _start_recorded_rig(processes, path, stop_time, disturbance=True)
     graph.watch.start_rig(rig('ismc'), [recorder, plant, control])
     node = graph.watch.node
     ros_context.spin_until(lambda: graph.sim_ns >= 200_000_000, 120)
@@ -202,11 +206,7 @@ def test_each_run_of_a_recorded_plant_reset_is_analysed_and_replayed_on_its_own(
     stop_time = 1.0
     graph = Graph(ros_context)
     path = tmp_path / 'reset.mcap'
-    recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={path}', '-p', 'sample_tap:=true')
-    plant = processes.start('plant_node', '--ros-args', '-p', 'sample_tap:=true',
-                            '-p', f'stop_time:={stop_time}',
-                            '-p', 'start_paused:=true')
-    control = processes.start('ismc_node')
+    recorder, plant, control = _start_recorded_rig(processes, path, stop_time)
     graph.watch.start_rig(rig('ismc'), [recorder, plant, control])
     ros_context.spin_until(lambda: graph.sim_ns >= 300_000_000, 120)
     assert _call(ros_context, graph.watch.node.create_client(Trigger, '/flm/reset'),
@@ -261,10 +261,7 @@ def test_a_killed_plant_leaves_a_bag_of_every_batch_it_sent(processes, ros_conte
 
     graph = Graph(ros_context)
     path = tmp_path / 'killed_plant.mcap'
-    recorder = processes.start('recorder', '--ros-args', '-p', f'bag:={path}', '-p', 'sample_tap:=true')
-    plant = processes.start('plant_node', '--ros-args', '-p', 'sample_tap:=true',
-                            '-p', 'stop_time:=60.0', '-p', 'start_paused:=true')
-    control = processes.start('ismc_node')
+    recorder, plant, control = _start_recorded_rig(processes, path, 60.0)
     graph.watch.start_rig(rig('ismc'), [recorder, plant, control])
     ros_context.spin_until(lambda: graph.sim_ns >= 500_000_000, 120,
                            lambda: f'sim time {graph.sim_ns * 1e-9:.3f} s')

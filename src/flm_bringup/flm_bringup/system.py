@@ -127,8 +127,9 @@ TAPPED_TOPICS = _absolute(*TAP_ROLES)
 TAP_TOPIC = _absolute('sample_tap')[0]
 
 
-def _tapping(nodes) -> bool:
-    return any(TAP_TOPIC in node.publishes for node in nodes)
+def _tapped(nodes) -> tuple[str, ...]:
+    """The topics the rig's recorder reads from the plant's tap (none in a rig without it)."""
+    return TAPPED_TOPICS if any(TAP_TOPIC in node.publishes for node in nodes) else ()
 
 
 class RigBlockedError(FlmUsageError):
@@ -417,7 +418,7 @@ def recorder_problems(nodes: tuple[RigNode, ...], status: RecorderStatus | None)
     if status is None:
         return ['no status from the recorder']
     others = [node for node in nodes if node.role != 'recorder']
-    tapped = TAPPED_TOPICS if _tapping(nodes) else ()
+    tapped = _tapped(nodes)
     problems = [f'the parameters of {node.name}' for node in others
                 if node.full_name not in status.parameters]
     problems += [f'a publisher on {topic}' for node in others for topic in node.publishes
@@ -517,7 +518,7 @@ def match_problems(nodes: tuple[RigNode, ...], reports: dict[str, dict[str, str]
         recorder's own side is :func:`recorder_problems`).
     """
     recording = any(node.role == 'recorder' for node in nodes)
-    tapped = TAPPED_TOPICS if _tapping(nodes) else ()
+    tapped = _tapped(nodes)
     members = [node for node in nodes if node.role not in ('recorder', 'viewer')]
     problems = []
 

@@ -299,9 +299,6 @@ class PlantNode(Node):
             now_ns = time.time_ns()
             tap.add(_STATE_TAP, now_ns, state)
             tap.add(_MEASURED_TAP, now_ns, measured)
-            if k % TAP_BATCH == 0:
-                # realtime: in the tick's slack, as /clock
-                self._tap_due = self._step_timer is not None and not self._stopped()
         stamp = None
         if k % self._clock_decimation == 0 or self._stopped():
             stamp = stamp_from_nanoseconds(stamp_ns)
@@ -320,8 +317,11 @@ class PlantNode(Node):
             shape = named_values_message(stamp, self._shape_names, values[1:n + 1])
             shape.velocity = list(values[n + 2:])
             self._shape_live.publisher.publish(shape)
-        if tap is not None and k % TAP_BATCH == 0 and not self._tap_due:
-            self._flush_tap()
+        if tap is not None and k % TAP_BATCH == 0:
+            if self._step_timer is not None and not self._stopped():
+                self._tap_due = True  # realtime: in the tick's slack, as /clock
+            else:
+                self._flush_tap()
         self._schedule.on_published(k, published_ns)
 
     def _flush_clock(self) -> None:

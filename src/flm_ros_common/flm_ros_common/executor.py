@@ -463,7 +463,8 @@ def take_queued(subscription) -> list[tuple]:
     Parameters
     ----------
     subscription : rclpy.subscription.Subscription
-        One no executor delivers (a :attr:`HotPath.polled` one, or of a node on no executor).
+        One no executor delivers (a :attr:`HotPath.polled` one, or of a node on no executor),
+        or one its node drains itself between deliveries (the recorder's).
 
     Returns
     -------

@@ -41,6 +41,7 @@ from flm_ros_common.interface import CONTROLLER_STATE_NAMES, JOINT_NAMES
 from flm_tools.bag import BagMessage, JointStateDecoder, decode
 
 __all__ = [
+    'starts_run',
     'StateRun',
     'AlignedTopic',
     'Samples',
@@ -61,6 +62,13 @@ _JOINT_NAMES = tuple(JOINT_NAMES)
 #: sample periods; growth after a reset gets there a sample at a time, or in a step over states
 #: lost on the way, which is shorter than half the way unless the reset came a few samples in.
 _RETURN_STEPS = 4
+
+
+def starts_run(stamp: int, last: int | None) -> bool:
+    """Whether a topic's message of ``stamp`` starts a run after its previous one's ``last``:
+    the first message, or a stamp that goes back (the plant was reset).
+    """
+    return last is None or stamp < last
 
 
 class StateRun:
@@ -137,7 +145,7 @@ class StateRun:
         if len(velocity) < 2:
             velocity = (math.nan, math.nan)
         last = self.last
-        if last is None or stamp < last:
+        if starts_run(stamp, last):
             self.runs += 1
             index = self.runs - 1
             if self.every and index:
@@ -181,7 +189,6 @@ class StateRun:
         self.stamps.append(stamp)
         self.values.extend((position[0], position[1], velocity[0], velocity[1]))
         self.efforts.append(effort[0] if effort else math.nan)
-
 
     def _current(self) -> tuple:
         return (self.start_log_time, self.last_log_time, self.stamps, self.values, self.efforts,
@@ -239,7 +246,7 @@ class AlignedTopic:
         if state is None:
             return
         stamp = state[0]
-        if self.last is None or stamp < self.last:
+        if starts_run(stamp, self.last):
             self.starts.append(len(self.stamps))
         self.last = stamp
         self.stamps.append(stamp)

@@ -62,6 +62,7 @@ from flm_ros_common.live import LIVE_RATE_SPEC, LiveCopy
 from flm_ros_common.qos import qos_profile
 from flm_ros_common.ros_parameters import descriptor_for, node_options
 from flm_ros_common.startup import init_ros, stop_signals
+from flm_tools.alignment import starts_run
 from flm_tools.analysis import analyze_runs
 from flm_tools.bag import BagMessage, read_bag, stamp_from_cdr
 from flm_tools.recorder import publish_configuration
@@ -220,10 +221,12 @@ def recomputed_internals(path, messages: list[BagMessage], command: str, topics)
     # The commands of each run: where their stamps start over, as the analysis splits them (a
     # command can be logged before the state it answers); by log time if they do not line up.
     runs: list[list[tuple]] = []
+    last = None
     for stamp, message in sent:
-        if not runs or stamp < runs[-1][-1][0]:
+        if starts_run(stamp, last):
             runs.append([])
         runs[-1].append((stamp, message))
+        last = stamp
     added = []
     for record in records:
         start, end = record.run_window

@@ -45,7 +45,7 @@ from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import UInt8MultiArray
 
 from flm_core.errors import BagError, FlmError
-from flm_ros_common.executor import HotPath, HotPathExecutor, HotSubscription, serve_ready
+from flm_ros_common.executor import HotPath, HotPathExecutor, HotSubscription, serve_ready, take_queued
 from flm_ros_common.interface import TOPIC_SPECS
 from flm_ros_common.qos import topic_qos
 from flm_ros_common.ros_parameters import node_options
@@ -233,20 +233,24 @@ class Recorder(Node):
         def on_message(data, info, entry=entry):
             self._on_message(entry, data, info)
 
-        def on_lost(status, entry=entry):
-            self.stats.lost_events += status.total_count_change
-            self.get_logger().warning(f'{status.total_count_change} messages lost on '
-                                      f'{entry.topic} (middleware report)')
-
-        def on_matched(status, entry=entry):
-            entry.matches = status.total_count
-            self.publish_status()
-
         entry.subscription = self.create_subscription(
-            msg_type, topic, on_message, qos, raw=True,
-            event_callbacks=SubscriptionEventCallbacks(message_lost=on_lost, matched=on_matched))
+            msg_type, topic, on_message, qos, raw=True, event_callbacks=self._events(topic, [entry]))
         self._ledger.subscribed.append(entry)
         self.get_logger().info(f'recording {topic} [{type_name}]')
+
+    def _events(self, topic: str, entries: list[TopicEntry]) -> SubscriptionEventCallbacks:
+        """The lost and matched events of the subscription on ``topic`` that feeds ``entries``."""
+        def on_lost(status):
+            self.stats.lost_events += status.total_count_change
+            self.get_logger().warning(f'{status.total_count_change} messages lost on {topic} '
+                                      '(middleware report)')
+
+        def on_matched(status):
+            for entry in entries:
+                entry.matches = status.total_count
+            self.publish_status()
+
+        return SubscriptionEventCallbacks(message_lost=on_lost, matched=on_matched)
 
     def _subscribe_tap(self) -> None:
         """Record the topics the plant's tap carries from its batches
@@ -261,21 +265,10 @@ class Recorder(Node):
             self._entries[topic] = entry
             self._ledger.subscribed.append(entry)
             self._tap_entries[index] = entry
-
-        def on_lost(status):
-            self.stats.lost_events += status.total_count_change
-            self.get_logger().warning(f'{status.total_count_change} batches lost on '
-                                      f'{self._topics.tap} (middleware report)')
-
-        def on_matched(status):
-            for entry in self._tap_entries:
-                if entry is not None:
-                    entry.matches = status.total_count
-            self.publish_status()
-
         self._tap_subscription = self.create_subscription(
             UInt8MultiArray, self._topics.tap, self._on_tap, topic_qos('sample_tap'), raw=True,
-            event_callbacks=SubscriptionEventCallbacks(message_lost=on_lost, matched=on_matched))
+            event_callbacks=self._events(self._topics.tap,
+                                         [e for e in self._tap_entries if e is not None]))
         self.get_logger().info(f"recording {', '.join(tapped)} from {self._topics.tap}")
 
     def hot_path(self) -> HotPath:
@@ -343,19 +336,6 @@ class Recorder(Node):
                                       throttle_duration_sec=5.0)
         return written
 
-    def _drain_tap(self, now: int | None) -> tuple[int, bool]:
-        """Take and write up to a drain batch of the tap's batches: (messages, more queued)."""
-        if self._tap_subscription is None:
-            return 0, False
-        handle = self._tap_subscription.handle
-        written = 0
-        for _ in range(_DRAIN_BATCH):
-            with handle:
-                taken = handle.take_message(UInt8MultiArray, True)
-            if taken is None:
-                return written, False
-            written += self._write_tap(taken[0], now)
-        return written, True
 
     def drain(self, now: int | None = None) -> int:
         """Take and write every message queued on any subscription; return how many.
@@ -368,14 +348,14 @@ class Recorder(Node):
         if now is None and self.get_clock().ros_time_is_active:
             now = self._now_ns()
         total = 0
+        if self._tap_subscription is not None:
+            # the plant's batches first, all of them (the tap's history bounds them)
+            for data, _ in take_queued(self._tap_subscription):
+                total += self._write_tap(data, now)
         pending = [entry for entry in self._ledger.subscribed if entry.subscription is not None]
-        tap = True
         # Round robin in small batches: after a stall no topic waits behind another's backlog
         # (each topic's queue is bounded by the publisher's history, not only ours).
         for _ in range(_DRAIN_LIMIT // _DRAIN_BATCH):
-            if tap:
-                written, tap = self._drain_tap(now)
-                total += written
             still = []
             for entry in pending:
                 handle = entry.subscription.handle
@@ -389,7 +369,7 @@ class Recorder(Node):
                     total += 1
                 else:
                     still.append(entry)
-            if not still and not tap:
+            if not still:
                 break
             pending = still
         return total
@@ -404,19 +384,19 @@ class Recorder(Node):
 
     def status(self) -> RecorderStatus:
         """What the recorder holds now (:mod:`flm_tools.recorder_status`)."""
-        publishers = {}
-        for entry in self._ledger.subscribed:
-            subscription = entry.subscription or self._tap_subscription
+        def count(subscription) -> int:
             try:
-                publishers[entry.topic] = subscription.get_publisher_count()
+                return subscription.get_publisher_count()
             except Exception:  # the context is going away
-                publishers[entry.topic] = 0
+                return 0
+
+        publishers = {}
         if self._tap_subscription is not None:
-            # the tapped topics' publisher (the plant), under the tap's name too
-            try:
-                publishers[self._topics.tap] = self._tap_subscription.get_publisher_count()
-            except Exception:
-                publishers[self._topics.tap] = 0
+            # the plant, under the tap's name and each tapped topic's
+            publishers[self._topics.tap] = count(self._tap_subscription)
+        for entry in self._ledger.subscribed:
+            publishers[entry.topic] = (count(entry.subscription) if entry.subscription is not None
+                                       else publishers[self._topics.tap])
         return self._ledger.status('closed' if self._writer.closed else 'recording',
                                    str(self.bag_path), self.bag_paths, publishers)
 
