@@ -8,7 +8,9 @@
 # The containers share a bridge network, so discovery must reach the subnet (not LOCALHOST).
 # In lockstep (the default) the plant waits at t = 0 until the controller answers; with
 # STOP_TIME > 0 it stops stepping at that sim time and the recorder keeps the bag open until
-# `docker compose down` (SIGINT to each container) closes it.
+# `docker compose down` (SIGINT to each container) closes it. As in every recorded rig
+# (flm_bringup.system.rig_plan), the plant hands the recorder the per-sample topics in batches
+# (`sample_tap`): the recorder reads none of the loop's topics.
 name: flm_ros
 
 x-flm: &flm
@@ -34,7 +36,7 @@ services:
     command: >-
       ros2 run flm_plant plant_node --ros-args
       --params-file /ws/install/flm_bringup/share/flm_bringup/config/plant_node.yaml
-      -p stop_time:=${STOP_TIME:-20.0}
+      -p stop_time:=${STOP_TIME:-20.0} -p sample_tap:=true
   controller:
     <<: *flm
     command: >-
@@ -45,7 +47,7 @@ services:
     command: >-
       ros2 run flm_bringup recorder --ros-args
       --params-file /ws/install/flm_bringup/share/flm_bringup/config/recorder.yaml
-      -p bag:=/bags/${CONTROLLER:-ismc}.mcap
+      -p bag:=/bags/${CONTROLLER:-ismc}.mcap -p sample_tap:=true
 
 volumes:
   bags:

@@ -92,3 +92,20 @@ def test_compose_services_run_real_executables_with_real_config():
     assert 'bags' in compose['volumes']
     assert any(a.startswith('bag:=/bags/') for a in shlex.split(_with_defaults(
         compose['services']['recorder']['command'])))
+
+
+def test_compose_gives_each_service_the_parameters_every_recorded_rig_forces():
+    """What rig_plan sets on a recorded rig whatever the files say, and that no run chooses
+    (``sample_tap``), the compose services pass too: the same rig, started by hand.
+    """
+    system = pytest.importorskip('flm_bringup.system')
+    services = _compose()['services']
+    forced = {start.node.role: {name: value for name, value in start.overrides.items()
+                                if name == 'sample_tap'}
+              for start in system.rig_plan('ismc', record=True)}
+    assert forced['plant'] == forced['recorder'] == {'sample_tap': True}
+    for role, parameters in forced.items():
+        argv = shlex.split(_with_defaults(services[role]['command']))
+        given = [argv[i + 1] for i, a in enumerate(argv) if a == '-p']
+        for name, value in parameters.items():
+            assert f'{name}:={str(value).lower()}' in given, (role, name)
