@@ -147,6 +147,38 @@ def load_average() -> float:
     return os.getloadavg()[0] if hasattr(os, 'getloadavg') else math.nan
 
 
+def cpu_times() -> tuple[int, int]:
+    """``(stolen, total)`` CPU time of the machine since boot, in jiffies (``/proc/stat``; (0, 0)
+    where it is missing): ``stolen`` is what the hypervisor ran elsewhere while this VM wanted
+    the CPU.
+    """
+    try:
+        with open('/proc/stat') as stat:
+            fields = [int(v) for v in stat.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return 0, 0
+    return fields[7], sum(fields)
+
+
+class StealMeter:
+    """The share of the machine's CPU time stolen by the hypervisor since the meter started.
+
+    On a VM a stolen burst stops every process of the rig at once, for as long as a 1 kHz
+    deadline or longer (a bare 0.5 ms sleep loop on the project's machine, 2026-12-24 18:05 UTC:
+    856 gaps over 3 ms in 60 s, the longest 25.6 ms, `vmstat`'s steal 7-19 % with the machine
+    otherwise idle), so the realtime and `make run` figures print it beside their windows.
+    """
+
+    def __init__(self) -> None:
+        self._start = cpu_times()
+
+    def share(self) -> float:
+        """Stolen over total CPU time since the start (NaN where the kernel does not say)."""
+        stolen, total = cpu_times()
+        elapsed = total - self._start[1]
+        return (stolen - self._start[0]) / elapsed if elapsed > 0 else math.nan
+
+
 def machine() -> dict:
     load = os.getloadavg() if hasattr(os, 'getloadavg') else (math.nan,) * 3
     return {'python': platform.python_version(), 'cpus': os.cpu_count(), 'platform': platform.platform(),

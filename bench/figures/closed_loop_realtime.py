@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from bench.harness import Row, load_average
+from bench.harness import Row, StealMeter, load_average
 from bench.procs import Processes, cpu_seconds, python_module
 from bench.rosmon import Monitor, counter_delta
 from flm_core.rig_accounting import LATENCY_EDGES_US, LATENCY_KEYS
@@ -211,6 +211,7 @@ def _line(name: str, r: dict) -> str:
     cpu = r.get('cpu_us_per_sample')
     if cpu:
         extra += ', CPU per sample ' + ', '.join(f'{k} {v:.0f} us' for k, v in cpu.items())
+    extra += f", steal {100 * r['steal']:.1f} %"
     return (f"   {name}: {r['rate_hz']:.1f} Hz, late {r['late']}, missing {r['missing']} of "
             f"{r['samples']} ({100 * r['late_fraction']:.2f} %), latency p50 {lat['p50_ms']:.3f} "
             f"p99 {lat['p99_ms']:.3f} max {lat['max_ms']:.1f} ms" + extra
@@ -259,10 +260,14 @@ def _rig_group(ctx, env, conditions, results: dict, loads: dict, seconds: float,
                     if cpus is not None:
                         _check_pinned(rig, cpus)
                     loads[key] = [load_average()]
+                    steal = StealMeter()
                     results[(key, 'ours')] = ours = _ours(monitor, seconds, rate, rig=rig)
+                    ours['steal'] = steal.share()
                     print(_line(f'{rate:g} Hz {condition}, plant_node + ismc_node', ours), flush=True)
+                    steal = StealMeter()
                     results[(key, 'baseline')] = base = _baseline(
                         procs, env, base_seconds, f'{condition}_{rate:g}', rate, cpus=cpus)
+                    base['steal'] = steal.share()
                     print(_line(f'{rate:g} Hz {condition}, bare rclpy pacer + echo', base),
                           flush=True)
                     loads[key].append(load_average())
@@ -332,7 +337,7 @@ def measure(ctx) -> list[Row]:
                       f"{ours['overruns']} (ticks it could not make), sim - wall drift "
                       f"{ours['drift_ms']:+.1f} ms over the window; the bare timer loop: "
                       f"{base['rate_hz']:.1f} Hz, {base['late']} late, {base['missing']} missing "
-                      f"({100 * base['late_fraction']:.2f} %). "
+                      f"({100 * base['late_fraction']:.2f} %). " + _steal_note(ours, base)
                       + _cpu_note(ours) + _late_note(ours, condition, loads[key])
                       + (_recorded_note(ours, results[((rate, 'idle'), 'ours')])
                          if condition in ('recorded', 'pinned') else ''))
@@ -365,6 +370,12 @@ def measure(ctx) -> list[Row]:
                         blat['p99_ms'], 'ms', blat['p99_ms'] / lat['p99_ms'] if lat['p99_ms'] > 0 else None,
                         'report', None, bound_latency, {}))
     return rows
+
+
+def _steal_note(ours: dict, base: dict) -> str:
+    return (f"The hypervisor stole {100 * ours['steal']:.1f} % of the machine's CPU time over the "
+            f"window ({100 * base['steal']:.1f} % over the bare loop's; harness.StealMeter): a "
+            'stolen burst stops every process at once, the rig and the bare loop alike. ')
 
 
 def _cpu_note(ours: dict) -> str:

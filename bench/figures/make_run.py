@@ -10,7 +10,7 @@ from pathlib import Path
 from statistics import median
 
 from bench.baselines.rclpy_pingpong import PingPongSession
-from bench.harness import Row, load_average
+from bench.harness import Row, StealMeter, load_average
 
 NAME = 'make_run'
 TITLE = "make run: the four cases' speed against real time"
@@ -23,7 +23,9 @@ METHOD = ('What `make run` runs, `flm table --ros --out DIR --duration 35` (5 s 
           'stderr: sim seconds over the wall seconds it reports for the case (start, run, drain and '
           'stop of the processes), and sim seconds over the wall seconds of its progress bar at the '
           'end of the run (the loop alone, from the resume). One run of the command; an absolute '
-          'figure (the issue states it so), with the load average beside it. Beside it, in the '
+          'figure (the issue states it so), with the load average and the share of the '
+          "machine's CPU time the hypervisor stole over the command (harness.StealMeter) "
+          'beside it. Beside it, in the '
           'same run, the floor that absolute figure has on this machine at this moment: the '
           'bare ping-pong of figure `per_sample_budget` (two processes answering a JointState '
           'each way on rclpy\'s `EventsExecutor`; no work of ours, and no third reader: the '
@@ -64,9 +66,11 @@ def measure(ctx) -> list[Row]:
         rates = _pingpong_windows(session, pp_window, 3)
         load = load_average()
         start = time.monotonic()
+        steal = StealMeter()
         done = subprocess.run([str(flm), 'table', '--ros', '--out', str(out), '--duration', f'{duration:g}'],
                               env=ctx.ros_env(), capture_output=True, text=True, timeout=1800)
         total = time.monotonic() - start
+        stolen = steal.share()
         rates += _pingpong_windows(session, pp_window, 3)
     finally:
         session.close()
@@ -87,7 +91,7 @@ def measure(ctx) -> list[Row]:
         factor = sim / wall
         loop_factor = loop.get(index)
         details = {'wall_s': wall, 'sim_s': sim, 'loop_factor': loop_factor, 'load': load,
-                   'pingpong_rt_per_s': pp_rate}
+                   'pingpong_rt_per_s': pp_rate, 'steal': stolen}
         note = ''
         if loop_factor:
             beside, floor = floor_factor(sim, wall, loop_factor, pp_rate)
@@ -99,12 +103,18 @@ def measure(ctx) -> list[Row]:
         print(f'   {label}: {sim:g} s of sim in {wall:.1f} s wall ({factor:.2f}x real time; '
               f'the loop alone {float("nan") if loop_factor is None else loop_factor:.2f}x{note})')
         rows.append(Row(f'make run: {label} ({sim:g} s, per case)', factor, 1.0, 'x real time', factor,
-                        GOAL, factor >= 2.0, details=details))
+                        GOAL, factor >= 2.0, bound=(
+                            f'{sim:g} s of sim in {wall:.1f} s wall, the loop alone '
+                            f'{float("nan") if loop_factor is None else loop_factor:.2f}x{note}; '
+                            f"the hypervisor stole {100 * stolen:.1f} % of the machine's CPU "
+                            f'time over the command, load average {load:.1f} at its start.'),
+                        details=details))
     if floors:
         floor = min(floors)
         rows.append(Row(f'make run: the floor, a case at the bare ping-pong\'s rate ({duration:g} s, '
                         'same run)', floor, 1.0, 'x real time', floor, 'report', None,
                         details={'pingpong_rt_per_s': pp_rate, 'pingpong_windows': rates,
                                  'floor_factors': floors}))
-    print(f'   the whole command: {total:.1f} s wall, load {load:.1f} at its start')
+    print(f'   the whole command: {total:.1f} s wall, load {load:.1f} at its start, '
+          f'{100 * stolen:.1f} % of the CPU time stolen by the hypervisor over it')
     return rows
