@@ -305,6 +305,31 @@ def test_the_plant_reports_at_once_when_the_run_reaches_its_stop_time(ros_contex
     assert int(final['missing_commands']) == 0 and int(final['watchdog_trips']) == 0
 
 
+def test_a_ticking_realtime_plant_sends_its_periodic_report_in_a_tick_s_slack(ros_context):
+    # The report timer is served with the housekeeping (a 300 us poll); a report built there too
+    # held the next tick past its time. Ticking, the timer marks the report due and the next
+    # tick's slack sends it; paused (no tick, no slack), the timer sends it itself.
+    ros = ros_context
+    plant = ros.add(PlantNode(context=ros.context, parameter_overrides=_params(
+        mode='realtime', rate=200.0, diagnostics_period=60.0, command_timeout=5.0)))
+    sent = []
+    publish = plant._diagnostics_pub.publish
+    plant._diagnostics_pub.publish = lambda msg: (sent.append(msg.status[0].values), publish(msg))
+    ros.spin_until(lambda: plant.stamp_ns > 0, 20, 'the realtime plant did not tick')
+    sent.clear()
+    plant._on_diagnostics_timer()
+    assert sent == [] and plant._diagnostics_due
+    ros.spin_until(lambda: sent, 5, 'no tick sent the due report')
+    assert not plant._diagnostics_due and len(sent) == 1
+    ros.spin_for(0.1)
+    assert len(sent) == 1  # once
+    plant._on_pause(SetBool.Request(data=True), SetBool.Response())
+    ros.spin_for(0.05)
+    sent.clear()
+    plant._on_diagnostics_timer()
+    assert len(sent) == 1 and not plant._diagnostics_due
+
+
 def test_clock_goes_out_every_clock_decimation_samples_and_at_the_stop(ros_context):
     from rosgraph_msgs.msg import Clock
 
@@ -358,8 +383,10 @@ def test_the_plant_s_tap_carries_every_state_reading_and_command_in_batches(ros_
         raw[role] = []
         probe.create_subscription(JointState, TOPICS[role], raw[role].append, qos_profile('data'),
                                   raw=True)
+    # No periodic report within the run: each one sends the batch so far (the samples before a
+    # report go out before it), and where the 1 s one lands depends on the machine's speed.
     plant = ros.add(PlantNode(context=ros.context, parameter_overrides=_params(
-        stop_time=0.25, sample_tap=True, mode=mode, start_paused=True)))
+        stop_time=0.25, sample_tap=True, mode=mode, start_paused=True, diagnostics_period=60.0)))
     ros.add(IsmcNode(context=ros.context))
     ros.spin_until(lambda: plant._tap_pub.get_subscription_count() == 1
                    and plant._command_sub.get_publisher_count() == 1, 20, 'the tap is not matched')

@@ -195,8 +195,10 @@ class PlantNode(Node):
         # when the watchdog must fire, and the realtime loop would never start.
         self._steady = RclpyClock(clock_type=ClockType.STEADY_TIME)
         self._watchdog_timer = self.create_timer(0.01, self._on_watchdog_tick, clock=self._steady)
+        self._diagnostics_due = False  # realtime: a report, sent in a later tick's slack
+        self._diagnostics_ticks = 0  # realtime: ticks since the report fell due
         self._diagnostics_timer = self.create_timer(values['diagnostics_period'],
-                                                    self._publish_diagnostics, clock=self._steady)
+                                                    self._on_diagnostics_timer, clock=self._steady)
         self._step_timer = None
         if self._mode == 'realtime':
             self._step_timer = self.create_timer(self._period_ns * 1e-9, self._on_realtime_tick,
@@ -251,7 +253,8 @@ class PlantNode(Node):
             self._diagnostics_timer.cancel()
             self.destroy_timer(self._diagnostics_timer)
             self._diagnostics_timer = self.create_timer(values['diagnostics_period'],
-                                                        self._publish_diagnostics, clock=self._steady)
+                                                        self._on_diagnostics_timer,
+                                                        clock=self._steady)
 
     # -- time and publishing -----------------------------------------------------------------
     @property
@@ -338,11 +341,31 @@ class PlantNode(Node):
             if batch is not None:
                 self._tap_pub.publish(batch)
 
-    def _flush_slack(self) -> None:
-        """Realtime, in the tick's slack: the pending ``/clock`` and a full tap batch."""
+    def _flush_pending(self) -> None:
+        """Realtime: the pending ``/clock`` and a full tap batch."""
         self._flush_clock()
         if self._tap_due:
             self._flush_tap()
+
+    def _flush_slack(self) -> None:
+        """Realtime, in the tick's slack: :meth:`_flush_pending`, then a report that fell due."""
+        self._flush_pending()
+        if self._diagnostics_due:
+            self._publish_diagnostics()
+
+    def _on_diagnostics_timer(self) -> None:
+        """A report falls due. A ticking realtime plant sends it in the slack of the next tick
+        (:meth:`_flush_slack`), not here: the timer is served with the housekeeping, whose poll
+        of the general wait set costs about 300 us, and the two in one slot (630 us more) held
+        the next tick past its time (issue 24: 19 of the 23 tick gaps over 1.5 ms of a 20 s
+        realtime run, 2026-12-24, sweep 6 s). Spun by an executor without a slack, the second
+        tick after sends it (:meth:`_on_realtime_tick`).
+        """
+        if self._step_timer is not None and not self._step_timer.is_canceled():
+            self._diagnostics_due = True
+            self._diagnostics_ticks = 0
+        else:
+            self._publish_diagnostics()
 
     def _advance(self, command: float) -> None:
         self._plant.step(self._schedule.on_step(command))
@@ -359,6 +382,14 @@ class PlantNode(Node):
         if self._tap is not None:
             self._tap.add(_COMMAND_TAP, time.time_ns(), data)
         self._receive(data, time.monotonic_ns())
+        self._flush_idle_tap()
+
+    def _flush_idle_tap(self) -> None:
+        """A command taken while the run does not step (the answer to a stopped run's last
+        state, a late one): no further sample fills its batch, so it goes out now.
+        """
+        if self._tap is not None and not self._schedule.running(self._plant.k):
+            self._flush_tap()
 
     def _take_commands(self) -> None:
         """Realtime: take every command queued since the last take, oldest first, each at the
@@ -379,6 +410,7 @@ class PlantNode(Node):
                 self._tap.add(_COMMAND_TAP, received_ns if received_ns > 0 else time.time_ns(), data)
             self._receive(data, min(now_ns, received_ns - system_offset_ns) if received_ns > 0
                           else now_ns)
+        self._flush_idle_tap()
 
     def _receive(self, data: bytes, now_ns: int) -> None:
         """A command (CDR bytes) received at wall time ``now_ns`` (steady clock)."""
@@ -438,6 +470,10 @@ class PlantNode(Node):
         yet (rmw reports ``_NODE_NAME_UNKNOWN_`` for a few milliseconds after the endpoint appears)
         is left out until it is named, so a report always names the node it is about.
         """
+        if self.count_publishers(self._clock_pub.topic_name) <= 1:
+            others = []  # ours only: the names are not built (a tenth of a report's cost)
+            self._clocks_reported = others
+            return others
         me = self.get_fully_qualified_name()
         names = [f"{info.node_namespace.rstrip('/')}/{info.node_name}"
                  for info in self.get_publishers_info_by_topic(self._clock_pub.topic_name)
@@ -464,7 +500,11 @@ class PlantNode(Node):
             self._step_timer.reset()
 
     def _on_realtime_tick(self) -> None:
-        self._flush_slack()  # an overrun tick came before the slack
+        self._flush_pending()  # an overrun tick came before the slack
+        if self._diagnostics_due:
+            self._diagnostics_ticks += 1
+            if self._diagnostics_ticks > 1:
+                self._publish_diagnostics()  # no slack came (another executor spins this node)
         self._take_commands()
         command = self._schedule.on_realtime_tick(self._plant.k, time.monotonic_ns(),
                                                   self._step_timer.time_until_next_call)
@@ -560,6 +600,7 @@ class PlantNode(Node):
         return self._schedule.timing()
 
     def _publish_diagnostics(self) -> None:
+        self._diagnostics_due = False
         # The samples before a report go out before it: the report from the end of a run comes
         # with the run's last batch (flm run waits for both in the recorder's counts).
         self._flush_tap()
