@@ -405,9 +405,9 @@ def _late_note(ours: dict, condition: str, loads: list) -> str:
                 'them. A command arriving after the next tick is late, one after two ticks '
                 'missing. ' + load)
     return ('A command counts late when the plant has not taken it by its next 1 ms tick. Each '
-            'tick the plant steps and publishes 2 messages (and /clock every 10th tick, in the '
-            'slack half a period after the tick) and the controller takes the state and '
-            'publishes 1 (figure 3 and per_sample_budget give the CPU per sample of each '
+            'tick the plant steps and publishes 2 messages (and /clock every 10th tick and its '
+            '1 s report, in the slack half a period after the tick) and the controller takes '
+            'the state and publishes 1 (figure 3 and per_sample_budget give the CPU per sample of each '
             'process); both run every thread under SCHED_FIFO (`realtime_priority` 50, as `flm '
             'run --mode realtime` starts them) and serve their services and timers where they '
             'hold up no answer (the controller right after answering, the plant half a period '

@@ -221,8 +221,9 @@ class PlantNode(Node):
         and takes the commands queued since then itself (:meth:`_take_commands`); both wake for
         the 10 ms watchdog tick (served with the rest every 20 ms it could fire 20 ms late, and a
         lockstep resend or a coast wait that long). Realtime serves its services and other timers,
-        and sends a due ``/clock``, half a period after a tick: not while the controller answers,
-        nor at the next tick.
+        and sends a due ``/clock``, tap batch and report (the report in the tick after its timer,
+        not with the housekeeping), half a period after a tick: not while the controller
+        answers, nor at the next tick.
         """
         if self._step_timer is None:
             return HotPath(subscriptions=[HotSubscription(self._command_sub)],
