@@ -140,3 +140,25 @@ def test_table_fit_horizon_prints_the_fit(capsys):
     # Within 1..3 s every RMS is above the paper's, so the longest horizon fits best.
     assert data['horizon'] == 3.0
     assert data['paper'] == [0.0099, 0.0129, 0.0082, 0.0098]
+
+
+def test_a_logger_half_built_by_ctrl_c_says_nothing_and_other_unraisables_still_do(
+        capsys, monkeypatch):
+    # Ctrl-C inside rclpy's RcutilsLogger.__init__ leaves an object whose __del__ raises; the
+    # command has already said it was interrupted, in one line.
+    from rclpy.impl.rcutils_logger import RcutilsLogger
+
+    from flm_tools.cli import _quiet_half_built_loggers
+
+    class Broken:
+        def __del__(self):
+            raise ValueError('a real defect')
+
+    monkeypatch.setattr('sys.unraisablehook', _quiet_half_built_loggers)
+    half_built = RcutilsLogger.__new__(RcutilsLogger)  # __init__ never ran, as when interrupted
+    del half_built
+    assert capsys.readouterr().err == ''
+    broken = Broken()
+    del broken
+    err = capsys.readouterr().err
+    assert 'ValueError: a real defect' in err and 'Broken.__del__' in err

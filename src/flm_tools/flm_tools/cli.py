@@ -53,8 +53,25 @@ def build_parser(only: str | None = None, available: dict | None = None) -> argp
     return parser
 
 
+def _quiet_half_built_loggers(unraisable) -> None:
+    """``sys.unraisablehook``: say nothing of a half-built rclpy logger, pass on the rest.
+
+    A command that starts a rig takes Ctrl-C as :class:`KeyboardInterrupt` wherever the
+    interpreter is. Landing inside ``RcutilsLogger.__init__`` (rclpy 7.1, Jazzy) before it sets
+    ``logger_sublogger_namepair``, it leaves an object whose ``__del__`` raises AttributeError:
+    "Exception ignored in ..." and a traceback after the command's own one-line report (seen
+    once in the suite's `flm table --ros` Ctrl-C test, 2026-12-24).
+    """
+    if (isinstance(unraisable.exc_value, AttributeError)
+            and getattr(unraisable.exc_value, 'name', None) == 'logger_sublogger_namepair'
+            and getattr(unraisable.object, '__qualname__', '') == 'RcutilsLogger.__del__'):
+        return
+    sys.__unraisablehook__(unraisable)
+
+
 def main(argv=None) -> int:
     """Entry point of the ``flm`` console script."""
+    sys.unraisablehook = _quiet_half_built_loggers
     # One BLAS thread: the 14 x 14 matrix exponentials here take ~40x longer with OpenBLAS's thread
     # pool on a loaded 2-core machine, for bit-identical results (measured in bench/). This process
     # is the command line's own, and numpy is not loaded yet: the subcommand modules load it.
