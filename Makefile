@@ -41,7 +41,7 @@ INSTALL_INPUTS := $(sort requirements.txt requirements-dev.txt \
 	$(wildcard $(addsuffix /setup.py,$(PACKAGES)) $(addsuffix /setup.cfg,$(PACKAGES)) \
 	           $(addsuffix /package.xml,$(PACKAGES)) $(addsuffix /resource/*,$(PACKAGES)) \
 	           src/flm_bringup/launch/*.launch.py src/flm_bringup/config/*.yaml \
-	           src/flm_description/launch/* src/flm_description/urdf/* src/flm_description/rviz/* src/flm_description/foxglove/*))
+	           src/flm_description/launch/*.launch.py src/flm_description/urdf/* src/flm_description/rviz/* src/flm_description/foxglove/*))
 INSTALL_HASH := $(shell cd $(ROOT) && sha256sum $(INSTALL_INPUTS) | sha256sum | cut -c1-16)
 STAMP := $(VENV_DIR)/.flm-installed-$(INSTALL_HASH)
 # Serialises venv updates between concurrent `make` runs in this work tree.

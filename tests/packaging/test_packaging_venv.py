@@ -92,3 +92,19 @@ def test_ament_index_python_finds_the_venv_prefix():
 def test_editable_install_runs_the_sources(package):
     module = importlib.import_module(package)
     assert Path(module.__file__).resolve().is_relative_to(spec.SRC / package / package)
+
+
+def test_the_install_hash_reads_files_only_with_bytecode_beside_the_sources(tmp_path):
+    # `make run` after `make test` printed "sha256sum: src/flm_description/launch/__pycache__: Is a
+    # directory": a glob of the Makefile's install inputs took the bytecode folder a test left.
+    for package in spec.PACKAGES:
+        for folder in (spec.SRC / package).glob('launch'):
+            (folder / '__pycache__').mkdir(exist_ok=True)
+    database = subprocess.run(['make', '-pn', '-f', str(spec.REPO / 'Makefile'), 'run'],
+                              cwd=spec.REPO, capture_output=True, text=True, timeout=60)
+    assert 'Is a directory' not in database.stderr, database.stderr
+    line = next(line for line in database.stdout.splitlines()
+                if line.startswith('INSTALL_INPUTS :='))
+    inputs = line.split(':=', 1)[1].split()
+    assert any(name.endswith('view.launch.py') for name in inputs)
+    assert [name for name in inputs if not (spec.REPO / name).is_file()] == []
