@@ -305,22 +305,32 @@ def test_the_plant_reports_at_once_when_the_run_reaches_its_stop_time(ros_contex
     assert int(final['missing_commands']) == 0 and int(final['watchdog_trips']) == 0
 
 
-def test_a_ticking_realtime_plant_sends_its_periodic_report_in_a_tick_s_slack(ros_context):
+@pytest.mark.parametrize('executor', ['hot_path', 'plain'])
+def test_a_ticking_realtime_plant_sends_its_periodic_report_in_a_tick_s_slack(ros_context,
+                                                                               executor):
     # The report timer is served with the housekeeping (a 300 us poll); a report built there too
-    # held the next tick past its time. Ticking, the timer marks the report due and the next
-    # tick's slack sends it; paused (no tick, no slack), the timer sends it itself.
+    # held the next tick past its time. Ticking, the timer marks the report due and the slack of
+    # the next tick sends it (HotPathExecutor); under an executor without a slack, the tick after
+    # that; paused (no tick, no slack), the timer sends it itself.
+    from flm_ros_common.executor import HotPathExecutor
+
     ros = ros_context
+    if executor == 'hot_path':
+        ros.executor = HotPathExecutor(context=ros.context)
     plant = ros.add(PlantNode(context=ros.context, parameter_overrides=_params(
         mode='realtime', rate=200.0, diagnostics_period=60.0, command_timeout=5.0)))
-    sent = []
+    sent = []  # the ticks since the report fell due, at each report
     publish = plant._diagnostics_pub.publish
-    plant._diagnostics_pub.publish = lambda msg: (sent.append(msg.status[0].values), publish(msg))
+    plant._diagnostics_pub.publish = lambda msg: (sent.append(plant._diagnostics_ticks),
+                                                  publish(msg))
     ros.spin_until(lambda: plant.stamp_ns > 0, 20, 'the realtime plant did not tick')
     sent.clear()
     plant._on_diagnostics_timer()
     assert sent == [] and plant._diagnostics_due
     ros.spin_until(lambda: sent, 5, 'no tick sent the due report')
-    assert not plant._diagnostics_due and len(sent) == 1
+    # in a slack: the one pending (0 ticks) or the next tick's (1); without, the second tick
+    assert sent in ([[0], [1]] if executor == 'hot_path' else [[2]])
+    assert not plant._diagnostics_due
     ros.spin_for(0.1)
     assert len(sent) == 1  # once
     plant._on_pause(SetBool.Request(data=True), SetBool.Response())
