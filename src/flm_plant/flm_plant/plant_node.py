@@ -195,8 +195,8 @@ class PlantNode(Node):
         # when the watchdog must fire, and the realtime loop would never start.
         self._steady = RclpyClock(clock_type=ClockType.STEADY_TIME)
         self._watchdog_timer = self.create_timer(0.01, self._on_watchdog_tick, clock=self._steady)
-        self._diagnostics_due = False  # realtime: a report, sent in a later tick's slack
-        self._diagnostics_ticks = 0  # realtime: ticks since the report fell due
+        # realtime: ticks since a report fell due, sent in a later tick's slack (None: none due)
+        self._diagnostics_ticks: int | None = None
         self._diagnostics_timer = self.create_timer(values['diagnostics_period'],
                                                     self._on_diagnostics_timer, clock=self._steady)
         self._step_timer = None
@@ -363,7 +363,6 @@ class PlantNode(Node):
         tick after sends it (:meth:`_on_realtime_tick`).
         """
         if self._step_timer is not None and not self._step_timer.is_canceled():
-            self._diagnostics_due = True
             self._diagnostics_ticks = 0
         else:
             self._publish_diagnostics()
@@ -471,17 +470,15 @@ class PlantNode(Node):
         yet (rmw reports ``_NODE_NAME_UNKNOWN_`` for a few milliseconds after the endpoint appears)
         is left out until it is named, so a report always names the node it is about.
         """
-        if self.count_publishers(self._clock_pub.topic_name) <= 1:
-            others = []  # ours only: the names are not built (a tenth of a report's cost)
-            self._clocks_reported = others
-            return others
-        me = self.get_fully_qualified_name()
-        names = [f"{info.node_namespace.rstrip('/')}/{info.node_name}"
-                 for info in self.get_publishers_info_by_topic(self._clock_pub.topic_name)
-                 if info.node_name != UNNAMED_NODE]
-        namesakes = max(0, names.count(me) - 1)
-        others = sorted([name for name in names if name != me]
-                        + [f'{me} (another node of this name)'] * namesakes)
+        others = []
+        if self.count_publishers(self._clock_pub.topic_name) > 1:  # else ours only: no names
+            me = self.get_fully_qualified_name()
+            names = [f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                     for info in self.get_publishers_info_by_topic(self._clock_pub.topic_name)
+                     if info.node_name != UNNAMED_NODE]
+            namesakes = max(0, names.count(me) - 1)
+            others = sorted([name for name in names if name != me]
+                            + [f'{me} (another node of this name)'] * namesakes)
         if others and others != getattr(self, '_clocks_reported', None):
             self.get_logger().error(f"another /clock publisher on this graph: {', '.join(others)}")
         self._clocks_reported = others
@@ -600,8 +597,12 @@ class PlantNode(Node):
         """
         return self._schedule.timing()
 
+    @property
+    def _diagnostics_due(self) -> bool:
+        """Realtime: a report fell due and waits for a tick's slack."""
+        return self._diagnostics_ticks is not None
+
     def _publish_diagnostics(self) -> None:
-        self._diagnostics_due = False
         # The samples before a report go out before it: the report from the end of a run comes
         # with the run's last batch (flm run waits for both in the recorder's counts).
         self._flush_tap()
@@ -636,6 +637,7 @@ class PlantNode(Node):
         array.header.stamp = stamp_from_nanoseconds(self.stamp_ns)
         array.status = [status]
         self._diagnostics_pub.publish(array)
+        self._diagnostics_ticks = None
 
     def destroy_node(self) -> None:
         """Send the tap's last batch, then destroy the node."""

@@ -48,6 +48,7 @@ __all__ = [
     'CONTROLLER_STATE_NAMES',
     'DATA_QOS_DEPTH',
     'DIAGNOSTICS_QOS_DEPTH',
+    'TAP_BATCH',
     'LoopReport',
     'UNNAMED_NODE',
     'time_from_stamp',
@@ -95,6 +96,9 @@ DATA_QOS_DEPTH = 10_000
 #: that lags a fast lockstep run by seconds must still get each one (at depth 10 a loaded
 #: recorder lost the plant's latched conflict report; flm analyze then printed 0 conflicts).
 DIAGNOSTICS_QOS_DEPTH = 100
+#: Samples per batch of the plant's tap (:mod:`flm_ros_common.sample_tap`): the recorder hears of
+#: a sample at most this many samples late.
+TAP_BATCH = 20
 
 #: The QoS profiles of the contract, by name.
 QOS = {
@@ -103,8 +107,8 @@ QOS = {
     'live': QosSpec(1, reliable=False),
     'latched': QosSpec(1, transient_local=True),
     'diagnostics': QosSpec(DIAGNOSTICS_QOS_DEPTH),
-    # the room of 'data' in batches of flm_ros_common.sample_tap.TAP_BATCH samples
-    'tap': QosSpec(DATA_QOS_DEPTH // 20),
+    # the room of 'data' in batches of TAP_BATCH samples
+    'tap': QosSpec(DATA_QOS_DEPTH // TAP_BATCH),
 }
 
 

@@ -26,14 +26,12 @@ import struct
 from collections.abc import Iterator
 
 from flm_core.parameters import ParameterSpec
-from flm_ros_common.interface import TOPIC_SPECS
+from flm_ros_common.interface import TAP_BATCH, TOPIC_SPECS
 
 __all__ = ['TAP_ROLES', 'TAP_BATCH', 'SAMPLE_TAP_SPEC', 'TapBatch', 'tap_records']
 
 #: The contract topics a batch carries, by a record's index.
 TAP_ROLES = ('joint_states', 'measured', 'voltage_command')
-#: Samples per batch: the recorder hears of a sample at most this many samples late.
-TAP_BATCH = 20
 
 #: The parameter the plant and the recorder declare.
 SAMPLE_TAP_SPEC = ParameterSpec(

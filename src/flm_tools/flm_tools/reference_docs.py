@@ -17,7 +17,7 @@ from flm_core.parameters import ParameterSpec, SpecTable
 from flm_core.plant import plant_specs
 from flm_core.references import REFERENCE_SPECS
 from flm_plant.plant_node import plant_node_specs
-from flm_ros_common.interface import QOS, TOPIC_SPECS, QosSpec, TopicSpec
+from flm_ros_common.interface import QOS, TAP_BATCH, TOPIC_SPECS, QosSpec, TopicSpec
 from flm_tools import live_view, recorder, replay
 from flm_tools.scene_markers import SCENE_TOPIC, SCENE_TYPE
 
@@ -31,7 +31,8 @@ _RATE_TEXT = {
     'clock': 'one per clock_decimation samples (10: 100 Hz at 1 kHz)',
     'live': 'live_rate (20 per sim s)',
     'event': 'at start, on change, and by period',
-    'tap': 'one per TAP_BATCH samples (20: 50 Hz at 1 kHz), and before each plant report',
+    'tap': f'one per TAP_BATCH samples ({TAP_BATCH}: {1000 // TAP_BATCH} Hz at 1 kHz), and before '
+           'each plant report',
 }
 
 

@@ -336,7 +336,6 @@ class Recorder(Node):
                                       throttle_duration_sec=5.0)
         return written
 
-
     def drain(self, now: int | None = None) -> int:
         """Take and write every message queued on any subscription; return how many.
 
