@@ -263,7 +263,10 @@ def test_a_killed_plant_leaves_a_bag_of_every_batch_it_sent(processes, ros_conte
     path = tmp_path / 'killed_plant.mcap'
     recorder, plant, control = _start_recorded_rig(processes, path, 60.0)
     graph.watch.start_rig(rig('ismc'), [recorder, plant, control])
-    ros_context.spin_until(lambda: graph.sim_ns >= 500_000_000, 120,
+    # Past 0.51 s: the plant sends a sample's /clock before the batch that sample closes, so
+    # only the /clock of 0.51 s says the batch ending at 0.5 s went out (killed at the /clock of
+    # 0.5 s, the bag held 481 states once in a fresh-clone make test).
+    ros_context.spin_until(lambda: graph.sim_ns >= 510_000_000, 120,
                            lambda: f'sim time {graph.sim_ns * 1e-9:.3f} s')
     plant.send_signal(signal.SIGKILL)
     plant.wait(10)
