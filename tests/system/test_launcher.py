@@ -165,6 +165,32 @@ def test_node_argv_applies_the_options_after_the_files(tmp_path, monkeypatch):
                                                                          'sample_tap:=true']
 
 
+def test_a_composed_process_gives_each_node_its_own_overrides(tmp_path, monkeypatch):
+    """One process, several nodes: a ``-p`` would reach all of them (the plant's true model and the
+    controller's nominal one share names), so their overrides go in a file keyed by node name."""
+    import yaml
+
+    monkeypatch.setattr(runner, 'find_executable', lambda name: [f'/bin/{name}'])
+    spec = runner.RunSpec('csmc', 2.5, tmp_path / 'a.mcap', mode='realtime', compose=True,
+                          node_parameters={'plant_node': {'mass': 0.2}, 'csmc_node': {'mass': 0.1}})
+    recorder, loop = runner._processes(spec)
+    assert runner._process_argv(recorder) == runner._node_argv(spec, 'recorder')
+    path = runner._overrides_file(loop, tmp_path)
+    assert path == tmp_path / 'composed_loop.params.yaml'
+    argv = runner._process_argv(loop, path)
+    assert argv[:4] == ['/bin/composed_loop', '--controller', 'csmc', '--ros-args']
+    assert '-p' not in argv
+    files = [argv[i + 1] for i, a in enumerate(argv) if a == '--params-file']
+    assert files == [str(params.config_file('plant_node.yaml')),
+                     str(params.config_file('csmc_node.yaml')), str(path)]  # the overrides last
+    assert yaml.safe_load(path.read_text()) == {
+        'plant_node': {'ros__parameters': {'stop_time': 2.5, 'start_paused': True, 'mode': 'realtime',
+                                           'realtime_priority': 50, 'mass': 0.2, 'sample_tap': True}},
+        'csmc_node': {'ros__parameters': {'realtime_priority': 50, 'mass': 0.1}}}
+    # a process of one node takes its overrides on the command line, and writes no file
+    assert runner._overrides_file(recorder, tmp_path / 'none') is None
+
+
 # -- stopping ------------------------------------------------------------------------------------
 
 STUBBORN = textwrap.dedent("""\

@@ -219,6 +219,9 @@ def test_flm_table_ros_writes_bags_figures_and_report(processes, tmp_path):
         assert f'](figures/{png})' in report
     assert '| C-SMC | without |' in report and '| I-SMC | with |' in report
     assert 'largest difference' in report
+    # Composed, as a batch runs by default: the same bags from the loop in one process.
+    assert ('two processes, the recorder and composed_loop (plant_node and csmc_node or ismc_node '
+            'in one process' in ' '.join(report.split()))
     # The watchdog the nodes used, from the bags, and what the config file sets (issue 13 item 11).
     assert ('command_timeout, was 10 s for this batch run; config/plant_node.yaml sets 2 s'
             in ' '.join(report.split()))

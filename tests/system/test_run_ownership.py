@@ -274,3 +274,26 @@ def test_a_split_recording_is_one_run(processes, tmp_path):
     (analysed,) = json.loads(result.stdout)['runs']
     assert (analysed['samples'], analysed['runs_in_bag'], analysed['missing_samples']) == (2000, 1, 0)
     assert analysed['rms_error'] == record.metrics['rms_error']
+
+
+def test_a_killed_composed_loop_ends_the_run_naming_it_and_the_bag_is_kept(processes, tmp_path):
+    """``flm run --compose``: the loop's nodes share one process; killed, the run ends with one
+    line naming that process, the recorder (a process of its own) finishes the bag of what ran."""
+    bag = tmp_path / 'composed.mcap'
+    run = processes.start('flm', 'run', '--compose', '--duration', '120', '--bag', bag)
+    run.wait_for_output(r'ismc \[', timeout=BUDGET, stream='stderr')  # the plant is running
+    nodes = _ours(processes, but=[run.pid])
+    names = sorted(Path(os.fsdecode(rosutil.process_argv(pid)[1])).name for pid in nodes)
+    assert names == ['composed_loop', 'recorder'], _described(nodes)
+    loop, = (pid for pid in nodes if rosutil.process_argv(pid)[1].endswith(b'/composed_loop'))
+    os.kill(loop, signal.SIGKILL)
+    assert run.wait(timeout=120) == 2, run.describe()
+    line = _one_error_line(run)
+    assert line.startswith(f'flm run: error: composed_loop exited with status {-signal.SIGKILL} '
+                           'during the run'), line
+    assert _gone_within(processes, 2.0), _described(_ours(processes))
+    record = analyze_bag(bag)
+    assert record.complete and 0 < len(record.time) < 120_000
+    # every sample in the bag is the offline run's
+    offline = simulate('ismc', {'duration': len(record.time) / 1000})
+    np.testing.assert_array_equal(record.states, offline.states)

@@ -53,7 +53,7 @@ def test_the_controller_feeds_back_what_the_rig_says():
 
 
 @pytest.mark.parametrize('node', sorted(n for n, v in system.NODES.items()
-                                        if v.role not in ('viewer', 'starter')))
+                                        if v.role not in ('viewer', 'starter', 'composition')))
 def test_every_node_has_its_config_file(node):
     rig_node = system.NODES[node]
     assert (CONFIG / rig_node.config).is_file()
@@ -422,3 +422,37 @@ def test_recorder_shortfall_names_every_topic_and_report_the_bag_still_lacks():
     assert system.recorder_shortfall(status, expected, {'/plant_node: plant': 1.0}) == []
     assert system.recorder_shortfall(status, expected, {'/plant_node: plant': 1.5}) == [
         'no report of /plant_node: plant from the end of the run']
+
+
+def test_a_composed_rig_runs_its_loop_in_one_process_beside_the_recorder(tmp_path):
+    from flm_bringup.composed import _parser
+
+    extra = tmp_path / 'extra.yaml'
+    extra.write_text('/**:\n  ros__parameters:\n    rate: 500.0\n')
+    plan = system.rig_plan('dismc', observer=True, params_file=extra, bag='b.mcap', duration=2.0,
+                           mode='lockstep', node_parameters={'plant_node': {'mass': 0.2},
+                                                             'dismc_node': {'lambda': 10.0}})
+    separate = system.rig_processes(plan)
+    assert [p.executable for p in separate] == ['recorder', 'plant_node', 'observer_node', 'dismc_node']
+    for process, start in zip(separate, plan):
+        assert process.nodes == (start,) and process.arguments == ()
+        assert process.files == start.files and process.name == start.node.executable
+    recorder, loop = system.rig_processes(plan, compose=True)
+    assert recorder == separate[0]  # the recorder writes on a core of its own
+    assert loop.executable == system.COMPOSED_EXECUTABLE == 'composed_loop'
+    assert loop.arguments == ('--controller', 'dismc', '--observer')
+    options = _parser().parse_args(loop.arguments)  # what composed_loop takes
+    assert (options.controller, options.observer) == ('dismc', True)
+    assert loop.nodes == plan[1:]
+    # every node's own file, then the run's file once
+    assert loop.files == (*(system.config_path(s.node) for s in plan[1:]), extra)
+    by_node = loop.overrides_by_node()
+    assert list(by_node) == ['plant_node', 'dismc_node']  # the observer has none here
+    assert by_node['plant_node']['ros__parameters'] == plan[1].overrides
+    assert by_node['plant_node']['ros__parameters']['mass'] == 0.2
+    controller = by_node['dismc_node']['ros__parameters']
+    assert controller == {'state_topic': 'flm/observer/joint_states', 'lambda': 10.0}
+    # without an observer, no --observer; a rig without a recorder is the loop alone
+    unrecorded = system.rig_processes(system.rig_plan('csmc', record=False), compose=True)
+    assert [(p.executable, p.arguments) for p in unrecorded] == [
+        ('composed_loop', ('--controller', 'csmc'))]

@@ -25,7 +25,6 @@ import sys
 from rclpy.utilities import remove_ros_args
 
 from flm_bringup.system import CONTROLLERS, NODES
-from flm_controller.observer_node import ObserverNode
 from flm_controller.smc_node import SmcNode
 from flm_plant.plant_node import PlantNode
 from flm_ros_common.executor import run_nodes
@@ -65,7 +64,9 @@ def main(args=None) -> None:
     options = _parser().parse_args(remove_ros_args(argv)[1:])
     factories = [PlantNode]
     if options.observer:
-        factories.append(ObserverNode)
+        # Imported only when composed: its module brings scipy.linalg, 0.45 s of the 0.8 s this
+        # process took to import before it could start the plant (2026-12-24).
+        factories.append(importlib.import_module(NODES['observer_node'].module).ObserverNode)
     factories.append(CONTROLLER_NODES[options.controller])
     run_nodes(factories, argv, 'composed_loop')
 

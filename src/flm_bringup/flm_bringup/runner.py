@@ -59,6 +59,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from flm_bringup import system as _system
 from flm_bringup.claims import bag_file, claim_bag
@@ -121,6 +122,9 @@ class RunSpec:
     live : (str, int) or None
         ``(host, port)``: also run ``live_view`` there (a Foxglove WebSocket server), started
         after the recorder and stopped with the nodes (``flm run --live``).
+    compose : bool
+        Run plant, observer and controller in one ``composed_loop`` process beside the
+        recorder's (:func:`flm_bringup.system.rig_processes`); the same nodes, bag and readiness.
     """
 
     controller: str
@@ -133,6 +137,7 @@ class RunSpec:
     observer: bool = False
     node_parameters: dict = field(default_factory=dict)
     live: tuple[str, int] | None = None
+    compose: bool = False
 
     @property
     def controller_node(self) -> str:
@@ -190,25 +195,55 @@ def _ros_value(value) -> str:
     return str(value)
 
 
-def _node_argv(spec: RunSpec, node: str) -> list[str]:
-    """The command line of ``node`` in ``spec``'s run: :func:`flm_bringup.system.rig_plan`'s
-    layers as ``--params-file`` and then ``-p`` arguments (rcl applies them in the order given).
-    """
+def _plan(spec: RunSpec) -> tuple[_system.NodeStart, ...]:
+    """:func:`flm_bringup.system.rig_plan` of ``spec``'s run."""
     node_parameters = {name: dict(values) for name, values in spec.node_parameters.items()}
     node_parameters['plant_node'] = {**spec.plant_parameters, **node_parameters.get('plant_node', {})}
     try:
-        plan = _system.rig_plan(spec.controller, observer=spec.observer, params_file=spec.params_file,
+        return _system.rig_plan(spec.controller, observer=spec.observer, params_file=spec.params_file,
                                 bag=os.fspath(spec.bag), duration=spec.duration, mode=spec.mode,
                                 disturbance=spec.disturbance, node_parameters=node_parameters)
     except FlmUsageError as error:
         raise RunError(str(error)) from None
-    start = next(item for item in plan if item.node.executable == node)
-    argv = [*find_executable(node), '--ros-args']
-    for path in start.files:
+
+
+def _processes(spec: RunSpec) -> tuple[_system.ProcessStart, ...]:
+    """The processes of ``spec``'s run (:func:`flm_bringup.system.rig_processes`), in start order."""
+    return _system.rig_processes(_plan(spec), compose=spec.compose)
+
+
+def _overrides_file(process: _system.ProcessStart, log_dir: Path) -> Path | None:
+    """Write a composed process's per-node overrides as ``<log_dir>/<name>.params.yaml``, or
+    ``None`` for a process of one node (its overrides go on the command line).
+    """
+    if len(process.nodes) == 1 or not process.overrides_by_node():
+        return None
+    path = log_dir / f'{process.name}.params.yaml'
+    path.write_text(yaml.safe_dump(process.overrides_by_node(), sort_keys=False))
+    return path
+
+
+def _process_argv(process: _system.ProcessStart, overrides_file: Path | None = None) -> list[str]:
+    """The command line of ``process``: its parameter layers as ``--params-file`` and then ``-p``
+    arguments (rcl applies them in the order given). A composed process takes its nodes' overrides
+    as ``overrides_file`` (:func:`_overrides_file`), the last file: a ``-p`` would reach every
+    node it hosts.
+    """
+    argv = [*find_executable(process.executable), *process.arguments, '--ros-args']
+    for path in process.files:
         argv += ['--params-file', os.fspath(path)]
-    for name, value in start.overrides.items():
-        argv += ['-p', f'{name}:={_ros_value(value)}']
+    if len(process.nodes) == 1:
+        for name, value in process.nodes[0].overrides.items():
+            argv += ['-p', f'{name}:={_ros_value(value)}']
+    elif overrides_file is not None:
+        argv += ['--params-file', os.fspath(overrides_file)]
     return argv
+
+
+def _node_argv(spec: RunSpec, node: str) -> list[str]:
+    """The command line of ``node`` run as a process of its own in ``spec``'s run."""
+    process = next(item for item in _system.rig_processes(_plan(spec)) if item.executable == node)
+    return _process_argv(process)
 
 
 class ProgressBar:
@@ -347,7 +382,9 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
     if spec.params_file is not None:
         check_params_file(spec.params_file, spec.nodes)
     rig = spec.rig
-    argvs = {node.executable: _node_argv(spec, node.executable) for node in rig}
+    starts = _processes(spec)
+    for process in starts:
+        find_executable(process.executable)  # a missing executable fails before anything starts
     try:
         bag.parent.mkdir(parents=True, exist_ok=True)
     except OSError as error:
@@ -371,9 +408,9 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                 # The monitor is a peer of the nodes like any other (and dies with a killed run).
                 monitor = GraphMonitor(lease.domain_id)
                 try:
-                    recorder, others = rig[0], rig[1:]
+                    recorder, others = starts[0], starts[1:]
                     # SIGTERM when the launcher dies: the recorder then finishes the bag.
-                    start_node(processes, recorder.executable, argvs[recorder.executable], env,
+                    start_node(processes, recorder.name, _process_argv(recorder), env,
                                logs, keep_fds=keep, death_signal=signal.SIGTERM)
                     if spec.live is not None:
                         _wait_until(lambda: monitor.status is not None,
@@ -384,8 +421,9 @@ def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None
                     # The plant starts paused and publishes its first sample only when
                     # resumed, so the others come up beside the recorder: the resume waits for
                     # its status and its matches (0.5 s sooner than after its first status).
-                    for node in others:
-                        start_node(processes, node.executable, argvs[node.executable], env,
+                    for process in others:
+                        start_node(processes, process.name,
+                                   _process_argv(process, _overrides_file(process, logs)), env,
                                    logs, keep_fds=keep)
                     # Seeing the nodes on the graph does not mean the recorder has matched
                     # their publishers (on a loaded machine it can lag by seconds), nor that

@@ -32,6 +32,12 @@ Recorded
     :func:`rig_plan`; :mod:`flm_ros_common.sample_tap`), so the plant publishes the tap too and
     the tapped topics need the recorder neither as a subscriber nor as a reader.
 
+Processes
+    Each node is a process of its own, or, composed (:func:`rig_processes`), the loop's nodes
+    share one ``composed_loop`` process beside the recorder's: the same nodes, so the same
+    readiness, topics and bag; ``flm table --ros`` composes (a batch), ``flm run`` and the launch
+    file do not unless asked (``--compose``, ``compose:=true``).
+
 Required
     Every node of a rig is required: one that exits ends the run (the launch file's
     ``OnProcessExit`` handlers emit ``Shutdown``; ``flm run`` stops the others and fails).
@@ -67,6 +73,10 @@ __all__ = [
     'TAP_TOPIC',
     'NodeStart',
     'rig_plan',
+    'COMPOSED_EXECUTABLE',
+    'LOOP_ROLES',
+    'ProcessStart',
+    'rig_processes',
     'config_path',
     'recorder_problems',
     'match_problems',
@@ -173,7 +183,7 @@ class RigNode:
         Ament package that installs the executable (``ros2 run <package> <executable>``).
     module : str
         Python module whose ``main`` the executable runs.
-    role : {'recorder', 'plant', 'observer', 'controller', 'viewer', 'starter'}
+    role : {'recorder', 'plant', 'observer', 'controller', 'viewer', 'starter', 'composition'}
     publishes : tuple of str
         Per-sample topics (absolute) it publishes: the recorder must have matched each before
         the plant is resumed; the graph must show them for the node to be ready.
@@ -235,6 +245,9 @@ NODES: dict[str, RigNode] = {
     # not part of a rig either: the launch file starts it beside one to resume the paused plant once
     # start_problems is empty (flm run applies the same rule in-process); options, no parameters
     'rig_starter': RigNode('rig_starter', BRINGUP_PACKAGE, 'flm_bringup.rig_starter', 'starter'),
+    # not a node: the process that hosts a composed rig's loop nodes (rig_processes); its nodes
+    # read their own config files, so it has none
+    'composed_loop': RigNode('composed_loop', BRINGUP_PACKAGE, 'flm_bringup.composed', 'composition'),
 }
 
 
@@ -371,6 +384,91 @@ def rig_plan(controller: str = 'ismc', *, observer: bool = False, record: bool =
             overrides['sample_tap'] = True
         plan.append(NodeStart(node, tuple(files), overrides))
     return tuple(plan)
+
+
+#: The executable that hosts a composed rig's loop nodes (:func:`rig_processes`).
+COMPOSED_EXECUTABLE = 'composed_loop'
+#: The roles a composed rig runs in one process: the loop (the recorder stays a process of its own).
+LOOP_ROLES = ('plant', 'observer', 'controller')
+
+
+@dataclass(frozen=True)
+class ProcessStart:
+    """One process of a rig and the nodes it hosts.
+
+    Attributes
+    ----------
+    executable : str
+        The executable (a key of :data:`NODES`): the node's own, or :data:`COMPOSED_EXECUTABLE`.
+    arguments : tuple of str
+        Its options before ``--ros-args`` (the composition's ``--controller LAW``, ``--observer``).
+    nodes : tuple of NodeStart
+        The nodes it hosts with their parameter layers, in start order.
+    """
+
+    executable: str
+    arguments: tuple[str, ...]
+    nodes: tuple[NodeStart, ...]
+
+    @property
+    def name(self) -> str:
+        """The process's name in messages: its executable's."""
+        return self.executable
+
+    @property
+    def files(self) -> tuple[Path, ...]:
+        """Every parameter file of its nodes, each once, in order: the nodes' own config files
+        (each a ``node_name:`` section), then the run's params file. For one node, its layers.
+        """
+        own = [start.files[0] for start in self.nodes]
+        shared = [path for start in self.nodes for path in start.files[1:]]
+        return tuple(dict.fromkeys(own + shared))
+
+    def overrides_by_node(self) -> dict[str, dict]:
+        """``{node_name: {'ros__parameters': overrides}}``: the last layer as a parameter file,
+        which reaches each node alone (``-p`` reaches every node of a process).
+        """
+        return {start.node.name: {'ros__parameters': dict(start.overrides)}
+                for start in self.nodes if start.overrides}
+
+
+def rig_processes(plan: tuple[NodeStart, ...], compose: bool = False) -> tuple[ProcessStart, ...]:
+    """The processes that run ``plan`` (:func:`rig_plan`), in start order.
+
+    Separate (the default), each node is a process of its own, its executable the node's. Composed,
+    the loop's nodes (:data:`LOOP_ROLES`: plant, observer, controller) share one
+    :data:`COMPOSED_EXECUTABLE` process, spun by one executor (:mod:`flm_bringup.composed`: the
+    same node classes, names, topics, services and parameters; a lockstep run is bit for bit the
+    separate one), and the recorder stays a process of its own, writing on the other core. A
+    lockstep sample then costs no wake-up of another process: ``flm table --ros``'s four cases ran
+    at 2.9-4.3x real time composed against 1.8-1.9x separate, interleaved (2026-12-24, this
+    2-core machine, ``flm sweep --runs 1000 --duration 20`` in 4.8 s).
+
+    Parameters
+    ----------
+    plan : tuple of NodeStart
+        The rig's nodes with their layers.
+    compose : bool
+        Run the loop's nodes in one process.
+
+    Returns
+    -------
+    tuple of ProcessStart
+    """
+    if not compose:
+        return tuple(ProcessStart(start.node.executable, (), (start,)) for start in plan)
+    loop = tuple(start for start in plan if start.node.role in LOOP_ROLES)
+    controller = next(start.node.executable for start in loop if start.node.role == 'controller')
+    arguments = ('--controller', controller.removesuffix('_node'))
+    if any(start.node.role == 'observer' for start in loop):
+        arguments += ('--observer',)
+    processes = []
+    for start in plan:
+        if start.node.role not in LOOP_ROLES:
+            processes.append(ProcessStart(start.node.executable, (), (start,)))
+        elif start is loop[0]:
+            processes.append(ProcessStart(COMPOSED_EXECUTABLE, arguments, loop))
+    return tuple(processes)
 
 
 def config_path(node: RigNode | str) -> Path:

@@ -75,6 +75,14 @@ __all__ = [
 TABLE_COMMAND_TIMEOUT = 10.0
 
 
+def _layout(compose: bool, loop: str) -> str:
+    """How a batch's rig ran, for its report: ``loop`` names the nodes after the plant."""
+    if compose:
+        return (f'two processes, the recorder and composed_loop (plant_node and {loop} in one '
+                'process on one executor: the same nodes, topics and bag as separate processes)')
+    return f'separate processes: recorder, plant_node and {loop}'
+
+
 def _watchdog_used(records) -> str:
     """The plant's ``command_timeout`` as the bags recorded it (``'10 s'``), for the report."""
     values = sorted({float(record.parameters.get('/plant_node', {}).get('command_timeout',
@@ -249,7 +257,7 @@ class RosTable:
 
 def ros_table(out: str | os.PathLike[str], duration: float, *, params_file: Path | None = None,
               command: str | None = None, offline_check: bool = True,
-              progress_stream=None) -> RosTable:
+              progress_stream=None, compose: bool = True) -> RosTable:
     """Run the paper's four cases through the ROS graph and write bags, figures and report.md.
 
     One :func:`run_system` per case, in the paper's order, each on a fresh domain, in lockstep:
@@ -271,6 +279,10 @@ def ros_table(out: str | os.PathLike[str], duration: float, *, params_file: Path
         Also simulate the four cases offline and note the largest RMS difference in the report.
     progress_stream : file, optional
         Where the progress bar goes (stderr).
+    compose : bool
+        Run each rig's loop nodes in one process beside the recorder's
+        (:func:`flm_bringup.system.rig_processes`; a batch's runs are bit for bit the same either
+        way, composed they take about half the wall time); ``False``: a process per node.
 
     Returns
     -------
@@ -307,7 +319,7 @@ def ros_table(out: str | os.PathLike[str], duration: float, *, params_file: Path
             f"{controller}_{'disturbance' if disturbance else 'nominal'}", label,
             lambda bag, c=controller, d=disturbance: RunSpec(
                 c, duration, bag, disturbance=d, mode='lockstep', params_file=params_file,
-                plant_parameters={'command_timeout': TABLE_COMMAND_TIMEOUT})))
+                plant_parameters={'command_timeout': TABLE_COMMAND_TIMEOUT}, compose=compose)))
     outcomes, records = _run_cases(batch, out, duration, ProgressBar(progress_stream))
     rows = tuple(TableRow(c, d, r.metrics['rms_error'], paper, dict(r.metrics))
                  for (c, d, paper), r in zip(cases, records))
@@ -318,8 +330,8 @@ def ros_table(out: str | os.PathLike[str], duration: float, *, params_file: Path
     table = Table3(rows, float(duration), float(used.get('rate', 0.0)), 'ros', common)
     figures = write_figures(records, out / 'figures')
     notes = [
-        'Each case ran as three processes (recorder, plant_node, and csmc_node or ismc_node) on a '
-        'ROS domain of its own, the plant in lockstep: it steps from t_k only once the controller '
+        f'Each case ran on a ROS domain of its own as {_layout(compose, "csmc_node or ismc_node")}, '
+        'the plant in lockstep: it steps from t_k only once the controller '
         'has answered the state stamped t_k, so the run does not depend on the machine\'s load '
         f'(its watchdog, command_timeout, was {_watchdog_used(records)} for this batch run; '
         f'config/plant_node.yaml sets {_configured_watchdog()}).',
@@ -428,7 +440,7 @@ def _row_node_parameters(controller: str, settings) -> dict[str, dict]:
 def ros_extended_table(out: str | os.PathLike[str], duration: float, *,
                        variants: Sequence | None = None, feedbacks: Sequence[str] | None = None,
                        conditions: Mapping[str, object] | None = None, command: str | None = None,
-                       progress_stream=None) -> RosExtendedTable:
+                       progress_stream=None, compose: bool = True) -> RosExtendedTable:
     """Run issue 8's extended comparison through the ROS graph: bags, figures and report.md.
 
     Every row of :func:`flm_core.extended.extended_comparison` (a law with the true state or
@@ -459,6 +471,10 @@ def ros_extended_table(out: str | os.PathLike[str], duration: float, *,
         The command line, for the report.
     progress_stream : file, optional
         Where the progress bar goes (stderr).
+    compose : bool
+        Run each rig's loop nodes in one process beside the recorder's
+        (:func:`flm_bringup.system.rig_processes`; a batch's runs are bit for bit the same either
+        way, composed they take about half the wall time); ``False``: a process per node.
 
     Returns
     -------
@@ -507,7 +523,7 @@ def ros_extended_table(out: str | os.PathLike[str], duration: float, *,
             f'{variant.controller}_{feedback}', f'[{index}/{len(rows)}] {variant.label} {feedback}',
             lambda bag, v=variant, o=observed, p=parameters[variant.label, feedback]: RunSpec(
                 v.controller, duration, bag, mode='lockstep', observer=o, node_parameters=p,
-                plant_parameters={'command_timeout': TABLE_COMMAND_TIMEOUT}),
+                plant_parameters={'command_timeout': TABLE_COMMAND_TIMEOUT}, compose=compose),
             observer_problems if observed else None))
     outcomes, records = _run_cases(batch, out, duration, ProgressBar(progress_stream))
 
@@ -527,11 +543,12 @@ def ros_extended_table(out: str | os.PathLike[str], duration: float, *,
     headings = {f'extended_{row.controller}_{row.feedback}': f'{row.label}, {row.feedback}'
                 for row in comparison.rows}
     notes = [
-        'Each row ran as processes on a ROS domain of its own: recorder, plant_node, observer_node '
-        '(observer rows: it estimates the state from the encoder, the strain gauge and the applied '
-        'voltage, and the controller feeds back flm/observer/joint_states) and the controller node, '
-        'the plant in lockstep: it steps from t_k only once the controller has answered the state '
-        f'stamped t_k (watchdog command_timeout {TABLE_COMMAND_TIMEOUT:g} s for this batch run).',
+        'Each row ran on a ROS domain of its own as '
+        f'{_layout(compose, "observer_node (observer rows) and the controller node")} (an '
+        'observer estimates the state from the encoder, the strain gauge and the applied voltage, '
+        'and the controller feeds back flm/observer/joint_states), the plant in lockstep: it '
+        'steps from t_k only once the controller has answered the state stamped t_k (watchdog '
+        f'command_timeout {TABLE_COMMAND_TIMEOUT:g} s for this batch run).',
         'Every node got every parameter of its row (flm_bringup.tables.node_parameters): the bench '
         'preset, the eq 27 disturbance, the fixed uncertainty draw and noise seed of the offline '
         'table.',
@@ -609,7 +626,8 @@ def spillover_node_parameters(case: SpilloverCase, conditions=None) -> dict[str,
 
 def ros_spillover_table(out: str | os.PathLike[str], duration: float, *,
                         cases: Sequence[SpilloverCase] | None = None, conditions=None,
-                        command: str | None = None, progress_stream=None) -> RosSpilloverTable:
+                        command: str | None = None, progress_stream=None,
+                        compose: bool = True) -> RosSpilloverTable:
     """Run the spillover study's rows through the ROS graph: bags, figures and report.md.
 
     Parameters
@@ -626,6 +644,10 @@ def ros_spillover_table(out: str | os.PathLike[str], duration: float, *,
         The command line, for the report.
     progress_stream : file, optional
         Where the progress bar goes (stderr).
+    compose : bool
+        Run each rig's loop nodes in one process beside the recorder's
+        (:func:`flm_bringup.system.rig_processes`; a batch's runs are bit for bit the same either
+        way, composed they take about half the wall time); ``False``: a process per node.
 
     Returns
     -------
@@ -659,7 +681,7 @@ def ros_spillover_table(out: str | os.PathLike[str], duration: float, *,
             case.key, label,
             lambda bag, c=case, o=observed, p=nodes: RunSpec(
                 c.variant.controller, duration, bag, mode='lockstep', observer=o, node_parameters=p,
-                plant_parameters={'command_timeout': TABLE_COMMAND_TIMEOUT}),
+                plant_parameters={'command_timeout': TABLE_COMMAND_TIMEOUT}, compose=compose),
             observer_problems if observed else None))
     outcomes, records = _run_cases(batch, out, duration, ProgressBar(progress_stream))
     rows = []
@@ -671,9 +693,9 @@ def ros_spillover_table(out: str | os.PathLike[str], duration: float, *,
     study = study_from_rows(rows, duration, conditions, source='ros', offline=offline)
     figures = plots.plot_spillover(study, out / 'figures')
     notes = [
-        'Each row ran as processes on a ROS domain of its own: recorder, plant_node (lumped or '
-        'beam, as the row says), observer_node for the Kalman rows, and the controller node, the '
-        'plant in lockstep (watchdog command_timeout '
+        'Each row ran on a ROS domain of its own as '
+        f'{_layout(compose, "observer_node (Kalman rows) and the controller node")}, plant_node '
+        'simulating the link the row says, the plant in lockstep (watchdog command_timeout '
         f'{TABLE_COMMAND_TIMEOUT:g} s for this batch run).',
         'The controllers and the observer design on the lumped nominal model (Table 1); the '
         'plant node simulates the row\'s link.',

@@ -8,6 +8,7 @@ The system of ``ros2 launch flm_bringup flm.launch.py``, for machines without ``
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from datetime import datetime
@@ -49,6 +50,11 @@ def add_arguments(parser) -> None:
         parser.add_argument('--' + name.replace('_', '-'), type=type(spec.default), default=None,
                             metavar=metavar, help=f'(beam) {spec.description}; default from the '
                                                   f'parameter files: {spec.default}')
+    parser.add_argument('--compose', action=argparse.BooleanOptionalAction, default=False,
+                        help='run plant, observer and controller in one composed_loop process '
+                             'beside the recorder\'s: the same nodes, topics and bag, a lockstep run '
+                             'in about half the wall time (default: a process per node, as on the '
+                             'bench; flm table --ros composes)')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     parser.add_argument('--live', action='store_true',
                         help='also run live_view: the run on a Foxglove WebSocket server '
@@ -126,7 +132,8 @@ def run(args) -> int:
     spec = RunSpec(controller=args.controller, duration=args.duration, bag=bag,
                    disturbance=True if args.disturbance else None, mode=args.mode,
                    params_file=args.params, observer=args.observer, plant_parameters=link,
-                   live=(args.live_host, args.live_port) if args.live else None)
+                   live=(args.live_host, args.live_port) if args.live else None,
+                   compose=args.compose)
     bar = ProgressBar()
     label = (f"{args.controller}{' +observer' if args.observer else ''}"
              f"{' +disturbance' if args.disturbance else ''}")

@@ -27,6 +27,7 @@ renderers.
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -89,6 +90,10 @@ def add_arguments(parser) -> None:
     parser.add_argument('--params', type=Path, default=None, metavar='FILE',
                         help='(with --ros, not --extended) parameter YAML for every node, as '
                              'flm run --params')
+    parser.add_argument('--compose', action=argparse.BooleanOptionalAction, default=True,
+                        help='(with --ros) run each rig\'s plant, observer and controller in one '
+                             'composed_loop process beside the recorder\'s (the default: the same '
+                             'bags in about half the time); --no-compose: a process per node')
     parser.add_argument('--duration', type=float, default=None, metavar='S',
                         help=f'horizon per case (s), default {DEFAULT_HORIZON:g} (the fitted one); '
                              'with --fit-horizon the longest horizon searched (default 80); '
@@ -156,7 +161,10 @@ def _ros(args) -> Table3:
     command = f'flm table --ros --out {args.out} --duration {duration:g}'
     if args.params is not None:
         command += f' --params {args.params}'
-    done = ros_table(args.out, duration, params_file=args.params, command=command)
+    if not args.compose:
+        command += ' --no-compose'
+    done = ros_table(args.out, duration, params_file=args.params, command=command,
+                     compose=args.compose)
     print(f"flm table: bags in {args.out}, figures in {args.out / 'figures'}, report {done.report}",
           file=sys.stderr)
     return done.table
@@ -223,8 +231,10 @@ def _run_extended(args) -> int:
             command += f" --feedbacks {','.join(args.feedbacks)}"
         print(f'flm table --extended --ros: {runs} runs of {duration:g} s through the ROS graph, '
               'then the same offline', file=sys.stderr)
+        if not args.compose:
+            command += ' --no-compose'
         done = ros_extended_table(args.out, duration, variants=variants, feedbacks=feedbacks,
-                                  conditions=conditions, command=command)
+                                  conditions=conditions, command=command, compose=args.compose)
         comparison, figures = done.comparison, done.figures
         print(f"flm table: bags in {args.out}, figures in {args.out / 'figures'}, report "
               f'{done.report}', file=sys.stderr)
@@ -303,8 +313,10 @@ def _run_spillover(args) -> int:
             command += f' --disturbance {args.disturbance}'
         print(f'flm table --spillover --ros: {len(cases)} runs of {duration:g} s through the ROS '
               'graph, then the same offline', file=sys.stderr)
+        if not args.compose:
+            command += ' --no-compose'
         done = ros_spillover_table(args.out, duration, cases=cases, conditions=conditions,
-                                   command=command)
+                                   command=command, compose=args.compose)
         study, figures = done.study, done.figures
         print(f"flm table: bags in {args.out}, figures in {args.out / 'figures'}, report "
               f'{done.report}', file=sys.stderr)
