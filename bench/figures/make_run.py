@@ -28,7 +28,9 @@ METHOD = ('What `make run` runs, `flm table --ros --out DIR --duration 35` (5 s 
           "machine's CPU time the hypervisor stole over the command (harness.StealMeter) "
           'beside it. Then the same command with `--no-compose` (a process per node, as `flm run` '
           'and the launch file start a rig), its slowest case reported beside the composed one: '
-          'that ratio is the figure that travels between machines. Beside each, in the same run, '
+          'that ratio is the figure that travels between machines; and the composed command once '
+          'more with every process pinned to one core (`taskset -c 0`, a stand-in for a machine '
+          'half as fast), its slowest case reported. Beside each, in the same run, '
           'the floor that absolute figure has on this machine at this moment: the bare ping-pong '
           "of figure `per_sample_budget` (a JointState each way on rclpy's `EventsExecutor`, no "
           "work of ours, and no third reader: the loop's shape, since the recorder reads the "
@@ -60,16 +62,20 @@ def _pingpong_windows(session: PingPongSession, seconds: float, count: int) -> l
 
 
 def _table(ctx, out: Path, duration: float, options: list[str], two_process: bool,
-           pp_window: float) -> dict:
-    """One ``flm table --ros`` between ping-pong windows; its cases, loops and same-run floor."""
+           pp_window: float, cpus: str | None = None) -> dict:
+    """One ``flm table --ros`` between ping-pong windows; its cases, loops and same-run floor.
+    ``cpus``: run the command and every process it starts on these CPUs only (``taskset -c``);
+    the ping-pong is not pinned.
+    """
     flm = Path(sys.executable).with_name('flm')
+    pinned = ['taskset', '-c', cpus] if cpus is not None else []
     session = PingPongSession(two_process, ctx.ros_env(), executor='events', tap=False)
     try:
         rates = _pingpong_windows(session, pp_window, 3)
         load = load_average()
         start = time.monotonic()
         steal = StealMeter()
-        done = subprocess.run([str(flm), 'table', '--ros', '--out', str(out), '--duration',
+        done = subprocess.run([*pinned, str(flm), 'table', '--ros', '--out', str(out), '--duration',
                                f'{duration:g}', *options],
                               env=ctx.ros_env(), capture_output=True, text=True, timeout=1800)
         total = time.monotonic() - start
@@ -98,7 +104,8 @@ def _table(ctx, out: Path, duration: float, options: list[str], two_process: boo
                         loop_vs_pingpong=1000.0 * case['loop_factor'] / pp_rate)
         result['cases'].append(case)
     shape = 'two processes' if two_process else 'one process'
-    print(f"   flm table --ros {' '.join(options)}: bare ping-pong ({shape}) {pp_rate:.0f} round "
+    where = f' pinned to CPU {cpus}' if cpus is not None else ''
+    print(f"   flm table --ros {' '.join(options)}{where}: bare ping-pong ({shape}) {pp_rate:.0f} round "
           'trips/s (median of ' + ', '.join(f'{r:.0f}' for r in rates) + ')')
     for case in result['cases']:
         print(f"   {case['label']}: {_described(case)}")
@@ -123,6 +130,7 @@ def measure(ctx) -> list[Row]:
     composed = _table(ctx, ctx.scratch / 'make_run', duration, [], False, pp_window)
     separate = _table(ctx, ctx.scratch / 'make_run_separate', duration, ['--no-compose'], True,
                       pp_window)
+    pinned = _table(ctx, ctx.scratch / 'make_run_pinned', duration, [], False, pp_window, cpus='0')
     rows = []
     for case in composed['cases']:
         factor = case['factor']
@@ -157,4 +165,17 @@ def measure(ctx) -> list[Row]:
                         details={'cases': separate['cases'], 'pingpong_rt_per_s':
                                  separate['pp_rate'], 'pingpong_windows': separate['rates'],
                                  'load': separate['load'], 'steal': separate['steal']}))
+    if composed['cases'] and pinned['cases']:
+        slow = min(composed['cases'], key=lambda case: case['factor'])
+        slow_pinned = min(pinned['cases'], key=lambda case: case['factor'])
+        rows.append(Row(f'make run pinned to one core (a machine half as fast), its slowest case '
+                        f'({duration:g} s, same run)', slow_pinned['factor'], slow['factor'],
+                        'x real time', slow_pinned['factor'] / slow['factor'], 'report', None, bound=(
+                            f"`taskset -c 0 flm table --ros`: {slow_pinned['label']}, "
+                            f"{slow_pinned['sim_s']:g} s of sim in {slow_pinned['wall_s']:.1f} s wall; "
+                            'its cases ' + ', '.join(f"{case['factor']:.2f}x" for case in pinned['cases'])
+                            + f"; load average {pinned['load']:.1f} at its start. Unpinned: "
+                            f"{slow['label']}, {slow['factor']:.2f}x."),
+                        details={'cases': pinned['cases'], 'load': pinned['load'],
+                                 'steal': pinned['steal']}))
     return rows
