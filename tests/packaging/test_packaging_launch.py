@@ -28,9 +28,10 @@ from launch.launch_description_sources import get_launch_description_from_python
 from launch_ros.actions import Node  # noqa: E402
 from launch_ros.substitutions import ExecutableInPackage  # noqa: E402
 
-#: The issue's arguments: name -> default.
-ARGUMENTS = {'controller': 'ismc', 'disturbance': 'false', 'mode': 'lockstep', 'record': 'true', 'bag': '',
-             'params_file': ''}
+from flm_bringup.system import LAUNCH_ARGUMENTS  # noqa: E402
+
+#: The launch file's arguments: name -> default (the system definition's).
+ARGUMENTS = {name: default for name, (default, _, _) in LAUNCH_ARGUMENTS.items()}
 
 
 @pytest.fixture(scope='module')
@@ -58,17 +59,24 @@ def _nodes(launch_file, **arguments):
 def test_installed_launch_file_declares_the_issue_arguments(launch_file):
     description = get_launch_description_from_python_launch_file(launch_file)
     declared = {a.name: a for a in description.entities if isinstance(a, DeclareLaunchArgument)}
+    assert set(declared) >= {'controller', 'disturbance', 'mode', 'record', 'bag', 'params_file'}
     assert set(declared) == set(ARGUMENTS)
     for name, default in ARGUMENTS.items():
         assert ''.join(s.perform(LaunchContext()) for s in declared[name].default_value) == default
         assert declared[name].description
 
 
+STARTER = ('flm_bringup', 'rig_starter')
+
+
 @pytest.mark.parametrize(('arguments', 'expected'), [
-    ({}, {('flm_plant', 'plant_node'), ('flm_controller', 'ismc_node'), ('flm_bringup', 'recorder')}),
+    ({}, {('flm_plant', 'plant_node'), ('flm_controller', 'ismc_node'), ('flm_bringup', 'recorder'),
+          STARTER}),
     ({'controller': 'csmc', 'record': 'false'},
-     {('flm_plant', 'plant_node'), ('flm_controller', 'csmc_node')}),
-], ids=['defaults', 'csmc-no-recorder'])
+     {('flm_plant', 'plant_node'), ('flm_controller', 'csmc_node'), STARTER}),
+    ({'compose': 'true', 'observer': 'true'},
+     {('flm_bringup', 'composed_loop'), ('flm_bringup', 'recorder'), STARTER}),
+], ids=['defaults', 'csmc-no-recorder', 'composed'])
 def test_every_node_resolves_to_an_installed_executable(launch_file, arguments, expected):
     context, nodes = _nodes(launch_file, **arguments)
     assert {(n.node_package, n.node_executable) for n in nodes} == expected

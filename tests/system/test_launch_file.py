@@ -11,6 +11,7 @@ from __future__ import annotations
 import ast
 import importlib.util
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -33,6 +34,7 @@ EXPECTED = {
     'bag': ('', None),
     'params_file': ('', None),
     'start_timeout': ('60', None),
+    'compose': ('false', ['true', 'false']),
 }
 
 
@@ -66,16 +68,27 @@ def test_declared_arguments(tree):
 
 
 def test_the_launch_starts_what_the_plan_says(tree):
-    """Its nodes and parameter layers are rig_plan's (what flm run starts), and rig_starter."""
+    """Its processes, nodes and parameter layers are rig_plan's and rig_processes' (what flm run
+    starts), and rig_starter."""
     imports = [n for n in tree.body if isinstance(n, ast.ImportFrom) and n.module == 'flm_bringup.system']
-    assert sorted(a.name for n in imports for a in n.names) == ['LAUNCH_ARGUMENTS', 'NODES', 'rig_plan']
-    nodes = _calls(tree, 'Node')
-    assert len(nodes) == 2, 'one Node per entry of rig_plan, and rig_starter'
-    keywords = next(kw for kw in ({k.arg: ast.unparse(k.value) for k in n.keywords} for n in nodes)
-                    if kw['package'] != 'starter.package')
-    assert keywords['package'] == 'start.node.package'
-    assert keywords['executable'] == 'start.node.executable'
-    assert keywords['parameters'] == '[*map(str, start.files), start.overrides]'
+    assert sorted(a.name for n in imports for a in n.names) == ['LAUNCH_ARGUMENTS', 'NODES', 'rig_plan',
+                                                                 'rig_processes']
+    nodes = [{k.arg: ast.unparse(k.value) for k in n.keywords} for n in _calls(tree, 'Node')]
+    assert len(nodes) == 3, 'a Node for a process of one node, one for a composed process, rig_starter'
+    single, composed = (kw for kw in nodes if kw['package'] != 'starter.package')
+    assert single['package'] == 'start.node.package'
+    assert single['executable'] == 'start.node.executable' and single['name'] == 'start.node.name'
+    assert single['parameters'] == '[*map(str, start.files), start.overrides]'
+    # a composed process keeps its nodes' names (no name=), its options, its files and the
+    # per-node overrides file last
+    assert 'name' not in composed
+    assert composed['executable'] == 'process.executable'
+    assert composed['arguments'] == 'list(process.arguments)'
+    assert composed['parameters'] == '[*map(str, process.files), _overrides_file(process)]'
+    processes = _calls(tree, 'rig_processes')
+    assert [ast.unparse(c) for c in processes] == [
+        "rig_processes(plan, compose=argument('compose') == 'true')"]
+    assert 'stream.write(process.overrides_yaml())' in LAUNCH.read_text()
     plans = _calls(tree, 'rig_plan')
     assert len(plans) == 1
     passed = {k.arg for k in plans[0].keywords}
@@ -93,7 +106,7 @@ def test_a_required_node_that_exits_ends_the_launch(tree):
     assert [ast.unparse(c) for c in _calls(tree, 'Shutdown')] == ['Shutdown(reason=reason)']
     assert _calls(tree, 'LogInfo') and _calls(tree, 'EmitEvent') and _calls(tree, 'RegisterEventHandler')
     required = [ast.unparse(c) for c in _calls(tree, '_required')]
-    assert required == ['_required(action, start.node.name)',
+    assert required == ['_required(action, process.name)',
                         '_required(action, starter.name, on_success=False)']
     source = LAUNCH.read_text()
     # a shutdown already under way (Ctrl-C) is not reported once per node
@@ -148,4 +161,40 @@ def test_launch_ends_when_the_recorder_refuses_its_bag(processes, tmp_path):
     assert 'recorder: error: ' in output and 'already exists' in output
     assert 'flm.launch.py: recorder exited with status 2: the rig needs every node; shutting down' in output
     assert existing.read_bytes() == b'precious'
+    assert rosutil.find_processes_with_env(rosutil.PROCESS_TOKEN_VAR, processes.token) == []
+
+
+@pytest.mark.skipif(importlib.util.find_spec('launch_ros') is None,
+                    reason='launch_ros is not importable here (not on PyPI)')
+def test_a_composed_launch_records_the_offline_run(ros_context, processes, tmp_path):
+    """compose:=true for real: recorder and composed_loop, each node given its own layers (the
+    plant's stop_time and disturbance reach the plant alone), and the bag is the offline run."""
+    import numpy as np
+
+    from flm_core.simulation import simulate
+    from flm_tools.analysis import analyze_bag
+
+    bag = tmp_path / 'composed.mcap'
+    roots = {str(Path(importlib.util.find_spec(name).origin).parents[1])
+             for name in ('launch', 'launch_ros', 'osrf_pycommon')}
+    path = os.pathsep.join([*sorted(roots), os.environ.get('PYTHONPATH', '')]).rstrip(os.pathsep)
+    run = processes.start(sys.executable, '-c', LAUNCH_SERVICE, LAUNCH, 'compose:=true',
+                          'controller:=csmc', 'disturbance:=true', 'duration:=2', f'bag:={bag}',
+                          extra_env={'PYTHONPATH': path}, name='launch')
+    watch = rosutil.DiagnosticsWatch(ros_context)
+    ros_context.depend_on([run])  # the launch ending fails the wait at once
+    run.wait_for_output(r'rig_starter: recorder, plant_node, csmc_node ready after', timeout=120)
+    started = run.output()
+    assert '[composed_loop-2]: process started' in started and 'plant_node-' not in started
+    # the plant's report at its stop_time: the one the recorder must hold before the launch ends
+    ros_context.spin_until(lambda: float(watch.reports.get('/plant_node: plant', {}).get(
+        'sim_time', 0.0)) >= 2.0, timeout=120)
+    ros_context.spin_for(1.0)  # the recorder takes the last batch
+    run.send_signal(signal.SIGINT)
+    assert run.wait(timeout=60) == 0, run.describe()
+    assert f'recorder: wrote {bag}' in run.output()
+    record = analyze_bag(bag)
+    offline = simulate('csmc', {'duration': 2.0, 'disturbance.enabled': True})
+    np.testing.assert_array_equal(record.states, offline.states)
+    np.testing.assert_array_equal(record.voltage, offline.voltage)
     assert rosutil.find_processes_with_env(rosutil.PROCESS_TOKEN_VAR, processes.token) == []

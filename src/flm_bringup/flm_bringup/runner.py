@@ -59,7 +59,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from flm_bringup import system as _system
 from flm_bringup.claims import bag_file, claim_bag
@@ -219,7 +218,7 @@ def _overrides_file(process: _system.ProcessStart, log_dir: Path) -> Path | None
     if len(process.nodes) == 1 or not process.overrides_by_node():
         return None
     path = log_dir / f'{process.name}.params.yaml'
-    path.write_text(yaml.safe_dump(process.overrides_by_node(), sort_keys=False))
+    path.write_text(process.overrides_yaml())
     return path
 
 

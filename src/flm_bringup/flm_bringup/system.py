@@ -50,6 +50,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import yaml
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 
 from flm_core.errors import FlmUsageError
@@ -99,7 +100,8 @@ STATUS_TOPIC = '/' + RELATIVE_STATUS_TOPIC
 
 
 #: The launch file's arguments: name -> (default, description, choices or None). Each maps onto
-#: :func:`rig_plan` (and ``start_timeout`` onto ``rig_starter --timeout``), as ``flm run``'s options do.
+#: :func:`rig_plan` (``start_timeout`` onto ``rig_starter --timeout``, ``compose`` onto
+#: :func:`rig_processes`), as ``flm run``'s options do.
 LAUNCH_ARGUMENTS = {
     'controller': ('ismc', 'sliding-mode law: ' + '; '.join(f'{e.kind} ({e.description})'
                                                            for e in LAWS.values()), list(CONTROLLERS)),
@@ -124,6 +126,9 @@ LAUNCH_ARGUMENTS = {
                     None),
     'start_timeout': ('60', 'seconds rig_starter waits for the rig to come up before it ends the '
                       'launch, naming what is missing', None),
+    'compose': ('false', 'run plant, observer and controller in one composed_loop process beside the '
+                "recorder's (the same nodes, topics and bag; a lockstep run in about half the "
+                'time); false: a process per node', ['true', 'false']),
 }
 
 
@@ -430,6 +435,12 @@ class ProcessStart:
         """
         return {start.node.name: {'ros__parameters': dict(start.overrides)}
                 for start in self.nodes if start.overrides}
+
+    def overrides_yaml(self) -> str:
+        """:meth:`overrides_by_node` as the text of a parameter file (what ``flm run`` and the
+        launch file give a composed process as its last ``--params-file``).
+        """
+        return yaml.safe_dump(self.overrides_by_node(), sort_keys=False)
 
 
 def rig_processes(plan: tuple[NodeStart, ...], compose: bool = False) -> tuple[ProcessStart, ...]:

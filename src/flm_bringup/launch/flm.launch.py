@@ -5,6 +5,7 @@
     ros2 launch flm_bringup flm.launch.py controller:=dismc observer:=true duration:=35
     ros2 launch flm_bringup flm.launch.py params_file:=my_gains.yaml record:=false
     ros2 launch flm_bringup flm.launch.py rviz:=true            # + robot_state_publisher and rviz2
+    ros2 launch flm_bringup flm.launch.py compose:=true duration:=35  # the loop in one process
     ros2 launch flm_bringup flm.launch.py --show-args
 
 The rig is the one ``flm run`` starts, from the same definition (:mod:`flm_bringup.system`):
@@ -12,10 +13,12 @@ The rig is the one ``flm run`` starts, from the same definition (:mod:`flm_bring
 parameter layers (each node's file of ``share/flm_bringup/config``, then ``params_file``, a YAML
 with a ``node_name: ros__parameters:`` section per node or ``/**`` for all, then the launch
 arguments), every law of :data:`~flm_bringup.system.CONTROLLERS`, and ``observer:=true`` puts
-observer_node between plant and controller. The plant starts paused; ``rig_starter`` resumes it
-once :func:`~flm_bringup.system.start_problems` is empty (every node up, the recorder holding every
-snapshot and matched to every per-sample publisher, every node's per-sample endpoints matched),
-the rule ``flm run`` applies, so the bag holds the run from sample 0.
+observer_node between plant and controller; ``compose:=true`` runs plant, observer and controller
+in one ``composed_loop`` process (:func:`~flm_bringup.system.rig_processes`). The plant starts
+paused; ``rig_starter`` resumes it once :func:`~flm_bringup.system.start_problems` is empty
+(every node up, the recorder holding every snapshot and matched to every per-sample publisher,
+every node's per-sample endpoints matched), the rule ``flm run`` applies, so the bag holds the run
+from sample 0.
 
 Every node is required: when one exits (a refused parameter, a bag that exists, a crash), or
 ``rig_starter`` gives up (it names what never came up), the launch is shut down with the reason
@@ -23,6 +26,7 @@ printed, so a rig never runs on without its recorder or with half its nodes.
 """
 
 import os
+import tempfile
 
 from launch import LaunchDescription
 from launch.actions import (
@@ -40,7 +44,7 @@ from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
-from flm_bringup.system import LAUNCH_ARGUMENTS, NODES, rig_plan
+from flm_bringup.system import LAUNCH_ARGUMENTS, NODES, rig_plan, rig_processes
 
 
 def _required(action, name, on_success=True):
@@ -55,6 +59,16 @@ def _required(action, name, on_success=True):
                 EmitEvent(event=Shutdown(reason=reason))]
 
     return RegisterEventHandler(OnProcessExit(target_action=action, on_exit=on_exit))
+
+
+def _overrides_file(process):
+    """A composed process's per-node overrides as a parameter file (launch_ros writes its own
+    for dict parameters the same way, in the temporary directory).
+    """
+    with tempfile.NamedTemporaryFile('w', prefix=f'{process.name}_', suffix='.yaml',
+                                     delete=False) as stream:
+        stream.write(process.overrides_yaml())
+    return stream.name
 
 
 def _nodes(context):
@@ -78,11 +92,19 @@ def _nodes(context):
                     duration=float(duration) if duration else None, mode=argument('mode'),
                     disturbance=argument('disturbance') == 'true', node_parameters={'plant_node': link})
     actions = []
-    for start in plan:
-        action = Node(package=start.node.package, executable=start.node.executable,
-                      name=start.node.name, output='screen',
-                      parameters=[*map(str, start.files), start.overrides])
-        actions += [action, _required(action, start.node.name)]
+    for process in rig_processes(plan, compose=argument('compose') == 'true'):
+        if len(process.nodes) == 1:
+            start, = process.nodes
+            action = Node(package=start.node.package, executable=start.node.executable,
+                          name=start.node.name, output='screen',
+                          parameters=[*map(str, start.files), start.overrides])
+        else:
+            # No name: it would rename every node of the process. A dict would reach them all
+            # too (launch_ros writes it for /**), so their overrides go in a file keyed by node.
+            action = Node(package=NODES[process.executable].package, executable=process.executable,
+                          output='screen', arguments=list(process.arguments),
+                          parameters=[*map(str, process.files), _overrides_file(process)])
+        actions += [action, _required(action, process.name)]
     starter = NODES['rig_starter']
     options = ['--controller', controller, '--timeout', argument('start_timeout')]
     options += (['--observer'] if observer else []) + ([] if record else ['--no-record'])
