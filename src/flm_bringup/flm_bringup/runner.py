@@ -1,8 +1,9 @@
 """One run: start, watch and stop the node processes, what ``flm run`` and ``flm table --ros`` do.
 
 One run is the rig of :mod:`flm_bringup.system` (the definition ``launch/flm.launch.py`` is
-built from too), each node a process, on a ROS domain of its own: recorder, plant_node,
-observer_node for ``flm table --extended --ros``'s observer rows, and the controller.
+built from too) on a ROS domain of its own: recorder, plant_node, observer_node for ``flm table
+--extended --ros``'s observer rows, and the controller, each node a process, or (``compose``,
+what the tables do) the recorder and one ``composed_loop`` process hosting the others.
 
 0. the bag path is claimed (an exclusive lock, :func:`~flm_bringup.claims.claim_bag`) and must
    not exist, then the domain is leased; both locks are inherited by every node process, so

@@ -1,4 +1,5 @@
-"""``flm run``: plant, controller and recorder as separate processes, then the bag's analysis.
+"""``flm run``: plant, controller and recorder as separate processes (``--compose``: plant and
+controller in one), then the bag's analysis.
 
 ``--live`` adds ``live_view`` (:mod:`flm_tools.live_view`), to watch the run in Foxglove.
 
@@ -19,8 +20,8 @@ from flm_core.errors import FlmParameterError, FlmUsageError
 from flm_core.plant import LINK_SPECS
 from flm_tools.cli import INTERRUPTED
 
-HELP = ('run plant, controller and recorder as separate ROS processes on a private domain, then '
-        'print the analysis of the bag')
+HELP = ('run plant, controller and recorder as separate ROS processes on a private domain (--compose: '
+        'plant and controller in one), then print the analysis of the bag')
 
 
 def add_arguments(parser) -> None:
