@@ -1,6 +1,6 @@
 """The beam through the ROS graph: lockstep bags equal the offline runs, sample for sample.
 
-``flm table --spillover --ros`` runs rows of the spillover study as node processes (recorder,
+``flm table --spillover --ros`` runs rows of the spillover study through the graph (recorder,
 plant_node with ``link_model: beam``, observer_node for the Kalman rows, the controller), in
 lockstep, each on a domain of its own, and reads the table back from the bags; the same rows are
 simulated offline beside them. Issue 26's goal: bit for bit, as for the lumped model.

@@ -172,7 +172,8 @@ def test_a_composed_process_gives_each_node_its_own_overrides(tmp_path, monkeypa
 
     monkeypatch.setattr(runner, 'find_executable', lambda name: [f'/bin/{name}'])
     spec = runner.RunSpec('csmc', 2.5, tmp_path / 'a.mcap', mode='realtime', compose=True,
-                          node_parameters={'plant_node': {'mass': 0.2}, 'csmc_node': {'mass': 0.1}})
+                          node_parameters={'plant_node': {'mass': 0.2},
+                                           'csmc_node': {'mass': 0.1, 'law': 'y', 'label': '1e3'}})
     recorder, loop = runner._processes(spec)
     assert runner._process_argv(recorder) == runner._node_argv(spec, 'recorder')
     path = runner._overrides_file(loop, tmp_path)
@@ -186,7 +187,13 @@ def test_a_composed_process_gives_each_node_its_own_overrides(tmp_path, monkeypa
     assert yaml.safe_load(path.read_text()) == {
         'plant_node': {'ros__parameters': {'stop_time': 2.5, 'start_paused': True, 'mode': 'realtime',
                                            'realtime_priority': 50, 'mass': 0.2, 'sample_tap': True}},
-        'csmc_node': {'ros__parameters': {'realtime_priority': 50, 'mass': 0.1}}}
+        'csmc_node': {'ros__parameters': {'realtime_priority': 50, 'mass': 0.1, 'law': 'y',
+                                          'label': '1e3'}}}
+    # every string quoted: rcl takes an unquoted y for a bool and 1e3 for a double
+    assert "law: 'y'" in path.read_text() and "label: '1e3'" in path.read_text()
+    assert "mode: 'realtime'" in path.read_text() and 'mass: 0.1' in path.read_text()
+    with pytest.raises(ValueError, match='give their file'):
+        runner._process_argv(loop)  # its nodes' overrides would be lost
     # a process of one node takes its overrides on the command line, and writes no file
     assert runner._overrides_file(recorder, tmp_path / 'none') is None
 

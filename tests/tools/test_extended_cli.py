@@ -162,8 +162,10 @@ def test_controllers_and_feedbacks_pick_rows(capsys):
     (['--offline', '--controllers', 'csmc'], '--controllers picks rows of --extended'),
     (['--ros', '--out', 'x', '--feedbacks', 'kalman'], '--feedbacks picks rows of --extended'),
     (['--extended', '--offline', '--fit-horizon'], "--fit-horizon is for the paper's Table 3"),
+    (['--offline', '--no-compose'], '--no-compose says how --ros runs each rig'),
+    (['--extended', '--compose'], '--compose says how --ros runs each rig'),
 ], ids=['no-out', 'params', 'per-row', 'controller', 'feedback', 'empty', 'duration',
-        'controllers-offline', 'feedbacks-ros', 'fit'])
+        'controllers-offline', 'feedbacks-ros', 'fit', 'no-compose-offline', 'compose-offline'])
 def test_ros_and_row_options_exit_2_with_one_line(capsys, tmp_path, monkeypatch, argv, fragment):
     monkeypatch.chdir(tmp_path)
     code, out, err = run(capsys, *argv)
@@ -171,6 +173,28 @@ def test_ros_and_row_options_exit_2_with_one_line(capsys, tmp_path, monkeypatch,
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith('flm table: error: ') and fragment in lines[0], err
     assert not (tmp_path / 'x').exists(), 'nothing is started or written on a usage error'
+
+
+@pytest.mark.parametrize('argv,compose', [([], True), (['--compose'], True), (['--no-compose'], False)],
+                         ids=['default', 'compose', 'no-compose'])
+def test_table_ros_composes_unless_told_not_to(capsys, tmp_path, monkeypatch, argv, compose):
+    import types
+
+    from flm_bringup import tables
+    from flm_core.table3 import offline_table
+
+    calls = []
+
+    def ros_table(out, duration, **kwargs):
+        calls.append(kwargs)
+        return types.SimpleNamespace(table=offline_table(0.1), report=tmp_path / 'report.md')
+
+    monkeypatch.setattr(tables, 'ros_table', ros_table)
+    code, out, err = run(capsys, '--ros', '--out', str(tmp_path / 'x'), '--duration', '0.1', *argv)
+    assert code == 0, err
+    assert [call['compose'] for call in calls] == [compose]
+    # the report's command line says how it ran
+    assert calls[0]['command'].endswith('--no-compose') == (not compose)
 
 
 def test_help_documents_extended_ros(capsys):

@@ -64,7 +64,7 @@ def main(args=None) -> None:
     options = _parser().parse_args(remove_ros_args(argv)[1:])
     factories = [PlantNode]
     if options.observer:
-        # Imported only when composed: its module brings scipy.linalg, 0.45 s of the 0.8 s this
+        # Imported only with --observer: its module brings scipy.linalg, 0.45 s of the 0.8 s this
         # process took to import before it could start the plant (2026-12-24).
         factories.append(importlib.import_module(NODES['observer_node'].module).ObserverNode)
     factories.append(CONTROLLER_NODES[options.controller])

@@ -1,6 +1,6 @@
-"""The processes of a run: its domain and environment, each node in a process of its own that dies
-with the launcher, stopping them (SIGINT, then SIGTERM, then SIGKILL), and the signal handling
-around them.
+"""The processes of a run: its domain and environment, its processes (a node each, or the loop's
+nodes composed in one) that die with the launcher, stopping them (SIGINT, then SIGTERM, then
+SIGKILL), and the signal handling around them.
 
 :class:`GroupProcess` (start in a session of its own with the output in log files, stop with the
 whole group, reap, CPU seconds and memory from /proc, CPU pinning, waiting for a line of output)

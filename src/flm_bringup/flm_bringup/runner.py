@@ -111,14 +111,15 @@ class RunSpec:
     params_file : Path, optional
         Extra parameter YAML for all nodes, after the config files.
     plant_parameters : dict
-        ``-p NAME:=VALUE`` for the plant after the files and options (e.g. ``command_timeout``).
+        ``{NAME: VALUE}`` for the plant after the files and options (e.g. ``command_timeout``):
+        ``-p`` arguments, or in a composed process its overrides file.
     observer : bool
         Close the loop through ``observer_node``: it is started too, and the controller's
         ``state_topic`` is the observer's estimate.
     node_parameters : dict
-        ``{executable: {NAME: VALUE}}``: ``-p`` overrides per node, after the config files,
-        ``params_file`` and the options above (``flm table --extended --ros`` gives every
-        parameter of a row this way, :func:`flm_bringup.tables.node_parameters`).
+        ``{executable: {NAME: VALUE}}``: overrides per node (as ``plant_parameters``), after
+        the config files, ``params_file`` and the options above (``flm table --extended
+        --ros`` gives every parameter of a row this way, :func:`flm_bringup.tables.node_parameters`).
     live : (str, int) or None
         ``(host, port)``: also run ``live_view`` there (a Foxglove WebSocket server), started
         after the recorder and stopped with the nodes (``flm run --live``).
@@ -218,8 +219,13 @@ def _overrides_file(process: _system.ProcessStart, log_dir: Path) -> Path | None
     """
     if len(process.nodes) == 1 or not process.overrides_by_node():
         return None
-    path = log_dir / f'{process.name}.params.yaml'
-    path.write_text(process.overrides_yaml())
+    path = Path(log_dir) / f'{process.name}.params.yaml'
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(process.overrides_yaml())
+    except OSError as error:
+        raise RunError(f'cannot write the parameters of {process.name} to {path}: '
+                       f'{error.strerror or error}') from None
     return path
 
 
@@ -237,6 +243,9 @@ def _process_argv(process: _system.ProcessStart, overrides_file: Path | None = N
             argv += ['-p', f'{name}:={_ros_value(value)}']
     elif overrides_file is not None:
         argv += ['--params-file', os.fspath(overrides_file)]
+    elif process.overrides_by_node():
+        raise ValueError(f'{process.name} hosts {len(process.nodes)} nodes with overrides: '
+                         'give their file (_overrides_file)')
     return argv
 
 
@@ -344,7 +353,8 @@ def _check_alive(processes: Sequence[NodeProcess], logs: Path, during: str) -> N
 def run_system(spec: RunSpec, *, progress: Callable[[float, float], None] | None = None,
                log_dir: str | os.PathLike[str] | None = None, start_timeout: float = 60.0,
                stall_timeout: float = 30.0, label: str = 'flm run') -> RunOutcome:
-    """Run one case through the ROS graph: recorder, plant and controller processes.
+    """Run one case through the ROS graph: recorder, plant and controller processes (or the
+    recorder and the loop composed in one, ``spec.compose``).
 
     Parameters
     ----------

@@ -300,6 +300,13 @@ def rig(controller: str = 'ismc', *, observer: bool = False, record: bool = True
     return tuple(nodes)
 
 
+#: The executable that hosts a composed rig's loop nodes (:func:`rig_processes`).
+COMPOSED_EXECUTABLE = 'composed_loop'
+#: The loop's roles: what real time runs under SCHED_FIFO (:func:`rig_plan`) and what a composed
+#: rig runs in one process (:func:`rig_processes`; the recorder stays a process of its own).
+LOOP_ROLES = ('plant', 'observer', 'controller')
+
+
 @dataclass(frozen=True)
 class NodeStart:
     """How one node of a rig is started: its parameter layers, in the order they apply.
@@ -380,7 +387,7 @@ def rig_plan(controller: str = 'ismc', *, observer: bool = False, record: bool =
                 overrides['disturbance.enabled'] = bool(disturbance)
         elif node.role == 'controller' and observer:
             overrides['state_topic'] = TOPICS['observer_state']
-        if mode == 'realtime' and node.role in ('plant', 'observer', 'controller'):
+        if mode == 'realtime' and node.role in LOOP_ROLES:
             # A loop with deadlines runs as a real-time controller does (flm_ros_common.scheduling).
             overrides['realtime_priority'] = RIG_REALTIME_PRIORITY
         overrides.update(node_parameters.get(node.executable, {}))
@@ -391,10 +398,27 @@ def rig_plan(controller: str = 'ismc', *, observer: bool = False, record: bool =
     return tuple(plan)
 
 
-#: The executable that hosts a composed rig's loop nodes (:func:`rig_processes`).
-COMPOSED_EXECUTABLE = 'composed_loop'
-#: The roles a composed rig runs in one process: the loop (the recorder stays a process of its own).
-LOOP_ROLES = ('plant', 'observer', 'controller')
+class _QuotedString(str):
+    """A string parameter value, written single-quoted: rcl reads an unquoted ``1e3``, ``inf``,
+    ``y`` or ``n`` as a number or a bool, and a string parameter must stay a string.
+    """
+
+
+class _ParameterDumper(yaml.SafeDumper):
+    """PyYAML's safe dumper, with :class:`_QuotedString` single-quoted."""
+
+
+_ParameterDumper.add_representer(_QuotedString, lambda dumper, value: dumper.represent_scalar(
+    'tag:yaml.org,2002:str', str(value), style="'"))
+
+
+def _quoted(value):
+    """``value`` with its strings (and those of a list) as :class:`_QuotedString`."""
+    if isinstance(value, str):
+        return _QuotedString(value)
+    if isinstance(value, (list, tuple)):
+        return [_quoted(item) for item in value]
+    return value
 
 
 @dataclass(frozen=True)
@@ -440,7 +464,10 @@ class ProcessStart:
         """:meth:`overrides_by_node` as the text of a parameter file (what ``flm run`` and the
         launch file give a composed process as its last ``--params-file``).
         """
-        return yaml.safe_dump(self.overrides_by_node(), sort_keys=False)
+        return yaml.dump({name: {'ros__parameters': {key: _quoted(value) for key, value
+                                                     in section['ros__parameters'].items()}}
+                          for name, section in self.overrides_by_node().items()},
+                         Dumper=_ParameterDumper, sort_keys=False)
 
 
 def rig_processes(plan: tuple[NodeStart, ...], compose: bool = False) -> tuple[ProcessStart, ...]:

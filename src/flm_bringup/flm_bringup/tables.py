@@ -444,8 +444,8 @@ def ros_extended_table(out: str | os.PathLike[str], duration: float, *,
     """Run issue 8's extended comparison through the ROS graph: bags, figures and report.md.
 
     Every row of :func:`flm_core.extended.extended_comparison` (a law with the true state or
-    an observer) runs as processes on a domain of its own, in lockstep: recorder, plant_node,
-    observer_node for the observer rows, and the law's controller node
+    an observer) runs on a domain of its own, in lockstep (composed unless ``compose`` is false):
+    recorder, plant_node, observer_node for the observer rows, and the law's controller node
     (``csmc_node``/``ismc_node``/``dcsmc_node``/``dismc_node``), every node given every parameter of
     the row by :func:`node_parameters` (bench preset, eq 27 disturbance, the
     fixed uncertainty draw, the same noise seed), so a run is the offline row sample for sample.

@@ -11,7 +11,7 @@ Each law in :data:`VARIANTS` runs with the true state and with each observer in
 (:data:`GOALS`) are checked for the new laws with an observer against the paper's I-SMC with the
 same observer. ``flm table --extended`` prints :func:`extended_table`.
 
-``flm table --extended --ros`` runs the same rows as node processes
+``flm table --extended --ros`` runs the same rows through the ROS graph
 (:func:`flm_bringup.tables.ros_extended_table`): :func:`node_parameters` gives every
 parameter of plant_node, observer_node and the controller node of a row, resolved from the row's
 settings exactly as :func:`~flm_core.simulation.simulate` resolves them, and

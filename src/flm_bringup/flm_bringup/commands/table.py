@@ -8,8 +8,10 @@ offline instead (:mod:`flm_core.extended`): the paper's C-SMC and I-SMC against 
 D-CSMC and D-ISMC, each with the true state and with each observer, on the bench preset, and the goals
 against what was reached; ``--out`` writes extended.md, extended.json and the figures of theta, alpha
 and u of every run into DIR/figures. ``--controllers`` and ``--feedbacks`` pick rows.
-``flm table --ros --out DIR [--duration S] [--params FILE]`` runs them through the ROS graph instead
-(:func:`flm_bringup.tables.ros_table`): four MCAP bags, figures and ``report.md`` in DIR.
+``flm table --ros --out DIR [--duration S] [--params FILE] [--no-compose]`` runs them through the ROS
+graph instead (:func:`flm_bringup.tables.ros_table`): four MCAP bags, figures and ``report.md`` in
+DIR, each case as the recorder and one ``composed_loop`` process (``--no-compose``: a process per
+node, as ``flm run`` starts a rig).
 ``flm table --spillover [--ros] [--out DIR]`` runs issue 26's study instead (:mod:`flm_core.spillover`):
 every law with the true state and the Kalman observer on the lumped link and on the beam, with a
 verdict per run; ``--plants`` and ``--disturbance`` pick rows as ``--controllers`` and ``--feedbacks``
@@ -90,7 +92,7 @@ def add_arguments(parser) -> None:
     parser.add_argument('--params', type=Path, default=None, metavar='FILE',
                         help='(with --ros, not --extended) parameter YAML for every node, as '
                              'flm run --params')
-    parser.add_argument('--compose', action=argparse.BooleanOptionalAction, default=True,
+    parser.add_argument('--compose', action=argparse.BooleanOptionalAction, default=None,
                         help='(with --ros) run each rig\'s plant, observer and controller in one '
                              'composed_loop process beside the recorder\'s (the default: the same '
                              'bags in about half the time); --no-compose: a process per node')
@@ -375,6 +377,10 @@ def run(args) -> int:
 def _run(args) -> int:
     if not (args.offline or args.ros or args.extended or args.spillover):
         args._table_parser.error('one of the arguments --offline --ros --extended --spillover is required')
+    if args.compose is not None and not args.ros:
+        flag = '--compose' if args.compose else '--no-compose'
+        raise FlmUsageError(f'{flag} says how --ros runs each rig; without --ros nothing runs as processes')
+    args.compose = args.compose is not False
     if args.spillover:
         if args.fit_horizon:
             raise FlmUsageError('--fit-horizon is for the paper\'s Table 3, not --spillover')
