@@ -194,6 +194,10 @@ def test_a_composed_process_gives_each_node_its_own_overrides(tmp_path, monkeypa
     assert "mode: 'realtime'" in path.read_text() and 'mass: 0.1' in path.read_text()
     with pytest.raises(ValueError, match='give their file'):
         runner._process_argv(loop)  # its nodes' overrides would be lost
+    blocked = tmp_path / 'a_file'
+    blocked.write_text('')
+    with pytest.raises(errors.RunError, match='cannot write the parameters of composed_loop to '):
+        runner._overrides_file(loop, blocked / 'logs')
     # a process of one node takes its overrides on the command line, and writes no file
     assert runner._overrides_file(recorder, tmp_path / 'none') is None
 
