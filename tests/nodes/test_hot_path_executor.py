@@ -368,8 +368,9 @@ class PacedProbe(Node):
     """A hot subscription that paces the housekeeping, a timer of the general wait set and a
     slack callback, each logging its turn (``events``) and when (``times``, monotonic s)."""
 
-    def __init__(self, ros, topic, name):
+    def __init__(self, ros, topic, name, slack_wanted=None):
         super().__init__(name, context=ros.context)
+        self.slack_wanted = slack_wanted
         self.events = []
         self.times = []
         self.subscription = HotSubscription(self.create_subscription(
@@ -383,7 +384,8 @@ class PacedProbe(Node):
 
     def hot_path(self):
         return HotPath(subscriptions=[self.subscription], housekeeping_after=self.subscription,
-                       housekeeping_delay=0.0, slack=lambda: self.note('slack'))
+                       housekeeping_delay=0.0, slack=lambda: self.note('slack'),
+                       slack_wanted=self.slack_wanted)
 
 
 def test_a_paced_housekeeping_runs_right_after_its_entity_and_alone_once_it_stops(hot):
@@ -439,6 +441,51 @@ def test_a_paced_housekeeping_runs_right_after_its_entity_and_alone_once_it_stop
     assert all(events[i - 1] == 'hot' for i, event in enumerate(events) if event == 'slack')
     # Once they stop it keeps its own period (0.3 s: about 30 turns, 15 at least), no slack.
     assert idle.count('general') >= 15 and idle.count('slack') <= 1
+
+
+def test_a_slack_with_nothing_pending_costs_no_wake_up(hot):
+    # HotPath.slack_wanted, asked after the serving's callbacks: False, and the spin waits for the
+    # next message (or the housekeeping) instead of waking for a slack with nothing to send.
+    executor = hot.executor = HotPathExecutor(context=hot.context, housekeeping_period=0.01)
+    wanted = [False]
+    probe = PacedProbe(hot, 'flm_test/unwanted', 'unwanted_probe', slack_wanted=lambda: wanted[0])
+    spin_once = executor.spin_once
+
+    def logged_spin_once(timeout_sec=None):
+        probe.note('spin')
+        spin_once(timeout_sec)
+
+    executor.spin_once = logged_spin_once
+    publisher = _feeder(hot, 'flm_test/unwanted')
+    hot.spin_until(lambda: publisher.get_subscription_count() >= 1, 30)
+
+    def fed(seconds):
+        del probe.events[:], probe.times[:]
+        stop = threading.Event()
+
+        def feed():
+            while not stop.is_set():
+                publisher.publish(state_message(stamp_from_nanoseconds(0), [0.1, 0.0, 0.0, 0.0]))
+                time.sleep(0.002)
+
+        feeder = threading.Thread(target=feed)
+        feeder.start()
+        try:
+            hot.spin_for(seconds)
+        finally:
+            stop.set()
+            feeder.join()
+        return list(probe.events)
+
+    unwanted = fed(0.4)
+    assert unwanted.count('hot') > 50 and unwanted.count('slack') == 0
+    # the housekeeping is still paced by the messages and still runs (its 1 ms timer)
+    assert unwanted.count('general') >= 10
+    wanted[0] = True
+    events = fed(0.4)
+    assert events.count('hot') > 50
+    # each served message now has its slack, bar the ones a next message came before
+    assert events.count('slack') >= events.count('hot') // 2, events[:40]
 
 
 class SendProbe(Node):

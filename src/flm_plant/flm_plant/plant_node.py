@@ -230,7 +230,8 @@ class PlantNode(Node):
                            timers=[self._watchdog_timer])
         return HotPath(timers=[self._step_timer, self._watchdog_timer], polled=[self._command_sub],
                        housekeeping_after=self._step_timer,
-                       housekeeping_delay=0.5e-9 * self._period_ns, slack=self._flush_slack)
+                       housekeeping_delay=0.5e-9 * self._period_ns, slack=self._flush_slack,
+                       slack_wanted=self._slack_pending)
 
     # -- configuration ---------------------------------------------------------------------
     @staticmethod
@@ -347,6 +348,10 @@ class PlantNode(Node):
         self._flush_clock()
         if self._tap_due:
             self._flush_tap()
+
+    def _slack_pending(self) -> bool:
+        """Whether the tick's slack has anything to send (a ``/clock``, a tap batch, a report)."""
+        return self._clock_due is not None or self._tap_due or self._diagnostics_due
 
     def _flush_slack(self) -> None:
         """Realtime, in the tick's slack: :meth:`_flush_pending`, then a report that fell due."""

@@ -198,6 +198,11 @@ class HotPath:
         a housekeeping due then): the node's per-sample work that the loop does not wait for
         (a realtime plant's ``/clock``). A serving that comes first moves it on: the node sends
         what is still pending itself.
+    slack_wanted : callable, optional
+        Asked once the serving's callbacks have run: ``False`` (nothing pending) and the
+        executor does not wake for that slack. A realtime plant has something for 1 tick in 10
+        (its ``/clock``); the wake-up for nothing cost it 30-60 us of its 220 us of CPU a tick
+        (8 s of ticks in-process, 2026-12-24).
     """
 
     subscriptions: list = field(default_factory=list)
@@ -206,6 +211,7 @@ class HotPath:
     housekeeping_after: object = None
     housekeeping_delay: float = 0.0
     slack: object = None
+    slack_wanted: object = None
 
 
 class _Lean(NamedTuple):
@@ -220,7 +226,7 @@ class _Lean(NamedTuple):
     timers: tuple
     entities: frozenset
     wait_set: object
-    pacing: dict  # id(entity) -> (delay (ns) of the housekeeping after it is served, slack)
+    pacing: dict  # id(entity) -> (housekeeping delay (ns) after it is served, slack, wanted)
 
 
 class HotPathExecutor(SingleThreadedExecutor):
@@ -253,6 +259,7 @@ class HotPathExecutor(SingleThreadedExecutor):
         self._paced_ns = None  # when the pacing entity's last serving puts the housekeeping
         self._slack_ns = None  # when the pending slack callback runs
         self._slack = None
+        self._slack_wanted = None
 
     # -- registration -------------------------------------------------------------------------------
     def add_node(self, node) -> bool:
@@ -279,14 +286,15 @@ class HotPathExecutor(SingleThreadedExecutor):
         # The entities themselves, not their id(): an id is reused once its entity is collected,
         # and a new entity that got it would never be served.
         entities = frozenset([h.subscription for h in subscriptions] + list(timers) + polled)
-        pacing = {id(path.housekeeping_after): (int(path.housekeeping_delay * 1e9), path.slack)
+        pacing = {id(path.housekeeping_after): (int(path.housekeeping_delay * 1e9), path.slack,
+                                                path.slack_wanted)
                   for path in self._hot.values() if path.housekeeping_after is not None}
         wait_set = None
         if entities:
             wait_set = _rclpy.WaitSet(len(subscriptions), 1, len(timers), 0, 0, 0,
                                       self._context.handle)
         self._lean = _Lean(subscriptions, timers, entities, wait_set, pacing)
-        self._paced_ns = self._slack_ns = self._slack = None
+        self._paced_ns = self._slack_ns = self._slack = self._slack_wanted = None
         self._next_housekeeping = 0
 
     def can_execute(self, entity) -> bool:
@@ -301,6 +309,8 @@ class HotPathExecutor(SingleThreadedExecutor):
             return
         now = time.monotonic_ns()
         at = self._housekeeping_at(now)
+        if self._slack_ns is not None and self._slack_wanted is not None and not self._slack_wanted():
+            self._slack_ns = self._slack = None  # nothing pending: no wake-up for it
         if self._slack_ns is not None:
             at = min(at, self._slack_ns)
         wait_ns = max(0, at - now)
@@ -309,8 +319,10 @@ class HotPathExecutor(SingleThreadedExecutor):
         woken = self._wait_hot(wait_ns)
         now = time.monotonic_ns()
         if self._slack_ns is not None and now >= self._slack_ns:
-            slack, self._slack_ns, self._slack = self._slack, None, None
-            slack()
+            slack, wanted = self._slack, self._slack_wanted
+            self._slack_ns = self._slack = None
+            if wanted is None or wanted():
+                slack()
         if woken or now >= self._housekeeping_at(now):
             if self._paced_ns is not None:
                 # On a shared core under SCHED_FIFO the readers just woken by this node's publish
@@ -380,10 +392,10 @@ class HotPathExecutor(SingleThreadedExecutor):
     def _pace(self, pacing: dict, entity) -> None:
         paced = pacing.get(id(entity))
         if paced is not None:
-            delay, slack = paced
+            delay, slack, wanted = paced
             self._paced_ns = time.monotonic_ns() + delay
             if slack is not None:
-                self._slack_ns, self._slack = self._paced_ns, slack
+                self._slack_ns, self._slack, self._slack_wanted = self._paced_ns, slack, wanted
 
     @staticmethod
     def _call_timer(timer) -> None:
