@@ -364,6 +364,24 @@ def test_realtime_plant_takes_its_commands_at_the_tick_timed_by_their_reception(
     assert 0.0 < c['latency_max_ms'] < 150.0
 
 
+def _spin_fed(hot, publisher, seconds):
+    """Spin ``hot`` for ``seconds`` while a thread publishes a state on ``publisher`` every 2 ms."""
+    stop = threading.Event()
+
+    def feed():
+        while not stop.is_set():
+            publisher.publish(state_message(stamp_from_nanoseconds(0), [0.1, 0.0, 0.0, 0.0]))
+            time.sleep(0.002)
+
+    feeder = threading.Thread(target=feed)
+    feeder.start()
+    try:
+        hot.spin_for(seconds)
+    finally:
+        stop.set()
+        feeder.join()
+
+
 class PacedProbe(Node):
     """A hot subscription that paces the housekeeping, a timer of the general wait set and a
     slack callback, each logging its turn (``events``) and when (``times``, monotonic s)."""
@@ -400,20 +418,7 @@ def test_a_paced_housekeeping_runs_right_after_its_entity_and_alone_once_it_stop
     executor.spin_once = logged_spin_once
     publisher = _feeder(hot, 'flm_test/paced')
     hot.spin_until(lambda: publisher.get_subscription_count() >= 1, 30)
-    stop = threading.Event()
-
-    def feed():
-        while not stop.is_set():
-            publisher.publish(state_message(stamp_from_nanoseconds(0), [0.1, 0.0, 0.0, 0.0]))
-            time.sleep(0.002)
-
-    feeder = threading.Thread(target=feed)
-    feeder.start()
-    try:
-        hot.spin_for(0.5)
-    finally:
-        stop.set()
-        feeder.join()
+    _spin_fed(hot, publisher, 0.5)
     events, times = list(probe.events), list(probe.times)
     # one entry per turn of the general wait set (its 1 ms timer may fire twice in one turn)
     turns = [i for i, e in enumerate(events) if e == 'general' and events[i - 1] != 'general']
@@ -461,20 +466,7 @@ def test_a_slack_with_nothing_pending_costs_no_wake_up(hot):
 
     def fed(seconds):
         del probe.events[:], probe.times[:]
-        stop = threading.Event()
-
-        def feed():
-            while not stop.is_set():
-                publisher.publish(state_message(stamp_from_nanoseconds(0), [0.1, 0.0, 0.0, 0.0]))
-                time.sleep(0.002)
-
-        feeder = threading.Thread(target=feed)
-        feeder.start()
-        try:
-            hot.spin_for(seconds)
-        finally:
-            stop.set()
-            feeder.join()
+        _spin_fed(hot, publisher, seconds)
         return list(probe.events)
 
     unwanted = fed(0.4)
