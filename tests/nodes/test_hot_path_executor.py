@@ -451,16 +451,9 @@ def test_a_paced_housekeeping_runs_right_after_its_entity_and_alone_once_it_stop
 def test_a_slack_with_nothing_pending_costs_no_wake_up(hot):
     # HotPath.slack_wanted, asked after the serving's callbacks: False, and the spin waits for the
     # next message (or the housekeeping) instead of waking for a slack with nothing to send.
-    executor = hot.executor = HotPathExecutor(context=hot.context, housekeeping_period=0.01)
+    hot.executor = HotPathExecutor(context=hot.context, housekeeping_period=0.01)
     wanted = [False]
     probe = PacedProbe(hot, 'flm_test/unwanted', 'unwanted_probe', slack_wanted=lambda: wanted[0])
-    spin_once = executor.spin_once
-
-    def logged_spin_once(timeout_sec=None):
-        probe.note('spin')
-        spin_once(timeout_sec)
-
-    executor.spin_once = logged_spin_once
     publisher = _feeder(hot, 'flm_test/unwanted')
     hot.spin_until(lambda: publisher.get_subscription_count() >= 1, 30)
 
