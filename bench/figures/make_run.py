@@ -150,8 +150,8 @@ def measure(ctx) -> list[Row]:
                         'report', None,
                         details={'pingpong_rt_per_s': composed['pp_rate'],
                                  'pingpong_windows': composed['rates'], 'floor_factors': floors}))
-    if composed['cases'] and separate['cases']:
-        slow = min(composed['cases'], key=lambda case: case['factor'])
+    slow = min(composed['cases'], key=lambda case: case['factor'], default=None)
+    if slow is not None and separate['cases']:
         slow_separate = min(separate['cases'], key=lambda case: case['factor'])
         rows.append(Row(f'make run composed against --no-compose (a process per node), the slowest '
                         f'case of each ({duration:g} s, same run)', slow['factor'],
@@ -165,8 +165,7 @@ def measure(ctx) -> list[Row]:
                         details={'cases': separate['cases'], 'pingpong_rt_per_s':
                                  separate['pp_rate'], 'pingpong_windows': separate['rates'],
                                  'load': separate['load'], 'steal': separate['steal']}))
-    if composed['cases'] and pinned['cases']:
-        slow = min(composed['cases'], key=lambda case: case['factor'])
+    if slow is not None and pinned['cases']:
         slow_pinned = min(pinned['cases'], key=lambda case: case['factor'])
         rows.append(Row(f'make run pinned to one core (a machine half as fast), its slowest case '
                         f'({duration:g} s, same run)', slow_pinned['factor'], slow['factor'],

@@ -232,6 +232,10 @@ def _controller(law: str) -> RigNode:
                    publishes=_per_sample('controller'))
 
 
+#: The executable that hosts a composed rig's loop nodes (:func:`rig_processes`).
+COMPOSED_EXECUTABLE = 'composed_loop'
+
+
 #: Every node a rig can have, by executable.
 NODES: dict[str, RigNode] = {
     'recorder': RigNode('recorder', BRINGUP_PACKAGE, 'flm_tools.recorder', 'recorder'),
@@ -252,7 +256,8 @@ NODES: dict[str, RigNode] = {
     'rig_starter': RigNode('rig_starter', BRINGUP_PACKAGE, 'flm_bringup.rig_starter', 'starter'),
     # not a node: the process that hosts a composed rig's loop nodes (rig_processes); its nodes
     # read their own config files, so it has none
-    'composed_loop': RigNode('composed_loop', BRINGUP_PACKAGE, 'flm_bringup.composed', 'composition'),
+    COMPOSED_EXECUTABLE: RigNode(COMPOSED_EXECUTABLE, BRINGUP_PACKAGE, 'flm_bringup.composed',
+                                 'composition'),
 }
 
 
@@ -300,8 +305,6 @@ def rig(controller: str = 'ismc', *, observer: bool = False, record: bool = True
     return tuple(nodes)
 
 
-#: The executable that hosts a composed rig's loop nodes (:func:`rig_processes`).
-COMPOSED_EXECUTABLE = 'composed_loop'
 #: The loop's roles: what real time runs under SCHED_FIFO (:func:`rig_plan`) and what a composed
 #: rig runs in one process (:func:`rig_processes`; the recorder stays a process of its own).
 LOOP_ROLES = ('plant', 'observer', 'controller')
@@ -413,11 +416,15 @@ _ParameterDumper.add_representer(_QuotedString, lambda dumper, value: dumper.rep
 
 
 def _quoted(value):
-    """``value`` with its strings (and those of a list) as :class:`_QuotedString`."""
+    """``value`` with its strings (those of a list, the values of a mapping) as
+    :class:`_QuotedString`; a mapping's keys stay as they are.
+    """
     if isinstance(value, str):
         return _QuotedString(value)
     if isinstance(value, (list, tuple)):
         return [_quoted(item) for item in value]
+    if isinstance(value, dict):
+        return {key: _quoted(item) for key, item in value.items()}
     return value
 
 
@@ -464,10 +471,8 @@ class ProcessStart:
         """:meth:`overrides_by_node` as the text of a parameter file (what ``flm run`` and the
         launch file give a composed process as its last ``--params-file``).
         """
-        return yaml.dump({name: {'ros__parameters': {key: _quoted(value) for key, value
-                                                     in section['ros__parameters'].items()}}
-                          for name, section in self.overrides_by_node().items()},
-                         Dumper=_ParameterDumper, sort_keys=False)
+        return yaml.dump(_quoted(self.overrides_by_node()), Dumper=_ParameterDumper,
+                         sort_keys=False)
 
 
 def rig_processes(plan: tuple[NodeStart, ...], compose: bool = False) -> tuple[ProcessStart, ...]:

@@ -309,8 +309,7 @@ class HotPathExecutor(SingleThreadedExecutor):
             return
         now = time.monotonic_ns()
         at = self._housekeeping_at(now)
-        if self._slack_ns is not None and self._slack_wanted is not None and not self._slack_wanted():
-            self._slack_ns = self._slack = None  # nothing pending: no wake-up for it
+        self._drop_unwanted_slack()  # nothing pending: no wake-up for it
         if self._slack_ns is not None:
             at = min(at, self._slack_ns)
         wait_ns = max(0, at - now)
@@ -318,17 +317,23 @@ class HotPathExecutor(SingleThreadedExecutor):
             wait_ns = min(wait_ns, int(timeout_sec * 1e9))
         woken = self._wait_hot(wait_ns)
         now = time.monotonic_ns()
+        self._drop_unwanted_slack()  # the serving just now may have left nothing for it
         if self._slack_ns is not None and now >= self._slack_ns:
-            slack, wanted = self._slack, self._slack_wanted
-            self._slack_ns = self._slack = None
-            if wanted is None or wanted():
-                slack()
+            slack, self._slack_ns, self._slack = self._slack, None, None
+            slack()
         if woken or now >= self._housekeeping_at(now):
             if self._paced_ns is not None:
                 # On a shared core under SCHED_FIFO the readers just woken by this node's publish
                 # (the plant's command reader) run before the housekeeping, not after it.
                 os.sched_yield()
             self._housekeeping()
+
+    def _drop_unwanted_slack(self) -> None:
+        """Forget the pending slack if its node says it has nothing to send
+        (:attr:`HotPath.slack_wanted`).
+        """
+        if self._slack_ns is not None and self._slack_wanted is not None and not self._slack_wanted():
+            self._slack_ns = self._slack = None
 
     def _housekeeping_at(self, now: int) -> int:
         """When the next housekeeping runs (monotonic ns): every ``housekeeping_period``, or,

@@ -148,6 +148,11 @@ def _offline(args) -> Table3:
     return offline_table(duration, _overrides(args))
 
 
+def _layout_option(args) -> str:
+    """The report's command line's ``--no-compose``, when given (composing is the default)."""
+    return '' if args.compose else ' --no-compose'
+
+
 def _ros(args) -> Table3:
     """The four cases through the ROS graph: bags, figures and report.md in ``--out``."""
     import sys
@@ -163,8 +168,7 @@ def _ros(args) -> Table3:
     command = f'flm table --ros --out {args.out} --duration {duration:g}'
     if args.params is not None:
         command += f' --params {args.params}'
-    if not args.compose:
-        command += ' --no-compose'
+    command += _layout_option(args)
     done = ros_table(args.out, duration, params_file=args.params, command=command,
                      compose=args.compose)
     print(f"flm table: bags in {args.out}, figures in {args.out / 'figures'}, report {done.report}",
@@ -233,8 +237,7 @@ def _run_extended(args) -> int:
             command += f" --feedbacks {','.join(args.feedbacks)}"
         print(f'flm table --extended --ros: {runs} runs of {duration:g} s through the ROS graph, '
               'then the same offline', file=sys.stderr)
-        if not args.compose:
-            command += ' --no-compose'
+        command += _layout_option(args)
         done = ros_extended_table(args.out, duration, variants=variants, feedbacks=feedbacks,
                                   conditions=conditions, command=command, compose=args.compose)
         comparison, figures = done.comparison, done.figures
@@ -315,8 +318,7 @@ def _run_spillover(args) -> int:
             command += f' --disturbance {args.disturbance}'
         print(f'flm table --spillover --ros: {len(cases)} runs of {duration:g} s through the ROS '
               'graph, then the same offline', file=sys.stderr)
-        if not args.compose:
-            command += ' --no-compose'
+        command += _layout_option(args)
         done = ros_spillover_table(args.out, duration, cases=cases, conditions=conditions,
                                    command=command, compose=args.compose)
         study, figures = done.study, done.figures
